@@ -1,0 +1,5 @@
+import sys
+
+from bslam.cli import main
+
+sys.exit(main())

@@ -1,0 +1,201 @@
+"""Mitsuba variant selection, in one place.
+
+Order: ``cuda_ad_rgb`` when a CUDA device works, else ``llvm_ad_rgb`` when a libLLVM >= 16 is
+found, else ``scalar_rgb`` with a warning. The choice must happen *before* drjit is imported:
+drjit loads libLLVM at import, and libLLVM-15 (Debian 12's default) aborts the whole process
+("Cannot select fminimum") on the first kernel - it cannot be caught.
+
+libLLVM search: ``DRJIT_LIBLLVM_PATH`` if set (checked, never overridden), else the sonames
+``libLLVM-19.so``, ``libLLVM-18.so``, ``libLLVM-17.so``, ``libLLVM-16.so`` through the dynamic
+linker (Debian's ``libllvm19`` provides the first). A library's version comes from
+``LLVMGetVersion`` (present from LLVM 16 on), so an older one is never picked.
+
+Force a variant with ``BSLAM_VARIANT=scalar_rgb`` (or ``llvm_ad_rgb``, ``cuda_ad_rgb``) or
+:func:`select_variant(force=...)`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import platform
+import sys
+import warnings
+from dataclasses import dataclass, field
+
+from bslam.errors import BackendError
+
+__all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES"]
+
+VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
+LLVM_SONAMES = ("libLLVM-19.so", "libLLVM-18.so", "libLLVM-17.so", "libLLVM-16.so")
+_HOW_TO_FAST = (
+    "install libLLVM >= 16 for the fast CPU variant: on Debian `sudo apt-get install libllvm19` "
+    "(or set DRJIT_LIBLLVM_PATH to a libLLVM-16+ shared library)"
+)
+
+
+@dataclass
+class BackendInfo:
+    """What :func:`detect` found and which variant it chose, with the reasons."""
+
+    variant: str
+    reason: str
+    llvm_path: str | None = None
+    llvm_version: tuple[int, int, int] | None = None
+    cuda_devices: int = 0
+    cuda_reason: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        out = [
+            f"variant: {self.variant} ({self.reason})",
+            f"libLLVM: {self.llvm_path or 'not found'}"
+            + (f" (version {'.'.join(map(str, self.llvm_version))})" if self.llvm_version else ""),
+            f"CUDA devices: {self.cuda_devices} ({self.cuda_reason})",
+        ]
+        out += [f"note: {n}" for n in self.notes]
+        return out
+
+
+def _llvm_version(path: str) -> tuple[int, int, int] | None:
+    """Load ``path`` and ask ``LLVMGetVersion``; ``None`` if it cannot be loaded or is older than 16."""
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    try:
+        fn = lib.LLVMGetVersion
+    except AttributeError:
+        return None  # LLVMGetVersion exists from LLVM 16 on
+    major, minor, patch = ctypes.c_uint(), ctypes.c_uint(), ctypes.c_uint()
+    fn(ctypes.byref(major), ctypes.byref(minor), ctypes.byref(patch))
+    return (major.value, minor.value, patch.value)
+
+
+def _find_llvm(notes: list[str]) -> tuple[str | None, tuple[int, int, int] | None]:
+    env = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if env:
+        v = _llvm_version(env)
+        if v is None:
+            notes.append(f"DRJIT_LIBLLVM_PATH={env} cannot be loaded or is older than LLVM 16")
+            return None, None
+        if v[0] < 16:
+            notes.append(f"DRJIT_LIBLLVM_PATH={env} is LLVM {v[0]}; drjit needs >= 16")
+            return None, None
+        return env, v
+    for name in LLVM_SONAMES:
+        v = _llvm_version(name)
+        if v is not None and v[0] >= 16:
+            return name, v
+    return None, None
+
+
+def _cuda_devices() -> tuple[int, str]:
+    if sys.platform == "darwin":
+        return 0, "not on macOS"
+    for name in ("libcuda.so.1", "libcuda.so", "nvcuda.dll"):
+        try:
+            lib = ctypes.CDLL(name)
+            break
+        except OSError:
+            continue
+    else:
+        return 0, "no CUDA driver library (libcuda.so.1)"
+    try:
+        if lib.cuInit(0) != 0:
+            return 0, "cuInit failed (driver present, no usable device)"
+        n = ctypes.c_int(0)
+        if lib.cuDeviceGetCount(ctypes.byref(n)) != 0:
+            return 0, "cuDeviceGetCount failed"
+        return n.value, "CUDA driver OK" if n.value else "driver present, 0 devices"
+    except AttributeError:
+        return 0, "CUDA driver library lacks cuInit"
+
+
+_CHOSEN: BackendInfo | None = None
+
+
+def detect(force: str | None = None) -> BackendInfo:
+    """Find what is available and choose a variant (does not import mitsuba)."""
+    notes: list[str] = []
+    force = force or os.environ.get("BSLAM_VARIANT") or None
+    llvm_path, llvm_ver = _find_llvm(notes)
+    ncuda, cuda_reason = _cuda_devices()
+    if force is not None:
+        if force not in VARIANTS:
+            raise BackendError(f"unknown Mitsuba variant {force!r}; choose one of {', '.join(VARIANTS)}")
+        if force == "cuda_ad_rgb" and ncuda == 0:
+            raise BackendError(f"variant cuda_ad_rgb forced but no CUDA device works ({cuda_reason})")
+        if force == "llvm_ad_rgb" and llvm_path is None:
+            raise BackendError(f"variant llvm_ad_rgb forced but no libLLVM >= 16 was found; {_HOW_TO_FAST}")
+        return BackendInfo(force, "forced (BSLAM_VARIANT or argument)", llvm_path, llvm_ver, ncuda, cuda_reason, notes)
+    if ncuda > 0:
+        return BackendInfo("cuda_ad_rgb", f"{ncuda} CUDA device(s) found", llvm_path, llvm_ver, ncuda, cuda_reason, notes)
+    if llvm_path is not None:
+        return BackendInfo("llvm_ad_rgb", f"no CUDA device; libLLVM {llvm_ver[0]} found", llvm_path, llvm_ver,
+                           ncuda, cuda_reason, notes)
+    notes.append("scalar_rgb is 2.5-5x slower; " + _HOW_TO_FAST)
+    return BackendInfo("scalar_rgb", "no CUDA device and no libLLVM >= 16", None, None, ncuda, cuda_reason, notes)
+
+
+def select_variant(force: str | None = None) -> BackendInfo:
+    """Choose the variant once per process, set ``DRJIT_LIBLLVM_PATH`` and ``mi.set_variant``.
+
+    Calling again with a different ``force`` after mitsuba was configured raises :class:`BackendError`.
+    """
+    global _CHOSEN
+    if _CHOSEN is not None:
+        if force and force != _CHOSEN.variant:
+            raise BackendError(f"Mitsuba variant already set to {_CHOSEN.variant}; cannot switch to {force} "
+                               "in the same process")
+        return _CHOSEN
+    info = detect(force)
+    if "drjit" in sys.modules and info.variant == "llvm_ad_rgb" and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        info.notes.append("drjit was imported before bslam chose libLLVM; the LLVM backend may use another library")
+    if info.llvm_path and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        os.environ["DRJIT_LIBLLVM_PATH"] = info.llvm_path
+    try:
+        import mitsuba as mi
+    except ImportError as e:  # pragma: no cover - mitsuba is a hard dependency
+        raise BackendError(f"cannot import mitsuba: {e}") from e
+    try:
+        mi.set_variant(info.variant)
+    except Exception as e:
+        raise BackendError(f"mitsuba refused variant {info.variant}: {e}") from e
+    if info.variant == "scalar_rgb" and not force:
+        warnings.warn("bslam: using Mitsuba's slow scalar_rgb variant; " + _HOW_TO_FAST, RuntimeWarning, stacklevel=2)
+    _CHOSEN = info
+    return info
+
+
+def mitsuba(force: str | None = None):
+    """Return the ``mitsuba`` module with bslam's variant selected."""
+    select_variant(force)
+    import mitsuba as mi
+
+    return mi
+
+
+def doctor_report() -> str:
+    """Human-readable report for ``bslam doctor`` (imports mitsuba in this process)."""
+    lines = [f"Python: {platform.python_version()} ({sys.executable})", f"platform: {platform.platform()}"]
+    try:
+        info = select_variant()
+    except BackendError as e:
+        lines.append(f"backend: ERROR {e}")
+        return "\n".join(lines)
+    import drjit as dr
+    import mitsuba as mi
+
+    lines.append(f"mitsuba: {mi.__version__}, drjit: {dr.__version__}")
+    lines += info.lines()
+    lines.append(f"DRJIT_LIBLLVM_PATH={os.environ.get('DRJIT_LIBLLVM_PATH', '')}")
+    lines.append(f"kernel cache: {os.environ.get('DRJIT_CACHE_DIR', os.path.expanduser('~/.drjit'))}")
+    for mod in ("numpy", "scipy", "cv2", "trimesh", "filterpy", "rerun"):
+        try:
+            m = __import__(mod)
+            lines.append(f"{mod}: {getattr(m, '__version__', '?')}")
+        except Exception as e:  # noqa: BLE001 - report anything
+            lines.append(f"{mod}: MISSING ({e})")
+    return "\n".join(lines)

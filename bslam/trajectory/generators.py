@@ -1,0 +1,307 @@
+"""Ground-truth camera path generators for the paper's scenario shapes.
+
+All generators sample a planar path (in the world XY plane, Z up) at constant speed and a given
+frame rate (25 fps by default) and place a CV camera on it at a given height. Orientation either
+follows the path heading (smooth through turns, since the rounded corners have a continuous
+tangent) or stays locked to one heading (the paper's "no rotating camera" case).
+
+Camera orientation from heading ``psi`` (angle of the view direction from +X, about +Z) and
+pitch ``theta`` (positive looks up), in CV axes:
+``z = (cos psi cos theta, sin psi cos theta, sin theta)``, ``x = (sin psi, -cos psi, 0)``,
+``y = z x x``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.errors import InputError
+from bslam.trajectory.core import Trajectory
+
+__all__ = [
+    "DEFAULT_FPS",
+    "camera_rotation",
+    "RoundedPath",
+    "straight",
+    "loop",
+    "path",
+]
+
+DEFAULT_FPS = 25.0
+
+
+def camera_rotation(heading_rad, pitch_rad=0.0, roll_rad=0.0) -> np.ndarray:
+    """``R_world_cam (…,3,3)`` of a CV camera with the given heading, pitch and roll (broadcast)."""
+    psi = np.asarray(heading_rad, dtype=np.float64)
+    th = np.broadcast_to(np.asarray(pitch_rad, dtype=np.float64), psi.shape)
+    cp, sp = np.cos(psi), np.sin(psi)
+    ct, st = np.cos(th), np.sin(th)
+    z = np.stack([cp * ct, sp * ct, st], axis=-1)
+    x = np.stack([sp, -cp, np.zeros_like(psi)], axis=-1)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=-1)
+    if np.any(np.asarray(roll_rad) != 0):
+        R = R @ geo.rotation_about_axis([0.0, 0.0, 1.0], np.broadcast_to(roll_rad, psi.shape))
+    return R
+
+
+@dataclass(frozen=True)
+class _Seg:
+    kind: str  # "line" or "arc"
+    length: float
+    p0: np.ndarray  # line start / arc centre
+    d: np.ndarray  # line direction (unit) / unused for arcs
+    r: float = 0.0
+    a0: float = 0.0  # arc start angle (of the radius vector)
+    sign: float = 1.0  # +1 counter-clockwise
+
+
+class RoundedPath:
+    """A planar polyline whose corners are replaced by circular arcs of radius ``corner_radius_m``.
+
+    ``sample(s)`` gives positions ``(M,2)`` and tangent headings ``(M,)`` at arc lengths ``s``.
+    """
+
+    def __init__(self, waypoints_xy, corner_radius_m: float = 0.0, closed: bool = False):
+        wp = np.asarray(waypoints_xy, dtype=np.float64)
+        if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 2:
+            raise InputError(f"waypoints_xy: expected (K,2) with K >= 2, got {wp.shape}")
+        if not np.all(np.isfinite(wp)):
+            raise InputError("waypoints_xy: must be finite")
+        if closed and np.allclose(wp[0], wp[-1]):
+            wp = wp[:-1]
+        if closed and len(wp) < 3:
+            raise InputError("waypoints_xy: a closed loop needs at least 3 distinct waypoints")
+        if corner_radius_m < 0:
+            raise InputError(f"corner_radius_m must be >= 0, got {corner_radius_m}")
+        self.closed = closed
+        self.corner_radius_m = float(corner_radius_m)
+        k = len(wp)
+        nxt = np.roll(wp, -1, axis=0) if closed else wp[1:]
+        cur = wp if closed else wp[:-1]
+        seg_vec = nxt - cur
+        seg_len = np.linalg.norm(seg_vec, axis=1)
+        if np.any(seg_len < 1e-9):
+            raise InputError("waypoints_xy: consecutive waypoints coincide")
+        dirs = seg_vec / seg_len[:, None]
+        nseg = len(dirs)
+        # corners: at waypoint j between segment j-1 and j
+        corner_ids = range(k) if closed else range(1, k - 1)
+        trims = np.zeros((nseg, 2))  # amount cut from start/end of each straight segment
+        arcs = {}
+        for j in corner_ids:
+            din = dirs[(j - 1) % nseg]
+            dout = dirs[j % nseg]
+            cross = din[0] * dout[1] - din[1] * dout[0]
+            phi = math.atan2(cross, float(np.dot(din, dout)))  # signed turn angle
+            if abs(phi) < 1e-9 or self.corner_radius_m == 0.0:
+                continue
+            if abs(abs(phi) - math.pi) < 1e-6:
+                raise InputError(f"waypoints_xy: path reverses at waypoint {j}")
+            d = self.corner_radius_m * math.tan(abs(phi) / 2.0)
+            trims[(j - 1) % nseg, 1] += d
+            trims[j % nseg, 0] += d
+            sign = 1.0 if phi > 0 else -1.0
+            normal_in = np.array([-din[1], din[0]]) * sign  # towards the centre
+            t_in = wp[j] - din * d
+            centre = t_in + normal_in * self.corner_radius_m
+            a0 = math.atan2(t_in[1] - centre[1], t_in[0] - centre[0])
+            arcs[j] = _Seg("arc", self.corner_radius_m * abs(phi), centre, np.zeros(2), self.corner_radius_m, a0, sign)
+        for i in range(nseg):
+            if trims[i].sum() > seg_len[i] + 1e-9:
+                raise InputError(
+                    f"corner_radius_m={self.corner_radius_m} too large: the arcs at both ends of "
+                    f"segment {i} ({seg_len[i]:.3f} m) overlap"
+                )
+        segs: list[_Seg] = []
+        for i in range(nseg):
+            start = cur[i] + dirs[i] * trims[i, 0]
+            length = seg_len[i] - trims[i].sum()
+            if length > 1e-12:
+                segs.append(_Seg("line", float(length), start, dirs[i]))
+            j_end = (i + 1) % k if closed else i + 1
+            if j_end in arcs:
+                segs.append(arcs[j_end])
+        self._segs = segs
+        self._cum = np.concatenate([[0.0], np.cumsum([s.length for s in segs])])
+
+    @property
+    def length_m(self) -> float:
+        return float(self._cum[-1])
+
+    def sample(self, s_m) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(M,2)`` and headings ``(M,)`` [rad] at arc lengths ``s_m`` (wrapped if closed)."""
+        s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
+        L = self.length_m
+        if self.closed:
+            s = np.mod(s, L)
+        else:
+            s = np.clip(s, 0.0, L)
+        idx = np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, len(self._segs) - 1)
+        pos = np.empty((len(s), 2))
+        head = np.empty(len(s))
+        for k, seg in enumerate(self._segs):
+            m = idx == k
+            if not m.any():
+                continue
+            u = s[m] - self._cum[k]
+            if seg.kind == "line":
+                pos[m] = seg.p0 + u[:, None] * seg.d
+                head[m] = math.atan2(seg.d[1], seg.d[0])
+            else:
+                a = seg.a0 + seg.sign * u / seg.r
+                pos[m] = seg.p0 + seg.r * np.stack([np.cos(a), np.sin(a)], axis=1)
+                head[m] = a + seg.sign * math.pi / 2.0
+        return pos, np.arctan2(np.sin(head), np.cos(head))
+
+
+def path(
+    waypoints_xy,
+    *,
+    speed_mps: float,
+    corner_radius_m: float = 0.0,
+    closed: bool = False,
+    fps: float = DEFAULT_FPS,
+    n_frames: int | None = None,
+    laps: float = 1.0,
+    height_m: float = 1.5,
+    pitch_deg: float = 0.0,
+    orientation: str = "follow",
+    locked_heading_deg: float | None = None,
+    heading_offset_deg: float = 0.0,
+    start_offset_m: float = 0.0,
+    t0_s: float = 0.0,
+    name: str = "path",
+) -> Trajectory:
+    """Constant-speed camera trajectory along a rounded polyline.
+
+    Parameters
+    ----------
+    waypoints_xy : (K,2) corner points [m] in the world XY plane
+    speed_mps : constant speed along the path [m/s]
+    corner_radius_m : radius of the arcs replacing corners [m]
+    closed : whether the last waypoint connects back to the first
+    fps : frame rate [1/s]; frame ``k`` is at ``t0_s + k / fps``
+    n_frames : number of frames; default covers ``laps`` laps (closed) or the whole path (open),
+        the last frame at or before the end
+    height_m : camera height above Z = 0 [m]
+    pitch_deg : camera pitch, positive looks up [deg]
+    orientation : ``"follow"`` (heading = path tangent + ``heading_offset_deg``) or ``"locked"``
+        (constant heading ``locked_heading_deg``, default the initial path heading)
+    start_offset_m : arc length where the camera starts [m]
+    """
+    if not (speed_mps > 0 and math.isfinite(speed_mps)):
+        raise InputError(f"speed_mps must be positive and finite, got {speed_mps}")
+    if not (fps > 0 and math.isfinite(fps)):
+        raise InputError(f"fps must be positive and finite, got {fps}")
+    if orientation not in ("follow", "locked"):
+        raise InputError(f"orientation must be 'follow' or 'locked', got {orientation!r}")
+    rp = RoundedPath(waypoints_xy, corner_radius_m, closed)
+    total = rp.length_m * (laps if closed else 1.0) - (0.0 if closed else start_offset_m)
+    if n_frames is None:
+        n_frames = int(math.floor(total / speed_mps * fps + 1e-9)) + (0 if closed else 1)
+    if n_frames < 1:
+        raise InputError(f"n_frames must be >= 1, got {n_frames}")
+    t = t0_s + np.arange(n_frames) / fps
+    s = start_offset_m + speed_mps * (t - t0_s)
+    if not closed and s[-1] > rp.length_m + 1e-6:
+        raise InputError(
+            f"n_frames={n_frames} at {speed_mps} m/s runs past the end of the {rp.length_m:.3f} m path"
+        )
+    xy, head = rp.sample(s)
+    if orientation == "follow":
+        psi = head + math.radians(heading_offset_deg)
+    else:
+        psi0 = head[0] if locked_heading_deg is None else math.radians(locked_heading_deg)
+        psi = np.full_like(head, psi0)
+    R = camera_rotation(psi, math.radians(pitch_deg))
+    p = np.column_stack([xy, np.full(len(xy), float(height_m))])
+    meta = {
+        "generator": "loop" if closed else "path",
+        "speed_mps": float(speed_mps),
+        "corner_radius_m": float(corner_radius_m),
+        "orientation": orientation,
+        "path_length_m": rp.length_m,
+        "fps": float(fps),
+    }
+    return Trajectory(t, geo.make_pose(R, p), name=name, meta=meta)
+
+
+def straight(
+    *,
+    length_m: float | None = None,
+    n_frames: int | None = None,
+    speed_mps: float = 1.6667,
+    fps: float = DEFAULT_FPS,
+    start_xy=(0.0, 0.0),
+    heading_deg: float = 0.0,
+    height_m: float = 1.5,
+    pitch_deg: float = 0.0,
+    camera_yaw_deg: float = 0.0,
+    t0_s: float = 0.0,
+    name: str = "straight",
+) -> Trajectory:
+    """Straight line at constant velocity (the paper's first scenario).
+
+    Give ``length_m`` or ``n_frames``. ``camera_yaw_deg`` turns the camera relative to the
+    direction of travel (0 looks forward).
+    """
+    if (length_m is None) == (n_frames is None):
+        raise InputError("straight: give exactly one of length_m and n_frames")
+    if n_frames is None:
+        n_frames = int(math.floor(length_m / speed_mps * fps + 1e-9)) + 1
+    h = math.radians(heading_deg)
+    start = np.asarray(start_xy, dtype=np.float64)
+    end_len = max((n_frames - 1) * speed_mps / fps, 1e-6)
+    wp = np.array([start, start + end_len * np.array([math.cos(h), math.sin(h)])])
+    tr = path(
+        wp,
+        speed_mps=speed_mps,
+        fps=fps,
+        n_frames=n_frames,
+        height_m=height_m,
+        pitch_deg=pitch_deg,
+        orientation="follow",
+        heading_offset_deg=camera_yaw_deg,
+        t0_s=t0_s,
+        name=name,
+    )
+    meta = dict(tr.meta, generator="straight", heading_deg=float(heading_deg))
+    return Trajectory(tr.t_s, tr.T_world_cam, name=name, meta=meta)
+
+
+def loop(
+    waypoints_xy,
+    *,
+    speed_mps: float = 1.6667,
+    corner_radius_m: float = 3.0,
+    fps: float = DEFAULT_FPS,
+    laps: float = 1.0,
+    n_frames: int | None = None,
+    height_m: float = 1.5,
+    pitch_deg: float = 0.0,
+    orientation: str = "follow",
+    locked_heading_deg: float | None = None,
+    t0_s: float = 0.0,
+    name: str = "loop",
+) -> Trajectory:
+    """Closed loop through ``waypoints_xy`` with rounded corners, at constant speed."""
+    return path(
+        waypoints_xy,
+        speed_mps=speed_mps,
+        corner_radius_m=corner_radius_m,
+        closed=True,
+        fps=fps,
+        laps=laps,
+        n_frames=n_frames,
+        height_m=height_m,
+        pitch_deg=pitch_deg,
+        orientation=orientation,
+        locked_heading_deg=locked_heading_deg,
+        t0_s=t0_s,
+        name=name,
+    )
