@@ -203,7 +203,10 @@ def path(
     rp = RoundedPath(waypoints_xy, corner_radius_m, closed)
     total = rp.length_m * (laps if closed else 1.0) - (0.0 if closed else start_offset_m)
     if n_frames is None:
-        n_frames = int(math.floor(total / speed_mps * fps + 1e-9)) + (0 if closed else 1)
+        if closed:  # frames cover [0, laps * L): the step after the last frame returns to the start
+            n_frames = int(math.ceil(total / speed_mps * fps - 1e-9))
+        else:  # the last frame at or before the end
+            n_frames = int(math.floor(total / speed_mps * fps + 1e-9)) + 1
     if n_frames < 1:
         raise InputError(f"n_frames must be >= 1, got {n_frames}")
     t = t0_s + np.arange(n_frames) / fps
