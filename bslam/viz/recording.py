@@ -1,0 +1,337 @@
+"""One Rerun recording (``.rrd``) per run, with a default blueprint.
+
+This is the only module tree in bslam that imports :mod:`rerun`. It receives finished results as
+plain arrays / :class:`~bslam.trajectory.Trajectory` objects and writes them to a file.
+
+Entity tree (world = our Z-up frame, metres)::
+
+    world                       view coordinates RIGHT_HAND_Z_UP (static)
+    world/ground_truth          full path (static line strip)
+    world/gnss/fixes            all GNSS fixes (static points)
+    world/gnss/current          the fix at the current frame
+    world/vo/path               VO placed in the world (static line strip)
+    world/vo/points             VO point cloud in the world (static)
+    world/fused/<case>/path     fused track (static line strip)
+    world/fused/<case>/position current fused position
+    world/fused/<case>/uncertainty   k-sigma position covariance ellipsoid at the current frame
+    world/camera                ground-truth camera pose per frame (Transform3D)
+    world/camera/image          pinhole + current frame (JPEG) -> frustum in 3D, image view
+    errors/<case>/{x,y,z}       signed per-axis position error [m] per frame
+    nees/<case>                 NEES of the position per frame
+    map/gnss, map/ground_truth  GNSS fixes and ground truth as lat/lon (map view)
+
+Timelines: ``frame`` (sequence) and ``time`` (duration, seconds from the first frame).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bslam.errors import InputError
+from bslam.eval.plots import COLORS
+
+__all__ = ["FusedTrack", "write_recording", "build_blueprint", "ENTITY_PATHS", "CASE_PALETTE"]
+
+#: Colours of fused tracks, one per case (RGB), cycling.
+CASE_PALETTE = [(213, 50, 50), (204, 121, 167), (0, 158, 115), (148, 103, 189), (240, 228, 66), (140, 86, 75)]
+
+ENTITY_PATHS = {
+    "ground_truth": "world/ground_truth",
+    "gnss": "world/gnss/fixes",
+    "vo": "world/vo/path",
+    "vo_points": "world/vo/points",
+    "camera": "world/camera",
+    "image": "world/camera/image",
+    "errors": "errors",
+    "nees": "nees",
+    "map_gnss": "map/gnss",
+    "map_gt": "map/ground_truth",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class FusedTrack:
+    """A fused estimate to log.
+
+    Attributes
+    ----------
+    name : case name (used in entity paths; letters, digits, ``_``, ``-``)
+    t_s : (N,) times [s]
+    positions : (N,3) world positions [m]
+    cov_pos : (N,3,3) position covariance [m^2] or None
+    errors_xyz : (N,3) signed error vs ground truth [m] or None
+    nees : (N,) NEES per frame or None
+    """
+
+    name: str
+    t_s: np.ndarray
+    positions: np.ndarray
+    cov_pos: np.ndarray | None = None
+    errors_xyz: np.ndarray | None = None
+    nees: np.ndarray | None = None
+
+
+def _rr():
+    import rerun as rr
+
+    return rr
+
+
+def _safe(name: str) -> str:
+    out = "".join(c if (c.isalnum() or c in "_-") else "_" for c in str(name))
+    if not out:
+        raise InputError(f"recording: empty entity name from {name!r}")
+    return out
+
+
+def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool = True,
+                    has_nees: bool = True):
+    """The default layout: 3D view | (camera image, error and NEES time series, GNSS map)."""
+    import rerun.blueprint as rrb
+
+    right = []
+    if has_image:
+        right.append(rrb.Spatial2DView(origin=ENTITY_PATHS["image"], name="camera image"))
+    right.append(rrb.TimeSeriesView(origin="errors", name="position error per axis [m]"))
+    if has_nees:
+        right.append(rrb.TimeSeriesView(origin="nees", name="NEES (position)"))
+    if has_map:
+        right.append(rrb.MapView(origin="map", name="GNSS map"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="3D world"),
+            rrb.Vertical(*right),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _frame_index(t_ref, t):
+    """Nearest frame index in ``t_ref`` for each time in ``t``."""
+    k = np.clip(np.searchsorted(t_ref, t), 1, len(t_ref) - 1) if len(t_ref) > 1 else np.zeros(len(t), int)
+    if len(t_ref) > 1:
+        k = np.where(np.abs(t_ref[k - 1] - t) <= np.abs(t_ref[k] - t), k - 1, k)
+    return np.asarray(k, dtype=np.int64)
+
+
+def _ellipsoids(cov, k_sigma, cap_m):
+    """Half sizes (N,3) and quaternions xyzw (N,4) of k-sigma ellipsoids of covariances (N,3,3)."""
+    from bslam import geometry as geo
+
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    w, V = np.linalg.eigh(cov)
+    w = np.clip(w, 0.0, None)
+    det = np.linalg.det(V)
+    V[det < 0, :, 2] *= -1.0  # proper rotation
+    half = np.minimum(k_sigma * np.sqrt(w), cap_m)
+    return half, geo.quat_xyzw_from_rotation(V)
+
+
+def _jpeg(path: Path, size_wh: tuple[int, int], quality: int) -> bytes:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"recording: cannot read image {path}")
+    if (img.shape[1], img.shape[0]) != tuple(size_wh):
+        img = cv2.resize(img, tuple(size_wh), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise InputError(f"recording: cannot encode {path} as JPEG")
+    return buf.tobytes()
+
+
+def write_recording(
+    path,
+    *,
+    ground_truth,
+    camera=None,
+    frame_paths: list | None = None,
+    image_every: int = 1,
+    image_max_width: int = 640,
+    jpeg_quality: int = 85,
+    gnss_t_s=None,
+    gnss_enu=None,
+    gnss_latlon=None,
+    gt_latlon=None,
+    vo=None,
+    vo_points_world=None,
+    tracks: list[FusedTrack] = (),
+    k_sigma: float = 2.0,
+    ellipsoid_every: int = 5,
+    application_id: str = "bslam",
+    recording_id: str | None = None,
+    recording_name: str | None = None,
+) -> Path:
+    """Write one run as a Rerun ``.rrd`` file with the default blueprint (atomically).
+
+    Parameters
+    ----------
+    path : output ``.rrd``
+    ground_truth : :class:`~bslam.trajectory.Trajectory` of the rendered frames (frame k = pose k)
+    camera : :class:`~bslam.camera.Camera` (frustum + image view), optional
+    frame_paths : image files of the frames (index = frame), optional; logged every ``image_every``
+        frames as JPEG, downscaled to at most ``image_max_width`` pixels wide
+    gnss_t_s, gnss_enu : (K,) times [s] and (K,3) world positions [m] of GNSS fixes
+    gnss_latlon, gt_latlon : (K,2) / (N,2) geodetic lat, lon [deg] for the map view
+    vo : VO trajectory placed in the world (:class:`~bslam.trajectory.Trajectory`), optional
+    vo_points_world : (M,3) VO point cloud in the world [m], optional
+    tracks : fused estimates (:class:`FusedTrack`)
+    k_sigma : ellipsoid size in standard deviations; ``ellipsoid_every``: log one every n frames
+    recording_id : stable id (e.g. the run's config hash) so reloading replaces the old recording
+    """
+    rr = _rr()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    gt = ground_truth
+    t0 = float(gt.t_s[0])
+    case_names = [_safe(tr.name) for tr in tracks]
+    if len(set(case_names)) != len(case_names):
+        raise InputError(f"recording: duplicate fused track names {case_names}")
+    has_image = camera is not None
+    has_map = gnss_latlon is not None or gt_latlon is not None
+    has_nees = any(tr.nees is not None for tr in tracks)
+    bp = build_blueprint(case_names, has_image=has_image, has_map=has_map, has_nees=has_nees)
+    if camera is not None and camera.width > image_max_width:
+        camera = camera.scaled(image_max_width / camera.width)  # the logged images are downscaled to this
+
+    rec = rr.RecordingStream(application_id, recording_id=recording_id or None)
+    rr.set_log_time_enabled(False, recording=rec)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        rec.save(tmp, default_blueprint=bp)
+        if recording_name:
+            rec.send_recording_name(recording_name)
+        _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
+        _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
+                      gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            rec.disconnect()
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+    return path
+
+
+def _rgb(c):
+    return [int(v) for v in c]
+
+
+def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pts, tracks):
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(ENTITY_PATHS["ground_truth"],
+            rr.LineStrips3D([gt.positions], colors=[_rgb(COLORS["ground_truth"])], radii=[0.06],
+                            labels=["ground truth"]), static=True)
+    if gnss_enu is not None and len(gnss_enu):
+        g = np.asarray(gnss_enu, dtype=np.float64)
+        rec.log(ENTITY_PATHS["gnss"], rr.Points3D(g, colors=[_rgb(COLORS["gnss"])], radii=[0.12]), static=True)
+    if vo is not None:
+        rec.log(ENTITY_PATHS["vo"], rr.LineStrips3D([vo.positions], colors=[_rgb(COLORS["vo"])], radii=[0.05],
+                                                    labels=["VO"]), static=True)
+    if vo_pts is not None and len(vo_pts):
+        p = np.asarray(vo_pts, dtype=np.float64)
+        rec.log(ENTITY_PATHS["vo_points"], rr.Points3D(p, colors=[[120, 120, 160]], radii=[0.03]), static=True)
+    for i, tr in enumerate(tracks):
+        c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
+        name = _safe(tr.name)
+        rec.log(f"world/fused/{name}/path",
+                rr.LineStrips3D([np.asarray(tr.positions, dtype=np.float64)], colors=[c], radii=[0.05],
+                                labels=[name]), static=True)
+        if tr.errors_xyz is not None:
+            for k, a in enumerate("xyz"):
+                rec.log(f"errors/{name}/{a}",
+                        rr.SeriesLines(colors=[_rgb(COLORS[a]) if len(tracks) == 1 else _shade(c, k)],
+                                       names=[f"{name} {a}"], widths=[1.5]), static=True)
+        if tr.nees is not None:
+            rec.log(f"nees/{name}", rr.SeriesLines(colors=[c], names=[f"{name} NEES"], widths=[1.5]), static=True)
+    if camera is not None:
+        rec.log(ENTITY_PATHS["image"],
+                rr.Pinhole(focal_length=[float(camera.fx), float(camera.fy)], width=int(camera.width),
+                           height=int(camera.height), principal_point=[float(camera.cx), float(camera.cy)],
+                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=1.0), static=True)
+    if gnss_latlon is not None and len(gnss_latlon):
+        rec.log(ENTITY_PATHS["map_gnss"], rr.GeoPoints(lat_lon=np.asarray(gnss_latlon, dtype=np.float64),
+                                                       colors=[_rgb(COLORS["gnss"])], radii=[4.0]), static=True)
+    if gt_latlon is not None and len(gt_latlon):
+        rec.log(ENTITY_PATHS["map_gt"], rr.GeoLineStrings(lat_lon=[np.asarray(gt_latlon, dtype=np.float64)],
+                                                          colors=[_rgb(COLORS["ground_truth"])],
+                                                          radii=[2.0]), static=True)
+
+
+def _shade(c, k):
+    f = (1.0, 0.7, 0.45)[k]
+    return [int(round(v * f)) for v in c]
+
+
+def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
+                  gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every):
+    n = len(gt)
+    frames = np.arange(n)
+    idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    # camera pose per frame (parent-from-child = world-from-camera)
+    rec.send_columns(ENTITY_PATHS["camera"], indexes=idx,
+                     columns=rr.Transform3D.columns(translation=gt.positions, mat3x3=gt.rotations))
+    if gnss_t_s is not None and gnss_enu is not None and len(gnss_enu):
+        gt_t = np.asarray(gnss_t_s, dtype=np.float64)
+        fi = _frame_index(gt.t_s, gt_t)
+        rec.send_columns("world/gnss/current",
+                         indexes=[rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=gt_t - t0)],
+                         columns=rr.Points3D.columns(positions=np.asarray(gnss_enu, dtype=np.float64)))
+    for i, tr in enumerate(tracks):
+        name = _safe(tr.name)
+        t = np.asarray(tr.t_s, dtype=np.float64)
+        fi = _frame_index(gt.t_s, t)
+        tix = [rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=t - t0)]
+        c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
+        rec.log(f"world/fused/{name}/position", rr.Points3D.from_fields(colors=[c], radii=[0.15]), static=True)
+        rec.send_columns(f"world/fused/{name}/position", indexes=tix,
+                         columns=rr.Points3D.columns(positions=np.asarray(tr.positions, dtype=np.float64)))
+        if tr.errors_xyz is not None:
+            e = np.asarray(tr.errors_xyz, dtype=np.float64)
+            for k, a in enumerate("xyz"):
+                ok = np.isfinite(e[:, k])
+                rec.send_columns(f"errors/{name}/{a}",
+                                 indexes=[rr.TimeColumn("frame", sequence=fi[ok]),
+                                          rr.TimeColumn("time", duration=t[ok] - t0)],
+                                 columns=rr.Scalars.columns(scalars=e[ok, k]))
+        if tr.nees is not None:
+            v = np.asarray(tr.nees, dtype=np.float64)
+            ok = np.isfinite(v)
+            rec.send_columns(f"nees/{name}", indexes=[rr.TimeColumn("frame", sequence=fi[ok]),
+                                                      rr.TimeColumn("time", duration=t[ok] - t0)],
+                             columns=rr.Scalars.columns(scalars=v[ok]))
+        if tr.cov_pos is not None:
+            sel = np.arange(0, len(t), max(1, int(ellipsoid_every)))
+            cov = np.asarray(tr.cov_pos, dtype=np.float64)[sel]
+            ok = np.all(np.isfinite(cov), axis=(1, 2))
+            sel = sel[ok]
+            half, q = _ellipsoids(cov[ok], k_sigma, cap_m=100.0)
+            rec.log(f"world/fused/{name}/uncertainty",
+                    rr.Ellipsoids3D.from_fields(colors=[c], fill_mode=rr.components.FillMode.MajorWireframe,
+                                                line_radii=[0.02]), static=True)
+            rec.send_columns(f"world/fused/{name}/uncertainty",
+                             indexes=[rr.TimeColumn("frame", sequence=fi[sel]),
+                                      rr.TimeColumn("time", duration=t[sel] - t0)],
+                             columns=rr.Ellipsoids3D.columns(
+                                 centers=np.asarray(tr.positions, dtype=np.float64)[sel],
+                                 half_sizes=half, quaternions=q))
+    if camera is not None and frame_paths:
+        every = max(1, int(image_every))
+        for k in range(0, min(n, len(frame_paths)), every):
+            rec.set_time("frame", sequence=int(k))
+            rec.set_time("time", duration=float(gt.t_s[k] - t0))
+            rec.log(ENTITY_PATHS["image"],
+                    rr.EncodedImage(contents=_jpeg(Path(frame_paths[k]), (camera.width, camera.height), jpeg_quality),
+                                    media_type="image/jpeg"))
