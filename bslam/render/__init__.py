@@ -1,0 +1,11 @@
+"""Rendering: camera intrinsics, the per-pose renderer and the sequence writer.
+
+Public API::
+
+    from bslam.render import Camera, Renderer, render_sequence, sensor_dict
+"""
+
+from bslam.render.camera import SAMPLERS, Camera, sensor_dict
+from bslam.render.renderer import Renderer, default_integrator_dict, scene_of
+
+__all__ = ["Camera", "SAMPLERS", "sensor_dict", "Renderer", "default_integrator_dict", "scene_of"]

@@ -1,0 +1,236 @@
+"""The renderer: load a scene once, render the frame of any camera pose without reloading or recompiling.
+
+Poses are ours (``T_world_cam``, CV camera axes, our Z-up world). The sensor pose in the scene's frame is
+``to_world = T_scene_world @ T_world_cam @ diag(-1, -1, 1, 1)`` (:func:`bslam.geometry.mitsuba_from_cv`),
+where ``T_scene_world`` maps our world into the scene's frame (identity for our Z-up worlds,
+:data:`bslam.geometry.T_YUP_FROM_ZUP` for Y-up exports of the mitsuba-blender add-on).
+
+A plain frame moves the sensor with ``mi.traverse`` (``params['to_world']``, ``params.update()``) and calls
+``mi.render(scene, sensor=..., integrator=..., spp=..., seed=...)``; the kernel compiled for the first frame
+is reused by every later one (new ``to_world``, ``seed`` and ``spp`` values are kernel inputs).
+A time-sampled frame (rolling shutter, motion blur) is one kernel of :mod:`bslam.effects.timesampled`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.effects.timesampled import pose_table, render_pose_table
+from bslam.effects.timing import SensorTiming, row_knot_times
+from bslam.errors import ConfigError, InputError, RenderError, SceneError
+from bslam.render.camera import SAMPLERS, Camera, sensor_dict, to_mitsuba_transform
+
+__all__ = ["Renderer", "scene_of", "default_integrator_dict"]
+
+
+def default_integrator_dict(max_depth: int = 3) -> dict:
+    """Path tracer with a low maximum depth (3 = direct light plus one indirect bounce)."""
+    return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
+
+
+def scene_of(scene_or_handle) -> tuple[object, np.ndarray, str]:
+    """``(mi.Scene, T_scene_world (4,4), name)`` from a ``mi.Scene`` or a scene handle.
+
+    A handle is anything with ``.scene`` (an ``mi.Scene``) and ``.T_scene_world`` (4x4, maps our Z-up world
+    into the scene's frame); a bare scene has an identity ``T_scene_world``.
+    """
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    if isinstance(scene_or_handle, mi.Scene):
+        return scene_or_handle, np.eye(4), ""
+    sc = getattr(scene_or_handle, "scene", None)
+    if not isinstance(sc, mi.Scene):
+        raise InputError(f"expected an mi.Scene or a scene handle with .scene, got {type(scene_or_handle).__name__}")
+    T = np.asarray(getattr(scene_or_handle, "T_scene_world", np.eye(4)), dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise SceneError(f"scene handle T_scene_world must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if (np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1.0) > 1e-6
+            or np.abs(T[3] - [0, 0, 0, 1]).max() > 0):
+        raise SceneError("scene handle T_scene_world must be a rigid transform (rotation + translation): "
+                         "Mitsuba refuses a sensor to_world with scale, and a reflection mirrors the image")
+    return sc, T, str(getattr(scene_or_handle, "name", "") or "")
+
+
+class Renderer:
+    """Render frames of one scene for any camera pose.
+
+    Parameters
+    ----------
+    scene : ``mi.Scene`` or a scene handle (``.scene``, ``.T_scene_world``)
+    camera : intrinsics (``fx == fy``)
+    spp : default samples per pixel
+    sampler : ``'ldsampler'`` (low discrepancy, default: cleaner frames) or ``'independent'``, ...
+    max_depth : path-tracer depth of the default integrator
+    seed : default render seed (per-frame seeds are passed to :meth:`render`)
+    integrator : ``None`` (path tracer with ``max_depth``), ``'scene'`` (the scene's own), a plugin dict,
+        or an ``mi.Integrator``
+    near_clip, far_clip : sensor clip distances [scene units]
+
+    Notes
+    -----
+    Frames are float32 linear radiance ``(H, W, 3)`` (RGB), pixel ``(row, col)``.
+    """
+
+    def __init__(self, scene, camera: Camera, spp: int = 16, sampler: str = "ldsampler", max_depth: int = 3,
+                 seed: int = 0, integrator=None, near_clip: float = 0.01, far_clip: float = 1.0e4):
+        from bslam.backend import mitsuba
+
+        mi = mitsuba()
+        self._mi = mi
+        self.scene, self.T_scene_world, self.scene_name = scene_of(scene)
+        if not isinstance(camera, Camera):
+            raise InputError(f"Renderer: camera must be a bslam Camera, got {type(camera).__name__}")
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"Renderer: sampler must be one of {SAMPLERS}, got {sampler!r}")
+        if not isinstance(max_depth, (int, np.integer)) or max_depth < 1:
+            raise ConfigError(f"Renderer: max_depth must be an integer >= 1, got {max_depth!r}")
+        self.camera = camera
+        self.spp = self._check_spp(spp)
+        self.sampler = sampler
+        self.max_depth = int(max_depth)
+        self.seed = int(seed)
+        self.near_clip, self.far_clip = float(near_clip), float(far_clip)
+        sd = sensor_dict(camera, spp=self.spp, sampler=sampler, near_clip=near_clip, far_clip=far_clip)
+        try:
+            self.sensor = mi.load_dict(sd)
+            self.helper_sensor = mi.load_dict(sd)  # identity pose: camera-local rays for time sampling
+        except Exception as e:  # noqa: BLE001 - Mitsuba raises plain RuntimeError
+            raise RenderError(f"Renderer: cannot build the sensor for {camera}: {e}") from e
+        self._params = mi.traverse(self.sensor)
+        if integrator is None:
+            self.integrator_desc = default_integrator_dict(self.max_depth)
+            self.integrator = mi.load_dict(self.integrator_desc)
+        elif isinstance(integrator, str) and integrator == "scene":
+            self.integrator_desc = "scene"
+            self.integrator = self.scene.integrator()
+        elif isinstance(integrator, dict):
+            self.integrator_desc = dict(integrator)
+            try:
+                self.integrator = mi.load_dict(integrator)
+            except Exception as e:  # noqa: BLE001
+                raise ConfigError(f"Renderer: cannot load integrator {integrator!r}: {e}") from e
+        elif isinstance(integrator, mi.Integrator):
+            self.integrator_desc = str(integrator)
+            self.integrator = integrator
+        else:
+            raise ConfigError(f"Renderer: integrator must be None, 'scene', a dict or an mi.Integrator, "
+                              f"got {integrator!r}")
+        self.frames_rendered = 0
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _check_spp(spp) -> int:
+        if not isinstance(spp, (int, np.integer)) or spp < 1:
+            raise ConfigError(f"spp must be a positive integer, got {spp!r}")
+        return int(spp)
+
+    def settings(self) -> dict:
+        """Everything that determines the pixels (for metadata and settings hashes)."""
+        return {
+            "camera": self.camera.to_dict(),
+            "spp": self.spp,
+            "sampler": self.sampler,
+            "max_depth": self.max_depth,
+            "integrator": self.integrator_desc,
+            "near_clip": self.near_clip,
+            "far_clip": self.far_clip,
+            "T_scene_world": self.T_scene_world.tolist(),
+            "variant": self._mi.variant(),
+            "filter": "box",
+        }
+
+    def sensor_to_world(self, T_world_cam) -> np.ndarray:
+        """Sensor ``to_world`` in the scene frame: ``T_scene_world @ T_world_cam @ diag(-1,-1,1,1)``."""
+        T = geo.validate_poses(T_world_cam, "T_world_cam")
+        if np.shape(T_world_cam) == (4, 4):
+            T = T[0]
+        return self.T_scene_world @ geo.mitsuba_from_cv(T)
+
+    def _finish(self, img) -> np.ndarray:
+        out = np.asarray(img, dtype=np.float32)
+        if out.ndim == 2:
+            out = out[..., None]
+        out = np.ascontiguousarray(out[..., :3])
+        if out.shape != (self.camera.height, self.camera.width, 3):
+            raise RenderError(f"render returned shape {out.shape}, expected "
+                              f"({self.camera.height}, {self.camera.width}, 3)")
+        if not np.all(np.isfinite(out)):
+            bad = int(np.count_nonzero(~np.isfinite(out)))
+            raise RenderError(f"render produced {bad} non-finite values (check the scene's emitters/BSDFs)")
+        self.frames_rendered += 1
+        return out
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, T_world_cam, seed: int | None = None, spp: int | None = None) -> np.ndarray:
+        """Render the frame of pose ``T_world_cam (4,4)`` -> ``(H, W, 3)`` float32 linear radiance."""
+        mi = self._mi
+        if np.shape(T_world_cam) != (4, 4):
+            raise InputError(f"render: expected one (4,4) pose, got shape {np.shape(T_world_cam)}")
+        T = self.sensor_to_world(T_world_cam)
+        spp = self.spp if spp is None else self._check_spp(spp)
+        seed = self.seed if seed is None else int(seed)
+        self._params["to_world"] = to_mitsuba_transform(T)
+        self._params.update()
+        try:
+            img = mi.render(self.scene, sensor=self.sensor, integrator=self.integrator, spp=spp,
+                            seed=seed & 0xFFFFFFFF)
+        except Exception as e:  # noqa: BLE001
+            raise RenderError(f"mi.render failed: {e}") from e
+        return self._finish(img)
+
+    def render_knots(self, T_knots_world_cam, seed: int | None = None, spp: int | None = None,
+                     motion_blur: bool = False, time_samples: int = 1) -> np.ndarray:
+        """Render a frame whose rows see different poses (the time-sampled kernel).
+
+        Parameters
+        ----------
+        T_knots_world_cam : (H, M, 4, 4) ``T_world_cam`` per image row and knot; knot ``m`` of row ``j`` is
+            the pose at fraction ``m / (M - 1)`` of that row's exposure window
+        motion_blur, time_samples : see :func:`bslam.effects.timesampled.render_pose_table`
+        """
+        T = np.asarray(T_knots_world_cam, dtype=np.float64)
+        H = self.camera.height
+        if T.ndim != 4 or T.shape[0] != H or T.shape[2:] != (4, 4):
+            raise InputError(f"render_knots: expected ({H}, M, 4, 4) poses, got shape {T.shape}")
+        flat = geo.validate_poses(T.reshape(-1, 4, 4), "T_knots_world_cam")
+        Ts = (self.T_scene_world @ geo.mitsuba_from_cv(flat)).reshape(T.shape)
+        q, t = pose_table(Ts)
+        spp = self.spp if spp is None else self._check_spp(spp)
+        seed = self.seed if seed is None else int(seed)
+        try:
+            img = render_pose_table(self.scene, self.helper_sensor, self.integrator, q, t, spp=spp, seed=seed,
+                                    motion_blur=motion_blur, time_samples=time_samples)
+        except (InputError, RenderError):
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise RenderError(f"time-sampled render failed: {e}") from e
+        return self._finish(img)
+
+    def n_knots(self, timing: SensorTiming) -> int:
+        """Knots per row the time-sampled kernel uses: ``K + 1`` with motion blur, else 1."""
+        return timing.time_samples + 1 if (timing.motion_blur and timing.exposure_ms > 0) else 1
+
+    def render_timed(self, trajectory, t_frame_s: float, timing: SensorTiming, seed: int | None = None,
+                     spp: int | None = None, exposure_ms: float | None = None) -> np.ndarray:
+        """Render the frame of time ``t_frame_s`` with the sensor timing (rolling shutter, motion blur).
+
+        ``t_frame_s`` is the frame timestamp as defined in :mod:`bslam.effects.timing` (the image centre
+        line at mid-exposure); row and sample poses come from ``trajectory.at`` (extrapolated at constant
+        velocity beyond its ends). ``exposure_ms`` overrides ``timing.exposure_ms`` (auto exposure).
+        An instantaneous timing (global shutter, no motion blur) is a plain :meth:`render`.
+        """
+        if not isinstance(timing, SensorTiming):
+            raise InputError(f"render_timed: timing must be a SensorTiming, got {type(timing).__name__}")
+        e_ms = timing.exposure_ms if exposure_ms is None else float(exposure_ms)
+        if not np.isfinite(e_ms) or e_ms < 0:
+            raise InputError(f"render_timed: exposure_ms must be finite and >= 0, got {exposure_ms!r}")
+        if not timing.rolling_shutter and not (timing.motion_blur and e_ms > 0):
+            return self.render(trajectory.at(float(t_frame_s), extrapolate=True), seed=seed, spp=spp)
+        M = self.n_knots(timing)
+        tk = row_knot_times(float(t_frame_s), timing, self.camera.height, M, exposure_ms=e_ms)
+        T = trajectory.at(tk.ravel(), extrapolate=True).reshape(tk.shape + (4, 4))
+        return self.render_knots(T, seed=seed, spp=spp, motion_blur=timing.motion_blur and e_ms > 0,
+                                 time_samples=timing.time_samples)
