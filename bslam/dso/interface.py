@@ -16,7 +16,19 @@ from bslam import geometry as geo
 from bslam.errors import InputError, VOError
 from bslam.trajectory import Trajectory
 
-__all__ = ["FrameStatus", "VOResult", "register_backend", "backend_names", "get_backend", "vo_to_world"]
+__all__ = [
+    "FrameStatus",
+    "VOResult",
+    "register_backend",
+    "backend_names",
+    "get_backend",
+    "vo_to_world",
+    "origin_frame",
+    "world_from_vo",
+    "place_in_world",
+    "complete_by_interpolation",
+    "result_from_poses",
+]
 
 
 class FrameStatus(IntEnum):
@@ -94,6 +106,26 @@ class VOResult:
             raise VOError(f"VO result ({self.backend}) has no poses")
         return Trajectory(self.t_s[m], self.T_vo_cam[m], name=f"vo_{self.backend}")
 
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def counts(self) -> dict:
+        """Number of frames per status name, plus ``keyframes`` and ``segments``."""
+        out = {s.name: int(np.sum(self.status == s)) for s in FrameStatus}
+        out["keyframes"] = int(np.sum(self.is_keyframe))
+        seg = self.segment[self.segment >= 0]
+        out["segments"] = int(len(np.unique(seg)))
+        return out
+
+    def summary(self) -> str:
+        """One line: backend, frames, tracked/interpolated/not-initialised/lost counts, keyframes, time."""
+        c = self.counts()
+        tot = self.timings.get("total_s")
+        tail = f", {tot:.2f} s" if isinstance(tot, (int, float)) else ""
+        return (f"{self.backend or 'vo'}: {len(self)} frames, {c['TRACKED']} tracked, {c['INTERPOLATED']} interpolated, "
+                f"{c['NOT_INITIALISED']} not initialised, {c['LOST']} lost, {c['keyframes']} keyframes, "
+                f"{c['segments']} segment(s){tail}")
+
 
 def vo_to_world(T_vo_cam, T_world_cam0, scale: float = 1.0) -> np.ndarray:
     """Place VO poses in the world with the first ground-truth pose; scale stays as given.
@@ -104,6 +136,133 @@ def vo_to_world(T_vo_cam, T_world_cam0, scale: float = 1.0) -> np.ndarray:
     T = np.asarray(T_vo_cam, dtype=np.float64).copy()
     T[..., :3, 3] *= scale
     return np.matmul(np.asarray(T_world_cam0, dtype=np.float64), T)
+
+
+def origin_frame(result: VOResult) -> int:
+    """Index of the frame whose camera defines the VO frame.
+
+    ``result.meta['origin_frame']`` when the backend states it (e.g. DSO's first keyframe after a
+    reset), otherwise the first frame with a pose. Raises :class:`VOError` if no frame has a pose.
+    """
+    k = result.meta.get("origin_frame")
+    if k is not None:
+        k = int(k)
+        if not 0 <= k < len(result.t_s):
+            raise VOError(f"VO result ({result.backend}): meta['origin_frame'] = {k} outside 0..{len(result.t_s) - 1}")
+        return k
+    hp = np.flatnonzero(result.has_pose)
+    if len(hp) == 0:
+        raise VOError(f"VO result ({result.backend}) has no poses, so it has no origin frame")
+    return int(hp[0])
+
+
+def world_from_vo(result: VOResult, ground_truth: Trajectory) -> np.ndarray:
+    """``T_world_vo (4,4)``: the VO frame placed in the world with the ground-truth pose of its origin frame.
+
+    The VO frame is the origin camera's frame (:func:`origin_frame`), so
+    ``T_world_vo = T_world_gt(t_origin) @ inv(T_vo_cam[origin])`` (the second factor is the identity
+    when the VO reports its origin camera exactly at the VO origin). Scale is not touched.
+    """
+    k = origin_frame(result)
+    T_w0 = ground_truth.at(result.t_s[k])
+    T_vo0 = result.T_vo_cam[k]
+    if not np.all(np.isfinite(T_vo0)):
+        # origin stated by the backend but the frame has no pose: the VO frame is that camera's frame
+        return T_w0
+    return T_w0 @ geo.invert(T_vo0)
+
+
+def place_in_world(result: VOResult, ground_truth: Trajectory, scale: float = 1.0,
+                   include_interpolated: bool = True) -> Trajectory:
+    """The VO poses in world coordinates, anchored at the origin frame's ground-truth pose.
+
+    ``T_world_cam = T_world_vo @ S(scale) T_vo_cam`` where ``S`` scales positions only
+    (:func:`vo_to_world`). The VO scale is unknown: ``scale=1`` keeps VO units.
+    """
+    if not scale > 0:
+        raise InputError(f"place_in_world: scale must be > 0, got {scale!r}")
+    traj = result.trajectory(include_interpolated=include_interpolated)
+    T_wv = world_from_vo(result, ground_truth)
+    return Trajectory(traj.t_s, vo_to_world(traj.T_world_cam, T_wv, scale), name=f"{traj.name}_world",
+                      meta={"scale": float(scale)})
+
+
+def complete_by_interpolation(result: VOResult) -> VOResult:
+    """Fill frames without a pose that lie between two estimated poses of the same segment.
+
+    Poses are interpolated in time (linear position, slerp rotation) between the nearest TRACKED
+    frames before and after; the filled frames get status INTERPOLATED and keep ``is_keyframe=False``.
+    Frames before the first or after the last pose of a segment, and gaps across a restart
+    (different segments), are left as they are. Returns a new :class:`VOResult`.
+    """
+    T = result.T_vo_cam.copy()
+    status = result.status.copy()
+    segment = result.segment.copy()
+    tracked = result.status == FrameStatus.TRACKED
+    filled = 0
+    for seg in np.unique(result.segment[tracked]):
+        idx = np.flatnonzero(tracked & (result.segment == seg))
+        if len(idx) < 2:
+            continue
+        gap = np.arange(idx[0], idx[-1] + 1)
+        gap = gap[~result.has_pose[gap]]
+        if len(gap) == 0:
+            continue
+        T[gap] = geo.interpolate_poses(result.t_s[idx], result.T_vo_cam[idx], result.t_s[gap])
+        status[gap] = FrameStatus.INTERPOLATED
+        segment[gap] = seg
+        filled += len(gap)
+    meta = dict(result.meta)
+    meta["interpolated_frames"] = int(meta.get("interpolated_frames", 0)) + filled
+    return VOResult(result.t_s, T, status, result.is_keyframe, dict(result.points_vo), segment,
+                    dict(result.timings), result.backend, meta)
+
+
+def result_from_poses(frame_t_s, pose_t_s, T_vo_cam, *, keyframes: bool = False, backend: str = "",
+                      max_dt_s: float | None = None, source: str = "poses", meta: dict | None = None) -> VOResult:
+    """Build a :class:`VOResult` for all frames from poses reported at some of their times.
+
+    Each reported pose goes to the frame with the nearest timestamp (within ``max_dt_s``, default
+    a quarter of the smallest frame interval). Frames before the first pose are NOT_INITIALISED,
+    later frames without a pose LOST. ``keyframes=True`` marks every reported frame as a keyframe
+    (upstream DSO reports only keyframes).
+
+    Raises :class:`VOError` when a pose matches no frame or two poses match the same frame.
+    """
+    ft = np.asarray(frame_t_s, dtype=np.float64)
+    pt = np.asarray(pose_t_s, dtype=np.float64)
+    Tp = np.asarray(T_vo_cam, dtype=np.float64)
+    n = len(ft)
+    if Tp.shape != (len(pt), 4, 4):
+        raise InputError(f"result_from_poses: {len(pt)} pose times but poses of shape {Tp.shape}")
+    if max_dt_s is None:
+        max_dt_s = 0.25 * float(np.min(np.diff(ft))) if n > 1 else 1e-6
+    T = np.full((n, 4, 4), np.nan)
+    status = np.full(n, FrameStatus.LOST, dtype=np.int8)
+    kf = np.zeros(n, dtype=bool)
+    if len(pt):
+        right = np.searchsorted(ft, pt)  # first frame with t >= pose time
+        lo = np.clip(right - 1, 0, n - 1)
+        hi = np.clip(right, 0, n - 1)
+        j = np.where(np.abs(ft[lo] - pt) <= np.abs(ft[hi] - pt), lo, hi)  # nearest frame
+        err = np.abs(ft[j] - pt)
+        bad = np.flatnonzero(err > max_dt_s)
+        if len(bad):
+            b = bad[0]
+            raise VOError(f"{source}: pose time {pt[b]!r} s matches no frame (nearest frame {j[b]} at "
+                          f"{ft[j[b]]!r} s, {err[b]:.3g} s away; tolerance {max_dt_s:.3g} s) - "
+                          "was the VO run on another sequence?")
+        uniq, cnt = np.unique(j, return_counts=True)
+        if np.any(cnt > 1):
+            raise VOError(f"{source}: several poses map to frame {int(uniq[cnt > 1][0])}")
+        T[j] = Tp
+        status[j] = FrameStatus.TRACKED
+        kf[j] = keyframes
+        status[: j.min()] = FrameStatus.NOT_INITIALISED
+    else:
+        status[:] = FrameStatus.NOT_INITIALISED
+    m = dict(meta or {})
+    return VOResult(ft, T, status, kf, backend=backend, meta=m)
 
 
 _BACKENDS: dict[str, Callable] = {}

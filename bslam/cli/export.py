@@ -1,0 +1,35 @@
+"""``bslam export SEQ_DIR --format euroc|tum-mono|kitti --out DIR``: a sequence in other systems' layouts."""
+
+from __future__ import annotations
+
+FORMATS = ("euroc", "tum-mono", "kitti")  # = bslam.dso.export.EXPORT_FORMATS (kept literal: fast --help)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("export", help="write a sequence in the EuRoC, TUM monoVO or KITTI odometry layout")
+    p.add_argument("seq_dir", metavar="SEQ_DIR", help="sequence folder")
+    p.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--zip", action="store_true", help="tum-mono: images.zip instead of images/")
+    p.add_argument("--no-photometric", action="store_true", help="tum-mono: leave out pcalib.txt / vignette.png")
+    p.add_argument("--t0-ns", type=int, default=0, help="euroc: nanoseconds added to every stamp (default 0)")
+    p.add_argument("--kitti-name", default="00", help="kitti: sequence name (default 00)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from bslam.dso.export import export_sequence
+
+    opts = {}
+    if args.fmt == "tum-mono":
+        opts["images"] = "zip" if args.zip else "folder"
+        if args.no_photometric:
+            opts["photometric"] = False
+    elif args.fmt == "euroc":
+        opts["t0_ns"] = args.t0_ns
+    elif args.fmt == "kitti":
+        opts["name"] = args.kitti_name
+    paths = export_sequence(args.seq_dir, args.fmt, args.out, **opts)
+    for k, v in paths.items():
+        print(f"{k}: {v}")
+    return 0

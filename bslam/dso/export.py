@@ -1,0 +1,468 @@
+"""Write a bslam sequence in the dataset layouts other VO/SLAM systems read.
+
+Layouts (``OUT`` is the export folder):
+
+* DSO / TUM monoVO (:func:`write_dso_dataset`, :func:`write_tum_mono`)::
+
+      OUT/images/000000.png ...  8-bit grey, zero-padded names (DSO reads every entry, sorted)
+      OUT/images.zip             instead of the folder with ``images='zip'`` (needs DSO built with libzip)
+      OUT/times.txt              "id t_s [exposure_ms]"; DSO reads it from the parent of files=
+      OUT/camera.txt             "Pinhole fx fy cx cy 0" / "W H" / "none" / "W H" (LF only; pixel (0,0) centre at 0)
+      OUT/pcalib.txt             photometric model on: 256 increasing values of the inverse response
+      OUT/vignette.png           photometric model on: vignetting map at input size
+      OUT/ground_truth.tum       tum-mono only: ground truth (TUM, camera-to-world)
+
+* EuRoC MAV (:func:`write_euroc`)::
+
+      OUT/mav0/cam0/data/<t_ns>.png, OUT/mav0/cam0/data.csv ("#timestamp [ns],filename"),
+      OUT/mav0/cam0/sensor.yaml (T_BS = identity: the body frame is the camera),
+      OUT/mav0/state_groundtruth_estimate0/data.csv (EuRoC's 17 columns, w-first quaternion)
+
+* KITTI odometry (:func:`write_kitti`)::
+
+      OUT/sequences/<name>/image_0/000000.png, .../times.txt (seconds, "%.9e"), .../calib.txt (P0..P3, Tr),
+      OUT/poses/<name>.txt  12 values per line: row-major top 3x4 of inv(T_0) T_k (first pose identity)
+
+Every layout also gets ``ground_truth.tum`` at ``OUT/`` when the sequence has ground truth.
+Files are written atomically; images already exported (and not older than their source) are
+skipped, so an interrupted export resumes.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.camera import Camera
+from bslam.errors import FileFormatError, InputError
+from bslam.fsutil import atomic_write_bytes, atomic_write_text
+from bslam.sequence import Sequence, read_png, write_times
+from bslam.trajectory import Trajectory, write_tum
+
+__all__ = [
+    "EXPORT_FORMATS",
+    "DsoDataset",
+    "dso_camera_txt",
+    "read_pcalib",
+    "format_pcalib",
+    "check_vignette",
+    "write_dso_dataset",
+    "write_tum_mono",
+    "write_euroc",
+    "write_kitti",
+    "write_tum_ground_truth",
+    "euroc_stamps_ns",
+    "euroc_groundtruth_csv",
+    "euroc_sensor_yaml",
+    "kitti_pose_lines",
+    "kitti_calib_txt",
+    "export_sequence",
+]
+
+EXPORT_FORMATS = ("euroc", "tum-mono", "kitti")
+
+EUROC_GT_HEADER = (
+    "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+    "v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], "
+    "b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+)
+EUROC_CAM_HEADER = "#timestamp [ns],filename"
+
+
+def _as_sequence(seq) -> Sequence:
+    return seq if isinstance(seq, Sequence) else Sequence.open(seq)
+
+
+# ----------------------------------------------------------------------------- images
+
+def _png_is_gray8(path: Path) -> bool:
+    """True if the PNG's header says 8-bit greyscale (colour type 0, bit depth 8)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError:
+        return False
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return False
+    depth, colour = struct.unpack(">BB", head[24:26])
+    return depth == 8 and colour == 0
+
+
+def _gray8(img: np.ndarray) -> np.ndarray:
+    """8-bit grey of a uint8/uint16 grey or RGB image (RGB via OpenCV's Rec.601 weights)."""
+    import cv2
+
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    if img.dtype == np.uint16:
+        img = np.round(img.astype(np.float64) / 257.0).astype(np.uint8)  # 65535 -> 255
+    return np.ascontiguousarray(img)
+
+
+def _up_to_date(dst: Path, src: Path) -> bool:
+    try:
+        d = dst.stat()
+    except FileNotFoundError:
+        return False
+    return d.st_size > 0 and d.st_mtime_ns >= src.stat().st_mtime_ns
+
+
+def _export_frame_bytes(seq: Sequence, k: int) -> bytes:
+    """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is)."""
+    src = seq.frame_path(k)
+    if _png_is_gray8(src):
+        return src.read_bytes()
+    import cv2
+
+    img = _gray8(seq.load_frame(k, gray=False))
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise FileFormatError("PNG encoding failed", src)
+    return buf.tobytes()
+
+
+def _write_image_folder(seq: Sequence, folder: Path, names: list[str]) -> Path:
+    """Frames as ``folder/<name>.png`` (8-bit grey). Removes stale ``.png`` files DSO would also read."""
+    folder.mkdir(parents=True, exist_ok=True)
+    wanted = {f"{n}.png" for n in names}
+    for entry in folder.iterdir():
+        if entry.name in wanted:
+            continue
+        if entry.is_file() and (entry.suffix.lower() == ".png" or entry.name.endswith(".tmp")):
+            entry.unlink()  # a previous, longer export or an interrupted atomic write
+        else:
+            raise InputError(f"{folder}: unexpected entry {entry.name!r}; the image folder must hold only "
+                             "the exported frames (readers take every entry)")
+    for k, n in enumerate(names):
+        dst = folder / f"{n}.png"
+        if _up_to_date(dst, seq.frame_path(k)):
+            continue
+        if not seq.frame_path(k).exists():
+            raise FileFormatError("frame missing (incomplete render)", seq.frame_path(k))
+        atomic_write_bytes(dst, _export_frame_bytes(seq, k))
+    return folder
+
+
+def _write_image_zip(seq: Sequence, zip_path: Path, names: list[str]) -> Path:
+    """All frames as ``<name>.png`` members of an uncompressed zip (PNG is compressed already)."""
+    zip_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{zip_path.name}.", suffix=".tmp", dir=zip_path.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
+            for k, n in enumerate(names):
+                info = zipfile.ZipInfo(f"{n}.png", date_time=(1980, 1, 1, 0, 0, 0))  # fixed date: same bytes
+                z.writestr(info, _export_frame_bytes(seq, k))
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, zip_path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return zip_path
+
+
+def _names(n: int) -> list[str]:
+    width = max(6, len(str(n - 1)))
+    return [f"{k:0{width}d}" for k in range(n)]
+
+
+# ----------------------------------------------------------------------------- DSO files
+
+def dso_camera_txt(camera: Camera) -> str:
+    """DSO ``camera.txt`` for ``camera`` (absolute pixels; DSO's principal point is ``cx - 0.5``).
+
+    DSO takes values as relative to the image size when both principal-point values are below 1,
+    so a principal point that close to the corner cannot be written in this form: raises
+    :class:`InputError`.
+    """
+    K = camera.K()
+    if K[0, 2] < 1.0 and K[1, 2] < 1.0:
+        raise InputError(f"camera principal point ({K[0, 2]}, {K[1, 2]}) (DSO convention) is below 1 px on "
+                         "both axes: DSO would read it as relative values")
+    text = camera.dso_camera_txt()
+    if "\r" in text:  # CRLF crashes DSO's calibration reader
+        raise InputError("camera.txt must have LF line endings")
+    return text
+
+
+def read_pcalib(path) -> np.ndarray:
+    """Inverse camera response from a DSO ``pcalib.txt``: >= 256 finite, increasing values on line 1."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise FileFormatError(f"cannot read: {e.strerror}", path) from e
+    first = text.splitlines()[0] if text.strip() else ""
+    try:
+        v = np.array([float(x) for x in first.split()])
+    except ValueError:
+        raise FileFormatError("line 1 must hold numbers only", path, 1) from None
+    if len(v) < 256:
+        raise FileFormatError(f"line 1 needs at least 256 values (inverse response G^-1(0..255)), got {len(v)}", path, 1)
+    if not np.all(np.isfinite(v)) or np.any(np.diff(v) <= 0):
+        raise FileFormatError("inverse response values must be finite and strictly increasing", path, 1)
+    return v
+
+
+def format_pcalib(values) -> str:
+    """``pcalib.txt`` text: the values on one line, space separated, LF ending."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim != 1 or len(v) < 256 or not np.all(np.isfinite(v)) or np.any(np.diff(v) <= 0):
+        raise InputError("pcalib: need >= 256 finite, strictly increasing values")
+    return " ".join(f"{x:.9g}" for x in v) + "\n"
+
+
+def check_vignette(path, camera: Camera) -> Path:
+    """Check that ``path`` is an 8/16-bit single-channel image at the camera's size (as DSO needs)."""
+    path = Path(path)
+    img = read_png(path, gray=False)
+    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+        raise FileFormatError(f"vignette must be a single-channel 8/16-bit image, got {img.dtype} {img.shape}", path)
+    if img.shape != (camera.height, camera.width):
+        raise FileFormatError(f"vignette is {img.shape[1]}x{img.shape[0]}, camera is {camera.width}x{camera.height}",
+                              path)
+    return path
+
+
+@dataclass(frozen=True)
+class DsoDataset:
+    """Paths of a written DSO dataset. ``files_arg`` is what to pass as ``files=`` (no trailing slash)."""
+
+    root: Path
+    images: Path
+    camera: Path
+    times: Path
+    pcalib: Path | None
+    vignette: Path | None
+    n_frames: int
+    names: tuple[str, ...]
+    has_exposure: bool
+
+    @property
+    def photometric(self) -> bool:
+        return self.pcalib is not None and self.vignette is not None
+
+    @property
+    def files_arg(self) -> str:
+        return str(self.images).rstrip("/")
+
+
+def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | None = None) -> DsoDataset:
+    """Write the DSO dataset layout of a sequence (see the module docstring).
+
+    Parameters
+    ----------
+    seq : :class:`~bslam.sequence.Sequence` or its folder
+    out_dir : export folder (created)
+    images : ``'folder'`` (``OUT/images/``) or ``'zip'`` (``OUT/images.zip``)
+    photometric : write ``pcalib.txt`` + ``vignette.png``. ``None``: when the sequence has both;
+        ``True``: the sequence must have both (else :class:`InputError`); ``False``: never.
+    """
+    seq = _as_sequence(seq)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if images not in ("folder", "zip"):
+        raise InputError(f"images must be 'folder' or 'zip', got {images!r}")
+    names = _names(len(seq))
+    have_photo = seq.pcalib_path is not None and seq.vignette_path is not None
+    if photometric is True and not have_photo:
+        missing = [n for n, p in (("pcalib.txt", seq.pcalib_path), ("vignette.png", seq.vignette_path)) if p is None]
+        raise InputError(f"{seq.root}: photometric calibration requested but {' and '.join(missing)} missing")
+    use_photo = have_photo if photometric is None else bool(photometric)
+    if images == "folder":
+        img_path = _write_image_folder(seq, out / "images", names)
+        if (out / "images.zip").exists():
+            (out / "images.zip").unlink()
+    else:
+        img_path = _write_image_zip(seq, out / "images.zip", names)
+    cam_path = atomic_write_text(out / "camera.txt", dso_camera_txt(seq.camera))
+    times_path = write_times(out / "times.txt", seq.t_s, seq.exposure_ms, ids=names)
+    pc = vg = None
+    if use_photo:
+        pc = atomic_write_text(out / "pcalib.txt", format_pcalib(read_pcalib(seq.pcalib_path)))
+        check_vignette(seq.vignette_path, seq.camera)
+        vg = atomic_write_bytes(out / "vignette.png", seq.vignette_path.read_bytes())
+    else:
+        for stale in ("pcalib.txt", "vignette.png"):
+            if (out / stale).exists():
+                (out / stale).unlink()
+    return DsoDataset(out, img_path, cam_path, times_path, pc, vg, len(seq), tuple(names), seq.exposure_ms is not None)
+
+
+def write_tum_ground_truth(seq, path) -> Path | None:
+    """The sequence's ground truth as a TUM file at ``path`` (``None`` when it has none)."""
+    seq = _as_sequence(seq)
+    if seq.ground_truth is None:
+        return None
+    return write_tum(path, seq.ground_truth)
+
+
+def write_tum_mono(seq, out_dir, images: str = "folder", photometric: bool | None = None) -> dict[str, Path]:
+    """TUM monoVO layout (the DSO dataset layout plus ``ground_truth.tum``)."""
+    seq = _as_sequence(seq)
+    ds = write_dso_dataset(seq, out_dir, images=images, photometric=photometric)
+    out = {"images": ds.images, "times": ds.times, "camera": ds.camera}
+    if ds.pcalib is not None:
+        out["pcalib"] = ds.pcalib
+        out["vignette"] = ds.vignette
+    gt = write_tum_ground_truth(seq, Path(out_dir) / "ground_truth.tum")
+    if gt is not None:
+        out["ground_truth"] = gt
+    return out
+
+
+# ----------------------------------------------------------------------------- EuRoC
+
+def euroc_stamps_ns(t_s, t0_ns: int = 0) -> list[int]:
+    """Integer nanosecond stamps ``t0_ns + round(t_s * 1e9)``; must stay strictly increasing."""
+    t = np.asarray(t_s, dtype=np.float64)
+    ns = [int(t0_ns) + int(round(float(x) * 1e9)) for x in t]
+    if any(b <= a for a, b in zip(ns, ns[1:])):
+        raise InputError("timestamps closer than 1 ns cannot be written as EuRoC nanosecond stamps")
+    if ns and ns[0] < 0:
+        raise InputError(f"negative EuRoC stamp {ns[0]} ns: pass t0_ns >= {-ns[0]}")
+    return ns
+
+
+def _fmt_list(vals, fmt="{:.9g}") -> str:
+    return "[" + ", ".join(fmt.format(float(v)) for v in vals) + "]"
+
+
+def euroc_sensor_yaml(camera: Camera, rate_hz: float) -> str:
+    """EuRoC ``cam0/sensor.yaml``: pinhole intrinsics ``[fu, fv, cu, cv]`` with pixel (0,0) centre at 0."""
+    K = camera.K()
+    I4 = np.eye(4).ravel()
+    return (
+        "# General sensor definitions.\n"
+        "sensor_type: camera\n"
+        "comment: bslam rendered camera (ideal pinhole, no distortion)\n"
+        "\n"
+        "# Sensor extrinsics wrt. the body-frame (the body frame is the camera).\n"
+        "T_BS:\n"
+        "  cols: 4\n"
+        "  rows: 4\n"
+        f"  data: {_fmt_list(I4, '{:.1f}')}\n"
+        "\n"
+        "# Camera specific definitions.\n"
+        f"rate_hz: {rate_hz:.9g}\n"
+        f"resolution: [{camera.width}, {camera.height}]\n"
+        "camera_model: pinhole\n"
+        f"intrinsics: {_fmt_list([camera.fx, camera.fy, K[0, 2], K[1, 2]])} #fu, fv, cu, cv\n"
+        "distortion_model: radial-tangential\n"
+        "distortion_coefficients: [0.0, 0.0, 0.0, 0.0]\n"
+    )
+
+
+def euroc_groundtruth_csv(traj: Trajectory, stamps_ns: list[int]) -> str:
+    """EuRoC ground-truth CSV: ``ns, p xyz [m], q wxyz, v xyz [m/s], gyro bias 0, accel bias 0``."""
+    if len(stamps_ns) != len(traj):
+        raise InputError(f"{len(stamps_ns)} stamps for {len(traj)} poses")
+    p = traj.positions
+    q = traj.quat_xyzw()
+    v = traj.velocities()
+    lines = [EUROC_GT_HEADER]
+    for i, ns in enumerate(stamps_ns):
+        vals = [*p[i], q[i, 3], q[i, 0], q[i, 1], q[i, 2], *v[i]]
+        lines.append(f"{ns}," + ",".join(f"{x:.9f}" for x in vals) + ",0,0,0,0,0,0")
+    return "\n".join(lines) + "\n"
+
+
+def _rate_hz(t_s) -> float:
+    t = np.asarray(t_s)
+    return float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
+
+
+def write_euroc(seq, out_dir, t0_ns: int = 0) -> dict[str, Path]:
+    """EuRoC MAV layout (``mav0/cam0`` and ``mav0/state_groundtruth_estimate0``); stamps ``t0_ns + t_s*1e9``."""
+    seq = _as_sequence(seq)
+    out = Path(out_dir)
+    cam0 = out / "mav0" / "cam0"
+    ns = euroc_stamps_ns(seq.t_s, t0_ns)
+    names = [str(x) for x in ns]
+    _write_image_folder(seq, cam0 / "data", names)
+    rows = [EUROC_CAM_HEADER] + [f"{n},{n}.png" for n in names]
+    paths = {
+        "images": cam0 / "data",
+        "cam_csv": atomic_write_text(cam0 / "data.csv", "\n".join(rows) + "\n"),
+        "sensor_yaml": atomic_write_text(cam0 / "sensor.yaml", euroc_sensor_yaml(seq.camera, _rate_hz(seq.t_s))),
+    }
+    if seq.ground_truth is not None:
+        paths["gt_csv"] = atomic_write_text(out / "mav0" / "state_groundtruth_estimate0" / "data.csv",
+                                            euroc_groundtruth_csv(seq.ground_truth, ns))
+        paths["ground_truth"] = write_tum_ground_truth(seq, out / "ground_truth.tum")
+    return paths
+
+
+# ----------------------------------------------------------------------------- KITTI
+
+def kitti_pose_lines(T_world_cam) -> str:
+    """KITTI odometry pose text: per pose the 12 values of the top 3x4 of ``inv(T_0) T_k``, row-major.
+
+    The first pose becomes the identity (poses relative to the first camera, CV axes as KITTI's
+    left camera: x right, y down, z forward).
+    """
+    T = geo.validate_poses(T_world_cam, "T_world_cam")
+    rel = geo.invert(T[0]) @ T
+    lines = []
+    for M in rel:
+        vals = M[:3, :4].ravel()
+        vals = np.where(np.abs(vals) < 1e-15, 0.0, vals)  # no "-0.0" noise
+        lines.append(" ".join(f"{x:.9e}" for x in vals))
+    return "\n".join(lines) + "\n"
+
+
+def kitti_calib_txt(camera: Camera) -> str:
+    """KITTI ``calib.txt``: ``P0..P3`` (all the one monocular camera, no baseline) and ``Tr`` = identity."""
+    K = camera.K()
+    P = np.hstack([K, np.zeros((3, 1))]).ravel()
+    p_line = " ".join(f"{x:.12e}" for x in P)
+    tr = " ".join(f"{x:.12e}" for x in np.eye(4)[:3].ravel())
+    return "".join(f"P{i}: {p_line}\n" for i in range(4)) + f"Tr: {tr}\n"
+
+
+def write_kitti(seq, out_dir, name: str = "00") -> dict[str, Path]:
+    """KITTI odometry layout: ``sequences/<name>/{image_0/, times.txt, calib.txt}`` and ``poses/<name>.txt``."""
+    seq = _as_sequence(seq)
+    if not name or "/" in name or name.startswith("."):
+        raise InputError(f"KITTI sequence name must be a plain folder name, got {name!r}")
+    out = Path(out_dir)
+    sdir = out / "sequences" / name
+    names = _names(len(seq))
+    _write_image_folder(seq, sdir / "image_0", names)
+    paths = {
+        "images": sdir / "image_0",
+        "times": atomic_write_text(sdir / "times.txt", "".join(f"{t:.9e}\n" for t in seq.t_s)),
+        "calib": atomic_write_text(sdir / "calib.txt", kitti_calib_txt(seq.camera)),
+    }
+    if seq.ground_truth is not None:
+        paths["poses"] = atomic_write_text(out / "poses" / f"{name}.txt", kitti_pose_lines(seq.ground_truth.T_world_cam))
+        paths["ground_truth"] = write_tum_ground_truth(seq, out / "ground_truth.tum")
+    return paths
+
+
+# ----------------------------------------------------------------------------- dispatch
+
+def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
+    """Export a sequence as ``fmt`` (one of :data:`EXPORT_FORMATS`) into ``out_dir``.
+
+    Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``; kitti ``name``.
+    """
+    seq = _as_sequence(seq)
+    writers = {"euroc": (write_euroc, {"t0_ns"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),
+               "kitti": (write_kitti, {"name"})}
+    if fmt not in writers:
+        raise InputError(f"unknown export format {fmt!r}; one of {', '.join(EXPORT_FORMATS)}")
+    fn, allowed = writers[fmt]
+    unknown = set(options) - allowed
+    if unknown:
+        raise InputError(f"export format {fmt!r} takes options {sorted(allowed)}, got unknown {sorted(unknown)}")
+    return fn(seq, out_dir, **options)

@@ -1,0 +1,114 @@
+"""Run a VO backend by name on a sequence: :func:`run_vo` (what ``bslam vo`` calls)."""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bslam.dso.interface import VOResult, get_backend
+from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
+from bslam.errors import ConfigError, FileFormatError, VOError
+from bslam.sequence import Sequence
+
+__all__ = ["run_vo", "sequence_fingerprint", "backend_settings"]
+
+
+def sequence_fingerprint(seq: Sequence) -> str:
+    """SHA-256 over times, intrinsics and each frame's name, size and modification time.
+
+    Changes when a sequence is re-rendered, so a cached VO result of the old frames is not reused.
+    """
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(seq.t_s).tobytes())
+    h.update(json.dumps(seq.camera.to_dict(), sort_keys=True).encode())
+    for p in seq.frame_paths():
+        st = p.stat()
+        h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+    for p in (seq.pcalib_path, seq.vignette_path):
+        if p is not None:
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def backend_settings(runner) -> tuple[set[str], bool]:
+    """Keyword settings a runner accepts, and whether it takes any (``**settings``)."""
+    sig = inspect.signature(runner)
+    names = set()
+    var_kw = False
+    for i, (name, prm) in enumerate(sig.parameters.items()):
+        if prm.kind is inspect.Parameter.VAR_KEYWORD:
+            var_kw = True
+        elif i > 0 and prm.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD):
+            names.add(name)
+    return names, var_kw
+
+
+def _canon(obj) -> str:
+    return json.dumps(obj, sort_keys=True, default=str)
+
+
+def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None, resume: bool = True) -> VOResult:
+    """Run VO backend ``backend`` on a sequence; optionally save the result.
+
+    Parameters
+    ----------
+    seq : sequence folder or an open :class:`~bslam.sequence.Sequence`
+    backend : registered backend name (``builtin``, ``upstream``, ...; see ``backend_names()``)
+    settings : keyword settings for the backend (unknown keys raise :class:`ConfigError`)
+    out : TUM path of the result (sidecars next to it, :func:`bslam.dso.io.save_vo_result`). A backend
+        with a ``work_dir`` setting gets ``<out stem>_work/`` next to it unless one is given.
+    resume : with ``out`` already holding a complete result of the same backend, settings and
+        sequence (same frames), load it instead of running again
+
+    Returns
+    -------
+    :class:`VOResult` with one entry per frame; ``meta['run']`` records backend, settings and the
+    sequence fingerprint; ``timings['run_vo_s']`` the wall time of this call.
+    """
+    t0 = time.perf_counter()
+    seq = seq if isinstance(seq, Sequence) else Sequence.open(seq)
+    runner = get_backend(backend)
+    settings = dict(settings or {})
+    names, var_kw = backend_settings(runner)
+    unknown = set(settings) - names
+    if unknown and not var_kw:
+        raise ConfigError(f"VO backend {backend!r}: unknown setting(s) {sorted(unknown)}; "
+                          f"accepted: {', '.join(sorted(names)) or 'none'}")
+    fp = sequence_fingerprint(seq)
+    run_info = {"backend": backend, "settings": json.loads(_canon(settings)), "sequence": str(seq.root),
+                "sequence_fingerprint": fp}
+    if out is not None:
+        out = Path(out)
+        if resume and sidecar_paths(out)["meta"].exists():
+            try:
+                prev = load_vo_result(out)
+            except FileFormatError:
+                prev = None  # incomplete or mixed files: run again
+            if prev is not None:
+                r = prev.meta.get("run", {})
+                if (r.get("backend") == backend and r.get("sequence_fingerprint") == fp
+                        and _canon(r.get("settings")) == _canon(run_info["settings"])):
+                    prev.meta["resumed_from"] = str(out)
+                    return prev
+        if "work_dir" in names and "work_dir" not in settings:
+            settings["work_dir"] = out.with_name(f"{out.stem}_work")
+    result = runner(seq, **settings)
+    if not isinstance(result, VOResult):
+        raise VOError(f"VO backend {backend!r} returned {type(result).__name__}, not a VOResult")
+    if len(result.t_s) != len(seq):
+        raise VOError(f"VO backend {backend!r} returned {len(result.t_s)} frames for a sequence of {len(seq)}")
+    if np.max(np.abs(result.t_s - seq.t_s)) > 1e-6:
+        raise VOError(f"VO backend {backend!r} returned frame times that differ from the sequence's times.txt")
+    if not result.backend:
+        result.backend = backend
+    result.meta["run"] = run_info
+    result.timings["run_vo_s"] = time.perf_counter() - t0
+    result.timings.setdefault("total_s", result.timings["run_vo_s"])
+    if out is not None:
+        save_vo_result(result, out)
+    return result
