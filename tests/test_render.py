@@ -80,7 +80,7 @@ def test_markers_land_on_pinhole_projection(mi, ci):
 
     cam = CAMERAS[ci]
     scene = mi.load_dict(marker_scene_dict(MARKERS))
-    r = Renderer(scene, cam, spp=32, sampler="ldsampler")
+    r = Renderer(scene, cam, spp=64, sampler="ldsampler")
     for T in POSES:
         uv, ok = visible(cam, T, MARKERS)
         assert ok.sum() >= 4
@@ -96,7 +96,7 @@ def test_time_sampled_kernel_matches_projection_for_static_pose(mi):
 
     cam = CAMERAS[1]
     scene = mi.load_dict(marker_scene_dict(MARKERS))
-    r = Renderer(scene, cam, spp=32)
+    r = Renderer(scene, cam, spp=64)
     T = POSES[1]
     uv, _ = visible(cam, T, MARKERS)
     for M in (1, 3):
@@ -161,14 +161,14 @@ def test_blender_style_yup_xml_renders_our_view(mi, tmp_path):
     cam = Camera.from_fov(160, 120, 70.0)
     T = geo.look_at_cv([0.3, 0.5, 1.4], [0.0, 10.0, 1.7])
     xml = write_blender_style_xml(tmp_path / "scene.xml", MARKERS, T, cam)
-    scene = mi.load_file(str(xml), spp=32)
+    scene = mi.load_file(str(xml), spp=64)
     uv, _ = visible(cam, T, MARKERS)
     assert len(uv) >= 4
     # (a) the XML's own sensor (add-on convention) sees the markers where our pose convention predicts
-    own = np.array(mi.render(scene, seed=1, spp=32))
+    own = np.array(mi.render(scene, seed=1, spp=64))
     assert match_error(centroids(own), uv) < 0.3
     # (b) our renderer, through T_scene_world = T_YUP_FROM_ZUP, renders the same view from our pose
-    r = Renderer(_Handle(scene, geo.T_YUP_FROM_ZUP), cam, spp=32)
+    r = Renderer(_Handle(scene, geo.T_YUP_FROM_ZUP), cam, spp=64)
     img = r.render(T, seed=1)
     assert match_error(centroids(img), uv) < 0.3
     # (c) ignoring the up-axis (identity T_scene_world) must NOT give that view
