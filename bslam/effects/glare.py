@@ -131,7 +131,7 @@ def _gaussian(img: np.ndarray, sigma: float) -> np.ndarray:
 
     h, w = img.shape[:2]
     f = 1
-    while sigma / (f * 2) >= 3.0 and min(h, w) // (f * 2) >= 8:
+    while sigma / (f * 2) >= 4.0 and min(h, w) // (f * 2) >= 8:
         f *= 2
     if f == 1:
         return cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
