@@ -1,0 +1,317 @@
+"""Render a trajectory into a sequence folder (the layout of :mod:`bslam.sequence`): resumable, deterministic.
+
+``render_sequence(scene, trajectory, camera, out_dir, ...)`` writes, besides the layout's files
+(frames, ``times.txt`` with exposure times, ``camera.json``/``camera.txt``, ``ground_truth.tum``,
+``meta.json``, ``pcalib.txt``/``vignette.png`` when the photometric model is not ideal):
+
+* ``sensor_timing.json`` - timing settings, the definition of a frame's timestamp (the image centre line at
+  mid-exposure: the instant its ground-truth pose refers to), the row-time formula and per-frame exposures;
+* ``rolling_shutter.csv`` - per frame the first-read, middle and last-read rows' mid-exposure times and
+  ``T_world_cam`` (see :mod:`bslam.effects.timing`);
+* ``.bslam_render/NNNNNN.json`` - per-frame record (settings hash, PNG SHA-256, exposure, gain, image
+  statistics, photometric state after the frame) that makes a run resumable.
+
+Resume: a frame counts as done when its PNG exists, its record exists, the record's settings hash is this
+run's and the PNG's SHA-256 matches the record. Rerunning the same call renders only what is missing and
+continues the auto-exposure state from the last done frame. A folder rendered with other settings raises
+:class:`RenderError` naming the differing settings (``overwrite=True`` replaces it).
+
+Determinism: frame ``k`` is rendered with seed ``SeedSequence([seed, k]).generate_state(1)[0]`` and the
+photometric pipeline draws its noise from ``(seed, k)`` streams, so the same call gives the same PNG bytes,
+in one go or resumed. The settings hash covers everything that changes pixels (scene identity and XML bytes,
+camera, spp, sampler, integrator, seed, gray, timing, photometric settings, the trajectory) but not the
+number of frames: a longer run extends a shorter one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bslam import __version__
+from bslam.camera import Camera
+from bslam.effects.timing import (
+    TIMING_DEFINITION,
+    SensorTiming,
+    rolling_shutter_records,
+    write_rolling_shutter_csv,
+    write_sensor_timing_json,
+)
+from bslam.errors import ConfigError, InputError, RenderError
+from bslam.fsutil import atomic_write_json
+from bslam.sequence import FRAMES_DIR, Sequence, frame_name, write_frame_png, write_sequence_header, write_times
+from bslam.trajectory import Trajectory
+
+__all__ = ["render_sequence", "frame_seed", "settings_hash", "STATE_DIR", "sun_pixel"]
+
+STATE_DIR = ".bslam_render"
+
+
+def frame_seed(seed: int, k: int) -> int:
+    """Render seed of frame ``k``: ``SeedSequence([seed, k]).generate_state(1)[0]`` (uint32)."""
+    if int(seed) < 0 or int(k) < 0:
+        raise InputError(f"frame_seed: seed and frame index must be >= 0, got {seed}, {k}")
+    return int(np.random.SeedSequence([int(seed), int(k)]).generate_state(1)[0])
+
+
+def _canonical(obj) -> str:
+    from bslam.fsutil import _default
+
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_default)
+
+
+def settings_hash(settings: dict) -> str:
+    """First 16 hex digits of the SHA-256 of the canonical JSON of ``settings``."""
+    return hashlib.sha256(_canonical(settings).encode()).hexdigest()[:16]
+
+
+def _trajectory_digest(traj: Trajectory) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(traj.t_s, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(traj.T_world_cam, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _scene_info(scene_obj, renderer) -> dict:
+    info = {"name": renderer.scene_name or str(getattr(scene_obj, "name", "") or ""),
+            "T_scene_world": renderer.T_scene_world.tolist()}
+    xml = getattr(scene_obj, "xml_path", None)
+    if xml:
+        p = Path(xml)
+        info["xml_path"] = str(p)
+        try:
+            info["xml_sha256"] = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+        except OSError:
+            info["xml_sha256"] = None
+    up = getattr(scene_obj, "up_axis", None)
+    if up is not None:
+        info["up_axis"] = up
+    params = getattr(scene_obj, "params", None)
+    if isinstance(params, dict):
+        info["params"] = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in params.items()}
+    return info
+
+
+def sun_pixel(camera: Camera, T_world_cam, sun_direction_world) -> tuple[float, float] | None:
+    """Continuous pixel coordinates of the sun (unit direction *towards* it, world), or ``None`` behind."""
+    if sun_direction_world is None:
+        return None
+    d = np.asarray(sun_direction_world, dtype=np.float64)
+    d_cam = np.asarray(T_world_cam)[:3, :3].T @ d  # d_cam = R_wc^T d_world
+    if d_cam[2] <= 1e-6:
+        return None
+    uv = camera.project(d_cam)
+    return float(uv[0]), float(uv[1])
+
+
+def _load_scene(scene):
+    if isinstance(scene, (str, Path)):
+        try:
+            from bslam.scenes import load_scene
+        except ImportError as e:  # pragma: no cover - scenes is part of the package
+            raise RenderError(f"cannot load scene {scene!r}: bslam.scenes unavailable ({e})") from e
+        return load_scene(scene)
+    return scene
+
+
+def _read_json(p: Path):
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _diff_keys(a, b, prefix="") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                out.append(prefix + k)
+            else:
+                out += _diff_keys(a[k], b[k], prefix + k + ".")
+        return out
+    return [] if _canonical(a) == _canonical(b) else [prefix.rstrip(".") or "(value)"]
+
+
+def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, spp: int = 16, seed: int = 0,
+                    gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
+                    timing: SensorTiming | None = None, photometric=None, progress: bool = True,
+                    frames: int | None = None, overwrite: bool = False, renderer=None) -> Sequence:
+    """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
+
+    Parameters
+    ----------
+    scene : scene handle (``bslam.scenes.load_scene``), ``mi.Scene``, or a world name / XML path (loaded with
+        ``bslam.scenes.load_scene``)
+    trajectory : ground truth; frame ``k`` is at ``trajectory.t_s[k]`` (the image centre line at mid-exposure)
+        and rows/time samples between frames use its interpolation (extrapolated at the ends)
+    camera : intrinsics (``fx == fy``)
+    out_dir : sequence folder (created)
+    spp, seed, sampler, max_depth, integrator : renderer settings (:class:`bslam.render.Renderer`)
+    gray : 8-bit gray frames (default) or RGB
+    timing : :class:`SensorTiming` (rolling shutter, motion blur); default: global instantaneous shutter. The
+        exposure *time* of each frame comes from the photometric pipeline (``PhotometricSettings.exposure_ms``
+        or the auto exposure); a timing whose ``exposure_ms`` differs from ``photometric.exposure_ms`` raises.
+    photometric : ``PhotometricSettings`` (default: ideal images) or a dict for ``PhotometricSettings.from_dict``
+    progress : show a tqdm progress bar
+    frames : render only the first ``frames`` frames (default all)
+    overwrite : replace a folder rendered with other settings (otherwise that raises :class:`RenderError`)
+    renderer : reuse an existing :class:`Renderer` for this scene and camera (its settings win over spp etc.)
+
+    Returns
+    -------
+    :class:`bslam.sequence.Sequence`
+    """
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render.renderer import Renderer
+
+    if not isinstance(trajectory, Trajectory):
+        raise InputError(f"render_sequence: trajectory must be a Trajectory, got {type(trajectory).__name__}")
+    if not isinstance(camera, Camera):
+        raise InputError(f"render_sequence: camera must be a Camera, got {type(camera).__name__}")
+    n_total = len(trajectory)
+    if frames is None:
+        n = n_total
+    else:
+        if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+            raise InputError(f"render_sequence: frames must be a positive integer, got {frames!r}")
+        if frames > n_total:
+            raise InputError(f"render_sequence: frames={frames} but the trajectory has {n_total} poses")
+        n = int(frames)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"render_sequence: seed must be an integer >= 0, got {seed!r}")
+    if photometric is None:
+        photometric = PhotometricSettings()
+    elif isinstance(photometric, dict):
+        photometric = PhotometricSettings.from_dict(photometric)
+    elif not isinstance(photometric, PhotometricSettings):
+        raise InputError(f"render_sequence: photometric must be PhotometricSettings or a dict, got "
+                         f"{type(photometric).__name__}")
+    if timing is None:
+        timing = SensorTiming(exposure_ms=photometric.exposure_ms)
+    elif not isinstance(timing, SensorTiming):
+        raise InputError(f"render_sequence: timing must be a SensorTiming, got {type(timing).__name__}")
+    elif abs(timing.exposure_ms - photometric.exposure_ms) > 1e-12:
+        raise ConfigError(f"render_sequence: timing.exposure_ms = {timing.exposure_ms} but photometric.exposure_ms "
+                          f"= {photometric.exposure_ms}; the exposure time comes from the photometric pipeline - "
+                          "set PhotometricSettings.exposure_ms (or leave the timing's at the same value)")
+
+    scene_obj = _load_scene(scene)
+    if renderer is None:
+        renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
+                            integrator=integrator)
+    elif renderer.camera != camera:
+        raise InputError("render_sequence: the given renderer was built for another camera")
+    out = Path(out_dir)
+    gt = trajectory[:n]
+
+    settings = {
+        "scene": _scene_info(scene_obj, renderer),
+        "renderer": renderer.settings(),
+        "seed": int(seed),
+        "gray": bool(gray),
+        "timing": timing.to_dict(),
+        "photometric": photometric.to_dict(),
+        "trajectory": {"name": trajectory.name, "poses": n_total, "sha256": _trajectory_digest(trajectory)},
+    }
+    shash = settings_hash(settings)
+    meta_path = out / "meta.json"
+    state_dir = out / STATE_DIR
+    if meta_path.exists():
+        old = _read_json(meta_path)
+        old_hash = old.get("settings_hash") if isinstance(old, dict) else None
+        if old_hash != shash:
+            if not overwrite:
+                diff = _diff_keys(old.get("settings", {}), settings) if isinstance(old, dict) else ["meta.json"]
+                raise RenderError(f"{out}: rendered with other settings (differ: {', '.join(diff[:8]) or '?'}); "
+                                  "use another folder or overwrite=True (--overwrite) to replace it")
+            for p in list((out / FRAMES_DIR).glob("*.png")) + list(state_dir.glob("*.json")):
+                p.unlink()
+    elif out.exists() and any(out.iterdir()) and not overwrite:
+        if (out / "times.txt").exists() or (out / FRAMES_DIR).exists():
+            raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
+
+    # ---- header (times, intrinsics, ground truth, timing records, calibration)
+    pipe = SensorPipeline(photometric, camera, np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E3779B9])))
+    meta = {
+        "bslam_version": __version__,
+        "settings": settings,
+        "settings_hash": shash,
+        "status": "incomplete",
+        "frames": n,
+        "frame_seed": "SeedSequence([seed, k]).generate_state(1)[0]",
+        "frame_time": TIMING_DEFINITION,
+        "photometric": pipe.metadata(),
+        "files": {"sensor_timing": "sensor_timing.json", "rolling_shutter": "rolling_shutter.csv",
+                  "state": f"{STATE_DIR}/NNNNNN.json"},
+    }
+    nominal = np.full(n, photometric.exposure_ms)
+    write_sequence_header(out, camera, gt, meta, exposure_ms=nominal)
+    rec = rolling_shutter_records(trajectory, timing, camera.height, frame_times_s=gt.t_s)
+    write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
+    pipe.write_calibration(out)
+    state_dir.mkdir(parents=True, exist_ok=True)
+
+    # ---- which frames are done
+    def record_of(k):
+        r = _read_json(state_dir / f"{frame_name(k)}.json")
+        png = out / FRAMES_DIR / f"{frame_name(k)}.png"
+        if not isinstance(r, dict) or r.get("settings_hash") != shash or not png.exists():
+            return None
+        if hashlib.sha256(png.read_bytes()).hexdigest() != r.get("png_sha256"):
+            return None
+        return r
+
+    records: list[dict | None] = [record_of(k) for k in range(n)]
+    todo = [k for k in range(n) if records[k] is None]
+
+    sun_dir = getattr(scene_obj, "sun_direction_world", None)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, initial=n - len(todo), unit="frame", desc=f"render {out.name}", dynamic_ncols=True)
+    pipe_after = -1  # the pipeline's state is the one after this frame
+    t_render = 0.0
+    try:
+        for k in todo:
+            if pipe_after != k - 1 and k > 0:
+                pipe.load_state_dict(records[k - 1]["photometric_state"])
+            pipe_after = k - 1
+            t0 = time.perf_counter()
+            exposure_ms, gain = pipe.next_exposure(k)
+            T_k = gt.T_world_cam[k]
+            rad = renderer.render_timed(trajectory, float(gt.t_s[k]), timing, seed=frame_seed(seed, k),
+                                        exposure_ms=exposure_ms)
+            img, stats = pipe.process(rad, exposure_ms, gain, sun_pixel=sun_pixel(camera, T_k, sun_dir),
+                                      gray=gray, frame=k)
+            png = write_frame_png(out / FRAMES_DIR / f"{frame_name(k)}.png", img)
+            r = {"frame": k, "settings_hash": shash, "png_sha256": hashlib.sha256(png.read_bytes()).hexdigest(),
+                 "exposure_ms": float(exposure_ms), "gain": float(gain), "seed": frame_seed(seed, k),
+                 "stats": stats, "photometric_state": pipe.state_dict(),
+                 "render_s": time.perf_counter() - t0}
+            atomic_write_json(state_dir / f"{frame_name(k)}.json", r)
+            records[k] = r
+            pipe_after = k
+            t_render += r["render_s"]
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    # ---- finish: actual exposures, timing file, final metadata
+    exposure = np.array([r["exposure_ms"] for r in records])
+    write_times(out / "times.txt", gt.t_s, exposure)
+    write_sensor_timing_json(out / "sensor_timing.json", timing, camera.height, exposure_ms=exposure)
+    meta["status"] = "complete"
+    meta["rendered_this_run"] = len(todo)
+    meta["render_seconds_this_run"] = t_render
+    meta["gain"] = [r["gain"] for r in records]
+    meta["mean_brightness"] = [r["stats"]["mean_brightness"] for r in records]
+    atomic_write_json(meta_path, meta)
+    return Sequence.open(out)

@@ -1,0 +1,140 @@
+"""render_sequence: layout, determinism (same PNG bytes), resume after interruption, settings mismatch."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.camera import Camera
+from bslam.effects.timing import SensorTiming, read_rolling_shutter_csv
+from bslam.errors import ConfigError, RenderError
+from bslam.sequence import Sequence
+from bslam.trajectory import Trajectory
+
+pytestmark = pytest.mark.mitsuba
+
+CAM = Camera.from_fov(64, 48, 70.0, cx=31.0, cy=25.5)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    return mi.load_dict({
+        "type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.6}},
+        "wall": {"type": "rectangle",
+                 "to_world": mi.ScalarTransform4f().translate([0, 6, 1.5]).rotate([1, 0, 0], 90).scale([8, 4, 1]),
+                 "bsdf": {"type": "twosided", "b": {"type": "diffuse", "reflectance": {
+                     "type": "checkerboard", "to_uv": mi.ScalarTransform4f().scale(10)}}}},
+    })
+
+
+def traj(n=5, fps=25.0):
+    ts = np.arange(n) / fps
+    T = np.stack([geo.make_pose(geo.look_at_cv([0, 0, 1.5], [0, 10, 1.5])[:3, :3] @
+                                geo.rotation_about_axis([0, 1, 0], 0.0),
+                                [0.5 * t, 0.3 * t, 1.5]) for t in ts])
+    return Trajectory(ts, T, name="test")
+
+
+def frame_bytes(seq_dir):
+    return [p.read_bytes() for p in sorted((seq_dir / "frames").glob("*.png"))]
+
+
+def test_layout_and_records(scene, tmp_path):
+    from bslam.render import render_sequence
+
+    tr = traj()
+    seq = render_sequence(scene, tr, CAM, tmp_path / "s", spp=4, seed=1, progress=False)
+    assert isinstance(seq, Sequence) and len(seq) == 5
+    img = seq.load_frame(0)
+    assert img.shape == (48, 64) and img.dtype == np.uint8 and 20 < img.mean() < 235 and img.std() > 10
+    np.testing.assert_allclose(seq.ground_truth.T_world_cam, tr.T_world_cam, atol=1e-8)
+    np.testing.assert_allclose(seq.exposure_ms, 10.0)
+    assert seq.camera == CAM
+    meta = json.loads((tmp_path / "s" / "meta.json").read_text())
+    assert meta["status"] == "complete" and meta["settings"]["renderer"]["spp"] == 4
+    rs = read_rolling_shutter_csv(tmp_path / "s" / "rolling_shutter.csv")
+    np.testing.assert_allclose(rs["T_middle"], tr.T_world_cam, atol=1e-8)  # global shutter: all rows at t_k
+    assert (tmp_path / "s" / "sensor_timing.json").exists()
+    assert not (tmp_path / "s" / "pcalib.txt").exists()  # ideal photometric model: no calibration needed
+    rgb = render_sequence(scene, tr, CAM, tmp_path / "rgb", spp=4, seed=1, gray=False, progress=False, frames=2)
+    assert rgb.load_frame(1, gray=False).shape == (48, 64, 3) and len(rgb) == 2
+
+
+def test_same_seed_same_bytes_other_seed_differs(scene, tmp_path):
+    from bslam.render import render_sequence
+
+    tm = SensorTiming(line_delay_us=100.0, motion_blur=True, time_samples=4)
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        render_sequence(scene, traj(3), CAM, tmp_path / name, spp=4, seed=seed, timing=tm, progress=False)
+    a, b, c = (frame_bytes(tmp_path / x) for x in "abc")
+    assert a == b
+    assert a != c
+
+
+class _Interrupting:
+    """Wraps a Renderer; raises KeyboardInterrupt when asked for the frame after ``stop_after`` frames."""
+
+    def __init__(self, renderer, stop_after):
+        self.r = renderer
+        self.stop_after = stop_after
+        self.calls = 0
+
+    def __getattr__(self, k):
+        return getattr(self.r, k)
+
+    def render_timed(self, *a, **kw):
+        if self.calls >= self.stop_after:
+            raise KeyboardInterrupt
+        self.calls += 1
+        return self.r.render_timed(*a, **kw)
+
+
+@pytest.mark.parametrize("photometric", [None, {"exposure_mode": "agc", "agc_target": 90.0, "shot_noise": True}])
+def test_resume_after_interruption_keeps_frames_and_bytes(scene, tmp_path, photometric):
+    from bslam.render import Renderer, render_sequence
+
+    tr = traj(6)
+    ref = render_sequence(scene, tr, CAM, tmp_path / "ref", spp=4, seed=2, photometric=photometric, progress=False)
+    if photometric:  # the AGC must actually move, so that resuming has state to restore
+        assert np.ptp(ref.exposure_ms) > 0.5
+    r = Renderer(scene, CAM, spp=4, seed=2)
+    with pytest.raises(KeyboardInterrupt):
+        render_sequence(scene, tr, CAM, tmp_path / "run", spp=4, seed=2, photometric=photometric, progress=False,
+                        renderer=_Interrupting(r, 3))
+    done = sorted((tmp_path / "run" / "frames").glob("*.png"))
+    assert len(done) == 3
+    with pytest.raises(Exception, match="missing"):
+        Sequence.open(tmp_path / "run")
+    stamps = {p.name: p.stat().st_mtime_ns for p in done}
+    counting = _Interrupting(r, 99)
+    render_sequence(scene, tr, CAM, tmp_path / "run", spp=4, seed=2, photometric=photometric, progress=False,
+                    renderer=counting)
+    assert counting.calls == 3                          # only the missing frames were rendered
+    assert {p.name: p.stat().st_mtime_ns for p in done} == stamps   # existing frames untouched
+    assert frame_bytes(tmp_path / "run") == frame_bytes(ref.root)   # identical to one uninterrupted run
+    np.testing.assert_allclose(Sequence.open(tmp_path / "run").exposure_ms, ref.exposure_ms)
+
+
+def test_corrupt_frame_is_rerendered_and_settings_mismatch_raises(scene, tmp_path):
+    from bslam.render import Renderer, render_sequence
+
+    tr = traj(3)
+    out = tmp_path / "s"
+    render_sequence(scene, tr, CAM, out, spp=4, seed=5, progress=False)
+    good = frame_bytes(out)
+    (out / "frames" / "000001.png").write_bytes(good[1][:50])  # truncated PNG
+    counting = _Interrupting(Renderer(scene, CAM, spp=4, seed=5), 99)
+    render_sequence(scene, tr, CAM, out, spp=4, seed=5, progress=False, renderer=counting)
+    assert counting.calls == 1 and frame_bytes(out) == good
+    with pytest.raises(RenderError, match="spp"):
+        render_sequence(scene, tr, CAM, out, spp=1, seed=5, progress=False)
+    seq = render_sequence(scene, tr, CAM, out, spp=1, seed=5, progress=False, overwrite=True)
+    assert json.loads((out / "meta.json").read_text())["settings"]["renderer"]["spp"] == 1 and len(seq) == 3
+    with pytest.raises(ConfigError, match="exposure"):
+        render_sequence(scene, tr, CAM, tmp_path / "x", timing=SensorTiming(exposure_ms=3.0), progress=False)
