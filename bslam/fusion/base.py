@@ -298,7 +298,9 @@ def nees(errors, cov) -> np.ndarray:
     """Normalised estimation error squared ``e_k^T P_k^-1 e_k`` for ``errors (...,d)``, ``cov (...,d,d)``."""
     e = np.asarray(errors, dtype=np.float64)
     P = np.asarray(cov, dtype=np.float64)
-    return np.einsum("...i,...i->...", e, np.linalg.solve(P, e[..., None])[..., 0])
+    # inverting P on its own batch shape (often shared across runs) and broadcasting is much cheaper
+    # than solving per error vector
+    return np.einsum("...i,...ij,...j->...", e, np.linalg.inv(P), e)
 
 
 def chi2_mean_bounds(dof: int, n_samples: int, alpha: float = 0.05) -> tuple[float, float]:

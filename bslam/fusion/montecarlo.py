@@ -1,0 +1,306 @@
+"""Monte Carlo evaluation of the paper's KF, vectorised across runs by a batched numpy Kalman filter.
+
+For the linear KF, ``P`` and ``K`` do not depend on the measured values: when all runs share the
+update schedule and ``R`` (independent GNSS noise draws of one receiver configuration), the
+covariance recursion is done **once** and only the states ``x (B,6)`` are propagated for all runs
+at each step. When ``R`` differs between runs, ``P`` is carried per run ``(B,6,6)``. Either way the
+equations are those of :mod:`bslam.fusion.paper_kf`, and a batch of one equals the filterpy run.
+
+The paper's "RMSE position error" curve is :attr:`MonteCarloResult.rmse_per_frame`:
+``sqrt(mean_runs e[r, k, axis]^2)`` per frame; :attr:`MonteCarloResult.rmse_overall` is the RMSE
+over all runs and all frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bslam.errors import FusionError, InputError
+from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateLog, nees, rmse_per_axis
+from bslam.fusion.paper_kf import (
+    POS_IDX,
+    Measurement,
+    build_measurements,
+    initial_state,
+    process_noise,
+    resolve_params,
+    result_from_arrays,
+    transition_matrix,
+)
+
+__all__ = ["BatchKFOutput", "batch_kf", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo", "gnss_run_seeds"]
+
+
+@dataclass(eq=False)
+class BatchKFOutput:
+    """States ``x (B,N,n)``, covariances ``P (N,n,n)`` (shared) or ``(B,N,n,n)``, and per-sensor updates.
+
+    ``updates[sensor] = (frames (K,), innovation (B,K,m), S (K,m,m) or (B,K,m,m), nis (B,K))``.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    updates: dict = field(default_factory=dict)
+
+    @property
+    def shared_covariance(self) -> bool:
+        return self.P.ndim == 3
+
+
+def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, update: str = "joseph",
+             predict_at_first_frame: bool = False, keep_innovations: bool = True) -> BatchKFOutput:
+    """Linear KF over ``n_frames`` frames for a batch of ``B`` runs sharing the update schedule.
+
+    Parameters
+    ----------
+    F, Q : (n,n) transition and process noise
+    x0 : (n,) or (B,n) initial states; P0 : (n,n)
+    measurements : streams in update order; ``z`` is ``(N,m)`` (same for all runs) or ``(B,N,m)``,
+        NaN rows where absent (the NaN pattern must be the same in every run); ``R`` is ``(N,m,m)``
+        (shared) or ``(B,N,m,m)``
+    update : ``"joseph"`` ``(I-KH)P(I-KH)^T + KRK^T``, ``"paper"`` ``(I-KH)P(I-KH)^T``, ``"standard"`` ``(I-KH)P``
+
+    Per frame: predict (``x <- F x``, ``P <- F P F^T + Q``; skipped at frame 0 unless
+    ``predict_at_first_frame``), then for each stream with a measurement: ``y = z - H x``,
+    ``S = H P H^T + R``, ``K = P H^T S^-1``, ``x <- x + K y``, then the ``P`` update.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    Q = np.asarray(Q, dtype=np.float64)
+    nx = F.shape[0]
+    x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
+    B = max([x.shape[0]] + [m.z.shape[0] for m in measurements if m.z.ndim == 3]
+            + [m.R.shape[0] for m in measurements if m.R.ndim == 4])
+    if x.shape[0] not in (1, B):
+        raise InputError(f"batch_kf: x0 has {x.shape[0]} rows, batch is {B}")
+    x = np.broadcast_to(x, (B, nx)).copy()
+    per_run_P = any(m.R.ndim == 4 for m in measurements)
+    P = np.broadcast_to(np.asarray(P0, dtype=np.float64), ((B if per_run_P else 1), nx, nx)).copy()
+    if update not in ("joseph", "paper", "standard"):
+        raise InputError(f"batch_kf: update must be joseph/paper/standard, got {update!r}")
+    streams = []
+    for m in measurements:
+        z = m.z
+        fin = np.all(np.isfinite(z), axis=-1)
+        mask = fin if z.ndim == 2 else fin[0]
+        if z.ndim == 3 and np.any(fin != mask):
+            raise FusionError(f"batch_kf: stream {m.sensor!r}: runs have different update schedules")
+        if len(mask) != n_frames:
+            raise InputError(f"batch_kf: stream {m.sensor!r} has {len(mask)} frames, expected {n_frames}")
+        frames = np.nonzero(mask)[0]
+        mdim = m.H.shape[0]
+        K_ = len(frames)
+        log = {
+            "frames": frames,
+            "nu": np.zeros((B, K_, mdim)) if keep_innovations else None,
+            "S": np.zeros(((B if per_run_P else 1), K_, mdim, mdim)) if keep_innovations else None,
+        }
+        streams.append((m, mask, log, {f: j for j, f in enumerate(frames)}))
+    xs = np.zeros((B, n_frames, nx))
+    Ps = np.zeros(((B if per_run_P else 1), n_frames, nx, nx))
+    I = np.eye(nx)
+    FT = F.T
+    for k in range(n_frames):
+        if k > 0 or predict_at_first_frame:
+            x = x @ FT  # x <- F x
+            P = F @ P @ FT + Q  # P <- F P F^T + Q
+        for m, mask, log, pos in streams:
+            if not mask[k]:
+                continue
+            H = m.H
+            zk = m.z[k] if m.z.ndim == 2 else m.z[:, k]
+            Rk = m.R[k] if m.R.ndim == 3 else m.R[:, k]
+            y = zk - x @ H.T  # y = z - H x
+            PHT = P @ H.T
+            S = H @ PHT + Rk  # S = H P H^T + R
+            K = PHT @ np.linalg.inv(S)  # K = P H^T S^-1
+            if K.shape[0] == 1:
+                x = x + y @ K[0].T  # x <- x + K y
+            else:
+                x = x + np.einsum("bij,bj->bi", K, y)
+            I_KH = I - K @ H
+            if update == "joseph":
+                P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ Rk @ np.swapaxes(K, -1, -2)
+            elif update == "paper":
+                P = I_KH @ P @ np.swapaxes(I_KH, -1, -2)
+            else:
+                P = I_KH @ P
+            if keep_innovations:
+                j = pos[k]
+                log["nu"][:, j] = y
+                log["S"][:, j] = S
+        xs[:, k] = x
+        Ps[:, k] = P
+    updates = {}
+    for m, _mask, log, _pos in streams:
+        if not keep_innovations:
+            updates[m.sensor] = (log["frames"], None, None, None)
+            continue
+        nu, S = log["nu"], log["S"]
+        nis = nees(nu, S)  # nu^T S^-1 nu per run and update (S broadcast over runs when shared)
+        updates[m.sensor] = (log["frames"], nu, S[0] if not per_run_P else S, nis)
+    return BatchKFOutput(xs, Ps[0] if not per_run_P else Ps, updates)
+
+
+def _setup(inputs: FusionInputs, case: FusionCase):
+    p = resolve_params(case.params)
+    meas, info = build_measurements(inputs, case, p)
+    x0, P0 = initial_state(inputs, case, p)
+    T = 1.0 / inputs.fps if inputs.n_frames > 1 else 0.0
+    return p, meas, info, x0, P0, transition_matrix(T), process_noise(T, p["sv"], p["process_noise"])
+
+
+def run_paper_kf_numpy(inputs: FusionInputs, case: FusionCase) -> FusionResult:
+    """The paper's KF with :func:`batch_kf` (batch of one); same result as :func:`~bslam.fusion.paper_kf.run_paper_kf`."""
+    p, meas, info, x0, P0, F, Q = _setup(inputs, case)
+    out = batch_kf(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
+                   predict_at_first_frame=p["predict_at_first_frame"])
+    updates = {}
+    for s, (frames, nu, S, nis) in out.updates.items():
+        updates[s] = UpdateLog(s, frames, inputs.t_s[frames], nu[0], S, nis[0], np.ones(len(frames), dtype=bool))
+    return result_from_arrays(inputs, case, "paper_kf_numpy", out.x[0], out.P, updates, info, p)
+
+
+class PaperKFNumpy:
+    """Registered method ``"paper_kf_numpy"``: the paper's KF on :func:`batch_kf` (fast, same numbers)."""
+
+    def __init__(self, case: FusionCase):
+        resolve_params(case.params)
+        self.case = case
+
+    def run(self, inputs: FusionInputs) -> FusionResult:
+        return run_paper_kf_numpy(inputs, self.case)
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+
+def gnss_run_seeds(seed: int, n_runs: int) -> list[np.random.Generator]:
+    """Independent generators for ``n_runs`` runs (``SeedSequence(seed).spawn``)."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(int(n_runs))]
+
+
+@dataclass(eq=False)
+class MonteCarloResult:
+    """``M`` runs of one case with independent GNSS noise.
+
+    Attributes
+    ----------
+    t_s : (N,) frame times; case : the case name; n_runs : M
+    errors : (M,N,3) position error per run and frame [m]
+    rmse_per_frame : (N,3) ``sqrt(mean_runs e^2)`` per frame (the paper's curve) [m]
+    rmse_per_run : (M,3) RMSE over all frames of each run [m]
+    rmse_overall : (3,) RMSE over all runs and frames [m]
+    nees_position : (M,N) position NEES (3 dof, or the ``nees_axes`` given)
+    nees_state : (M,N) full-state NEES (6 dof) when truth states were given, else None
+    nis : {sensor: (M,K)} NIS per update; ``nis_dof`` {sensor: m}
+    covariance : (N,6,6) shared covariance (or (M,N,6,6))
+    """
+
+    t_s: np.ndarray
+    case: str
+    n_runs: int
+    errors: np.ndarray
+    nees_position: np.ndarray
+    nees_state: np.ndarray | None
+    nis: dict
+    nis_dof: dict
+    covariance: np.ndarray
+    nees_axes: str = "xyz"
+    states: np.ndarray | None = None
+
+    @property
+    def rmse_per_frame(self) -> np.ndarray:
+        return np.sqrt(np.mean(self.errors**2, axis=0))
+
+    @property
+    def rmse_per_run(self) -> np.ndarray:
+        return np.sqrt(np.mean(self.errors**2, axis=1))
+
+    @property
+    def rmse_overall(self) -> np.ndarray:
+        return rmse_per_axis(self.errors.reshape(-1, 3))
+
+    def summary(self) -> dict:
+        r = self.rmse_overall
+        out = {
+            "case": self.case, "n_runs": self.n_runs, "n_frames": len(self.t_s),
+            "rmse_m": {"x": float(r[0]), "y": float(r[1]), "z": float(r[2])},
+            "nees_position_mean": float(np.mean(self.nees_position)),
+            "nis_mean": {k: float(np.mean(v)) for k, v in self.nis.items() if v.size},
+        }
+        if self.nees_state is not None:
+            out["nees_state_mean"] = float(np.mean(self.nees_state))
+        return out
+
+
+def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int = 100, seed: int = 0,
+                truth_state=None, nees_axes: str = "xyz", keep_states: bool = False) -> MonteCarloResult:
+    """Run ``case`` ``n_runs`` times with GNSS fixes simulated by ``gnss_config`` with independent seeds.
+
+    ``inputs`` supplies frame times, ground truth (required) and VO (held fixed across runs; its
+    ``gnss`` is replaced). ``truth_state (N,6)`` (``[x vx y vy z vz]``) enables the full-state NEES;
+    errors are against ``truth_state`` positions when given, else the ground-truth positions.
+    """
+    from bslam.gnss.simulate import simulate_gnss
+
+    if inputs.gt is None:
+        raise FusionError("monte_carlo: inputs need ground truth (gt)")
+    if int(n_runs) < 1:
+        raise InputError(f"monte_carlo: n_runs must be >= 1, got {n_runs}")
+    gens = gnss_run_seeds(seed, n_runs)
+    gt = inputs.gt
+    if len(gt) != inputs.n_frames:
+        gt = gt.resample(inputs.t_s)
+    fixes = [simulate_gnss(gt, gnss_config, rng=g) for g in gens]
+    inp0 = inputs.replace(gnss=fixes[0])
+    p, meas, info, x0, P0, F, Q = _setup(inp0, case)
+    if case.gps != "none":
+        rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
+        idx = inp0.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
+        have = idx >= 0
+        z = np.full((n_runs, inputs.n_frames, len(rows)), np.nan)
+        for r, fx in enumerate(fixes):
+            if len(fx) != len(fixes[0]) or not np.array_equal(fx.t_s, fixes[0].t_s):
+                raise FusionError("monte_carlo: GNSS fix times differ between runs")
+            z[r, have] = fx.enu[idx[have]][:, rows]
+        g = meas[0]
+        R = g.R
+        if p["gps_r"] == "reported":
+            covs = np.stack([fx.cov for fx in fixes])
+            if not np.allclose(covs, covs[0], rtol=0, atol=0):
+                R = np.broadcast_to(R, (n_runs,) + R.shape).copy()
+                for r in range(n_runs):
+                    R[r, have] = covs[r][idx[have]][:, rows][:, :, rows]
+        meas[0] = Measurement(g.sensor, g.H, z, R)
+    out = batch_kf(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
+                   predict_at_first_frame=p["predict_at_first_frame"])
+    pi = list(POS_IDX)
+    if truth_state is not None:
+        ts = np.asarray(truth_state, dtype=np.float64)
+        if ts.shape != (inputs.n_frames, 6):
+            raise InputError(f"monte_carlo: truth_state must be ({inputs.n_frames},6), got {ts.shape}")
+        truth_pos = ts[:, pi]
+    else:
+        ts = None
+        truth_pos = gt.positions
+    err = out.x[:, :, pi] - truth_pos
+    P = out.P
+    Pp = P[..., pi, :][..., pi]
+    sel = ["xyz".index(a) for a in nees_axes]
+    ne_pos = nees(err[..., sel], Pp[..., sel, :][..., sel])
+    ne_state = nees(out.x - ts, P) if ts is not None else None
+    nis = {s: u[3] for s, u in out.updates.items()}
+    dof = {s: (u[1].shape[-1] if u[1] is not None else 0) for s, u in out.updates.items()}
+    return MonteCarloResult(t_s=np.array(inputs.t_s), case=case.name, n_runs=int(n_runs), errors=err,
+                            nees_position=ne_pos, nees_state=ne_state, nis=nis, nis_dof=dof, covariance=P,
+                            nees_axes=nees_axes, states=out.x if keep_states else None)
+
+
+def _register():
+    from bslam.fusion.base import register_method
+
+    register_method("paper_kf_numpy", PaperKFNumpy)
+
+
+_register()

@@ -1,0 +1,330 @@
+"""The paper's linear Kalman filter (Kalisz et al. 2019, section 4-5) on filterpy, and its measurement models.
+
+State and model
+---------------
+State ``x = [x, vx, y, vy, z, vz]`` (the paper's order), world ENU [m, m/s]. Constant velocity,
+per axis block, with ``T`` the frame period::
+
+    F_axis = [[1, T], [0, 1]]
+    Q_axis = [[d3, d2], [d2, d1]],  d1 = sv T,  d2 = sv T^2 / 2,
+             d3 = sv T^3 / 3 + d1   (process_noise="paper": eq. 2-5 exactly as printed)
+             d3 = sv T^3 / 3        (process_noise="textbook": continuous white-noise acceleration,
+                                     sv = acceleration spectral density [m^2/s^3])
+
+``x0 = 0`` (or the ground-truth position and velocity at frame 0 when the case is ``initialized``),
+``P0 = diag(sigma_x0^2, sigma_v0^2, ...)``.
+
+Per frame ``k``: predict (not at frame 0 unless ``predict_at_first_frame``), then each update whose
+measurement exists at that frame, GPS first, then VO. Update (``z`` as a column ``(m,1)``)::
+
+    y = z - H x,  S = H P H^T + R,  K = P H^T S^-1,  x <- x + K y
+    update="joseph":   P <- (I - K H) P (I - K H)^T + K R K^T     (default, filterpy's form)
+    update="paper":    P <- (I - K H) P (I - K H)^T               (the published code: K R K^T dropped)
+    update="standard": P <- (I - K H) P
+
+Measurement models (rows of ``H`` select state entries)
+-------------------------------------------------------
+* ``gps``: fix position, ``"xy"`` (the paper) or ``"xyz"``; ``R = sigma_gps^2 I`` (``gps_r="sigma"``)
+  or the fix's reported covariance (``gps_r="reported"``).
+* ``vo_position`` (case ``vo="position"``): raw VO positions placed with the first ground-truth
+  pose, not scaled: ``z = R_w0 p_vo + t_w0``; ``R = sigma_vo_position^2 I``.
+* ``vo_aligned`` (``vo="aligned"``): VO positions mapped by the Umeyama similarity fitted to
+  ground truth on all valid frames or the first ``align_frames`` (the automatic version of the
+  paper's manual alignment): ``z = s R p_vo + t``.
+* ``vo_velocity`` (``vo="velocity"``): ``z_k = R_w0 (p_vo[k] - p_vo[k-1]) fps`` (finite differences
+  rotated into the world by the first camera's orientation, not scaled). At frame 0 the paper uses
+  velocity 0 (``vo_velocity_first="zero"``); ``"skip"`` makes no update there. Frames whose VO pose
+  or the previous one is missing make no update.
+
+Parameters (``FusionCase.params``; the paper's section 5 defaults in :data:`PAPER_DEFAULTS`)
+-------------------------------------------------------------------------------------------
+``sigma_gps_m`` 1.0, ``sigma_vo`` 5.0 (VO position [m] and velocity [m/s]; ``sigma_vo_position`` /
+``sigma_vo_velocity`` override one), ``sigma_x0_m`` 0.02, ``sigma_v0_mps`` 0.4, ``sv`` 0.2,
+``process_noise`` "paper", ``update`` "joseph", ``gps_r`` "sigma", ``vo_axes`` "xyz",
+``align_frames`` None, ``align_with_scale`` True, ``vo_velocity_first`` "zero",
+``predict_at_first_frame`` False.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.errors import ConfigError, FusionError
+from bslam.fusion.base import (
+    FusionCase,
+    FusionInputs,
+    FusionResult,
+    UpdateRecorder,
+    register_method,
+)
+
+__all__ = [
+    "PAPER_DEFAULTS",
+    "STATE_NAMES",
+    "POS_IDX",
+    "VEL_IDX",
+    "Measurement",
+    "resolve_params",
+    "transition_matrix",
+    "process_noise",
+    "selection_matrix",
+    "initial_state",
+    "build_measurements",
+    "vo_velocity_world",
+    "align_vo",
+    "run_paper_kf",
+    "PaperKF",
+    "result_from_arrays",
+]
+
+STATE_NAMES = ("x", "vx", "y", "vy", "z", "vz")
+POS_IDX = (0, 2, 4)
+VEL_IDX = (1, 3, 5)
+
+PAPER_DEFAULTS = {
+    "sigma_gps_m": 1.0,
+    "sigma_vo": 5.0,
+    "sigma_vo_position": None,
+    "sigma_vo_velocity": None,
+    "sigma_x0_m": 0.02,
+    "sigma_v0_mps": 0.4,
+    "sv": 0.2,
+    "process_noise": "paper",
+    "update": "joseph",
+    "gps_r": "sigma",
+    "vo_axes": "xyz",
+    "align_frames": None,
+    "align_with_scale": True,
+    "vo_velocity_first": "zero",
+    "predict_at_first_frame": False,
+}
+_CHOICES = {
+    "process_noise": ("paper", "textbook"),
+    "update": ("joseph", "paper", "standard"),
+    "gps_r": ("sigma", "reported"),
+    "vo_axes": ("xyz", "xy"),
+    "vo_velocity_first": ("zero", "skip"),
+}
+
+
+def resolve_params(params) -> dict:
+    """Paper defaults updated with ``params``; unknown keys or bad choices raise ConfigError."""
+    unknown = sorted(set(params) - set(PAPER_DEFAULTS))
+    if unknown:
+        raise ConfigError(f"paper_kf: unknown parameter(s) {unknown}; known: {sorted(PAPER_DEFAULTS)}")
+    p = {**PAPER_DEFAULTS, **params}
+    for k, choices in _CHOICES.items():
+        if p[k] not in choices:
+            raise ConfigError(f"paper_kf: {k} must be one of {choices}, got {p[k]!r}")
+    for k in ("sigma_gps_m", "sigma_vo", "sigma_x0_m", "sigma_v0_mps", "sv"):
+        if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] > 0):
+            raise ConfigError(f"paper_kf: {k} must be a positive number, got {p[k]!r}")
+    if p["sigma_vo_position"] is None:
+        p["sigma_vo_position"] = p["sigma_vo"]
+    if p["sigma_vo_velocity"] is None:
+        p["sigma_vo_velocity"] = p["sigma_vo"]
+    if p["align_frames"] is not None and int(p["align_frames"]) < 3:
+        raise ConfigError(f"paper_kf: align_frames must be >= 3 or None, got {p['align_frames']!r}")
+    return p
+
+
+def transition_matrix(T: float) -> np.ndarray:
+    """``F (6,6)``: constant velocity per axis, ``[[1, T], [0, 1]]`` blocks."""
+    F = np.eye(6)
+    for i in POS_IDX:
+        F[i, i + 1] = T
+    return F
+
+
+def process_noise(T: float, sv: float, form: str = "paper") -> np.ndarray:
+    """``Q (6,6)`` with per-axis blocks ``[[d3, d2], [d2, d1]]`` (see the module doc for ``form``)."""
+    d1 = sv * T  # d1 = sv T
+    d2 = sv * T**2 / 2.0  # d2 = sv T^2 / 2
+    if form == "paper":
+        d3 = sv * T**3 / 3.0 + d1  # d3 = sv T^3 / 3 + sv T   (eq. 2-5 as printed)
+    elif form == "textbook":
+        d3 = sv * T**3 / 3.0  # d3 = sv T^3 / 3
+    else:
+        raise ConfigError(f"process_noise form must be 'paper' or 'textbook', got {form!r}")
+    Q = np.zeros((6, 6))
+    for i in POS_IDX:
+        Q[i : i + 2, i : i + 2] = [[d3, d2], [d2, d1]]
+    return Q
+
+
+def selection_matrix(indices) -> np.ndarray:
+    """``H (m,6)`` with a 1 at ``(r, indices[r])``."""
+    H = np.zeros((len(indices), 6))
+    H[np.arange(len(indices)), list(indices)] = 1.0
+    return H
+
+
+@dataclass(eq=False)
+class Measurement:
+    """One measurement stream: ``z (N,m)`` (or ``(B,N,m)`` for batches), NaN rows where absent.
+
+    ``H (m,6)`` is constant; ``R (N,m,m)`` per frame. ``mask (N,)`` marks frames with an update.
+    """
+
+    sensor: str
+    H: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        z = self.z if self.z.ndim == 2 else self.z[0]
+        return np.all(np.isfinite(z), axis=1)
+
+
+def vo_velocity_world(inputs: FusionInputs, first: str = "zero") -> np.ndarray:
+    """VO velocity ``(N,3)`` [VO units/s] in the world: ``R_w0 (p_vo[k] - p_vo[k-1]) fps``; NaN where absent."""
+    p = inputs.vo_positions()
+    v = np.full_like(p, np.nan)
+    v[1:] = (p[1:] - p[:-1]) * inputs.fps
+    v[0] = 0.0 if first == "zero" else np.nan
+    if inputs.T_world_cam0 is None:
+        raise FusionError("vo velocity: T_world_cam0 (or gt) is needed to rotate VO into the world")
+    return v @ inputs.T_world_cam0[:3, :3].T
+
+
+def align_vo(inputs: FusionInputs, align_frames: int | None = None, with_scale: bool = True) -> geo.Similarity:
+    """Umeyama similarity ``p_world ≈ s R p_vo + t`` fitted on valid frames (the first ``align_frames`` only)."""
+    if inputs.gt is None:
+        raise FusionError("vo-aligned case needs ground truth (gt) to fit the alignment")
+    p_vo = inputs.vo_positions()
+    p_gt = inputs.gt_positions
+    sel = np.nonzero(inputs.vo_valid)[0]
+    if align_frames is not None:
+        sel = sel[sel < int(align_frames)]
+    if len(sel) < 3:
+        raise FusionError(f"vo-aligned: only {len(sel)} valid VO frames to align (need >= 3)")
+    return geo.umeyama(p_vo[sel], p_gt[sel], with_scale=with_scale)
+
+
+def _gps_R(inputs: FusionInputs, idx: np.ndarray, rows: list[int], p: dict) -> np.ndarray:
+    n, m = len(idx), len(rows)
+    if p["gps_r"] == "sigma":
+        return np.broadcast_to(p["sigma_gps_m"] ** 2 * np.eye(m), (n, m, m)).copy()
+    R = np.broadcast_to(np.eye(m), (n, m, m)).copy()
+    have = idx >= 0
+    R[have] = inputs.gnss.cov[idx[have]][:, rows][:, :, rows]
+    return R
+
+
+def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[list[Measurement], dict]:
+    """The measurement streams of ``case`` (GPS first, then VO) and an info dict (alignment, ...)."""
+    n = inputs.n_frames
+    out: list[Measurement] = []
+    info: dict = {}
+    if case.gps != "none":
+        if inputs.gnss is None:
+            raise FusionError(f"case {case.name!r} uses GPS but no GNSS fixes were given")
+        rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
+        idx = inputs.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
+        z = np.full((n, len(rows)), np.nan)
+        z[idx >= 0] = inputs.gnss.enu[idx[idx >= 0]][:, rows]
+        out.append(Measurement("gps", selection_matrix([POS_IDX[r] for r in rows]), z, _gps_R(inputs, idx, rows, params)))
+        info["gps_updates"] = int(np.sum(idx >= 0))
+    if case.vo != "none":
+        if not inputs.has_vo:
+            raise FusionError(f"case {case.name!r} uses VO ({case.vo}) but no VO poses were given")
+        axes = [0, 1, 2] if params["vo_axes"] == "xyz" else [0, 1]
+        if case.vo == "position":
+            zz = inputs.vo_positions_world(1.0)
+            sensor, sig, idx = "vo_position", params["sigma_vo_position"], POS_IDX
+        elif case.vo == "aligned":
+            sim = align_vo(inputs, params["align_frames"], params["align_with_scale"])
+            zz = sim.apply_points(inputs.vo_positions())
+            info["alignment"] = {"scale": sim.scale, "R": sim.R.tolist(), "t": sim.t.tolist(),
+                                 "frames": params["align_frames"] or "all"}
+            sensor, sig, idx = "vo_aligned", params["sigma_vo_position"], POS_IDX
+        elif case.vo == "velocity":
+            zz = vo_velocity_world(inputs, params["vo_velocity_first"])
+            sensor, sig, idx = "vo_velocity", params["sigma_vo_velocity"], VEL_IDX
+        else:
+            raise ConfigError(f"paper_kf: vo must be one of none/position/aligned/velocity, got {case.vo!r}")
+        zz = zz[:, axes]
+        R = np.broadcast_to(sig**2 * np.eye(len(axes)), (n, len(axes), len(axes))).copy()
+        out.append(Measurement(sensor, selection_matrix([idx[a] for a in axes]), zz, R))
+    return out, info
+
+
+def initial_state(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``x0 (6,)`` (zeros, or ground truth when ``case.initialized``) and ``P0 (6,6)``."""
+    x0 = np.zeros(6)
+    if case.initialized:
+        if inputs.gt is None:
+            raise FusionError(f"case {case.name!r} is 'initialized' but no ground truth was given")
+        x0[list(POS_IDX)] = inputs.gt_positions[0]
+        x0[list(VEL_IDX)] = inputs.gt_velocities[0]
+    P0 = np.diag([params["sigma_x0_m"] ** 2, params["sigma_v0_mps"] ** 2] * 3)
+    return x0, P0
+
+
+def result_from_arrays(inputs: FusionInputs, case: FusionCase, method: str, xs, Ps, updates, info, params,
+                       ) -> FusionResult:
+    """Wrap ``xs (N,6)``, ``Ps (N,6,6)`` as a :class:`FusionResult`."""
+    pi, vi = list(POS_IDX), list(VEL_IDX)
+    return FusionResult(
+        t_s=np.array(inputs.t_s), state=xs, covariance=Ps, state_names=STATE_NAMES,
+        positions_world=xs[:, pi], position_covariance=Ps[:, pi][:, :, pi],
+        velocities_world=xs[:, vi], velocity_covariance=Ps[:, vi][:, :, vi],
+        updates=updates, method=method, case=case.name, extras=dict(info),
+        meta={"params": {k: v for k, v in params.items()}, "fps": inputs.fps},
+    )
+
+
+def run_paper_kf(inputs: FusionInputs, case: FusionCase) -> FusionResult:
+    """Run the paper's KF with filterpy's ``KalmanFilter`` on ``inputs`` (see the module doc)."""
+    from filterpy.kalman import KalmanFilter
+
+    p = resolve_params(case.params)
+    meas, info = build_measurements(inputs, case, p)
+    x0, P0 = initial_state(inputs, case, p)
+    n = inputs.n_frames
+    T = 1.0 / inputs.fps if n > 1 else 0.0
+    kf = KalmanFilter(dim_x=6, dim_z=2)
+    kf.F = transition_matrix(T)
+    kf.Q = process_noise(T, p["sv"], p["process_noise"])
+    kf.x = x0.reshape(6, 1).copy()
+    kf.P = P0.copy()
+    I6 = np.eye(6)
+    masks = [m.mask for m in meas]
+    xs = np.zeros((n, 6))
+    Ps = np.zeros((n, 6, 6))
+    rec = UpdateRecorder()
+    for k in range(n):
+        if k > 0 or p["predict_at_first_frame"]:
+            kf.predict()
+        for m, mask in zip(meas, masks):
+            if not mask[k]:
+                continue
+            P_prior = kf.P.copy()
+            z = m.z[k].reshape(-1, 1)  # filterpy needs a column (m,1): a 1-D z broadcasts x to (n,n)
+            kf.update(z, R=m.R[k], H=m.H)
+            if p["update"] != "joseph":
+                I_KH = I6 - kf.K @ m.H
+                kf.P = I_KH @ P_prior @ I_KH.T if p["update"] == "paper" else I_KH @ P_prior
+            rec.add(m.sensor, k, inputs.t_s[k], kf.y[:, 0], kf.S)
+        xs[k] = kf.x[:, 0]
+        Ps[k] = kf.P
+    return result_from_arrays(inputs, case, "paper_kf", xs, Ps, rec.finish(), info, p)
+
+
+class PaperKF:
+    """Registered method ``"paper_kf"``: ``PaperKF(case).run(inputs)`` runs :func:`run_paper_kf`."""
+
+    def __init__(self, case: FusionCase):
+        resolve_params(case.params)  # fail early on bad settings
+        self.case = case
+
+    def run(self, inputs: FusionInputs) -> FusionResult:
+        return run_paper_kf(inputs, self.case)
+
+
+register_method("paper_kf", PaperKF)
