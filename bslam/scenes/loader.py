@@ -1,0 +1,393 @@
+"""Load a world (shipped name or any Mitsuba 3 XML) once, with its up-axis, own camera and sun.
+
+Frames
+------
+Our world is Z-up (Blender's). A scene file may use another frame: ``T_scene_world`` maps our
+world into it (``p_scene = T_scene_world p_world``), so a CV camera pose ``T_world_cam`` becomes the
+Mitsuba sensor ``to_world = T_scene_world @ mitsuba_from_cv(T_world_cam)``. The mitsuba-blender
+add-on writes a Y-up scene, Blender ``(x, y, z)`` -> ``(x, z, -y)``: ``T_scene_world = T_YUP_FROM_ZUP``.
+
+Up-axis rule (``load_scene(up_axis=None)``), first match wins:
+
+1. the ``up_axis`` argument (``'z'`` or ``'y'``);
+2. a shipped world, or an XML whose comments carry ``bslam:up_axis=z|y`` (our generator writes it),
+   or whose sidecar ``<stem>.json`` (``format: bslam-world``) has ``up_axis``;
+3. an XML with a sensor: the sensor's image-up vector (column 1 of its ``to_world``) - ``'y'`` when its
+   y component is at least as large in magnitude as its z component (a camera held upright in a
+   Y-up file, as the add-on writes), else ``'z'``;
+4. otherwise ``'z'``.
+
+Errors: malformed XML, a referenced file (``filename`` attributes, resolved against the XML's folder
+after ``$`` parameter substitution) that does not exist, an undeclared parameter, or any error Mitsuba
+raises while loading (unknown plugin, bad value) become :class:`bslam.errors.SceneError` naming the
+XML file and the missing path or element.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.camera import Camera
+from bslam.errors import BslamError, InputError, SceneError
+from bslam.scenes.build import FORMAT, SHIPPED_DIR, WORLD_NAMES, world_trajectory
+from bslam.scenes.sun import Sun, as_sun
+
+__all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_scene_xml", "XmlInfo"]
+
+_UP_TAG = re.compile(r"bslam:up_axis=([yz])")
+
+
+def resolve_source(source) -> tuple[Path, bool]:
+    """``(xml_path, is_shipped)`` for a shipped world name or an XML path; unknown names raise SceneError."""
+    if isinstance(source, str) and source in WORLD_NAMES:
+        p = SHIPPED_DIR / source / f"{source}.xml"
+        if not p.is_file():
+            raise SceneError(f"shipped world {source!r} is not built at {p}; run `bslam scenes build`")
+        return p, True
+    p = Path(source)
+    if p.suffix.lower() != ".xml" and not p.exists():
+        raise SceneError(f"unknown scene {str(source)!r}: not a shipped world ({', '.join(WORLD_NAMES)}) "
+                         "and not an existing XML file")
+    if not p.is_file():
+        raise SceneError(f"scene file not found: {p}")
+    p = p.resolve()
+    shipped = p.parent.name == p.stem and p.stem in WORLD_NAMES and p.parent.parent == SHIPPED_DIR.resolve()
+    return p, shipped
+
+
+class XmlInfo:
+    """What a pre-parse of a Mitsuba XML found (no Mitsuba needed)."""
+
+    def __init__(self, path: Path, text: str, root: ET.Element):
+        self.path = path
+        self.text = text
+        self.root = root
+        #: declared ``<default name value>`` parameters (name -> string)
+        self.defaults = {d.get("name"): d.get("value") for d in root.iter("default") if d.get("name")}
+        self.has_sensor = any(c.tag == "sensor" for c in root)
+        m = _UP_TAG.search(text)
+        self.up_tag = m.group(1) if m else None
+
+    def line_of(self, needle: str) -> int | None:
+        i = self.text.find(needle)
+        return None if i < 0 else self.text.count("\n", 0, i) + 1
+
+    def substitute(self, value: str, params: dict) -> str:
+        """Textual ``$name`` substitution (longest names first), as Mitsuba does."""
+        vals = dict(self.defaults)
+        vals.update({k: str(v) for k, v in params.items()})
+        for k in sorted(vals, key=len, reverse=True):
+            value = value.replace("$" + k, str(vals[k]))
+        return value
+
+    def referenced_files(self, params: dict) -> list[tuple[str, Path, str]]:
+        """``(raw value, resolved path, element description)`` for every ``filename`` attribute."""
+        out = []
+        parents = {c: p for p in self.root.iter() for c in p}
+        for el in self.root.iter():
+            if el.get("name") == "filename" and el.get("value") is not None:
+                raw = el.get("value")
+                owner = parents.get(el)
+                what = f"<{owner.tag} type=\"{owner.get('type')}\">" if owner is not None else "<scene>"
+                out.append((raw, self._resolve(self.substitute(raw, params)), what))
+            elif el.tag == "include" and el.get("filename"):
+                raw = el.get("filename")
+                out.append((raw, self._resolve(self.substitute(raw, params)), "<include>"))
+        return out
+
+    def _resolve(self, value: str) -> Path:
+        p = Path(value)
+        return p if p.is_absolute() else (self.path.parent / p)
+
+
+def parse_scene_xml(path) -> XmlInfo:
+    """Read and pre-parse a Mitsuba XML; malformed XML or a root other than ``<scene>`` raise SceneError."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SceneError(f"{path}: cannot read scene file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not a UTF-8 text file ({e.reason})") from None
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as e:
+        line, col = e.position
+        raise SceneError(f"{path}:{line}: malformed XML (line {line}, column {col}): {e}") from None
+    if root.tag != "scene":
+        raise SceneError(f"{path}: root element is <{root.tag}>, expected <scene>")
+    return XmlInfo(path, text, root)
+
+
+def _np44(T) -> np.ndarray:
+    a = np.array(T.matrix if hasattr(T, "matrix") else T, dtype=np.float64)
+    return a.reshape(4, 4) if a.size == 16 else a[..., 0].reshape(4, 4)
+
+
+def _scalar(x) -> float:
+    return float(np.array(x, dtype=np.float64).reshape(-1)[0])
+
+
+class SceneHandle:
+    """A loaded scene: the ``mi.Scene`` plus our frame conventions, the XML's own camera and the sun.
+
+    Attributes
+    ----------
+    scene : mitsuba.Scene, loaded once (renderers pass their own sensor/integrator to ``mi.render``)
+    name : str; xml_path : pathlib.Path; shipped : bool
+    up_axis : ``'z'`` or ``'y'``; T_scene_world : (4,4) float64, our Z-up world -> scene frame
+    xml_camera : :class:`bslam.camera.Camera` from the XML's sensor (or None)
+    xml_T_world_cam : (4,4) CV camera pose in our world from the XML's sensor (or None)
+    sun : :class:`bslam.scenes.sun.Sun` used (shipped worlds / XMLs declaring ``$sun_*``) or None
+    sun_direction_world : (3,) unit vector towards the sun in our world, or None
+    params : dict of the parameters passed to Mitsuba; declared : dict of the XML's defaults
+    load_time_s : float, wall time of ``mi.load_file``
+    """
+
+    def __init__(self, source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False):
+        from bslam.backend import mitsuba
+
+        self.xml_path, self.shipped = resolve_source(source)
+        info = parse_scene_xml(self.xml_path)
+        self._info = info
+        self.name = self.xml_path.stem
+        self.declared = dict(info.defaults)
+        params = dict(params or {})
+        unknown = sorted(k for k in params if k not in info.defaults)
+        if unknown:
+            if not ignore_unknown_params:
+                raise SceneError(
+                    f"{self.xml_path}: parameter(s) {unknown} are not declared by the XML "
+                    f"(declared: {sorted(info.defaults) or 'none'}); Mitsuba would reject them")
+            params = {k: v for k, v in params.items() if k in info.defaults}
+        self._meta = self._read_meta()
+        sun = as_sun(sun)
+        has_sun_params = "sun_azimuth" in info.defaults and "sun_elevation" in info.defaults
+        if sun is not None:
+            if not has_sun_params:
+                raise SceneError(f"{self.xml_path}: sun= needs an XML declaring $sun_azimuth and $sun_elevation "
+                                 "(the shipped worlds do)")
+            params.update(sun.params())
+        if has_sun_params:
+            try:
+                self.sun = Sun(float(info.substitute("$sun_azimuth", params)),
+                               float(info.substitute("$sun_elevation", params)))
+            except (ValueError, BslamError) as e:
+                raise SceneError(f"{self.xml_path}: sun parameters are not numbers ({e})") from None
+        else:
+            self.sun = None
+        self.params = params
+        # pre-check files so the error names the XML and the missing path
+        for raw, p, what in info.referenced_files(params):
+            if not p.is_file():
+                line = info.line_of(raw)
+                where = f"{self.xml_path}:{line}" if line else f"{self.xml_path}"
+                raise SceneError(f"{where}: missing file {raw!r} (resolved to {p}) referenced by {what}")
+        mi = mitsuba()
+        t0 = time.perf_counter()
+        try:
+            self.scene = mi.load_file(str(self.xml_path), **{k: str(v) for k, v in params.items()})
+        except Exception as e:  # Mitsuba raises RuntimeError/ValueError with its own text
+            msg = str(e).strip().splitlines()
+            detail = " | ".join(s.strip() for s in msg if s.strip())[:2000]
+            raise SceneError(f"{self.xml_path}: Mitsuba could not load the scene: {detail}") from None
+        self.load_time_s = time.perf_counter() - t0
+        self._sensor_to_world = None
+        self.xml_camera = None
+        if info.has_sensor and len(self.scene.sensors()) > 0:
+            self._read_sensor(self.scene.sensors()[0])
+        self.up_axis = self._choose_up(up_axis, info)
+        self.T_scene_world = np.eye(4) if self.up_axis == "z" else geo.T_YUP_FROM_ZUP.copy()
+        self.xml_T_world_cam = None
+        if self._sensor_to_world is not None:
+            self.xml_T_world_cam = geo.validate_poses(
+                geo.invert(self.T_scene_world) @ geo.cv_from_mitsuba(self._sensor_to_world), "xml sensor")[0]
+        if self.sun is not None:
+            # $sun_* rotate about the scene's own z axis: the direction is in scene axes
+            self.sun_direction_world = self.T_scene_world[:3, :3].T @ self.sun.direction_world
+        else:
+            self.sun_direction_world = self._directional_sun()
+
+    # ------------------------------------------------------------------ helpers
+    def _read_meta(self) -> dict | None:
+        p = self.xml_path.with_suffix(".json")
+        if not p.is_file():
+            return None
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        return d if isinstance(d, dict) and d.get("format") == FORMAT else None
+
+    def _read_sensor(self, sensor) -> None:
+        import mitsuba as mi
+
+        p = mi.traverse(sensor)
+        if "to_world" not in p:
+            return
+        T = _np44(p["to_world"])
+        R = T[:3, :3]
+        s = np.linalg.norm(R, axis=0)
+        if np.any(s < 1e-12):
+            raise SceneError(f"{self.xml_path}: sensor to_world is degenerate")
+        U, _, Vt = np.linalg.svd(R / s)
+        if np.linalg.det(U @ Vt) < 0:
+            raise SceneError(f"{self.xml_path}: sensor to_world is mirrored (det < 0); the image would be flipped")
+        T = T.copy()
+        T[:3, :3] = U @ Vt
+        self._sensor_to_world = T
+        if "x_fov" in p:
+            W, H = (int(v) for v in sensor.film().size())
+            fov = _scalar(p["x_fov"])
+            f = W / 2.0 / math.tan(math.radians(fov) / 2.0)
+            ppx = _scalar(p["principal_point_offset_x"]) if "principal_point_offset_x" in p else 0.0
+            ppy = _scalar(p["principal_point_offset_y"]) if "principal_point_offset_y" in p else 0.0
+            self.xml_camera = Camera(W, H, f, f, W / 2.0 - ppx * W, H / 2.0 - ppy * H)
+
+    def _choose_up(self, up_axis, info: XmlInfo) -> str:
+        if up_axis is not None:
+            if up_axis not in ("z", "y"):
+                raise InputError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
+            return up_axis
+        if self.shipped:
+            return "z"
+        if info.up_tag:
+            return info.up_tag
+        if self._meta and self._meta.get("up_axis") in ("z", "y"):
+            return self._meta["up_axis"]
+        if self._sensor_to_world is not None:
+            up = self._sensor_to_world[:3, 1]
+            return "y" if abs(up[1]) >= abs(up[2]) else "z"
+        return "z"
+
+    def _directional_sun(self):
+        """Towards-the-sun direction of a ``directional`` emitter written with a ``direction`` vector."""
+        for em in self._info.root.iter("emitter"):
+            if em.get("type") != "directional":
+                continue
+            for v in em:
+                if v.tag == "vector" and v.get("name") == "direction":
+                    try:
+                        d = np.array([float(self._info.substitute(v.get(k, "0"), self.params)) for k in "xyz"])
+                    except ValueError:
+                        return None
+                    n = np.linalg.norm(d)
+                    if n > 0:
+                        return self.T_scene_world[:3, :3].T @ (-d / n)
+        return None
+
+    # ------------------------------------------------------------------ API
+    @property
+    def has_default_trajectory(self) -> bool:
+        return bool(self._meta and "trajectory" in self._meta)
+
+    def default_trajectory(self, fps: float = 25.0):
+        """The world's default camera :class:`~bslam.trajectory.Trajectory` (our world frame, CV poses)."""
+        if not self.has_default_trajectory:
+            raise SceneError(f"{self.xml_path}: no default trajectory (only shipped worlds, or XMLs with a "
+                             f"'{FORMAT}' sidecar {self.xml_path.with_suffix('.json').name}, have one); "
+                             "pass a trajectory (TUM file or Blender camera export)")
+        return world_trajectory(self._meta["trajectory"], fps=fps, name=f"{self.name}_default")
+
+    def sensor_to_world(self, T_world_cam) -> np.ndarray:
+        """Mitsuba sensor ``to_world`` (scene frame) for CV poses in our world: ``T_scene_world @ T @ diag(-1,-1,1,1)``."""
+        return self.T_scene_world @ geo.mitsuba_from_cv(geo.validate_poses(T_world_cam, "T_world_cam"))
+
+    def bounds_world(self) -> np.ndarray:
+        """``(2,3)`` axis-aligned bounds of the scene in our world frame [m]."""
+        bb = self.scene.bbox()
+        lo = np.array([_scalar(v) for v in bb.min])
+        hi = np.array([_scalar(v) for v in bb.max])
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        cw = geo.transform_points(geo.invert(self.T_scene_world), corners)
+        return np.stack([cw.min(axis=0), cw.max(axis=0)])
+
+    def files(self) -> list[Path]:
+        """The XML and every file it references (resolved, existing)."""
+        seen, out = set(), [self.xml_path]
+        for _, p, _ in self._info.referenced_files(self.params):
+            rp = p.resolve()
+            if rp not in seen:
+                seen.add(rp)
+                out.append(rp)
+        return out
+
+    def info(self) -> dict:
+        """Summary: name, path, up-axis, bounds, shapes/emitters, file sizes, parameters, trajectory length."""
+        files = self.files()
+        d = {
+            "name": self.name,
+            "xml_path": str(self.xml_path),
+            "shipped": self.shipped,
+            "up_axis": self.up_axis,
+            "bounds_world_m": self.bounds_world().round(4).tolist(),
+            "n_shapes": len(self.scene.shapes()),
+            "n_emitters": len(self.scene.emitters()),
+            "n_files": len(files),
+            "size_bytes": int(sum(p.stat().st_size for p in files)),
+            "load_time_s": round(self.load_time_s, 4),
+            "declared_params": dict(self.declared),
+            "params": {k: str(v) for k, v in self.params.items()},
+            "sun": None if self.sun is None else {"azimuth_deg": self.sun.azimuth_deg,
+                                                  "elevation_deg": self.sun.elevation_deg},
+            "xml_camera": None if self.xml_camera is None else self.xml_camera.to_dict(),
+        }
+        if self.has_default_trajectory:
+            tr = self.default_trajectory()
+            d["trajectory"] = {"frames_25fps": len(tr), "duration_s": round(tr.duration_s, 3),
+                               "length_m": round(tr.path_length_m(), 3)}
+        return d
+
+    def __repr__(self) -> str:
+        return f"SceneHandle({self.name!r}, up_axis={self.up_axis!r}, xml={str(self.xml_path)!r})"
+
+
+def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False) -> SceneHandle:
+    """Load a shipped world (by name) or any Mitsuba 3 XML file once.
+
+    Parameters
+    ----------
+    source : shipped world name (see :func:`list_scenes`) or path to an XML file
+    up_axis : ``'z'`` / ``'y'`` or None for the rule in the module docstring
+    params : XML ``$`` parameters (e.g. ``{'spp': 4}``); each must be declared by a ``<default>``
+        unless ``ignore_unknown_params`` (then undeclared ones are dropped)
+    sun : :class:`~bslam.scenes.sun.Sun`, ``(azimuth_deg, elevation_deg)`` or a dict; sets
+        ``$sun_azimuth`` / ``$sun_elevation`` (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
+    """
+    return SceneHandle(source, up_axis=up_axis, params=params, sun=sun, ignore_unknown_params=ignore_unknown_params)
+
+
+def _dir_size(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else 0
+
+
+def list_scenes(scenes_dir=None) -> list[dict]:
+    """Shipped worlds (no Mitsuba needed): name, description, paths, sizes, default trajectory length."""
+    root = Path(scenes_dir) if scenes_dir is not None else SHIPPED_DIR
+    out = []
+    for name in WORLD_NAMES:
+        xml = root / name / f"{name}.xml"
+        meta_p = root / name / f"{name}.json"
+        d = {"name": name, "xml_path": str(xml), "built": xml.is_file()}
+        if meta_p.is_file():
+            meta = json.loads(meta_p.read_text())
+            d["description"] = meta.get("description", "")
+            tr = world_trajectory(meta["trajectory"])
+            d["trajectory"] = {"kind": meta["trajectory"]["kind"], "frames_25fps": len(tr),
+                               "duration_s": round(tr.duration_s, 3), "length_m": round(tr.path_length_m(), 3)}
+            d["n_triangles"] = int(sum(meta.get("n_triangles", {}).values()))
+            textures = [root / "_textures" / f"{m}.png" for m in meta.get("n_triangles", {})]
+            textures.append(root / "_textures" / "sky.hdr")
+            d["size_bytes_world"] = _dir_size(root / name)
+            d["size_bytes_textures"] = int(sum(p.stat().st_size for p in textures if p.is_file()))
+            d["size_bytes"] = d["size_bytes_world"] + d["size_bytes_textures"]
+        out.append(d)
+    return out
