@@ -138,3 +138,37 @@ def test_corrupt_frame_is_rerendered_and_settings_mismatch_raises(scene, tmp_pat
     assert json.loads((out / "meta.json").read_text())["settings"]["renderer"]["spp"] == 1 and len(seq) == 3
     with pytest.raises(ConfigError, match="exposure"):
         render_sequence(scene, tr, CAM, tmp_path / "x", timing=SensorTiming(exposure_ms=3.0), progress=False)
+
+
+def test_cli_render_xml_with_tum_and_effects(tmp_path):
+    from bslam.cli import main
+    from bslam.trajectory import write_tum
+
+    xml = tmp_path / "wall.xml"
+    xml.write_text("""<scene version="3.0.0">
+<emitter type="constant"><rgb name="radiance" value="0.6"/></emitter>
+<shape type="rectangle"><transform name="to_world"><scale x="8" y="4"/><rotate x="1" angle="90"/>
+<translate x="0" y="6" z="1.5"/></transform>
+<bsdf type="twosided"><bsdf type="diffuse"><texture type="checkerboard" name="reflectance">
+<transform name="to_uv"><scale value="10"/></transform></texture></bsdf></bsdf></shape>
+</scene>
+""")
+    write_tum(tmp_path / "t.tum", traj(4))
+    out = tmp_path / "seq"
+    rc = main(["render", str(xml), "--trajectory", str(tmp_path / "t.tum"), "--frames", "3", "--width", "48",
+               "--height", "36", "--fov", "60", "--spp", "4", "--out", str(out), "--no-progress", "--up-axis", "z",
+               "--rolling-shutter-line-delay-us", "80", "--motion-blur", "--time-samples", "4", "--exposure-ms", "5",
+               "--agc", "--shot-noise"])
+    assert rc == 0
+    seq = Sequence.open(out)
+    assert len(seq) == 3 and seq.camera.width == 48
+    meta = json.loads((out / "meta.json").read_text())
+    s = meta["settings"]
+    assert s["timing"]["line_delay_us"] == 80.0 and s["timing"]["motion_blur"] is True
+    assert s["photometric"]["exposure_mode"] == "agc" and s["photometric"]["shot_noise"] is True
+    assert s["timing"]["exposure_ms"] == 5.0 and seq.exposure_ms[0] == 5.0
+    assert (out / "pcalib.txt").exists()
+    rs = read_rolling_shutter_csv(out / "rolling_shutter.csv")
+    np.testing.assert_allclose(rs["t_last"] - rs["t_first"], 35 * 80e-6, atol=1e-9)
+    assert main(["render", str(xml), "--trajectory", str(tmp_path / "t.tum"), "--frames", "3", "--width", "48",
+                 "--height", "36", "--spp", "1", "--out", str(out), "--no-progress"]) == 2  # settings mismatch

@@ -46,7 +46,8 @@ from bslam.fsutil import atomic_write_json
 from bslam.sequence import FRAMES_DIR, Sequence, frame_name, write_frame_png, write_sequence_header, write_times
 from bslam.trajectory import Trajectory
 
-__all__ = ["render_sequence", "frame_seed", "settings_hash", "STATE_DIR", "sun_pixel"]
+__all__ = ["render_sequence", "render_scene", "camera_for_scene", "frame_seed", "settings_hash", "STATE_DIR",
+           "sun_pixel"]
 
 STATE_DIR = ".bslam_render"
 
@@ -315,3 +316,63 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     meta["mean_brightness"] = [r["stats"]["mean_brightness"] for r in records]
     atomic_write_json(meta_path, meta)
     return Sequence.open(out)
+
+
+def camera_for_scene(handle, width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
+                     cx: float | None = None, cy: float | None = None) -> Camera:
+    """Intrinsics for a scene: explicit values win, then the XML sensor's (``handle.xml_camera``), then
+    640x480 with a 70 deg horizontal field of view. A size other than the XML's keeps the XML's field of view."""
+    xc = getattr(handle, "xml_camera", None)
+    w = width if width is not None else (xc.width if xc is not None and height is None else 640)
+    h = height if height is not None else (xc.height if xc is not None and width is None else 480)
+    if width is not None and height is None:
+        h = int(round(w * (xc.height / xc.width))) if xc is not None else int(round(w * 3 / 4))
+    if height is not None and width is None:
+        w = int(round(h * (xc.width / xc.height))) if xc is not None else int(round(h * 4 / 3))
+    fov = fov_x_deg if fov_x_deg is not None else (xc.fov_x_deg if xc is not None else 70.0)
+    return Camera.from_fov(int(w), int(h), float(fov), cx=cx, cy=cy)
+
+
+def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None, fps: float = 25.0,
+                 width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
+                 cx: float | None = None, cy: float | None = None, up_axis: str | None = None,
+                 params: dict | None = None, sun=None, sun_ahead_elevation_deg: float | None = None,
+                 **render_kwargs) -> Sequence:
+    """Load a world or XML (``bslam.scenes.load_scene``), pick the camera and trajectory, render the sequence.
+
+    Parameters
+    ----------
+    source : shipped world name or Mitsuba XML path
+    out_dir : sequence folder
+    trajectory : a :class:`Trajectory`, a TUM file path, a Blender camera JSON export, or ``None`` for the
+        scene's default trajectory at ``fps``
+    frames : render only the first ``frames`` frames
+    width, height, fov_x_deg, cx, cy : intrinsics (see :func:`camera_for_scene`)
+    up_axis, params, sun : passed to ``load_scene``
+    sun_ahead_elevation_deg : put the sun straight ahead of the first frame at this elevation (contre-jour)
+    render_kwargs : passed to :func:`render_sequence` (spp, seed, gray, timing, photometric, overwrite, ...)
+    """
+    from bslam.scenes import load_scene
+    from bslam.scenes.sun import sun_ahead
+    from bslam.trajectory import read_tum
+
+    handle = load_scene(source, up_axis=up_axis, params=params, sun=sun)
+    if trajectory is None:
+        traj = handle.default_trajectory(fps)
+    elif isinstance(trajectory, Trajectory):
+        traj = trajectory
+    else:
+        p = Path(trajectory)
+        if p.suffix.lower() == ".json":
+            from bslam.trajectory import read_blender_camera_json
+
+            traj, _ = read_blender_camera_json(p)
+        else:
+            traj = read_tum(p)
+    if sun_ahead_elevation_deg is not None:
+        if sun is not None:
+            raise ConfigError("render_scene: give sun or sun_ahead_elevation_deg, not both")
+        handle = load_scene(source, up_axis=up_axis, params=params,
+                            sun=sun_ahead(traj, 0, elevation_deg=float(sun_ahead_elevation_deg)))
+    cam = camera_for_scene(handle, width, height, fov_x_deg, cx, cy)
+    return render_sequence(handle, traj, cam, out_dir, frames=frames, **render_kwargs)

@@ -1,0 +1,147 @@
+"""``bslam render SCENE_OR_XML [--trajectory FILE] --frames N --width W --height H --spp S --out DIR``.
+
+Argument parsing only: builds :class:`SensorTiming` and ``PhotometricSettings`` from the flags and calls
+:func:`bslam.render.render_scene`. Every effect is off by default (ideal images, global shutter).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from bslam.errors import ConfigError, InputError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("render", help="render a trajectory through a world or Mitsuba XML into a sequence folder",
+                       description="Render 8-bit frames, times.txt, camera.txt/json, ground_truth.tum and "
+                                   "meta.json. Resumable: rerun the same command to continue.")
+    p.add_argument("scene", metavar="SCENE_OR_XML", help="shipped world name (bslam scenes list) or XML file")
+    p.add_argument("--trajectory", help="TUM file (t tx ty tz qx qy qz qw, camera-to-world, CV axes) or a Blender "
+                                        "camera JSON export; default: the scene's default trajectory")
+    p.add_argument("--fps", type=float, default=25.0, help="frame rate of the default trajectory (default 25)")
+    p.add_argument("--frames", type=int, help="render only the first N frames")
+    p.add_argument("--out", help="sequence folder (default renders/<scene>)")
+    p.add_argument("--overwrite", action="store_true", help="replace a folder rendered with other settings")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("camera")
+    g.add_argument("--width", type=int, help="image width [px] (default: XML sensor's, else 640)")
+    g.add_argument("--height", type=int, help="image height [px] (default: XML sensor's, else 480)")
+    g.add_argument("--fov", type=float, help="horizontal field of view [deg] (default: XML sensor's, else 70)")
+    g.add_argument("--cx", type=float, help="principal point x, continuous pixel coords (default W/2)")
+    g.add_argument("--cy", type=float, help="principal point y, continuous pixel coords (default H/2)")
+    g = p.add_argument_group("renderer")
+    g.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16; ldsampler rounds up to 4^k)")
+    g.add_argument("--sampler", default="ldsampler", help="ldsampler (default), independent, stratified, "
+                                                          "multijitter, orthogonal")
+    g.add_argument("--max-depth", type=int, default=3, help="path-tracer depth (default 3)")
+    g.add_argument("--seed", type=int, default=0, help="base seed (frame k uses SeedSequence([seed, k]))")
+    g.add_argument("--rgb", action="store_true", help="RGB frames (default 8-bit gray)")
+    g = p.add_argument_group("scene")
+    g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
+    g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")
+    g.add_argument("--sun", type=float, nargs=2, metavar=("AZ", "EL"), help="sun azimuth/elevation [deg]")
+    g.add_argument("--sun-ahead", type=float, metavar="EL", help="contre-jour: sun ahead of the first frame at EL deg")
+    g = p.add_argument_group("sensor timing (rolling shutter, motion blur)")
+    g.add_argument("--rolling-shutter-line-delay-us", type=float, default=0.0,
+                   help="readout time per row [us]; 0 = global shutter (default)")
+    g.add_argument("--readout", choices=("top_to_bottom", "bottom_to_top"), default="top_to_bottom")
+    g.add_argument("--motion-blur", action="store_true", help="integrate each row over its exposure window")
+    g.add_argument("--time-samples", type=int, default=8, help="time strata per exposure (default 8; divide spp)")
+    g = p.add_argument_group("photometric model (exposure, response, vignetting, noise, glare)")
+    g.add_argument("--photometric", metavar="FILE.json", help="PhotometricSettings as JSON (flags below override)")
+    g.add_argument("--exposure-ms", type=float, help="exposure time [ms] (default 10; also the motion-blur window; "
+                                                     "brightness scales with it)")
+    g.add_argument("--gain", type=float, help="analog gain (default 1)")
+    g.add_argument("--agc", action="store_true", help="auto exposure/gain control towards --agc-target")
+    g.add_argument("--agc-target", type=float, help="AGC target mean brightness 0..255 (default 110)")
+    g.add_argument("--agc-rate-limit", type=float, help="AGC max relative change per frame (default 0.15)")
+    g.add_argument("--exposure-jitter", type=float, metavar="SIGMA",
+                   help="random exposure: exposure x (1 + N(0, SIGMA)) per frame (the paper's tool)")
+    g.add_argument("--exposure-schedule-ms", type=float, nargs="+", help="cyclic exposure schedule [ms]")
+    g.add_argument("--sensitivity", type=float, help="radiance -> full scale: s t L = 1 (default 0.1 per ms)")
+    g.add_argument("--response", choices=("linear", "gamma", "srgb", "table"), help="camera response (default srgb)")
+    g.add_argument("--gamma", type=float, help="gamma of --response gamma (default 2.2)")
+    g.add_argument("--response-file", help="pcalib.txt to use as response table")
+    g.add_argument("--vignette", type=float, nargs="+", metavar="A", help="vignetting V = 1 + a1 r^2 + a2 r^4 ...")
+    g.add_argument("--shot-noise", action="store_true", help="photon shot noise")
+    g.add_argument("--full-well", type=float, help="electrons at full scale (default 10000)")
+    g.add_argument("--read-noise", type=float, help="read noise [linear DN of 255]")
+    g.add_argument("--glare", action="store_true", help="bloom and ghost flares from very bright pixels (the sun)")
+    g.add_argument("--glare-threshold", type=float, help="radiance above which light glares (default 10)")
+    g.add_argument("--glare-strength", type=float, help="fraction of that energy in the bloom (default 0.05)")
+    p.set_defaults(func=_run)
+
+
+def _params(pairs) -> dict:
+    out = {}
+    for s in pairs:
+        if "=" not in s:
+            raise InputError(f"--param {s!r}: expected KEY=VALUE")
+        k, v = s.split("=", 1)
+        out[k.strip()] = v
+    return out
+
+
+def photometric_from_args(args) -> dict:
+    """PhotometricSettings as a dict from ``--photometric FILE`` and the flags (flags override the file)."""
+    d: dict = {}
+    if args.photometric:
+        path = Path(args.photometric)
+        try:
+            d = json.loads(path.read_text())
+        except OSError as e:
+            raise ConfigError(f"--photometric {path}: cannot read ({e.strerror})") from None
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"--photometric {path}:{e.lineno}: invalid JSON ({e.msg})") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"--photometric {path}: expected a JSON object")
+    modes = [m for m, on in (("agc", args.agc), ("jitter", args.exposure_jitter is not None),
+                             ("schedule", args.exposure_schedule_ms is not None)) if on]
+    if len(modes) > 1:
+        raise ConfigError(f"choose one exposure mode, got {modes} (--agc, --exposure-jitter, --exposure-schedule-ms)")
+    if modes:
+        d["exposure_mode"] = modes[0]
+    simple = {"exposure_ms": args.exposure_ms, "gain": args.gain, "agc_target": args.agc_target,
+              "agc_rate_limit": args.agc_rate_limit, "jitter_sigma": args.exposure_jitter,
+              "sensitivity_per_ms": args.sensitivity, "response": args.response, "gamma": args.gamma,
+              "full_well_e": args.full_well, "read_noise_dn": args.read_noise}
+    d.update({k: v for k, v in simple.items() if v is not None})
+    if args.exposure_schedule_ms:
+        d["exposure_schedule_ms"] = list(args.exposure_schedule_ms)
+    if args.vignette:
+        d["vignette_coeffs"] = list(args.vignette)
+    if args.shot_noise:
+        d["shot_noise"] = True
+    if args.response_file:
+        d["response_file"] = args.response_file
+    if args.glare or args.glare_threshold is not None or args.glare_strength is not None:
+        gl = dict(d.get("glare", {}))
+        gl["enabled"] = True
+        if args.glare_threshold is not None:
+            gl["threshold"] = args.glare_threshold
+        if args.glare_strength is not None:
+            gl["strength"] = args.glare_strength
+        d["glare"] = gl
+    return d
+
+
+def _run(args) -> int:
+    from bslam.effects.photometric import PhotometricSettings
+    from bslam.effects.timing import SensorTiming
+    from bslam.render import render_scene
+
+    phot = PhotometricSettings.from_dict(photometric_from_args(args), source=args.photometric or "command line")
+    timing = SensorTiming(exposure_ms=phot.exposure_ms, line_delay_us=args.rolling_shutter_line_delay_us,
+                          readout=args.readout, motion_blur=args.motion_blur, time_samples=args.time_samples)
+    out = args.out or str(Path("renders") / Path(args.scene).stem)
+    seq = render_scene(args.scene, out, trajectory=args.trajectory, frames=args.frames, fps=args.fps,
+                       width=args.width, height=args.height, fov_x_deg=args.fov, cx=args.cx, cy=args.cy,
+                       up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
+                       sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
+                       sampler=args.sampler, max_depth=args.max_depth, timing=timing, photometric=phot,
+                       progress=not args.no_progress, overwrite=args.overwrite)
+    c = seq.camera
+    print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
+          f"fx={c.fx:.3f} cx={c.cx:.3f} cy={c.cy:.3f}")
+    return 0
