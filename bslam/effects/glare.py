@@ -147,19 +147,53 @@ def _gaussian(img: np.ndarray, sigma: float) -> np.ndarray:
     return big[:h, :w]
 
 
-def bloom(bright: np.ndarray, settings: GlareSettings, width: int | None = None) -> np.ndarray:
-    """``P * B``: the bright part convolved with the normalised multi-Gaussian PSF (float32).
+def _bright_bbox(img: np.ndarray, level: float):
+    """``(r0, r1, c0, c1)`` of the pixels with any channel ``> level`` (half-open), or None."""
+    h = img.shape[0]
+    rows = np.flatnonzero(img.reshape(h, -1).max(axis=1) > level)  # contiguous reduction: fast
+    if rows.size == 0:
+        return None
+    r0, r1 = int(rows[0]), int(rows[-1]) + 1
+    band = img[r0:r1]
+    colmax = band.max(axis=(0, 2)) if band.ndim == 3 else band.max(axis=0)
+    cols = np.flatnonzero(colmax > level)
+    return r0, r1, int(cols[0]), int(cols[-1]) + 1
 
-    ``width`` is the image width used to scale ``sigmas_px`` (default: ``bright.shape[1]``).
+
+def _accumulate_bloom(out: np.ndarray, b: np.ndarray, origin: tuple[int, int], settings: GlareSettings,
+                      factor: float) -> None:
+    """``out += factor * (P * B)`` where ``B`` is zero outside the crop ``b`` at ``origin`` (row, col).
+
+    Each Gaussian is computed on the crop grown by its kernel radius (OpenCV truncates float
+    kernels at 4 sigma), so the result equals the full-image convolution at a fraction of the cost.
     """
-    b = np.ascontiguousarray(bright, dtype=np.float32)
-    scale = (b.shape[1] if width is None else width) / _REFERENCE_WIDTH
+    h, w = out.shape[:2]
+    scale = w / _REFERENCE_WIDTH
     wsum = float(sum(settings.weights))
-    out = np.zeros_like(b)
+    r0, c0 = origin
+    r1, c1 = r0 + b.shape[0], c0 + b.shape[1]
     for sigma, wgt in zip(settings.sigmas_px, settings.weights):
         if wgt == 0:
             continue
-        out += np.float32(wgt / wsum) * _gaussian(b, sigma * scale)
+        s = sigma * scale
+        pad = int(math.ceil(4.0 * s)) + 2
+        y0, y1, x0, x1 = max(0, r0 - pad), min(h, r1 + pad), max(0, c0 - pad), min(w, c1 + pad)
+        crop = np.zeros((y1 - y0, x1 - x0) + b.shape[2:], np.float32)
+        crop[r0 - y0:r1 - y0, c0 - x0:c1 - x0] = b
+        out[y0:y1, x0:x1] += np.float32(factor * wgt / wsum) * _gaussian(crop, s)
+
+
+def bloom(bright: np.ndarray, settings: GlareSettings) -> np.ndarray:
+    """``P * B``: the bright part convolved with the normalised multi-Gaussian PSF (float32, same shape).
+
+    ``sigmas_px`` are scaled by ``bright.shape[1] / 640``; light leaving the image is lost.
+    """
+    b = np.ascontiguousarray(bright, dtype=np.float32)
+    out = np.zeros_like(b)
+    box = _bright_bbox(b, 0.0)
+    if box is not None:
+        r0, r1, c0, c1 = box
+        _accumulate_bloom(out, b[r0:r1, c0:c1], (r0, c0), settings, 1.0)
     return out
 
 
@@ -217,15 +251,17 @@ def apply_glare(radiance: np.ndarray, settings: GlareSettings, sun_pixel=None) -
     L = np.asarray(radiance, dtype=np.float32)
     if L.ndim not in (2, 3) or (L.ndim == 3 and L.shape[2] != 3):
         raise InputError(f"radiance must be (H,W) or (H,W,3), got shape {L.shape}")
-    B = bright_part(L, settings.threshold)
-    mask = B.max(axis=2) > 0 if B.ndim == 3 else B > 0
-    n_bright = int(np.count_nonzero(mask))
-    info = {"bright_energy": 0.0, "bright_pixels": n_bright, "source_uv": None}
-    if n_bright == 0:
+    box = _bright_bbox(L, settings.threshold)
+    info = {"bright_energy": 0.0, "bright_pixels": 0, "source_uv": None}
+    if box is None:
         return L.copy(), info
+    r0, r1, c0, c1 = box
+    B = bright_part(L[r0:r1, c0:c1], settings.threshold)  # B = 0 outside the bounding box
+    mask = B.max(axis=2) > 0 if B.ndim == 3 else B > 0
+    info["bright_pixels"] = int(np.count_nonzero(mask))
     out = L.copy()
     if settings.strength > 0:
-        out += np.float32(settings.strength) * bloom(B, settings)
+        _accumulate_bloom(out, B, (r0, c0), settings, settings.strength)  # L' = L + strength (P * B)
     energy_ch = B.reshape(-1, B.shape[2]).sum(axis=0, dtype=np.float64) if B.ndim == 3 else np.array(
         [B.sum(dtype=np.float64)])
     total = float(energy_ch.sum())
@@ -239,7 +275,7 @@ def apply_glare(radiance: np.ndarray, settings: GlareSettings, sun_pixel=None) -
             wmap = B.sum(axis=2) if B.ndim == 3 else B
             vs, us = np.nonzero(mask)
             wts = wmap[vs, us].astype(np.float64)
-            src = (float((us + 0.5) @ wts / wts.sum()), float((vs + 0.5) @ wts / wts.sum()))
+            src = (float((us + c0 + 0.5) @ wts / wts.sum()), float((vs + r0 + 0.5) @ wts / wts.sum()))
         info["source_uv"] = src
         # ghosts carry the source's energy in gray (mean over channels), tinted
         _add_ghosts(out, src, total / energy_ch.size, settings)

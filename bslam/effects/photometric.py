@@ -58,6 +58,7 @@ __all__ = [
     "vignette_map",
     "sensor_signal",
     "quantise",
+    "Quantiser",
     "luminance",
     "frame_rng",
 ]
@@ -345,15 +346,67 @@ def quantisation_thresholds(settings: PhotometricSettings) -> np.ndarray:
     return response_inverse((np.arange(1, 256) - 0.5) / 255.0, settings)
 
 
+def _round_up_f32(th: np.ndarray) -> np.ndarray:
+    """float32 thresholds rounded up, so ``x >= th32`` for float32 ``x`` equals ``x >= th`` in float64."""
+    th32 = th.astype(np.float32)
+    return np.where(th32.astype(np.float64) < th, np.nextafter(th32, np.float32(np.inf)), th32)
+
+
+class Quantiser:
+    """Fast exact ``I = #{k : th_k <= x}`` for float32 ``x`` (the 8-bit quantisation of :func:`quantise`).
+
+    ``[0, 1)`` is cut into ``2^16`` bins; per bin we store the count of thresholds at or below its
+    left edge and the next threshold inside the bin (``+inf`` if none), so a pixel costs two table
+    look-ups and one comparison. Bins holding two or more thresholds (the steep toe of a gamma
+    curve) are rare; their pixels fall back to a binary search.
+    """
+
+    BINS = 1 << 16
+
+    def __init__(self, thresholds):
+        th = np.asarray(thresholds, dtype=np.float64)
+        if th.shape != (255,) or np.any(np.diff(th) <= 0) or th[0] <= 0 or th[-1] >= 1:
+            raise InputError("thresholds must be 255 strictly increasing values in (0, 1)")
+        self.th32 = _round_up_f32(th)
+        edges = (np.arange(self.BINS + 1) / self.BINS).astype(np.float32)  # exact in float32
+        lo = np.searchsorted(self.th32, edges[:-1], side="right")  # thresholds <= left edge
+        hi = np.searchsorted(self.th32, edges[1:], side="left")  # thresholds < right edge
+        cnt = hi - lo
+        self.lo = lo.astype(np.uint8)
+        nxt = np.full(self.BINS, np.inf, dtype=np.float32)
+        one = cnt >= 1
+        nxt[one] = self.th32[lo[one]]
+        self.next = nxt
+        self.multi = cnt >= 2
+        self.has_multi = bool(self.multi.any())
+        # pixels that can be in a multi-threshold bin lie below this value (typically the toe)
+        self._multi_below = np.float32((np.flatnonzero(self.multi).max() + 1) / self.BINS) if self.has_multi else None
+        self._below_one = np.nextafter(np.float32(1.0), np.float32(0.0))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float32)
+        xc = np.clip(x, np.float32(0.0), self._below_one)
+        b = (xc * np.float32(self.BINS)).astype(np.int32)  # bin index; the multiply is exact
+        out = np.take(self.lo, b)  # (np.take is several times faster than fancy indexing here)
+        out += xc >= np.take(self.next, b)  # at most one threshold inside the bin
+        if self.has_multi:
+            cand = np.flatnonzero(xc < self._multi_below)
+            if cand.size:
+                cand = cand[self.multi[b.ravel()[cand]]]
+                out.ravel()[cand] = np.searchsorted(self.th32, xc.ravel()[cand], side="right").astype(np.uint8)
+        return out
+
+
 def quantise(x: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """``I = round(255 f(clip(x, 0, 1)))`` as uint8, via the thresholds of :func:`quantisation_thresholds`."""
+    """``I = round(255 f(clip(x, 0, 1)))`` as uint8, via the thresholds of :func:`quantisation_thresholds`.
+
+    ``I`` is the number of thresholds ``<= x``. float32 input is compared against float32
+    thresholds rounded up (exactly ``x >= th`` in float64); float64 input in float64.
+    """
     th = np.asarray(thresholds, dtype=np.float64)
     xv = np.asarray(x)
-    # cast thresholds to x's dtype rounding up, so "th <= x" in x's precision equals it in float64
     if xv.dtype == np.float32:
-        th32 = th.astype(np.float32)
-        th32 = np.where(th32.astype(np.float64) < th, np.nextafter(th32, np.float32(np.inf)), th32)
-        return np.searchsorted(th32, xv, side="right").astype(np.uint8)
+        return Quantiser(th)(xv)
     return np.searchsorted(th, xv.astype(np.float64), side="right").astype(np.uint8)
 
 
@@ -389,10 +442,17 @@ def vignette_map(camera: Camera, coeffs=()) -> np.ndarray:
 
 # ----------------------------------------------------------------------------------------- sensor
 
+_REC709 = np.array([[0.2126, 0.7152, 0.0722]], dtype=np.float32)
+
+
 def luminance(rgb: np.ndarray) -> np.ndarray:
     """Rec. 709 luminance ``0.2126 R + 0.7152 G + 0.0722 B`` of linear RGB (float32)."""
-    a = np.asarray(rgb, dtype=np.float32)
-    return a[..., 0] * np.float32(0.2126) + a[..., 1] * np.float32(0.7152) + a[..., 2] * np.float32(0.0722)
+    import cv2
+
+    a = np.ascontiguousarray(rgb, dtype=np.float32)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise InputError(f"luminance needs (H, W, 3), got {a.shape}")
+    return cv2.transform(a, _REC709)  # Y = 0.2126 R + 0.7152 G + 0.0722 B
 
 
 def frame_rng(seed: int, frame: int, stream: int) -> np.random.Generator:
@@ -413,11 +473,11 @@ def sensor_signal(exposure: np.ndarray, gain: float, settings: PhotometricSettin
     if settings.shot_noise:
         if rng is None:
             raise InputError("sensor_signal: shot noise needs an rng")
-        lam = np.minimum(E, np.float32(2.0)).astype(np.float64) * fw  # beyond 2x full well always clips
+        lam = np.minimum(E, np.float32(2.0)) * np.float32(fw)  # beyond 2x full well always clips
         if settings.noise_model == "poisson":
-            n = rng.poisson(lam).astype(np.float32)
+            n = rng.poisson(lam.astype(np.float64)).astype(np.float32)
         else:
-            n = (lam + np.sqrt(lam) * rng.standard_normal(lam.shape)).astype(np.float32)
+            n = lam + np.sqrt(lam) * rng.standard_normal(lam.shape, dtype=np.float32)  # N(lam, lam)
         n = np.clip(n, np.float32(0.0), np.float32(fw))
         x = n * np.float32(gain / fw)  # x = g n / N_fw
     else:
@@ -454,6 +514,7 @@ class SensorPipeline:
         self._vignette = vignette_map(camera, settings.vignette_coeffs).astype(np.float32) \
             if settings.vignette_coeffs else None
         self._thresholds = quantisation_thresholds(settings)
+        self._quantise = Quantiser(self._thresholds)
         self._inv255 = inverse_response(settings)
         self._target_lin = float(response_inverse(settings.agc_target / 255.0, settings))
         self._next_frame = 0
@@ -506,9 +567,11 @@ class SensorPipeline:
             bad = int(np.count_nonzero(~np.isfinite(L)))
             raise InputError(f"radiance has {bad} non-finite values (NaN/inf) in frame {frame}")
         for name, v in (("exposure_ms", exposure_ms), ("gain", gain)):
-            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float, np.integer, np.floating))
+                                           and math.isfinite(v) and v > 0):
                 raise InputError(f"{name} must be finite and > 0, got {v!r}")
-        L = np.maximum(L, np.float32(0.0))  # reconstruction filters may give small negatives
+        if L.min() < 0:
+            L = np.maximum(L, np.float32(0.0))  # reconstruction filters may give small negatives
         info = {"bright_pixels": 0, "bright_energy": 0.0, "source_uv": None}
         if s.glare.enabled:
             L, info = apply_glare(L, s.glare, sun_pixel)
@@ -550,7 +613,7 @@ class SensorPipeline:
         """
         frame = self._next_frame if frame is None else int(frame)
         x, info = self.expose(radiance_rgb, exposure_ms, gain, sun_pixel, gray, frame)
-        img = quantise(x, self._thresholds)  # I = round(255 f(clip(x, 0, 1)))
+        img = self._quantise(x)  # I = round(255 f(clip(x, 0, 1)))
         n = img.size
         mean_u8 = float(img.mean(dtype=np.float64))
         mean_lin = float(np.clip(x, 0.0, 1.0).mean(dtype=np.float64))
