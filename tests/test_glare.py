@@ -142,3 +142,14 @@ def test_glare_settings_validation():
         GlareSettings(ghost_tint=(1.0, 1.0))
     s = GlareSettings(enabled=True, sigmas_px=[1, 2], weights=[1, 1])
     assert GlareSettings.from_dict(s.to_dict()) == s
+
+
+def test_cropped_bloom_equals_full_image_convolution():
+    s = GlareSettings(enabled=True, sigmas_px=(3.0, 7.0), weights=(2.0, 1.0), ghost_strength=0.0)
+    B = np.zeros((H, W, 3), np.float32)
+    B[5:9, 300:316] = (100.0, 50.0, 10.0)  # near the top-right border
+    B[150:152, 40:42] = 30.0
+    scale = W / 640.0
+    full = sum(wt / 3.0 * cv2.GaussianBlur(B, (0, 0), sigmaX=sg * scale, sigmaY=sg * scale,
+                                          borderType=cv2.BORDER_CONSTANT) for sg, wt in zip(s.sigmas_px, s.weights))
+    np.testing.assert_allclose(bloom(B, s), full, atol=1e-4 * full.max())

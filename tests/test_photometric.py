@@ -331,3 +331,35 @@ def test_frame_rng_streams_independent():
     b = frame_rng(5, 3, 1).standard_normal(4)
     c = frame_rng(5, 3, 0).standard_normal(4)
     assert not np.allclose(a, b) and np.array_equal(a, c)
+
+
+def test_cli_options_build_settings():
+    import argparse
+
+    from bslam.effects.photometric import add_photometric_arguments, photometric_settings_from_args
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--exposure-ms", type=float, dest="own")  # a command's own flag is kept
+    add_photometric_arguments(ap)
+    ideal = photometric_settings_from_args(ap.parse_args([]))
+    assert ideal.is_ideal()
+    s = photometric_settings_from_args(ap.parse_args(
+        ["--agc", "--agc-target", "90", "--vignette=-0.3,0.05", "--shot-noise", "--read-noise-dn", "1.5",
+         "--glare", "--glare-threshold", "20", "--response", "gamma", "--gamma", "2.4"]),
+        base={"exposure_ms": 5.0})
+    assert (s.exposure_mode, s.agc_target, s.vignette_coeffs, s.exposure_ms) == ("agc", 90.0, (-0.3, 0.05), 5.0)
+    assert s.shot_noise and s.read_noise_dn == 1.5 and s.glare.enabled and s.glare.threshold == 20.0
+    assert (s.response, s.gamma) == ("gamma", 2.4)
+    j = photometric_settings_from_args(ap.parse_args(["--exposure-jitter", "0.1"]))
+    assert (j.exposure_mode, j.jitter_sigma) == ("jitter", 0.1)
+    with pytest.raises(ConfigError, match="one exposure mode"):
+        photometric_settings_from_args(ap.parse_args(["--agc", "--exposure-jitter", "0.1"]))
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--vignette", "a,b"])
+
+
+def test_stats_report_dso_exposure():
+    p = SensorPipeline(PhotometricSettings(), CAM, np.random.default_rng(0))
+    _, st = p.process(_scene(), 4.0, 2.5)
+    assert st["dso_exposure_ms"] == 10.0 and st["exposure_ms"] == 4.0 and st["gain"] == 2.5
+    json.dumps(st)
