@@ -84,8 +84,8 @@ def test_voresult_validates_shapes_and_poses(seq):
 def test_place_in_world_recovers_ground_truth(seq):
     r = oracle_result(seq, scale=0.5, first=2)
     assert origin_frame(r) == 2
-    T_wv = world_from_vo(r, seq.ground_truth)
-    np.testing.assert_allclose(T_wv, seq.ground_truth.T_world_cam[2], atol=1e-12)
+    sim = world_from_vo(r, seq.ground_truth)
+    np.testing.assert_allclose(sim.matrix(), seq.ground_truth.T_world_cam[2], atol=1e-12)  # origin camera = VO frame
     w = place_in_world(r, seq.ground_truth, scale=2.0)  # the true scale (1 / 0.5)
     m = r.has_pose
     np.testing.assert_allclose(w.T_world_cam, seq.ground_truth.T_world_cam[m], atol=1e-9)
@@ -96,6 +96,21 @@ def test_place_in_world_recovers_ground_truth(seq):
     np.testing.assert_allclose(w1.rotations, seq.ground_truth.rotations[m], atol=1e-12)
     with pytest.raises(InputError, match="scale"):
         place_in_world(r, seq.ground_truth, scale=0.0)
+
+
+def test_place_in_world_when_vo_origin_is_not_the_origin_camera(seq):
+    """A VO whose frame is some other frame (here: frame 2's camera moved and turned) still maps back."""
+    r = oracle_result(seq, scale=0.5, first=2)
+    rng = np.random.default_rng(4)
+    T_shift = geo.make_pose(geo.rotation_from_rotvec(rng.normal(0, 0.4, 3)), rng.normal(0, 2, 3))
+    hp = r.has_pose
+    T = r.T_vo_cam.copy()
+    T[hp] = T_shift @ T[hp]  # VO frame = another frame, origin frame 2 now at T_shift
+    r2 = VOResult(r.t_s, T, r.status, r.is_keyframe, backend="shifted", meta={"origin_frame": 2})
+    w = place_in_world(r2, seq.ground_truth, scale=2.0)
+    np.testing.assert_allclose(w.T_world_cam, seq.ground_truth.T_world_cam[hp], atol=1e-9)
+    sim = world_from_vo(r2, seq.ground_truth, scale=2.0)
+    np.testing.assert_allclose(sim.apply_points(T[hp, :3, 3]), seq.ground_truth.positions[hp], atol=1e-9)
 
 
 def test_origin_frame_without_meta_and_no_pose(seq):

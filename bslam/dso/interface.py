@@ -156,34 +156,40 @@ def origin_frame(result: VOResult) -> int:
     return int(hp[0])
 
 
-def world_from_vo(result: VOResult, ground_truth: Trajectory) -> np.ndarray:
-    """``T_world_vo (4,4)``: the VO frame placed in the world with the ground-truth pose of its origin frame.
+def world_from_vo(result: VOResult, ground_truth: Trajectory, scale: float = 1.0) -> geo.Similarity:
+    """The similarity that places the VO frame in the world at the origin frame's ground-truth pose.
 
-    The VO frame is the origin camera's frame (:func:`origin_frame`), so
-    ``T_world_vo = T_world_gt(t_origin) @ inv(T_vo_cam[origin])`` (the second factor is the identity
-    when the VO reports its origin camera exactly at the VO origin). Scale is not touched.
+    The VO frame is the origin camera's frame (:func:`origin_frame`; CV axes, so "up" is -y of the
+    VO frame) in VO units; ``scale`` [m per VO unit] stays the caller's choice (unknown to the VO).
+    With ``T_w0`` the ground-truth pose at the origin frame and ``(R_v0, p_v0)`` the VO's pose of
+    that frame (the identity for VOs whose origin is that camera):
+
+    ``R = R_w0 R_v0^T``, ``t = t_w0 - s R p_v0``, so ``p_world = s R p_vo + t`` and
+    ``R_world_cam = R R_vo_cam`` (apply with ``.apply_poses``).
     """
+    if not scale > 0:
+        raise InputError(f"world_from_vo: scale must be > 0, got {scale!r}")
     k = origin_frame(result)
     T_w0 = ground_truth.at(result.t_s[k])
-    T_vo0 = result.T_vo_cam[k]
-    if not np.all(np.isfinite(T_vo0)):
-        # origin stated by the backend but the frame has no pose: the VO frame is that camera's frame
-        return T_w0
-    return T_w0 @ geo.invert(T_vo0)
+    T_v0 = result.T_vo_cam[k]
+    if not np.all(np.isfinite(T_v0)):
+        T_v0 = np.eye(4)  # origin stated by the backend, no pose there: the VO frame is that camera's frame
+    R = T_w0[:3, :3] @ T_v0[:3, :3].T
+    return geo.Similarity(scale, R, T_w0[:3, 3] - scale * R @ T_v0[:3, 3])
 
 
 def place_in_world(result: VOResult, ground_truth: Trajectory, scale: float = 1.0,
                    include_interpolated: bool = True) -> Trajectory:
     """The VO poses in world coordinates, anchored at the origin frame's ground-truth pose.
 
-    ``T_world_cam = T_world_vo @ S(scale) T_vo_cam`` where ``S`` scales positions only
-    (:func:`vo_to_world`). The VO scale is unknown: ``scale=1`` keeps VO units.
+    ``T_world_cam = Sim(s) T_vo_cam`` with the similarity of :func:`world_from_vo`: positions
+    ``s R p_vo + t``, rotations ``R R_vo``. The VO scale is unknown: ``scale=1`` keeps VO units.
     """
     if not scale > 0:
         raise InputError(f"place_in_world: scale must be > 0, got {scale!r}")
     traj = result.trajectory(include_interpolated=include_interpolated)
-    T_wv = world_from_vo(result, ground_truth)
-    return Trajectory(traj.t_s, vo_to_world(traj.T_world_cam, T_wv, scale), name=f"{traj.name}_world",
+    sim = world_from_vo(result, ground_truth, scale)
+    return Trajectory(traj.t_s, sim.apply_poses(traj.T_world_cam), name=f"{traj.name}_world",
                       meta={"scale": float(scale)})
 
 
