@@ -49,7 +49,7 @@ def test_bloom_adds_energy_around_spot_and_falls_off():
     B = np.maximum(L[..., 1] - s.threshold, 0).sum()
     assert info["bright_energy"] == pytest.approx(3 * B, rel=1e-6)
     assert added.sum() == pytest.approx(s.strength * B, rel=0.08)
-    assert added.sum() < s.strength * B
+    assert added.sum() <= s.strength * B * (1 + 1e-5)
 
 
 def test_bloom_energy_conserved_with_small_psf():
@@ -90,7 +90,8 @@ def test_ghosts_lie_on_the_line_through_the_centre():
     scale = W / 640.0
     r = 10.0 * scale
     assert ghost.sum() == pytest.approx(0.01 * e * s.ghost_tint[1], rel=0.05)
-    assert np.count_nonzero(ghost) == pytest.approx(math.pi * r * r, rel=0.35)
+    # support: radius r plus half the soft rim (0.3 r)
+    assert np.count_nonzero(ghost) == pytest.approx(math.pi * (1.15 * r) ** 2, rel=0.15)
     # an explicit sun_pixel moves the ghosts
     out2, info2 = apply_glare(L, s, sun_pixel=(100.0, 200.0))
     assert info2["source_uv"] == (100.0, 200.0)

@@ -64,10 +64,10 @@ class GlareSettings:
 
     enabled: bool = False
     threshold: float = 10.0
-    strength: float = 0.05
+    strength: float = 0.03
     sigmas_px: tuple = (2.0, 8.0, 32.0)
     weights: tuple = (0.5, 0.3, 0.2)
-    ghost_strength: float = 0.002
+    ghost_strength: float = 2e-4
     ghost_positions: tuple = (-0.35, -0.7, 0.45, -1.25)
     ghost_radii_px: tuple = (14.0, 30.0, 8.0, 45.0)
     ghost_tint: tuple = (0.85, 1.0, 0.75)
@@ -206,9 +206,9 @@ def _add_ghosts(out: np.ndarray, source_uv, energy: np.ndarray, settings: GlareS
     tint = np.asarray(settings.ghost_tint, dtype=np.float64)
     if out.ndim == 2:
         tint = np.array([0.2126 * tint[0] + 0.7152 * tint[1] + 0.0722 * tint[2]])
-    edge = 1.5 * max(scale, 0.25)
     for a, r_ref in zip(settings.ghost_positions, settings.ghost_radii_px):
         r = r_ref * scale
+        edge = max(1.5 * scale, 0.3 * r)  # soft rim (defocused aperture image)
         p = c + a * (s - c)  # ghost centre on the line through the source and the image centre
         u0, u1 = int(max(0, math.floor(p[0] - r - edge))), int(min(w, math.ceil(p[0] + r + edge)))
         v0, v1 = int(max(0, math.floor(p[1] - r - edge))), int(min(h, math.ceil(p[1] + r + edge)))

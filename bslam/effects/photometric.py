@@ -748,7 +748,7 @@ _CLI_OPTIONS = (
     ("--noise-model", "noise_model", dict(choices=NOISE_MODELS, help="shot noise: exact poisson or faster gaussian")),
     ("--glare", "glare.enabled", dict(action="store_true", help="bloom and ghost flares from very bright pixels")),
     ("--glare-threshold", "glare.threshold", dict(type=float, help="radiance above which light causes glare (default 10)")),
-    ("--glare-strength", "glare.strength", dict(type=float, help="fraction of bright energy in the halo (default 0.05)")),
+    ("--glare-strength", "glare.strength", dict(type=float, help="fraction of bright energy in the halo (default 0.03)")),
 )
 
 
@@ -771,6 +771,8 @@ def add_photometric_arguments(parser) -> None:
         kw = dict(kw)
         if kw.get("action") != "store_true":
             kw.setdefault("default", None)
+            if "choices" not in kw:
+                kw.setdefault("metavar", flag.lstrip("-").split("-")[-1].upper())
         group.add_argument(flag, dest=_dest(flag), **kw)
 
 
