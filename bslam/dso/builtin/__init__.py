@@ -1,0 +1,98 @@
+"""Built-in direct sparse odometry (backend ``builtin``).
+
+Written from the paper (Engel, Koltun, Cremers, "Direct Sparse Odometry", TPAMI 2017) and our own
+understanding; no upstream code. Components:
+
+* :mod:`.frames` - image pyramid (2x2 averaging), gradients, region-adaptive gradient-based
+  point selection (32x32 blocks, cells adapted to the wanted count, coarser-level fallback);
+* :mod:`.tracker` - coarse-to-fine frame-to-keyframe alignment (8-pixel pattern, Huber,
+  affine brightness ``(a, b)``, exposure times), constant-motion prior, alternative hypotheses,
+  failure detection;
+* :mod:`.window` - candidate points with depth filters (epipolar search), activation over a
+  distance grid, windowed photometric bundle adjustment (LM, Schur complement over inverse
+  depths), marginalisation of points and keyframes into a Gaussian prior, outlier removal;
+* :mod:`.bootstrap` - feature-based two-view initialisation with a cheirality check (documented
+  replacement of the paper's direct initialiser; see its docstring);
+* :mod:`.photometric` - inverse response / vignette correction;
+* :mod:`.kernels` - numba kernels (compiled on first use and cached on disk);
+* :mod:`.system` - :class:`DSO`, the frame-by-frame API;
+* :mod:`.synthetic` - a small ray caster of textured planes used by the tests.
+
+``run_builtin(sequence, preset="default", **overrides)`` is the VO-interface runner.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from bslam.dso.interface import VOResult, register_backend
+from bslam.errors import ConfigError
+
+from .photometric import Photometric
+from .settings import PRESETS, DSOSettings
+from .system import DSO, FrameOutput
+
+__all__ = ["DSO", "DSOSettings", "FrameOutput", "PRESETS", "Photometric", "run_builtin", "run_frames"]
+
+
+def _settings(preset, overrides) -> DSOSettings:
+    if isinstance(preset, DSOSettings):
+        return preset.replace(**overrides) if overrides else preset
+    return DSOSettings.preset(str(preset), **overrides)
+
+
+def run_frames(camera, frames, t_s, exposure_ms=None, settings: DSOSettings | None = None,
+               photometric: Photometric | None = None, progress=None) -> VOResult:
+    """Run the built-in DSO on an iterable of uint8 gray frames; returns a :class:`VOResult`."""
+    dso = DSO(camera, settings, photometric)
+    t0 = time.perf_counter()
+    for k, img in enumerate(frames):
+        dso.track(img, float(t_s[k]), None if exposure_ms is None else float(exposure_ms[k]))
+        if progress is not None:
+            progress(k)
+    res = dso.result()
+    res.timings["wall_s"] = time.perf_counter() - t0
+    return res
+
+
+def run_builtin(sequence, preset="default", use_photometric: bool = True, max_frames: int | None = None,
+                progress=None, **overrides) -> VOResult:
+    """VO-interface runner: the built-in DSO over a :class:`bslam.sequence.Sequence`.
+
+    Parameters
+    ----------
+    sequence : opened sequence (frames, times, camera; optional exposure, pcalib, vignette)
+    preset : ``"default"``, ``"fast"`` or a :class:`DSOSettings`
+    use_photometric : apply ``pcalib.txt`` / ``vignette.png`` and exposure times when present
+    max_frames : process only the first frames (testing)
+    **overrides : any :class:`DSOSettings` field
+    """
+    try:
+        s = _settings(preset, overrides)
+    except TypeError as e:
+        raise ConfigError(str(e)) from None
+    photo = None
+    ex = None
+    if use_photometric:
+        photo = Photometric.from_files(sequence.pcalib_path, sequence.vignette_path,
+                                       (sequence.camera.height, sequence.camera.width))
+        ex = sequence.exposure_ms
+    n = len(sequence) if max_frames is None else min(len(sequence), int(max_frames))
+    frames = (sequence.load_frame(k) for k in range(n))
+    res = run_frames(sequence.camera, frames, sequence.t_s[:n], None if ex is None else ex[:n], s, photo, progress)
+    res.meta["sequence"] = str(sequence.root)
+    res.meta["photometric"] = {"pcalib": photo is not None and photo.inverse_response is not None,
+                               "vignette": photo is not None and photo.vignette is not None,
+                               "exposure": ex is not None}
+    if n < len(sequence):  # pad to the sequence length: frames not processed have no pose
+        m = len(sequence) - n
+        res = VOResult(sequence.t_s, np.concatenate([res.T_vo_cam, np.full((m, 4, 4), np.nan)]),
+                       np.concatenate([res.status, np.full(m, 1, np.int8)]),
+                       np.concatenate([res.is_keyframe, np.zeros(m, bool)]), res.points_vo,
+                       np.concatenate([res.segment, np.full(m, -1)]), res.timings, res.backend, res.meta)
+    return res
+
+
+register_backend("builtin", run_builtin)

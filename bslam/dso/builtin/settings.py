@@ -1,0 +1,171 @@
+"""The one settings object of the built-in DSO, with presets.
+
+``DSOSettings.preset("default")`` ~2000 active points at full resolution;
+``DSOSettings.preset("fast")`` ~800 points at reduced resolution (424x320 for a 640x480 input,
+like upstream's preset 2). Every field is documented below; ``replace(**kw)`` returns a copy
+with changes and raises :class:`~bslam.errors.ConfigError` for unknown names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from bslam.errors import ConfigError
+
+__all__ = ["DSOSettings", "PRESETS"]
+
+
+@dataclass(frozen=True)
+class DSOSettings:
+    """Parameters of the built-in direct sparse odometry.
+
+    Image / pyramid
+    ---------------
+    work_width, work_height : processing size [px]; 0 = input size. Images are resized with
+        area averaging and the intrinsics scaled accordingly.
+    pyramid_levels : number of pyramid levels (2x2 averaging per level), capped so that the
+        coarsest level is at least ~20 px high.
+
+    Points
+    ------
+    n_points : desired number of active points in the window (paper: 2000).
+    candidates_per_kf : candidate (immature) points selected per new keyframe.
+    grad_threshold : ``g_th`` added to the block-median gradient magnitude (region-adaptive
+        threshold ``(median_block + g_th)^2`` on ``|∇I|^2``, 32x32 px blocks).
+    coarse_threshold_factor : threshold factor per coarser level when a cell has no pixel.
+    gradient_weight_c : ``c`` of the gradient-dependent weight ``w_p = c^2 / (c^2 + |∇I|^2)``.
+
+    Photometric error
+    -----------------
+    huber : Huber threshold ``k`` [grey levels] of the residual norm.
+    outlier_energy : a residual block (point x target, 8 pixels) whose mean energy per pixel
+        exceeds ``outlier_energy^2`` is an outlier (tracking) / dropped (window BA).
+    affine_prior_a, affine_prior_b : weights of the priors ``w (a - 0)^2`` pulling the affine
+        brightness parameters to zero (large when exposure + response are known exactly).
+
+    Tracking
+    --------
+    track_iters : LM iterations per pyramid level.
+    track_fail_rmse : tracking is declared lost when the final RMSE [grey levels] exceeds this.
+    track_fail_inlier_fraction : ... or when fewer than this fraction of visible points are inliers.
+    track_max_brightness_change : ... or when ``|log A|`` of the relative affine gain exceeds this.
+    rmse_hypothesis_factor : alternative motion hypotheses are tried when the constant-motion
+        result's RMSE exceeds this factor times the RMSE of the previous frame.
+
+    Keyframes
+    ---------
+    kf_flow_weight, kf_flow_t_weight, kf_brightness_weight : weights of the keyframe score
+        ``w_f sqrt(f) + w_ft sqrt(f_t) + w_a |a|``, flows in px normalised by ``(W+H)`` (paper
+        sec. 3.3); a new keyframe when the score exceeds 1.
+    kf_max_interval : force a keyframe after this many frames.
+    kf_rmse_factor : force a keyframe when the RMSE exceeds this factor times the RMSE of the
+        first frame tracked against the current keyframe.
+    window_size : keyframes in the optimisation window (paper: 7).
+
+    Window optimisation
+    -------------------
+    ba_iters : LM iterations of the windowed bundle adjustment per new keyframe.
+    first_kf_prior : weight of the prior fixing the first keyframe (gauge).
+    max_trace_px : epipolar search length [px] while the depth interval is unbounded.
+    trace_energy_th : mean energy per pixel [grey^2] above which an epipolar match is rejected.
+    trace_min_quality : second-best/best energy ratio needed to accept a match.
+    activation_max_interval_px : a candidate is activated when its last uncertainty interval [px]
+        is below this.
+    activation_min_distance : initial minimum distance [px] between activated points (adapted to
+        reach ``n_points``).
+
+    Initialisation (documented bootstrap)
+    -------------------------------------
+    init_min_parallax_deg : median triangulation angle needed before the two-view bootstrap.
+    init_min_inliers : minimum essential-matrix inliers.
+    init_max_frames : give up waiting and restart the bootstrap from the current frame after this
+        many frames.
+    init_features : corners tracked with pyramidal Lucas-Kanade during the bootstrap.
+    backfill_bootstrap : after initialisation, track the buffered bootstrap frames against the
+        first keyframe and give them poses (status TRACKED) in :class:`VOResult`.
+
+    Output
+    ------
+    refine_output_poses : in :class:`VOResult`, express each non-keyframe relative to its
+        reference keyframe's final (optimised) pose instead of the pose at tracking time.
+    """
+
+    work_width: int = 0
+    work_height: int = 0
+    pyramid_levels: int = 5
+    n_points: int = 2000
+    candidates_per_kf: int = 2000
+    grad_threshold: float = 7.0
+    coarse_threshold_factor: float = 0.75
+    gradient_weight_c: float = 50.0
+    huber: float = 9.0
+    outlier_energy: float = 12.0
+    affine_prior_a: float = 1e6
+    affine_prior_b: float = 1e2
+    track_iters: int = 8
+    track_fail_rmse: float = 30.0
+    track_fail_inlier_fraction: float = 0.35
+    track_max_brightness_change: float = 0.7
+    rmse_hypothesis_factor: float = 1.5
+    kf_flow_weight: float = 1.0
+    kf_flow_t_weight: float = 1.0
+    kf_brightness_weight: float = 1.0
+    kf_flow_scale: float = 0.04
+    kf_max_interval: int = 20
+    kf_rmse_factor: float = 2.0
+    window_size: int = 7
+    ba_iters: int = 6
+    first_kf_prior: float = 1e10
+    max_trace_px: float = 30.0
+    trace_energy_th: float = 144.0
+    trace_min_quality: float = 2.0
+    activation_max_interval_px: float = 8.0
+    activation_min_distance: float = 6.0
+    init_min_parallax_deg: float = 0.6
+    init_min_inliers: int = 60
+    init_max_frames: int = 60
+    init_features: int = 600
+    backfill_bootstrap: bool = True
+    refine_output_poses: bool = True
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> DSOSettings:
+        """Settings of a named preset (``default``, ``fast``), with optional overrides."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown DSO preset {name!r}; available: {', '.join(PRESETS)}")
+        return PRESETS[name].replace(**overrides)
+
+    def replace(self, **kw) -> DSOSettings:
+        names = {f.name for f in dataclasses.fields(self)}
+        bad = sorted(set(kw) - names)
+        if bad:
+            raise ConfigError(f"unknown DSO setting(s) {bad}; known: {sorted(names)}")
+        new = dataclasses.replace(self, **kw)
+        new.validate()
+        return new
+
+    def validate(self) -> None:
+        if self.n_points < 50:
+            raise ConfigError(f"n_points must be >= 50, got {self.n_points}")
+        if self.window_size < 3:
+            raise ConfigError(f"window_size must be >= 3, got {self.window_size}")
+        if self.pyramid_levels < 1:
+            raise ConfigError(f"pyramid_levels must be >= 1, got {self.pyramid_levels}")
+        if (self.work_width == 0) != (self.work_height == 0) or self.work_width < 0 or self.work_height < 0:
+            raise ConfigError(f"work_width/work_height must both be 0 or both positive, got "
+                              f"{self.work_width}x{self.work_height}")
+        for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):
+            if getattr(self, k) <= 0:
+                raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, DSOSettings] = {
+    "default": DSOSettings(),
+    "fast": DSOSettings(work_width=424, work_height=320, pyramid_levels=4, n_points=800,
+                        candidates_per_kf=900, ba_iters=4, track_iters=6, max_trace_px=20.0,
+                        activation_min_distance=5.0),
+}

@@ -1,0 +1,367 @@
+"""The frame-by-frame built-in DSO: bootstrap, tracking, keyframes, window optimisation.
+
+Usage::
+
+    dso = DSO(camera, DSOSettings.preset("default"))
+    for k in range(len(seq)):
+        out = dso.track(seq.load_frame(k), seq.t_s[k], exposure_ms=None)
+    result = dso.result()        # VOResult with final (window-optimised) poses
+
+Each :meth:`DSO.track` call returns a :class:`FrameOutput` with the pose at tracking time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bslam.camera import Camera
+from bslam.dso.interface import FrameStatus, VOResult
+from bslam.errors import InputError
+
+from . import kernels as K
+from .bootstrap import Bootstrap
+from .frames import Frame, Intrinsics, build_pyramid, select_points
+from .photometric import Photometric
+from .se3 import exp_se3, inv, log_se3, normalize
+from .settings import DSOSettings
+from .tracker import brightness_relative, make_track_ref, motion_hypotheses, track
+from .window import Window
+
+__all__ = ["DSO", "FrameOutput"]
+
+
+@dataclass
+class FrameOutput:
+    """Result of :meth:`DSO.track` for one frame.
+
+    ``T_vo_cam`` is camera-to-VO (NaN when there is no pose); ``rmse`` the photometric RMSE of
+    the tracking [grey levels]; ``a, b`` the frame's affine brightness; ``ms`` the processing time.
+    """
+
+    index: int
+    t_s: float
+    status: FrameStatus
+    T_vo_cam: np.ndarray
+    is_keyframe: bool
+    segment: int
+    rmse: float
+    a: float
+    b: float
+    ms: float
+    n_points: int = 0
+
+
+_NAN_POSE = np.full((4, 4), np.nan)
+
+
+class DSO:
+    """Direct sparse odometry, frame by frame (see the package docstring for the method)."""
+
+    def __init__(self, camera: Camera, settings: DSOSettings | None = None, photometric: Photometric | None = None):
+        s = settings or DSOSettings.preset("default")
+        s.validate()
+        self.s = s
+        self.input_camera = camera
+        if s.work_width:
+            sx, sy = s.work_width / camera.width, s.work_height / camera.height
+            self.camera = Camera(s.work_width, s.work_height, camera.fx * sx, camera.fy * sy, camera.cx * sx,
+                                 camera.cy * sy)
+        else:
+            self.camera = camera
+        self.intr = Intrinsics.from_camera(self.camera)
+        self.photo = photometric or Photometric()
+        h = self.camera.height
+        lv = 1
+        while lv < s.pyramid_levels and (h >> lv) >= 20:
+            lv += 1
+        self.levels = lv
+        self.records: list[dict] = []
+        self.points_vo: dict[int, np.ndarray] = {}
+        self.segment = -1
+        self._reset_tracking()
+
+    # ------------------------------------------------------------------ state
+    def _reset_tracking(self):
+        self.window = None
+        self.ref = None
+        self.last = None  # last tracked Frame
+        self.last2 = None
+        self.last_rmse = None
+        self.kf_first_rmse = None
+        self.frames_since_kf = 0
+        self.boot = Bootstrap(self.intr.K(), self.s)
+        self.boot_buf: list[tuple] = []  # (record index, t_s, exposure, image)
+        self.state = "bootstrap"
+
+    def _prep(self, image) -> np.ndarray:
+        img = np.asarray(image)
+        if img.ndim == 3:
+            import cv2
+
+            img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+        if img.shape != (self.input_camera.height, self.input_camera.width):
+            raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, camera is "
+                             f"{self.input_camera.width}x{self.input_camera.height}")
+        f = self.photo.apply(img)
+        if self.camera is not self.input_camera:
+            import cv2
+
+            f = cv2.resize(f, (self.camera.width, self.camera.height), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(f, dtype=np.float32)
+
+    def _frame(self, idx, t_s, exposure, img):
+        return Frame(idx, float(t_s), float(exposure), build_pyramid(img, self.levels))
+
+    # ------------------------------------------------------------------ public API
+    def track(self, image, t_s: float, exposure_ms: float | None = None) -> FrameOutput:
+        """Process one frame (uint8 gray ``(H,W)`` at the camera's size) and return its output."""
+        t0 = time.perf_counter()
+        idx = len(self.records)
+        if self.records and not t_s > self.records[-1]["t_s"]:
+            raise InputError(f"frame {idx}: timestamps must increase ({t_s} after {self.records[-1]['t_s']})")
+        exposure = 1.0 if exposure_ms is None else float(exposure_ms)
+        if not exposure > 0:
+            raise InputError(f"frame {idx}: exposure_ms must be positive, got {exposure_ms}")
+        img = self._prep(image)
+        rec = {"t_s": float(t_s), "status": FrameStatus.NOT_INITIALISED, "ref": None, "T_rel": None,
+               "T_cw": None, "is_kf": False, "segment": -1, "frame": None, "rmse": np.nan, "ms": 0.0, "a": 0.0,
+               "b": 0.0}
+        self.records.append(rec)
+        if self.state == "bootstrap":
+            self._bootstrap_step(idx, t_s, exposure, img)
+        else:
+            self._track_step(idx, t_s, exposure, img)
+        rec["ms"] = 1e3 * (time.perf_counter() - t0)
+        return self._output(idx)
+
+    def _output(self, idx) -> FrameOutput:
+        r = self.records[idx]
+        T = inv(r["T_cw"]) if r["T_cw"] is not None and r["status"] == FrameStatus.TRACKED else _NAN_POSE.copy()
+        npts = len(self.window.points) if self.window is not None else 0
+        return FrameOutput(idx, r["t_s"], FrameStatus(r["status"]), T, r["is_kf"], r["segment"], r["rmse"], r["a"],
+                           r["b"], r["ms"], npts)
+
+    # ------------------------------------------------------------------ bootstrap
+    def _bootstrap_step(self, idx, t_s, exposure, img):
+        if self.boot.first is None:
+            self.boot.reset(img)
+            self.boot_buf = [(idx, t_s, exposure, img)]
+            return
+        res = self.boot.add(img)
+        self.boot_buf.append((idx, t_s, exposure, img))
+        if res is None:
+            if self.boot.n_frames > self.s.init_max_frames or self.boot.alive.sum() < self.s.init_min_inliers:
+                self.boot.reset(img)
+                self.boot_buf = [(idx, t_s, exposure, img)]
+            return
+        if not self._initialise(res):
+            # not good enough yet: keep waiting (more parallax) unless we ran out of frames
+            if self.boot.n_frames > self.s.init_max_frames:
+                self.boot.reset(img)
+                self.boot_buf = [(idx, t_s, exposure, img)]
+
+    def _initialise(self, res) -> bool:
+        from scipy.spatial import cKDTree
+
+        s = self.s
+        i0, t0_, e0, img0 = self.boot_buf[0]
+        ik, tk, ek, imgk = self.boot_buf[-1]
+        f0 = self._frame(i0, t0_, e0, img0)
+        fk = self._frame(ik, tk, ek, imgk)
+        fk.T_cw = res.T_k0.copy()
+        win = Window(self.intr, s, img0.shape)
+        win.add_keyframe(f0, fix=True)
+        uv = select_points(f0.pyr, max(s.candidates_per_kf, s.n_points), s.grad_threshold, s.coarse_threshold_factor)
+        tree = cKDTree(res.uv0)
+        _, nb = tree.query(uv, k=min(8, len(res.uv0)))
+        nbr = res.rho0[nb]
+        win.add_candidates(f0, uv, 0.5 * nbr.min(axis=1), 2.0 * nbr.max(axis=1))
+        win.add_keyframe(fk)
+        win.trace_candidates(fk)
+        # the seeded intervals are loose; refine on the wide baseline
+        n_act = win.activate()
+        if n_act < 50:
+            return False
+        win.optimize(2 * s.ba_iters)
+        ba = win.last_ba
+        if len(win.points) < 50 or not ba or ba["rmse"] > s.track_fail_rmse:
+            return False
+        rho_med = float(np.median(win.points.rho))
+        if not (rho_med > 0):
+            return False
+        self.segment += 1
+        self.window = win
+        # records for the two keyframes
+        for f in (f0, fk):
+            r = self.records[f.index]
+            r.update(status=FrameStatus.TRACKED, is_kf=True, frame=f, segment=self.segment, T_cw=f.T_cw.copy(),
+                     a=f.a, b=f.b, rmse=ba["rmse"])
+        # backfill the frames between with tracking against the first keyframe
+        ref0 = self._ref_for(f0)
+        xi = log_se3(fk.T_cw)
+        k = len(self.boot_buf) - 1
+        prev_T = np.eye(4)
+        for j, (ij, tj, ej, imj) in enumerate(self.boot_buf[1:-1], start=1):
+            if not s.backfill_bootstrap:
+                break
+            fj = self._frame(ij, tj, ej, imj)
+            T_init = exp_se3(xi * j / k)
+            tr = track(ref0, fj.pyr, T_init, 0.0, 0.0, s, alpha0=np.log(ej / e0), hypotheses=[prev_T])
+            if tr.ok:
+                fj.T_cw = tr.T_new_ref @ f0.T_cw
+                prev_T = tr.T_new_ref
+                self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
+                                        T_cw=fj.T_cw.copy(), segment=self.segment, rmse=tr.rmse, backfilled=True)
+        # continue normally from the second keyframe
+        self._after_keyframe(fk)
+        self.last2 = None
+        if k >= 2 and self.records[self.boot_buf[-2][0]]["T_cw"] is not None:
+            lf = Frame(self.boot_buf[-2][0], self.boot_buf[-2][1], self.boot_buf[-2][2], [])
+            lf.T_cw = self.records[self.boot_buf[-2][0]]["T_cw"]
+            self.last2 = lf
+        else:
+            lf = Frame(i0, t0_, e0, [])
+            lf.T_cw = exp_se3(xi * (k - 1) / k)
+            self.last2 = lf
+        self.last = fk
+        self.state = "tracking"
+        self.boot_buf = []
+        return True
+
+    def _ref_for(self, f: Frame):
+        u, v, r = self.window.track_points_in(f)
+        ok = np.isfinite(u) & (r > 0)
+        return make_track_ref(f, u[ok], v[ok], r[ok], self.intr, self.s.gradient_weight_c)
+
+    # ------------------------------------------------------------------ tracking
+    def _track_step(self, idx, t_s, exposure, img):
+        s = self.s
+        fr = self._frame(idx, t_s, exposure, img)
+        ref = self.ref
+        rf = ref.frame
+        # constant-motion prior
+        if self.last2 is not None:
+            M = self.last.T_cw @ inv(self.last2.T_cw)
+        else:
+            M = np.eye(4)
+        T_last_rel = self.last.T_cw @ inv(rf.T_cw)
+        T_init = M @ T_last_rel
+        A0, B0 = brightness_relative(rf.exposure, rf.a, rf.b, fr.exposure, self.last.a, self.last.b)
+        alpha0 = np.log(fr.exposure / rf.exposure) - rf.a
+        hyps = motion_hypotheses(T_init, T_last_rel)
+        tr = track(ref, fr.pyr, T_init, float(np.log(A0)), float(B0), s, alpha0=alpha0, hypotheses=hyps,
+                   last_rmse=self.last_rmse)
+        rec = self.records[idx]
+        if not tr.ok:
+            rec.update(status=FrameStatus.LOST, rmse=tr.rmse)
+            self._reset_tracking()
+            # restart: this frame starts a new bootstrap
+            self.boot.reset(img)
+            self.boot_buf = [(idx, t_s, exposure, img)]
+            return
+        fr.T_cw = normalize(tr.T_new_ref @ rf.T_cw)
+        A = float(np.exp(tr.alpha))
+        fr.a = tr.alpha - np.log(fr.exposure / rf.exposure) + rf.a
+        fr.b = tr.beta + A * rf.b
+        rec.update(status=FrameStatus.TRACKED, ref=rf, T_rel=tr.T_new_ref.copy(), T_cw=fr.T_cw.copy(),
+                   segment=self.segment, rmse=tr.rmse, a=fr.a, b=fr.b)
+        self.frames_since_kf += 1
+        if self.kf_first_rmse is None:
+            self.kf_first_rmse = tr.rmse
+        self.window.trace_candidates(fr)
+        # keyframe decision (paper sec. 3.3): flow, rotation-compensated flow, brightness change
+        T = tr.T_new_ref
+        f2, ft2, _ = K.flow_metrics(ref.u0, ref.v0, ref.rho, T[:3, :3].copy(), T[:3, 3].copy(), *self.intr.args())
+        norm = s.kf_flow_scale * (self.intr.width + self.intr.height)
+        score = (s.kf_flow_weight * np.sqrt(f2) + s.kf_flow_t_weight * np.sqrt(ft2)) / norm \
+            + s.kf_brightness_weight * abs(tr.alpha - np.log(fr.exposure / rf.exposure)) / 0.5
+        need_kf = (score > 1.0 or self.frames_since_kf >= s.kf_max_interval
+                   or tr.rmse > s.kf_rmse_factor * self.kf_first_rmse)
+        self.last2, self.last = self.last, fr
+        self.last_rmse = tr.rmse
+        if need_kf:
+            self._make_keyframe(fr)
+            rec.update(is_kf=True, frame=fr)
+
+    def _make_keyframe(self, fr: Frame):
+        s = self.s
+        win = self.window
+        win.add_keyframe(fr)
+        win.activate()
+        win.optimize(s.ba_iters)
+        # points that cannot be seen from the newest keyframe leave the window (into the prior)
+        newest = len(win.frames) - 1
+        gone = ~win.points.res_on[:, newest] & (win.points.host != fr.kf_id)
+        win.marginalize_points(gone)
+        while len(win.frames) > s.window_size:
+            i = win.choose_marginalization()
+            f = win.frames[i]
+            pw = win.points_world(f.kf_id)
+            self.points_vo[f.index] = pw
+            win.marginalize_frame(i)
+            self.records[f.index]["T_cw"] = f.T_cw.copy()
+            f.pyr = None  # free the images
+        self._after_keyframe(fr)
+
+    def _after_keyframe(self, fr: Frame):
+        s = self.s
+        win = self.window
+        u, v, r = win.track_points_in(fr)
+        ok = np.isfinite(u)
+        uv = select_points(fr.pyr, s.candidates_per_kf, s.grad_threshold, s.coarse_threshold_factor,
+                           exclude=np.stack([u[ok], v[ok]], axis=1))
+        win.add_candidates(fr, uv)
+        self.ref = win.make_track_ref()
+        self.frames_since_kf = 0
+        self.kf_first_rmse = None
+        self.records[fr.index]["T_cw"] = fr.T_cw.copy()
+
+    # ------------------------------------------------------------------ output
+    def keyframe_points(self) -> dict[int, np.ndarray]:
+        """Active points per keyframe (frame index -> (M,3) VO frame), marginalised + current window."""
+        out = dict(self.points_vo)
+        if self.window is not None:
+            for f in self.window.frames:
+                out[f.index] = self.window.points_world(f.kf_id)
+        return out
+
+    def final_T_cw(self, idx) -> np.ndarray | None:
+        r = self.records[idx]
+        if r["status"] != FrameStatus.TRACKED:
+            return None
+        if r["is_kf"] and r["frame"] is not None:
+            return r["frame"].T_cw
+        if self.s.refine_output_poses and r["ref"] is not None:
+            return r["T_rel"] @ r["ref"].T_cw
+        return r["T_cw"]
+
+    def result(self, meta: dict | None = None) -> VOResult:
+        n = len(self.records)
+        T = np.full((n, 4, 4), np.nan)
+        st = np.array([int(r["status"]) for r in self.records], dtype=np.int8)
+        seg = np.full(n, -1, dtype=np.int64)
+        for i, r in enumerate(self.records):
+            Tcw = self.final_T_cw(i)
+            if Tcw is not None:
+                T[i] = inv(normalize(Tcw))
+                seg[i] = r["segment"]
+        kf = np.array([bool(r["is_kf"]) for r in self.records])
+        ms = np.array([r["ms"] for r in self.records])
+        trk = (st == FrameStatus.TRACKED) & ~kf
+        timings = {
+            "total_s": float(ms.sum() / 1e3),
+            "per_frame_ms": float(ms.mean()) if n else 0.0,
+            "tracked_frame_ms": float(ms[trk].mean()) if trk.any() else float("nan"),
+            "keyframe_ms": float(ms[kf].mean()) if kf.any() else float("nan"),
+            "frame_ms": ms.tolist(),
+        }
+        m = {"settings": self.s.to_dict(), "n_keyframes": int(kf.sum()),
+             "work_size": [self.camera.width, self.camera.height],
+             "segments_note": "each segment has its own VO frame (its first keyframe's camera) and scale"}
+        if meta:
+            m.update(meta)
+        return VOResult(np.array([r["t_s"] for r in self.records]), T, st, kf, self.keyframe_points(), seg, timings,
+                        "builtin", m)
