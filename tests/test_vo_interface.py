@@ -297,3 +297,19 @@ def test_bare_tum_written_by_user_loads(seq, tmp_path):
     write_tum(tmp_path / "mine.tum", seq.ground_truth)
     r = load_vo_result(tmp_path / "mine.tum")
     assert len(r) == len(seq) and r.tracked.all()
+
+
+def test_file_backend_maps_a_users_tum_onto_the_frames(seq, tmp_path, capsys):
+    sub = seq.ground_truth[[3, 4, 5, 9]]  # poses for some frames only, e.g. another system's keyframes
+    write_tum(tmp_path / "theirs.tum", sub)
+    r = load_vo_result(tmp_path / "theirs.tum", frame_t_s=seq.t_s)
+    assert len(r) == len(seq) and list(np.flatnonzero(r.tracked)) == [3, 4, 5, 9]
+    assert list(r.status[:3]) == [S.NOT_INITIALISED] * 3 and r.status[6] == S.LOST
+    out = tmp_path / "vo.tum"
+    assert cli_main(["vo", str(seq.root), "--backend", "file", "--set", f"path={tmp_path / 'theirs.tum'}",
+                     "--out", str(out)]) == 0
+    assert "file: 12 frames, 4 tracked" in capsys.readouterr().out
+    back = load_vo_result(out, frame_t_s=seq.t_s)
+    np.testing.assert_allclose(back.T_vo_cam[[3, 4, 5, 9]], sub.T_world_cam, atol=1e-8)
+    with pytest.raises(FileFormatError, match="another sequence"):
+        load_vo_result(out, frame_t_s=seq.t_s[:-1])

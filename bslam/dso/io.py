@@ -9,7 +9,9 @@
 
 Each file is written atomically; ``vo_meta.json`` is written last and records the checksums of the
 others, so a reader can tell a complete result from one cut off between two files (or mixed from
-two runs). A TUM file without sidecars (a user's own VO output) loads as all-TRACKED frames.
+two runs). A TUM file without sidecars (a user's own VO output) loads as all-TRACKED frames, or,
+given the sequence's frame times, as a result over all frames (poses matched by nearest time).
+The backend ``file`` does that for ``run_vo`` / ``bslam vo SEQ --backend file --set path=THEIRS.tum``.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bslam.dso.interface import FrameStatus, VOResult
+from bslam.dso.interface import FrameStatus, VOResult, register_backend, result_from_poses
 from bslam.errors import FileFormatError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
 from bslam.trajectory import Trajectory, format_tum, read_tum
 
-__all__ = ["sidecar_paths", "save_vo_result", "load_vo_result", "FORMAT_VERSION"]
+__all__ = ["sidecar_paths", "save_vo_result", "load_vo_result", "run_file_backend", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
 _FRAMES_HEADER = "frame,t_s,status,is_keyframe,segment"
@@ -139,11 +141,15 @@ def _read_frames_csv(path: Path):
     return np.array(t), np.array(st, dtype=np.int8), np.array(kf, dtype=bool), np.array(seg, dtype=np.int64)
 
 
-def load_vo_result(tum_path, verify: bool = True) -> VOResult:
-    """Read a result written by :func:`save_vo_result` (or a bare TUM file: all frames TRACKED).
+def load_vo_result(tum_path, verify: bool = True, frame_t_s=None) -> VOResult:
+    """Read a result written by :func:`save_vo_result`, or a bare TUM file.
 
     ``verify`` checks the SHA-256 recorded in the meta file, so a result whose files come from
     different runs (or were cut off) raises :class:`FileFormatError` instead of loading silently.
+    A bare TUM file (no sidecars) gives one TRACKED entry per pose; with ``frame_t_s`` (the
+    sequence's frame times) it gives one entry per frame instead, each pose at the nearest frame
+    time, frames without a pose NOT_INITIALISED / LOST (:func:`~bslam.dso.interface.result_from_poses`).
+    For a full result, ``frame_t_s`` must equal its frame times.
     """
     paths = sidecar_paths(tum_path)
     if not paths["tum"].exists():
@@ -153,9 +159,14 @@ def load_vo_result(tum_path, verify: bool = True) -> VOResult:
             raise FileFormatError(f"{paths['meta'].name} is missing: the result was cut off while being written; "
                                   "rerun the VO", paths["tum"])
         tr = read_tum(paths["tum"])
+        meta = {"source": str(paths["tum"])}
+        if frame_t_s is not None:
+            meta["note"] = "bare TUM file matched to the sequence's frames by nearest time"
+            return result_from_poses(frame_t_s, tr.t_s, tr.T_world_cam, backend="file", source=str(paths["tum"]),
+                                     meta=meta)
         n = len(tr)
-        return VOResult(tr.t_s, tr.T_world_cam, np.zeros(n, np.int8), np.zeros(n, bool), backend="file",
-                        meta={"source": str(paths["tum"]), "note": "bare TUM file: every pose taken as TRACKED"})
+        meta["note"] = "bare TUM file: every pose taken as TRACKED"
+        return VOResult(tr.t_s, tr.T_world_cam, np.zeros(n, np.int8), np.zeros(n, bool), backend="file", meta=meta)
     try:
         meta = json.loads(paths["meta"].read_text())
     except json.JSONDecodeError as e:
@@ -176,6 +187,11 @@ def load_vo_result(tum_path, verify: bool = True) -> VOResult:
                 raise FileFormatError(f"checksum differs from {paths['meta'].name}: the files come from "
                                       "different runs or were edited; rerun the VO (or load with verify=False)", p)
     t, status, kf, seg = _read_frames_csv(paths["frames"])
+    if frame_t_s is not None:
+        ft = np.asarray(frame_t_s, dtype=np.float64)
+        if ft.shape != t.shape or np.max(np.abs(ft - t)) > 1e-6:
+            raise FileFormatError(f"result covers {len(t)} frames whose times differ from the {len(ft)} given "
+                                  "frame times (a result of another sequence?)", paths["frames"])
     hp = (status == FrameStatus.TRACKED) | (status == FrameStatus.INTERPOLATED)
     T = np.full((len(t), 4, 4), np.nan)
     if hp.any():
@@ -196,3 +212,13 @@ def load_vo_result(tum_path, verify: bool = True) -> VOResult:
                 points[int(name[3:])] = np.array(z[name])
     return VOResult(t, T, status, kf, points, seg, dict(meta.get("timings", {})), str(meta.get("backend", "")),
                     dict(meta.get("meta", {})))
+
+
+def run_file_backend(sequence, path) -> VOResult:
+    """Backend ``file``: a VO result computed elsewhere (bslam result or bare TUM) mapped onto ``sequence``."""
+    res = load_vo_result(path, frame_t_s=sequence.t_s)
+    res.meta.setdefault("source", str(path))
+    return res
+
+
+register_backend("file", run_file_backend)
