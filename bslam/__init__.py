@@ -9,4 +9,11 @@ from bslam.camera import Camera  # noqa: E402
 from bslam.errors import BslamError  # noqa: E402
 from bslam.trajectory import Trajectory, read_tum, write_tum  # noqa: E402
 
-__all__ = ["__version__", "BslamError", "Camera", "Trajectory", "read_tum", "write_tum"]
+__all__ = ["__version__", "BslamError", "Camera", "Trajectory", "read_tum", "write_tum", "run"]
+
+
+def run(experiment, **kwargs):
+    """Run an experiment (TOML path, dict or :class:`bslam.experiment.ExperimentConfig`); see :func:`bslam.experiment.run`."""
+    from bslam.experiment import run as _run
+
+    return _run(experiment, **kwargs)

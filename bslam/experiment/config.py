@@ -1,0 +1,535 @@
+"""Experiment configuration: TOML files with the same structure as these dataclasses.
+
+An experiment file has one table per stage; every key is optional (defaults below)::
+
+    name = "demo"                 # run name
+    output = "runs/demo"          # run folder; relative paths: to the current directory
+    seed = 0                      # master seed (render, GNSS and Monte Carlo seeds derive from it)
+
+    [scene]        name = "city_loop"   # shipped world name, or a Mitsuba XML path (relative to this file)
+    [trajectory]   source = "default"   # "default" (the scene's), "file", "straight", "loop"
+    [camera]       width = 424  height = 320  fov_x_deg = 70.0
+    [render]       spp = 16  sampler = "ldsampler"  options = {...}
+    [effects]      photometric = {...}  timing = {...}
+    [gnss]         sigma_h_m = 1.0 ...  (any :class:`bslam.gnss.simulate.GnssConfig` key), or file = "log.nmea"
+    [vo]           backend = "builtin"  # "builtin", "upstream", or "file" with file = "vo.tum"
+    [fusion]       cases = ["gps", "vo-velocity", ...]  sweep_periods = [...]  monte_carlo_runs = 20
+    [evaluation]   vo_align = "sim3"  rpe_delta_m = 1.0
+    [logging]      rerun = true  plots = true
+
+Input paths inside the file (scene XML, trajectory file, GNSS log, VO result) are relative to the
+TOML file's folder; ``output`` is relative to the current directory. Unknown keys and bad values
+raise :class:`~bslam.errors.ConfigError` naming the key and the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bslam.errors import ConfigError
+
+__all__ = [
+    "SceneConfig",
+    "TrajectoryConfig",
+    "CameraConfig",
+    "RenderConfig",
+    "EffectsConfig",
+    "GnssSection",
+    "VOConfig",
+    "FusionConfig",
+    "EvaluationConfig",
+    "LoggingConfig",
+    "ExperimentConfig",
+    "load_experiment",
+    "experiment_from_dict",
+    "experiment_to_dict",
+    "to_toml",
+]
+
+
+# ----------------------------------------------------------------------------- sections
+
+@dataclass
+class SceneConfig:
+    """``[scene]``: the world to render."""
+
+    name: str = "city_loop"  #: shipped world name (``bslam scenes list``) or a Mitsuba XML path
+    up_axis: str = ""  #: "z" (our worlds), "y" (mitsuba-blender exports); "" = the scene's default
+    params: dict = field(default_factory=dict)  #: XML ``$`` parameters passed through
+    sun: dict = field(default_factory=dict)  #: sun placement passed to the scene loader (e.g. contre-jour)
+
+    def validate(self, err):
+        if not self.name:
+            err("name", "must name a shipped world or an XML file")
+        if self.up_axis not in ("", "y", "z"):
+            err("up_axis", f"must be 'y', 'z' or '' (scene default), got {self.up_axis!r}")
+
+
+@dataclass
+class TrajectoryConfig:
+    """``[trajectory]``: the camera path (ground truth)."""
+
+    source: str = "default"  #: "default" (the scene's), "file" (TUM / Blender camera JSON), "straight", "loop"
+    file: str = ""  #: trajectory file when source = "file"
+    frames: int = 250  #: number of frames (0 = all of the trajectory)
+    start_frame: int = 0  #: skip this many frames of the trajectory
+    fps: float = 25.0  #: frame rate [1/s] for generated / default trajectories
+    params: dict = field(default_factory=dict)  #: generator keyword arguments (straight/loop)
+
+    def validate(self, err):
+        if self.source not in ("default", "file", "straight", "loop"):
+            err("source", f"must be 'default', 'file', 'straight' or 'loop', got {self.source!r}")
+        if self.source == "file" and not self.file:
+            err("file", "is required when source = 'file'")
+        if self.frames < 0:
+            err("frames", f"must be >= 0, got {self.frames}")
+        if self.start_frame < 0:
+            err("start_frame", f"must be >= 0, got {self.start_frame}")
+        if not (self.fps > 0 and math.isfinite(self.fps)):
+            err("fps", f"must be positive, got {self.fps}")
+
+
+@dataclass
+class CameraConfig:
+    """``[camera]``: pinhole intrinsics (from a horizontal field of view, or explicit ``fx``...)."""
+
+    width: int = 424
+    height: int = 320
+    fov_x_deg: float = 70.0  #: horizontal field of view [deg] (used when fx = 0)
+    fx: float = 0.0  #: focal length [px]; 0 = from fov_x_deg
+    fy: float = 0.0  #: 0 = fx
+    cx: float = -1.0  #: principal point [px, continuous coordinates]; < 0 = image centre
+    cy: float = -1.0
+
+    def validate(self, err):
+        for k in ("width", "height"):
+            if not 8 <= getattr(self, k) <= 16384:
+                err(k, f"must be between 8 and 16384 pixels, got {getattr(self, k)}")
+        if not 1.0 <= self.fov_x_deg <= 179.0:
+            err("fov_x_deg", f"must be in [1, 179] degrees, got {self.fov_x_deg}")
+        if self.fx < 0 or self.fy < 0:
+            err("fx", "focal lengths must be >= 0 (0 = from the field of view)")
+
+    def camera(self):
+        from bslam.camera import Camera
+
+        cx = None if self.cx < 0 else self.cx
+        cy = None if self.cy < 0 else self.cy
+        if self.fx > 0:
+            fy = self.fy if self.fy > 0 else self.fx
+            return Camera(self.width, self.height, self.fx, fy,
+                          self.width / 2.0 if cx is None else cx, self.height / 2.0 if cy is None else cy)
+        return Camera.from_fov(self.width, self.height, self.fov_x_deg, cx=cx, cy=cy)
+
+
+@dataclass
+class RenderConfig:
+    """``[render]``: Mitsuba rendering settings."""
+
+    spp: int = 16  #: samples per pixel
+    sampler: str = "ldsampler"  #: Mitsuba sampler (low-discrepancy gives clean frames for direct VO)
+    max_depth: int = 3  #: path length (low: fast, direct light + one bounce)
+    seed: int = -1  #: render seed; -1 = the experiment seed
+    rgb: bool = False  #: write RGB frames instead of grayscale
+    options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
+
+    def validate(self, err):
+        if not 1 <= self.spp <= 65536:
+            err("spp", f"must be in [1, 65536], got {self.spp}")
+        if not 1 <= self.max_depth <= 64:
+            err("max_depth", f"must be in [1, 64], got {self.max_depth}")
+
+
+@dataclass
+class EffectsConfig:
+    """``[effects]``: photometric sensor model and sensor timing (passed to their settings classes)."""
+
+    photometric: dict = field(default_factory=dict)  #: :class:`bslam.effects.photometric.PhotometricSettings` keys
+    timing: dict = field(default_factory=dict)  #: :class:`bslam.effects.timing.SensorTiming` keys
+
+    def validate(self, err):
+        pass
+
+
+@dataclass
+class GnssSection:
+    """``[gnss]``: simulated receiver (any :class:`bslam.gnss.simulate.GnssConfig` key), or a log file."""
+
+    file: str = ""  #: use this receiver log (CSV written by bslam, or NMEA 0183) instead of simulating
+    seed: int = -1  #: GNSS noise seed; -1 = derived from the experiment seed
+    model: dict = field(default_factory=dict)  #: GnssConfig keys (also accepted directly in [gnss])
+
+    def validate(self, err):
+        pass
+
+
+@dataclass
+class VOConfig:
+    """``[vo]``: the visual odometry."""
+
+    backend: str = "builtin"  #: "builtin", "upstream", another registered backend, or "file"
+    file: str = ""  #: an existing VO result (TUM, with bslam sidecars when present) for backend = "file"
+    settings: dict = field(default_factory=dict)  #: backend settings (see the backend's docs)
+
+    def validate(self, err):
+        if not self.backend:
+            err("backend", "must be a backend name or 'file'")
+        if self.backend == "file" and not self.file:
+            err("file", "is required when backend = 'file'")
+
+
+@dataclass
+class FusionConfig:
+    """``[fusion]``: which fusion cases run, the GPS period sweep and Monte Carlo runs."""
+
+    cases: list[str] = field(default_factory=lambda: ["gps", "vo-position", "vo-aligned", "vo-velocity"])  #: presets
+    custom: list[dict] = field(default_factory=list)  #: extra cases as FusionCase tables ([[fusion.custom]])
+    params: dict = field(default_factory=dict)  #: parameters applied to every case (e.g. sigma_gps_m)
+    sweep_periods: list[int] = field(default_factory=lambda: [1, 2, 5, 10, 25, 50])  #: [] = no sweep
+    sweep_case: str = "vo-velocity"  #: the case whose GPS period is swept (the paper's case 5)
+    monte_carlo_runs: int = 20  #: independent GNSS noise draws per case (0 = single run only)
+
+    def validate(self, err):
+        if not self.cases and not self.custom:
+            err("cases", "needs at least one case (or a [[fusion.custom]] case)")
+        if any(int(p) < 1 for p in self.sweep_periods):
+            err("sweep_periods", f"periods must be >= 1 frame, got {self.sweep_periods}")
+        if self.monte_carlo_runs < 0:
+            err("monte_carlo_runs", f"must be >= 0, got {self.monte_carlo_runs}")
+
+
+@dataclass
+class EvaluationConfig:
+    """``[evaluation]``: metrics settings."""
+
+    vo_align: str = "sim3"  #: alignment for the VO's ATE: none, se3, sim3, posyaw, posyaw-scale
+    fused_align: str = "none"  #: alignment for the fused tracks' ATE (they are in the world already)
+    rpe_delta_m: float = 1.0  #: RPE pair distance [m]
+    rpe_delta_frames: int = 1  #: RPE pair separation [frames]
+
+    def validate(self, err):
+        from bslam.eval import ALIGN_MODES
+
+        for k in ("vo_align", "fused_align"):
+            if getattr(self, k) not in ALIGN_MODES:
+                err(k, f"must be one of {', '.join(ALIGN_MODES)}, got {getattr(self, k)!r}")
+        if not self.rpe_delta_m > 0:
+            err("rpe_delta_m", f"must be > 0, got {self.rpe_delta_m}")
+        if self.rpe_delta_frames < 1:
+            err("rpe_delta_frames", f"must be >= 1, got {self.rpe_delta_frames}")
+
+
+@dataclass
+class LoggingConfig:
+    """``[logging]``: plots and the Rerun recording."""
+
+    plots: bool = True
+    rerun: bool = True
+    image_every: int = 1  #: log every n-th frame image in the recording
+    image_max_width: int = 640  #: downscale logged images to at most this width [px]
+    ellipsoid_every: int = 5  #: log an uncertainty ellipsoid every n frames
+    k_sigma: float = 2.0  #: ellipsoid size [standard deviations]
+
+    def validate(self, err):
+        if self.image_every < 1:
+            err("image_every", f"must be >= 1, got {self.image_every}")
+        if self.ellipsoid_every < 1:
+            err("ellipsoid_every", f"must be >= 1, got {self.ellipsoid_every}")
+
+
+@dataclass
+class ExperimentConfig:
+    """A whole experiment (see the module docstring for the TOML layout)."""
+
+    name: str = "experiment"
+    output: str = ""  #: run folder; "" = runs/<name>
+    seed: int = 0
+    description: str = ""
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    effects: EffectsConfig = field(default_factory=EffectsConfig)
+    gnss: GnssSection = field(default_factory=GnssSection)
+    vo: VOConfig = field(default_factory=VOConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    #: folder that relative input paths are resolved against (the TOML file's folder); not a TOML key
+    base_dir: str = field(default="", metadata={"internal": True})
+    source_file: str = field(default="", metadata={"internal": True})
+
+    def validate(self, err):
+        if not self.name or any(c in self.name for c in "/\\"):
+            err("name", f"must be a non-empty name without slashes, got {self.name!r}")
+
+    # --- paths
+    def resolve_input(self, p: str) -> Path:
+        """An input path from the file, relative to the TOML file's folder."""
+        q = Path(p).expanduser()
+        if q.is_absolute() or not self.base_dir:
+            return q
+        return Path(self.base_dir) / q
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.output).expanduser() if self.output else Path("runs") / self.name
+
+    def replace(self, **changes) -> ExperimentConfig:
+        return dataclasses.replace(self, **changes)
+
+
+# ----------------------------------------------------------------------------- loading
+
+_KNOWN_GNSS_KEYS = {f.name for f in dataclasses.fields(GnssSection)}
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _check_value(value, tp, key: str, fail):
+    """Check/convert ``value`` against annotation ``tp``; returns the converted value."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _check_value(value, args[0], key, fail)
+    if tp is bool:
+        if not isinstance(value, bool):
+            fail(key, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            fail(key, f"must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail(key, f"must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            fail(key, f"must be finite, got {value!r}")
+        return v
+    if tp is str:
+        if not isinstance(value, str):
+            fail(key, f"must be a string, got {value!r}")
+        return value
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            fail(key, f"must be a table, got {value!r}")
+        return dict(value)
+    if tp is list or origin is list:
+        if not isinstance(value, list):
+            fail(key, f"must be a list, got {value!r}")
+        (item,) = typing.get_args(tp) or (object,)
+        if item is object:
+            return list(value)
+        return [_check_value(v, item, f"{key}[{i}]", fail) for i, v in enumerate(value)]
+    return value
+
+
+def _build(cls, data, prefix: str, file: str):
+    def fail(key, msg):
+        raise ConfigError(f"{file}: {prefix}{key}: {msg}")
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"{file}: {prefix.rstrip('.') or 'top level'}: must be a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    data = dict(data)
+    if cls is GnssSection:  # GnssConfig keys may sit directly in [gnss]
+        model = dict(data.pop("model", {}) or {})
+        for k in list(data):
+            if k not in _KNOWN_GNSS_KEYS:
+                model[k] = data.pop(k)
+        data["model"] = model
+    kwargs = {}
+    for k, v in data.items():
+        if k not in fields:
+            close = difflib.get_close_matches(k, list(fields), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{file}: unknown key '{prefix}{k}'{hint}; known keys: {', '.join(sorted(fields))}")
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = _build(tp, v, f"{prefix}{k}.", file)
+        else:
+            kwargs[k] = _check_value(v, tp, k, fail)
+    obj = cls(**kwargs)
+    obj.validate(fail)
+    return obj
+
+
+def experiment_from_dict(data: dict, file: str = "<dict>", base_dir: str = "") -> ExperimentConfig:
+    """Build and validate an :class:`ExperimentConfig` from a (TOML-shaped) dict.
+
+    Also checks the parts whose owners define their own settings classes (GNSS model, fusion
+    cases and presets, photometric settings), so a bad key fails here, before any stage runs.
+    """
+    cfg = _build(ExperimentConfig, data, "", file)
+    cfg.base_dir = str(base_dir)
+    cfg.source_file = file
+    _check_delegated(cfg, file)
+    return cfg
+
+
+def _check_delegated(cfg: ExperimentConfig, file: str) -> None:
+    try:
+        from bslam.gnss.simulate import GnssConfig
+    except ImportError:
+        GnssConfig = None
+    if GnssConfig is not None and not cfg.gnss.file:
+        try:
+            GnssConfig.from_dict(_gnss_model(cfg))
+        except ConfigError as e:
+            raise ConfigError(f"{file}: [gnss]: {e}") from None
+        except TypeError as e:
+            raise ConfigError(f"{file}: [gnss]: {e}") from None
+    try:
+        from bslam.effects.photometric import PhotometricSettings
+    except ImportError:
+        PhotometricSettings = None
+    if PhotometricSettings is not None and cfg.effects.photometric:
+        try:
+            _make_settings(PhotometricSettings, cfg.effects.photometric)
+        except (ConfigError, TypeError, ValueError) as e:
+            raise ConfigError(f"{file}: effects.photometric: {e}") from None
+    try:
+        from bslam.experiment.cases import resolve_cases
+    except ImportError:  # pragma: no cover
+        return
+    try:
+        cases = resolve_cases(cfg.fusion)
+    except ConfigError as e:
+        raise ConfigError(f"{file}: [fusion]: {e}") from None
+    from bslam.fusion import get_method
+
+    for c in cases:  # constructing a method checks its parameters
+        try:
+            get_method(c.method)(c)
+        except ConfigError as e:
+            raise ConfigError(f"{file}: [fusion] case {c.name!r}: {e}") from None
+
+
+def _make_settings(cls, d: dict):
+    """Instantiate a settings dataclass from a dict (``from_dict`` when it has one), strictly."""
+    if hasattr(cls, "from_dict"):
+        return cls.from_dict(dict(d))
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"unknown key(s) {unknown}; known: {sorted(names)}")
+    return cls(**d)
+
+
+def _gnss_model(cfg: ExperimentConfig) -> dict:
+    return dict(cfg.gnss.model)
+
+
+def load_experiment(path) -> ExperimentConfig:
+    """Read an experiment TOML file (errors name the file and the key)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: experiment file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    return experiment_from_dict(data, file=str(path), base_dir=str(path.parent))
+
+
+def experiment_to_dict(cfg: ExperimentConfig) -> dict:
+    """The config as a plain dict (the TOML structure), without internal fields."""
+    def conv(obj):
+        if dataclasses.is_dataclass(obj):
+            return {f.name: conv(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                    if not f.metadata.get("internal")}
+        if isinstance(obj, dict):
+            return {k: conv(v) for k, v in obj.items()}
+        if isinstance(obj, (list, tuple)):
+            return [conv(v) for v in obj]
+        return obj
+
+    return conv(cfg)
+
+
+# ----------------------------------------------------------------------------- TOML writer
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else _toml_str(k)
+
+
+def _toml_str(s: str) -> str:
+    out = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+    return f'"{out}"'
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    if v is None:
+        raise ConfigError("TOML has no null value; leave the key out instead")
+    raise ConfigError(f"cannot write {type(v).__name__} to TOML")
+
+
+def to_toml(d: dict, header: str = "") -> str:
+    """Write a nested dict as TOML (top-level scalars, then one table per nested dict)."""
+    lines = [f"# {ln}" for ln in header.splitlines()] if header else []
+    scal = {k: v for k, v in d.items() if not isinstance(v, dict)}
+    tabs = {k: v for k, v in d.items() if isinstance(v, dict)}
+    for k, v in scal.items():
+        if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            continue
+        lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+
+    def table(name, t):
+        lines.append("")
+        lines.append(f"[{name}]")
+        sub = {}
+        arrays = {}
+        for k, v in t.items():
+            if isinstance(v, dict) and v and any(isinstance(x, dict) for x in v.values()):
+                sub[k] = v
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                arrays[k] = v
+            else:
+                lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for k, v in sub.items():
+            table(f"{name}.{_toml_key(k)}", v)
+        for k, arr in arrays.items():
+            for item in arr:
+                lines.append("")
+                lines.append(f"[[{name}.{_toml_key(k)}]]")
+                for kk, vv in item.items():
+                    lines.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
+
+    for k, v in tabs.items():
+        table(_toml_key(k), v)
+    return "\n".join(lines) + "\n"

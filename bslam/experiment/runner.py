@@ -1,0 +1,597 @@
+"""Run an experiment: trajectory -> render -> VO -> GNSS -> fusion -> evaluation -> logging.
+
+Every stage reads and writes plain files in the run folder (layout: ``docs/run_folder.md``) and is
+keyed by a hash of its inputs (:mod:`bslam.experiment.stages`): a stage whose inputs did not change
+is reused, so re-running fusion variants after a long render takes seconds, and an interrupted run
+resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bslam.errors import BslamError, ConfigError
+from bslam.experiment.cases import resolve_cases, sweep_cases
+from bslam.experiment.config import (
+    ExperimentConfig,
+    experiment_from_dict,
+    experiment_to_dict,
+    load_experiment,
+    to_toml,
+)
+from bslam.experiment.stages import STAGES, StageBook, file_digest, stage_hash
+from bslam.fsutil import atomic_write_json, atomic_write_text
+
+__all__ = ["RunResult", "run", "run_paths", "package_versions"]
+
+
+# ----------------------------------------------------------------------------- run folder layout
+
+def run_paths(run_dir) -> dict[str, Path]:
+    """Paths of the files in a run folder (see ``docs/run_folder.md``)."""
+    r = Path(run_dir)
+    return {
+        "config": r / "config.toml",
+        "config_json": r / "config.json",
+        "versions": r / "versions.json",
+        "log": r / "run.log",
+        "ground_truth": r / "ground_truth.tum",
+        "sequence": r / "sequence",
+        "vo": r / "vo.tum",
+        "gnss_csv": r / "gnss" / "fixes.csv",
+        "gnss_nmea": r / "gnss" / "fixes.nmea",
+        "gnss_gpx": r / "gnss" / "fixes.gpx",
+        "fusion": r / "fusion",
+        "metrics": r / "metrics.json",
+        "summary": r / "summary.txt",
+        "plots": r / "plots",
+        "rrd": r / "run.rrd",
+        "stages": r / "stages",
+    }
+
+
+@dataclass
+class RunResult:
+    """What :func:`run` returns.
+
+    Attributes
+    ----------
+    run_dir : the run folder
+    stages : {stage: "ran" | "reused" | "skipped"}
+    metrics : the content of ``metrics.json``
+    summary : the summary table (text)
+    plots : PNG paths; rrd : the Rerun recording (or None)
+    wall_s : wall time of this call [s]
+    """
+
+    run_dir: Path
+    stages: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    summary: str = ""
+    plots: list = field(default_factory=list)
+    rrd: Path | None = None
+    wall_s: float = 0.0
+
+
+def package_versions() -> dict:
+    """Versions of Python, bslam and the packages a run depends on."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("bslam", "numpy", "scipy", "mitsuba", "drjit", "rerun-sdk", "matplotlib", "filterpy",
+                 "opencv-python-headless", "numba", "trimesh", "tqdm"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _as_config(experiment) -> ExperimentConfig:
+    if isinstance(experiment, ExperimentConfig):
+        return experiment
+    if isinstance(experiment, dict):
+        return experiment_from_dict(experiment)
+    if isinstance(experiment, (str, os.PathLike)):
+        return load_experiment(experiment)
+    raise ConfigError(f"run: expected an ExperimentConfig, a dict or a TOML path, got {type(experiment).__name__}")
+
+
+def _derived_seed(seed: int, *path: int) -> int:
+    """A 32-bit seed derived from the master seed and a stream path (NumPy SeedSequence)."""
+    return int(np.random.SeedSequence([int(seed), *map(int, path)]).generate_state(1)[0])
+
+
+_STREAM_GNSS, _STREAM_MC, _STREAM_VO = 1, 2, 3
+
+
+# ----------------------------------------------------------------------------- the runner
+
+class _Run:
+    def __init__(self, cfg: ExperimentConfig, run_dir: Path, verbose: bool, progress: bool, force: tuple):
+        self.cfg = cfg
+        self.dir = run_dir
+        self.p = run_paths(run_dir)
+        self.book = StageBook(run_dir)
+        self.verbose = verbose
+        self.progress = progress
+        self.force = set(force)
+        self.hashes: dict[str, str] = {}
+        self.status: dict[str, str] = {}
+        self.cache: dict = {}
+
+    # ---- logging
+    def log(self, msg: str) -> None:
+        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+        if self.verbose:
+            print(line, flush=True)
+        with open(self.p["log"], "a", encoding="utf-8") as f:
+            f.write(line + "\n")
+
+    # ---- stage driver
+    def stage(self, name: str, inputs: dict, outputs: list[str], fn, clear: list[str] | None = None) -> None:
+        h = stage_hash(name, inputs)
+        self.hashes[name] = h
+        if name not in self.force and self.book.is_done(name, h):
+            self.status[name] = "reused"
+            self.log(f"{name}: inputs unchanged ({h[:12]}), reusing outputs")
+            return
+        self.log(f"{name}: running ({h[:12]})")
+        self.book.begin(name, h, clear if clear is not None else outputs)
+        t0 = time.perf_counter()
+        extra = fn() or {}
+        wall = time.perf_counter() - t0
+        self.book.finish(name, h, inputs, outputs, wall, extra)
+        self.status[name] = "ran"
+        self.log(f"{name}: done in {wall:.1f} s")
+
+    # ---- helpers
+    def _input_file(self, p: str) -> tuple[Path, str]:
+        path = self.cfg.resolve_input(p)
+        if not path.is_file():
+            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: file not found: {path}")
+        return path, file_digest(path)
+
+    def scene(self):
+        if "scene" not in self.cache:
+            try:
+                from bslam.scenes import load_scene
+            except ImportError as e:
+                raise BslamError(f"the scenes package is not available yet ({e}); cannot load a scene") from None
+            sc = self.cfg.scene
+            name = sc.name
+            src = name
+            if name.endswith(".xml"):
+                src = str(self.cfg.resolve_input(name))
+            self.cache["scene"] = load_scene(src, up_axis=sc.up_axis or None, params=sc.params or None,
+                                             sun=sc.sun or None)
+        return self.cache["scene"]
+
+    def scene_inputs(self) -> dict:
+        sc = dataclasses.asdict(self.cfg.scene)
+        if sc["name"].endswith(".xml"):
+            path = self.cfg.resolve_input(sc["name"])
+            sc["xml_digest"] = file_digest(path) if path.is_file() else None
+        return sc
+
+    # ================================================================ stages
+    def run_trajectory(self):
+        tc = self.cfg.trajectory
+        inputs = {"trajectory": dataclasses.asdict(tc)}
+        if tc.source == "file":
+            _, inputs["file_digest"] = self._input_file(tc.file)
+        if tc.source == "default":
+            inputs["scene"] = self.scene_inputs()
+        self.stage("trajectory", inputs, ["ground_truth.tum"], self._do_trajectory)
+
+    def _do_trajectory(self):
+        from bslam.trajectory import loop, read_blender_camera_json, read_tum, straight, write_tum
+
+        tc = self.cfg.trajectory
+        if tc.source == "default":
+            traj = self.scene().default_trajectory(fps=tc.fps)
+        elif tc.source == "file":
+            path = self.cfg.resolve_input(tc.file)
+            traj = read_blender_camera_json(path)[0] if path.suffix.lower() == ".json" else read_tum(path)
+        elif tc.source == "straight":
+            params = {"n_frames": tc.frames or None, "fps": tc.fps, **tc.params}
+            traj = _call(straight, params, "trajectory.params")
+        else:
+            traj = _call(loop, {"fps": tc.fps, **tc.params}, "trajectory.params")
+        if tc.start_frame:
+            if tc.start_frame >= len(traj):
+                raise ConfigError(f"trajectory.start_frame = {tc.start_frame} but the trajectory has {len(traj)} poses")
+            traj = traj[tc.start_frame:]
+        if tc.frames:
+            if tc.frames > len(traj):
+                raise ConfigError(f"trajectory.frames = {tc.frames} but the trajectory has only {len(traj)} poses "
+                                  f"(from {tc.source})")
+            traj = traj[: tc.frames]
+        write_tum(self.p["ground_truth"], traj)
+        return {"n_frames": len(traj), "duration_s": traj.duration_s, "length_m": traj.path_length_m()}
+
+    def gt(self):
+        if "gt" not in self.cache:
+            from bslam.trajectory import read_tum
+
+            self.cache["gt"] = read_tum(self.p["ground_truth"], name="ground_truth")
+        return self.cache["gt"]
+
+    @property
+    def render_enabled(self) -> bool:
+        return self.cfg.vo.backend not in ("synthetic", "file") or bool(self.cfg.render.options.get("force", False))
+
+    def run_render(self):
+        if not self.render_enabled:
+            self.status["render"] = "skipped"
+            self.hashes["render"] = "none"
+            self.log(f"render: skipped (VO backend {self.cfg.vo.backend!r} needs no frames)")
+            return
+        rc = self.cfg.render
+        inputs = {"trajectory": self.hashes["trajectory"], "scene": self.scene_inputs(),
+                  "camera": dataclasses.asdict(self.cfg.camera), "render": dataclasses.asdict(rc),
+                  "effects": dataclasses.asdict(self.cfg.effects),
+                  "seed": rc.seed if rc.seed >= 0 else self.cfg.seed}
+        self.stage("render", inputs, ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
+                   self._do_render, clear=["sequence"])
+
+    def _do_render(self):
+        try:
+            from bslam.render import render_sequence
+        except ImportError:
+            raise BslamError("the renderer's render_sequence is not available yet in bslam.render; "
+                             "cannot render frames (use vo.backend = 'synthetic' or 'file' meanwhile)") from None
+        rc = self.cfg.render
+        kwargs = dict(spp=rc.spp, seed=rc.seed if rc.seed >= 0 else self.cfg.seed, sampler=rc.sampler,
+                      max_depth=rc.max_depth, gray=not rc.rgb)
+        if self.cfg.effects.photometric:
+            kwargs["photometric"] = dict(self.cfg.effects.photometric)
+        if self.cfg.effects.timing:
+            from bslam.effects.timing import SensorTiming
+
+            try:
+                kwargs["timing"] = SensorTiming.from_dict(dict(self.cfg.effects.timing))
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"{self.cfg.source_file or 'experiment'}: effects.timing: {e}") from None
+        opts = {k: v for k, v in rc.options.items() if k != "force"}
+        seq = _call(render_sequence, {**kwargs, **opts}, "render", self.scene(), self.gt(),
+                    self.cfg.camera.camera(), self.p["sequence"], progress=self.progress)
+        return {"n_frames": len(seq)}
+
+    def sequence(self):
+        from bslam.sequence import Sequence
+
+        if "seq" not in self.cache:
+            self.cache["seq"] = Sequence.open(self.p["sequence"])
+        return self.cache["seq"]
+
+    def run_vo(self):
+        vc = self.cfg.vo
+        inputs = {"vo": dataclasses.asdict(vc), "render": self.hashes["render"], "trajectory": self.hashes["trajectory"]}
+        if vc.backend == "file":
+            _, inputs["file_digest"] = self._input_file(vc.file)
+        if vc.backend == "synthetic":
+            inputs["seed"] = self.cfg.seed
+        self.stage("vo", inputs, ["vo.tum"], self._do_vo, clear=["vo.tum", "vo_frames.csv", "vo_meta.json",
+                                                                 "vo_points.npz", "vo_work"])
+
+    def _do_vo(self):
+        from bslam.dso.io import load_vo_result, save_vo_result
+
+        vc = self.cfg.vo
+        out = self.p["vo"]
+        if vc.backend == "file":
+            src = self.cfg.resolve_input(vc.file)
+            if src.suffix.lower() == ".tum" or src.suffix.lower() == ".txt":
+                try:
+                    res = load_vo_result(src)
+                except BslamError:
+                    res = _vo_from_plain_tum(src, self.gt())
+            else:
+                res = load_vo_result(src)
+            save_vo_result(res, out)
+        elif vc.backend == "synthetic":
+            from bslam.fusion.synthetic import synthetic_vo_result
+
+            rng = np.random.default_rng(_derived_seed(self.cfg.seed, _STREAM_VO))
+            settings = dict(vc.settings)
+            res, _truth = _call(synthetic_vo_result, {**settings, "rng": rng}, "vo.settings", self.gt())
+            save_vo_result(res, out)
+        else:
+            from bslam.dso.run import run_vo
+
+            settings = dict(vc.settings)
+            res = run_vo(self.sequence(), backend=vc.backend, settings=settings, out=out, resume=True)
+        return {"backend": res.backend, "tracked_fraction": res.tracked_fraction,
+                "timings": {k: v for k, v in res.timings.items() if isinstance(v, (int, float))}}
+
+    def vo(self):
+        if "vo" not in self.cache:
+            from bslam.dso.io import load_vo_result
+
+            self.cache["vo"] = load_vo_result(self.p["vo"])
+        return self.cache["vo"]
+
+    def gnss_config(self):
+        from bslam.gnss.simulate import GnssConfig
+
+        try:
+            return GnssConfig.from_dict(dict(self.cfg.gnss.model))
+        except (ConfigError, TypeError) as e:
+            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: [gnss]: {e}") from None
+
+    @property
+    def gnss_seed(self) -> int:
+        g = self.cfg.gnss.seed
+        return g if g >= 0 else _derived_seed(self.cfg.seed, _STREAM_GNSS)
+
+    def run_gnss(self):
+        gc = self.cfg.gnss
+        inputs = {"gnss": dataclasses.asdict(gc), "trajectory": self.hashes["trajectory"], "seed": self.gnss_seed}
+        if gc.file:
+            _, inputs["file_digest"] = self._input_file(gc.file)
+        self.stage("gnss", inputs, ["gnss/fixes.csv", "gnss/fixes.nmea", "gnss/fixes.gpx"], self._do_gnss,
+                   clear=["gnss"])
+
+    def _do_gnss(self):
+        from bslam.gnss.io import read_gnss_csv, read_nmea, write_gnss_csv, write_gpx, write_nmea
+
+        gc = self.cfg.gnss
+        if gc.file:
+            src = self.cfg.resolve_input(gc.file)
+            fixes = read_gnss_csv(src) if src.suffix.lower() == ".csv" else read_nmea(src)
+        else:
+            from bslam.gnss.simulate import simulate_gnss
+
+            fixes = simulate_gnss(self.gt(), self.gnss_config(), rng=np.random.default_rng(self.gnss_seed))
+        write_gnss_csv(self.p["gnss_csv"], fixes)
+        write_nmea(self.p["gnss_nmea"], fixes)
+        write_gpx(self.p["gnss_gpx"], fixes)
+        return {"n_fixes": len(fixes)}
+
+    def fixes(self):
+        if "fixes" not in self.cache:
+            from bslam.gnss.io import read_gnss_csv
+
+            self.cache["fixes"] = read_gnss_csv(self.p["gnss_csv"])
+        return self.cache["fixes"]
+
+    def run_fusion(self):
+        fc = self.cfg.fusion
+        inputs = {"fusion": dataclasses.asdict(fc), "trajectory": self.hashes["trajectory"],
+                  "vo": self.hashes["vo"], "gnss": self.hashes["gnss"], "gnss_model": dataclasses.asdict(self.cfg.gnss),
+                  "seed": self.cfg.seed}
+        self.stage("fusion", inputs, ["fusion/summary.json"], self._do_fusion, clear=["fusion"])
+
+    def _fusion_inputs(self, fixes=None):
+        from bslam.fusion import FusionInputs
+
+        gt = self.gt()
+        vo = self.vo()
+        if len(vo.t_s) != len(gt) or not np.allclose(vo.t_s, gt.t_s, atol=1e-6):
+            raise BslamError(f"VO result has {len(vo.t_s)} frames at other times than the {len(gt)} ground-truth "
+                             f"frames ({self.p['vo']})")
+        return FusionInputs(t_s=gt.t_s, gnss=self.fixes() if fixes is None else fixes, T_vo_cam=vo.T_vo_cam,
+                            vo_valid=vo.has_pose, gt=gt, meta={"run_dir": str(self.dir)})
+
+    def _do_fusion(self):
+        from bslam.experiment.fusion_io import save_fusion_result
+        from bslam.fusion import run_case
+
+        fc = self.cfg.fusion
+        cases = resolve_cases(fc)
+        sweeps = sweep_cases(fc, cases)
+        gt = self.gt()
+        inputs = self._fusion_inputs()
+        out_dir = self.p["fusion"]
+        summary = {"cases": {}, "sweep": [], "monte_carlo": {"runs": 0}}
+        for case in cases:
+            res = run_case(case, inputs)
+            save_fusion_result(out_dir / case.name, res, gt, self.vo())
+            summary["cases"][case.name] = {"case": case.to_dict(), "metrics": res.metrics(gt)}
+            self.log(f"fusion: {case.name}: RMSE x/y/z = "
+                     + " / ".join(f"{v:.3f}" for v in res.rmse(gt)) + " m")
+        sweep_single = [run_case(sc, inputs).rmse(gt) for sc in sweeps]
+        # Monte Carlo: independent GNSS noise draws (simulated GNSS only); the same draws for every case
+        M = fc.monte_carlo_runs if not self.cfg.gnss.file else 0
+        mc_sweep = []
+        if M > 0:
+            gcfg = self.gnss_config()
+            mc_seed = _derived_seed(self.cfg.seed, _STREAM_MC)
+            summary["monte_carlo"] = {"runs": M, "seed": mc_seed}
+            arrays = {}
+            todo = list(cases) + list(sweeps)
+            it = todo
+            if self.progress:
+                from tqdm import tqdm
+
+                it = tqdm(todo, desc=f"fusion Monte Carlo ({M} runs per case)", unit="case", leave=False)
+            for c in it:
+                err, ne = _monte_carlo(inputs, c, gcfg, M, mc_seed, gt)
+                if c in cases:
+                    arrays[f"{c.name}__errors"] = err
+                    arrays[f"{c.name}__nees"] = ne
+                    rm = np.sqrt(np.mean(err * err, axis=(0, 1)))
+                    summary["monte_carlo"][c.name] = {"rmse_m": dict(zip("xyz", map(float, rm))),
+                                                      "rmse_xy_m": float(np.hypot(rm[0], rm[1]))}
+                else:
+                    mc_sweep.append(err)
+            np.savez_compressed(out_dir / "monte_carlo.npz", **arrays)
+        for j, sc in enumerate(sweeps):
+            row = {"case": sc.name, "period_frames": sc.gps_period_frames,
+                   "period_s": sc.gps_period_frames / inputs.fps,
+                   "rmse_m": dict(zip("xyz", map(float, sweep_single[j])))}
+            if M > 0:
+                e = mc_sweep[j]
+                rm = np.sqrt(np.mean(e * e, axis=(0, 1)))
+                row["mc_rmse_m"] = dict(zip("xyz", map(float, rm)))
+            summary["sweep"].append(row)
+        if sweeps:
+            lines = ["period_frames,period_s,rmse_x_m,rmse_y_m,rmse_z_m" + (",mc_rmse_x_m,mc_rmse_y_m,mc_rmse_z_m"
+                                                                          if M > 0 else "")]
+            for row in summary["sweep"]:
+                vals = [row["period_frames"], f"{row['period_s']:.6g}"] + [f"{row['rmse_m'][a]:.6f}" for a in "xyz"]
+                if M > 0:
+                    vals += [f"{row['mc_rmse_m'][a]:.6f}" for a in "xyz"]
+                lines.append(",".join(map(str, vals)))
+            atomic_write_text(out_dir / "gps_period_sweep.csv", "\n".join(lines) + "\n")
+        atomic_write_json(out_dir / "summary.json", _jsonable(summary))
+        return {"cases": [c.name for c in cases], "sweep": len(sweeps), "monte_carlo_runs": M}
+
+    def run_evaluation(self):
+        inputs = {"evaluation": dataclasses.asdict(self.cfg.evaluation), "plots": self.cfg.logging.plots,
+                  "fusion": self.hashes["fusion"], "vo": self.hashes["vo"], "gnss": self.hashes["gnss"],
+                  "trajectory": self.hashes["trajectory"]}
+        self.stage("evaluation", inputs, ["metrics.json", "summary.txt"], self._do_evaluation,
+                   clear=["metrics.json", "summary.txt", "plots"])
+
+    def _do_evaluation(self):
+        from bslam.experiment.evaluate import evaluate_run
+
+        metrics, table, plots = evaluate_run(self)
+        atomic_write_json(self.p["metrics"], _jsonable(metrics))
+        atomic_write_text(self.p["summary"], table + "\n")
+        return {"plots": [str(Path(p).relative_to(self.dir)) for p in plots]}
+
+    def run_logging(self):
+        lc = self.cfg.logging
+        if not lc.rerun:
+            self.status["logging"] = "skipped"
+            self.log("logging: Rerun recording disabled (logging.rerun = false)")
+            return
+        inputs = {"logging": dataclasses.asdict(lc), "camera": dataclasses.asdict(self.cfg.camera),
+                  **{k: self.hashes.get(k) for k in ("trajectory", "render", "vo", "gnss", "fusion")}}
+        self.stage("logging", inputs, ["run.rrd"], self._do_logging)
+
+    def _do_logging(self):
+        from bslam.experiment.evaluate import write_run_recording
+
+        write_run_recording(self)
+        return {"size_bytes": self.p["rrd"].stat().st_size}
+
+
+def _monte_carlo(inputs, case, gnss_config, n_runs: int, seed: int, gt):
+    """``(errors (M,N,3), position NEES (M,N))`` of ``n_runs`` GNSS noise draws.
+
+    The paper's KF uses the fusion package's vectorised Monte Carlo; other methods run once per draw
+    with the same seeds (:func:`bslam.fusion.montecarlo.gnss_run_seeds`).
+    """
+    from bslam.fusion import nees, run_case
+    from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
+    from bslam.gnss.simulate import simulate_gnss
+
+    if case.method in ("paper_kf", "paper_kf_numpy"):
+        mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
+        return mc.errors, mc.nees_position
+    errs, ne = [], []
+    for g in gnss_run_seeds(seed, n_runs):
+        res = run_case(case, inputs.replace(gnss=simulate_gnss(gt, gnss_config, rng=g)))
+        e = res.position_errors(gt)
+        errs.append(e)
+        ne.append(nees(e, res.position_covariance))
+    return np.stack(errs), np.stack(ne)
+
+
+def _call(fn, kwargs: dict, where: str, *args, **fixed):
+    """Call ``fn(*args, **fixed, **kwargs)``; a TypeError about keywords becomes a ConfigError naming ``where``."""
+    import inspect
+
+    sig = inspect.signature(fn)
+    accepts_var = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    if not accepts_var:
+        unknown = sorted(set(kwargs) - set(sig.parameters))
+        if unknown:
+            raise ConfigError(f"{where}: unknown setting(s) {unknown} for {fn.__module__}.{fn.__name__}; "
+                              f"accepted: {sorted(k for k in sig.parameters if k not in fixed)}")
+        fixed = {k: v for k, v in fixed.items() if k in sig.parameters}
+    return fn(*args, **fixed, **kwargs)
+
+
+def _vo_from_plain_tum(path: Path, gt):
+    """A plain TUM trajectory (no bslam sidecars) as a VOResult on the ground-truth frames."""
+    from bslam.dso.interface import FrameStatus, VOResult
+    from bslam.trajectory import read_tum
+
+    tr = read_tum(path)
+    n = len(gt)
+    T = np.full((n, 4, 4), np.nan)
+    status = np.full(n, int(FrameStatus.NOT_INITIALISED), dtype=np.int8)
+    k = np.searchsorted(gt.t_s, tr.t_s)
+    k = np.clip(k, 0, n - 1)
+    near = np.abs(gt.t_s[k] - tr.t_s) < 1e-3
+    T[k[near]] = tr.T_world_cam[near]
+    status[k[near]] = FrameStatus.TRACKED
+    if near.any():
+        status[int(k[near][0]):][~np.isfinite(T[int(k[near][0]):, 0, 0])] = FrameStatus.LOST
+    return VOResult(t_s=gt.t_s, T_vo_cam=T, status=status, is_keyframe=np.zeros(n, bool), backend="file",
+                    meta={"source": str(path)})
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True, force=()) -> RunResult:
+    """Run an experiment (an :class:`ExperimentConfig`, a TOML path or a dict) into its run folder.
+
+    Parameters
+    ----------
+    run_dir : override the config's ``output``
+    verbose : print one line per stage (the same lines go to ``run.log``)
+    progress : show progress bars (render, VO, Monte Carlo)
+    force : stage names to redo even when their inputs did not change
+
+    Returns
+    -------
+    :class:`RunResult` (stages run/reused, metrics, summary table, plot and recording paths).
+    """
+    t0 = time.perf_counter()
+    cfg = _as_config(experiment)
+    bad = sorted(set(force) - set(STAGES))
+    if bad:
+        raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+    rd = Path(run_dir) if run_dir is not None else cfg.run_dir
+    rd.mkdir(parents=True, exist_ok=True)
+    r = _Run(cfg, rd, verbose, progress, tuple(force))
+    p = r.p
+    d = experiment_to_dict(cfg)
+    atomic_write_text(p["config"], to_toml(d, header=f"resolved experiment config (from {cfg.source_file or 'Python'})"))
+    atomic_write_json(p["config_json"], d)
+    atomic_write_json(p["versions"], package_versions())
+    r.log(f"experiment {cfg.name!r} -> {rd}")
+    r.run_trajectory()
+    r.run_render()
+    r.run_vo()
+    r.run_gnss()
+    r.run_fusion()
+    r.run_evaluation()
+    r.run_logging()
+    metrics = json.loads(p["metrics"].read_text())
+    summary = p["summary"].read_text().rstrip("\n")
+    man = r.book.manifest("evaluation") or {}
+    plots = [rd / q for q in man.get("plots", [])]
+    res = RunResult(rd, dict(r.status), metrics, summary, plots, p["rrd"] if p["rrd"].exists() and
+                    r.status.get("logging") != "skipped" else None, time.perf_counter() - t0)
+    r.log(f"finished in {res.wall_s:.1f} s; stages: " + ", ".join(f"{k}={v}" for k, v in res.stages.items()))
+    return res
