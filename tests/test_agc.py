@@ -122,3 +122,26 @@ def test_agc_requires_frames_in_order():
     assert pipe.next_exposure(0) == pipe.next_exposure(0)  # idempotent before processing
     with pytest.raises(InputError, match="frame 0"):
         pipe.next_exposure(3)
+
+
+def test_centre_weighted_metering_exposes_for_the_centre():
+    cam = Camera.from_fov(80, 60, 70.0)
+    L = np.full((60, 80, 3), 2.0, np.float32)  # bright surroundings (e.g. sky)
+    L[20:40, 25:55] = 0.05  # dark subject in the centre
+    res = {}
+    for c in (0.0, 1.0):
+        s = PhotometricSettings(exposure_mode="agc", agc_target=110.0, agc_center_weight=c, agc_rate_limit=0.3,
+                                exposure_max_ms=100.0)
+        pipe = SensorPipeline(s, cam, np.random.default_rng(0))
+        for k in range(80):
+            t, g = pipe.next_exposure(k)
+            img, st = pipe.process(L, t, g)
+        res[c] = (t * g, img)
+    assert res[1.0][0] > 1.3 * res[0.0][0]  # centre weighting opens up for the dark subject
+    # at equilibrium the centre-weighted mean (computed here independently) is the target
+    u = np.arange(80) + 0.5 - 40.0
+    v = np.arange(60) + 0.5 - 30.0
+    w = np.exp(-(u[None] ** 2 + v[:, None] ** 2) / (0.25 * (80**2 + 60**2)) / (2 * 0.09))
+    img = res[1.0][1].astype(np.float64)
+    assert abs((img * w).sum() / w.sum() - 110.0) < 1.5
+    assert abs(res[0.0][1].mean() - 110.0) < 1.5

@@ -154,3 +154,18 @@ def test_cropped_bloom_equals_full_image_convolution():
     full = sum(wt / 3.0 * cv2.GaussianBlur(B, (0, 0), sigmaX=sg * scale, sigmaY=sg * scale,
                                           borderType=cv2.BORDER_CONSTANT) for sg, wt in zip(s.sigmas_px, s.weights))
     np.testing.assert_allclose(bloom(B, s), full, atol=1e-4 * full.max())
+
+
+def test_sun_pixel_from_direction():
+    from bslam.effects.glare import sun_pixel_from_direction
+    from bslam.geometry import look_at_cv
+
+    cam = Camera(320, 240, 200.0, 200.0, 150.0, 130.0)
+    T = look_at_cv([0, 0, 1.5], [10, 0, 1.5])  # looking along +X, Z up
+    assert sun_pixel_from_direction(cam, T, [1, 0, 0]) == pytest.approx((150.0, 130.0))
+    # 10 deg elevation: above the principal point by fy tan(10 deg); 20 deg to the left (+Y)
+    u, v = sun_pixel_from_direction(cam, T, [1, 0, math.tan(math.radians(10))])
+    assert (u, v) == pytest.approx((150.0, 130.0 - 200.0 * math.tan(math.radians(10))))
+    u, _ = sun_pixel_from_direction(cam, T, [1, math.tan(math.radians(20)), 0])
+    assert u == pytest.approx(150.0 - 200.0 * math.tan(math.radians(20)))
+    assert sun_pixel_from_direction(cam, T, [-1, 0, 0.2]) is None  # behind

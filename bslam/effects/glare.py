@@ -28,7 +28,7 @@ import numpy as np
 
 from bslam.errors import ConfigError, InputError
 
-__all__ = ["GlareSettings", "apply_glare", "bright_part", "bloom"]
+__all__ = ["GlareSettings", "apply_glare", "bright_part", "bloom", "sun_pixel_from_direction"]
 
 _REFERENCE_WIDTH = 640.0
 
@@ -280,3 +280,33 @@ def apply_glare(radiance: np.ndarray, settings: GlareSettings, sun_pixel=None) -
         # ghosts carry the source's energy in gray (mean over channels), tinted
         _add_ghosts(out, src, total / energy_ch.size, settings)
     return out, info
+
+
+def sun_pixel_from_direction(camera, T_world_cam, sun_direction_world) -> tuple[float, float] | None:
+    """Continuous pixel ``(u, v)`` of a light at infinity, or None when it is behind the camera.
+
+    Parameters
+    ----------
+    camera : bslam.camera.Camera
+    T_world_cam : (4, 4) array
+        Camera-to-world pose (CV camera axes).
+    sun_direction_world : (3,) array
+        Direction *towards* the sun in the world frame (any length > 0).
+
+    Returns
+    -------
+    (u, v) or None
+        ``d_cam = R^T d_world``; ``u = fx x/z + cx``, ``v = fy y/z + cy`` for ``z > 0``. The point
+        may lie outside the image (ghosts still follow it); None for ``z <= 0``.
+    """
+    from bslam.geometry import validate_poses
+
+    T = validate_poses(np.asarray(T_world_cam, dtype=np.float64).reshape(1, 4, 4), "T_world_cam")[0]
+    d = np.asarray(sun_direction_world, dtype=np.float64).reshape(3)
+    n = float(np.linalg.norm(d))
+    if not math.isfinite(n) or n == 0:
+        raise InputError(f"sun_direction_world must be a finite non-zero vector, got {d}")
+    x, y, z = T[:3, :3].T @ (d / n)  # d_cam = R^T d_world
+    if z <= 1e-9:
+        return None
+    return (float(camera.fx * x / z + camera.cx), float(camera.fy * y / z + camera.cy))

@@ -119,6 +119,9 @@ class PhotometricSettings:
     agc_metering : {'image', 'linear'}
         ``image``: meter the mean of the 8-bit image (the loop converges to that mean);
         ``linear``: meter the mean of the clipped linear signal ``x`` against ``f^{-1}(target/255)``.
+    agc_center_weight : float
+        Centre-weighted metering: pixel weight ``(1 - c) + c exp(-r^2 / (2 0.3^2))`` with ``r`` as
+        for the vignette; 0 = uniform average (default), 1 = fully centre weighted.
     agc_loop_gain, agc_rate_limit, agc_deadband : float
         See :func:`bslam.effects.agc.agc_step`; the rate limit bounds the relative change of
         ``exposure * gain`` per frame.
@@ -154,6 +157,7 @@ class PhotometricSettings:
     gain_max: float = 16.0
     agc_target: float = 110.0
     agc_metering: str = "image"
+    agc_center_weight: float = 0.0
     agc_loop_gain: float = 0.6
     agc_rate_limit: float = 0.15
     agc_deadband: float = 0.0
@@ -181,7 +185,7 @@ class PhotometricSettings:
         positive = ("exposure_ms", "gain", "exposure_min_ms", "exposure_max_ms", "gain_min", "gain_max",
                     "agc_target", "agc_rate_limit", "sensitivity_per_ms", "gamma", "full_well_e",
                     "agc_loop_gain", "jitter_min_factor")
-        nonneg = ("jitter_sigma", "agc_deadband", "read_noise_dn")
+        nonneg = ("jitter_sigma", "agc_deadband", "read_noise_dn", "agc_center_weight")
         for k in positive + nonneg:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
@@ -205,6 +209,8 @@ class PhotometricSettings:
                 raise ConfigError(f"gain ({self.gain}) outside [gain_min, gain_max] = [{self.gain_min}, {self.gain_max}]")
         if self.agc_target >= 255:
             raise ConfigError(f"agc_target must be in (0, 255), got {self.agc_target}")
+        if self.agc_center_weight > 1:
+            raise ConfigError(f"agc_center_weight must be in [0, 1], got {self.agc_center_weight}")
         if self.agc_loop_gain > 1:
             raise ConfigError(f"agc_loop_gain must be in (0, 1], got {self.agc_loop_gain}")
         if self.exposure_mode == "schedule" and not self.exposure_schedule_ms and not self.gain_schedule:
@@ -491,6 +497,23 @@ def sensor_signal(exposure: np.ndarray, gain: float, settings: PhotometricSettin
     return x
 
 
+def _metering_weights(camera: Camera, c: float) -> np.ndarray:
+    """(H, W) float32 metering weights summing to 1: ``(1 - c) + c exp(-r^2 / (2 0.3^2))``."""
+    w, h = camera.width, camera.height
+    u = np.arange(w) + 0.5 - camera.cx
+    v = np.arange(h) + 0.5 - camera.cy
+    r2 = (u[None, :] ** 2 + v[:, None] ** 2) / (0.25 * (w * w + h * h))
+    wt = (1.0 - c) + c * np.exp(-r2 / (2 * 0.3**2))
+    return (wt / wt.sum()).astype(np.float32)
+
+
+def _weighted_mean(img: np.ndarray, w: np.ndarray) -> float:
+    a = np.asarray(img, dtype=np.float32)
+    if a.ndim == 3:
+        a = a.mean(axis=2)
+    return float(np.sum(a * w, dtype=np.float64))
+
+
 class SensorPipeline:
     """Per-sequence photometric sensor: exposure control, then radiance -> 8-bit frame.
 
@@ -519,6 +542,8 @@ class SensorPipeline:
         self._quantise = Quantiser(self._thresholds)
         self._inv255 = inverse_response(settings)
         self._target_lin = float(response_inverse(settings.agc_target / 255.0, settings))
+        self._meter_w = _metering_weights(camera, settings.agc_center_weight) \
+            if settings.agc_center_weight > 0 else None
         self._next_frame = 0
         self._agc_frame = 0
         self._agc_total = settings.exposure_ms * settings.gain
@@ -634,7 +659,12 @@ class SensorPipeline:
         }
         s = self.settings
         if s.exposure_mode == "agc":
-            measured = linearise_mean(mean_u8, self._inv255) if s.agc_metering == "image" else mean_lin
+            if s.agc_metering == "image":
+                m = mean_u8 if self._meter_w is None else _weighted_mean(img, self._meter_w)
+                measured = linearise_mean(m, self._inv255)
+            else:
+                measured = mean_lin if self._meter_w is None else _weighted_mean(np.clip(x, 0.0, 1.0), self._meter_w)
+            stats["agc_metered_linear"] = float(measured)
             total = agc_step(float(exposure_ms) * float(gain), measured, self._target_lin, s.agc_loop_gain,
                              s.agc_rate_limit, s.agc_deadband)
             t, g = split_exposure_gain(total, s.exposure_min_ms, s.exposure_max_ms, s.gain_min, s.gain_max)
