@@ -26,6 +26,11 @@ with
 Noise statistics in linear DN (before clipping and quantisation): mean ``255 g E`` and variance
 ``(255 g)^2 E / N_fw + sigma_r^2``; rounding adds ``1/12`` DN^2 in the linear-response case.
 
+Undoing it (DSO mode 0, or the built-in VO): ``pcalib.txt`` holds ``G^{-1}(k) = 255 f^{-1}(k/255)``
+(:func:`inverse_response`), ``vignette.png`` holds ``V`` (:func:`vignette_map`), and the third
+column of ``times.txt`` must hold ``t g`` (``stats['dso_exposure_ms']``: DSO has no separate gain).
+Then ``G^{-1}(I) / (V t g) = 255 s L`` up to noise, rounding and clipping.
+
 Quantisation ``round(255 f(x))`` is computed exactly without evaluating ``f`` per pixel: ``I`` is the
 number of thresholds ``f^{-1}((k - 1/2)/255)``, ``k = 1..255``, that are ``<= x`` (``f`` increasing).
 
