@@ -10,12 +10,14 @@ noise, because glare is light scattered inside the lens):
   it is saturated anyway;
 * ghosts: for a light source at pixel ``s`` (``sun_pixel`` if the renderer knows the sun's
   projection, else the ``B``-weighted centroid) and the image centre ``c``, ghost ``j`` is a soft
-  disc of radius ``r_j`` centred at ``c + a_j (s - c)`` carrying ``ghost_strength * sum(B)`` energy,
-  tinted by ``ghost_tint``.
+  disc of radius ``r_j`` (soft rim of width ``0.3 r_j``) centred at ``c + a_j (s - c)`` carrying
+  ``ghost_strength`` times the per-channel mean of ``sum(B)``, tinted by ``ghost_tint``.
 
 Without pixels above ``threshold`` the radiance is returned unchanged (as a copy). Pixel sizes are
-given for a 640 px wide image and scale with the image width. Large Gaussians are computed on an
-area-downsampled image and upsampled bilinearly, so a 640x480 RGB frame takes a few milliseconds.
+given for a 640 px wide image and scale with the image width. Each Gaussian is evaluated only on
+the bounding box of the bright pixels grown by its 4-sigma kernel radius (exact), and large ones on
+an area-downsampled crop upsampled bilinearly (within ~5 % of the peak), so a 640x480 RGB frame
+with the sun in view takes a few milliseconds.
 Pure numpy/OpenCV, deterministic.
 """
 
