@@ -119,3 +119,38 @@ def test_irradiance_from_image_undoes_the_model():
         irradiance_from_image(img.astype(np.float32), g)
     with pytest.raises(InputError):
         irradiance_from_image(img, g, V[:10])
+
+
+def test_full_sequence_with_agc_round_trips_through_sequence_open(tmp_path):
+    """Render loop as the renderer does it: frames, t*g in times.txt, calibration files; read back."""
+    from bslam.sequence import Sequence, write_frame_png, write_sequence_header
+    from bslam.trajectory import straight
+
+    cam = Camera.from_fov(64, 48, 70.0)
+    s = PhotometricSettings(exposure_mode="agc", vignette_coeffs=(-0.25,), response="gamma", gamma=2.2,
+                            exposure_max_ms=12.0, agc_rate_limit=0.5)
+    pipe = SensorPipeline(s, cam, np.random.default_rng(0))
+    gt = straight(n_frames=6)
+    Y = np.random.default_rng(2).random((48, 64)).astype(np.float32) * 0.02  # dark: AGC uses gain
+    L = np.repeat(Y[..., None], 3, axis=2)
+    imgs, dso_t = [], []
+    for k in range(6):
+        t, g = pipe.next_exposure(k)
+        img, st = pipe.process(L, t, g)
+        imgs.append(img)
+        dso_t.append(st["dso_exposure_ms"])
+    assert st["gain"] > 1.0 and st["exposure_ms"] == 12.0  # exposure at its limit, gain took over
+    assert dso_t[-1] > 1.5 * dso_t[0]  # the frames really differ in t*g
+    write_sequence_header(tmp_path, cam, gt, {"photometric": pipe.metadata()}, exposure_ms=dso_t)
+    for k, img in enumerate(imgs):
+        write_frame_png(tmp_path / "frames" / f"{k:06d}.png", img)
+    pipe.write_calibration(tmp_path)
+    seq = Sequence.open(tmp_path)
+    assert seq.pcalib_path is not None and seq.vignette_path is not None
+    np.testing.assert_allclose(seq.exposure_ms, dso_t, atol=5e-7)
+    g, V, _ = read_photometric_calibration(tmp_path)
+    # every frame maps back to the same irradiance despite different t*g
+    B = [irradiance_from_image(seq.load_frame(k), g, V, seq.exposure_ms[k]) for k in range(6)]
+    ok = (imgs[0] > 30) & (imgs[-1] > 30) & (imgs[0] < 250) & (imgs[-1] < 250)
+    assert ok.sum() > 500
+    assert np.median(np.abs(B[-1][ok] / B[0][ok] - 1)) < 0.02
