@@ -1,0 +1,893 @@
+"""Scale- and alignment-aware EKF: fuses monocular VO in its own frame with GNSS in the world.
+
+The paper's linear filter needs the VO already in world axes at world scale. This filter instead
+estimates the VO-to-world similarity online, from GNSS alone.
+
+State (see :class:`AwareLayout`)::
+
+    x = [p (3), u (3), lam, phi (1 or 3), t (3, only for VO position updates)]
+
+* ``p`` — camera position in the world [m] (Z up),
+* ``u`` — camera velocity **in the VO frame, in VO units per second**, so the VO velocity
+  measurement is linear and never biases the scale (a state holding the world velocity makes the
+  VO measurement the bilinear product ``s R^T v``, whose EKF linearisation drags the scale
+  estimate away from the truth before any GNSS fix has seen it),
+* ``lam = log s`` — log of the VO scale ``s`` in **VO units per metre** (the convention of
+  :mod:`bslam.fusion.synthetic`: a VO with ``s = 0.5`` reports half-size motion),
+* ``phi`` — rotation correction of the VO frame: ``R_world_vo = Exp(phi) R0`` with ``R0`` a known
+  prior orientation of the VO frame (for DSO: the first camera's orientation, CV axes, so "up" is
+  the VO frame's -y). ``rotation="yaw"`` estimates only the heading, ``phi = (0, 0, psi)``;
+  ``rotation="full"`` all three components,
+* ``t`` — world position of the VO origin [m] (needed only when VO *positions* are fused).
+
+The world velocity is ``v = R u / s``. Process model (:func:`process_model`): constant velocity,
+``p' = p + dt R u / s``, ``u' = u``, with white world acceleration of PSD ``q = sigma_acc^2``, and
+random walks on ``lam``, ``phi``, ``t`` whose variance grows with time and with the distance
+travelled (VO scale drifts per metre): ``var(w_lam) = sigma_lam_t^2 dt + sigma_lam_m^2 |v| dt``.
+
+Measurements:
+
+* VO velocity, finite difference of VO positions [VO units/s]: ``z = u + n`` (linear), applied at
+  the *middle* of the frame interval (the filter predicts half a step, updates, then predicts the
+  other half), where a finite difference is exact for constant acceleration.
+* VO position [VO units]: ``z = s R^T (p - t)``, with ``dz/dp = s R^T``, ``dz/dt = -s R^T``,
+  ``dz/dlam = z``, ``dz/dphi = s R^T [p - t]x J_l(phi) E`` (iterated EKF update).
+* GNSS position in the world: ``z = p[axes]`` (linear), ``axes`` = xy (as in the paper) or xyz.
+
+The scale and rotation are seen only through the GNSS: the process Jacobian couples them into the
+position (``dp'/dlam = -dt v``, ``dp'/dphi = -dt [v]x J_l E``).
+
+The VO noise is specified in metres (position) or metres per second (velocity) and converted to
+VO units with the current scale estimate: ``R_vo = s^2 sigma^2 I``.
+
+``J_l`` is the left Jacobian of SO(3): ``Exp(phi + d) = Exp(J_l(phi) d) Exp(phi)`` to first order.
+
+Observability: on a straight path at constant velocity the rotation about the direction of travel
+(roll of the VO frame, estimated only with ``rotation="full"``) cannot be seen, whatever the GNSS;
+heading and scale are seen through the GNSS displacement but only to ``sigma_gnss / distance``. The
+reported covariances (``scale_std``, ``rot_std_deg``) show when they become well determined — after
+the first turn, typically.
+
+Everything is vectorised over a leading batch axis (independent Monte Carlo runs on the same time
+grid). Pure functions first; :class:`AwareEKF` is a thin class.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.errors import ConfigError, FusionError, InputError
+from bslam.fusion.base import register_method
+from bslam.fusion.robust import GatePolicy, gate_decision
+
+__all__ = [
+    "AwareLayout",
+    "AwareEKFConfig",
+    "AwareEKFResult",
+    "AwareEKF",
+    "run_aware_ekf",
+    "vo_velocity_from_positions",
+    "skew",
+    "left_jacobian_so3",
+    "process_model",
+    "world_velocity",
+    "vo_velocity_model",
+    "vo_position_model",
+    "velocity_jacobian",
+    "state_names",
+    "config_from_params",
+    "fusion_arrays",
+    "to_fusion_result",
+    "AwareEKFMethod",
+]
+
+
+# ----------------------------------------------------------------------------- small math
+
+
+def skew(u) -> np.ndarray:
+    """Cross-product matrices ``[u]x (..., 3, 3)`` with ``[u]x w = u x w``."""
+    u = np.asarray(u, dtype=np.float64)
+    K = np.zeros(u.shape[:-1] + (3, 3))
+    K[..., 0, 1] = -u[..., 2]
+    K[..., 0, 2] = u[..., 1]
+    K[..., 1, 0] = u[..., 2]
+    K[..., 1, 2] = -u[..., 0]
+    K[..., 2, 0] = -u[..., 1]
+    K[..., 2, 1] = u[..., 0]
+    return K
+
+
+def left_jacobian_so3(phi) -> np.ndarray:
+    """Left Jacobian of SO(3), ``J_l = I + (1-cos t)/t^2 K + (t - sin t)/t^3 K^2`` with ``K = [phi]x``."""
+    phi = np.asarray(phi, dtype=np.float64)
+    th = np.linalg.norm(phi, axis=-1)
+    K = skew(phi)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ths)) / ths**2)
+    b = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (ths - np.sin(ths)) / ths**3)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+_EZ = np.array([[0.0], [0.0], [1.0]])
+
+
+# ----------------------------------------------------------------------------- layout and config
+
+
+@dataclass(frozen=True)
+class AwareLayout:
+    """Index layout of the aware state vector (see module docstring)."""
+
+    rotation: str = "yaw"
+    translation: bool = False
+
+    def __post_init__(self):
+        if self.rotation not in ("yaw", "full"):
+            raise ConfigError(f"rotation must be 'yaw' or 'full', got {self.rotation!r}")
+
+    @property
+    def n_rot(self) -> int:
+        return 1 if self.rotation == "yaw" else 3
+
+    @property
+    def p(self) -> slice:
+        return slice(0, 3)
+
+    @property
+    def u(self) -> slice:
+        """Velocity in the VO frame [VO units/s]."""
+        return slice(3, 6)
+
+    @property
+    def lam(self) -> int:
+        return 6
+
+    @property
+    def rot(self) -> slice:
+        return slice(7, 7 + self.n_rot)
+
+    @property
+    def t(self) -> slice | None:
+        return slice(7 + self.n_rot, 10 + self.n_rot) if self.translation else None
+
+    @property
+    def n(self) -> int:
+        return 7 + self.n_rot + (3 if self.translation else 0)
+
+    def phi3(self, x) -> np.ndarray:
+        """Rotation vectors ``(..., 3)`` of the correction ``Exp(phi)``."""
+        x = np.asarray(x)
+        if self.rotation == "yaw":
+            out = np.zeros(x.shape[:-1] + (3,))
+            out[..., 2] = x[..., 7]
+            return out
+        return np.array(x[..., 7:10])
+
+    def embed(self) -> np.ndarray:
+        """``E (3, n_rot)`` mapping the rotation states into a rotation vector."""
+        return np.eye(3)[:, [2]] if self.rotation == "yaw" else np.eye(3)
+
+
+@dataclass(frozen=True)
+class AwareEKFConfig:
+    """Settings of the aware EKF (units in brackets).
+
+    Parameters
+    ----------
+    rotation : ``"yaw"`` (heading only, the first camera's orientation otherwise known) or ``"full"``
+    vo_measurement : ``"velocity"`` (finite differences of VO positions; robust to scale drift) or
+        ``"position"`` (adds the translation ``t`` to the state)
+    gnss_axes : ``"xy"`` (as in the paper) or ``"xyz"``
+    sigma_acc : white-noise acceleration PSD square root [m/s^2/sqrt(Hz)]
+    sigma_vo : VO measurement noise per axis: [m/s] for velocity, [m] for position (converted to VO
+        units with the scale estimate)
+    sigma_vo_rel : extra VO velocity noise proportional to the speed [fraction], combined in quadrature
+    sigma_lam_t, sigma_lam_m : log-scale random walk per sqrt(second) and per sqrt(metre travelled)
+    sigma_rot_t : rotation random walk [rad/sqrt(s)]
+    sigma_trans_t, sigma_trans_m : translation random walk [m/sqrt(s)], [m/sqrt(m)] (position mode:
+        absorbs VO position drift)
+    p0, sigma_p0 : initial position [m] (``None``: the first GNSS fix, else zeros) and its std [m]
+    v0, sigma_v0 : initial velocity [m/s] and std [m/s]
+    scale0, sigma_lam0 : initial VO scale [VO units/m] and std of its logarithm
+    rot0_deg, sigma_rot0_deg : initial rotation correction (yaw: a scalar, full: a rotation vector)
+        [deg] and its std [deg]
+    sigma_t0 : std of the initial VO-origin translation [m] (position mode; mean = initial position)
+    gate : :class:`~bslam.fusion.robust.GatePolicy` for GNSS updates (``None``: no gating)
+    gate_vo : gating policy for VO updates (``None``: none)
+    iterations : Gauss-Newton iterations of the (iterated) EKF update for VO measurements (1 = EKF)
+    """
+
+    rotation: str = "yaw"
+    vo_measurement: str = "velocity"
+    gnss_axes: str = "xyz"
+    sigma_acc: float = 0.5
+    sigma_vo: float = 0.1
+    sigma_vo_rel: float = 0.0
+    sigma_lam_t: float = 0.0
+    sigma_lam_m: float = 0.003
+    sigma_rot_t: float = 1e-4
+    sigma_trans_t: float = 0.0
+    sigma_trans_m: float = 0.01
+    p0: tuple | None = None
+    sigma_p0: float = 3.0
+    v0: tuple = (0.0, 0.0, 0.0)
+    sigma_v0: float = 3.0
+    scale0: float = 1.0
+    sigma_lam0: float = 1.0
+    rot0_deg: float | tuple = 0.0
+    sigma_rot0_deg: float = 10.0
+    sigma_t0: float = 3.0
+    gate: GatePolicy | None = None
+    gate_vo: GatePolicy | None = None
+    iterations: int = 3
+
+    def __post_init__(self):
+        if self.vo_measurement not in ("velocity", "position"):
+            raise ConfigError(f"vo_measurement must be 'velocity' or 'position', got {self.vo_measurement!r}")
+        if self.gnss_axes not in ("xy", "xyz"):
+            raise ConfigError(f"gnss_axes must be 'xy' or 'xyz', got {self.gnss_axes!r}")
+        AwareLayout(self.rotation)
+        for k in ("sigma_acc", "sigma_vo", "sigma_vo_rel", "sigma_lam_t", "sigma_lam_m", "sigma_rot_t",
+                  "sigma_trans_t", "sigma_trans_m", "sigma_p0", "sigma_v0", "sigma_lam0", "sigma_rot0_deg",
+                  "sigma_t0"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"AwareEKFConfig.{k} must be finite and >= 0, got {v!r}")
+        for k in ("sigma_vo", "sigma_p0", "sigma_v0", "sigma_lam0", "sigma_rot0_deg"):
+            if getattr(self, k) <= 0:
+                raise ConfigError(f"AwareEKFConfig.{k} must be > 0")
+        if not (self.scale0 > 0 and math.isfinite(self.scale0)):
+            raise ConfigError(f"AwareEKFConfig.scale0 must be positive, got {self.scale0!r}")
+        if int(self.iterations) < 1:
+            raise ConfigError(f"AwareEKFConfig.iterations must be >= 1, got {self.iterations!r}")
+
+    @property
+    def layout(self) -> AwareLayout:
+        return AwareLayout(self.rotation, self.vo_measurement == "position")
+
+
+# ----------------------------------------------------------------------------- models (pure)
+
+
+def world_velocity(x, layout: AwareLayout, R0) -> np.ndarray:
+    """World velocities ``v = R u / s`` ``(B,3)`` [m/s] of states ``x (B,n)``."""
+    x = np.atleast_2d(x)
+    R, _ = _rotation(x, layout, R0)
+    return np.exp(-x[:, layout.lam])[:, None] * np.einsum("bij,bj->bi", R, x[:, layout.u])
+
+
+def process_model(x, dt: float, layout: AwareLayout, cfg: AwareEKFConfig, R0):
+    """Propagate states ``x (B,n)`` over ``dt`` [s]: returns ``x' (B,n)``, Jacobian ``F (B,n,n)``, ``Q (B,n,n)``.
+
+    ``p' = p + dt R u / s`` (world position from the VO-frame velocity), everything else constant
+    (random walks). Jacobians, with ``w = R u / s``::
+
+        dp'/du = dt R / s,   dp'/dlam = -dt w,   dp'/dphi = -dt [w]x J_l(phi) E
+
+    Process noise: white world acceleration of PSD ``q = sigma_acc^2`` in the ``(p, v)`` blocks
+    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``, mapped to ``u = M v``, ``M = s R^T``:
+    ``Q_pu = q dt^2/2 M^T``, ``Q_uu = q dt M M^T = q dt s^2 I``; log-scale, rotation and
+    translation random walks grow with time and with the distance ``|w| dt`` travelled.
+    """
+    x = np.atleast_2d(x)
+    B, n = x.shape
+    s = np.exp(x[:, layout.lam])
+    R, J = _rotation(x, layout, R0)
+    w = np.einsum("bij,bj->bi", R, x[:, layout.u]) / s[:, None]  # world velocity
+    xn = x.copy()
+    xn[:, 0:3] = x[:, 0:3] + dt * w  # p' = p + dt R u / s
+    F = np.broadcast_to(np.eye(n), (B, n, n)).copy()
+    F[:, 0:3, layout.u] = dt * R / s[:, None, None]
+    F[:, 0:3, layout.lam] = -dt * w
+    F[:, 0:3, layout.rot] = -dt * skew(w) @ J
+    q = cfg.sigma_acc**2
+    Q = np.zeros((B, n, n))
+    i3 = np.arange(3)
+    Q[:, i3, i3] = q * dt**3 / 3.0
+    Qpu = (q * dt**2 / 2.0) * s[:, None, None] * R  # q dt^2/2 M^T with M^T = s R
+    Q[:, 0:3, layout.u] = Qpu
+    Q[:, layout.u, 0:3] = np.swapaxes(Qpu, -1, -2)
+    Q[:, i3 + 3, i3 + 3] = (q * dt * s**2)[:, None]
+    dist = np.linalg.norm(w, axis=1) * dt
+    Q[:, layout.lam, layout.lam] = cfg.sigma_lam_t**2 * dt + cfg.sigma_lam_m**2 * dist
+    r = np.arange(layout.rot.start, layout.rot.stop)
+    Q[:, r, r] = cfg.sigma_rot_t**2 * dt
+    if layout.t is not None:
+        it = np.arange(layout.t.start, layout.t.stop)
+        Q[:, it, it] = (cfg.sigma_trans_t**2 * dt + cfg.sigma_trans_m**2 * dist)[:, None]
+    return xn, F, Q
+
+
+def _rotation(x, layout: AwareLayout, R0) -> tuple[np.ndarray, np.ndarray]:
+    if layout.rotation == "yaw":  # Exp(psi e_z) = Rz(psi); J_l(psi e_z) e_z = e_z
+        c, sn = np.cos(x[:, 7]), np.sin(x[:, 7])
+        Rz = np.zeros((x.shape[0], 3, 3))
+        Rz[:, 0, 0] = c
+        Rz[:, 0, 1] = -sn
+        Rz[:, 1, 0] = sn
+        Rz[:, 1, 1] = c
+        Rz[:, 2, 2] = 1.0
+        return Rz @ R0, _EZ
+    phi = layout.phi3(x)
+    R = geo.rotation_from_rotvec(phi) @ R0  # R_world_vo = Exp(phi) R0
+    J = left_jacobian_so3(phi) @ layout.embed()  # d phi3 / d rot-states, through J_l
+    return R, J
+
+
+def vo_velocity_model(x, layout: AwareLayout, R0):
+    """Predicted VO velocity ``z (B,3) = u`` [VO units/s] (linear) and Jacobian ``H (B,3,n)``."""
+    x = np.atleast_2d(x)
+    H = np.zeros((x.shape[0], 3, layout.n))
+    H[:, :, layout.u] = np.eye(3)
+    return np.array(x[:, layout.u]), H
+
+
+def vo_position_model(x, layout: AwareLayout, R0):
+    """Predicted VO position ``z (B,3) = s R^T (p - t)`` [VO units] and Jacobian ``H (B,3,n)``.
+
+    ``dz/dp = s R^T``, ``dz/dt = -s R^T``, ``dz/dlam = z``, ``dz/dphi = s R^T [p - t]x J_l(phi) E``.
+    """
+    x = np.atleast_2d(x)
+    if layout.t is None:
+        raise ConfigError("vo_position_model needs a layout with translation")
+    d = x[:, 0:3] - x[:, layout.t]
+    s = np.exp(x[:, layout.lam])
+    R, J = _rotation(x, layout, R0)
+    sRt = s[:, None, None] * np.swapaxes(R, -1, -2)
+    z = np.einsum("bij,bj->bi", sRt, d)
+    H = np.zeros((x.shape[0], 3, layout.n))
+    H[:, :, 0:3] = sRt
+    H[:, :, layout.t] = -sRt
+    H[:, :, layout.lam] = z
+    H[:, :, layout.rot] = sRt @ skew(d) @ J
+    return z, H
+
+
+def vo_velocity_from_positions(t_s, p_vo) -> tuple[np.ndarray, np.ndarray]:
+    """VO velocities by finite differences, ``v_k = (p_k - p_{k-1}) / (t_k - t_{k-1})``.
+
+    Parameters
+    ----------
+    t_s : (N,) times [s]
+    p_vo : (..., N, 3) VO positions, NaN where the VO has no pose
+
+    Returns
+    -------
+    v : (..., N, 3) [VO units/s], NaN at frame 0 and where either frame is missing
+    valid : (..., N) bool
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    p = np.asarray(p_vo, dtype=np.float64)
+    v = np.full(p.shape, np.nan)
+    v[..., 1:, :] = np.diff(p, axis=-2) / np.diff(t)[:, None]
+    valid = np.all(np.isfinite(v), axis=-1)
+    return v, valid
+
+
+# ----------------------------------------------------------------------------- result
+
+
+@dataclass(frozen=True, eq=False)
+class AwareEKFResult:
+    """Output of :func:`run_aware_ekf`. Arrays have a leading batch axis ``B`` when the input had one.
+
+    Attributes
+    ----------
+    t_s : (N,) times [s]
+    x : ([B,] N, n) filtered state after all updates of each frame
+    P : ([B,] N, n, n) its covariance
+    layout : the :class:`AwareLayout`
+    nis_gnss, nis_vo : ([B,] N) normalised innovation squared of the frame's GNSS / VO update (NaN: none)
+    gnss_used, gnss_rejected : ([B,] N) bool, GNSS fix applied / rejected by the gate
+    innovations : ``{"gps": (nu ([B,]N,m), S ([B,]N,m,m)), "vo": (nu, S, accepted ([B,]N))}``, NaN
+        where there was no update
+    steps : records for the RTS smoother (``None`` unless ``keep_steps``): dict with ``F ([B,] S,n,n)``,
+        ``x_pred, x_filt (B,S,n)``, ``P_pred, P_filt (B,S,n,n)``, ``frame (S,)`` (frame index whose
+        final state a step produces, -1 for a half step)
+    R0 : (3,3) prior VO orientation
+    time_per_step_s : wall time per frame and run [s]
+    config : the :class:`AwareEKFConfig`
+    """
+
+    t_s: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    layout: AwareLayout
+    nis_gnss: np.ndarray
+    nis_vo: np.ndarray
+    gnss_used: np.ndarray
+    gnss_rejected: np.ndarray
+    R0: np.ndarray
+    config: AwareEKFConfig
+    time_per_step_s: float = float("nan")
+    innovations: dict = field(default_factory=dict)
+    steps: dict | None = None
+    batched: bool = False
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """([B,] N, 3) world positions [m]."""
+        return self.x[..., 0:3]
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """([B,] N, 3) world velocities ``R u / s`` [m/s]."""
+        sh = self.x.shape
+        v = world_velocity(self.x.reshape(-1, sh[-1]), self.layout, self.R0)
+        return v.reshape(sh[:-1] + (3,))
+
+    @property
+    def position_cov(self) -> np.ndarray:
+        return self.P[..., 0:3, 0:3]
+
+    @property
+    def scale(self) -> np.ndarray:
+        """([B,] N) VO scale estimate [VO units per metre]."""
+        return np.exp(self.x[..., self.layout.lam])
+
+    @property
+    def log_scale_std(self) -> np.ndarray:
+        """([B,] N) std of ``log s`` (= relative std of the scale)."""
+        return np.sqrt(self.P[..., self.layout.lam, self.layout.lam])
+
+    @property
+    def rotvec_deg(self) -> np.ndarray:
+        """([B,] N, 3) rotation correction ``phi`` [deg] (yaw mode: ``(0, 0, psi)``)."""
+        return np.degrees(self.layout.phi3(self.x))
+
+    @property
+    def yaw_deg(self) -> np.ndarray:
+        """([B,] N) heading correction of the VO frame [deg] (the z component of ``phi``)."""
+        return self.rotvec_deg[..., 2]
+
+    @property
+    def rot_std_deg(self) -> np.ndarray:
+        """([B,] N, n_rot) std of the rotation states [deg]."""
+        r = self.layout.rot
+        return np.degrees(np.sqrt(np.diagonal(self.P[..., r, r], axis1=-2, axis2=-1)))
+
+    @property
+    def yaw_std_deg(self) -> np.ndarray:
+        return self.rot_std_deg[..., -1]
+
+    def R_world_vo(self) -> np.ndarray:
+        """([B,] N, 3, 3) estimated VO frame orientation ``Exp(phi) R0``."""
+        return geo.rotation_from_rotvec(self.layout.phi3(self.x)) @ self.R0
+
+    def rot_std_about_deg(self, axis_world) -> np.ndarray:
+        """([B,] N) std [deg] of the rotation correction about unit world axes ``(..., 3)`` (full mode)."""
+        a = np.asarray(axis_world, dtype=np.float64)
+        a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+        r = self.layout.rot
+        E = self.layout.embed()
+        C = E @ self.P[..., r, r] @ E.T
+        return np.degrees(np.sqrt(np.einsum("...i,...ij,...j->...", a, C, a)))
+
+
+# ----------------------------------------------------------------------------- the filter
+
+
+def _check_inputs(t_s, vo_pos, gnss_pos, gnss_cov):
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 2:
+        raise InputError(f"t_s: expected (N,) with N >= 2, got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise InputError("t_s: times must be finite and strictly increasing")
+    n = len(t)
+    vo = np.asarray(vo_pos, dtype=np.float64)
+    batched = vo.ndim == 3
+    vo = vo if batched else vo[None]
+    if vo.shape[1:] != (n, 3):
+        raise InputError(f"vo_pos: expected (N,3) or (B,N,3) with N={n}, got {np.shape(vo_pos)}")
+    g = np.asarray(gnss_pos, dtype=np.float64)
+    g = g if g.ndim == 3 else g[None]
+    if g.shape[1:] != (n, 3):
+        raise InputError(f"gnss_pos: expected (N,3) or (B,N,3) with N={n} (NaN rows: no fix), got {np.shape(gnss_pos)}")
+    B = max(vo.shape[0], g.shape[0])
+    if vo.shape[0] not in (1, B) or g.shape[0] not in (1, B):
+        raise InputError(f"vo_pos and gnss_pos batch sizes differ: {vo.shape[0]} vs {g.shape[0]}")
+    vo = np.broadcast_to(vo, (B, n, 3))
+    g = np.broadcast_to(g, (B, n, 3))
+    c = np.asarray(gnss_cov, dtype=np.float64)
+    if c.ndim == 0:
+        c = np.broadcast_to(np.eye(3) * float(c) ** 2, (B, n, 3, 3))  # a scalar is a std [m]
+    elif c.shape in ((n, 3, 3), (B, n, 3, 3)):
+        c = np.broadcast_to(c, (B, n, 3, 3))
+    else:
+        raise InputError(f"gnss_cov: expected a scalar std, (N,3,3) or (B,N,3,3), got {c.shape}")
+    has_fix = np.all(np.isfinite(g), axis=-1)
+    if not np.all(np.isfinite(c[has_fix])):
+        raise InputError("gnss_cov: covariance of a fix is not finite")
+    return t, vo, g, c, has_fix, batched or np.asarray(gnss_pos).ndim == 3
+
+
+def _kf_update(x, P, y, H, Rm, active):
+    """Joseph-form update ``P = (I-KH)P(I-KH)^T + K R K^T`` where ``active``; returns x, P, NIS."""
+    S = H @ P @ np.swapaxes(H, -1, -2) + Rm
+    PHt = P @ np.swapaxes(H, -1, -2)
+    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # K = P H^T S^-1
+    nis = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
+    n = x.shape[-1]
+    IKH = np.eye(n) - K @ H
+    Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)
+    Pn = 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
+    xn = x + np.einsum("bij,bj->bi", K, y)
+    a = active[:, None]
+    return np.where(a, xn, x), np.where(a[..., None], Pn, P), np.where(active, nis, np.nan)
+
+
+def run_aware_ekf(
+    t_s,
+    vo_pos,
+    gnss_pos,
+    gnss_cov,
+    R0=None,
+    config: AwareEKFConfig | None = None,
+    keep_steps: bool = False,
+) -> AwareEKFResult:
+    """Run the scale- and alignment-aware EKF over a whole sequence.
+
+    Parameters
+    ----------
+    t_s : (N,) frame times [s], strictly increasing
+    vo_pos : (N,3) or (B,N,3) VO positions in the VO frame [VO units]; NaN rows where VO has no pose
+    gnss_pos : (N,3) or (B,N,3) GNSS fix per frame in the world [m]; NaN rows where there is no fix
+    gnss_cov : scalar std [m], (N,3,3) or (B,N,3,3) reported fix covariance [m^2]
+    R0 : (3,3) prior orientation of the VO frame in the world, ``R_world_vo`` (for DSO-like VO: the
+        first camera's rotation); default identity
+    config : :class:`AwareEKFConfig`
+    keep_steps : keep per-step predictions for :func:`bslam.fusion.smoother.rts_smooth_aware`
+
+    Returns
+    -------
+    :class:`AwareEKFResult`
+    """
+    cfg = AwareEKFConfig() if config is None else config
+    lay = cfg.layout
+    t, vo, g, gc, has_fix, batched = _check_inputs(t_s, vo_pos, gnss_pos, gnss_cov)
+    R0 = np.eye(3) if R0 is None else np.asarray(R0, dtype=np.float64)
+    if R0.shape != (3, 3) or not geo.is_rotation(R0):
+        raise InputError(f"R0: expected a (3,3) rotation matrix, got shape {R0.shape}")
+    B, N = vo.shape[:2]
+    n = lay.n
+    axes = [0, 1] if cfg.gnss_axes == "xy" else [0, 1, 2]
+    m_g = len(axes)
+    Hg = np.zeros((m_g, n))
+    Hg[np.arange(m_g), axes] = 1.0  # z_gnss = p[axes]
+    gpolicy = cfg.gate or GatePolicy(mode="none")
+    vpolicy = cfg.gate_vo or GatePolicy(mode="none")
+    vel_mode = cfg.vo_measurement == "velocity"
+    if vel_mode:
+        vo_meas, vo_ok = vo_velocity_from_positions(t, vo)
+    else:
+        vo_meas = vo
+        vo_ok = np.all(np.isfinite(vo), axis=-1)
+
+    # --- initial state
+    x = np.zeros((B, n))
+    P0 = np.zeros(n)
+    if cfg.p0 is not None:
+        x[:, 0:3] = np.asarray(cfg.p0, dtype=np.float64)
+    else:
+        first = np.where(has_fix[:, 0:1], g[:, 0], 0.0)  # first fix if the run starts with one
+        x[:, 0:3] = first
+    P0[0:3] = cfg.sigma_p0**2
+    x[:, lay.lam] = math.log(cfg.scale0)
+    P0[lay.lam] = cfg.sigma_lam0**2
+    rot0 = np.radians(np.atleast_1d(np.asarray(cfg.rot0_deg, dtype=np.float64)))
+    if rot0.size not in (1, lay.n_rot):
+        raise ConfigError(f"rot0_deg: expected {lay.n_rot} value(s) for rotation={cfg.rotation!r}, got {rot0.size}")
+    x[:, lay.rot] = rot0 if rot0.size == lay.n_rot else (rot0[0] if lay.n_rot == 1 else np.array([0, 0, rot0[0]]))
+    P0[lay.rot] = math.radians(cfg.sigma_rot0_deg) ** 2
+    if lay.t is not None:
+        x[:, lay.t] = x[:, 0:3]
+        P0[lay.t] = cfg.sigma_t0**2
+    R_init, _ = _rotation(x, lay, R0)
+    x[:, lay.u] = cfg.scale0 * np.einsum("bji,j->bi", R_init, np.asarray(cfg.v0, dtype=np.float64))  # u = s R^T v
+    P0[lay.u] = (cfg.scale0 * cfg.sigma_v0) ** 2
+    P = np.broadcast_to(np.diag(P0), (B, n, n)).copy()
+
+    out_x = np.empty((B, N, n))
+    out_P = np.empty((B, N, n, n))
+    nis_g = np.full((B, N), np.nan)
+    nis_v = np.full((B, N), np.nan)
+    innov_g = np.full((B, N, m_g), np.nan)
+    S_g = np.full((B, N, m_g, m_g), np.nan)
+    innov_v = np.full((B, N, 3), np.nan)
+    S_v = np.full((B, N, 3, 3), np.nan)
+    acc_v = np.zeros((B, N), dtype=bool)
+    used = np.zeros((B, N), dtype=bool)
+    rejected = np.zeros((B, N), dtype=bool)
+    n_rej = np.zeros(B, dtype=np.int64)
+    steps = {"F": [], "x_pred": [], "P_pred": [], "x_filt": [], "P_filt": [], "frame": []} if keep_steps else None
+
+    def predict(x, P, dt):
+        xn, F, Q = process_model(x, dt, lay, cfg, R0)
+        P = F @ P @ np.swapaxes(F, -1, -2) + Q  # P' = F P F^T + Q
+        return F, xn, 0.5 * (P + np.swapaxes(P, -1, -2))
+
+    def record(F, xp, Pp, xf, Pf, frame):
+        if steps is not None:
+            steps["F"].append(F)
+            steps["x_pred"].append(xp)
+            steps["P_pred"].append(Pp)
+            steps["x_filt"].append(xf.copy())
+            steps["P_filt"].append(Pf.copy())
+            steps["frame"].append(frame)
+
+    def vo_update(x, P, z, ok, model):
+        s2 = np.exp(2.0 * x[:, lay.lam])
+        if vel_mode and cfg.sigma_vo_rel > 0:
+            speed = np.linalg.norm(x[:, lay.u], axis=1) / np.sqrt(s2)
+            sig2 = cfg.sigma_vo**2 + (cfg.sigma_vo_rel * speed) ** 2
+        else:
+            sig2 = np.full(B, cfg.sigma_vo**2)
+        Rm = (s2 * sig2)[:, None, None] * np.eye(3)  # metres -> VO units: R = s^2 sigma^2 I
+        zz = np.where(ok[:, None], z, 0.0)
+        xi = x
+        active = ok
+        first = None
+        for it in range(int(cfg.iterations)):
+            h, H = model(xi, lay, R0)
+            y = zz - h - np.einsum("bij,bj->bi", H, x - xi)  # iterated EKF: linearise at xi
+            if it == 0:
+                S = H @ P @ np.swapaxes(H, -1, -2) + Rm
+                d2 = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
+                acc, rs = gate_decision(d2, 3, vpolicy)
+                active = ok & acc
+                Rm = Rm * rs[:, None, None]
+                first = (np.where(ok, d2, np.nan), np.where(ok[:, None], y, np.nan),
+                         np.where(ok[:, None, None], S, np.nan), active)
+            xn, Pn, _ = _kf_update(x, P, y, H, Rm, active)
+            xi = xn
+            if lay.t is None and vel_mode:
+                break  # the velocity model is linear: one pass is exact
+        return xn, Pn, first
+
+    def store_vo(k, first):
+        nis_v[:, k], innov_v[:, k], S_v[:, k], acc_v[:, k] = first
+
+    t0 = time.perf_counter()
+    for k in range(N):
+        if k > 0:
+            dt = t[k] - t[k - 1]
+            if vel_mode:
+                okv = vo_ok[:, k]
+                if okv.any():
+                    F, xp, Pp = predict(x, P, 0.5 * dt)
+                    x, P, first = vo_update(xp, Pp, vo_meas[:, k], okv, vo_velocity_model)
+                    store_vo(k, first)
+                    record(F, xp, Pp, x, P, -1)
+                    F, xp, Pp = predict(x, P, 0.5 * dt)
+                else:
+                    F, xp, Pp = predict(x, P, dt)
+            else:
+                F, xp, Pp = predict(x, P, dt)
+            x, P = xp, Pp
+        else:
+            F, xp, Pp = np.broadcast_to(np.eye(n), (B, n, n)).copy(), x.copy(), P.copy()
+        # GNSS update (first, as in the paper), with gating
+        okg = has_fix[:, k]
+        if okg.any():
+            z = np.where(okg[:, None], g[:, k][:, axes], 0.0)
+            Rm = gc[:, k][:, axes][:, :, axes]
+            y = z - x[:, axes]
+            HgB = np.broadcast_to(Hg, (B, m_g, n))
+            S = P[:, axes][:, :, axes] + Rm
+            d2 = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
+            acc, rs = gate_decision(d2, m_g, gpolicy, n_rej)
+            active = okg & acc
+            x, P, nis = _kf_update(x, P, y, HgB, Rm * rs[:, None, None], active)
+            nis_g[:, k] = np.where(okg, d2, np.nan)
+            innov_g[:, k] = np.where(okg[:, None], y, np.nan)
+            S_g[:, k] = np.where(okg[:, None, None], S, np.nan)
+            used[:, k] = active
+            rejected[:, k] = okg & ~acc
+            n_rej = np.where(okg & ~acc, n_rej + 1, np.where(active, 0, n_rej))
+        if not vel_mode:
+            okv = vo_ok[:, k]
+            if okv.any():
+                x, P, first = vo_update(x, P, vo_meas[:, k], okv, vo_position_model)
+                store_vo(k, first)
+        record(F, xp, Pp, x, P, k)
+        if not np.all(np.isfinite(x)):
+            raise FusionError(f"aware EKF diverged at frame {k} (t = {t[k]:.3f} s): state is not finite")
+        out_x[:, k] = x
+        out_P[:, k] = P
+    elapsed = time.perf_counter() - t0
+
+    if steps is not None:
+        steps = {
+            "F": np.stack(steps["F"], axis=1),
+            "x_pred": np.stack(steps["x_pred"], axis=1),
+            "P_pred": np.stack(steps["P_pred"], axis=1),
+            "x_filt": np.stack(steps["x_filt"], axis=1),
+            "P_filt": np.stack(steps["P_filt"], axis=1),
+            "frame": np.array(steps["frame"]),
+        }
+        if not batched:
+            steps = {k: (v if k == "frame" else v[0]) for k, v in steps.items()}
+
+    def sq(a):
+        return a if batched else a[0]
+
+    return AwareEKFResult(
+        t_s=t, x=sq(out_x), P=sq(out_P), layout=lay, nis_gnss=sq(nis_g), nis_vo=sq(nis_v),
+        gnss_used=sq(used), gnss_rejected=sq(rejected), R0=R0, config=cfg,
+        innovations={"gps": (sq(innov_g), sq(S_g)), "vo": (sq(innov_v), sq(S_v), sq(acc_v))},
+        time_per_step_s=elapsed / (N * B), steps=steps, batched=batched,
+    )
+
+
+class AwareEKF:
+    """Thin object wrapper: ``AwareEKF(config, R0).run(t_s, vo_pos, gnss_pos, gnss_cov)``."""
+
+    def __init__(self, config: AwareEKFConfig | None = None, R0=None, **overrides):
+        cfg = AwareEKFConfig() if config is None else config
+        self.config = replace(cfg, **overrides) if overrides else cfg
+        self.R0 = R0
+
+    def run(self, t_s, vo_pos, gnss_pos, gnss_cov, keep_steps: bool = False) -> AwareEKFResult:
+        return run_aware_ekf(t_s, vo_pos, gnss_pos, gnss_cov, R0=self.R0, config=self.config, keep_steps=keep_steps)
+
+
+# ----------------------------------------------------------------------------- fusion-case adapter
+
+def velocity_jacobian(x, layout: AwareLayout, R0) -> np.ndarray:
+    """``dv/dx (B,3,n)`` of the world velocity ``v = R u / s``: ``[R/s | -v | -[v]x J_l E]``."""
+    x = np.atleast_2d(x)
+    s = np.exp(x[:, layout.lam])
+    R, J = _rotation(x, layout, R0)
+    v = np.einsum("bij,bj->bi", R, x[:, layout.u]) / s[:, None]
+    Jv = np.zeros((x.shape[0], 3, layout.n))
+    Jv[:, :, layout.u] = R / s[:, None, None]
+    Jv[:, :, layout.lam] = -v
+    Jv[:, :, layout.rot] = -skew(v) @ J
+    return Jv
+
+
+def state_names(layout: AwareLayout) -> tuple:
+    names = ["x", "y", "z", "u_x", "u_y", "u_z", "log_scale"]
+    names += ["yaw"] if layout.rotation == "yaw" else ["phi_x", "phi_y", "phi_z"]
+    if layout.t is not None:
+        names += ["t_x", "t_y", "t_z"]
+    return tuple(names)
+
+
+_CONFIG_KEYS = {f.name for f in dataclasses.fields(AwareEKFConfig)} - {"gnss_axes", "vo_measurement", "gate", "gate_vo"}
+_EXTRA_KEYS = {"sigma_gps_m", "gate", "gate_prob", "gate_max_rejects", "gate_vo", "gate_vo_prob"}
+
+
+def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[AwareEKFConfig, float | None]:
+    """:class:`AwareEKFConfig` from a case's ``params`` dict; returns ``(config, sigma_gps_m or None)``.
+
+    Keys: every :class:`AwareEKFConfig` field except ``gnss_axes``/``vo_measurement`` (taken from the
+    case's ``gps`` and ``vo``), plus ``sigma_gps_m`` (None: the fixes' reported covariance), ``gate``
+    (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``.
+    """
+    params = dict(params)
+    unknown = sorted(set(params) - _CONFIG_KEYS - _EXTRA_KEYS)
+    if unknown:
+        raise ConfigError(f"aware_ekf: unknown parameter(s) {unknown}; known: {sorted(_CONFIG_KEYS | _EXTRA_KEYS)}")
+    if gps not in ("xy", "xyz"):
+        raise ConfigError(f"aware_ekf: gps must be 'xy' or 'xyz' (the filter needs GNSS), got {gps!r}")
+    if vo not in ("velocity", "position"):
+        raise ConfigError(f"aware_ekf: vo must be 'velocity' or 'position', got {vo!r}")
+    kw = {k: v for k, v in params.items() if k in _CONFIG_KEYS}
+    for k in ("p0", "v0", "rot0_deg"):
+        if isinstance(kw.get(k), list):
+            kw[k] = tuple(kw[k])
+    gate = params.get("gate", "none")
+    if gate != "none":
+        kw["gate"] = GatePolicy(gate, float(params.get("gate_prob", 0.999)), int(params.get("gate_max_rejects", 10)))
+    gate_vo = params.get("gate_vo", "none")
+    if gate_vo != "none":
+        kw["gate_vo"] = GatePolicy(gate_vo, float(params.get("gate_vo_prob", 0.9999)), 0)
+    sg = params.get("sigma_gps_m")
+    return AwareEKFConfig(gnss_axes=gps, vo_measurement=vo, **kw), (None if sg is None else float(sg))
+
+
+def fusion_arrays(inputs, case) -> dict:
+    """Plain arrays for :func:`run_aware_ekf` from :class:`~bslam.fusion.base.FusionInputs` and a case."""
+    if not inputs.has_vo:
+        raise FusionError(f"case {case.name!r}: the aware EKF needs VO poses")
+    if inputs.gnss is None:
+        raise FusionError(f"case {case.name!r}: the aware EKF needs GNSS fixes")
+    if inputs.T_world_cam0 is None:
+        raise FusionError(f"case {case.name!r}: T_world_cam0 (or gt) is needed for the prior VO orientation R0")
+    n = inputs.n_frames
+    idx = inputs.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
+    g = np.full((n, 3), np.nan)
+    c = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    have = idx >= 0
+    g[have] = inputs.gnss.enu[idx[have]]
+    c[have] = inputs.gnss.cov[idx[have]]
+    return {"t_s": np.array(inputs.t_s), "vo_pos": inputs.vo_positions(), "gnss_pos": g, "gnss_cov": c,
+            "R0": np.array(inputs.T_world_cam0[:3, :3])}
+
+
+def to_fusion_result(res: AwareEKFResult, method: str = "aware_ekf", case_name: str = "", extras=None):
+    """Wrap a single-run :class:`AwareEKFResult` as a :class:`~bslam.fusion.base.FusionResult`.
+
+    ``extras``: ``scale`` (N,) [VO units/m], ``scale_std_rel`` (N,) (std of log-scale), ``yaw_deg`` (N,),
+    ``rot_std_deg`` (N, n_rot), ``R_world_vo`` (3,3) final, ``scale_final``, ``yaw_final_deg`` (floats).
+    """
+    from bslam.fusion.base import FusionResult, UpdateRecorder
+
+    if res.batched:
+        raise FusionError("to_fusion_result: needs a single (unbatched) run")
+    lay = res.layout
+    Jv = velocity_jacobian(res.x, lay, res.R0)
+    vcov = Jv @ res.P @ np.swapaxes(Jv, -1, -2)
+    rec = UpdateRecorder()
+    nu_g, S_g = res.innovations["gps"]
+    for k in np.nonzero(np.isfinite(res.nis_gnss))[0]:
+        rec.add("gps", int(k), float(res.t_s[k]), nu_g[k], S_g[k], accepted=bool(res.gnss_used[k]),
+                nis=float(res.nis_gnss[k]))
+    nu_v, S_v, acc_v = res.innovations["vo"]
+    name = "vo_velocity" if res.config.vo_measurement == "velocity" else "vo_position"
+    for k in np.nonzero(np.isfinite(res.nis_vo))[0]:
+        rec.add(name, int(k), float(res.t_s[k]), nu_v[k], S_v[k], accepted=bool(acc_v[k]), nis=float(res.nis_vo[k]))
+    ex = {
+        "scale": res.scale, "scale_std_rel": res.log_scale_std, "yaw_deg": res.yaw_deg,
+        "rot_std_deg": res.rot_std_deg, "R_world_vo": res.R_world_vo()[-1],
+        "scale_final": float(res.scale[-1]), "yaw_final_deg": float(res.yaw_deg[-1]),
+        "time_per_step_s": float(res.time_per_step_s),
+        "gps_rejected": int(np.sum(res.gnss_rejected)),
+    }
+    ex.update(extras or {})
+    return FusionResult(
+        t_s=np.array(res.t_s), state=np.array(res.x), covariance=np.array(res.P), state_names=state_names(lay),
+        positions_world=np.array(res.positions), position_covariance=np.array(res.position_cov),
+        velocities_world=res.velocities, velocity_covariance=vcov, updates=rec.finish(), method=method,
+        case=case_name, extras=ex, meta={"config": _jsonable_config(res.config), **res.meta},
+    )
+
+
+def _jsonable_config(cfg: AwareEKFConfig) -> dict:
+    d = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        d[f.name] = dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
+    return d
+
+
+class AwareEKFMethod:
+    """Registered method ``"aware_ekf"`` (case ``vo`` = ``"velocity"`` or ``"position"``, ``gps`` = xy/xyz).
+
+    ``case.params`` see :func:`config_from_params`. ``case.initialized`` starts position and velocity
+    from ground truth. The GNSS noise is the fixes' reported covariance unless ``sigma_gps_m`` is given.
+    """
+
+    def __init__(self, case):
+        self.case = case
+        self.config, self.sigma_gps = config_from_params(case.params, case.gps, case.vo)
+
+    def run(self, inputs, smooth: bool = False):
+        a = fusion_arrays(inputs, self.case)
+        cfg = self.config
+        if self.case.initialized:
+            if inputs.gt is None:
+                raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")
+            cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
+        cov = a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps
+        res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, R0=a["R0"], config=cfg, keep_steps=smooth)
+        method = "aware_ekf"
+        if smooth:
+            from bslam.fusion.smoother import smooth_aware_ekf
+
+            res = smooth_aware_ekf(res)
+            method = "aware_ekf_rts"
+        return to_fusion_result(res, method, self.case.name)
+
+
+register_method("aware_ekf", AwareEKFMethod)
