@@ -210,7 +210,10 @@ class Window:
         # outlier removal at the linearisation start: residual blocks with a large mean energy
         *_, e_res = self._accumulate(self.points, False)
         th = s.outlier_energy**2 * P
-        bad = np.isfinite(e_res) & (e_res > th)
+        fin = np.isfinite(e_res)
+        # before optimising, only gross outliers (robust to a poor starting point)
+        th0 = max(th, 4.0 * float(np.median(e_res[fin]))) if fin.any() else th
+        bad = fin & (e_res > th0)
         self.points.res_on &= ~bad
         self.points.res_on &= ~np.isnan(e_res) | (np.arange(nf)[None, :] == self.host_index(self.points.host)[:, None])
         self._drop_weak_points()
@@ -270,8 +273,9 @@ class Window:
         self.last_ba = {"E_start": float(E_start), "E_end": float(Etot), "accepted": n_acc,
                         "rmse": float(np.sqrt(E / max(1, nres * P))), "n_points": len(self.points),
                         "n_res": nres}
-        # final bookkeeping: disable blocks now out of bounds, drop points without observations
+        # final bookkeeping: disable blocks now out of bounds or outliers, drop points without observations
         self.points.res_on &= ~np.isnan(e_res) | (np.arange(nf)[None, :] == self.host_index(self.points.host)[:, None])
+        self.points.res_on &= ~(np.isfinite(e_res) & (e_res > th))
         self._drop_weak_points()
         return self.last_ba
 
