@@ -18,7 +18,7 @@ Up-axis rule (``load_scene(up_axis=None)``), first match wins:
 4. otherwise ``'z'``.
 
 Errors: malformed XML, a referenced file (``filename`` attributes, resolved against the XML's folder
-after ``$`` parameter substitution) that does not exist, an undeclared parameter, or any error Mitsuba
+after ``$`` parameter substitution) that does not exist, a parameter the XML does not use, or any error Mitsuba
 raises while loading (unknown plugin, bad value) become :class:`bslam.errors.SceneError` naming the
 XML file and the missing path or element.
 """
@@ -72,6 +72,8 @@ class XmlInfo:
         self.root = root
         #: declared ``<default name value>`` parameters (name -> string)
         self.defaults = {d.get("name"): d.get("value") for d in root.iter("default") if d.get("name")}
+        #: names used as ``$name`` anywhere in the file (only these may be passed to Mitsuba)
+        self.referenced = set(re.findall(r"\$([A-Za-z_][A-Za-z0-9_]*)", text))
         self.has_sensor = any(c.tag == "sensor" for c in root)
         m = _UP_TAG.search(text)
         self.up_tag = m.group(1) if m else None
@@ -161,16 +163,16 @@ class SceneHandle:
         self.name = self.xml_path.stem
         self.declared = dict(info.defaults)
         params = dict(params or {})
-        unknown = sorted(k for k in params if k not in info.defaults)
+        unknown = sorted(k for k in params if k not in info.referenced)
         if unknown:
             if not ignore_unknown_params:
                 raise SceneError(
-                    f"{self.xml_path}: parameter(s) {unknown} are not declared by the XML "
-                    f"(declared: {sorted(info.defaults) or 'none'}); Mitsuba would reject them")
-            params = {k: v for k, v in params.items() if k in info.defaults}
+                    f"{self.xml_path}: parameter(s) {unknown} are not used by the XML "
+                    f"(it uses: {sorted(info.referenced) or 'none'}); Mitsuba would reject them")
+            params = {k: v for k, v in params.items() if k in info.referenced}
         self._meta = self._read_meta()
         sun = as_sun(sun)
-        has_sun_params = "sun_azimuth" in info.defaults and "sun_elevation" in info.defaults
+        has_sun_params = {"sun_azimuth", "sun_elevation"} <= (info.referenced & set(info.defaults))
         if sun is not None:
             if not has_sun_params:
                 raise SceneError(f"{self.xml_path}: sun= needs an XML declaring $sun_azimuth and $sun_elevation "
@@ -357,8 +359,8 @@ def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_pa
     ----------
     source : shipped world name (see :func:`list_scenes`) or path to an XML file
     up_axis : ``'z'`` / ``'y'`` or None for the rule in the module docstring
-    params : XML ``$`` parameters (e.g. ``{'spp': 4}``); each must be declared by a ``<default>``
-        unless ``ignore_unknown_params`` (then undeclared ones are dropped)
+    params : XML ``$`` parameters (e.g. ``{'spp': 4}``); each must be used (``$name``) by the XML,
+        as Mitsuba rejects unused ones, unless ``ignore_unknown_params`` (then those are dropped)
     sun : :class:`~bslam.scenes.sun.Sun`, ``(azimuth_deg, elevation_deg)`` or a dict; sets
         ``$sun_azimuth`` / ``$sun_elevation`` (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
     """

@@ -1,0 +1,165 @@
+"""Scenes rendered: a Blender-style (Y-up) XML gives the pose and view our conventions predict; texture coverage."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.camera import Camera
+from bslam.scenes import WORLD_NAMES, load_scene
+from bslam.scenes import meshes as M
+from bslam.scenes.coverage import albedo_coverage, render_coverage
+
+MARKER = np.array([1.2, 4.0, 1.1])  # our Z-up world [m]
+
+
+def _euler_xyz_deg(R):
+    """Angles (a, b, c) with ``R = Rz(c) Ry(b) Rx(a)`` (Mitsuba applies the listed rotations in order)."""
+    b = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    a = math.atan2(R[2, 1], R[2, 2])
+    c = math.atan2(R[1, 0], R[0, 0])
+    return math.degrees(a), math.degrees(b), math.degrees(c)
+
+
+def _blender_style_scene(tmp_path, T_world_cam, fov_x_deg, shift=(0.0, 0.0)):
+    """An XML as the mitsuba-blender add-on writes it: Y-up vertices baked into PLY, sensor
+    ``to_world = A * M_blender * RotY(180)`` as Euler rotations + translate (6 decimals)."""
+    import trimesh
+
+    A = geo.T_YUP_FROM_ZUP
+    (tmp_path / "meshes").mkdir()
+    ground = M.quad((-20, -20, 0), (40, 0, 0), (0, 40, 0))
+    ico = trimesh.creation.icosphere(subdivisions=3, radius=0.12)
+    marker = M.from_trimesh(trimesh.Trimesh(np.asarray(ico.vertices) + MARKER, ico.faces), 1.0)
+    for name, m in (("Plane", ground), ("Marker", marker)):
+        yup = M.Mesh(geo.transform_points(A, m.vertices), m.normals @ A[:3, :3].T, m.uv, m.faces)
+        (tmp_path / "meshes" / f"{name}.ply").write_bytes(M.ply_bytes(yup))
+    M_blender = geo.blender_from_cv(T_world_cam)
+    to_world = A @ M_blender @ np.diag([-1.0, 1.0, -1.0, 1.0])
+    a, b, c = _euler_xyz_deg(to_world[:3, :3])
+    t = to_world[:3, 3]
+    xml = f"""<?xml version="1.0" encoding="utf-8"?>
+<scene version="3.0.0">
+	<default name="spp" value="4096"/>
+	<default name="resx" value="1920"/>
+	<default name="resy" value="1080"/>
+	<integrator type="path" id="elm__0" name="elm__0">
+		<integer name="max_depth" value="12"/>
+	</integrator>
+	<sensor type="perspective" id="elm__2" name="elm__2">
+		<string name="fov_axis" value="x"/>
+		<float name="fov" value="{fov_x_deg:.6f}"/>
+		<float name="principal_point_offset_x" value="{shift[0]:.6f}"/>
+		<float name="principal_point_offset_y" value="{shift[1]:.6f}"/>
+		<float name="near_clip" value="0.100000"/>
+		<float name="far_clip" value="100.000000"/>
+		<transform name="to_world">
+			<rotate x="1" angle="{a:.6f}"/>
+			<rotate y="1" angle="{b:.6f}"/>
+			<rotate z="1" angle="{c:.6f}"/>
+			<translate value="{t[0]:.6f} {t[1]:.6f} {t[2]:.6f}"/>
+		</transform>
+		<sampler type="independent" name="sampler">
+			<integer name="sample_count" value="$spp"/>
+		</sampler>
+		<film type="hdrfilm" name="film">
+			<integer name="width" value="$resx"/>
+			<integer name="height" value="$resy"/>
+		</film>
+	</sensor>
+	<bsdf type="twosided" id="mat-Ground" name="mat-Ground">
+		<bsdf type="principled" name="bsdf">
+			<rgb value="0.050000 0.050000 0.050000" name="base_color"/>
+			<float name="roughness" value="0.500000"/>
+		</bsdf>
+	</bsdf>
+	<emitter type="directional" id="elm__5" name="elm__5">
+		<vector name="direction" x="0.300000" y="-0.800000" z="0.200000"/>
+		<rgb value="0.010000 0.010000 0.010000" name="irradiance"/>
+	</emitter>
+	<shape type="ply" id="elm__7" name="elm__7">
+		<string name="filename" value="meshes/Plane.ply"/>
+		<boolean name="face_normals" value="true"/>
+		<ref id="mat-Ground" name="bsdf"/>
+	</shape>
+	<shape type="ply" id="elm__8" name="elm__8">
+		<string name="filename" value="meshes/Marker.ply"/>
+		<emitter type="area"><rgb value="20 20 20" name="radiance"/></emitter>
+	</shape>
+</scene>
+"""
+    p = tmp_path / "blender_export.xml"
+    p.write_text(xml)
+    return p
+
+
+def _centroid(img, frac=0.3):
+    lum = img[..., :3].mean(axis=2)
+    m = lum > frac * lum.max()
+    ys, xs = np.nonzero(m)
+    w = lum[m]
+    return np.array([(xs * w).sum() / w.sum() + 0.5, (ys * w).sum() / w.sum() + 0.5])
+
+
+@pytest.mark.parametrize("ppx", [0.0, 0.08])
+def test_blender_style_xml_pose_and_view(tmp_path, ppx):
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    T = geo.look_at_cv([-1.5, -3.0, 1.6], MARKER + np.array([1.0, 0.0, 0.5]))
+    xml = _blender_style_scene(tmp_path, T, 50.0, shift=(ppx, 0.0))
+    h = load_scene(xml)
+    assert h.up_axis == "y"  # inferred from the sensor's upright image-up in a Y-up file
+    assert np.allclose(h.T_scene_world, geo.T_YUP_FROM_ZUP)
+    assert np.allclose(h.xml_T_world_cam, T, atol=2e-6)
+    cam = h.xml_camera
+    assert (cam.width, cam.height) == (1920, 1080)
+    assert cam.fx == pytest.approx(960.0 / math.tan(math.radians(25.0)), rel=1e-6)
+    assert cam.cx == pytest.approx(960.0 - ppx * 1920, abs=1e-3)  # float32 in Mitsuba
+    # directional light in the file, expressed in our world: towards the sun = -direction, Y-up -> Z-up
+    d = np.array([0.3, -0.8, 0.2]) / np.linalg.norm([0.3, -0.8, 0.2])
+    assert np.allclose(h.sun_direction_world, geo.T_YUP_FROM_ZUP[:3, :3].T @ -d)
+    # the marker lands where the pinhole projection says, with our sensor built from our pose ...
+    small = Camera(192, 108, cam.fx / 10, cam.fy / 10, cam.cx / 10, cam.cy / 10)
+    uv = small.project(geo.transform_points(geo.invert(T), MARKER))
+    sensor = mi.load_dict({
+        "type": "perspective", "to_world": mi.ScalarTransform4f(h.T_scene_world @ geo.mitsuba_from_cv(T)),
+        **small.mitsuba_params(), "sampler": {"type": "independent", "sample_count": 16},
+        "film": {"type": "hdrfilm", "width": 192, "height": 108, "rfilter": {"type": "box"}}})
+    img = np.array(mi.render(h.scene, sensor=sensor, spp=16))
+    assert np.linalg.norm(_centroid(img) - uv) < 0.3
+    # ... and with the XML's own sensor (parameters passed through)
+    h2 = load_scene(xml, params={"resx": 192, "resy": 108, "spp": 16})
+    img2 = np.array(mi.render(h2.scene, spp=16))
+    assert img2.shape[:2] == (108, 192)
+    assert np.linalg.norm(_centroid(img2) - uv) < 0.3
+    # a wrong up-axis guess would put the marker elsewhere (the test can fail)
+    hz = load_scene(xml, up_axis="z")
+    assert not np.allclose(hz.xml_T_world_cam, T, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", WORLD_NAMES)
+def test_texture_coverage_along_default_trajectory(name):
+    """Albedo (texture) gradients: every 16x16 block of a 128x96 view has texture; sky is a small part."""
+    h = load_scene(name)
+    tr = h.default_trajectory()
+    for frac in (0.1, 0.45, 0.8):
+        c = albedo_coverage(h, tr.T_world_cam[int(frac * (len(tr) - 1))])
+        assert c["block_coverage"] >= 0.9, (name, frac, c)
+        assert c["pixel_coverage"] >= 0.5, (name, frac, c)
+        assert c["sky_fraction"] <= 0.3, (name, frac, c)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", WORLD_NAMES)
+def test_lit_gradient_coverage_slow(name):
+    """Lit renders (16 spp, ldsampler): gradients above the noise floor in most blocks."""
+    h = load_scene(name)
+    tr = h.default_trajectory()
+    for frac in np.linspace(0.05, 0.95, 5):
+        c = render_coverage(h, tr.T_world_cam[int(frac * (len(tr) - 1))], width=160, height=120, spp=16)
+        assert c["block_coverage"] >= 0.6, (name, frac, c)
+        assert c["sky_fraction"] <= 0.3, (name, frac, c)
