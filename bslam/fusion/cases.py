@@ -36,6 +36,8 @@ __all__ = [
     "format_table",
     "rmse_table",
     "sweep_table",
+    "vo_poses_at_frames",
+    "fuse_files",
 ]
 
 PAPER_CASES: dict[str, FusionCase] = {
@@ -149,3 +151,118 @@ def sweep_table(rows: list[SweepRow]) -> str:
         [[r.base, r.period_frames, f"{r.period_s:.2f}", f"{r.rmse_x:.3f}", f"{r.rmse_y:.3f}", f"{r.rmse_z:.3f}",
           f"{r.rmse_xy:.3f}", r.n_runs] for r in rows],
     )
+
+
+# ----------------------------------------------------------------------------- files (CLI back end)
+
+def _nees_axes(case: FusionCase) -> str:
+    """Axes whose position the case observes (z is unobserved with GPS x, y and no VO position)."""
+    return "xy" if case.gps in ("xy", "none") and case.vo in ("none", "velocity") else "xyz"
+
+
+def vo_poses_at_frames(vo_traj, t_frames, tol_s: float | None = None) -> np.ndarray:
+    """VO poses ``(N,4,4)`` at the frame times: each VO pose goes to the frame within ``tol_s``
+    (default a quarter frame period); frames without a VO pose are NaN."""
+    from bslam.errors import TimestampError
+
+    t_frames = np.asarray(t_frames, dtype=np.float64)
+    n = len(t_frames)
+    if tol_s is None:
+        tol_s = 0.25 * float(np.median(np.diff(t_frames))) if n > 1 else 1e-3
+    out = np.full((n, 4, 4), np.nan)
+    t_vo = vo_traj.t_s
+    j = np.searchsorted(t_frames, t_vo)
+    lo, hi = np.clip(j - 1, 0, n - 1), np.clip(j, 0, n - 1)
+    k = np.where(np.abs(t_frames[lo] - t_vo) <= np.abs(t_frames[hi] - t_vo), lo, hi)  # nearest frame
+    ok = np.abs(t_frames[k] - t_vo) <= tol_s
+    if not ok.any():
+        raise TimestampError(f"VO poses: none of the {len(vo_traj)} VO times matches a frame time (tolerance {tol_s} s)")
+    out[k[ok]] = vo_traj.T_world_cam[ok]
+    return out
+
+
+def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, gps_period_frames: int = 1,
+               initialized: bool = False, method: str = "paper_kf", gps: str = "xy", params=None,
+               gnss_epoch=None, gnss_origin=None, sweep_periods=SWEEP_PERIODS_FRAMES) -> dict:
+    """Fuse files and write the results into ``out_dir``; returns the metrics dict.
+
+    Frames = the ground-truth poses (TUM). GNSS from bslam CSV or NMEA (its ENU frame must be the
+    ground truth's world: NMEA positions are converted at ``gnss_origin``, default bslam's
+    :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`, the one ``bslam gnss`` uses; NMEA times are relative
+    to ``gnss_epoch``, default bslam's writer epoch).
+    VO from a TUM file in the VO frame (poses matched to frames by time).
+
+    Writes ``estimate.tum`` (positions; orientation is not estimated and written as identity),
+    ``estimate.csv`` (state, position covariance, velocity variances, error vs ground truth,
+    position NEES), ``innovations.csv`` (every update: innovation, S diagonal, NIS) and
+    ``metrics.json``. The case ``gps-period-sweep`` writes ``sweep.csv`` and ``metrics.json``.
+    """
+    from pathlib import Path
+
+    from bslam.fsutil import atomic_write_json, atomic_write_text
+    from bslam.geometry import make_pose
+    from bslam.gnss.fixes import DEFAULT_ORIGIN
+    from bslam.gnss.io import DEFAULT_EPOCH
+    from bslam.gnss.pipeline import read_gnss_file
+    from bslam.trajectory import Trajectory, read_tum, write_tum
+
+    out_dir = Path(out_dir)
+    gt = read_tum(gt_path)
+    fixes = read_gnss_file(gnss_path, epoch=gnss_epoch or DEFAULT_EPOCH, origin=gnss_origin,
+                           nmea_origin=DEFAULT_ORIGIN)
+    T_vo = None
+    if vo_path is not None:
+        T_vo = vo_poses_at_frames(read_tum(vo_path), gt.t_s)
+    inputs = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt,
+                          meta={"gt": str(gt_path), "gnss": str(gnss_path), "vo": str(vo_path) if vo_path else None})
+    params = dict(params or {})
+    if case == "gps-period-sweep":
+        base = "vo-velocity" if vo_path is not None else "gps"
+        rows = gps_period_sweep(inputs, sweep_periods, base=base, initialized=initialized, method=method, gps=gps,
+                                **params)
+        lines = ["base,period_frames,period_s,rmse_x_m,rmse_y_m,rmse_z_m,rmse_xy_m"]
+        lines += [f"{r.base},{r.period_frames},{r.period_s:.6f},{r.rmse_x:.6f},{r.rmse_y:.6f},{r.rmse_z:.6f},"
+                  f"{r.rmse_xy:.6f}" for r in rows]
+        atomic_write_text(out_dir / "sweep.csv", "\n".join(lines) + "\n")
+        metrics = {"case": case, "base": base, "sweep": [dict(r.__dict__, rmse_xy=r.rmse_xy) for r in rows],
+                   "inputs": inputs.meta}
+        atomic_write_json(out_dir / "metrics.json", metrics)
+        print(sweep_table(rows))
+        return metrics
+    fc = paper_case(case, gps_period_frames=gps_period_frames, initialized=initialized, method=method, gps=gps,
+                    **params)
+    res = run_case(fc, inputs)
+    axes = _nees_axes(fc)
+    metrics = res.metrics(inputs, axes=axes)
+    metrics["inputs"] = inputs.meta
+    metrics["case_config"] = fc.to_dict()
+    metrics.update({k: v for k, v in res.extras.items() if k == "alignment"})
+    n = len(res)
+    est = Trajectory(res.t_s, make_pose(np.broadcast_to(np.eye(3), (n, 3, 3)), res.positions_world),
+                     name=f"fusion_{fc.name}")
+    write_tum(out_dir / "estimate.tum", est)
+    err = res.position_errors(inputs)
+    sel = ["xyz".index(a) for a in axes]
+    from bslam.fusion.base import nees
+
+    ne = nees(err[:, sel], res.position_covariance[:, sel][:, :, sel])
+    C = res.position_covariance
+    V = res.velocity_covariance
+    head = ("t_s,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,cov_xx,cov_xy,cov_xz,cov_yy,cov_yz,cov_zz,var_vx,var_vy,var_vz,"
+            f"err_x_m,err_y_m,err_z_m,nees_{axes}")
+    rows = [head]
+    for k in range(n):
+        vals = [res.t_s[k], *res.positions_world[k], *res.velocities_world[k], C[k, 0, 0], C[k, 0, 1], C[k, 0, 2],
+                C[k, 1, 1], C[k, 1, 2], C[k, 2, 2], V[k, 0, 0], V[k, 1, 1], V[k, 2, 2], *err[k], ne[k]]
+        rows.append(",".join(f"{v:.9g}" for v in vals))
+    atomic_write_text(out_dir / "estimate.csv", "\n".join(rows) + "\n")
+    rows = ["sensor,frame,t_s,nu_0,nu_1,nu_2,S_00,S_11,S_22,nis"]
+    for s, log in res.updates.items():
+        for j in range(len(log)):
+            nu = list(log.innovation[j]) + [float("nan")] * (3 - log.dim)
+            Sd = list(np.diag(log.S[j])) + [float("nan")] * (3 - log.dim)
+            rows.append(f"{s},{log.frame[j]},{log.t_s[j]:.9g}," + ",".join(f"{v:.9g}" for v in nu + Sd)
+                        + f",{log.nis[j]:.9g}")
+    atomic_write_text(out_dir / "innovations.csv", "\n".join(rows) + "\n")
+    atomic_write_json(out_dir / "metrics.json", metrics)
+    return metrics

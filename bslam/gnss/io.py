@@ -100,7 +100,9 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
                   default_sigma_v_m: float = 2.0) -> GnssFixes:
     """Read a GNSS CSV (bslam's, or any CSV with a header naming at least ``t_s`` and ENU or lat/lon/alt).
 
-    ``origin`` overrides the file's origin line (ENU columns are then taken as relative to it).
+    ``origin``: the ENU origin of the returned fixes. ENU columns are relative to the file's origin line
+    (and re-expressed at ``origin`` when both are given and differ); without an origin line they are
+    taken as relative to ``origin`` (default :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`).
     Raises :class:`~bslam.errors.FileFormatError` naming the file and line for malformed input.
     """
     path = Path(path)
@@ -153,6 +155,9 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
     if has_enu:
         org = org or DEFAULT_ORIGIN
         enu = data[:, [col["e_m"], col["n_m"], col["u_m"]]]
+        if origin is not None and file_origin is not None and origin != file_origin and m:
+            # the ENU columns are relative to the file's origin: re-express them at the requested one
+            enu = geodetic_to_enu(*enu_to_geodetic(enu, file_origin), origin).reshape(m, 3)
     else:
         llh = data[:, [col["lat_deg"], col["lon_deg"], col["alt_m"]]]
         if org is None:

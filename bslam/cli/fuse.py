@@ -1,0 +1,71 @@
+"""``bslam fuse --gt GT.tum --gnss gnss.csv [--vo vo.tum] --case ... --out DIR``: the paper's KF fusion cases."""
+
+from __future__ import annotations
+
+import datetime as _dt
+
+from bslam.errors import InputError
+
+_CASES = ("gps", "vo-position", "vo-aligned", "vo-velocity", "gps-period-sweep")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("fuse", help="fuse GNSS (+ VO) with the paper's Kalman filter; writes estimate + metrics")
+    p.add_argument("--gt", required=True, metavar="GT.tum", help="ground truth (defines the frames)")
+    p.add_argument("--gnss", required=True, metavar="FILE", help="GNSS fixes: bslam CSV or NMEA 0183")
+    p.add_argument("--vo", default=None, metavar="vo.tum", help="VO poses (TUM, VO frame)")
+    p.add_argument("--case", required=True, choices=_CASES, help="the paper's test case")
+    p.add_argument("--gps-period-frames", type=int, default=1, help="use a GPS fix every N frames (default 1)")
+    p.add_argument("--initialized", action="store_true", help="start from the ground-truth state instead of 0")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--method", default="paper_kf", help="registered fusion method (default paper_kf)")
+    p.add_argument("--gps-axes", choices=("xy", "xyz"), default="xy", help="GPS measures x, y (paper) or x, y, z")
+    p.add_argument("--sigma-gps", type=float, default=None, help="GPS sigma [m] (paper 1.0)")
+    p.add_argument("--sigma-vo", type=float, default=None, help="VO sigma (paper 5.0)")
+    p.add_argument("--sv", type=float, default=None, help="process noise sv (paper 0.2)")
+    p.add_argument("--process-noise", choices=("paper", "textbook"), default=None)
+    p.add_argument("--update", choices=("joseph", "paper", "standard"), default=None,
+                   help="covariance update (default joseph; 'paper' drops K R K^T like the published code)")
+    p.add_argument("--gps-r", choices=("sigma", "reported"), default=None,
+                   help="GPS R from --sigma-gps or from each fix's reported covariance")
+    p.add_argument("--align-frames", type=int, default=None, help="vo-aligned: fit on the first K frames only")
+    p.add_argument("--gnss-epoch", default=None,
+                   help="NMEA: UTC time (ISO 8601) of t = 0 (default bslam's writer epoch 2019-02-25T12:00:00Z)")
+    p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("LAT", "LON", "ALT"),
+                   help="ENU origin of the world (WGS84); default the CSV's own / bslam's default for NMEA")
+    p.add_argument("--periods", default=None, help="gps-period-sweep: comma-separated periods in frames")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from bslam.fusion.cases import SWEEP_PERIODS_FRAMES, fuse_files
+    from bslam.gnss import GeodeticOrigin
+
+    params = {k: v for k, v in (("sigma_gps_m", args.sigma_gps), ("sigma_vo", args.sigma_vo), ("sv", args.sv),
+                                ("process_noise", args.process_noise), ("update", args.update),
+                                ("gps_r", args.gps_r), ("align_frames", args.align_frames)) if v is not None}
+    epoch = None
+    if args.gnss_epoch:
+        try:
+            epoch = _dt.datetime.fromisoformat(args.gnss_epoch.replace("Z", "+00:00"))
+        except ValueError:
+            raise InputError(f"--gnss-epoch: not an ISO 8601 time: {args.gnss_epoch!r}") from None
+        if epoch.tzinfo is None:
+            epoch = epoch.replace(tzinfo=_dt.UTC)
+    periods = SWEEP_PERIODS_FRAMES
+    if args.periods:
+        try:
+            periods = tuple(int(x) for x in args.periods.split(","))
+        except ValueError:
+            raise InputError(f"--periods: expected comma-separated integers, got {args.periods!r}") from None
+    if args.vo is None and args.case in ("vo-position", "vo-aligned", "vo-velocity"):
+        raise InputError(f"--case {args.case} needs --vo")
+    m = fuse_files(args.gt, args.gnss, args.out, case=args.case, vo_path=args.vo,
+                   gps_period_frames=args.gps_period_frames, initialized=args.initialized, method=args.method,
+                   gps=args.gps_axes, params=params, gnss_epoch=epoch, sweep_periods=periods,
+                   gnss_origin=GeodeticOrigin(*args.origin) if args.origin else None)
+    if args.case != "gps-period-sweep":
+        r = m["rmse_m"]
+        print(f"{m['case']}: RMSE x {r['x']:.3f} m, y {r['y']:.3f} m, z {r['z']:.3f} m over {m['n_frames']} frames; "
+              f"mean NEES ({m['nees_position']['axes']}) {m['nees_position']['mean']:.2f}; wrote {args.out}")
+    return 0
