@@ -25,23 +25,24 @@ def _files(root: Path, name: str) -> dict:
 
 
 def test_generator_is_deterministic_and_matches_shipped(tmp_path):
+    from bslam.scenes.build import _rng
+    from bslam.scenes.textures import png_bytes
+    from bslam.scenes.worlds import build_world
+
     a = build_scenes(tmp_path / "a", names=["city_straight"], seed=0)
-    b = build_scenes(tmp_path / "b", names=["city_straight"], seed=0)
-    fa, fb = _files(tmp_path / "a", "city_straight"), _files(tmp_path / "b", "city_straight")
-    assert fa == fb and len(fa) >= 6
-    assert a["city_straight"].read_bytes() == b["city_straight"].read_bytes()
-    for tex in ("facade_city.png", "asphalt.png", "sky.hdr"):
-        assert (tmp_path / "a" / "_textures" / tex).read_bytes() == (tmp_path / "b" / "_textures" / tex).read_bytes()
-    # the repository's shipped files are exactly what the generator writes with seed 0
-    shipped = _files(SHIPPED_DIR, "city_straight")
-    assert shipped == fa
+    fa = _files(tmp_path / "a", "city_straight")
+    assert len(fa) >= 6 and a["city_straight"].is_file()
+    # the repository's shipped files (built earlier, in another process) are byte-identical
+    assert _files(SHIPPED_DIR, "city_straight") == fa
     for tex in (tmp_path / "a" / "_textures").iterdir():
         assert (SHIPPED_DIR / "_textures" / tex.name).read_bytes() == tex.read_bytes(), tex.name
-    # a different seed changes layout and textures
-    c = build_scenes(tmp_path / "c", names=["city_straight"], seed=1)
-    assert (tmp_path / "c" / "city_straight" / "meshes" / "facade_city.ply").read_bytes() != \
-        fa["city_straight/meshes/facade_city.ply"]
-    assert c["city_straight"].is_file()
+    # again in this process: same bytes; another seed: different layout and textures
+    w0 = build_world("city_straight", _rng(0, "world:city_straight")).meshes()["facade_city"]
+    assert M.ply_bytes(w0, comment="bslam city_straight facade_city") == fa["city_straight/meshes/facade_city.ply"]
+    w1 = build_world("city_straight", _rng(1, "world:city_straight")).meshes()["facade_city"]
+    assert M.ply_bytes(w1) != M.ply_bytes(w0)
+    assert png_bytes(texture_image("paint", 0)) == (tmp_path / "a" / "_textures" / "paint.png").read_bytes()
+    assert png_bytes(texture_image("paint", 1)) != png_bytes(texture_image("paint", 0))
 
 
 def test_textures_are_periodic_and_multiscale():
