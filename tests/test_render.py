@@ -237,3 +237,38 @@ def test_bad_inputs_raise_clear_errors(mi):
         Renderer(_Handle(scene, np.diag([2.0, 2.0, 2.0, 1.0])), Camera.from_fov(64, 48, 60.0))
     with pytest.raises(InputError):
         Renderer("not a scene", Camera.from_fov(64, 48, 60.0))
+
+
+def test_denoise_reduces_noise_keeps_texture_and_mean(mi):
+    """Guided denoising: noise (seed-to-seed) drops, texture and mean brightness stay (vs. a high-spp render)."""
+    from bslam.render import Renderer
+
+    cam = Camera.from_fov(96, 72, 60.0)
+    scene = mi.load_dict({
+        "type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "wall": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 4]).scale(5),
+                 "bsdf": {"type": "twosided", "b": {"type": "diffuse", "reflectance": {
+                     "type": "checkerboard", "color0": {"type": "rgb", "value": 0.2},
+                     "color1": {"type": "rgb", "value": 0.7}, "to_uv": mi.ScalarTransform4f().scale(6)}}}},
+        # a floor at right angles: the wall's sky light is partly occluded -> noisy, spatially varying shading
+        "floor": {"type": "rectangle",
+                  "to_world": mi.ScalarTransform4f().translate([0, 1.2, 4]).rotate([1, 0, 0], 90).scale(5),
+                  "bsdf": {"type": "diffuse"}}})
+    T = np.eye(4)
+    raw = Renderer(scene, cam, spp=4, sampler="independent", max_depth=3)
+    den = Renderer(scene, cam, spp=4, sampler="independent", max_depth=3, denoise=True)
+    ref = Renderer(scene, cam, spp=256, sampler="ldsampler", max_depth=3).render(T, seed=9)
+    r1, r2 = raw.render(T, seed=1), raw.render(T, seed=2)
+    d1, d2 = den.render(T, seed=1), den.render(T, seed=2)
+    noise_raw, noise_den = np.std(r1 - r2), np.std(d1 - d2)
+    assert noise_den < 0.5 * noise_raw, (noise_raw, noise_den)
+    assert abs(d1.mean() / ref.mean() - 1) < 0.03
+    err_raw, err_den = np.sqrt(np.mean((r1 - ref) ** 2)), np.sqrt(np.mean((d1 - ref) ** 2))
+    assert err_den < 0.7 * err_raw, (err_raw, err_den)
+    # the checkerboard survives: the wall's contrast stays within 10% of the reference's
+    rows = slice(5, 30)
+    assert np.std(d1[rows, :, 0]) == pytest.approx(np.std(ref[rows, :, 0]), rel=0.10)
+    assert np.array_equal(d1, den.render(T, seed=1))   # deterministic
+    # the time-sampled kernel carries the AOVs too
+    k = den.render_knots(np.broadcast_to(T, (72, 3, 4, 4)), seed=1, motion_blur=True, time_samples=2)
+    assert k.shape == (72, 96, 3) and np.std(k - d2) < noise_raw

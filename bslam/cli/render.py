@@ -37,6 +37,8 @@ def register(sub) -> None:
     g.add_argument("--max-depth", type=int, default=3, help="path-tracer depth (default 3)")
     g.add_argument("--seed", type=int, default=0, help="base seed (frame k uses SeedSequence([seed, k]))")
     g.add_argument("--rgb", action="store_true", help="RGB frames (default 8-bit gray)")
+    g.add_argument("--denoise", action="store_true",
+                   help="feature-guided denoising (albedo/normal/depth a-trous filter): ~2.5x less noise at 16 spp")
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")
@@ -140,7 +142,7 @@ def _run(args) -> int:
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=args.max_depth, timing=timing, photometric=phot,
-                       progress=not args.no_progress, overwrite=args.overwrite)
+                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
           f"fx={c.fx:.3f} cx={c.cx:.3f} cy={c.cy:.3f}")

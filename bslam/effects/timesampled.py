@@ -80,7 +80,7 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
 
     Returns
     -------
-    (H, W, 3) float32 linear radiance.
+    (H, W, 3 + n_aov) float32: linear radiance, then the integrator's AOV channels (if any), pixel means.
     """
     from bslam.backend import mitsuba
 
@@ -143,11 +143,13 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     ray.d = _quat_rotate(dr, mi, qv, qq[3], ray.d)
     ray.has_differentials = False
 
-    L, valid, _ = integrator.sample(scene, sampler, ray, None, True)
+    L, valid, aovs = integrator.sample(scene, sampler, ray, None, True)
     L = dr.select(valid, mi.Color3f(L) * mi.Color3f(ray_w), 0.0)
-    dr.eval(L)  # before block_sum, else the kernel is replayed per channel
-    Lp = dr.block_sum(L, spp) * dr.opaque(mi.Float, 1.0 / spp)  # opaque: no new kernel per spp
-    out = np.stack([np.asarray(Lp[c], dtype=np.float32) for c in range(3)], axis=-1)
+    aovs = [mi.Float(a) for a in (aovs or [])]
+    dr.eval(L, aovs)  # before block_sum, else the kernel is replayed per channel
+    inv = dr.opaque(mi.Float, 1.0 / spp)  # opaque: no new kernel per spp
+    chans = [dr.block_sum(L[c], spp) * inv for c in range(3)] + [dr.block_sum(a, spp) * inv for a in aovs]
+    out = np.stack([np.asarray(c, dtype=np.float32) for c in chans], axis=-1)
     if out.shape[0] != W * H:
         raise RenderError(f"render_pose_table: got {out.shape[0]} pixels, expected {W * H}")
-    return out.reshape(H, W, 3)
+    return out.reshape(H, W, out.shape[1])

@@ -20,6 +20,7 @@ from bslam.effects.timesampled import pose_table, render_pose_table
 from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
 from bslam.render.camera import SAMPLERS, Camera, sensor_dict, to_mitsuba_transform
+from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame
 
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
@@ -68,6 +69,9 @@ class Renderer:
     integrator : ``None`` (path tracer with ``max_depth``), ``'scene'`` (the scene's own), a plugin dict,
         or an ``mi.Integrator``
     near_clip, far_clip : sensor clip distances [scene units]
+    denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: wrap the
+        integrator in Mitsuba's ``aov`` integrator (albedo, shading normal, depth of the primary hit, from the
+        same samples) and apply the feature-guided filter of :mod:`bslam.render.denoise` to every frame
 
     Notes
     -----
@@ -75,7 +79,8 @@ class Renderer:
     """
 
     def __init__(self, scene, camera: Camera, spp: int = 16, sampler: str = "ldsampler", max_depth: int = 3,
-                 seed: int = 0, integrator=None, near_clip: float = 0.01, far_clip: float = 1.0e4):
+                 seed: int = 0, integrator=None, near_clip: float = 0.01, far_clip: float = 1.0e4,
+                 denoise=False):
         from bslam.backend import mitsuba
 
         mi = mitsuba()
@@ -118,6 +123,18 @@ class Renderer:
         else:
             raise ConfigError(f"Renderer: integrator must be None, 'scene', a dict or an mi.Integrator, "
                               f"got {integrator!r}")
+        if denoise is True:
+            denoise = DenoiseSettings()
+        elif denoise is False or denoise is None:
+            denoise = None
+        elif not isinstance(denoise, DenoiseSettings):
+            raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
+        self.denoise = denoise
+        if denoise is not None:
+            try:
+                self.integrator = mi.load_dict({"type": "aov", "aovs": AOV_SPEC, "integrator": self.integrator})
+            except Exception as e:  # noqa: BLE001
+                raise ConfigError(f"Renderer: cannot wrap the integrator for denoising: {e}") from e
         self.frames_rendered = 0
 
     # ------------------------------------------------------------------ helpers
@@ -140,6 +157,7 @@ class Renderer:
             "T_scene_world": self.T_scene_world.tolist(),
             "variant": self._mi.variant(),
             "filter": "box",
+            "denoise": None if self.denoise is None else self.denoise.to_dict(),
         }
 
     def sensor_to_world(self, T_world_cam) -> np.ndarray:
@@ -153,6 +171,10 @@ class Renderer:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
+        if self.denoise is not None:
+            if out.shape[-1] < 3 + N_AOV_CHANNELS:
+                raise RenderError(f"denoising needs {3 + N_AOV_CHANNELS} channels, the integrator gave {out.shape[-1]}")
+            out = denoise_frame(out[..., :3], out[..., 3:6], out[..., 6:9], out[..., 9], self.denoise)
         out = np.ascontiguousarray(out[..., :3])
         if out.shape != (self.camera.height, self.camera.width, 3):
             raise RenderError(f"render returned shape {out.shape}, expected "

@@ -141,7 +141,7 @@ def _diff_keys(a, b, prefix="") -> list[str]:
 def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, spp: int = 16, seed: int = 0,
                     gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
-                    frames: int | None = None, overwrite: bool = False, renderer=None) -> Sequence:
+                    frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False) -> Sequence:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -152,7 +152,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         and rows/time samples between frames use its interpolation (extrapolated at the ends)
     camera : intrinsics (``fx == fy``)
     out_dir : sequence folder (created)
-    spp, seed, sampler, max_depth, integrator : renderer settings (:class:`bslam.render.Renderer`)
+    spp, seed, sampler, max_depth, integrator, denoise : renderer settings (:class:`bslam.render.Renderer`)
     gray : 8-bit gray frames (default) or RGB
     timing : :class:`SensorTiming` (rolling shutter, motion blur); default: global instantaneous shutter. The
         exposure *time* of each frame comes from the photometric pipeline (``PhotometricSettings.exposure_ms``
@@ -204,7 +204,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
-                            integrator=integrator)
+                            integrator=integrator, denoise=denoise)
     elif renderer.camera != camera:
         raise InputError("render_sequence: the given renderer was built for another camera")
     out = Path(out_dir)

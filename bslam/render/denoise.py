@@ -1,0 +1,142 @@
+"""Feature-guided denoising of path-traced frames (optional; off by default).
+
+Monte Carlo noise in street scenes is mostly *lighting* noise (sky light in the shade), while texture
+detail - what a direct VO tracks - lives in the surface albedo. So the frame is demodulated, filtered
+and remodulated:
+
+1. ``E = L / max(A, a_min)``: irradiance-like signal from radiance ``L`` and the albedo ``A`` of the
+   primary hit (both averaged over the same pixel samples; pixels without a surface, e.g. the sky, keep ``L``).
+2. ``E`` is smoothed by an edge-avoiding a-trous wavelet filter: ``n_levels`` passes of the 5x5 B3-spline
+   kernel ``h = [1, 4, 6, 4, 1] / 16`` with holes of ``2^i`` pixels; each tap ``q`` of pixel ``p`` is weighted
+   ``h(dx) h(dy) w_n w_z w_c`` with
+   ``w_n = exp(-|n_p - n_q|^2 / sigma_n^2)`` (shading normals),
+   ``w_z = exp(-(z_p - z_q)^2 / (sigma_z z_p)^2)`` (relative depth),
+   ``w_c = exp(-(log Y_p - log Y_q)^2 / (sigma_c 2^-i)^2)`` (log luminance of ``E``: keeps sun/shadow edges);
+   the result is ``sum w E_q / sum w``.
+3. ``L' = A * E_filtered`` on surface pixels.
+
+Deterministic (numpy + a numba kernel; every pixel is computed independently). The filter is biased by design (it trades noise for a slight loss of
+lighting detail below the kernel scale, not of texture detail); :func:`denoise_frame` returns the frame only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from bslam.errors import ConfigError, InputError
+
+__all__ = ["DenoiseSettings", "denoise_frame", "AOV_SPEC", "N_AOV_CHANNELS"]
+
+#: Mitsuba ``aov`` integrator channels requested for denoising (after RGB: albedo, shading normal, depth).
+AOV_SPEC = "a:albedo,n:sh_normal,d:depth"
+N_AOV_CHANNELS = 7
+
+_B3 = (np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0).astype(np.float32)
+
+try:
+    import numba as _numba
+
+    _numba_njit = _numba.njit(cache=True, parallel=True, fastmath=True)
+    _prange = _numba.prange
+except ImportError:  # pragma: no cover - numba is a dependency; plain Python fallback is slow but correct
+    def _numba_njit(f):
+        return f
+
+    _prange = range
+
+
+@dataclass(frozen=True)
+class DenoiseSettings:
+    """Parameters of the guided a-trous filter (see the module docstring)."""
+
+    n_levels: int = 3
+    sigma_n: float = 0.3
+    sigma_z: float = 0.05
+    sigma_c: float = 0.6
+    albedo_min: float = 0.02
+
+    def __post_init__(self):
+        if not isinstance(self.n_levels, (int, np.integer)) or not 1 <= self.n_levels <= 6:
+            raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [1, 6], got {self.n_levels!r}")
+        for k in ("sigma_n", "sigma_z", "sigma_c", "albedo_min"):
+            v = getattr(self, k)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ConfigError(f"DenoiseSettings.{k} must be a finite number > 0, got {v!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@_numba_njit
+def _atrous_level(E, logY, N, Z, surface, step, inv_n, inv_z, inv_c, out):  # pragma: no cover - numba
+    H, W = Z.shape
+    for y in _prange(H):
+        for x in range(W):
+            if not surface[y, x]:
+                out[y, x, 0] = E[y, x, 0]
+                out[y, x, 1] = E[y, x, 1]
+                out[y, x, 2] = E[y, x, 2]
+                continue
+            zp = Z[y, x]
+            a0 = np.float32(0.0)
+            a1 = np.float32(0.0)
+            a2 = np.float32(0.0)
+            ws = np.float32(0.0)
+            for iy in range(5):
+                qy = min(max(y + (iy - 2) * step, 0), H - 1)
+                for ix in range(5):
+                    qx = min(max(x + (ix - 2) * step, 0), W - 1)
+                    if not surface[qy, qx]:
+                        continue
+                    dn = ((N[y, x, 0] - N[qy, qx, 0]) ** 2 + (N[y, x, 1] - N[qy, qx, 1]) ** 2
+                          + (N[y, x, 2] - N[qy, qx, 2]) ** 2)
+                    dz = ((zp - Z[qy, qx]) / zp) ** 2
+                    dc = (logY[y, x] - logY[qy, qx]) ** 2
+                    w = _B3[iy] * _B3[ix] * np.exp(-(dn * inv_n + dz * inv_z + dc * inv_c))  # h w_n w_z w_c
+                    a0 += w * E[qy, qx, 0]
+                    a1 += w * E[qy, qx, 1]
+                    a2 += w * E[qy, qx, 2]
+                    ws += w
+            out[y, x, 0] = a0 / ws
+            out[y, x, 1] = a1 / ws
+            out[y, x, 2] = a2 / ws
+
+
+def _log_luminance(E):
+    return np.log(np.maximum(E @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), 1e-4)).astype(np.float32)
+
+
+def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = None) -> np.ndarray:
+    """Denoise one frame.
+
+    Parameters
+    ----------
+    L : (H, W, 3) linear radiance
+    albedo : (H, W, 3) primary-hit albedo (0 where no surface)
+    normal : (H, W, 3) primary-hit shading normal (world, unit; 0 where no surface)
+    depth : (H, W) primary-hit distance [scene units] (0 where no surface)
+    settings : filter parameters
+
+    Returns
+    -------
+    (H, W, 3) float32 radiance.
+    """
+    s = settings or DenoiseSettings()
+    L = np.ascontiguousarray(L, dtype=np.float32)
+    A = np.ascontiguousarray(albedo, dtype=np.float32)
+    N = np.ascontiguousarray(normal, dtype=np.float32)
+    Z = np.ascontiguousarray(depth, dtype=np.float32)
+    if L.ndim != 3 or L.shape[2] != 3 or A.shape != L.shape or N.shape != L.shape or Z.shape != L.shape[:2]:
+        raise InputError(f"denoise_frame: shapes L {L.shape}, albedo {A.shape}, normal {N.shape}, depth {Z.shape}")
+    surface = (Z > 0) & (A.max(axis=2) > 0)
+    Ad = np.maximum(A, np.float32(s.albedo_min))
+    E = np.ascontiguousarray(np.where(surface[..., None], L / Ad, L), dtype=np.float32)  # E = L / max(A, a_min)
+    out = np.empty_like(E)
+    for level in range(s.n_levels):
+        inv_c = 1.0 / (s.sigma_c * 2.0 ** -level) ** 2
+        _atrous_level(E, _log_luminance(E), N, Z, surface, 2 ** level, np.float32(1.0 / s.sigma_n ** 2),
+                      np.float32(1.0 / s.sigma_z ** 2), np.float32(inv_c), out)
+        E, out = out, E
+    return np.where(surface[..., None], Ad * E, L).astype(np.float32)  # L' = max(A, a_min) E
