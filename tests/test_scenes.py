@@ -216,6 +216,10 @@ def test_list_scenes_and_cli(capsys):
     assert main(["scenes", "list"]) == 0
     out = capsys.readouterr().out
     assert "venice_loop" in out and "frames@25" in out
+    assert main(["scenes", "info", "venice_loop"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["up_axis"] == "z" and info["trajectory"]["frames_25fps"] >= 300
+    assert len(info["xml_T_world_cam"]) == 4 and info["sun_direction_world"][2] > 0
 
 
 def _load_script():

@@ -163,3 +163,29 @@ def test_lit_gradient_coverage_slow(name):
         c = render_coverage(h, tr.T_world_cam[int(frac * (len(tr) - 1))], width=160, height=120, spp=16)
         assert c["block_coverage"] >= 0.6, (name, frac, c)
         assert c["sky_fraction"] <= 0.3, (name, frac, c)
+
+
+def test_sun_disc_visible_ahead_contre_jour():
+    """sun_ahead puts the (very bright) disc in front of the camera, where the pinhole projection says."""
+    from bslam.backend import mitsuba
+    from bslam.scenes import sun_ahead
+
+    mi = mitsuba()
+    base = load_scene("city_straight")
+    tr = base.default_trajectory()
+    T = tr.T_world_cam[0]
+    h = load_scene("city_straight", sun=sun_ahead(tr, 0, elevation_deg=14.0, azimuth_offset_deg=2.0))
+    cam = Camera.from_fov(160, 120, 70.0)
+    uv = cam.project(geo.transform_points(geo.invert(T), T[:3, 3] + 1e4 * h.sun_direction_world))
+    assert 10 < uv[0] < 150 and 10 < uv[1] < 110
+    sensor = mi.load_dict({
+        "type": "perspective", "to_world": mi.ScalarTransform4f(h.sensor_to_world(T)[0]), **cam.mitsuba_params(),
+        "sampler": {"type": "independent", "sample_count": 4},
+        "film": {"type": "hdrfilm", "width": 160, "height": 120, "rfilter": {"type": "box"}}})
+    img = np.array(mi.render(h.scene, sensor=sensor, spp=4))
+    lum = img.mean(axis=2)
+    assert lum.max() > 500.0  # the disc's radiance (~4000) vs a sky of ~0.5
+    assert np.linalg.norm(_centroid(img, frac=0.2) - uv) < 0.5
+    # with the default sun (behind/side) nothing in view is that bright
+    img0 = np.array(mi.render(base.scene, sensor=sensor, spp=4))
+    assert img0.mean(axis=2).max() < 50.0

@@ -278,7 +278,7 @@ def asphalt(rng: np.random.Generator, size_m: float = 8.0, texel_m: float = 0.01
     img = _color(base, n, n) * v[..., None]
     if patches:
         p = _smooth_step(1.0, 1.15, band_noise(rng, n, n, 40.0, 300.0, 2.0))
-        img = _mix(img, img * 0.62, p)
+        img = _mix(img, img * 0.72, p)
         c = band_noise(rng, n, n, 4.0, 100.0, 1.0)
         crack = (1 - _smooth_step(0.0, 0.05, np.abs(c))) * _smooth_step(0.6, 1.2, band_noise(rng, n, n, 50, 400, 1.0))
         img = img * (1.0 - 0.5 * crack)[..., None]
