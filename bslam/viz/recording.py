@@ -35,7 +35,7 @@ import numpy as np
 from bslam.errors import InputError
 from bslam.eval.plots import COLORS
 
-__all__ = ["FusedTrack", "write_recording", "build_blueprint", "ENTITY_PATHS", "CASE_PALETTE"]
+__all__ = ["FusedTrack", "write_recording", "build_blueprint", "default_eye", "ENTITY_PATHS", "CASE_PALETTE"]
 
 #: Colours of fused tracks, one per case (RGB), cycling.
 CASE_PALETTE = [(213, 50, 50), (204, 121, 167), (0, 158, 115), (148, 103, 189), (240, 228, 66), (140, 86, 75)]
@@ -89,10 +89,27 @@ def _safe(name: str) -> str:
     return out
 
 
+def default_eye(positions) -> tuple[list, list]:
+    """A 3/4 bird's-eye view of a track: ``(eye position, look target)`` [m], world Z up."""
+    p = np.asarray(positions, dtype=np.float64)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    c = 0.5 * (lo + hi)
+    ext = max(float(np.max(hi[:2] - lo[:2])), 5.0)
+    eye = c + np.array([-0.5 * ext, -0.9 * ext, 0.7 * ext])
+    return eye.tolist(), c.tolist()
+
+
 def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool = True,
-                    has_nees: bool = True):
-    """The default layout: 3D view | (camera image, error and NEES time series, GNSS map)."""
+                    has_nees: bool = True, eye=None):
+    """The default layout: 3D view | (camera image, error and NEES time series, GNSS map).
+
+    ``eye``: optional ``(position, look_target)`` of the 3D view's camera (see :func:`default_eye`).
+    """
     import rerun.blueprint as rrb
+
+    eye_kw = {}
+    if eye is not None:
+        eye_kw["eye_controls"] = rrb.EyeControls3D(position=eye[0], look_target=eye[1], eye_up=[0.0, 0.0, 1.0])
 
     right = []
     if has_image:
@@ -104,7 +121,7 @@ def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool
         right.append(rrb.MapView(origin="map", name="GNSS map"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="3D world"),
+            rrb.Spatial3DView(origin="world", name="3D world", **eye_kw),
             rrb.Vertical(*right),
             column_shares=[3, 2],
         ),
@@ -183,7 +200,10 @@ def write_recording(
     vo : VO trajectory placed in the world (:class:`~bslam.trajectory.Trajectory`), optional
     vo_points_world : (M,3) VO point cloud in the world [m], optional
     tracks : fused estimates (:class:`FusedTrack`)
-    k_sigma : ellipsoid size in standard deviations; ``ellipsoid_every``: log one every n frames
+    k_sigma : ellipsoid size in standard deviations; ``ellipsoid_every``: log one every n frames. Half
+        axes are capped at a quarter of the track's extent (at least 2 m): an unobserved axis (z with
+        x-y GNSS) has an ever-growing variance that would otherwise swamp the 3D view
+    The 3D view starts from a 3/4 bird's-eye view of the ground truth (:func:`default_eye`).
     recording_id : stable id (e.g. the run's config hash) so reloading replaces the old recording
     """
     rr = _rr()
@@ -197,7 +217,10 @@ def write_recording(
     has_image = camera is not None
     has_map = gnss_latlon is not None or gt_latlon is not None
     has_nees = any(tr.nees is not None for tr in tracks)
-    bp = build_blueprint(case_names, has_image=has_image, has_map=has_map, has_nees=has_nees)
+    bp = build_blueprint(case_names, has_image=has_image, has_map=has_map, has_nees=has_nees,
+                         eye=default_eye(gt.positions))
+    ext = float(np.max(np.ptp(gt.positions[:, :2], axis=0))) if len(gt) > 1 else 0.0
+    cap_m = max(2.0, 0.25 * ext)  # unobserved axes grow without bound; keep the 3D view readable
     if camera is not None and camera.width > image_max_width:
         camera = camera.scaled(image_max_width / camera.width)  # the logged images are downscaled to this
 
@@ -211,7 +234,7 @@ def write_recording(
             rec.send_recording_name(recording_name)
         _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
         _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
-                      gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every)
+                      gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, path)
@@ -225,6 +248,11 @@ def write_recording(
     return path
 
 
+def _UI(points: float) -> float:
+    """A radius in UI points (Rerun: negative radii are screen-space), so tracks stay visible at any zoom."""
+    return -float(points)
+
+
 def _rgb(c):
     return [int(v) for v in c]
 
@@ -232,22 +260,22 @@ def _rgb(c):
 def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pts, tracks):
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log(ENTITY_PATHS["ground_truth"],
-            rr.LineStrips3D([gt.positions], colors=[_rgb(COLORS["ground_truth"])], radii=[0.06],
+            rr.LineStrips3D([gt.positions], colors=[_rgb(COLORS["ground_truth"])], radii=[_UI(2.5)],
                             labels=["ground truth"]), static=True)
     if gnss_enu is not None and len(gnss_enu):
         g = np.asarray(gnss_enu, dtype=np.float64)
-        rec.log(ENTITY_PATHS["gnss"], rr.Points3D(g, colors=[_rgb(COLORS["gnss"])], radii=[0.12]), static=True)
+        rec.log(ENTITY_PATHS["gnss"], rr.Points3D(g, colors=[_rgb(COLORS["gnss"])], radii=[_UI(3.0)]), static=True)
     if vo is not None:
-        rec.log(ENTITY_PATHS["vo"], rr.LineStrips3D([vo.positions], colors=[_rgb(COLORS["vo"])], radii=[0.05],
+        rec.log(ENTITY_PATHS["vo"], rr.LineStrips3D([vo.positions], colors=[_rgb(COLORS["vo"])], radii=[_UI(2.0)],
                                                     labels=["VO"]), static=True)
     if vo_pts is not None and len(vo_pts):
         p = np.asarray(vo_pts, dtype=np.float64)
-        rec.log(ENTITY_PATHS["vo_points"], rr.Points3D(p, colors=[[120, 120, 160]], radii=[0.03]), static=True)
+        rec.log(ENTITY_PATHS["vo_points"], rr.Points3D(p, colors=[[120, 120, 160]], radii=[_UI(1.5)]), static=True)
     for i, tr in enumerate(tracks):
         c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
         name = _safe(tr.name)
         rec.log(f"world/fused/{name}/path",
-                rr.LineStrips3D([np.asarray(tr.positions, dtype=np.float64)], colors=[c], radii=[0.05],
+                rr.LineStrips3D([np.asarray(tr.positions, dtype=np.float64)], colors=[c], radii=[_UI(2.0)],
                                 labels=[name]), static=True)
         if tr.errors_xyz is not None:
             for k, a in enumerate("xyz"):
@@ -276,7 +304,7 @@ def _shade(c, k):
 
 
 def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
-                  gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every):
+                  gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m):
     n = len(gt)
     frames = np.arange(n)
     idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=gt.t_s - t0)]
@@ -286,6 +314,8 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
     if gnss_t_s is not None and gnss_enu is not None and len(gnss_enu):
         gt_t = np.asarray(gnss_t_s, dtype=np.float64)
         fi = _frame_index(gt.t_s, gt_t)
+        rec.log("world/gnss/current", rr.Points3D.from_fields(colors=[_rgb(COLORS["gnss"])], radii=[_UI(6.0)]),
+                static=True)
         rec.send_columns("world/gnss/current",
                          indexes=[rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=gt_t - t0)],
                          columns=rr.Points3D.columns(positions=np.asarray(gnss_enu, dtype=np.float64)))
@@ -295,7 +325,7 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
         fi = _frame_index(gt.t_s, t)
         tix = [rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=t - t0)]
         c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
-        rec.log(f"world/fused/{name}/position", rr.Points3D.from_fields(colors=[c], radii=[0.15]), static=True)
+        rec.log(f"world/fused/{name}/position", rr.Points3D.from_fields(colors=[c], radii=[_UI(6.0)]), static=True)
         rec.send_columns(f"world/fused/{name}/position", indexes=tix,
                          columns=rr.Points3D.columns(positions=np.asarray(tr.positions, dtype=np.float64)))
         if tr.errors_xyz is not None:
@@ -317,10 +347,10 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
             cov = np.asarray(tr.cov_pos, dtype=np.float64)[sel]
             ok = np.all(np.isfinite(cov), axis=(1, 2))
             sel = sel[ok]
-            half, q = _ellipsoids(cov[ok], k_sigma, cap_m=100.0)
+            half, q = _ellipsoids(cov[ok], k_sigma, cap_m=cap_m)
             rec.log(f"world/fused/{name}/uncertainty",
                     rr.Ellipsoids3D.from_fields(colors=[c], fill_mode=rr.components.FillMode.MajorWireframe,
-                                                line_radii=[0.02]), static=True)
+                                                line_radii=[_UI(1.0)]), static=True)
             rec.send_columns(f"world/fused/{name}/uncertainty",
                              indexes=[rr.TimeColumn("frame", sequence=fi[sel]),
                                       rr.TimeColumn("time", duration=t[sel] - t0)],
