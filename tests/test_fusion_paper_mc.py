@@ -124,3 +124,15 @@ def test_monte_carlo_position_nees_consistent_on_constant_velocity_truth():
     assert np.mean((per_frame > lo) & (per_frame < hi)) >= 0.9
     lo_n, hi_n = chi2_mean_bounds(3, M)
     assert lo_n < mc.nis["gps"].mean() < hi_n
+
+
+@pytest.mark.parametrize("update", ["joseph", "paper", "standard"])
+def test_numba_and_numpy_engines_agree(mc_scene, update):
+    gt, inputs = mc_scene
+    case = paper_case("gps", gps_period_frames=4, update=update)
+    cfg = GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0)
+    a = monte_carlo(inputs, case, cfg, n_runs=20, seed=3, keep_states=True, engine="numba")
+    b = monte_carlo(inputs, case, cfg, n_runs=20, seed=3, keep_states=True, engine="numpy")
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.nis["gps"], b.nis["gps"], rtol=0, atol=1e-9)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from bslam.errors import FusionError, InputError
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateLog, nees, rmse_per_axis
@@ -50,7 +51,8 @@ class BatchKFOutput:
 
 
 def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, update: str = "joseph",
-             predict_at_first_frame: bool = False, keep_innovations: bool = True) -> BatchKFOutput:
+             predict_at_first_frame: bool = False, keep_innovations: bool = True,
+             engine: str = "numba") -> BatchKFOutput:
     """Linear KF over ``n_frames`` frames for a batch of ``B`` runs sharing the update schedule.
 
     Parameters
@@ -61,6 +63,8 @@ def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, up
         NaN rows where absent (the NaN pattern must be the same in every run); ``R`` is ``(N,m,m)``
         (shared) or ``(B,N,m,m)``
     update : ``"joseph"`` ``(I-KH)P(I-KH)^T + KRK^T``, ``"paper"`` ``(I-KH)P(I-KH)^T``, ``"standard"`` ``(I-KH)P``
+    engine : ``"numba"`` (shared-``R`` batches in compiled loops, compiled once and cached on disk)
+        or ``"numpy"``; both evaluate the same equations (results agree to rounding, ~1e-15)
 
     Per frame: predict (``x <- F x``, ``P <- F P F^T + Q``; skipped at frame 0 unless
     ``predict_at_first_frame``), then for each stream with a measurement: ``y = z - H x``,
@@ -79,6 +83,8 @@ def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, up
     P = np.broadcast_to(np.asarray(P0, dtype=np.float64), ((B if per_run_P else 1), nx, nx)).copy()
     if update not in ("joseph", "paper", "standard"):
         raise InputError(f"batch_kf: update must be joseph/paper/standard, got {update!r}")
+    if engine not in ("numba", "numpy"):
+        raise InputError(f"batch_kf: engine must be 'numba' or 'numpy', got {engine!r}")
     streams = []
     for m in measurements:
         z = m.z
@@ -98,40 +104,84 @@ def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, up
         }
         streams.append((m, mask, log, {f: j for j, f in enumerate(frames)}))
     xs = np.zeros((B, n_frames, nx))
-    Ps = np.zeros(((B if per_run_P else 1), n_frames, nx, nx))
     I = np.eye(nx)
     FT = F.T
-    for k in range(n_frames):
-        if k > 0 or predict_at_first_frame:
-            x = x @ FT  # x <- F x
-            P = F @ P @ FT + Q  # P <- F P F^T + Q
-        for m, mask, log, pos in streams:
-            if not mask[k]:
-                continue
-            H = m.H
-            zk = m.z[k] if m.z.ndim == 2 else m.z[:, k]
-            Rk = m.R[k] if m.R.ndim == 3 else m.R[:, k]
-            y = zk - x @ H.T  # y = z - H x
-            PHT = P @ H.T
-            S = H @ PHT + Rk  # S = H P H^T + R
-            K = PHT @ np.linalg.inv(S)  # K = P H^T S^-1
-            if K.shape[0] == 1:
-                x = x + y @ K[0].T  # x <- x + K y
-            else:
-                x = x + np.einsum("bij,bj->bi", K, y)
-            I_KH = I - K @ H
-            if update == "joseph":
-                P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ Rk @ np.swapaxes(K, -1, -2)
-            elif update == "paper":
-                P = I_KH @ P @ np.swapaxes(I_KH, -1, -2)
-            else:
-                P = I_KH @ P
-            if keep_innovations:
+    if not per_run_P and engine == "numba" and streams:
+        # Shared covariance, compiled: the covariance pass once, then the states of all runs
+        Ps = _shared_numba(F, Q, P[0], x, streams, n_frames, update, predict_at_first_frame, xs, keep_innovations)
+    elif not per_run_P:
+        # Shared covariance: P, S and K do not depend on the measured values, so the covariance
+        # recursion runs once on (n,n) arrays, then the states of all runs are propagated with the
+        # stored gains.
+        P = P[0]
+        Ps = np.zeros((n_frames, nx, nx))
+        gains = []  # per frame: list of (stream, H^T, K^T, update index, log)
+        for k in range(n_frames):
+            if k > 0 or predict_at_first_frame:
+                P = F @ P @ FT + Q  # P <- F P F^T + Q
+            ops = []
+            for m, mask, log, pos in streams:
+                if not mask[k]:
+                    continue
+                H = m.H
+                Rk = m.R[k]
+                PHT = P @ H.T
+                S = H @ PHT + Rk  # S = H P H^T + R
+                K = PHT @ np.linalg.inv(S)  # K = P H^T S^-1
+                I_KH = I - K @ H
+                if update == "joseph":
+                    P = I_KH @ P @ I_KH.T + K @ Rk @ K.T  # (I-KH) P (I-KH)^T + K R K^T
+                elif update == "paper":
+                    P = I_KH @ P @ I_KH.T  # (I-KH) P (I-KH)^T
+                else:
+                    P = I_KH @ P  # (I-KH) P
                 j = pos[k]
-                log["nu"][:, j] = y
-                log["S"][:, j] = S
-        xs[:, k] = x
-        Ps[:, k] = P
+                if keep_innovations:
+                    log["S"][0, j] = S
+                ops.append((m, H.T, K.T, j, log))
+            gains.append(ops)
+            Ps[k] = P
+        for k in range(n_frames):
+            if k > 0 or predict_at_first_frame:
+                x = x @ FT  # x <- F x
+            for m, HT, KT, j, log in gains[k]:
+                zk = m.z[k] if m.z.ndim == 2 else m.z[:, k]
+                y = zk - x @ HT  # y = z - H x
+                x = x + y @ KT  # x <- x + K y
+                if keep_innovations:
+                    log["nu"][:, j] = y
+            xs[:, k] = x
+    else:
+        Ps = np.zeros((B, n_frames, nx, nx))
+        for k in range(n_frames):
+            if k > 0 or predict_at_first_frame:
+                x = x @ FT  # x <- F x
+                P = F @ P @ FT + Q  # P <- F P F^T + Q
+            for m, mask, log, pos in streams:
+                if not mask[k]:
+                    continue
+                H = m.H
+                zk = m.z[k] if m.z.ndim == 2 else m.z[:, k]
+                Rk = m.R[k] if m.R.ndim == 3 else m.R[:, k]
+                y = zk - x @ H.T  # y = z - H x
+                PHT = P @ H.T
+                S = H @ PHT + Rk  # S = H P H^T + R
+                K = PHT @ np.linalg.inv(S)  # K = P H^T S^-1
+                x = x + np.einsum("bij,bj->bi", K, y)  # x <- x + K y
+                I_KH = I - K @ H
+                KT = np.swapaxes(K, -1, -2)
+                if update == "joseph":
+                    P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ Rk @ KT
+                elif update == "paper":
+                    P = I_KH @ P @ np.swapaxes(I_KH, -1, -2)
+                else:
+                    P = I_KH @ P
+                if keep_innovations:
+                    j = pos[k]
+                    log["nu"][:, j] = y
+                    log["S"][:, j] = S
+            xs[:, k] = x
+            Ps[:, k] = P
     updates = {}
     for m, _mask, log, _pos in streams:
         if not keep_innovations:
@@ -140,7 +190,160 @@ def batch_kf(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, *, up
         nu, S = log["nu"], log["S"]
         nis = nees(nu, S)  # nu^T S^-1 nu per run and update (S broadcast over runs when shared)
         updates[m.sensor] = (log["frames"], nu, S[0] if not per_run_P else S, nis)
-    return BatchKFOutput(xs, Ps[0] if not per_run_P else Ps, updates)
+    return BatchKFOutput(xs, Ps, updates)
+
+
+# ----------------------------------------------------------------------------- compiled shared-covariance path
+
+@njit(cache=True)
+def _mm(A, B):  # pragma: no cover - compiled; small dense product in plain loops (fast to compile)
+    n, k = A.shape
+    m = B.shape[1]
+    C = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for t in range(k):
+                acc += A[i, t] * B[t, j]
+            C[i, j] = acc
+    return C
+
+
+@njit(cache=True)
+def _inv_small(S):  # pragma: no cover - compiled; Gauss-Jordan with partial pivoting
+    m = S.shape[0]
+    A = S.copy()
+    X = np.eye(m)
+    for c in range(m):
+        p = c
+        for r in range(c + 1, m):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if p != c:
+            for j in range(m):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+                X[c, j], X[p, j] = X[p, j], X[c, j]
+        d = A[c, c]
+        for j in range(m):
+            A[c, j] /= d
+            X[c, j] /= d
+        for r in range(m):
+            if r != c:
+                f = A[r, c]
+                for j in range(m):
+                    A[r, j] -= f * A[c, j]
+                    X[r, j] -= f * X[c, j]
+    return X
+
+
+@njit(cache=True)
+def _cov_pass(F, Q, P0, H, mdim, R, mask, update_code, predict_first):  # pragma: no cover - compiled
+    """Shared covariance recursion; H (s,3,n) padded, R (s,N,3,3), mask (s,N). Returns P, K, S per frame."""
+    ns, N = mask.shape
+    nx = F.shape[0]
+    P = P0.copy()
+    FT = F.T.copy()
+    Ps = np.empty((N, nx, nx))
+    K_all = np.zeros((ns, N, nx, 3))
+    S_all = np.zeros((ns, N, 3, 3))
+    I = np.eye(nx)
+    for k in range(N):
+        if k > 0 or predict_first:
+            P = _mm(_mm(F, P), FT) + Q  # P <- F P F^T + Q
+        for s in range(ns):
+            if not mask[s, k]:
+                continue
+            m = mdim[s]
+            Hs = H[s, :m, :].copy()
+            Rk = R[s, k, :m, :m].copy()
+            PHT = _mm(P, Hs.T.copy())
+            S = _mm(Hs, PHT) + Rk  # S = H P H^T + R
+            K = _mm(PHT, _inv_small(S))  # K = P H^T S^-1
+            A = I - _mm(K, Hs)
+            if update_code == 0:
+                P = _mm(_mm(A, P), A.T.copy()) + _mm(_mm(K, Rk), K.T.copy())  # (I-KH)P(I-KH)^T + KRK^T
+            elif update_code == 1:
+                P = _mm(_mm(A, P), A.T.copy())  # (I-KH)P(I-KH)^T
+            else:
+                P = _mm(A, P)  # (I-KH)P
+            K_all[s, k, :, :m] = K
+            S_all[s, k, :m, :m] = S
+        Ps[k] = P
+    return Ps, K_all, S_all
+
+
+@njit(cache=True)
+def _state_pass(F, x0, H, mdim, z, per_run, K_all, mask, predict_first, xs, nu):  # pragma: no cover
+    """States of all runs with the stored gains. z (s,B or 1,N,3), nu (s,B,N,3) (filled at updates)."""
+    B, nx = x0.shape
+    ns, N = mask.shape
+    x = x0.copy()
+    xn = np.empty(nx)
+    y = np.empty(3)
+    for b in range(B):
+        for k in range(N):
+            if k > 0 or predict_first:
+                for i in range(nx):  # x <- F x
+                    acc = 0.0
+                    for j in range(nx):
+                        acc += F[i, j] * x[b, j]
+                    xn[i] = acc
+                for i in range(nx):
+                    x[b, i] = xn[i]
+            for s in range(ns):
+                if not mask[s, k]:
+                    continue
+                m = mdim[s]
+                zb = b if per_run[s] else 0
+                for r in range(m):  # y = z - H x
+                    acc = 0.0
+                    for j in range(nx):
+                        acc += H[s, r, j] * x[b, j]
+                    y[r] = z[s, zb, k, r] - acc
+                    nu[s, b, k, r] = y[r]
+                for i in range(nx):  # x <- x + K y
+                    acc = 0.0
+                    for r in range(m):
+                        acc += K_all[s, k, i, r] * y[r]
+                    x[b, i] += acc
+            for i in range(nx):
+                xs[b, k, i] = x[b, i]
+
+
+_UPDATE_CODE = {"joseph": 0, "paper": 1, "standard": 2}
+
+
+def _shared_numba(F, Q, P0, x, streams, n_frames, update, predict_first, xs, keep_innovations):
+    """Pack the streams, run the compiled covariance and state passes; fills ``xs`` and the logs."""
+    ns = len(streams)
+    nx = F.shape[0]
+    B = x.shape[0]
+    mdim = np.array([st[0].H.shape[0] for st in streams], dtype=np.int64)
+    if mdim.max() > 3:
+        raise InputError("batch_kf: the compiled engine supports measurements of up to 3 dimensions")
+    H = np.zeros((ns, 3, nx))
+    R = np.zeros((ns, n_frames, 3, 3))
+    mask = np.zeros((ns, n_frames), dtype=np.bool_)
+    per_run = np.array([st[0].z.ndim == 3 for st in streams], dtype=np.bool_)
+    z = np.zeros((ns, B if per_run.any() else 1, n_frames, 3))
+    for s, (m, msk, _log, _pos) in enumerate(streams):
+        d = mdim[s]
+        H[s, :d] = m.H
+        R[s, :, :d, :d] = m.R
+        mask[s] = msk
+        zz = m.z if m.z.ndim == 3 else m.z[None]
+        z[s, : zz.shape[0], :, :d] = np.where(np.isfinite(zz), zz, 0.0)
+    F = np.ascontiguousarray(F)
+    Ps, K_all, S_all = _cov_pass(F, np.ascontiguousarray(Q), np.ascontiguousarray(P0), H, mdim, R, mask,
+                                 _UPDATE_CODE[update], bool(predict_first))
+    nu = np.zeros((ns, B, n_frames, 3))
+    _state_pass(F, np.ascontiguousarray(x), H, mdim, z, per_run, K_all, mask, bool(predict_first), xs, nu)
+    if keep_innovations:
+        for s, (_m, _msk, log, _pos) in enumerate(streams):
+            fr = log["frames"]
+            log["nu"][:] = nu[s][:, fr, : mdim[s]]
+            log["S"][0] = S_all[s, fr, : mdim[s], : mdim[s]]
+    return Ps
 
 
 def _setup(inputs: FusionInputs, case: FusionCase):
@@ -235,12 +438,14 @@ class MonteCarloResult:
 
 
 def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int = 100, seed: int = 0,
-                truth_state=None, nees_axes: str = "xyz", keep_states: bool = False) -> MonteCarloResult:
+                truth_state=None, nees_axes: str = "xyz", keep_states: bool = False,
+                engine: str = "numba") -> MonteCarloResult:
     """Run ``case`` ``n_runs`` times with GNSS fixes simulated by ``gnss_config`` with independent seeds.
 
     ``inputs`` supplies frame times, ground truth (required) and VO (held fixed across runs; its
     ``gnss`` is replaced). ``truth_state (N,6)`` (``[x vx y vy z vz]``) enables the full-state NEES;
     errors are against ``truth_state`` positions when given, else the ground-truth positions.
+    ``engine`` is passed to :func:`batch_kf`.
     """
     from bslam.gnss.simulate import simulate_gnss
 
@@ -274,7 +479,7 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
                     R[r, have] = covs[r][idx[have]][:, rows][:, :, rows]
         meas[0] = Measurement(g.sensor, g.H, z, R)
     out = batch_kf(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
-                   predict_at_first_frame=p["predict_at_first_frame"])
+                   predict_at_first_frame=p["predict_at_first_frame"], engine=engine)
     pi = list(POS_IDX)
     if truth_state is not None:
         ts = np.asarray(truth_state, dtype=np.float64)

@@ -225,4 +225,4 @@ def simulate_gnss(gt: Trajectory, config: GnssConfig | None = None, *, rng: np.r
         true_error=err, outlier=outlier, num_sats=np.full(m, c.num_sats), origin=c.origin,
         meta={"source": "simulate_gnss", "config": c.to_dict(), "ground_truth": gt.name},
     )
-    return fixes.select(keep)
+    return fixes if keep.all() else fixes.select(keep)
