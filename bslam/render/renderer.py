@@ -69,9 +69,9 @@ class Renderer:
     integrator : ``None`` (path tracer with ``max_depth``), ``'scene'`` (the scene's own), a plugin dict,
         or an ``mi.Integrator``
     near_clip, far_clip : sensor clip distances [scene units]
-    denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: wrap the
-        integrator in Mitsuba's ``aov`` integrator (albedo, shading normal, depth of the primary hit, from the
-        same samples) and apply the feature-guided filter of :mod:`bslam.render.denoise` to every frame
+    denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: render the
+        primary hit's albedo, shading normal and depth with Mitsuba's ``aov`` integrator (same seed, hence the
+        same pixel samples) and apply the feature-guided filter of :mod:`bslam.render.denoise` to every frame
 
     Notes
     -----
@@ -130,11 +130,10 @@ class Renderer:
         elif not isinstance(denoise, DenoiseSettings):
             raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
         self.denoise = denoise
-        if denoise is not None:
-            try:
-                self.integrator = mi.load_dict({"type": "aov", "aovs": AOV_SPEC, "integrator": self.integrator})
-            except Exception as e:  # noqa: BLE001
-                raise ConfigError(f"Renderer: cannot wrap the integrator for denoising: {e}") from e
+        # Denoising guides (albedo, normal, depth) come from a separate cheap AOV pass with the same seed:
+        # the sampler then gives both passes the same pixel positions (and times), so L / albedo is
+        # consistent per pixel. (Wrapping the path tracer in the aov integrator costs ~2x; this pass ~6%.)
+        self.aov_integrator = mi.load_dict({"type": "aov", "aovs": AOV_SPEC}) if denoise is not None else None
         self.frames_rendered = 0
 
     # ------------------------------------------------------------------ helpers
@@ -167,14 +166,15 @@ class Renderer:
             T = T[0]
         return self.T_scene_world @ geo.mitsuba_from_cv(T)
 
-    def _finish(self, img) -> np.ndarray:
+    def _finish(self, img, aux=None) -> np.ndarray:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
         if self.denoise is not None:
-            if out.shape[-1] < 3 + N_AOV_CHANNELS:
-                raise RenderError(f"denoising needs {3 + N_AOV_CHANNELS} channels, the integrator gave {out.shape[-1]}")
-            out = denoise_frame(out[..., :3], out[..., 3:6], out[..., 6:9], out[..., 9], self.denoise)
+            aux = np.asarray(aux, dtype=np.float32)
+            if aux.shape[-1] != N_AOV_CHANNELS:
+                raise RenderError(f"denoising needs {N_AOV_CHANNELS} AOV channels, got {aux.shape[-1]}")
+            out = denoise_frame(out[..., :3], aux[..., 0:3], aux[..., 3:6], aux[..., 6], self.denoise)
         out = np.ascontiguousarray(out[..., :3])
         if out.shape != (self.camera.height, self.camera.width, 3):
             raise RenderError(f"render returned shape {out.shape}, expected "
@@ -199,9 +199,13 @@ class Renderer:
         try:
             img = mi.render(self.scene, sensor=self.sensor, integrator=self.integrator, spp=spp,
                             seed=seed & 0xFFFFFFFF)
+            aux = None
+            if self.aov_integrator is not None:
+                aux = mi.render(self.scene, sensor=self.sensor, integrator=self.aov_integrator, spp=spp,
+                                seed=seed & 0xFFFFFFFF)
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"mi.render failed: {e}") from e
-        return self._finish(img)
+        return self._finish(img, aux)
 
     def render_knots(self, T_knots_world_cam, seed: int | None = None, spp: int | None = None,
                      motion_blur: bool = False, time_samples: int = 1) -> np.ndarray:
@@ -225,11 +229,15 @@ class Renderer:
         try:
             img = render_pose_table(self.scene, self.helper_sensor, self.integrator, q, t, spp=spp, seed=seed,
                                     motion_blur=motion_blur, time_samples=time_samples)
+            aux = None
+            if self.aov_integrator is not None:
+                aux = render_pose_table(self.scene, self.helper_sensor, self.aov_integrator, q, t, spp=spp,
+                                        seed=seed, motion_blur=motion_blur, time_samples=time_samples)[..., 3:]
         except (InputError, RenderError):
             raise
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"time-sampled render failed: {e}") from e
-        return self._finish(img)
+        return self._finish(img[..., :3], aux)
 
     def n_knots(self, timing: SensorTiming) -> int:
         """Knots per row the time-sampled kernel uses: ``K + 1`` with motion blur, else 1."""
