@@ -97,3 +97,22 @@ params = {sigma_vo = 2.0}
     d2 = tomllib.loads(text)
     assert d2 == d
     assert d["fusion"]["custom"][0]["params"] == {"sigma_vo": 2.0}
+
+
+def test_shipped_experiments_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    files = sorted((root / "experiments").glob("*.toml"))
+    assert len(files) >= 3
+    for f in files:
+        cfg = load_experiment(f)
+        assert cfg.name == f.stem
+    # the packaged demo is the same experiment as experiments/demo.toml
+    assert (root / "bslam" / "experiment" / "demo.toml").read_text() == (root / "experiments" / "demo.toml").read_text()
+    from bslam.experiment.cases import resolve_cases
+
+    rc = load_experiment(root / "experiments" / "receiver_errors.toml")
+    cases = {c.name: c for c in resolve_cases(rc.fusion)}
+    assert cases["gps"].initialized and not cases["vo-velocity-gps10"].initialized
+    assert cases["vo-velocity-gps10"].gps_period_frames == 10

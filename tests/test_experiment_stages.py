@@ -111,5 +111,15 @@ def test_metrics_match_ground_truth_and_files(tmp_path):
     header = (r.run_dir / "fusion" / "gps.csv").read_text().splitlines()[0].split(",")
     assert header[:5] == ["frame", "t_s", "x_m", "y_m", "z_m"] and "P_x_x" in header and "cov_xx" in header
     assert "gps" in r.summary and "GPS period sweep" in r.summary
+    # the recording: expected entities on the frame and time timelines (no images without a render)
+    from bslam.viz import recording_contents
+
+    c = recording_contents(r.run_dir / "run.rrd")
+    for e in ("world/camera", "errors/gps/x", "errors/vo-velocity/y", "nees/gps", "world/fused/gps/uncertainty"):
+        assert c["entities"][e] == ["frame", "time"], e
+    for e in ("world/ground_truth", "world/vo/path", "world/fused/gps/path", "map/gnss", "map/ground_truth"):
+        assert e in c["entities"], e
+    assert "world/camera/image" not in c["entities"]
+    assert sorted(v["kind"] for v in c["views"]) == ["3D", "Map", "TimeSeries", "TimeSeries"]
     with pytest.raises(ConfigError, match="force"):
         run(_cfg(tmp_path), force=("rendering",))

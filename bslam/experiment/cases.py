@@ -49,6 +49,8 @@ def resolve_cases(fusion_cfg) -> list:
     from bslam.fusion import FusionCase
 
     cases = [_case(n) for n in fusion_cfg.cases]
+    if fusion_cfg.initialized:
+        cases = [c.replace(initialized=True) for c in cases]
     for i, d in enumerate(fusion_cfg.custom):
         if "name" not in d:
             raise ConfigError(f"custom[{i}]: needs a name")

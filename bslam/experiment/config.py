@@ -192,6 +192,7 @@ class FusionConfig:
     cases: list[str] = field(default_factory=lambda: ["gps", "vo-position", "vo-aligned", "vo-velocity"])  #: presets
     custom: list[dict] = field(default_factory=list)  #: extra cases as FusionCase tables ([[fusion.custom]])
     params: dict = field(default_factory=dict)  #: parameters applied to every case (e.g. sigma_gps_m)
+    initialized: bool = False  #: start every preset case from the ground-truth state (paper: x0 = 0)
     sweep_periods: list[int] = field(default_factory=lambda: [1, 2, 5, 10, 25, 50])  #: [] = no sweep
     sweep_case: str = "vo-velocity"  #: the case whose GPS period is swept (the paper's case 5)
     monte_carlo_runs: int = 20  #: independent GNSS noise draws per case (0 = single run only)

@@ -290,14 +290,8 @@ class _Run:
         vc = self.cfg.vo
         out = self.p["vo"]
         if vc.backend == "file":
-            src = self.cfg.resolve_input(vc.file)
-            if src.suffix.lower() == ".tum" or src.suffix.lower() == ".txt":
-                try:
-                    res = load_vo_result(src)
-                except BslamError:
-                    res = _vo_from_plain_tum(src, self.gt())
-            else:
-                res = load_vo_result(src)
+            # a bslam VO result (with sidecars) or a bare TUM file, matched to the ground-truth frames
+            res = load_vo_result(self.cfg.resolve_input(vc.file), frame_t_s=self.gt().t_s)
             save_vo_result(res, out)
         elif vc.backend == "synthetic":
             from bslam.fusion.synthetic import synthetic_vo_result
@@ -514,26 +508,6 @@ def _call(fn, kwargs: dict, where: str, *args, **fixed):
                               f"accepted: {sorted(k for k in sig.parameters if k not in fixed)}")
         fixed = {k: v for k, v in fixed.items() if k in sig.parameters}
     return fn(*args, **fixed, **kwargs)
-
-
-def _vo_from_plain_tum(path: Path, gt):
-    """A plain TUM trajectory (no bslam sidecars) as a VOResult on the ground-truth frames."""
-    from bslam.dso.interface import FrameStatus, VOResult
-    from bslam.trajectory import read_tum
-
-    tr = read_tum(path)
-    n = len(gt)
-    T = np.full((n, 4, 4), np.nan)
-    status = np.full(n, int(FrameStatus.NOT_INITIALISED), dtype=np.int8)
-    k = np.searchsorted(gt.t_s, tr.t_s)
-    k = np.clip(k, 0, n - 1)
-    near = np.abs(gt.t_s[k] - tr.t_s) < 1e-3
-    T[k[near]] = tr.T_world_cam[near]
-    status[k[near]] = FrameStatus.TRACKED
-    if near.any():
-        status[int(k[near][0]):][~np.isfinite(T[int(k[near][0]):, 0, 0])] = FrameStatus.LOST
-    return VOResult(t_s=gt.t_s, T_vo_cam=T, status=status, is_keyframe=np.zeros(n, bool), backend="file",
-                    meta={"source": str(path)})
 
 
 def _jsonable(o):
