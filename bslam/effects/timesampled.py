@@ -144,8 +144,8 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     ray.has_differentials = False
 
     L, valid, aovs = integrator.sample(scene, sampler, ray, None, True)
-    L = dr.select(valid, mi.Color3f(L) * mi.Color3f(ray_w), 0.0)
-    aovs = [mi.Float(a) for a in (aovs or [])]
+    L = dr.select(valid, mi.Color3f(L) * mi.Color3f(ray_w), 0.0) + dr.zeros(mi.Color3f, n)  # full width even
+    aovs = [mi.Float(a) + dr.zeros(mi.Float, n) for a in (aovs or [])]                   # for constant outputs
     dr.eval(L, aovs)  # before block_sum, else the kernel is replayed per channel
     inv = dr.opaque(mi.Float, 1.0 / spp)  # opaque: no new kernel per spp
     chans = [dr.block_sum(L[c], spp) * inv for c in range(3)] + [dr.block_sum(a, spp) * inv for a in aovs]
