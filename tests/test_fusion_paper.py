@@ -240,3 +240,32 @@ def test_run_paper_cases_names(scene):
     results = run_paper_cases(inputs, method="paper_kf_numpy", initialized=True)
     assert set(results) == set(PAPER_CASES)
     assert all(r.case.endswith("+init") for r in results.values())
+
+
+@pytest.mark.parametrize("orientation", ["gt", "vo"])
+def test_lever_arm_compensation(orientation):
+    gt = straight(n_frames=600, speed_mps=1.5, heading_deg=40.0)
+    lever = (0.2, -0.6, 0.1)  # antenna above and right of the camera (CV axes)
+    fx = simulate_gnss(gt, GnssConfig(sigma_h_m=0.0, sigma_v_m=0.0, lever_arm_cam=lever), rng=np.random.default_rng(0))
+    T_vo, _ = synthetic_vo(gt, scale=0.5)
+    inputs = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T_vo, gt=gt)
+    plain = run_case(paper_case("gps", gps="xyz", initialized=True), inputs)
+    comp = run_case(paper_case("gps", gps="xyz", initialized=True, lever_arm_cam=lever,
+                               lever_arm_orientation=orientation), inputs)
+    off = gt.T_world_cam[0, :3, :3] @ np.array(lever)
+    np.testing.assert_allclose(plain.position_errors(gt)[-1], off, atol=1e-3)  # estimates the antenna
+    assert np.abs(comp.position_errors(gt)[-100:]).max() < 1e-3  # estimates the camera
+
+
+def test_state_nees_matches_manual(scene):
+    *_, inputs = scene
+    res = run_case(paper_case("vo-velocity", initialized=True), inputs)
+    truth = np.zeros_like(res.state)
+    truth[:, [0, 2, 4]] = inputs.gt_positions
+    truth[:, [1, 3, 5]] = inputs.gt_velocities
+    e = res.state - truth
+    want = np.array([ek @ np.linalg.solve(Pk, ek) for ek, Pk in zip(e, res.covariance)])
+    np.testing.assert_allclose(res.nees_state(truth), want, rtol=1e-9)
+    np.testing.assert_allclose(res.nees_position(inputs),
+                               [ek[[0, 2, 4]] @ np.linalg.solve(Pk[np.ix_([0, 2, 4], [0, 2, 4])], ek[[0, 2, 4]])
+                                for ek, Pk in zip(e, res.covariance)], rtol=1e-9)

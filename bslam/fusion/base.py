@@ -389,6 +389,13 @@ class FusionResult:
         """Per-frame position NEES ``(N,)`` (3 degrees of freedom)."""
         return nees(self.position_errors(gt), self.position_covariance)
 
+    def nees_state(self, truth_state) -> np.ndarray:
+        """Per-frame full-state NEES ``(N,)`` against ``truth_state (N,n)`` in this result's state order."""
+        x = np.asarray(truth_state, dtype=np.float64)
+        if x.shape != self.state.shape:
+            raise InputError(f"nees_state: truth has shape {x.shape}, state {self.state.shape}")
+        return nees(self.state - x, self.covariance)
+
     def metrics(self, gt, axes: str = "xyz") -> dict:
         """JSON-able summary: RMSE per axis / horizontal / 3-D, error at the end, max, NEES, NIS per sensor.
 

@@ -25,6 +25,7 @@ from bslam.fusion.paper_kf import (
     Measurement,
     build_measurements,
     initial_state,
+    lever_arm_offsets,
     process_noise,
     resolve_params,
     result_from_arrays,
@@ -464,11 +465,12 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
         rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
         idx = inp0.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
         have = idx >= 0
+        off = lever_arm_offsets(inp0, p)[have]
         z = np.full((n_runs, inputs.n_frames, len(rows)), np.nan)
         for r, fx in enumerate(fixes):
             if len(fx) != len(fixes[0]) or not np.array_equal(fx.t_s, fixes[0].t_s):
                 raise FusionError("monte_carlo: GNSS fix times differ between runs")
-            z[r, have] = fx.enu[idx[have]][:, rows]
+            z[r, have] = (fx.enu[idx[have]] - off)[:, rows]
         g = meas[0]
         R = g.R
         if p["gps_r"] == "reported":

@@ -42,7 +42,8 @@ Parameters (``FusionCase.params``; the paper's section 5 defaults in :data:`PAPE
 ``sigma_vo_velocity`` override one), ``sigma_x0_m`` 0.02, ``sigma_v0_mps`` 0.4, ``sv`` 0.2,
 ``process_noise`` "paper", ``update`` "joseph", ``gps_r`` "sigma", ``vo_axes`` "xyz",
 ``align_frames`` None, ``align_with_scale`` True, ``vo_velocity_first`` "zero",
-``predict_at_first_frame`` False.
+``predict_at_first_frame`` False, ``lever_arm_cam`` None (antenna position in the camera frame [m];
+GPS fixes are then corrected to the camera, see :func:`lever_arm_offsets`), ``lever_arm_orientation`` "gt".
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ __all__ = [
     "selection_matrix",
     "initial_state",
     "build_measurements",
+    "lever_arm_offsets",
     "vo_velocity_world",
     "align_vo",
     "run_paper_kf",
@@ -101,6 +103,8 @@ PAPER_DEFAULTS = {
     "align_with_scale": True,
     "vo_velocity_first": "zero",
     "predict_at_first_frame": False,
+    "lever_arm_cam": None,
+    "lever_arm_orientation": "gt",
 }
 _CHOICES = {
     "process_noise": ("paper", "textbook"),
@@ -108,6 +112,7 @@ _CHOICES = {
     "gps_r": ("sigma", "reported"),
     "vo_axes": ("xyz", "xy"),
     "vo_velocity_first": ("zero", "skip"),
+    "lever_arm_orientation": ("gt", "vo"),
 }
 
 
@@ -127,6 +132,11 @@ def resolve_params(params) -> dict:
         p["sigma_vo_position"] = p["sigma_vo"]
     if p["sigma_vo_velocity"] is None:
         p["sigma_vo_velocity"] = p["sigma_vo"]
+    if p["lever_arm_cam"] is not None:
+        la = np.asarray(p["lever_arm_cam"], dtype=np.float64)
+        if la.shape != (3,) or not np.all(np.isfinite(la)):
+            raise ConfigError(f"paper_kf: lever_arm_cam must be 3 finite numbers, got {p['lever_arm_cam']!r}")
+        p["lever_arm_cam"] = tuple(float(v) for v in la)
     if p["align_frames"] is not None and int(p["align_frames"]) < 3:
         raise ConfigError(f"paper_kf: align_frames must be >= 3 or None, got {p['align_frames']!r}")
     return p
@@ -216,6 +226,31 @@ def _gps_R(inputs: FusionInputs, idx: np.ndarray, rows: list[int], p: dict) -> n
     return R
 
 
+def lever_arm_offsets(inputs: FusionInputs, params: dict) -> np.ndarray:
+    """``(N,3)`` world offsets ``R_world_cam[k] l`` of the antenna from the camera (zeros without a lever arm).
+
+    GPS positions are corrected to the camera as ``z = fix - R_world_cam[k] l``. The orientation comes
+    from the ground truth (``lever_arm_orientation="gt"``) or from the VO placed in the world,
+    ``R_w0 R_vo_cam[k]`` (``"vo"``; frames without a VO pose use the last one before them, or ``R_w0``).
+    """
+    n = inputs.n_frames
+    if params.get("lever_arm_cam") is None:
+        return np.zeros((n, 3))
+    lever = np.asarray(params["lever_arm_cam"], dtype=np.float64)
+    if params["lever_arm_orientation"] == "gt":
+        R = inputs.gt_poses[:, :3, :3]
+    else:
+        if not inputs.has_vo or inputs.T_world_cam0 is None:
+            raise FusionError("lever_arm_orientation='vo' needs VO poses and T_world_cam0")
+        R0 = inputs.T_world_cam0[:3, :3]
+        last = np.nonzero(inputs.vo_valid)[0]
+        src = np.searchsorted(last, np.arange(n), side="right") - 1  # last valid VO frame at or before k
+        R = np.broadcast_to(R0, (n, 3, 3)).copy()
+        ok = src >= 0
+        R[ok] = R0 @ inputs.T_vo_cam[last[src[ok]], :3, :3]
+    return R @ lever
+
+
 def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[list[Measurement], dict]:
     """The measurement streams of ``case`` (GPS first, then VO) and an info dict (alignment, ...)."""
     n = inputs.n_frames
@@ -227,7 +262,8 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
         rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
         idx = inputs.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
         z = np.full((n, len(rows)), np.nan)
-        z[idx >= 0] = inputs.gnss.enu[idx[idx >= 0]][:, rows]
+        have = idx >= 0
+        z[have] = (inputs.gnss.enu[idx[have]] - lever_arm_offsets(inputs, params)[have])[:, rows]
         out.append(Measurement("gps", selection_matrix([POS_IDX[r] for r in rows]), z, _gps_R(inputs, idx, rows, params)))
         info["gps_updates"] = int(np.sum(idx >= 0))
     if case.vo != "none":
