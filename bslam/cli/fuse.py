@@ -29,6 +29,10 @@ def register(sub) -> None:
     p.add_argument("--gps-r", choices=("sigma", "reported"), default=None,
                    help="GPS R from --sigma-gps or from each fix's reported covariance")
     p.add_argument("--align-frames", type=int, default=None, help="vo-aligned: fit on the first K frames only")
+    p.add_argument("--lever-arm", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="antenna position in the camera frame [m]: GPS fixes are corrected to the camera")
+    p.add_argument("--lever-arm-orientation", choices=("gt", "vo"), default=None,
+                   help="camera orientation used for --lever-arm (default gt)")
     p.add_argument("--gnss-epoch", default=None,
                    help="NMEA: UTC time (ISO 8601) of t = 0 (default bslam's writer epoch 2019-02-25T12:00:00Z)")
     p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("LAT", "LON", "ALT"),
@@ -43,7 +47,9 @@ def _run(args) -> int:
 
     params = {k: v for k, v in (("sigma_gps_m", args.sigma_gps), ("sigma_vo", args.sigma_vo), ("sv", args.sv),
                                 ("process_noise", args.process_noise), ("update", args.update),
-                                ("gps_r", args.gps_r), ("align_frames", args.align_frames)) if v is not None}
+                                ("gps_r", args.gps_r), ("align_frames", args.align_frames),
+                                ("lever_arm_cam", tuple(args.lever_arm) if args.lever_arm else None),
+                                ("lever_arm_orientation", args.lever_arm_orientation)) if v is not None}
     epoch = None
     if args.gnss_epoch:
         try:

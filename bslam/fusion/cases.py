@@ -14,6 +14,11 @@ name                   what (the paper's section 5)
 All use the paper's defaults (:data:`bslam.fusion.paper_kf.PAPER_DEFAULTS`): x0 = 0 (``initialized``
 starts from ground truth), sigma_GPS 1 m on x, y; sigma_DSO 5; sigma_x0 0.02 m; sigma_v0 0.4 m/s;
 sv 0.2; GPS every frame.
+
+RMSE here is always over **all frames** of a run (``sqrt(mean_k e_k^2)`` per axis), and for Monte
+Carlo over all runs and frames. (The paper's published scalar RMSEs index frame 0 of its RMSE
+array, so they are not run RMSEs and are not comparable with these numbers.) With ``gps="xy"``
+the height is unobserved: from x0 = 0 its error stays at the camera height, as in the paper.
 """
 
 from __future__ import annotations
