@@ -171,6 +171,8 @@ def test_blender_style_yup_xml_renders_our_view(mi, tmp_path):
     r = Renderer(_Handle(scene, geo.T_YUP_FROM_ZUP), cam, spp=64)
     img = r.render(T, seed=1)
     assert match_error(centroids(img), uv) < 0.3
+    knots = r.render_knots(np.broadcast_to(T, (cam.height, 2, 4, 4)), seed=1, motion_blur=True, time_samples=4)
+    assert match_error(centroids(knots), uv) < 0.3
     # (c) ignoring the up-axis (identity T_scene_world) must NOT give that view
     r_wrong = Renderer(scene, cam, spp=4)
     assert len(centroids(r_wrong.render(T, seed=1))) != len(uv) or \

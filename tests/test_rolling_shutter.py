@@ -135,3 +135,16 @@ def test_rolling_shutter_and_motion_blur_together(edge_scene):
     # blur length fx * w * e at the image centre
     L, _ = edge_spread_length(img[50:70], cam.cx, 6.0)
     assert L == pytest.approx(cam.fx * w * 20e-3, rel=0.15)
+
+
+def test_fewer_samples_than_time_strata_still_cover_the_exposure(edge_scene):
+    """spp 4 with K = 8 strata: the blur must still span the whole exposure (K falls back to a divisor of spp)."""
+    from bslam.render import Renderer
+
+    cam = Camera(160, 120, 100.0, 100.0, 80.0, 60.0)
+    L_px, e_ms = 12.0, 20.0
+    v = L_px * D / (cam.fx * e_ms * 1e-3)
+    tm = SensorTiming(exposure_ms=e_ms, motion_blur=True, time_samples=8)
+    img = Renderer(edge_scene, cam, spp=4).render_timed(slide_trajectory(v), 0.0, tm, seed=4)
+    L, centre = edge_spread_length(img, cam.cx, L_px)
+    assert L == pytest.approx(L_px, rel=0.10) and centre == pytest.approx(cam.cx, abs=0.3)

@@ -76,7 +76,8 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     spp : samples per pixel (a sampler may round it; ``ldsampler`` to a power of two)
     seed : sampler seed of this frame
     motion_blur : spread each ray's time over the row's window (else ``f = 1/2``)
-    time_samples : time strata ``K`` (samples ``s`` with equal ``s mod K`` share a stratum)
+    time_samples : time strata ``K`` (samples ``s`` with equal ``s mod K`` share a stratum); so that every
+        stratum gets equally many samples, the largest divisor of spp not above ``K`` is used
 
     Returns
     -------
@@ -104,6 +105,8 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     sampler.set_samples_per_wavefront(spp)
     n = W * H * spp
     sampler.seed(int(seed) & 0xFFFFFFFF, n)
+    # every stratum must get the same number of samples: K_eff = the largest divisor of spp that is <= K
+    K = max(d for d in range(1, min(K, spp) + 1) if spp % d == 0)
 
     idx = dr.arange(mi.UInt32, n)
     spp_o = dr.opaque(mi.UInt32, spp)
