@@ -138,6 +138,7 @@ class RenderConfig:
     max_depth: int = 3  #: path length (low: fast, direct light + one bounce)
     seed: int = -1  #: render seed; -1 = the experiment seed
     rgb: bool = False  #: write RGB frames instead of grayscale
+    denoise: bool = False  #: feature-guided denoising of each frame (bslam.render.denoise): fewer spp, clean frames
     options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
 
     def validate(self, err):

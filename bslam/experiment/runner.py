@@ -253,6 +253,8 @@ class _Run:
         rc = self.cfg.render
         kwargs = dict(spp=rc.spp, seed=rc.seed if rc.seed >= 0 else self.cfg.seed, sampler=rc.sampler,
                       max_depth=rc.max_depth, gray=not rc.rgb)
+        if rc.denoise:
+            kwargs["denoise"] = True
         if self.cfg.effects.photometric:
             kwargs["photometric"] = dict(self.cfg.effects.photometric)
         if self.cfg.effects.timing:
