@@ -153,6 +153,6 @@ def plot_period_sweep(path, periods_frames, rmse_xyz, fps: float | None = None, 
     if fps:
         sec = ax.secondary_xaxis("top", functions=(lambda f: f / fps, lambda s: s * fps))
         sec.set_xlabel("GPS period [s]")
-    ax.set_title(title or "RMSE per axis vs GPS period", fontsize=10)
+    ax.set_title(title or "RMSE per axis vs GPS period", fontsize=10, pad=30 if fps else 6)
     fig.tight_layout()
     return _save(fig, path)
