@@ -26,7 +26,7 @@ def _files(root: Path, name: str) -> dict:
 
 def test_generator_is_deterministic_and_matches_shipped(tmp_path):
     from bslam.scenes.build import _rng
-    from bslam.scenes.textures import png_bytes
+    from bslam.scenes.build import texture_png_bytes as png_bytes
     from bslam.scenes.worlds import build_world
 
     a = build_scenes(tmp_path / "a", names=["city_straight"], seed=0)

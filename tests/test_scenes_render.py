@@ -189,3 +189,36 @@ def test_sun_disc_visible_ahead_contre_jour():
     # with the default sun (behind/side) nothing in view is that bright
     img0 = np.array(mi.render(base.scene, sensor=sensor, spp=4))
     assert img0.mean(axis=2).max() < 50.0
+
+
+def test_texture_orientation_on_walls(tmp_path):
+    """A wall texture authored top-up (row 0 = top) appears top-up on a wall built by meshes.box."""
+    from bslam.backend import mitsuba
+    from bslam.scenes.build import texture_png_bytes
+
+    mi = mitsuba()
+    img = np.zeros((64, 64, 3))
+    img[:32] = 1.0  # authored: upper half white
+    (tmp_path / "t.png").write_bytes(texture_png_bytes(img))
+    wall = M.box((-2.0, 5.0, 0.0), (2.0, 6.0, 4.0), tile_m=(4.0, 4.0), sides=("y-",))
+    (tmp_path / "w.ply").write_bytes(M.ply_bytes(wall))
+    xml = tmp_path / "s.xml"
+    xml.write_text("""<scene version="3.0.0"><emitter type="constant"/><integrator type="direct"/>
+      <shape type="ply"><string name="filename" value="w.ply"/>
+      <bsdf type="diffuse"><texture type="bitmap" name="reflectance"><string name="filename" value="t.png"/>
+      </texture></bsdf></shape></scene>""")
+    h = load_scene(xml)
+    cam = Camera.from_fov(32, 32, 30.0)
+    T = geo.look_at_cv([0.0, 0.0, 2.0], [0.0, 5.0, 2.0])
+    sensor = mi.load_dict({
+        "type": "perspective", "to_world": mi.ScalarTransform4f(h.sensor_to_world(T)[0]), **cam.mitsuba_params(),
+        "sampler": {"type": "independent", "sample_count": 4},
+        "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}}})
+    out = np.array(mi.render(h.scene, sensor=sensor, spp=4)).mean(axis=2)
+    assert out[:12].mean() > 0.5 and out[-12:].mean() < 0.05
+    # and u runs left to right as seen from the front (the wall's outward side)
+    img2 = np.zeros((64, 64, 3))
+    img2[:, 32:] = 1.0
+    (tmp_path / "t.png").write_bytes(texture_png_bytes(img2))
+    out2 = np.array(mi.render(load_scene(xml).scene, sensor=sensor, spp=4)).mean(axis=2)
+    assert out2[:, -10:].mean() > 0.5 and out2[:, :10].mean() < 0.05

@@ -32,7 +32,7 @@ from bslam.scenes import meshes as M
 from bslam.scenes import textures as tex
 from bslam.scenes.worlds import TEXTURES, WORLDS, WorldSpec, build_world
 
-__all__ = ["SHIPPED_DIR", "WORLD_NAMES", "build_scenes", "world_trajectory", "texture_image"]
+__all__ = ["SHIPPED_DIR", "WORLD_NAMES", "build_scenes", "world_trajectory", "texture_image", "texture_png_bytes"]
 
 #: The repository's (or installed package's) shipped worlds folder.
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -59,6 +59,10 @@ def texture_image(name: str, seed: int = 0) -> np.ndarray:
         return tex.facade_atlas(rng, ["stucco_pink", "stucco_terracotta", "stucco_cream"], arched=True)
     if name == "facade_damaged":
         return tex.facade_atlas(rng, ["damaged_concrete", "damaged_brick", "concrete_grey"], damage=0.6)
+    if name == "shopfronts":
+        return tex.shopfronts(rng)
+    if name == "shopfronts_damaged":
+        return tex.shopfronts(rng, damage=0.6)
     if name == "asphalt":
         return tex.asphalt(rng)
     if name == "pavers":
@@ -76,6 +80,15 @@ def texture_image(name: str, seed: int = 0) -> np.ndarray:
     if name == "roof":
         return tex.roof(rng)
     raise InputError(f"unknown texture {name!r}; known: {sorted(TEXTURES)}")
+
+
+def texture_png_bytes(img: np.ndarray) -> bytes:
+    """PNG bytes for Mitsuba of a texture authored with row 0 at the top of the tile (largest v).
+
+    Mitsuba's ``bitmap`` maps ``v = 0`` to the image's first row, so rows are stored flipped:
+    ``v = 0`` is then the tile's bottom (``z = 0`` on walls, see :func:`bslam.scenes.meshes.box`).
+    """
+    return tex.png_bytes(np.ascontiguousarray(np.asarray(img)[::-1]))
 
 
 def world_trajectory(spec: dict, fps: float = 25.0, name: str = "default"):
@@ -201,7 +214,7 @@ def build_scenes(out_dir=None, names=None, seed: int = 0, verbose: bool = False)
         meshes = w.meshes()
         for m in meshes:
             if m not in done_tex:
-                _write_if_changed(texdir / f"{m}.png", tex.png_bytes(texture_image(m, seed)))
+                _write_if_changed(texdir / f"{m}.png", texture_png_bytes(texture_image(m, seed)))
                 done_tex.add(m)
         wdir = out / name
         (wdir / "meshes").mkdir(parents=True, exist_ok=True)

@@ -22,6 +22,7 @@ __all__ = [
     "to_u8",
     "png_bytes",
     "facade_atlas",
+    "shopfronts",
     "asphalt",
     "pavers",
     "stone",
@@ -263,6 +264,60 @@ def facade_atlas(rng: np.random.Generator, styles, *, style_width_m: float = 8.0
     return np.concatenate(parts, axis=1).astype(np.float32)
 
 
+def shopfronts(rng: np.random.Generator, width_m: float = 16.0, height_m: float = 3.0, texel_m: float = 0.025,
+               damage: float = 0.0) -> np.ndarray:
+    """Ground-floor shop fronts: display windows with goods, doors, sign boards with lettering, frames.
+
+    The tile is ``width_m`` x ``height_m`` (one storey; periodic horizontally), split into shops of
+    2-5 m, each with a sign band at the top, a door and display windows whose contents are random
+    coloured shapes (0.05-0.5 m). ``damage`` boards up or blackens some shops.
+    """
+    W = int(round(width_m / texel_m))
+    H = int(round(height_m / texel_m))
+    x, y = _grid(H, W, texel_m)
+    img = _color((0.55, 0.53, 0.50), H, W) * (1.0 + 0.05 * band_noise(rng, H, W, 2.0, 30.0, 0.8))[..., None]
+    cuts = [0.0]
+    while cuts[-1] < width_m - 2.0:
+        cuts.append(min(cuts[-1] + float(rng.uniform(2.0, 5.0)), width_m))
+    cuts[-1] = width_m
+    goods = band_noise(rng, H, W, 2.0, 20.0, 0.6)
+    goods2 = band_noise(rng, H, W, 4.0, 12.0, 0.3)
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        frame = np.asarray(rng.uniform(0.1, 0.9, size=3), np.float32) * 0.7
+        sign = np.asarray(rng.uniform(0.2, 1.0, size=3), np.float32)
+        inside = _rect_mask(x, y, a + 0.08, b - 0.08, 0.15, 2.95, texel_m * 0.5)
+        img = _mix(img, frame * np.ones_like(img), inside)
+        # sign band with "lettering" (short dark strokes)
+        sb = _rect_mask(x, y, a + 0.2, b - 0.2, 2.45, 2.85, texel_m * 0.5)
+        img = _mix(img, sign * np.ones_like(img), sb)
+        nl = int((b - a - 0.8) / 0.16)
+        for k in range(max(nl, 0)):
+            if rng.uniform() < 0.8:
+                lx = a + 0.4 + k * 0.16
+                img = _mix(img, sign * 0.2 * np.ones_like(img),
+                           _rect_mask(x, y, lx, lx + 0.1, 2.55, 2.55 + float(rng.uniform(0.12, 0.2)), texel_m * 0.4))
+        # door and display windows
+        door_x = a + float(rng.uniform(0.3, max(0.31, b - a - 1.3)))
+        door = _rect_mask(x, y, door_x, door_x + 0.95, 0.15, 2.3, texel_m * 0.5)
+        win = _rect_mask(x, y, a + 0.2, b - 0.2, 0.6, 2.3, texel_m * 0.5) * (1.0 - door)
+        glass = np.asarray((0.20, 0.23, 0.26), np.float32) + 0.1 * (0.5 + 0.5 * np.sin((x * 1.1 + y * 0.7) * 3.0))[..., None]
+        tint = np.asarray(rng.uniform(0.2, 0.9, size=3), np.float32)
+        stuff = _smooth_step(0.3, 0.6, goods)[..., None] * (tint * (0.7 + 0.3 * goods2[..., None]))
+        content = glass * (1 - _smooth_step(0.3, 0.6, goods)[..., None]) + stuff * 0.9
+        if damage > 0 and rng.uniform() < damage:
+            if rng.uniform() < 0.5:  # boarded up
+                planks = 0.75 + 0.25 * (np.mod(y, 0.2) > 0.1)
+                content = np.asarray((0.55, 0.42, 0.28), np.float32) * planks[..., None] * np.ones_like(img)
+            else:
+                content = np.asarray((0.03, 0.03, 0.03), np.float32) * np.ones_like(img)
+        img = _mix(img, content, win)
+        img = _mix(img, np.asarray((0.15, 0.14, 0.13), np.float32) * np.ones_like(img), door * 0.9)
+        mull = (1 - _smooth_step(0.0, 0.03, np.abs(np.mod(x - a, 1.2) - 0.6))) * win
+        img = _mix(img, frame * np.ones_like(img), mull)
+    grime = band_noise(rng, H, W, 10.0, 120.0, 1.2)
+    return (img * (1.0 - 0.08 * np.clip(grime, -2, 2))[..., None]).astype(np.float32)
+
+
 # ----------------------------------------------------------------------------- ground
 
 def asphalt(rng: np.random.Generator, size_m: float = 8.0, texel_m: float = 0.016, base=(0.36, 0.36, 0.37),
@@ -310,8 +365,8 @@ def stone(rng: np.random.Generator, size_m: float = 4.0, texel_m: float = 0.016,
           algae: bool = False) -> np.ndarray:
     """Large stone blocks (curbs, plinths, quays); ``algae`` darkens/greens the lower part (Venice waterline).
 
-    With ``algae`` the tile is not periodic vertically in look (the band sits at v in [0, 0.35]);
-    use it on strips whose v spans exactly one tile.
+    With ``algae`` the tile is not periodic vertically in look (the band covers ``y < 0.2 size_m``,
+    a ragged edge); map the waterline to ``y`` of about ``0.15 size_m``.
     """
     n = int(round(size_m / texel_m))
     x, y = _grid(n, n, texel_m)
@@ -319,7 +374,7 @@ def stone(rng: np.random.Generator, size_m: float = 4.0, texel_m: float = 0.016,
     n1 = band_noise(rng, n, n, 2.0, 40.0, 0.9)
     img = img * (1.0 + 0.07 * n1)[..., None]
     if algae:
-        band = 1 - _smooth_step(0.25 * size_m, 0.4 * size_m, y + 0.3 * band_noise(rng, n, n, 10, 200, 1.5))
+        band = 1 - _smooth_step(0.2 * size_m, 0.24 * size_m, y + 0.12 * band_noise(rng, n, n, 10, 200, 1.5))
         img = _mix(img, np.asarray((0.20, 0.25, 0.15), np.float32) * (1.0 + 0.2 * n1[..., None]), band * 0.85)
     return img.astype(np.float32)
 

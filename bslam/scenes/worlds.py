@@ -24,6 +24,8 @@ TEXTURES = {
     "facade_city": ("facade_city", (32.0, 6.0)),
     "facade_venice": ("facade_venice", (24.0, 6.0)),
     "facade_damaged": ("facade_damaged", (24.0, 6.0)),
+    "shopfronts": ("shopfronts", (16.0, 3.0)),
+    "shopfronts_damaged": ("shopfronts_damaged", (16.0, 3.0)),
     "asphalt": ("asphalt", (8.0, 8.0)),
     "pavers": ("pavers", (6.0, 6.0)),
     "stone": ("stone", (4.0, 4.0)),
@@ -57,19 +59,34 @@ def _tile(mat):
     return TEXTURES[mat][1]
 
 
-def _building(w: WorldSpec, rng, lo_xy, hi_xy, z0, height, facade, storey_offset=True, roof="roof"):
-    """A box building with a random facade offset (whole styles, keeping storeys aligned)."""
+def _building(w: WorldSpec, rng, lo_xy, hi_xy, z0, height, facade, storey_offset=True, roof="roof",
+              shops: str | None = None, cornice: bool = True):
+    """A box building with a random facade offset (whole styles, keeping storeys aligned).
+
+    ``shops`` (a shop-front texture) replaces the ground storey by a band 2-6 cm proud of the wall;
+    ``cornice`` adds a 0.3 m overhanging stone cornice at the roof line (relief for parallax).
+    """
     tu, tv = _tile(facade)
     n_styles = int(round(tu / 8.0))
     du = (int(rng.integers(0, n_styles)) * 8.0 + float(rng.uniform(0, 8.0))) / tu
-    w.add(facade, M.box((lo_xy[0], lo_xy[1], z0), (hi_xy[0], hi_xy[1], z0 + height), tile_m=(tu, tv),
-                        uv_offset=(du, 0.0), sides=("x-", "x+", "y-", "y+")))
-    w.add(roof, M.box((lo_xy[0], lo_xy[1], z0 + height - 0.01), (hi_xy[0], hi_xy[1], z0 + height),
-                      tile_m=_tile(roof), sides=("z+",)))
+    lo3 = (lo_xy[0], lo_xy[1], z0)
+    hi3 = (hi_xy[0], hi_xy[1], z0 + height)
+    w.add(facade, M.box(lo3, hi3, tile_m=(tu, tv), uv_offset=(du, 0.0), sides=("x-", "x+", "y-", "y+")))
+    w.add(roof, M.box((lo_xy[0], lo_xy[1], z0 + height - 0.01), hi3, tile_m=_tile(roof), sides=("z+",)))
+    if shops is not None and height > 6.0:
+        e = float(rng.uniform(0.02, 0.06))  # varied so neighbouring bands never share a plane
+        su, sv = _tile(shops)
+        w.add(shops, M.box((lo_xy[0] - e, lo_xy[1] - e, z0), (hi_xy[0] + e, hi_xy[1] + e, z0 + 2.95),
+                           tile_m=(su, sv), uv_offset=(float(rng.uniform()), 0.0), sides=("x-", "x+", "y-", "y+"),
+                           v_from_zero=False))
+    if cornice and height > 6.0:
+        e = float(rng.uniform(0.2, 0.35))
+        w.add("stone", M.box((lo_xy[0] - e, lo_xy[1] - e, z0 + height - 0.45), (hi_xy[0] + e, hi_xy[1] + e,
+                             z0 + height - 0.05), tile_m=_tile("stone"), v_from_zero=False))
 
 
 def _block_buildings(w, rng, x0, x1, y0, y1, z0, hmin, hmax, facade, lot=(8.0, 16.0), depth=(10.0, 14.0),
-                     damaged=0.0):
+                     damaged=0.0, shops=None, shop_frac=0.6):
     """Buildings around the perimeter of a block footprint ``[x0,x1] x [y0,y1]`` (inner courtyard left empty)."""
     def lots(a, b):
         cuts = [a]
@@ -92,12 +109,13 @@ def _block_buildings(w, rng, x0, x1, y0, y1, z0, hmin, hmax, facade, lot=(8.0, 1
             ys = np.linspace(ly0, ly1, k + 1) if xs is None else None
             for i in range(k):
                 hi = h * float(rng.uniform(0.35, 1.0))
+                sh = shops if rng.uniform() < shop_frac else None
                 if xs is not None:
-                    _building(w, rng, (xs[i], ly0), (xs[i + 1], ly1), z0, hi, facade)
+                    _building(w, rng, (xs[i], ly0), (xs[i + 1], ly1), z0, hi, facade, shops=sh, cornice=False)
                 else:
-                    _building(w, rng, (lx0, ys[i]), (lx1, ys[i + 1]), z0, hi, facade)
+                    _building(w, rng, (lx0, ys[i]), (lx1, ys[i + 1]), z0, hi, facade, shops=sh, cornice=False)
         else:
-            _building(w, rng, (lx0, ly0), (lx1, ly1), z0, h, facade)
+            _building(w, rng, (lx0, ly0), (lx1, ly1), z0, h, facade, shops=shops if rng.uniform() < shop_frac else None)
 
     dy = min(float(rng.uniform(*depth)), (y1 - y0) / 2)
     dx = min(float(rng.uniform(*depth)), (x1 - x0) / 2)
@@ -153,7 +171,7 @@ def _paint_line(w, p0, p1, width, dash=None, gap=None, z=0.004):
 
 
 def _street_grid(w, rng, xs, ys, road_w, walk_w, hmin, hmax, facade, curb_h=0.15, margin=30.0, damaged=0.0,
-                 lamp_every=15.0):
+                 lamp_every=15.0, shops=None):
     """Grid of streets on lines ``x = xs[i]`` and ``y = ys[j]``, sidewalks, buildings, markings, lamps."""
     X0, X1 = xs[0] - margin, xs[-1] + margin
     Y0, Y1 = ys[0] - margin, ys[-1] + margin
@@ -175,7 +193,7 @@ def _street_grid(w, rng, xs, ys, road_w, walk_w, hmin, hmax, facade, curb_h=0.15
             w.add("stone", M.box((bx0, by0, 0.0), (bx1, by1, curb_h), tile_m=_tile("stone"),
                                  sides=("x-", "x+", "y-", "y+"), v_from_zero=False))
             _block_buildings(w, rng, bx0 + walk_w, bx1 - walk_w, by0 + walk_w, by1 - walk_w, curb_h, hmin, hmax,
-                             facade, damaged=damaged)
+                             facade, damaged=damaged, shops=shops)
             # street lamps / posts along the curb
             for side in range(4):
                 if side < 2:
@@ -262,7 +280,8 @@ def _city_straight(rng) -> WorldSpec:
                   "(camera drives 100 m along the right lane of the main street, y = -2 m).")
     xs = [-40.0, 0.0, 40.0, 80.0, 120.0, 160.0]
     ys = [-36.0, 0.0, 36.0]
-    _street_grid(w, rng, xs, ys, road_w=8.0, walk_w=3.0, hmin=9.0, hmax=27.0, facade="facade_city", margin=22.0)
+    _street_grid(w, rng, xs, ys, road_w=8.0, walk_w=3.0, hmin=9.0, hmax=27.0, facade="facade_city", margin=22.0,
+                 shops="shopfronts")
     for x in np.arange(-20.0, 150.0, 11.0):
         if rng.uniform() < 0.6 and all(abs(x - c) > 8 for c in xs):
             _car(w, rng, x, 3.1, True)
@@ -276,7 +295,8 @@ def _city_loop(rng) -> WorldSpec:
     w = WorldSpec("city_loop", "Grid city; counter-clockwise loop around two blocks (right lane, 6 m corner radius).")
     xs = [-40.0, 0.0, 40.0, 80.0]
     ys = [-36.0, 0.0, 36.0]
-    _street_grid(w, rng, xs, ys, road_w=8.0, walk_w=3.0, hmin=9.0, hmax=30.0, facade="facade_city", margin=22.0)
+    _street_grid(w, rng, xs, ys, road_w=8.0, walk_w=3.0, hmin=9.0, hmax=30.0, facade="facade_city", margin=22.0,
+                 shops="shopfronts")
     o = 2.0  # lane offset (right-hand traffic, counter-clockwise loop: outward)
     wp = [[0.0 - o, 0.0 - o], [80.0 + o, 0.0 - o], [80.0 + o, 36.0 + o], [0.0 - o, 36.0 + o]]
     w.trajectory = {"kind": "loop", "waypoints_xy": wp, "corner_radius_m": 6.0, "height_m": 1.5,
@@ -359,7 +379,7 @@ def _downtown_loop(rng) -> WorldSpec:
     xs = [-55.0, 0.0, 55.0, 110.0]
     ys = [-50.0, 0.0, 50.0]
     _street_grid(w, rng, xs, ys, road_w=14.0, walk_w=4.0, hmin=15.0, hmax=45.0, facade="facade_damaged",
-                 margin=25.0, damaged=0.5, lamp_every=20.0)
+                 margin=25.0, damaged=0.5, lamp_every=20.0, shops="shopfronts_damaged")
     # rubble heaps along the curbs and on the road edge, burnt cars
     placed = 0
     while placed < 26:

@@ -73,6 +73,13 @@
             </texture>
         </bsdf>
     </bsdf>
+    <bsdf type="twosided" id="mat_shopfronts">
+        <bsdf type="diffuse">
+            <texture type="bitmap" name="reflectance">
+                <string name="filename" value="../_textures/shopfronts.png"/>
+            </texture>
+        </bsdf>
+    </bsdf>
     <bsdf type="twosided" id="mat_stone">
         <bsdf type="diffuse">
             <texture type="bitmap" name="reflectance">
@@ -100,6 +107,10 @@
     <shape type="ply" id="roof">
         <string name="filename" value="meshes/roof.ply"/>
         <ref id="mat_roof"/>
+    </shape>
+    <shape type="ply" id="shopfronts">
+        <string name="filename" value="meshes/shopfronts.ply"/>
+        <ref id="mat_shopfronts"/>
     </shape>
     <shape type="ply" id="stone">
         <string name="filename" value="meshes/stone.ply"/>

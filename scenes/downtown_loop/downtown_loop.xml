@@ -80,6 +80,13 @@
             </texture>
         </bsdf>
     </bsdf>
+    <bsdf type="twosided" id="mat_shopfronts_damaged">
+        <bsdf type="diffuse">
+            <texture type="bitmap" name="reflectance">
+                <string name="filename" value="../_textures/shopfronts_damaged.png"/>
+            </texture>
+        </bsdf>
+    </bsdf>
     <bsdf type="twosided" id="mat_stone">
         <bsdf type="diffuse">
             <texture type="bitmap" name="reflectance">
@@ -111,6 +118,10 @@
     <shape type="ply" id="rubble">
         <string name="filename" value="meshes/rubble.ply"/>
         <ref id="mat_rubble"/>
+    </shape>
+    <shape type="ply" id="shopfronts_damaged">
+        <string name="filename" value="meshes/shopfronts_damaged.ply"/>
+        <ref id="mat_shopfronts_damaged"/>
     </shape>
     <shape type="ply" id="stone">
         <string name="filename" value="meshes/stone.ply"/>
