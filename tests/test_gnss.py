@@ -281,3 +281,29 @@ def test_fixes_validation():
         GnssFixes(t_s=[1, 0], enu=np.zeros((2, 3)), cov=np.zeros((2, 3, 3)))
     with pytest.raises(InputError):
         GeodeticOrigin(95.0, 0.0, 0.0)
+
+
+def test_nmea_foreign_receiver_log(tmp_path):
+    """Another talker (GN), lower-case checksums, a no-fix epoch, GST before GGA, an empty GGA."""
+    o = GeodeticOrigin(48.1173, 11.5167, 500.0)
+
+    def sent(body):
+        return "$" + body + "*" + nmea_checksum(body).lower()
+
+    lines = [
+        sent("GNRMC,123519.00,A,4807.0380,N,01131.0020,E,0.5,54.7,230394,,,A"),
+        sent("GNGST,123519.00,1.0,0.8,0.6,10.0,0.7,0.9,1.8"),
+        sent("GNGGA,123519.00,4807.0380,N,01131.0020,E,1,08,0.9,545.4,M,46.9,M,,"),
+        sent("GNGGA,123520.00,,,,,0,00,99.9,,M,,M,,"),  # no fix: skipped
+        sent("GNGGA,123521.00,4807.0390,N,01131.0030,E,2,09,1.1,545.6,M,46.9,M,1.0,0001"),
+    ]
+    (tmp_path / "rx.nmea").write_text("\n".join(lines) + "\n")
+    fx = read_nmea(tmp_path / "rx.nmea", origin=o, uere_m=3.0)
+    assert len(fx) == 2
+    np.testing.assert_allclose(fx.t_s, [0.0, 2.0])
+    assert list(fx.quality) == [1, 2] and list(fx.num_sats) == [8, 9]
+    np.testing.assert_allclose(np.diag(fx.cov[0]), [0.9**2, 0.7**2, 1.8**2])  # GST: lon -> E, lat -> N
+    np.testing.assert_allclose(np.diag(fx.cov[1]), [3.3**2, 3.3**2, 6.6**2])  # HDOP x UERE
+    lat, lon, h = enu_to_geodetic(fx.enu, o)
+    assert lat[0] == pytest.approx(48 + 7.038 / 60, abs=1e-9) and h[0] == pytest.approx(545.4 + 46.9, abs=1e-6)
+    assert fx.meta["epoch_utc"].startswith("1994-03-23T12:35:19")

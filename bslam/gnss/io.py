@@ -169,11 +169,18 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
         if name in col:
             cov[:, a, b] = cov[:, b, a] = data[:, col[name]]
 
-    def opt(name, dtype):
-        return data[:, col[name]].astype(dtype) if name in col else None
+    def opt(name, dtype, default=None):
+        if name not in col:
+            return None
+        v = data[:, col[name]]
+        if default is not None:
+            v = np.where(np.isfinite(v), v, default)  # empty cells get the default
+        elif not np.all(np.isfinite(v)):
+            return None
+        return v.astype(dtype)
 
     return GnssFixes(t_s=data[:, col["t_s"]], enu=enu, cov=cov, t_valid_s=opt("t_valid_s", float),
-                     quality=opt("quality", np.int64), num_sats=opt("num_sats", np.int64), origin=org,
+                     quality=opt("quality", np.int64, 1), num_sats=opt("num_sats", np.int64, 10), origin=org,
                      meta={"source": str(path)})
 
 
@@ -322,7 +329,8 @@ def read_nmea(path, origin: GeodeticOrigin | None = None, epoch: _dt.datetime | 
             try:
                 if kind == "RMC" and len(fields) > 9 and fields[9]:
                     d = fields[9]
-                    cur_date = _dt.date(2000 + int(d[4:6]), int(d[2:4]), int(d[0:2]))
+                    yy = int(d[4:6])  # two-digit year: 80..99 -> 19yy, 00..79 -> 20yy
+                    cur_date = _dt.date((1900 if yy >= 80 else 2000) + yy, int(d[2:4]), int(d[0:2]))
                     if recs and recs[-1]["hms"] == fields[1]:
                         recs[-1]["date"] = cur_date
                 elif kind == "GST" and len(fields) >= 9:
