@@ -136,6 +136,24 @@ def test_blender_style_xml_pose_and_view(tmp_path, ppx):
     img2 = np.array(mi.render(h2.scene, spp=16))
     assert img2.shape[:2] == (108, 192)
     assert np.linalg.norm(_centroid(img2) - uv) < 0.3
+    # the Blender camera export of the same camera gives the same pose in our world
+    import importlib.util
+    from pathlib import Path
+
+    from bslam.trajectory import read_blender_camera_json
+
+    spec = importlib.util.spec_from_file_location(
+        "bec", Path(__file__).resolve().parents[1] / "scripts" / "blender_export_camera.py")
+    bec = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bec)
+    doc = bec.make_export({"lens_mm": 36.0 / 2 / math.tan(math.radians(25.0)), "sensor_width_mm": 36.0,
+                           "sensor_height_mm": 24.0, "sensor_fit": "AUTO", "resolution_x": 1920, "resolution_y": 1080,
+                           "shift_x": ppx, "shift_y": 0.0},  # both move the principal point left
+                          [(1, geo.blender_from_cv(T).tolist(), 50.0)], fps=25.0, frame_start=1)
+    bec.write_json_atomic(str(tmp_path / "cam.json"), doc)
+    traj, bcam = read_blender_camera_json(tmp_path / "cam.json")
+    assert np.allclose(traj.T_world_cam[0], h.xml_T_world_cam, atol=2e-6)
+    assert bcam.fx_px == pytest.approx(cam.fx, rel=1e-6) and bcam.cx_px == pytest.approx(cam.cx, abs=1e-3)
     # a wrong up-axis guess would put the marker elsewhere (the test can fail)
     hz = load_scene(xml, up_axis="z")
     assert not np.allclose(hz.xml_T_world_cam, T, atol=1e-3)

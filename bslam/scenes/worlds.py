@@ -255,7 +255,7 @@ def _rubble_pile(w, rng, cx, cy, radius, n, zmax=1.2):
         tm.apply_transform(rot)
         mat = "rubble" if rng.uniform() < 0.6 else "stone"
         w.add(mat, M.from_trimesh(tm, _tile(mat)[0], offset=rng.uniform(0, 1, size=2)))
-    tm = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    tm = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
     v = np.asarray(tm.vertices) * np.array([radius, radius, zmax * 0.7])
     v[:, 2] = np.maximum(v[:, 2], -0.05)
     v = v * (1.0 + 0.15 * rng.uniform(-1, 1, size=(len(v), 1)))
