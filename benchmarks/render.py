@@ -1,0 +1,208 @@
+"""Renderer speed, pipeline overhead, image noise and effect costs: ``python benchmarks/render.py [--quick]``.
+
+Prints one table (all figures measured in this one run, at 640x480 unless noted):
+
+* per shipped world and spp 1/4/16 (ldsampler, path tracer depth 3): the first frame (kernel compile; a
+  fresh ``DRJIT_CACHE_DIR`` unless ``--keep-cache``) and warm ms/frame, frames/s and CPU-s/frame;
+* our per-frame pipeline (render + 8-bit conversion + PNG encode + atomic write + resume record, through
+  ``render_sequence``) vs. a bare ``mi.render`` of the same frames: ratio of wall and of CPU time
+  (target <= 1.15);
+* image noise in grey levels: std of the difference of two renders with different seeds / sqrt(2), for
+  independent 8 spp, ldsampler 16 spp, and with the guided denoiser (target <= 3 at >= 1 frame/s on 2 cores);
+* one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
+  plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0).
+
+CPU-s/frame (process CPU time, all threads) / 2 estimates the wall time on 2 *idle* cores: on a shared
+machine the wall times are inflated by other processes, CPU time much less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def _fmt_row(cols, widths):
+    return "  ".join(str(c).ljust(w) for c, w in zip(cols, widths))
+
+
+class Timer:
+    def __enter__(self):
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *a):
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = time.process_time() - self.c0
+
+
+def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height: int = 480, worlds=None) -> list:
+    if not keep_cache and "DRJIT_CACHE_DIR" not in os.environ:
+        os.environ["DRJIT_CACHE_DIR"] = tempfile.mkdtemp(prefix="bslam_bench_drjit_")
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.effects.timing import SensorTiming
+    from bslam.render import Renderer, camera_for_scene, render_sequence
+    from bslam.render.camera import to_mitsuba_transform
+    from bslam.scenes import WORLD_NAMES, list_scenes, load_scene
+
+    rows: list[tuple] = []
+    notes: list[str] = [f"variant {mi.variant()}, drjit threads {dr.thread_count()}, "
+                        f"load average {os.getloadavg()[0]:.1f} (1 min) on {os.cpu_count()} CPUs"]
+    built = {d["name"]: d.get("built", False) for d in list_scenes()}
+    names = list(worlds or WORLD_NAMES)
+    if quick:
+        names = names[:1]
+    spps = (1, 4) if quick else (1, 4, 16)
+    n_warm = 2
+    default_world = names[0]
+    handles = {}
+    for name in names:
+        if not built.get(name):
+            notes.append(f"{name}: not built (run `bslam scenes build`); skipped")
+            continue
+        h = load_scene(name)
+        handles[name] = h
+        cam = camera_for_scene(h, width, height)
+        tr = h.default_trajectory(25.0)
+        idx = np.linspace(len(tr) * 0.2, len(tr) * 0.8, n_warm + 1).astype(int)
+        for spp in spps:
+            r = Renderer(h, cam, spp=spp)
+            with Timer() as t_first:
+                r.render(tr.T_world_cam[idx[0]], seed=0)
+            with Timer() as t_warm:
+                for j, k in enumerate(idx[1:]):
+                    r.render(tr.T_world_cam[k], seed=j + 1)
+            ms = 1000 * t_warm.wall / n_warm
+            rows.append((f"{name} spp {spp}", f"first {1000 * t_first.wall:.0f} ms", f"warm {ms:.0f} ms",
+                         f"{1000 / ms:.2f} fps", f"CPU {t_warm.cpu / n_warm:.2f} s/frame",
+                         f"idle-2-core est. {2 / (t_warm.cpu / n_warm):.2f} fps"))
+            print(_fmt_row(rows[-1], (26, 14, 14, 10, 20, 24)), flush=True)
+
+    if default_world not in handles:
+        notes.append("default world missing: pipeline, noise and effect rows skipped")
+        return rows, notes
+    h = handles[default_world]
+    cam = camera_for_scene(h, width, height)
+    tr = h.default_trajectory(25.0)
+
+    # ---- pipeline vs bare mi.render (same frames, same spp/sampler/integrator, warm kernels)
+    spp_p = 4
+    n_p = 3 if quick else 4
+    k0 = len(tr) // 3
+    r = Renderer(h, cam, spp=spp_p)
+    r.render(tr.T_world_cam[k0], seed=0)  # warm
+    sensor, integ = r.sensor, r.integrator
+    params = mi.traverse(sensor)
+    bare_w = bare_c = ours_w = ours_c = 0.0
+    from bslam.render.sequence import frame_seed
+
+    sub = tr[k0:k0 + n_p]
+    with tempfile.TemporaryDirectory() as tmp:
+        # warm the sequence path once (imports, PNG encoder), into another folder
+        render_sequence(h, sub, cam, os.path.join(tmp, "warm"), spp=spp_p, seed=0, progress=False, frames=1,
+                        renderer=r)
+        with Timer() as tb:
+            for k in range(n_p):
+                params["to_world"] = to_mitsuba_transform(r.sensor_to_world(sub.T_world_cam[k]))
+                params.update()
+                np.asarray(mi.render(h.scene, sensor=sensor, integrator=integ, spp=spp_p, seed=frame_seed(0, k)))
+        bare_w, bare_c = tb.wall, tb.cpu
+        with Timer() as to:
+            render_sequence(h, sub, cam, os.path.join(tmp, "seq"), spp=spp_p, seed=0, progress=False, renderer=r)
+        ours_w, ours_c = to.wall, to.cpu
+    rows.append((f"pipeline/bare ({default_world}, spp {spp_p}, {n_p} frames)",
+                 f"bare {1000 * bare_w / n_p:.0f} ms", f"ours {1000 * ours_w / n_p:.0f} ms",
+                 f"wall ratio {ours_w / bare_w:.3f}", f"CPU ratio {ours_c / bare_c:.3f}", "target <= 1.15"))
+    print(_fmt_row(rows[-1], (26, 14, 14, 18, 16, 16)), flush=True)
+
+    # ---- noise (grey levels), ideal 8-bit gray conversion
+    pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
+
+    def u8(rad):
+        return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
+
+    T = tr.T_world_cam[len(tr) // 2]
+    configs = [("independent", 8, False), ("ldsampler", 16, False), ("ldsampler", 16, True)]
+    if not quick:
+        configs.append(("orthogonal", 9, True))
+    for sampler, spp, den in configs:
+        r = Renderer(h, cam, spp=spp, sampler=sampler, denoise=den)
+        r.render(T, seed=100)  # compile / warm
+        with Timer() as t1:
+            a = r.render(T, seed=1)
+        b = r.render(T, seed=2)
+        noise = float(np.std(u8(a) - u8(b)) / np.sqrt(2.0))
+        rows.append((f"noise {sampler} {spp} spp{' +denoise' if den else ''}", f"{noise:.2f} grey",
+                     f"{1000 * t1.wall:.0f} ms", f"CPU {t1.cpu:.2f} s", f"idle-2-core est. {2 / t1.cpu:.2f} fps",
+                     "VO-grade" if noise <= 3.0 else "noisy"))
+        print(_fmt_row(rows[-1], (36, 12, 10, 12, 24, 8)), flush=True)
+
+    # ---- effects at equal spp
+    spp_e = 4
+    n_e = 2
+    r = Renderer(h, cam, spp=spp_e)
+    effects = [
+        ("plain", SensorTiming(exposure_ms=10.0)),
+        ("rolling shutter 30 us/row", SensorTiming(exposure_ms=10.0, line_delay_us=30.0)),
+        ("motion blur 10 ms K=4", SensorTiming(exposure_ms=10.0, motion_blur=True, time_samples=4)),
+        ("RS + MB", SensorTiming(exposure_ms=10.0, line_delay_us=30.0, motion_blur=True, time_samples=4)),
+    ]
+    ks = np.linspace(len(tr) * 0.3, len(tr) * 0.7, n_e + 1).astype(int)
+    plain_ms = None
+    for label, tm in effects:
+        r.render_timed(tr, float(tr.t_s[ks[0]]), tm, seed=0)  # compile once per effect kernel
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        with Timer() as te:
+            for j, k in enumerate(ks[1:]):
+                r.render_timed(tr, float(tr.t_s[k]), tm, seed=j + 1)
+        hist = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        compiled = sum(1 for x in hist if x.get("type") == dr.KernelType.JIT and not x.get("cache_hit")
+                       and not x.get("cache_disk"))
+        ms = 1000 * te.wall / n_e
+        cpu = te.cpu / n_e
+        if plain_ms is None:
+            plain_ms, plain_cpu = ms, cpu
+        rows.append((f"effect: {label} (spp {spp_e})", f"{ms:.0f} ms", f"wall x{ms / plain_ms:.3f}",
+                     f"CPU x{cpu / plain_cpu:.3f}", f"kernels compiled while moving: {compiled}",
+                     "target <= 1.2" if label == "RS + MB" else ""))
+        print(_fmt_row(rows[-1], (36, 10, 12, 12, 34, 12)), flush=True)
+    return rows, notes
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="default world only, spp 1/4, fewer frames")
+    p.add_argument("--keep-cache", action="store_true", help="use the normal drjit kernel cache (first frame "
+                                                            "then measures a disk-cache load, not a compile)")
+    p.add_argument("--worlds", nargs="+", help="worlds to time (default all shipped)")
+    p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
+                   help="image size (default 640 480; the targets refer to 640x480)")
+    args = p.parse_args(argv)
+    t0 = time.perf_counter()
+    rows, notes = run(quick=args.quick, keep_cache=args.keep_cache, worlds=args.worlds, width=args.size[0],
+                      height=args.size[1])
+    print()
+    print("=" * 100)
+    print(f"bslam render benchmark ({args.size[0]}x{args.size[1]}, path tracer depth 3, box filter)")
+    for row in rows:
+        print("  " + " | ".join(str(c) for c in row if c != ""))
+    for n in notes:
+        print("  note: " + n)
+    print(f"  total {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
