@@ -20,7 +20,7 @@ def exp_se3(xi) -> np.ndarray:
     th = float(np.linalg.norm(w))
     K = hat(w)
     K2 = K @ K
-    if th < 1e-8:
+    if th < 1e-3:  # series (avoids cancellation in 1 - cos)
         a, b, c = 1.0 - th * th / 6.0, 0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0
     else:
         a = np.sin(th) / th
@@ -43,8 +43,8 @@ def log_se3(T) -> np.ndarray:
         w = th / (2.0 * np.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     K = hat(w)
     th = float(np.linalg.norm(w))
-    if th < 1e-8:
-        Vinv = np.eye(3) - 0.5 * K + K @ K / 12.0
+    if th < 1e-3:  # series of the V^-1 coefficient: 1/12 + th^2/720
+        Vinv = np.eye(3) - 0.5 * K + (1.0 / 12.0 + th * th / 720.0) * (K @ K)
     else:
         Vinv = np.eye(3) - 0.5 * K + (1.0 / th**2) * (1.0 - (th * np.sin(th)) / (2.0 * (1.0 - np.cos(th)))) * (K @ K)
     return np.concatenate([Vinv @ T[:3, 3], w])

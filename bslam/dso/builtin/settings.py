@@ -22,10 +22,13 @@ class DSOSettings:
 
     Image / pyramid
     ---------------
-    work_width, work_height : processing size [px]; 0 = input size. Images are resized with
-        area averaging and the intrinsics scaled accordingly.
+    work_width, work_height : processing size [px]; 0 = input size. Larger inputs are resized
+        with area averaging and the intrinsics scaled accordingly (smaller inputs are used as is).
     pyramid_levels : number of pyramid levels (2x2 averaging per level), capped so that the
         coarsest level is at least ~20 px high.
+    prefilter_sigma : Gaussian pre-filter [px] of every input image against pixel noise; 0 = none,
+        negative = automatic (``0.5 * sigma_n / noise_reference_rmse`` px, at most 1.2 px, from the
+        image noise estimate ``sigma_n`` of the first frame; none for clean images).
 
     Points
     ------
@@ -41,8 +44,14 @@ class DSOSettings:
     huber : Huber threshold ``k`` [grey levels] of the residual norm.
     outlier_energy : a residual block (point x target, 8 pixels) whose mean energy per pixel
         exceeds ``outlier_energy^2`` is an outlier (tracking) / dropped (window BA).
-    affine_prior_a, affine_prior_b : weights of the priors ``w (a - 0)^2`` pulling the affine
-        brightness parameters to zero (large when exposure + response are known exactly).
+    brightness : ``"free"`` - affine brightness ``(a, b)`` estimated per frame (weak priors
+        ``affine_prior_a/b``); ``"fixed"`` - ``a = b = 0`` enforced by the strong priors
+        ``fixed_prior_a/b`` (photometrically calibrated input: exposure times + response known);
+        ``"auto"`` - fixed while exposure times are given and either the inverse response is known
+        or the exposure has not changed, free otherwise. (With noisy images a free gain is biased
+        towards lower contrast - regression dilution - and drifts from keyframe to keyframe.)
+    affine_prior_a, affine_prior_b : weights of the weak priors ``w a^2``, ``w b^2`` (free mode).
+    fixed_prior_a, fixed_prior_b : weights of the strong priors (fixed mode).
 
     Tracking
     --------
@@ -67,6 +76,10 @@ class DSOSettings:
     -------------------
     ba_iters : LM iterations of the windowed bundle adjustment per new keyframe.
     first_kf_prior : weight of the prior fixing the first keyframe (gauge).
+    marginalize_points : points leaving the window (out of view of the newest keyframe, or hosted
+        by a dropped keyframe) go into the prior by Schur complement; False drops them. Only
+        inliers observed in at least ``marg_min_obs`` other keyframes are marginalised; weaker ones
+        are dropped.
     max_trace_px : epipolar search length [px] while the depth interval is unbounded.
     trace_energy_th : mean energy per pixel [grey^2] above which an epipolar match is rejected.
     trace_min_quality : second-best/best energy ratio needed to accept a match.
@@ -85,6 +98,14 @@ class DSOSettings:
     backfill_bootstrap : after initialisation, track the buffered bootstrap frames against the
         first keyframe and give them poses (status TRACKED) in :class:`VOResult`.
 
+    Noise adaptation
+    ----------------
+    noise_adaptive : scale the photometric thresholds (``huber``, ``outlier_energy``,
+        ``trace_energy_th``, ``track_fail_rmse``) by ``f = max(1, rmse / noise_reference_rmse)``,
+        ``rmse`` = running mean of the tracking RMSE (before initialisation: a noise estimate of
+        the first image), so that noisy renders (few samples per pixel) are not all outliers.
+    noise_reference_rmse : tracking RMSE [grey levels] up to which the thresholds stay as set.
+
     Output
     ------
     refine_output_poses : in :class:`VOResult`, express each non-keyframe relative to its
@@ -94,6 +115,7 @@ class DSOSettings:
     work_width: int = 0
     work_height: int = 0
     pyramid_levels: int = 5
+    prefilter_sigma: float = -1.0
     n_points: int = 2000
     candidates_per_kf: int = 2000
     grad_threshold: float = 7.0
@@ -101,8 +123,11 @@ class DSOSettings:
     gradient_weight_c: float = 50.0
     huber: float = 9.0
     outlier_energy: float = 12.0
-    affine_prior_a: float = 1e6
-    affine_prior_b: float = 1e2
+    brightness: str = "auto"
+    affine_prior_a: float = 1e3
+    affine_prior_b: float = 1e-1
+    fixed_prior_a: float = 1e12
+    fixed_prior_b: float = 1e8
     track_iters: int = 8
     track_fail_rmse: float = 30.0
     track_fail_inlier_fraction: float = 0.35
@@ -116,6 +141,8 @@ class DSOSettings:
     kf_rmse_factor: float = 2.0
     window_size: int = 7
     ba_iters: int = 6
+    marginalize_points: bool = True
+    marg_min_obs: int = 2
     first_kf_prior: float = 1e10
     max_trace_px: float = 30.0
     trace_energy_th: float = 144.0
@@ -127,6 +154,8 @@ class DSOSettings:
     init_max_frames: int = 60
     init_features: int = 600
     backfill_bootstrap: bool = True
+    noise_adaptive: bool = True
+    noise_reference_rmse: float = 4.0
     refine_output_poses: bool = True
 
     @classmethod
@@ -155,6 +184,8 @@ class DSOSettings:
         if (self.work_width == 0) != (self.work_height == 0) or self.work_width < 0 or self.work_height < 0:
             raise ConfigError(f"work_width/work_height must both be 0 or both positive, got "
                               f"{self.work_width}x{self.work_height}")
+        if self.brightness not in ("auto", "free", "fixed"):
+            raise ConfigError(f"brightness must be 'auto', 'free' or 'fixed', got {self.brightness!r}")
         for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):
             if getattr(self, k) <= 0:
                 raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")

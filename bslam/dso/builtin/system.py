@@ -63,9 +63,17 @@ class DSO:
     def __init__(self, camera: Camera, settings: DSOSettings | None = None, photometric: Photometric | None = None):
         s = settings or DSOSettings.preset("default")
         s.validate()
+        self.base_s = s
         self.s = s
+        self.noise_factor = 1.0
+        self.noise_rmse = None
+        self.brightness_fixed = s.brightness == "fixed"
+        self.prefilter = None
+        self.noise_sigma0 = None
+        self._first_exposure = None
         self.input_camera = camera
-        if s.work_width:
+        if s.work_width and (s.work_width < camera.width or s.work_height < camera.height):
+            # a reduced working resolution (never upsampled)
             sx, sy = s.work_width / camera.width, s.work_height / camera.height
             self.camera = Camera(s.work_width, s.work_height, camera.fx * sx, camera.fy * sy, camera.cx * sx,
                                  camera.cy * sy)
@@ -96,6 +104,37 @@ class DSO:
         self.boot_buf: list[tuple] = []  # (record index, t_s, exposure, image)
         self.state = "bootstrap"
 
+    def _set_noise_factor(self, f: float, force: bool = False):
+        """Scale the photometric thresholds by ``f >= 1`` (see ``DSOSettings.noise_adaptive``)."""
+        b = self.base_s
+        f = max(1.0, float(f)) if b.noise_adaptive else 1.0
+        if abs(f / self.noise_factor - 1.0) < 0.1 and not force:
+            return
+        self.noise_factor = f
+        pa, pb = (b.fixed_prior_a, b.fixed_prior_b) if self.brightness_fixed else (b.affine_prior_a, b.affine_prior_b)
+        self.s = b.replace(huber=b.huber * f, outlier_energy=b.outlier_energy * f,
+                           trace_energy_th=b.trace_energy_th * f * f, track_fail_rmse=b.track_fail_rmse * f,
+                           affine_prior_a=pa, affine_prior_b=pb)
+        if self.window is not None:
+            self.window.s = self.s
+        self.boot.s = self.s
+
+    def _observe_rmse(self, rmse: float):
+        if not np.isfinite(rmse):
+            return
+        self.noise_rmse = rmse if self.noise_rmse is None else 0.9 * self.noise_rmse + 0.1 * rmse
+        self._set_noise_factor(self.noise_rmse / self.base_s.noise_reference_rmse)
+
+    @staticmethod
+    def image_noise_sigma(img) -> float:
+        """Noise estimate [grey levels] of one image (Immerkaer 1996): ``sqrt(pi/2)/6 mean|I * M|``
+        with the 3x3 Laplacian-difference mask ``M``; textured images read somewhat high."""
+        import cv2
+
+        M = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+        r = cv2.filter2D(np.asarray(img, np.float32), -1, M)[1:-1, 1:-1]
+        return float(np.sqrt(np.pi / 2.0) / 6.0 * np.mean(np.abs(r)))
+
     def _prep(self, image) -> np.ndarray:
         img = np.asarray(image)
         if img.ndim == 3:
@@ -105,11 +144,20 @@ class DSO:
         if img.shape != (self.input_camera.height, self.input_camera.width):
             raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, camera is "
                              f"{self.input_camera.width}x{self.input_camera.height}")
+        import cv2
+
         f = self.photo.apply(img)
         if self.camera is not self.input_camera:
-            import cv2
-
             f = cv2.resize(f, (self.camera.width, self.camera.height), interpolation=cv2.INTER_AREA)
+        if self.prefilter is None:
+            sig = self.base_s.prefilter_sigma
+            if sig < 0:
+                sn = self.image_noise_sigma(f)
+                self.noise_sigma0 = sn
+                sig = min(1.2, 0.5 * sn / self.base_s.noise_reference_rmse) if sn > self.base_s.noise_reference_rmse else 0.0
+            self.prefilter = float(sig)
+        if self.prefilter > 0:
+            f = cv2.GaussianBlur(f, (0, 0), self.prefilter)
         return np.ascontiguousarray(f, dtype=np.float32)
 
     def _frame(self, idx, t_s, exposure, img):
@@ -126,6 +174,16 @@ class DSO:
         if not exposure > 0:
             raise InputError(f"frame {idx}: exposure_ms must be positive, got {exposure_ms}")
         img = self._prep(image)
+        if self.base_s.brightness == "auto":
+            if self._first_exposure is None:
+                self._first_exposure = exposure_ms
+            fixed = exposure_ms is not None and (self.photo.inverse_response is not None
+                                                 or exposure_ms == self._first_exposure)
+            if fixed != self.brightness_fixed:
+                self.brightness_fixed = fixed
+                self._set_noise_factor(self.noise_factor, force=True)
+        elif idx == 0:
+            self._set_noise_factor(1.0, force=True)
         rec = {"t_s": float(t_s), "status": FrameStatus.NOT_INITIALISED, "ref": None, "T_rel": None,
                "T_cw": None, "is_kf": False, "segment": -1, "frame": None, "rmse": np.nan, "ms": 0.0, "a": 0.0,
                "b": 0.0}
@@ -147,6 +205,8 @@ class DSO:
     # ------------------------------------------------------------------ bootstrap
     def _bootstrap_step(self, idx, t_s, exposure, img):
         if self.boot.first is None:
+            if self.noise_rmse is None:  # thresholds from the noise left after the pre-filter
+                self._set_noise_factor(self.image_noise_sigma(img) / self.base_s.noise_reference_rmse)
             self.boot.reset(img)
             self.boot_buf = [(idx, t_s, exposure, img)]
             return
@@ -209,7 +269,8 @@ class DSO:
                 break
             fj = self._frame(ij, tj, ej, imj)
             T_init = exp_se3(xi * j / k)
-            tr = track(ref0, fj.pyr, T_init, 0.0, 0.0, s, alpha0=np.log(ej / e0), hypotheses=[prev_T])
+            tr = track(ref0, fj.pyr, T_init, float(np.log(ej / e0)), 0.0, s, alpha0=float(np.log(ej / e0)),
+                       hypotheses=[prev_T], prior_alpha=s.affine_prior_a, prior_beta=s.affine_prior_b)
             if tr.ok:
                 fj.T_cw = tr.T_new_ref @ f0.T_cw
                 prev_T = tr.T_new_ref
@@ -252,8 +313,10 @@ class DSO:
         A0, B0 = brightness_relative(rf.exposure, rf.a, rf.b, fr.exposure, self.last.a, self.last.b)
         alpha0 = np.log(fr.exposure / rf.exposure) - rf.a
         hyps = motion_hypotheses(T_init, T_last_rel)
+        # brightness priors of the tracking, on (alpha - alpha0) and on B - B0 (B0: b_new = 0)
         tr = track(ref, fr.pyr, T_init, float(np.log(A0)), float(B0), s, alpha0=alpha0, hypotheses=hyps,
-                   last_rmse=self.last_rmse)
+                   last_rmse=self.last_rmse, prior_alpha=s.affine_prior_a, prior_beta=s.affine_prior_b,
+                   beta0=-float(np.exp(alpha0)) * rf.b)
         rec = self.records[idx]
         if not tr.ok:
             rec.update(status=FrameStatus.LOST, rmse=tr.rmse)
@@ -358,7 +421,8 @@ class DSO:
             "keyframe_ms": float(ms[kf].mean()) if kf.any() else float("nan"),
             "frame_ms": ms.tolist(),
         }
-        m = {"settings": self.s.to_dict(), "n_keyframes": int(kf.sum()),
+        m = {"settings": self.base_s.to_dict(), "noise_factor": self.noise_factor, "prefilter_sigma": self.prefilter,
+             "noise_sigma_first_frame": self.noise_sigma0, "n_keyframes": int(kf.sum()),
              "work_size": [self.camera.width, self.camera.height],
              "segments_note": "each segment has its own VO frame (its first keyframe's camera) and scale"}
         if meta:

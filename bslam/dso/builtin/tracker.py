@@ -86,7 +86,7 @@ def _solve(H, g, lam):
         return np.zeros_like(g)
 
 
-def _track_level(img3, lv, intr, T, alpha, beta, s, iters, cutoff, prior_alpha, alpha0, prior_beta):
+def _track_level(img3, lv, intr, T, alpha, beta, s, iters, cutoff, prior_alpha, alpha0, prior_beta, beta0):
     u, v, rho, vals, w = lv
     if len(u) < 10:
         return T, alpha, beta, np.inf, 0, 0, 0
@@ -101,8 +101,8 @@ def _track_level(img3, lv, intr, T, alpha, beta, s, iters, cutoff, prior_alpha, 
         H[6, 6] += prior_alpha
         g[6] += prior_alpha * (al - alpha0)
         H[7, 7] += prior_beta
-        g[7] += prior_beta * be
-        E = E + prior_alpha * (al - alpha0) ** 2 + prior_beta * be**2
+        g[7] += prior_beta * (be - beta0)
+        E = E + prior_alpha * (al - alpha0) ** 2 + prior_beta * (be - beta0) ** 2
         return H, g, E, n_in, n_out, n_vis
 
     H, g, E, n_in, n_out, n_vis = acc(T, alpha, beta)
@@ -127,7 +127,7 @@ def _track_level(img3, lv, intr, T, alpha, beta, s, iters, cutoff, prior_alpha, 
 
 
 def track(ref: TrackRef, new_pyr, T_init, alpha_init, beta_init, s, alpha0=0.0, prior_alpha=0.0,
-          prior_beta=0.0, hypotheses=(), last_rmse=None) -> TrackResult:
+          prior_beta=0.0, hypotheses=(), last_rmse=None, beta0=0.0) -> TrackResult:
     """Align ``new_pyr`` to ``ref`` starting from ``T_init`` (ref -> new); see module docstring.
 
     ``hypotheses`` are further initial poses tried (in order) when the first result's RMSE is
@@ -146,7 +146,7 @@ def track(ref: TrackRef, new_pyr, T_init, alpha_init, beta_init, s, alpha0=0.0, 
             cutoff = s.outlier_energy * (1.5 if lvl > 0 else 1.0)
             T, al, be, E, n_in, n_out, n_vis = _track_level(
                 new_pyr[lvl], ref.levels[lvl], ref.intr[lvl], T, al, be, s, s.track_iters, cutoff,
-                prior_alpha, alpha0, prior_beta)
+                prior_alpha, alpha0, prior_beta, beta0)
             rms.append(float(np.sqrt(E / max(1, (n_in + n_out) * len(K.PATTERN)))))
             if best is not None and lvl == nlev - 1 and rms[-1] > 2.0 * best.per_level_rmse[0]:
                 break  # hopeless hypothesis: stop at the coarsest level

@@ -297,9 +297,15 @@ class Window:
         """Remove points ``mask`` by Schur complement of their residuals into the prior."""
         if not mask.any():
             return
+        if not self.s.marginalize_points:
+            self.points = self.points.subset(~mask)
+            return
         pts = self.points.subset(mask)
         H, g, Hpp, bpp, Hpf, E, e_res = self._accumulate(pts, True)
-        ok = Hpp > 1e-9
+        # only well-observed inlier points carry information into the prior; the others are dropped
+        nobs = np.isfinite(e_res).sum(axis=1)
+        emean = np.nansum(e_res, axis=1) / np.maximum(nobs, 1) / P
+        ok = (Hpp > 1e-9) & (nobs >= self.s.marg_min_obs) & (emean < self.s.huber**2)
         Hs, gs = K.schur_points(H, g, Hpp, bpp, Hpf, 0.0, ok)
         self._recenter_prior()
         self.Hp = self.Hp + 0.5 * (Hs + Hs.T)

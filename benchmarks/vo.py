@@ -1,0 +1,159 @@
+"""Built-in DSO accuracy and speed on the shipped worlds: ``python benchmarks/vo.py``.
+
+For each world (default: all shipped worlds) the first ``--frames`` frames of its default
+trajectory are rendered once (ideal images, ``--width x --height``, ``--spp``, ``--max-depth``) into
+``--cache-dir`` (reused by later runs), then the built-in DSO runs with each ``--presets`` entry.
+One table is printed, one row per world and preset:
+
+* ``frames``, ``tracked %`` (frames with status TRACKED), ``segments`` (restarts + 1);
+* ``ATE m`` / ``ATE %``: RMSE of the camera positions over all frames with a pose after a Sim(3)
+  alignment (:func:`bslam.geometry.umeyama`) to the ground truth, absolute and in % of the
+  ground-truth path length of those frames (each segment aligned on its own if there were restarts);
+* ``scale drift %``: ``s_last / s_first - 1`` where ``s_*`` are the Sim(3) scales fitted on the
+  first and the last third of the tracked frames;
+* ``fps`` (frames / processing time), ``ms/frame`` (tracked non-keyframes), ``ms/KF``;
+* targets (issue 7): tracked >= 95 %, ATE <= 0.5 % of the length; default >= 5 fps, fast >= 15 fps
+  at 640x480 on 2 cores.
+
+With ``BSLAM_DSO_BIN`` set and the ``upstream`` backend available, upstream DSO runs on the same
+sequences (preset 0 for ``default``, 2 for ``fast``) and its rows are printed under ours.
+``--sequence DIR`` (repeatable) benchmarks existing sequence folders instead of rendering.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _metrics(res, gt_T) -> dict:
+    from bslam.geometry import umeyama
+
+    m = res.has_pose
+    out = {"frames": len(res.t_s), "tracked": 100.0 * float(np.mean(res.tracked)), "segments": 0,
+           "ate_m": float("nan"), "ate_pct": float("nan"), "drift_pct": float("nan")}
+    if m.sum() < 3:
+        return out
+    segs = sorted(set(res.segment[m].tolist()))
+    out["segments"] = len(segs)
+    err2 = []
+    for sg in segs:
+        ms = m & (res.segment == sg)
+        if ms.sum() < 3:
+            continue
+        p, g = res.T_vo_cam[ms, :3, 3], gt_T[ms, :3, 3]
+        sim = umeyama(p, g, with_scale=True)
+        err2.append(np.sum((sim.apply_points(p) - g) ** 2, axis=1))
+    e = np.concatenate(err2)
+    gp = gt_T[m, :3, 3]
+    length = float(np.sum(np.linalg.norm(np.diff(gp, axis=0), axis=1)))
+    out["ate_m"] = float(np.sqrt(np.mean(e)))
+    out["ate_pct"] = 100.0 * out["ate_m"] / max(length, 1e-9)
+    # scale drift within the largest segment
+    sg = max(segs, key=lambda s_: int(np.sum(m & (res.segment == s_))))
+    idx = np.nonzero(m & (res.segment == sg))[0]
+    if len(idx) >= 30:
+        k = len(idx) // 3
+        s0 = umeyama(res.T_vo_cam[idx[:k], :3, 3], gt_T[idx[:k], :3, 3]).scale
+        s1 = umeyama(res.T_vo_cam[idx[-k:], :3, 3], gt_T[idx[-k:], :3, 3]).scale
+        out["drift_pct"] = 100.0 * (s1 / s0 - 1.0)
+    return out
+
+
+def _render(world: str, args) -> Path:
+    from bslam.render.sequence import render_scene
+
+    d = Path(args.cache_dir) / f"{world}_{args.width}x{args.height}_{args.frames}_spp{args.spp}_d{args.max_depth}"
+    print(f"[vo bench] rendering {world} -> {d} (resumes if interrupted)", file=sys.stderr, flush=True)
+    render_scene(world, d, frames=args.frames, spp=args.spp, width=args.width, height=args.height,
+                 max_depth=args.max_depth, progress=False)
+    return d
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worlds", default=None, help="comma-separated world names (default: all shipped)")
+    ap.add_argument("--sequence", action="append", default=[], help="existing sequence folder(s) instead")
+    ap.add_argument("--frames", type=int, default=250)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--max-depth", type=int, default=2, help="path depth of the render (2 = direct light)")
+    ap.add_argument("--presets", default="default,fast")
+    ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
+    args = ap.parse_args(argv)
+
+    from bslam.dso.builtin import run_builtin
+    from bslam.dso.interface import backend_names, get_backend
+    from bslam.sequence import Sequence
+
+    if args.sequence:
+        seq_dirs = [Path(p) for p in args.sequence]
+    else:
+        from bslam.scenes import WORLD_NAMES
+
+        worlds = args.worlds.split(",") if args.worlds else list(WORLD_NAMES)
+        seq_dirs = [_render(w, args) for w in worlds]
+    presets = args.presets.split(",")
+    upstream = None
+    if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names():
+        upstream = get_backend("upstream")
+
+    # compile (or load) the numba kernels once, outside the timings
+    t0 = time.perf_counter()
+    from bslam.dso.builtin import kernels  # noqa: F401
+
+    warm = Sequence.open(seq_dirs[0])
+    run_builtin(warm, preset="fast", max_frames=15)
+    compile_s = time.perf_counter() - t0
+
+    rows = []
+    for d in seq_dirs:
+        seq = Sequence.open(d)
+        gt = seq.ground_truth.T_world_cam
+        for p in presets:
+            res = run_builtin(seq, preset=p)
+            m = _metrics(res, gt)
+            tot = res.timings["total_s"]
+            m.update(world=d.name, backend=f"builtin/{p}", fps=len(seq) / tot if tot > 0 else float("nan"),
+                     ms_frame=res.timings["tracked_frame_ms"], ms_kf=res.timings["keyframe_ms"],
+                     kfs=int(res.is_keyframe.sum()))
+            rows.append(m)
+            if upstream is not None:
+                t1 = time.perf_counter()
+                ures = upstream(seq, preset=0 if p == "default" else 2)
+                wall = time.perf_counter() - t1
+                um = _metrics(ures, gt)
+                um.update(world=d.name, backend=f"upstream/{0 if p == 'default' else 2}", fps=len(seq) / wall,
+                          ms_frame=float("nan"), ms_kf=float("nan"), kfs=int(ures.is_keyframe.sum()))
+                rows.append(um)
+
+    hdr = (f"{'sequence':<34} {'backend':<16} {'frames':>6} {'tracked%':>8} {'segs':>4} {'KFs':>4} "
+           f"{'ATE m':>8} {'ATE %':>7} {'drift%':>7} {'fps':>6} {'ms/frm':>7} {'ms/KF':>7}")
+    print(f"built-in DSO benchmark ({args.width}x{args.height}; numba load/compile {compile_s:.1f} s; "
+          f"{os.cpu_count()} CPUs visible)")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        print(f"{r['world']:<34} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {r['segments']:>4d} "
+              f"{r['kfs']:>4d} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f} {r['drift_pct']:>7.2f} {r['fps']:>6.1f} "
+              f"{r['ms_frame']:>7.1f} {r['ms_kf']:>7.1f}")
+    ok_t = all(r["tracked"] >= 95 for r in rows if r["backend"].startswith("builtin"))
+    ok_a = all(r["ate_pct"] <= 0.5 for r in rows if r["backend"].startswith("builtin"))
+    print(f"targets: tracked >= 95% on every sequence: {'met' if ok_t else 'NOT met'}; "
+          f"ATE <= 0.5% of length: {'met' if ok_a else 'NOT met'}")
+    for p, tgt in (("default", 5.0), ("fast", 15.0)):
+        fp = [r["fps"] for r in rows if r["backend"] == f"builtin/{p}"]
+        if fp:
+            print(f"speed {p}: min {min(fp):.1f} fps (target >= {tgt:g} at 640x480 on 2 cores): "
+                  f"{'met' if min(fp) >= tgt else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
