@@ -252,3 +252,29 @@ def test_blender_export_script_round_trips_through_the_reader(tmp_path):
     assert bc.fx_px == pytest.approx(35.0 / 36.0 * 640)
     with pytest.raises(ValueError, match="non-finite"):
         mod.matrix_rows([[float("nan")] * 4] * 4)
+
+
+@pytest.mark.parametrize("origin, up, target, tag, expect", [
+    ("0,0,1.5", "0,0,1", "0,10,1.5", "", "z"),      # Z-up file, upright camera
+    ("0,1.5,0", "0,1,0", "0,1.5,-10", "", "y"),     # Y-up file (add-on style), upright camera
+    ("0,1.5,0", "0,1,0", "0,1.5,-10", "<!-- bslam:up_axis=z -->", "z"),  # an explicit tag wins over the sensor
+])
+def test_up_axis_rule(tmp_path, origin, up, target, tag, expect):
+    xml = tmp_path / "s.xml"
+    xml.write_text(f"""<scene version="3.0.0">{tag}
+      <sensor type="perspective"><float name="fov" value="60"/>
+        <transform name="to_world"><lookat origin="{origin}" target="{target}" up="{up}"/></transform>
+        <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/></film>
+      </sensor></scene>""")
+    h = load_scene(xml)
+    assert h.up_axis == expect
+    assert load_scene(xml, up_axis="y" if expect == "z" else "z").up_axis != expect  # explicit argument wins
+    if not tag:  # with the right up-axis the level camera is level and 1.5 m high in our world
+        assert abs(h.xml_T_world_cam[2, 2]) < 1e-6 and h.xml_T_world_cam[2, 3] == pytest.approx(1.5)
+
+
+def test_params_pass_through_to_the_xml_sensor():
+    h = load_scene("city_loop", params={"resx": 320, "resy": 240, "spp": 2})
+    assert (h.xml_camera.width, h.xml_camera.height) == (320, 240)
+    assert h.xml_camera.fx == pytest.approx(160.0 / math.tan(math.radians(35.0)), rel=1e-5)
+    assert h.info()["params"] == {"resx": "320", "resy": "240", "spp": "2"}
