@@ -278,3 +278,13 @@ def test_params_pass_through_to_the_xml_sensor():
     assert (h.xml_camera.width, h.xml_camera.height) == (320, 240)
     assert h.xml_camera.fx == pytest.approx(160.0 / math.tan(math.radians(35.0)), rel=1e-5)
     assert h.info()["params"] == {"resx": "320", "resy": "240", "spp": "2"}
+
+
+def test_cli_build_writes_the_same_world(tmp_path, capsys):
+    from bslam.cli import main
+
+    assert main(["scenes", "build", "--out", str(tmp_path), "--names", "venice_loop"]) == 0
+    assert "venice_loop" in capsys.readouterr().out
+    assert _files(tmp_path, "venice_loop") == _files(SHIPPED_DIR, "venice_loop")
+    assert main(["scenes", "build", "--out", str(tmp_path), "--names", "atlantis"]) == 2
+    assert "unknown world" in capsys.readouterr().err
