@@ -325,9 +325,10 @@ def asphalt(rng: np.random.Generator, size_m: float = 8.0, texel_m: float = 0.01
     """Asphalt: aggregate speckle (2-8 texels), tar patches and cracks (0.2-3 m), wear (1-8 m)."""
     n = int(round(size_m / texel_m))
     agg = band_noise(rng, n, n, 2.0, 6.0, 0.3)
+    grit = band_noise(rng, n, n, 6.0, 16.0, 0.5)
     mid = band_noise(rng, n, n, 10.0, 80.0, 1.0)
     big = band_noise(rng, n, n, 60.0, n, 1.5)
-    v = 1.0 + 0.11 * agg + 0.06 * mid + 0.08 * big
+    v = 1.0 + 0.13 * agg + 0.10 * grit + 0.08 * mid + 0.08 * big
     pebble = _smooth_step(1.6, 2.2, band_noise(rng, n, n, 2.0, 4.0, 0.0))
     v = v + 0.25 * pebble
     img = _color(base, n, n) * v[..., None]
