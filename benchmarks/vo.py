@@ -11,7 +11,9 @@ One table is printed, one row per world and preset:
   ground-truth path length of those frames (each segment aligned on its own if there were restarts);
 * ``scale drift %``: ``s_last / s_first - 1`` where ``s_*`` are the Sim(3) scales fitted on the
   first and the last third of the tracked frames;
-* ``fps`` (frames / processing time), ``ms/frame`` (tracked non-keyframes), ``ms/KF``;
+* ``fps`` (frames / wall-clock processing time, image decoding excluded), ``fpsCPU`` (frames /
+  process CPU time - what an idle core gives on a shared machine), ``ms/frame`` (tracked
+  non-keyframes, wall clock), ``ms/KF``;
 * targets (issue 7): tracked >= 95 %, ATE <= 0.5 % of the length; default >= 5 fps, fast >= 15 fps
   at 640x480 on 2 cores.
 
@@ -120,7 +122,9 @@ def main(argv=None) -> int:
             res = run_builtin(seq, preset=p)
             m = _metrics(res, gt)
             tot = res.timings["total_s"]
+            cpu = res.timings["cpu_total_s"]
             m.update(world=d.name, backend=f"builtin/{p}", fps=len(seq) / tot if tot > 0 else float("nan"),
+                     fps_cpu=len(seq) / cpu if cpu > 0 else float("nan"),
                      ms_frame=res.timings["tracked_frame_ms"], ms_kf=res.timings["keyframe_ms"],
                      kfs=int(res.is_keyframe.sum()))
             rows.append(m)
@@ -130,28 +134,32 @@ def main(argv=None) -> int:
                 wall = time.perf_counter() - t1
                 um = _metrics(ures, gt)
                 um.update(world=d.name, backend=f"upstream/{0 if p == 'default' else 2}", fps=len(seq) / wall,
+                          fps_cpu=float("nan"),
                           ms_frame=float("nan"), ms_kf=float("nan"), kfs=int(ures.is_keyframe.sum()))
                 rows.append(um)
 
     hdr = (f"{'sequence':<34} {'backend':<16} {'frames':>6} {'tracked%':>8} {'segs':>4} {'KFs':>4} "
-           f"{'ATE m':>8} {'ATE %':>7} {'drift%':>7} {'fps':>6} {'ms/frm':>7} {'ms/KF':>7}")
+           f"{'ATE m':>8} {'ATE %':>7} {'drift%':>7} {'fps':>6} {'fpsCPU':>6} {'ms/frm':>7} {'ms/KF':>7}")
     print(f"built-in DSO benchmark ({args.width}x{args.height}; numba load/compile {compile_s:.1f} s; "
           f"{os.cpu_count()} CPUs visible)")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         print(f"{r['world']:<34} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {r['segments']:>4d} "
-              f"{r['kfs']:>4d} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f} {r['drift_pct']:>7.2f} {r['fps']:>6.1f} "
+              f"{r['kfs']:>4d} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f} {r['drift_pct']:>7.2f} {r['fps']:>6.1f} {r['fps_cpu']:>6.1f} "
               f"{r['ms_frame']:>7.1f} {r['ms_kf']:>7.1f}")
     ok_t = all(r["tracked"] >= 95 for r in rows if r["backend"].startswith("builtin"))
     ok_a = all(r["ate_pct"] <= 0.5 for r in rows if r["backend"].startswith("builtin"))
     print(f"targets: tracked >= 95% on every sequence: {'met' if ok_t else 'NOT met'}; "
           f"ATE <= 0.5% of length: {'met' if ok_a else 'NOT met'}")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (fps = wall clock; "
+          "fpsCPU = frames per second of process CPU time, i.e. on an idle core)")
     for p, tgt in (("default", 5.0), ("fast", 15.0)):
-        fp = [r["fps"] for r in rows if r["backend"] == f"builtin/{p}"]
-        if fp:
-            print(f"speed {p}: min {min(fp):.1f} fps (target >= {tgt:g} at 640x480 on 2 cores): "
-                  f"{'met' if min(fp) >= tgt else 'NOT met'}")
+        for key in ("fps", "fps_cpu"):
+            fp = [r[key] for r in rows if r["backend"] == f"builtin/{p}"]
+            if fp:
+                print(f"speed {p} ({key}): min {min(fp):.1f} (target >= {tgt:g} fps at 640x480 on 2 cores): "
+                      f"{'met' if min(fp) >= tgt else 'NOT met'}")
     return 0
 
 

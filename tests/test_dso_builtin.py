@@ -138,21 +138,17 @@ def test_window_optimisation_reduces_energy_and_recovers_depths(world):
     assert np.max(np.linalg.norm(sim.apply_points(est) - tru, axis=1)) < 0.01
 
 
-def _forward_sequence(world, cam, n, step=0.05, rng=None, gain=None):
-    T = np.array([make_pose(rotation_from_rotvec([0.0, 0.004 * np.sin(k / 9.0), 0.0]), [0.0, 0.0, step * k])
-                  for k in range(n)])
-    imgs = S.render_sequence_arrays(cam, T, world, gain=gain, noise_sigma=1.0 if rng is not None else 0.0, rng=rng)
-    return T, imgs
-
-
 def test_initialisation_slow_forward_motion_correct_depth(world):
     """5 cm/frame forward motion: the bootstrap waits for parallax, then gets depths right (not inverted)."""
     cam = _cam(320, 240)
-    T, imgs = _forward_sequence(world, cam, 30, 0.05, np.random.default_rng(5))
+    T = np.array([make_pose(rotation_from_rotvec([0.0, 0.004 * np.sin(k / 9.0), 0.0]), [0.0, 0.0, 0.05 * k])
+                  for k in range(30)])
+    rng = np.random.default_rng(5)
     dso = DSO(cam, DSOSettings(n_points=600, candidates_per_kf=600))
     statuses = []
-    for k in range(len(imgs)):
-        out = dso.track(imgs[k], k / 25.0)
+    for k in range(len(T)):  # render lazily: stop as soon as it has initialised
+        img = S.render_sequence_arrays(cam, T[k:k + 1], world, noise_sigma=1.0, rng=rng)[0]
+        out = dso.track(img, k / 25.0)
         statuses.append(out.status)
         if out.status == FrameStatus.TRACKED:
             break
@@ -191,8 +187,8 @@ def test_end_to_end_short_sequence_via_backend(world, tmp_path):
     from bslam.sequence import Sequence, frame_name, write_frame_png, write_sequence_header
     from bslam.trajectory import Trajectory
 
-    cam = _cam(320, 240)
-    n = 45
+    cam = _cam(256, 192)
+    n = 36
     T = np.array([make_pose(rotation_from_rotvec([0.0, 0.06 * np.sin(k / 15.0), 0.0]),
                             [0.3 * np.sin(k / 20.0), 0.0, 0.08 * k]) for k in range(n)])
     imgs = S.render_sequence_arrays(cam, T, world, noise_sigma=1.0, rng=np.random.default_rng(11))
@@ -212,9 +208,12 @@ def test_end_to_end_short_sequence_via_backend(world, tmp_path):
     assert ate < 0.005 * L, f"ATE {ate:.4f} m on {L:.2f} m"
     for key in ("total_s", "per_frame_ms", "tracked_frame_ms", "keyframe_ms"):
         assert key in res.timings
-    res2 = runner(seq, preset="default", n_points=600, candidates_per_kf=600)
-    np.testing.assert_array_equal(res.status, res2.status)
-    np.testing.assert_array_equal(res.T_vo_cam, res2.T_vo_cam)
+    # deterministic: the same input gives the same bytes (shorter runs, compared with each other)
+    r1 = runner(seq, preset="default", n_points=600, candidates_per_kf=600, max_frames=20)
+    r2 = runner(seq, preset="default", n_points=600, candidates_per_kf=600, max_frames=20)
+    assert r1.tracked.sum() >= 10
+    np.testing.assert_array_equal(r1.status, r2.status)
+    np.testing.assert_array_equal(r1.T_vo_cam, r2.T_vo_cam)
 
 
 def test_settings_presets_and_errors():

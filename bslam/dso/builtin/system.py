@@ -167,6 +167,7 @@ class DSO:
     def track(self, image, t_s: float, exposure_ms: float | None = None) -> FrameOutput:
         """Process one frame (uint8 gray ``(H,W)`` at the camera's size) and return its output."""
         t0 = time.perf_counter()
+        c0 = time.process_time()
         idx = len(self.records)
         if self.records and not t_s > self.records[-1]["t_s"]:
             raise InputError(f"frame {idx}: timestamps must increase ({t_s} after {self.records[-1]['t_s']})")
@@ -193,6 +194,7 @@ class DSO:
         else:
             self._track_step(idx, t_s, exposure, img)
         rec["ms"] = 1e3 * (time.perf_counter() - t0)
+        rec["cpu_ms"] = 1e3 * (time.process_time() - c0)
         return self._output(idx)
 
     def _output(self, idx) -> FrameOutput:
@@ -413,6 +415,7 @@ class DSO:
                 seg[i] = r["segment"]
         kf = np.array([bool(r["is_kf"]) for r in self.records])
         ms = np.array([r["ms"] for r in self.records])
+        cpu = np.array([r.get("cpu_ms", np.nan) for r in self.records])
         trk = (st == FrameStatus.TRACKED) & ~kf
         timings = {
             "total_s": float(ms.sum() / 1e3),
@@ -420,6 +423,10 @@ class DSO:
             "tracked_frame_ms": float(ms[trk].mean()) if trk.any() else float("nan"),
             "keyframe_ms": float(ms[kf].mean()) if kf.any() else float("nan"),
             "frame_ms": ms.tolist(),
+            # process CPU time (all threads of this process): the cost on an otherwise idle machine
+            "cpu_total_s": float(np.nansum(cpu) / 1e3),
+            "cpu_tracked_frame_ms": float(np.nanmean(cpu[trk])) if trk.any() else float("nan"),
+            "cpu_keyframe_ms": float(np.nanmean(cpu[kf])) if kf.any() else float("nan"),
         }
         m = {"settings": self.base_s.to_dict(), "noise_factor": self.noise_factor, "prefilter_sigma": self.prefilter,
              "noise_sigma_first_frame": self.noise_sigma0, "n_keyframes": int(kf.sum()),

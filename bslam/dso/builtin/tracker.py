@@ -107,21 +107,26 @@ def _track_level(img3, lv, intr, T, alpha, beta, s, iters, cutoff, prior_alpha, 
 
     H, g, E, n_in, n_out, n_vis = acc(T, alpha, beta)
     lam = 0.01
+    n_rej = 0
     for _ in range(iters):
         d = _solve(H, g, lam)
         T2 = exp_se3(d[:6]) @ T
         a2, b2 = alpha + d[6], beta + d[7]
         H2, g2, E2, n_in2, n_out2, n_vis2 = acc(T2, a2, b2)
         # compare energies normalised by the number of visible points (points may leave the image)
-        if n_vis2 > 0 and E2 / max(n_vis2, 1) < E / max(n_vis, 1):
+        e_old, e_new = E / max(n_vis, 1), E2 / max(n_vis2, 1)
+        if n_vis2 > 0 and e_new < e_old:
             T, alpha, beta = T2, a2, b2
             H, g, E, n_in, n_out, n_vis = H2, g2, E2, n_in2, n_out2, n_vis2
             lam = max(lam * 0.5, 1e-4)
-            if np.abs(d[:6]).max() < 2e-5 and abs(d[6]) < 1e-4 and abs(d[7]) < 1e-2:
+            n_rej = 0
+            converged = np.abs(d[:6]).max() < 2e-5 and abs(d[6]) < 1e-4 and abs(d[7]) < 1e-2
+            if converged or (e_old - e_new) < 1e-3 * e_old:  # (relative energy decrease < 0.1 %)
                 break
         else:
             lam *= 4.0
-            if lam > 1e4:
+            n_rej += 1
+            if n_rej >= 2:
                 break
     return normalize(T), alpha, beta, E, n_in, n_out, n_vis
 
