@@ -240,3 +240,17 @@ def test_texture_orientation_on_walls(tmp_path):
     (tmp_path / "t.png").write_bytes(texture_png_bytes(img2))
     out2 = np.array(mi.render(load_scene(xml).scene, sensor=sensor, spp=4)).mean(axis=2)
     assert out2[:, -10:].mean() > 0.5 and out2[:, :10].mean() < 0.05
+
+
+def test_preview_cli_writes_png(tmp_path, capsys):
+    import cv2
+
+    from bslam.cli import main
+
+    out = tmp_path / "v.png"
+    assert main(["scenes", "preview", "city_loop", "--out", str(out), "--width", "40", "--height", "30",
+                 "--spp", "4", "--frame", "100", "--yaw", "30"]) == 0
+    img = cv2.imread(str(out))
+    assert img.shape == (30, 40, 3) and 40 < img.mean() < 220 and img.std() > 10
+    assert main(["scenes", "preview", "city_loop", "--out", str(out), "--frame", "99999"]) == 2
+    assert "out of range" in capsys.readouterr().err

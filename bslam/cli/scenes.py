@@ -25,6 +25,19 @@ def register(sub) -> None:
     i.add_argument("--up-axis", choices=("z", "y"), default=None, help="override the up-axis rule")
     i.set_defaults(func=_info)
 
+    v = cmds.add_parser("preview", help="render one auto-exposed view of a world's trajectory to a PNG")
+    v.add_argument("scene", help="shipped world name or path to a Mitsuba XML")
+    v.add_argument("--out", required=True, help="output PNG")
+    v.add_argument("--frame", type=int, default=0, help="trajectory frame (default 0)")
+    v.add_argument("--trajectory", default=None, help="TUM file (default: the world's own trajectory)")
+    v.add_argument("--width", type=int, default=320)
+    v.add_argument("--height", type=int, default=240)
+    v.add_argument("--spp", type=int, default=32)
+    v.add_argument("--yaw", type=float, default=0.0, help="turn the camera left by this many degrees")
+    v.add_argument("--sun", type=float, nargs=2, default=None, metavar=("AZ", "EL"), help="sun azimuth, elevation [deg]")
+    v.add_argument("--up-axis", choices=("z", "y"), default=None)
+    v.set_defaults(func=_preview)
+
 
 def _mb(n: int) -> str:
     return f"{n / 1e6:.2f} MB"
@@ -69,4 +82,18 @@ def _info(args) -> int:
     if h.sun_direction_world is not None:
         d["sun_direction_world"] = [round(float(v), 6) for v in h.sun_direction_world]
     print(json.dumps(d, indent=2))
+    return 0
+
+
+def _preview(args) -> int:
+    from bslam.scenes import preview
+
+    tr = None
+    if args.trajectory:
+        from bslam.trajectory import read_tum
+
+        tr = read_tum(args.trajectory)
+    out = preview(args.scene, args.out, frame=args.frame, width=args.width, height=args.height, spp=args.spp,
+                  yaw_deg=args.yaw, sun=tuple(args.sun) if args.sun else None, up_axis=args.up_axis, trajectory=tr)
+    print(f"wrote {out}")
     return 0

@@ -1,0 +1,53 @@
+"""Quick look at a world: render one view of its default trajectory to an 8-bit PNG (auto exposure)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bslam.errors import InputError
+from bslam.fsutil import atomic_write_bytes
+
+__all__ = ["preview"]
+
+
+def preview(source, out_png, *, frame: int = 0, width: int = 320, height: int = 240, spp: int = 32,
+            yaw_deg: float = 0.0, sun=None, up_axis=None, trajectory=None) -> Path:
+    """Render frame ``frame`` of ``trajectory`` (default: the world's own) to ``out_png`` and return the path.
+
+    Exposure: linear radiance is scaled so the median pixel is 0.18, then sRGB-encoded. ``yaw_deg``
+    turns the camera about the world's vertical axis (positive = left). Not a data-set renderer
+    (see ``bslam render``): for looking at worlds only.
+    """
+    import cv2
+
+    from bslam import geometry as geo
+    from bslam.backend import mitsuba
+    from bslam.scenes.loader import load_scene
+
+    if width < 1 or height < 1 or spp < 1:
+        raise InputError(f"preview: width, height and spp must be >= 1, got {width}, {height}, {spp}")
+    mi = mitsuba()
+    h = load_scene(source, sun=sun, up_axis=up_axis)
+    tr = trajectory if trajectory is not None else h.default_trajectory()
+    if not -len(tr) <= frame < len(tr):
+        raise InputError(f"preview: frame {frame} out of range (trajectory has {len(tr)} poses)")
+    T = np.array(tr.T_world_cam[frame])
+    T[:3, :3] = geo.rotation_about_axis([0.0, 0.0, 1.0], np.radians(yaw_deg)) @ T[:3, :3]
+    fov = h.xml_camera.fov_x_deg if h.xml_camera is not None else 70.0
+    sensor = mi.load_dict({
+        "type": "perspective", "fov": float(fov), "fov_axis": "x",
+        "to_world": mi.ScalarTransform4f(h.sensor_to_world(T)[0]), "near_clip": 0.05, "far_clip": 5000.0,
+        "sampler": {"type": "ldsampler", "sample_count": int(spp)},
+        "film": {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"}},
+    })
+    img = np.array(mi.render(h.scene, sensor=sensor, spp=int(spp)))[..., :3]
+    med = float(np.median(img.mean(axis=2)))
+    x = np.clip(img * (0.18 / max(med, 1e-6)), 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)  # sRGB encoding
+    u8 = np.round(srgb * 255.0).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(u8[..., ::-1]))
+    if not ok:  # pragma: no cover
+        raise InputError("preview: OpenCV could not encode the image")
+    return atomic_write_bytes(Path(out_png), buf.tobytes())
