@@ -18,7 +18,9 @@ State (see :class:`AwareLayout`)::
   prior orientation of the VO frame (for DSO: the first camera's orientation, CV axes, so "up" is
   the VO frame's -y). ``rotation="yaw"`` estimates only the heading, ``phi = (0, 0, psi)``;
   ``rotation="full"`` all three components,
-* ``t`` — world position of the VO origin [m] (needed only when VO *positions* are fused).
+* ``t`` — world position of the VO origin [m] (needed only when VO *positions* are fused),
+* ``kap`` — drift rate of ``lam`` per metre travelled (``scale_rate=True``, default):
+  ``lam' = lam + kap |v| dt``.
 
 The world velocity is ``v = R u / s``. Process model (:func:`process_model`): constant velocity,
 ``p' = p + dt R u / s``, ``u' = u``, with white world acceleration of PSD ``q = sigma_acc^2``, and
@@ -128,6 +130,7 @@ class AwareLayout:
 
     rotation: str = "yaw"
     translation: bool = False
+    scale_rate: bool = False
 
     def __post_init__(self):
         if self.rotation not in ("yaw", "full"):
@@ -159,8 +162,13 @@ class AwareLayout:
         return slice(7 + self.n_rot, 10 + self.n_rot) if self.translation else None
 
     @property
+    def kap(self) -> int | None:
+        """Index of the log-scale drift rate per metre (``None`` without ``scale_rate``)."""
+        return 7 + self.n_rot + (3 if self.translation else 0) if self.scale_rate else None
+
+    @property
     def n(self) -> int:
-        return 7 + self.n_rot + (3 if self.translation else 0)
+        return 7 + self.n_rot + (3 if self.translation else 0) + (1 if self.scale_rate else 0)
 
     def phi3(self, x) -> np.ndarray:
         """Rotation vectors ``(..., 3)`` of the correction ``Exp(phi)``."""
@@ -194,6 +202,9 @@ class AwareEKFConfig:
     sigma_rot_t : rotation random walk [rad/sqrt(s)]
     sigma_trans_t, sigma_trans_m : translation random walk [m/sqrt(s)], [m/sqrt(m)] (position mode:
         absorbs VO position drift)
+    scale_rate : add the log-scale drift rate per metre ``kap`` to the state, ``lam' = lam + kap |v| dt``
+        (a monocular VO's scale drifts steadily; a plain random walk lags behind such a ramp)
+    sigma_kappa_m, sigma_kappa0 : random walk of ``kap`` [1/m per sqrt(m)] and its prior std [1/m]
     p0, sigma_p0 : initial position [m] (``None``: the first GNSS fix, else zeros) and its std [m]
     v0, sigma_v0 : initial velocity [m/s] and std [m/s]
     scale0, sigma_lam0 : initial VO scale [VO units/m] and std of its logarithm
@@ -212,10 +223,13 @@ class AwareEKFConfig:
     sigma_vo: float = 0.1
     sigma_vo_rel: float = 0.0
     sigma_lam_t: float = 0.0
-    sigma_lam_m: float = 0.003
+    sigma_lam_m: float = 0.001
     sigma_rot_t: float = 1e-4
     sigma_trans_t: float = 0.0
     sigma_trans_m: float = 0.01
+    scale_rate: bool = True
+    sigma_kappa_m: float = 1e-5
+    sigma_kappa0: float = 1e-3
     p0: tuple | None = None
     sigma_p0: float = 3.0
     v0: tuple = (0.0, 0.0, 0.0)
@@ -236,6 +250,7 @@ class AwareEKFConfig:
             raise ConfigError(f"gnss_axes must be 'xy' or 'xyz', got {self.gnss_axes!r}")
         AwareLayout(self.rotation)
         for k in ("sigma_acc", "sigma_vo", "sigma_vo_rel", "sigma_lam_t", "sigma_lam_m", "sigma_rot_t",
+                  "sigma_kappa_m", "sigma_kappa0",
                   "sigma_trans_t", "sigma_trans_m", "sigma_p0", "sigma_v0", "sigma_lam0", "sigma_rot0_deg",
                   "sigma_t0"):
             v = getattr(self, k)
@@ -251,7 +266,7 @@ class AwareEKFConfig:
 
     @property
     def layout(self) -> AwareLayout:
-        return AwareLayout(self.rotation, self.vo_measurement == "position")
+        return AwareLayout(self.rotation, self.vo_measurement == "position", self.scale_rate)
 
 
 # ----------------------------------------------------------------------------- models (pure)
@@ -296,8 +311,19 @@ def process_model(x, dt: float, layout: AwareLayout, cfg: AwareEKFConfig, R0):
     Q[:, 0:3, layout.u] = Qpu
     Q[:, layout.u, 0:3] = np.swapaxes(Qpu, -1, -2)
     Q[:, i3 + 3, i3 + 3] = (q * dt * s**2)[:, None]
-    dist = np.linalg.norm(w, axis=1) * dt
+    speed = np.linalg.norm(w, axis=1)
+    dist = speed * dt
     Q[:, layout.lam, layout.lam] = cfg.sigma_lam_t**2 * dt + cfg.sigma_lam_m**2 * dist
+    if layout.kap is not None:
+        # lam' = lam + kap |w| dt:  dlam'/dkap = |w| dt,  dlam'/dlam = 1 - kap |w| dt,
+        # dlam'/du = kap dt w^T R / (s |w|)   (dlam'/dphi = 0: w^T [w]x = 0)
+        kap = x[:, layout.kap]
+        xn[:, layout.lam] = x[:, layout.lam] + kap * dist
+        F[:, layout.lam, layout.kap] = dist
+        F[:, layout.lam, layout.lam] = 1.0 - kap * dist
+        wh = w / np.maximum(speed, 1e-12)[:, None]
+        F[:, layout.lam, layout.u] = (kap * dt)[:, None] * np.einsum("bi,bij->bj", wh, R) / s[:, None]
+        Q[:, layout.kap, layout.kap] = cfg.sigma_kappa_m**2 * dist
     r = np.arange(layout.rot.start, layout.rot.stop)
     Q[:, r, r] = cfg.sigma_rot_t**2 * dt
     if layout.t is not None:
@@ -591,6 +617,8 @@ def run_aware_ekf(
     if lay.t is not None:
         x[:, lay.t] = x[:, 0:3]
         P0[lay.t] = cfg.sigma_t0**2
+    if lay.kap is not None:
+        P0[lay.kap] = cfg.sigma_kappa0**2
     R_init, _ = _rotation(x, lay, R0)
     x[:, lay.u] = cfg.scale0 * np.einsum("bji,j->bi", R_init, np.asarray(cfg.v0, dtype=np.float64))  # u = s R^T v
     P0[lay.u] = (cfg.scale0 * cfg.sigma_v0) ** 2
@@ -760,6 +788,8 @@ def state_names(layout: AwareLayout) -> tuple:
     names += ["yaw"] if layout.rotation == "yaw" else ["phi_x", "phi_y", "phi_z"]
     if layout.t is not None:
         names += ["t_x", "t_y", "t_z"]
+    if layout.kap is not None:
+        names += ["log_scale_rate_per_m"]
     return tuple(names)
 
 

@@ -1,0 +1,222 @@
+"""Scale- and alignment-aware EKF: Jacobians, recovery of a known VO similarity, NEES, observability."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.errors import ConfigError, InputError
+from bslam.eval.metrics import chi2_summary, nees
+from bslam.fusion import FusionCase, FusionInputs, run_case
+from bslam.fusion.aware_ekf import (
+    AwareEKFConfig,
+    AwareLayout,
+    left_jacobian_so3,
+    process_model,
+    run_aware_ekf,
+    vo_position_model,
+)
+from bslam.fusion.cases import paper_case
+from bslam.fusion.synthetic import synthetic_vo
+from bslam.gnss.simulate import GnssConfig, simulate_gnss
+from bslam.trajectory import loop
+
+
+def _num_jac(fun, x, eps=1e-6):
+    cols = []
+    for i in range(len(x)):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((fun(x + d) - fun(x - d)) / (2 * eps))
+    return np.array(cols).T
+
+
+@pytest.mark.parametrize("rotation", ["yaw", "full"])
+def test_process_and_position_jacobians_match_finite_differences(rotation):
+    rng = np.random.default_rng(0)
+    cfg = AwareEKFConfig(rotation=rotation, vo_measurement="position")
+    lay = cfg.layout
+    R0 = geo.rotation_about_axis([1.0, 0.2, 0.0], 0.7)
+    x = rng.normal(size=lay.n)
+    x[lay.lam] = -0.5
+    x[lay.kap] = 0.01
+    _, F, _ = process_model(x[None], 0.04, lay, cfg, R0)
+    Fn = _num_jac(lambda v: process_model(v[None], 0.04, lay, cfg, R0)[0][0], x)
+    np.testing.assert_allclose(F[0], Fn, atol=1e-8)
+    _, H = vo_position_model(x[None], lay, R0)
+    Hn = _num_jac(lambda v: vo_position_model(v[None], lay, R0)[0][0], x)
+    np.testing.assert_allclose(H[0], Hn, atol=1e-8)
+
+
+def test_left_jacobian_first_order_property():
+    phi = np.array([0.3, -0.5, 0.9])
+    d = 1e-6 * np.array([1.0, 2.0, -1.5])
+    lhs = geo.rotation_from_rotvec(phi + d)
+    rhs = geo.rotation_from_rotvec(left_jacobian_so3(phi) @ d) @ geo.rotation_from_rotvec(phi)
+    assert np.abs(lhs - rhs).max() < 1e-11
+
+
+def test_layout_indices():
+    lay = AwareLayout("full", translation=True, scale_rate=True)
+    assert (lay.rot, lay.t, lay.kap, lay.n) == (slice(7, 10), slice(10, 13), 13, 14)
+
+
+def _scenario(seed, laps=2.0, multipath=0.0):
+    gt = loop([[0, 0], [40, 0], [40, 25], [0, 25]], speed_mps=1.6667, corner_radius_m=5.0, laps=laps)
+    T_vo, truth = synthetic_vo(gt, scale=0.5, yaw_deg=8.0, scale_drift_per_m=2e-4, noise_pos_m=0.003,
+                               rng=np.random.default_rng(seed))
+    fixes = simulate_gnss(gt, GnssConfig(period_frames=50, sigma_h_m=1.0, sigma_v_m=1.0, multipath_prob=multipath),
+                          rng=np.random.default_rng(100 + seed))
+    return gt, truth, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt)
+
+
+def test_recovers_scale_and_yaw_and_beats_paper_velocity_case():
+    """Scale 0.5, yaw 8 deg, scale drift 2e-4/m, GPS every 50 frames (sigma 1 m), two laps."""
+    gt, truth, inp = _scenario(0)
+    aware = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
+                                params={"sigma_vo": 0.1}), inp)
+    paper = run_case(paper_case("vo-velocity", gps_period_frames=50), inp)
+    n = len(gt)
+    late = slice(n // 2, None)  # second lap: the path has turned four times
+    scale_err = aware.extras["scale"] / truth["scale"] - 1.0
+    yaw_err = aware.extras["yaw_deg"] - 8.0
+    print(f"scale err rms {100 * np.sqrt(np.mean(scale_err[late] ** 2)):.2f}%  final {100 * scale_err[-1]:.2f}%  "
+          f"yaw err rms {np.sqrt(np.mean(yaw_err[late] ** 2)):.2f} deg  final {yaw_err[-1]:.2f} deg  "
+          f"rmse aware {aware.rmse(gt).round(3)} paper case 4 {paper.rmse(gt).round(3)}")
+    assert np.sqrt(np.mean(scale_err[late] ** 2)) < 0.02
+    assert abs(scale_err[-1]) < 0.02
+    assert np.sqrt(np.mean(yaw_err[late] ** 2)) < 1.0
+    assert abs(yaw_err[-1]) < 1.0
+    ra, rp = aware.rmse(gt), paper.rmse(gt)
+    assert ra[0] < rp[0] and ra[1] < rp[1]
+    # the reported 1-sigma of the scale is honest: final error within 3 sigma
+    assert abs(math.log(aware.extras["scale"][-1] / truth["scale"][-1])) < 3 * aware.extras["scale_std_rel"][-1]
+
+
+@pytest.mark.slow
+def test_recovers_scale_and_yaw_over_seeds():
+    for seed in range(1, 5):
+        gt, truth, inp = _scenario(seed)
+        r = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
+                                params={"sigma_vo": 0.1}), inp)
+        late = slice(len(gt) // 2, None)
+        se = r.extras["scale"] / truth["scale"] - 1.0
+        ye = r.extras["yaw_deg"] - 8.0
+        print(seed, np.sqrt(np.mean(se[late] ** 2)), np.sqrt(np.mean(ye[late] ** 2)))
+        assert np.sqrt(np.mean(se[late] ** 2)) < 0.02 and abs(se[-1]) < 0.02
+        assert np.sqrt(np.mean(ye[late] ** 2)) < 1.0 and abs(ye[-1]) < 1.0
+
+
+def test_observability_roll_about_travel_direction_needs_a_turn():
+    """Full rotation: on the first straight (along +x) the rotation about x keeps its prior std; after the turn it drops."""
+    gt, truth, inp = _scenario(0, laps=0.75)
+    head = np.unwrap(np.arctan2(np.gradient(gt.positions[:, 1]), np.gradient(gt.positions[:, 0])))
+    turn_start = int(np.argmax(np.abs(head - head[0]) > math.radians(1.0)))
+    second_turn = int(np.argmax(np.abs(head - head[0]) > math.radians(91.0)))
+    from bslam.fusion.aware_ekf import fusion_arrays
+
+    a = fusion_arrays(inp, FusionCase("a", gps="xyz", vo="velocity", gps_period_frames=50))
+    res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], a["gnss_cov"], R0=a["R0"],
+                        config=AwareEKFConfig(rotation="full", sigma_vo=0.1, sigma_rot0_deg=5.0))
+    sx = res.rot_std_about_deg([1.0, 0.0, 0.0])
+    sz = res.rot_std_about_deg([0.0, 0.0, 1.0])
+    print(f"std about travel axis x: before turn {sx[turn_start - 1]:.2f} deg, after next straight "
+          f"{sx[second_turn - 1]:.2f} deg; about z (yaw): {sz[turn_start - 1]:.2f} -> {sz[second_turn - 1]:.2f} deg")
+    assert sx[turn_start - 1] > 0.95 * 5.0  # unobservable: still the prior
+    assert sz[turn_start - 1] < 0.5 * 5.0  # heading is seen on the straight already
+    assert sx[second_turn - 1] < 0.6 * sx[turn_start - 1]
+
+
+def _simulate_model(cfg, R0, B, N, period, rng):
+    """Truth and measurements drawn from the filter's own model (half steps, midpoint VO velocity)."""
+    lay = cfg.layout
+    n = lay.n
+    dt = 0.04
+    P0 = np.zeros(n)
+    P0[0:3] = cfg.sigma_p0**2
+    P0[3:6] = (cfg.scale0 * cfg.sigma_v0) ** 2
+    P0[lay.lam] = cfg.sigma_lam0**2
+    P0[lay.rot] = math.radians(cfg.sigma_rot0_deg) ** 2
+    P0[lay.kap] = cfg.sigma_kappa0**2
+    x = np.zeros((B, n))
+    x[:, 0:3] = cfg.p0
+    x[:, lay.lam] = math.log(cfg.scale0)
+    from bslam.fusion.aware_ekf import _rotation
+
+    R, _ = _rotation(x, lay, R0)
+    x[:, 3:6] = cfg.scale0 * np.einsum("bji,j->bi", R, np.asarray(cfg.v0))
+    x = x + rng.normal(size=(B, n)) * np.sqrt(P0)
+    X = np.zeros((B, N, n))
+    X[:, 0] = x
+    vel = np.zeros((B, N, 3))
+
+    def step(x):
+        xn, _, Q = process_model(x, dt / 2, lay, cfg, R0)
+        return xn + np.einsum("bij,bj->bi", np.linalg.cholesky(Q + 1e-30 * np.eye(n)), rng.normal(size=(B, n)))
+
+    for k in range(1, N):
+        xm = step(x)
+        vel[:, k] = xm[:, 3:6] + np.exp(xm[:, lay.lam])[:, None] * cfg.sigma_vo * rng.normal(size=(B, 3))
+        x = step(xm)
+        X[:, k] = x
+    gi = np.arange(0, N, period)
+    G = np.full((B, N, 3), np.nan)
+    G[:, gi] = X[:, gi, 0:3] + rng.normal(size=(B, len(gi), 3))
+    vo = np.zeros((B, N, 3))
+    vo[:, 1:] = np.cumsum(vel[:, 1:] * dt, axis=1)
+    return np.arange(N) * dt, X, vo, G
+
+
+def test_nees_inside_chi2_band_when_noise_matches_model():
+    """Monte Carlo (100 runs, fixed seed): per-frame run-averaged NEES inside the 95% band on >= 90% of frames."""
+    cfg = AwareEKFConfig(sigma_vo=0.1, sigma_acc=0.5, sigma_lam_m=0.002, gnss_axes="xyz", p0=(0.0, 0.0, 0.0),
+                         sigma_p0=1.0, v0=(1.5, 0.0, 0.0), sigma_v0=1.0, scale0=0.5, sigma_lam0=0.2, sigma_rot0_deg=5.0)
+    R0 = geo.rotation_about_axis([1.0, 0.0, 0.0], 0.3)
+    t, X, vo, G = _simulate_model(cfg, R0, 100, 400, 50, np.random.default_rng(1))
+    res = run_aware_ekf(t, vo, G, 1.0, R0=R0, config=cfg)
+    ne = nees(X - res.x, res.P)[:, 1:]
+    s = chi2_summary(ne, cfg.layout.n)
+    print(s)
+    assert s.frac_frames_inside >= 0.9
+    assert abs(s.mean / cfg.layout.n - 1.0) < 0.05
+    nis = np.nanmean(res.nis_gnss)
+    assert abs(nis / 3.0 - 1.0) < 0.15
+
+
+def test_gating_rejects_multipath_and_keeps_rmse():
+    gt, truth, clean = _scenario(3, laps=1.0)
+    _, _, dirty = _scenario(3, laps=1.0, multipath=0.2)
+    n_out = int(dirty.gnss.outlier.sum())
+    assert n_out >= 4
+    base = {"sigma_vo": 0.1}
+    r_clean = run_case(FusionCase("c", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
+                                  params={**base, "gate": "reject"}), clean)
+    r_gated = run_case(FusionCase("g", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
+                                  params={**base, "gate": "reject"}), dirty)
+    r_raw = run_case(FusionCase("u", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
+                                params=base), dirty)
+    c, g, u = (float(np.hypot(*r.rmse(gt)[:2])) for r in (r_clean, r_gated, r_raw))
+    print(f"outliers {n_out}: rmse_xy clean {c:.3f} gated {g:.3f} ungated {u:.3f}; rejected "
+          f"{r_gated.updates['gps'].accepted.size - r_gated.updates['gps'].accepted.sum()}")
+    assert g < 1.2 * c
+    assert u > 1.3 * c
+
+
+def test_case_adapter_and_errors():
+    gt, truth, inp = _scenario(0, laps=0.25)
+    r = run_case(FusionCase("a", method="aware_ekf", gps="xyz", vo="position", gps_period_frames=10,
+                            params={"sigma_vo": 0.01}), inp)
+    assert r.positions_world.shape == (len(gt), 3)
+    assert set(r.updates) == {"gps", "vo_position"}
+    assert r.velocities_world.shape == (len(gt), 3) and np.all(np.isfinite(r.velocity_covariance))
+    with pytest.raises(ConfigError):
+        run_case(FusionCase("a", method="aware_ekf", vo="velocity", params={"no_such_key": 1}), inp)
+    with pytest.raises(ConfigError):
+        AwareEKFConfig(rotation="pitch")
+    with pytest.raises(InputError):
+        run_aware_ekf(np.array([0.0, 0.0, 1.0]), np.zeros((3, 3)), np.zeros((3, 3)), 1.0)
+    with pytest.raises(InputError):
+        run_aware_ekf(np.arange(3.0), np.zeros((4, 3)), np.zeros((3, 3)), 1.0)
