@@ -4,7 +4,7 @@ Why: a purely direct initialiser that starts from a flat random depth map can co
 *inverted* depth map under slow forward motion (observed with upstream DSO, see NOTES). Here the
 first frame's corners are tracked with pyramidal Lucas-Kanade (forward-backward checked) until the
 median rotation-compensated triangulation angle reaches ``init_min_parallax_deg``; then the
-essential matrix (RANSAC) is decomposed and the solution with points *in front of both cameras*
+essential matrix (MAGSAC++, 0.5 px) is decomposed and the solution with points *in front of both cameras*
 (cheirality) is chosen - the inverted-depth solution has its points behind the cameras and is
 rejected by construction. We further require that >= 90 % of the inliers triangulate in front
 and that the parallax is not explained by a homography alone when it is small. The sparse depths
@@ -93,7 +93,9 @@ class Bootstrap:
         import cv2
 
         K = self.K
-        E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=0.999, threshold=0.75)
+        # MAGSAC++ (OpenCV USAC) gives markedly better directions than plain RANSAC on noisy tracks
+        method = getattr(cv2, "USAC_MAGSAC", cv2.RANSAC)
+        E, mask = cv2.findEssentialMat(a, b, K, method=method, prob=0.999, threshold=0.5)
         if E is None or E.shape != (3, 3):
             return None
         mask = mask.ravel().astype(bool)

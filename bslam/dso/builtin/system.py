@@ -156,6 +156,7 @@ class DSO:
                 self.noise_sigma0 = sn
                 sig = min(1.2, 0.5 * sn / self.base_s.noise_reference_rmse) if sn > self.base_s.noise_reference_rmse else 0.0
             self.prefilter = float(sig)
+        self._unfiltered = f  # the bootstrap's corner tracker works on the unfiltered image
         if self.prefilter > 0:
             f = cv2.GaussianBlur(f, (0, 0), self.prefilter)
         return np.ascontiguousarray(f, dtype=np.float32)
@@ -209,20 +210,20 @@ class DSO:
         if self.boot.first is None:
             if self.noise_rmse is None:  # thresholds from the noise left after the pre-filter
                 self._set_noise_factor(self.image_noise_sigma(img) / self.base_s.noise_reference_rmse)
-            self.boot.reset(img)
+            self.boot.reset(self._unfiltered)
             self.boot_buf = [(idx, t_s, exposure, img)]
             return
-        res = self.boot.add(img)
+        res = self.boot.add(self._unfiltered)
         self.boot_buf.append((idx, t_s, exposure, img))
         if res is None:
             if self.boot.n_frames > self.s.init_max_frames or self.boot.alive.sum() < self.s.init_min_inliers:
-                self.boot.reset(img)
+                self.boot.reset(self._unfiltered)
                 self.boot_buf = [(idx, t_s, exposure, img)]
             return
         if not self._initialise(res):
             # not good enough yet: keep waiting (more parallax) unless we ran out of frames
             if self.boot.n_frames > self.s.init_max_frames:
-                self.boot.reset(img)
+                self.boot.reset(self._unfiltered)
                 self.boot_buf = [(idx, t_s, exposure, img)]
 
     def _initialise(self, res) -> bool:
@@ -324,7 +325,7 @@ class DSO:
             rec.update(status=FrameStatus.LOST, rmse=tr.rmse)
             self._reset_tracking()
             # restart: this frame starts a new bootstrap
-            self.boot.reset(img)
+            self.boot.reset(self._unfiltered)
             self.boot_buf = [(idx, t_s, exposure, img)]
             return
         fr.T_cw = normalize(tr.T_new_ref @ rf.T_cw)
