@@ -191,8 +191,10 @@ class AwareEKFConfig:
     Parameters
     ----------
     rotation : ``"yaw"`` (heading only, the first camera's orientation otherwise known) or ``"full"``
-    vo_measurement : ``"velocity"`` (finite differences of VO positions; robust to scale drift) or
-        ``"position"`` (adds the translation ``t`` to the state)
+    vo_measurement : ``"velocity"`` (finite differences of VO positions; robust to scale drift; the
+        recommended mode) or ``"position"`` (adds the translation ``t`` to the state; meant for VO without
+        scale drift: a drifting scale moves every earlier VO position, which the model ``s R^T (p - t)``
+        with independent random walks on ``lam`` and ``t`` does not represent, so it degrades badly then)
     gnss_axes : ``"xy"`` (as in the paper) or ``"xyz"``
     sigma_acc : white-noise acceleration PSD square root [m/s^2/sqrt(Hz)]
     sigma_vo : VO measurement noise per axis: [m/s] for velocity, [m] for position (converted to VO
