@@ -140,7 +140,8 @@ def main(argv=None) -> int:
 
     hdr = (f"{'sequence':<34} {'backend':<16} {'frames':>6} {'tracked%':>8} {'segs':>4} {'KFs':>4} "
            f"{'ATE m':>8} {'ATE %':>7} {'drift%':>7} {'fps':>6} {'fpsCPU':>6} {'ms/frm':>7} {'ms/KF':>7}")
-    print(f"built-in DSO benchmark ({args.width}x{args.height}; numba load/compile {compile_s:.1f} s; "
+    sizes = sorted({f"{Sequence.open(d).camera.width}x{Sequence.open(d).camera.height}" for d in seq_dirs})
+    print(f"built-in DSO benchmark (input sizes {', '.join(sizes)}; numba load/compile {compile_s:.1f} s; "
           f"{os.cpu_count()} CPUs visible)")
     print(hdr)
     print("-" * len(hdr))
@@ -158,8 +159,8 @@ def main(argv=None) -> int:
         for key in ("fps", "fps_cpu"):
             fp = [r[key] for r in rows if r["backend"] == f"builtin/{p}"]
             if fp:
-                print(f"speed {p} ({key}): min {min(fp):.1f} (target >= {tgt:g} fps at 640x480 on 2 cores): "
-                      f"{'met' if min(fp) >= tgt else 'NOT met'}")
+                print(f"speed {p} ({key}): min {min(fp):.1f} over all sizes (target >= {tgt:g} fps at 640x480 "
+                      f"on 2 cores): {'met' if min(fp) >= tgt else 'NOT met'}")
     return 0
 
 

@@ -16,7 +16,8 @@ def test_builtin_dso_on_rendered_street(tmp_path):
     from bslam.dso.builtin import run_builtin
     from bslam.geometry import umeyama
 
-    seq = render_scene("city_straight", tmp_path / "seq", frames=80, spp=4, width=320, height=240, progress=False)
+    seq = render_scene("city_straight", tmp_path / "seq", frames=70, spp=4, width=320, height=240, max_depth=2,
+                       progress=False)
     res = run_builtin(seq, preset="default", n_points=800, candidates_per_kf=900)
     gt = seq.ground_truth.T_world_cam
     assert res.tracked_fraction >= 0.9

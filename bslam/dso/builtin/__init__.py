@@ -19,6 +19,23 @@ understanding; no upstream code. Components:
 * :mod:`.synthetic` - a small ray caster of textured planes used by the tests.
 
 ``run_builtin(sequence, preset="default", **overrides)`` is the VO-interface runner.
+
+Where we differ from the paper (on purpose, measured):
+
+* Initialisation is a feature-based two-view bootstrap (MAGSAC++ essential matrix, cheirality),
+  not the paper's direct coarse-to-fine initialiser, which can lock onto an inverted depth map
+  under slow forward motion. Frames before it are NOT_INITIALISED; once initialised, the buffered
+  bootstrap frames are tracked against the first keyframe and get poses (``backfill_bootstrap``).
+* Marginalisation has no first-estimate Jacobians; the prior is re-centred at the current
+  estimate. Only inlier points observed in >= 2 other keyframes are marginalised into the prior
+  (weaker points are dropped) - marginalising all points made scale drift worse (1.7 % vs 0.17 %
+  ATE on a rendered street).
+* Noisy input (few render samples per pixel) gets a small Gaussian pre-filter and proportionally
+  larger photometric thresholds (``prefilter_sigma``, ``noise_adaptive``); brightness is fixed
+  when exposure times are given and constant or the response is known (``brightness="auto"``),
+  since a free affine gain on noisy images drifts (regression dilution).
+* Each residual pattern pixel is projected with the host point's depth (no separate per-pixel
+  depths); coarse tracking levels use at most one point per 2x2 pixels.
 """
 
 from __future__ import annotations
