@@ -274,3 +274,21 @@ def test_denoise_reduces_noise_keeps_texture_and_mean(mi):
     # the time-sampled kernel carries the AOVs too
     k = den.render_knots(np.broadcast_to(T, (72, 3, 4, 4)), seed=1, motion_blur=True, time_samples=2)
     assert k.shape == (72, 96, 3) and np.std(k - d2) < noise_raw
+
+
+def test_blender_style_xml_through_scene_loader(mi, tmp_path):
+    """The same Y-up XML through ``bslam.scenes.load_scene(up_axis='y')``: our pose renders our view, and the
+    loader's reading of the XML sensor gives back the pose and intrinsics the XML was written with."""
+    from bslam.render import Renderer
+    from bslam.scenes import load_scene
+
+    cam = Camera.from_fov(160, 120, 70.0)
+    T = geo.look_at_cv([0.3, 0.5, 1.4], [0.0, 10.0, 1.7])
+    xml = write_blender_style_xml(tmp_path / "scene.xml", MARKERS, T, cam)
+    h = load_scene(xml, up_axis="y")
+    np.testing.assert_allclose(h.T_scene_world, geo.T_YUP_FROM_ZUP, atol=1e-12)
+    np.testing.assert_allclose(np.reshape(h.xml_T_world_cam, (4, 4)), T, atol=1e-5)
+    assert h.xml_camera.fx == pytest.approx(cam.fx, rel=1e-6)
+    uv, _ = visible(cam, T, MARKERS)
+    img = Renderer(h, cam, spp=64).render(T, seed=2)
+    assert match_error(centroids(img), uv) < 0.3
