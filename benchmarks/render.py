@@ -12,8 +12,10 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0).
 
-CPU-s/frame (process CPU time, all threads) / 2 estimates the wall time on 2 *idle* cores: on a shared
-machine the wall times are inflated by other processes, CPU time much less.
+CPU-s/frame is the process CPU time (all threads); ``2 / CPU-s`` is the frame rate the work alone would
+allow on 2 idle cores. On a shared machine wall times are inflated by other processes; CPU time less so,
+but drjit's waiting worker threads also burn CPU under contention, so at low spp (where 1 and 4 spp cost
+the same) that estimate is pessimistic. Ratios are the robust figures.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
             ms = 1000 * t_warm.wall / n_warm
             rows.append((f"{name} spp {spp}", f"first {1000 * t_first.wall:.0f} ms", f"warm {ms:.0f} ms",
                          f"{1000 / ms:.2f} fps", f"CPU {t_warm.cpu / n_warm:.2f} s/frame",
-                         f"idle-2-core est. {2 / (t_warm.cpu / n_warm):.2f} fps"))
+                         f"2/CPU-s {2 / (t_warm.cpu / n_warm):.2f} fps"))
             print(_fmt_row(rows[-1], (26, 14, 14, 10, 20, 24)), flush=True)
 
     if default_world not in handles:
@@ -143,7 +145,7 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
         b = r.render(T, seed=2)
         noise = float(np.std(u8(a) - u8(b)) / np.sqrt(2.0))
         rows.append((f"noise {sampler} {spp} spp{' +denoise' if den else ''}", f"{noise:.2f} grey",
-                     f"{1000 * t1.wall:.0f} ms", f"CPU {t1.cpu:.2f} s", f"idle-2-core est. {2 / t1.cpu:.2f} fps",
+                     f"{1000 * t1.wall:.0f} ms", f"CPU {t1.cpu:.2f} s", f"2/CPU-s {2 / t1.cpu:.2f} fps",
                      "VO-grade" if noise <= 3.0 else "noisy"))
         print(_fmt_row(rows[-1], (36, 12, 10, 12, 24, 8)), flush=True)
 
