@@ -62,7 +62,8 @@ class Renderer:
     ----------
     scene : ``mi.Scene`` or a scene handle (``.scene``, ``.T_scene_world``)
     camera : intrinsics (``fx == fy``)
-    spp : default samples per pixel
+    spp : default samples per pixel (``ldsampler`` rounds up to a power of 4: 1, 4, 16, 64, ...; the
+        effective count is in :meth:`settings` as ``spp_effective``)
     sampler : ``'ldsampler'`` (low discrepancy, default: cleaner frames) or ``'independent'``, ...
     max_depth : path-tracer depth of the default integrator
     seed : default render seed (per-frame seeds are passed to :meth:`render`)
@@ -148,6 +149,7 @@ class Renderer:
         return {
             "camera": self.camera.to_dict(),
             "spp": self.spp,
+            "spp_effective": int(self.sensor.sampler().sample_count()),
             "sampler": self.sampler,
             "max_depth": self.max_depth,
             "integrator": self.integrator_desc,
