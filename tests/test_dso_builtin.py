@@ -250,3 +250,29 @@ def test_photometric_files(tmp_path):
     (tmp_path / "bad.txt").write_text("1 2 3\n")
     with pytest.raises(FileFormatError, match="256"):
         read_inverse_response(tmp_path / "bad.txt")
+
+
+def test_tracking_failure_is_detected_and_restarts(world):
+    """A frame from elsewhere (a different textured world) is LOST, not a garbage pose; the VO restarts."""
+    cam = _cam(256, 192)
+    T = np.array([make_pose(rotation_from_rotvec([0.0, 0.06 * np.sin(k / 15.0), 0.0]),
+                            [0.3 * np.sin(k / 20.0), 0.0, 0.08 * k]) for k in range(40)])
+    rng = np.random.default_rng(2)
+    other = S.street_world(np.random.default_rng(99))
+    dso = DSO(cam, DSOSettings(n_points=500, candidates_per_kf=500))
+    outs = []
+    k_bad = None
+    for k in range(len(T)):
+        if k_bad is None and sum(o.status == FrameStatus.TRACKED for o in outs) >= 4:
+            k_bad = k
+        src = other if k == k_bad else world
+        img = S.render_sequence_arrays(cam, T[k:k + 1], src, noise_sigma=1.0, rng=rng)[0]
+        outs.append(dso.track(img, k / 25.0))
+        if k_bad is not None and k > k_bad + 1:
+            break
+    assert k_bad is not None, "never tracked"
+    assert outs[k_bad].status == FrameStatus.LOST
+    assert np.all(np.isnan(outs[k_bad].T_vo_cam))
+    assert outs[k_bad + 1].status == FrameStatus.NOT_INITIALISED  # clean restart: bootstrapping again
+    res = dso.result()
+    assert res.status[k_bad] == FrameStatus.LOST and not res.has_pose[k_bad]
