@@ -3,7 +3,8 @@
 A sequence folder ``SEQ/`` holds::
 
     SEQ/frames/000000.png ...   8-bit PNG frames (grayscale by default, or RGB), zero-padded names
-    SEQ/times.txt               one line per frame: "id t_s [exposure_ms]"  (DSO's times.txt form)
+    SEQ/times.txt               one line per frame: "id t_s [exposure_ms]"  (DSO's times.txt form;
+                                the exposure is the photometric one, exposure time x gain, in ms)
     SEQ/camera.json             intrinsics {width, height, fx, fy, cx, cy} (continuous pixel coords)
     SEQ/camera.txt              the same intrinsics in upstream DSO's pinhole form
     SEQ/ground_truth.tum        ground-truth T_world_cam per frame (TUM, CV camera axes)

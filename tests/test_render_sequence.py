@@ -103,6 +103,9 @@ def test_resume_after_interruption_keeps_frames_and_bytes(scene, tmp_path, photo
     ref = render_sequence(scene, tr, CAM, tmp_path / "ref", spp=4, seed=2, photometric=photometric, progress=False)
     if photometric:  # the AGC must actually move, so that resuming has state to restore
         assert np.ptp(ref.exposure_ms) > 0.5
+    # times.txt carries the photometric exposure t * g of each frame (DSO has no separate gain)
+    recs = [json.loads(p.read_text()) for p in sorted((ref.root / ".bslam_render").glob("*.json"))]
+    np.testing.assert_allclose(ref.exposure_ms, [r["exposure_ms"] * r["gain"] for r in recs], rtol=1e-6)
     r = Renderer(scene, CAM, spp=4, seed=2)
     with pytest.raises(KeyboardInterrupt):
         render_sequence(scene, tr, CAM, tmp_path / "run", spp=4, seed=2, photometric=photometric, progress=False,
@@ -119,6 +122,20 @@ def test_resume_after_interruption_keeps_frames_and_bytes(scene, tmp_path, photo
     assert {p.name: p.stat().st_mtime_ns for p in done} == stamps   # existing frames untouched
     assert frame_bytes(tmp_path / "run") == frame_bytes(ref.root)   # identical to one uninterrupted run
     np.testing.assert_allclose(Sequence.open(tmp_path / "run").exposure_ms, ref.exposure_ms)
+
+
+def test_times_txt_carries_exposure_times_gain(scene, tmp_path):
+    from bslam.render import render_sequence
+
+    # exposure pinned at its maximum, so the AGC must raise the gain to chase a bright target
+    phot = {"exposure_mode": "agc", "agc_target": 250.0, "exposure_max_ms": 10.0}
+    seq = render_sequence(scene, traj(4), CAM, tmp_path / "g", spp=1, seed=0, photometric=phot, progress=False)
+    recs = [json.loads(p.read_text()) for p in sorted((seq.root / ".bslam_render").glob("*.json"))]
+    gains = np.array([r["gain"] for r in recs])
+    assert gains.max() > 1.01
+    np.testing.assert_allclose(seq.exposure_ms, [r["exposure_ms"] * r["gain"] for r in recs], rtol=1e-6)
+    timing = json.loads((seq.root / "sensor_timing.json").read_text())
+    assert "exposure_ms" in json.dumps(timing)
 
 
 def test_corrupt_frame_is_rerendered_and_settings_mismatch_raises(scene, tmp_path):

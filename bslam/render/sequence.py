@@ -307,7 +307,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
 
     # ---- finish: actual exposures, timing file, final metadata
     exposure = np.array([r["exposure_ms"] for r in records])
-    write_times(out / "times.txt", gt.t_s, exposure)
+    # DSO's image model I = G(t V B) has no separate gain: times.txt carries t * g (the photometric
+    # exposure); sensor_timing.json keeps the exposure *time*, which sets the motion-blur window.
+    dso_exposure = np.array([r["exposure_ms"] * r["gain"] for r in records])
+    write_times(out / "times.txt", gt.t_s, dso_exposure)
     write_sensor_timing_json(out / "sensor_timing.json", timing, camera.height, exposure_ms=exposure)
     meta["status"] = "complete"
     meta["rendered_this_run"] = len(todo)
