@@ -64,8 +64,9 @@ def build_pyramid(img: np.ndarray, levels: int) -> list[np.ndarray]:
 class Frame:
     """One input frame: pyramid, time, exposure and its current pose / brightness estimate.
 
-    ``T_cw`` is world(VO)-to-camera; ``a, b`` are the affine brightness parameters of the paper's
-    model ``I' = e^{-a} (I - b)``-relative form (see :mod:`.kernels`).
+    ``T_cw`` is world(VO)-to-camera; ``a, b`` are the frame's affine brightness parameters of the
+    paper's model: between host ``h`` and target ``t``, ``I_t - b_t ≈ (t_t e^{a_t}) / (t_h e^{a_h})
+    (I_h - b_h)`` with exposure times ``t`` (see :mod:`.kernels`).
     """
 
     index: int

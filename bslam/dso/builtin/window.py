@@ -400,7 +400,7 @@ class Window:
             c.rho_max[m[good]] = nmax[good]
             c.quality[m[good]] = q[good]
             upd = (st == 0) | (st == 2)
-            c.interval_px[m[upd]] = np.minimum(ipx[upd], c.interval_px[m[upd]]) if False else ipx[upd]
+            c.interval_px[m[upd]] = ipx[upd]
             c.status[m] = st
             c.n_bad[m[st == 3]] += 1
             keep[m[st == 1]] = False  # out of bounds: the point left the view
