@@ -1,6 +1,6 @@
 """Run an experiment: trajectory -> render -> VO -> GNSS -> fusion -> evaluation -> logging.
 
-Every stage reads and writes plain files in the run folder (layout: ``docs/run_folder.md``) and is
+Every stage reads and writes plain files in the run folder (layout: the README, "The run folder") and is
 keyed by a hash of its inputs (:mod:`bslam.experiment.stages`): a stage whose inputs did not change
 is reused, so re-running fusion variants after a long render takes seconds, and an interrupted run
 resumes where it stopped.
@@ -37,7 +37,7 @@ __all__ = ["RunResult", "run", "run_paths", "package_versions"]
 # ----------------------------------------------------------------------------- run folder layout
 
 def run_paths(run_dir) -> dict[str, Path]:
-    """Paths of the files in a run folder (see ``docs/run_folder.md``)."""
+    """Paths of the files in a run folder (see the README, "The run folder")."""
     r = Path(run_dir)
     return {
         "config": r / "config.toml",
