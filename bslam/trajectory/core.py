@@ -19,12 +19,12 @@ def validate_times(t_s, name: str = "t_s") -> np.ndarray:
         raise TimestampError(f"{name}: expected a 1-D array of times, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
         i = int(np.argmin(np.isfinite(t)))
-        raise TimestampError(f"{name}: time {i} is not finite ({t[i]!r})")
+        raise TimestampError(f"{name}: time {i} is not finite ({float(t[i])!r})")
     d = np.diff(t)
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
         raise TimestampError(
-            f"{name}: times must be strictly increasing; t[{i + 1}] = {t[i + 1]!r} <= t[{i}] = {t[i]!r}"
+            f"{name}: times must be strictly increasing; t[{i + 1}] = {float(t[i + 1])!r} <= t[{i}] = {float(t[i])!r}"
         )
     return t
 

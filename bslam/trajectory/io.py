@@ -86,7 +86,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0)) + 1
         raise FileFormatError(
-            f"timestamps must be strictly increasing: {t[i]!r} after {t[i - 1]!r}", path, lines_no[i]
+            f"timestamps must be strictly increasing: {float(t[i])!r} after {float(t[i - 1])!r}", path, lines_no[i]
         )
     T = geo.poses_from_translation_quat_xyzw(np.array(ps), np.array(qs))
     return Trajectory(t, T, name=name if name is not None else path.stem)
