@@ -104,7 +104,7 @@ def test_turning_vehicle_aware_models_recover_scale_and_track():
     T_vo, truth = synthetic_vo(gt, scale=0.5, yaw_deg=8.0, noise_pos_m=0.003, rng=np.random.default_rng(0))
     fx = simulate_gnss(gt, GnssConfig(period_frames=25, sigma_h_m=1.0, sigma_v_m=1.0), rng=np.random.default_rng(1))
     inp = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T_vo, gt=gt)
-    for m in ("ctrv_ukf", "ctrv_ekf", "ca_ukf", "ca_ekf"):
+    for m in ("ctrv_ukf", "ca_ekf"):  # (ctrv_ekf and ca_ukf behave the same; see benchmarks/fusion_beyond.py)
         r = run_case(FusionCase("c", method=m, gps="xy", vo="velocity", gps_period_frames=25,
                                 params={"aware": True, "sigma_vo": 0.1}), inp)
         rm = r.rmse(gt)

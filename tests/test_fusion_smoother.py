@@ -68,7 +68,8 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("kind,multipath", [("loop", 0.0), ("straight", 0.0), ("loop", 0.1)])
+@pytest.mark.parametrize("kind,multipath", [("loop", 0.0), pytest.param("straight", 0.0, marks=pytest.mark.slow),
+                                            pytest.param("loop", 0.1, marks=pytest.mark.slow)])
 def test_smoother_rmse_below_forward_on_every_case(kind, multipath):
     gt, inp = _inputs(kind, multipath)
     for fwd, smo, kw in CASES:

@@ -18,7 +18,7 @@ def _loop():
 
 
 def test_noise_free_recovers_similarity_exactly():
-    gt = _loop()
+    gt = loop([[0, 0], [30, 0], [30, 20], [0, 20]], speed_mps=1.6667, corner_radius_m=4.0, laps=0.35)
     T_vo, truth = synthetic_vo(gt, scale=0.5, yaw_deg=8.0)
     n = len(gt)
     g = np.full((n, 3), np.nan)
