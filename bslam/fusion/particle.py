@@ -5,7 +5,8 @@ Two motion models:
 ``"vo"`` (default, odometry-driven, the classic choice for a PF)
     state ``[p (3), lam, dpsi]`` per particle; the VO displacement of each frame drives the
     particles, ``p' = p + Rz(dpsi) R0 (p_vo[k] - p_vo[k-1]) / s + w``, ``s = exp(lam)`` (VO units per
-    metre), with ``w ~ N(0, sigma_vo^2 dt^2 I + sigma_acc^2 dt^3/3 I)``; ``lam`` and ``dpsi`` are random walks
+    metre), with ``w ~ N(0, (sigma_vo^2 dt^2 + sigma_acc^2 dt) I)`` (VO noise plus a position diffusion
+    that keeps the cloud wide enough for the GNSS to pull it); ``lam`` and ``dpsi`` are random walks
     (per metre travelled and per second). Frames without VO fall back to the last displacement rate.
 ``"ctrv"`` / ``"ca"``
     the models of :mod:`bslam.fusion.nonlinear` (optionally scale-aware); VO velocities weight the
@@ -122,7 +123,7 @@ class ParticleConfig:
     aware : estimate VO log-scale and heading offset (``"vo"`` motion always does)
     vo_scale : known VO scale [VO units/m] when not aware
     gnss_axes : ``"xy"`` or ``"xyz"``
-    sigma_vo : VO velocity noise [m/s]; sigma_acc : extra white acceleration [m/s^2/sqrt(Hz)] ("vo" motion)
+    sigma_vo : VO velocity noise [m/s]; sigma_acc : position diffusion [m/sqrt(s)] ("vo" motion)
     sigma_lam_m : log-scale random walk per sqrt(metre); sigma_dpsi_t : heading-offset walk [rad/sqrt(s)]
     p0, sigma_p0 : initial position (``None``: first fix) and std [m]; v0, sigma_v0 : ctrv/ca initial velocity
     scale0, sigma_lam0, sigma_dpsi0_deg : priors of the scale and heading offset
@@ -276,7 +277,7 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
                     last_rate = dvo[k] / dt
                 s = np.exp(X[:, i_lam])
                 step = _rz_apply(X[:, i_dpsi], np.broadcast_to(d, (M, 3))) / s[:, None]
-                sd = math.sqrt((cfg.sigma_vo * dt) ** 2 + cfg.sigma_acc**2 * dt**3 / 3.0)
+                sd = math.sqrt((cfg.sigma_vo * dt) ** 2 + cfg.sigma_acc**2 * dt)  # VO noise + position diffusion
                 X[:, 0:3] += step + sd * rng.standard_normal((M, 3))
                 dist = np.linalg.norm(step, axis=1)
                 X[:, i_lam] += cfg.sigma_lam_m * np.sqrt(dist) * rng.standard_normal(M)
