@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import time
 
 
@@ -25,6 +26,12 @@ def _view(args) -> int:
         print(view(args.run_dir))
         return 0
     srv = serve_web(args.run_dir, host=args.bind, web_port=args.port or None, grpc_port=args.grpc_port or None)
+
+    def _terminate(signum, frame):  # SIGTERM/SIGHUP: stop the viewer server too (it runs in its own session)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGHUP, _terminate)
     print(f"serving {srv.rrd} on {args.bind} (web viewer port {srv.web_port}, gRPC port {srv.grpc_port})")
     print(f"open: {srv.url}", flush=True)
     print("press Ctrl-C to stop", flush=True)

@@ -85,6 +85,30 @@ def web_viewer_url(host: str, web_port: int, grpc_port: int) -> str:
     return f"http://{host}:{web_port}/?url={quote(src, safe='')}"
 
 
+def _stop_group(proc: subprocess.Popen, timeout_s: float) -> None:
+    """SIGTERM the process group led by ``proc`` (started with ``start_new_session``), then SIGKILL."""
+    import os
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            break
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+        # the wrapper is gone; make sure no child of the group survives it
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout_s)
+
+
 @dataclass
 class WebViewer:
     """A running ``rerun --serve-web`` process (stop it with :meth:`stop`, or use as a context manager)."""
@@ -97,13 +121,12 @@ class WebViewer:
     rrd: Path
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout_s)
+        """Stop the server and everything it started.
+
+        The ``rerun`` entry point is a wrapper that starts the viewer binary as a child, so the whole
+        process group (its own session) is signalled, not just the wrapper.
+        """
+        _stop_group(self.process, timeout_s)
 
     def __enter__(self):
         return self
@@ -142,5 +165,5 @@ def serve_web(run_dir_or_rrd, host: str = "127.0.0.1", web_port: int | None = No
         if _port_open(host, web_port) and _port_open(host, grpc_port):
             return WebViewer(proc, web_viewer_url(host, web_port, grpc_port), host, web_port, grpc_port, rrd)
         time.sleep(0.2)
-    proc.terminate()
+    _stop_group(proc, 5.0)
     raise ExternalToolError(f"rerun --serve-web did not open ports {web_port}/{grpc_port} within {timeout_s} s")
