@@ -716,6 +716,12 @@ def run_aware_ekf(
             d2 = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
             acc, rs = gate_decision(d2, m_g, gpolicy, n_rej)
             active = okg & acc
+            forced = active & (d2 > gpolicy.threshold(m_g))
+            if forced.any():  # re-acquisition after a lock-out: widen the position so the fix is adopted
+                P = P.copy()
+                infl = np.zeros((B, n))
+                infl[:, axes] = y**2
+                P[:, np.arange(3), np.arange(3)] += np.where(forced[:, None], infl[:, 0:3], 0.0)
             x, P, nis = _kf_update(x, P, y, HgB, Rm * rs[:, None, None], active)
             nis_g[:, k] = np.where(okg, d2, np.nan)
             innov_g[:, k] = np.where(okg[:, None], y, np.nan)
@@ -820,7 +826,7 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
             kw[k] = tuple(kw[k])
     gate = params.get("gate", "none")
     if gate != "none":
-        kw["gate"] = GatePolicy(gate, float(params.get("gate_prob", 0.999)), int(params.get("gate_max_rejects", 10)))
+        kw["gate"] = GatePolicy(gate, float(params.get("gate_prob", 0.999)), int(params.get("gate_max_rejects", 5)))
     gate_vo = params.get("gate_vo", "none")
     if gate_vo != "none":
         kw["gate_vo"] = GatePolicy(gate_vo, float(params.get("gate_vo_prob", 0.9999)), 0)

@@ -17,8 +17,9 @@ probability ``p`` (e.g. a GNSS multipath fix). :class:`GatePolicy` says what to 
     sits on the gate (a Huber-like soft gate that never discards information completely).
 
 After ``max_consecutive_rejects`` rejections in a row the next measurement is accepted
-whatever its distance (re-acquisition: a filter that drifted away during an outage must not lock
-itself out of all later fixes).
+whatever its distance (re-acquisition: a filter that drifted away during an outage, or started from
+an outlier, must not lock itself out of all later fixes; the aware EKF then also widens its position
+covariance by the squared innovation so the re-acquired fix is adopted).
 
 All functions are pure and vectorised over leading batch axes.
 """
@@ -68,7 +69,7 @@ class GatePolicy:
 
     mode: str = "reject"
     prob: float = 0.999
-    max_consecutive_rejects: int = 10
+    max_consecutive_rejects: int = 5
 
     def __post_init__(self):
         if self.mode not in _MODES:
