@@ -25,17 +25,17 @@ def _view(args) -> int:
     if not args.web:
         print(view(args.run_dir))
         return 0
-    srv = serve_web(args.run_dir, host=args.bind, web_port=args.port or None, grpc_port=args.grpc_port or None)
 
     def _terminate(signum, frame):  # SIGTERM/SIGHUP: stop the viewer server too (it runs in its own session)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
     signal.signal(signal.SIGHUP, _terminate)
-    print(f"serving {srv.rrd} on {args.bind} (web viewer port {srv.web_port}, gRPC port {srv.grpc_port})")
-    print(f"open: {srv.url}", flush=True)
-    print("press Ctrl-C to stop", flush=True)
-    try:
+    srv = serve_web(args.run_dir, host=args.bind, web_port=args.port or None, grpc_port=args.grpc_port or None)
+    try:  # everything after the server started is inside the try, so any interrupt stops it
+        print(f"serving {srv.rrd} on {args.bind} (web viewer port {srv.web_port}, gRPC port {srv.grpc_port})")
+        print(f"open: {srv.url}", flush=True)
+        print("press Ctrl-C to stop", flush=True)
         while srv.process.poll() is None:
             time.sleep(0.5)
         print(f"rerun exited with code {srv.process.returncode}")

@@ -157,13 +157,17 @@ def serve_web(run_dir_or_rrd, host: str = "127.0.0.1", web_port: int | None = No
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                             start_new_session=True)
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            log.seek(0)
-            tail = log.read().decode(errors="replace").strip().splitlines()[-5:]
-            raise ExternalToolError(f"rerun --serve-web exited with code {proc.returncode}: " + " | ".join(tail))
-        if _port_open(host, web_port) and _port_open(host, grpc_port):
-            return WebViewer(proc, web_viewer_url(host, web_port, grpc_port), host, web_port, grpc_port, rrd)
-        time.sleep(0.2)
+    try:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                log.seek(0)
+                tail = log.read().decode(errors="replace").strip().splitlines()[-5:]
+                raise ExternalToolError(f"rerun --serve-web exited with code {proc.returncode}: " + " | ".join(tail))
+            if _port_open(host, web_port) and _port_open(host, grpc_port):
+                return WebViewer(proc, web_viewer_url(host, web_port, grpc_port), host, web_port, grpc_port, rrd)
+            time.sleep(0.2)
+    except BaseException:  # interrupted while starting: leave no server behind
+        _stop_group(proc, 5.0)
+        raise
     _stop_group(proc, 5.0)
     raise ExternalToolError(f"rerun --serve-web did not open ports {web_port}/{grpc_port} within {timeout_s} s")
