@@ -853,6 +853,23 @@ def fusion_arrays(inputs, case) -> dict:
             "R0": np.array(inputs.T_world_cam0[:3, :3])}
 
 
+def velocity_model_inputs(inputs, case, config, sigma_gps=None):
+    """Shared set-up of the VO-velocity-driven filters (nonlinear EKF/UKF, particle filter).
+
+    Returns ``(arrays, vo_pos, config, gnss_cov)``: the :func:`fusion_arrays`, VO positions (all NaN
+    when ``case.vo == "none"``), ``config`` started from ground truth when ``case.initialized``
+    (fields ``p0``, ``v0``), and the GNSS covariance (reported, or ``sigma_gps`` [m] when given).
+    """
+    from dataclasses import replace
+
+    a = fusion_arrays(inputs, case)
+    vo = a["vo_pos"] if case.vo == "velocity" else np.full_like(a["vo_pos"], np.nan)
+    if case.initialized:
+        config = replace(config, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
+    cov = a["gnss_cov"] if sigma_gps is None else float(sigma_gps)
+    return a, vo, config, cov
+
+
 def to_fusion_result(res: AwareEKFResult, method: str = "aware_ekf", case_name: str = "", extras=None):
     """Wrap a single-run :class:`AwareEKFResult` as a :class:`~bslam.fusion.base.FusionResult`.
 

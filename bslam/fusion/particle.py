@@ -344,16 +344,9 @@ class ParticleMethod:
         self.case = case
 
     def run(self, inputs: FusionInputs) -> FusionResult:
-        from dataclasses import replace
+        from bslam.fusion.aware_ekf import velocity_model_inputs
 
-        from bslam.fusion.aware_ekf import fusion_arrays
-
-        a = fusion_arrays(inputs, self.case)
-        vo = a["vo_pos"] if self.case.vo == "velocity" else np.full_like(a["vo_pos"], np.nan)
-        cfg = self.config
-        if self.case.initialized:
-            cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
-        cov = a["gnss_cov"] if self.sigma_gps is None else float(self.sigma_gps)
+        a, vo, cfg, cov = velocity_model_inputs(inputs, self.case, self.config, self.sigma_gps)
         r = run_particle_filter(a["t_s"], vo, a["gnss_pos"], cov, R0=a["R0"], config=cfg,
                                 rng=np.random.default_rng(self.seed))
         rec = UpdateRecorder()
