@@ -134,7 +134,7 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
         return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
 
     T = tr.T_world_cam[len(tr) // 2]
-    configs = [("independent", 8, False), ("ldsampler", 16, False), ("ldsampler", 16, True)]
+    configs = [("independent", 8, False), ("ldsampler", 4, True), ("ldsampler", 16, False), ("ldsampler", 16, True)]
     if not quick:
         configs.append(("orthogonal", 9, True))
     for sampler, spp, den in configs:
