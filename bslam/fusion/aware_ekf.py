@@ -870,6 +870,18 @@ def velocity_model_inputs(inputs, case, config, sigma_gps=None):
     return a, vo, config, cov
 
 
+def check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov):
+    """The input checks of :func:`run_aware_ekf` for filters that take one run (no batch axis).
+
+    Returns float64 copies ``(t (N,), vo (N,3), gnss (N,3), gnss_cov (N,3,3))``; a scalar
+    ``gnss_cov`` is a std [m]. Raises :class:`InputError` naming the argument at fault.
+    """
+    t, vo, g, c, _, batched = _check_inputs(t_s, vo_pos, gnss_pos, gnss_cov)
+    if batched or c.ndim != 4 or c.shape[0] != 1:
+        raise InputError("vo_pos / gnss_pos / gnss_cov: this filter takes one run, not a (B,N,...) batch")
+    return t, np.array(vo[0]), np.array(g[0]), np.array(c[0])
+
+
 def to_fusion_result(res: AwareEKFResult, method: str = "aware_ekf", case_name: str = "", extras=None):
     """Wrap a single-run :class:`AwareEKFResult` as a :class:`~bslam.fusion.base.FusionResult`.
 

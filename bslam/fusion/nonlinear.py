@@ -46,7 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bslam.errors import ConfigError, FusionError, InputError
+from bslam.errors import ConfigError, FusionError
+from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateRecorder, register_method
 from bslam.fusion.robust import GatePolicy, gate_decision
 
@@ -387,20 +388,6 @@ def _residual_fn(angle_idx):
     return res
 
 
-def _check(t_s, vo_pos, gnss_pos, gnss_cov):
-    t = np.asarray(t_s, dtype=np.float64)
-    if t.ndim != 1 or len(t) < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-        raise InputError("t_s: expected (N,) finite strictly increasing times, N >= 2")
-    n = len(t)
-    vo = np.asarray(vo_pos, dtype=np.float64)
-    g = np.asarray(gnss_pos, dtype=np.float64)
-    if vo.shape != (n, 3) or g.shape != (n, 3):
-        raise InputError(f"vo_pos and gnss_pos must be (N,3) with N={n}, got {vo.shape} and {g.shape}")
-    c = np.asarray(gnss_cov, dtype=np.float64)
-    c = np.broadcast_to(np.eye(3) * float(c) ** 2, (n, 3, 3)) if c.ndim == 0 else c
-    if c.shape != (n, 3, 3):
-        raise InputError(f"gnss_cov: expected a scalar std or (N,3,3), got {c.shape}")
-    return t, vo, g, c
 
 
 def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearConfig | None = None) -> NonlinearResult:
@@ -416,7 +403,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     cfg = NonlinearConfig() if config is None else config
-    t, vo, g, gc = _check(t_s, vo_pos, gnss_pos, gnss_cov)
+    t, vo, g, gc = check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov)
     R0 = np.eye(3) if R0 is None else np.asarray(R0, dtype=np.float64)
     model = cfg.make_model()
     n = model.n

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.errors import ConfigError, FusionError, InputError
+from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateRecorder, register_method
 
 __all__ = [
@@ -213,18 +214,8 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
     cfg = ParticleConfig() if config is None else config
     if not isinstance(rng, np.random.Generator):
         raise InputError("run_particle_filter: rng must be a numpy.random.Generator")
-    t = np.asarray(t_s, dtype=np.float64)
-    if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
-        raise InputError("t_s: expected (N,) strictly increasing times, N >= 2")
+    t, vo, g, gc = check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov)
     N = len(t)
-    vo = np.asarray(vo_pos, dtype=np.float64)
-    g = np.asarray(gnss_pos, dtype=np.float64)
-    if vo.shape != (N, 3) or g.shape != (N, 3):
-        raise InputError(f"vo_pos and gnss_pos must be (N,3) with N={N}, got {vo.shape} and {g.shape}")
-    gc = np.asarray(gnss_cov, dtype=np.float64)
-    gc = np.broadcast_to(np.eye(3) * float(gc) ** 2, (N, 3, 3)) if gc.ndim == 0 else gc
-    if gc.shape != (N, 3, 3):
-        raise InputError(f"gnss_cov: expected a scalar std or (N,3,3), got {gc.shape}")
     R0 = np.eye(3) if R0 is None else np.asarray(R0, dtype=np.float64)
     M = int(cfg.n_particles)
     axes = [0, 1] if cfg.gnss_axes == "xy" else [0, 1, 2]

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bslam.errors import ConfigError, FusionError, InputError
+from bslam.errors import ConfigError, FusionError
+from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, register_method
 
 __all__ = ["PoseGraphConfig", "PoseGraphResult", "solve_pose_graph", "sliding_window_pose_graph", "PoseGraphMethod"]
@@ -251,21 +252,11 @@ def _fill_frames(N, frames, p, lam, psi, q, vo_ok):
 
 
 def _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg):
-    t = np.asarray(t_s, dtype=np.float64)
-    if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
-        raise InputError("t_s: expected (N,) strictly increasing times, N >= 2")
+    t, vo, g, c = check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov)
     N = len(t)
-    vo = np.asarray(vo_pos, dtype=np.float64)
-    g = np.asarray(gnss_pos, dtype=np.float64)
-    if vo.shape != (N, 3) or g.shape != (N, 3):
-        raise InputError(f"vo_pos and gnss_pos must be (N,3) with N={N}, got {vo.shape} and {g.shape}")
     R0 = np.eye(3) if R0 is None else np.asarray(R0, dtype=np.float64)
     q = vo @ R0.T  # VO positions in world-rotated VO axes
     axes = [0, 1] if cfg.gnss_axes == "xy" else [0, 1, 2]
-    c = np.asarray(gnss_cov, dtype=np.float64)
-    c = np.broadcast_to(np.eye(3) * float(c) ** 2, (N, 3, 3)) if c.ndim == 0 else c
-    if c.shape != (N, 3, 3):
-        raise InputError(f"gnss_cov: expected a scalar std or (N,3,3), got {c.shape}")
     has_fix = np.all(np.isfinite(g), axis=1)
     cw = np.broadcast_to(np.eye(len(axes)), (N, len(axes), len(axes))).copy()
     if has_fix.any():
