@@ -54,28 +54,7 @@ def gradient_coverage(img_a, img_b, sky_mask=None, *, abs_thr: float = 3.0, bloc
     lum = np.tensordot(mean[..., :3], [0.2126, 0.7152, 0.0722], axes=([-1], [0]))
     med = float(np.median(lum[~sky])) if (~sky).any() else 1.0
     scale = 0.18 / max(med, 1e-6)
-    ga, gb = grey_levels(a, scale), grey_levels(b, scale)
-    gm = 0.5 * (ga + gb)
-    gd = 0.5 * (ga - gb)
-    grad = gradient_magnitude(gm)
-    grad_noise = gradient_magnitude(gd)
-    inner = np.zeros((H, W), bool)
-    inner[1:-1, 1:-1] = True
-    valid = inner & ~sky
-    noise_thr = float(np.percentile(grad_noise[valid], 95)) if valid.any() else 0.0
-    thr = max(abs_thr, noise_thr)
-    useful = (grad > thr) & valid
-    nb_y, nb_x = H // block, W // block
-    u = useful[: nb_y * block, : nb_x * block].reshape(nb_y, block, nb_x, block).mean(axis=(1, 3))
-    s = sky[: nb_y * block, : nb_x * block].reshape(nb_y, block, nb_x, block).mean(axis=(1, 3))
-    ground_blocks = s < 0.5
-    return {
-        "pixel_coverage": float(useful.sum() / max(valid.sum(), 1)),
-        "block_coverage": float((u[ground_blocks] >= min_frac).mean()) if ground_blocks.any() else 0.0,
-        "sky_fraction": float(sky.mean()),
-        "threshold": thr,
-        "noise_grey": float(gd[valid].std()),
-    }
+    return _coverage_stats(a, b, sky, scale, abs_thr=abs_thr, block=block, min_frac=min_frac)
 
 
 def render_coverage(handle, T_world_cam, *, width: int = 128, height: int = 96, fov_x_deg: float | None = None,
@@ -136,14 +115,14 @@ def albedo_coverage(handle, T_world_cam, *, width: int = 128, height: int = 96, 
     a = np.array(mi.render(handle.scene, sensor=sensor, integrator=integ, spp=spp, seed=0))
     b = np.array(mi.render(handle.scene, sensor=sensor, integrator=integ, spp=spp, seed=1))
     sky = a[..., 3] <= 0.0  # depth 0: no hit
-    kw = dict(kwargs)
-    out = _coverage_fixed_scale(a[..., :3], b[..., :3], sky, **kw)
-    return out
+    return _coverage_stats(a[..., :3], b[..., :3], sky, 1.0, **kwargs)
 
 
-def _coverage_fixed_scale(a, b, sky, *, abs_thr: float = 3.0, block: int = 16, min_frac: float = 0.05) -> dict:
+def _coverage_stats(a, b, sky, scale: float, *, abs_thr: float = 3.0, block: int = 16,
+                    min_frac: float = 0.05) -> dict:
+    """Coverage figures of two same-view renders at grey-level ``scale`` (see :func:`gradient_coverage`)."""
     H, W = a.shape[:2]
-    ga, gb = grey_levels(a, 1.0), grey_levels(b, 1.0)
+    ga, gb = grey_levels(a, scale), grey_levels(b, scale)
     gm, gd = 0.5 * (ga + gb), 0.5 * (ga - gb)
     grad, grad_noise = gradient_magnitude(gm), gradient_magnitude(gd)
     inner = np.zeros((H, W), bool)
