@@ -2,13 +2,16 @@
 
 Prints one table (all figures measured in this one run, at 640x480 unless noted):
 
-* per shipped world and spp 1/4/16 (ldsampler, path tracer depth 3): the first frame (kernel compile; a
+* per shipped world and spp 1/4/16 (ldsampler, ``bslam_path`` depth 3, mip-mapped textures): the first frame (kernel compile; a
   fresh ``DRJIT_CACHE_DIR`` unless ``--keep-cache``) and warm ms/frame, frames/s and CPU-s/frame;
 * our per-frame pipeline (render + 8-bit conversion + PNG encode + atomic write + resume record, through
   ``render_sequence``) vs. a bare ``mi.render`` of the same frames: ratio of wall and of CPU time
   (target <= 1.15);
 * image noise in grey levels: std of the difference of two renders with different seeds / sqrt(2), for
-  independent 8 spp, ldsampler 16 spp, and with the guided denoiser (target <= 3 at >= 1 frame/s on 2 cores);
+  Mitsuba's ``path`` (independent 8 spp, ldsampler 16 spp) and ``bslam_path`` (:mod:`bslam.render.integrator`)
+  with and without the guided denoiser, each with its RMSE against a many-spp reference and its sharpness
+  (gradient ratio); the VO-grade candidates also get the frame rate of the whole per-frame pipeline
+  (target: noise <= 3 grey levels at >= 1 frame/s, 640x480, 2 cores);
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0).
 
@@ -127,27 +130,60 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                  f"wall ratio {ours_w / bare_w:.3f}", f"CPU ratio {ours_c / bare_c:.3f}", "target <= 1.15"))
     print(_fmt_row(rows[-1], (26, 14, 14, 18, 16, 16)), flush=True)
 
-    # ---- noise (grey levels), ideal 8-bit gray conversion
+    # ---- noise (grey levels), ideal 8-bit gray conversion; error and sharpness against a reference
     pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
 
     def u8(rad):
         return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
 
+    def grad(img):  # mean absolute horizontal gradient [grey / px]: the detail a direct VO tracks
+        return float(np.mean(np.abs(np.diff(img, axis=1))))
+
     T = tr.T_world_cam[len(tr) // 2]
-    configs = [("independent", 8, False), ("ldsampler", 4, True), ("ldsampler", 16, False), ("ldsampler", 16, True)]
+    spp_ref = 64 if quick else 256
+    refs = {}
+    for md in (2, 3):
+        refs[md] = u8(Renderer(h, cam, spp=spp_ref, max_depth=md).render(T, seed=12345))
+    stock = {"type": "path", "max_depth": 3}
+    configs = [  # label, Renderer kwargs, max_depth of the reference, VO-grade candidate
+        ("Mitsuba path, independent 8 spp", dict(spp=8, sampler="independent", integrator=stock), 3, False),
+        ("Mitsuba path, ldsampler 16 spp", dict(spp=16, integrator=stock), 3, False),
+        ("bslam_path d3, ldsampler 16 spp", dict(spp=16, max_depth=3), 3, False),
+        ("bslam_path d3, 4 spp + denoise", dict(spp=4, max_depth=3, denoise=True), 3, True),
+        ("bslam_path d2, 4 spp + denoise", dict(spp=4, max_depth=2, denoise=True), 2, True),
+    ]
     if not quick:
-        configs.append(("orthogonal", 9, True))
-    for sampler, spp, den in configs:
-        r = Renderer(h, cam, spp=spp, sampler=sampler, denoise=den)
+        configs.insert(2, ("Mitsuba path, ldsampler 4 spp + denoise", dict(spp=4, integrator=stock, denoise=True),
+                           3, False))
+    n_seq = 3 if quick else 6
+    for label, kw, md, candidate in configs:
+        r = Renderer(h, cam, **kw)
         r.render(T, seed=100)  # compile / warm
         with Timer() as t1:
             a = r.render(T, seed=1)
         b = r.render(T, seed=2)
-        noise = float(np.std(u8(a) - u8(b)) / np.sqrt(2.0))
-        rows.append((f"noise {sampler} {spp} spp{' +denoise' if den else ''}", f"{noise:.2f} grey",
-                     f"{1000 * t1.wall:.0f} ms", f"CPU {t1.cpu:.2f} s", f"2/CPU-s {2 / t1.cpu:.2f} fps",
-                     "VO-grade" if noise <= 3.0 else "noisy"))
-        print(_fmt_row(rows[-1], (36, 12, 10, 12, 24, 8)), flush=True)
+        ua = u8(a)
+        noise = float(np.std(ua - u8(b)) / np.sqrt(2.0))
+        rmse = float(np.sqrt(np.mean((ua - refs[md]) ** 2)))
+        gr = grad(ua) / grad(refs[md])
+        cols = [f"noise {label}", f"{noise:.2f} grey", f"RMSE vs ref {rmse:.2f}", f"gradient x{gr:.2f}",
+                f"render {1000 * t1.wall:.0f} ms", f"CPU {t1.cpu:.2f} s"]
+        if candidate:
+            # frames/s of the whole per-frame pipeline (render + denoise + 8-bit + PNG + atomic write)
+            with tempfile.TemporaryDirectory() as tmp:
+                sub = tr[len(tr) // 2: len(tr) // 2 + n_seq]
+                render_sequence(h, sub, cam, os.path.join(tmp, "warm"), progress=False, frames=1, renderer=r)
+                with Timer() as ts:
+                    render_sequence(h, sub, cam, os.path.join(tmp, "seq"), progress=False, renderer=r)
+            fps = n_seq / ts.wall
+            ok = noise <= 3.0 and fps >= 1.0
+            cols += [f"pipeline {fps:.2f} fps", "VO-grade target met" if ok else "target NOT met"]
+        else:
+            cols += ["VO-grade" if noise <= 3.0 else "noisy"]
+        rows.append(tuple(cols))
+        print(_fmt_row(rows[-1], (46, 12, 18, 14, 14, 10, 18, 20)), flush=True)
+    notes.append(f"noise rows: city frame {len(tr) // 2}; reference = bslam_path {spp_ref} spp (no denoise) "
+                 "of the same depth; gradient = mean |horizontal gradient| / the reference's (1 = as sharp)")
 
     # ---- effects at equal spp
     spp_e = 4
@@ -197,7 +233,7 @@ def main(argv=None) -> int:
                       height=args.size[1])
     print()
     print("=" * 100)
-    print(f"bslam render benchmark ({args.size[0]}x{args.size[1]}, path tracer depth 3, box filter)")
+    print(f"bslam render benchmark ({args.size[0]}x{args.size[1]}, box filter, mip-mapped textures)")
     for row in rows:
         print("  " + " | ".join(str(c) for c in row if c != ""))
     for n in notes:

@@ -81,7 +81,7 @@ def test_shipped_world_loads_plain_and_via_load_scene(name):
     mi = mitsuba()
     xml = SHIPPED_DIR / name / f"{name}.xml"
     sc = mi.load_file(str(xml))  # plain Mitsuba, defaults only
-    assert len(sc.shapes()) >= 5 and len(sc.emitters()) == 1
+    assert len(sc.shapes()) >= 5 and len(sc.emitters()) == 2  # sky envmap + directional sun
     h = load_scene(name, params={"spp": 4})
     assert h.up_axis == "z" and np.array_equal(h.T_scene_world, np.eye(4))
     assert h.name == name and h.xml_path == xml

@@ -200,12 +200,15 @@ def test_sun_disc_visible_ahead_contre_jour():
         "type": "perspective", "to_world": mi.ScalarTransform4f(h.sensor_to_world(T)[0]), **cam.mitsuba_params(),
         "sampler": {"type": "independent", "sample_count": 4},
         "film": {"type": "hdrfilm", "width": 160, "height": 120, "rfilter": {"type": "box"}}})
-    img = np.array(mi.render(h.scene, sensor=sensor, spp=4))
+    from bslam.render.renderer import default_integrator_dict
+
+    integ = mi.load_dict(default_integrator_dict(3))  # bslam_path: the directional sun seen as a 1 deg disc
+    img = np.array(mi.render(h.scene, sensor=sensor, integrator=integ, spp=4))
     lum = img.mean(axis=2)
     assert lum.max() > 500.0  # the disc's radiance (~4000) vs a sky of ~0.5
     assert np.linalg.norm(_centroid(img, frac=0.2) - uv) < 0.5
     # with the default sun (behind/side) nothing in view is that bright
-    img0 = np.array(mi.render(base.scene, sensor=sensor, spp=4))
+    img0 = np.array(mi.render(base.scene, sensor=sensor, integrator=integ, spp=4))
     assert img0.mean(axis=2).max() < 50.0
 
 

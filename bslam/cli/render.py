@@ -34,11 +34,12 @@ def register(sub) -> None:
     g.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16; ldsampler rounds up to 4^k)")
     g.add_argument("--sampler", default="ldsampler", help="ldsampler (default), independent, stratified, "
                                                           "multijitter, orthogonal")
-    g.add_argument("--max-depth", type=int, default=3, help="path-tracer depth (default 3)")
+    g.add_argument("--max-depth", type=int, default=3, help="path-tracer depth: 2 = direct sun and sky light, 3 = plus one indirect bounce (default 3)")
     g.add_argument("--seed", type=int, default=0, help="base seed (frame k uses SeedSequence([seed, k]))")
     g.add_argument("--rgb", action="store_true", help="RGB frames (default 8-bit gray)")
     g.add_argument("--denoise", action="store_true",
-                   help="feature-guided denoising (albedo/normal/depth a-trous filter): ~2.5x less noise at 16 spp")
+                   help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter): "
+                        "with --spp 4 about 2.4 grey levels of noise (vs ~10 without)")
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")

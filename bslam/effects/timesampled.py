@@ -144,7 +144,12 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     trans = mi.Vector3f(tt[0], tt[1], tt[2])
     ray.o = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o)) + trans)
     ray.d = _quat_rotate(dr, mi, qv, qq[3], ray.d)
-    ray.has_differentials = False
+    # the differentials (neighbouring pixels' rays: texture footprints) move with the ray
+    ray.o_x = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o_x)) + trans)
+    ray.o_y = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o_y)) + trans)
+    ray.d_x = _quat_rotate(dr, mi, qv, qq[3], ray.d_x)
+    ray.d_y = _quat_rotate(dr, mi, qv, qq[3], ray.d_y)
+    ray.scale_differential(dr.opaque(mi.Float, 1.0 / np.sqrt(spp)))  # one sample's share, as mi.render does
 
     L, valid, aovs = integrator.sample(scene, sampler, ray, None, True)
     L = dr.select(valid, mi.Color3f(L) * mi.Color3f(ray_w), 0.0) + dr.zeros(mi.Color3f, n)  # full width even

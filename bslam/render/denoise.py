@@ -51,16 +51,17 @@ except ImportError:  # pragma: no cover - numba is a dependency; plain Python fa
 class DenoiseSettings:
     """Parameters of the guided a-trous filter (see the module docstring)."""
 
-    n_levels: int = 3
+    n_levels: int = 4
     sigma_n: float = 0.3
     sigma_z: float = 0.05
     sigma_c: float = 0.6
     albedo_min: float = 0.02
+    sigma_delta_c: float = 100.0
 
     def __post_init__(self):
         if not isinstance(self.n_levels, (int, np.integer)) or not 1 <= self.n_levels <= 6:
             raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [1, 6], got {self.n_levels!r}")
-        for k in ("sigma_n", "sigma_z", "sigma_c", "albedo_min"):
+        for k in ("sigma_n", "sigma_z", "sigma_c", "albedo_min", "sigma_delta_c"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ConfigError(f"DenoiseSettings.{k} must be a finite number > 0, got {v!r}")
@@ -108,7 +109,7 @@ def _log_luminance(E):
     return np.log(np.maximum(E @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), 1e-4)).astype(np.float32)
 
 
-def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = None) -> np.ndarray:
+def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = None, delta=None) -> np.ndarray:
     """Denoise one frame.
 
     Parameters
@@ -118,12 +119,24 @@ def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = N
     normal : (H, W, 3) primary-hit shading normal (world, unit; 0 where no surface)
     depth : (H, W) primary-hit distance [scene units] (0 where no surface)
     settings : filter parameters
+    delta : (H, W, 3) or None: the part of ``L`` without sampling noise (delta lights at the camera vertex,
+        the ``delta`` AOV of :mod:`bslam.render.integrator`); it is kept as it is and only ``L - delta`` is
+        filtered (``sigma_delta_c`` replaces ``sigma_c``: sun/shadow edges are then in ``delta``)
 
     Returns
     -------
     (H, W, 3) float32 radiance.
     """
     s = settings or DenoiseSettings()
+    if delta is not None:
+        D = np.ascontiguousarray(delta, dtype=np.float32)
+        if D.shape != np.shape(L):
+            raise InputError(f"denoise_frame: delta shape {D.shape} differs from L {np.shape(L)}")
+        rest = np.asarray(L, dtype=np.float32) - D
+        from dataclasses import replace
+
+        s2 = replace(s, sigma_c=s.sigma_delta_c)
+        return (D + denoise_frame(rest, albedo, normal, depth, s2)).astype(np.float32)
     L = np.ascontiguousarray(L, dtype=np.float32)
     A = np.ascontiguousarray(albedo, dtype=np.float32)
     N = np.ascontiguousarray(normal, dtype=np.float32)

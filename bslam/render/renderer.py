@@ -19,14 +19,26 @@ from bslam import geometry as geo
 from bslam.effects.timesampled import pose_table, render_pose_table
 from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
+from bslam.render import integrator as bslam_integrator
 from bslam.render.camera import SAMPLERS, Camera, sensor_dict, to_mitsuba_transform
 from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame
 
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
 
-def default_integrator_dict(max_depth: int = 3) -> dict:
-    """Path tracer with a low maximum depth (3 = direct light plus one indirect bounce)."""
+def default_integrator_dict(max_depth: int = 3, aovs: bool = False) -> dict:
+    """Path tracer with a low maximum depth (2 = direct light, 3 = direct light plus one indirect bounce).
+
+    On JIT variants :mod:`bslam.render.integrator`'s ``bslam_path`` (every sun-like light sampled at every
+    vertex; ``aovs`` adds the denoiser's channels), on scalar variants Mitsuba's ``path``.
+    """
+    from bslam.backend import mitsuba
+
+    if mitsuba().variant().startswith(("llvm_", "cuda_")):
+        from bslam.render import integrator as bi
+
+        bi.register()
+        return bi.integrator_dict(max_depth, aovs=aovs)
     return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
 
 
@@ -65,14 +77,16 @@ class Renderer:
     spp : default samples per pixel (``ldsampler`` rounds up to a power of 4: 1, 4, 16, 64, ...; the
         effective count is in :meth:`settings` as ``spp_effective``)
     sampler : ``'ldsampler'`` (low discrepancy, default: cleaner frames) or ``'independent'``, ...
-    max_depth : path-tracer depth of the default integrator
+    max_depth : path-tracer depth of the default integrator (2 = direct light only, 3 = one indirect bounce)
     seed : default render seed (per-frame seeds are passed to :meth:`render`)
-    integrator : ``None`` (path tracer with ``max_depth``), ``'scene'`` (the scene's own), a plugin dict,
+    integrator : ``None`` (:func:`default_integrator_dict`: ``bslam_path`` of :mod:`bslam.render.integrator`
+        on JIT variants, Mitsuba's ``path`` on scalar ones), ``'scene'`` (the scene's own), a plugin dict,
         or an ``mi.Integrator``
     near_clip, far_clip : sensor clip distances [scene units]
-    denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: render the
-        primary hit's albedo, shading normal and depth with Mitsuba's ``aov`` integrator (same seed, hence the
-        same pixel samples) and apply the feature-guided filter of :mod:`bslam.render.denoise` to every frame
+    denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: apply the
+        feature-guided filter of :mod:`bslam.render.denoise` to every frame, guided by the primary hit's
+        albedo, shading normal and depth (AOVs of ``bslam_path``, which also keeps the delta lights' direct
+        part out of the filter; for other integrators a pass of Mitsuba's ``aov`` integrator, same seed)
 
     Notes
     -----
@@ -106,8 +120,19 @@ class Renderer:
         except Exception as e:  # noqa: BLE001 - Mitsuba raises plain RuntimeError
             raise RenderError(f"Renderer: cannot build the sensor for {camera}: {e}") from e
         self._params = mi.traverse(self.sensor)
+        if denoise is True:
+            denoise = DenoiseSettings()
+        elif denoise is False or denoise is None:
+            denoise = None
+        elif not isinstance(denoise, DenoiseSettings):
+            raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
+        self.denoise = denoise
+        if isinstance(integrator, dict) and integrator.get("type") == bslam_integrator.PLUGIN:
+            bslam_integrator.register()
+            if denoise is not None:
+                integrator = {**integrator, "aovs": True}
         if integrator is None:
-            self.integrator_desc = default_integrator_dict(self.max_depth)
+            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=denoise is not None)
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"
@@ -124,17 +149,13 @@ class Renderer:
         else:
             raise ConfigError(f"Renderer: integrator must be None, 'scene', a dict or an mi.Integrator, "
                               f"got {integrator!r}")
-        if denoise is True:
-            denoise = DenoiseSettings()
-        elif denoise is False or denoise is None:
-            denoise = None
-        elif not isinstance(denoise, DenoiseSettings):
-            raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
-        self.denoise = denoise
-        # Denoising guides (albedo, normal, depth) come from a separate cheap AOV pass with the same seed:
-        # the sampler then gives both passes the same pixel positions (and times), so L / albedo is
-        # consistent per pixel. (Wrapping the path tracer in the aov integrator costs ~2x; this pass ~6%.)
-        self.aov_integrator = mi.load_dict({"type": "aov", "aovs": AOV_SPEC}) if denoise is not None else None
+        # Denoising guides: bslam_path returns albedo, normal, depth and the noise-free delta-light part as
+        # AOVs of the same samples. Other integrators get a separate cheap AOV pass with the same seed: the
+        # sampler then gives both passes the same pixel positions (and times), so L / albedo is consistent.
+        self.own_aovs = (denoise is not None and isinstance(self.integrator_desc, dict)
+                         and self.integrator_desc.get("type") == bslam_integrator.PLUGIN)
+        self.aov_integrator = (mi.load_dict({"type": "aov", "aovs": AOV_SPEC})
+                               if denoise is not None and not self.own_aovs else None)
         self.frames_rendered = 0
 
     # ------------------------------------------------------------------ helpers
@@ -172,7 +193,13 @@ class Renderer:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
-        if self.denoise is not None:
+        if self.denoise is not None and self.own_aovs:
+            if out.shape[-1] != 3 + bslam_integrator.N_AOV_CHANNELS:
+                raise RenderError(f"denoising needs 3 + {bslam_integrator.N_AOV_CHANNELS} channels from "
+                                  f"{bslam_integrator.PLUGIN}, got {out.shape[-1]}")
+            a = out[..., 3:]
+            out = denoise_frame(out[..., :3], a[..., 0:3], a[..., 3:6], a[..., 6], self.denoise, delta=a[..., 7:10])
+        elif self.denoise is not None:
             aux = np.asarray(aux, dtype=np.float32)
             if aux.shape[-1] != N_AOV_CHANNELS:
                 raise RenderError(f"denoising needs {N_AOV_CHANNELS} AOV channels, got {aux.shape[-1]}")
@@ -239,7 +266,7 @@ class Renderer:
             raise
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"time-sampled render failed: {e}") from e
-        return self._finish(img[..., :3], aux)
+        return self._finish(img if self.own_aovs else img[..., :3], aux)
 
     def n_knots(self, timing: SensorTiming) -> int:
         """Knots per row the time-sampled kernel uses: ``K + 1`` with motion blur, else 1."""

@@ -91,6 +91,9 @@ def _scene_info(scene_obj, renderer) -> dict:
     up = getattr(scene_obj, "up_axis", None)
     if up is not None:
         info["up_axis"] = up
+    tf = getattr(scene_obj, "texture_filter", None)
+    if tf is not None:
+        info["texture_filter"] = tf
     params = getattr(scene_obj, "params", None)
     if isinstance(params, dict):
         info["params"] = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in params.items()}

@@ -12,8 +12,9 @@ seed gives the same bytes, and building a subset of worlds writes the same files
 Files are written atomically and only when their bytes change.
 
 The XML declares ``$spp``, ``$resx``, ``$resy``, ``$max_depth``, ``$sun_azimuth`` and
-``$sun_elevation`` with defaults; the sky is an ``envmap`` whose sun disc sits at the map's pole,
-rotated to the sun direction (see :mod:`bslam.scenes.sun`). It includes a ``perspective`` sensor at
+``$sun_elevation`` with defaults; the sky is an ``envmap`` (a circumsolar glow at the map's pole) and
+the sun a ``directional`` emitter, both rotated to the sun direction (see :mod:`bslam.scenes.sun`);
+a delta sun lets :mod:`bslam.render.integrator` light every sample with it. It includes a ``perspective`` sensor at
 the default trajectory's first pose (box reconstruction filter).
 """
 
@@ -114,6 +115,7 @@ def _xml(w: WorldSpec, materials: list[str], T_world_cam: np.ndarray) -> str:
     to_world = geo.mitsuba_from_cv(T_world_cam)
     mat = " ".join(_fmt(v) for v in to_world.reshape(-1))
     az, el = w.sun
+    sun_irr = " ".join(_fmt(tex.SUN_IRRADIANCE * c) for c in tex.SUN_RGB)
     lines = [
         '<?xml version="1.0" encoding="utf-8"?>',
         f"<!-- bslam world '{w.name}': {w.description} -->",
@@ -145,10 +147,20 @@ def _xml(w: WorldSpec, materials: list[str], T_world_cam: np.ndarray) -> str:
         "        </film>",
         "    </sensor>",
         "",
-        "    <!-- sky with the sun disc at the map's pole, rotated to (azimuth, elevation) -->",
+        "    <!-- sky (circumsolar glow at the map's pole) and the sun, both rotated to (azimuth, elevation) -->",
         '    <emitter type="envmap">',
         f'        <string name="filename" value="../_textures/{SKY_FILE}"/>',
         '        <transform name="to_world">',
+        '            <rotate z="1" angle="-90"/>',
+        '            <rotate y="-1" angle="$sun_elevation"/>',
+        '            <rotate z="1" angle="$sun_azimuth"/>',
+        "        </transform>",
+        "    </emitter>",
+        "    <!-- sun: light travels along to_world * (0,0,1) = -(direction towards the sun) -->",
+        '    <emitter type="directional">',
+        f'        <rgb name="irradiance" value="{sun_irr}"/>',
+        '        <transform name="to_world">',
+        '            <rotate x="1" angle="90"/>',
         '            <rotate z="1" angle="-90"/>',
         '            <rotate y="-1" angle="$sun_elevation"/>',
         '            <rotate z="1" angle="$sun_azimuth"/>',
@@ -206,7 +218,7 @@ def build_scenes(out_dir=None, names=None, seed: int = 0, verbose: bool = False)
     out.mkdir(parents=True, exist_ok=True)
     texdir = out / "_textures"
     texdir.mkdir(exist_ok=True)
-    _write_if_changed(texdir / SKY_FILE, tex.hdr_bytes(tex.sky_envmap()))
+    _write_if_changed(texdir / SKY_FILE, tex.hdr_bytes(tex.sky_envmap(sun_irradiance=0.0)))
     done_tex: set[str] = set()
     result = {}
     for name in names:

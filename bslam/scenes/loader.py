@@ -40,7 +40,8 @@ from bslam.errors import BslamError, InputError, SceneError
 from bslam.scenes.build import FORMAT, SHIPPED_DIR, WORLD_NAMES, world_trajectory
 from bslam.scenes.sun import Sun, as_sun
 
-__all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_scene_xml", "XmlInfo"]
+__all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_scene_xml", "XmlInfo",
+           "TEXTURE_FILTERS"]
 
 _UP_TAG = re.compile(r"bslam:up_axis=([yz])")
 
@@ -154,7 +155,8 @@ class SceneHandle:
     load_time_s : float, wall time of ``mi.load_file``
     """
 
-    def __init__(self, source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False):
+    def __init__(self, source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False,
+                 texture_filter=None):
         from bslam.backend import mitsuba
 
         self.xml_path, self.shipped = resolve_source(source)
@@ -194,9 +196,20 @@ class SceneHandle:
                 where = f"{self.xml_path}:{line}" if line else f"{self.xml_path}"
                 raise SceneError(f"{where}: missing file {raw!r} (resolved to {p}) referenced by {what}")
         mi = mitsuba()
+        self.texture_filter = _choose_texture_filter(texture_filter, mi.variant())
+        mip_text = _mipmapped_xml(info) if self.texture_filter == "mipmap" else None
+        if self.texture_filter == "mipmap" and mip_text is None:
+            self.texture_filter = "bitmap"  # nothing to filter, or a bitmap option bslam_bitmap lacks
         t0 = time.perf_counter()
         try:
-            self.scene = mi.load_file(str(self.xml_path), **{k: str(v) for k, v in params.items()})
+            str_params = {k: str(v) for k, v in params.items()}
+            if mip_text is not None:
+                from bslam.render import mipmap
+
+                mipmap.register()
+                self.scene = _load_string_at(mi, mip_text, self.xml_path.parent, str_params)
+            else:
+                self.scene = mi.load_file(str(self.xml_path), **str_params)
         except Exception as e:  # Mitsuba raises RuntimeError/ValueError with its own text
             msg = str(e).strip().splitlines()
             detail = " | ".join(s.strip() for s in msg if s.strip())[:2000]
@@ -341,6 +354,7 @@ class SceneHandle:
             "sun": None if self.sun is None else {"azimuth_deg": self.sun.azimuth_deg,
                                                   "elevation_deg": self.sun.elevation_deg},
             "xml_camera": None if self.xml_camera is None else self.xml_camera.to_dict(),
+            "texture_filter": self.texture_filter,
         }
         if self.has_default_trajectory:
             tr = self.default_trajectory()
@@ -352,7 +366,53 @@ class SceneHandle:
         return f"SceneHandle({self.name!r}, up_axis={self.up_axis!r}, xml={str(self.xml_path)!r})"
 
 
-def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False) -> SceneHandle:
+TEXTURE_FILTERS = ("mipmap", "bitmap")
+_BITMAP_TYPE = re.compile(r"""(<texture\b[^>]*?\btype\s*=\s*)(["'])bitmap\2""")
+
+
+def _choose_texture_filter(texture_filter, variant: str) -> str:
+    if texture_filter is None:
+        return "mipmap" if variant.startswith(("llvm_", "cuda_")) else "bitmap"
+    if texture_filter not in TEXTURE_FILTERS:
+        raise InputError(f"texture_filter must be one of {TEXTURE_FILTERS} or None, got {texture_filter!r}")
+    if texture_filter == "mipmap" and not variant.startswith(("llvm_", "cuda_")):
+        raise InputError(f"texture_filter='mipmap' needs a JIT variant (llvm/cuda), not {variant}")
+    return texture_filter
+
+
+def _mipmapped_xml(info: XmlInfo):
+    """The XML text with every ``bitmap`` texture as ``bslam_bitmap`` (same line numbers), or None when
+    there is none, or when one uses an option or image format ``bslam_bitmap`` does not support."""
+    from bslam.render.mipmap import SUPPORTED_PROPS, SUPPORTED_SUFFIXES
+
+    bitmaps = [el for el in info.root.iter("texture") if el.get("type") == "bitmap"]
+    if not bitmaps:
+        return None
+    for el in bitmaps:
+        for child in el:
+            if child.get("name") not in SUPPORTED_PROPS:
+                return None
+            if child.get("name") == "filename" and Path(child.get("value", "")).suffix.lower() not in SUPPORTED_SUFFIXES:
+                return None
+    text, n = _BITMAP_TYPE.subn(r"\1\2bslam_bitmap\2", info.text)
+    return text if n == len(bitmaps) else None
+
+
+def _load_string_at(mi, text: str, folder: Path, params: dict):
+    """``mi.load_string`` with relative paths resolved against ``folder`` (as ``mi.load_file`` does)."""
+    fr = mi.file_resolver()
+    saved = [str(fr[i]) for i in range(len(fr))]
+    fr.prepend(str(folder))
+    try:
+        return mi.load_string(text, **params)
+    finally:
+        fr.clear()
+        for p in saved:
+            fr.append(p)
+
+
+def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False,
+               texture_filter=None) -> SceneHandle:
     """Load a shipped world (by name) or any Mitsuba 3 XML file once.
 
     Parameters
@@ -363,8 +423,13 @@ def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_pa
         as Mitsuba rejects unused ones, unless ``ignore_unknown_params`` (then those are dropped)
     sun : :class:`~bslam.scenes.sun.Sun`, ``(azimuth_deg, elevation_deg)`` or a dict; sets
         ``$sun_azimuth`` / ``$sun_elevation`` (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
+    texture_filter : ``'mipmap'`` (the default on llvm/cuda variants): every ``bitmap`` texture is loaded as
+        the trilinear mip-mapped :mod:`bslam.render.mipmap` texture (the file is unchanged; a bitmap option
+        or image format it lacks keeps Mitsuba's ``bitmap`` for the whole scene); ``'bitmap'``: as written
+        (the default on scalar variants)
     """
-    return SceneHandle(source, up_axis=up_axis, params=params, sun=sun, ignore_unknown_params=ignore_unknown_params)
+    return SceneHandle(source, up_axis=up_axis, params=params, sun=sun, ignore_unknown_params=ignore_unknown_params,
+                       texture_filter=texture_filter)
 
 
 def _dir_size(p: Path) -> int:

@@ -427,8 +427,13 @@ def roof(rng: np.random.Generator, size_m: float = 8.0, texel_m: float = 0.04) -
 
 # ----------------------------------------------------------------------------- sky
 
+#: the shipped worlds' sun: irradiance at normal incidence (per channel: times SUN_RGB)
+SUN_IRRADIANCE = 4.0
+SUN_RGB = (1.0, 0.96, 0.90)
+
+
 def sky_envmap(width: int = 1024, height: int = 512, *, sky_rgb=(0.42, 0.52, 0.68), sun_radius_deg: float = 1.0,
-               sun_irradiance: float = 4.0, sun_rgb=(1.0, 0.96, 0.90), aureole: float = 1.5,
+               sun_irradiance: float = SUN_IRRADIANCE, sun_rgb=SUN_RGB, aureole: float = 1.5,
                aureole_deg: float = 8.0) -> np.ndarray:
     """Lat-long sky with the sun disc at the map's pole (local +Y, row 0), linear radiance ``(h,w,3)`` float32.
 
@@ -436,7 +441,8 @@ def sky_envmap(width: int = 1024, height: int = 512, *, sky_rgb=(0.42, 0.52, 0.6
     same (it is symmetric about the pole): a uniform sky of radiance ``sky_rgb``, a circumsolar glow
     ``aureole * sky * exp(-theta / aureole_deg)``, and a disc of angular radius ``sun_radius_deg``
     with radiance ``L = E / Omega``, ``Omega = 2 pi (1 - cos r)``, so it delivers irradiance
-    ``sun_irradiance`` at normal incidence (luminance-weighted, per channel scaled by ``sun_rgb``).
+    ``sun_irradiance`` at normal incidence (per channel scaled by ``sun_rgb``); ``sun_irradiance = 0`` gives
+    the sky alone (no disc), as the shipped worlds use it next to a ``directional`` sun.
 
     Row ``i`` covers polar angles ``[i, i+1] * 180 / height`` degrees from the pole. The disc's rows
     are weighted by their covered fraction, so its integral is exact to the texel.
@@ -447,6 +453,8 @@ def sky_envmap(width: int = 1024, height: int = 512, *, sky_rgb=(0.42, 0.52, 0.6
     c0, c1 = np.cos(th_edges[:-1]), np.cos(th_edges[1:])
     ring = c0 - c1
     inside = np.clip(c0 - np.maximum(c1, np.cos(r)), 0.0, None) / ring
+    if sun_irradiance == 0.0:  # sky only (the shipped worlds' sun is a separate directional emitter)
+        inside = np.zeros_like(inside)
     omega = 2.0 * np.pi * (1.0 - np.cos(r))
     L_sun = sun_irradiance / omega
     th_c = 0.5 * (th_edges[:-1] + th_edges[1:])

@@ -28,10 +28,20 @@
         </film>
     </sensor>
 
-    <!-- sky with the sun disc at the map's pole, rotated to (azimuth, elevation) -->
+    <!-- sky (circumsolar glow at the map's pole) and the sun, both rotated to (azimuth, elevation) -->
     <emitter type="envmap">
         <string name="filename" value="../_textures/sky.hdr"/>
         <transform name="to_world">
+            <rotate z="1" angle="-90"/>
+            <rotate y="-1" angle="$sun_elevation"/>
+            <rotate z="1" angle="$sun_azimuth"/>
+        </transform>
+    </emitter>
+    <!-- sun: light travels along to_world * (0,0,1) = -(direction towards the sun) -->
+    <emitter type="directional">
+        <rgb name="irradiance" value="4 3.84 3.6"/>
+        <transform name="to_world">
+            <rotate x="1" angle="90"/>
             <rotate z="1" angle="-90"/>
             <rotate y="-1" angle="$sun_elevation"/>
             <rotate z="1" angle="$sun_azimuth"/>

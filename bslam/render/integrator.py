@@ -1,0 +1,241 @@
+"""``bslam_path``: a path tracer that samples every sun-like (delta) light at every vertex.
+
+Why: Mitsuba's ``path`` integrator picks *one* emitter per vertex for next-event estimation. In a street
+lit by a sun (a ``directional`` emitter, or a disc inside an ``envmap``) and a sky, a pixel in the sun
+then receives the sun in only some of its samples, and at 4 samples per pixel that binomial noise is
+the dominant noise of the frame. Here every *delta* emitter (``directional``, ``point``, ``spot``) gets
+its own shadow ray at every vertex (zero variance: its direction is fixed), and the *smooth* emitters
+(``envmap``, ``constant``, area lights) share one multiple-importance-sampled estimate:
+
+* delta lights: ``L += beta f(wo, d_k) E_k V(d_k)`` for every delta emitter ``k``;
+* smooth lights, one emitter ``j`` chosen uniformly out of ``n_s``:
+  ``L += beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)`` with the power heuristic
+  ``w_e = p_e^2 / (p_e^2 + p_b^2)``, ``p_e = p_j(d) / n_s``, ``p_b`` the BSDF's pdf of ``d``;
+* the BSDF-sampled continuation ``beta *= f cos / p_b`` collects the emission it hits with the
+  complementary weight ``p_b^2 / (p_b^2 + p_e^2)`` (weight 1 at the camera vertex and after a delta lobe).
+
+It is unbiased for any scene (the estimator sums every light's contribution once). ``max_depth`` counts
+path segments as Mitsuba does: 1 = emitters seen directly, 2 = direct lighting, 3 = one indirect bounce.
+The last segment only needs to know whether it escapes to the sky, so it is a shadow-ray test when the
+scene has no area lights.
+
+With ``aovs = true`` the integrator also returns the channels the denoiser of :mod:`bslam.render.denoise`
+needs, from the camera vertex: ``albedo`` (diffuse reflectance, RGB), shading normal ``nn`` (world, XYZ),
+``depth`` (distance) and ``delta`` (RGB, the part of the radiance that delta lights deliver directly at
+the camera vertex, which has no sampling noise and is kept out of the filter).
+
+A ``directional`` emitter has no extent, so camera rays would never see the sun; they see a disc of
+``sun_radius_deg`` (default :data:`SUN_RADIUS_DEG`) with radiance ``E / Omega`` around its direction
+(contre-jour frames, glare). Only camera rays see it: the light it sends is the shadow rays' part.
+
+Texture filtering: at the camera vertex the hit's texture-coordinate partials are computed from the ray
+differentials, scaled so that each sample's lookup covers ``texture_footprint_px`` pixels (default 1;
+0 = no partials, i.e. unfiltered lookups); :mod:`bslam.render.mipmap` textures use them.
+
+Registered as the Mitsuba plugin ``bslam_path`` by :func:`register`; the JIT variants trace ``sample``
+once and reuse the kernel (the loop over path vertices is unrolled at trace time). Scalar variants are
+not supported (they would call Python per sample); the renderer falls back to Mitsuba's ``path`` there.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
+           "SUN_RADIUS_DEG"]
+
+PLUGIN = "bslam_path"
+#: AOV channel names (after RGB) when ``aovs`` is on, in this order
+AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z", "depth.T", "delta.R", "delta.G", "delta.B"]
+N_AOV_CHANNELS = len(AOV_NAMES)
+#: the vertex loop is unrolled at trace time, so its length is bounded
+MAX_DEPTH_LIMIT = 8
+#: apparent radius of a directional emitter's disc seen by camera rays (the real sun: 0.27 deg; the
+#: shipped worlds' earlier sky map had a 1 deg disc)
+SUN_RADIUS_DEG = 1.0
+
+_registered = False
+
+
+def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False) -> dict:
+    """Plugin dict of ``bslam_path`` for ``mi.load_dict``."""
+    return {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
+
+
+def register() -> None:
+    """Register ``bslam_path`` with Mitsuba (idempotent; needs a JIT variant set)."""
+    global _registered
+    if _registered:
+        return
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    if not mi.variant().startswith(("llvm_", "cuda_")):
+        from bslam.errors import BackendError
+
+        raise BackendError(f"the {PLUGIN} integrator needs a JIT variant (llvm_*/cuda_*), not {mi.variant()}")
+    mi.register_integrator(PLUGIN, lambda props: _make_class(mi)(props))
+    _registered = True
+
+
+_CLASS = {}
+
+
+def _make_class(mi):
+    """The integrator class for the current variant (built lazily: ``mi.SamplingIntegrator`` needs a variant)."""
+    key = mi.variant()
+    if key in _CLASS:
+        return _CLASS[key]
+    import drjit as dr
+
+    class BslamPath(mi.SamplingIntegrator):
+        def __init__(self, props):
+            super().__init__(props)
+            self.max_depth = int(props.get("max_depth", 3))
+            if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
+                raise ValueError(f"{PLUGIN}: max_depth must be in [1, {MAX_DEPTH_LIMIT}], got {self.max_depth}")
+            self.want_aovs = bool(props.get("aovs", False))
+            self.hide = bool(props.get("hide_emitters", False))
+            self.footprint_px = float(props.get("texture_footprint_px", 1.0))
+            if not 0.0 <= self.footprint_px <= 16.0:
+                raise ValueError(f"{PLUGIN}: texture_footprint_px must be in [0, 16], got {self.footprint_px}")
+            r = float(props.get("sun_radius_deg", SUN_RADIUS_DEG))
+            if not 0.0 < r < 10.0:
+                raise ValueError(f"{PLUGIN}: sun_radius_deg must be in (0, 10), got {r}")
+            self.cos_disc = math.cos(math.radians(r))
+            self.inv_disc_omega = 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
+
+        def aov_names(self):
+            return list(AOV_NAMES) if self.want_aovs else []
+
+        def to_string(self):
+            return f"BslamPath[max_depth={self.max_depth}, aovs={self.want_aovs}]"
+
+        def sample(self, scene, sampler, ray_, medium=None, active=True):
+            ems = list(scene.emitters())
+            delta = [e for e in ems if mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+            smooth_idx = [i for i, e in enumerate(ems) if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+            n_s = len(smooth_idx)
+            has_area = any(not ems[i].is_environment() for i in smooth_idx)
+            env = scene.environment()
+            if n_s > 1:
+                all_ptrs = scene.emitters_dr()
+                smooth_map = mi.UInt32(smooth_idx)
+            ctx = mi.BSDFContext()
+
+            ray = mi.Ray3f(ray_)
+            active = mi.Bool(active)
+            L = mi.Spectrum(0.0)
+            beta = mi.Spectrum(1.0)
+            prev_si = dr.zeros(mi.SurfaceInteraction3f)
+            prev_pdf = mi.Float(1.0)
+            prev_delta = mi.Bool(True)   # camera vertex: emission is taken with weight 1
+            aov = None
+            valid = mi.Bool(False)
+            for depth in range(self.max_depth):
+                last = depth == self.max_depth - 1
+                first = depth == 0
+                if last and not has_area and not first:
+                    # the last segment only collects sky radiance: an occlusion test is enough
+                    if env is not None:
+                        esc = active & ~scene.ray_test(ray, active)
+                        si_e = dr.zeros(mi.SurfaceInteraction3f)
+                        si_e.wi = -ray.d
+                        si_e.t = dr.inf
+                        ds = dr.zeros(mi.DirectionSample3f)
+                        ds.d = ray.d
+                        Le = env.eval(si_e, esc)
+                        p_e = env.pdf_direction(prev_si, ds, esc) / n_s
+                        w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+                        L += dr.select(esc, beta * Le * w, 0.0)
+                    break
+                si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=first, active=active)
+                hit = active & si.is_valid()
+                if first and self.footprint_px > 0:
+                    # texture footprint for mip-mapped textures (bslam_bitmap): mi.render scales the ray
+                    # differentials to one sample's share of the pixel (1 / sqrt(spp)); each lookup here
+                    # covers footprint_px whole pixels instead, so the pixel is the texture filtered by
+                    # box * box (a 2-pixel triangle, as a sensor's optical low-pass gives) with less noise
+                    rd = mi.RayDifferential3f(mi.Ray3f(ray_))  # (a RayDifferential3f copy drops the differentials)
+                    rd.o_x, rd.o_y, rd.d_x, rd.d_y = ray_.o_x, ray_.o_y, ray_.d_x, ray_.d_y
+                    rd.has_differentials = True
+                    rd.scale_differential(dr.opaque(mi.Float, self.footprint_px * math.sqrt(sampler.sample_count())))
+                    si.compute_uv_partials(rd)
+                if first:
+                    valid = hit | (env is not None and not self.hide)
+                # ---- emission reached by this segment (area light hit, or the sky)
+                if n_s > 0 and not (first and self.hide):
+                    em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
+                    got = active
+                    Le = em.eval(si, got)
+                    if first:
+                        w = mi.Float(1.0)
+                    else:
+                        ds = mi.DirectionSample3f(scene, si, prev_si)
+                        p_e = em.pdf_direction(prev_si, ds, got) / n_s
+                        w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+                    L += dr.select(got, beta * Le * w, 0.0)
+                if first and not self.hide:
+                    # a directional sun is a delta light (lit by the shadow rays below); the camera sees it as a
+                    # disc of apparent radius r and radiance E / Omega, Omega = 2 pi (1 - cos r)
+                    esc = active & ~si.is_valid()
+                    for e in delta:
+                        if not mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection):
+                            continue
+                        ref = dr.zeros(mi.Interaction3f)
+                        ref.p = ray.o
+                        ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
+                        inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
+                        L += dr.select(inside, ew * self.inv_disc_omega, 0.0)
+                if first and self.want_aovs:
+                    bsdf0 = si.bsdf(ray)
+                    alb = dr.select(hit, bsdf0.eval_diffuse_reflectance(si, hit), 0.0)
+                    nrm = dr.select(hit, si.sh_frame.n, 0.0)
+                    dep = dr.select(hit, si.t, 0.0)
+                    aov = [alb, nrm, dep, mi.Spectrum(0.0)]
+                if last:
+                    break
+                active = hit
+                bsdf = si.bsdf(ray)
+                # ---- every delta light: one deterministic shadow ray each
+                for e in delta:
+                    ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
+                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+                    f = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
+                    c = dr.select(ok, beta * f * ew, 0.0)
+                    L += c
+                    if first and self.want_aovs:
+                        aov[3] += c
+                # ---- one MIS sample of the smooth lights (sky, area lights)
+                if n_s > 0:
+                    u_sel = sampler.next_1d(active)
+                    if n_s == 1:
+                        emj = ems[smooth_idx[0]]
+                        ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
+                    else:
+                        j = dr.minimum(mi.UInt32(u_sel * n_s), n_s - 1)
+                        emj = dr.gather(mi.EmitterPtr, all_ptrs, dr.gather(mi.UInt32, smooth_map, j, active), active)
+                        ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
+                    ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+                    f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+                    p_e = ds.pdf / n_s
+                    w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
+                    L += dr.select(ok, beta * f * ew * (w * n_s), 0.0)
+                # ---- continue along a BSDF sample
+                bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
+                beta *= bw
+                prev_si = si
+                prev_pdf = bs.pdf
+                prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+                ray = si.spawn_ray(si.to_world(bs.wo))
+                active &= (bs.pdf > 0) & dr.any(bw != 0.0)
+            out = []
+            if self.want_aovs:
+                if aov is None:  # max_depth 1 without a first intersection record cannot happen; keep shapes
+                    aov = [mi.Spectrum(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Spectrum(0.0)]
+                alb, nrm, dep, dl = aov
+                out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
+            return L, valid, out
+
+    _CLASS[key] = BslamPath
+    return BslamPath
