@@ -74,8 +74,11 @@ def render_coverage(handle, T_world_cam, *, width: int = 128, height: int = 96, 
         "sampler": {"type": sampler, "sample_count": spp},
         "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
     })
-    a = np.array(mi.render(handle.scene, sensor=sensor, spp=spp, seed=0))
-    b = np.array(mi.render(handle.scene, sensor=sensor, spp=spp, seed=1))
+    from bslam.render.renderer import default_integrator_dict
+
+    integ = mi.load_dict(default_integrator_dict(3))  # the renderer's default path tracer
+    a = np.array(mi.render(handle.scene, sensor=sensor, integrator=integ, spp=spp, seed=0))
+    b = np.array(mi.render(handle.scene, sensor=sensor, integrator=integ, spp=spp, seed=1))
     # sky: primary rays through pixel centres that hit nothing
     T = np.asarray(to_world)
     f = width / 2.0 / np.tan(np.radians(fov) / 2.0)

@@ -42,7 +42,10 @@ def preview(source, out_png, *, frame: int = 0, width: int = 320, height: int = 
         "sampler": {"type": "ldsampler", "sample_count": int(spp)},
         "film": {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"}},
     })
-    img = np.array(mi.render(h.scene, sensor=sensor, spp=int(spp)))[..., :3]
+    from bslam.render.renderer import default_integrator_dict
+
+    integ = mi.load_dict(default_integrator_dict(3))  # as frames are rendered (bslam_path: sun disc, clean sun)
+    img = np.array(mi.render(h.scene, sensor=sensor, integrator=integ, spp=int(spp)))[..., :3]
     med = float(np.median(img.mean(axis=2)))
     x = np.clip(img * (0.18 / max(med, 1e-6)), 0.0, 1.0)
     srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)  # sRGB encoding
