@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 from bslam.errors import BackendError
 
-__all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES"]
+__all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES", "is_jit_variant",
+           "register_plugin"]
 
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 LLVM_SONAMES = ("libLLVM-19.so", "libLLVM-18.so", "libLLVM-17.so", "libLLVM-16.so")
@@ -175,6 +176,32 @@ def mitsuba(force: str | None = None):
     import mitsuba as mi
 
     return mi
+
+
+def is_jit_variant(variant: str) -> bool:
+    """True for the llvm/cuda variants (which trace Python plugins into kernels; scalar ones call them per ray)."""
+    return variant.startswith(("llvm_", "cuda_"))
+
+
+_PLUGINS: dict = {}
+
+
+def register_plugin(kind: str, name: str, make_class) -> None:
+    """Register a Python Mitsuba plugin once per variant.
+
+    ``kind`` is ``'integrator'`` or ``'texture'`` (``mi.register_<kind>``); ``make_class(mi)`` builds the
+    plugin class for the current variant (Mitsuba's base classes exist only once a variant is set).
+    JIT variants only: raises :class:`bslam.errors.BackendError` on a scalar variant.
+    """
+    mi = mitsuba()
+    variant = mi.variant()
+    if (kind, name, variant) in _PLUGINS:
+        return
+    if not is_jit_variant(variant):
+        raise BackendError(f"the {name} {kind} needs a JIT variant (llvm_*/cuda_*), not {variant}")
+    cls = make_class(mi)
+    getattr(mi, f"register_{kind}")(name, lambda props: cls(props))
+    _PLUGINS[(kind, name, variant)] = cls
 
 
 def doctor_report() -> str:

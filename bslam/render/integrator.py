@@ -54,9 +54,6 @@ MAX_DEPTH_LIMIT = 8
 #: shipped worlds' earlier sky map had a 1 deg disc)
 SUN_RADIUS_DEG = 1.0
 
-_registered = False
-
-
 def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False) -> dict:
     """Plugin dict of ``bslam_path`` for ``mi.load_dict``."""
     return {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
@@ -64,28 +61,13 @@ def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool 
 
 def register() -> None:
     """Register ``bslam_path`` with Mitsuba (idempotent; needs a JIT variant set)."""
-    global _registered
-    if _registered:
-        return
-    from bslam.backend import mitsuba
+    from bslam.backend import register_plugin
 
-    mi = mitsuba()
-    if not mi.variant().startswith(("llvm_", "cuda_")):
-        from bslam.errors import BackendError
-
-        raise BackendError(f"the {PLUGIN} integrator needs a JIT variant (llvm_*/cuda_*), not {mi.variant()}")
-    mi.register_integrator(PLUGIN, lambda props: _make_class(mi)(props))
-    _registered = True
-
-
-_CLASS = {}
+    register_plugin("integrator", PLUGIN, _make_class)
 
 
 def _make_class(mi):
-    """The integrator class for the current variant (built lazily: ``mi.SamplingIntegrator`` needs a variant)."""
-    key = mi.variant()
-    if key in _CLASS:
-        return _CLASS[key]
+    """The integrator class for the current variant (``mi.SamplingIntegrator`` exists once a variant is set)."""
     import drjit as dr
 
     class BslamPath(mi.SamplingIntegrator):
@@ -237,5 +219,4 @@ def _make_class(mi):
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
             return L, valid, out
 
-    _CLASS[key] = BslamPath
     return BslamPath

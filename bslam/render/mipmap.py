@@ -41,9 +41,6 @@ SUPPORTED_PROPS = {"filename", "raw", "wrap_mode", "filter_type"}
 SUPPORTED_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 WRAP_MODES = ("repeat", "clamp", "mirror")
 
-_registered = False
-
-
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     """IEC 61966-2-1 decoding of values in [0, 1]."""
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
@@ -125,27 +122,13 @@ def pack_atlas(levels: list, wrap: str = "repeat"):
 
 def register() -> None:
     """Register ``bslam_bitmap`` with Mitsuba (idempotent; JIT variants only)."""
-    global _registered
-    if _registered:
-        return
-    from bslam.backend import mitsuba
+    from bslam.backend import register_plugin
 
-    mi = mitsuba()
-    if not mi.variant().startswith(("llvm_", "cuda_")):
-        from bslam.errors import BackendError
-
-        raise BackendError(f"the {PLUGIN} texture needs a JIT variant (llvm_*/cuda_*), not {mi.variant()}")
-    mi.register_texture(PLUGIN, lambda props: _make_class(mi)(props))
-    _registered = True
-
-
-_CLASS = {}
+    register_plugin("texture", PLUGIN, _make_class)
 
 
 def _make_class(mi):
-    key = mi.variant()
-    if key in _CLASS:
-        return _CLASS[key]
+    """The texture class for the current variant (``mi.Texture`` exists once a variant is set)."""
     import drjit as dr
 
     class BslamBitmap(mi.Texture):
@@ -251,7 +234,6 @@ def _make_class(mi):
         def to_string(self):
             return f"BslamBitmap[{self.path.name}, {self.w0}x{self.h0}, {self.n_levels} levels, {self.wrap}]"
 
-    _CLASS[key] = BslamBitmap
     return BslamBitmap
 
 

@@ -32,9 +32,9 @@ def default_integrator_dict(max_depth: int = 3, aovs: bool = False) -> dict:
     On JIT variants :mod:`bslam.render.integrator`'s ``bslam_path`` (every sun-like light sampled at every
     vertex; ``aovs`` adds the denoiser's channels), on scalar variants Mitsuba's ``path``.
     """
-    from bslam.backend import mitsuba
+    from bslam.backend import is_jit_variant, mitsuba
 
-    if mitsuba().variant().startswith(("llvm_", "cuda_")):
+    if is_jit_variant(mitsuba().variant()):
         from bslam.render import integrator as bi
 
         bi.register()

@@ -371,11 +371,13 @@ _BITMAP_TYPE = re.compile(r"""(<texture\b[^>]*?\btype\s*=\s*)(["'])bitmap\2""")
 
 
 def _choose_texture_filter(texture_filter, variant: str) -> str:
+    from bslam.backend import is_jit_variant
+
     if texture_filter is None:
-        return "mipmap" if variant.startswith(("llvm_", "cuda_")) else "bitmap"
+        return "mipmap" if is_jit_variant(variant) else "bitmap"
     if texture_filter not in TEXTURE_FILTERS:
         raise InputError(f"texture_filter must be one of {TEXTURE_FILTERS} or None, got {texture_filter!r}")
-    if texture_filter == "mipmap" and not variant.startswith(("llvm_", "cuda_")):
+    if texture_filter == "mipmap" and not is_jit_variant(variant):
         raise InputError(f"texture_filter='mipmap' needs a JIT variant (llvm/cuda), not {variant}")
     return texture_filter
 
