@@ -59,6 +59,7 @@ params = {sigma_gps_m = 2.5}
     ("[fusion]\nmonte_carlo_runs = -1", "fusion.monte_carlo_runs: must be >= 0"),
     ("[[fusion.custom]]\nname = 'mine'\nvo = 'teleport'", "custom[0] ('mine')"),
     ("scene = 3", "scene: must be a table"),
+    ("[render]\nmax_depth = 9", "render.max_depth: must be in [1, 8]"),
     ("name = 'a' \n name = 'b'", "not valid TOML"),
 ])
 def test_errors_name_key_and_file(tmp_path, text, where):

@@ -138,6 +138,11 @@ def test_sun_disc_seen_by_camera_rays(mi):
 
 
 def test_rejects_bad_settings(mi):
+    from bslam.errors import ConfigError
+    from bslam.render import Renderer
+
+    with pytest.raises(ConfigError, match="max_depth must be <= 8"):
+        Renderer(_scene(mi), Camera.from_fov(8, 6, 40.0), max_depth=9)
     with pytest.raises(RuntimeError, match="max_depth"):
         mi.load_dict({"type": "bslam_path", "max_depth": 0})
     with pytest.raises(RuntimeError, match="sun_radius_deg"):

@@ -135,7 +135,7 @@ class RenderConfig:
 
     spp: int = 16  #: samples per pixel
     sampler: str = "ldsampler"  #: Mitsuba sampler (low-discrepancy gives clean frames for direct VO)
-    max_depth: int = 3  #: path length (low: fast, direct light + one bounce)
+    max_depth: int = 3  #: path length: 2 = direct sun and sky light (fastest VO-grade frames), 3 = plus one bounce
     seed: int = -1  #: render seed; -1 = the experiment seed
     rgb: bool = False  #: write RGB frames instead of grayscale
     denoise: bool = False  #: feature-guided denoising of each frame (bslam.render.denoise): fewer spp, clean frames
@@ -144,8 +144,10 @@ class RenderConfig:
     def validate(self, err):
         if not 1 <= self.spp <= 65536:
             err("spp", f"must be in [1, 65536], got {self.spp}")
-        if not 1 <= self.max_depth <= 64:
-            err("max_depth", f"must be in [1, 64], got {self.max_depth}")
+        from bslam.render.integrator import MAX_DEPTH_LIMIT
+
+        if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
+            err("max_depth", f"must be in [1, {MAX_DEPTH_LIMIT}] (bslam_path unrolls its path), got {self.max_depth}")
 
 
 @dataclass

@@ -107,6 +107,10 @@ class Renderer:
             raise ConfigError(f"Renderer: sampler must be one of {SAMPLERS}, got {sampler!r}")
         if not isinstance(max_depth, (int, np.integer)) or max_depth < 1:
             raise ConfigError(f"Renderer: max_depth must be an integer >= 1, got {max_depth!r}")
+        if integrator is None and max_depth > bslam_integrator.MAX_DEPTH_LIMIT:
+            raise ConfigError(f"Renderer: max_depth must be <= {bslam_integrator.MAX_DEPTH_LIMIT} for the default "
+                              f"integrator (bslam_path unrolls its path), got {max_depth}; pass "
+                              "integrator={'type': 'path', 'max_depth': N} for longer paths")
         self.camera = camera
         self.spp = self._check_spp(spp)
         self.sampler = sampler
