@@ -113,14 +113,18 @@ def write_frame_png(path, img: np.ndarray) -> Path:
 
 
 def read_png(path, gray: bool | None = None) -> np.ndarray:
-    """Read a PNG as uint8/uint16; ``gray=True`` converts RGB to grayscale, ``False`` keeps channels (RGB order)."""
+    """Read a PNG as uint8/uint16; ``gray=True`` converts RGB to grayscale, ``False`` keeps channels (RGB order).
+
+    Alpha is dropped (grey + alpha reads as grey)."""
     import cv2
 
     path = Path(path)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FileFormatError("cannot read image (missing or corrupt)", path)
-    if img.ndim == 3:
+    if img.ndim == 3 and img.shape[2] <= 2:  # grey (+ alpha)
+        img = img[..., 0]
+    elif img.ndim == 3:
         img = img[..., :3][..., ::-1]
         if gray:
             img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from bslam import geometry as geo
+from bslam.effects.photometric import srgb_decode
 from bslam.render import mipmap as mm
 from bslam.render.camera import Camera
 from bslam.scenes.build import texture_png_bytes
@@ -45,7 +46,7 @@ def test_read_image_linear_formats(tmp_path):
     g16 = np.full((4, 4), 65535, np.uint16)
     cv2.imwrite(str(tmp_path / "w.png"), g16)
     a = mm.read_image_linear(tmp_path / "g.png")
-    assert a.shape == (4, 4, 3) and np.allclose(a, mm.srgb_to_linear(np.array(128 / 255)))
+    assert a.shape == (4, 4, 3) and np.allclose(a, srgb_decode(np.array(128 / 255)))
     assert np.allclose(mm.read_image_linear(tmp_path / "g.png", raw=True), 128 / 255)
     assert np.allclose(mm.read_image_linear(tmp_path / "c.png")[0, 0], [1, 0, 0])
     assert np.allclose(mm.read_image_linear(tmp_path / "w.png"), 1.0)

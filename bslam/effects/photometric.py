@@ -57,6 +57,8 @@ __all__ = [
     "SensorPipeline",
     "IMAGE_FORMATION",
     "response_forward",
+    "srgb_encode",
+    "srgb_decode",
     "response_inverse",
     "inverse_response",
     "quantisation_thresholds",
@@ -301,12 +303,14 @@ class PhotometricSettings:
 
 # ----------------------------------------------------------------------------------------- response
 
-def _srgb_fwd(x):
+def srgb_encode(x):
+    """IEC 61966-2-1 sRGB encoding of linear values in [0, 1] (float64)."""
     x = np.asarray(x, dtype=np.float64)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
 
 
-def _srgb_inv(y):
+def srgb_decode(y):
+    """Inverse of :func:`srgb_encode`: sRGB-encoded values in [0, 1] to linear (float64)."""
     y = np.asarray(y, dtype=np.float64)
     return np.where(y <= 0.04045, y / 12.92, np.power((np.maximum(y, 0.04045) + 0.055) / 1.055, 2.4))
 
@@ -326,7 +330,7 @@ def response_forward(x, settings: PhotometricSettings) -> np.ndarray:
     if r == "gamma":
         return np.power(x, 1.0 / settings.gamma)  # f(x) = x^(1/gamma)
     if r == "srgb":
-        return _srgb_fwd(x)
+        return srgb_encode(x)
     k, gn = _table_nodes(settings)
     return np.interp(x, gn, k)
 
@@ -340,7 +344,7 @@ def response_inverse(y, settings: PhotometricSettings) -> np.ndarray:
     if r == "gamma":
         return np.power(y, settings.gamma)
     if r == "srgb":
-        return _srgb_inv(y)
+        return srgb_decode(y)
     k, gn = _table_nodes(settings)
     return np.interp(y, k, gn)
 

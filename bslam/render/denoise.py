@@ -21,7 +21,7 @@ lighting detail below the kernel scale, not of texture detail); :func:`denoise_f
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -133,10 +133,7 @@ def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = N
         if D.shape != np.shape(L):
             raise InputError(f"denoise_frame: delta shape {D.shape} differs from L {np.shape(L)}")
         rest = np.asarray(L, dtype=np.float32) - D
-        from dataclasses import replace
-
-        s2 = replace(s, sigma_c=s.sigma_delta_c)
-        return (D + denoise_frame(rest, albedo, normal, depth, s2)).astype(np.float32)
+        return (D + denoise_frame(rest, albedo, normal, depth, replace(s, sigma_c=s.sigma_delta_c))).astype(np.float32)
     L = np.ascontiguousarray(L, dtype=np.float32)
     A = np.ascontiguousarray(albedo, dtype=np.float32)
     N = np.ascontiguousarray(normal, dtype=np.float32)

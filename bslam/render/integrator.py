@@ -148,15 +148,14 @@ def _make_class(mi):
                 # ---- emission reached by this segment (area light hit, or the sky)
                 if n_s > 0 and not (first and self.hide):
                     em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
-                    got = active
-                    Le = em.eval(si, got)
+                    Le = em.eval(si, active)
                     if first:
                         w = mi.Float(1.0)
                     else:
                         ds = mi.DirectionSample3f(scene, si, prev_si)
-                        p_e = em.pdf_direction(prev_si, ds, got) / n_s
+                        p_e = em.pdf_direction(prev_si, ds, active) / n_s
                         w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
-                    L += dr.select(got, beta * Le * w, 0.0)
+                    L += dr.select(active, beta * Le * w, 0.0)
                 if first and not self.hide:
                     # a directional sun is a delta light (lit by the shadow rays below); the camera sees it as a
                     # disc of apparent radius r and radiance E / Omega, Omega = 2 pi (1 - cos r)
@@ -169,16 +168,15 @@ def _make_class(mi):
                         ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
                         inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
                         L += dr.select(inside, ew * self.inv_disc_omega, 0.0)
+                bsdf = si.bsdf(ray)
                 if first and self.want_aovs:
-                    bsdf0 = si.bsdf(ray)
-                    alb = dr.select(hit, bsdf0.eval_diffuse_reflectance(si, hit), 0.0)
+                    alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
                     nrm = dr.select(hit, si.sh_frame.n, 0.0)
                     dep = dr.select(hit, si.t, 0.0)
                     aov = [alb, nrm, dep, mi.Spectrum(0.0)]
                 if last:
                     break
                 active = hit
-                bsdf = si.bsdf(ray)
                 # ---- every delta light: one deterministic shadow ray each
                 for e in delta:
                     ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
@@ -212,9 +210,7 @@ def _make_class(mi):
                 ray = si.spawn_ray(si.to_world(bs.wo))
                 active &= (bs.pdf > 0) & dr.any(bw != 0.0)
             out = []
-            if self.want_aovs:
-                if aov is None:  # max_depth 1 without a first intersection record cannot happen; keep shapes
-                    aov = [mi.Spectrum(0.0), mi.Vector3f(0.0), mi.Float(0.0), mi.Spectrum(0.0)]
+            if self.want_aovs:  # aov was filled at the camera vertex (depth 0 always intersects)
                 alb, nrm, dep, dl = aov
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
             return L, valid, out

@@ -41,35 +41,22 @@ SUPPORTED_PROPS = {"filename", "raw", "wrap_mode", "filter_type"}
 SUPPORTED_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 WRAP_MODES = ("repeat", "clamp", "mirror")
 
-def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 decoding of values in [0, 1]."""
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
-
-
 def read_image_linear(path, raw: bool = False) -> np.ndarray:
     """``(H, W, 3)`` float64 linear values of an 8/16-bit image (grey is replicated; alpha is dropped)."""
-    import cv2
+    from bslam.effects.photometric import srgb_decode
+    from bslam.errors import BslamError, SceneError
+    from bslam.sequence import read_png
 
-    from bslam.errors import SceneError
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SceneError(f"{path}: cannot read the texture image")
-    if img.dtype == np.uint8:
-        x = img.astype(np.float64) / 255.0
-    elif img.dtype == np.uint16:
-        x = img.astype(np.float64) / 65535.0
-    else:
+    try:
+        img = read_png(path, gray=False)  # OpenCV reads every format listed in SUPPORTED_SUFFIXES
+    except BslamError as e:
+        raise SceneError(f"{path}: cannot read the texture image ({e})") from None
+    if img.dtype not in (np.uint8, np.uint16):
         raise SceneError(f"{path}: unsupported texture pixel type {img.dtype} (8/16-bit images only)")
+    x = img.astype(np.float64) / float(np.iinfo(img.dtype).max)
     if x.ndim == 2:
         x = np.repeat(x[..., None], 3, axis=2)
-    elif x.shape[2] == 1:
-        x = np.repeat(x, 3, axis=2)
-    elif x.shape[2] == 2:  # grey + alpha
-        x = np.repeat(x[..., :1], 3, axis=2)
-    else:
-        x = x[..., 2::-1] if x.shape[2] == 3 else x[..., [2, 1, 0]]  # OpenCV's BGR(A) -> RGB
-    return x if raw else srgb_to_linear(x)
+    return x if raw else srgb_decode(x)
 
 
 def build_pyramid(img: np.ndarray) -> list:

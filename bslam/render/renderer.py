@@ -35,10 +35,8 @@ def default_integrator_dict(max_depth: int = 3, aovs: bool = False) -> dict:
     from bslam.backend import is_jit_variant, mitsuba
 
     if is_jit_variant(mitsuba().variant()):
-        from bslam.render import integrator as bi
-
-        bi.register()
-        return bi.integrator_dict(max_depth, aovs=aovs)
+        bslam_integrator.register()
+        return bslam_integrator.integrator_dict(max_depth, aovs=aovs)
     return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
 
 

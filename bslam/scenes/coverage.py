@@ -24,8 +24,9 @@ def grey_levels(rgb_linear: np.ndarray, scale: float) -> np.ndarray:
     """``(H,W)`` grey levels 0..255: Rec. 709 luminance times ``scale`` through the sRGB curve."""
     y = np.tensordot(np.asarray(rgb_linear, dtype=np.float64)[..., :3], [0.2126, 0.7152, 0.0722], axes=([-1], [0]))
     y = np.clip(y * scale, 0.0, 1.0)
-    s = np.where(y <= 0.0031308, 12.92 * y, 1.055 * y ** (1 / 2.4) - 0.055)
-    return 255.0 * s
+    from bslam.effects.photometric import srgb_encode
+
+    return 255.0 * srgb_encode(y)
 
 
 def gradient_magnitude(g: np.ndarray) -> np.ndarray:

@@ -48,7 +48,9 @@ def preview(source, out_png, *, frame: int = 0, width: int = 320, height: int = 
     img = np.array(mi.render(h.scene, sensor=sensor, integrator=integ, spp=int(spp)))[..., :3]
     med = float(np.median(img.mean(axis=2)))
     x = np.clip(img * (0.18 / max(med, 1e-6)), 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)  # sRGB encoding
+    from bslam.effects.photometric import srgb_encode
+
+    srgb = srgb_encode(x)
     u8 = np.round(srgb * 255.0).astype(np.uint8)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(u8[..., ::-1]))
     if not ok:  # pragma: no cover
