@@ -65,7 +65,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import ConfigError, FusionError, InputError
-from bslam.fusion.base import register_method
+from bslam.fusion.base import check_method_params, register_method
 from bslam.fusion.robust import GatePolicy, gate_decision
 
 __all__ = [
@@ -812,14 +812,8 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
     case's ``gps`` and ``vo``), plus ``sigma_gps_m`` (None: the fixes' reported covariance), ``gate``
     (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``.
     """
-    params = dict(params)
-    unknown = sorted(set(params) - _CONFIG_KEYS - _EXTRA_KEYS)
-    if unknown:
-        raise ConfigError(f"aware_ekf: unknown parameter(s) {unknown}; known: {sorted(_CONFIG_KEYS | _EXTRA_KEYS)}")
-    if gps not in ("xy", "xyz"):
-        raise ConfigError(f"aware_ekf: gps must be 'xy' or 'xyz' (the filter needs GNSS), got {gps!r}")
-    if vo not in ("velocity", "position"):
-        raise ConfigError(f"aware_ekf: vo must be 'velocity' or 'position', got {vo!r}")
+    params = check_method_params("aware_ekf", params, _CONFIG_KEYS | _EXTRA_KEYS, gps=gps,
+                                 gps_allowed=("xy", "xyz"), vo=vo, vo_allowed=("velocity", "position"))
     kw = {k: v for k, v in params.items() if k in _CONFIG_KEYS}
     for k in ("p0", "v0", "rot0_deg"):
         if isinstance(kw.get(k), list):

@@ -47,6 +47,7 @@ __all__ = [
     "UpdateLog",
     "UpdateRecorder",
     "FusionCase",
+    "check_method_params",
     "Fuser",
     "register_method",
     "get_method",
@@ -492,6 +493,23 @@ class FusionCase:
         if unknown:
             raise ConfigError(f"FusionCase: unknown key(s) {unknown}; known: {sorted(names)}")
         return cls(**dict(d))
+
+
+def check_method_params(method: str, params: Mapping, known, *, gps: str | None = None, gps_allowed=(),
+                        vo: str | None = None, vo_allowed=()) -> dict:
+    """A method's check of its case: ``params`` keys within ``known``, ``gps`` in ``gps_allowed`` and ``vo``
+    in ``vo_allowed`` (each checked only when given); returns a copy of ``params``.
+
+    Raises :class:`~bslam.errors.ConfigError` naming the method, the offending value and the allowed ones.
+    """
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise ConfigError(f"{method}: unknown parameter(s) {unknown}; known: {sorted(known)}")
+    if gps is not None and gps not in gps_allowed:
+        raise ConfigError(f"{method}: gps must be one of {tuple(gps_allowed)}, got {gps!r}")
+    if vo is not None and vo not in vo_allowed:
+        raise ConfigError(f"{method}: vo must be one of {tuple(vo_allowed)}, got {vo!r}")
+    return dict(params)
 
 
 @runtime_checkable

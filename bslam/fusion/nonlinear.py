@@ -48,7 +48,14 @@ import numpy as np
 
 from bslam.errors import ConfigError, FusionError
 from bslam.fusion.aware_ekf import check_single_run_arrays
-from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateRecorder, register_method
+from bslam.fusion.base import (
+    FusionCase,
+    FusionInputs,
+    FusionResult,
+    UpdateRecorder,
+    check_method_params,
+    register_method,
+)
 from bslam.fusion.robust import GatePolicy, gate_decision
 
 __all__ = [
@@ -556,14 +563,8 @@ class NonlinearMethod:
     """
 
     def __init__(self, case: FusionCase, model: str | None = None, filt: str | None = None):
-        p = dict(case.params)
-        unknown = sorted(set(p) - _NL_KEYS)
-        if unknown:
-            raise ConfigError(f"nonlinear: unknown parameter(s) {unknown}; known: {sorted(_NL_KEYS)}")
-        if case.vo not in ("velocity", "none"):
-            raise ConfigError(f"nonlinear: vo must be 'velocity' or 'none', got {case.vo!r}")
-        if case.gps not in ("xy", "xyz"):
-            raise ConfigError(f"nonlinear: gps must be 'xy' or 'xyz', got {case.gps!r}")
+        p = check_method_params("nonlinear", case.params, _NL_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
+                                vo=case.vo, vo_allowed=("velocity", "none"))
         gate = p.pop("gate", "none")
         gate_prob = float(p.pop("gate_prob", 0.999))
         self.sigma_gps = p.pop("sigma_gps_m", None)

@@ -60,6 +60,7 @@ from bslam.fusion.base import (
     FusionInputs,
     FusionResult,
     UpdateRecorder,
+    check_method_params,
     register_method,
 )
 
@@ -118,9 +119,7 @@ _CHOICES = {
 
 def resolve_params(params) -> dict:
     """Paper defaults updated with ``params``; unknown keys or bad choices raise ConfigError."""
-    unknown = sorted(set(params) - set(PAPER_DEFAULTS))
-    if unknown:
-        raise ConfigError(f"paper_kf: unknown parameter(s) {unknown}; known: {sorted(PAPER_DEFAULTS)}")
+    check_method_params("paper_kf", params, PAPER_DEFAULTS)
     p = {**PAPER_DEFAULTS, **params}
     for k, choices in _CHOICES.items():
         if p[k] not in choices:

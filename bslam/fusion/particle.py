@@ -34,7 +34,14 @@ import numpy as np
 
 from bslam.errors import ConfigError, FusionError, InputError
 from bslam.fusion.aware_ekf import check_single_run_arrays
-from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, UpdateRecorder, register_method
+from bslam.fusion.base import (
+    FusionCase,
+    FusionInputs,
+    FusionResult,
+    UpdateRecorder,
+    check_method_params,
+    register_method,
+)
 
 __all__ = [
     "systematic_resample",
@@ -319,14 +326,8 @@ class ParticleMethod:
     ``sigma_gps_m`` (None: reported covariance). ``case.vo``: ``"velocity"`` (VO used) or ``"none"``."""
 
     def __init__(self, case: FusionCase):
-        p = dict(case.params)
-        unknown = sorted(set(p) - _PF_KEYS)
-        if unknown:
-            raise ConfigError(f"particle: unknown parameter(s) {unknown}; known: {sorted(_PF_KEYS)}")
-        if case.gps not in ("xy", "xyz"):
-            raise ConfigError(f"particle: gps must be 'xy' or 'xyz', got {case.gps!r}")
-        if case.vo not in ("velocity", "none"):
-            raise ConfigError(f"particle: vo must be 'velocity' or 'none', got {case.vo!r}")
+        p = check_method_params("particle", case.params, _PF_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
+                                vo=case.vo, vo_allowed=("velocity", "none"))
         self.seed = int(p.pop("seed", 0))
         self.sigma_gps = p.pop("sigma_gps_m", None)
         if "model_params" in p:

@@ -40,7 +40,7 @@ import numpy as np
 
 from bslam.errors import ConfigError, FusionError
 from bslam.fusion.aware_ekf import check_single_run_arrays
-from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, register_method
+from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, check_method_params, register_method
 
 __all__ = ["PoseGraphConfig", "PoseGraphResult", "solve_pose_graph", "sliding_window_pose_graph", "PoseGraphMethod"]
 
@@ -356,12 +356,8 @@ class PoseGraphMethod:
     """
 
     def __init__(self, case: FusionCase, window: bool = False):
-        p = dict(case.params)
-        unknown = sorted(set(p) - _PG_KEYS)
-        if unknown:
-            raise ConfigError(f"posegraph: unknown parameter(s) {unknown}; known: {sorted(_PG_KEYS)}")
-        if case.gps not in ("xy", "xyz") or case.vo not in ("velocity", "position"):
-            raise ConfigError("posegraph: needs gps 'xy'/'xyz' and vo 'velocity' or 'position' (relative motions)")
+        p = check_method_params("posegraph", case.params, _PG_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
+                                vo=case.vo, vo_allowed=("velocity", "position"))  # relative motions
         self.window_s = float(p.pop("window_s", 30.0))
         self.sigma_gps = p.pop("sigma_gps_m", None)
         self.config = PoseGraphConfig(gnss_axes=case.gps, **p)
