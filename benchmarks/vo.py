@@ -20,13 +20,22 @@ One table is printed, one row per world and preset:
 With ``BSLAM_DSO_BIN`` set and the ``upstream`` backend available, upstream DSO runs on the same
 sequences (preset 0 for ``default``, 2 for ``fast``) and its rows are printed under ours.
 ``--sequence DIR`` (repeatable) benchmarks existing sequence folders instead of rendering.
+``--quick``: one short sequence (the first world, 80 frames at 320x240) for a check in about a minute.
+
+A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
+benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
+exit status is 1. Scratch folders (upstream's exported dataset and log per run) live in one temporary
+folder that is removed at the end, also after a failure or an interrupt (``--keep-scratch`` keeps it
+and prints its path). The rendered sequences in ``--cache-dir`` are a cache, kept on purpose.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -67,6 +76,15 @@ def _metrics(res, gt_T) -> dict:
     return out
 
 
+def _failed_row(world: str, backend: str, err: BaseException) -> dict:
+    """A table row for a run that raised ``err`` (no metrics; the error is printed with the table)."""
+    msg = " ".join(str(err).split()) or type(err).__name__
+    nan = float("nan")
+    return {"world": world, "backend": backend, "frames": 0, "tracked": nan, "segments": 0, "kfs": 0,
+            "ate_m": nan, "ate_pct": nan, "drift_pct": nan, "fps": nan, "fps_cpu": nan, "ms_frame": nan,
+            "ms_kf": nan, "error": f"{type(err).__name__}: {msg}"}
+
+
 def _render(world: str, args) -> Path:
     from bslam.render.sequence import render_scene
 
@@ -81,26 +99,51 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", default=None, help="comma-separated world names (default: all shipped)")
     ap.add_argument("--sequence", action="append", default=[], help="existing sequence folder(s) instead")
-    ap.add_argument("--frames", type=int, default=250)
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--frames", type=int, default=None, help="frames per world (default 250; --quick 80)")
+    ap.add_argument("--width", type=int, default=None, help="default 640 (--quick 320)")
+    ap.add_argument("--height", type=int, default=None, help="default 480 (--quick 240)")
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--max-depth", type=int, default=2, help="path depth of the render (2 = direct light)")
     ap.add_argument("--presets", default="default,fast")
+    ap.add_argument("--quick", action="store_true", help="one short sequence: first world, 80 frames, 320x240")
+    ap.add_argument("--keep-scratch", action="store_true", help="keep the scratch folder (upstream datasets, logs)")
     ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
     args = ap.parse_args(argv)
+    for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
+        if getattr(args, k) is None:
+            setattr(args, k, quick if args.quick else full)
 
+    scratch = Path(tempfile.mkdtemp(prefix="bslam_vo_bench_scratch_"))
+    try:
+        return _run(args, scratch)
+    finally:
+        if args.keep_scratch:
+            print(f"scratch folder kept: {scratch}", file=sys.stderr)
+        else:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _run(args, scratch: Path) -> int:
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import backend_names, get_backend
     from bslam.sequence import Sequence
 
+    rows = []
     if args.sequence:
         seq_dirs = [Path(p) for p in args.sequence]
     else:
         from bslam.scenes import WORLD_NAMES
 
         worlds = args.worlds.split(",") if args.worlds else list(WORLD_NAMES)
-        seq_dirs = [_render(w, args) for w in worlds]
+        if args.quick:
+            worlds = worlds[:1]
+        seq_dirs = []
+        for w in worlds:
+            try:
+                seq_dirs.append(_render(w, args))
+            except Exception as e:  # one world that does not render must not end the benchmark
+                print(f"[vo bench] {w}: render failed: {e}", file=sys.stderr, flush=True)
+                rows.append(_failed_row(w, "render", e))
     presets = args.presets.split(",")
     upstream = None
     if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names():
@@ -110,57 +153,84 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     from bslam.dso.builtin import kernels  # noqa: F401
 
-    warm = Sequence.open(seq_dirs[0])
-    run_builtin(warm, preset="fast", max_frames=15)
+    if seq_dirs:
+        try:
+            run_builtin(Sequence.open(seq_dirs[0]), preset="fast", max_frames=15)
+        except Exception as e:  # reported again by the timed runs below
+            print(f"[vo bench] warm-up run failed: {e}", file=sys.stderr, flush=True)
     compile_s = time.perf_counter() - t0
 
-    rows = []
+    sizes = set()
     for d in seq_dirs:
-        seq = Sequence.open(d)
+        try:
+            seq = Sequence.open(d)
+        except Exception as e:
+            rows.append(_failed_row(d.name, "open", e))
+            continue
+        sizes.add(f"{seq.camera.width}x{seq.camera.height}")
         gt = seq.ground_truth.T_world_cam
         for p in presets:
-            res = run_builtin(seq, preset=p)
-            m = _metrics(res, gt)
-            tot = res.timings["total_s"]
-            cpu = res.timings["cpu_total_s"]
-            m.update(world=d.name, backend=f"builtin/{p}", fps=len(seq) / tot if tot > 0 else float("nan"),
-                     fps_cpu=len(seq) / cpu if cpu > 0 else float("nan"),
-                     ms_frame=res.timings["tracked_frame_ms"], ms_kf=res.timings["keyframe_ms"],
-                     kfs=int(res.is_keyframe.sum()))
-            rows.append(m)
+            try:
+                res = run_builtin(seq, preset=p)
+                m = _metrics(res, gt)
+                tot = res.timings["total_s"]
+                cpu = res.timings["cpu_total_s"]
+                m.update(world=d.name, backend=f"builtin/{p}", fps=len(seq) / tot if tot > 0 else float("nan"),
+                         fps_cpu=len(seq) / cpu if cpu > 0 else float("nan"),
+                         ms_frame=res.timings["tracked_frame_ms"], ms_kf=res.timings["keyframe_ms"],
+                         kfs=int(res.is_keyframe.sum()))
+                rows.append(m)
+            except Exception as e:  # record the failure in its row and go on
+                print(f"[vo bench] {d.name} builtin/{p} failed: {e}", file=sys.stderr, flush=True)
+                rows.append(_failed_row(d.name, f"builtin/{p}", e))
             if upstream is not None:
-                t1 = time.perf_counter()
-                ures = upstream(seq, preset=0 if p == "default" else 2)
-                wall = time.perf_counter() - t1
-                um = _metrics(ures, gt)
-                um.update(world=d.name, backend=f"upstream/{0 if p == 'default' else 2}", fps=len(seq) / wall,
-                          fps_cpu=float("nan"),
-                          ms_frame=float("nan"), ms_kf=float("nan"), kfs=int(ures.is_keyframe.sum()))
-                rows.append(um)
+                up = 0 if p == "default" else 2
+                work = scratch / f"{d.name}_upstream{up}"
+                try:
+                    t1 = time.perf_counter()
+                    ures = upstream(seq, preset=up, work_dir=work, keep_work=True)
+                    wall = time.perf_counter() - t1
+                    um = _metrics(ures, gt)
+                    um.update(world=d.name, backend=f"upstream/{up}", fps=len(seq) / wall,
+                              fps_cpu=float("nan"),
+                              ms_frame=float("nan"), ms_kf=float("nan"), kfs=int(ures.is_keyframe.sum()))
+                    rows.append(um)
+                except Exception as e:
+                    print(f"[vo bench] {d.name} upstream/{up} failed: {e}", file=sys.stderr, flush=True)
+                    rows.append(_failed_row(d.name, f"upstream/{up}", e))
+                if not args.keep_scratch:
+                    shutil.rmtree(work, ignore_errors=True)
 
     hdr = (f"{'sequence':<34} {'backend':<16} {'frames':>6} {'tracked%':>8} {'segs':>4} {'KFs':>4} "
            f"{'ATE m':>8} {'ATE %':>7} {'drift%':>7} {'fps':>6} {'fpsCPU':>6} {'ms/frm':>7} {'ms/KF':>7}")
-    sizes = sorted({f"{Sequence.open(d).camera.width}x{Sequence.open(d).camera.height}" for d in seq_dirs})
-    print(f"built-in DSO benchmark (input sizes {', '.join(sizes)}; numba load/compile {compile_s:.1f} s; "
-          f"{os.cpu_count()} CPUs visible)")
+    print(f"built-in DSO benchmark (input sizes {', '.join(sorted(sizes)) or 'none'}; numba load/compile "
+          f"{compile_s:.1f} s; {os.cpu_count()} CPUs visible)")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
+        if "error" in r:
+            print(f"{r['world']:<34} {r['backend']:<16} FAILED: {r['error'][:200]}")
+            continue
         print(f"{r['world']:<34} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {r['segments']:>4d} "
               f"{r['kfs']:>4d} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f} {r['drift_pct']:>7.2f} {r['fps']:>6.1f} {r['fps_cpu']:>6.1f} "
               f"{r['ms_frame']:>7.1f} {r['ms_kf']:>7.1f}")
-    ok_t = all(r["tracked"] >= 95 for r in rows if r["backend"].startswith("builtin"))
-    ok_a = all(r["ate_pct"] <= 0.5 for r in rows if r["backend"].startswith("builtin"))
+    ours = [r for r in rows if r["backend"].startswith("builtin")]
+    failed = [r for r in rows if "error" in r]
+    ok_t = bool(ours) and all(r["tracked"] >= 95 for r in ours)
+    ok_a = bool(ours) and all(r["ate_pct"] <= 0.5 for r in ours)
     print(f"targets: tracked >= 95% on every sequence: {'met' if ok_t else 'NOT met'}; "
           f"ATE <= 0.5% of length: {'met' if ok_a else 'NOT met'}")
     print(f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (fps = wall clock; "
           "fpsCPU = frames per second of process CPU time, i.e. on an idle core)")
     for p, tgt in (("default", 5.0), ("fast", 15.0)):
         for key in ("fps", "fps_cpu"):
-            fp = [r[key] for r in rows if r["backend"] == f"builtin/{p}"]
+            fp = [r[key] for r in ours if r["backend"] == f"builtin/{p}" and "error" not in r]
             if fp:
                 print(f"speed {p} ({key}): min {min(fp):.1f} over all sizes (target >= {tgt:g} fps at 640x480 "
                       f"on 2 cores): {'met' if min(fp) >= tgt else 'NOT met'}")
+    if failed:
+        print(f"{len(failed)} run(s) FAILED (rows above); exit status 1")
+        return 1
     return 0
 
 
