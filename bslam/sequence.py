@@ -15,6 +15,46 @@ A sequence folder ``SEQ/`` holds::
 ``times.txt`` is the master list: frame ``k`` of the sequence is line ``k``, its image is
 ``frames/{id}.png``. A frame listed there whose PNG is missing is an incomplete render.
 Every file is written atomically (:mod:`bslam.fsutil`).
+
+Lens: ``camera.json`` has ``model`` (``"radtan"`` or ``"equidistant"``) and ``distortion`` (OpenCV order:
+``k1 k2 p1 p2 k3`` / ``k1 k2 k3 k4``) when the lens is not a pinhole (:class:`bslam.camera.Camera`); the
+frames are rendered through that lens (per ray). ``camera.txt`` then holds DSO's ``RadTan`` /
+``EquiDistant`` line with ``crop``; it is left out when DSO cannot describe the lens (radtan with k3 != 0).
+
+Dense ground truth (optional, ``render_sequence(outputs=...)``, ``[render] outputs``), one file per frame,
+named like the frames, all at the pixel centres (one ray through the centre of each pixel, at the row's
+mid-exposure pose: the instant rolling shutter gives that row)::
+
+    SEQ/depth/000000.npy        float32 (H, W): *range* [m], the distance from the camera centre to the first
+                                surface along the pixel's ray (not z-depth: z = range * d_z with the unit ray
+                                d = Camera.pixel_rays()); 0 where the ray hits nothing (sky)
+    SEQ/normals/000000.npy      float32 (H, W, 3): unit shading normal of that surface in the camera frame
+                                (CV axes: x right, y down, z forward), turned to face the camera; 0 on the sky
+    SEQ/flow/000000.npy         float32 (H, W, 2): forward optical flow (du, dv) [px] from frame k to frame k+1:
+                                the surface point seen at pixel centre (u, v) of frame k projects to
+                                (u + du, v + dv) in frame k+1 (lens and rolling shutter included; static world);
+                                NaN where there is no surface or the point is behind camera k+1. Written for
+                                every frame whose next pose the trajectory has (not for its last pose).
+    SEQ/flow_valid/000000.png   8-bit (H, W): 255 where that point is inside frame k+1 and visible there (not
+                                occluded: a ray cast from camera k+1 reaches it), else 0
+
+Read them with :meth:`Sequence.load_depth`, :meth:`Sequence.load_normals`, :meth:`Sequence.load_flow`.
+
+Stereo (optional, ``render_sequence(T_cam0_cam1=...)``, ``[camera] stereo_baseline_m`` or ``T_cam0_cam1``)::
+
+    SEQ/rig.json                {"cameras": ["cam0", "cam1"], "T_cam0_cam1": 4x4 nested list (row-major; maps
+                                cam1 coordinates into cam0's, CV axes, metres), "baseline_m": |t_cam0_cam1|}
+    SEQ/cam1/                   the second camera as a complete mono sequence folder of this layout:
+                                cam1/frames/*.png, cam1/times.txt (identical to SEQ/times.txt), cam1/camera.json,
+                                cam1/camera.txt, cam1/ground_truth.tum (T_world_cam1 = T_world_cam0 T_cam0_cam1),
+                                cam1/pcalib.txt, cam1/vignette.png as SEQ's, and cam1/depth, normals, flow,
+                                flow_valid when those outputs are on (same formats)
+
+The top-level folder is camera 0 (``cam0``; its files stay where a mono sequence has them). Both cameras
+share the time model: the same frame instants, rolling-shutter row times, exposure window, exposure time and
+gain (hardware-synchronised stereo; the AGC meters camera 0); camera 1 draws its own sensor noise.
+``Sequence.open(SEQ)`` opens camera 0 with the rig (``seq.T_cam0_cam1``, ``seq.camera_sequence(1)``);
+``Sequence.open(SEQ / "cam1")`` opens camera 1 alone.
 """
 
 from __future__ import annotations
@@ -26,12 +66,18 @@ from pathlib import Path
 import numpy as np
 
 from bslam.camera import Camera
-from bslam.errors import FileFormatError
+from bslam.errors import FileFormatError, InputError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
 from bslam.trajectory import Trajectory, read_tum, write_tum
 
 __all__ = [
     "FRAMES_DIR",
+    "OUTPUT_DIRS",
+    "CAM1_DIR",
+    "RIG_FILE",
+    "write_rig",
+    "read_rig",
+    "write_array",
     "frame_name",
     "Sequence",
     "write_times",
@@ -42,6 +88,56 @@ __all__ = [
 ]
 
 FRAMES_DIR = "frames"
+#: optional dense outputs -> their folder and file suffix
+OUTPUT_DIRS = {"depth": ("depth", ".npy"), "normals": ("normals", ".npy"), "flow": ("flow", ".npy"),
+               "flow_valid": ("flow_valid", ".png")}
+CAM1_DIR = "cam1"
+RIG_FILE = "rig.json"
+
+
+def write_array(path, arr: np.ndarray) -> Path:
+    """Write one array as ``.npy`` (atomically)."""
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _read_npy(path, shape: tuple, what: str) -> np.ndarray:
+    path = Path(path)
+    try:
+        a = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise FileFormatError(f"cannot read {what}: {e}", path) from None
+    if a.dtype != np.float32 or a.shape != shape:
+        raise FileFormatError(f"{what} must be float32 {shape}, got {a.dtype} {a.shape}", path)
+    return a
+
+
+def write_rig(path, T_cam0_cam1) -> Path:
+    """Write ``rig.json`` (see the module docstring)."""
+    T = np.asarray(T_cam0_cam1, dtype=np.float64)
+    return atomic_write_json(path, {"cameras": ["cam0", CAM1_DIR], "T_cam0_cam1": T.tolist(),
+                                    "baseline_m": float(np.linalg.norm(T[:3, 3])),
+                                    "definition": "p_cam0 = T_cam0_cam1 @ p_cam1 (CV camera axes, metres)"})
+
+
+def read_rig(path) -> np.ndarray:
+    """``T_cam0_cam1`` (4,4) from ``rig.json``."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+        T = np.array(d["T_cam0_cam1"], dtype=np.float64)
+    except OSError as e:
+        raise FileFormatError(f"cannot read: {e.strerror}", path) from e
+    except json.JSONDecodeError as e:
+        raise FileFormatError(f"invalid JSON: {e.msg}", path, e.lineno) from None
+    except (KeyError, TypeError, ValueError):
+        raise FileFormatError("expected a 4x4 'T_cam0_cam1'", path) from None
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise FileFormatError(f"T_cam0_cam1 must be a finite 4x4 matrix, got shape {T.shape}", path)
+    return T
 
 
 def frame_name(i: int) -> str:
@@ -138,7 +234,10 @@ def write_sequence_header(seq_dir, camera: Camera, ground_truth: Trajectory, met
     (seq_dir / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     write_times(seq_dir / "times.txt", ground_truth.t_s, exposure_ms)
     atomic_write_json(seq_dir / "camera.json", camera.to_dict())
-    atomic_write_text(seq_dir / "camera.txt", camera.dso_camera_txt())
+    try:
+        atomic_write_text(seq_dir / "camera.txt", camera.dso_camera_txt())
+    except InputError:  # a lens DSO's camera.txt cannot describe (radtan with k3): no camera.txt
+        (seq_dir / "camera.txt").unlink(missing_ok=True)
     write_tum(seq_dir / "ground_truth.tum", ground_truth)
     atomic_write_json(seq_dir / "meta.json", meta)
     return seq_dir
@@ -203,6 +302,49 @@ class Sequence:
             raise FileFormatError(f"image is {img.shape[1]}x{img.shape[0]}, camera.json says "
                                   f"{self.camera.width}x{self.camera.height}", self.frame_path(k))
         return img
+
+    # ---- optional dense ground truth and the stereo rig (module docstring)
+    def output_path(self, kind: str, k: int) -> Path:
+        """Path of frame ``k``'s ``kind`` output (a key of :data:`OUTPUT_DIRS`)."""
+        folder, ext = OUTPUT_DIRS[kind]
+        return self.root / folder / f"{self.ids[k]}{ext}"
+
+    def has_output(self, kind: str, k: int = 0) -> bool:
+        return self.output_path(kind, k).exists()
+
+    def load_depth(self, k: int, z: bool = False) -> np.ndarray:
+        """Frame ``k``'s range image float32 (H, W) [m] (0: no surface); ``z=True``: z-depth instead."""
+        cam = self.camera
+        d = _read_npy(self.output_path("depth", k), (cam.height, cam.width), "depth")
+        return (d * cam.pixel_rays()[..., 2]).astype(np.float32) if z else d
+
+    def load_normals(self, k: int) -> np.ndarray:
+        """Frame ``k``'s camera-frame unit normals float32 (H, W, 3) (0: no surface)."""
+        return _read_npy(self.output_path("normals", k), (self.camera.height, self.camera.width, 3), "normals")
+
+    def load_flow(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Forward flow of frame ``k`` to ``k+1``: ``(flow float32 (H, W, 2) [px], valid bool (H, W))``."""
+        cam = self.camera
+        flow = _read_npy(self.output_path("flow", k), (cam.height, cam.width, 2), "flow")
+        valid = read_png(self.output_path("flow_valid", k)) > 127
+        if valid.shape != (cam.height, cam.width):
+            raise FileFormatError(f"flow_valid is {valid.shape}, expected {(cam.height, cam.width)}",
+                                  self.output_path("flow_valid", k))
+        return flow, valid
+
+    @property
+    def T_cam0_cam1(self) -> np.ndarray | None:
+        """The stereo extrinsic (``rig.json``), or ``None`` for a mono sequence."""
+        p = self.root / RIG_FILE
+        return read_rig(p) if p.exists() else None
+
+    def camera_sequence(self, i: int) -> Sequence:
+        """Camera ``i`` of the rig as a :class:`Sequence` (0: this one, 1: ``cam1/``)."""
+        if i == 0:
+            return self
+        if i != 1 or self.T_cam0_cam1 is None:
+            raise FileFormatError(f"no camera {i} in this sequence (rig.json lists cam0, cam1)", self.root)
+        return Sequence.open(self.root / CAM1_DIR)
 
     @property
     def pcalib_path(self) -> Path | None:
