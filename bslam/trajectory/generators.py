@@ -29,6 +29,7 @@ __all__ = [
     "straight",
     "loop",
     "path",
+    "path_motion",
 ]
 
 DEFAULT_FPS = 25.0
@@ -158,6 +159,18 @@ class RoundedPath:
                 head[m] = a + seg.sign * math.pi / 2.0
         return pos, np.arctan2(np.sin(head), np.cos(head))
 
+    def curvature(self, s_m) -> np.ndarray:
+        """Signed curvature ``(M,)`` [1/m] at arc lengths ``s_m``: 0 on lines, ``±1/r`` on arcs (+ turns left).
+
+        The rounded path is C1: the curvature jumps where a line meets an arc; at a junction the
+        value of the segment that starts there is returned.
+        """
+        s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
+        s = np.mod(s, self.length_m) if self.closed else np.clip(s, 0.0, self.length_m)
+        idx = np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, len(self._segs) - 1)
+        kappa = np.array([seg.sign / seg.r if seg.kind == "arc" else 0.0 for seg in self._segs])
+        return kappa[idx]
+
 
 def path(
     waypoints_xy,
@@ -230,8 +243,71 @@ def path(
         "orientation": orientation,
         "path_length_m": rp.length_m,
         "fps": float(fps),
+        # everything path_motion needs to evaluate the motion analytically at any time (JSON-able)
+        "motion": {
+            "generator": "path",
+            "waypoints_xy": np.asarray(waypoints_xy, dtype=np.float64).tolist(),
+            "speed_mps": float(speed_mps),
+            "corner_radius_m": float(corner_radius_m),
+            "closed": bool(closed),
+            "height_m": float(height_m),
+            "pitch_deg": float(pitch_deg),
+            "orientation": orientation,
+            "heading_rad": float(psi[0]) if orientation == "locked" else None,
+            "heading_offset_deg": float(heading_offset_deg),
+            "start_offset_m": float(start_offset_m),
+            "t0_s": float(t0_s),
+        },
     }
     return Trajectory(t, geo.make_pose(R, p), name=name, meta=meta)
+
+
+def path_motion(spec: dict, t_s) -> dict[str, np.ndarray]:
+    """Analytic motion of a :func:`path` trajectory at any times (its ``meta['motion']``).
+
+    Parameters
+    ----------
+    spec : ``Trajectory.meta['motion']`` of a trajectory made by :func:`path` (or :func:`loop`,
+        :func:`straight`)
+    t_s : (M,) query times [s]
+
+    Returns
+    -------
+    dict with ``p_world (M,3)`` [m], ``v_world (M,3)`` [m/s], ``a_world (M,3)`` [m/s^2],
+    ``R_world_cam (M,3,3)``, ``omega_world (M,3)`` [rad/s] (camera angular velocity in the world) and
+    ``alpha_world (M,3)`` [rad/s^2] (angular acceleration; 0 between the curvature jumps).
+    Constant speed: the acceleration is the centripetal ``v^2 kappa`` towards the arc centre; a
+    camera that follows the path turns at ``v kappa`` about world +Z (pitch is constant).
+    """
+    if spec.get("generator") != "path":
+        raise InputError(f"path_motion: not a path() motion spec: {spec!r}")
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    rp = RoundedPath(spec["waypoints_xy"], spec["corner_radius_m"], spec["closed"])
+    v = float(spec["speed_mps"])
+    s = spec["start_offset_m"] + v * (t - spec["t0_s"])
+    xy, head = rp.sample(s)
+    kappa = rp.curvature(s)
+    if not spec["closed"]:
+        outside = (s < 0.0) | (s > rp.length_m + 1e-9)
+        if np.any(outside):
+            raise InputError(f"path_motion: times outside the path ({rp.length_m:.3f} m at {v} m/s)")
+    tangent = np.column_stack([np.cos(head), np.sin(head), np.zeros_like(head)])
+    normal = np.column_stack([-np.sin(head), np.cos(head), np.zeros_like(head)])  # left of the tangent
+    if spec["orientation"] == "follow":
+        psi = head + math.radians(spec["heading_offset_deg"])
+        psi_rate = v * kappa
+    else:
+        psi = np.full_like(head, spec["heading_rad"])
+        psi_rate = np.zeros_like(head)
+    zeros = np.zeros_like(t)
+    return {
+        "p_world": np.column_stack([xy, np.full(len(t), spec["height_m"])]),
+        "v_world": v * tangent,
+        "a_world": (v * v * kappa)[:, None] * normal,
+        "R_world_cam": camera_rotation(psi, math.radians(spec["pitch_deg"])),
+        "omega_world": np.column_stack([zeros, zeros, psi_rate]),
+        "alpha_world": np.zeros((len(t), 3)),
+    }
 
 
 def straight(

@@ -1,0 +1,47 @@
+"""``bslam imu GT.tum --out imu.csv [...]``: simulate an IMU (gyro + accelerometer) along a ground-truth trajectory."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("imu", help="simulate IMU samples from a ground-truth TUM trajectory (CSV)")
+    p.add_argument("gt", metavar="GT.tum", help="ground-truth trajectory (TUM or Blender camera JSON); body = camera")
+    p.add_argument("--out", required=True, help="output CSV (t, gyro xyz [rad/s], accel xyz [m/s^2], true biases)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same samples)")
+    p.add_argument("--rate", type=float, default=200.0, help="sample rate [Hz] (default 200)")
+    p.add_argument("--ideal", action="store_true", help="no errors (noise-free samples)")
+    e = p.add_argument_group("errors (defaults: EuRoC's ADIS16448)")
+    e.add_argument("--gyro-noise", type=float, default=None, help="gyro white noise density [rad/s/sqrt(Hz)]")
+    e.add_argument("--gyro-walk", type=float, default=None, help="gyro bias random walk [rad/s^2/sqrt(Hz)]")
+    e.add_argument("--accel-noise", type=float, default=None, help="accel white noise density [m/s^2/sqrt(Hz)]")
+    e.add_argument("--accel-walk", type=float, default=None, help="accel bias random walk [m/s^3/sqrt(Hz)]")
+    e.add_argument("--gyro-bias-sigma", type=float, default=0.0, help="turn-on gyro bias std [rad/s]")
+    e.add_argument("--accel-bias-sigma", type=float, default=0.0, help="turn-on accel bias std [m/s^2]")
+    e.add_argument("--scale-sigma", type=float, default=0.0, help="scale-factor error std, both sensors [fraction]")
+    e.add_argument("--misalignment-sigma", type=float, default=0.0, help="axis misalignment std, both sensors [rad]")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    import numpy as np
+
+    from bslam.imu import ImuConfig, simulate_imu, write_imu_csv
+    from bslam.trajectory import read_blender_camera_json, read_tum
+
+    traj = read_blender_camera_json(args.gt)[0] if str(args.gt).lower().endswith(".json") else read_tum(args.gt)
+    cfg = ImuConfig(rate_hz=args.rate)
+    if args.ideal:
+        cfg = cfg.ideal()
+    else:
+        changes = {k: v for k, v in (("gyro_noise_density", args.gyro_noise), ("gyro_random_walk", args.gyro_walk),
+                                      ("accel_noise_density", args.accel_noise),
+                                      ("accel_random_walk", args.accel_walk)) if v is not None}
+        cfg = cfg.replace(**changes, gyro_bias_sigma=args.gyro_bias_sigma, accel_bias_sigma=args.accel_bias_sigma,
+                          gyro_scale_sigma=args.scale_sigma, accel_scale_sigma=args.scale_sigma,
+                          gyro_misalignment_sigma_rad=args.misalignment_sigma,
+                          accel_misalignment_sigma_rad=args.misalignment_sigma)
+    imu = simulate_imu(traj, cfg, rng=np.random.default_rng(args.seed))
+    write_imu_csv(args.out, imu)
+    print(f"wrote {args.out}: {len(imu)} samples at {cfg.rate_hz:g} Hz over {imu.t_s[-1] - imu.t_s[0]:.3f} s "
+          f"({imu.meta['kinematics']} kinematics)")
+    return 0

@@ -1,0 +1,84 @@
+"""The :class:`ImuData` type: a time series of gyroscope and accelerometer samples.
+
+Frames and units: the IMU body frame is the camera frame (CV axes: x right, y down, z forward), so
+``T_cam_imu`` is the identity. ``gyro_radps`` is the angular velocity of the body relative to the
+world, in the body frame [rad/s]; ``accel_mps2`` is the specific force ``R_world_body^T (a_world - g_world)``
+in the body frame [m/s^2] (an IMU at rest, z up, reads ``+g`` on its up axis). World = bslam's
+(Z up), gravity ``g_world = (0, 0, -gravity_mps2)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bslam.errors import InputError
+from bslam.trajectory import validate_times
+
+__all__ = ["ImuData", "GRAVITY_MPS2"]
+
+#: Standard gravity [m/s^2] (the default magnitude of g_world).
+GRAVITY_MPS2 = 9.80665
+
+
+def _vec3(a, n: int, name: str) -> np.ndarray:
+    arr = np.array(a, dtype=np.float64, copy=True)
+    if arr.shape != (n, 3):
+        raise InputError(f"ImuData.{name}: expected shape ({n}, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"ImuData.{name}: values must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ImuData:
+    """IMU samples ``(M,)``.
+
+    Attributes
+    ----------
+    t_s : (M,) sample times [s], strictly increasing (the frames' clock)
+    gyro_radps : (M,3) measured angular rate, body frame [rad/s]
+    accel_mps2 : (M,3) measured specific force, body frame [m/s^2]
+    gyro_bias_radps, accel_bias_mps2 : optional (M,3) true total biases (simulation only)
+    meta : free-form (rate, gravity, error model, seed)
+    """
+
+    t_s: np.ndarray
+    gyro_radps: np.ndarray
+    accel_mps2: np.ndarray
+    gyro_bias_radps: np.ndarray | None = None
+    accel_bias_mps2: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        t = validate_times(self.t_s, "ImuData.t_s")
+        t.setflags(write=False)
+        object.__setattr__(self, "t_s", t)
+        n = len(t)
+        for name in ("gyro_radps", "accel_mps2"):
+            object.__setattr__(self, name, _vec3(getattr(self, name), n, name))
+        for name in ("gyro_bias_radps", "accel_bias_mps2"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _vec3(getattr(self, name), n, name))
+        object.__setattr__(self, "meta", dict(self.meta))
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def rate_hz(self) -> float:
+        """Median sample rate [Hz] (``nan`` for a single sample)."""
+        return float(1.0 / np.median(np.diff(self.t_s))) if len(self) > 1 else float("nan")
+
+    @property
+    def gravity_mps2(self) -> float:
+        return float(self.meta.get("gravity_mps2", GRAVITY_MPS2))
+
+    def slice_time(self, t_start_s: float, t_end_s: float) -> ImuData:
+        """Samples with ``t_start_s <= t <= t_end_s``."""
+        m = (self.t_s >= t_start_s) & (self.t_s <= t_end_s)
+        return ImuData(self.t_s[m], self.gyro_radps[m], self.accel_mps2[m],
+                       None if self.gyro_bias_radps is None else self.gyro_bias_radps[m],
+                       None if self.accel_bias_mps2 is None else self.accel_bias_mps2[m], self.meta)
