@@ -463,11 +463,14 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
 
 
 @njit(cache=True)
-def schur_points(H, g, Hpp, bp, Hpf, lam_p, mask):
+def schur_points(H, g, Hpp, bp, Hpf, lam_p):
     """Reduced frame system ``H - sum_i Hpf_i^T Hpf_i / Hpp_i``, ``g - sum_i Hpf_i^T bp_i / Hpp_i``.
 
-    ``Hpp`` is damped by ``(1 + lam_p)``; points with ``mask[i] == False`` or ``Hpp <= 0`` are
-    skipped. This is the Schur complement over the (block-diagonal) inverse depths.
+    The Schur complement over the (block-diagonal) inverse depths of **all** points whose
+    residuals were accumulated into ``H, g``; ``Hpp`` is damped by ``(1 + lam_p)``. A point with
+    ``Hpp <= 1e-12`` (depth unobservable) cannot be eliminated and is skipped, so its frame terms stay
+    in ``H`` as if its depth were known: a caller that builds a prior must accumulate ``H, g`` over
+    the points it keeps only (see ``Window.marginalize_points``).
     """
     n = Hpp.shape[0]
     m = H.shape[0]
@@ -475,7 +478,7 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p, mask):
     gs = g.copy()
     idx = np.empty(m, dtype=np.int64)
     for i in range(n):
-        if not mask[i] or Hpp[i] <= 1e-12:
+        if Hpp[i] <= 1e-12:
             continue
         inv = 1.0 / (Hpp[i] * (1.0 + lam_p))
         nz = 0

@@ -11,7 +11,8 @@ Paper sec. 2.3 / 3.2 / 3.3, in our own formulation:
 * ``optimize`` runs Levenberg-Marquardt on all keyframe parameters ``(xi, a, b)`` and all inverse
   depths jointly; the inverse depths are eliminated with the Schur complement.
 * Marginalisation: points that leave the newest keyframe's view and keyframes dropped from the
-  window are removed by Schur complement into a Gaussian prior on the remaining keyframes
+  window are removed by Schur complement into a Gaussian prior on the remaining keyframes (of the
+  leaving points only inliers seen in >= ``marg_min_obs`` other keyframes; the rest are dropped)
   ``E_prior = 1/2 d^T H_p d + b_p^T d``, ``d = (log(T_cw T_cw0^-1), a - a0, b - b0)``.
   (No first-estimate Jacobians: the prior is re-centred at the current estimate each time it is
   updated.) Residuals of other points into a dropped keyframe are discarded.
@@ -228,8 +229,7 @@ class Window:
         for _ in range(iters):
             Hf = H + Hpr
             gf = g + gpr
-            mask = np.ones(len(self.points), bool)
-            Hs, gs = K.schur_points(Hf, gf, Hpp, bpp, Hpf, lam, mask)
+            Hs, gs = K.schur_points(Hf, gf, Hpp, bpp, Hpf, lam)
             dg = np.diag(Hs).copy()
             dg[dg <= 0] = 1.0
             sc = 1.0 / np.sqrt(dg)
@@ -294,7 +294,9 @@ class Window:
 
     # ------------------------------------------------------------------ marginalisation
     def marginalize_points(self, mask):
-        """Remove points ``mask`` by Schur complement of their residuals into the prior."""
+        """Remove points ``mask``: the well-observed inliers among them go into the prior by Schur
+        complement of their residuals over their inverse depths; the others are dropped (no trace in
+        the prior)."""
         if not mask.any():
             return
         if not self.s.marginalize_points:
@@ -306,7 +308,13 @@ class Window:
         nobs = np.isfinite(e_res).sum(axis=1)
         emean = np.nansum(e_res, axis=1) / np.maximum(nobs, 1) / P
         ok = (Hpp > 1e-9) & (nobs >= self.s.marg_min_obs) & (emean < self.s.huber**2)
-        Hs, gs = K.schur_points(H, g, Hpp, bpp, Hpf, 0.0, ok)
+        if not ok.any():
+            self.points = self.points.subset(~mask)
+            return
+        if not ok.all():  # H, g must hold the kept points' residuals only (a dropped point's would
+            # enter the prior as if its depth were known)
+            H, g, Hpp, bpp, Hpf, E, e_res = self._accumulate(pts.subset(ok), True)
+        Hs, gs = K.schur_points(H, g, Hpp, bpp, Hpf, 0.0)
         self._recenter_prior()
         self.Hp = self.Hp + 0.5 * (Hs + Hs.T)
         self.bp = self.bp + gs
