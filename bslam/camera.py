@@ -110,13 +110,14 @@ class Camera:
         if self.is_pinhole:
             n, f = (self.width, self.fx) if axis == 0 else (self.height, self.fy)
             return math.degrees(2.0 * math.atan(n / 2.0 / f))
-        # angle between the rays through the middles of the two opposite image edges
+        # the off-axis angles of the rays through the middles of the two opposite image edges, added (the
+        # principal point's ray is the optical axis z; the sum may exceed 180 deg)
         if axis == 0:
             uv = np.array([[0.0, self.cy], [float(self.width), self.cy]])
         else:
             uv = np.array([[self.cx, 0.0], [self.cx, float(self.height)]])
         d = self.ray_directions(uv)
-        return math.degrees(math.acos(float(np.clip(d[0] @ d[1], -1.0, 1.0))))
+        return math.degrees(float(np.sum(np.arccos(np.clip(d[:, 2], -1.0, 1.0)))))
 
     @property
     def fov_x_deg(self) -> float:

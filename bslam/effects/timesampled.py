@@ -23,6 +23,18 @@ Design (one JIT kernel per frame, no recompilation when poses change)
 
 The table's contents are kernel inputs (evaluated arrays), not literals, so new poses each frame reuse
 the compiled kernel; its sizes (``H``, ``M``) and ``K`` are fixed by the settings.
+
+Lens models (radial-tangential, equidistant fisheye; :mod:`bslam.camera`) are applied per ray in this same
+kernel: instead of the helper sensor's pinhole ray, a ray's camera-local direction is the bilinear blend of
+the unit directions tabulated at the four corners of its pixel (``Camera.ray_table()``, the exact inverse of
+the lens at the corners; the blend is normalised), at the sample's sub-pixel position. The ray starts
+``near_clip`` along its direction (so rays beyond 90 deg off-axis work) and its differentials are the
+table's derivative across one pixel (texture footprints). The table is a kernel input too.
+
+:func:`trace_pixel_centres` casts one ray through each pixel centre (exact directions, no interpolation) with
+the same pose table at mid-exposure and returns the primary hit's distance, shading normal and position:
+the dense ground truth (depth, normals, flow) of :mod:`bslam.render.groundtruth`; :func:`segments_visible`
+tests visibility of points from camera centres (flow occlusion).
 """
 
 from __future__ import annotations
@@ -32,7 +44,7 @@ import numpy as np
 from bslam import geometry as geo
 from bslam.errors import InputError, RenderError
 
-__all__ = ["pose_table", "render_pose_table"]
+__all__ = ["pose_table", "render_pose_table", "lens_arrays", "trace_pixel_centres", "segments_visible"]
 
 
 def pose_table(T_scene_sensor) -> tuple[np.ndarray, np.ndarray]:
@@ -61,8 +73,146 @@ def _quat_rotate(dr, mi, qv, qw, v):
     return v + 2.0 * qw * c + 2.0 * dr.cross(qv, c)
 
 
+def lens_arrays(dirs_cv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat float32 x, y, z arrays of unit directions ``(…,3)`` in CV camera axes, turned into Mitsuba sensor
+    axes (+X left, +Y up, +Z forward: ``(-x, -y, z)``), for :func:`render_pose_table` / :func:`trace_pixel_centres`."""
+    d = np.asarray(dirs_cv, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(d)):
+        raise InputError("lens_arrays: ray directions must be finite")
+    return (np.ascontiguousarray(-d[:, 0], dtype=np.float32), np.ascontiguousarray(-d[:, 1], dtype=np.float32),
+            np.ascontiguousarray(d[:, 2], dtype=np.float32))
+
+
+def _lens_rays(dr, mi, lens, pos, W: int, H: int, near_clip: float, far_clip: float):
+    """Camera-local ray differentials from the corner table ``lens`` (3 flat arrays, (H+1)(W+1)) at ``pos``."""
+    tx, ty, tz = (mi.Float(a) for a in lens)
+    ix = dr.clip(mi.UInt32(dr.floor(pos.x)), 0, W - 1)
+    iy = dr.clip(mi.UInt32(dr.floor(pos.y)), 0, H - 1)
+    fx = pos.x - mi.Float(ix)
+    fy = pos.y - mi.Float(iy)
+    i00 = iy * (W + 1) + ix
+    idx = (i00, i00 + 1, i00 + (W + 1), i00 + (W + 2))  # corners (0,0), (1,0), (0,1), (1,1)
+    c = [mi.Vector3f(dr.gather(mi.Float, tx, i), dr.gather(mi.Float, ty, i), dr.gather(mi.Float, tz, i)) for i in idx]
+    top = dr.lerp(c[0], c[1], fx)
+    bot = dr.lerp(c[2], c[3], fx)
+    p = dr.lerp(top, bot, fy)
+    dpdu = dr.lerp(c[1] - c[0], c[3] - c[2], fy)  # the blend's change across one pixel
+    dpdv = dr.lerp(c[2] - c[0], c[3] - c[1], fx)
+    d = dr.normalize(p)
+    ray = mi.RayDifferential3f(mi.Point3f(d * near_clip), d)
+    ray.maxt = mi.Float(far_clip - near_clip)
+    ray.d_x = dr.normalize(p + dpdu)
+    ray.d_y = dr.normalize(p + dpdv)
+    ray.o_x = mi.Point3f(ray.d_x * near_clip)
+    ray.o_y = mi.Point3f(ray.d_y * near_clip)
+    ray.has_differentials = True
+    return ray
+
+
+def _check_table(q, t, H):
+    q = np.asarray(q, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    if q.ndim != 3 or q.shape[0] != H or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
+        raise InputError(f"pose table shapes q {q.shape}, t {t.shape} do not match {H} rows")
+    return q, t
+
+
+def _pose_at(dr, mi, q, t, y, f):
+    """Per-ray rotation (qv, qw) and translation of row ``y`` at exposure fraction ``f`` (``None``: the only knot)."""
+    M = q.shape[1]
+    flat_q = [mi.Float(np.ascontiguousarray(q[..., c].ravel(), dtype=np.float32)) for c in range(4)]
+    flat_t = [mi.Float(np.ascontiguousarray(t[..., c].ravel(), dtype=np.float32)) for c in range(3)]
+    if M == 1:
+        qq = [dr.gather(mi.Float, fq, y) for fq in flat_q]
+        tt = [dr.gather(mi.Float, ft, y) for ft in flat_t]
+    else:
+        g = dr.clip(f, 0.0, 1.0) * float(M - 1)
+        m = dr.minimum(mi.UInt32(dr.floor(g)), M - 2)
+        a = g - mi.Float(m)
+        i0 = y * M + m
+        i1 = i0 + 1
+        qq = [dr.lerp(dr.gather(mi.Float, fq, i0), dr.gather(mi.Float, fq, i1), a) for fq in flat_q]
+        tt = [dr.lerp(dr.gather(mi.Float, ft, i0), dr.gather(mi.Float, ft, i1), a) for ft in flat_t]
+        inv_n = dr.rsqrt(qq[0] * qq[0] + qq[1] * qq[1] + qq[2] * qq[2] + qq[3] * qq[3])
+        qq = [c * inv_n for c in qq]
+    return mi.Vector3f(qq[0], qq[1], qq[2]), qq[3], mi.Vector3f(tt[0], tt[1], tt[2])
+
+
+def trace_pixel_centres(scene, dirs, q, t, width: int, height: int) -> dict:
+    """One ray per pixel centre from the camera centre, at each row's mid-exposure pose.
+
+    Parameters
+    ----------
+    scene : ``mi.Scene``
+    dirs : 3 flat float32 arrays (:func:`lens_arrays`) of the ``H*W`` pixel-centre unit directions
+        (Mitsuba sensor axes, row-major)
+    q, t : (H, M, 4) / (H, M, 3) pose table of ``T_scene_sensor`` (:func:`pose_table`); the pose used is the
+        blend at exposure fraction 1/2
+    width, height : image size
+
+    Returns
+    -------
+    dict of numpy arrays: ``hit`` (H, W) bool, ``t`` (H, W) float32 distance [scene units] from the camera
+    centre (0 where nothing is hit), ``n`` (H, W, 3) float32 shading normal (scene frame, facing the ray's
+    origin; 0 where nothing is hit), ``p`` (H, W, 3) float32 hit point (scene frame).
+    """
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    W, H = int(width), int(height)
+    q, t = _check_table(q, t, H)
+    n = W * H
+    if any(len(a) != n for a in dirs):
+        raise InputError(f"trace_pixel_centres: {len(dirs[0])} directions for {n} pixels")
+    idx = dr.arange(mi.UInt32, n)
+    w_o = dr.opaque(mi.UInt32, W)
+    y = idx // w_o
+    d_loc = mi.Vector3f(*(mi.Float(a) for a in dirs))
+    qv, qw, trans = _pose_at(dr, mi, q, t, y, mi.Float(0.5))
+    ray = mi.Ray3f(mi.Point3f(trans), dr.normalize(_quat_rotate(dr, mi, qv, qw, d_loc)))
+    si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=True)
+    hit = si.is_valid()
+    nrm = si.sh_frame.n
+    nrm = dr.select(dr.dot(nrm, ray.d) > 0, -nrm, nrm)
+    dist = dr.select(hit, si.t, 0.0)
+    nrm = dr.select(hit, nrm, 0.0)
+    p = dr.select(hit, si.p, 0.0)
+    dr.eval(hit, dist, nrm, p)
+    out = {"hit": np.asarray(hit, dtype=bool).reshape(H, W),
+           "t": np.asarray(dist, dtype=np.float32).reshape(H, W),
+           "n": np.stack([np.asarray(nrm[c], dtype=np.float32) for c in range(3)], axis=-1).reshape(H, W, 3),
+           "p": np.stack([np.asarray(p[c], dtype=np.float32) for c in range(3)], axis=-1).reshape(H, W, 3)}
+    return out
+
+
+def segments_visible(scene, origins, points, rel_eps: float = 1e-3, abs_eps: float = 1e-3) -> np.ndarray:
+    """Whether each point ``(N,3)`` is visible from its origin ``(N,3)`` (scene frame): no surface on the
+    segment between them, except within ``max(rel_eps * length, abs_eps)`` of the point (its own surface)."""
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if o.shape != p.shape:
+        raise InputError(f"segments_visible: origins {o.shape} and points {p.shape} differ")
+    if len(o) == 0:
+        return np.zeros(0, dtype=bool)
+    v = p - o
+    L = np.linalg.norm(v, axis=1)
+    d = v / np.maximum(L, 1e-30)[:, None]
+    maxt = np.maximum(L - np.maximum(rel_eps * L, abs_eps), 0.0)
+    ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, c].astype(np.float32)) for c in range(3))),
+                   mi.Vector3f(*(mi.Float(d[:, c].astype(np.float32)) for c in range(3))))
+    ray.maxt = mi.Float(maxt.astype(np.float32))
+    blocked = scene.ray_test(ray)
+    return ~np.asarray(blocked, dtype=bool) & (maxt > 0)
+
+
 def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed: int, motion_blur: bool,
-                      time_samples: int = 1) -> np.ndarray:
+                      time_samples: int = 1, lens=None, near_clip: float = 0.01,
+                      far_clip: float = 1.0e4) -> np.ndarray:
     """Render one frame whose rays take their pose from a per-(row, knot) table.
 
     Parameters
@@ -78,6 +228,9 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     motion_blur : spread each ray's time over the row's window (else ``f = 1/2``)
     time_samples : time strata ``K`` (samples ``s`` with equal ``s mod K`` share a stratum); so that every
         stratum gets equally many samples, the largest divisor of spp not above ``K`` is used
+    lens : ``None`` (the helper sensor's pinhole rays) or 3 flat float32 arrays (:func:`lens_arrays` of
+        ``Camera.ray_table()``): unit directions at the ``(H+1) x (W+1)`` pixel corners, Mitsuba sensor axes
+    near_clip, far_clip : clip distances of the lens rays [scene units]
 
     Returns
     -------
@@ -90,11 +243,10 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
 
     film = helper_sensor.film()
     W, H = (int(v) for v in film.crop_size())
-    q = np.asarray(q, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
-    if q.ndim != 3 or q.shape[0] != H or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
-        raise InputError(f"render_pose_table: table shapes q {q.shape}, t {t.shape} do not match {H} rows")
+    q, t = _check_table(q, t, H)
     M = q.shape[1]
+    if lens is not None and any(len(a) != (W + 1) * (H + 1) for a in lens):
+        raise InputError(f"render_pose_table: the lens table must have (W+1)(H+1) = {(W + 1) * (H + 1)} entries")
     K = int(time_samples)
     if K < 1:
         raise InputError(f"render_pose_table: time_samples must be >= 1, got {K}")
@@ -117,38 +269,26 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     pos = mi.Vector2f(mi.Float(x), mi.Float(y)) + sampler.next_2d()
     ray, ray_w = helper_sensor.sample_ray_differential(0.0, sampler.next_1d(), pos / mi.ScalarVector2f(W, H),
                                                        sampler.next_2d())
+    if lens is not None:  # the lens model: directions from the corner table at the sample's position
+        ray = _lens_rays(dr, mi, lens, pos, W, H, float(near_clip), float(far_clip))
+        ray_w = mi.Color3f(1.0)
     # ---- per-ray pose from the (row, knot) table
-    flat_q = [mi.Float(np.ascontiguousarray(q[..., c].ravel(), dtype=np.float32)) for c in range(4)]
-    flat_t = [mi.Float(np.ascontiguousarray(t[..., c].ravel(), dtype=np.float32)) for c in range(3)]
-    if M == 1:
-        i0 = y
-        qq = [dr.gather(mi.Float, fq, i0) for fq in flat_q]
-        tt = [dr.gather(mi.Float, ft, i0) for ft in flat_t]
-    else:
+    f = None
+    if M > 1:
         if motion_blur:
             k_o = dr.opaque(mi.UInt32, K)
             stratum = s - (s // k_o) * k_o  # s mod K
             f = (mi.Float(stratum) + sampler.next_1d()) / float(K)  # f = ((s mod K) + u) / K
         else:
             f = mi.Float(0.5)
-        g = dr.clip(f, 0.0, 1.0) * float(M - 1)
-        m = dr.minimum(mi.UInt32(dr.floor(g)), M - 2)
-        a = g - mi.Float(m)
-        i0 = y * M + m
-        i1 = i0 + 1
-        qq = [dr.lerp(dr.gather(mi.Float, fq, i0), dr.gather(mi.Float, fq, i1), a) for fq in flat_q]
-        tt = [dr.lerp(dr.gather(mi.Float, ft, i0), dr.gather(mi.Float, ft, i1), a) for ft in flat_t]
-        inv_n = dr.rsqrt(qq[0] * qq[0] + qq[1] * qq[1] + qq[2] * qq[2] + qq[3] * qq[3])
-        qq = [c * inv_n for c in qq]
-    qv = mi.Vector3f(qq[0], qq[1], qq[2])
-    trans = mi.Vector3f(tt[0], tt[1], tt[2])
-    ray.o = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o)) + trans)
-    ray.d = _quat_rotate(dr, mi, qv, qq[3], ray.d)
+    qv, qw, trans = _pose_at(dr, mi, q, t, y, f)
+    ray.o = mi.Point3f(_quat_rotate(dr, mi, qv, qw, mi.Vector3f(ray.o)) + trans)
+    ray.d = _quat_rotate(dr, mi, qv, qw, ray.d)
     # the differentials (neighbouring pixels' rays: texture footprints) move with the ray
-    ray.o_x = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o_x)) + trans)
-    ray.o_y = mi.Point3f(_quat_rotate(dr, mi, qv, qq[3], mi.Vector3f(ray.o_y)) + trans)
-    ray.d_x = _quat_rotate(dr, mi, qv, qq[3], ray.d_x)
-    ray.d_y = _quat_rotate(dr, mi, qv, qq[3], ray.d_y)
+    ray.o_x = mi.Point3f(_quat_rotate(dr, mi, qv, qw, mi.Vector3f(ray.o_x)) + trans)
+    ray.o_y = mi.Point3f(_quat_rotate(dr, mi, qv, qw, mi.Vector3f(ray.o_y)) + trans)
+    ray.d_x = _quat_rotate(dr, mi, qv, qw, ray.d_x)
+    ray.d_y = _quat_rotate(dr, mi, qv, qw, ray.d_y)
     ray.scale_differential(dr.opaque(mi.Float, 1.0 / np.sqrt(spp)))  # one sample's share, as mi.render does
 
     L, valid, aovs = integrator.sample(scene, sampler, ray, None, True)

@@ -9,6 +9,8 @@ A plain frame moves the sensor with ``mi.traverse`` (``params['to_world']``, ``p
 ``mi.render(scene, sensor=..., integrator=..., spp=..., seed=...)``; the kernel compiled for the first frame
 is reused by every later one (new ``to_world``, ``seed`` and ``spp`` values are kernel inputs).
 A time-sampled frame (rolling shutter, motion blur) is one kernel of :mod:`bslam.effects.timesampled`.
+A camera with a lens model (``Camera.model`` radtan / equidistant) renders every frame through that kernel
+(its per-ray lens table; a still frame is a one-knot table), since Mitsuba's perspective sensor has no lens.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from bslam import geometry as geo
-from bslam.effects.timesampled import pose_table, render_pose_table
+from bslam.effects.timesampled import lens_arrays, pose_table, render_pose_table
 from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
 from bslam.render import integrator as bslam_integrator
@@ -115,7 +117,11 @@ class Renderer:
         self.max_depth = int(max_depth)
         self.seed = int(seed)
         self.near_clip, self.far_clip = float(near_clip), float(far_clip)
-        sd = sensor_dict(camera, spp=self.spp, sampler=sampler, near_clip=near_clip, far_clip=far_clip)
+        # a lens camera's rays come from its table; the helper sensor then only gives film and sampler
+        self.lens = None if camera.is_pinhole else tuple(mi.Float(a) for a in lens_arrays(camera.ray_table()))
+        sensor_cam = camera if camera.is_pinhole else Camera(camera.width, camera.height, camera.fx, camera.fx,
+                                                             camera.cx, camera.cy)
+        sd = sensor_dict(sensor_cam, spp=self.spp, sampler=sampler, near_clip=near_clip, far_clip=far_clip)
         try:
             self.sensor = mi.load_dict(sd)
             self.helper_sensor = mi.load_dict(sd)  # identity pose: camera-local rays for time sampling
@@ -222,6 +228,9 @@ class Renderer:
         mi = self._mi
         if np.shape(T_world_cam) != (4, 4):
             raise InputError(f"render: expected one (4,4) pose, got shape {np.shape(T_world_cam)}")
+        if self.lens is not None:  # the lens lives in the per-ray kernel: a one-knot pose table
+            return self.render_knots(np.broadcast_to(np.asarray(T_world_cam, dtype=np.float64),
+                                                     (self.camera.height, 1, 4, 4)), seed=seed, spp=spp)
         T = self.sensor_to_world(T_world_cam)
         spp = self.spp if spp is None else self._check_spp(spp)
         seed = self.seed if seed is None else int(seed)
@@ -258,12 +267,14 @@ class Renderer:
         spp = self.spp if spp is None else self._check_spp(spp)
         seed = self.seed if seed is None else int(seed)
         try:
+            lens = dict(lens=self.lens, near_clip=self.near_clip, far_clip=self.far_clip)
             img = render_pose_table(self.scene, self.helper_sensor, self.integrator, q, t, spp=spp, seed=seed,
-                                    motion_blur=motion_blur, time_samples=time_samples)
+                                    motion_blur=motion_blur, time_samples=time_samples, **lens)
             aux = None
             if self.aov_integrator is not None:
                 aux = render_pose_table(self.scene, self.helper_sensor, self.aov_integrator, q, t, spp=spp,
-                                        seed=seed, motion_blur=motion_blur, time_samples=time_samples)[..., 3:]
+                                        seed=seed, motion_blur=motion_blur, time_samples=time_samples,
+                                        **lens)[..., 3:]
         except (InputError, RenderError):
             raise
         except Exception as e:  # noqa: BLE001
@@ -275,23 +286,26 @@ class Renderer:
         return timing.time_samples + 1 if (timing.motion_blur and timing.exposure_ms > 0) else 1
 
     def render_timed(self, trajectory, t_frame_s: float, timing: SensorTiming, seed: int | None = None,
-                     spp: int | None = None, exposure_ms: float | None = None) -> np.ndarray:
+                     spp: int | None = None, exposure_ms: float | None = None, T_cam0_cam=None) -> np.ndarray:
         """Render the frame of time ``t_frame_s`` with the sensor timing (rolling shutter, motion blur).
 
         ``t_frame_s`` is the frame timestamp as defined in :mod:`bslam.effects.timing` (the image centre
         line at mid-exposure); row and sample poses come from ``trajectory.at`` (extrapolated at constant
         velocity beyond its ends). ``exposure_ms`` overrides ``timing.exposure_ms`` (auto exposure).
         An instantaneous timing (global shutter, no motion blur) is a plain :meth:`render`.
+        ``T_cam0_cam`` (4,4): render a rig camera whose pose is ``trajectory.at(t) @ T_cam0_cam`` at every row
+        and time sample (the trajectory is camera 0's; stereo).
         """
         if not isinstance(timing, SensorTiming):
             raise InputError(f"render_timed: timing must be a SensorTiming, got {type(timing).__name__}")
         e_ms = timing.exposure_ms if exposure_ms is None else float(exposure_ms)
         if not np.isfinite(e_ms) or e_ms < 0:
             raise InputError(f"render_timed: exposure_ms must be finite and >= 0, got {exposure_ms!r}")
+        rig = np.eye(4) if T_cam0_cam is None else geo.validate_poses(T_cam0_cam, "T_cam0_cam")[0]
         if not timing.rolling_shutter and not (timing.motion_blur and e_ms > 0):
-            return self.render(trajectory.at(float(t_frame_s), extrapolate=True), seed=seed, spp=spp)
+            return self.render(trajectory.at(float(t_frame_s), extrapolate=True) @ rig, seed=seed, spp=spp)
         M = self.n_knots(timing)
         tk = row_knot_times(float(t_frame_s), timing, self.camera.height, M, exposure_ms=e_ms)
-        T = trajectory.at(tk.ravel(), extrapolate=True).reshape(tk.shape + (4, 4))
+        T = (trajectory.at(tk.ravel(), extrapolate=True) @ rig).reshape(tk.shape + (4, 4))
         return self.render_knots(T, seed=seed, spp=spp, motion_blur=timing.motion_blur and e_ms > 0,
                                  time_samples=timing.time_samples)

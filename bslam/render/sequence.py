@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from bslam import __version__
+from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.effects.timing import (
     TIMING_DEFINITION,
@@ -144,7 +145,8 @@ def _diff_keys(a, b, prefix="") -> list[str]:
 def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, spp: int = 16, seed: int = 0,
                     gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
-                    frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False) -> Sequence:
+                    frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False,
+                    outputs=(), T_cam0_cam1=None) -> Sequence:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -165,6 +167,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     frames : render only the first ``frames`` frames (default all)
     overwrite : replace a folder rendered with other settings (otherwise that raises :class:`RenderError`)
     renderer : reuse an existing :class:`Renderer` for this scene and camera (its settings win over spp etc.)
+    outputs : dense ground truth to write per frame, any of ``"depth"``, ``"normals"``, ``"flow"``
+        (:mod:`bslam.render.groundtruth`; formats in :mod:`bslam.sequence`)
+    T_cam0_cam1 : (4,4) stereo extrinsic (cam1 -> cam0, CV axes, metres): also render a second camera with the
+        same intrinsics and time model into ``cam1/`` (layout in :mod:`bslam.sequence`)
 
     Returns
     -------
@@ -204,6 +210,14 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                           f"= {photometric.exposure_ms}; the exposure time comes from the photometric pipeline - "
                           "set PhotometricSettings.exposure_ms (or leave the timing's at the same value)")
 
+    outputs = tuple(sorted(set(outputs or ())))
+    from bslam.render.groundtruth import OUTPUTS
+
+    if set(outputs) - set(OUTPUTS):
+        raise ConfigError(f"render_sequence: unknown outputs {sorted(set(outputs) - set(OUTPUTS))}; choose from "
+                          f"{list(OUTPUTS)}")
+    if T_cam0_cam1 is not None:
+        T_cam0_cam1 = geo.validate_poses(T_cam0_cam1, "T_cam0_cam1")[0]
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
@@ -222,6 +236,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         "photometric": photometric.to_dict(),
         "trajectory": {"name": trajectory.name, "poses": n_total, "sha256": _trajectory_digest(trajectory)},
     }
+    if outputs:  # only when used: older folders keep their settings hash
+        settings["outputs"] = list(outputs)
+    if T_cam0_cam1 is not None:
+        settings["rig"] = {"T_cam0_cam1": T_cam0_cam1.tolist()}
     shash = settings_hash(settings)
     meta_path = out / "meta.json"
     state_dir = out / STATE_DIR
@@ -235,6 +253,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                                   "use another folder or overwrite=True (--overwrite) to replace it")
             for p in list((out / FRAMES_DIR).glob("*.png")) + list(state_dir.glob("*.json")):
                 p.unlink()
+            _clear_extras(out)
     elif out.exists() and any(out.iterdir()) and not overwrite:
         if (out / "times.txt").exists() or (out / FRAMES_DIR).exists():
             raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
@@ -259,6 +278,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
     pipe.write_calibration(out)
     state_dir.mkdir(parents=True, exist_ok=True)
+    extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
+                    sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
 
     # ---- which frames are done
     def record_of(k):
@@ -268,6 +289,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
             return None
         if hashlib.sha256(png.read_bytes()).hexdigest() != r.get("png_sha256"):
             return None
+        for rel, digest in (r.get("files") or {}).items():  # cam1 frame, dense outputs
+            f = out / rel
+            if not f.exists() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
+                return None
         return r
 
     records: list[dict | None] = [record_of(k) for k in range(n)]
@@ -297,6 +322,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
             r = {"frame": k, "settings_hash": shash, "png_sha256": hashlib.sha256(png.read_bytes()).hexdigest(),
                  "exposure_ms": float(exposure_ms), "gain": float(gain), "seed": frame_seed(seed, k),
                  "stats": stats, "photometric_state": pipe.state_dict(),
+                 "files": extra.frame(k, exposure_ms, gain),
                  "render_s": time.perf_counter() - t0}
             atomic_write_json(state_dir / f"{frame_name(k)}.json", r)
             records[k] = r
@@ -315,6 +341,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     dso_exposure = np.array([r["exposure_ms"] * r["gain"] for r in records])
     write_times(out / "times.txt", gt.t_s, dso_exposure)
     write_sensor_timing_json(out / "sensor_timing.json", timing, camera.height, exposure_ms=exposure)
+    extra.finish(dso_exposure)
     meta["status"] = "complete"
     meta["rendered_this_run"] = len(todo)
     meta["render_seconds_this_run"] = t_render
@@ -337,6 +364,86 @@ def camera_for_scene(handle, width: int | None = None, height: int | None = None
         w = int(round(h * (xc.width / xc.height))) if xc is not None else int(round(h * 4 / 3))
     fov = fov_x_deg if fov_x_deg is not None else (xc.fov_x_deg if xc is not None else 70.0)
     return Camera.from_fov(int(w), int(h), float(fov), cx=cx, cy=cy)
+
+
+def _clear_extras(out: Path) -> None:
+    """Remove what a previous render's outputs and second camera left (overwrite)."""
+    import shutil
+
+    from bslam.sequence import CAM1_DIR, OUTPUT_DIRS, RIG_FILE
+
+    for folder, _ in OUTPUT_DIRS.values():
+        if (out / folder).is_dir():
+            shutil.rmtree(out / folder)
+    if (out / CAM1_DIR).is_dir():
+        shutil.rmtree(out / CAM1_DIR)
+    (out / RIG_FILE).unlink(missing_ok=True)
+
+
+class _Extras:
+    """The second camera and the dense outputs of :func:`render_sequence` (one frame at a time)."""
+
+    def __init__(self, out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
+                 sun_dir, nominal_ms):
+        from bslam.effects.photometric import SensorPipeline
+        from bslam.sequence import CAM1_DIR, RIG_FILE, write_rig
+
+        self.out, self.renderer, self.trajectory, self.timing = Path(out), renderer, trajectory, timing
+        self.outputs, self.T01, self.gt, self.seed, self.gray, self.sun_dir = outputs, T_cam0_cam1, gt, seed, gray, sun_dir
+        cam = renderer.camera
+        self.cam1_dir = self.out / CAM1_DIR
+        if outputs:
+            meta["files"]["outputs"] = {k: f"{k}/NNNNNN.npy" for k in outputs}
+            if "flow" in outputs:
+                meta["files"]["outputs"]["flow_valid"] = "flow_valid/NNNNNN.png"
+            meta["outputs"] = "dense ground truth at pixel centres: see bslam.sequence (depth = range [m])"
+        if T_cam0_cam1 is None:
+            self.pipe1 = None
+            return
+        # camera 1: same photometric settings, its own noise streams; exposure and gain follow camera 0
+        self.pipe1 = SensorPipeline(photometric, cam, np.random.default_rng(
+            np.random.SeedSequence([int(seed), 0x9E3779B9, 1])))
+        write_rig(self.out / RIG_FILE, T_cam0_cam1)
+        meta["files"]["rig"] = RIG_FILE
+        meta["files"]["cam1"] = f"{CAM1_DIR}/"
+        gt1 = Trajectory(gt.t_s, gt.T_world_cam @ T_cam0_cam1, name="ground_truth_cam1")
+        meta1 = {"bslam_version": meta["bslam_version"], "camera": "cam1 of the rig in ../rig.json",
+                 "settings_hash": meta["settings_hash"], "photometric": self.pipe1.metadata()}
+        write_sequence_header(self.cam1_dir, cam, gt1, meta1, exposure_ms=nominal_ms)
+        self.pipe1.write_calibration(self.cam1_dir)
+
+    def frame(self, k: int, exposure_ms: float, gain: float) -> dict:
+        """Render camera 1 and the outputs of frame ``k``; returns ``{relative path: sha256}`` of the files."""
+        from bslam.render.groundtruth import forward_flow, frame_geometry, write_outputs
+
+        written = {}
+        t_k = float(self.gt.t_s[k])
+        name = frame_name(k)
+        if self.T01 is not None:
+            s1 = int(np.random.SeedSequence([int(self.seed), int(k), 1]).generate_state(1)[0])
+            rad = self.renderer.render_timed(self.trajectory, t_k, self.timing, seed=s1, exposure_ms=exposure_ms,
+                                             T_cam0_cam=self.T01)
+            img, _ = self.pipe1.process(rad, exposure_ms, gain, gray=self.gray, frame=k,
+                                        sun_pixel=sun_pixel(self.renderer.camera, self.gt.T_world_cam[k] @ self.T01,
+                                                            self.sun_dir))
+            p = write_frame_png(self.cam1_dir / FRAMES_DIR / f"{name}.png", img)
+            written[str(p.relative_to(self.out))] = p
+        if self.outputs:
+            rigs = [(self.out, None)] + ([(self.cam1_dir, self.T01)] if self.T01 is not None else [])
+            has_next = k + 1 < len(self.trajectory)
+            for root, T in rigs:
+                geom = frame_geometry(self.renderer, self.trajectory, t_k, self.timing, T_cam0_cam=T)
+                flow = None
+                if "flow" in self.outputs and has_next:
+                    flow = forward_flow(self.renderer, geom, self.trajectory, float(self.trajectory.t_s[k + 1]),
+                                        self.timing, T_cam0_cam=T)
+                for p in write_outputs(root, name, self.outputs, geom, flow).values():
+                    written[str(p.relative_to(self.out))] = p
+        return {rel: hashlib.sha256(p.read_bytes()).hexdigest() for rel, p in written.items()}
+
+    def finish(self, dso_exposure) -> None:
+        if self.T01 is not None:
+            write_times(self.cam1_dir / "times.txt", self.gt.t_s, dso_exposure)
 
 
 def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None, fps: float = 25.0,
