@@ -84,6 +84,7 @@ __all__ = [
     "read_times",
     "write_frame_png",
     "read_png",
+    "decode_image",
     "write_sequence_header",
 ]
 
@@ -218,6 +219,23 @@ def read_png(path, gray: bool | None = None) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FileFormatError("cannot read image (missing or corrupt)", path)
+    return _channels(img, gray)
+
+
+def decode_image(data: bytes, gray: bool | None = None, source=None) -> np.ndarray:
+    """:func:`read_png` for encoded image bytes (PNG, JPEG, ...; e.g. a zip member); ``source`` names it in errors."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FileFormatError("cannot decode image (corrupt or not an image)", source)
+    return _channels(img, gray)
+
+
+def _channels(img: np.ndarray, gray: bool | None) -> np.ndarray:
+    """OpenCV's decoded BGR(A)/grey(+alpha) -> grey or RGB (see :func:`read_png`)."""
+    import cv2
+
     if img.ndim == 3 and img.shape[2] <= 2:  # grey (+ alpha)
         img = img[..., 0]
     elif img.ndim == 3:
@@ -345,6 +363,21 @@ class Sequence:
         if i != 1 or self.T_cam0_cam1 is None:
             raise FileFormatError(f"no camera {i} in this sequence (rig.json lists cam0, cam1)", self.root)
         return Sequence.open(self.root / CAM1_DIR)
+
+    # ---- stored images vs the frames load_frame returns (a dataset reader may undistort: bslam.datasets)
+    @property
+    def frames_as_stored(self) -> bool:
+        """True when :meth:`load_frame` returns each image file's pixels unchanged (so a file may be copied)."""
+        return True
+
+    @property
+    def stored_size(self) -> tuple[int, int]:
+        """``(W, H)`` of the stored image files (= the camera's size unless a reader undistorts them)."""
+        return self.camera.width, self.camera.height
+
+    def rectify(self, image) -> np.ndarray:
+        """An image on the stored files' pixel grid (e.g. the vignette) on :meth:`load_frame`'s grid (a copy here)."""
+        return np.array(image)
 
     @property
     def pcalib_path(self) -> Path | None:

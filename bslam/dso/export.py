@@ -14,7 +14,7 @@ Layouts (``OUT`` is the export folder):
 
 * EuRoC MAV (:func:`write_euroc`)::
 
-      OUT/mav0/cam0/data/<t_ns>.png, OUT/mav0/cam0/data.csv ("#timestamp [ns],filename"),
+      OUT/mav0/cam0/data/<t_ns>.png (zero padded to one width), OUT/mav0/cam0/data.csv ("#timestamp [ns],filename"),
       OUT/mav0/cam0/sensor.yaml (T_BS = identity: the body frame is the camera),
       OUT/mav0/state_groundtruth_estimate0/data.csv (EuRoC's 17 columns, w-first quaternion)
 
@@ -117,7 +117,7 @@ def _up_to_date(dst: Path, src: Path) -> bool:
 def _export_frame_bytes(seq: Sequence, k: int) -> bytes:
     """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is)."""
     src = seq.frame_path(k)
-    if _png_is_gray8(src):
+    if seq.frames_as_stored and _png_is_gray8(src):  # (a dataset reader may undistort the stored file)
         return src.read_bytes()
     import cv2
 
@@ -387,9 +387,10 @@ def write_euroc(seq, out_dir, t0_ns: int = 0) -> dict[str, Path]:
     out = Path(out_dir)
     cam0 = out / "mav0" / "cam0"
     ns = euroc_stamps_ns(seq.t_s, t0_ns)
-    names = [str(x) for x in ns]
+    width = len(str(ns[-1]))  # one width (zero padded): name order is time order
+    names = [f"{x:0{width}d}" for x in ns]
     _write_image_folder(seq, cam0 / "data", names)
-    rows = [EUROC_CAM_HEADER] + [f"{n},{n}.png" for n in names]
+    rows = [EUROC_CAM_HEADER] + [f"{x},{n}.png" for x, n in zip(ns, names)]
     paths = {
         "images": cam0 / "data",
         "cam_csv": atomic_write_text(cam0 / "data.csv", "\n".join(rows) + "\n"),

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bslam.datasets import open_sequence
 from bslam.dso.interface import VOResult, get_backend
 from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
 from bslam.errors import ConfigError, FileFormatError, VOError
@@ -19,13 +20,15 @@ __all__ = ["run_vo", "sequence_fingerprint", "backend_settings"]
 
 
 def sequence_fingerprint(seq: Sequence) -> str:
-    """SHA-256 over times, intrinsics and each frame's name, size and modification time.
+    """SHA-256 over times, intrinsics (and a dataset's lens) and each frame's name, size and modification time.
 
     Changes when a sequence is re-rendered, so a cached VO result of the old frames is not reused.
     """
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(seq.t_s).tobytes())
     h.update(json.dumps(seq.camera.to_dict(), sort_keys=True).encode())
+    if isinstance(seq.meta, dict) and "dataset" in seq.meta:  # layout, lens model of a dataset read by bslam.datasets
+        h.update(json.dumps(seq.meta["dataset"], sort_keys=True, default=str).encode())
     for p in seq.frame_paths():
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
@@ -57,7 +60,8 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
 
     Parameters
     ----------
-    seq : sequence folder or an open :class:`~bslam.sequence.Sequence`
+    seq : sequence folder in any layout :func:`bslam.datasets.open_sequence` reads (bslam's own, TUM-mono,
+        EuRoC, KITTI), or an open :class:`~bslam.sequence.Sequence`
     backend : registered backend name (``builtin``, ``upstream``, ...; see ``backend_names()``)
     settings : keyword settings for the backend (unknown keys raise :class:`ConfigError`)
     out : TUM path of the result (sidecars next to it, :func:`bslam.dso.io.save_vo_result`). A backend
@@ -71,7 +75,7 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
     sequence fingerprint; ``timings['run_vo_s']`` the wall time of this call.
     """
     t0 = time.perf_counter()
-    seq = seq if isinstance(seq, Sequence) else Sequence.open(seq)
+    seq = seq if isinstance(seq, Sequence) else open_sequence(seq)
     runner = get_backend(backend)
     settings = dict(settings or {})
     names, var_kw = backend_settings(runner)

@@ -93,8 +93,10 @@ def run_builtin(sequence, preset="default", use_photometric: bool = True, max_fr
     photo = None
     ex = None
     if use_photometric:
-        photo = Photometric.from_files(sequence.pcalib_path, sequence.vignette_path,
-                                       (sequence.camera.height, sequence.camera.width))
+        sw, sh = sequence.stored_size  # the vignette is on the stored images' grid: moved like the frames
+        photo = Photometric.from_files(sequence.pcalib_path, sequence.vignette_path, (sh, sw))
+        if photo.vignette is not None and not sequence.frames_as_stored:
+            photo = Photometric(photo.inverse_response, sequence.rectify(photo.vignette))
         ex = sequence.exposure_ms
     n = len(sequence) if max_frames is None else min(len(sequence), int(max_frames))
     frames = (sequence.load_frame(k) for k in range(n))
