@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -202,3 +204,49 @@ def test_cli_imu(tmp_path, capsys):
     ref = simulate_imu(wavy(2.0), ImuConfig(rate_hz=100.0), rng=np.random.default_rng(3))
     np.testing.assert_allclose(imu.gyro_radps, ref.gyro_radps, atol=1e-6)  # TUM keeps 9 digits
     assert main(["imu", str(tmp_path / "missing.tum"), "--out", str(tmp_path / "x.csv")]) == 2
+
+
+def test_imu_in_the_rerun_recording(tmp_path):
+    rr = pytest.importorskip("rerun")
+    from bslam.viz import recording_contents, write_recording
+
+    gt = loop(LOOP_WP, corner_radius_m=4.0, n_frames=20)
+    imu = simulate_imu(gt, ImuConfig(rate_hz=100.0), rng=np.random.default_rng(0))
+    rr.set_strict_mode(True)
+    try:
+        p = write_recording(tmp_path / "run.rrd", ground_truth=gt, imu=imu)
+    finally:
+        rr.set_strict_mode(False)
+    c = recording_contents(p)
+    for e in ("imu/gyro/x", "imu/gyro/z", "imu/accel/y"):
+        assert c["entities"][e] == ["frame", "time"], e
+        assert c["rows"][e] == len(imu) + 1  # series style (static) + one row per sample
+    origins = sorted(v["origin"] for v in c["views"] if v["kind"] == "TimeSeries")
+    assert "imu/accel" in origins and "imu/gyro" in origins
+
+
+def test_experiment_imu_stage(tmp_path):
+    from bslam.experiment import run
+
+    exp = {"name": "imu", "output": str(tmp_path / "run"), "seed": 4,
+           "trajectory": {"source": "loop", "frames": 60, "params": {"waypoints_xy": LOOP_WP, "corner_radius_m": 4.0}},
+           "vo": {"backend": "synthetic"}, "fusion": {"cases": ["gps"], "sweep_periods": [], "monte_carlo_runs": 0},
+           "imu": {"enabled": True, "rate_hz": 100.0, "accel_bias_sigma": 0.1},
+           "logging": {"rerun": True, "plots": False}}
+    r = run(exp, verbose=False, progress=False)
+    assert r.stages["imu"] == "ran"
+    imu = read_imu_csv(tmp_path / "run" / "imu" / "imu.csv")
+    gt = loop(LOOP_WP, corner_radius_m=4.0, n_frames=60)
+    assert len(imu) == 237 and imu.t_s[0] == gt.t_s[0] and imu.t_s[-1] == pytest.approx(gt.t_s[-1])
+    man = json.loads((tmp_path / "run" / "stages" / "imu.json").read_text())
+    assert man["kinematics"] == "analytic" and man["n_samples"] == 237
+    # the run's samples are the simulator's with the stage's seed: noise-free they are the ideal IMU,
+    # with noise close to it (biased by the 0.1 m/s^2 turn-on accelerometer bias)
+    ideal = simulate_imu(gt, IDEAL_IMU.replace(rate_hz=100.0), rng=np.random.default_rng(0))
+    d = imu.accel_mps2 - ideal.accel_mps2
+    assert 0.01 < np.abs(d.mean(axis=0)).max() < 0.5 and np.abs(imu.gyro_radps - ideal.gyro_radps).max() < 0.05
+    r2 = run(exp, verbose=False, progress=False)
+    assert r2.stages["imu"] == "reused"
+    from bslam.viz import recording_contents
+
+    assert "imu/gyro/x" in recording_contents(r.rrd)["entities"]

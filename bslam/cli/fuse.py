@@ -12,7 +12,8 @@ _CASES = ("gps", "vo-position", "vo-aligned", "vo-velocity", "gps-period-sweep")
 def register(sub) -> None:
     p = sub.add_parser("fuse", help="fuse GNSS (+ VO) with the paper's Kalman filter; writes estimate + metrics")
     p.add_argument("--gt", required=True, metavar="GT.tum", help="ground truth (defines the frames)")
-    p.add_argument("--gnss", required=True, metavar="FILE", help="GNSS fixes: bslam CSV or NMEA 0183")
+    p.add_argument("--gnss", default=None, metavar="FILE",
+                   help="GNSS fixes: bslam CSV or NMEA 0183 (required unless --no-gps)")
     p.add_argument("--vo", default=None, metavar="vo.tum", help="VO poses (TUM, VO frame)")
     p.add_argument("--case", required=True, choices=_CASES, help="the paper's test case")
     p.add_argument("--gps-period-frames", type=int, default=1, help="use a GPS fix every N frames (default 1)")
@@ -38,6 +39,19 @@ def register(sub) -> None:
     p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("LAT", "LON", "ALT"),
                    help="ENU origin of the world (WGS84); default the CSV's own / bslam's default for NMEA")
     p.add_argument("--periods", default=None, help="gps-period-sweep: comma-separated periods in frames")
+    p.add_argument("--no-gps", action="store_true", help="GPS off: no GNSS updates (VO only; --gnss not needed)")
+    p.add_argument("--conventions", choices=("bslam", "paper"), default=None,
+                   help="paper: no update at the first frame, VO taken as world-placed, start from --x0 (default 0) "
+                        "with zero velocity, as the paper's published code (default bslam)")
+    p.add_argument("--x0", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="start position [m] with zero velocity (default 0; excludes --initialized)")
+    p.add_argument("--sigma-x0", type=float, default=None, help="initial position sigma [m] (paper 0.02)")
+    p.add_argument("--sigma-v0", type=float, default=None, help="initial velocity sigma [m/s] (paper 0.4)")
+    p.add_argument("--vo-frame", choices=("first-camera", "world"), default=None,
+                   help="VO placement: placed with the first ground-truth camera pose (bslam default), or already "
+                        "in world axes and scale (the paper's files; default with --conventions paper)")
+    p.add_argument("--vo-velocity-first", choices=("zero", "skip"), default=None,
+                   help="VO velocity at the first frame: 0 (paper, default) or no update")
     p.set_defaults(func=_run)
 
 
@@ -49,7 +63,15 @@ def _run(args) -> int:
                                 ("process_noise", args.process_noise), ("update", args.update),
                                 ("gps_r", args.gps_r), ("align_frames", args.align_frames),
                                 ("lever_arm_cam", tuple(args.lever_arm) if args.lever_arm else None),
-                                ("lever_arm_orientation", args.lever_arm_orientation)) if v is not None}
+                                ("lever_arm_orientation", args.lever_arm_orientation),
+                                ("conventions", args.conventions), ("x0_m", tuple(args.x0) if args.x0 else None),
+                                ("sigma_x0_m", args.sigma_x0), ("sigma_v0_mps", args.sigma_v0),
+                                ("vo_frame", args.vo_frame), ("vo_velocity_first", args.vo_velocity_first))
+              if v is not None}
+    if args.gnss is None and not args.no_gps:
+        raise InputError("--gnss is required (or --no-gps to run without GPS updates)")
+    if args.no_gps and args.case == "gps-period-sweep":
+        raise InputError("--case gps-period-sweep needs GPS (drop --no-gps)")
     epoch = None
     if args.gnss_epoch:
         try:
@@ -66,9 +88,9 @@ def _run(args) -> int:
             raise InputError(f"--periods: expected comma-separated integers, got {args.periods!r}") from None
     if args.vo is None and args.case in ("vo-position", "vo-aligned", "vo-velocity"):
         raise InputError(f"--case {args.case} needs --vo")
-    m = fuse_files(args.gt, args.gnss, args.out, case=args.case, vo_path=args.vo,
+    m = fuse_files(args.gt, None if args.no_gps else args.gnss, args.out, case=args.case, vo_path=args.vo,
                    gps_period_frames=args.gps_period_frames, initialized=args.initialized, method=args.method,
-                   gps=args.gps_axes, params=params, gnss_epoch=epoch, sweep_periods=periods,
+                   gps="none" if args.no_gps else args.gps_axes, params=params, gnss_epoch=epoch, sweep_periods=periods,
                    gnss_origin=GeodeticOrigin(*args.origin) if args.origin else None)
     if args.case != "gps-period-sweep":
         r = m["rmse_m"]

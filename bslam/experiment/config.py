@@ -12,6 +12,7 @@ An experiment file has one table per stage; every key is optional (defaults belo
     [render]       spp = 16  sampler = "ldsampler"  options = {...}
     [effects]      photometric = {...}  timing = {...}
     [gnss]         sigma_h_m = 1.0 ...  (any :class:`bslam.gnss.simulate.GnssConfig` key), or file = "log.nmea"
+    [imu]          enabled = true  rate_hz = 200 ...  (any :class:`bslam.imu.ImuConfig` key; off by default)
     [vo]           backend = "builtin"  # "builtin", "upstream", or "file" with file = "vo.tum"
     [fusion]       cases = ["gps", "vo-velocity", ...]  sweep_periods = [...]  monte_carlo_runs = 20
     [evaluation]   vo_align = "sim3"  rpe_delta_m = 1.0
@@ -42,6 +43,7 @@ __all__ = [
     "RenderConfig",
     "EffectsConfig",
     "GnssSection",
+    "ImuSection",
     "VOConfig",
     "FusionConfig",
     "EvaluationConfig",
@@ -174,6 +176,20 @@ class GnssSection:
 
 
 @dataclass
+class ImuSection:
+    """``[imu]``: simulated IMU along the ground truth (any :class:`bslam.imu.ImuConfig` key), off by default."""
+
+    enabled: bool = False  #: simulate the IMU (``imu/imu.csv`` in the run folder)
+    seed: int = -1  #: IMU noise seed; -1 = derived from the experiment seed
+    kinematics: str = "auto"  #: "auto" (analytic for generated trajectories, else a spline), "analytic", "spline"
+    model: dict = field(default_factory=dict)  #: ImuConfig keys (also accepted directly in [imu])
+
+    def validate(self, err):
+        if self.kinematics not in ("auto", "analytic", "spline"):
+            err("kinematics", f"must be 'auto', 'analytic' or 'spline', got {self.kinematics!r}")
+
+
+@dataclass
 class VOConfig:
     """``[vo]``: the visual odometry."""
 
@@ -262,6 +278,7 @@ class ExperimentConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     gnss: GnssSection = field(default_factory=GnssSection)
+    imu: ImuSection = field(default_factory=ImuSection)
     vo: VOConfig = field(default_factory=VOConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
@@ -293,6 +310,7 @@ class ExperimentConfig:
 # ----------------------------------------------------------------------------- loading
 
 _KNOWN_GNSS_KEYS = {f.name for f in dataclasses.fields(GnssSection)}
+_KNOWN_IMU_KEYS = {f.name for f in dataclasses.fields(ImuSection)}
 
 
 def _type_name(tp) -> str:
@@ -357,6 +375,12 @@ def _build(cls, data, prefix: str, file: str):
             if k not in _KNOWN_GNSS_KEYS:
                 model[k] = data.pop(k)
         data["model"] = model
+    if cls is ImuSection:  # ImuConfig keys may sit directly in [imu]
+        model = dict(data.pop("model", {}) or {})
+        for k in list(data):
+            if k not in _KNOWN_IMU_KEYS:
+                model[k] = data.pop(k)
+        data["model"] = model
     kwargs = {}
     for k, v in data.items():
         if k not in fields:
@@ -398,6 +422,12 @@ def _check_delegated(cfg: ExperimentConfig, file: str) -> None:
             raise ConfigError(f"{file}: [gnss]: {e}") from None
         except TypeError as e:
             raise ConfigError(f"{file}: [gnss]: {e}") from None
+    from bslam.imu import ImuConfig
+
+    try:
+        ImuConfig.from_dict(dict(cfg.imu.model))
+    except (ConfigError, TypeError) as e:
+        raise ConfigError(f"{file}: [imu]: {e}") from None
     try:
         from bslam.effects.photometric import PhotometricSettings
     except ImportError:

@@ -246,4 +246,4 @@ def write_run_recording(r) -> Path:
         gnss_latlon=np.c_[lat, lon] if lat is not None else None, gt_latlon=np.c_[glat, glon],
         vo=vo_world, vo_points_world=pts, tracks=tracks, k_sigma=lc.k_sigma, ellipsoid_every=lc.ellipsoid_every,
         recording_id=f"bslam-{r.cfg.name}-{r.hashes.get('fusion', '')[:16]}", recording_name=r.cfg.name,
-        application_id="bslam")
+        application_id="bslam", imu=r.imu())

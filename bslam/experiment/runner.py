@@ -50,6 +50,7 @@ def run_paths(run_dir) -> dict[str, Path]:
         "gnss_csv": r / "gnss" / "fixes.csv",
         "gnss_nmea": r / "gnss" / "fixes.nmea",
         "gnss_gpx": r / "gnss" / "fixes.gpx",
+        "imu_csv": r / "imu" / "imu.csv",
         "fusion": r / "fusion",
         "metrics": r / "metrics.json",
         "summary": r / "summary.txt",
@@ -111,7 +112,7 @@ def _derived_seed(seed: int, *path: int) -> int:
     return int(np.random.SeedSequence([int(seed), *map(int, path)]).generate_state(1)[0])
 
 
-_STREAM_GNSS, _STREAM_MC, _STREAM_VO = 1, 2, 3
+_STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = 1, 2, 3, 4
 
 
 # ----------------------------------------------------------------------------- the runner
@@ -354,6 +355,53 @@ class _Run:
         write_gpx(self.p["gnss_gpx"], fixes)
         return {"n_fixes": len(fixes)}
 
+    @property
+    def imu_seed(self) -> int:
+        s = self.cfg.imu.seed
+        return s if s >= 0 else _derived_seed(self.cfg.seed, _STREAM_IMU)
+
+    def run_imu(self):
+        ic = self.cfg.imu
+        if not ic.enabled:  # no IMU: no stage at all (runs without [imu] look as before)
+            self.hashes["imu"] = "none"
+            return
+        inputs = {"imu": dataclasses.asdict(ic), "trajectory": self.hashes["trajectory"], "seed": self.imu_seed,
+                  "source": dataclasses.asdict(self.cfg.trajectory)}
+        self.stage("imu", inputs, ["imu/imu.csv"], self._do_imu, clear=["imu"])
+
+    def _imu_trajectory(self):
+        """The ground truth, with the generator's analytic motion attached when it was generated."""
+        from bslam.trajectory import Trajectory, loop, straight
+
+        gt = self.gt()
+        tc = self.cfg.trajectory
+        if tc.source not in ("straight", "loop"):
+            return gt
+        if tc.source == "straight":
+            made = _call(straight, {"n_frames": tc.frames or None, "fps": tc.fps, **tc.params}, "trajectory.params")
+        else:
+            made = _call(loop, {"fps": tc.fps, **tc.params}, "trajectory.params")
+        return Trajectory(gt.t_s, gt.T_world_cam, name=gt.name, meta={"motion": made.meta.get("motion")})
+
+    def _do_imu(self):
+        from bslam.imu import ImuConfig, simulate_imu, write_imu_csv
+
+        ic = self.cfg.imu
+        try:
+            cfg = ImuConfig.from_dict(dict(ic.model))
+        except (ConfigError, TypeError) as e:
+            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: [imu]: {e}") from None
+        imu = simulate_imu(self._imu_trajectory(), cfg, rng=np.random.default_rng(self.imu_seed), method=ic.kinematics)
+        write_imu_csv(self.p["imu_csv"], imu)
+        return {"n_samples": len(imu), "rate_hz": cfg.rate_hz, "kinematics": imu.meta["kinematics"]}
+
+    def imu(self):
+        if self.cfg.imu.enabled and "imu" not in self.cache:
+            from bslam.imu import read_imu_csv
+
+            self.cache["imu"] = read_imu_csv(self.p["imu_csv"])
+        return self.cache.get("imu")
+
     def fixes(self):
         if "fixes" not in self.cache:
             from bslam.gnss.io import read_gnss_csv
@@ -466,6 +514,8 @@ class _Run:
             return
         inputs = {"logging": dataclasses.asdict(lc), "camera": dataclasses.asdict(self.cfg.camera),
                   **{k: self.hashes.get(k) for k in ("trajectory", "render", "vo", "gnss", "fusion")}}
+        if self.hashes.get("imu", "none") != "none":
+            inputs["imu"] = self.hashes["imu"]
         self.stage("logging", inputs, ["run.rrd"], self._do_logging)
 
     def _do_logging(self):
@@ -560,6 +610,7 @@ def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True
     r.run_render()
     r.run_vo()
     r.run_gnss()
+    r.run_imu()
     r.run_fusion()
     r.run_evaluation()
     r.run_logging()

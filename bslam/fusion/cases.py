@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bslam.errors import ConfigError
+from bslam.errors import ConfigError, InputError
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, run_case
 
 __all__ = [
@@ -191,7 +191,8 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
                gnss_epoch=None, gnss_origin=None, sweep_periods=SWEEP_PERIODS_FRAMES) -> dict:
     """Fuse files and write the results into ``out_dir``; returns the metrics dict.
 
-    Frames = the ground-truth poses (TUM). GNSS from bslam CSV or NMEA (its ENU frame must be the
+    Frames = the ground-truth poses (TUM). ``gnss_path`` None = GPS off (needs ``gps="none"``).
+    GNSS from bslam CSV or NMEA (its ENU frame must be the
     ground truth's world: NMEA positions are converted at ``gnss_origin``, default bslam's
     :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`, the one ``bslam gnss`` uses; NMEA times are relative
     to ``gnss_epoch``, default bslam's writer epoch).
@@ -213,13 +214,16 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
 
     out_dir = Path(out_dir)
     gt = read_tum(gt_path)
-    fixes = read_gnss_file(gnss_path, epoch=gnss_epoch or DEFAULT_EPOCH, origin=gnss_origin,
-                           nmea_origin=DEFAULT_ORIGIN)
+    if gnss_path is None and gps != "none":
+        raise InputError(f"fuse: GNSS fixes are needed for gps={gps!r} (give a GNSS file, or gps='none': GPS off)")
+    fixes = None if gnss_path is None else read_gnss_file(gnss_path, epoch=gnss_epoch or DEFAULT_EPOCH,
+                                                          origin=gnss_origin, nmea_origin=DEFAULT_ORIGIN)
     T_vo = None
     if vo_path is not None:
         T_vo = vo_poses_at_frames(read_tum(vo_path), gt.t_s)
     inputs = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt,
-                          meta={"gt": str(gt_path), "gnss": str(gnss_path), "vo": str(vo_path) if vo_path else None})
+                          meta={"gt": str(gt_path), "gnss": str(gnss_path) if gnss_path is not None else None,
+                                "vo": str(vo_path) if vo_path else None})
     params = dict(params or {})
     if case == "gps-period-sweep":
         base = "vo-velocity" if vo_path is not None else "gps"

@@ -26,6 +26,7 @@ from bslam.fusion.paper_kf import (
     build_measurements,
     initial_state,
     lever_arm_offsets,
+    placed_inputs,
     process_noise,
     resolve_params,
     result_from_arrays,
@@ -464,8 +465,8 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
     if case.gps != "none":
         rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
         idx = inp0.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
-        have = idx >= 0
-        off = lever_arm_offsets(inp0, p)[have]
+        have = (idx >= 0) & ((np.arange(inputs.n_frames) > 0) | p["update_at_first_frame"])
+        off = lever_arm_offsets(placed_inputs(inp0, p), p)[have]
         z = np.full((n_runs, inputs.n_frames, len(rows)), np.nan)
         for r, fx in enumerate(fixes):
             if len(fx) != len(fixes[0]) or not np.array_equal(fx.t_s, fixes[0].t_s):

@@ -44,6 +44,17 @@ Parameters (``FusionCase.params``; the paper's section 5 defaults in :data:`PAPE
 ``align_frames`` None, ``align_with_scale`` True, ``vo_velocity_first`` "zero",
 ``predict_at_first_frame`` False, ``lever_arm_cam`` None (antenna position in the camera frame [m];
 GPS fixes are then corrected to the camera, see :func:`lever_arm_offsets`), ``lever_arm_orientation`` "gt".
+
+Conventions (``conventions`` "bslam" or "paper"; each of the three keys below left at None takes the
+value of the chosen convention, an explicit value wins):
+
+* ``update_at_first_frame``: bslam True; paper False (the published loop starts at the second row, so
+  the estimate at frame 0 is ``x0``).
+* ``vo_frame`` (the VO placement): bslam "first-camera" (VO placed with ``T_world_cam0``, the first
+  ground-truth pose); paper "world" (VO positions are already in world axes and scale; ``T_world_cam0``
+  is not used for VO).
+* ``x0_m``: None = zeros (or ground truth when the case is ``initialized``); three numbers = that start
+  position [m] with zero velocity (the paper: x0 y0 z0 of its file names). Both conventions default to zeros.
 """
 
 from __future__ import annotations
@@ -66,6 +77,7 @@ from bslam.fusion.base import (
 
 __all__ = [
     "PAPER_DEFAULTS",
+    "CONVENTIONS",
     "STATE_NAMES",
     "POS_IDX",
     "VEL_IDX",
@@ -75,6 +87,7 @@ __all__ = [
     "process_noise",
     "selection_matrix",
     "initial_state",
+    "placed_inputs",
     "build_measurements",
     "lever_arm_offsets",
     "vo_velocity_world",
@@ -106,6 +119,15 @@ PAPER_DEFAULTS = {
     "predict_at_first_frame": False,
     "lever_arm_cam": None,
     "lever_arm_orientation": "gt",
+    "conventions": "bslam",
+    "update_at_first_frame": None,
+    "vo_frame": None,
+    "x0_m": None,
+}
+#: What each ``conventions`` value sets for the keys left at None.
+CONVENTIONS = {
+    "bslam": {"update_at_first_frame": True, "vo_frame": "first-camera"},
+    "paper": {"update_at_first_frame": False, "vo_frame": "world"},
 }
 _CHOICES = {
     "process_noise": ("paper", "textbook"),
@@ -114,6 +136,8 @@ _CHOICES = {
     "vo_axes": ("xyz", "xy"),
     "vo_velocity_first": ("zero", "skip"),
     "lever_arm_orientation": ("gt", "vo"),
+    "conventions": tuple(CONVENTIONS),
+    "vo_frame": ("first-camera", "world"),
 }
 
 
@@ -121,6 +145,18 @@ def resolve_params(params) -> dict:
     """Paper defaults updated with ``params``; unknown keys or bad choices raise ConfigError."""
     check_method_params("paper_kf", params, PAPER_DEFAULTS)
     p = {**PAPER_DEFAULTS, **params}
+    if p["conventions"] not in CONVENTIONS:
+        raise ConfigError(f"paper_kf: conventions must be one of {tuple(CONVENTIONS)}, got {p['conventions']!r}")
+    for k, v in CONVENTIONS[p["conventions"]].items():
+        if p[k] is None:
+            p[k] = v
+    if not isinstance(p["update_at_first_frame"], bool):
+        raise ConfigError(f"paper_kf: update_at_first_frame must be true or false, got {p['update_at_first_frame']!r}")
+    if p["x0_m"] is not None:
+        x0 = np.asarray(p["x0_m"], dtype=np.float64)
+        if x0.shape != (3,) or not np.all(np.isfinite(x0)):
+            raise ConfigError(f"paper_kf: x0_m must be 3 finite numbers [m], got {p['x0_m']!r}")
+        p["x0_m"] = tuple(float(v) for v in x0)
     for k, choices in _CHOICES.items():
         if p[k] not in choices:
             raise ConfigError(f"paper_kf: {k} must be one of {choices}, got {p[k]!r}")
@@ -250,9 +286,23 @@ def lever_arm_offsets(inputs: FusionInputs, params: dict) -> np.ndarray:
     return R @ lever
 
 
+def placed_inputs(inputs: FusionInputs, params: dict) -> FusionInputs:
+    """``inputs`` as the VO measurements see them: with ``vo_frame="world"`` the VO frame is the world
+    (``T_world_cam0`` = identity), otherwise unchanged."""
+    if params["vo_frame"] == "world":
+        return inputs.replace(T_world_cam0=np.eye(4))
+    return inputs
+
+
 def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[list[Measurement], dict]:
-    """The measurement streams of ``case`` (GPS first, then VO) and an info dict (alignment, ...)."""
+    """The measurement streams of ``case`` (GPS first, then VO) and an info dict (alignment, ...).
+
+    ``params`` are resolved (:func:`resolve_params`). With ``vo_frame="world"`` the VO is used as
+    placed in the world already (identity instead of ``T_world_cam0``); without ``update_at_first_frame``
+    no stream has a measurement at frame 0.
+    """
     n = inputs.n_frames
+    inputs = placed_inputs(inputs, params)
     out: list[Measurement] = []
     info: dict = {}
     if case.gps != "none":
@@ -286,12 +336,22 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
         zz = zz[:, axes]
         R = np.broadcast_to(sig**2 * np.eye(len(axes)), (n, len(axes), len(axes))).copy()
         out.append(Measurement(sensor, selection_matrix([idx[a] for a in axes]), zz, R))
+    if not params["update_at_first_frame"]:
+        for m in out:
+            m.z[..., 0, :] = np.nan
+        if case.gps != "none":
+            info["gps_updates"] = int(np.sum(out[0].mask))
     return out, info
 
 
 def initial_state(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``x0 (6,)`` (zeros, or ground truth when ``case.initialized``) and ``P0 (6,6)``."""
+    """``x0 (6,)`` (zeros, ``params["x0_m"]`` with zero velocity, or ground truth when ``case.initialized``)
+    and ``P0 (6,6)``."""
     x0 = np.zeros(6)
+    if params.get("x0_m") is not None:
+        if case.initialized:
+            raise ConfigError(f"case {case.name!r}: x0_m and initialized exclude each other")
+        x0[list(POS_IDX)] = params["x0_m"]
     if case.initialized:
         if inputs.gt is None:
             raise FusionError(f"case {case.name!r} is 'initialized' but no ground truth was given")

@@ -19,6 +19,8 @@ Entity tree (world = our Z-up frame, metres)::
     errors/<case>/{x,y,z}       signed per-axis position error [m] per frame
     nees/<case>                 NEES of the position per frame
     map/gnss, map/ground_truth  GNSS fixes and ground truth as lat/lon (map view)
+    imu/gyro/{x,y,z}            IMU angular rate [rad/s] per sample (body = camera axes), when the run has an IMU
+    imu/accel/{x,y,z}           IMU specific force [m/s^2] per sample
 
 Timelines: ``frame`` (sequence) and ``time`` (duration, seconds from the first frame).
 """
@@ -100,7 +102,7 @@ def default_eye(positions) -> tuple[list, list]:
 
 
 def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool = True,
-                    has_nees: bool = True, eye=None):
+                    has_nees: bool = True, eye=None, has_imu: bool = False):
     """The default layout: 3D view | (camera image, error and NEES time series, GNSS map).
 
     ``eye``: optional ``(position, look_target)`` of the 3D view's camera (see :func:`default_eye`).
@@ -117,6 +119,9 @@ def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool
     right.append(rrb.TimeSeriesView(origin="errors", name="position error per axis [m]"))
     if has_nees:
         right.append(rrb.TimeSeriesView(origin="nees", name="NEES (position)"))
+    if has_imu:
+        right.append(rrb.Tabs(rrb.TimeSeriesView(origin="imu/gyro", name="IMU gyro [rad/s]"),
+                              rrb.TimeSeriesView(origin="imu/accel", name="IMU accel [m/s^2]")))
     if has_map:
         right.append(rrb.MapView(origin="map", name="GNSS map"))
     return rrb.Blueprint(
@@ -185,6 +190,7 @@ def write_recording(
     application_id: str = "bslam",
     recording_id: str | None = None,
     recording_name: str | None = None,
+    imu=None,
 ) -> Path:
     """Write one run as a Rerun ``.rrd`` file with the default blueprint (atomically).
 
@@ -205,6 +211,8 @@ def write_recording(
         x-y GNSS) has an ever-growing variance that would otherwise swamp the 3D view
     The 3D view starts from a 3/4 bird's-eye view of the ground truth (:func:`default_eye`).
     recording_id : stable id (e.g. the run's config hash) so reloading replaces the old recording
+    imu : :class:`~bslam.imu.ImuData` (or anything with ``t_s``, ``gyro_radps``, ``accel_mps2``), optional:
+        logged as the scalar series ``imu/gyro/{x,y,z}`` and ``imu/accel/{x,y,z}`` (body = camera axes)
     """
     rr = _rr()
     path = Path(path)
@@ -218,7 +226,7 @@ def write_recording(
     has_map = gnss_latlon is not None or gt_latlon is not None
     has_nees = any(tr.nees is not None for tr in tracks)
     bp = build_blueprint(case_names, has_image=has_image, has_map=has_map, has_nees=has_nees,
-                         eye=default_eye(gt.positions))
+                         eye=default_eye(gt.positions), has_imu=imu is not None)
     ext = float(np.max(np.ptp(gt.positions[:, :2], axis=0))) if len(gt) > 1 else 0.0
     cap_m = max(2.0, 0.25 * ext)  # unobserved axes grow without bound; keep the 3D view readable
     if camera is not None and camera.width > image_max_width:
@@ -235,6 +243,8 @@ def write_recording(
         _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
         _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
                       gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m)
+        if imu is not None:
+            _log_imu(rr, rec, imu, gt, t0)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, path)
@@ -301,6 +311,17 @@ def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pt
 def _shade(c, k):
     f = (1.0, 0.7, 0.45)[k]
     return [int(round(v * f)) for v in c]
+
+
+def _log_imu(rr, rec, imu, gt, t0) -> None:
+    """IMU samples as scalar series on both timelines (frame = the nearest frame)."""
+    t = np.asarray(imu.t_s, dtype=np.float64)
+    idx = [rr.TimeColumn("frame", sequence=_frame_index(gt.t_s, t)), rr.TimeColumn("time", duration=t - t0)]
+    for name, values in (("gyro", imu.gyro_radps), ("accel", imu.accel_mps2)):
+        v = np.asarray(values, dtype=np.float64)
+        for k, a in enumerate("xyz"):
+            rec.log(f"imu/{name}/{a}", rr.SeriesLines(names=f"{name} {a}"), static=True)
+            rec.send_columns(f"imu/{name}/{a}", indexes=idx, columns=rr.Scalars.columns(scalars=v[:, k]))
 
 
 def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
