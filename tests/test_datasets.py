@@ -316,3 +316,32 @@ def test_zip_members_read_like_files(rendered, tmp_path):
     bad = open_sequence(tmp_path / "z")
     with pytest.raises(FileFormatError, match=r"images\.zip:zzz\.png"):
         bad.load_frame(len(bad) - 1)
+
+
+def test_distorted_dataset_with_vignette_runs_and_exports_undistorted(tmp_path):
+    """A FOV-lens TUM-mono folder with a vignette: the builtin VO gets the vignette on the undistorted grid,
+    and `bslam export` of it writes the undistorted frames, their pinhole camera.txt and that vignette."""
+    lens = FovLens(Camera(96, 72, 0.55 * 96, 0.7 * 72, 0.49 * 96, 0.51 * 72), 0.9)
+    img, _ = _distorted_view(lens)
+    _write_dataset(tmp_path / "src", "tum-mono", lens, [img] * 3, "0.55 0.7 0.49 0.51 0.9\n96 72\ncrop\n80 60\n")
+    u = np.arange(96)[None, :] * np.ones((72, 1))
+    vig = np.round((0.6 + 0.4 * u / 95.0) * 65535).astype(np.uint16)  # stored grid, varies along x
+    write_frame_png(tmp_path / "src" / "vignette.png", vig)
+    atomic_write_text(tmp_path / "src" / "pcalib.txt", " ".join(str(float(v)) for v in range(256)) + "\n")
+    seq = open_sequence(tmp_path / "src")
+    res = run_builtin(seq, max_frames=2, **VO)
+    assert res.meta["photometric"]["vignette"] and len(res.t_s) == 3
+    v_out = seq.rectify(vig.astype(np.float64) / 65535.0)
+    assert v_out.shape == (60, 80)
+    # on the output grid the vignette follows the stored x each output pixel samples
+    mx, _ = undistort_maps(lens, seq.camera)
+    np.testing.assert_allclose(v_out[5:-5, 5:-5], (0.6 + 0.4 * mx / 95.0)[5:-5, 5:-5], atol=1e-4)  # remap: 1/32 px weights
+    assert cli_main(["export", str(tmp_path / "src"), "--format", "tum-mono", "--out", str(tmp_path / "out")]) == 0
+    back = open_sequence(tmp_path / "out")
+    assert back.frames_as_stored and back.stored_size == (80, 60)
+    for key in ("fx", "fy", "cx", "cy"):  # camera.txt holds 9 significant digits
+        assert getattr(back.camera, key) == pytest.approx(getattr(seq.camera, key), rel=1e-8)
+    np.testing.assert_array_equal(back.load_frame(1), seq.load_frame(1))
+    from bslam.sequence import read_png
+
+    np.testing.assert_allclose(read_png(back.vignette_path) / 65535.0, v_out / v_out.max(), atol=1e-5)

@@ -1,4 +1,8 @@
-"""``bslam vo SEQ_DIR --backend NAME --out vo.tum``: run a VO backend on a rendered sequence."""
+"""``bslam vo SEQ_DIR --backend NAME --out vo.tum``: run a VO backend on a sequence folder.
+
+SEQ_DIR may be in any layout :mod:`bslam.datasets` reads: bslam's own (a render), TUM-mono / DSO,
+EuRoC MAV or KITTI odometry (detected; ``--layout`` names it).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,10 @@ from bslam.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser("vo", help="run visual odometry (builtin, upstream DSO, ...) on a sequence folder")
-    p.add_argument("seq_dir", metavar="SEQ_DIR", nargs="?", help="sequence folder (frames/, times.txt, camera.json)")
+    p.add_argument("seq_dir", metavar="SEQ_DIR", nargs="?",
+                   help="sequence folder: a bslam render, TUM-mono (images/, times.txt, camera.txt), EuRoC (mav0/), "
+                        "or KITTI odometry (image_0/, times.txt, calib.txt)")
+    p.add_argument("--layout", help="the folder's layout: bslam, tum-mono, euroc or kitti (default: detected)")
     p.add_argument("--backend", default="builtin", help="VO backend name (default builtin; see --list-backends)")
     p.add_argument("--out", help="result TUM file; sidecars <stem>_frames.csv, <stem>_meta.json next to it")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -57,7 +64,11 @@ def _run(args) -> int:
             settings[key] = v
     if args.interpolate:
         settings["interpolate"] = True
-    res = run_vo(args.seq_dir, backend=args.backend, settings=settings, out=args.out, resume=not args.force)
+    from bslam.datasets import describe_sequence, open_sequence
+
+    seq = open_sequence(args.seq_dir, layout=args.layout)
+    print(describe_sequence(seq))
+    res = run_vo(seq, backend=args.backend, settings=settings, out=args.out, resume=not args.force)
     print(res.summary())
     if "resumed_from" in res.meta:
         print(f"(result of the same run found in {args.out}; --force runs again)")

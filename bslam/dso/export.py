@@ -41,9 +41,10 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.camera import Camera
+from bslam.datasets import open_sequence
 from bslam.errors import FileFormatError, InputError
 from bslam.fsutil import atomic_write_bytes, atomic_write_text
-from bslam.sequence import Sequence, read_png, write_times
+from bslam.sequence import Sequence, read_png, write_frame_png, write_times
 from bslam.trajectory import Trajectory, write_tum
 
 __all__ = [
@@ -77,7 +78,7 @@ EUROC_CAM_HEADER = "#timestamp [ns],filename"
 
 
 def _as_sequence(seq) -> Sequence:
-    return seq if isinstance(seq, Sequence) else Sequence.open(seq)
+    return seq if isinstance(seq, Sequence) else open_sequence(seq)  # any layout bslam.datasets reads
 
 
 # ----------------------------------------------------------------------------- images
@@ -289,8 +290,16 @@ def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | 
     pc = vg = None
     if use_photo:
         pc = atomic_write_text(out / "pcalib.txt", format_pcalib(read_pcalib(seq.pcalib_path)))
-        check_vignette(seq.vignette_path, seq.camera)
-        vg = atomic_write_bytes(out / "vignette.png", seq.vignette_path.read_bytes())
+        if seq.frames_as_stored:
+            check_vignette(seq.vignette_path, seq.camera)
+            vg = atomic_write_bytes(out / "vignette.png", seq.vignette_path.read_bytes())
+        else:  # frames undistorted by bslam.datasets: the vignette moved onto their grid like them (16-bit)
+            v = read_png(seq.vignette_path, gray=False)
+            if v.ndim != 2 or v.shape[::-1] != seq.stored_size or not v.max() > 0:
+                raise FileFormatError(f"vignette must be a non-zero single-channel image of the stored size "
+                                      f"{seq.stored_size}, got {v.shape[::-1]}", seq.vignette_path)
+            r = np.clip(seq.rectify(v.astype(np.float64)) / float(v.max()), 0.0, 1.0)
+            vg = write_frame_png(out / "vignette.png", np.round(r * 65535).astype(np.uint16))
     else:
         for stale in ("pcalib.txt", "vignette.png"):
             if (out / stale).exists():
