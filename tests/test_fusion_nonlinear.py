@@ -10,7 +10,15 @@ import pytest
 from bslam.errors import ConfigError
 from bslam.eval.metrics import chi2_summary, nees
 from bslam.fusion import FusionCase, FusionInputs, run_case
-from bslam.fusion.nonlinear import CAModel, CTRVModel, NonlinearConfig, run_nonlinear, wrap_angle
+from bslam.fusion.base import chi2_mean_bounds
+from bslam.fusion.nonlinear import (
+    CAModel,
+    CTRVModel,
+    NonlinearConfig,
+    numerical_jacobian,
+    run_nonlinear,
+    wrap_angle,
+)
 from bslam.fusion.synthetic import synthetic_vo
 from bslam.gnss.simulate import GnssConfig, simulate_gnss
 from bslam.trajectory import loop
@@ -41,12 +49,13 @@ def test_ca_model_exact_kinematics_and_aware_velocity():
     np.testing.assert_allclose(m.h_vo(x)[0], x[0, 3:6])  # VO sees u directly
 
 
-def _sim_ctrv(B, N, period, rng, cfg):
+def _sim_ctrv(B, N, period, rng, cfg, psi0=0.0, sigma_gnss=1.0):
     model = cfg.make_model()
     dt = 0.04
     X = np.zeros((B, N, model.n))
     x = np.zeros((B, model.n))
     x[:, 3] = 3.0
+    x[:, 4] = psi0
     x += rng.normal(size=(B, model.n)) * np.array([1, 1, 1, 0.3, 0.1, 0.2, 0.3])  # the filter's prior
     X[:, 0] = x
     vel = np.full((B, N, 3), np.nan)
@@ -63,7 +72,7 @@ def _sim_ctrv(B, N, period, rng, cfg):
         X[:, k] = x
     G = np.full((B, N, 3), np.nan)
     gi = np.arange(0, N, period)
-    G[:, gi] = X[:, gi, :3] + rng.normal(size=(B, len(gi), 3))
+    G[:, gi] = X[:, gi, :3] + sigma_gnss * rng.normal(size=(B, len(gi), 3))
     vo = np.zeros((B, N, 3))
     vo[:, 1:] = np.cumsum(vel[:, 1:] * dt, axis=1)
     return np.arange(N) * dt, X, vo, G
@@ -87,6 +96,83 @@ def test_ctrv_nees_inside_chi2_band_when_noise_matches_model(filt):
     print(filt, s)
     assert s.frac_frames_inside >= 0.85
     assert abs(s.mean / 7 - 1.0) < 0.1
+
+
+def test_ekf_jacobian_across_the_heading_wrap():
+    """F at heading pi - 1e-7 (the step crosses +-pi inside f): d psi'/d psi = 1, no 1e6 entries."""
+    m = CTRVModel()
+    dt = 0.04
+    f = lambda X: m.f_all(X, dt)  # noqa: E731
+    x_wrap = np.array([1.0, 2.0, 0.0, 3.0, math.pi - 1e-7, 0.1, 0.0])
+    x_near = x_wrap.copy()
+    x_near[4] = math.pi - 0.01  # the same motion 0.01 rad away from the wrap
+    F = numerical_jacobian(f, x_wrap, angle_rows=m.all_angles)
+    F_near = numerical_jacobian(f, x_near, angle_rows=m.all_angles)
+    assert abs(F[4, 4] - 1.0) < 1e-6 and abs(F[4, 5] - dt) < 1e-6
+    np.testing.assert_allclose(F, F_near, atol=0.01 * 3.0 * dt + 1e-6)
+
+
+def _sim_ctrv_gnss_only(B, N, dt, rng, cfg, x0, sigma0, sigma_gnss):
+    """Truth drawn from the filter's own CTRV model (full steps, as the filter predicts without VO)
+    from ``x0 + N(0, diag(sigma0^2))``; a GNSS fix ``N(p, sigma_gnss^2 I)`` every frame."""
+    model = cfg.make_model()
+    X = np.zeros((B, N, model.n))
+    x = np.asarray(x0, dtype=np.float64) + rng.normal(size=(B, model.n)) * np.asarray(sigma0)
+    X[:, 0] = x
+    for k in range(1, N):
+        for b in range(B):
+            L = np.linalg.cholesky(model.Q(x[b], dt) + 1e-15 * np.eye(model.n))
+            x[b] = model.f_all(x[b], dt)[0] + L @ rng.normal(size=model.n)
+        X[:, k] = x
+    G = X[:, :, :3] + sigma_gnss * rng.normal(size=(B, N, 3))
+    return np.arange(N) * dt, X, G
+
+
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+def test_ctrv_driving_due_west_across_pi_nees_inside_monte_carlo_bounds(filt):
+    """A vehicle heading due west (psi = pi, started from a velocity along -x, so the filter's heading
+    is exactly pi) with heading noise that carries it across +-pi: the Monte Carlo mean NEES per frame
+    stays in its 95 % chi-square bounds (a numerical F differenced across the wrap made it explode)."""
+    sig_psi = 0.05
+    cfg = NonlinearConfig(model="ctrv", filter=filt, p0=(0.0, 0.0, 0.0), sigma_p0=0.5, v0=(-10.0, 0.0, 0.0),
+                          sigma_v0=0.5, sigma_psi0_deg=math.degrees(sig_psi), sigma_omega0=0.05,
+                          model_params=(("sigma_a", 0.5), ("sigma_yawacc", 0.2)), init_from_vo=False)
+    B, N = 24, 80
+    x0 = [0.0, 0.0, 0.0, 10.0, math.pi, 0.0, 0.0]
+    t, X, G = _sim_ctrv_gnss_only(B, N, 0.1, np.random.default_rng(11), cfg, x0,
+                                  [0.5, 0.5, 0.5, 0.5, sig_psi, 0.05, 0.5], 0.3)
+    assert np.sum(np.abs(np.diff(X[:, :, 4], axis=1)) > math.pi) >= 10  # the truth does cross the wrap
+    ne = np.empty((B, N))
+    for b in range(B):
+        r = run_nonlinear(t, np.full((N, 3), np.nan), G[b], 0.3, config=cfg)
+        e = X[b] - r.x
+        e[:, 4] = wrap_angle(e[:, 4])
+        ne[b] = nees(e, r.P)
+    lo, hi = chi2_mean_bounds(7, B)
+    per_frame = ne.mean(axis=0)
+    inside = np.mean((per_frame >= lo) & (per_frame <= hi))
+    print(filt, inside, per_frame.min(), per_frame.max(), (lo, hi))
+    assert inside >= 0.85
+    assert np.all(per_frame < 2.0 * hi)  # no frame far outside
+
+
+@pytest.mark.parametrize("model", ["ctrv", "ca"])
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+def test_update_is_joseph_form_precise_fix_keeps_covariance_positive(model, filt):
+    """A fix 1e8 times more precise (in variance: 1e16) than the prior: the short form P - K S K^T
+    cancels to 0 or below; the Joseph form gives the exact posterior variance P R / (P + R)."""
+    sp, sr = 1e4, 1e-4  # prior std 10 km, fix std 0.1 mm
+    cfg = NonlinearConfig(model=model, filter=filt, p0=(5.0, -3.0, 1.0), sigma_p0=sp, v0=(1.0, 0.5, 0.0),
+                          init_from_vo=False)
+    N = 5
+    t = np.arange(N) * 0.1
+    g = np.tile([5.0, -3.0, 1.0], (N, 1)) + np.arange(N)[:, None] * [0.1, 0.05, 0.0]
+    r = run_nonlinear(t, np.full((N, 3), np.nan), g, sr, config=cfg)
+    post = sp**2 * sr**2 / (sp**2 + sr**2)
+    np.testing.assert_allclose(np.diag(r.P[0])[:3], post, rtol=1e-3)
+    for P in r.P:
+        assert np.linalg.eigvalsh(P).min() > -1e-12 * np.abs(P).max()
+        assert np.all(np.diag(P)[:3] > 0.5 * sr**2)
 
 
 def test_vectorised_ukf_equals_filterpy_class():

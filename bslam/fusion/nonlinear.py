@@ -31,11 +31,17 @@ Measurements:
   ``dpsi = 0``. It is applied at the middle of the frame interval (predict half a step, update,
   predict the other half), where a finite difference of positions is exact for constant acceleration.
 
-The EKF uses central-difference Jacobians of ``f`` and ``h`` (step ``1e-6`` relative); the UKF is
+The EKF uses central-difference Jacobians of ``f`` and ``h`` (step ``1e-6`` relative; differences of
+wrapped headings are wrapped, so a step across +-pi stays a small step); the UKF is
 filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` with
 :class:`~filterpy.kalman.MerweScaledSigmaPoints` (headings averaged on the circle, residuals wrapped
 to ``(-pi, pi]``). filterpy's UKF draws sigma points in ``predict`` only; before every update this
 module redraws them from the current ``(x, P)`` so sequential updates stay correct.
+
+Both update the covariance in the Joseph form ``(I-KH) P (I-KH)^T + K R K^T`` of the linear filter
+(:mod:`bslam.fusion.aware_ekf`); the UKF with the sigma points' statistical linearisation
+(:func:`statistical_linearisation`), which leaves its gain and posterior as they were in exact
+arithmetic and keeps ``P`` positive where ``P - K S K^T`` cancels.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.errors import ConfigError, FusionError
-from bslam.fusion.aware_ekf import check_single_run_arrays
+from bslam.fusion.aware_ekf import _kf_update, check_single_run_arrays
 from bslam.fusion.base import (
     FusionCase,
     FusionInputs,
@@ -67,6 +73,7 @@ __all__ = [
     "NonlinearResult",
     "run_nonlinear",
     "numerical_jacobian",
+    "statistical_linearisation",
     "wrap_angle",
     "NonlinearMethod",
 ]
@@ -77,8 +84,12 @@ def wrap_angle(a):
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
 
 
-def numerical_jacobian(fun, x, eps: float = 1e-6) -> np.ndarray:
-    """Central-difference Jacobian ``d fun / d x`` ``(m, n)`` at ``x (n,)`` (step ``eps max(1, |x_i|)``)."""
+def numerical_jacobian(fun, x, eps: float = 1e-6, angle_rows=()) -> np.ndarray:
+    """Central-difference Jacobian ``d fun / d x`` ``(m, n)`` at ``x (n,)`` (step ``eps max(1, |x_i|)``).
+
+    ``angle_rows``: outputs that are angles wrapped inside ``fun``; their differences are wrapped to
+    ``(-pi, pi]`` (else a step across +-pi differences ``-pi - pi`` and gives an entry ``~ -pi / h``).
+    """
     x = np.asarray(x, dtype=np.float64)
     n = x.size
     h = eps * np.maximum(1.0, np.abs(x))
@@ -86,7 +97,29 @@ def numerical_jacobian(fun, x, eps: float = 1e-6) -> np.ndarray:
     X[np.arange(n), np.arange(n)] += h
     X[n + np.arange(n), np.arange(n)] -= h
     Y = fun(X)  # batched evaluation: (2n, m)
-    return ((Y[:n] - Y[n:]) / (2.0 * h[:, None])).T
+    D = Y[:n] - Y[n:]
+    rows = list(angle_rows)
+    if rows:
+        D[:, rows] = wrap_angle(D[:, rows])
+    return (D / (2.0 * h[:, None])).T
+
+
+def statistical_linearisation(dx, dz, Wc, P) -> tuple[np.ndarray, np.ndarray]:
+    """The linear model ``z ~ H x + e`` that sigma points ``dx (L,n)`` (about the mean, angles wrapped)
+    and their measurement deviations ``dz (L,m)`` (about the predicted measurement) imply.
+
+    ``H = Pxz^T P^-1`` (``Pxz = sum_i Wc_i dx_i dz_i^T``) and ``Omega = sum_i Wc_i r_i r_i^T`` with
+    ``r_i = dz_i - H dx_i`` (the part of ``h`` no linear map explains; zero for a linear ``h``), made
+    positive semi-definite. ``H P H^T + Omega`` is the sigma points' ``Pzz``, so a Kalman update with
+    ``(H, R + Omega)`` has the UKF's gain and posterior, and can be written in the Joseph form.
+    Returns ``H (m,n)``, ``Omega (m,m)``.
+    """
+    Pxz = (Wc[:, None] * dx).T @ dz
+    H = np.linalg.solve(P, Pxz).T
+    r = dz - dx @ H.T
+    om = (Wc[:, None] * r).T @ r
+    w, V = np.linalg.eigh(0.5 * (om + om.T))
+    return H, (V * np.maximum(w, 0.0)) @ V.T
 
 
 # ----------------------------------------------------------------------------- models
@@ -476,7 +509,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
                 d[:, i] = wrap_angle(d[:, i])
             Pn = (pts.Wc[:, None] * d).T @ d + Q
             return xm, 0.5 * (Pn + Pn.T)
-        F = numerical_jacobian(lambda X: model.f_all(X, dt), x)
+        F = numerical_jacobian(lambda X: model.f_all(X, dt), x, angle_rows=model.all_angles)
         xn = model.f_all(x, dt)[0]
         return xn, F @ P @ F.T + Q
 
@@ -490,12 +523,13 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
             dx = sig - x
             for i in model.all_angles:
                 dx[:, i] = wrap_angle(dx[:, i])
-            Pxz = (pts.Wc[:, None] * dx).T @ dz
+            H, omega = statistical_linearisation(dx, dz, pts.Wc, P)
+            R_eff = Rm + omega  # H P H^T + R_eff = the sigma points' S (exact algebra)
         else:
             zp = hfun(x[None])[0]
             H = numerical_jacobian(hfun, x)
             S = H @ P @ H.T + Rm
-            Pxz = P @ H.T
+            R_eff = Rm
         y = z - zp
         d2 = float(y @ np.linalg.solve(S, y))
         acc, rs = gate_decision(np.array(d2), dof, policy if gated else GatePolicy(mode="none"))
@@ -503,12 +537,14 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
             return x, P, d2, y, S, False
         if float(rs) != 1.0:
             S = S + (float(rs) - 1.0) * Rm
-        K = np.linalg.solve(S, Pxz.T).T
-        xn = x + K @ y
+            R_eff = R_eff + (float(rs) - 1.0) * Rm
+        # Joseph form, the linear filter's update: (I-KH) P (I-KH)^T + K R K^T stays positive where the
+        # short form P - K S K^T cancels (a precise fix against a wide prior)
+        xn, Pn, _ = _kf_update(x[None], P[None], y[None], H[None], R_eff[None], np.ones(1, dtype=bool))
+        xn = xn[0]
         for i in model.all_angles:
             xn[i] = wrap_angle(xn[i])
-        Pn = P - K @ S @ K.T
-        return xn, 0.5 * (Pn + Pn.T), d2, y, S, True
+        return xn, Pn[0], d2, y, S, True
 
     out_x = np.empty((N, n))
     out_P = np.empty((N, n, n))
