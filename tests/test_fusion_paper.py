@@ -96,6 +96,8 @@ def test_equals_independent_numpy_kf(scene, method, name, variant):
     elif variant == "xyz":
         kw = dict(gps="xyz", align_frames=200)
         ref_kw = dict(gps_xyz=True, align_frames=200 if name == "vo-aligned" else None)
+    if name == "vo-aligned" and "align_frames" not in kw:  # default: causal fit on the first 2 s
+        ref_kw["align_frames"] = int(np.sum(gt.t_s <= gt.t_s[0] + 2.0 + 1e-9))
     case = paper_case(name, method=method, **kw)
     res = run_case(case, inputs)
     xs, Ps = reference_kf(gt, fixes, T_vo, case, **ref_kw)
@@ -135,7 +137,7 @@ def test_umeyama_recovers_known_similarity_noise_free():
     Toff = geo.make_pose(geo.rotation_about_axis([0.3, -1, 0.2], 0.7), [1.0, 2.0, -0.5])
     T_vo, truth = synthetic_vo(gt, scale=0.37, yaw_deg=12.0, T_offset=Toff)
     inputs = FusionInputs(t_s=gt.t_s, T_vo_cam=T_vo, gt=gt)
-    res = run_case(paper_case("vo-aligned", gps="none"), inputs)
+    res = run_case(paper_case("vo-aligned", gps="none", align_window_s="all"), inputs)  # oracle: all frames
     al = res.extras["alignment"]
     T_wv = truth["T_world_vo"]
     assert abs(al["scale"] - 1 / 0.37) < 1e-9

@@ -25,6 +25,10 @@ __all__ = [
     "vo_to_world",
     "origin_frame",
     "world_from_vo",
+    "segment_ids",
+    "VOSegment",
+    "PLACEMENTS",
+    "place_segments",
     "place_in_world",
     "complete_by_interpolation",
     "result_from_poses",
@@ -138,44 +142,161 @@ def vo_to_world(T_vo_cam, T_world_cam0, scale: float = 1.0) -> np.ndarray:
     return np.matmul(np.asarray(T_world_cam0, dtype=np.float64), T)
 
 
-def origin_frame(result: VOResult) -> int:
-    """Index of the frame whose camera defines the VO frame.
+def segment_ids(result: VOResult) -> np.ndarray:
+    """Ids of the tracking segments that have at least one pose, ascending ``(S,)`` int."""
+    return np.unique(result.segment[result.has_pose & (result.segment >= 0)])
+
+
+def origin_frame(result: VOResult, segment: int | None = None) -> int:
+    """Index of the frame whose camera defines the VO frame (of one ``segment`` when given).
 
     ``result.meta['origin_frame']`` when the backend states it (e.g. DSO's first keyframe after a
-    reset), otherwise the first frame with a pose. Raises :class:`VOError` if no frame has a pose.
+    reset; used for ``segment=None`` and for the segment of a single-segment result), otherwise the
+    first frame with a pose (of that segment). ``meta['segment_origins']`` (``{segment: frame}``)
+    states it per segment. Raises :class:`VOError` if no frame (of the segment) has a pose.
     """
-    k = result.meta.get("origin_frame")
+    n = len(result.t_s)
+    segs = segment_ids(result)
+    k = None
+    if segment is not None:
+        k = (result.meta.get("segment_origins") or {}).get(str(segment),
+                                                           (result.meta.get("segment_origins") or {}).get(segment))
+        if k is None and len(segs) == 1 and int(segs[0]) == int(segment):
+            k = result.meta.get("origin_frame")
+    else:
+        k = result.meta.get("origin_frame")
     if k is not None:
         k = int(k)
-        if not 0 <= k < len(result.t_s):
-            raise VOError(f"VO result ({result.backend}): meta['origin_frame'] = {k} outside 0..{len(result.t_s) - 1}")
+        if not 0 <= k < n:
+            raise VOError(f"VO result ({result.backend}): origin frame {k} outside 0..{n - 1}")
         return k
-    hp = np.flatnonzero(result.has_pose)
+    m = result.has_pose if segment is None else result.has_pose & (result.segment == int(segment))
+    hp = np.flatnonzero(m)
     if len(hp) == 0:
-        raise VOError(f"VO result ({result.backend}) has no poses, so it has no origin frame")
+        what = "" if segment is None else f" in segment {segment}"
+        raise VOError(f"VO result ({result.backend}) has no poses{what}, so it has no origin frame")
     return int(hp[0])
 
 
-def world_from_vo(result: VOResult, ground_truth: Trajectory, scale: float = 1.0) -> geo.Similarity:
-    """The similarity that places the VO frame in the world at the origin frame's ground-truth pose.
+def _placement(T_w0, T_v0, scale: float, origin_pose: str) -> geo.Similarity:
+    """``Sim`` with ``R = R_w0 R_v0^T``, ``t = t_w0 - s R p_v0`` (``T_v0`` = identity for ``origin_pose="identity"``)."""
+    if origin_pose == "identity" or not np.all(np.isfinite(T_v0)):
+        T_v0 = np.eye(4)  # the VO frame is the origin camera's frame (no pose there, or the convention says so)
+    R = T_w0[:3, :3] @ T_v0[:3, :3].T
+    return geo.Similarity(scale, R, T_w0[:3, 3] - scale * R @ T_v0[:3, 3])
+
+
+def world_from_vo(result: VOResult, ground_truth: Trajectory, scale: float = 1.0, *, segment: int | None = None,
+                  origin_pose: str = "reported") -> geo.Similarity:
+    """The similarity that places the VO frame (of ``segment``) in the world at the origin frame's ground-truth pose.
 
     The VO frame is the origin camera's frame (:func:`origin_frame`; CV axes, so "up" is -y of the
     VO frame) in VO units; ``scale`` [m per VO unit] stays the caller's choice (unknown to the VO).
     With ``T_w0`` the ground-truth pose at the origin frame and ``(R_v0, p_v0)`` the VO's pose of
-    that frame (the identity for VOs whose origin is that camera):
+    that frame (``origin_pose="reported"``; the identity for VOs whose origin is that camera, and
+    with ``origin_pose="identity"``, the fusion convention: the VO frame *is* the origin camera's
+    frame, whatever the VO reports there):
 
     ``R = R_w0 R_v0^T``, ``t = t_w0 - s R p_v0``, so ``p_world = s R p_vo + t`` and
     ``R_world_cam = R R_vo_cam`` (apply with ``.apply_poses``).
     """
     if not scale > 0:
         raise InputError(f"world_from_vo: scale must be > 0, got {scale!r}")
-    k = origin_frame(result)
-    T_w0 = ground_truth.at(result.t_s[k])
-    T_v0 = result.T_vo_cam[k]
-    if not np.all(np.isfinite(T_v0)):
-        T_v0 = np.eye(4)  # origin stated by the backend, no pose there: the VO frame is that camera's frame
-    R = T_w0[:3, :3] @ T_v0[:3, :3].T
-    return geo.Similarity(scale, R, T_w0[:3, 3] - scale * R @ T_v0[:3, 3])
+    if origin_pose not in ("reported", "identity"):
+        raise InputError(f"world_from_vo: origin_pose must be 'reported' or 'identity', got {origin_pose!r}")
+    k = origin_frame(result, segment)
+    return _placement(ground_truth.at(result.t_s[k]), result.T_vo_cam[k], scale, origin_pose)
+
+
+#: How :func:`place_segments` places the segments after the first.
+PLACEMENTS = ("causal", "oracle")
+
+
+@dataclass(frozen=True, eq=False)
+class VOSegment:
+    """One tracking segment of a VO result, placed in the world.
+
+    Attributes
+    ----------
+    id : segment id (``VOResult.segment``)
+    frames : (M,) frame indices with a pose in this segment, ascending
+    origin_frame : frame whose camera defines the segment's VO frame
+    world_from_vo : :class:`~bslam.geometry.Similarity` ``p_world = s R p_vo + t`` (``R_world_cam = R R_vo_cam``)
+    source : ``"ground_truth"`` (placed at the origin frame's ground-truth pose), ``"given"`` (the
+        caller's placement) or ``"chained"`` (causal: at the last placed pose of the previous segment,
+        the camera assumed not to move or turn while the VO was lost; the translation is then only a
+        guess, which filters replace with their own estimate, see ``anchored``)
+    """
+
+    id: int
+    frames: np.ndarray
+    origin_frame: int
+    world_from_vo: geo.Similarity
+    source: str
+
+    @property
+    def anchored(self) -> bool:
+        """Whether the placement's translation is known (not ``"chained"``)."""
+        return self.source != "chained"
+
+    @property
+    def first_frame(self) -> int:
+        return int(self.frames[0])
+
+    @property
+    def last_frame(self) -> int:
+        return int(self.frames[-1])
+
+
+def place_segments(result: VOResult, ground_truth: Trajectory | None = None, *, placement: str = "causal",
+                   scale: float = 1.0, origin_pose: str = "reported", T_world_origin0=None,
+                   given: dict | None = None) -> list[VOSegment]:
+    """The one place that turns a VO result into world-placed tracking segments.
+
+    Each segment (a restart of the VO begins a new one, in a new frame and a new scale) is placed
+    with the similarity of :func:`world_from_vo` of its own origin frame:
+
+    * the first segment at the ground-truth pose of its origin frame (or ``T_world_origin0`` when
+      given: the pose a real system assigns to the first camera); this is the only ground truth
+      ``placement="causal"`` uses,
+    * ``placement="causal"`` (default): every later segment at the last placed camera pose of the
+      previous segment (``source="chained"``; the rotation is a prior that scale/yaw-aware filters
+      refine, the translation a guess that filters re-anchor),
+    * ``placement="oracle"``: every segment at the ground-truth pose of its own origin frame
+      (ground truth beyond the first pose: results are labelled ``oracle``),
+    * ``given``: ``{segment id: (4,4) T_world_vo}`` placements of the caller (scale ``scale``), which win.
+
+    ``scale`` [m per VO unit] is the same for every segment (1: VO units kept). ``origin_pose``: see
+    :func:`world_from_vo`. Returns the segments in time order.
+    """
+    if placement not in PLACEMENTS:
+        raise InputError(f"place_segments: placement must be one of {PLACEMENTS}, got {placement!r}")
+    if not scale > 0:
+        raise InputError(f"place_segments: scale must be > 0, got {scale!r}")
+    given = {int(k): v for k, v in (given or {}).items()}
+    segs = sorted(segment_ids(result), key=lambda s: int(np.flatnonzero(result.has_pose & (result.segment == s))[0]))
+    out: list[VOSegment] = []
+    for j, sid in enumerate(segs):
+        sid = int(sid)
+        frames = np.flatnonzero(result.has_pose & (result.segment == sid))
+        k0 = origin_frame(result, sid)
+        if sid in given:
+            T = geo.validate_poses(given[sid], f"placement of VO segment {sid}")[0]
+            sim, src = geo.Similarity(scale, T[:3, :3], T[:3, 3]), "given"
+        elif j == 0 and T_world_origin0 is not None:
+            T0 = geo.validate_poses(T_world_origin0, "T_world_origin0")[0]
+            sim, src = _placement(T0, result.T_vo_cam[k0], scale, origin_pose), "given"
+        elif j == 0 or placement == "oracle":
+            if ground_truth is None:
+                raise VOError(f"place_segments: ground truth is needed to place VO segment {sid} ({placement})")
+            sim, src = _placement(ground_truth.at(result.t_s[k0]), result.T_vo_cam[k0], scale, origin_pose), \
+                "ground_truth"
+        else:
+            prev = out[-1]
+            T_last = prev.world_from_vo.apply_poses(result.T_vo_cam[prev.last_frame])
+            sim, src = _placement(T_last, result.T_vo_cam[k0], scale, origin_pose), "chained"
+        out.append(VOSegment(sid, frames, k0, sim, src))
+    return out
 
 
 def place_in_world(result: VOResult, ground_truth: Trajectory, scale: float = 1.0,

@@ -379,25 +379,72 @@ def vo_position_model(x, layout: AwareLayout, R0):
     return z, H
 
 
-def vo_velocity_from_positions(t_s, p_vo) -> tuple[np.ndarray, np.ndarray]:
+def vo_velocity_from_positions(t_s, p_vo, segment=None) -> tuple[np.ndarray, np.ndarray]:
     """VO velocities by finite differences, ``v_k = (p_k - p_{k-1}) / (t_k - t_{k-1})``.
 
     Parameters
     ----------
     t_s : (N,) times [s]
     p_vo : (..., N, 3) VO positions, NaN where the VO has no pose
+    segment : (N,) VO segment per frame (None: one segment); no velocity across a segment boundary
 
     Returns
     -------
-    v : (..., N, 3) [VO units/s], NaN at frame 0 and where either frame is missing
+    v : (..., N, 3) [VO units/s], NaN at frame 0, where either frame is missing or at a boundary
     valid : (..., N) bool
     """
     t = np.asarray(t_s, dtype=np.float64)
     p = np.asarray(p_vo, dtype=np.float64)
     v = np.full(p.shape, np.nan)
     v[..., 1:, :] = np.diff(p, axis=-2) / np.diff(t)[:, None]
+    if segment is not None:
+        from bslam.fusion.inputs import same_segment_step
+
+        v[..., ~same_segment_step(segment), :] = np.nan
     valid = np.all(np.isfinite(v), axis=-1)
     return v, valid
+
+
+def reopen_vo_frame(x, P, layout: AwareLayout, cfg: AwareEKFConfig, R0):
+    """Re-open the VO-frame states at a VO restart (new frame, new scale): ``(F, x', P')``.
+
+    The position (and everything not tied to the VO frame) is kept; ``lam``, the rotation states and
+    ``kap`` restart from their priors (``scale0``, ``rot0_deg``, 0) with the prior covariances; the
+    velocity ``u`` is re-expressed from the current world velocity with the prior scale and rotation,
+    ``u = s0 R(rot0)^T v``, with the prior std ``s0 sigma_v0``; the VO origin ``t`` (position mode)
+    restarts at the current position with ``sigma_t0``. The old scale is not carried over.
+    ``P' = F P F^T + Q`` with ``F`` the Jacobian of the map (zero rows for the re-opened states).
+    """
+    x = np.atleast_2d(x)
+    B, n = x.shape
+    v = world_velocity(x, layout, R0)
+    xn = x.copy()
+    F = np.broadcast_to(np.eye(n), (B, n, n)).copy()
+    q = np.zeros(n)
+    vo_rows = list(range(3, 6)) + [layout.lam] + list(range(layout.rot.start, layout.rot.stop))
+    if layout.kap is not None:
+        vo_rows.append(layout.kap)
+    if layout.t is not None:
+        vo_rows += list(range(layout.t.start, layout.t.stop))
+    F[:, vo_rows, :] = 0.0
+    xn[:, layout.lam] = math.log(cfg.scale0)
+    q[layout.lam] = cfg.sigma_lam0**2
+    rot0 = np.radians(np.atleast_1d(np.asarray(cfg.rot0_deg, dtype=np.float64)))
+    xn[:, layout.rot] = rot0 if rot0.size == layout.n_rot else (
+        rot0[0] if layout.n_rot == 1 else np.array([0, 0, rot0[0]]))
+    q[layout.rot] = math.radians(cfg.sigma_rot0_deg) ** 2
+    if layout.kap is not None:
+        xn[:, layout.kap] = 0.0
+        q[layout.kap] = cfg.sigma_kappa0**2
+    if layout.t is not None:
+        xn[:, layout.t] = x[:, 0:3]
+        F[:, layout.t, 0:3] = np.eye(3)
+        q[layout.t] = cfg.sigma_t0**2
+    R_new, _ = _rotation(xn, layout, R0)
+    xn[:, layout.u] = cfg.scale0 * np.einsum("bji,bj->bi", R_new, v)  # u = s0 R^T v
+    q[layout.u] = (cfg.scale0 * cfg.sigma_v0) ** 2
+    Pn = F @ P @ np.swapaxes(F, -1, -2) + np.diag(q)
+    return F, xn, 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
 
 
 # ----------------------------------------------------------------------------- result
@@ -561,6 +608,7 @@ def run_aware_ekf(
     R0=None,
     config: AwareEKFConfig | None = None,
     keep_steps: bool = False,
+    segment=None,
 ) -> AwareEKFResult:
     """Run the scale- and alignment-aware EKF over a whole sequence.
 
@@ -574,6 +622,9 @@ def run_aware_ekf(
         first camera's rotation); default identity
     config : :class:`AwareEKFConfig`
     keep_steps : keep per-step predictions for :func:`bslam.fusion.smoother.rts_smooth_aware`
+    segment : (N,) VO tracking segment per frame (None: one); VO velocities are never differenced
+        across a boundary and the VO-frame states are re-opened (:func:`reopen_vo_frame`) at the first
+        frame of each segment after the first
 
     Returns
     -------
@@ -594,11 +645,19 @@ def run_aware_ekf(
     gpolicy = cfg.gate or GatePolicy(mode="none")
     vpolicy = cfg.gate_vo or GatePolicy(mode="none")
     vel_mode = cfg.vo_measurement == "velocity"
+    if segment is not None and np.shape(segment) != (len(t),):
+        raise InputError(f"segment: expected ({len(t)},), got {np.shape(segment)}")
     if vel_mode:
-        vo_meas, vo_ok = vo_velocity_from_positions(t, vo)
+        vo_meas, vo_ok = vo_velocity_from_positions(t, vo, segment)
     else:
         vo_meas = vo
         vo_ok = np.all(np.isfinite(vo), axis=-1)
+    if segment is not None:
+        from bslam.fusion.inputs import segment_starts
+
+        starts = segment_starts(segment)
+    else:
+        starts = np.zeros(len(t), dtype=bool)
 
     # --- initial state
     x = np.zeros((B, n))
@@ -703,6 +762,10 @@ def run_aware_ekf(
             else:
                 F, xp, Pp = predict(x, P, dt)
             x, P = xp, Pp
+            if starts[k]:  # VO restart: new VO frame and scale
+                record(F, xp, Pp, x, P, -1)
+                F, xp, Pp = reopen_vo_frame(x, P, lay, cfg, R0)
+                x, P = xp, Pp
         else:
             F, xp, Pp = np.broadcast_to(np.eye(n), (B, n, n)).copy(), x.copy(), P.copy()
         # GNSS update (first, as in the paper), with gating
@@ -843,8 +906,12 @@ def fusion_arrays(inputs, case) -> dict:
     have = idx >= 0
     g[have] = inputs.gnss.enu[idx[have]]
     c[have] = inputs.gnss.cov[idx[have]]
-    return {"t_s": np.array(inputs.t_s), "vo_pos": inputs.vo_positions(), "gnss_pos": g, "gnss_cov": c,
-            "R0": np.array(inputs.T_world_cam0[:3, :3])}
+    # VO positions in world axes per segment (R_j p_vo): the filters' R0 is then the identity and their
+    # rotation states correct each segment's placement; segments tell them where the VO restarted
+    segs = inputs.vo_segments
+    return {"t_s": np.array(inputs.t_s), "vo_pos": inputs.vo_positions_rotated(), "gnss_pos": g, "gnss_cov": c,
+            "R0": np.eye(3), "segment": np.array(inputs.vo_segment),
+            "R_world_vo_prior": np.array(segs[-1].world_from_vo.R) if segs else np.eye(3)}
 
 
 def velocity_model_inputs(inputs, case, config, sigma_gps=None):
@@ -941,14 +1008,18 @@ class AwareEKFMethod:
                 raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")
             cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
         cov = a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps
-        res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, R0=a["R0"], config=cfg, keep_steps=smooth)
+        res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, R0=a["R0"], config=cfg, keep_steps=smooth,
+                            segment=a["segment"])
         method = "aware_ekf"
         if smooth:
             from bslam.fusion.smoother import smooth_aware_ekf
 
             res = smooth_aware_ekf(res)
             method = "aware_ekf_rts"
-        return to_fusion_result(res, method, self.case.name)
+        out = to_fusion_result(res, method, self.case.name)
+        out.extras["R_world_vo"] = out.extras["R_world_vo"] @ a["R_world_vo_prior"]  # last segment's VO frame
+        out.extras["vo_restarts"] = int(inputs.n_vo_restarts)
+        return out
 
 
 register_method("aware_ekf", AwareEKFMethod)

@@ -15,12 +15,19 @@ Conventions
   frame of :class:`bslam.gnss.GnssFixes`. Times in seconds.
 * Frames ``k = 0..N-1`` at ``t_s[k]``; filters output one estimate per frame (after that
   frame's updates).
-* VO poses ``T_vo_cam`` are camera-to-VO (CV camera axes) in the VO's own scale; the VO frame is
-  placed in the world with ``T_world_cam0`` (the first ground-truth pose, as in the paper):
-  ``p_world = R_w0 (s * p_vo) + t_w0`` for a scale ``s`` (1 = raw, "unscaled").
+* VO poses ``T_vo_cam`` are camera-to-VO (CV camera axes) in the VO's own scale, in tracking
+  segments (``vo_segment``: a VO restart begins a new segment in a new frame and scale). Each segment's
+  frame is its origin camera's frame, placed in the world once by
+  :func:`bslam.dso.interface.place_segments` (see :mod:`bslam.fusion.inputs`): the first segment with
+  ``T_world_cam0`` when given, else the ground-truth pose of its origin frame (the first VO pose, as
+  in the paper); later segments causally at the previous segment's last placed pose
+  (``vo_placement="causal"``, re-anchored or re-opened by the filters) or at the ground truth of their
+  own origin frames (``vo_placement="oracle"``). ``p_world = R_j (s * p_vo) + t_j`` for a scale ``s``
+  (1 = raw, "unscaled").
 * GNSS fixes are assigned to frames by time (:meth:`FusionInputs.gnss_frame_index`): a fix
   belongs to the first frame whose time is ``>= t_fix - 1e-6 s``; with several fixes for one
-  frame the latest is used. A case's ``gps_period_frames = N`` then keeps only frames with
+  frame the latest is used; fixes before the first frame or after the last are dropped (counted in
+  :attr:`FusionInputs.gnss_dropped`). A case's ``gps_period_frames = N`` then keeps only frames with
   ``k % N == gps_phase_frames`` (the paper's "GPS every N-th frame").
 """
 
@@ -38,6 +45,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import ConfigError, FusionError, InputError
+from bslam.fusion import inputs as _inp
 from bslam.gnss.fixes import GnssFixes
 from bslam.trajectory import Trajectory, validate_times
 
@@ -65,7 +73,7 @@ GPS_MODES = ("xy", "xyz", "none")
 #: VO measurement selections of the paper's cases (other filters may accept more).
 VO_MODES = ("none", "position", "aligned", "velocity")
 
-_FIX_TIME_TOL_S = 1e-6
+_FIX_TIME_TOL_S = _inp.FIX_TIME_TOL_S
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -80,7 +88,12 @@ class FusionInputs:
     gnss : :class:`~bslam.gnss.GnssFixes` or None; own time stamps (see module doc for frame matching)
     T_vo_cam : (N,4,4) VO poses (VO frame, VO scale) or None; NaN rows where the VO has no pose
     vo_valid : (N,) bool, frames with a VO pose; default: frames whose pose is finite
-    T_world_cam0 : (4,4) pose that places the VO frame in the world; default the first pose of ``gt``
+    T_world_cam0 : (4,4) pose that places the (first segment's) VO frame in the world; default the
+        ground-truth pose of the first VO pose's frame (for lever arms and the like: the first pose of ``gt``)
+    vo_segment : (N,) int tracking segment per frame (``VOResult.segment``); default one segment
+    vo_placement : ``"causal"`` (default) or ``"oracle"``: how segments after the first are placed
+        (see the module doc); ``"oracle"`` uses ground truth beyond the first pose
+    T_world_vo : ``{segment: (4,4)}`` placements given by the caller (win over the above)
     gt : ground-truth :class:`~bslam.trajectory.Trajectory` (evaluation, "initialized" starts,
         alignment cases); interpolated to ``t_s`` when its times differ
     fps : frame rate [1/s]; default ``(N-1) / (t_s[-1] - t_s[0])``
@@ -95,6 +108,9 @@ class FusionInputs:
     gt: Trajectory | None = None
     fps: float | None = None
     meta: dict = field(default_factory=dict)
+    vo_segment: np.ndarray | None = None
+    vo_placement: str = "causal"
+    T_world_vo: Mapping | None = None
 
     def __post_init__(self):
         t = validate_times(self.t_s, "FusionInputs.t_s")
@@ -127,15 +143,27 @@ class FusionInputs:
             valid.setflags(write=False)
             object.__setattr__(self, "T_vo_cam", T)
             object.__setattr__(self, "vo_valid", valid)
-        elif self.vo_valid is not None:
-            raise InputError("FusionInputs.vo_valid given without T_vo_cam")
+            if self.vo_segment is not None and np.shape(self.vo_segment) != (n,):
+                raise InputError(f"FusionInputs.vo_segment must have shape ({n},), got {np.shape(self.vo_segment)}")
+            seg = _inp.segment_index(valid, self.vo_segment)
+            seg.setflags(write=False)
+            object.__setattr__(self, "vo_segment", seg)
+        elif self.vo_valid is not None or self.vo_segment is not None:
+            raise InputError("FusionInputs.vo_valid / vo_segment given without T_vo_cam")
+        if self.vo_placement not in ("causal", "oracle"):
+            raise InputError(f"FusionInputs.vo_placement must be 'causal' or 'oracle', got {self.vo_placement!r}")
         T0 = self.T_world_cam0
+        object.__setattr__(self, "_t0_given", T0 is not None)
         if T0 is None and self.gt is not None:
             T0 = self.gt_poses[0]
         if T0 is not None:
             T0 = geo.validate_poses(T0, "FusionInputs.T_world_cam0")[0]
             T0.setflags(write=False)
         object.__setattr__(self, "T_world_cam0", T0)
+        if self.T_world_vo is not None:
+            object.__setattr__(self, "T_world_vo", {int(k): np.array(v, dtype=np.float64)
+                                                    for k, v in dict(self.T_world_vo).items()})
+        object.__setattr__(self, "_segments", None)
         fps = self.fps
         if fps is None:
             fps = (n - 1) / (t[-1] - t[0]) if n > 1 else float("nan")
@@ -182,17 +210,20 @@ class FusionInputs:
     def gnss_frame_index(self) -> np.ndarray:
         """``(N,)`` int: index into ``gnss`` of the fix available at each frame, -1 where none.
 
-        A fix belongs to the first frame with ``t_s[k] >= t_fix - 1e-6``; fixes after the last
-        frame are dropped; if several fixes fall on one frame the latest is used.
+        A fix belongs to the first frame with ``t_s[k] >= t_fix - 1e-6``; fixes before the first
+        frame or after the last frame are dropped (:attr:`gnss_dropped`); if several fixes fall on
+        one frame the latest is used.
         """
-        n = self.n_frames
-        out = np.full(n, -1, dtype=np.int64)
         if self.gnss is None or len(self.gnss) == 0:
-            return out
-        k = np.searchsorted(self.t_s, self.gnss.t_s - _FIX_TIME_TOL_S, side="left")
-        ok = k < n
-        out[k[ok]] = np.arange(len(self.gnss))[ok]  # later fixes overwrite earlier ones
-        return out
+            return np.full(self.n_frames, -1, dtype=np.int64)
+        return _inp.gnss_frame_index(self.t_s, self.gnss.t_s)[0]
+
+    @property
+    def gnss_dropped(self) -> dict:
+        """Counts of fixes ``before`` the first frame, ``after`` the last, ``superseded`` and ``used``."""
+        if self.gnss is None or len(self.gnss) == 0:
+            return {"before": 0, "after": 0, "superseded": 0, "used": 0}
+        return _inp.gnss_frame_index(self.t_s, self.gnss.t_s)[1]
 
     def gps_update_index(self, period_frames: int = 1, phase_frames: int = 0) -> np.ndarray:
         """Like :meth:`gnss_frame_index`, keeping only frames ``k % period_frames == phase_frames``."""
@@ -211,15 +242,58 @@ class FusionInputs:
         p[~self.vo_valid] = np.nan
         return p
 
+    @property
+    def vo_segments(self) -> list:
+        """The VO's tracking segments placed in the world (:class:`bslam.dso.interface.VOSegment` list)."""
+        if self._segments is None:
+            from bslam.dso.interface import FrameStatus, VOResult, place_segments
+
+            if self.T_vo_cam is None:
+                raise FusionError("FusionInputs: no VO poses (T_vo_cam) given")
+            if not self._t0_given and self.gt is None and not self.T_world_vo:
+                raise FusionError("FusionInputs: T_world_cam0 (or gt) is needed to place VO in the world")
+            status = np.where(self.vo_valid, FrameStatus.TRACKED, FrameStatus.LOST)
+            res = VOResult(self.t_s, self.T_vo_cam, status, np.zeros(self.n_frames, dtype=bool),
+                           segment=self.vo_segment, backend="fusion-input")
+            segs = place_segments(res, self.gt, placement=self.vo_placement, origin_pose="identity",
+                                  T_world_origin0=self.T_world_cam0 if self._t0_given else None,
+                                  given=self.T_world_vo)
+            object.__setattr__(self, "_segments", segs)
+        return self._segments
+
+    @property
+    def vo_segment_starts(self) -> np.ndarray:
+        """``(N,)`` bool: first frame of every VO segment after the first (a restart)."""
+        return _inp.segment_starts(self.vo_segment)
+
+    @property
+    def n_vo_restarts(self) -> int:
+        return int(np.sum(self.vo_segment_starts)) if self.has_vo else 0
+
     def vo_positions_world(self, scale: float = 1.0) -> np.ndarray:
-        """VO positions placed in the world with ``T_world_cam0``: ``R_w0 (scale p_vo) + t_w0`` ``(N,3)``."""
-        if self.T_world_cam0 is None:
-            raise FusionError("FusionInputs: T_world_cam0 (or gt) is needed to place VO in the world")
-        R0 = self.T_world_cam0[:3, :3]
-        return (scale * self.vo_positions()) @ R0.T + self.T_world_cam0[:3, 3]
+        """VO positions placed in the world per segment: ``R_j (scale p_vo) + t_j`` ``(N,3)``; NaN where invalid."""
+        return _inp.vo_positions_world(self.vo_positions(), self.vo_segments, scale)
+
+    def vo_positions_rotated(self) -> np.ndarray:
+        """VO positions in world axes per segment, ``R_j p_vo`` ``(N,3)`` [VO units]; NaN where invalid."""
+        return _inp.vo_positions_rotated(self.vo_positions(), self.vo_segments)
+
+    def vo_velocity_world(self, first: str = "zero") -> np.ndarray:
+        """VO velocity ``R_j (p_vo[k] - p_vo[k-1]) fps`` ``(N,3)`` [VO units/s] within segments, NaN elsewhere."""
+        return _inp.vo_velocity_world(self.vo_positions(), self.vo_segments, self.fps, first)
+
+    def vo_rotations_world(self) -> np.ndarray:
+        """``(N,3,3)`` world orientation of the VO camera, ``R_j R_vo_cam[k]``; NaN where the VO has no pose."""
+        _, _, R, _ = _inp.segment_frame_arrays(self.vo_segments, self.n_frames)
+        out = np.full((self.n_frames, 3, 3), np.nan)
+        ok = self.vo_valid
+        out[ok] = R[ok] @ self.T_vo_cam[ok, :3, :3]
+        return out
 
     def replace(self, **changes) -> FusionInputs:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again; a derived ``T_world_cam0`` is derived again)."""
+        if "T_world_cam0" not in changes and not self._t0_given:
+            changes["T_world_cam0"] = None
         return dataclasses.replace(self, **changes)
 
 

@@ -351,6 +351,9 @@ def _shared_numba(F, Q, P0, x, streams, n_frames, update, predict_first, xs, kee
 def _setup(inputs: FusionInputs, case: FusionCase):
     p = resolve_params(case.params)
     meas, info = build_measurements(inputs, case, p)
+    if any(m.reanchor for m in meas):
+        raise FusionError(f"case {case.name!r}: VO segments placed causally after a restart are re-anchored at the "
+                          "filter's own estimate, which the batch KF cannot do; run method 'paper_kf' per run")
     x0, P0 = initial_state(inputs, case, p)
     T = 1.0 / inputs.fps if inputs.n_frames > 1 else 0.0
     return p, meas, info, x0, P0, transition_matrix(T), process_noise(T, p["sv"], p["process_noise"])

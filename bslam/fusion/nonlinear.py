@@ -209,6 +209,38 @@ class MotionModel:
         Q[:n0, :n0] = Qc
         return Q
 
+    #: core states in VO units / VO axes in aware mode (re-expressed at a VO restart)
+    vo_like: tuple = ()
+
+    def reopen(self, x, P, scale0: float, sigma_lam0: float, sigma_dpsi0_rad: float, sigma_v0: float):
+        """Re-open the VO-frame states at a VO restart (aware mode): ``(x', P')``.
+
+        ``lam``, ``dpsi`` restart at their priors (``log scale0``, 0); the VO-unit core states are
+        re-expressed in the new scale and axes (``_reexpress``) and get the prior variance
+        ``(scale0 sigma_v0)^2`` added; ``P' = F P F^T + Q`` with ``F`` the map's Jacobian.
+        """
+        if not self.aware:
+            return x, P
+        n0 = len(self.names)
+
+        def g(X):
+            X = np.atleast_2d(X)
+            out = X.copy()
+            s, dpsi = self._s_dpsi(X)
+            out[:, :n0] = self._reexpress(X[:, :n0], s, dpsi, scale0)
+            out[:, self.i_lam] = math.log(scale0)
+            out[:, self.i_dpsi] = 0.0
+            return out
+
+        F = numerical_jacobian(g, x)
+        xn = g(x)[0]
+        q = np.zeros(self.n)
+        q[self.i_lam] = sigma_lam0**2
+        q[self.i_dpsi] = sigma_dpsi0_rad**2
+        q[list(self.vo_like)] = (scale0 * sigma_v0) ** 2
+        Pn = F @ P @ F.T + np.diag(q)
+        return xn, 0.5 * (Pn + Pn.T)
+
 
 class CTRVModel(MotionModel):
     """Constant turn rate and velocity (see module docstring).
@@ -219,6 +251,13 @@ class CTRVModel(MotionModel):
 
     names = ("px", "py", "pz", "v", "psi", "omega", "vz")
     angle_idx = (4,)
+    vo_like = (3, 6)
+
+    def _reexpress(self, X, s, dpsi, s_new):
+        out = X.copy()
+        out[:, 3] *= s_new / s  # speed and vertical velocity in the new VO units; psi is the world heading
+        out[:, 6] *= s_new / s
+        return out
 
     def __init__(self, sigma_a: float = 0.5, sigma_yawacc: float = 0.5, sigma_az: float = 0.2, **kw):
         super().__init__(**kw)
@@ -273,6 +312,14 @@ class CAModel(MotionModel):
 
     names = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az")
     angle_idx = ()
+    vo_like = (3, 4, 5, 6, 7, 8)
+
+    def _reexpress(self, X, s, dpsi, s_new):
+        out = X.copy()  # u' = s_new Rz(0)^T Rz(dpsi) u / s  (velocity and acceleration)
+        M = (s_new / s)[:, None, None] * _rz(dpsi)
+        out[:, 3:6] = np.einsum("mij,mj->mi", M, X[:, 3:6])
+        out[:, 6:9] = np.einsum("mij,mj->mi", M, X[:, 6:9])
+        return out
 
     def __init__(self, sigma_jerk: float = 1.0, **kw):
         super().__init__(**kw)
@@ -430,7 +477,8 @@ def _residual_fn(angle_idx):
 
 
 
-def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearConfig | None = None) -> NonlinearResult:
+def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearConfig | None = None,
+                  segment=None) -> NonlinearResult:
     """Run a CTRV / CA filter (UKF or EKF) on GNSS positions and VO velocities.
 
     Parameters
@@ -439,6 +487,8 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
     gnss_pos : (N,3) fixes [m], NaN rows where none; gnss_cov : scalar std [m] or (N,3,3) [m^2]
     R0 : (3,3) prior VO orientation in the world (VO velocities are rotated by it); default identity
     config : :class:`NonlinearConfig`
+    segment : (N,) VO tracking segment per frame (None: one); no VO velocity across a boundary, and
+        the aware states re-open at each restart (:meth:`MotionModel.reopen`)
     """
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
@@ -451,6 +501,12 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
     axes = (0, 1) if cfg.gnss_axes == "xy" else (0, 1, 2)
     v_vo = np.full((N, 3), np.nan)
     v_vo[1:] = (vo[1:] - vo[:-1]) / np.diff(t)[:, None] @ R0.T  # R0 (finite difference) [VO units/s]
+    starts = np.zeros(N, dtype=bool)
+    if segment is not None:
+        from bslam.fusion.inputs import same_segment_step, segment_starts
+
+        v_vo[~same_segment_step(segment)] = np.nan
+        starts = segment_starts(segment)
     vo_ok = np.all(np.isfinite(v_vo), axis=1)
     has_fix = np.all(np.isfinite(g), axis=1)
     policy = cfg.gate or GatePolicy(mode="none")
@@ -566,6 +622,8 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
                 x, P = predict(x, P, 0.5 * dt)
             else:
                 x, P = predict(x, P, dt)
+            if starts[k]:  # VO restart: new VO frame and scale
+                x, P = model.reopen(x, P, cfg.scale0, cfg.sigma_lam0, math.radians(cfg.sigma_dpsi0_deg), cfg.sigma_v0)
         if has_fix[k]:
             Rm = gc[k][np.ix_(axes, axes)]
             x, P, d2, y, S, ok = update(x, P, g[k, list(axes)], Rm, lambda X: model.h_gnss(X, axes), len(axes), True)
@@ -617,7 +675,7 @@ class NonlinearMethod:
         from bslam.fusion.aware_ekf import velocity_model_inputs
 
         a, vo, cfg, cov = velocity_model_inputs(inputs, self.case, self.config, self.sigma_gps)
-        r = run_nonlinear(a["t_s"], vo, a["gnss_pos"], cov, R0=a["R0"], config=cfg)
+        r = run_nonlinear(a["t_s"], vo, a["gnss_pos"], cov, R0=a["R0"], config=cfg, segment=a["segment"])
         rec = UpdateRecorder()
         for sensor, rows in r.innovations.items():
             for k, y, S, ok in rows:

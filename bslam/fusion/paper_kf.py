@@ -118,7 +118,8 @@ PAPER_DEFAULTS = {
     "vo_velocity_first": "zero",
     "predict_at_first_frame": False,
     "lever_arm_cam": None,
-    "lever_arm_orientation": "gt",
+    "lever_arm_orientation": "vo",
+    "align_window_s": 2.0,
     "conventions": "bslam",
     "update_at_first_frame": None,
     "vo_frame": None,
@@ -135,7 +136,7 @@ _CHOICES = {
     "gps_r": ("sigma", "reported"),
     "vo_axes": ("xyz", "xy"),
     "vo_velocity_first": ("zero", "skip"),
-    "lever_arm_orientation": ("gt", "vo"),
+    "lever_arm_orientation": ("vo", "oracle", "gt"),
     "conventions": tuple(CONVENTIONS),
     "vo_frame": ("first-camera", "world"),
 }
@@ -174,6 +175,12 @@ def resolve_params(params) -> dict:
         p["lever_arm_cam"] = tuple(float(v) for v in la)
     if p["align_frames"] is not None and int(p["align_frames"]) < 3:
         raise ConfigError(f"paper_kf: align_frames must be >= 3 or None, got {p['align_frames']!r}")
+    if p["align_window_s"] in ("all", "oracle"):
+        p["align_window_s"] = None
+    if p["align_window_s"] is not None and not (isinstance(p["align_window_s"], (int, float))
+                                                 and p["align_window_s"] > 0):
+        raise ConfigError(f"paper_kf: align_window_s must be a positive number [s] or 'all' (oracle), "
+                          f"got {p['align_window_s']!r}")
     return p
 
 
@@ -213,12 +220,16 @@ class Measurement:
     """One measurement stream: ``z (N,m)`` (or ``(B,N,m)`` for batches), NaN rows where absent.
 
     ``H (m,6)`` is constant; ``R (N,m,m)`` per frame. ``mask (N,)`` marks frames with an update.
+    ``reanchor``: frame lists of VO segments whose placement translation is unknown (causal placement
+    after a VO restart); the filter anchors each at its own estimate at the segment's first frame
+    (no update there) and offsets the segment's ``z`` by it.
     """
 
     sensor: str
     H: np.ndarray
     z: np.ndarray
     R: np.ndarray
+    reanchor: tuple = ()
 
     @property
     def mask(self) -> np.ndarray:
@@ -227,25 +238,31 @@ class Measurement:
 
 
 def vo_velocity_world(inputs: FusionInputs, first: str = "zero") -> np.ndarray:
-    """VO velocity ``(N,3)`` [VO units/s] in the world: ``R_w0 (p_vo[k] - p_vo[k-1]) fps``; NaN where absent."""
-    p = inputs.vo_positions()
-    v = np.full_like(p, np.nan)
-    v[1:] = (p[1:] - p[:-1]) * inputs.fps
-    v[0] = 0.0 if first == "zero" else np.nan
-    if inputs.T_world_cam0 is None:
-        raise FusionError("vo velocity: T_world_cam0 (or gt) is needed to rotate VO into the world")
-    return v @ inputs.T_world_cam0[:3, :3].T
+    """VO velocity ``(N,3)`` [VO units/s] in the world: ``R_j (p_vo[k] - p_vo[k-1]) fps`` within a VO segment.
+
+    NaN where absent or across a segment boundary; 0 at frame 0 (``first="zero"``) only where the VO has a
+    pose there (:meth:`FusionInputs.vo_velocity_world`).
+    """
+    return inputs.vo_velocity_world(first)
 
 
-def align_vo(inputs: FusionInputs, align_frames: int | None = None, with_scale: bool = True) -> geo.Similarity:
-    """Umeyama similarity ``p_world ≈ s R p_vo + t`` fitted on valid frames (the first ``align_frames`` only)."""
+def align_vo(inputs: FusionInputs, align_frames: int | None = None, with_scale: bool = True,
+             window_s: float | None = None) -> geo.Similarity:
+    """Umeyama similarity ``p_world ≈ s R p_vo + t`` fitted on the first VO segment's valid frames.
+
+    Only the first ``align_frames`` frames, or (``window_s``) the frames within ``window_s`` seconds of
+    the segment's first pose; neither: all its frames (future ground truth: an ``oracle`` fit).
+    """
     if inputs.gt is None:
         raise FusionError("vo-aligned case needs ground truth (gt) to fit the alignment")
     p_vo = inputs.vo_positions()
     p_gt = inputs.gt_positions
-    sel = np.nonzero(inputs.vo_valid)[0]
+    seg0 = inputs.vo_segments[0]
+    sel = np.array(seg0.frames)
     if align_frames is not None:
         sel = sel[sel < int(align_frames)]
+    elif window_s is not None:
+        sel = sel[inputs.t_s[sel] <= inputs.t_s[sel[0]] + float(window_s) + 1e-9]
     if len(sel) < 3:
         raise FusionError(f"vo-aligned: only {len(sel)} valid VO frames to align (need >= 3)")
     return geo.umeyama(p_vo[sel], p_gt[sel], with_scale=with_scale)
@@ -265,25 +282,37 @@ def lever_arm_offsets(inputs: FusionInputs, params: dict) -> np.ndarray:
     """``(N,3)`` world offsets ``R_world_cam[k] l`` of the antenna from the camera (zeros without a lever arm).
 
     GPS positions are corrected to the camera as ``z = fix - R_world_cam[k] l``. The orientation comes
-    from the ground truth (``lever_arm_orientation="gt"``) or from the VO placed in the world,
-    ``R_w0 R_vo_cam[k]`` (``"vo"``; frames without a VO pose use the last one before them, or ``R_w0``).
+    from the VO placed in the world, ``R_j R_vo_cam[k]`` (``lever_arm_orientation="vo"``, the default:
+    what a real system has; frames without a VO pose use the last one before them, or ``T_world_cam0``)
+    or from the ground truth of every frame (``"oracle"``; ``"gt"`` is the old name).
     """
     n = inputs.n_frames
     if params.get("lever_arm_cam") is None:
         return np.zeros((n, 3))
     lever = np.asarray(params["lever_arm_cam"], dtype=np.float64)
-    if params["lever_arm_orientation"] == "gt":
+    if params["lever_arm_orientation"] in ("gt", "oracle"):
         R = inputs.gt_poses[:, :3, :3]
     else:
         if not inputs.has_vo or inputs.T_world_cam0 is None:
             raise FusionError("lever_arm_orientation='vo' needs VO poses and T_world_cam0")
         R0 = inputs.T_world_cam0[:3, :3]
+        Rv = inputs.vo_rotations_world()
         last = np.nonzero(inputs.vo_valid)[0]
         src = np.searchsorted(last, np.arange(n), side="right") - 1  # last valid VO frame at or before k
         R = np.broadcast_to(R0, (n, 3, 3)).copy()
         ok = src >= 0
-        R[ok] = R0 @ inputs.T_vo_cam[last[src[ok]], :3, :3]
+        R[ok] = Rv[last[src[ok]]]
     return R @ lever
+
+
+def oracle_uses(case: FusionCase, params: dict) -> list[str]:
+    """What of the ground truth beyond the first pose ``case`` uses (empty: none; see README, ``oracle``)."""
+    out = []
+    if case.vo == "aligned" and params.get("align_frames") is None and params.get("align_window_s") is None:
+        out.append("vo-aligned fitted on all frames")
+    if params.get("lever_arm_cam") is not None and params.get("lever_arm_orientation") in ("gt", "oracle"):
+        out.append("lever-arm orientation from ground truth")
+    return out
 
 
 def placed_inputs(inputs: FusionInputs, params: dict) -> FusionInputs:
@@ -323,10 +352,13 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
             zz = inputs.vo_positions_world(1.0)
             sensor, sig, idx = "vo_position", params["sigma_vo_position"], POS_IDX
         elif case.vo == "aligned":
-            sim = align_vo(inputs, params["align_frames"], params["align_with_scale"])
-            zz = sim.apply_points(inputs.vo_positions())
+            sim = align_vo(inputs, params["align_frames"], params["align_with_scale"], params["align_window_s"])
+            zz = inputs.vo_positions_world(sim.scale)  # later segments: placed, at the alignment's scale
+            f0 = inputs.vo_segments[0].frames
+            zz[f0] = sim.apply_points(inputs.vo_positions()[f0])
             info["alignment"] = {"scale": sim.scale, "R": sim.R.tolist(), "t": sim.t.tolist(),
-                                 "frames": params["align_frames"] or "all"}
+                                 "frames": params["align_frames"] or (
+                                     f"first {params['align_window_s']} s" if params["align_window_s"] else "all")}
             sensor, sig, idx = "vo_aligned", params["sigma_vo_position"], POS_IDX
         elif case.vo == "velocity":
             zz = vo_velocity_world(inputs, params["vo_velocity_first"])
@@ -335,7 +367,11 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
             raise ConfigError(f"paper_kf: vo must be one of none/position/aligned/velocity, got {case.vo!r}")
         zz = zz[:, axes]
         R = np.broadcast_to(sig**2 * np.eye(len(axes)), (n, len(axes), len(axes))).copy()
-        out.append(Measurement(sensor, selection_matrix([idx[a] for a in axes]), zz, R))
+        re = tuple(np.array(sg.frames) for sg in inputs.vo_segments[1:] if not sg.anchored) \
+            if case.vo in ("position", "aligned") else ()
+        out.append(Measurement(sensor, selection_matrix([idx[a] for a in axes]), zz, R, re))
+        if re:
+            info["vo_reanchored_segments"] = len(re)
     if not params["update_at_first_frame"]:
         for m in out:
             m.z[..., 0, :] = np.nan
@@ -390,13 +426,19 @@ def run_paper_kf(inputs: FusionInputs, case: FusionCase) -> FusionResult:
     kf.P = P0.copy()
     I6 = np.eye(6)
     masks = [m.mask for m in meas]
+    anchors = [{int(f[0]): f for f in m.reanchor} for m in meas]
+    meas = [Measurement(m.sensor, m.H, m.z.copy(), m.R) if a else m for m, a in zip(meas, anchors)]
     xs = np.zeros((n, 6))
     Ps = np.zeros((n, 6, 6))
     rec = UpdateRecorder()
     for k in range(n):
         if k > 0 or p["predict_at_first_frame"]:
             kf.predict()
-        for m, mask in zip(meas, masks):
+        for m, mask, anc in zip(meas, masks, anchors):
+            if k in anc:  # re-anchor a causally placed VO segment at the current estimate; no update here
+                f = anc[k]
+                m.z[f] += (m.H @ kf.x[:, 0]) - m.z[k]
+                continue
             if not mask[k]:
                 continue
             P_prior = kf.P.copy()

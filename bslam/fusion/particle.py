@@ -206,7 +206,7 @@ def _rz_apply(dpsi, v):
 
 
 def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: ParticleConfig | None = None, *,
-                        rng: np.random.Generator) -> ParticleResult:
+                        rng: np.random.Generator, segment=None) -> ParticleResult:
     """Run the particle filter (see the module docstring).
 
     Parameters
@@ -215,6 +215,9 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
     gnss_pos : (N,3) fixes [m] (NaN rows: none); gnss_cov : scalar std [m] or (N,3,3)
     R0 : (3,3) prior VO orientation in the world; config : :class:`ParticleConfig`
     rng : numpy Generator (all draws; same seed, same result)
+    segment : (N,) VO tracking segment per frame (None: one); no VO displacement across a boundary; at
+        each restart ``lam`` and ``dpsi`` are drawn again from their priors (VO-unit motion states are
+        re-expressed at the prior scale)
     """
     from bslam.fusion.nonlinear import make_model, wrap_angle
 
@@ -229,6 +232,12 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
     has_fix = np.all(np.isfinite(g), axis=1)
     dvo = np.full((N, 3), np.nan)
     dvo[1:] = (vo[1:] - vo[:-1]) @ R0.T  # VO displacement in world-rotated VO axes [VO units]
+    starts = np.zeros(N, dtype=bool)
+    if segment is not None:
+        from bslam.fusion.inputs import same_segment_step, segment_starts
+
+        dvo[~same_segment_step(segment)] = np.nan
+        starts = segment_starts(segment)
     vo_ok = np.all(np.isfinite(dvo), axis=1)
     p0 = np.asarray(cfg.p0, dtype=np.float64) if cfg.p0 is not None else (g[0] if has_fix[0] else np.zeros(3))
 
@@ -265,16 +274,28 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
     resampled = np.zeros(N, dtype=bool)
     residuals = []
     last_rate = np.zeros(3)
+    carry_world = None  # per-particle world rate carried over a VO restart [m/s]
     t0 = time.perf_counter()
     for k in range(N):
+        if k > 0 and starts[k] and i_lam is not None:  # VO restart: new VO frame and scale
+            s_old, dpsi_old = np.exp(X[:, i_lam]), X[:, i_dpsi].copy()
+            if cfg.motion == "vo":
+                carry_world = _rz_apply(dpsi_old, np.broadcast_to(last_rate, (M, 3))) / s_old[:, None]
+            X[:, i_lam] = math.log(cfg.scale0) + cfg.sigma_lam0 * rng.standard_normal(M)
+            X[:, i_dpsi] = math.radians(cfg.sigma_dpsi0_deg) * rng.standard_normal(M)
+            if model is not None:
+                X[:, :n0] = model._reexpress(X[:, :n0], s_old, dpsi_old, np.exp(X[:, i_lam]))
         if k > 0:
             dt = t[k] - t[k - 1]
             if cfg.motion == "vo":
                 d = dvo[k] if vo_ok[k] else last_rate * dt
                 if vo_ok[k]:
                     last_rate = dvo[k] / dt
+                    carry_world = None
                 s = np.exp(X[:, i_lam])
                 step = _rz_apply(X[:, i_dpsi], np.broadcast_to(d, (M, 3))) / s[:, None]
+                if carry_world is not None:
+                    step = carry_world * dt
                 sd = math.sqrt((cfg.sigma_vo * dt) ** 2 + cfg.sigma_acc**2 * dt)  # VO noise + position diffusion
                 X[:, 0:3] += step + sd * rng.standard_normal((M, 3))
                 dist = np.linalg.norm(step, axis=1)
@@ -340,7 +361,7 @@ class ParticleMethod:
 
         a, vo, cfg, cov = velocity_model_inputs(inputs, self.case, self.config, self.sigma_gps)
         r = run_particle_filter(a["t_s"], vo, a["gnss_pos"], cov, R0=a["R0"], config=cfg,
-                                rng=np.random.default_rng(self.seed))
+                                rng=np.random.default_rng(self.seed), segment=a["segment"])
         rec = UpdateRecorder()
         for k, y, S in r.gnss_residuals:
             rec.add("gps", k, float(r.t_s[k]), y, S)

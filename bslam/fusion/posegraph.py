@@ -367,6 +367,10 @@ class PoseGraphMethod:
     def run(self, inputs: FusionInputs) -> FusionResult:
         from bslam.fusion.aware_ekf import fusion_arrays
 
+        if inputs.has_vo and inputs.n_vo_restarts:
+            raise FusionError(f"case {self.case.name!r}: the pose graph has one heading correction per window and "
+                              f"does not handle VO restarts yet ({inputs.n_vo_restarts} in this input); use a filter "
+                              "(aware_ekf, nonlinear, particle, paper_kf)")
         a = fusion_arrays(inputs, self.case)
         cov = a["gnss_cov"] if self.sigma_gps is None else float(self.sigma_gps)
         if self.window:

@@ -1,0 +1,161 @@
+"""VO segments: a VO that restarts in a new frame and scale is placed per segment, once, for every filter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.dso.interface import FrameStatus, VOResult, place_segments
+from bslam.errors import FusionError
+from bslam.fusion import FusionCase, FusionInputs, run_case
+from bslam.fusion.cases import paper_case
+from bslam.gnss.simulate import GnssConfig, simulate_gnss
+from bslam.trajectory import Trajectory, loop
+
+# three segments (frames [start, stop)), each in its own VO frame (its first camera) and scale [VO units/m]
+SEGMENTS = [(0, 110, 0.5), (116, 230, 2.0), (230, 330, 1.3)]  # a gap of 6 lost frames, then an immediate restart
+
+
+def _scene():
+    gt = loop([[0, 0], [15, 0], [15, 10], [0, 10]], speed_mps=4.0, corner_radius_m=3.0, n_frames=330, pitch_deg=-4.0)
+    n = len(gt)
+    T = np.full((n, 4, 4), np.nan)
+    seg = np.full(n, -1)
+    for j, (a, b, s) in enumerate(SEGMENTS):
+        T0inv = geo.invert(gt.T_world_cam[a])
+        Tj = T0inv @ gt.T_world_cam[a:b]  # the segment's VO frame = its first camera's frame
+        Tj[:, :3, 3] *= s
+        T[a:b] = Tj
+        seg[a:b] = j
+    rng = np.random.default_rng(3)
+    ok = seg >= 0
+    T[ok, :3, 3] += 0.002 * rng.standard_normal((ok.sum(), 3))
+    fixes = simulate_gnss(gt, GnssConfig(sigma_h_m=0.8, sigma_v_m=1.2, period_frames=5), rng=np.random.default_rng(4))
+    return gt, fixes, T, seg
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return _scene()
+
+
+def _rotated_into_world(gt, T):
+    """The same VO poses with each segment's frame turned into world axes (origin and VO units kept)."""
+    out = T.copy()
+    for a, b, _s in SEGMENTS:
+        R = gt.T_world_cam[a][:3, :3]
+        out[a:b] = geo.make_pose(R @ T[a:b, :3, :3], T[a:b, :3, 3] @ R.T)
+    return out
+
+
+CASES = [
+    paper_case("vo-position", gps_period_frames=5),
+    paper_case("vo-velocity", gps_period_frames=5),
+    paper_case("vo-velocity", gps_period_frames=5, lever_arm_cam=[0.0, -1.2, 0.3]),
+    FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", params={"sigma_gps_m": 0.8}),
+    FusionCase("aware-pos", method="aware_ekf", gps="xy", vo="position", params={"sigma_gps_m": 0.8}),
+    FusionCase("aware-rts", method="aware_ekf_rts", gps="xy", vo="velocity", params={"sigma_gps_m": 0.8}),
+    FusionCase("ctrv", method="ctrv_ukf", gps="xy", vo="velocity", params={"aware": True, "sigma_gps_m": 0.8}),
+    FusionCase("ca", method="ca_ekf", gps="xy", vo="velocity", params={"aware": True, "sigma_gps_m": 0.8}),
+    FusionCase("pf", method="particle", gps="xy", vo="velocity", params={"n_particles": 300, "sigma_gps_m": 0.8}),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_each_filter_equals_the_filter_on_the_correct_placement(scene, case):
+    gt, fixes, T, seg = scene
+    a = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt, vo_placement="oracle")
+    # the correct placement given another way: VO frames in world axes, placed by a translation only
+    Tb = _rotated_into_world(gt, T)
+    b = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=Tb, vo_segment=seg, gt=gt,
+                     T_world_vo={j: geo.make_pose(None, gt.positions[a]) for j, (a, _b, _s) in enumerate(SEGMENTS)})
+    ra, rb = run_case(case, a), run_case(case, b)
+    assert np.all(np.isfinite(ra.positions_world)) and np.all(np.isfinite(rb.positions_world))
+    np.testing.assert_allclose(ra.rmse(gt), rb.rmse(gt), rtol=1e-9, atol=1e-9)
+
+
+def test_placement_per_segment_is_what_the_filters_see(scene):
+    gt, fixes, T, seg = scene
+    a = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt, vo_placement="oracle")
+    p = a.vo_positions_world()
+    for a0, b0, s in SEGMENTS:  # raw (unscaled) VO placed at each segment's first ground-truth pose
+        want = gt.positions[a0] + (gt.positions[a0:b0] - gt.positions[a0]) * s
+        np.testing.assert_allclose(p[a0:b0], want, atol=0.02)
+    assert np.all(np.isnan(p[110:116]))
+    # a velocity is never differenced across a boundary (nor over the gap)
+    v = a.vo_velocity_world("skip")
+    assert np.all(np.isnan(v[[0, 110, 116, 230]]))
+    assert np.all(np.isfinite(v[[1, 109, 117, 229, 231]]))
+    res = run_case(paper_case("vo-velocity"), a)
+    assert len(res.updates["vo_velocity"]) == 330 - 6 - 3 + 1  # frame 0 (zero velocity) + steps inside segments
+    # ignoring the segments (one frame for all, as before) gets the later segments badly wrong
+    one = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, gt=gt)
+    ok = seg >= 0
+
+    def rot_err_deg(inp):
+        dR = np.swapaxes(inp.vo_rotations_world()[ok], -1, -2) @ gt.T_world_cam[ok][:, :3, :3]
+        return np.degrees(np.arccos(np.clip((np.trace(dR, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+    assert rot_err_deg(a).max() < 1e-4  # arccos round-off
+    assert rot_err_deg(one)[seg[ok] > 0].max() > 30.0
+
+
+def test_causal_placement_uses_no_ground_truth_after_the_first_pose(scene):
+    gt, fixes, T, seg = scene
+    status = np.where(seg >= 0, FrameStatus.TRACKED, FrameStatus.LOST)
+    vo = VOResult(gt.t_s, T, status, np.zeros(len(gt), dtype=bool), segment=seg)
+    causal = place_segments(vo, gt)
+    oracle = place_segments(vo, gt, placement="oracle")
+    assert [s.source for s in causal] == ["ground_truth", "chained", "chained"]
+    assert [s.source for s in oracle] == ["ground_truth"] * 3
+    # oracle: each segment at its own origin's ground truth
+    for s, (a, _b, _sc) in zip(oracle, SEGMENTS):
+        np.testing.assert_allclose(s.world_from_vo.R, gt.T_world_cam[a][:3, :3], atol=1e-12)
+    # causal: changing the ground truth after the first frame changes nothing
+    T2 = gt.T_world_cam.copy()
+    T2[1:, :3, 3] += 50.0
+    gt2 = Trajectory(gt.t_s, T2)
+    causal2 = place_segments(vo, gt2)
+    for s1, s2 in zip(causal, causal2):
+        np.testing.assert_allclose(s1.world_from_vo.R, s2.world_from_vo.R, atol=1e-12)
+        np.testing.assert_allclose(s1.world_from_vo.t, s2.world_from_vo.t, atol=1e-12)
+    # chained rotation: the last placed camera of the previous segment
+    last = causal[0].world_from_vo.apply_poses(T[109])
+    np.testing.assert_allclose(causal[1].world_from_vo.R, last[:3, :3], atol=1e-12)
+
+
+def test_scale_aware_filter_reopens_scale_at_each_restart(scene):
+    gt, fixes, T, seg = scene
+    inp = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)  # causal placement
+    res = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", params={"sigma_gps_m": 0.8}), inp)
+    lam_std = res.extras["scale_std_rel"]
+    for j, (a, b, s) in enumerate(SEGMENTS):
+        if j:  # re-opened: the prior std of log-scale (1.0) again, not the old segment's
+            assert lam_std[a] > 0.9
+        assert abs(res.extras["scale"][b - 1] / s - 1) < 0.1, (j, res.extras["scale"][b - 1], s)
+    assert np.all(np.isfinite(res.positions_world))
+    assert np.sqrt(np.mean(np.sum(res.position_errors(gt)[:, :2] ** 2, axis=1))) < 1.5
+
+
+def test_paper_kf_vo_position_reanchors_causal_segments(scene):
+    gt, fixes, T, seg = scene
+    causal = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
+    case = paper_case("vo-position", gps_period_frames=5)
+    res = run_case(case, causal)
+    assert res.extras["vo_reanchored_segments"] == 2
+    assert len(res.updates["vo_position"]) == 330 - 6 - 2  # no update at the two anchor frames
+    assert np.all(np.isfinite(res.positions_world))
+    # the batch KF cannot re-anchor: a clear error, not a wrong number
+    with pytest.raises(FusionError, match="re-anchored"):
+        run_case(paper_case("vo-position", gps_period_frames=5, method="paper_kf_numpy"), causal)
+
+
+def test_pose_graph_refuses_restarts_clearly(scene):
+    gt, fixes, T, seg = scene
+    inp = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
+    with pytest.raises(FusionError, match="restarts"):
+        run_case(FusionCase("pg", method="posegraph", gps="xy", vo="velocity"), inp)
+    assert math.isfinite(inp.n_vo_restarts) and inp.n_vo_restarts == 2
