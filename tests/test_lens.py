@@ -75,3 +75,26 @@ def test_dso_camera_txt_lines():
     assert cam.dso_camera_txt().splitlines()[0].split()[0] == "RadTan"
     with pytest.raises(InputError, match="k3"):
         RADTAN.dso_camera_txt()
+
+
+def test_experiment_camera_lens_stereo_and_outputs_keys():
+    from bslam.errors import ConfigError
+    from bslam.experiment.config import experiment_from_dict
+
+    cfg = experiment_from_dict({"camera": {"width": 96, "height": 72, "fx": 40.0, "model": "equidistant",
+                                           "distortion": [0.01, 0.0, 0.0, 0.0], "stereo_baseline_m": 0.12},
+                                "render": {"outputs": ["depth", "flow"]}, "vo": {"backend": "synthetic"}})
+    cam = cfg.camera.camera()
+    assert cam.model == "equidistant" and cam.distortion == (0.01, 0.0, 0.0, 0.0) and cam.fx == 40.0
+    assert np.allclose(cfg.camera.rig(), [[1, 0, 0, 0.12], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    assert cfg.render.outputs == ["depth", "flow"]
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.02, 0.0]
+    cfg = experiment_from_dict({"camera": {"T_cam0_cam1": T.ravel().tolist()}, "vo": {"backend": "synthetic"}})
+    assert np.allclose(cfg.camera.rig(), T) and cfg.camera.camera().is_pinhole
+    for bad, key in (({"camera": {"model": "radtan", "distortion": [0.1]}}, "distortion"),
+                     ({"camera": {"model": "kb"}}, "model"),
+                     ({"camera": {"T_cam0_cam1": [1.0] * 16}}, "T_cam0_cam1"),
+                     ({"render": {"outputs": ["albedo"]}}, "outputs")):
+        with pytest.raises(ConfigError, match=key):
+            experiment_from_dict({**bad, "vo": {"backend": "synthetic"}})

@@ -30,6 +30,18 @@ def register(sub) -> None:
     g.add_argument("--fov", type=float, help="horizontal field of view [deg] (default: XML sensor's, else 70)")
     g.add_argument("--cx", type=float, help="principal point x, continuous pixel coords (default W/2)")
     g.add_argument("--cy", type=float, help="principal point y, continuous pixel coords (default H/2)")
+    g.add_argument("--lens", choices=("pinhole", "radtan", "equidistant"), default="pinhole",
+                   help="lens model rendered per ray: radtan (OpenCV k1 k2 p1 p2 k3) or equidistant fisheye "
+                        "(k1 k2 k3 k4, up to 180+ deg); default pinhole")
+    g.add_argument("--distortion", type=float, nargs="+", metavar="K", help="the lens model's coefficients")
+    g.add_argument("--focal", type=float, metavar="F", help="focal length [px] (fx = fy), e.g. for a fisheye "
+                                                           "(default: from --fov as for a pinhole)")
+    g.add_argument("--stereo-baseline", type=float, metavar="M",
+                   help="also render a second camera M metres to the right into SEQ/cam1 (same time model)")
+    g = p.add_argument_group("dense ground truth (per frame, formats in bslam.sequence)")
+    g.add_argument("--outputs", nargs="+", choices=("depth", "normals", "flow"), default=[],
+                   help="depth (range [m], float32 .npy), normals (camera frame), flow (forward to the next frame, "
+                        "with a visibility mask)")
     g = p.add_argument_group("renderer")
     g.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16; ldsampler rounds up to 4^k)")
     g.add_argument("--sampler", default="ldsampler", help="ldsampler (default), independent, stratified, "
@@ -138,12 +150,25 @@ def _run(args) -> int:
     timing = SensorTiming(exposure_ms=phot.exposure_ms, line_delay_us=args.rolling_shutter_line_delay_us,
                           readout=args.readout, motion_blur=args.motion_blur, time_samples=args.time_samples)
     out = args.out or str(Path("renders") / Path(args.scene).stem)
+    extra = {}
+    if args.lens != "pinhole" or args.distortion or args.focal:
+        extra["lens"] = {"model": args.lens, "distortion": list(args.distortion or []), "focal_px": args.focal}
+    if args.outputs:
+        extra["outputs"] = list(args.outputs)
+    if args.stereo_baseline:
+        if args.stereo_baseline < 0:
+            raise InputError(f"--stereo-baseline must be > 0, got {args.stereo_baseline}")
+        import numpy as np
+
+        T01 = np.eye(4)
+        T01[0, 3] = args.stereo_baseline
+        extra["T_cam0_cam1"] = T01
     seq = render_scene(args.scene, out, trajectory=args.trajectory, frames=args.frames, fps=args.fps,
                        width=args.width, height=args.height, fov_x_deg=args.fov, cx=args.cx, cy=args.cy,
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=args.max_depth, timing=timing, photometric=phot,
-                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise)
+                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise, **extra)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
           f"fx={c.fx:.3f} cx={c.cx:.3f} cy={c.cy:.3f}")

@@ -8,8 +8,8 @@ An experiment file has one table per stage; every key is optional (defaults belo
 
     [scene]        name = "city_loop"   # shipped world name, or a Mitsuba XML path (relative to this file)
     [trajectory]   source = "default"   # "default" (the scene's), "file", "straight", "loop"
-    [camera]       width = 424  height = 320  fov_x_deg = 70.0
-    [render]       spp = 16  sampler = "ldsampler"  options = {...}
+    [camera]       width = 424  height = 320  fov_x_deg = 70.0  model = "pinhole"  stereo_baseline_m = 0.0
+    [render]       spp = 16  sampler = "ldsampler"  outputs = ["depth", "normals", "flow"]  options = {...}
     [effects]      photometric = {...}  timing = {...}
     [gnss]         sigma_h_m = 1.0 ...  (any :class:`bslam.gnss.simulate.GnssConfig` key), or file = "log.nmea"
     [imu]          enabled = true  rate_hz = 200 ...  (any :class:`bslam.imu.ImuConfig` key; off by default)
@@ -109,6 +109,14 @@ class CameraConfig:
     fy: float = 0.0  #: 0 = fx
     cx: float = -1.0  #: principal point [px, continuous coordinates]; < 0 = image centre
     cy: float = -1.0
+    #: lens: "pinhole", "radtan" (OpenCV k1 k2 p1 p2 k3) or "equidistant" (fisheye k1 k2 k3 k4), rendered per ray;
+    #: fov_x_deg then sets f as for a pinhole (f = W / 2 / tan(fov / 2)): give fx for a wide fisheye
+    model: str = "pinhole"
+    distortion: list[float] = field(default_factory=list)  #: the model's coefficients (OpenCV order)
+    #: stereo: a second camera (same intrinsics and time model) this far to the right of camera 0 [m]; 0 = mono
+    stereo_baseline_m: float = 0.0
+    #: stereo with a general extrinsic: T_cam0_cam1, 16 numbers row-major (cam1 -> cam0, CV axes, metres)
+    T_cam0_cam1: list[float] = field(default_factory=list)
 
     def validate(self, err):
         for k in ("width", "height"):
@@ -118,6 +126,46 @@ class CameraConfig:
             err("fov_x_deg", f"must be in [1, 179] degrees, got {self.fov_x_deg}")
         if self.fx < 0 or self.fy < 0:
             err("fx", "focal lengths must be >= 0 (0 = from the field of view)")
+        from bslam.camera import LENS_MODELS
+
+        if self.model not in LENS_MODELS:
+            err("model", f"must be one of {sorted(LENS_MODELS)}, got {self.model!r}")
+        n = len(LENS_MODELS[self.model])
+        if len(self.distortion) not in ((n, 4) if self.model == "radtan" else (n,)):
+            err("distortion", f"model {self.model!r} takes {n} coefficients ({' '.join(LENS_MODELS[self.model]) or 'none'}), "
+                              f"got {len(self.distortion)}")
+        if self.stereo_baseline_m < 0:
+            err("stereo_baseline_m", f"must be >= 0, got {self.stereo_baseline_m}")
+        if self.T_cam0_cam1 and (len(self.T_cam0_cam1) != 16 or self.stereo_baseline_m > 0):
+            err("T_cam0_cam1", "must be 16 numbers (a row-major 4x4), and not given together with stereo_baseline_m")
+        if len(self.T_cam0_cam1) == 16:
+            import numpy as np
+
+            from bslam.errors import PoseError
+            from bslam.geometry import validate_poses
+
+            try:
+                validate_poses(np.reshape(self.T_cam0_cam1, (4, 4)), "T_cam0_cam1")
+            except PoseError as e:
+                err("T_cam0_cam1", str(e))
+
+    def with_lens(self, camera):
+        """``camera`` (pinhole intrinsics) with this section's lens model and coefficients."""
+        import dataclasses as _dc
+
+        return _dc.replace(camera, model=self.model, distortion=tuple(self.distortion))
+
+    def rig(self):
+        """``T_cam0_cam1`` (4,4) of the stereo rig, or ``None`` (mono)."""
+        import numpy as np
+
+        if self.T_cam0_cam1:
+            return np.reshape(np.array(self.T_cam0_cam1, dtype=np.float64), (4, 4))
+        if self.stereo_baseline_m > 0:
+            T = np.eye(4)
+            T[0, 3] = self.stereo_baseline_m  # camera 1 to the right (+x of camera 0)
+            return T
+        return None
 
     def camera(self):
         from bslam.camera import Camera
@@ -126,9 +174,9 @@ class CameraConfig:
         cy = None if self.cy < 0 else self.cy
         if self.fx > 0:
             fy = self.fy if self.fy > 0 else self.fx
-            return Camera(self.width, self.height, self.fx, fy,
-                          self.width / 2.0 if cx is None else cx, self.height / 2.0 if cy is None else cy)
-        return Camera.from_fov(self.width, self.height, self.fov_x_deg, cx=cx, cy=cy)
+            return self.with_lens(Camera(self.width, self.height, self.fx, fy,
+                                         self.width / 2.0 if cx is None else cx, self.height / 2.0 if cy is None else cy))
+        return self.with_lens(Camera.from_fov(self.width, self.height, self.fov_x_deg, cx=cx, cy=cy))
 
 
 @dataclass
@@ -141,6 +189,8 @@ class RenderConfig:
     seed: int = -1  #: render seed; -1 = the experiment seed
     rgb: bool = False  #: write RGB frames instead of grayscale
     denoise: bool = False  #: feature-guided denoising of each frame (bslam.render.denoise): fewer spp, clean frames
+    #: dense ground truth per frame, any of "depth" (range [m]), "normals", "flow" (formats: bslam.sequence)
+    outputs: list[str] = field(default_factory=list)
     options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
 
     def validate(self, err):
@@ -150,6 +200,9 @@ class RenderConfig:
 
         if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
             err("max_depth", f"must be in [1, {MAX_DEPTH_LIMIT}] (bslam_path unrolls its path), got {self.max_depth}")
+        bad = [o for o in self.outputs if o not in ("depth", "normals", "flow")]
+        if bad:
+            err("outputs", f"unknown {bad}; choose from ['depth', 'normals', 'flow']")
 
 
 @dataclass

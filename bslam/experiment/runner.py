@@ -266,6 +266,10 @@ class _Run:
             except (TypeError, ValueError) as e:
                 raise ConfigError(f"{self.cfg.source_file or 'experiment'}: effects.timing: {e}") from None
         opts = {k: v for k, v in rc.options.items() if k != "force"}
+        if rc.outputs:
+            kwargs["outputs"] = list(rc.outputs)
+        if self.cfg.camera.rig() is not None:
+            kwargs["T_cam0_cam1"] = self.cfg.camera.rig()
         seq = _call(render_sequence, {**kwargs, **opts}, "render", self.scene(), self.gt(),
                     self.cfg.camera.camera(), self.p["sequence"], progress=self.progress)
         return {"n_frames": len(seq)}

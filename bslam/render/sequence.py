@@ -450,7 +450,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
                  width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
                  cx: float | None = None, cy: float | None = None, up_axis: str | None = None,
                  params: dict | None = None, sun=None, sun_ahead_elevation_deg: float | None = None,
-                 **render_kwargs) -> Sequence:
+                 lens: dict | None = None, **render_kwargs) -> Sequence:
     """Load a world or XML (``bslam.scenes.load_scene``), pick the camera and trajectory, render the sequence.
 
     Parameters
@@ -463,7 +463,10 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     width, height, fov_x_deg, cx, cy : intrinsics (see :func:`camera_for_scene`)
     up_axis, params, sun : passed to ``load_scene``
     sun_ahead_elevation_deg : put the sun straight ahead of the first frame at this elevation (contre-jour)
-    render_kwargs : passed to :func:`render_sequence` (spp, seed, gray, timing, photometric, overwrite, ...)
+    lens : ``{"model": "radtan" | "equidistant", "distortion": [...], "focal_px": f (optional, replaces fx = fy)}``:
+        render through that lens model (:class:`bslam.camera.Camera`)
+    render_kwargs : passed to :func:`render_sequence` (spp, seed, gray, timing, photometric, overwrite, outputs,
+        T_cam0_cam1, ...)
     """
     from bslam.scenes import load_scene
     from bslam.scenes.sun import sun_ahead
@@ -488,4 +491,11 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
         handle = load_scene(source, up_axis=up_axis, params=params,
                             sun=sun_ahead(traj, 0, elevation_deg=float(sun_ahead_elevation_deg)))
     cam = camera_for_scene(handle, width, height, fov_x_deg, cx, cy)
+    if lens:
+        import dataclasses
+
+        f = lens.get("focal_px")
+        cam = dataclasses.replace(cam, model=str(lens.get("model", "pinhole")),
+                                  distortion=tuple(lens.get("distortion") or ()),
+                                  **({} if f is None else {"fx": float(f), "fy": float(f)}))
     return render_sequence(handle, traj, cam, out_dir, frames=frames, **render_kwargs)
