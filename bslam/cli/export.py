@@ -1,19 +1,23 @@
-"""``bslam export SEQ_DIR --format euroc|tum-mono|kitti --out DIR``: a sequence in other systems' layouts."""
+"""``bslam export SEQ_DIR --format euroc|tum-mono|kitti|rosbag2|mcap --out DIR``: a sequence in other systems' layouts."""
 
 from __future__ import annotations
 
-FORMATS = ("euroc", "tum-mono", "kitti")  # = bslam.dso.export.EXPORT_FORMATS (kept literal: fast --help)
+FORMATS = ("euroc", "tum-mono", "kitti", "rosbag2", "mcap")  # = bslam.dso.export.EXPORT_FORMATS (kept literal: fast --help)
 
 
 def register(sub) -> None:
-    p = sub.add_parser("export", help="write a sequence in the EuRoC, TUM monoVO or KITTI odometry layout")
+    p = sub.add_parser("export", help="write a sequence in the EuRoC, TUM monoVO or KITTI odometry layout, or as a ROS 2 bag / MCAP")
     p.add_argument("seq_dir", metavar="SEQ_DIR", help="sequence folder")
     p.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--zip", action="store_true", help="tum-mono: images.zip instead of images/")
     p.add_argument("--no-photometric", action="store_true", help="tum-mono: leave out pcalib.txt / vignette.png")
-    p.add_argument("--t0-ns", type=int, default=0, help="euroc: nanoseconds added to every stamp (default 0)")
+    p.add_argument("--t0-ns", type=int, default=0, help="euroc, rosbag2, mcap: nanoseconds added to every stamp (default 0)")
     p.add_argument("--kitti-name", default="00", help="kitti: sequence name (default 00)")
+    p.add_argument("--imu", default=None, metavar="CSV",
+                   help="rosbag2/mcap: IMU CSV (default: the run folder's imu/imu.csv when present)")
+    p.add_argument("--gnss", default=None, metavar="CSV",
+                   help="rosbag2/mcap: GNSS CSV (default: the run folder's gnss/fixes.csv when present)")
     p.set_defaults(func=_run)
 
 
@@ -29,6 +33,8 @@ def _run(args) -> int:
         opts["t0_ns"] = args.t0_ns
     elif args.fmt == "kitti":
         opts["name"] = args.kitti_name
+    elif args.fmt in ("rosbag2", "mcap"):
+        opts.update(t0_ns=args.t0_ns, imu=args.imu, gnss=args.gnss)
     paths = export_sequence(args.seq_dir, args.fmt, args.out, **opts)
     for k, v in paths.items():
         print(f"{k}: {v}")

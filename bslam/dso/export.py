@@ -30,9 +30,7 @@ skipped, so an interrupted export resumes.
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +41,7 @@ from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.datasets import open_sequence
 from bslam.errors import FileFormatError, InputError
-from bslam.fsutil import atomic_write_bytes, atomic_write_text
+from bslam.fsutil import atomic_output, atomic_write_bytes, atomic_write_text, check_output_dir, os_errors
 from bslam.sequence import Sequence, read_png, write_frame_png, write_times
 from bslam.trajectory import Trajectory, write_tum
 
@@ -67,7 +65,7 @@ __all__ = [
     "export_sequence",
 ]
 
-EXPORT_FORMATS = ("euroc", "tum-mono", "kitti")
+EXPORT_FORMATS = ("euroc", "tum-mono", "kitti", "rosbag2", "mcap")
 
 EUROC_GT_HEADER = (
     "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
@@ -116,13 +114,18 @@ def _up_to_date(dst: Path, src: Path) -> bool:
 
 
 def _export_frame_bytes(seq: Sequence, k: int) -> bytes:
-    """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is)."""
+    """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is).
+
+    The frame is decoded first, as ``bslam vo`` reads it: a truncated or corrupt PNG, or one of another
+    size than ``camera.json``, raises :class:`FileFormatError` naming the file instead of being copied.
+    """
     src = seq.frame_path(k)
+    img = seq.load_frame(k, gray=False)
     if seq.frames_as_stored and _png_is_gray8(src):  # (a dataset reader may undistort the stored file)
         return src.read_bytes()
     import cv2
 
-    img = _gray8(seq.load_frame(k, gray=False))
+    img = _gray8(img)
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise FileFormatError("PNG encoding failed", src)
@@ -153,21 +156,11 @@ def _write_image_folder(seq: Sequence, folder: Path, names: list[str]) -> Path:
 
 def _write_image_zip(seq: Sequence, zip_path: Path, names: list[str]) -> Path:
     """All frames as ``<name>.png`` members of an uncompressed zip (PNG is compressed already)."""
-    zip_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{zip_path.name}.", suffix=".tmp", dir=zip_path.parent)
-    os.close(fd)
-    try:
+    with atomic_output(zip_path) as tmp:  # fsync, plain file mode, rename; removed on failure
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
             for k, n in enumerate(names):
                 info = zipfile.ZipInfo(f"{n}.png", date_time=(1980, 1, 1, 0, 0, 0))  # fixed date: same bytes
                 z.writestr(info, _export_frame_bytes(seq, k))
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, zip_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return zip_path
 
 
@@ -461,18 +454,35 @@ def write_kitti(seq, out_dir, name: str = "00") -> dict[str, Path]:
 
 # ----------------------------------------------------------------------------- dispatch
 
+def _write_rosbag2(seq, out_dir, **options) -> dict[str, Path]:
+    from bslam.dso.export_ros import write_rosbag2
+
+    return write_rosbag2(seq, Path(out_dir) / "rosbag2", **options)
+
+
+def _write_mcap(seq, out_dir, **options) -> dict[str, Path]:
+    from bslam.dso.export_ros import write_mcap
+
+    return write_mcap(seq, Path(out_dir) / "sequence.mcap", **options)
+
+
 def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
     """Export a sequence as ``fmt`` (one of :data:`EXPORT_FORMATS`) into ``out_dir``.
 
-    Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``; kitti ``name``.
+    Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``; kitti ``name``;
+    rosbag2 / mcap ``imu``, ``gnss`` (objects or CSV paths; default the run folder's), ``t0_ns``
+    (:mod:`bslam.dso.export_ros`: ``OUT/rosbag2/`` or ``OUT/sequence.mcap``).
     """
     seq = _as_sequence(seq)
     writers = {"euroc": (write_euroc, {"t0_ns"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),
-               "kitti": (write_kitti, {"name"})}
+               "kitti": (write_kitti, {"name"}), "rosbag2": (_write_rosbag2, {"imu", "gnss", "t0_ns"}),
+               "mcap": (_write_mcap, {"imu", "gnss", "t0_ns"})}
     if fmt not in writers:
         raise InputError(f"unknown export format {fmt!r}; one of {', '.join(EXPORT_FORMATS)}")
     fn, allowed = writers[fmt]
     unknown = set(options) - allowed
     if unknown:
         raise InputError(f"export format {fmt!r} takes options {sorted(allowed)}, got unknown {sorted(unknown)}")
-    return fn(seq, out_dir, **options)
+    check_output_dir(out_dir, "export folder")  # before any work
+    with os_errors(out_dir):
+        return fn(seq, out_dir, **options)

@@ -5,7 +5,8 @@ carry ``rate_hz`` and ``gravity_mps2``), then a header row and one row per sampl
 
     t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2[,bias columns]
 
-The optional true-bias columns (simulation only) are ``gyro_bias_{x,y,z}_radps`` and
+A ``# gyro_noise_density=x,y,z gyro_random_walk=... accel_noise_density=... accel_random_walk=...`` line
+records the simulated unit's noise figures (read into ``meta['config']``). The optional true-bias columns (simulation only) are ``gyro_bias_{x,y,z}_radps`` and
 ``accel_bias_{x,y,z}_mps2``. Body frame = camera frame (CV axes), see :mod:`bslam.imu.data`.
 """
 
@@ -24,6 +25,7 @@ __all__ = ["IMU_COLUMNS", "BIAS_COLUMNS", "write_imu_csv", "read_imu_csv"]
 IMU_COLUMNS = ("t_s", "gyro_x_radps", "gyro_y_radps", "gyro_z_radps", "accel_x_mps2", "accel_y_mps2", "accel_z_mps2")
 BIAS_COLUMNS = ("gyro_bias_x_radps", "gyro_bias_y_radps", "gyro_bias_z_radps",
                 "accel_bias_x_mps2", "accel_bias_y_mps2", "accel_bias_z_mps2")
+_NOISE_KEYS = ("gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk")
 _HEAD = ("# bslam imu csv v1: body = camera frame (x right, y down, z forward); gyro = angular rate [rad/s], "
          "accel = specific force incl. gravity [m/s^2]")
 
@@ -36,7 +38,12 @@ def write_imu_csv(path, imu: ImuData, biases: bool = True) -> Path:
     if with_b:
         parts += [imu.gyro_bias_radps, imu.accel_bias_mps2]
     data = np.hstack(parts)
-    lines = [_HEAD, f"# rate_hz={imu.rate_hz:.9g} gravity_mps2={imu.gravity_mps2:.9g}", ",".join(cols)]
+    lines = [_HEAD, f"# rate_hz={imu.rate_hz:.9g} gravity_mps2={imu.gravity_mps2:.9g}"]
+    cfg = imu.meta.get("config") or {}
+    if all(k in cfg for k in _NOISE_KEYS):  # the simulated unit's densities (x,y,z), for consumers' covariances
+        lines.append("# " + " ".join(f"{k}=" + ",".join(f"{float(v):.9g}" for v in np.broadcast_to(cfg[k], (3,)))
+                                     for k in _NOISE_KEYS))
+    lines.append(",".join(cols))
     lines += [f"{r[0]:.9f}," + ",".join(f"{v:.12g}" for v in r[1:]) for r in data]
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
@@ -58,11 +65,13 @@ def read_imu_csv(path) -> ImuData:
         if line.startswith("#"):
             for tok in line[1:].split():
                 k, eq, v = tok.partition("=")
-                if eq and k in ("rate_hz", "gravity_mps2"):
-                    try:
+                try:
+                    if eq and k in ("rate_hz", "gravity_mps2"):
                         meta[k] = float(v)
-                    except ValueError:
-                        raise FileFormatError(f"bad {k} value {v!r}", path, ln) from None
+                    elif eq and k in _NOISE_KEYS:
+                        meta.setdefault("config", {})[k] = [float(x) for x in v.split(",")]
+                except ValueError:
+                    raise FileFormatError(f"bad {k} value {v!r}", path, ln) from None
             continue
         if header is None:
             header = [c.strip() for c in line.split(",")]
