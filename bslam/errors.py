@@ -19,6 +19,8 @@ __all__ = [
     "VOError",
     "ExternalToolError",
     "FusionError",
+    "OutputError",
+    "RunFolderError",
 ]
 
 
@@ -79,3 +81,11 @@ class ExternalToolError(BslamError):
 
 class FusionError(BslamError):
     """A fusion filter received inconsistent inputs or diverged."""
+
+
+class OutputError(BslamError):
+    """An output file or folder cannot be written (not a folder, not writable, disk full); names the path."""
+
+
+class RunFolderError(OutputError):
+    """A run folder belongs to another experiment, is not a run folder, or another run is using it."""

@@ -32,7 +32,7 @@ def _cfg(tmp_path, **changes):
 def _mtimes(run_dir):
     return {p.relative_to(run_dir).as_posix(): p.stat().st_mtime_ns for p in run_dir.rglob("*")
             if p.is_file() and "stages" not in p.parts and p.name not in ("run.log", "config.toml", "config.json",
-                                                                         "versions.json")}
+                                                                         "versions.json", ".bslam_run.lock")}
 
 
 def test_rerun_redoes_nothing_and_fusion_change_redoes_fusion_onward(tmp_path):

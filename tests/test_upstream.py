@@ -413,3 +413,22 @@ def test_run_vo_and_cli_with_upstream_backend(seq, tmp_path, monkeypatch, fake, 
     monkeypatch.setenv("FAKE_DSO_MODE", "crash")
     rc = cli_main(["vo", str(seq.root), "--backend", "upstream", "--dso-bin", str(fake), "--out", str(out), "--force"])
     assert rc == 2 and "exit code 3" in capsys.readouterr().err
+
+
+def test_relative_out_gives_dso_absolute_paths_that_exist(seq, tmp_path, monkeypatch, fake, capsys):
+    """``bslam vo --out runs/x/vo.tum`` (relative, as ``bslam run``'s default run folder): DSO runs in its own
+    working folder, so every path it is given must be absolute (a relative one would point nowhere there)."""
+    use_truth(monkeypatch, seq, tmp_path)
+    monkeypatch.chdir(tmp_path)
+    rc = cli_main(["vo", "seq", "--backend", "upstream", "--dso-bin", str(fake), "--out", "runs/x/vo.tum",
+                   "--timeout", "60"])
+    assert rc == 0, capsys.readouterr().err
+    seen = json.loads((tmp_path / "runs" / "x" / "vo_work" / "run" / "args.json").read_text())
+    assert Path(seen["cwd"]) == tmp_path / "runs" / "x" / "vo_work" / "run"
+    paths = dict(a.split("=", 1) for a in seen["argv"][1:] if a.split("=", 1)[0] in ("files", "calib"))
+    assert set(paths) == {"files", "calib"}
+    for key, value in paths.items():
+        assert Path(value).is_absolute(), (key, value)
+        assert (Path(seen["cwd"]) / value).exists(), (key, value)  # as DSO resolves it, from its CWD
+    assert Path(paths["calib"]) == tmp_path / "runs" / "x" / "vo_work" / "dataset" / "camera.txt"
+    assert int(load_vo_result(tmp_path / "runs" / "x" / "vo.tum").tracked.sum()) == 5

@@ -46,6 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     except BslamError as e:
         print(f"bslam {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # one that no bslam function turned into an OutputError: still name the path
+        from bslam.fsutil import describe_os_error
+
+        print(f"bslam {args.command}: error: {describe_os_error(e)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"bslam {args.command}: interrupted (rerun the same command to resume)", file=sys.stderr)
         return 130

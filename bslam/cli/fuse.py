@@ -37,7 +37,9 @@ def register(sub) -> None:
     p.add_argument("--gnss-epoch", default=None,
                    help="NMEA: UTC time (ISO 8601) of t = 0 (default bslam's writer epoch 2019-02-25T12:00:00Z)")
     p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("LAT", "LON", "ALT"),
-                   help="ENU origin of the world (WGS84); default the CSV's own / bslam's default for NMEA")
+                   help="ENU origin of the world (WGS84); default: a bslam CSV's origin line, else bslam's "
+                        "default origin (lat 52.4064 lon 16.9252 alt 100 m, the one 'bslam gnss' uses) - also "
+                        "for NMEA logs and lat/lon-only CSVs; the origin used is printed")
     p.add_argument("--periods", default=None, help="gps-period-sweep: comma-separated periods in frames")
     p.add_argument("--no-gps", action="store_true", help="GPS off: no GNSS updates (VO only; --gnss not needed)")
     p.add_argument("--conventions", choices=("bslam", "paper"), default=None,
@@ -92,6 +94,7 @@ def _run(args) -> int:
                    gps_period_frames=args.gps_period_frames, initialized=args.initialized, method=args.method,
                    gps="none" if args.no_gps else args.gps_axes, params=params, gnss_epoch=epoch, sweep_periods=periods,
                    gnss_origin=GeodeticOrigin(*args.origin) if args.origin else None)
+    print(f"GNSS ENU origin: {m['inputs'].get('gnss_origin', '?')}")
     if args.case != "gps-period-sweep":
         r = m["rmse_m"]
         print(f"{m['case']}: RMSE x {r['x']:.3f} m, y {r['y']:.3f} m, z {r['z']:.3f} m over {m['n_frames']} frames; "

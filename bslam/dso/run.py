@@ -6,7 +6,6 @@ import hashlib
 import inspect
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from bslam.datasets import open_sequence
 from bslam.dso.interface import VOResult, get_backend
 from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
 from bslam.errors import ConfigError, FileFormatError, VOError
+from bslam.fsutil import check_output_file, os_errors
 from bslam.sequence import Sequence
 
 __all__ = ["run_vo", "sequence_fingerprint", "backend_settings"]
@@ -65,7 +65,9 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
     backend : registered backend name (``builtin``, ``upstream``, ...; see ``backend_names()``)
     settings : keyword settings for the backend (unknown keys raise :class:`ConfigError`)
     out : TUM path of the result (sidecars next to it, :func:`bslam.dso.io.save_vo_result`). A backend
-        with a ``work_dir`` setting gets ``<out stem>_work/`` next to it unless one is given.
+        with a ``work_dir`` setting gets ``<out stem>_work/`` next to it unless one is given. Checked
+        before the VO runs (:func:`bslam.fsutil.check_output_file`): an unwritable location raises
+        :class:`~bslam.errors.OutputError` at once.
     resume : with ``out`` already holding a complete result of the same backend, settings and
         sequence (same frames), load it instead of running again
 
@@ -87,7 +89,7 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
     run_info = {"backend": backend, "settings": json.loads(_canon(settings)), "sequence": str(seq.root),
                 "sequence_fingerprint": fp}
     if out is not None:
-        out = Path(out)
+        out = check_output_file(out, "VO result")  # before any work: a VO run can take long
         if resume and sidecar_paths(out)["meta"].exists():
             try:
                 prev = load_vo_result(out)
@@ -101,7 +103,8 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
                     return prev
         if "work_dir" in names and "work_dir" not in settings:
             settings["work_dir"] = out.with_name(f"{out.stem}_work")
-    result = runner(seq, **settings)
+    with os_errors(out, "cannot read or write"):
+        result = runner(seq, **settings)
     if not isinstance(result, VOResult):
         raise VOError(f"VO backend {backend!r} returned {type(result).__name__}, not a VOResult")
     if len(result.t_s) != len(seq):

@@ -117,9 +117,10 @@ def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | Non
         raise InputError(f"mode must be 0, 1 or 2, got {mode!r}")
     if mode == 0 and not dataset.photometric:
         raise InputError("mode=0 (full photometric calibration) needs pcalib.txt and vignette.png in the sequence")
-    args = [str(binary), f"files={dataset.files_arg}", f"calib={dataset.camera}"]
+    # absolute paths: the binary runs in another working folder (its own run/ folder, for result.txt)
+    args = [str(binary), f"files={_abs(dataset.files_arg)}", f"calib={_abs(dataset.camera)}"]
     if dataset.photometric and mode == 0:
-        args += [f"gamma={dataset.pcalib}", f"vignette={dataset.vignette}"]
+        args += [f"gamma={_abs(dataset.pcalib)}", f"vignette={_abs(dataset.vignette)}"]
     args += [f"preset={preset}", f"mode={mode}", "nogui=1"]
     if quiet:
         args.append("quiet=1")
@@ -140,6 +141,11 @@ def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | Non
             raise InputError(f"extra DSO flag {k!r} is set by bslam")
         args.append(f"{k}={v}")
     return args
+
+
+def _abs(p) -> str:
+    """``p`` as an absolute, normalised path (no trailing slash: DSO reads times.txt from files='s parent)."""
+    return os.path.abspath(os.fspath(p))
 
 
 @dataclass(frozen=True)
@@ -286,9 +292,10 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
     binary = find_dso_binary(dso_bin)
     own_tmp = work_dir is None
     work = Path(tempfile.mkdtemp(prefix="bslam_dso_")) if own_tmp else Path(work_dir)
+    work = work.absolute()  # DSO runs in work/run: every path it is given must not depend on our CWD
     keep = (not own_tmp) if keep_work is None else bool(keep_work)
     work.mkdir(parents=True, exist_ok=True)
-    log = Path(log_path) if log_path is not None else work / "dso.log"
+    log = Path(log_path).absolute() if log_path is not None else work / "dso.log"
     if timeout_s is None:
         timeout_s = 120.0 + 2.0 * len(seq)
     try:

@@ -203,16 +203,14 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
     position NEES), ``innovations.csv`` (every update: innovation, S diagonal, NIS) and
     ``metrics.json``. The case ``gps-period-sweep`` writes ``sweep.csv`` and ``metrics.json``.
     """
-    from pathlib import Path
-
-    from bslam.fsutil import atomic_write_json, atomic_write_text
+    from bslam.fsutil import atomic_write_json, atomic_write_text, check_output_dir
     from bslam.geometry import make_pose
     from bslam.gnss.fixes import DEFAULT_ORIGIN
-    from bslam.gnss.io import DEFAULT_EPOCH
+    from bslam.gnss.io import DEFAULT_EPOCH, describe_origin
     from bslam.gnss.pipeline import read_gnss_file
     from bslam.trajectory import Trajectory, read_tum, write_tum
 
-    out_dir = Path(out_dir)
+    out_dir = check_output_dir(out_dir, "fusion output folder")  # before any work
     gt = read_tum(gt_path)
     if gnss_path is None and gps != "none":
         raise InputError(f"fuse: GNSS fixes are needed for gps={gps!r} (give a GNSS file, or gps='none': GPS off)")
@@ -223,7 +221,8 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
         T_vo = vo_poses_at_frames(read_tum(vo_path), gt.t_s)
     inputs = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt,
                           meta={"gt": str(gt_path), "gnss": str(gnss_path) if gnss_path is not None else None,
-                                "vo": str(vo_path) if vo_path else None})
+                                "vo": str(vo_path) if vo_path else None,
+                                "gnss_origin": describe_origin(fixes) if fixes is not None else None})
     params = dict(params or {})
     if case == "gps-period-sweep":
         base = "vo-velocity" if vo_path is not None else "gps"

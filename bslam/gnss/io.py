@@ -7,7 +7,9 @@ CSV (``write_gnss_csv`` / ``read_gnss_csv``)
         t_s,e_m,n_m,u_m,cov_ee,cov_en,cov_eu,cov_nn,cov_nu,cov_uu,lat_deg,lon_deg,alt_m,t_valid_s,quality,num_sats
 
     Reading needs ``t_s`` and either ``e_m,n_m,u_m`` or ``lat_deg,lon_deg,alt_m`` (converted to ENU
-    at the origin: the file's, the one given, or the first fix); the covariance columns are
+    at the origin: the one given, else the file's, else :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN` -
+    the origin ``bslam gnss`` and simulated runs use; ``meta['origin_source']`` says which, and
+    :func:`describe_origin` words it for a message); the covariance columns are
     optional (default ``diag(σh², σh², σv²)`` from the ``default_sigma_*`` arguments).
 
 NMEA 0183 (``write_nmea`` / ``read_nmea``)
@@ -49,6 +51,7 @@ __all__ = [
     "write_nmea",
     "read_nmea",
     "write_gpx",
+    "describe_origin",
 ]
 
 CSV_COLUMNS = ("t_s", "e_m", "n_m", "u_m", "cov_ee", "cov_en", "cov_eu", "cov_nn", "cov_nu", "cov_uu",
@@ -102,7 +105,10 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
 
     ``origin``: the ENU origin of the returned fixes. ENU columns are relative to the file's origin line
     (and re-expressed at ``origin`` when both are given and differ); without an origin line they are
-    taken as relative to ``origin`` (default :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`).
+    taken as relative to ``origin`` (default :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`). Latitude /
+    longitude columns are converted at ``origin``, else the file's origin line, else
+    :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN` (never the first fix: the world's ENU frame would then
+    depend on the receiver's first error). ``meta['origin_source']``: ``'given'``, ``'file'`` or ``'default'``.
     Raises :class:`~bslam.errors.FileFormatError` naming the file and line for malformed input.
     """
     path = Path(path)
@@ -152,6 +158,7 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
         if len(bad):
             raise FileFormatError("t_s must be strictly increasing", path, rows[bad[0] + 1][0])
     org = origin or file_origin
+    origin_source = "given" if origin is not None else ("file" if file_origin is not None else "default")
     if has_enu:
         org = org or DEFAULT_ORIGIN
         enu = data[:, [col["e_m"], col["n_m"], col["u_m"]]]
@@ -160,8 +167,7 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
             enu = geodetic_to_enu(*enu_to_geodetic(enu, file_origin), origin).reshape(m, 3)
     else:
         llh = data[:, [col["lat_deg"], col["lon_deg"], col["alt_m"]]]
-        if org is None:
-            org = GeodeticOrigin(*llh[0]) if m else DEFAULT_ORIGIN
+        org = org or DEFAULT_ORIGIN
         enu = geodetic_to_enu(llh[:, 0], llh[:, 1], llh[:, 2], org).reshape(m, 3)
     cov = np.broadcast_to(np.diag([default_sigma_h_m**2, default_sigma_h_m**2, default_sigma_v_m**2]),
                           (m, 3, 3)).copy()
@@ -181,7 +187,17 @@ def read_gnss_csv(path, origin: GeodeticOrigin | None = None, default_sigma_h_m:
 
     return GnssFixes(t_s=data[:, col["t_s"]], enu=enu, cov=cov, t_valid_s=opt("t_valid_s", float),
                      quality=opt("quality", np.int64, 1), num_sats=opt("num_sats", np.int64, 10), origin=org,
-                     meta={"source": str(path)})
+                     meta={"source": str(path), "origin_source": origin_source})
+
+
+def describe_origin(fixes: GnssFixes) -> str:
+    """``'lat ... lon ... alt ... m (where it came from)'``: the ENU origin fixes were read at."""
+    o = fixes.origin
+    why = {"given": "given", "file": "the file's origin line", "first-fix": "the first fix",
+           "default": "bslam's default origin (the one 'bslam gnss' uses); --origin LAT LON ALT to change"}
+    src = fixes.meta.get("origin_source")
+    return (f"lat {o.lat_deg:.8f} lon {o.lon_deg:.8f} alt {o.alt_m:.3f} m"
+            + (f" ({why.get(src, src)})" if src else ""))
 
 
 # ----------------------------------------------------------------------------- NMEA
@@ -384,6 +400,7 @@ def read_nmea(path, origin: GeodeticOrigin | None = None, epoch: _dt.datetime | 
         raise FileFormatError("fix times must be strictly increasing", path, recs[bad[0] + 1]["line"])
     llh = np.array([[r["lat"], r["lon"], r["alt"]] for r in recs])
     org = origin or GeodeticOrigin(*llh[0])
+    origin_source = "given" if origin is not None else "first-fix"
     enu = geodetic_to_enu(llh[:, 0], llh[:, 1], llh[:, 2], org).reshape(-1, 3)
     cov = np.zeros((len(recs), 3, 3))
     for i, r in enumerate(recs):
@@ -394,7 +411,8 @@ def read_nmea(path, origin: GeodeticOrigin | None = None, epoch: _dt.datetime | 
             h = r["hdop"] * uere_m if np.isfinite(r["hdop"]) else uere_m
             cov[i] = np.diag([h**2, h**2, (2 * h) ** 2])
     return GnssFixes(t_s=t_s, enu=enu, cov=cov, quality=[r["q"] for r in recs], num_sats=[r["ns"] for r in recs],
-                     origin=org, meta={"source": str(path), "epoch_utc": epoch_used.isoformat()})
+                     origin=org, meta={"source": str(path), "epoch_utc": epoch_used.isoformat(),
+                                       "origin_source": origin_source})
 
 
 # ----------------------------------------------------------------------------- GPX

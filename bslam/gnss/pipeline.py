@@ -18,8 +18,12 @@ def simulate_gnss_files(gt_path, out_csv, config: GnssConfig | None = None, *, s
                         nmea=None, gpx=None) -> GnssFixes:
     """Read a ground-truth TUM file, simulate fixes with ``config`` and ``numpy.random.default_rng(seed)``,
     write them as bslam CSV (and NMEA / GPX when paths are given). Returns the fixes."""
+    from bslam.fsutil import check_output_file
     from bslam.trajectory import read_tum
 
+    for path, what in ((out_csv, "GNSS CSV"), (nmea, "NMEA file"), (gpx, "GPX file")):
+        if path:
+            check_output_file(path, what)  # before any work
     gt = read_tum(gt_path)
     fixes = simulate_gnss(gt, config, rng=np.random.default_rng(int(seed)))
     write_gnss_csv(out_csv, fixes)
@@ -48,5 +52,8 @@ def read_gnss_file(path, origin: GeodeticOrigin | None = None, epoch=None,
                 first = line.strip()
                 break
     if first.startswith("$"):
-        return read_nmea(path, origin=origin or nmea_origin, epoch=epoch)
+        fixes = read_nmea(path, origin=origin or nmea_origin, epoch=epoch)
+        if origin is None and nmea_origin is not None:
+            fixes.meta["origin_source"] = "default"  # the caller's default, not one the user gave
+        return fixes
     return read_gnss_csv(path, origin=origin)

@@ -27,8 +27,6 @@ Timelines: ``frame`` (sequence) and ``time`` (duration, seconds from the first f
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +34,7 @@ import numpy as np
 
 from bslam.errors import InputError
 from bslam.eval.plots import COLORS
+from bslam.fsutil import atomic_output
 
 __all__ = ["FusedTrack", "write_recording", "build_blueprint", "default_eye", "ENTITY_PATHS", "CASE_PALETTE"]
 
@@ -234,27 +233,19 @@ def write_recording(
 
     rec = rr.RecordingStream(application_id, recording_id=recording_id or None)
     rr.set_log_time_enabled(False, recording=rec)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        rec.save(tmp, default_blueprint=bp)
-        if recording_name:
-            rec.send_recording_name(recording_name)
-        _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
-        _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
-                      gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m)
-        if imu is not None:
-            _log_imu(rr, rec, imu, gt, t0)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    except BaseException:
+    with atomic_output(path) as tmp:  # fsync, plain file mode, rename; removed on failure
         try:
-            rec.disconnect()
+            rec.save(str(tmp), default_blueprint=bp)
+            if recording_name:
+                rec.send_recording_name(recording_name)
+            _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
+            _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
+                          gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m)
+            if imu is not None:
+                _log_imu(rr, rec, imu, gt, t0)
+            rec.flush()
         finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        raise
+            rec.disconnect()
     return path
 
 
