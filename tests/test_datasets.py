@@ -16,7 +16,7 @@ from bslam.datasets import FovLens, detect_layout, open_sequence, parse_dso_came
 from bslam.dso import export as ex
 from bslam.dso.builtin import run_builtin
 from bslam.dso.builtin import synthetic as S
-from bslam.errors import FileFormatError, InputError
+from bslam.errors import ConfigError, FileFormatError, InputError
 from bslam.fsutil import atomic_write_text
 from bslam.sequence import Sequence, frame_name, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, read_tum, write_tum
@@ -345,3 +345,32 @@ def test_distorted_dataset_with_vignette_runs_and_exports_undistorted(tmp_path):
     from bslam.sequence import read_png
 
     np.testing.assert_allclose(read_png(back.vignette_path) / 65535.0, v_out / v_out.max(), atol=1e-5)
+
+
+def test_experiment_runs_the_vo_on_a_dataset(rendered, tmp_path):
+    """`[vo] sequence = ...`: no render; the dataset's ground truth is the trajectory; the VO is the same."""
+    from bslam.dso.io import load_vo_result
+    from bslam.experiment import experiment_from_dict, run
+
+    seq, _, vo_plain = rendered
+    ex.write_euroc(seq, tmp_path / "euroc")
+    d = {"name": "ds", "output": str(tmp_path / "run"),
+         "vo": {"backend": "builtin", "sequence": str(tmp_path / "euroc"), "settings": VO},
+         "fusion": {"cases": ["gps", "vo-velocity"], "sweep_periods": [], "monte_carlo_runs": 0},
+         "logging": {"plots": False, "rerun": False}}
+    r = run(experiment_from_dict(d), verbose=False, progress=False)
+    assert r.stages["render"] == "skipped" and r.stages["vo"] == "ran" and r.stages["trajectory"] == "ran"
+    gt = read_tum(tmp_path / "run" / "ground_truth.tum")
+    np.testing.assert_allclose(gt.T_world_cam, seq.ground_truth.T_world_cam, atol=1e-8)
+    saved = load_vo_result(tmp_path / "run" / "vo.tum")  # vo.tum holds 9 decimals
+    np.testing.assert_array_equal(saved.status, vo_plain.status)
+    np.testing.assert_allclose(saved.T_vo_cam, vo_plain.T_vo_cam, rtol=0, atol=2e-9)
+    assert r.metrics["vo"]["ate"]["trans_m"]["rmse"] < 0.01
+    r2 = run(experiment_from_dict(d), verbose=False, progress=False)
+    assert r2.stages["vo"] == "reused" and r2.stages["trajectory"] == "reused"
+    (tmp_path / "euroc" / "mav0" / "state_groundtruth_estimate0" / "data.csv").unlink()
+    d["output"] = str(tmp_path / "run2")
+    with pytest.raises(ConfigError, match="has no ground truth"):
+        run(experiment_from_dict(d), verbose=False, progress=False)
+    with pytest.raises(ConfigError, match="vo.sequence"):
+        experiment_from_dict({"vo": {"backend": "synthetic", "sequence": "x"}})

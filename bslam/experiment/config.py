@@ -14,6 +14,7 @@ An experiment file has one table per stage; every key is optional (defaults belo
     [gnss]         sigma_h_m = 1.0 ...  (any :class:`bslam.gnss.simulate.GnssConfig` key), or file = "log.nmea"
     [imu]          enabled = true  rate_hz = 200 ...  (any :class:`bslam.imu.ImuConfig` key; off by default)
     [vo]           backend = "builtin"  # "builtin", "upstream", or "file" with file = "vo.tum"
+                   sequence = "dataset/"  # optional: VO on this folder (TUM-mono, EuRoC, KITTI, a render), no render
     [fusion]       cases = ["gps", "vo-velocity", ...]  sweep_periods = [...]  monte_carlo_runs = 20
     [evaluation]   vo_align = "sim3"  rpe_delta_m = 1.0
     [logging]      rerun = true  plots = true
@@ -249,12 +250,18 @@ class VOConfig:
     backend: str = "builtin"  #: "builtin", "upstream", another registered backend, or "file"
     file: str = ""  #: an existing VO result (TUM, with bslam sidecars when present) for backend = "file"
     settings: dict = field(default_factory=dict)  #: backend settings (see the backend's docs)
+    #: an existing sequence folder in any layout bslam.datasets reads (a render, TUM-mono, EuRoC, KITTI): the VO
+    #: runs on it instead of on a render, and its ground truth (needed for every frame) is the trajectory
+    #: ([trajectory], [scene], [camera], [render] and [effects] are then not used)
+    sequence: str = ""
 
     def validate(self, err):
         if not self.backend:
             err("backend", "must be a backend name or 'file'")
         if self.backend == "file" and not self.file:
             err("file", "is required when backend = 'file'")
+        if self.sequence and self.backend in ("file", "synthetic"):
+            err("sequence", f"needs a VO backend that reads frames (builtin, upstream, ...), not {self.backend!r}")
 
 
 @dataclass

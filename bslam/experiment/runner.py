@@ -186,6 +186,10 @@ class _Run:
 
     # ================================================================ stages
     def run_trajectory(self):
+        if self.cfg.vo.sequence:  # the dataset's own ground truth
+            self.stage("trajectory", {"vo_sequence": self._dataset_inputs()}, ["ground_truth.tum"],
+                       self._do_dataset_trajectory)
+            return
         tc = self.cfg.trajectory
         inputs = {"trajectory": dataclasses.asdict(tc)}
         if tc.source == "file":
@@ -227,15 +231,36 @@ class _Run:
             self.cache["gt"] = read_tum(self.p["ground_truth"], name="ground_truth")
         return self.cache["gt"]
 
+    def _dataset_inputs(self) -> dict:
+        from bslam.dso.run import sequence_fingerprint
+
+        return {"path": str(self.sequence().root), "fingerprint": sequence_fingerprint(self.sequence())}
+
+    def _do_dataset_trajectory(self):
+        from bslam.trajectory import write_tum
+
+        seq, where = self.sequence(), f"{self.cfg.source_file or 'experiment'}: vo.sequence"
+        gt = seq.ground_truth  # all of it: [trajectory] is not used (the VO reads every frame of the dataset)
+        if gt is None or len(gt) != len(seq):
+            have = "no ground truth" if gt is None else f"ground truth for {len(gt)} of its {len(seq)} frames"
+            raise ConfigError(f"{where}: {seq.root} has {have}; GNSS simulation, fusion and evaluation need it "
+                              "for every frame")
+        write_tum(self.p["ground_truth"], gt)
+        return {"n_frames": len(gt), "duration_s": gt.duration_s, "length_m": gt.path_length_m(),
+                "source": str(seq.root)}
+
     @property
     def render_enabled(self) -> bool:
+        if self.cfg.vo.sequence:
+            return False
         return self.cfg.vo.backend not in ("synthetic", "file") or bool(self.cfg.render.options.get("force", False))
 
     def run_render(self):
         if not self.render_enabled:
             self.status["render"] = "skipped"
             self.hashes["render"] = "none"
-            self.log(f"render: skipped (VO backend {self.cfg.vo.backend!r} needs no frames)")
+            self.log(f"render: skipped (the VO reads {self.cfg.vo.sequence})" if self.cfg.vo.sequence
+                     else f"render: skipped (VO backend {self.cfg.vo.backend!r} needs no frames)")
             return
         rc = self.cfg.render
         inputs = {"trajectory": self.hashes["trajectory"], "scene": self.scene_inputs(),
@@ -275,10 +300,14 @@ class _Run:
         return {"n_frames": len(seq)}
 
     def sequence(self):
+        from bslam.datasets import open_sequence
         from bslam.sequence import Sequence
 
         if "seq" not in self.cache:
-            self.cache["seq"] = Sequence.open(self.p["sequence"])
+            if self.cfg.vo.sequence:  # a dataset in any layout bslam.datasets reads
+                self.cache["seq"] = open_sequence(self.cfg.resolve_input(self.cfg.vo.sequence))
+            else:
+                self.cache["seq"] = Sequence.open(self.p["sequence"])
         return self.cache["seq"]
 
     def run_vo(self):
@@ -288,6 +317,8 @@ class _Run:
             _, inputs["file_digest"] = self._input_file(vc.file)
         if vc.backend == "synthetic":
             inputs["seed"] = self.cfg.seed
+        if vc.sequence:
+            inputs["sequence"] = self._dataset_inputs()
         self.stage("vo", inputs, ["vo.tum"], self._do_vo, clear=["vo.tum", "vo_frames.csv", "vo_meta.json",
                                                                  "vo_points.npz", "vo_work"])
 
