@@ -98,3 +98,19 @@ def test_experiment_camera_lens_stereo_and_outputs_keys():
                      ({"render": {"outputs": ["albedo"]}}, "outputs")):
         with pytest.raises(ConfigError, match=key):
             experiment_from_dict({**bad, "vo": {"backend": "synthetic"}})
+
+
+def test_exports_describe_or_refuse_the_lens():
+    from bslam.dso.builtin.system import DSO
+    from bslam.dso.export import euroc_sensor_yaml, kitti_calib_txt
+
+    y = euroc_sensor_yaml(FISHEYE, 25.0)
+    assert "distortion_model: equidistant" in y and "[0.02, -0.01, 0.003, -0.0005]" in y
+    cam = Camera(96, 72, 80.0, 80.0, 48.0, 36.0, "radtan", (-0.2, 0.05, 0.001, 0.002, 0.0))
+    assert "distortion_coefficients: [-0.2, 0.05, 0.001, 0.002]" in euroc_sensor_yaml(cam, 25.0)
+    with pytest.raises(InputError, match="k3"):
+        euroc_sensor_yaml(RADTAN, 25.0)
+    with pytest.raises(InputError, match="pinhole"):
+        kitti_calib_txt(FISHEYE)
+    with pytest.raises(InputError, match="pinhole"):
+        DSO(FISHEYE)

@@ -61,6 +61,9 @@ class DSO:
     """Direct sparse odometry, frame by frame (see the package docstring for the method)."""
 
     def __init__(self, camera: Camera, settings: DSOSettings | None = None, photometric: Photometric | None = None):
+        if not camera.is_pinhole:
+            raise InputError(f"the built-in VO models a pinhole camera; this one has a {camera.model} lens (export the "
+                             "sequence to upstream DSO, whose camera.txt line rectifies it, or render a pinhole)")
         s = settings or DSOSettings.preset("default")
         s.validate()
         self.base_s = s
