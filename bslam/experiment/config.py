@@ -467,6 +467,9 @@ def experiment_from_dict(data: dict, file: str = "<dict>", base_dir: str = "") -
     cfg.base_dir = str(base_dir)
     cfg.source_file = file
     _check_delegated(cfg, file)
+    from bslam.experiment.validate import check_experiment
+
+    check_experiment(cfg, file)  # worlds, VO backend and settings, timing, input files: before any stage
     return cfg
 
 

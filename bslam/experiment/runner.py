@@ -613,7 +613,8 @@ def _jsonable(o):
     return o
 
 
-def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True, force=()) -> RunResult:
+def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True, force=(),
+        take_over: bool = False) -> RunResult:
     """Run an experiment (an :class:`ExperimentConfig`, a TOML path or a dict) into its run folder.
 
     Parameters
@@ -622,18 +623,33 @@ def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True
     verbose : print one line per stage (the same lines go to ``run.log``)
     progress : show progress bars (render, VO, Monte Carlo)
     force : stage names to redo even when their inputs did not change
+    take_over : run into a folder claimed by another experiment, or a non-empty non-run folder
+        (:mod:`bslam.experiment.runfolder`; ``bslam run --force``)
 
     Returns
     -------
     :class:`RunResult` (stages run/reused, metrics, summary table, plot and recording paths).
+
+    The whole experiment is checked when it is loaded, before the folder is touched; then the folder is
+    checked, locked and claimed (:func:`~bslam.experiment.runfolder.claim_run_folder`): another
+    experiment's folder, a foreign non-empty folder or one another run is using raises
+    :class:`~bslam.errors.RunFolderError`; an ``OSError`` while running becomes
+    :class:`~bslam.errors.OutputError` naming the file.
     """
+    from bslam.experiment.runfolder import claim_run_folder
+    from bslam.fsutil import os_errors
+
     t0 = time.perf_counter()
     cfg = _as_config(experiment)
     bad = sorted(set(force) - set(STAGES))
     if bad:
         raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
     rd = Path(run_dir) if run_dir is not None else cfg.run_dir
-    rd.mkdir(parents=True, exist_ok=True)
+    with claim_run_folder(rd, cfg.name, take_over=take_over) as lock, os_errors(rd, "cannot read or write"):
+        return _run_claimed(cfg, rd, verbose, progress, force, t0, lock.previous_owner)
+
+
+def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float, previous_owner) -> RunResult:
     r = _Run(cfg, rd, verbose, progress, tuple(force))
     p = r.p
     d = experiment_to_dict(cfg)
@@ -641,6 +657,8 @@ def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True
     atomic_write_json(p["config_json"], d)
     atomic_write_json(p["versions"], package_versions())
     r.log(f"experiment {cfg.name!r} -> {rd}")
+    if previous_owner is not None:
+        r.log(f"run folder taken over from {previous_owner} (--force)")
     r.run_trajectory()
     r.run_render()
     r.run_vo()

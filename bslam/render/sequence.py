@@ -13,8 +13,9 @@
 
 Resume: a frame counts as done when its PNG exists, its record exists, the record's settings hash is this
 run's and the PNG's SHA-256 matches the record. Rerunning the same call renders only what is missing and
-continues the auto-exposure state from the last done frame. A folder rendered with other settings raises
-:class:`RenderError` naming the differing settings (``overwrite=True`` replaces it).
+continues the auto-exposure state from the last done frame; temporary files an interrupted atomic write
+left behind (``*.tmp`` in ``frames/`` and ``.bslam_render/``, e.g. after ``kill -9``) are removed. A folder
+rendered with other settings raises :class:`RenderError` naming the differing settings (``overwrite=True`` replaces it).
 
 Determinism: frame ``k`` is rendered with seed ``SeedSequence([seed, k]).generate_state(1)[0]`` and the
 photometric pipeline draws its noise from ``(seed, k)`` streams, so the same call gives the same PNG bytes,
@@ -43,7 +44,8 @@ from bslam.effects.timing import (
     write_sensor_timing_json,
 )
 from bslam.errors import ConfigError, InputError, RenderError
-from bslam.fsutil import atomic_write_json
+from bslam.fsutil import atomic_write_json, check_output_dir
+from bslam.render.memory import check_render_memory
 from bslam.sequence import FRAMES_DIR, Sequence, frame_name, write_frame_png, write_sequence_header, write_times
 from bslam.trajectory import Trajectory
 
@@ -175,6 +177,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     Returns
     -------
     :class:`bslam.sequence.Sequence`
+
+    Before the scene is loaded, the output folder is checked (:func:`bslam.fsutil.check_output_dir`:
+    :class:`~bslam.errors.OutputError`) and the memory the render needs is estimated
+    (:mod:`bslam.render.memory`): beyond the machine's memory it raises :class:`RenderError` with the estimate.
     """
     from bslam.effects.photometric import PhotometricSettings, SensorPipeline
     from bslam.render.renderer import Renderer
@@ -218,6 +224,12 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                           f"{list(OUTPUTS)}")
     if T_cam0_cam1 is not None:
         T_cam0_cam1 = geo.validate_poses(T_cam0_cam1, "T_cam0_cam1")[0]
+    # before any work: a writable output folder, and a size that fits in memory
+    check_output_dir(out_dir, "sequence folder")
+    check_render_memory(camera.width, camera.height, spp if renderer is None else renderer.spp,
+                        sampler if renderer is None else renderer.sampler,
+                        timed=timing.line_delay_us > 0 or timing.motion_blur,
+                        denoise=bool(denoise) if renderer is None else getattr(renderer, "denoise", None) is not None)
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
@@ -278,6 +290,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
     pipe.write_calibration(out)
     state_dir.mkdir(parents=True, exist_ok=True)
+    for stale in list(state_dir.glob("*.tmp")) + list((out / FRAMES_DIR).glob("*.tmp")):
+        stale.unlink(missing_ok=True)  # an atomic write interrupted by kill -9: never renamed, never read
     extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
                     sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
 
@@ -472,6 +486,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     from bslam.scenes.sun import sun_ahead
     from bslam.trajectory import read_tum
 
+    check_output_dir(out_dir, "sequence folder")  # before loading the scene
     handle = load_scene(source, up_axis=up_axis, params=params, sun=sun)
     if trajectory is None:
         traj = handle.default_trajectory(fps)
