@@ -20,11 +20,11 @@ from bslam.trajectory import Trajectory, loop  # noqa: E402
 W, H = 32, 24
 
 
-def make_run(tmp_path, stereo=True, n=6):
+def make_run(tmp_path, stereo=True, n=6, lens=True):
     """A run folder: sequence/ (cam0 + optional cam1 with a rig), imu/imu.csv, gnss/fixes.csv."""
     run = tmp_path / "run"
     gt = loop([[0, 0], [20, 0], [20, 10], [0, 10]], n_frames=n)
-    cam = Camera(W, H, 30.0, 31.0, 16.5, 11.5, "radtan", (0.1, -0.05, 0.001, 0.002, 0.0))
+    cam = Camera(W, H, 30.0, 31.0, 16.5, 11.5, *(("radtan", (0.1, -0.05, 0.001, 0.002, 0.0)) if lens else ()))
     seq_dir = run / "sequence"
     write_sequence_header(seq_dir, cam, gt, {})
     rng = np.random.default_rng(0)
@@ -160,3 +160,76 @@ def test_cli_export_rosbag2_and_mcap(tmp_path, capsys):
     assert main(["export", str(seq_dir), "--format", "mcap", "--out", str(tmp_path / "y"),
                  "--imu", str(tmp_path / "run" / "imu" / "imu.csv")]) == 0
     assert len(_read_mcap(tmp_path / "y" / "sequence.mcap")) == len(msgs)
+
+
+def _yaml(path):
+    from ruamel.yaml import YAML
+
+    return YAML(typ="safe").load(path.read_text())
+
+
+def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
+    from bslam.datasets import parse_euroc_sensor_yaml
+    from bslam.dso.export import export_sequence
+
+    seq_dir, gt, cam, imu, _fixes, T01 = make_run(tmp_path)
+    out = tmp_path / "euroc"
+    export_sequence(seq_dir, "euroc", out, t0_ns=10**9)
+    mav0 = out / "mav0"
+    names0 = sorted(p.name for p in (mav0 / "cam0" / "data").iterdir())
+    names1 = sorted(p.name for p in (mav0 / "cam1" / "data").iterdir())
+    assert names0 == names1 and len(names1) == len(gt)
+    # cam1 is exported as cam0 is: the dataset reader's undistorted pinhole view of the lens frames
+    from bslam.datasets import open_sequence
+    from bslam.sequence import read_png
+
+    seq0, seq1 = open_sequence(seq_dir), open_sequence(seq_dir / CAM1_DIR)
+    np.testing.assert_array_equal(read_png(mav0 / "cam1" / "data" / names1[3]), seq1.load_frame(3))
+    y0 = parse_euroc_sensor_yaml(mav0 / "cam0" / "sensor.yaml")
+    y1 = parse_euroc_sensor_yaml(mav0 / "cam1" / "sensor.yaml")
+    np.testing.assert_allclose(y1["T_BS"], T01, atol=1e-12)
+    np.testing.assert_allclose(y0["T_BS"], np.eye(4))
+    assert y1["intrinsics"] == pytest.approx([seq1.camera.fx, seq1.camera.fy, *seq1.camera.K()[:2, 2]])
+    rows = (mav0 / "imu0" / "data.csv").read_text().splitlines()
+    assert rows[0].startswith("#timestamp [ns],w_RS_S_x") and len(rows) == len(imu) + 1
+    a = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
+    np.testing.assert_array_equal(a[:, 0].astype(np.int64), 10**9 + np.round(imu.t_s * 1e9).astype(np.int64))
+    np.testing.assert_allclose(a[:, 1:4], imu.gyro_radps, rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(a[:, 4:7], imu.accel_mps2, rtol=1e-11)
+    yi = _yaml(mav0 / "imu0" / "sensor.yaml")
+    assert yi["sensor_type"] == "imu" and yi["rate_hz"] == pytest.approx(200.0)
+    assert yi["gyroscope_noise_density"] == pytest.approx(1.6968e-4)
+    assert yi["accelerometer_random_walk"] == pytest.approx(3.0e-3)
+    # Kalibr camchain: intrinsics, lens, chain extrinsic, IMU extrinsics (IMU body = cam0)
+    cc = _yaml(out / "camchain.yaml")
+    K = seq0.camera.K()
+    assert cc["cam0"]["intrinsics"] == pytest.approx([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    assert cc["cam0"]["resolution"] == [seq0.camera.width, seq0.camera.height]
+    assert cc["cam0"]["distortion_model"] == "radtan" and cc["cam1"]["rostopic"] == "/cam1/image_raw"
+    assert cc["cam0"]["distortion_coeffs"] == [0.0, 0.0, 0.0, 0.0]  # the exported images are undistorted
+    np.testing.assert_allclose(cc["cam0"]["T_cam_imu"], np.eye(4))
+    np.testing.assert_allclose(cc["cam1"]["T_cn_cnm1"], geo.invert(T01), atol=1e-12)
+    np.testing.assert_allclose(cc["cam1"]["T_cam_imu"], geo.invert(T01), atol=1e-12)
+    ki = _yaml(out / "imu.yaml")
+    assert ki["rostopic"] == "/imu0" and ki["update_rate"] == pytest.approx(200.0)
+    assert ki["gyroscope_random_walk"] == pytest.approx(1.9393e-5)
+
+
+def test_kitti_export_has_image_1_and_p1(tmp_path):
+    from bslam.dso.export import export_sequence
+
+    seq_dir, gt, cam, *_ = make_run(tmp_path, lens=False)
+    out = tmp_path / "kitti"
+    export_sequence(seq_dir, "kitti", out, name="07")
+    sdir = out / "sequences" / "07"
+    assert len(list((sdir / "image_1").iterdir())) == len(gt)
+    P = {ln.split(":")[0]: np.array(ln.split(":")[1].split(), float).reshape(3, 4)
+         for ln in (sdir / "calib.txt").read_text().splitlines() if ln.startswith("P")}
+    np.testing.assert_allclose(P["P0"], np.hstack([cam.K(), np.zeros((3, 1))]))
+    # KITTI's convention: P1 = K [I | (-B, 0, 0)]; a point at depth z has disparity fx B / z
+    assert P["P1"][0, 3] == pytest.approx(-cam.fx * 0.12)
+    X = np.array([0.4, -0.2, 5.0, 1.0])
+    u0 = (P["P0"] @ X)[:2] / (P["P0"] @ X)[2]
+    u1 = (P["P1"] @ X)[:2] / (P["P1"] @ X)[2]
+    assert u0[0] - u1[0] == pytest.approx(cam.fx * 0.12 / 5.0) and u0[1] == pytest.approx(u1[1])
+    assert (out / "camchain.yaml").exists() and (out / "imu.yaml").exists()

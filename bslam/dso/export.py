@@ -353,11 +353,11 @@ def euroc_distortion(camera: Camera) -> tuple[str, list]:
     return "radial-tangential", [0.0, 0.0, 0.0, 0.0]
 
 
-def euroc_sensor_yaml(camera: Camera, rate_hz: float) -> str:
+def euroc_sensor_yaml(camera: Camera, rate_hz: float, T_BS=None) -> str:
     """EuRoC ``cam0/sensor.yaml``: pinhole intrinsics ``[fu, fv, cu, cv]`` with pixel (0,0) centre at 0 and the
     lens' distortion (:func:`euroc_distortion`)."""
     K = camera.K()
-    I4 = np.eye(4).ravel()
+    I4 = (np.eye(4) if T_BS is None else np.asarray(T_BS, dtype=np.float64)).ravel()  # sensor -> body (= cam0)
     dist_model, dist = euroc_distortion(camera)
     lens = "ideal pinhole, no distortion" if camera.is_pinhole else f"{camera.model} lens, rendered per ray"
     return (
@@ -369,7 +369,7 @@ def euroc_sensor_yaml(camera: Camera, rate_hz: float) -> str:
         "T_BS:\n"
         "  cols: 4\n"
         "  rows: 4\n"
-        f"  data: {_fmt_list(I4, '{:.1f}')}\n"
+        f"  data: {_fmt_list(I4, '{:.1f}' if T_BS is None else '{:.12g}')}\n"
         "\n"
         "# Camera specific definitions.\n"
         f"rate_hz: {rate_hz:.9g}\n"
@@ -400,21 +400,31 @@ def _rate_hz(t_s) -> float:
     return float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
 
 
-def write_euroc(seq, out_dir, t0_ns: int = 0) -> dict[str, Path]:
-    """EuRoC MAV layout (``mav0/cam0`` and ``mav0/state_groundtruth_estimate0``); stamps ``t0_ns + t_s*1e9``."""
+def write_euroc(seq, out_dir, t0_ns: int = 0, imu=None) -> dict[str, Path]:
+    """EuRoC MAV layout (``mav0/cam0``, ``mav0/cam1`` for a stereo sequence, ``mav0/imu0`` with an IMU,
+    ``mav0/state_groundtruth_estimate0``); stamps ``t0_ns + t_s*1e9``; Kalibr ``camchain.yaml`` (and
+    ``imu.yaml``) at ``OUT/`` (:mod:`bslam.dso.export_kalibr`).
+
+    ``imu``: :class:`~bslam.imu.ImuData` or an IMU CSV; ``None``: the run folder's ``imu/imu.csv`` when present;
+    ``False``: none.
+    """
     seq = _as_sequence(seq)
     out = Path(out_dir)
-    cam0 = out / "mav0" / "cam0"
     ns = euroc_stamps_ns(seq.t_s, t0_ns)
     width = len(str(ns[-1]))  # one width (zero padded): name order is time order
     names = [f"{x:0{width}d}" for x in ns]
-    _write_image_folder(seq, cam0 / "data", names)
     rows = [EUROC_CAM_HEADER] + [f"{x},{n}.png" for x, n in zip(ns, names)]
-    paths = {
-        "images": cam0 / "data",
-        "cam_csv": atomic_write_text(cam0 / "data.csv", "\n".join(rows) + "\n"),
-        "sensor_yaml": atomic_write_text(cam0 / "sensor.yaml", euroc_sensor_yaml(seq.camera, _rate_hz(seq.t_s))),
-    }
+    T01 = seq.T_cam0_cam1
+    paths = {}
+    for i, (s, T_BS) in enumerate([(seq, None)] + ([(_cam1(seq), T01)] if T01 is not None else [])):
+        cam = out / "mav0" / f"cam{i}"
+        sfx = "" if i == 0 else str(i)
+        _write_image_folder(s, cam / "data", names)
+        paths["images" + sfx] = cam / "data"
+        paths["cam_csv" + sfx] = atomic_write_text(cam / "data.csv", "\n".join(rows) + "\n")
+        paths["sensor_yaml" + sfx] = atomic_write_text(cam / "sensor.yaml",
+                                                       euroc_sensor_yaml(s.camera, _rate_hz(s.t_s), T_BS))
+    paths.update(_imu_and_kalibr(seq, out, imu, t0_ns, euroc=True))
     if seq.ground_truth is not None:
         paths["gt_csv"] = atomic_write_text(out / "mav0" / "state_groundtruth_estimate0" / "data.csv",
                                             euroc_groundtruth_csv(seq.ground_truth, ns))
@@ -440,22 +450,63 @@ def kitti_pose_lines(T_world_cam) -> str:
     return "\n".join(lines) + "\n"
 
 
-def kitti_calib_txt(camera: Camera) -> str:
-    """KITTI ``calib.txt``: ``P0..P3`` (all the one monocular camera, no baseline) and ``Tr`` = identity.
+def kitti_calib_txt(camera: Camera, camera1: Camera | None = None, T_cam0_cam1=None) -> str:
+    """KITTI ``calib.txt``: ``P0..P3`` and ``Tr`` = identity. Mono: all four the one camera (no baseline); stereo
+    (``camera1`` with the rig's ``T_cam0_cam1``): ``P1 = P3 = K1 [R | t]`` of ``T_cam1_cam0``, ``P0 = P2 = [K0 | 0]``.
 
     KITTI's projection matrices describe rectified pinhole images: a camera with a lens model raises
     :class:`InputError`."""
     if not camera.is_pinhole:
         raise InputError(f"KITTI calib.txt describes rectified pinhole images; this camera has a {camera.model} lens")
     K = camera.K()
-    P = np.hstack([K, np.zeros((3, 1))]).ravel()
-    p_line = " ".join(f"{x:.12e}" for x in P)
+    P0 = np.hstack([K, np.zeros((3, 1))]).ravel()
+    P1 = P0
+    if camera1 is not None:
+        if T_cam0_cam1 is None:
+            raise InputError("kitti_calib_txt: camera1 needs T_cam0_cam1")
+        P1 = (camera1.K() @ geo.invert(np.asarray(T_cam0_cam1, dtype=np.float64))[:3, :4]).ravel()
+
+    def line(P):
+        return " ".join(f"{x:.12e}" for x in np.where(np.abs(P) < 1e-15, 0.0, P))
+
     tr = " ".join(f"{x:.12e}" for x in np.eye(4)[:3].ravel())
-    return "".join(f"P{i}: {p_line}\n" for i in range(4)) + f"Tr: {tr}\n"
+    return "".join(f"P{i}: {line(P0 if i % 2 == 0 else P1)}\n" for i in range(4)) + f"Tr: {tr}\n"
 
 
-def write_kitti(seq, out_dir, name: str = "00") -> dict[str, Path]:
-    """KITTI odometry layout: ``sequences/<name>/{image_0/, times.txt, calib.txt}`` and ``poses/<name>.txt``."""
+def _cam1(seq: Sequence) -> Sequence:
+    """Camera 1 of a stereo sequence, opened as camera 0 was (a lens undistorted the same way)."""
+    from bslam.sequence import CAM1_DIR
+
+    return open_sequence(Path(seq.root) / CAM1_DIR)
+
+
+def _imu_and_kalibr(seq: Sequence, out: Path, imu, t0_ns: int, euroc: bool) -> dict[str, Path]:
+    """Kalibr camchain (+ imu) yaml at ``out``; with ``euroc`` also ``mav0/imu0/``."""
+    from bslam.dso import export_kalibr as kb
+
+    T01 = seq.T_cam0_cam1
+    cams = [seq.camera] + ([_cam1(seq).camera] if T01 is not None else [])
+    paths = {"camchain_yaml": atomic_write_text(out / "camchain.yaml", kb.kalibr_camchain_yaml(cams, T01))}
+    if imu is None and (Path(seq.root).parent / "imu" / "imu.csv").is_file():
+        imu = Path(seq.root).parent / "imu" / "imu.csv"  # the run folder's (run/sequence, run/imu)
+    if imu is None or imu is False:
+        return paths
+    if not hasattr(imu, "gyro_radps"):
+        from bslam.imu import read_imu_csv
+
+        imu = read_imu_csv(imu)
+    paths["imu_yaml"] = atomic_write_text(out / "imu.yaml", kb.kalibr_imu_yaml(imu))
+    if euroc:
+        d = out / "mav0" / "imu0"
+        paths["imu_csv"] = atomic_write_text(d / "data.csv", kb.euroc_imu_csv(imu, euroc_stamps_ns(imu.t_s, t0_ns)))
+        paths["imu_sensor_yaml"] = atomic_write_text(d / "sensor.yaml", kb.euroc_imu_sensor_yaml(imu))
+    return paths
+
+
+def write_kitti(seq, out_dir, name: str = "00", imu=None) -> dict[str, Path]:
+    """KITTI odometry layout: ``sequences/<name>/{image_0/, times.txt, calib.txt}`` and ``poses/<name>.txt``;
+    a stereo sequence adds ``image_1/`` and ``P1 = K1 [R | t]`` of ``T_cam1_cam0`` (KITTI: ``t_x = -baseline``);
+    Kalibr ``camchain.yaml`` (and ``imu.yaml`` with an IMU, see :func:`write_euroc`) at ``OUT/``."""
     seq = _as_sequence(seq)
     if not name or "/" in name or name.startswith("."):
         raise InputError(f"KITTI sequence name must be a plain folder name, got {name!r}")
@@ -463,11 +514,20 @@ def write_kitti(seq, out_dir, name: str = "00") -> dict[str, Path]:
     sdir = out / "sequences" / name
     names = _names(len(seq))
     _write_image_folder(seq, sdir / "image_0", names)
+    T01 = seq.T_cam0_cam1
+    cam1 = None
+    if T01 is not None:
+        s1 = _cam1(seq)
+        _write_image_folder(s1, sdir / "image_1", names)
+        cam1 = s1.camera
     paths = {
         "images": sdir / "image_0",
         "times": atomic_write_text(sdir / "times.txt", "".join(f"{t:.9e}\n" for t in seq.t_s)),
-        "calib": atomic_write_text(sdir / "calib.txt", kitti_calib_txt(seq.camera)),
+        "calib": atomic_write_text(sdir / "calib.txt", kitti_calib_txt(seq.camera, cam1, T01)),
     }
+    if cam1 is not None:
+        paths["images1"] = sdir / "image_1"
+    paths.update(_imu_and_kalibr(seq, out, imu, 0, euroc=False))
     if seq.ground_truth is not None:
         paths["poses"] = atomic_write_text(out / "poses" / f"{name}.txt", kitti_pose_lines(seq.ground_truth.T_world_cam))
         paths["ground_truth"] = write_tum_ground_truth(seq, out / "ground_truth.tum")
@@ -491,13 +551,13 @@ def _write_mcap(seq, out_dir, **options) -> dict[str, Path]:
 def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
     """Export a sequence as ``fmt`` (one of :data:`EXPORT_FORMATS`) into ``out_dir``.
 
-    Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``; kitti ``name``;
+    Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``, ``imu``; kitti ``name``, ``imu``;
     rosbag2 / mcap ``imu``, ``gnss`` (objects or CSV paths; default the run folder's), ``t0_ns``
     (:mod:`bslam.dso.export_ros`: ``OUT/rosbag2/`` or ``OUT/sequence.mcap``).
     """
     seq = _as_sequence(seq)
-    writers = {"euroc": (write_euroc, {"t0_ns"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),
-               "kitti": (write_kitti, {"name"}), "rosbag2": (_write_rosbag2, {"imu", "gnss", "t0_ns"}),
+    writers = {"euroc": (write_euroc, {"t0_ns", "imu"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),
+               "kitti": (write_kitti, {"name", "imu"}), "rosbag2": (_write_rosbag2, {"imu", "gnss", "t0_ns"}),
                "mcap": (_write_mcap, {"imu", "gnss", "t0_ns"})}
     if fmt not in writers:
         raise InputError(f"unknown export format {fmt!r}; one of {', '.join(EXPORT_FORMATS)}")
