@@ -43,6 +43,7 @@ Conventions converted here, once:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import zipfile
@@ -724,10 +725,13 @@ def detect_layout(path) -> str:
     raise FileFormatError(f"not a sequence in any layout bslam reads. Looked for {wants}. Found: {listed}", p)
 
 
-def open_sequence(path, layout: str | None = None) -> Sequence:
+def open_sequence(path, layout: str | None = None, keep_lens: bool = False) -> Sequence:
     """Open a sequence folder in any layout of :data:`LAYOUTS` (``layout=None``: detected).
 
-    An open :class:`~bslam.sequence.Sequence` is returned unchanged.
+    The frames come undistorted onto a pinhole camera (module docstring). ``keep_lens=True`` (for
+    exports, whose formats carry a lens): frames as stored, ``camera`` with its lens model, wherever
+    :class:`~bslam.camera.Camera` has that model (a FOV lens is still undistorted). An open
+    :class:`~bslam.sequence.Sequence` is returned unchanged.
     """
     if isinstance(path, Sequence):
         return path
@@ -742,7 +746,10 @@ def open_sequence(path, layout: str | None = None) -> Sequence:
     lay = LAYOUTS[names.index(layout)]
     if not lay.match(p):
         raise FileFormatError(f"not a {layout} sequence: looked for {lay.wants}", p)
-    return lay.open(p)
+    seq = lay.open(p)
+    if keep_lens and isinstance(seq, DatasetSequence) and isinstance(seq.lens, Camera):
+        seq = Sequence.open(p) if seq.layout == "bslam" else dataclasses.replace(seq, camera=seq.lens, lens=None)
+    return seq
 
 
 def describe_sequence(seq) -> str:

@@ -374,3 +374,24 @@ def test_experiment_runs_the_vo_on_a_dataset(rendered, tmp_path):
         run(experiment_from_dict(d), verbose=False, progress=False)
     with pytest.raises(ConfigError, match="vo.sequence"):
         experiment_from_dict({"vo": {"backend": "synthetic", "sequence": "x"}})
+
+
+def test_render_through_a_lens_reads_the_same_from_every_export(tmp_path):
+    """A bslam sequence rendered through a radtan lens: its own folder, its TUM-mono and its EuRoC export all
+    read back as the same undistorted (crop) pinhole frames."""
+    lens = Camera(96, 72, 70.0, 71.0, 48.25, 36.25, "radtan", (-0.28, 0.08, 0.001, -0.0008, 0.0))
+    img, _ = _distorted_view(lens)
+    write_sequence_header(tmp_path / "seq", lens, Trajectory(np.arange(2) / 25.0, _poses(2)), {})
+    for k in range(2):
+        write_frame_png(tmp_path / "seq" / "frames" / f"{frame_name(k)}.png", img)
+    own = open_sequence(tmp_path / "seq")
+    assert own.camera.is_pinhole and not own.frames_as_stored and own.camera.fx < lens.fx  # crop zooms in
+    frame = own.load_frame(1)
+    for fmt in ("tum-mono", "euroc"):
+        ex.export_sequence(tmp_path / "seq", fmt, tmp_path / fmt)  # keeps the stored (distorted) frames and the lens
+        back = open_sequence(tmp_path / fmt)
+        assert back.stored_size == (96, 72) and open_sequence(tmp_path / fmt, keep_lens=True).camera.model == "radtan"
+        for key in ("fx", "fy", "cx", "cy"):
+            assert getattr(back.camera, key) == pytest.approx(getattr(own.camera, key), rel=1e-7), (fmt, key)
+        diff = np.abs(back.load_frame(1).astype(int) - frame)
+        assert diff.max() <= 1 and (diff > 0).mean() < 0.01, fmt

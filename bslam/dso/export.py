@@ -77,7 +77,8 @@ EUROC_CAM_HEADER = "#timestamp [ns],filename"
 
 
 def _as_sequence(seq) -> Sequence:
-    return seq if isinstance(seq, Sequence) else open_sequence(seq)  # any layout bslam.datasets reads
+    # any layout bslam.datasets reads; a lens these formats describe stays (frames as stored)
+    return seq if isinstance(seq, Sequence) else open_sequence(seq, keep_lens=True)
 
 
 # ----------------------------------------------------------------------------- images
