@@ -165,9 +165,14 @@ def _cli(argv, capsys):
     return rc, out.out, out.err
 
 
-def test_every_command_refuses_a_bad_output_location_before_working(tmp_path, capsys, monkeypatch):
-    f = tmp_path / "afile"
-    f.write_text("x")
+@pytest.mark.parametrize("where", ["file", "readonly"])
+def test_every_command_refuses_a_bad_output_location_before_working(tmp_path, capsys, monkeypatch, readonly_dir,
+                                                                    where):
+    if where == "file":
+        f = tmp_path / "afile"  # an existing file where a folder (or a file's folder) should be
+        f.write_text("x")
+    else:
+        f = readonly_dir / "afile"  # inside a folder nobody can write
     gt = write_tum(tmp_path / "gt.tum", straight(n_frames=10, fps=10.0, speed_mps=1.0))
     seq = tiny_sequence(tmp_path / "seq")
     calls = []
@@ -194,6 +199,9 @@ def test_every_command_refuses_a_bad_output_location_before_working(tmp_path, ca
         "export": ["export", str(seq.root), "--format", "kitti", "--out", str(f / "k")],
         "run": ["run", str(write_toml(tmp_path / "e.toml", small("e", f)))],
     }
+    if where == "readonly":
+        cases["render"][-1] = str(f / "seq")
+        cases["fuse"][-1] = str(f / "fused")
     for name, argv in cases.items():
         t0 = time.perf_counter()
         rc, out, err = _cli(argv, capsys)
