@@ -395,3 +395,23 @@ def test_render_through_a_lens_reads_the_same_from_every_export(tmp_path):
             assert getattr(back.camera, key) == pytest.approx(getattr(own.camera, key), rel=1e-7), (fmt, key)
         diff = np.abs(back.load_frame(1).astype(int) - frame)
         assert diff.max() <= 1 and (diff > 0).mean() < 0.01, fmt
+
+
+def test_camera_txt_full_and_explicit_output_pinhole(tmp_path):
+    p = tmp_path / "camera.txt"
+    p.write_text("RadTan 70 71 47.75 35.75 -0.28 0.08 0.001 -0.0008\n96 72\nfull\n96 72\n")
+    lens, out = parse_dso_camera_txt(p)
+    # full: the whole stored image is inside the output view, touching it on each side
+    e = np.r_[np.c_[np.zeros(50), np.linspace(0, 72, 50)], np.c_[np.full(50, 96.0), np.linspace(0, 72, 50)],
+              np.c_[np.linspace(0, 96, 50), np.zeros(50)], np.c_[np.linspace(0, 96, 50), np.full(50, 72.0)]]
+    uv = out.project(lens.ray_directions(e))
+    assert uv[:, 0].min() == pytest.approx(0.0, abs=1e-6) and uv[:, 0].max() == pytest.approx(96.0, abs=1e-6)
+    assert uv[:, 1].min() == pytest.approx(0.0, abs=1e-6) and uv[:, 1].max() == pytest.approx(72.0, abs=1e-6)
+    p.write_text(p.read_text().replace("full", "crop"))
+    crop = parse_dso_camera_txt(p)[1]
+    assert crop.fx > out.fx  # crop zooms in, full zooms out
+    p.write_text("RadTan 70 71 47.75 35.75 -0.28 0.08 0.001 -0.0008\n96 72\n0.4 0.5 0.5 0.5 0\n64 48\n")
+    assert parse_dso_camera_txt(p)[1] == Camera(64, 48, 0.4 * 64, 0.5 * 48, 32.0, 24.0)
+    p.write_text("0.55 0.7 0.49 0.51 2.5\n96 72\nfull\n96 72\n")  # corners beyond 90 deg: no 'full' view
+    with pytest.raises(FileFormatError, match="beyond 90 degrees"):
+        parse_dso_camera_txt(p)
