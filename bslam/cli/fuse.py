@@ -11,7 +11,8 @@ _CASES = ("gps", "vo-position", "vo-aligned", "vo-velocity", "gps-period-sweep")
 
 def register(sub) -> None:
     p = sub.add_parser("fuse", help="fuse GNSS (+ VO) with the paper's Kalman filter; writes estimate + metrics")
-    p.add_argument("--gt", required=True, metavar="GT.tum", help="ground truth (defines the frames)")
+    p.add_argument("--gt", required=True, metavar="GT.tum",
+                   help="ground truth, TUM or a Blender camera JSON export (defines the frames)")
     p.add_argument("--gnss", default=None, metavar="FILE",
                    help="GNSS fixes: bslam CSV or NMEA 0183 (required unless --no-gps)")
     p.add_argument("--vo", default=None, metavar="vo.tum", help="VO poses (TUM, VO frame)")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    p = sub.add_parser("gnss", help="simulate GNSS fixes from a ground-truth TUM trajectory (CSV, NMEA, GPX)")
-    p.add_argument("gt", metavar="GT.tum", help="ground-truth trajectory (TUM)")
+    p = sub.add_parser("gnss", help="simulate GNSS fixes from a ground-truth trajectory (CSV, NMEA, GPX)")
+    p.add_argument("gt", metavar="GT.tum", help="ground-truth trajectory (TUM, or a Blender camera JSON export)")
     p.add_argument("--out", required=True, help="output CSV (t, e, n, u, covariance, lat/lon/alt)")
     p.add_argument("--nmea", default=None, metavar="FILE", help="also write NMEA 0183 (GGA + GST + RMC)")
     p.add_argument("--gpx", default=None, metavar="FILE", help="also write GPX 1.1")

@@ -18,7 +18,8 @@ def register(sub) -> None:
                                    "meta.json. Resumable: rerun the same command to continue.")
     p.add_argument("scene", metavar="SCENE_OR_XML", help="shipped world name (bslam scenes list) or XML file")
     p.add_argument("--trajectory", help="TUM file (t tx ty tz qx qy qz qw, camera-to-world, CV axes) or a Blender "
-                                        "camera JSON export; default: the scene's default trajectory")
+                                        "camera JSON export (scripts/blender_export_camera.py); default: the "
+                                        "world's default trajectory, else the XML's own camera (still, --frames N)")
     p.add_argument("--fps", type=float, default=25.0, help="frame rate of the default trajectory (default 25)")
     p.add_argument("--frames", type=int, help="render only the first N frames")
     p.add_argument("--out", help="sequence folder (default renders/<scene>)")
@@ -55,8 +56,11 @@ def register(sub) -> None:
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")
-    g.add_argument("--sun", type=float, nargs=2, metavar=("AZ", "EL"), help="sun azimuth/elevation [deg]")
-    g.add_argument("--sun-ahead", type=float, metavar="EL", help="contre-jour: sun ahead of the first frame at EL deg")
+    gs = g.add_mutually_exclusive_group()
+    gs.add_argument("--sun", type=float, nargs=2, metavar=("AZ", "EL"),
+                    help="sun azimuth/elevation [deg] (the world's $sun_* parameters, or an XML's directional "
+                         "emitter, e.g. a Blender sun lamp)")
+    gs.add_argument("--sun-ahead", type=float, metavar="EL", help="contre-jour: sun ahead of the first frame at EL deg")
     g = p.add_argument_group("sensor timing (rolling shutter, motion blur)")
     g.add_argument("--rolling-shutter-line-delay-us", type=float, default=0.0,
                    help="readout time per row [us]; 0 = global shutter (default)")
@@ -141,6 +145,18 @@ def photometric_from_args(args) -> dict:
     return d
 
 
+def check_sun_flags(scene, sun, sun_ahead) -> None:
+    """``--sun`` / ``--sun-ahead`` need a scene whose sun can be placed; the error names the flag."""
+    if sun is None and sun_ahead is None:
+        return
+    from bslam.scenes.loader import sun_placement
+
+    if sun_placement(scene) is None:
+        flag = "--sun" if sun is not None else "--sun-ahead"
+        raise InputError(f"{flag}: {scene} has no sun to place: it declares neither $sun_azimuth/$sun_elevation "
+                         "(the shipped worlds do) nor a directional emitter (a Blender sun lamp)")
+
+
 def _run(args) -> int:
     from bslam.effects.photometric import PhotometricSettings
     from bslam.effects.timing import SensorTiming
@@ -149,6 +165,7 @@ def _run(args) -> int:
     phot = PhotometricSettings.from_dict(photometric_from_args(args), source=args.photometric or "command line")
     timing = SensorTiming(exposure_ms=phot.exposure_ms, line_delay_us=args.rolling_shutter_line_delay_us,
                           readout=args.readout, motion_blur=args.motion_blur, time_samples=args.time_samples)
+    check_sun_flags(args.scene, args.sun, args.sun_ahead)
     out = args.out or str(Path("renders") / Path(args.scene).stem)
     extra = {}
     if args.lens != "pinhole" or args.distortion or args.focal:

@@ -29,10 +29,12 @@ def register(sub) -> None:
     v.add_argument("scene", help="shipped world name or path to a Mitsuba XML")
     v.add_argument("--out", required=True, help="output PNG")
     v.add_argument("--frame", type=int, default=0, help="trajectory frame (default 0)")
-    v.add_argument("--trajectory", default=None, help="TUM file (default: the world's own trajectory)")
-    v.add_argument("--width", type=int, default=320)
-    v.add_argument("--height", type=int, default=240)
-    v.add_argument("--spp", type=int, default=32)
+    v.add_argument("--trajectory", default=None, help="TUM file or Blender camera JSON export (default: the world's "
+                                                      "own trajectory, else the XML's camera)")
+    v.add_argument("--width", type=int, default=320, help="image width [px] (default 320)")
+    v.add_argument("--height", type=int, default=None, help="image height [px] (default: the XML camera's aspect)")
+    v.add_argument("--spp", type=int, default=64,
+                   help="samples per pixel (default 64; the ldsampler takes powers of 4 and rounds others up)")
     v.add_argument("--yaw", type=float, default=0.0, help="turn the camera left by this many degrees")
     v.add_argument("--sun", type=float, nargs=2, default=None, metavar=("AZ", "EL"), help="sun azimuth, elevation [deg]")
     v.add_argument("--up-axis", choices=("z", "y"), default=None)
@@ -90,9 +92,9 @@ def _preview(args) -> int:
 
     tr = None
     if args.trajectory:
-        from bslam.trajectory import read_tum
+        from bslam.trajectory import read_trajectory
 
-        tr = read_tum(args.trajectory)
+        tr = read_trajectory(args.trajectory)
     out = preview(args.scene, args.out, frame=args.frame, width=args.width, height=args.height, spp=args.spp,
                   yaw_deg=args.yaw, sun=tuple(args.sun) if args.sun else None, up_axis=args.up_axis, trajectory=tr)
     print(f"wrote {out}")

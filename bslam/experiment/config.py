@@ -110,6 +110,9 @@ class CameraConfig:
     fy: float = 0.0  #: 0 = fx
     cx: float = -1.0  #: principal point [px, continuous coordinates]; < 0 = image centre
     cy: float = -1.0
+    #: true: the scene XML sensor's own intrinsics (fov along its fov_axis, principal point, film size and crop);
+    #: the keys above are then ignored
+    from_scene: bool = False
     #: lens: "pinhole", "radtan" (OpenCV k1 k2 p1 p2 k3) or "equidistant" (fisheye k1 k2 k3 k4), rendered per ray;
     #: fov_x_deg then sets f as for a pinhole (f = W / 2 / tan(fov / 2)): give fx for a wide fisheye
     model: str = "pinhole"

@@ -199,14 +199,14 @@ class _Run:
         self.stage("trajectory", inputs, ["ground_truth.tum"], self._do_trajectory)
 
     def _do_trajectory(self):
-        from bslam.trajectory import loop, read_blender_camera_json, read_tum, straight, write_tum
+        from bslam.trajectory import loop, read_trajectory, straight, write_tum
 
         tc = self.cfg.trajectory
         if tc.source == "default":
             traj = self.scene().default_trajectory(fps=tc.fps)
         elif tc.source == "file":
             path = self.cfg.resolve_input(tc.file)
-            traj = read_blender_camera_json(path)[0] if path.suffix.lower() == ".json" else read_tum(path)
+            traj = read_trajectory(path)  # TUM or Blender camera JSON, told apart by content
         elif tc.source == "straight":
             params = {"n_frames": tc.frames or None, "fps": tc.fps, **tc.params}
             traj = _call(straight, params, "trajectory.params")
@@ -295,9 +295,27 @@ class _Run:
             kwargs["outputs"] = list(rc.outputs)
         if self.cfg.camera.rig() is not None:
             kwargs["T_cam0_cam1"] = self.cfg.camera.rig()
+        kwargs["near_clip"], kwargs["far_clip"] = self._clip()
         seq = _call(render_sequence, {**kwargs, **opts}, "render", self.scene(), self.gt(),
-                    self.cfg.camera.camera(), self.p["sequence"], progress=self.progress)
+                    self.camera(), self.p["sequence"], progress=self.progress)
         return {"n_frames": len(seq)}
+
+    def camera(self):
+        """The [camera] intrinsics, or with ``from_scene`` every intrinsic of the scene XML's sensor."""
+        if self.cfg.camera.from_scene:
+            from bslam.render.camera import camera_for_scene
+
+            if getattr(self.scene(), "xml_camera", None) is None:
+                raise ConfigError(f"{self.cfg.source_file or 'experiment'}: camera.from_scene = true but the scene "
+                                  f"{self.cfg.scene.name!r} has no sensor")
+            return camera_for_scene(self.scene())
+        return self.cfg.camera.camera()
+
+    def _clip(self) -> tuple[float, float]:
+        """Near and far clip distances of the scene XML's sensor (the renderer's defaults without one)."""
+        from bslam.render.camera import clip_for_scene
+
+        return clip_for_scene(self.scene())
 
     def sequence(self):
         from bslam.datasets import open_sequence

@@ -208,10 +208,10 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
     from bslam.gnss.fixes import DEFAULT_ORIGIN
     from bslam.gnss.io import DEFAULT_EPOCH, describe_origin
     from bslam.gnss.pipeline import read_gnss_file
-    from bslam.trajectory import Trajectory, read_tum, write_tum
+    from bslam.trajectory import Trajectory, read_trajectory, read_tum, write_tum
 
     out_dir = check_output_dir(out_dir, "fusion output folder")  # before any work
-    gt = read_tum(gt_path)
+    gt = read_trajectory(gt_path)  # TUM or Blender camera JSON
     if gnss_path is None and gps != "none":
         raise InputError(f"fuse: GNSS fixes are needed for gps={gps!r} (give a GNSS file, or gps='none': GPS off)")
     fixes = None if gnss_path is None else read_gnss_file(gnss_path, epoch=gnss_epoch or DEFAULT_EPOCH,

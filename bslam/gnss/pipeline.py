@@ -16,15 +16,16 @@ __all__ = ["simulate_gnss_files", "read_gnss_file"]
 
 def simulate_gnss_files(gt_path, out_csv, config: GnssConfig | None = None, *, seed: int = 0,
                         nmea=None, gpx=None) -> GnssFixes:
-    """Read a ground-truth TUM file, simulate fixes with ``config`` and ``numpy.random.default_rng(seed)``,
+    """Read a ground-truth trajectory (TUM or Blender camera JSON), simulate fixes with ``config`` and
+    ``numpy.random.default_rng(seed)``,
     write them as bslam CSV (and NMEA / GPX when paths are given). Returns the fixes."""
     from bslam.fsutil import check_output_file
-    from bslam.trajectory import read_tum
+    from bslam.trajectory import read_trajectory
 
     for path, what in ((out_csv, "GNSS CSV"), (nmea, "NMEA file"), (gpx, "GPX file")):
         if path:
             check_output_file(path, what)  # before any work
-    gt = read_tum(gt_path)
+    gt = read_trajectory(gt_path)
     fixes = simulate_gnss(gt, config, rng=np.random.default_rng(int(seed)))
     write_gnss_csv(out_csv, fixes)
     if nmea:

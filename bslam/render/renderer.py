@@ -22,7 +22,7 @@ from bslam.effects.timesampled import lens_arrays, pose_table, render_pose_table
 from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
 from bslam.render import integrator as bslam_integrator
-from bslam.render.camera import SAMPLERS, Camera, sensor_dict, to_mitsuba_transform
+from bslam.render.camera import SAMPLERS, Camera, sampler_spp, sensor_dict, to_mitsuba_transform
 from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame
 
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
@@ -75,7 +75,8 @@ class Renderer:
     scene : ``mi.Scene`` or a scene handle (``.scene``, ``.T_scene_world``)
     camera : intrinsics (``fx == fy``)
     spp : default samples per pixel (``ldsampler`` rounds up to a power of 4: 1, 4, 16, 64, ...; the
-        effective count is in :meth:`settings` as ``spp_effective``)
+        effective count is in :meth:`settings` as ``spp_effective``, and a rounded count warns once,
+        :func:`bslam.render.camera.sampler_spp`, never per frame)
     sampler : ``'ldsampler'`` (low discrepancy, default: cleaner frames) or ``'independent'``, ...
     max_depth : path-tracer depth of the default integrator (2 = direct light only, 3 = one indirect bounce)
     seed : default render seed (per-frame seeds are passed to :meth:`render`)
@@ -121,7 +122,8 @@ class Renderer:
         self.lens = None if camera.is_pinhole else tuple(mi.Float(a) for a in lens_arrays(camera.ray_table()))
         sensor_cam = camera if camera.is_pinhole else Camera(camera.width, camera.height, camera.fx, camera.fx,
                                                              camera.cx, camera.cy)
-        sd = sensor_dict(sensor_cam, spp=self.spp, sampler=sampler, near_clip=near_clip, far_clip=far_clip)
+        sd = sensor_dict(sensor_cam, spp=self._effective_spp(self.spp), sampler=sampler, near_clip=near_clip,
+                         far_clip=far_clip)
         try:
             self.sensor = mi.load_dict(sd)
             self.helper_sensor = mi.load_dict(sd)  # identity pose: camera-local rays for time sampling
@@ -172,6 +174,10 @@ class Renderer:
         if not isinstance(spp, (int, np.integer)) or spp < 1:
             raise ConfigError(f"spp must be a positive integer, got {spp!r}")
         return int(spp)
+
+    def _effective_spp(self, spp: int) -> int:
+        """What the sampler takes for ``spp`` (passed on to Mitsuba, which then never rounds or warns per frame)."""
+        return sampler_spp(self.sampler, spp)
 
     def settings(self) -> dict:
         """Everything that determines the pixels (for metadata and settings hashes)."""
@@ -232,7 +238,7 @@ class Renderer:
             return self.render_knots(np.broadcast_to(np.asarray(T_world_cam, dtype=np.float64),
                                                      (self.camera.height, 1, 4, 4)), seed=seed, spp=spp)
         T = self.sensor_to_world(T_world_cam)
-        spp = self.spp if spp is None else self._check_spp(spp)
+        spp = self._effective_spp(self.spp if spp is None else self._check_spp(spp))
         seed = self.seed if seed is None else int(seed)
         self._params["to_world"] = to_mitsuba_transform(T)
         self._params.update()
@@ -264,7 +270,7 @@ class Renderer:
         flat = geo.validate_poses(T.reshape(-1, 4, 4), "T_knots_world_cam")
         Ts = (self.T_scene_world @ geo.mitsuba_from_cv(flat)).reshape(T.shape)
         q, t = pose_table(Ts)
-        spp = self.spp if spp is None else self._check_spp(spp)
+        spp = self._effective_spp(self.spp if spp is None else self._check_spp(spp))
         seed = self.seed if seed is None else int(seed)
         try:
             lens = dict(lens=self.lens, near_clip=self.near_clip, far_clip=self.far_clip)

@@ -45,6 +45,7 @@ from bslam.effects.timing import (
 )
 from bslam.errors import ConfigError, InputError, RenderError
 from bslam.fsutil import atomic_write_json, check_output_dir
+from bslam.render.camera import camera_for_scene, clip_for_scene
 from bslam.render.memory import check_render_memory
 from bslam.sequence import FRAMES_DIR, Sequence, frame_name, write_frame_png, write_sequence_header, write_times
 from bslam.trajectory import Trajectory
@@ -148,7 +149,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                     gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
                     frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False,
-                    outputs=(), T_cam0_cam1=None) -> Sequence:
+                    near_clip: float = 0.01, far_clip: float = 1.0e4, outputs=(), T_cam0_cam1=None) -> Sequence:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -159,7 +160,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         and rows/time samples between frames use its interpolation (extrapolated at the ends)
     camera : intrinsics (``fx == fy``)
     out_dir : sequence folder (created)
-    spp, seed, sampler, max_depth, integrator, denoise : renderer settings (:class:`bslam.render.Renderer`)
+    spp, seed, sampler, max_depth, integrator, denoise, near_clip, far_clip : renderer settings
+        (:class:`bslam.render.Renderer`)
     gray : 8-bit gray frames (default) or RGB
     timing : :class:`SensorTiming` (rolling shutter, motion blur); default: global instantaneous shutter. The
         exposure *time* of each frame comes from the photometric pipeline (``PhotometricSettings.exposure_ms``
@@ -233,7 +235,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
-                            integrator=integrator, denoise=denoise)
+                            integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip)
     elif renderer.camera != camera:
         raise InputError("render_sequence: the given renderer was built for another camera")
     out = Path(out_dir)
@@ -365,21 +367,6 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     return Sequence.open(out)
 
 
-def camera_for_scene(handle, width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
-                     cx: float | None = None, cy: float | None = None) -> Camera:
-    """Intrinsics for a scene: explicit values win, then the XML sensor's (``handle.xml_camera``), then
-    640x480 with a 70 deg horizontal field of view. A size other than the XML's keeps the XML's field of view."""
-    xc = getattr(handle, "xml_camera", None)
-    w = width if width is not None else (xc.width if xc is not None and height is None else 640)
-    h = height if height is not None else (xc.height if xc is not None and width is None else 480)
-    if width is not None and height is None:
-        h = int(round(w * (xc.height / xc.width))) if xc is not None else int(round(w * 3 / 4))
-    if height is not None and width is None:
-        w = int(round(h * (xc.width / xc.height))) if xc is not None else int(round(h * 4 / 3))
-    fov = fov_x_deg if fov_x_deg is not None else (xc.fov_x_deg if xc is not None else 70.0)
-    return Camera.from_fov(int(w), int(h), float(fov), cx=cx, cy=cy)
-
-
 def _clear_extras(out: Path) -> None:
     """Remove what a previous render's outputs and second camera left (overwrite)."""
     import shutil
@@ -471,10 +458,14 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     ----------
     source : shipped world name or Mitsuba XML path
     out_dir : sequence folder
-    trajectory : a :class:`Trajectory`, a TUM file path, a Blender camera JSON export, or ``None`` for the
-        scene's default trajectory at ``fps``
+    trajectory : a :class:`Trajectory`, a trajectory file (TUM or Blender camera JSON export, told apart by
+        content: :func:`bslam.trajectory.read_trajectory`), or ``None``: the scene's default trajectory at ``fps``
+        (shipped worlds), else the XML's own camera held still for ``frames`` frames (default 1), as Mitsuba
+        renders the file
     frames : render only the first ``frames`` frames
-    width, height, fov_x_deg, cx, cy : intrinsics (see :func:`camera_for_scene`)
+    width, height, fov_x_deg, cx, cy : intrinsics (see :func:`camera_for_scene`: by default every intrinsic of
+        the XML's sensor, else those of a Blender camera export given as ``trajectory``); the XML sensor's
+        near and far clip distances are used too
     up_axis, params, sun : passed to ``load_scene``
     sun_ahead_elevation_deg : put the sun straight ahead of the first frame at this elevation (contre-jour)
     lens : ``{"model": "radtan" | "equidistant", "distortion": [...], "focal_px": f (optional, replaces fx = fy)}``:
@@ -484,28 +475,23 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     """
     from bslam.scenes import load_scene
     from bslam.scenes.sun import sun_ahead
-    from bslam.trajectory import read_tum
+    from bslam.trajectory import read_trajectory
 
+    if sun_ahead_elevation_deg is not None and sun is not None:
+        raise ConfigError("render_scene: give sun or sun_ahead_elevation_deg, not both")
     check_output_dir(out_dir, "sequence folder")  # before loading the scene
     handle = load_scene(source, up_axis=up_axis, params=params, sun=sun)
     if trajectory is None:
-        traj = handle.default_trajectory(fps)
+        traj = handle.default_trajectory(fps) if handle.has_default_trajectory else handle.still_trajectory(
+            frames or 1, fps)
     elif isinstance(trajectory, Trajectory):
         traj = trajectory
     else:
-        p = Path(trajectory)
-        if p.suffix.lower() == ".json":
-            from bslam.trajectory import read_blender_camera_json
-
-            traj, _ = read_blender_camera_json(p)
-        else:
-            traj = read_tum(p)
+        traj = read_trajectory(trajectory)
     if sun_ahead_elevation_deg is not None:
-        if sun is not None:
-            raise ConfigError("render_scene: give sun or sun_ahead_elevation_deg, not both")
         handle = load_scene(source, up_axis=up_axis, params=params,
                             sun=sun_ahead(traj, 0, elevation_deg=float(sun_ahead_elevation_deg)))
-    cam = camera_for_scene(handle, width, height, fov_x_deg, cx, cy)
+    cam = camera_for_scene(handle, width, height, fov_x_deg, cx, cy, fallback=traj.meta.get("camera"))
     if lens:
         import dataclasses
 
@@ -513,4 +499,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
         cam = dataclasses.replace(cam, model=str(lens.get("model", "pinhole")),
                                   distortion=tuple(lens.get("distortion") or ()),
                                   **({} if f is None else {"fx": float(f), "fy": float(f)}))
+    near, far = clip_for_scene(handle)
+    render_kwargs.setdefault("near_clip", near)
+    render_kwargs.setdefault("far_clip", far)
     return render_sequence(handle, traj, cam, out_dir, frames=frames, **render_kwargs)

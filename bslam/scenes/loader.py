@@ -41,7 +41,7 @@ from bslam.scenes.build import FORMAT, SHIPPED_DIR, WORLD_NAMES, world_trajector
 from bslam.scenes.sun import Sun, as_sun
 
 __all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_scene_xml", "XmlInfo",
-           "TEXTURE_FILTERS"]
+           "TEXTURE_FILTERS", "sun_placement"]
 
 _UP_TAG = re.compile(r"bslam:up_axis=([yz])")
 
@@ -147,10 +147,16 @@ class SceneHandle:
     scene : mitsuba.Scene, loaded once (renderers pass their own sensor/integrator to ``mi.render``)
     name : str; xml_path : pathlib.Path; shipped : bool
     up_axis : ``'z'`` or ``'y'``; T_scene_world : (4,4) float64, our Z-up world -> scene frame
-    xml_camera : :class:`bslam.camera.Camera` from the XML's sensor (or None)
+    xml_camera : :class:`bslam.camera.Camera` of the image the XML's sensor renders (or None): every intrinsic it
+        carries - ``fov`` along its ``fov_axis``, ``principal_point_offset_x/y``, the film size and crop window
+        (a crop renders ``crop_width x crop_height`` pixels; the principal point moves by ``-crop_offset``)
+    xml_sensor : dict of the XML sensor's raw settings (``film_size``, ``crop_size``, ``crop_offset``, ``fov_axis``,
+        ``x_fov_deg``, ``principal_point_offset``, ``near_clip``, ``far_clip``), or None
     xml_T_world_cam : (4,4) CV camera pose in our world from the XML's sensor (or None)
-    sun : :class:`bslam.scenes.sun.Sun` used (shipped worlds / XMLs declaring ``$sun_*``) or None
-    sun_direction_world : (3,) unit vector towards the sun in our world, or None
+    sun : :class:`bslam.scenes.sun.Sun` placed by ``sun=`` (or the shipped worlds' ``$sun_*`` defaults), or None
+    sun_direction_world : (3,) unit vector towards the sun in our world, or None: from ``$sun_*`` parameters, else
+        from the first ``directional`` emitter (written with ``direction`` or with ``to_world``, as the
+        mitsuba-blender add-on writes a sun lamp)
     params : dict of the parameters passed to Mitsuba; declared : dict of the XML's defaults
     load_time_s : float, wall time of ``mi.load_file``
     """
@@ -175,11 +181,13 @@ class SceneHandle:
         self._meta = self._read_meta()
         sun = as_sun(sun)
         has_sun_params = {"sun_azimuth", "sun_elevation"} <= (info.referenced & set(info.defaults))
+        has_directional = any(em.get("type") == "directional" for em in info.root.iter("emitter"))
         if sun is not None:
-            if not has_sun_params:
+            if not has_sun_params and not has_directional:
                 raise SceneError(f"{self.xml_path}: sun= needs an XML declaring $sun_azimuth and $sun_elevation "
-                                 "(the shipped worlds do)")
-            params.update(sun.params())
+                                 "(the shipped worlds do) or a directional emitter (a Blender sun lamp)")
+            if has_sun_params:
+                params.update(sun.params())
         if has_sun_params:
             try:
                 self.sun = Sun(float(info.substitute("$sun_azimuth", params)),
@@ -217,6 +225,7 @@ class SceneHandle:
         self.load_time_s = time.perf_counter() - t0
         self._sensor_to_world = None
         self.xml_camera = None
+        self.xml_sensor = None
         if info.has_sensor and len(self.scene.sensors()) > 0:
             self._read_sensor(self.scene.sensors()[0])
         self.up_axis = self._choose_up(up_axis, info)
@@ -229,6 +238,12 @@ class SceneHandle:
             # $sun_* rotate about the scene's own z axis: the direction is in scene axes
             self.sun_direction_world = self.T_scene_world[:3, :3].T @ self.sun.direction_world
         else:
+            if sun is not None:  # no $sun_* parameters: turn the (first) directional emitter, our world's sun
+                ems = self.directional_emitters()
+                if not ems:
+                    raise SceneError(f"{self.xml_path}: sun= found no directional emitter in the loaded scene")
+                _aim_directional(ems[0], self.T_scene_world[:3, :3] @ sun.direction_world)
+                self.sun = sun
             self.sun_direction_world = self._directional_sun()
 
     # ------------------------------------------------------------------ helpers
@@ -260,12 +275,32 @@ class SceneHandle:
         T[:3, :3] = U @ Vt
         self._sensor_to_world = T
         if "x_fov" in p:
-            W, H = (int(v) for v in sensor.film().size())
+            # Mitsuba's x_fov already converts fov along fov_axis (y, diagonal, smaller, larger) to x
+            film = sensor.film()
+            W, H = (int(v) for v in film.size())
+            cw, ch = (int(v) for v in film.crop_size())
+            ox, oy = (int(v) for v in film.crop_offset())
             fov = _scalar(p["x_fov"])
             f = W / 2.0 / math.tan(math.radians(fov) / 2.0)
             ppx = _scalar(p["principal_point_offset_x"]) if "principal_point_offset_x" in p else 0.0
             ppy = _scalar(p["principal_point_offset_y"]) if "principal_point_offset_y" in p else 0.0
-            self.xml_camera = Camera(W, H, f, f, W / 2.0 - ppx * W, H / 2.0 - ppy * H)
+            # principal point of the full film (cx = W/2 - ppx W), then in the crop window's pixel coordinates
+            self.xml_camera = Camera(cw, ch, f, f, W / 2.0 - ppx * W - ox, H / 2.0 - ppy * H - oy)
+            self.xml_sensor = {
+                "film_size": [W, H], "crop_size": [cw, ch], "crop_offset": [ox, oy],
+                "fov_axis": self._xml_fov_axis(), "x_fov_deg": fov, "principal_point_offset": [ppx, ppy],
+                "near_clip": _scalar(p["near_clip"]) if "near_clip" in p else 0.01,
+                "far_clip": _scalar(p["far_clip"]) if "far_clip" in p else 1.0e4,
+            }
+
+    def _xml_fov_axis(self) -> str:
+        """``fov_axis`` of the XML's first sensor (Mitsuba's default ``'x'``)."""
+        for s in self._info.root.iter("sensor"):
+            for c in s:
+                if c.get("name") == "fov_axis" and c.get("value") is not None:
+                    return self._info.substitute(c.get("value"), self.params).strip().lower()
+            break
+        return "x"
 
     def _choose_up(self, up_axis, info: XmlInfo) -> str:
         if up_axis is not None:
@@ -283,21 +318,24 @@ class SceneHandle:
             return "y" if abs(up[1]) >= abs(up[2]) else "z"
         return "z"
 
+    def directional_emitters(self) -> list:
+        """The scene's ``directional`` emitters (Mitsuba objects), in load order."""
+        return [e for e in self.scene.emitters() if _is_directional(e)]
+
     def _directional_sun(self):
-        """Towards-the-sun direction of a ``directional`` emitter written with a ``direction`` vector."""
-        for em in self._info.root.iter("emitter"):
-            if em.get("type") != "directional":
-                continue
-            for v in em:
-                if v.tag == "vector" and v.get("name") == "direction":
-                    try:
-                        d = np.array([float(self._info.substitute(v.get(k, "0"), self.params)) for k in "xyz"])
-                    except ValueError:
-                        return None
-                    n = np.linalg.norm(d)
-                    if n > 0:
-                        return self.T_scene_world[:3, :3].T @ (-d / n)
-        return None
+        """Towards-the-sun direction (our world) of the first ``directional`` emitter, or None.
+
+        Asked from the loaded emitter, so both ways of writing it work: a ``direction`` vector, or a
+        ``to_world`` transform (light travels along its local +Z), as the mitsuba-blender add-on writes a sun lamp.
+        """
+        ems = self.directional_emitters()
+        if not ems:
+            return None
+        d = _towards_light(ems[0])
+        n = np.linalg.norm(d)
+        if not np.isfinite(n) or n < 1e-12:
+            return None
+        return self.T_scene_world[:3, :3].T @ (d / n)
 
     # ------------------------------------------------------------------ API
     @property
@@ -311,6 +349,21 @@ class SceneHandle:
                              f"'{FORMAT}' sidecar {self.xml_path.with_suffix('.json').name}, have one); "
                              "pass a trajectory (TUM file or Blender camera export)")
         return world_trajectory(self._meta["trajectory"], fps=fps, name=f"{self.name}_default")
+
+    def still_trajectory(self, frames: int = 1, fps: float = 25.0):
+        """The XML sensor's camera held still: ``frames`` poses ``xml_T_world_cam`` at ``t = k / fps``."""
+        from bslam.trajectory import Trajectory
+
+        if self.xml_T_world_cam is None:
+            raise SceneError(f"{self.xml_path}: no trajectory: the XML has no sensor and no default trajectory; "
+                             "pass a trajectory (TUM file or Blender camera export)")
+        if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+            raise InputError(f"still_trajectory: frames must be a positive integer, got {frames!r}")
+        if not (fps > 0 and math.isfinite(fps)):
+            raise InputError(f"still_trajectory: fps must be positive, got {fps!r}")
+        T = np.broadcast_to(self.xml_T_world_cam, (int(frames), 4, 4))
+        return Trajectory(np.arange(int(frames)) / float(fps), T, name=f"{self.name}_camera",
+                          meta={"source": str(self.xml_path), "still": True})
 
     def sensor_to_world(self, T_world_cam) -> np.ndarray:
         """Mitsuba sensor ``to_world`` (scene frame) for CV poses in our world: ``T_scene_world @ T @ diag(-1,-1,1,1)``."""
@@ -364,6 +417,47 @@ class SceneHandle:
 
     def __repr__(self) -> str:
         return f"SceneHandle({self.name!r}, up_axis={self.up_axis!r}, xml={str(self.xml_path)!r})"
+
+
+def _is_directional(emitter) -> bool:
+    import mitsuba as mi
+
+    return (mi.has_flag(emitter.flags(), mi.EmitterFlags.DeltaDirection)
+            and mi.has_flag(emitter.flags(), mi.EmitterFlags.Infinite))
+
+
+def _towards_light(emitter) -> np.ndarray:
+    """(3,) direction towards a directional emitter, scene frame (its sampled direction from the origin)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    ds, _ = emitter.sample_direction(dr.zeros(mi.Interaction3f), mi.Point2f(0.5, 0.5))
+    return np.array([_scalar(v) for v in ds.d], dtype=np.float64)
+
+
+def _aim_directional(emitter, towards_scene) -> None:
+    """Turn a ``directional`` emitter so its light comes from ``towards_scene`` (3,) (scene frame)."""
+    import mitsuba as mi
+
+    d = -np.asarray(towards_scene, dtype=np.float64)  # travel direction = the emitter's local +Z
+    up = [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0]
+    p = mi.traverse(emitter)
+    p["to_world"] = mi.ScalarTransform4f().look_at(origin=[0.0, 0.0, 0.0], target=d.tolist(), up=up)
+    p.update()
+
+
+def sun_placement(source) -> str | None:
+    """How a sun placement (``sun=``) can be applied to a world or XML, from the XML text alone (no Mitsuba).
+
+    ``'params'`` when it declares ``$sun_azimuth`` and ``$sun_elevation`` (the shipped worlds), else
+    ``'directional'`` when it has a ``directional`` emitter (its direction is replaced), else ``None``.
+    """
+    info = parse_scene_xml(resolve_source(source)[0])
+    if {"sun_azimuth", "sun_elevation"} <= (info.referenced & set(info.defaults)):
+        return "params"
+    if any(em.get("type") == "directional" for em in info.root.iter("emitter")):
+        return "directional"
+    return None
 
 
 TEXTURE_FILTERS = ("mipmap", "bitmap")
@@ -424,7 +518,8 @@ def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_pa
     params : XML ``$`` parameters (e.g. ``{'spp': 4}``); each must be used (``$name``) by the XML,
         as Mitsuba rejects unused ones, unless ``ignore_unknown_params`` (then those are dropped)
     sun : :class:`~bslam.scenes.sun.Sun`, ``(azimuth_deg, elevation_deg)`` or a dict; sets
-        ``$sun_azimuth`` / ``$sun_elevation`` (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
+        ``$sun_azimuth`` / ``$sun_elevation`` when the XML declares them, else turns its first ``directional``
+        emitter (a Blender sun lamp) to that direction (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
     texture_filter : ``'mipmap'`` (the default on llvm/cuda variants): every ``bitmap`` texture is loaded as
         the trilinear mip-mapped :mod:`bslam.render.mipmap` texture (the file is unchanged; a bitmap option
         or image format it lacks keeps Mitsuba's ``bitmap`` for the whole scene); ``'bitmap'``: as written

@@ -2,7 +2,15 @@
 
 from bslam.trajectory.core import Trajectory, validate_times
 from bslam.trajectory.generators import DEFAULT_FPS, RoundedPath, camera_rotation, loop, path, straight
-from bslam.trajectory.io import BlenderCamera, format_tum, read_blender_camera_json, read_tum, write_tum
+from bslam.trajectory.io import (
+    BlenderCamera,
+    format_tum,
+    read_blender_camera_json,
+    read_trajectory,
+    read_tum,
+    trajectory_format,
+    write_tum,
+)
 
 __all__ = [
     "Trajectory",
@@ -16,6 +24,8 @@ __all__ = [
     "BlenderCamera",
     "format_tum",
     "read_blender_camera_json",
+    "read_trajectory",
     "read_tum",
+    "trajectory_format",
     "write_tum",
 ]

@@ -8,6 +8,9 @@ Blender), with per-frame ``matrix_world`` (row-major 4x4, Blender camera axes: l
      "lens_mm": 50.0, "sensor_width_mm": 36.0, "sensor_height_mm": 24.0, "sensor_fit": "AUTO",
      "resolution_x": 640, "resolution_y": 480, "shift_x": 0.0, "shift_y": 0.0,
      "frames": [{"frame": 1, "matrix_world": [[...], [...], [...], [...]]}, ...]}
+
+:func:`read_trajectory` reads either, told apart by content (a JSON object vs. lines of numbers): it is the
+one reader every command that takes a trajectory file uses.
 """
 
 from __future__ import annotations
@@ -19,11 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from bslam import geometry as geo
+from bslam.camera import Camera
 from bslam.errors import FileFormatError, InputError, PoseError, TimestampError
 from bslam.fsutil import atomic_write_text
 from bslam.trajectory.core import Trajectory
 
-__all__ = ["read_tum", "write_tum", "format_tum", "read_blender_camera_json", "BlenderCamera"]
+__all__ = ["read_tum", "write_tum", "format_tum", "read_blender_camera_json", "BlenderCamera", "read_trajectory",
+           "trajectory_format"]
 
 
 def format_tum(traj: Trajectory, precision: int = 9) -> str:
@@ -135,6 +140,14 @@ class BlenderCamera:
     def cy_px(self) -> float:
         return self.height / 2.0 + self.shift_y * max(self.width, self.height)
 
+    def camera(self) -> Camera:
+        """The pinhole :class:`~bslam.camera.Camera` of this export (square pixels, lens shift as principal point)."""
+        return Camera(self.width, self.height, self.fx_px, self.fx_px, self.cx_px, self.cy_px)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("lens_mm", "sensor_width_mm", "sensor_height_mm", "sensor_fit",
+                                              "width", "height", "shift_x", "shift_y")}
+
 
 def read_blender_camera_json(path) -> tuple[Trajectory, BlenderCamera]:
     """Read a Blender camera animation export into a CV-convention :class:`Trajectory`.
@@ -187,3 +200,32 @@ def read_blender_camera_json(path) -> tuple[Trajectory, BlenderCamera]:
     except (TimestampError, PoseError, InputError) as e:
         raise FileFormatError(str(e), path) from None
     return traj, BlenderCamera(d, path)
+
+
+def trajectory_format(path) -> str:
+    """``'blender'`` for a JSON document (its first non-blank character is ``{``), else ``'tum'``.
+
+    Detected by content, not by the file name. A missing or unreadable file raises :class:`FileFormatError`.
+    """
+    path = Path(path)
+    try:
+        with path.open("r", encoding="utf-8", errors="replace") as f:
+            head = f.read(4096)
+    except OSError as e:
+        raise FileFormatError(f"cannot read trajectory file: {e.strerror}", path) from e
+    return "blender" if head.lstrip().startswith("{") else "tum"
+
+
+def read_trajectory(path, name: str | None = None) -> Trajectory:
+    """Read a trajectory file of either format: TUM or the Blender camera JSON of ``scripts/blender_export_camera.py``.
+
+    The format is detected by content (:func:`trajectory_format`). A Blender export's intrinsics are kept in
+    ``trajectory.meta['blender_camera']`` (:meth:`BlenderCamera.to_dict`) and ``trajectory.meta['camera']``
+    (its :class:`~bslam.camera.Camera`).
+    """
+    path = Path(path)
+    if trajectory_format(path) == "blender":
+        traj, cam = read_blender_camera_json(path)
+        meta = dict(traj.meta, format="blender", blender_camera=cam.to_dict(), camera=cam.camera())
+        return Trajectory(traj.t_s, traj.T_world_cam, name=name if name is not None else traj.name, meta=meta)
+    return read_tum(path, name=name)
