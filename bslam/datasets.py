@@ -5,7 +5,7 @@
 ``exposure_ms``, the pinhole :class:`~bslam.camera.Camera` of the frames it returns and, when the
 dataset has it, the ground truth ``T_world_cam`` (CV camera axes) at the frame times. Layouts::
 
-    bslam     SEQ/frames/, SEQ/times.txt, SEQ/camera.json           (bslam.sequence; read as is)
+    bslam     SEQ/frames/, SEQ/times.txt, SEQ/camera.json           (bslam.sequence's layout)
     tum-mono  SEQ/images/ or SEQ/images.zip, SEQ/times.txt, SEQ/camera.txt,
               optional pcalib.txt, vignette.png, ground_truth.tum or groundtruth.txt (TUM)
     euroc     SEQ/mav0/cam0/data.csv + data/, SEQ/mav0/cam0/sensor.yaml,
@@ -31,11 +31,11 @@ Conventions converted here, once:
   undistorted with ``crop`` at their size (what the ``camera.txt`` bslam writes for a lens says).
   All-zero coefficients are a pinhole camera. Lens formulas: :mod:`bslam.camera` (radtan,
   equidistant) and :class:`FovLens` (FOV, which :class:`~bslam.camera.Camera` has no model for).
-* Photometric calibration (tum-mono): ``pcalib.txt`` and ``vignette.png`` are used when present;
-  the vignette is moved onto the undistorted grid with the frames' map.
+* Photometric calibration (tum-mono, bslam): ``pcalib.txt`` and ``vignette.png`` are used when present;
+  the vignette is moved onto the undistorted grid with the frames' map (:meth:`DatasetSequence.rectify`).
 * Time. EuRoC nanosecond stamps -> ``t_ns / 1e9`` s; KITTI and TUM are seconds already.
-* Ground truth. TUM files are camera-to-world already; EuRoC gives the body (``R``->``S``) pose,
-  ``T_world_cam = T_world_body @ T_BS`` with ``T_BS`` of ``cam0/sensor.yaml``; KITTI poses are
+* Ground truth. TUM files are camera-to-world already; EuRoC gives the body's pose in its world
+  (``p_RS_R``, ``q_RS`` w-first), ``T_world_cam = T_world_body @ T_BS`` with ``T_BS`` of ``cam0/sensor.yaml``; KITTI poses are
   camera 0 in the first camera's frame. A ground truth sampled at other times than the frames is
   interpolated (linear position, slerp) at the frame times that lie between two samples at most
   :data:`MAX_GT_GAP_S` apart; ``Sequence.ground_truth`` then holds only those frames.
@@ -454,13 +454,12 @@ def _gt_at_frames(gt: Trajectory, t_s: np.ndarray, source) -> Trajectory | None:
         return Trajectory(t, gt.T_world_cam, name="ground_truth", meta={"source": str(source)})
     g = gt.t_s
     k = np.searchsorted(g, t)
-    exact = np.zeros(len(t), bool)
     ok = np.zeros(len(t), bool)
     for i, (ti, ki) in enumerate(zip(t, k)):
-        if ki < len(g) and abs(g[ki] - ti) <= 1e-6 or ki > 0 and abs(g[ki - 1] - ti) <= 1e-6:
-            exact[i] = ok[i] = True
+        if (ki < len(g) and abs(g[ki] - ti) <= 1e-6) or (ki > 0 and abs(g[ki - 1] - ti) <= 1e-6):
+            ok[i] = True  # a sample at the frame time
         elif 0 < ki < len(g):
-            ok[i] = g[ki] - g[ki - 1] <= MAX_GT_GAP_S
+            ok[i] = g[ki] - g[ki - 1] <= MAX_GT_GAP_S  # between two samples close enough to interpolate
     if not ok.any():
         return None
     tq = t[ok]
@@ -544,8 +543,8 @@ def _stored_size(path) -> tuple[int, int]:
 
 def _open_bslam(root: Path) -> Sequence:
     seq = Sequence.open(root)
-    if lens_is_pinhole(seq.camera):
-        return seq
+    if lens_is_pinhole(seq.camera):  # (a lens model with all coefficients zero is a pinhole)
+        return seq if seq.camera.is_pinhole else dataclasses.replace(seq, camera=seq.camera.pinhole())
     lens = seq.camera  # rendered through a lens: undistorted like the camera.txt bslam writes for it says (crop)
     out = rectified_camera(lens, "crop", lens.width, lens.height, root / "camera.json")
     meta = {**seq.meta, "dataset": {"layout": "bslam", "lens": lens.to_dict()}}
