@@ -13,6 +13,7 @@ An experiment file has one table per stage; every key is optional (defaults belo
     [effects]      photometric = {...}  timing = {...}
     [gnss]         sigma_h_m = 1.0 ...  (any :class:`bslam.gnss.simulate.GnssConfig` key), or file = "log.nmea"
     [imu]          enabled = true  rate_hz = 200 ...  (any :class:`bslam.imu.ImuConfig` key; off by default)
+    [export]       formats = ["rosbag2", "mcap", "euroc", "kitti", "tum-mono"]  (the sequence + IMU + GNSS; none by default)
     [vo]           backend = "builtin"  # "builtin", "upstream", or "file" with file = "vo.tum"
                    sequence = "dataset/"  # optional: VO on this folder (TUM-mono, EuRoC, KITTI, a render), no render
     [fusion]       cases = ["gps", "vo-velocity", ...]  sweep_periods = [...]  monte_carlo_runs = 20
@@ -45,6 +46,7 @@ __all__ = [
     "EffectsConfig",
     "GnssSection",
     "ImuSection",
+    "ExportConfig",
     "VOConfig",
     "FusionConfig",
     "EvaluationConfig",
@@ -247,6 +249,29 @@ class ImuSection:
 
 
 @dataclass
+class ExportConfig:
+    """``[export]``: write the run's sequence (with its IMU and GNSS) for other systems (:mod:`bslam.dso.export`).
+
+    ``run/export/rosbag2/`` (ROS 2 bag), ``run/export/sequence.mcap``, ``run/export/<layout>/`` for the
+    folder layouts (euroc, kitti, tum-mono).
+    """
+
+    formats: list[str] = field(default_factory=list)  #: export formats, in order; [] = no export stage
+    t0_ns: int = 0  #: nanoseconds added to every stamp (rosbag2, mcap, euroc)
+
+    def validate(self, err):
+        from bslam.dso.export import EXPORT_FORMATS
+
+        for f in self.formats:
+            if f not in EXPORT_FORMATS:
+                err("formats", f"unknown format {f!r}; one of {', '.join(EXPORT_FORMATS)}")
+        if len(set(self.formats)) != len(self.formats):
+            err("formats", f"a format is listed twice: {self.formats}")
+        if self.t0_ns < 0:
+            err("t0_ns", f"must be >= 0, got {self.t0_ns}")
+
+
+@dataclass
 class VOConfig:
     """``[vo]``: the visual odometry."""
 
@@ -342,6 +367,7 @@ class ExperimentConfig:
     effects: EffectsConfig = field(default_factory=EffectsConfig)
     gnss: GnssSection = field(default_factory=GnssSection)
     imu: ImuSection = field(default_factory=ImuSection)
+    export: ExportConfig = field(default_factory=ExportConfig)
     vo: VOConfig = field(default_factory=VOConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)

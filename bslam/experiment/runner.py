@@ -51,6 +51,7 @@ def run_paths(run_dir) -> dict[str, Path]:
         "gnss_nmea": r / "gnss" / "fixes.nmea",
         "gnss_gpx": r / "gnss" / "fixes.gpx",
         "imu_csv": r / "imu" / "imu.csv",
+        "export": r / "export",
         "fusion": r / "fusion",
         "metrics": r / "metrics.json",
         "summary": r / "summary.txt",
@@ -455,6 +456,37 @@ class _Run:
             self.cache["imu"] = read_imu_csv(self.p["imu_csv"])
         return self.cache.get("imu")
 
+    def run_export(self):
+        ec = self.cfg.export
+        if not ec.formats:  # no export: no stage (runs without [export] look as before)
+            return
+        if not self.render_enabled:
+            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: [export] needs rendered frames, but "
+                              f"vo.backend = {self.cfg.vo.backend!r} renders none (set render.options.force = true)")
+        inputs = {"export": dataclasses.asdict(ec), **{k: self.hashes.get(k) for k in ("render", "gnss", "imu")}}
+        outs = [_export_output(f) for f in ec.formats]
+        self.stage("export", inputs, outs, self._do_export, clear=["export"])
+
+    def _do_export(self):
+        from bslam.dso.export import export_sequence
+
+        ec = self.cfg.export
+        extra = {}
+        for f in ec.formats:
+            opts = {}
+            if f in ("rosbag2", "mcap"):
+                opts = {"t0_ns": ec.t0_ns, "imu": self.imu() if self.cfg.imu.enabled else False,
+                        "gnss": self.fixes()}
+            elif f in ("euroc", "kitti"):
+                opts = {"imu": self.imu() if self.cfg.imu.enabled else False}
+                if f == "euroc":
+                    opts["t0_ns"] = ec.t0_ns
+            out = self.p["export"] if f in ("rosbag2", "mcap") else self.p["export"] / f
+            paths = export_sequence(self.p["sequence"], f, out, **opts)
+            extra[f] = sorted(paths.get("topics", [])) if "topics" in paths else _export_output(f)
+            self.log(f"export: {f} -> {self.dir / _export_output(f)}")
+        return {"exports": extra}
+
     def fixes(self):
         if "fixes" not in self.cache:
             from bslam.gnss.io import read_gnss_csv
@@ -578,6 +610,11 @@ class _Run:
         return {"size_bytes": self.p["rrd"].stat().st_size}
 
 
+def _export_output(fmt: str) -> str:
+    """The run-folder path (relative) an export format writes."""
+    return {"rosbag2": "export/rosbag2", "mcap": "export/sequence.mcap"}.get(fmt, f"export/{fmt}")
+
+
 def _monte_carlo(inputs, case, gnss_config, n_runs: int, seed: int, gt):
     """``(errors (M,N,3), position NEES (M,N))`` of ``n_runs`` GNSS noise draws.
 
@@ -682,6 +719,7 @@ def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float,
     r.run_vo()
     r.run_gnss()
     r.run_imu()
+    r.run_export()
     r.run_fusion()
     r.run_evaluation()
     r.run_logging()

@@ -25,7 +25,7 @@ from bslam.fsutil import atomic_write_json
 __all__ = ["STAGES", "stage_hash", "file_digest", "StageBook"]
 
 #: Stage order. Each stage's inputs include the hashes of the stages it reads.
-STAGES = ("trajectory", "render", "vo", "gnss", "imu", "fusion", "evaluation", "logging")
+STAGES = ("trajectory", "render", "vo", "gnss", "imu", "export", "fusion", "evaluation", "logging")
 
 
 def _canon(obj) -> str:
