@@ -179,17 +179,18 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     names0 = sorted(p.name for p in (mav0 / "cam0" / "data").iterdir())
     names1 = sorted(p.name for p in (mav0 / "cam1" / "data").iterdir())
     assert names0 == names1 and len(names1) == len(gt)
-    # cam1 is exported as cam0 is: the dataset reader's undistorted pinhole view of the lens frames
-    from bslam.datasets import open_sequence
+    # cam1 is exported as cam0 is: frames as stored, the lens in sensor.yaml
     from bslam.sequence import read_png
 
-    seq0, seq1 = open_sequence(seq_dir), open_sequence(seq_dir / CAM1_DIR)
+    seq0, seq1 = Sequence.open(seq_dir), Sequence.open(seq_dir / CAM1_DIR)
     np.testing.assert_array_equal(read_png(mav0 / "cam1" / "data" / names1[3]), seq1.load_frame(3))
     y0 = parse_euroc_sensor_yaml(mav0 / "cam0" / "sensor.yaml")
     y1 = parse_euroc_sensor_yaml(mav0 / "cam1" / "sensor.yaml")
     np.testing.assert_allclose(y1["T_BS"], T01, atol=1e-12)
     np.testing.assert_allclose(y0["T_BS"], np.eye(4))
     assert y1["intrinsics"] == pytest.approx([seq1.camera.fx, seq1.camera.fy, *seq1.camera.K()[:2, 2]])
+    assert y1["distortion_model"] == "radial-tangential"
+    assert y1["distortion_coefficients"] == pytest.approx(list(cam.distortion[:4]))
     rows = (mav0 / "imu0" / "data.csv").read_text().splitlines()
     assert rows[0].startswith("#timestamp [ns],w_RS_S_x") and len(rows) == len(imu) + 1
     a = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
@@ -206,7 +207,7 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     assert cc["cam0"]["intrinsics"] == pytest.approx([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
     assert cc["cam0"]["resolution"] == [seq0.camera.width, seq0.camera.height]
     assert cc["cam0"]["distortion_model"] == "radtan" and cc["cam1"]["rostopic"] == "/cam1/image_raw"
-    assert cc["cam0"]["distortion_coeffs"] == [0.0, 0.0, 0.0, 0.0]  # the exported images are undistorted
+    assert cc["cam1"]["distortion_coeffs"] == pytest.approx(list(cam.distortion[:4]))  # frames as stored
     np.testing.assert_allclose(cc["cam0"]["T_cam_imu"], np.eye(4))
     np.testing.assert_allclose(cc["cam1"]["T_cn_cnm1"], geo.invert(T01), atol=1e-12)
     np.testing.assert_allclose(cc["cam1"]["T_cam_imu"], geo.invert(T01), atol=1e-12)

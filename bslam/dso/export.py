@@ -475,10 +475,10 @@ def kitti_calib_txt(camera: Camera, camera1: Camera | None = None, T_cam0_cam1=N
 
 
 def _cam1(seq: Sequence) -> Sequence:
-    """Camera 1 of a stereo sequence, opened as camera 0 was (a lens undistorted the same way)."""
+    """Camera 1 of a stereo sequence, opened as camera 0 is (:func:`_as_sequence`: a lens stays, frames as stored)."""
     from bslam.sequence import CAM1_DIR
 
-    return open_sequence(Path(seq.root) / CAM1_DIR)
+    return _as_sequence(Path(seq.root) / CAM1_DIR)
 
 
 def _imu_and_kalibr(seq: Sequence, out: Path, imu, t0_ns: int, euroc: bool) -> dict[str, Path]:

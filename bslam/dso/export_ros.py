@@ -149,7 +149,10 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
         ``None``: the run folder's files when present (:func:`run_sidecars`); ``False``: left out
     t0_ns : nanoseconds added to every stamp
     """
-    seq = seq if isinstance(seq, Sequence) else Sequence.open(seq)
+    if not isinstance(seq, Sequence):
+        from bslam.datasets import open_sequence
+
+        seq = open_sequence(seq, keep_lens=True)  # any layout bslam reads; frames as stored, the lens in CameraInfo
     ts = typestore()
     imu, fixes = _load(imu, gnss, seq)
     out = []
