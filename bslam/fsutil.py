@@ -70,9 +70,10 @@ def plain_file_mode(path) -> int:
 
 # ----------------------------------------------------------------------------- OS errors
 
-def describe_os_error(e: OSError, path=None) -> str:
-    """``'PATH: reason'`` for an ``OSError`` (its own file name when it has one, else ``path``)."""
-    where = e.filename if e.filename is not None else path
+def describe_os_error(e: OSError, path=None, prefer_path: bool = False) -> str:
+    """``'PATH: reason'`` for an ``OSError`` (its own file name when it has one, else ``path``; with
+    ``prefer_path`` always ``path``, e.g. the target of an atomic write rather than its temporary file)."""
+    where = path if (prefer_path and path is not None) or e.filename is None else e.filename
     reason = e.strerror or str(e)
     if e.errno == errno.ENOSPC:
         reason = "no space left on the disk"
@@ -88,14 +89,14 @@ def describe_os_error(e: OSError, path=None) -> str:
 
 
 @contextlib.contextmanager
-def os_errors(path=None, action: str = "cannot write"):
+def os_errors(path=None, action: str = "cannot write", prefer_path: bool = False):
     """Turn an ``OSError`` raised inside the block into :class:`OutputError` naming the file (or ``path``)."""
     try:
         yield
     except OutputError:
         raise
     except OSError as e:
-        raise OutputError(f"{action} {describe_os_error(e, path)}") from e
+        raise OutputError(f"{action} {describe_os_error(e, path, prefer_path)}") from e
 
 
 # ----------------------------------------------------------------------------- atomic writes
@@ -110,13 +111,13 @@ def atomic_output(path):
     path = Path(path)
     tmp = None
     try:
-        with os_errors(path):
+        with os_errors(path, prefer_path=True):
             path.parent.mkdir(parents=True, exist_ok=True)
             mode = plain_file_mode(path)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             os.close(fd)
         yield Path(tmp)
-        with os_errors(path):
+        with os_errors(path, prefer_path=True):
             with open(tmp, "rb+") as f:
                 os.fsync(f.fileno())
             os.chmod(tmp, mode)
@@ -137,7 +138,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     path = Path(path)
     tmp = None
     try:
-        with os_errors(path):
+        with os_errors(path, prefer_path=True):
             path.parent.mkdir(parents=True, exist_ok=True)
             mode = plain_file_mode(path)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
