@@ -1,5 +1,7 @@
 """Evaluation metrics against hand-computed values on constructed trajectories."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -205,3 +207,22 @@ def test_bad_alignment_name_and_table():
     lines = t.splitlines()
     assert lines[0].split() == ["case", "RMSE", "[m]", "n"]
     assert "1.235" in lines[2] and lines[3].rstrip().endswith("-")
+
+
+def test_consistency_verdict_is_monte_carlo_per_frame_not_single_run_mean():
+    # consistent but strongly autocorrelated errors (AR(1), rho = 0.995, unit marginal variance)
+    rng = np.random.default_rng(5)
+    M, N, rho = 60, 400, 0.995
+    w = rng.standard_normal((M, N, 2))
+    e = np.empty_like(w)
+    e[:, 0] = w[:, 0]
+    for k in range(1, N):
+        e[:, k] = rho * e[:, k - 1] + math.sqrt(1 - rho**2) * w[:, k]
+    v = nees(e, np.broadcast_to(np.eye(2), (M, N, 2, 2)))
+    singles = [chi2_summary(v[r], dof=2) for r in range(M)]
+    # the single-run "mean inside" test treats autocorrelated frames as independent: often wrong
+    assert np.mean([s.inside for s in singles]) < 0.6
+    assert all(s.verdict is None for s in singles)  # no verdict from one run
+    s = chi2_summary(v, dof=2)
+    assert s.verdict is True and s.n_runs == M
+    assert chi2_summary(nees(1.5 * e, np.broadcast_to(np.eye(2), (M, N, 2, 2))), dof=2).verdict is False

@@ -391,9 +391,15 @@ def nees(err, P) -> np.ndarray:
 class ChiSquareSummary:
     """Average NEES/NIS against its two-sided chi-square confidence bounds.
 
-    ``mean`` is the average over all samples (and runs); for ``n_runs`` runs and ``dof`` degrees
-    of freedom the per-frame average over runs times ``n_runs`` is chi-square(``n_runs*dof``); the
-    bounds are those of the overall mean (chi-square(``N*dof``) / ``N`` with ``N`` samples).
+    The consistency ``verdict`` is the standard Monte Carlo test: for ``n_runs`` independent runs and
+    ``dof`` degrees of freedom the per-frame average over runs times ``n_runs`` is
+    chi-square(``n_runs*dof``) for a consistent filter; the verdict is True when at least
+    ``confidence - 0.05`` of the frames lie within those per-frame bounds (``frac_frames_inside``),
+    and None (no verdict) for a single run: consecutive frames of one run are autocorrelated, so their
+    mean is no chi-square(``N*dof``) / ``N`` variable.
+
+    ``mean`` (all samples), ``lower``/``upper`` (bounds of a mean of ``N`` independent samples) and
+    ``inside`` (the mean within them) are kept as information only.
     """
 
     mean: float
@@ -404,11 +410,15 @@ class ChiSquareSummary:
     n_samples: int
     frac_frames_inside: float  #: fraction of frames whose run-average lies in the per-frame bounds
     confidence: float
+    n_runs: int = 1
+    verdict: bool | None = None  #: Monte Carlo per-frame test (None: single run, no verdict)
 
     def as_dict(self) -> dict:
         return {"mean": self.mean, "lower": self.lower, "upper": self.upper, "inside": self.inside,
                 "dof": self.dof, "n_samples": self.n_samples, "frac_frames_inside": self.frac_frames_inside,
-                "confidence": self.confidence}
+                "confidence": self.confidence, "n_runs": self.n_runs, "verdict": self.verdict,
+                "verdict_basis": ("Monte Carlo average per frame vs chi-square bounds" if self.n_runs > 1
+                                  else "none (single run: mean is information only)")}
 
 
 def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary:
@@ -426,7 +436,7 @@ def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary
     n = int(finite.sum())
     if n == 0:
         nan = float("nan")
-        return ChiSquareSummary(nan, nan, nan, False, int(dof), 0, nan, confidence)
+        return ChiSquareSummary(nan, nan, nan, False, int(dof), 0, nan, confidence, int(v.shape[0]), None)
     a = (1.0 - confidence) / 2.0
     mean = float(np.mean(v[finite]))
     lo = float(chi2.ppf(a, n * dof) / n)
@@ -437,4 +447,5 @@ def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary
     fhi = chi2.ppf(1 - a, m * dof) / m
     ok = np.isfinite(per_frame)
     frac = float(np.mean((per_frame[ok] >= flo) & (per_frame[ok] <= fhi))) if ok.any() else float("nan")
-    return ChiSquareSummary(mean, lo, hi, bool(lo <= mean <= hi), int(dof), n, frac, confidence)
+    verdict = bool(frac >= confidence - 0.05) if m > 1 and ok.any() else None
+    return ChiSquareSummary(mean, lo, hi, bool(lo <= mean <= hi), int(dof), n, frac, confidence, int(m), verdict)

@@ -8,7 +8,8 @@
 (world ENU positions and their covariance [m, m^2], the error against ground truth, then the
 filter's full state and covariance, upper triangle). ``<case>.tum`` holds the fused positions with
 the VO's orientation placed in the world where the VO has a pose (identity elsewhere): the
-filters estimate position only. ``<case>.npz`` keeps the arrays for later stages.
+filters estimate position only; each VO segment is placed as the fusion placed it). ``<case>.npz`` keeps
+the arrays for later stages.
 """
 
 from __future__ import annotations
@@ -24,9 +25,13 @@ from bslam.fsutil import atomic_write_bytes, atomic_write_text
 __all__ = ["save_fusion_result", "load_fusion_arrays"]
 
 
-def save_fusion_result(prefix, res, gt, vo=None) -> dict[str, Path]:
-    """Write ``<prefix>.tum``, ``<prefix>.csv`` and ``<prefix>.npz`` for a :class:`~bslam.fusion.FusionResult`."""
-    from bslam.dso.interface import vo_to_world
+def save_fusion_result(prefix, res, gt, vo=None, inputs=None) -> dict[str, Path]:
+    """Write ``<prefix>.tum``, ``<prefix>.csv`` and ``<prefix>.npz`` for a :class:`~bslam.fusion.FusionResult`.
+
+    The orientation in the TUM file is the VO's, placed per segment as ``inputs`` (the fusion's
+    :class:`~bslam.fusion.FusionInputs`) placed it, or causally from ``vo`` and ``gt`` without ``inputs``.
+    """
+    from bslam.dso.interface import place_segments
     from bslam.trajectory import Trajectory, format_tum
 
     prefix = Path(prefix)
@@ -35,10 +40,13 @@ def save_fusion_result(prefix, res, gt, vo=None) -> dict[str, Path]:
     cov = np.asarray(res.position_covariance, dtype=np.float64)
     err = pos - gt.positions if len(gt) == n else np.full((n, 3), np.nan)
     R = np.repeat(np.eye(3)[None], n, 0)
-    if vo is not None and len(vo.t_s) == n:
-        Tw = vo_to_world(vo.T_vo_cam, gt.T_world_cam[0])
-        ok = vo.has_pose
-        R[ok] = Tw[ok, :3, :3]
+    if inputs is not None and inputs.has_vo and inputs.n_frames == n and inputs.vo_valid.any():
+        Rv = inputs.vo_rotations_world()
+        ok = inputs.vo_valid
+        R[ok] = Rv[ok]
+    elif vo is not None and len(vo.t_s) == n and vo.has_pose.any():
+        for sg in place_segments(vo, gt, origin_pose="identity"):
+            R[sg.frames] = sg.world_from_vo.R @ vo.T_vo_cam[sg.frames, :3, :3]
     tum = format_tum(Trajectory(res.t_s, geo.make_pose(R, pos), name=res.case))
     hdr = (f"# fused positions of case {res.case} ({res.method}); orientation from VO placed in the world "
            "where available (filters estimate position only)\n# timestamp tx ty tz qx qy qz qw\n")

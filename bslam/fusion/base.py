@@ -61,6 +61,7 @@ __all__ = [
     "get_method",
     "method_names",
     "run_case",
+    "oracle_uses",
     "rmse_per_axis",
     "nees",
     "chi2_mean_bounds",
@@ -642,4 +643,23 @@ def run_case(case: FusionCase, inputs: FusionInputs) -> FusionResult:
     res.method = res.method or case.method
     res.case = case.name
     res.meta.setdefault("case", case.to_dict())
+    res.meta["oracle"] = oracle_uses(case, inputs)
     return res
+
+
+def oracle_uses(case: FusionCase, inputs: FusionInputs) -> list[str]:
+    """What ground truth beyond the first pose ``case`` uses on ``inputs`` (empty: none).
+
+    Such a result is labelled ``oracle`` (summary, metrics, plots, recording): it is no achievable
+    number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``),
+    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation.
+    """
+    out = []
+    if case.vo != "none" and inputs.has_vo and inputs.vo_placement == "oracle" and inputs.n_vo_restarts:
+        out.append("VO segments after a restart placed at ground truth")
+    if case.method.startswith("paper_kf"):
+        from bslam.fusion.paper_kf import oracle_uses as paper_oracle
+        from bslam.fusion.paper_kf import resolve_params
+
+        out += paper_oracle(case, resolve_params(case.params))
+    return out

@@ -37,6 +37,7 @@ __all__ = [
     "vo_positions_rotated",
     "vo_velocity_world",
     "gnss_frame_index",
+    "check_fusion_inputs",
 ]
 
 #: tolerance when matching a fix time to a frame time [s]
@@ -153,3 +154,51 @@ def gnss_frame_index(t_s, fix_t_s, tol_s: float = FIX_TIME_TOL_S) -> tuple[np.nd
     counts["used"] = int(np.sum(out >= 0))
     counts["superseded"] = int(ok.sum()) - counts["used"]
     return out, counts
+
+
+def check_fusion_inputs(inputs, cases, *, vo_min_coverage: float = 0.5, max_gnss_sigmas: float = 10.0,
+                        min_gnss_offset_m: float = 2.0, gnss_source: str = "GNSS fixes",
+                        vo_source: str = "VO result") -> list[str]:
+    """Checks of the inputs of a set of fusion cases; returns warning lines, raises for what cannot work.
+
+    * GNSS fixes outside the frame span are dropped (a warning gives the counts),
+    * a case that uses GNSS but gets no GNSS update at all: :class:`~bslam.errors.InputError` naming
+      ``gnss_source`` and both time spans,
+    * VO with a pose on less than ``vo_min_coverage`` of the frames, for cases that use VO: a warning
+      naming ``vo_source``,
+    * GNSS whose median horizontal distance to the ground truth exceeds ``max_gnss_sigmas`` times its
+      median reported horizontal sigma and ``min_gnss_offset_m`` (room for an antenna lever arm; a wrong
+      file or origin): :class:`~bslam.errors.InputError`.
+    """
+    from bslam.errors import InputError
+
+    warnings = []
+    g = inputs.gnss
+    uses_gps = [c for c in cases if c.gps != "none"]
+    uses_vo = [c for c in cases if c.vo != "none"]
+    if g is not None and len(g):
+        d = inputs.gnss_dropped
+        if d["before"] or d["after"]:
+            warnings.append(f"{gnss_source}: {d['before']} fix(es) before the first frame and {d['after']} after the "
+                            f"last frame dropped (frames {inputs.t_s[0]:.3f}..{inputs.t_s[-1]:.3f} s)")
+    for c in uses_gps:
+        if g is None or not np.any(inputs.gps_update_index(c.gps_period_frames, c.gps_phase_frames) >= 0):
+            span = f"fixes {g.t_s[0]:.3f}..{g.t_s[-1]:.3f} s" if g is not None and len(g) else "no fixes"
+            raise InputError(f"{gnss_source}: case {c.name!r} gets no GNSS update at all ({span}; frames "
+                             f"{inputs.t_s[0]:.3f}..{inputs.t_s[-1]:.3f} s, GPS every {c.gps_period_frames} frame(s))")
+    if uses_vo and inputs.has_vo:
+        cov = float(np.mean(inputs.vo_valid))
+        if cov < vo_min_coverage:
+            warnings.append(f"{vo_source}: the VO has a pose on only {100 * cov:.0f}% of the frames (below "
+                            f"{100 * vo_min_coverage:.0f}%; cases {', '.join(c.name for c in uses_vo)})")
+    if g is not None and len(g) and inputs.gt is not None:
+        idx = inputs.gnss_frame_index()
+        have = idx >= 0
+        if have.any():
+            dist = np.linalg.norm(g.enu[idx[have], :2] - inputs.gt_positions[have, :2], axis=1)
+            sig = np.sqrt(np.maximum(0.5 * (g.cov[idx[have], 0, 0] + g.cov[idx[have], 1, 1]), 1e-12))
+            med, msig = float(np.median(dist)), float(np.median(sig))
+            if med > max(max_gnss_sigmas * msig, min_gnss_offset_m):
+                raise InputError(f"{gnss_source}: the fixes lie a median {med:.3g} m from the ground truth, more than "
+                                 f"{max_gnss_sigmas:g} times their median sigma {msig:.3g} m - a wrong file or origin?")
+    return warnings
