@@ -27,9 +27,10 @@ def test_schur_points_equals_dense_schur_complement():
     Hfull[nf8:, nf8:] = np.diag(np.diag(Hfull[nf8:, nf8:]))  # points are independent (block-diagonal)
     r = rng.normal(size=200)
     gfull = J.T @ r
-    H, Hpf, Hpp = Hfull[:nf8, :nf8], Hfull[nf8:, :nf8], np.diag(Hfull[nf8:, nf8:]).copy()
-    g, bp = gfull[:nf8], gfull[nf8:]
-    Hs, gs = K.schur_points(H, g, Hpp, bp, np.ascontiguousarray(Hpf), 0.0)
+    c = np.ascontiguousarray  # the layout the window passes (a strided view would compile another kernel)
+    H, Hpf, Hpp = c(Hfull[:nf8, :nf8]), c(Hfull[nf8:, :nf8]), np.diag(Hfull[nf8:, nf8:]).copy()
+    g, bp = c(gfull[:nf8]), c(gfull[nf8:])
+    Hs, gs = K.schur_points(H, g, Hpp, bp, Hpf, 0.0)
     C_inv = np.diag(1.0 / Hpp)
     np.testing.assert_allclose(Hs, H - Hpf.T @ C_inv @ Hpf, rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(gs, g - Hpf.T @ C_inv @ bp, rtol=1e-10, atol=1e-9)
