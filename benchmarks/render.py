@@ -13,7 +13,11 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
   (gradient ratio); the VO-grade candidates also get the frame rate of the whole per-frame pipeline
   (target: noise <= 3 grey levels at >= 1 frame/s, 640x480, 2 cores);
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
-  plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0).
+  plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0);
+* dataset outputs (``--only dataset`` runs just these): a frame through a radial-tangential and an
+  equidistant fisheye lens (per-ray table in the time-sampled kernel) vs. the plain pinhole frame, and the whole
+  per-frame pipeline (``render_sequence``) with a stereo rig, with depth + normals + flow, and with both, vs. the
+  plain mono pipeline: ms/frame and ratios, all in this one run.
 
 CPU-s/frame is the process CPU time (all threads); ``2 / CPU-s`` is the frame rate the work alone would
 allow on 2 idle cores. On a shared machine wall times are inflated by other processes; CPU time less so,
@@ -216,7 +220,65 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                      f"CPU x{cpu / plain_cpu:.3f}", f"kernels compiled while moving: {compiled}",
                      "target <= 1.2" if label == "RS + MB" else ""))
         print(_fmt_row(rows[-1], (36, 10, 12, 12, 34, 12)), flush=True)
+    rows += dataset_rows(h, cam, tr, quick)
     return rows, notes
+
+
+def dataset_rows(h, cam, tr, quick: bool = False) -> list:
+    """Cost of lens models, stereo and dense ground truth against the plain frame (one run, equal spp)."""
+    import dataclasses
+
+    from bslam.render import Renderer, render_sequence
+
+    rows = []
+    spp, n = 4, (2 if quick else 3)
+    ks = np.linspace(len(tr) * 0.3, len(tr) * 0.7, n + 1).astype(int)
+    f_fish = cam.width / 2.0 / (0.55 * np.pi)  # 0.55 pi rad (99 deg) off-axis at the side edges: ~200 deg across
+    lenses = [
+        ("plain pinhole frame", cam),
+        ("pinhole via the lens table (zero radtan)", dataclasses.replace(cam, model="radtan",
+                                                                        distortion=(0.0, 0.0, 0.0, 0.0, 0.0))),
+        ("radtan lens (k1 -0.28, k2 0.09)", dataclasses.replace(cam, model="radtan",
+                                                               distortion=(-0.28, 0.09, 0.001, -0.0008, 0.0))),
+        ("equidistant fisheye (~200 deg)", dataclasses.replace(cam, fx=f_fish, fy=f_fish, model="equidistant",
+                                                              distortion=(0.01, -0.002, 0.0, 0.0))),
+    ]
+    base = None
+    for label, c in lenses:
+        r = Renderer(h, c, spp=spp)
+        r.render(tr.T_world_cam[ks[0]], seed=0)  # compile
+        with Timer() as t:
+            for j, k in enumerate(ks[1:]):
+                r.render(tr.T_world_cam[k], seed=j + 1)
+        ms, cpu = 1000 * t.wall / n, t.cpu / n
+        if base is None:
+            base, base_cpu = ms, cpu
+        rows.append((f"dataset: {label} (spp {spp})", f"{ms:.0f} ms", f"wall x{ms / base:.3f}",
+                     f"CPU x{cpu / base_cpu:.3f}", f"fov x {c.fov_x_deg:.0f} deg"))
+        print(_fmt_row(rows[-1], (50, 10, 14, 14, 16)), flush=True)
+    T01 = np.eye(4)
+    T01[0, 3] = 0.12
+    variants = [
+        ("mono pipeline", {}),
+        ("stereo (cam1 12 cm)", {"T_cam0_cam1": T01}),
+        ("depth + normals + flow", {"outputs": ("depth", "normals", "flow")}),
+        ("stereo + depth + normals + flow", {"T_cam0_cam1": T01, "outputs": ("depth", "normals", "flow")}),
+    ]
+    r = Renderer(h, cam, spp=spp)
+    sub = tr[int(ks[0]):int(ks[0]) + n + 1]
+    base = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (label, kw) in enumerate(variants):
+            render_sequence(h, sub, cam, os.path.join(tmp, f"w{i}"), progress=False, frames=1, renderer=r, **kw)
+            with Timer() as t:
+                render_sequence(h, sub, cam, os.path.join(tmp, f"s{i}"), progress=False, frames=n, renderer=r, **kw)
+            ms, cpu = 1000 * t.wall / n, t.cpu / n
+            if base is None:
+                base, base_cpu = ms, cpu
+            rows.append((f"dataset: {label} (spp {spp})", f"{ms:.0f} ms/frame", f"wall x{ms / base:.3f}",
+                         f"CPU x{cpu / base_cpu:.3f}", f"CPU {cpu:.2f} s/frame"))
+            print(_fmt_row(rows[-1], (50, 16, 14, 14, 16)), flush=True)
+    return rows
 
 
 def main(argv=None) -> int:
@@ -225,12 +287,21 @@ def main(argv=None) -> int:
     p.add_argument("--keep-cache", action="store_true", help="use the normal drjit kernel cache (first frame "
                                                             "then measures a disk-cache load, not a compile)")
     p.add_argument("--worlds", nargs="+", help="worlds to time (default all shipped)")
+    p.add_argument("--only", choices=("dataset",), help="run only these rows (dataset: lens, stereo, depth/flow)")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
-    rows, notes = run(quick=args.quick, keep_cache=args.keep_cache, worlds=args.worlds, width=args.size[0],
-                      height=args.size[1])
+    if args.only == "dataset":
+        from bslam.render import camera_for_scene
+        from bslam.scenes import WORLD_NAMES, load_scene
+
+        h = load_scene((args.worlds or WORLD_NAMES)[0])
+        rows, notes = dataset_rows(h, camera_for_scene(h, args.size[0], args.size[1]), h.default_trajectory(25.0),
+                                   args.quick), []
+    else:
+        rows, notes = run(quick=args.quick, keep_cache=args.keep_cache, worlds=args.worlds, width=args.size[0],
+                          height=args.size[1])
     print()
     print("=" * 100)
     print(f"bslam render benchmark ({args.size[0]}x{args.size[1]}, box filter, mip-mapped textures)")

@@ -69,9 +69,13 @@ def frame_geometry(renderer, trajectory, t_frame_s: float, timing: SensorTiming,
     rng = np.where(hit, g["t"], 0.0).astype(np.float32)
     R = T_rows[:, :3, :3]  # (H,3,3) R_world_cam per row
     P_cam = rng[..., None].astype(np.float64) * rays
-    P_w = np.einsum("hij,hwj->hwi", R, P_cam) + T_rows[:, None, :3, 3]
-    n_world = np.einsum("ji,hwj->hwi", renderer.T_scene_world[:3, :3], g["n"].astype(np.float64))  # R_sw^T n
-    n_cam = np.einsum("hji,hwj->hwi", R, n_world)  # R_wc^T n
+    n_world = np.einsum("hwj,ji->hwi", g["n"].astype(np.float64), renderer.T_scene_world[:3, :3])  # R_sw^T n
+    if np.all(T_rows == T_rows[0]):  # one pose for all rows (global shutter): plain 3x3 products
+        P_w = np.einsum("ij,hwj->hwi", R[0], P_cam) + T_rows[0, :3, 3]  # R p + t
+        n_cam = np.einsum("hwj,ji->hwi", n_world, R[0])  # R_wc^T n
+    else:
+        P_w = np.einsum("hij,hwj->hwi", R, P_cam) + T_rows[:, None, :3, 3]
+        n_cam = np.einsum("hwj,hji->hwi", n_world, R)
     nn = np.linalg.norm(n_cam, axis=-1, keepdims=True)
     n_cam = np.where(hit[..., None] & (nn > 0), n_cam / np.maximum(nn, 1e-30), 0.0).astype(np.float32)
     return {"range": rng, "normals": n_cam, "hit": hit, "points_world": P_w, "T_rows": T_rows}
@@ -91,9 +95,13 @@ def forward_flow(renderer, geometry: dict, trajectory, t_next_s: float, timing: 
     T_next = row_poses(trajectory, t_next_s, timing, H, T_cam0_cam)  # (H,4,4)
     row = np.full(len(P), H // 2)
     n_iter = max(1, int(iterations)) if timing.rolling_shutter else 1
+    still = bool(np.all(T_next == T_next[0]))  # a global shutter: one pose for every row
     for _ in range(n_iter):
-        T = T_next[row]
-        p_cam = np.einsum("nji,nj->ni", T[:, :3, :3], P - T[:, :3, 3])  # R^T (P - t)
+        if still:
+            p_cam = np.einsum("nj,ji->ni", P - T_next[0, :3, 3], T_next[0, :3, :3])  # R^T (P - t)
+        else:
+            T = T_next[row]
+            p_cam = np.einsum("nj,nji->ni", P - T[:, :3, 3], T[:, :3, :3])
         uv = cam.project(p_cam)
         v = uv[:, 1]
         row = np.clip(np.floor(np.where(np.isfinite(v), v, H // 2)), 0, H - 1).astype(int)
