@@ -9,7 +9,7 @@ from bslam.camera import Camera  # noqa: E402
 from bslam.errors import BslamError  # noqa: E402
 from bslam.trajectory import Trajectory, read_tum, write_tum  # noqa: E402
 
-__all__ = ["__version__", "BslamError", "Camera", "Trajectory", "read_tum", "write_tum", "run"]
+__all__ = ["__version__", "BslamError", "Camera", "Trajectory", "read_tum", "write_tum", "run", "study"]
 
 
 def run(experiment, **kwargs):
@@ -17,3 +17,10 @@ def run(experiment, **kwargs):
     from bslam.experiment import run as _run
 
     return _run(experiment, **kwargs)
+
+
+def study(study, **kwargs):
+    """Run a study (TOML path, dict or :class:`bslam.study.StudyConfig`); see :func:`bslam.study.run_study`."""
+    from bslam.study import run_study
+
+    return run_study(study, **kwargs)

@@ -28,10 +28,10 @@ from bslam.experiment.config import (
     load_experiment,
     to_toml,
 )
-from bslam.experiment.stages import STAGES, StageBook, file_digest, stage_hash
+from bslam.experiment.stages import STAGES, StageBook, StageStore, file_digest, stage_hash
 from bslam.fsutil import atomic_write_json, atomic_write_text
 
-__all__ = ["RunResult", "run", "run_paths", "package_versions"]
+__all__ = ["RunResult", "run", "run_paths", "package_versions", "plan_stages", "render_frames"]
 
 
 # ----------------------------------------------------------------------------- run folder layout
@@ -119,8 +119,11 @@ _STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = 1, 2, 3, 4
 # ----------------------------------------------------------------------------- the runner
 
 class _Run:
-    def __init__(self, cfg: ExperimentConfig, run_dir: Path, verbose: bool, progress: bool, force: tuple):
+    def __init__(self, cfg: ExperimentConfig, run_dir: Path, verbose: bool, progress: bool, force: tuple,
+                 store: StageStore | None = None, plan: dict | None = None):
         self.cfg = cfg
+        self.store = store  # a stage store shared with other run folders (a study), or None
+        self.plan = plan  # plan only: {stage: hash} of every stage, nothing runs or is written
         self.dir = run_dir
         self.p = run_paths(run_dir)
         self.book = StageBook(run_dir)
@@ -134,6 +137,8 @@ class _Run:
     # ---- logging
     def log(self, msg: str) -> None:
         line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+        if self.plan is not None:
+            return
         if self.verbose:
             print(line, flush=True)
         with open(self.p["log"], "a", encoding="utf-8") as f:
@@ -143,16 +148,28 @@ class _Run:
     def stage(self, name: str, inputs: dict, outputs: list[str], fn, clear: list[str] | None = None) -> None:
         h = stage_hash(name, inputs)
         self.hashes[name] = h
+        if self.plan is not None:
+            self.plan[name] = h
+            return
         if name not in self.force and self.book.is_done(name, h):
             self.status[name] = "reused"
             self.log(f"{name}: inputs unchanged ({h[:12]}), reusing outputs")
             return
+        if self.store is not None and name not in self.force and self.store.fetch(name, h, self.dir):
+            self.status[name] = "reused"
+            self.log(f"{name}: inputs unchanged ({h[:12]}), reusing the stage store's outputs")
+            return
         self.log(f"{name}: running ({h[:12]})")
-        self.book.begin(name, h, clear if clear is not None else outputs)
+        clear = clear if clear is not None else outputs
+        self.book.begin(name, h, clear)
+        if self.store is not None:
+            self.store.prepare(name, h, self.dir, outputs)
         t0 = time.perf_counter()
         extra = fn() or {}
         wall = time.perf_counter() - t0
         self.book.finish(name, h, inputs, outputs, wall, extra)
+        if self.store is not None:
+            self.store.publish(name, h, self.dir, outputs, clear, self.book.manifest(name))
         self.status[name] = "ran"
         self.log(f"{name}: done in {wall:.1f} s")
 
@@ -271,7 +288,7 @@ class _Run:
         self.stage("render", inputs, ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
                    self._do_render, clear=["sequence"])
 
-    def _do_render(self):
+    def _do_render(self, frame_range=None):
         try:
             from bslam.render import render_sequence
         except ImportError:
@@ -297,9 +314,11 @@ class _Run:
         if self.cfg.camera.rig() is not None:
             kwargs["T_cam0_cam1"] = self.cfg.camera.rig()
         kwargs["near_clip"], kwargs["far_clip"] = self._clip()
+        if frame_range is not None:
+            kwargs["frame_range"] = tuple(frame_range)
         seq = _call(render_sequence, {**kwargs, **opts}, "render", self.scene(), self.gt(),
                     self.camera(), self.p["sequence"], progress=self.progress)
-        return {"n_frames": len(seq)}
+        return {"n_frames": len(seq)} if seq is not None else {}
 
     def camera(self):
         """The [camera] intrinsics, or with ``from_scene`` every intrinsic of the scene XML's sensor."""
@@ -668,8 +687,52 @@ def _jsonable(o):
     return o
 
 
+def plan_stages(experiment) -> dict:
+    """``{stage: hash}`` of an experiment's stages, computed from its inputs alone (nothing runs or is written);
+    ``"none"`` for a stage that is skipped (no render for the synthetic VO, no IMU)."""
+    cfg = _as_config(experiment)
+    plan: dict = {}
+    r = _Run(cfg, cfg.run_dir, False, False, (), plan=plan)
+    for name in STAGES:
+        getattr(r, f"run_{name}")()
+    return {s: plan.get(s, r.hashes.get(s, "none")) for s in STAGES}
+
+
+def render_frames(experiment, store, frame_range, *, progress: bool = False) -> dict:
+    """Render frames ``[start, stop)`` of an experiment's render stage into its stage-store entry.
+
+    The entry's ``sequence/`` resumes frame by frame (:func:`bslam.render.render_sequence`, ``frame_range``):
+    chunks of one render can run at once as separate tasks, and the run whose render stage later finds the
+    entry renders what is missing and finishes it. Needs the trajectory stage's entry in the store.
+    """
+    from bslam.trajectory import read_tum
+
+    cfg = _as_config(experiment)
+    store = store if isinstance(store, StageStore) else StageStore(store)
+    hashes = plan_stages(cfg)
+    gt_path = store.entry("trajectory", hashes["trajectory"]) / "ground_truth.tum"
+    if not store.has("trajectory", hashes["trajectory"]):
+        raise BslamError(f"render_frames: the trajectory stage is not in the store yet ({gt_path})")
+    seq_dir = store.entry("render", hashes["render"]) / "sequence"
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    r = _Run(cfg, cfg.run_dir, False, progress, (), store=store)
+    r.cache["gt"] = read_tum(gt_path, name="ground_truth")
+    r.p["sequence"] = seq_dir
+    from bslam.render.sequence import STATE_DIR
+    from bslam.sequence import frame_name
+
+    def n_done():
+        return sum((seq_dir / STATE_DIR / f"{frame_name(k)}.json").is_file() for k in range(*frame_range))
+
+    before = n_done()
+    t0 = time.perf_counter()
+    r._do_render(frame_range=frame_range)
+    return {"render": hashes["render"], "frames": list(frame_range), "wall_s": time.perf_counter() - t0,
+            "rendered": n_done() - before}
+
+
 def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True, force=(),
-        take_over: bool = False) -> RunResult:
+        take_over: bool = False, store=None, upto: str | None = None) -> RunResult:
     """Run an experiment (an :class:`ExperimentConfig`, a TOML path or a dict) into its run folder.
 
     Parameters
@@ -680,6 +743,9 @@ def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True
     force : stage names to redo even when their inputs did not change
     take_over : run into a folder claimed by another experiment, or a non-empty non-run folder
         (:mod:`bslam.experiment.runfolder`; ``bslam run --force``)
+    store : a stage-store folder (or :class:`~bslam.experiment.stages.StageStore`) shared with other run
+        folders: stages found there are not run again, stages run here are added to it (a study's variants)
+    upto : stop after this stage (its outputs are written; ``metrics``/``summary`` stay empty before evaluation)
 
     Returns
     -------
@@ -699,13 +765,18 @@ def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True
     bad = sorted(set(force) - set(STAGES))
     if bad:
         raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+    if upto is not None and upto not in STAGES:
+        raise ConfigError(f"upto: unknown stage {upto!r}; stages: {', '.join(STAGES)}")
+    if store is not None and not isinstance(store, StageStore):
+        store = StageStore(store)
     rd = Path(run_dir) if run_dir is not None else cfg.run_dir
     with claim_run_folder(rd, cfg.name, take_over=take_over) as lock, os_errors(rd, "cannot read or write"):
-        return _run_claimed(cfg, rd, verbose, progress, force, t0, lock.previous_owner)
+        return _run_claimed(cfg, rd, verbose, progress, force, t0, lock.previous_owner, store, upto)
 
 
-def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float, previous_owner) -> RunResult:
-    r = _Run(cfg, rd, verbose, progress, tuple(force))
+def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float, previous_owner, store=None,
+                 upto=None) -> RunResult:
+    r = _Run(cfg, rd, verbose, progress, tuple(force), store=store)
     p = r.p
     d = experiment_to_dict(cfg)
     atomic_write_text(p["config"], to_toml(d, header=f"resolved experiment config (from {cfg.source_file or 'Python'})"))
@@ -714,15 +785,12 @@ def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float,
     r.log(f"experiment {cfg.name!r} -> {rd}")
     if previous_owner is not None:
         r.log(f"run folder taken over from {previous_owner} (--force)")
-    r.run_trajectory()
-    r.run_render()
-    r.run_vo()
-    r.run_gnss()
-    r.run_imu()
-    r.run_export()
-    r.run_fusion()
-    r.run_evaluation()
-    r.run_logging()
+    for name in STAGES:  # each stage's run_<name>, in order
+        getattr(r, f"run_{name}")()
+        if name == upto:
+            break
+    if upto is not None and STAGES.index(upto) < STAGES.index("evaluation"):
+        return RunResult(rd, dict(r.status), wall_s=time.perf_counter() - t0)
     metrics = json.loads(p["metrics"].read_text())
     summary = p["summary"].read_text().rstrip("\n")
     man = r.book.manifest("evaluation") or {}

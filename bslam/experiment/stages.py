@@ -9,6 +9,13 @@ A stage is reused when that manifest exists, its hash equals the hash of the cur
 every listed output exists. Otherwise it runs again; a stage whose previous *started* hash
 (``stages/<name>.started``) differs from the current one first removes its stale outputs, so an
 interrupted stage with unchanged inputs resumes (e.g. the renderer keeps the frames it finished).
+
+A :class:`StageStore` shares stage outputs between run folders (a study's variants): an entry
+``STORE/<stage>/<hash>/`` holds one stage's outputs under their run-folder paths and its ``manifest.json``
+(written last, so an entry without it is unfinished). Folders a stage writes into (the top-level folder of
+an output such as ``sequence/times.txt``) live in the entry and the run folder links to them, so an
+interrupted stage resumes inside the store; files are copied into the entry when the stage finishes, and
+out of it into a run folder whose stage has the same hash.
 """
 
 from __future__ import annotations
@@ -16,13 +23,14 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import os
 import shutil
 from pathlib import Path
 
 from bslam import __version__
 from bslam.fsutil import atomic_write_json
 
-__all__ = ["STAGES", "stage_hash", "file_digest", "StageBook"]
+__all__ = ["STAGES", "stage_hash", "file_digest", "StageBook", "StageStore"]
 
 #: Stage order. Each stage's inputs include the hashes of the stages it reads.
 STAGES = ("trajectory", "render", "vo", "gnss", "imu", "export", "fusion", "evaluation", "logging")
@@ -82,7 +90,9 @@ class StageBook:
         if stale:
             for rel in outputs_to_clear:
                 p = self.run_dir / rel
-                if p.is_dir():
+                if p.is_symlink():  # a folder in a stage store: the entry of the other hash stays
+                    p.unlink()
+                elif p.is_dir():
                     shutil.rmtree(p)
                 elif p.exists():
                     p.unlink()
@@ -94,3 +104,130 @@ class StageBook:
         atomic_write_json(self.dir / f"{stage}.json", {
             "stage": stage, "hash": h, "inputs": inputs, "outputs": outputs, "started": getattr(self, "_t0", None),
             "finished": _now(), "wall_s": round(float(wall_s), 3), "bslam": __version__, **(extra or {})})
+
+
+def _remove(p: Path) -> None:
+    if p.is_symlink() or p.is_file():
+        p.unlink()
+    elif p.is_dir():
+        shutil.rmtree(p)
+
+
+def _copy_atomic(src: Path, dst: Path) -> None:
+    """Copy a file or a folder to ``dst`` through a temporary sibling and one rename (never half there)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.parent / f".{dst.name}.{os.getpid()}.tmp"
+    _remove(tmp)
+    if src.is_dir():
+        shutil.copytree(src, tmp, symlinks=False)
+    else:
+        shutil.copy2(src, tmp)
+    if dst.is_dir() and not dst.is_symlink():
+        shutil.rmtree(dst)
+    os.replace(tmp, dst)
+
+
+def _link_dirs(outputs: list[str]) -> list[str]:
+    """The folders a stage writes into: top-level components of outputs below a folder."""
+    out = []
+    for o in outputs:
+        parts = Path(o).parts
+        if len(parts) > 1 and parts[0] not in out:
+            out.append(parts[0])
+    return out
+
+
+class StageStore:
+    """A content-addressed store of stage outputs shared by run folders (``STORE/<stage>/<hash>/``).
+
+    :meth:`prepare` (before a stage runs) links the folders the stage writes into to the entry,
+    :meth:`publish` (after it finished) copies its files into the entry and writes the entry's manifest;
+    :meth:`fetch` materialises a finished entry in a run folder (links and copies, plus the run's
+    ``stages/<stage>.json``), so the run folder then reads as if the stage had run there.
+    """
+
+    def __init__(self, root):
+        self.root = Path(root)
+
+    def entry(self, stage: str, h: str) -> Path:
+        return self.root / stage / h
+
+    def manifest(self, stage: str, h: str) -> dict | None:
+        p = self.entry(stage, h) / "manifest.json"
+        try:
+            return json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    def has(self, stage: str, h: str) -> bool:
+        """Whether the entry is finished (manifest written) and holds every path it lists."""
+        m = self.manifest(stage, h)
+        if not m or m.get("hash") != h:
+            return False
+        e = self.entry(stage, h)
+        return all((e / rel).exists() for rel in m.get("paths", {}))
+
+    def prepare(self, stage: str, h: str, run_dir, outputs: list[str]) -> None:
+        """Point the run folder's stage folders at the entry (created); a real folder there moves in when the
+        entry's is still empty (an interrupted stage of the same inputs keeps its work)."""
+        run_dir = Path(run_dir)
+        e = self.entry(stage, h)
+        for d in _link_dirs(outputs):
+            target = e / d
+            link = run_dir / d
+            if link.is_symlink():
+                if link.resolve() == target.resolve():
+                    continue
+                link.unlink()
+            elif link.is_dir():
+                if not target.exists() or not any(target.iterdir()):
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    if target.exists():
+                        target.rmdir()
+                    shutil.move(str(link), str(target))
+                else:
+                    shutil.rmtree(link)
+            elif link.exists():
+                link.unlink()
+            target.mkdir(parents=True, exist_ok=True)
+            link.parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(os.path.relpath(target, link.parent), link, target_is_directory=True)
+
+    def publish(self, stage: str, h: str, run_dir, outputs: list[str], clear: list[str], manifest: dict) -> None:
+        """Copy a finished stage's files into the entry and write its manifest (last)."""
+        run_dir = Path(run_dir)
+        e = self.entry(stage, h)
+        links = _link_dirs(outputs)
+        paths = {d: "link" for d in links}
+        for rel in dict.fromkeys(list(outputs) + list(clear)):
+            if Path(rel).parts[0] in links:
+                continue
+            src = run_dir / rel
+            if src.exists():
+                _copy_atomic(src, e / rel)
+                paths[rel] = "copy"
+        atomic_write_json(e / "manifest.json", {**manifest, "paths": paths})
+
+    def fetch(self, stage: str, h: str, run_dir) -> dict | None:
+        """Materialise a finished entry in ``run_dir``; returns its manifest, or ``None`` when there is none."""
+        if not self.has(stage, h):
+            return None
+        run_dir = Path(run_dir)
+        m = self.manifest(stage, h)
+        e = self.entry(stage, h)
+        for rel, kind in m["paths"].items():
+            dst = run_dir / rel
+            if kind == "link":
+                if dst.is_symlink() and dst.resolve() == (e / rel).resolve():
+                    continue
+                _remove(dst)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.symlink(os.path.relpath(e / rel, dst.parent), dst, target_is_directory=True)
+            else:
+                _copy_atomic(e / rel, dst)
+        book = StageBook(run_dir)
+        book.dir.mkdir(parents=True, exist_ok=True)
+        man = {k: v for k, v in m.items() if k != "paths"}
+        atomic_write_json(book.dir / f"{stage}.json", {**man, "from_store": str(e)})
+        (book.dir / f"{stage}.started").write_text(h + "\n")
+        return m

@@ -149,7 +149,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                     gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
                     frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False,
-                    near_clip: float = 0.01, far_clip: float = 1.0e4, outputs=(), T_cam0_cam1=None) -> Sequence:
+                    near_clip: float = 0.01, far_clip: float = 1.0e4, outputs=(), T_cam0_cam1=None,
+                    frame_range: tuple[int, int] | None = None) -> Sequence | None:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -175,10 +176,15 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         (:mod:`bslam.render.groundtruth`; formats in :mod:`bslam.sequence`)
     T_cam0_cam1 : (4,4) stereo extrinsic (cam1 -> cam0, CV axes, metres): also render a second camera with the
         same intrinsics and time model into ``cam1/`` (layout in :mod:`bslam.sequence`)
+    frame_range : ``(start, stop)``: render only the missing frames ``start <= k < stop`` and return ``None``
+        without finishing the folder (a chunk of a long render run as its own task, e.g. by a study; several
+        chunks may run at once on one folder). A later call without it renders what is still missing and
+        finishes the folder; the frames are the same bytes as those of one serial call. With the closed-loop
+        auto exposure (``exposure_mode = 'agc'``) a chunk needs frame ``start - 1`` done first.
 
     Returns
     -------
-    :class:`bslam.sequence.Sequence`
+    :class:`bslam.sequence.Sequence` (``None`` with ``frame_range``)
 
     Before the scene is loaded, the output folder is checked (:func:`bslam.fsutil.check_output_dir`:
     :class:`~bslam.errors.OutputError`) and the memory the render needs is estimated
@@ -292,8 +298,17 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
     pipe.write_calibration(out)
     state_dir.mkdir(parents=True, exist_ok=True)
+    chunk = None
+    if frame_range is not None:
+        a, b = (int(v) for v in frame_range)
+        if not 0 <= a < b <= n:
+            raise InputError(f"render_sequence: frame_range must satisfy 0 <= start < stop <= {n}, got {frame_range!r}")
+        chunk = range(a, b)
     for stale in list(state_dir.glob("*.tmp")) + list((out / FRAMES_DIR).glob("*.tmp")):
-        stale.unlink(missing_ok=True)  # an atomic write interrupted by kill -9: never renamed, never read
+        # an atomic write interrupted by kill -9: never renamed, never read (a chunk removes only its own:
+        # other chunks may be writing theirs right now)
+        if chunk is None or any(stale.name.startswith(f".{frame_name(k)}.") for k in chunk):
+            stale.unlink(missing_ok=True)
     extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
                     sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
 
@@ -312,7 +327,11 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         return r
 
     records: list[dict | None] = [record_of(k) for k in range(n)]
-    todo = [k for k in range(n) if records[k] is None]
+    todo = [k for k in (range(n) if chunk is None else chunk) if records[k] is None]
+    agc = photometric.exposure_mode == "agc"
+    if chunk is not None and agc and todo and todo[0] > 0 and records[todo[0] - 1] is None:
+        raise RenderError(f"{out}: frame {todo[0] - 1} is not rendered yet; with exposure_mode = 'agc' a chunk "
+                          f"starting at frame {todo[0]} continues its auto exposure (render the chunks in order)")
 
     sun_dir = getattr(scene_obj, "sun_direction_world", None)
     bar = None
@@ -324,8 +343,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     t_render = 0.0
     try:
         for k in todo:
-            if pipe_after != k - 1 and k > 0:
-                pipe.load_state_dict(records[k - 1]["photometric_state"])
+            if pipe_after != k - 1 and k > 0 and (agc or records[k - 1] is not None):
+                pipe.load_state_dict(records[k - 1]["photometric_state"])  # else: exposures are pure in k
             pipe_after = k - 1
             t0 = time.perf_counter()
             exposure_ms, gain = pipe.next_exposure(k)
@@ -350,6 +369,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         if bar is not None:
             bar.close()
 
+    if chunk is not None:
+        return None
     # ---- finish: actual exposures, timing file, final metadata
     exposure = np.array([r["exposure_ms"] for r in records])
     # DSO's image model I = G(t V B) has no separate gain: times.txt carries t * g (the photometric

@@ -1,0 +1,264 @@
+"""Executors: run functions on inputs, in dependency order, on a local process pool or a Ray cluster.
+
+An executor knows nothing of bslam's stages: it gets :class:`Task` objects (a module-level function, its
+arguments, the keys of the tasks it waits for, the CPUs and memory it declares) and returns their results.
+The functions write their outputs atomically and resume what an earlier try finished, so a task that is
+run again after its worker died (``max_retries``) never leaves a half file and redoes little.
+
+* :class:`LocalExecutor` (``local``, the default): a pool of ``workers`` processes on this machine (spawned,
+  not forked: the renderer's threads do not survive a fork). A worker that dies (``kill -9``) breaks the
+  pool; the tasks it held are run again on a new pool, up to ``max_retries`` times each.
+* :class:`RayExecutor` (``ray``, ``pip install 'bslam[ray]'``): Ray tasks with ``num_cpus``, ``memory`` and
+  ``max_retries`` (Ray re-runs a task whose worker process died). ``address=None`` starts a local instance
+  with ``workers`` CPUs that listens on 127.0.0.1 only and has no dashboard; ``"auto"`` or
+  ``"ray://host:port"`` joins a running cluster (started with ``ray start``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+from bslam.errors import BslamError
+
+__all__ = ["Task", "TaskRecord", "Executor", "LocalExecutor", "RayExecutor", "make_executor", "EXECUTORS"]
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass
+class Task:
+    """A function call to run once its dependencies finished."""
+
+    key: str  #: unique name (also what dependants refer to)
+    fn: object  #: a module-level function (picklable)
+    args: tuple = ()
+    kwargs: dict = field(default_factory=dict)
+    deps: tuple = ()  #: keys of tasks that must finish first
+    cpus: float = 1.0  #: CPUs the task uses (Ray: ``num_cpus``)
+    memory_mb: int = 0  #: memory it needs [MiB] (Ray: ``memory``; 0 = undeclared)
+    kind: str = ""  #: a label for reports (e.g. "render chunk")
+
+
+@dataclass
+class TaskRecord:
+    """What happened to one task: result, tries, wall time from submission to result [s]."""
+
+    key: str
+    kind: str
+    result: object = None
+    tries: int = 0
+    wall_s: float = 0.0
+
+
+class Executor:
+    """Dependency-ordered execution; subclasses provide :meth:`_start`, :meth:`_submit`, :meth:`_wait`, :meth:`close`."""
+
+    name = "executor"
+
+    def __init__(self, workers: int | None = None, max_retries: int = 3):
+        self.workers = int(workers or max(1, os.cpu_count() or 1))
+        if self.workers < 1:
+            raise BslamError(f"workers must be >= 1, got {workers}")
+        self.max_retries = int(max_retries)
+
+    def run(self, tasks: list[Task], on_done=None) -> dict[str, TaskRecord]:
+        """Run ``tasks`` (dependencies first); ``on_done(record)`` after each. Returns ``{key: TaskRecord}``.
+
+        A task that raises stops the run with that error (the outputs of tasks still running are complete
+        files either way). Call :meth:`close` when done (several runs may share the executor's workers).
+        """
+        by_key = {t.key: t for t in tasks}
+        if len(by_key) != len(tasks):
+            raise BslamError("tasks with the same key")
+        for t in tasks:
+            missing = [d for d in t.deps if d not in by_key]
+            if missing:
+                raise BslamError(f"task {t.key!r} depends on unknown task(s) {missing}")
+        records = {t.key: TaskRecord(t.key, t.kind) for t in tasks}
+        done: set[str] = set()
+        running: dict = {}  # handle -> key
+        started: dict[str, float] = {}
+        self._start()
+        while len(done) < len(tasks):
+            for t in tasks:
+                if t.key in done or t.key in started or not all(d in done for d in t.deps):
+                    continue
+                started[t.key] = time.perf_counter()
+                records[t.key].tries += 1
+                running[self._submit(t)] = t.key
+            if not running:
+                raise BslamError("tasks wait on each other (a dependency cycle)")
+            finished, lost = self._wait(list(running))
+            for h, res in finished:
+                key = running.pop(h)
+                rec = records[key]
+                rec.result, rec.wall_s = res, time.perf_counter() - started[key]
+                done.add(key)
+                if on_done is not None:
+                    on_done(rec)
+            for h in lost:  # a worker died: run the task again (its function resumes)
+                key = running.pop(h)
+                if records[key].tries > self.max_retries:
+                    raise BslamError(f"task {key!r}: its worker died {records[key].tries} times "
+                                     f"(max_retries = {self.max_retries})")
+                del started[key]
+        return records
+
+    # ---- backend hooks
+    def _start(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _submit(self, task: Task):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _wait(self, handles: list):  # pragma: no cover - abstract
+        """Block until at least one handle finished: ``([(handle, result)], [lost handles])``; raise a task's error."""
+        raise NotImplementedError
+
+    def close(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def _call(fn, args, kwargs):
+    return fn(*args, **kwargs)
+
+
+class LocalExecutor(Executor):
+    """A process pool on this machine (``workers`` processes, spawned)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None, max_retries: int = 3):
+        super().__init__(workers, max_retries)
+        self.pool = None
+
+    def _start(self) -> None:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        if self.pool is None:
+            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+
+    def _submit(self, task: Task):
+        return self.pool.submit(_call, task.fn, task.args, task.kwargs)
+
+    def _wait(self, handles):
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
+        if not any(isinstance(f.exception(), BrokenProcessPool) for f in finished):
+            out = []
+            for f in finished:
+                if f.exception() is not None:
+                    raise f.exception()
+                out.append((f, f.result()))
+            return out, []
+        # a worker died and broke the pool: every task the pool held ends; keep the results that came back,
+        # run the others again on a new pool
+        wait(handles)
+        out, lost = [], []
+        for f in handles:
+            e = f.exception()
+            if e is None:
+                out.append((f, f.result()))
+            elif isinstance(e, BrokenProcessPool):
+                lost.append(f)
+            else:
+                raise e
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = None
+        self._start()
+        return out, lost
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+
+#: Environment that keeps a Ray instance started here on the loopback interface: with it, Ray takes
+#: 127.0.0.1 as the node address and every server (GCS, raylet, workers, agents) binds to it.
+RAY_LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
+def start_local_ray(num_cpus: int, **init_kwargs):
+    """``ray.init`` of a new local instance that listens on 127.0.0.1 only, without the dashboard."""
+    os.environ.update(RAY_LOOPBACK_ENV)  # for the processes Ray starts
+    import ray
+    from ray._private import ray_constants
+
+    ray_constants.ENABLE_RAY_CLUSTER = False  # read when Ray picks the node address (ray imported earlier)
+    return ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
+                    configure_logging=False, log_to_driver=False, **init_kwargs)
+
+
+class RayExecutor(Executor):
+    """Ray tasks (``num_cpus``, ``memory``, ``max_retries``) on a cluster or a local loopback-only instance."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, max_retries: int = 3, address: str | None = None,
+                 dashboard: bool = False):
+        super().__init__(workers, max_retries)
+        self.address = address
+        self.dashboard = dashboard
+        self._owns = False
+        self._remote = {}
+
+    def _start(self) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise BslamError("the ray executor needs Ray: pip install 'bslam[ray]'") from None
+        if ray.is_initialized():
+            return
+        if self.address is None:
+            start_local_ray(self.workers, **({"include_dashboard": True} if self.dashboard else {}))
+            self._owns = True
+        else:
+            ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+
+    def _submit(self, task: Task):
+        import ray
+
+        opts = {"num_cpus": task.cpus, "max_retries": self.max_retries, "retry_exceptions": False}
+        if task.memory_mb:
+            opts["memory"] = int(task.memory_mb) * 1024 * 1024
+        fn = self._remote.get(id(task.fn))
+        if fn is None:
+            fn = self._remote[id(task.fn)] = ray.remote(task.fn)
+        return fn.options(**opts).remote(*task.args, **task.kwargs)
+
+    def _wait(self, handles):
+        import ray
+
+        ready, _ = ray.wait(handles, num_returns=1)
+        out = []
+        for h in ready:
+            try:
+                out.append((h, ray.get(h)))
+            except ray.exceptions.RayTaskError as e:  # the task's own error, as raised in the task
+                raise e.as_instanceof_cause() from None
+        return out, []
+
+    def close(self) -> None:
+        if self._owns:
+            import ray
+
+            ray.shutdown()
+            self._owns = False
+
+
+def make_executor(name: str = "local", *, workers: int | None = None, address: str | None = None,
+                  max_retries: int = 3) -> Executor:
+    """An executor by name: ``"local"`` or ``"ray"`` (``address``: None = a local instance, "auto", "ray://...")."""
+    if name == "local":
+        if address is not None:
+            raise BslamError("--address is for the ray executor")
+        return LocalExecutor(workers, max_retries)
+    if name == "ray":
+        return RayExecutor(workers, max_retries, address=address)
+    raise BslamError(f"unknown executor {name!r}; choose from {list(EXECUTORS)}")

@@ -1,0 +1,283 @@
+"""A study's results: ``study.csv`` and ``study.md`` (one row per variant), plots, and ``study.rrd``.
+
+Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
+defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean and
+sample standard deviation (``std`` empty with one seed). Per-case metrics become one column per fusion case.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from bslam.fsutil import atomic_write_text
+from bslam.study.config import CASE_METRICS, METRICS
+
+__all__ = ["run_metrics", "aggregate", "write_results", "format_markdown"]
+
+
+def _get(d, *keys):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _num(v):
+    if isinstance(v, bool):
+        return float(v)
+    if isinstance(v, (int, float)) and math.isfinite(v):
+        return float(v)
+    return None
+
+
+def _rpe(vo: dict):
+    """VO RPE RMSE [m] per ``rpe_delta_frames``: the run's own when present, else pooled over segments."""
+    own = _get(vo, "rpe_frames", "trans_m", "rmse")
+    if _num(own) is not None:
+        return float(own)
+    num = den = 0.0
+    for sg in vo.get("per_segment") or []:
+        r = _get(sg, "rpe_frames", "trans_m", "rmse")
+        n = _get(sg, "rpe_frames", "n_pairs")
+        if _num(r) is not None and _num(n):
+            num += n * r * r
+            den += n
+    return math.sqrt(num / den) if den else None
+
+
+def _render_seconds(run_dir: Path):
+    """Seconds spent rendering the run's frames (sum of the per-frame records; chunked or not)."""
+    state = run_dir / "sequence" / ".bslam_render"
+    if not state.is_dir():
+        return None
+    tot, n = 0.0, 0
+    for p in state.glob("*.json"):
+        try:
+            tot += float(json.loads(p.read_text()).get("render_s", 0.0))
+            n += 1
+        except (OSError, ValueError, TypeError):
+            continue
+    return tot if n else None
+
+
+def run_metrics(run_dir) -> dict:
+    """``{column: value}`` of one run folder: VO metrics, stage times and per-case ``metric[case]``."""
+    run_dir = Path(run_dir)
+    try:
+        m = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    vo = m.get("vo") or {}
+    out = {}
+    tf = _num(vo.get("tracked_fraction"))
+    out["vo_tracked_pct"] = None if tf is None else 100.0 * tf
+    restarts = vo.get("restarts")
+    if restarts is None and vo.get("segments") is not None:
+        restarts = max(int(vo["segments"]) - 1, 0)
+    out["vo_restarts"] = _num(restarts)
+    out["vo_ate_rmse_m"] = _num(_get(vo, "ate", "trans_m", "rmse"))
+    out["vo_rpe_rmse_m"] = _rpe(vo)
+    out["render_s"] = _render_seconds(run_dir)
+    try:
+        out["vo_s"] = _num(json.loads((run_dir / "stages" / "vo.json").read_text()).get("wall_s"))
+    except (OSError, ValueError):
+        out["vo_s"] = None
+    for case, c in (m.get("cases") or {}).items():
+        out[f"rmse_xy_m[{case}]"] = _num(c.get("rmse_xy_m"))
+        out[f"rmse_3d_m[{case}]"] = _num(c.get("rmse_3d_m"))
+        out[f"mc_rmse_xy_m[{case}]"] = _num(_get(c, "monte_carlo", "rmse_xy_m"))
+        out[f"nees_xy[{case}]"] = _num(_get(c, "nees_xy", "mean"))
+        verdict = c.get("consistent")
+        out[f"consistent_pct[{case}]"] = None if verdict is None else 100.0 * float(bool(verdict))
+    return out
+
+
+def _columns(metrics: list[str], per_run: list[dict]) -> list[str]:
+    cases = []
+    for r in per_run:
+        for k in r:
+            if "[" in k:
+                c = k[k.index("[") + 1:-1]
+                if c not in cases:
+                    cases.append(c)
+    cols = []
+    for m in metrics:
+        if m in CASE_METRICS:
+            cols += [f"{m}[{c}]" for c in cases]
+        else:
+            cols.append(m)
+    return cols
+
+
+def aggregate(study, out_dir) -> tuple[list[dict], list[str]]:
+    """One row per variant: ``variant``, the axis labels, ``seeds``, ``<col>_mean``/``<col>_std``; and the columns."""
+    out_dir = Path(out_dir)
+    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
+    cols = _columns(study.metrics, list(per_run.values()))
+    rows = []
+    for idx in sorted({v.index for v in study.variants}):
+        vs = [v for v in study.variants if v.index == idx]
+        row = {"variant": f"v{idx:03d}", **{a.key: vs[0].labels[a.key] for a in study.axes}, "seeds": len(vs)}
+        for c in cols:
+            vals = [per_run[v.run_id].get(c) for v in vs]
+            vals = [x for x in vals if x is not None]
+            row[f"{c}_mean"] = float(np.mean(vals)) if vals else None
+            row[f"{c}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else None
+        rows.append(row)
+    return rows, cols
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def format_markdown(study, rows: list[dict], cols: list[str]) -> str:
+    """The study table as Markdown: axis values, then ``mean ± std`` of each column."""
+    head = ["variant"] + [a.key for a in study.axes] + ["seeds"] + list(cols)
+    lines = [f"# study {study.name}", "",
+             f"{len(rows)} variant(s) x {len(study.seeds)} seed(s) ({', '.join(map(str, study.seeds))}); "
+             "cells: mean ± sample std over seeds", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["variant"]] + [str(r[a.key]) for a in study.axes] + [str(r["seeds"])]
+        for c in cols:
+            m, s = r[f"{c}_mean"], r[f"{c}_std"]
+            cells.append("" if m is None else (_fmt(m) + (f" ± {_fmt(s)}" if s is not None else "")))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Columns: " + "; ".join(f"{k}: {v}" for k, v in METRICS.items() if k in study.metrics)]
+    return "\n".join(lines) + "\n"
+
+
+def _csv(study, rows, cols) -> str:
+    buf = io.StringIO()
+    fields = ["variant"] + [a.key for a in study.axes] + ["seeds"] + [f"{c}_{s}" for c in cols for s in ("mean", "std")]
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k])) for k in fields})
+    return buf.getvalue()
+
+
+def _plots(study, out_dir: Path, cols: list[str]) -> list[Path]:
+    """Each metric against each axis: the mean over the other axes' values and the seeds, +-1 std as a band;
+    one line per fusion case for per-case metrics."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
+    paths = []
+    for a in study.axes:
+        xs = list(range(len(a.values)))
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
+        xval = [float(v) for v in a.values] if numeric else xs
+        for m in study.metrics:
+            series = [c for c in cols if c == m or c.startswith(f"{m}[")]
+            if not series:
+                continue
+            fig, ax = plt.subplots(figsize=(6, 4))
+            drew = False
+            for c in series:
+                mean, std = [], []
+                for lab in a.labels:
+                    vals = [per_run[v.run_id].get(c) for v in study.variants if v.labels[a.key] == lab]
+                    vals = [x for x in vals if x is not None]
+                    mean.append(np.mean(vals) if vals else np.nan)
+                    std.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
+                mean, std = np.array(mean), np.array(std)
+                if not np.isfinite(mean).any():
+                    continue
+                label = c[len(m) + 1:-1] if "[" in c else m
+                ax.plot(xval, mean, marker="o", label=label)
+                ax.fill_between(xval, mean - std, mean + std, alpha=0.2)
+                drew = True
+            if not drew:
+                plt.close(fig)
+                continue
+            if not numeric:
+                ax.set_xticks(xs, a.labels, rotation=20)
+            ax.set_xlabel(a.key)
+            ax.set_ylabel(METRICS[m])
+            ax.set_title(f"{study.name}: {m} vs {a.key}")
+            ax.grid(alpha=0.3)
+            if len(series) > 1:
+                ax.legend(fontsize=8)
+            fig.tight_layout()
+            p = out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            tmp = p.with_name(f".{p.name}.tmp.png")
+            fig.savefig(tmp, dpi=100)
+            plt.close(fig)
+            tmp.replace(p)
+            paths.append(p)
+    return paths
+
+
+def _recording(study, out_dir: Path) -> Path | None:
+    """``study.rrd``: every run's VO and fused tracks over the ground truth, one entity per run."""
+    from bslam.experiment.evaluate import _vo_parts
+    from bslam.experiment.fusion_io import load_fusion_arrays
+    from bslam.experiment.runner import _Run
+    from bslam.viz.study import StudyTrack, write_study_recording
+
+    gts, tracks = {}, []
+    for v in study.variants:
+        rd = out_dir / "runs" / v.run_id
+        if not (rd / "metrics.json").is_file():
+            continue
+        r = _Run(v.config, rd, False, False, ())
+        gt = r.gt()
+        key = (rd / "stages" / "trajectory.json")
+        try:
+            gkey = json.loads(key.read_text())["hash"][:12]
+        except (OSError, ValueError, KeyError):
+            gkey = v.run_id
+        gts.setdefault(gkey, gt.positions)
+        _segs, aligned, _placed, _has, _sims = _vo_parts(r)
+        vo_pos = aligned[:, :3, 3]
+        vo_err = np.linalg.norm(vo_pos - gt.positions, axis=1)
+        fused = {}
+        for case in (json.loads((rd / "metrics.json").read_text()).get("cases") or {}):
+            try:
+                arr = load_fusion_arrays(rd / "fusion" / case)
+            except OSError:
+                continue
+            err = arr["positions"] - gt.positions
+            fused[case] = (arr["positions"], np.hypot(err[:, 0], err[:, 1]))
+        label = ", ".join(f"{k}={lab}" for k, lab in v.labels.items()) + f", seed {v.seed}"
+        tracks.append(StudyTrack(v.run_id, label, gkey, vo_pos, vo_err, fused))
+    if not tracks:
+        return None
+    return write_study_recording(out_dir / "study.rrd", gts, tracks, recording_name=f"study {study.name}")
+
+
+def write_results(res) -> None:
+    """Fill a :class:`~bslam.study.runner.StudyResult`: rows, tables, plots, recording and cache counts."""
+    st, out = res.study, res.out_dir
+    rows, cols = aggregate(st, out)
+    res.rows = rows
+    res.table = format_markdown(st, rows, cols)
+    res.md = atomic_write_text(out / "study.md", res.table)
+    res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, cols))
+    res.plots = _plots(st, out, cols)
+    res.rrd = _recording(st, out)
+    ran = reused = rendered = 0
+    for t in res.tasks.values():
+        r = t.get("result") or {}
+        for s in (r.get("stages") or {}).values():
+            ran += s == "ran"
+            reused += s == "reused"
+        rendered += int(r.get("rendered", 0) or 0)
+    res.cache = {"stages_ran": ran, "stages_reused": reused, "frames_rendered": rendered}

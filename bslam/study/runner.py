@@ -1,0 +1,210 @@
+"""Run a study: plan the variants' stages, run each distinct stage once through an executor, tabulate.
+
+The study folder::
+
+    OUT/study.toml       the study as given (resolved paths), OUT/study.json  the plan and what ran
+    OUT/store/<stage>/<hash>/   the stage store shared by the variants (bslam.experiment.stages.StageStore)
+    OUT/runs/<vNNN_sS>/  one run folder per variant and seed (render and other folders link into the store)
+    OUT/study.csv, OUT/study.md, OUT/plots/*.png, OUT/study.rrd   the results (bslam.study.results)
+
+Stage hashes come from the inputs alone (:func:`bslam.experiment.runner.plan_stages`), so before anything
+runs the planner knows which variants share a render or a VO. The tasks, in two rounds:
+
+1. one ``trajectory`` task per distinct trajectory;
+2. per distinct render, frame chunks of ``render_chunk_frames`` (in order with the closed-loop auto exposure,
+   at once otherwise); per distinct VO, one task that finishes the render and runs the VO (after the
+   chunks); per variant, one task that runs all its stages, reusing from the store what is there.
+
+Rerunning a study redoes nothing (every stage is found in the store); an interrupted study resumes (the
+store's entries are finished or resume, frames per frame).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bslam.errors import ConfigError
+from bslam.experiment.runner import plan_stages
+from bslam.experiment.stages import STAGES, StageStore
+from bslam.fsutil import atomic_write_json
+from bslam.study.config import StudyConfig, load_study, study_from_dict
+from bslam.study.executors import Executor, Task, make_executor
+from bslam.study.tasks import render_task, stage_task
+
+__all__ = ["StudyResult", "run_study", "plan_tasks"]
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` returns.
+
+    Attributes
+    ----------
+    out_dir : the study folder; study : the parsed study
+    rows : one dict per variant (axis values, metrics' mean and spread over seeds)
+    table : the Markdown table (``study.md``); csv, md, rrd : their paths; plots : PNG paths
+    tasks : {task key: {kind, tries, wall_s, result}}
+    cache : {"stages_reused": n, "stages_ran": n, "frames_rendered": n, "frames_reused": n}
+    wall_s : wall time [s]
+    """
+
+    out_dir: Path
+    study: StudyConfig
+    rows: list = field(default_factory=list)
+    table: str = ""
+    csv: Path | None = None
+    md: Path | None = None
+    plots: list = field(default_factory=list)
+    rrd: Path | None = None
+    tasks: dict = field(default_factory=dict)
+    cache: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def _as_study(study) -> StudyConfig:
+    if isinstance(study, StudyConfig):
+        return study
+    if isinstance(study, dict):
+        return study_from_dict(study)
+    return load_study(study)
+
+
+def _absolute(st: StudyConfig) -> StudyConfig:
+    """Run folders, store and input folders as absolute paths (workers may run elsewhere: Ray)."""
+    out = st.out_dir.resolve()
+    st.output = str(out)
+    st.base_dir = str(Path(st.base_dir).resolve())
+    for v in st.variants:
+        v.data["output"] = str(out / "runs" / v.run_id)
+        v.config.output = v.data["output"]
+        v.config.base_dir = st.base_dir
+    return st
+
+
+def _n_frames(store: StageStore, h_traj: str) -> int:
+    p = store.entry("trajectory", h_traj) / "ground_truth.tum"
+    return sum(1 for ln in p.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#"))
+
+
+def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> list[Task]:
+    """The tasks of round 1 or 2 (see the module docstring); round 2 needs round 1's trajectories in the store."""
+    if round == 1:
+        traj, seen = [], set()
+        for v in st.variants:
+            h = hashes[v.run_id]["trajectory"]
+            if h not in seen and not store.has("trajectory", h):
+                seen.add(h)
+                traj.append(Task(f"trajectory:{h[:12]}", stage_task,
+                                 (v.data, f"{st.source_file} ({v.run_id})", st.base_dir, str(store.root), "trajectory"),
+                                 cpus=st.resources["cpus"], memory_mb=st.resources["memory_mb"], kind="trajectory"))
+        return traj
+    res = st.resources
+    file = st.source_file
+    kw = {"cpus": res["cpus"], "memory_mb": res["memory_mb"]}
+
+    def args(v, *rest):
+        return (v.data, f"{file} ({v.run_id})", st.base_dir, str(store.root), *rest)
+
+    tasks: list[Task] = []
+    chunks: dict[str, list[str]] = {}
+    vo_task: dict[str, str] = {}
+    for v in st.variants:
+        hs = hashes[v.run_id]
+        hr, hv = hs["render"], hs["vo"]
+        if hr != "none" and hr not in chunks and not store.has("render", hr):
+            n = _n_frames(store, hs["trajectory"])
+            size = st.render_chunk_frames or n
+            agc = (v.config.effects.photometric or {}).get("exposure_mode") == "agc"
+            keys = []
+            for a in range(0, n, size):
+                key = f"render:{hr[:12]}:{a}"
+                tasks.append(Task(key, render_task, args(v, a, min(a + size, n)), deps=tuple(keys[-1:]) if agc else (),
+                                  kind="render chunk", **kw))
+                keys.append(key)
+            chunks[hr] = keys
+        if hv not in vo_task:
+            key = f"vo:{hv[:12]}"
+            tasks.append(Task(key, stage_task, args(v, "vo"), deps=tuple(chunks.get(hr, ())), kind="vo", **kw))
+            vo_task[hv] = key
+        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), deps=(vo_task[hv],), kind="variant", **kw))
+    return tasks
+
+
+def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
+    """Remove the store entries and run-folder manifests of the forced stages, so they run again (once)."""
+    for stage in force:
+        for v in st.variants:
+            h = hashes[v.run_id][stage]
+            if h != "none":
+                e = store.entry(stage, h)
+                if e.is_dir():
+                    shutil.rmtree(e)
+            rd = Path(v.data["output"])
+            (rd / "stages" / f"{stage}.json").unlink(missing_ok=True)
+
+
+def run_study(study, *, executor: str | Executor = "local", address: str | None = None, workers: int | None = None,
+              force=(), verbose: bool = True) -> StudyResult:
+    """Run a study (a study TOML path, a dict or a :class:`StudyConfig`) into its folder.
+
+    Parameters
+    ----------
+    executor : ``"local"`` (a process pool, default), ``"ray"``, or an :class:`~bslam.study.executors.Executor`
+    address : Ray cluster address (``"auto"``, ``"ray://host:10001"``); None starts a local loopback instance
+    workers : local processes, or the CPUs of a local Ray instance (default: this machine's CPUs)
+    force : stage names to redo once for every variant even though the store has them
+    verbose : one line per finished task
+
+    Every variant is validated before anything runs (:func:`bslam.study.load_study`).
+    """
+    from bslam.study.results import write_results
+
+    t0 = time.perf_counter()
+    st = _absolute(_as_study(study))
+    bad = sorted(set(force) - set(STAGES))
+    if bad:
+        raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+    out = st.out_dir
+    store = StageStore(out / "store")
+    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
+    out.mkdir(parents=True, exist_ok=True)
+    _force(st, store, hashes, force)
+    ex = executor if isinstance(executor, Executor) else make_executor(
+        executor, workers=workers, address=address, max_retries=st.resources["max_retries"])
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    def done(rec):
+        r = rec.result or {}
+        what = (f"{r.get('rendered', 0)} frame(s) rendered" if rec.kind == "render chunk"
+                else ", ".join(f"{k}={v}" for k, v in (r.get("stages") or {}).items() if v != "skipped"))
+        say(f"{rec.key}: done in {rec.wall_s:.1f} s ({what})" + (f", try {rec.tries}" if rec.tries > 1 else ""))
+
+    say(f"study {st.name!r}: {len(st.variants)} run(s) ({len(st.variants) // len(st.seeds)} variant(s) x "
+        f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s) -> {out}")
+    records = {}
+    try:
+        for rnd in (1, 2):
+            tasks = plan_tasks(st, store, hashes, rnd)
+            if tasks:
+                records.update(ex.run(tasks, on_done=done))
+    finally:
+        ex.close()
+    tasks = {k: {"kind": r.kind, "tries": r.tries, "wall_s": round(r.wall_s, 3), "result": r.result}
+             for k, r in records.items()}
+    atomic_write_json(out / "study.json", {
+        "name": st.name, "source": st.source_file, "executor": ex.name, "workers": ex.workers,
+        "axes": [{"key": a.key, "values": a.values, "labels": a.labels} for a in st.axes], "seeds": st.seeds,
+        "runs": [{"run_id": v.run_id, "variant": v.index, "seed": v.seed, "values": v.values,
+                  "hashes": hashes[v.run_id]} for v in st.variants],
+        "tasks": tasks})
+    res = StudyResult(out, st, tasks=tasks)
+    write_results(res)
+    res.wall_s = time.perf_counter() - t0
+    say(f"study {st.name!r} finished in {res.wall_s:.1f} s: {res.cache}")
+    return res

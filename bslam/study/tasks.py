@@ -1,0 +1,36 @@
+"""The functions a study's executor runs (module level, so they pickle): stages of one variant, frame chunks.
+
+Each takes plain data (the experiment as a TOML-shaped dict, its file name and folder, the store folder), so
+it runs the same in a local worker process and on a Ray node that shares the study folder.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+__all__ = ["stage_task", "render_task"]
+
+
+def _config(data: dict, file: str, base_dir: str):
+    from bslam.experiment.config import experiment_from_dict
+
+    return experiment_from_dict(data, file=file, base_dir=base_dir)
+
+
+def stage_task(data: dict, file: str, base_dir: str, store: str, upto: str | None = None) -> dict:
+    """Run a variant's stages (up to ``upto``, all by default) in its run folder with the shared store."""
+    from bslam.experiment.runner import run
+
+    t0 = time.perf_counter()
+    res = run(_config(data, file, base_dir), store=store, upto=upto, verbose=False, progress=False)
+    return {"stages": dict(res.stages), "wall_s": time.perf_counter() - t0, "pid": os.getpid()}
+
+
+def render_task(data: dict, file: str, base_dir: str, store: str, start: int, stop: int) -> dict:
+    """Render frames ``[start, stop)`` of a variant's render into the store (resumes per frame)."""
+    from bslam.experiment.runner import render_frames
+
+    out = render_frames(_config(data, file, base_dir), store, (start, stop))
+    out["pid"] = os.getpid()
+    return out
