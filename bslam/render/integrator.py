@@ -26,7 +26,23 @@ the camera vertex, which has no sampling noise and is kept out of the filter).
 
 A ``directional`` emitter has no extent, so camera rays would never see the sun; they see a disc of
 ``sun_radius_deg`` (default :data:`SUN_RADIUS_DEG`) with radiance ``E / Omega`` around its direction
-(contre-jour frames, glare). Only camera rays see it: the light it sends is the shadow rays' part.
+(contre-jour frames, glare).
+
+Glossy and specular surfaces (windows, car paint, wet asphalt) reflect that disc too. Its light reaches a
+vertex by two estimators, combined with the power heuristic as if the disc were sampled uniformly
+(``p_l = 1 / Omega``):
+
+* the shadow ray towards the sun's centre (the delta sun): ``beta f(d_sun) E w_l``,
+  ``w_l = p_l^2 / (p_l^2 + p_b(d_sun)^2)``;
+* a BSDF-sampled ray that escapes inside the disc: ``beta (E / Omega) w_b``,
+  ``w_b = p_b^2 / (p_l^2 + p_b^2)`` (1 after a delta lobe, e.g. a mirror or clear glass).
+
+A diffuse or glossy lobe has ``p_b << 1 / Omega`` (``1 / Omega`` is ~1000 for a 1 deg disc), so ``w_l ~ 1``:
+the delta sun, noise-free, exactly what Mitsuba's ``path`` computes. A near-specular lobe, narrower than the
+disc, has ``p_b >> 1 / Omega``: its reflection is the disc's image (a pinpoint highlight of a delta sun would
+alias), and a delta lobe sees only the disc. The shadow ray evaluates the lobe at the disc's centre, so for a
+lobe about as wide as the disc the sum approximates the integral over the disc (to the lobe's variation
+across 1 deg).
 
 Texture filtering: at the camera vertex the hit's texture-coordinate partials are computed from the ray
 differentials, scaled so that each sample's lookup covers ``texture_footprint_px`` pixels (default 1;
@@ -96,6 +112,8 @@ def _make_class(mi):
         def sample(self, scene, sampler, ray_, medium=None, active=True):
             ems = list(scene.emitters())
             delta = [e for e in ems if mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+            suns = [e for e in delta if mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection)]
+            p_l = self.inv_disc_omega  # solid-angle density of a uniformly sampled sun disc
             smooth_idx = [i for i, e in enumerate(ems) if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
             n_s = len(smooth_idx)
             has_area = any(not ems[i].is_environment() for i in smooth_idx)
@@ -118,9 +136,11 @@ def _make_class(mi):
                 last = depth == self.max_depth - 1
                 first = depth == 0
                 if last and not has_area and not first:
-                    # the last segment only collects sky radiance: an occlusion test is enough
-                    if env is not None:
+                    # the last segment only collects sky radiance and the sun disc: an occlusion test is enough
+                    if env is not None or suns:
                         esc = active & ~scene.ray_test(ray, active)
+                        L += self._disc(mi, dr, suns, ray, esc, beta, prev_pdf, prev_delta, p_l)
+                    if env is not None:
                         si_e = dr.zeros(mi.SurfaceInteraction3f)
                         si_e.wi = -ray.d
                         si_e.t = dr.inf
@@ -156,18 +176,11 @@ def _make_class(mi):
                         p_e = em.pdf_direction(prev_si, ds, active) / n_s
                         w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
                     L += dr.select(active, beta * Le * w, 0.0)
-                if first and not self.hide:
-                    # a directional sun is a delta light (lit by the shadow rays below); the camera sees it as a
-                    # disc of apparent radius r and radiance E / Omega, Omega = 2 pi (1 - cos r)
-                    esc = active & ~si.is_valid()
-                    for e in delta:
-                        if not mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection):
-                            continue
-                        ref = dr.zeros(mi.Interaction3f)
-                        ref.p = ray.o
-                        ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
-                        inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
-                        L += dr.select(inside, ew * self.inv_disc_omega, 0.0)
+                if suns and not (first and self.hide):
+                    # a directional sun is a delta light (lit by the shadow rays below); rays see it as a disc of
+                    # apparent radius r and radiance E / Omega, Omega = 2 pi (1 - cos r): camera rays with
+                    # weight 1, BSDF-sampled rays with the MIS weight against the shadow ray (module docstring)
+                    L += self._disc(mi, dr, suns, ray, active & ~si.is_valid(), beta, prev_pdf, prev_delta, p_l)
                 bsdf = si.bsdf(ray)
                 if first and self.want_aovs:
                     alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
@@ -181,7 +194,11 @@ def _make_class(mi):
                 for e in delta:
                     ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
                     ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-                    f = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
+                    if any(e is s for s in suns):  # the sun: MIS against BSDF-sampled rays hitting its disc
+                        f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+                        f = f * (p_l * p_l / (p_l * p_l + dr.square(p_b)))
+                    else:
+                        f = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
                     c = dr.select(ok, beta * f * ew, 0.0)
                     L += c
                     if first and self.want_aovs:
@@ -214,5 +231,18 @@ def _make_class(mi):
                 alb, nrm, dep, dl = aov
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
             return L, valid, out
+
+        def _disc(self, mi, dr, suns, ray, esc, beta, p_b, after_delta, p_l):
+            """Radiance of the sun discs seen along the escaping rays ``esc``: ``E / Omega`` times ``beta`` and the MIS
+            weight ``p_b^2 / (p_l^2 + p_b^2)`` (1 for camera rays and after a delta lobe, ``after_delta``)."""
+            w = dr.select(after_delta, 1.0, dr.square(p_b) / (p_l * p_l + dr.square(p_b)))
+            out = mi.Spectrum(0.0)
+            for e in suns:
+                ref = dr.zeros(mi.Interaction3f)
+                ref.p = ray.o
+                ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
+                inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
+                out += dr.select(inside, beta * ew * (self.inv_disc_omega * w), 0.0)
+            return out
 
     return BslamPath

@@ -31,7 +31,7 @@ from bslam.errors import InputError
 from bslam.fsutil import atomic_write_bytes
 from bslam.scenes import meshes as M
 from bslam.scenes import textures as tex
-from bslam.scenes.worlds import TEXTURES, WORLDS, WorldSpec, build_world
+from bslam.scenes.worlds import GLOSSY, TEXTURES, WORLDS, WorldSpec, build_world
 
 __all__ = ["SHIPPED_DIR", "WORLD_NAMES", "build_scenes", "world_trajectory", "texture_image", "texture_png_bytes"]
 
@@ -169,6 +169,22 @@ def _xml(w: WorldSpec, materials: list[str], T_world_cam: np.ndarray) -> str:
         "",
     ]
     for m in materials:
+        if m in GLOSSY:  # a dielectric coating over the texture (rough plastic): glossy sun and sky reflections
+            texture, p = GLOSSY[m]
+            lines += [
+                f'    <bsdf type="twosided" id="mat_{m}">',
+                '        <bsdf type="roughplastic">',
+                '            <string name="distribution" value="ggx"/>',
+                f'            <float name="alpha" value="{_fmt(p["alpha"])}"/>',
+                f'            <float name="int_ior" value="{_fmt(p["int_ior"])}"/>',
+                f'            <boolean name="nonlinear" value="{str(bool(p["nonlinear"])).lower()}"/>',
+                '            <texture type="bitmap" name="diffuse_reflectance">',
+                f'                <string name="filename" value="../_textures/{texture}.png"/>',
+                "            </texture>",
+                "        </bsdf>",
+                "    </bsdf>",
+            ]
+            continue
         lines += [
             f'    <bsdf type="twosided" id="mat_{m}">',
             '        <bsdf type="diffuse">',
@@ -225,9 +241,10 @@ def build_scenes(out_dir=None, names=None, seed: int = 0, verbose: bool = False)
         w = build_world(name, _rng(seed, "world:" + name))
         meshes = w.meshes()
         for m in meshes:
-            if m not in done_tex:
-                _write_if_changed(texdir / f"{m}.png", texture_png_bytes(texture_image(m, seed)))
-                done_tex.add(m)
+            t = GLOSSY[m][0] if m in GLOSSY else m  # a glossy material shows another material's texture
+            if t not in done_tex:
+                _write_if_changed(texdir / f"{t}.png", texture_png_bytes(texture_image(t, seed)))
+                done_tex.add(t)
         wdir = out / name
         (wdir / "meshes").mkdir(parents=True, exist_ok=True)
         lo = np.min([mm.bounds()[0] for mm in meshes.values()], axis=0)

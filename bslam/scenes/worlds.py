@@ -17,7 +17,7 @@ import numpy as np
 
 from bslam.scenes import meshes as M
 
-__all__ = ["WorldSpec", "TEXTURES", "WORLDS", "build_world"]
+__all__ = ["WorldSpec", "TEXTURES", "GLOSSY", "WORLDS", "build_world"]
 
 # texture name -> (generator key, tile size [m] the UVs are divided by)
 TEXTURES = {
@@ -34,6 +34,12 @@ TEXTURES = {
     "water": ("water", (8.0, 8.0)),
     "rubble": ("rubble", (6.0, 6.0)),
     "roof": ("roof", (8.0, 8.0)),
+}
+
+# glossy material -> (the texture it shows through its coating, Mitsuba roughplastic parameters): a water film
+# on asphalt is a dielectric coating (ior 1.333) over the darkened (nonlinear) road texture, nearly a mirror
+GLOSSY = {
+    "asphalt_wet": ("asphalt", {"alpha": 0.03, "int_ior": 1.333, "nonlinear": True}),
 }
 
 
@@ -56,7 +62,19 @@ class WorldSpec:
 
 
 def _tile(mat):
-    return TEXTURES[mat][1]
+    return TEXTURES[GLOSSY[mat][0] if mat in GLOSSY else mat][1]
+
+
+def _puddle(w: WorldSpec, cx, cy, rx, ry, z=0.006, n=24, mat="asphalt_wet"):
+    """A flat elliptic puddle (triangle fan) on the road, its UVs aligned with the road texture below it."""
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    wobble = 1.0 + 0.12 * np.sin(3 * a) + 0.07 * np.cos(5 * a)  # not a perfect ellipse
+    xy = np.column_stack([cx + rx * wobble * np.cos(a), cy + ry * wobble * np.sin(a)])
+    v = np.vstack([[cx, cy], xy])
+    verts = np.column_stack([v, np.full(len(v), z)])
+    tu = _tile(mat)
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)], dtype=np.int32)
+    w.add(mat, M.Mesh(verts, np.tile([0.0, 0.0, 1.0], (len(v), 1)), v / np.asarray(tu), faces))
 
 
 def _building(w: WorldSpec, rng, lo_xy, hi_xy, z0, height, facade, storey_offset=True, roof="roof",
@@ -374,8 +392,8 @@ def _venice_loop(rng) -> WorldSpec:
 
 def _downtown_loop(rng) -> WorldSpec:
     w = WorldSpec("downtown_loop", "Downtown after a disaster: 14 m roads with 4 m sidewalks, tall damaged buildings "
-                  "with broken tops and windows, rubble heaps and burnt cars; counter-clockwise loop around one "
-                  "block (right lane, 9 m corner radius).")
+                  "with broken tops and windows, rubble heaps, burnt cars and glossy wet-road puddles; "
+                  "counter-clockwise loop around one block (right lane, 9 m corner radius).")
     xs = [-55.0, 0.0, 55.0, 110.0]
     ys = [-50.0, 0.0, 50.0]
     _street_grid(w, rng, xs, ys, road_w=14.0, walk_w=4.0, hmin=15.0, hmax=45.0, facade="facade_damaged",
@@ -414,6 +432,9 @@ def _downtown_loop(rng) -> WorldSpec:
         y = float(rng.uniform(ys[0], ys[-1]))
         s = float(rng.uniform(2.0, 5.0))
         w.add("rubble", M.quad((x, y, 0.002), (s, 0, 0), (0, s, 0), (x / tu[0], y / tu[1]), (s / tu[0], s / tu[1])))
+    # wet road (burst pipes): puddles in the first leg's lane, mirrors of the sky and, contre-jour, of the sun
+    _puddle(w, 21.0, -3.8, 6.5, 2.4)
+    _puddle(w, 31.5, -2.2, 2.5, 1.4)
     o = 3.5
     wp = [[0.0 - o, 0.0 - o], [55.0 + o, 0.0 - o], [55.0 + o, 50.0 + o], [0.0 - o, 50.0 + o]]
     w.trajectory = {"kind": "loop", "waypoints_xy": wp, "corner_radius_m": 9.0, "height_m": 1.5,
