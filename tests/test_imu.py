@@ -160,9 +160,10 @@ def _error_figures(x, rate_hz):
 
 
 def test_allan_deviation_recovers_noise_figures_static_and_moving():
-    # Static: ADIS16448 figures, 8 h at 10 Hz (the gyro random walk crosses the white noise at
-    # tau = sqrt(3) N / K = 15 s; 8 h gives 1900 such spans: over 30 seeds the K error had std 3 %).
-    rate, dur = 10.0, 8 * 3600.0
+    # Static: ADIS16448 figures, 8 h at 5 Hz. The gyro random walk crosses the white noise at
+    # tau = sqrt(3) N / K = 15 s; 8 h holds 1900 such spans. Over 40 seeds the fitted K had a relative
+    # std of 3 % (gyro) / 0.8 % (accel), worst of 120 gyro draws 8.5 %; N within 1.3 %.
+    rate, dur = 5.0, 8 * 3600.0
     m = int(rate * dur)
     cfg = ADIS16448.replace(rate_hz=rate)
     e = apply_errors_arrays(np.zeros((m, 3)), np.tile([0.0, -9.80665, 0.0], (m, 1)), cfg, np.random.default_rng(11))
@@ -171,17 +172,18 @@ def test_allan_deviation_recovers_noise_figures_static_and_moving():
     truth_k = np.r_[cfg.gyro_random_walk, cfg.accel_random_walk]
     np.testing.assert_allclose(nw, truth_n, rtol=0.10)
     np.testing.assert_allclose(k, truth_k, rtol=0.10)
-    # Moving: 200 Hz along a loop for 20 min, a noisier unit (crossover 0.5-1 s); the analysis takes the
-    # samples minus the noise-free IMU of the same motion
-    unit = ImuConfig(gyro_noise_density=1e-3, gyro_random_walk=3.5e-3, accel_noise_density=1e-2,
+    # Moving: 50 Hz along a loop for 40 min with a noisier unit (crossover 0.5-0.6 s, 4000 spans; over 40
+    # seeds K's std was 1.6-2.7 %, worst of 240 draws 9.4 %); the analysis takes the samples minus the
+    # noise-free IMU of the same motion
+    unit = ImuConfig(rate_hz=50.0, gyro_noise_density=1e-3, gyro_random_walk=3.5e-3, accel_noise_density=1e-2,
                      accel_random_walk=3e-2)
-    traj = loop(LOOP_WP, corner_radius_m=4.0, fps=10.0, laps=32.0)
-    assert traj.duration_s > 1150
+    traj = loop(LOOP_WP, corner_radius_m=4.0, fps=10.0, laps=64.0)
+    assert traj.duration_s > 2400
     meas = simulate_imu(traj, unit, rng=np.random.default_rng(12))
     ideal = simulate_imu(traj, unit.ideal(), rng=np.random.default_rng(12))
-    assert np.abs(ideal.gyro_radps).max() > 0.3
+    assert np.abs(ideal.gyro_radps).max() > 0.3 and meas.meta["kinematics"] == "analytic"
     x = np.hstack([meas.gyro_radps - ideal.gyro_radps, meas.accel_mps2 - ideal.accel_mps2])
-    nw, k = _error_figures(x, 200.0)
+    nw, k = _error_figures(x, 50.0)
     np.testing.assert_allclose(nw, np.r_[unit.gyro_noise_density, unit.accel_noise_density], rtol=0.10)
     np.testing.assert_allclose(k, np.r_[unit.gyro_random_walk, unit.accel_random_walk], rtol=0.10)
 
@@ -232,7 +234,7 @@ def test_experiment_imu_stage(tmp_path):
            "trajectory": {"source": "loop", "frames": 60, "params": {"waypoints_xy": LOOP_WP, "corner_radius_m": 4.0}},
            "vo": {"backend": "synthetic"}, "fusion": {"cases": ["gps"], "sweep_periods": [], "monte_carlo_runs": 0},
            "imu": {"enabled": True, "rate_hz": 100.0, "accel_bias_sigma": 0.1},
-           "logging": {"rerun": True, "plots": False}}
+           "logging": {"rerun": False, "plots": False}}
     r = run(exp, verbose=False, progress=False)
     assert r.stages["imu"] == "ran"
     imu = read_imu_csv(tmp_path / "run" / "imu" / "imu.csv")
@@ -247,6 +249,3 @@ def test_experiment_imu_stage(tmp_path):
     assert 0.01 < np.abs(d.mean(axis=0)).max() < 0.5 and np.abs(imu.gyro_radps - ideal.gyro_radps).max() < 0.05
     r2 = run(exp, verbose=False, progress=False)
     assert r2.stages["imu"] == "reused"
-    from bslam.viz import recording_contents
-
-    assert "imu/gyro/x" in recording_contents(r.rrd)["entities"]

@@ -58,7 +58,7 @@ def allan_deviation(x, rate_hz: float, taus_s=None) -> tuple[np.ndarray, np.ndar
     for i, mi in enumerate(m):
         d = theta[2 * mi:] - 2.0 * theta[mi:-mi] + theta[: n + 1 - 2 * mi]
         tau = mi * dt
-        out[i] = np.sqrt(np.mean(d * d, axis=0) / (2.0 * tau * tau))
+        out[i] = np.sqrt(np.einsum("ij,ij->j", d, d) / (len(d) * 2.0 * tau * tau))
     tau = m * dt
     return tau, (out[:, 0] if one else out)
 
@@ -76,8 +76,6 @@ def fit_noise_figures(tau_s, adev, duration_s: float, tau_min_s: float | None = 
     -------
     ``N_w`` [unit/sqrt(Hz)] and ``K`` [unit/s/sqrt(Hz)], shape ``()`` or ``(D,)``.
     """
-    from scipy.optimize import nnls
-
     tau = np.asarray(tau_s, dtype=np.float64)
     s = np.asarray(adev, dtype=np.float64)
     one = s.ndim == 1
@@ -91,6 +89,10 @@ def fit_noise_figures(tau_s, adev, duration_s: float, tau_min_s: float | None = 
     for d in range(s.shape[1]):
         v = s[:, d] ** 2
         A = np.column_stack([1.0 / tau, tau / 3.0]) * (w / v)[:, None]
-        coef, _ = nnls(A, w)
+        coef = np.linalg.lstsq(A, w, rcond=None)[0]
+        if np.any(coef < 0):  # one term absent: the better of the two single-term fits (non-negative LS)
+            single = [np.array([max(float(A[:, j] @ w) / float(A[:, j] @ A[:, j]), 0.0) if j == i else 0.0
+                                for j in range(2)]) for i in range(2)]
+            coef = min(single, key=lambda c: float(np.sum((A @ c - w) ** 2)))
         nw[d], kk[d] = np.sqrt(coef)
     return (nw[0], kk[0]) if one else (nw, kk)
