@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +125,10 @@ def _image(ts, img: np.ndarray, t_ns: int, frame: str):
                                              data=img.reshape(-1))
 
 
+def _frame_image(ts, s: Sequence, k: int, t_ns: int, frame: str):
+    return _image(ts, s.load_frame(k, gray=False), t_ns, frame)
+
+
 def _transform(ts, T, t_ns: int, parent: str, child: str):
     tr = ts.types
     t, q = geo.translation_quat_xyzw_from_poses(np.asarray(T, dtype=np.float64))
@@ -140,7 +145,8 @@ def _vec3(ts, v):
 
 
 def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
-    """All messages of the export, sorted by time: a list of ``(topic, msgtype, t_ns, message)``.
+    """All messages of the export, sorted by time: an iterator of ``(topic, msgtype, t_ns, message)``
+    (frames are read one at a time, as they are consumed).
 
     Parameters
     ----------
@@ -166,7 +172,7 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
     for name, s, Pt in cams:
         for k in range(len(s)):
             out.append((TOPICS["image"].format(cam=name), _TYPES["image"], int(ns[k]),
-                        _image(ts, s.load_frame(k, gray=False), int(ns[k]), name)))
+                        partial(_frame_image, ts, s, k, int(ns[k]), name)))  # read when written
             out.append((TOPICS["camera_info"].format(cam=name), _TYPES["camera_info"], int(ns[k]),
                         _camera_info(ts, s.camera, int(ns[k]), name, Pt)))
     statics = [_transform(ts, np.eye(4), int(ns[0]), "cam0", "imu0")]
@@ -212,8 +218,8 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
                 latitude=float(lat[k]), longitude=float(lon[k]), altitude=float(h[k]),
                 position_covariance=np.asarray(fixes.cov[k], dtype=np.float64).ravel(),
                 position_covariance_type=Fix.COVARIANCE_TYPE_KNOWN)))
-    out.sort(key=lambda m: m[2])
-    return out
+    out.sort(key=lambda m: m[2])  # stable: per time, the order above
+    return ((topic, mtype, t, m() if callable(m) else m) for topic, mtype, t, m in out)
 
 
 def _fresh_target(path: Path) -> Path:
