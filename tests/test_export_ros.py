@@ -160,6 +160,9 @@ def test_cli_export_rosbag2_and_mcap(tmp_path, capsys):
     assert main(["export", str(seq_dir), "--format", "mcap", "--out", str(tmp_path / "y"),
                  "--imu", str(tmp_path / "run" / "imu" / "imu.csv")]) == 0
     assert len(_read_mcap(tmp_path / "y" / "sequence.mcap")) == len(msgs)
+    for d in ("x", "y"):  # Kalibr yaml next to the bag, topics as in the bag
+        assert "rostopic: /cam0/image_raw" in (tmp_path / d / "camchain.yaml").read_text()
+        assert "rostopic: /imu0" in (tmp_path / d / "imu.yaml").read_text()
 
 
 def _yaml(path):

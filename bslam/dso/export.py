@@ -540,13 +540,15 @@ def write_kitti(seq, out_dir, name: str = "00", imu=None) -> dict[str, Path]:
 def _write_rosbag2(seq, out_dir, **options) -> dict[str, Path]:
     from bslam.dso.export_ros import write_rosbag2
 
-    return write_rosbag2(seq, Path(out_dir) / "rosbag2", **options)
+    paths = write_rosbag2(seq, Path(out_dir) / "rosbag2", **options)
+    return {**paths, **_imu_and_kalibr(seq, Path(out_dir), options.get("imu"), 0, euroc=False)}
 
 
 def _write_mcap(seq, out_dir, **options) -> dict[str, Path]:
     from bslam.dso.export_ros import write_mcap
 
-    return write_mcap(seq, Path(out_dir) / "sequence.mcap", **options)
+    paths = write_mcap(seq, Path(out_dir) / "sequence.mcap", **options)
+    return {**paths, **_imu_and_kalibr(seq, Path(out_dir), options.get("imu"), 0, euroc=False)}
 
 
 def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
@@ -554,7 +556,7 @@ def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
 
     Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``, ``imu``; kitti ``name``, ``imu``;
     rosbag2 / mcap ``imu``, ``gnss`` (objects or CSV paths; default the run folder's), ``t0_ns``
-    (:mod:`bslam.dso.export_ros`: ``OUT/rosbag2/`` or ``OUT/sequence.mcap``).
+    (:mod:`bslam.dso.export_ros`: ``OUT/rosbag2/`` or ``OUT/sequence.mcap``, with Kalibr yaml at ``OUT/``).
     """
     seq = _as_sequence(seq)
     writers = {"euroc": (write_euroc, {"t0_ns", "imu"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),

@@ -16,7 +16,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import InputError
-from bslam.imu.data import GRAVITY_MPS2, ImuData
+from bslam.imu.data import ImuData
 
 __all__ = ["integrate_imu"]
 
@@ -29,7 +29,7 @@ def integrate_imu(imu: ImuData, R0_world_body, p0_world, v0_world, gravity_mps2:
     ----------
     imu : samples (body frame)
     R0_world_body : (3,3) orientation at ``imu.t_s[0]``; p0_world, v0_world : (3,) [m], [m/s]
-    gravity_mps2 : default ``imu.meta['gravity_mps2']`` (or standard gravity)
+    gravity_mps2 : default ``imu.gravity_mps2`` (its ``meta['gravity_mps2']``, else standard gravity)
     gyro_bias_radps, accel_bias_mps2 : optional (3,) or (M,3) biases subtracted from the samples
 
     Returns
@@ -37,8 +37,6 @@ def integrate_imu(imu: ImuData, R0_world_body, p0_world, v0_world, gravity_mps2:
     ``{"t_s" (M,), "R_world_body" (M,3,3), "p_world" (M,3), "v_world" (M,3)}``
     """
     g = imu.gravity_mps2 if gravity_mps2 is None else float(gravity_mps2)
-    if gravity_mps2 is None and "gravity_mps2" not in imu.meta:
-        g = GRAVITY_MPS2
     R = np.array(R0_world_body, dtype=np.float64)
     if R.shape != (3, 3) or not geo.is_rotation(R):
         raise InputError("integrate_imu: R0_world_body must be a (3,3) rotation")
