@@ -166,3 +166,30 @@ def test_shipped_wet_road_reflects_the_sun_contre_jour():
     j, i = np.unravel_index(np.argmax(lower), lower.shape)
     assert lower.max() > 50 * np.median(lower)  # a highlight off the wet road ...
     assert np.hypot(i + 0.5 - u, j + cam.height // 2 + 4 + 0.5 - v) < 4.0  # ... at the sun's mirror image
+
+
+def _fresnel_dielectric(cos_i, eta):
+    """Unpolarised Fresnel reflectance of a smooth dielectric (relative ior ``eta``)."""
+    sin_t2 = (1.0 - cos_i ** 2) / eta ** 2
+    cos_t = np.sqrt(1.0 - sin_t2)
+    rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    return 0.5 * (rs ** 2 + rp ** 2)
+
+
+def test_glass_pane_reflects_the_sun_disc(mi):
+    """A thin glass pane (window) reflects the disc with its Fresnel reflectance 2R / (1 + R) (both faces)."""
+    from bslam.render.integrator import SUN_RADIUS_DEG, integrator_dict
+
+    scene = _scene(mi, {"type": "thindielectric", "int_ior": 1.5}, sky=0.0)
+    cam, T, sensor = _sensor(mi, W=64, H=48, fov=30.0, look=(0.0, 10.0, -2.5))
+    ours = _render(mi, scene, sensor, integrator_dict(3), 64)
+    uv = np.stack(np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5), axis=-1)
+    d = cam.unproject(uv) @ T[:3, :3].T
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip((d * np.array([1.0, 1.0, -1.0])) @ -SUN_TRAVEL, -1.0, 1.0)))
+    in_disc = (ang < SUN_RADIUS_DEG - 0.75 * 30.0 / cam.width) & (d[..., 2] < 0)
+    assert in_disc.sum() >= 4
+    R = _fresnel_dielectric(np.abs(d[..., 2][in_disc]), 1.5)
+    omega = 2 * math.pi * (1 - math.cos(math.radians(SUN_RADIUS_DEG)))
+    np.testing.assert_allclose(ours[in_disc].mean(), (E_SUN / omega * 2 * R / (1 + R)).mean(), rtol=0.03)
