@@ -159,3 +159,25 @@ def test_pose_graph_refuses_restarts_clearly(scene):
     with pytest.raises(FusionError, match="restarts"):
         run_case(FusionCase("pg", method="posegraph", gps="xy", vo="velocity"), inp)
     assert math.isfinite(inp.n_vo_restarts) and inp.n_vo_restarts == 2
+
+
+def test_initial_orientation_from_vo_and_gnss_needs_no_ground_truth():
+    from bslam.fusion import synthetic_vo
+    from bslam.fusion.inputs import R_WORLD_CAM_LEVEL, initial_vo_orientation
+
+    gt = loop([[0, 0], [40, 0], [40, 25], [0, 25]], corner_radius_m=5.0, laps=1.0)  # level camera
+    T_vo, truth = synthetic_vo(gt, scale=0.5, yaw_deg=8.0, noise_pos_m=0.003, rng=np.random.default_rng(0))
+    fixes = simulate_gnss(gt, GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0, period_frames=10), rng=np.random.default_rng(1))
+    blind = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo)  # no ground truth, no T_world_cam0
+    R0, info = initial_vo_orientation(blind)
+    Rt = truth["T_world_vo"][:3, :3]
+    heading = lambda R: math.degrees(math.atan2(R[1, 2], R[0, 2]))  # noqa: E731  (camera z axis)
+    assert abs(heading(R0) - heading(Rt)) < 2.0
+    np.testing.assert_allclose(R0[:, 1], R_WORLD_CAM_LEVEL[:, 1], atol=1e-12)  # level: camera y is down
+    case = FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", params={"orientation0": "gnss"})
+    res = run_case(case, blind)
+    err = res.positions_world[:, :2] - gt.positions[:, :2]
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.8
+    assert res.meta["oracle"] == []
+    with pytest.raises(FusionError, match="T_world_cam0"):
+        run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity"), blind)

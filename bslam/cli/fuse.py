@@ -33,8 +33,9 @@ def register(sub) -> None:
     p.add_argument("--align-frames", type=int, default=None, help="vo-aligned: fit on the first K frames only")
     p.add_argument("--lever-arm", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="antenna position in the camera frame [m]: GPS fixes are corrected to the camera")
-    p.add_argument("--lever-arm-orientation", choices=("gt", "vo"), default=None,
-                   help="camera orientation used for --lever-arm (default gt)")
+    p.add_argument("--lever-arm-orientation", choices=("vo", "oracle", "gt"), default=None,
+                   help="camera orientation used for --lever-arm: the VO's placed in the world (default) or the "
+                        "ground truth of every frame ('oracle'; 'gt' is the old name)")
     p.add_argument("--gnss-epoch", default=None,
                    help="NMEA: UTC time (ISO 8601) of t = 0 (default bslam's writer epoch 2019-02-25T12:00:00Z)")
     p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("LAT", "LON", "ALT"),

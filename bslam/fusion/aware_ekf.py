@@ -865,7 +865,9 @@ def state_names(layout: AwareLayout) -> tuple:
 
 
 _CONFIG_KEYS = {f.name for f in dataclasses.fields(AwareEKFConfig)} - {"gnss_axes", "vo_measurement", "gate", "gate_vo"}
-_EXTRA_KEYS = {"sigma_gps_m", "gate", "gate_prob", "gate_max_rejects", "gate_vo", "gate_vo_prob"}
+#: keys of every VO-frame filter (read by :func:`fusion_arrays`): see :func:`bslam.fusion.inputs.with_initial_orientation`
+ORIENTATION_KEYS = {"orientation0", "orientation0_min_dist_m"}
+_EXTRA_KEYS = {"sigma_gps_m", "gate", "gate_prob", "gate_max_rejects", "gate_vo", "gate_vo_prob"} | ORIENTATION_KEYS
 
 
 def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[AwareEKFConfig, float | None]:
@@ -873,7 +875,8 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
 
     Keys: every :class:`AwareEKFConfig` field except ``gnss_axes``/``vo_measurement`` (taken from the
     case's ``gps`` and ``vo``), plus ``sigma_gps_m`` (None: the fixes' reported covariance), ``gate``
-    (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``.
+    (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``,
+    ``orientation0`` / ``orientation0_min_dist_m`` (read by :func:`fusion_arrays`).
     """
     params = check_method_params("aware_ekf", params, _CONFIG_KEYS | _EXTRA_KEYS, gps=gps,
                                  gps_allowed=("xy", "xyz"), vo=vo, vo_allowed=("velocity", "position"))
@@ -892,13 +895,27 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
 
 
 def fusion_arrays(inputs, case) -> dict:
-    """Plain arrays for :func:`run_aware_ekf` from :class:`~bslam.fusion.base.FusionInputs` and a case."""
+    """Plain arrays for :func:`run_aware_ekf` from :class:`~bslam.fusion.base.FusionInputs` and a case.
+
+    The first VO segment's orientation in the world (the prior ``R0`` of the rotation states) comes
+    from ``case.params["orientation0"]``: ``"first_pose"`` (default: the first ground-truth pose, as the
+    paper places its VO) or ``"gnss"`` (no ground truth: a level camera with the heading of the first
+    VO+GNSS alignment over ``orientation0_min_dist_m`` (20) metres,
+    :func:`bslam.fusion.inputs.initial_vo_orientation`).
+    """
+    from bslam.fusion.inputs import with_initial_orientation
+
     if not inputs.has_vo:
         raise FusionError(f"case {case.name!r}: the aware EKF needs VO poses")
     if inputs.gnss is None:
         raise FusionError(f"case {case.name!r}: the aware EKF needs GNSS fixes")
+    info = {"orientation0": "none (no VO pose)"}
+    if inputs.vo_valid.any() and not (case.vo == "none" and case.params.get("orientation0") is None):
+        inputs, info = with_initial_orientation(inputs, case.params.get("orientation0", "first_pose"),
+                                                float(case.params.get("orientation0_min_dist_m", 20.0)))
     if inputs.T_world_cam0 is None:
-        raise FusionError(f"case {case.name!r}: T_world_cam0 (or gt) is needed for the prior VO orientation R0")
+        raise FusionError(f"case {case.name!r}: T_world_cam0 (or gt) is needed for the prior VO orientation R0 "
+                          "(or orientation0='gnss')")
     n = inputs.n_frames
     idx = inputs.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
     g = np.full((n, 3), np.nan)
@@ -911,7 +928,8 @@ def fusion_arrays(inputs, case) -> dict:
     segs = inputs.vo_segments
     return {"t_s": np.array(inputs.t_s), "vo_pos": inputs.vo_positions_rotated(), "gnss_pos": g, "gnss_cov": c,
             "R0": np.eye(3), "segment": np.array(inputs.vo_segment),
-            "R_world_vo_prior": np.array(segs[-1].world_from_vo.R) if segs else np.eye(3)}
+            "R_world_vo_prior": np.array(segs[-1].world_from_vo.R) if segs else np.eye(3),
+            "R_world_vo0": np.array(segs[0].world_from_vo.R) if segs else np.eye(3), "orientation0": info}
 
 
 def velocity_model_inputs(inputs, case, config, sigma_gps=None):

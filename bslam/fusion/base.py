@@ -652,7 +652,9 @@ def oracle_uses(case: FusionCase, inputs: FusionInputs) -> list[str]:
 
     Such a result is labelled ``oracle`` (summary, metrics, plots, recording): it is no achievable
     number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``),
-    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation.
+    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation. (The first pose,
+    which places the first VO segment and the VO-frame filters' default initial orientation
+    ``orientation0="first_pose"``, is not counted.)
     """
     out = []
     if case.vo != "none" and inputs.has_vo and inputs.vo_placement == "oracle" and inputs.n_vo_restarts:

@@ -38,7 +38,19 @@ __all__ = [
     "vo_velocity_world",
     "gnss_frame_index",
     "check_fusion_inputs",
+    "ORIENTATION0",
+    "R_WORLD_CAM_LEVEL",
+    "initial_vo_orientation",
+    "with_initial_orientation",
 ]
+
+#: How the VO-frame filters get the first VO segment's orientation in the world: ``"first_pose"`` (the
+#: first ground-truth pose, as the paper places its VO; the default) or ``"gnss"`` (no ground truth at
+#: all: a level camera, heading from the first VO+GNSS alignment)
+ORIENTATION0 = ("first_pose", "gnss")
+
+#: ``R_world_cam`` of a level CV camera (x right, y down, z forward) looking along world +x
+R_WORLD_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 #: tolerance when matching a fix time to a frame time [s]
 FIX_TIME_TOL_S = 1e-6
@@ -202,3 +214,53 @@ def check_fusion_inputs(inputs, cases, *, vo_min_coverage: float = 0.5, max_gnss
                 raise InputError(f"{gnss_source}: the fixes lie a median {med:.3g} m from the ground truth, more than "
                                  f"{max_gnss_sigmas:g} times their median sigma {msig:.3g} m - a wrong file or origin?")
     return warnings
+
+
+def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray, dict]:
+    """Orientation ``R_world_vo (3,3)`` of the first VO segment's frame from VO and GNSS alone (no ground truth).
+
+    The VO frame is its first camera's frame; the camera is taken as level (its tilt is what a mounting
+    calibration gives; the scale/rotation-aware filters refine the rest). The heading comes from the
+    first VO+GNSS alignment: a position + yaw + scale fit (Umeyama) of the level-rotated VO positions to
+    the fixes of the segment's first frames, until the fixes span ``min_dist_m`` metres (horizontal).
+    It therefore looks ahead over that stretch of GNSS and VO (a real system starts its filter there).
+    Raises :class:`~bslam.errors.FusionError` when the GNSS never moves that far within the segment.
+    """
+    from bslam import geometry as geo
+    from bslam.errors import FusionError
+
+    if not (inputs.has_vo and inputs.vo_valid.any()) or inputs.gnss is None or len(inputs.gnss) == 0:
+        raise FusionError("initial VO orientation: needs VO poses and GNSS fixes (or orientation0='first_pose')")
+    seg = np.asarray(inputs.vo_segment)
+    frames0 = np.flatnonzero(seg == seg[np.flatnonzero(seg >= 0)[0]])  # the first segment in time
+    gidx = inputs.gnss_frame_index()
+    f = frames0[gidx[frames0] >= 0]
+    if len(f) >= 2:
+        g = inputs.gnss.enu[gidx[f]]
+        far = np.flatnonzero(np.linalg.norm(g[:, :2] - g[0, :2], axis=1) >= min_dist_m)
+    if len(f) < 2 or len(far) == 0:
+        raise FusionError(f"initial VO orientation: the GNSS fixes of the first VO segment never span {min_dist_m:g} m "
+                          "(use a shorter orientation0_min_dist_m, or orientation0='first_pose')")
+    use = f[: far[0] + 1]
+    src = inputs.vo_positions()[use] @ R_WORLD_CAM_LEVEL.T
+    sim = geo.umeyama(src, inputs.gnss.enu[gidx[use]], with_scale=True, yaw_only=True)
+    R0 = sim.R @ R_WORLD_CAM_LEVEL
+    return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)),
+                "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2])))}
+
+
+def with_initial_orientation(inputs, mode: str = "gnss", min_dist_m: float = 20.0):
+    """``inputs`` whose first VO segment is placed with :func:`initial_vo_orientation` (``mode="gnss"``)
+    or unchanged (``"first_pose"``: the first ground-truth pose); returns ``(inputs, info)``."""
+    from bslam import geometry as geo
+    from bslam.errors import ConfigError
+
+    if mode not in ORIENTATION0:
+        raise ConfigError(f"orientation0 must be one of {ORIENTATION0}, got {mode!r}")
+    if mode == "first_pose":
+        return inputs, {"orientation0": "first_pose"}
+    R0, info = initial_vo_orientation(inputs, min_dist_m)
+    # position: the first fix used (the filters take their position from the GNSS; this only fixes the gauge)
+    p0 = inputs.gnss.enu[inputs.gnss_frame_index()[info["frames"][0]]]
+    info["orientation0"] = "gnss"
+    return inputs.replace(T_world_cam0=geo.make_pose(R0, p0)), info

@@ -645,7 +645,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
 
 _NL_KEYS = {"model", "filter", "aware", "vo_scale", "sigma_vo", "sigma_p0", "sigma_v0", "sigma_psi0_deg",
             "sigma_omega0", "init_from_vo", "scale0", "sigma_lam0", "sigma_dpsi0_deg", "alpha", "beta", "kappa", "model_params", "use_filterpy_class",
-            "sigma_gps_m", "gate", "gate_prob"}
+            "sigma_gps_m", "gate", "gate_prob", "orientation0", "orientation0_min_dist_m"}
 
 
 class NonlinearMethod:
@@ -660,6 +660,8 @@ class NonlinearMethod:
         p = check_method_params("nonlinear", case.params, _NL_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
                                 vo=case.vo, vo_allowed=("velocity", "none"))
         gate = p.pop("gate", "none")
+        for k in ("orientation0", "orientation0_min_dist_m"):  # read by fusion_arrays from case.params
+            p.pop(k, None)
         gate_prob = float(p.pop("gate_prob", 0.999))
         self.sigma_gps = p.pop("sigma_gps_m", None)
         if model is not None:

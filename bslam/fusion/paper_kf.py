@@ -43,7 +43,15 @@ Parameters (``FusionCase.params``; the paper's section 5 defaults in :data:`PAPE
 ``process_noise`` "paper", ``update`` "joseph", ``gps_r`` "sigma", ``vo_axes`` "xyz",
 ``align_frames`` None, ``align_with_scale`` True, ``vo_velocity_first`` "zero",
 ``predict_at_first_frame`` False, ``lever_arm_cam`` None (antenna position in the camera frame [m];
-GPS fixes are then corrected to the camera, see :func:`lever_arm_offsets`), ``lever_arm_orientation`` "gt".
+GPS fixes are then corrected to the camera, see :func:`lever_arm_offsets`), ``lever_arm_orientation`` "vo"
+("oracle": ground truth), ``align_window_s`` 2.0 (``vo="aligned"`` fits the first 2 s of the first VO
+segment; "all": every frame, an ``oracle`` fit; ``align_frames`` wins when given).
+
+VO segments (:attr:`FusionInputs.vo_segments`): positions and velocities are placed per segment; a
+velocity is never differenced across a restart; with ``vo="position"``/``"aligned"`` a causally placed
+segment (``VOSegment.anchored`` False) is re-anchored at the filter's own estimate at its first frame
+(no update there). The batch KF (``paper_kf_numpy``, :func:`~bslam.fusion.montecarlo.monte_carlo`)
+refuses such inputs.
 
 Conventions (``conventions`` "bslam" or "paper"; each of the three keys below left at None takes the
 value of the chosen convention, an explicit value wins):

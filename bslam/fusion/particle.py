@@ -339,7 +339,8 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
                           residuals, cfg, elapsed / N)
 
 
-_PF_KEYS = {f for f in ParticleConfig.__dataclass_fields__} - {"gnss_axes"} | {"sigma_gps_m", "seed"}
+_PF_KEYS = {f for f in ParticleConfig.__dataclass_fields__} - {"gnss_axes"} | {"sigma_gps_m", "seed", "orientation0",
+                                                                               "orientation0_min_dist_m"}
 
 
 class ParticleMethod:
@@ -350,6 +351,8 @@ class ParticleMethod:
         p = check_method_params("particle", case.params, _PF_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
                                 vo=case.vo, vo_allowed=("velocity", "none"))
         self.seed = int(p.pop("seed", 0))
+        for k in ("orientation0", "orientation0_min_dist_m"):  # read by fusion_arrays from case.params
+            p.pop(k, None)
         self.sigma_gps = p.pop("sigma_gps_m", None)
         if "model_params" in p:
             p["model_params"] = tuple(sorted(dict(p["model_params"]).items()))

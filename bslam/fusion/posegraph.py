@@ -345,7 +345,8 @@ def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: 
     return PoseGraphResult(t, pos, np.exp(lam_out), np.degrees(psi_out), cost, n_solves, time.perf_counter() - t0, cfg)
 
 
-_PG_KEYS = set(PoseGraphConfig.__dataclass_fields__) - {"gnss_axes"} | {"window_s", "sigma_gps_m"}
+_PG_KEYS = set(PoseGraphConfig.__dataclass_fields__) - {"gnss_axes"} | {"window_s", "sigma_gps_m", "orientation0",
+                                                                         "orientation0_min_dist_m"}
 
 
 class PoseGraphMethod:
@@ -359,6 +360,8 @@ class PoseGraphMethod:
         p = check_method_params("posegraph", case.params, _PG_KEYS, gps=case.gps, gps_allowed=("xy", "xyz"),
                                 vo=case.vo, vo_allowed=("velocity", "position"))  # relative motions
         self.window_s = float(p.pop("window_s", 30.0))
+        for k in ("orientation0", "orientation0_min_dist_m"):  # read by fusion_arrays from case.params
+            p.pop(k, None)
         self.sigma_gps = p.pop("sigma_gps_m", None)
         self.config = PoseGraphConfig(gnss_axes=case.gps, **p)
         self.window = window
