@@ -200,6 +200,11 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     np.testing.assert_array_equal(a[:, 0].astype(np.int64), 10**9 + np.round(imu.t_s * 1e9).astype(np.int64))
     np.testing.assert_allclose(a[:, 1:4], imu.gyro_radps, rtol=1e-11, atol=1e-14)
     np.testing.assert_allclose(a[:, 4:7], imu.accel_mps2, rtol=1e-11)
+    # ground truth carries the IMU's true biases at the frame times
+    gt_rows = (mav0 / "state_groundtruth_estimate0" / "data.csv").read_text().splitlines()[1:]
+    g = np.array([[float(v) for v in r.split(",")] for r in gt_rows])
+    np.testing.assert_allclose(g[:, 11:14], imu.gyro_bias_radps[::8][: len(gt)], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(g[:, 14:17], imu.accel_bias_mps2[::8][: len(gt)], rtol=1e-9, atol=1e-15)
     yi = _yaml(mav0 / "imu0" / "sensor.yaml")
     assert yi["sensor_type"] == "imu" and yi["rate_hz"] == pytest.approx(200.0)
     assert yi["gyroscope_noise_density"] == pytest.approx(1.6968e-4)

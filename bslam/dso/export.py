@@ -382,17 +382,26 @@ def euroc_sensor_yaml(camera: Camera, rate_hz: float, T_BS=None) -> str:
     )
 
 
-def euroc_groundtruth_csv(traj: Trajectory, stamps_ns: list[int]) -> str:
-    """EuRoC ground-truth CSV: ``ns, p xyz [m], q wxyz, v xyz [m/s], gyro bias 0, accel bias 0``."""
+def euroc_groundtruth_csv(traj: Trajectory, stamps_ns: list[int], imu=None) -> str:
+    """EuRoC ground-truth CSV: ``ns, p xyz [m], q wxyz, v xyz [m/s], gyro bias [rad/s], accel bias [m/s^2]``.
+
+    The biases are the simulated IMU's true ones at the pose times (linear interpolation of its samples) when
+    ``imu`` (:class:`~bslam.imu.ImuData` with biases) is given, else 0.
+    """
     if len(stamps_ns) != len(traj):
         raise InputError(f"{len(stamps_ns)} stamps for {len(traj)} poses")
     p = traj.positions
     q = traj.quat_xyzw()
     v = traj.velocities()
+    bias = np.zeros((len(traj), 6))
+    if imu is not None and imu.gyro_bias_radps is not None and imu.accel_bias_mps2 is not None:
+        b = np.hstack([imu.gyro_bias_radps, imu.accel_bias_mps2])
+        bias = np.column_stack([np.interp(traj.t_s, imu.t_s, b[:, j]) for j in range(6)])
     lines = [EUROC_GT_HEADER]
     for i, ns in enumerate(stamps_ns):
         vals = [*p[i], q[i, 3], q[i, 0], q[i, 1], q[i, 2], *v[i]]
-        lines.append(f"{ns}," + ",".join(f"{x:.9f}" for x in vals) + ",0,0,0,0,0,0")
+        tail = ",0,0,0,0,0,0" if not bias[i].any() else "," + ",".join(f"{x:.12g}" for x in bias[i])
+        lines.append(f"{ns}," + ",".join(f"{x:.9f}" for x in vals) + tail)
     return "\n".join(lines) + "\n"
 
 
@@ -425,10 +434,11 @@ def write_euroc(seq, out_dir, t0_ns: int = 0, imu=None) -> dict[str, Path]:
         paths["cam_csv" + sfx] = atomic_write_text(cam / "data.csv", "\n".join(rows) + "\n")
         paths["sensor_yaml" + sfx] = atomic_write_text(cam / "sensor.yaml",
                                                        euroc_sensor_yaml(s.camera, _rate_hz(s.t_s), T_BS))
-    paths.update(_imu_and_kalibr(seq, out, imu, t0_ns, euroc=True))
+    imu = _load_imu(seq, imu)
+    paths.update(_imu_and_kalibr(seq, out, imu if imu is not None else False, t0_ns, euroc=True))
     if seq.ground_truth is not None:
         paths["gt_csv"] = atomic_write_text(out / "mav0" / "state_groundtruth_estimate0" / "data.csv",
-                                            euroc_groundtruth_csv(seq.ground_truth, ns))
+                                            euroc_groundtruth_csv(seq.ground_truth, ns, imu))
         paths["ground_truth"] = write_tum_ground_truth(seq, out / "ground_truth.tum")
     return paths
 
@@ -481,6 +491,20 @@ def _cam1(seq: Sequence) -> Sequence:
     return _as_sequence(Path(seq.root) / CAM1_DIR)
 
 
+def _load_imu(seq: Sequence, imu):
+    """``imu`` as :class:`~bslam.imu.ImuData`: given, read from a CSV path, or (``None``) the run folder's
+    ``imu/imu.csv`` next to the sequence when present; ``False``: ``None``."""
+    if imu is None and (Path(seq.root).parent / "imu" / "imu.csv").is_file():
+        imu = Path(seq.root).parent / "imu" / "imu.csv"  # the run folder's (run/sequence, run/imu)
+    if imu is None or imu is False:
+        return None
+    if not hasattr(imu, "gyro_radps"):
+        from bslam.imu import read_imu_csv
+
+        imu = read_imu_csv(imu)
+    return imu
+
+
 def _imu_and_kalibr(seq: Sequence, out: Path, imu, t0_ns: int, euroc: bool) -> dict[str, Path]:
     """Kalibr camchain (+ imu) yaml at ``out``; with ``euroc`` also ``mav0/imu0/``."""
     from bslam.dso import export_kalibr as kb
@@ -488,14 +512,9 @@ def _imu_and_kalibr(seq: Sequence, out: Path, imu, t0_ns: int, euroc: bool) -> d
     T01 = seq.T_cam0_cam1
     cams = [seq.camera] + ([_cam1(seq).camera] if T01 is not None else [])
     paths = {"camchain_yaml": atomic_write_text(out / "camchain.yaml", kb.kalibr_camchain_yaml(cams, T01))}
-    if imu is None and (Path(seq.root).parent / "imu" / "imu.csv").is_file():
-        imu = Path(seq.root).parent / "imu" / "imu.csv"  # the run folder's (run/sequence, run/imu)
-    if imu is None or imu is False:
+    imu = _load_imu(seq, imu)
+    if imu is None:
         return paths
-    if not hasattr(imu, "gyro_radps"):
-        from bslam.imu import read_imu_csv
-
-        imu = read_imu_csv(imu)
     paths["imu_yaml"] = atomic_write_text(out / "imu.yaml", kb.kalibr_imu_yaml(imu))
     if euroc:
         d = out / "mav0" / "imu0"
