@@ -237,8 +237,8 @@ def _replace(tmp: Path, path: Path) -> None:
 
 
 def write_rosbag2(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Path]:
-    """A ROS 2 bag folder ``out`` (sqlite3 storage, ``metadata.yaml`` version 8: ROS 2 Iron and later read it;
-    the message definitions are the same from Humble on) with the topics of the module docstring.
+    """A ROS 2 bag folder ``out`` (sqlite3 storage, ``metadata.yaml`` version 8, the oldest the ``rosbags``
+    writer offers; messages of the Humble type store) with the topics of the module docstring.
 
     Written into a temporary folder and renamed into place (an interrupted export leaves no half bag).
     """
