@@ -30,7 +30,7 @@ def imu_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
     """Sample times ``t_start_s + k / rate_hz`` in ``[t_start_s, t_end_s]`` (``(M,)`` [s])."""
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise InputError(f"rate_hz must be positive, got {rate_hz!r}")
-    n = int(math.floor((t_end_s - t_start_s) * rate_hz + 1e-6)) + 1
+    n = int(math.floor((t_end_s - t_start_s) * rate_hz + 1e-9)) + 1  # never past t_end_s by more than 1e-9 s
     if n < 2:
         raise InputError(f"IMU: [{t_start_s}, {t_end_s}] s is shorter than one sample period at {rate_hz} Hz")
     return t_start_s + np.arange(n) / rate_hz
