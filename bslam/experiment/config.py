@@ -303,10 +303,18 @@ class FusionConfig:
     sweep_periods: list[int] = field(default_factory=lambda: [1, 2, 5, 10, 25, 50])  #: [] = no sweep
     sweep_case: str = "vo-velocity"  #: the case whose GPS period is swept (the paper's case 5)
     monte_carlo_runs: int = 20  #: independent GNSS noise draws per case (0 = single run only)
+    #: VO segments after a restart: "causal" (chained, re-anchored/re-opened by the filters) or "oracle"
+    #: (each at its ground-truth origin pose; results labelled oracle)
+    vo_placement: str = "causal"
+    vo_min_coverage: float = 0.5  #: warn when the VO has a pose on less than this share of the frames
 
     def validate(self, err):
         if not self.cases and not self.custom:
             err("cases", "needs at least one case (or a [[fusion.custom]] case)")
+        if self.vo_placement not in ("causal", "oracle"):
+            err("vo_placement", f"must be 'causal' or 'oracle', got {self.vo_placement!r}")
+        if not 0 <= self.vo_min_coverage <= 1:
+            err("vo_min_coverage", f"must be in [0, 1], got {self.vo_min_coverage!r}")
         if any(int(p) < 1 for p in self.sweep_periods):
             err("sweep_periods", f"periods must be >= 1 frame, got {self.sweep_periods}")
         if self.monte_carlo_runs < 0:

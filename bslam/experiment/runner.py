@@ -529,7 +529,8 @@ class _Run:
             raise BslamError(f"VO result has {len(vo.t_s)} frames at other times than the {len(gt)} ground-truth "
                              f"frames ({self.p['vo']})")
         return FusionInputs(t_s=gt.t_s, gnss=self.fixes() if fixes is None else fixes, T_vo_cam=vo.T_vo_cam,
-                            vo_valid=vo.has_pose, gt=gt, meta={"run_dir": str(self.dir)})
+                            vo_valid=vo.has_pose, vo_segment=vo.segment, vo_placement=self.cfg.fusion.vo_placement,
+                            gt=gt, meta={"run_dir": str(self.dir)})
 
     def _do_fusion(self):
         from bslam.experiment.fusion_io import save_fusion_result
@@ -542,10 +543,21 @@ class _Run:
         inputs = self._fusion_inputs()
         out_dir = self.p["fusion"]
         summary = {"cases": {}, "sweep": [], "monte_carlo": {"runs": 0}}
+        from bslam.fusion.inputs import check_fusion_inputs
+
+        for w in check_fusion_inputs(inputs, list(cases) + list(sweeps), vo_min_coverage=fc.vo_min_coverage,
+                                     gnss_source=str(self.p["gnss_csv"]), vo_source=str(self.p["vo"])):
+            self.log(f"fusion: WARNING: {w}")
+            summary.setdefault("warnings", []).append(w)
+        if inputs.has_vo and inputs.n_vo_restarts:
+            how = ("causally (chained; re-anchored or re-opened by the filters)" if inputs.vo_placement == "causal"
+                   else "at their ground-truth origin poses (oracle)")
+            self.log(f"fusion: the VO restarted {inputs.n_vo_restarts} time(s); later segments placed {how}")
         for case in cases:
             res = run_case(case, inputs)
-            save_fusion_result(out_dir / case.name, res, gt, self.vo())
-            summary["cases"][case.name] = {"case": case.to_dict(), "metrics": res.metrics(gt)}
+            save_fusion_result(out_dir / case.name, res, gt, self.vo(), inputs=inputs)
+            summary["cases"][case.name] = {"case": case.to_dict(), "metrics": res.metrics(gt),
+                                           "oracle": list(res.meta.get("oracle", []))}
             self.log(f"fusion: {case.name}: RMSE x/y/z = "
                      + " / ".join(f"{v:.3f}" for v in res.rmse(gt)) + " m")
         sweep_single = [run_case(sc, inputs).rmse(gt) for sc in sweeps]
@@ -644,7 +656,8 @@ def _monte_carlo(inputs, case, gnss_config, n_runs: int, seed: int, gt):
     from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
     from bslam.gnss.simulate import simulate_gnss
 
-    if case.method in ("paper_kf", "paper_kf_numpy"):
+    reanchor = inputs.n_vo_restarts and inputs.vo_placement == "causal" and case.vo in ("position", "aligned")
+    if case.method in ("paper_kf", "paper_kf_numpy") and not reanchor:
         mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
         return mc.errors, mc.nees_position
     errs, ne = [], []
