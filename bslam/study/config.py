@@ -5,6 +5,8 @@ A study is a TOML file::
     name = "camera_effects"
     output = "studies/camera_effects"   # study folder; relative paths: to the current directory
     base = "../demo.toml"               # the base experiment: a path (relative to this file) or a [base] table
+    [set]                               # optional: keys set in every variant (merged into the base)
+    fusion.monte_carlo_runs = 20
     seeds = [0, 1, 2]                   # repetitions: the experiment's master seed (default: the base's seed)
     combine = "product"                 # "product" of the axes, or "zip" (all axes the same length)
     metrics = ["vo_tracked_pct", "vo_ate_rmse_m", "rmse_xy_m"]   # columns (default: all, see METRICS)
@@ -15,6 +17,8 @@ A study is a TOML file::
     "fusion.cases" = [["gps"], ["vo-velocity"]]
     # an axis whose values are tables can name them: {values = [...], labels = [...]}
     "gnss.model" = {values = [{sigma_h_m = 1.0}, {sigma_h_m = 3.0}], labels = ["good", "poor"]}
+    # several keys that move together (one axis named "exposure"): one list of values per step
+    exposure = {keys = ["effects.timing.exposure_ms", "effects.photometric.exposure_ms"], values = [[2, 2], [8, 8]]}
 
     [resources]                         # what each task declares to the executor (Ray) and its retries
     cpus = 1.0
@@ -57,7 +61,7 @@ METRICS = {
 }
 CASE_METRICS = ("rmse_xy_m", "rmse_3d_m", "mc_rmse_xy_m", "nees_xy", "consistent_pct")
 
-_KEYS = {"name", "output", "base", "seeds", "combine", "metrics", "render_chunk_frames", "axes", "resources"}
+_KEYS = {"name", "output", "base", "set", "seeds", "combine", "metrics", "render_chunk_frames", "axes", "resources"}
 _RESOURCES = {"cpus": 1.0, "memory_mb": 0, "max_retries": 3}
 
 
@@ -68,6 +72,13 @@ class Axis:
     key: str
     values: list
     labels: list[str]
+    keys: list[str] = field(default_factory=list)  #: experiment keys set together (default: [key])
+
+    def settings(self, j: int) -> dict:
+        """``{experiment key: value}`` of step ``j``."""
+        if not self.keys:
+            return {self.key: self.values[j]}
+        return dict(zip(self.keys, self.values[j]))
 
 
 @dataclass
@@ -122,15 +133,21 @@ def _axes(tab, file: str) -> list[Axis]:
         for k, v in d.items():
             key = f"{prefix}{k}"
             if isinstance(v, dict) and isinstance(v.get("values"), list):
-                extra = sorted(set(v) - {"values", "labels"})
+                extra = sorted(set(v) - {"values", "labels", "keys"})
                 if extra:
-                    raise ConfigError(f"{file}: axes.{key}: unknown key(s) {extra} (an axis table has values, labels)")
+                    raise ConfigError(f"{file}: axes.{key}: unknown key(s) {extra} (an axis table has values, "
+                                      "labels, keys)")
+                keys = v.get("keys", [])
+                if keys and (not isinstance(keys, list) or not all(isinstance(k, str) and k for k in keys)
+                             or not all(isinstance(x, list) and len(x) == len(keys) for x in v["values"])):
+                    raise ConfigError(f"{file}: axes.{key}: with keys = [...] every value must be a list of "
+                                      f"{len(keys) if isinstance(keys, list) else '?'} (one per key)")
                 labels = v.get("labels")
                 if labels is None:
                     labels = [_label(x) for x in v["values"]]
                 if not isinstance(labels, list) or len(labels) != len(v["values"]):
                     raise ConfigError(f"{file}: axes.{key}.labels: must be a list of {len(v['values'])} names")
-                out.append(Axis(key, list(v["values"]), [str(x) for x in labels]))
+                out.append(Axis(key, list(v["values"]), [str(x) for x in labels], list(keys)))
             elif isinstance(v, dict):
                 walk(v, key + ".")
             elif isinstance(v, list):
@@ -142,7 +159,7 @@ def _axes(tab, file: str) -> list[Axis]:
     for a in out:
         if not a.values:
             raise ConfigError(f"{file}: axes.{a.key}: has no values")
-        if a.key in ("seed", "name", "output"):
+        if {a.key, *a.keys} & {"seed", "name", "output"}:
             raise ConfigError(f"{file}: axes.{a.key}: not an axis (seeds are repetitions: use 'seeds'; the study "
                               "names and places the runs)")
     return out
@@ -159,6 +176,17 @@ def _set_key(d: dict, key: str, value, file: str) -> None:
             raise ConfigError(f"{file}: axes.{key}: {'.'.join(parts[:i + 1])} is not a table in the base experiment")
         cur = nxt
     cur[parts[-1]] = copy.deepcopy(value)
+
+
+def _merge(d: dict, over: dict, file: str, prefix: str = "") -> None:
+    """Merge ``over`` (nested tables, dotted keys allowed) into ``d`` in place (``[set]``)."""
+    for k, v in over.items():
+        if "." in k:
+            _set_key(d, k, v, file)  # a quoted dotted key: a path below this table
+        elif isinstance(v, dict) and isinstance(d.get(k), dict):
+            _merge(d[k], v, file, f"{prefix}{k}.")
+        else:
+            d[k] = copy.deepcopy(v)
 
 
 def _combos(axes: list[Axis], combine: str, file: str) -> list[tuple[int, ...]]:
@@ -194,6 +222,13 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
         exp_dir, exp_file = p.parent, str(p)
     elif not isinstance(base, dict):
         raise ConfigError(f"{file}: base: must be an experiment file path or an inline table, got {base!r}")
+    over = data.get("set", {})
+    if not isinstance(over, dict):
+        raise ConfigError(f"{file}: set: must be a table of experiment keys, got {over!r}")
+    if {"seed", "name", "output"} & set(over):
+        raise ConfigError(f"{file}: set: seed, name and output are the study's (use 'seeds')")
+    base = copy.deepcopy(base)
+    _merge(base, over, file)
     name = data.get("name", Path(file).stem if file != "<dict>" else "study")
     if not isinstance(name, str) or not name or "/" in name:
         raise ConfigError(f"{file}: name: must be a non-empty name without '/', got {name!r}")
@@ -227,7 +262,7 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
         if isinstance(res[k], bool) or not isinstance(res[k], int) or res[k] < 0:
             raise ConfigError(f"{file}: resources.{k}: must be an integer >= 0, got {res[k]!r}")
     axes = _axes(data.get("axes", {}), file)
-    keys = [a.key for a in axes]
+    keys = [k for a in axes for k in (a.keys or [a.key])]
     if len(set(keys)) != len(keys):
         raise ConfigError(f"{file}: axes: a key given twice in {keys}")
     st = StudyConfig(name=name, output=output, base=base, base_dir=str(exp_dir), axes=axes, seeds=list(seeds),
@@ -237,11 +272,12 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     for i, combo in enumerate(_combos(axes, combine, file)):
         values = {a.key: a.values[j] for a, j in zip(axes, combo)}
         labels = {a.key: a.labels[j] for a, j in zip(axes, combo)}
-        desc = ", ".join(f"{k} = {json.dumps(v, default=str)}" for k, v in values.items()) or "the base experiment"
+        settings = {k: x for a, j in zip(axes, combo) for k, x in a.settings(j).items()}
+        desc = ", ".join(f"{k} = {json.dumps(v, default=str)}" for k, v in settings.items()) or "the base experiment"
         where = f"{file} (variant v{i:03d}: {desc}; base {exp_file})"
         for seed in seeds:
             d = copy.deepcopy(base)
-            for k, v in values.items():
+            for k, v in settings.items():
                 _set_key(d, k, v, file)
             d["seed"] = seed
             run_id = f"v{i:03d}_s{seed}"

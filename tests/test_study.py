@@ -1,0 +1,297 @@
+"""Studies: study files and their validation, the shared stage store, executors (local, Ray), chunked renders."""
+
+import copy
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bslam.errors import BslamError, ConfigError
+from bslam.experiment import experiment_from_dict, run
+from bslam.experiment.cases import resolve_cases
+from bslam.experiment.runner import plan_stages
+from bslam.study import load_study, run_study, study_from_dict
+from bslam.study.executors import LocalExecutor, Task
+
+SYN = {  # no render: synthetic VO from the ground truth
+    "trajectory": {"source": "straight", "frames": 25, "fps": 25.0, "params": {"speed_mps": 2.0}},
+    "vo": {"backend": "synthetic", "settings": {"scale": 0.5, "noise_pos_m": 0.01}},
+    "gnss": {"sigma_h_m": 1.0, "sigma_v_m": 1.0},
+    "fusion": {"cases": ["gps", "vo-velocity"], "monte_carlo_runs": 0},
+    "logging": {"plots": False, "rerun": False},
+}
+
+TINY_RENDER = {  # 32x24 px, 4 spp, 6 frames of a shipped world
+    "scene": {"name": "city_straight"},
+    "trajectory": {"frames": 6},
+    "camera": {"width": 32, "height": 24},
+    "render": {"spp": 4, "max_depth": 2},
+    "vo": {"backend": "builtin"},
+    "fusion": {"cases": ["gps", "vo-velocity"], "monte_carlo_runs": 0},
+    "logging": {"plots": False, "rerun": False},
+}
+
+
+def _study(tmp_path, base=SYN, **over):
+    d = {"name": "t", "output": str(tmp_path / "study"), "base": copy.deepcopy(base),
+         "axes": {"gnss": {"sigma_h_m": [0.5, 2.0]}}}
+    d.update(over)
+    return d
+
+
+# ----------------------------------------------------------------------------- the study file
+
+def test_axes_expand_as_product_or_zip_times_seeds(tmp_path):
+    st = study_from_dict(_study(tmp_path, seeds=[3, 4], axes={"gnss.sigma_h_m": [0.5, 2.0],
+                                                              "fusion": {"monte_carlo_runs": [0, 1, 2]}}))
+    assert len(st.variants) == 2 * 3 * 2
+    v = st.variants[-1]
+    assert v.run_id == "v005_s4" and v.seed == 4 and v.config.seed == 4
+    assert v.data["gnss"]["sigma_h_m"] == 2.0 and v.data["fusion"]["monte_carlo_runs"] == 2
+    z = study_from_dict(_study(tmp_path, combine="zip", axes={"gnss.sigma_h_m": [0.5, 2.0],
+                                                              "gnss.sigma_v_m": [1.0, 3.0]}))
+    assert [(v.data["gnss"]["sigma_h_m"], v.data["gnss"]["sigma_v_m"]) for v in z.variants] == [(0.5, 1.0), (2.0, 3.0)]
+    lab = study_from_dict(_study(tmp_path, axes={"gnss.model": {"values": [{"sigma_h_m": 1.0}, {"sigma_h_m": 3.0}],
+                                                                "labels": ["good", "poor"]}}))
+    assert [v.labels["gnss.model"] for v in lab.variants] == ["good", "poor"]
+
+
+@pytest.mark.parametrize("over, words", [
+    ({"axes": {"render": {"spps": [1, 2]}}}, ["s.toml", "render.spps", "v000"]),
+    ({"axes": {"trajectory.frames": [10, -1]}}, ["s.toml", "trajectory.frames", "v001"]),
+    ({"axes": {"effects.timing.line_delay_usx": [0, 20]}}, ["s.toml", "line_delay_usx"]),
+    ({"bogus": 1}, ["s.toml", "bogus"]),
+    ({"metrics": ["ate"]}, ["s.toml", "metrics", "ate"]),
+    ({"combine": "zip", "axes": {"gnss.sigma_h_m": [1.0, 2.0], "gnss.sigma_v_m": [1.0]}}, ["s.toml", "zip"]),
+    ({"axes": {"seed": [1, 2]}}, ["s.toml", "axes.seed"]),
+])
+def test_bad_study_names_the_key_and_the_file_before_any_work(tmp_path, over, words):
+    from bslam.experiment.config import to_toml
+
+    d = _study(tmp_path, **over)
+    p = tmp_path / "s.toml"
+    p.write_text(to_toml(d))
+    with pytest.raises(ConfigError) as e:
+        load_study(p)
+    for w in words:
+        assert w in str(e.value), str(e.value)
+    assert not (tmp_path / "study").exists()  # nothing was written
+
+
+def test_base_experiment_by_path_resolves_against_the_study_file(tmp_path):
+    from bslam.experiment.config import to_toml
+
+    (tmp_path / "exp").mkdir()
+    (tmp_path / "exp" / "base.toml").write_text(to_toml(SYN))
+    (tmp_path / "s.toml").write_text('base = "exp/base.toml"\n[axes]\n"gnss.sigma_h_m" = [1.0, 2.0]\n')
+    st = load_study(tmp_path / "s.toml")
+    assert len(st.variants) == 2 and Path(st.base_dir) == tmp_path / "exp"
+    with pytest.raises(ConfigError, match="base"):
+        study_from_dict({"base": "nope.toml"}, file=str(tmp_path / "s.toml"), base_dir=str(tmp_path))
+
+
+def test_shipped_studies_load_and_the_receiver_study_renders_once():
+    repo = Path(__file__).resolve().parents[1] / "experiments" / "studies"
+    cam = load_study(repo / "camera_effects.toml")
+    assert len(cam.variants) == 32 and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
+    rec = load_study(repo / "gnss_receivers.toml")
+    hashes = [plan_stages(v.config) for v in rec.variants]
+    assert len({h["render"] for h in hashes}) == 1 and len({h["vo"] for h in hashes}) == 1
+    assert len({h["gnss"] for h in hashes}) == len(rec.variants)
+    methods = {c.method for c in resolve_cases(rec.variants[0].config.fusion)}
+    assert methods >= {"paper_kf", "aware_ekf", "aware_ekf_rts", "posegraph"}
+
+
+# ----------------------------------------------------------------------------- the stage store
+
+def test_store_variants_differing_in_fusion_reuse_trajectory_vo_and_gnss(tmp_path):
+    store = tmp_path / "store"
+    a = experiment_from_dict({**SYN, "name": "a", "output": str(tmp_path / "a")})
+    b = experiment_from_dict({**SYN, "name": "b", "output": str(tmp_path / "b"),
+                              "fusion": {"cases": ["gps"], "sweep_case": "gps", "monte_carlo_runs": 0}})
+    ra = run(a, store=store, verbose=False, progress=False)
+    rb = run(b, store=store, verbose=False, progress=False)
+    assert ra.stages["vo"] == "ran" and ra.stages["fusion"] == "ran"
+    assert rb.stages["trajectory"] == rb.stages["vo"] == rb.stages["gnss"] == "reused"
+    assert rb.stages["fusion"] == "ran"
+    assert (tmp_path / "b" / "vo.tum").read_bytes() == (tmp_path / "a" / "vo.tum").read_bytes()
+    assert (tmp_path / "b" / "gnss").is_symlink() and (tmp_path / "b" / "gnss" / "fixes.csv").is_file()
+    ha, hb = plan_stages(a), plan_stages(b)
+    assert ha["vo"] == hb["vo"] and ha["fusion"] != hb["fusion"]
+    # an unfinished entry (no manifest: interrupted before the stage finished) is not used
+    (store / "fusion" / hb["fusion"] / "manifest.json").unlink()
+    shutil.rmtree(tmp_path / "b")
+    rb2 = run(b, store=store, verbose=False, progress=False)
+    assert rb2.stages["fusion"] == "ran" and rb2.stages["vo"] == "reused"
+    assert rb2.metrics["cases"]["gps"]["rmse_xy_m"] == rb.metrics["cases"]["gps"]["rmse_xy_m"]
+
+
+# ----------------------------------------------------------------------------- executors
+
+def _square(x, marker=None):
+    if marker is not None and not os.path.exists(marker):  # die on the first try: the executor runs it again
+        Path(marker).write_text("died once")
+        os._exit(9)
+    return x * x
+
+
+def _add(*xs):
+    return sum(xs)
+
+
+def test_local_executor_orders_by_dependencies_and_retries_a_dead_worker(tmp_path):
+    ex = LocalExecutor(workers=2, max_retries=2)
+    tasks = [Task("a", _square, (3,)), Task("b", _square, (4,), {"marker": str(tmp_path / "m")}),
+             Task("c", _add, (1, 2), deps=("a", "b"))]
+    try:
+        rec = ex.run(tasks)
+    finally:
+        ex.close()
+    assert rec["a"].result == 9 and rec["b"].result == 16 and rec["c"].result == 3
+    assert rec["b"].tries == 2
+    ex = LocalExecutor(workers=1)
+    with pytest.raises(BslamError, match="cycle"):
+        ex.run([Task("x", _add, deps=("y",)), Task("y", _add, deps=("x",))])
+    ex.close()
+
+
+# ----------------------------------------------------------------------------- whole studies (slow)
+
+def _table_without_times(csv_path):
+    import csv
+
+    rows = list(csv.DictReader(open(csv_path)))
+    return [{k: v for k, v in r.items() if not k.startswith(("render_s", "vo_s"))} for r in rows]
+
+
+def _frames(seq_dir):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((seq_dir / "frames").glob("*.png"))}
+
+
+@pytest.mark.slow
+def test_tiny_render_study_chunks_are_serial_bytes_and_rerun_redoes_nothing(tmp_path):
+    d = _study(tmp_path, base=TINY_RENDER, render_chunk_frames=2,
+               axes={"effects.timing.line_delay_us": [0, 30], "gnss.sigma_h_m": [0.5, 2.0]})
+    res = run_study(d, workers=2, verbose=False)
+    kinds = [t["kind"] for t in res.tasks.values()]
+    assert kinds.count("render chunk") == 2 * 3 and kinds.count("vo") == 2 and kinds.count("variant") == 4
+    assert res.cache["frames_rendered"] == 12
+    assert len(res.rows) == 4 and (res.out_dir / "study.md").is_file() and res.rrd.is_file()
+    # the variants that differ only in GNSS share one render and one VO
+    runs = res.out_dir / "runs"
+    assert (runs / "v000_s0" / "sequence").resolve() == (runs / "v001_s0" / "sequence").resolve()
+    assert (runs / "v000_s0" / "sequence").resolve() != (runs / "v002_s0" / "sequence").resolve()
+    # frames of the chunked render == those of one serial run without the store
+    cfg = json.loads((runs / "v002_s0" / "config.json").read_text())
+    cfg["output"] = str(tmp_path / "serial")
+    run(experiment_from_dict(cfg), verbose=False, progress=False)
+    assert _frames(tmp_path / "serial" / "sequence") == _frames(runs / "v002_s0" / "sequence")
+    again = run_study(d, workers=2, verbose=False)
+    assert again.cache["stages_ran"] == 0 and again.cache["frames_rendered"] == 0
+    assert _table_without_times(again.csv) == _table_without_times(res.csv)
+
+
+def _children(pid):
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                fields = (p / "stat").read_text().rsplit(")", 1)[1].split()
+                cmd = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append((int(p.name), cmd))
+    return out
+
+
+@pytest.mark.slow
+def test_killing_a_worker_during_a_render_task_still_gives_the_serial_frames(tmp_path):
+    d = _study(tmp_path, base={**TINY_RENDER, "trajectory": {"frames": 4}}, render_chunk_frames=4, axes={})
+    state = tmp_path / "study" / "store" / "render"
+    killed = []
+
+    def killer():  # kill the worker once it has written its first frame of the (single) render chunk
+        t_end = time.time() + 600
+        while time.time() < t_end and not killed:
+            recs = list(state.glob("*/sequence/.bslam_render/*.json"))
+            if recs:
+                for pid, cmd in _children(os.getpid()):
+                    if "spawn_main" in cmd:
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(pid)
+                return
+            time.sleep(0.05)
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    res = run_study(d, workers=1, verbose=False)
+    th.join(5)
+    assert killed, "no worker was killed"
+    chunk = [t for t in res.tasks.values() if t["kind"] == "render chunk"]
+    assert len(chunk) == 1 and chunk[0]["tries"] == 2
+    cfg = json.loads((res.out_dir / "runs" / "v000_s0" / "config.json").read_text())
+    cfg["output"] = str(tmp_path / "serial")
+    run(experiment_from_dict(cfg), verbose=False, progress=False)
+    seq = res.out_dir / "runs" / "v000_s0" / "sequence"
+    assert _frames(tmp_path / "serial" / "sequence") == _frames(seq) and len(_frames(seq)) == 4
+
+
+@pytest.mark.slow
+def test_study_on_a_local_ray_instance_gives_the_local_table(tmp_path):
+    pytest.importorskip("ray")
+    d = _study(tmp_path, seeds=[1, 2])
+    local = run_study(d, workers=2, verbose=False)
+    d2 = {**d, "output": str(tmp_path / "ray")}
+    on_ray = run_study(d2, executor="ray", workers=2, verbose=False)
+    assert _table_without_times(on_ray.csv) == _table_without_times(local.csv)
+    assert len(on_ray.rows) == 2
+
+
+RAY_PROBE = r"""
+import json, os, subprocess
+from pathlib import Path
+from bslam.study.executors import start_local_ray
+import ray
+start_local_ray(1)
+@ray.remote
+def f(x):
+    return os.getpid()
+ray.get([f.remote(i) for i in range(2)])
+pids, grew = {os.getpid()}, True
+while grew:  # this process and every process it started (GCS, raylet, workers, agents)
+    grew = False
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit() and int(p.name) not in pids:
+            try:
+                pp = int((p / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            if pp in pids:
+                pids.add(int(p.name))
+                grew = True
+lines = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines()
+print(json.dumps([ln for ln in lines if any(f"pid={q}," in ln for q in pids)]))
+ray.shutdown()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
+def test_a_ray_head_started_by_bslam_listens_on_loopback_only():
+    pytest.importorskip("ray")
+    proc = subprocess.run([sys.executable, "-c", RAY_PROBE], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ours = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(ours) >= 3, ours  # GCS, raylet, workers ... all seen
+    for ln in ours:
+        host = ln.split()[3].rsplit(":", 1)[0].strip("[]")
+        assert host in ("127.0.0.1", "::ffff:127.0.0.1", "::1"), ln
