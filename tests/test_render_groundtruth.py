@@ -184,3 +184,34 @@ def test_stereo_disparity_warp(rendered):
     err = float(np.sqrt(np.mean((_warp(I1, flow) - I0)[mask] ** 2)))
     assert err < 1.15 * noise, f"stereo warp error {err:.2f} vs noise {noise:.2f}"
     assert np.nanmedian(flow[..., 0]) < -0.5  # cam1 sits to the right: points move left
+
+
+@pytest.mark.parametrize("cam", [CAM, Camera(96, 72, 30.0, 30.0, 48.0, 36.0, "equidistant", (0.01, -0.002, 0.0, 0.0))],
+                         ids=["pinhole", "fisheye"])
+def test_global_shutter_geometry_and_flow_by_definition(rendered, cam):
+    """frame_geometry / forward_flow with one pose per frame (global shutter), pinhole and a >180 deg fisheye:
+    the ground plane's range is analytic and the flow is the projection of range * ray into the next pose."""
+    from types import SimpleNamespace
+
+    from bslam.render.groundtruth import forward_flow, frame_geometry
+
+    mi, scene, tr, _, _ = rendered
+    gs = SensorTiming(exposure_ms=10.0)
+    r = SimpleNamespace(scene=scene, T_scene_world=np.eye(4), camera=cam)
+    g = frame_geometry(r, tr, float(tr.t_s[0]), gs)
+    rays = cam.pixel_rays()
+    T0, T1 = tr.T_world_cam[0], tr.T_world_cam[1]
+    d_w = rays @ T0[:3, :3].T
+    up = g["normals"] @ (T0[:3, :3].T @ [0.0, 0.0, 1.0])
+    ground = (g["range"] > 0) & (up > 0.9999)
+    assert ground.sum() > 300
+    expect = T0[2, 3] / -d_w[..., 2]
+    assert np.abs(g["range"] - expect)[ground].max() < 2e-4 * expect[ground].max()
+    flow, visible = forward_flow(r, g, tr, float(tr.t_s[1]), gs)
+    hit = g["range"] > 0
+    P1 = geo.transform_points(geo.invert(T1) @ T0, (g["range"][..., None] * rays)[hit])
+    centres = np.stack(np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5), axis=-1)[hit]
+    ok = np.isfinite(flow[hit][:, 0])
+    assert ok.mean() > 0.9
+    assert np.abs(flow[hit][ok] - (cam.project(P1) - centres)[ok]).max() < 1e-3
+    assert visible.sum() > 0.5 * hit.sum()
