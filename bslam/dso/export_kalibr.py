@@ -40,7 +40,7 @@ _NOISE = (("accelerometer_noise_density", "accel_noise_density"), ("acceleromete
 
 
 def _num(x) -> str:
-    return f"{float(x):.12g}"
+    return f"{float(x) + 0.0:.12g}"  # + 0.0: no "-0"
 
 
 def _list(vals) -> str:
