@@ -295,3 +295,14 @@ def test_a_ray_head_started_by_bslam_listens_on_loopback_only():
     for ln in ours:
         host = ln.split()[3].rsplit(":", 1)[0].strip("[]")
         assert host in ("127.0.0.1", "::ffff:127.0.0.1", "::1"), ln
+
+
+@pytest.mark.slow
+def test_force_redoes_one_stage_once_per_variant_and_nothing_else(tmp_path):
+    d = _study(tmp_path, seeds=[1])
+    first = run_study(d, workers=2, verbose=False)
+    forced = run_study(d, workers=2, verbose=False, force=("fusion",))
+    assert forced.cache["stages_ran"] == 2  # fusion of each of the 2 variants; the rest from the store
+    assert _table_without_times(forced.csv) == _table_without_times(first.csv)
+    with pytest.raises(ConfigError, match="rendr"):
+        run_study(d, force=("rendr",), verbose=False)

@@ -177,6 +177,7 @@ class StageStore:
             link = run_dir / d
             if link.is_symlink():
                 if link.resolve() == target.resolve():
+                    target.mkdir(parents=True, exist_ok=True)  # the entry may have been removed (--force)
                     continue
                 link.unlink()
             elif link.is_dir():

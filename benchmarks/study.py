@@ -1,0 +1,148 @@
+"""Study executors on one render-bound study: ``python benchmarks/study.py [--frames 8 --size 64x48]``.
+
+The study: 2 renders (rolling shutter off / on) x 2 GNSS sigmas (4 variants sharing the renders), synthetic VO
+(the frames are rendered, ``render.options.force``, but the VO costs nothing), frame chunks of ``--chunk``
+frames. Each row runs it from an empty study folder:
+
+* ``bare loop``: the same tasks called one after the other in this process (no executor, no pool);
+* ``local x1`` / ``local x2``: the process pool with 1 and 2 workers;
+* ``ray 2 nodes``: a Ray cluster of two worker nodes of one CPU each started on this machine
+  (``ray.cluster_utils.Cluster``, the processes ``ray start`` runs; loopback only), when Ray is installed;
+* ``rerun (local x2)``: the study again on the finished folder (every stage from the store).
+
+Columns: wall time [s], speed-up against ``local x1``, per-task overhead ``(wall - bare loop) / tasks`` [s]
+(for the executors on one worker: local x1 and, as two nodes share this machine's cores, Ray), Ray's wall
+against the local pool's, and the cache: stages run / reused and frames rendered. Targets: local x2 >= 1.7 x
+local x1 on a machine with 2 free cores; Ray's overhead <= 10 % of the local pool's wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def _study(out: Path, frames: int, w: int, h: int, chunk: int) -> dict:
+    return {
+        "name": "bench", "output": str(out), "render_chunk_frames": chunk,
+        "metrics": ["render_s", "rmse_xy_m"],
+        "base": {
+            "scene": {"name": "city_straight"},
+            "trajectory": {"frames": frames},
+            "camera": {"width": w, "height": h},
+            "render": {"spp": 4, "max_depth": 2, "options": {"force": True}},
+            "vo": {"backend": "synthetic", "settings": {"scale": 0.5, "noise_pos_m": 0.01}},
+            "fusion": {"cases": ["gps"], "sweep_case": "gps", "monte_carlo_runs": 0},
+            "logging": {"plots": False, "rerun": False},
+        },
+        "axes": {"effects.timing.line_delay_us": [0, 30], "gnss.sigma_h_m": [0.5, 2.0]},
+    }
+
+
+def _bare(d: dict) -> tuple[float, int]:
+    """The study's tasks, run by a plain loop in this process (same functions, same order)."""
+    from bslam.experiment.runner import plan_stages
+    from bslam.experiment.stages import StageStore
+    from bslam.study.config import study_from_dict
+    from bslam.study.runner import _absolute, plan_tasks
+
+    t0 = time.perf_counter()
+    st = _absolute(study_from_dict(d))
+    store = StageStore(st.out_dir / "store")
+    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
+    n = 0
+    for rnd in (1, 2):
+        for t in plan_tasks(st, store, hashes, rnd):
+            t.fn(*t.args, **t.kwargs)
+            n += 1
+    return time.perf_counter() - t0, n
+
+
+def _ray_cluster(n_nodes: int):
+    from bslam.study.executors import RAY_LOOPBACK_ENV
+
+    os.environ.update(RAY_LOOPBACK_ENV)
+    from ray._private import ray_constants
+    from ray.cluster_utils import Cluster
+
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False,
+                                                     "node_ip_address": "127.0.0.1"})
+    for _ in range(n_nodes):
+        c.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+    c.wait_for_nodes()
+    return c
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--size", default="64x48", help="WxH pixels")
+    ap.add_argument("--chunk", type=int, default=2, help="frames per render task")
+    ap.add_argument("--no-ray", action="store_true")
+    a = ap.parse_args(argv)
+    w, h = (int(x) for x in a.size.lower().split("x"))
+    from bslam.study import run_study
+    from bslam.study.executors import RayExecutor
+
+    root = Path(tempfile.mkdtemp(prefix="bslam_bench_study_"))
+    rows = []
+    try:
+        d = _study(root / "bare", a.frames, w, h, a.chunk)
+        wall, n_tasks = _bare(d)
+        rows.append(("bare loop", wall, None, None))
+        for name, kw in (("local x1", {"workers": 1}), ("local x2", {"workers": 2})):
+            d = _study(root / name.replace(" ", "_"), a.frames, w, h, a.chunk)
+            t0 = time.perf_counter()
+            res = run_study(d, verbose=False, **kw)
+            rows.append((name, time.perf_counter() - t0, res, kw))
+        try:
+            import ray  # noqa: F401
+
+            have_ray = not a.no_ray
+        except ImportError:
+            have_ray = False
+        if have_ray:
+            c = _ray_cluster(2)
+            try:
+                import ray
+
+                ray.init(address=c.address, configure_logging=False, log_to_driver=False)
+                d = _study(root / "ray", a.frames, w, h, a.chunk)
+                t0 = time.perf_counter()
+                res = run_study(d, executor=RayExecutor(workers=2, address=c.address), verbose=False)
+                rows.append(("ray 2 nodes", time.perf_counter() - t0, res, None))
+                ray.shutdown()
+            finally:
+                c.shutdown()
+        d = _study(root / "local_x2", a.frames, w, h, a.chunk)
+        t0 = time.perf_counter()
+        res = run_study(d, workers=2, verbose=False)
+        rows.append(("rerun (local x2)", time.perf_counter() - t0, res, None))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+    bare = rows[0][1]
+    one = next(r[1] for r in rows if r[0] == "local x1")
+    two = next(r[1] for r in rows if r[0] == "local x2")
+    print(f"study: 4 variants (2 renders x {a.frames} frames at {w}x{h}, chunks of {a.chunk}), {n_tasks} tasks; "
+          f"machine: {os.cpu_count()} CPUs")
+    print(f"{'run':<18} {'wall [s]':>9} {'speed-up':>9} {'overhead/task [s]':>18} {'vs local':>9} "
+          f"{'stages ran/reused':>18} {'frames rendered':>16}")
+    for name, wall, res, _kw in rows:
+        sp = f"{one / wall:.2f}x" if name.startswith(("local", "ray")) else ""
+        ov = f"{(wall - bare) / n_tasks:.2f}" if name in ("local x1", "ray 2 nodes") else ""
+        vs = f"{wall / two:.2f}" if name == "ray 2 nodes" else ""
+        cache = f"{res.cache['stages_ran']}/{res.cache['stages_reused']}" if res is not None else ""
+        fr = str(res.cache["frames_rendered"]) if res is not None else ""
+        print(f"{name:<18} {wall:9.1f} {sp:>9} {ov:>18} {vs:>9} {cache:>18} {fr:>16}")
+    print("targets: local x2 >= 1.7x local x1 (2 free cores); ray 2 nodes wall <= 1.10 x local x2")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
