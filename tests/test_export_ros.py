@@ -14,7 +14,15 @@ from bslam.dso.export_ros import ros_messages, typestore, write_mcap, write_rosb
 from bslam.gnss import GnssConfig, simulate_gnss, write_gnss_csv  # noqa: E402
 from bslam.gnss.geodesy import enu_to_geodetic  # noqa: E402
 from bslam.imu import ImuConfig, simulate_imu, write_imu_csv  # noqa: E402
-from bslam.sequence import CAM1_DIR, RIG_FILE, Sequence, write_frame_png, write_rig, write_sequence_header  # noqa: E402
+from bslam.sequence import (  # noqa: E402
+    CAM1_DIR,
+    RIG_FILE,
+    Sequence,
+    write_array,
+    write_frame_png,
+    write_rig,
+    write_sequence_header,
+)
 from bslam.trajectory import Trajectory, loop  # noqa: E402
 
 W, H = 32, 24
@@ -30,6 +38,9 @@ def make_run(tmp_path, stereo=True, n=6, lens=True):
     rng = np.random.default_rng(0)
     for k in range(n):
         write_frame_png(seq_dir / "frames" / f"{k:06d}.png", rng.integers(0, 255, (H, W), dtype=np.uint8))
+        rng_m = rng.uniform(1.0, 30.0, (H, W)).astype(np.float32)
+        rng_m[:3] = 0.0  # sky
+        write_array(seq_dir / "depth" / f"{k:06d}.npy", rng_m)
     T01 = geo.make_pose(np.eye(3), [0.12, 0.0, 0.0])
     if stereo:
         write_rig(seq_dir / RIG_FILE, T01)
@@ -82,8 +93,8 @@ def test_ros_export_field_by_field(tmp_path, fmt):
     by = {}
     for topic, mtype, t, m in msgs:
         by.setdefault(topic, []).append((mtype, t, m))
-    assert set(by) == {"/cam0/image_raw", "/cam0/camera_info", "/cam1/image_raw", "/cam1/camera_info", "/imu0",
-                       "/gnss/fix", "/ground_truth/pose", "/tf", "/tf_static"}
+    assert set(by) == {"/cam0/image_raw", "/cam0/camera_info", "/cam0/depth", "/cam1/image_raw", "/cam1/camera_info",
+                       "/imu0", "/gnss/fix", "/ground_truth/pose", "/tf", "/tf_static"}
     n = len(gt)
     ns = t0_ns + np.round(gt.t_s * 1e9).astype(np.int64)
     seq = Sequence.open(seq_dir)
@@ -96,6 +107,15 @@ def test_ros_export_field_by_field(tmp_path, fmt):
             assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == ns[k] and m.header.frame_id == cam_name
             assert (m.width, m.height, m.encoding, m.step) == (W, H, "mono8", W)
             np.testing.assert_array_equal(np.asarray(m.data).reshape(H, W), s.load_frame(k))
+    # depth: REP 118 z-depth in metres, +Inf where there is no surface
+    for k, (_, t, m) in enumerate(by["/cam0/depth"]):
+        assert t == ns[k] and (m.encoding, m.step, m.is_bigendian) == ("32FC1", W * 4, 0)
+        z = np.frombuffer(np.asarray(m.data, dtype=np.uint8).tobytes(), "<f4").reshape(H, W)
+        zr = seq.load_depth(k, z=True)
+        assert np.all(np.isinf(z[:3])) and np.all(zr[:3] == 0)
+        np.testing.assert_array_equal(z[3:], zr[3:])
+        r = seq.load_depth(k)[3:]
+        assert np.all(z[3:] <= r) and (z[3:] < r).mean() > 0.9  # z-depth, not the stored range (off-axis rays)
     info0 = by["/cam0/camera_info"][0][2]
     np.testing.assert_allclose(np.asarray(info0.k).reshape(3, 3), cam.K())
     assert info0.distortion_model == "plumb_bob"
@@ -144,7 +164,7 @@ def test_ros_export_field_by_field(tmp_path, fmt):
 def test_ros_export_mono_without_sidecars(tmp_path):
     seq_dir, gt, *_ = make_run(tmp_path, stereo=False, n=4)
     topics = {m[0] for m in ros_messages(seq_dir, imu=False, gnss=False)}
-    assert topics == {"/cam0/image_raw", "/cam0/camera_info", "/ground_truth/pose", "/tf", "/tf_static"}
+    assert topics == {"/cam0/image_raw", "/cam0/camera_info", "/cam0/depth", "/ground_truth/pose", "/tf", "/tf_static"}
 
 
 def test_cli_export_rosbag2_and_mcap(tmp_path, capsys):

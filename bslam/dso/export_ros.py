@@ -4,7 +4,9 @@ Topics (frame ids in brackets; stamps = ``t0_ns + t_s * 1e9``, header stamp = ba
 
     /cam0/image_raw      sensor_msgs/msg/Image        [cam0]   mono8 (or rgb8) frames, one per frame time
     /cam0/camera_info    sensor_msgs/msg/CameraInfo   [cam0]   K, D, R = I, P = [K | 0] per frame
-    /cam1/image_raw, /cam1/camera_info                [cam1]   stereo sequences (rig.json): P = [K | K t] with
+    /cam0/depth          sensor_msgs/msg/Image        [cam0]   when the sequence has depth: 32FC1 z-depth [m] (REP 118:
+                                                               along the optical axis; +Inf where the ray hits nothing)
+    /cam1/image_raw, /cam1/camera_info (, /cam1/depth) [cam1]  stereo sequences (rig.json): P = [K | K t] with
                                                                t = translation of T_cam1_cam0 when the rig is
                                                                not rotated (ROS stereo convention, Tx = -fx B)
     /imu0                sensor_msgs/msg/Imu          [imu0]   angular velocity, linear acceleration (specific
@@ -43,7 +45,8 @@ __all__ = ["ROS_FORMATS", "TOPICS", "ros_messages", "write_rosbag2", "write_mcap
 
 ROS_FORMATS = ("rosbag2", "mcap")
 TOPICS = {
-    "image": "/{cam}/image_raw", "camera_info": "/{cam}/camera_info", "imu": "/imu0", "gnss": "/gnss/fix",
+    "image": "/{cam}/image_raw", "camera_info": "/{cam}/camera_info", "depth": "/{cam}/depth", "imu": "/imu0",
+    "gnss": "/gnss/fix",
     "pose": "/ground_truth/pose", "tf": "/tf", "tf_static": "/tf_static",
 }
 _TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo", "imu": "sensor_msgs/msg/Imu",
@@ -129,6 +132,14 @@ def _frame_image(ts, s: Sequence, k: int, t_ns: int, frame: str):
     return _image(ts, s.load_frame(k, gray=False), t_ns, frame)
 
 
+def _depth_image(ts, s: Sequence, k: int, t_ns: int, frame: str):
+    z = s.load_depth(k, z=True).astype(np.float32)
+    z = np.where(z > 0, z, np.float32(np.inf)).astype("<f4")  # REP 118: +Inf = no return
+    return ts.types["sensor_msgs/msg/Image"](header=_header(ts, t_ns, frame), height=z.shape[0], width=z.shape[1],
+                                             encoding="32FC1", is_bigendian=0, step=z.shape[1] * 4,
+                                             data=np.ascontiguousarray(z).view(np.uint8).reshape(-1))
+
+
 def _transform(ts, T, t_ns: int, parent: str, child: str):
     tr = ts.types
     t, q = geo.translation_quat_xyzw_from_poses(np.asarray(T, dtype=np.float64))
@@ -175,6 +186,9 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
                         partial(_frame_image, ts, s, k, int(ns[k]), name)))  # read when written
             out.append((TOPICS["camera_info"].format(cam=name), _TYPES["camera_info"], int(ns[k]),
                         _camera_info(ts, s.camera, int(ns[k]), name, Pt)))
+            if s.has_output("depth", k):
+                out.append((TOPICS["depth"].format(cam=name), _TYPES["image"], int(ns[k]),
+                            partial(_depth_image, ts, s, k, int(ns[k]), name)))
     statics = [_transform(ts, np.eye(4), int(ns[0]), "cam0", "imu0")]
     if T01 is not None:
         statics.append(_transform(ts, T01, int(ns[0]), "cam0", "cam1"))
