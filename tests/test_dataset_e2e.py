@@ -56,6 +56,7 @@ def test_shipped_dataset_experiment_exports_a_ros2_bag(tmp_path):
     assert counts["/cam0/image_raw"] == counts["/cam1/image_raw"] == 6
     assert counts["/imu0"] == len(imu) == 41 and counts["/gnss/fix"] == len(fixes) == 2
     assert counts["/ground_truth/pose"] == counts["/tf"] == 6 and counts["/tf_static"] == 1
+    assert counts["/cam0/depth"] == counts["/cam1/depth"] == 6
     np.testing.assert_array_equal(np.asarray(first["/cam1/image_raw"].data).reshape(48, 64),
                                   seq.camera_sequence(1).load_frame(0))
     assert first["/imu0"].angular_velocity.x == pytest.approx(imu.gyro_radps[0, 0])
