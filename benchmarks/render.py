@@ -14,6 +14,11 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
   (target: noise <= 3 grey levels at >= 1 frame/s, 640x480, 2 cores);
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0);
+* the glossy world (``--only glossy`` runs just these): ``downtown_loop``'s wet-road puddles contre-jour (sun
+  ahead at 20 deg, its disc and its reflection in view), warm ms/frame, noise, RMSE against a many-spp reference
+  and sharpness beside the diffuse rows above, for ``bslam_path`` (16 spp; 4 spp + denoise) and Mitsuba's ``path``
+  (which has no sun disc: not in the sky, not in reflections by delta lobes; the puddles' glossy lobe it lights
+  with the delta sun as bslam_path does);
 * dataset outputs (``--only dataset`` runs just these): a frame through a radial-tangential and an
   equidistant fisheye lens (per-ray table in the time-sampled kernel) vs. the plain pinhole frame, and the whole
   per-frame pipeline (``render_sequence``) with a stereo rig, with depth + normals + flow, and with both, vs. the
@@ -220,8 +225,61 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                      f"CPU x{cpu / plain_cpu:.3f}", f"kernels compiled while moving: {compiled}",
                      "target <= 1.2" if label == "RS + MB" else ""))
         print(_fmt_row(rows[-1], (36, 10, 12, 12, 34, 12)), flush=True)
+    rows += glossy_rows(width, height, quick, notes)
     rows += dataset_rows(h, cam, tr, quick)
     return rows, notes
+
+
+#: the glossy benchmark frame: downtown_loop, camera ~7 m before the big puddle, sun straight ahead at 20 deg
+GLOSSY_WORLD, GLOSSY_FRAME, GLOSSY_SUN_ELEVATION_DEG = "downtown_loop", 262, 20.0
+
+
+def glossy_rows(width: int, height: int, quick: bool = False, notes=None) -> list:
+    """Time and noise on the glossy world's contre-jour frame (wet road reflecting the sun and the sky)."""
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.scenes import list_scenes, load_scene
+    from bslam.scenes.sun import sun_ahead
+
+    if not {d["name"]: d.get("built", False) for d in list_scenes()}.get(GLOSSY_WORLD):
+        return [(f"glossy {GLOSSY_WORLD}", "not built (run `bslam scenes build`)")]
+    tr = load_scene(GLOSSY_WORLD).default_trajectory(25.0)
+    h = load_scene(GLOSSY_WORLD, sun=sun_ahead(tr, GLOSSY_FRAME, elevation_deg=GLOSSY_SUN_ELEVATION_DEG))
+    cam = camera_for_scene(h, width, height)
+    T = tr.T_world_cam[GLOSSY_FRAME]
+    pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
+
+    def u8(rad):
+        return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
+
+    def grad(img):
+        return float(np.mean(np.abs(np.diff(img, axis=1))))
+
+    spp_ref = 64 if quick else 256
+    ref = u8(Renderer(h, cam, spp=spp_ref, max_depth=3).render(T, seed=12345))
+    configs = [
+        ("bslam_path d3, ldsampler 16 spp", dict(spp=16, max_depth=3)),
+        ("bslam_path d3, 4 spp + denoise", dict(spp=4, max_depth=3, denoise=True)),
+        ("Mitsuba path, ldsampler 16 spp", dict(spp=16, integrator={"type": "path", "max_depth": 3})),
+    ]
+    rows = []
+    for label, kw in configs:
+        r = Renderer(h, cam, **kw)
+        r.render(T, seed=100)  # compile / warm
+        with Timer() as t1:
+            a = r.render(T, seed=1)
+        ua, ub = u8(a), u8(r.render(T, seed=2))
+        noise = float(np.std(ua - ub) / np.sqrt(2.0))
+        rmse = float(np.sqrt(np.mean((ua - ref) ** 2)))
+        rows.append((f"glossy {label}", f"{noise:.2f} grey", f"RMSE vs ref {rmse:.2f}",
+                     f"gradient x{grad(ua) / grad(ref):.2f}", f"render {1000 * t1.wall:.0f} ms",
+                     f"CPU {t1.cpu:.2f} s"))
+        print(_fmt_row(rows[-1], (46, 12, 18, 14, 14, 10)), flush=True)
+    if notes is not None:
+        notes.append(f"glossy rows: {GLOSSY_WORLD} frame {GLOSSY_FRAME}, sun ahead at {GLOSSY_SUN_ELEVATION_DEG} deg "
+                     f"(disc and wet-road reflection in view); reference = bslam_path {spp_ref} spp; Mitsuba's "
+                     "path shows no sun disc, so its RMSE includes that missing light")
+    return rows
 
 
 def dataset_rows(h, cam, tr, quick: bool = False) -> list:
@@ -287,7 +345,8 @@ def main(argv=None) -> int:
     p.add_argument("--keep-cache", action="store_true", help="use the normal drjit kernel cache (first frame "
                                                             "then measures a disk-cache load, not a compile)")
     p.add_argument("--worlds", nargs="+", help="worlds to time (default all shipped)")
-    p.add_argument("--only", choices=("dataset",), help="run only these rows (dataset: lens, stereo, depth/flow)")
+    p.add_argument("--only", choices=("dataset", "glossy"),
+                   help="run only these rows (dataset: lens, stereo, depth/flow; glossy: the wet-road world)")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
     args = p.parse_args(argv)
@@ -299,6 +358,9 @@ def main(argv=None) -> int:
         h = load_scene((args.worlds or WORLD_NAMES)[0])
         rows, notes = dataset_rows(h, camera_for_scene(h, args.size[0], args.size[1]), h.default_trajectory(25.0),
                                    args.quick), []
+    elif args.only == "glossy":
+        notes = []
+        rows = glossy_rows(args.size[0], args.size[1], args.quick, notes)
     else:
         rows, notes = run(quick=args.quick, keep_cache=args.keep_cache, worlds=args.worlds, width=args.size[0],
                           height=args.size[1])
