@@ -135,7 +135,7 @@ def T_cam():
 
 
 # ---------------------------------------------------------------------------------------------- item 1
-@pytest.mark.parametrize("fov_axis, crop", [("x", None), ("y", (16, 8, 96, 64))])
+@pytest.mark.parametrize("fov_axis, crop", [("x", None), ("y", (16, 8, 80, 56))])
 def test_shifted_cropped_camera_matches_plain_mitsuba(tmp_path, T_cam, fov_axis, crop):
     """bslam renders what Mitsuba renders with the XML's own sensor: lens shift, fov axis, crop, near clip.
 
@@ -149,11 +149,11 @@ def test_shifted_cropped_camera_matches_plain_mitsuba(tmp_path, T_cam, fov_axis,
 
     mi = mitsuba()
     # near_clip 5 m hides the near part of the ground (the sky shows there): a renderer ignoring it differs
-    xml = blender_xml(tmp_path, T_cam, fov_deg=40.0, fov_axis=fov_axis, shift=(0.1, -0.05), film=(128, 80),
+    xml = blender_xml(tmp_path, T_cam, fov_deg=40.0, fov_axis=fov_axis, shift=(0.1, -0.05), film=(112, 72),
                       crop=crop, near_clip=5.0, rfilter="box")
     h = load_scene(xml, params={"spp": 256})  # (at 64 spp noise alone biases the phase correlation by ~0.1 px)
     cam = camera_for_scene(h)
-    W, H = (crop[2], crop[3]) if crop else (128, 80)
+    W, H = (crop[2], crop[3]) if crop else (112, 72)
     assert (cam.width, cam.height) == (W, H)
     assert clip_for_scene(h)[0] == pytest.approx(5.0)
     ref = np.array(mi.render(h.scene, spp=256, seed=1))  # plain Mitsuba, the XML's own sensor and integrator

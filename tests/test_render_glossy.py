@@ -5,7 +5,9 @@ the delta sun, which is exact there); for a mirror, the disc's radiance ``E / Om
 Fresnel reflectance, where the reflected camera ray points into the disc.
 """
 
+import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -130,7 +132,7 @@ def test_shipped_world_has_a_wet_road():
 
     from bslam.scenes import SHIPPED_DIR
     from bslam.scenes.build import world_trajectory
-    from bslam.scenes.worlds import GLOSSY, build_world
+    from bslam.scenes.worlds import GLOSSY
 
     root = ET.parse(SHIPPED_DIR / "downtown_loop" / "downtown_loop.xml").getroot()
     mats = {b.get("id"): b for b in root.iter("bsdf") if b.get("id")}
@@ -138,12 +140,15 @@ def test_shipped_world_has_a_wet_road():
     assert inner.get("type") == "roughplastic"
     assert {c.get("name"): c.get("value") for c in inner if c.tag == "float"}["int_ior"] == "1.333"
     assert inner.find("texture").find("string").get("value") == "../_textures/asphalt.png"
-    w = build_world("downtown_loop", np.random.default_rng([0, 0]))
-    puddles = w.meshes()["asphalt_wet"]
-    assert set(GLOSSY) == {"asphalt_wet"} and puddles.vertices[:, 2].min() > 0.004  # above road and paint
-    tr = world_trajectory(w.trajectory)
-    xy = tr.T_world_cam[:, :2, 3]
-    d = np.linalg.norm(xy[:, None, :] - puddles.vertices[None, :, :2], axis=-1).min()
+    ply = (SHIPPED_DIR / "downtown_loop" / "meshes" / "asphalt_wet.ply").read_bytes()
+    head, body = ply.split(b"end_header\n", 1)
+    n = int(re.search(rb"element vertex (\d+)", head).group(1))
+    assert b"property float x" in head and b"binary_little_endian" in head
+    verts = np.frombuffer(body[: n * 32], dtype="<f4").reshape(n, 8)[:, :3]
+    assert set(GLOSSY) == {"asphalt_wet"} and verts[:, 2].min() > 0.004  # above the road and its paint
+    meta = json.loads((SHIPPED_DIR / "downtown_loop" / "downtown_loop.json").read_text())
+    xy = world_trajectory(meta["trajectory"]).T_world_cam[:, :2, 3]
+    d = np.linalg.norm(xy[:, None, :] - verts[None, :, :2], axis=-1).min()
     assert d < 1.0  # the camera drives over them
 
 
