@@ -194,7 +194,7 @@ def test_camera_for_scene_scales_keep_fov_axis_and_principal_point(tmp_path, T_c
 
 
 # ---------------------------------------------------------------------------------------------- item 2
-def test_render_cli_without_trajectory_renders_the_xml_camera(tmp_path, T_cam):
+def test_render_cli_without_trajectory_renders_the_xml_camera(tmp_path, T_cam, capsys):
     from bslam.camera import Camera
     from bslam.cli import main
     from bslam.scenes import load_scene
@@ -215,7 +215,10 @@ def test_render_cli_without_trajectory_renders_the_xml_camera(tmp_path, T_cam):
     # no sensor, no default trajectory: a clear error naming the file
     bare = tmp_path / "bare.xml"
     bare.write_text('<scene version="3.0.0"><emitter type="constant"/></scene>')
+    capsys.readouterr()
     assert main(["render", str(bare), "--out", str(tmp_path / "b"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert str(bare) in err and "--trajectory" in err
 
 
 # ---------------------------------------------------------------------------------------------- item 3

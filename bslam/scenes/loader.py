@@ -347,7 +347,7 @@ class SceneHandle:
         if not self.has_default_trajectory:
             raise SceneError(f"{self.xml_path}: no default trajectory (only shipped worlds, or XMLs with a "
                              f"'{FORMAT}' sidecar {self.xml_path.with_suffix('.json').name}, have one); "
-                             "pass a trajectory (TUM file or Blender camera export)")
+                             "pass a trajectory (TUM file or Blender camera export; `bslam render --trajectory FILE`)")
         return world_trajectory(self._meta["trajectory"], fps=fps, name=f"{self.name}_default")
 
     def still_trajectory(self, frames: int = 1, fps: float = 25.0):
@@ -356,7 +356,7 @@ class SceneHandle:
 
         if self.xml_T_world_cam is None:
             raise SceneError(f"{self.xml_path}: no trajectory: the XML has no sensor and no default trajectory; "
-                             "pass a trajectory (TUM file or Blender camera export)")
+                             "pass a trajectory (TUM file or Blender camera export; `bslam render --trajectory FILE`)")
         if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
             raise InputError(f"still_trajectory: frames must be a positive integer, got {frames!r}")
         if not (fps > 0 and math.isfinite(fps)):
