@@ -199,33 +199,39 @@ def test_tiny_render_study_chunks_are_serial_bytes_and_rerun_redoes_nothing(tmp_
     assert _table_without_times(again.csv) == _table_without_times(res.csv)
 
 
-def _children(pid):
-    out = []
+def _descendants(pid):
+    """``[(pid, cmdline)]`` of every process below ``pid``."""
+    procs = {}
     for p in Path("/proc").iterdir():
         if p.name.isdigit():
             try:
-                fields = (p / "stat").read_text().rsplit(")", 1)[1].split()
+                ppid = int((p / "stat").read_text().rsplit(")", 1)[1].split()[1])
                 cmd = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
             except OSError:
                 continue
-            if int(fields[1]) == pid:
-                out.append((int(p.name), cmd))
+            procs[int(p.name)] = (ppid, cmd)
+    out, front = [], [pid]
+    while front:
+        q = front.pop()
+        for c, (pp, cmd) in procs.items():
+            if pp == q:
+                out.append((c, cmd))
+                front.append(c)
     return out
 
 
-@pytest.mark.slow
-def test_killing_a_worker_during_a_render_task_still_gives_the_serial_frames(tmp_path):
+def _kill_worker_mid_render(tmp_path, executor, is_worker):
+    """Run a one-chunk study; kill the worker that renders once its first frame is written; compare frames."""
     d = _study(tmp_path, base={**TINY_RENDER, "trajectory": {"frames": 4}}, render_chunk_frames=4, axes={})
     state = tmp_path / "study" / "store" / "render"
     killed = []
 
-    def killer():  # kill the worker once it has written its first frame of the (single) render chunk
+    def killer():
         t_end = time.time() + 600
         while time.time() < t_end and not killed:
-            recs = list(state.glob("*/sequence/.bslam_render/*.json"))
-            if recs:
-                for pid, cmd in _children(os.getpid()):
-                    if "spawn_main" in cmd:
+            if list(state.glob("*/sequence/.bslam_render/*.json")):
+                for pid, cmd in _descendants(os.getpid()):
+                    if is_worker(cmd):
                         os.kill(pid, signal.SIGKILL)
                         killed.append(pid)
                 return
@@ -233,16 +239,29 @@ def test_killing_a_worker_during_a_render_task_still_gives_the_serial_frames(tmp
 
     th = threading.Thread(target=killer, daemon=True)
     th.start()
-    res = run_study(d, workers=1, verbose=False)
+    res = run_study(d, executor=executor, workers=1, verbose=False)
     th.join(5)
     assert killed, "no worker was killed"
-    chunk = [t for t in res.tasks.values() if t["kind"] == "render chunk"]
-    assert len(chunk) == 1 and chunk[0]["tries"] == 2
+    seq = res.out_dir / "runs" / "v000_s0" / "sequence"
     cfg = json.loads((res.out_dir / "runs" / "v000_s0" / "config.json").read_text())
     cfg["output"] = str(tmp_path / "serial")
     run(experiment_from_dict(cfg), verbose=False, progress=False)
-    seq = res.out_dir / "runs" / "v000_s0" / "sequence"
     assert _frames(tmp_path / "serial" / "sequence") == _frames(seq) and len(_frames(seq)) == 4
+    return res
+
+
+@pytest.mark.slow
+def test_killing_a_worker_during_a_render_task_still_gives_the_serial_frames(tmp_path):
+    res = _kill_worker_mid_render(tmp_path, "local", lambda cmd: "spawn_main" in cmd)
+    chunk = [t for t in res.tasks.values() if t["kind"] == "render chunk"]
+    assert len(chunk) == 1 and chunk[0]["tries"] == 2  # the pool broke; the chunk ran again on a new one
+
+
+@pytest.mark.slow
+def test_killing_a_ray_worker_during_a_render_task_still_gives_the_serial_frames(tmp_path):
+    pytest.importorskip("ray")
+    res = _kill_worker_mid_render(tmp_path, "ray", lambda cmd: cmd.startswith("ray::render_task"))
+    assert [t for t in res.tasks.values() if t["kind"] == "render chunk"][0]["result"]["rendered"] < 4  # resumed
 
 
 @pytest.mark.slow
@@ -306,3 +325,30 @@ def test_force_redoes_one_stage_once_per_variant_and_nothing_else(tmp_path):
     assert _table_without_times(forced.csv) == _table_without_times(first.csv)
     with pytest.raises(ConfigError, match="rendr"):
         run_study(d, force=("rendr",), verbose=False)
+
+
+@pytest.mark.slow
+def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
+    from bslam.experiment.config import to_toml
+
+    d = _study(tmp_path, base=TINY_RENDER, render_chunk_frames=1, axes={})
+    (tmp_path / "s.toml").write_text(to_toml(d))
+    state = tmp_path / "study" / "store" / "render"
+    proc = subprocess.Popen([sys.executable, "-m", "bslam", "study", str(tmp_path / "s.toml"), "--workers", "1",
+                             "--quiet"], start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t_end = time.time() + 600
+        while time.time() < t_end and len(list(state.glob("*/sequence/.bslam_render/*.json"))) < 2:
+            assert proc.poll() is None, "the study ended before it was interrupted"
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the study and its workers (its own session): as by a power cut
+        proc.wait()
+    done_before = len(list(state.glob("*/sequence/.bslam_render/*.json")))
+    assert 2 <= done_before < 6
+    res = run_study(d, workers=1, verbose=False)
+    assert res.cache["frames_rendered"] == 6 - done_before  # the finished frames are kept
+    cfg = json.loads((res.out_dir / "runs" / "v000_s0" / "config.json").read_text())
+    cfg["output"] = str(tmp_path / "serial")
+    run(experiment_from_dict(cfg), verbose=False, progress=False)
+    assert _frames(tmp_path / "serial" / "sequence") == _frames(res.out_dir / "runs" / "v000_s0" / "sequence")
