@@ -351,3 +351,27 @@ def test_spp_rounding_warns_once_per_run_and_preview_default_is_not_rounded(tmp_
                     "exactly what is asked"]
     assert r.settings()["spp_effective"] == 16
     assert "rounding" not in capfd.readouterr().err  # Mitsuba's own per-frame warning never fires
+
+
+@pytest.mark.slow  # a whole experiment with a render stage (~5-10 s)
+def test_experiment_camera_from_scene_renders_the_xml_intrinsics(tmp_path, T_cam):
+    from bslam.experiment import experiment_from_dict, run
+    from bslam.scenes import load_scene
+    from bslam.sequence import Sequence
+
+    xml = blender_xml(tmp_path, T_cam, fov_axis="y", shift=(0.1, -0.05), film=(40, 30), near_clip=0.4,
+                      sun_form=None)
+    moving = [geo.look_at_cv(EYE + np.array([0.1 * k, 0.0, 0.0]), TARGET) for k in range(12)]
+    js = _blender_json(tmp_path / "cam.json", moving)
+    cfg = experiment_from_dict({
+        "name": "from_scene", "seed": 2, "scene": {"name": str(xml)},
+        "trajectory": {"source": "file", "file": str(js), "frames": 0},
+        "camera": {"from_scene": True}, "render": {"spp": 4, "options": {"force": True}},
+        "vo": {"backend": "synthetic"}, "fusion": {"cases": ["gps"], "sweep_case": "gps", "sweep_periods": [1],
+                                                   "monte_carlo_runs": 0},
+        "logging": {"plots": False, "rerun": False}, "output": str(tmp_path / "run")})
+    r = run(cfg, verbose=False, progress=False)
+    seq = Sequence.open(r.run_dir / "sequence")
+    h = load_scene(xml)
+    assert seq.camera == h.xml_camera and len(seq) == 12  # not [camera]'s 424x320 defaults
+    assert seq.meta["settings"]["renderer"]["near_clip"] == pytest.approx(0.4)
