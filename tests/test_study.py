@@ -163,6 +163,67 @@ def test_local_executor_orders_by_dependencies_and_retries_a_dead_worker(tmp_pat
     ex.close()
 
 
+# ----------------------------------------------------------------------------- results
+
+def _fake_metrics(rd: Path, tracked, ate, rmse_gps, verdict, segments=None):
+    rd.mkdir(parents=True)
+    vo = {"tracked_fraction": tracked, "ate": {"trans_m": {"rmse": ate}}}
+    if segments is not None:  # an older metrics.json: no restarts key, per-segment RPE only
+        vo["segments"] = len(segments)
+        vo["per_segment"] = [{"rpe_frames": {"n_pairs": n, "trans_m": {"rmse": r}}} for n, r in segments]
+    else:
+        vo["restarts"] = 1
+    (rd / "metrics.json").write_text(json.dumps({"vo": vo, "cases": {"gps": {
+        "rmse_xy_m": rmse_gps, "nees_xy": {"mean": 2.0}, "consistent": verdict}}}))
+    (rd / "stages").mkdir()
+    (rd / "stages" / "vo.json").write_text(json.dumps({"wall_s": 1.5}))
+
+
+def test_tables_aggregate_seeds_as_mean_and_sample_spread_and_read_old_keys(tmp_path):
+    from bslam.study.results import aggregate, format_markdown, run_metrics
+
+    st = study_from_dict(_study(tmp_path, seeds=[1, 2], metrics=["vo_tracked_pct", "vo_restarts", "vo_ate_rmse_m",
+                                                                 "vo_rpe_rmse_m", "rmse_xy_m", "consistent_pct",
+                                                                 "vo_s", "render_s"]))
+    runs = tmp_path / "study" / "runs"
+    _fake_metrics(runs / "v000_s1", 0.5, 1.0, 2.0, True, segments=[(10, 3.0), (30, 1.0)])
+    _fake_metrics(runs / "v000_s2", 1.0, 3.0, 4.0, False)
+    _fake_metrics(runs / "v001_s1", 0.8, 2.0, 1.0, True)  # v001_s2 has no metrics (failed or not run)
+    m = run_metrics(runs / "v000_s1")
+    assert m["vo_restarts"] == 1 and m["vo_rpe_rmse_m"] == pytest.approx(((10 * 9 + 30 * 1) / 40) ** 0.5)
+    rows, cols = aggregate(st, tmp_path / "study")
+    assert cols == ["vo_tracked_pct", "vo_restarts", "vo_ate_rmse_m", "vo_rpe_rmse_m", "rmse_xy_m[gps]",
+                    "consistent_pct[gps]", "vo_s", "render_s"]
+    r0, r1 = rows
+    assert r0["gnss.sigma_h_m"] == "0.5" and r0["seeds"] == 2
+    assert r0["vo_tracked_pct_mean"] == pytest.approx(75.0) and r0["vo_tracked_pct_std"] == pytest.approx(25 * 2 ** 0.5)
+    assert r0["vo_ate_rmse_m_mean"] == pytest.approx(2.0) and r0["consistent_pct[gps]_mean"] == pytest.approx(50.0)
+    assert r0["render_s_mean"] is None  # no render in these runs
+    assert r1["vo_tracked_pct_mean"] == pytest.approx(80.0) and r1["vo_tracked_pct_std"] is None  # one seed left
+    md = format_markdown(st, rows, cols)
+    assert "| v000 | 0.5 | 2 | 75 ± 35.36 |" in md
+
+
+def test_study_recording_has_one_entity_per_variant_run(tmp_path):
+    import numpy as np
+
+    from bslam.viz import recording_contents
+    from bslam.viz.study import StudyTrack, write_study_recording
+
+    gt = np.c_[np.linspace(0, 10, 20), np.zeros(20), np.zeros(20)]
+    vo = gt + 0.1
+    vo[8] = np.nan  # a restart breaks the VO line
+    tracks = [StudyTrack(f"v00{i}_s0", f"delay={i}", "g", vo, np.full(20, 0.1), {"gps": (gt + i, np.full(20, i))})
+              for i in range(2)]
+    p = write_study_recording(tmp_path / "s.rrd", {"g": gt}, tracks)
+    ents = recording_contents(p)["entities"]
+    for i in range(2):
+        assert f"world/variants/v00{i}_s0/vo" in ents and f"world/variants/v00{i}_s0/fused/gps" in ents
+        assert f"errors/v00{i}_s0/gps" in ents and "frame" in ents[f"errors/v00{i}_s0/gps"]
+    with pytest.raises(BslamError):
+        write_study_recording(tmp_path / "t.rrd", {"g": gt}, [tracks[0], tracks[0]])
+
+
 # ----------------------------------------------------------------------------- whole studies (slow)
 
 def _table_without_times(csv_path):
