@@ -12,7 +12,11 @@ the filters using x, y only (as the paper). Scenarios:
 
 * ``loop``: the rounded 40 m x 25 m rectangle (``bslam.trajectory.loop``) at 1.67 m/s, ``--laps`` laps,
 * ``straight``: 150 m straight at 1.67 m/s (heading and scale seen only through speed and direction),
-* ``loop+mp``: the loop with multipath outliers (15 % of fixes, 10 sigma).
+* ``loop+mp``: the loop with multipath outliers (15 % of fixes, 10 sigma),
+* ``loop+restart``: the loop with two VO restarts (at 1/3 and 2/3 of the run, 10 frames lost before each):
+  every segment in its own frame (its first camera) and scale (x1, x1.6, x0.7); the filters see the
+  segments (placed causally); the scale error is against the last segment's scale. (Code without
+  segment support sees one VO frame with jumps.) The pose graph refuses restarts (no row).
 
 Methods: the paper's KF case (4) (VO velocity rotated by the first camera, not scaled) forward and
 RTS-smoothed, the aware EKF (yaw; gated with a 99.9 % chi-square gate where outliers are on) forward
@@ -52,7 +56,34 @@ def _scenario(name: str, laps: float, period: int, seed: int = 0):
     mp = 0.15 if name.endswith("+mp") else 0.0
     fixes = simulate_gnss(gt, GnssConfig(period_frames=period, sigma_h_m=1.0, sigma_v_m=1.0, multipath_prob=mp),
                           rng=np.random.default_rng(100 + seed))
+    if name.endswith("+restart"):
+        T_vo, seg, truth = _restarts(T_vo, truth)
+        try:
+            return gt, truth, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, vo_segment=seg, gt=gt)
+        except TypeError:  # code from before VO segments: one VO frame with jumps
+            return gt, truth, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt)
     return gt, truth, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt)
+
+
+def _restarts(T_vo, truth, factors=(1.0, 1.6, 0.7), lost: int = 10):
+    """Cut the VO into three segments, each restarted in its first camera's frame at a new scale."""
+    from bslam import geometry as geo
+
+    n = len(T_vo)
+    T = np.array(T_vo)
+    seg = np.zeros(n, dtype=np.int64)
+    cuts = [0, n // 3, 2 * n // 3, n]
+    for j in range(3):
+        a, b = cuts[j] + (lost if j else 0), cuts[j + 1]
+        if j:
+            T[cuts[j]:a] = np.nan
+            seg[cuts[j]:a] = -1
+            Tj = geo.invert(T_vo[a]) @ T_vo[a:b]
+            Tj[:, :3, 3] *= factors[j]
+            T[a:b] = Tj
+        seg[a:b] = j
+    truth = dict(truth, scale=np.asarray(truth["scale"]) * factors[-1])  # the last segment's scale
+    return T, seg, truth
 
 
 def _methods(outliers: bool, full: bool):
@@ -87,7 +118,8 @@ def _methods(outliers: bool, full: bool):
     return out
 
 
-def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straight", "loop+mp"), full: bool = False,
+def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straight", "loop+mp", "loop+restart"),
+                full: bool = False,
                 methods: list[str] | None = None, verbose: bool = True) -> list[dict]:
     """Run every method on every scenario and GPS period; returns one dict per row (see module doc)."""
     from bslam.fusion import run_case
@@ -100,7 +132,10 @@ def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straigh
                 if methods and not any(m in label for m in methods):
                     continue
                 c0 = time.process_time()
-                res = run_case(make(int(period)), inp)
+                case = make(int(period))
+                if sc.endswith("+restart") and case.method.startswith("posegraph"):
+                    continue  # refuses VO restarts (one heading per window)
+                res = run_case(case, inp)
                 cpu = time.process_time() - c0
                 r = res.rmse(gt)
                 row = {"scenario": sc, "gps_period": int(period), "method": label, "rmse_x": r[0], "rmse_y": r[1],
@@ -149,7 +184,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=float, default=2.0)
     ap.add_argument("--periods", default="10,50", help="GPS periods in frames, comma separated")
-    ap.add_argument("--scenarios", default="loop,straight,loop+mp")
+    ap.add_argument("--scenarios", default="loop,straight,loop+mp,loop+restart")
     ap.add_argument("--methods", default="", help="only methods whose label contains one of these (comma separated)")
     ap.add_argument("--full", action="store_true", help="add the sliding-window pose graph (slow)")
     a = ap.parse_args(argv)

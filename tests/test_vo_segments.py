@@ -165,14 +165,14 @@ def test_initial_orientation_from_vo_and_gnss_needs_no_ground_truth():
     from bslam.fusion import synthetic_vo
     from bslam.fusion.inputs import R_WORLD_CAM_LEVEL, initial_vo_orientation
 
-    gt = loop([[0, 0], [40, 0], [40, 25], [0, 25]], corner_radius_m=5.0, laps=1.0)  # level camera
+    gt = loop([[0, 0], [40, 0], [40, 25], [0, 25]], speed_mps=5.0, corner_radius_m=5.0, laps=1.0)  # level camera
     T_vo, truth = synthetic_vo(gt, scale=0.5, yaw_deg=8.0, noise_pos_m=0.003, rng=np.random.default_rng(0))
-    fixes = simulate_gnss(gt, GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0, period_frames=10), rng=np.random.default_rng(1))
+    fixes = simulate_gnss(gt, GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0, period_frames=2), rng=np.random.default_rng(1))
     blind = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo)  # no ground truth, no T_world_cam0
     R0, info = initial_vo_orientation(blind)
     Rt = truth["T_world_vo"][:3, :3]
     heading = lambda R: math.degrees(math.atan2(R[1, 2], R[0, 2]))  # noqa: E731  (camera z axis)
-    assert abs(heading(R0) - heading(Rt)) < 2.0
+    assert abs(heading(R0) - heading(Rt)) < 3.0  # ~50 fixes of sigma 1 m over 20 m: ~1.4 deg expected
     np.testing.assert_allclose(R0[:, 1], R_WORLD_CAM_LEVEL[:, 1], atol=1e-12)  # level: camera y is down
     case = FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", params={"orientation0": "gnss"})
     res = run_case(case, blind)
