@@ -97,7 +97,9 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                 for j, k in enumerate(idx[1:]):
                     r.render(tr.T_world_cam[k], seed=j + 1)
             ms = 1000 * t_warm.wall / n_warm
-            rows.append((f"{name} spp {spp}", f"first {1000 * t_first.wall:.0f} ms", f"warm {ms:.0f} ms",
+            eff = r.settings()["spp_effective"]  # ldsampler takes 4 for a request of 1
+            label = f"{name} spp {spp}" + (f" (takes {eff})" if eff != spp else "")
+            rows.append((label, f"first {1000 * t_first.wall:.0f} ms", f"warm {ms:.0f} ms",
                          f"{1000 / ms:.2f} fps", f"CPU {t_warm.cpu / n_warm:.2f} s/frame",
                          f"2/CPU-s {2 / (t_warm.cpu / n_warm):.2f} fps"))
             print(_fmt_row(rows[-1], (26, 14, 14, 10, 20, 24)), flush=True)

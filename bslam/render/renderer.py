@@ -74,7 +74,7 @@ class Renderer:
     ----------
     scene : ``mi.Scene`` or a scene handle (``.scene``, ``.T_scene_world``)
     camera : intrinsics (``fx == fy``)
-    spp : default samples per pixel (``ldsampler`` rounds up to a power of 4: 1, 4, 16, 64, ...; the
+    spp : default samples per pixel (``ldsampler`` rounds up to a power of 4 from 4 on: 4, 16, 64, ...; the
         effective count is in :meth:`settings` as ``spp_effective``, and a rounded count warns once,
         :func:`bslam.render.camera.sampler_spp`, never per frame)
     sampler : ``'ldsampler'`` (low discrepancy, default: cleaner frames) or ``'independent'``, ...
