@@ -43,7 +43,7 @@ def window_with_points():
     world = S.street_world(np.random.default_rng(7))
     cam = Camera.from_fov(160, 120, 70.0)
     intr = Intrinsics.from_camera(cam)
-    s = DSOSettings(n_points=300, marg_min_obs=2)
+    s = DSOSettings(n_points=300, marg_min_obs=2, marginalize_points=True)
     win = Window(intr, s, (cam.height, cam.width))
     z0 = None
     for k in range(3):
@@ -91,3 +91,15 @@ def test_prior_from_mixed_points_equals_prior_from_the_strong_ones(window_with_p
     assert np.abs(a.Hp - win0.Hp).max() > 1.0  # the strong points did add information
     np.testing.assert_allclose(a.Hp, b.Hp, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(a.bp, b.bp, rtol=1e-9, atol=1e-6)
+
+
+def test_default_settings_drop_leaving_points(window_with_points):
+    """By default (``marginalize_points=False``) leaving points leave no trace in the prior."""
+    assert DSOSettings().marginalize_points is False
+    win = copy.deepcopy(window_with_points[0])
+    win.s = DSOSettings(n_points=300)
+    Hp0, bp0 = win.Hp.copy(), win.bp.copy()
+    win.marginalize_points(np.ones(len(win.points), bool))
+    assert len(win.points) == 0
+    np.testing.assert_array_equal(win.Hp, Hp0)
+    np.testing.assert_array_equal(win.bp, bp0)

@@ -27,9 +27,13 @@ Where we differ from the paper (on purpose, measured):
   under slow forward motion. Frames before it are NOT_INITIALISED; once initialised, the buffered
   bootstrap frames are tracked against the first keyframe and get poses (``backfill_bootstrap``).
 * Marginalisation has no first-estimate Jacobians; the prior is re-centred at the current
-  estimate. Only inlier points observed in >= 2 other keyframes are marginalised into the prior
-  (weaker points are dropped) - marginalising all points made scale drift worse (1.7 % vs 0.17 %
-  ATE on a rendered street).
+  estimate. Without them the points' Schur prior injects scale information that is not there, so
+  by default points leaving the window are dropped (``marginalize_points=False``; keyframes are
+  still marginalised into the prior). Measured with ``benchmarks/vo.py`` on the four shipped worlds
+  (250 frames, 320x240): with the points' prior scale drift 6-73 % and ATE 0.2-1.6 m, with the
+  points dropped 0.05-2 % and 1-3 cm. (Before, the well-observed points were marginalised and the
+  weak ones' frame terms stayed in the prior as if their depths were known: ATE 0.4-1.4 cm from an
+  over-confident prior that happened to hold the scale.)
 * Noisy input (few render samples per pixel) gets a small Gaussian pre-filter and proportionally
   larger photometric thresholds (``prefilter_sigma``, ``noise_adaptive``); brightness is fixed
   when exposure times are given and constant or the response is known (``brightness="auto"``),

@@ -77,9 +77,12 @@ class DSOSettings:
     ba_iters : LM iterations of the windowed bundle adjustment per new keyframe.
     first_kf_prior : weight of the prior fixing the first keyframe (gauge).
     marginalize_points : points leaving the window (out of view of the newest keyframe, or hosted
-        by a dropped keyframe) go into the prior by Schur complement; False drops them. Only
-        inliers observed in at least ``marg_min_obs`` other keyframes are marginalised; weaker ones
-        are dropped.
+        by a dropped keyframe) go into the prior by Schur complement; False (default) drops them.
+        Only inliers observed in at least ``marg_min_obs`` other keyframes are marginalised; weaker
+        ones are dropped. Off by default: without first-estimate Jacobians the Schur prior of the
+        points injects scale information that is not there; measured on the shipped worlds
+        (``benchmarks/vo.py``, 250 frames, 320x240) it made scale drift 6-73 % and ATE 0.2-1.6 m,
+        against 0.1-2 % and 1-3 cm when the points are dropped.
     max_trace_px : epipolar search length [px] while the depth interval is unbounded.
     trace_energy_th : mean energy per pixel [grey^2] above which an epipolar match is rejected.
     trace_min_quality : second-best/best energy ratio needed to accept a match.
@@ -141,7 +144,7 @@ class DSOSettings:
     kf_rmse_factor: float = 2.0
     window_size: int = 7
     ba_iters: int = 6
-    marginalize_points: bool = True
+    marginalize_points: bool = False
     marg_min_obs: int = 2
     first_kf_prior: float = 1e10
     max_trace_px: float = 30.0
