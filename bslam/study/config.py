@@ -22,7 +22,7 @@ A study is a TOML file::
 
     [resources]                         # what each task declares to the executor (Ray) and its retries
     cpus = 1.0
-    memory_mb = 0
+    memory_mb = 0                       # 0: renders declare the renderer's estimate, other tasks 512 MiB
     max_retries = 3
 
 Every variant (axis values x seed) is built and validated with the experiment loader

@@ -242,6 +242,8 @@ class RayExecutor(Executor):
                 out.append((h, ray.get(h)))
             except ray.exceptions.RayTaskError as e:  # the task's own error, as raised in the task
                 raise e.as_instanceof_cause() from None
+            except ray.exceptions.RayError as e:  # its worker died more than max_retries times, a node was lost ...
+                raise BslamError(f"a task failed on Ray ({type(e).__name__}): {e}") from None
         return out, []
 
     def close(self) -> None:

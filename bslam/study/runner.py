@@ -89,6 +89,20 @@ def _n_frames(store: StageStore, h_traj: str) -> int:
     return sum(1 for ln in p.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#"))
 
 
+_BASE_MB = 512  # what a task declares by default: a Python process with numpy, scipy and the fusion
+
+
+def _render_mb(cfg) -> int:
+    """MiB a render task declares: the renderer's own estimate (:mod:`bslam.render.memory`)."""
+    from bslam.render.memory import estimate_render_bytes
+
+    t = cfg.effects.timing or {}
+    timed = float(t.get("line_delay_us", 0) or 0) > 0 or bool(t.get("motion_blur", False))
+    est = estimate_render_bytes(cfg.camera.width, cfg.camera.height, cfg.render.spp, cfg.render.sampler, timed=timed,
+                                denoise=cfg.render.denoise)
+    return int(est / 2**20) + 1
+
+
 def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> list[Task]:
     """The tasks of round 1 or 2 (see the module docstring); round 2 needs round 1's trajectories in the store."""
     if round == 1:
@@ -99,11 +113,12 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
                 seen.add(h)
                 traj.append(Task(f"trajectory:{h[:12]}", stage_task,
                                  (v.data, f"{st.source_file} ({v.run_id})", st.base_dir, str(store.root), "trajectory"),
-                                 cpus=st.resources["cpus"], memory_mb=st.resources["memory_mb"], kind="trajectory"))
+                                 cpus=st.resources["cpus"], memory_mb=st.resources["memory_mb"] or _BASE_MB,
+                                 kind="trajectory"))
         return traj
     res = st.resources
     file = st.source_file
-    kw = {"cpus": res["cpus"], "memory_mb": res["memory_mb"]}
+    kw = {"cpus": res["cpus"], "memory_mb": res["memory_mb"] or _BASE_MB}
 
     def args(v, *rest):
         return (v.data, f"{file} ({v.run_id})", st.base_dir, str(store.root), *rest)
@@ -122,7 +137,8 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
             for a in range(0, n, size):
                 key = f"render:{hr[:12]}:{a}"
                 tasks.append(Task(key, render_task, args(v, a, min(a + size, n)), deps=tuple(keys[-1:]) if agc else (),
-                                  kind="render chunk", **kw))
+                                  kind="render chunk", cpus=res["cpus"],
+                                  memory_mb=res["memory_mb"] or _render_mb(v.config)))
                 keys.append(key)
             chunks[hr] = keys
         if hv not in vo_task:
