@@ -76,8 +76,9 @@ def _scenario(seed, laps=2.0, multipath=0.0):
 def test_recovers_scale_and_yaw_and_beats_paper_velocity_case():
     """Scale 0.5, yaw 8 deg, scale drift 2e-4/m, GPS every 50 frames (sigma 1 m), two laps."""
     gt, truth, inp = _scenario(0)
+    # the yaw checked is the correction of a known initial orientation (the first pose): orientation0 explicit
     aware = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
-                                params={"sigma_vo": 0.1}), inp)
+                                params={"sigma_vo": 0.1, "orientation0": "first_pose"}), inp)
     paper = run_case(paper_case("vo-velocity", gps_period_frames=50), inp)
     n = len(gt)
     late = slice(n // 2, None)  # second lap: the path has turned four times

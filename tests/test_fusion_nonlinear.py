@@ -191,8 +191,9 @@ def test_turning_vehicle_aware_models_recover_scale_and_track():
     fx = simulate_gnss(gt, GnssConfig(period_frames=25, sigma_h_m=1.0, sigma_v_m=1.0), rng=np.random.default_rng(1))
     inp = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T_vo, gt=gt)
     for m in ("ctrv_ukf", "ca_ekf"):  # (ctrv_ekf and ca_ukf behave the same; see benchmarks/fusion_beyond.py)
+        # the yaw checked is the correction of a known initial orientation (the first pose): orientation0 explicit
         r = run_case(FusionCase("c", method=m, gps="xy", vo="velocity", gps_period_frames=25,
-                                params={"aware": True, "sigma_vo": 0.1}), inp)
+                                params={"aware": True, "sigma_vo": 0.1, "orientation0": "first_pose"}), inp)
         rm = r.rmse(gt)
         print(m, rm.round(3), r.extras["scale_final"], r.extras["yaw_final_deg"])
         assert rm[0] < 1.0 and rm[1] < 1.0

@@ -70,9 +70,11 @@ def test_batch_reference_beats_forward_filter():
     fx = simulate_gnss(gt, GnssConfig(period_frames=25, sigma_h_m=1.0, sigma_v_m=1.0), rng=np.random.default_rng(4))
     inp = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T_vo, gt=gt)
     kw = dict(gps="xy", vo="velocity", gps_period_frames=25)
-    ekf = run_case(FusionCase("e", method="aware_ekf", params={"sigma_vo": 0.1}, **kw), inp)
-    pg = run_case(FusionCase("p", method="posegraph", **kw), inp)
-    win = run_case(FusionCase("w", method="posegraph_window", params={"window_s": 20.0}, **kw), inp)
+    # the yaw checked is the correction of a known initial orientation (the first pose): orientation0 explicit
+    o0 = {"orientation0": "first_pose"}
+    ekf = run_case(FusionCase("e", method="aware_ekf", params={"sigma_vo": 0.1, **o0}, **kw), inp)
+    pg = run_case(FusionCase("p", method="posegraph", params=o0, **kw), inp)
+    win = run_case(FusionCase("w", method="posegraph_window", params={"window_s": 20.0, **o0}, **kw), inp)
     e_ekf, e_pg, e_win = (float(np.hypot(*r.rmse(gt)[:2])) for r in (ekf, pg, win))
     print(f"rmse_xy forward EKF {e_ekf:.3f}, batch pose graph {e_pg:.3f}, sliding window {e_win:.3f}; "
           f"scale {pg.extras['scale_final']:.4f} (true {truth['scale'][-1]:.4f}), yaw {pg.extras['yaw_final_deg']:.2f}")

@@ -67,6 +67,8 @@ CASES = [
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_each_filter_equals_the_filter_on_the_correct_placement(scene, case):
     gt, fixes, T, seg = scene
+    if case.method != "paper_kf":  # the placement is the thing tested: the first segment's known (first_pose)
+        case = case.replace(params={**case.params, "orientation0": "first_pose"})
     a = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt, vo_placement="oracle")
     # the correct placement given another way: VO frames in world axes, placed by a translation only
     Tb = _rotated_into_world(gt, T)
@@ -178,6 +180,55 @@ def test_initial_orientation_from_vo_and_gnss_needs_no_ground_truth():
     res = run_case(case, blind)
     err = res.positions_world[:, :2] - gt.positions[:, :2]
     assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.8
-    assert res.meta["oracle"] == []
+    assert res.meta["oracle"] == [] and res.meta["orientation0"]["heading_source"] == "vo+gnss"
+    default = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity"), blind)  # the default
+    np.testing.assert_allclose(default.positions_world, res.positions_world, atol=1e-12)
     with pytest.raises(FusionError, match="T_world_cam0"):
-        run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity"), blind)
+        run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity",
+                            params={"orientation0": "first_pose"}), blind)
+
+
+def _short_segments_scene(segments):
+    gt = loop([[0, 0], [15, 0], [15, 10], [0, 10]], speed_mps=4.0, corner_radius_m=3.0, n_frames=330, pitch_deg=-4.0)
+    T = np.full((len(gt), 4, 4), np.nan)
+    seg = np.full(len(gt), -1)
+    for j, (a, b, s) in enumerate(segments):
+        Tj = geo.invert(gt.T_world_cam[a]) @ gt.T_world_cam[a:b]
+        Tj[:, :3, 3] *= s
+        T[a:b], seg[a:b] = Tj, j
+    fixes = simulate_gnss(gt, GnssConfig(sigma_h_m=0.8, sigma_v_m=1.2, period_frames=5), rng=np.random.default_rng(4))
+    return gt, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
+
+
+VO_FRAME_CASES = [c for c in CASES if c.method != "paper_kf"]
+#: one of each VO-frame filter family (aware EKF velocity/position, nonlinear EKF, particle), to keep tests quick
+QUICK_CASES = [c for c in VO_FRAME_CASES if c.name in ("aware", "aware-pos", "ca", "pf")]
+
+
+def test_initial_orientation_defaults_to_no_ground_truth_and_first_pose_is_labelled_oracle(scene):
+    gt, fixes, T, seg = scene
+    inp = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
+    for case in QUICK_CASES:
+        d = run_case(case, inp)
+        o = run_case(case.replace(params={"orientation0": "first_pose"}), inp)
+        assert d.meta["orientation0"]["orientation0"] == "gnss" and d.meta["oracle"] == [], case.name
+        assert any("orientation0='first_pose'" in u for u in o.meta["oracle"]), case.name
+        assert np.all(np.isfinite(d.positions_world)), case.name
+        rms = np.sqrt(np.mean(np.sum(d.position_errors(gt)[:, :2] ** 2, axis=1)))
+        assert rms < 1.5, (case.name, rms)
+
+
+@pytest.mark.parametrize("segments", [
+    [(0, 4, 0.5), (6, 200, 2.0), (200, 330, 1.3)],  # a first segment of 4 frames (0.5 m): no VO+GNSS fit
+    [(0, 40, 0.5), (40, 200, 2.0), (200, 330, 1.3)],  # 40 frames (5.5 m, < 20 m): the short fit, wider prior
+    [(0, 200, 0.5), (201, 206, 2.0), (206, 330, 1.3)],  # a restart segment of 5 frames in the middle
+], ids=["first-4-frames", "first-5m", "middle-5-frames"])
+def test_short_segments_break_no_vo_frame_filter(segments):
+    gt, inp = _short_segments_scene(segments)
+    for case in QUICK_CASES:
+        r = run_case(case, inp)
+        assert np.all(np.isfinite(r.positions_world)), case.name
+        assert r.meta["orientation0"]["orientation0"] == "gnss" and r.meta["oracle"] == [], case.name
+        rms = np.sqrt(np.mean(np.sum(r.position_errors(gt)[:, :2] ** 2, axis=1)))
+        print(case.name, r.meta["orientation0"].get("heading_source"), round(float(rms), 3))
+        assert rms < 1.5, (case.name, rms)

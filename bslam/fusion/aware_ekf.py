@@ -898,10 +898,12 @@ def fusion_arrays(inputs, case) -> dict:
     """Plain arrays for :func:`run_aware_ekf` from :class:`~bslam.fusion.base.FusionInputs` and a case.
 
     The first VO segment's orientation in the world (the prior ``R0`` of the rotation states) comes
-    from ``case.params["orientation0"]``: ``"first_pose"`` (default: the first ground-truth pose, as the
-    paper places its VO) or ``"gnss"`` (no ground truth: a level camera with the heading of the first
-    VO+GNSS alignment over ``orientation0_min_dist_m`` (20) metres,
-    :func:`bslam.fusion.inputs.initial_vo_orientation`).
+    from ``case.params["orientation0"]``: ``"gnss"`` (default; no ground truth: a level camera with the
+    heading of the first VO+GNSS alignment over ``orientation0_min_dist_m`` (20) metres, or, where the
+    first segment is shorter, a wider heading prior, :func:`bslam.fusion.inputs.initial_vo_orientation`)
+    or ``"first_pose"`` (the first ground-truth pose, as the paper places its VO; results are labelled
+    ``oracle``). ``"orientation0"`` of the result says which, with the heading source and its prior std
+    (``sigma_heading_deg``; None: the filter's own), applied with :func:`widen_heading_prior`.
     """
     from bslam.fusion.inputs import with_initial_orientation
 
@@ -911,7 +913,7 @@ def fusion_arrays(inputs, case) -> dict:
         raise FusionError(f"case {case.name!r}: the aware EKF needs GNSS fixes")
     info = {"orientation0": "none (no VO pose)"}
     if inputs.vo_valid.any() and not (case.vo == "none" and case.params.get("orientation0") is None):
-        inputs, info = with_initial_orientation(inputs, case.params.get("orientation0", "first_pose"),
+        inputs, info = with_initial_orientation(inputs, case.params.get("orientation0", "gnss"),
                                                 float(case.params.get("orientation0_min_dist_m", 20.0)))
     if inputs.T_world_cam0 is None:
         raise FusionError(f"case {case.name!r}: T_world_cam0 (or gt) is needed for the prior VO orientation R0 "
@@ -932,16 +934,27 @@ def fusion_arrays(inputs, case) -> dict:
             "R_world_vo0": np.array(segs[0].world_from_vo.R) if segs else np.eye(3), "orientation0": info}
 
 
+def widen_heading_prior(config, orientation0: dict, field_name: str):
+    """``config`` with its heading prior std ``field_name`` [deg] raised to ``orientation0["sigma_heading_deg"]``
+    (the std of a heading taken from a short VO+GNSS fit or the GNSS motion; see
+    :func:`bslam.fusion.inputs.initial_vo_orientation`), unchanged when that is None or smaller."""
+    sig = (orientation0 or {}).get("sigma_heading_deg")
+    if sig is None or getattr(config, field_name) >= sig:
+        return config
+    return replace(config, **{field_name: float(sig)})
+
+
 def velocity_model_inputs(inputs, case, config, sigma_gps=None):
     """Shared set-up of the VO-velocity-driven filters (nonlinear EKF/UKF, particle filter).
 
     Returns ``(arrays, vo_pos, config, gnss_cov)``: the :func:`fusion_arrays`, VO positions (all NaN
     when ``case.vo == "none"``), ``config`` started from ground truth when ``case.initialized``
-    (fields ``p0``, ``v0``), and the GNSS covariance (reported, or ``sigma_gps`` [m] when given).
+    (fields ``p0``, ``v0``; ``sigma_dpsi0_deg`` widened by :func:`widen_heading_prior`), and the GNSS covariance (reported, or ``sigma_gps`` [m] when given).
     """
     from dataclasses import replace
 
     a = fusion_arrays(inputs, case)
+    config = widen_heading_prior(config, a["orientation0"], "sigma_dpsi0_deg")
     vo = a["vo_pos"] if case.vo == "velocity" else np.full_like(a["vo_pos"], np.nan)
     if case.initialized:
         config = replace(config, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
@@ -1020,7 +1033,7 @@ class AwareEKFMethod:
 
     def run(self, inputs, smooth: bool = False):
         a = fusion_arrays(inputs, self.case)
-        cfg = self.config
+        cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_rot0_deg")
         if self.case.initialized:
             if inputs.gt is None:
                 raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")
@@ -1037,6 +1050,7 @@ class AwareEKFMethod:
         out = to_fusion_result(res, method, self.case.name)
         out.extras["R_world_vo"] = out.extras["R_world_vo"] @ a["R_world_vo_prior"]  # last segment's VO frame
         out.extras["vo_restarts"] = int(inputs.n_vo_restarts)
+        out.meta["orientation0"] = a["orientation0"]
         return out
 
 

@@ -643,20 +643,24 @@ def run_case(case: FusionCase, inputs: FusionInputs) -> FusionResult:
     res.method = res.method or case.method
     res.case = case.name
     res.meta.setdefault("case", case.to_dict())
-    res.meta["oracle"] = oracle_uses(case, inputs)
+    res.meta["oracle"] = oracle_uses(case, inputs, res)
     return res
 
 
-def oracle_uses(case: FusionCase, inputs: FusionInputs) -> list[str]:
+def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | None = None) -> list[str]:
     """What ground truth beyond the first pose ``case`` uses on ``inputs`` (empty: none).
 
     Such a result is labelled ``oracle`` (summary, metrics, plots, recording): it is no achievable
     number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``),
-    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation. (The first pose,
-    which places the first VO segment and the VO-frame filters' default initial orientation
-    ``orientation0="first_pose"``, is not counted.)
+    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation, and a VO-frame
+    filter (aware EKF, nonlinear, particle, pose graph; ``result.meta["orientation0"]``) whose initial
+    VO orientation is the first ground-truth pose (``orientation0="first_pose"``; the default
+    ``"gnss"`` uses none). (The first pose placing the paper KF's VO, as the paper does, is not counted.)
     """
     out = []
+    o0 = (result.meta.get("orientation0") if result is not None else None) or {}
+    if isinstance(o0, dict) and o0.get("orientation0") == "first_pose":
+        out.append("initial VO orientation from the first ground-truth pose (orientation0='first_pose')")
     if case.vo != "none" and inputs.has_vo and inputs.vo_placement == "oracle" and inputs.n_vo_restarts:
         out.append("VO segments after a restart placed at ground truth")
     if case.method.startswith("paper_kf"):

@@ -44,9 +44,9 @@ __all__ = [
     "with_initial_orientation",
 ]
 
-#: How the VO-frame filters get the first VO segment's orientation in the world: ``"first_pose"`` (the
-#: first ground-truth pose, as the paper places its VO; the default) or ``"gnss"`` (no ground truth at
-#: all: a level camera, heading from the first VO+GNSS alignment)
+#: How the VO-frame filters get the first VO segment's orientation in the world: ``"gnss"`` (the
+#: default; no ground truth at all: a level camera, heading from the first VO+GNSS alignment, see
+#: :func:`initial_vo_orientation`) or ``"first_pose"`` (the first ground-truth pose; labelled ``oracle``)
 ORIENTATION0 = ("first_pose", "gnss")
 
 #: ``R_world_cam`` of a level CV camera (x right, y down, z forward) looking along world +x
@@ -220,11 +220,24 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     """Orientation ``R_world_vo (3,3)`` of the first VO segment's frame from VO and GNSS alone (no ground truth).
 
     The VO frame is its first camera's frame; the camera is taken as level (its tilt is what a mounting
-    calibration gives; the scale/rotation-aware filters refine the rest). The heading comes from the
-    first VO+GNSS alignment: a position + yaw + scale fit (Umeyama) of the level-rotated VO positions to
-    the fixes of the segment's first frames, until the fixes span ``min_dist_m`` metres (horizontal).
-    It therefore looks ahead over that stretch of GNSS and VO (a real system starts its filter there).
-    Raises :class:`~bslam.errors.FusionError` when the GNSS never moves that far within the segment.
+    calibration gives; the scale/rotation-aware filters refine the rest). The heading, in this order of
+    preference (``info["heading_source"]``):
+
+    * ``"vo+gnss"``: the first VO+GNSS alignment, a position + yaw + scale fit (Umeyama) of the
+      level-rotated VO positions to the fixes of the segment's first frames, until the fixes span
+      ``min_dist_m`` metres (horizontal); ``info["sigma_heading_deg"]`` is None (the filters' own prior
+      std of the heading applies),
+    * ``"vo+gnss (short)"``: the first segment's fixes never span ``min_dist_m`` (a VO that loses track
+      early) but span at least 3 fix sigmas: the same fit over all of its frames, with a prior heading
+      std ``degrees(atan(3 sigma_h / span))`` (at least 10 deg),
+    * ``"gnss motion"``: the heading of the first GNSS motion over ``min_dist_m`` (from the first VO
+      frame on, whatever the VO does), the camera looking along the direction of travel (a forward
+      vehicle camera), prior std 30 deg,
+    * ``"none"``: the GNSS never moves 3 fix sigmas: heading along world +x with prior std 180 deg
+      (the heading is unobservable then; the filters run on GNSS until it is).
+
+    Each looks ahead over at most that first stretch of GNSS and VO (a real system starts its filter
+    there). Raises :class:`~bslam.errors.FusionError` only without VO poses or GNSS fixes.
     """
     from bslam import geometry as geo
     from bslam.errors import FusionError
@@ -232,21 +245,51 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     if not (inputs.has_vo and inputs.vo_valid.any()) or inputs.gnss is None or len(inputs.gnss) == 0:
         raise FusionError("initial VO orientation: needs VO poses and GNSS fixes (or orientation0='first_pose')")
     seg = np.asarray(inputs.vo_segment)
-    frames0 = np.flatnonzero(seg == seg[np.flatnonzero(seg >= 0)[0]])  # the first segment in time
+    k_first = int(np.flatnonzero(seg >= 0)[0])
+    frames0 = np.flatnonzero(seg == seg[k_first])  # the first segment in time
     gidx = inputs.gnss_frame_index()
+    have = np.flatnonzero(gidx >= 0)
+    if len(have) == 0:
+        raise FusionError("initial VO orientation: no GNSS fix falls on the frames (or orientation0='first_pose')")
+    cov = inputs.gnss.cov[gidx[have]]
+    sigma_h = float(np.median(np.sqrt(np.maximum(0.5 * (cov[:, 0, 0] + cov[:, 1, 1]), 1e-12))))
+    min_span = 3.0 * sigma_h
+
+    def fit(use):
+        src = inputs.vo_positions()[use] @ R_WORLD_CAM_LEVEL.T
+        sim = geo.umeyama(src, inputs.gnss.enu[gidx[use]], with_scale=True, yaw_only=True)
+        return sim.R @ R_WORLD_CAM_LEVEL
+
     f = frames0[gidx[frames0] >= 0]
-    if len(f) >= 2:
-        g = inputs.gnss.enu[gidx[f]]
-        far = np.flatnonzero(np.linalg.norm(g[:, :2] - g[0, :2], axis=1) >= min_dist_m)
-    if len(f) < 2 or len(far) == 0:
-        raise FusionError(f"initial VO orientation: the GNSS fixes of the first VO segment never span {min_dist_m:g} m "
-                          "(use a shorter orientation0_min_dist_m, or orientation0='first_pose')")
-    use = f[: far[0] + 1]
-    src = inputs.vo_positions()[use] @ R_WORLD_CAM_LEVEL.T
-    sim = geo.umeyama(src, inputs.gnss.enu[gidx[use]], with_scale=True, yaw_only=True)
-    R0 = sim.R @ R_WORLD_CAM_LEVEL
+    span = np.linalg.norm(inputs.gnss.enu[gidx[f], :2] - inputs.gnss.enu[gidx[f[0]], :2], axis=1) if len(f) else []
+    far = np.flatnonzero(np.asarray(span) >= min_dist_m)
+    sigma = None
+    if len(far):
+        use = f[: far[0] + 1]
+        R0, source = fit(use), "vo+gnss"
+    elif len(f) >= 3 and np.max(span) >= min_span:
+        use = f
+        R0, source = fit(use), "vo+gnss (short)"
+        sigma = max(10.0, float(np.degrees(np.arctan2(3.0 * sigma_h, np.max(span)))))
+    else:  # the first segment is too short for a fit: the first GNSS motion from its first frame on
+        g_after = have[have >= k_first]
+        if len(g_after) == 0:
+            g_after = have
+        e = inputs.gnss.enu[gidx[g_after], :2]
+        d = np.linalg.norm(e - e[0], axis=1)
+        far = np.flatnonzero(d >= min_dist_m)
+        j = int(far[0]) if len(far) else int(np.argmax(d))
+        if d[j] >= min_span:
+            yaw = float(np.arctan2(*(e[j] - e[0])[::-1]))
+            source, sigma = "gnss motion", 30.0
+        else:
+            yaw, source, sigma = 0.0, "none", 180.0
+        use = g_after[: j + 1]
+        c, sn = np.cos(yaw), np.sin(yaw)
+        R0 = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ R_WORLD_CAM_LEVEL
     return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)),
-                "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2])))}
+                "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2]))), "heading_source": source,
+                "sigma_heading_deg": sigma}
 
 
 def with_initial_orientation(inputs, mode: str = "gnss", min_dist_m: float = 20.0):

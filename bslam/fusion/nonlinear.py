@@ -693,7 +693,8 @@ class NonlinearMethod:
         return FusionResult(
             t_s=r.t_s, state=r.x, covariance=r.P, state_names=r.names, positions_world=r.positions,
             position_covariance=r.position_cov, velocities_world=r.velocities, updates=rec.finish(),
-            method=name, case=self.case.name, extras=extras, meta={"config": repr(cfg)},
+            method=name, case=self.case.name, extras=extras,
+            meta={"config": repr(cfg), "orientation0": a["orientation0"]},
         )
 
 

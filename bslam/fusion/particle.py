@@ -375,7 +375,7 @@ class ParticleMethod:
         return FusionResult(
             t_s=r.t_s, state=r.x, covariance=r.P, state_names=r.names, positions_world=r.positions,
             position_covariance=r.position_cov, updates=rec.finish(), method="particle", case=self.case.name,
-            extras=extras, meta={"config": repr(cfg), "seed": self.seed},
+            extras=extras, meta={"config": repr(cfg), "seed": self.seed, "orientation0": a["orientation0"]},
         )
 
 

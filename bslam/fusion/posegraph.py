@@ -368,19 +368,20 @@ class PoseGraphMethod:
         self.case = case
 
     def run(self, inputs: FusionInputs) -> FusionResult:
-        from bslam.fusion.aware_ekf import fusion_arrays
+        from bslam.fusion.aware_ekf import fusion_arrays, widen_heading_prior
 
         if inputs.has_vo and inputs.n_vo_restarts:
             raise FusionError(f"case {self.case.name!r}: the pose graph has one heading correction per window and "
                               f"does not handle VO restarts yet ({inputs.n_vo_restarts} in this input); use a filter "
                               "(aware_ekf, nonlinear, particle, paper_kf)")
         a = fusion_arrays(inputs, self.case)
+        cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_psi0_deg")
         cov = a["gnss_cov"] if self.sigma_gps is None else float(self.sigma_gps)
         if self.window:
-            r = sliding_window_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], self.config,
+            r = sliding_window_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], cfg,
                                           self.window_s)
         else:
-            r = solve_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], self.config)
+            r = solve_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], cfg)
         N = len(r.t_s)
         state = np.column_stack([r.positions, np.log(r.scale), np.radians(r.yaw_deg)])
         cov_unknown = np.full((N, 5, 5), np.nan)
@@ -391,7 +392,8 @@ class PoseGraphMethod:
             extras={"scale": r.scale, "yaw_deg": r.yaw_deg, "scale_final": float(r.scale[-1]),
                     "yaw_final_deg": float(r.yaw_deg[-1]), "n_solves": r.n_solves, "time_s": r.time_s,
                     "time_per_step_s": r.time_s / N},
-            meta={"config": repr(self.config), "window_s": self.window_s if self.window else None},
+            meta={"config": repr(cfg), "window_s": self.window_s if self.window else None,
+                  "orientation0": a["orientation0"]},
         )
 
 
