@@ -10,9 +10,11 @@ frames. Each row runs it from an empty study folder:
   (``ray.cluster_utils.Cluster``, the processes ``ray start`` runs; loopback only), when Ray is installed;
 * ``rerun (local x2)``: the study again on the finished folder (every stage from the store).
 
-Columns: wall time [s], speed-up against ``local x1``, per-task overhead ``(wall - bare loop) / tasks`` [s]
-(for the executors on one worker: local x1 and, as two nodes share this machine's cores, Ray), Ray's wall
-against the local pool's, and the cache: stages run / reused and frames rendered. Targets: local x2 >= 1.7 x
+Columns: wall time of the whole study [s], of its tasks alone [s] (``StudyResult.tasks_wall_s``: without the
+planning, tables, plots and recording, which the bare loop does not do), speed-up of the task time against
+``local x1``, per-task overhead ``(tasks wall - bare loop) / tasks`` [s] (on one worker: local x1; and Ray, whose
+two nodes share this machine's cores), Ray's task time against the local pool's, and the cache: stages run /
+reused and frames rendered. Targets: local x2 >= 1.7 x
 local x1 on a machine with 2 free cores; Ray's overhead <= 10 % of the local pool's wall time.
 """
 
@@ -94,12 +96,12 @@ def main(argv=None) -> int:
     try:
         d = _study(root / "bare", a.frames, w, h, a.chunk)
         wall, n_tasks = _bare(d)
-        rows.append(("bare loop", wall, None, None))
+        rows.append(("bare loop", wall, None, wall))
         for name, kw in (("local x1", {"workers": 1}), ("local x2", {"workers": 2})):
             d = _study(root / name.replace(" ", "_"), a.frames, w, h, a.chunk)
             t0 = time.perf_counter()
             res = run_study(d, verbose=False, **kw)
-            rows.append((name, time.perf_counter() - t0, res, kw))
+            rows.append((name, time.perf_counter() - t0, res, res.tasks_wall_s))
         try:
             import ray  # noqa: F401
 
@@ -115,32 +117,32 @@ def main(argv=None) -> int:
                 d = _study(root / "ray", a.frames, w, h, a.chunk)
                 t0 = time.perf_counter()
                 res = run_study(d, executor=RayExecutor(workers=2, address=c.address), verbose=False)
-                rows.append(("ray 2 nodes", time.perf_counter() - t0, res, None))
+                rows.append(("ray 2 nodes", time.perf_counter() - t0, res, res.tasks_wall_s))
                 ray.shutdown()
             finally:
                 c.shutdown()
         d = _study(root / "local_x2", a.frames, w, h, a.chunk)
         t0 = time.perf_counter()
         res = run_study(d, workers=2, verbose=False)
-        rows.append(("rerun (local x2)", time.perf_counter() - t0, res, None))
+        rows.append(("rerun (local x2)", time.perf_counter() - t0, res, res.tasks_wall_s))
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
     bare = rows[0][1]
-    one = next(r[1] for r in rows if r[0] == "local x1")
-    two = next(r[1] for r in rows if r[0] == "local x2")
+    one = next(r[3] for r in rows if r[0] == "local x1")
+    two = next(r[3] for r in rows if r[0] == "local x2")
     print(f"study: 4 variants (2 renders x {a.frames} frames at {w}x{h}, chunks of {a.chunk}), {n_tasks} tasks; "
           f"machine: {os.cpu_count()} CPUs")
-    print(f"{'run':<18} {'wall [s]':>9} {'speed-up':>9} {'overhead/task [s]':>18} {'vs local':>9} "
+    print(f"{'run':<18} {'wall [s]':>9} {'tasks [s]':>10} {'speed-up':>9} {'overhead/task [s]':>18} {'vs local':>9} "
           f"{'stages ran/reused':>18} {'frames rendered':>16}")
-    for name, wall, res, _kw in rows:
-        sp = f"{one / wall:.2f}x" if name.startswith(("local", "ray")) else ""
-        ov = f"{(wall - bare) / n_tasks:.2f}" if name in ("local x1", "ray 2 nodes") else ""
-        vs = f"{wall / two:.2f}" if name == "ray 2 nodes" else ""
+    for name, wall, res, tasks in rows:
+        sp = f"{one / tasks:.2f}x" if name.startswith(("local", "ray")) else ""
+        ov = f"{(tasks - bare) / n_tasks:.2f}" if name in ("local x1", "ray 2 nodes") else ""
+        vs = f"{tasks / two:.2f}" if name == "ray 2 nodes" else ""
         cache = f"{res.cache['stages_ran']}/{res.cache['stages_reused']}" if res is not None else ""
         fr = str(res.cache["frames_rendered"]) if res is not None else ""
-        print(f"{name:<18} {wall:9.1f} {sp:>9} {ov:>18} {vs:>9} {cache:>18} {fr:>16}")
-    print("targets: local x2 >= 1.7x local x1 (2 free cores); ray 2 nodes wall <= 1.10 x local x2")
+        print(f"{name:<18} {wall:9.1f} {tasks:10.1f} {sp:>9} {ov:>18} {vs:>9} {cache:>18} {fr:>16}")
+    print("targets: local x2 >= 1.7x local x1 (2 free cores); ray 2 nodes tasks <= 1.10 x local x2")
     return 0
 
 

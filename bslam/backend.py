@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from bslam.errors import BackendError
 
 __all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES", "is_jit_variant",
-           "register_plugin"]
+           "register_plugin", "set_thread_count"]
 
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 LLVM_SONAMES = ("libLLVM-19.so", "libLLVM-18.so", "libLLVM-17.so", "libLLVM-16.so")
@@ -181,6 +181,16 @@ def mitsuba(force: str | None = None):
 def is_jit_variant(variant: str) -> bool:
     """True for the llvm/cuda variants (which trace Python plugins into kernels; scalar ones call them per ray)."""
     return variant.startswith(("llvm_", "cuda_"))
+
+
+def set_thread_count(n: int) -> None:
+    """Use ``n`` threads in Dr.Jit's pool (renders, CPU kernels); by default it uses every core, so processes
+    that share a machine (a study's workers) each take their share instead."""
+    import drjit as dr
+
+    n = max(1, int(n))
+    if dr.thread_count() != n:
+        dr.set_thread_count(n)
 
 
 _PLUGINS: dict = {}

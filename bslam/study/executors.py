@@ -56,6 +56,7 @@ class Executor:
     """Dependency-ordered execution; subclasses provide :meth:`_start`, :meth:`_submit`, :meth:`_wait`, :meth:`close`."""
 
     name = "executor"
+    died_hint = ""  #: added to the error when a task's workers died too often
 
     def __init__(self, workers: int | None = None, max_retries: int = 3):
         self.workers = int(workers or max(1, os.cpu_count() or 1))
@@ -102,7 +103,7 @@ class Executor:
                 key = running.pop(h)
                 if records[key].tries > self.max_retries:
                     raise BslamError(f"task {key!r}: its worker died {records[key].tries} times "
-                                     f"(max_retries = {self.max_retries})")
+                                     f"(max_retries = {self.max_retries}){self.died_hint}")
                 del started[key]
         return records
 
@@ -125,10 +126,17 @@ def _call(fn, args, kwargs):
     return fn(*args, **kwargs)
 
 
+def _worker_init(threads: int) -> None:
+    """A local worker's share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``)."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+
+
 class LocalExecutor(Executor):
     """A process pool on this machine (``workers`` processes, spawned)."""
 
     name = "local"
+    died_hint = ("; a Python script that runs a study must do so under if __name__ == '__main__': (the pool's "
+                 "processes are spawned and import the script)")
 
     def __init__(self, workers: int | None = None, max_retries: int = 3):
         super().__init__(workers, max_retries)
@@ -139,7 +147,9 @@ class LocalExecutor(Executor):
         from concurrent.futures import ProcessPoolExecutor
 
         if self.pool is None:
-            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+            threads = max(1, (os.cpu_count() or 1) // self.workers)  # like Ray: a worker's share of the cores
+            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                            initializer=_worker_init, initargs=(threads,))
 
     def _submit(self, task: Task):
         return self.pool.submit(_call, task.fn, task.args, task.kwargs)

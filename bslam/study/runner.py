@@ -47,8 +47,8 @@ class StudyResult:
     rows : one dict per variant (axis values, metrics' mean and spread over seeds)
     table : the Markdown table (``study.md``); csv, md, rrd : their paths; plots : PNG paths
     tasks : {task key: {kind, tries, wall_s, result}}
-    cache : {"stages_reused": n, "stages_ran": n, "frames_rendered": n, "frames_reused": n}
-    wall_s : wall time [s]
+    cache : {"stages_ran": n, "stages_reused": n, "frames_rendered": n}
+    wall_s : wall time [s]; tasks_wall_s : of it, the time the executor ran tasks (without planning and results)
     """
 
     out_dir: Path
@@ -62,6 +62,7 @@ class StudyResult:
     tasks: dict = field(default_factory=dict)
     cache: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    tasks_wall_s: float = 0.0
 
 
 def _as_study(study) -> StudyConfig:
@@ -204,6 +205,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     say(f"study {st.name!r}: {len(st.variants)} run(s) ({len(st.variants) // len(st.seeds)} variant(s) x "
         f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s) -> {out}")
     records = {}
+    t_tasks = time.perf_counter()
     try:
         for rnd in (1, 2):
             tasks = plan_tasks(st, store, hashes, rnd)
@@ -211,6 +213,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
                 records.update(ex.run(tasks, on_done=done))
     finally:
         ex.close()
+    t_tasks = time.perf_counter() - t_tasks
     tasks = {k: {"kind": r.kind, "tries": r.tries, "wall_s": round(r.wall_s, 3), "result": r.result}
              for k, r in records.items()}
     atomic_write_json(out / "study.json", {
@@ -219,7 +222,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
         "runs": [{"run_id": v.run_id, "variant": v.index, "seed": v.seed, "values": v.values,
                   "hashes": hashes[v.run_id]} for v in st.variants],
         "tasks": tasks})
-    res = StudyResult(out, st, tasks=tasks)
+    res = StudyResult(out, st, tasks=tasks, tasks_wall_s=t_tasks)
     write_results(res)
     res.wall_s = time.perf_counter() - t0
     say(f"study {st.name!r} finished in {res.wall_s:.1f} s: {res.cache}")

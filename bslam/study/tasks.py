@@ -12,6 +12,16 @@ import time
 __all__ = ["stage_task", "render_task"]
 
 
+def _threads() -> None:
+    """Let the renderer's thread pool use this worker's share of the cores (``OMP_NUM_THREADS``: set by the
+    local executor, and by Ray to a task's ``num_cpus``); without it, every worker would use all cores."""
+    n = os.environ.get("OMP_NUM_THREADS", "")
+    if n.isdigit() and int(n) > 0:
+        from bslam.backend import set_thread_count
+
+        set_thread_count(int(n))
+
+
 def _config(data: dict, file: str, base_dir: str):
     from bslam.experiment.config import experiment_from_dict
 
@@ -22,6 +32,7 @@ def stage_task(data: dict, file: str, base_dir: str, store: str, upto: str | Non
     """Run a variant's stages (up to ``upto``, all by default) in its run folder with the shared store."""
     from bslam.experiment.runner import run
 
+    _threads()
     t0 = time.perf_counter()
     res = run(_config(data, file, base_dir), store=store, upto=upto, verbose=False, progress=False)
     return {"stages": dict(res.stages), "wall_s": time.perf_counter() - t0, "pid": os.getpid()}
@@ -31,6 +42,7 @@ def render_task(data: dict, file: str, base_dir: str, store: str, start: int, st
     """Render frames ``[start, stop)`` of a variant's render into the store (resumes per frame)."""
     from bslam.experiment.runner import render_frames
 
+    _threads()
     out = render_frames(_config(data, file, base_dir), store, (start, stop))
     out["pid"] = os.getpid()
     return out
