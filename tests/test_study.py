@@ -413,3 +413,15 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
     cfg["output"] = str(tmp_path / "serial")
     run(experiment_from_dict(cfg), verbose=False, progress=False)
     assert _frames(tmp_path / "serial" / "sequence") == _frames(res.out_dir / "runs" / "v000_s0" / "sequence")
+
+
+def test_cli_study_reports_a_bad_variant_and_exits_2(tmp_path, capsys):
+    from bslam.cli import main
+    from bslam.experiment.config import to_toml
+
+    p = tmp_path / "bad.toml"
+    p.write_text(to_toml(_study(tmp_path, axes={"gnss.sigma_h_m": [1.0, -1.0]})))
+    assert main(["study", str(p), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "v001" in err and "sigma_h_m" in err, err
+    assert not (tmp_path / "study").exists()

@@ -16,6 +16,8 @@ def register(sub) -> None:
     p.add_argument("--address", default=None,
                    help="Ray cluster address ('auto', 'ray://host:10001'); without it bslam starts a local Ray "
                         "instance that listens on 127.0.0.1 only")
+    p.add_argument("--ray-dashboard", action="store_true",
+                   help="start the local Ray instance with its dashboard (on 127.0.0.1; off by default)")
     p.add_argument("--workers", type=int, default=None, help="local processes / CPUs of a local Ray instance "
                                                               "(default: this machine's CPUs)")
     p.add_argument("--force", nargs="+", default=(), metavar="STAGE", choices=STAGES,
@@ -28,7 +30,7 @@ def _run(args) -> int:
     from bslam.study import run_study
 
     res = run_study(args.study, executor=args.executor, address=args.address, workers=args.workers,
-                    force=tuple(args.force), verbose=not args.quiet)
+                    force=tuple(args.force), verbose=not args.quiet, dashboard=args.ray_dashboard)
     print()
     print(res.table)
     print(f"tables: {res.csv}, {res.md}; plots: {len(res.plots)} in {res.out_dir / 'plots'}; "

@@ -194,14 +194,17 @@ class LocalExecutor(Executor):
 RAY_LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
-def start_local_ray(num_cpus: int, **init_kwargs):
-    """``ray.init`` of a new local instance that listens on 127.0.0.1 only, without the dashboard."""
+def start_local_ray(num_cpus: int, dashboard: bool = False, **init_kwargs):
+    """``ray.init`` of a new local instance that listens on 127.0.0.1 only (the dashboard too), without the
+    dashboard unless asked."""
     os.environ.update(RAY_LOOPBACK_ENV)  # for the processes Ray starts
     import ray
     from ray._private import ray_constants
 
     ray_constants.ENABLE_RAY_CLUSTER = False  # read when Ray picks the node address (ray imported earlier)
-    return ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
+    if dashboard:
+        init_kwargs.setdefault("dashboard_host", "127.0.0.1")
+    return ray.init(num_cpus=num_cpus, include_dashboard=bool(dashboard), _node_ip_address="127.0.0.1",
                     configure_logging=False, log_to_driver=False, **init_kwargs)
 
 
@@ -226,7 +229,7 @@ class RayExecutor(Executor):
         if ray.is_initialized():
             return
         if self.address is None:
-            start_local_ray(self.workers, **({"include_dashboard": True} if self.dashboard else {}))
+            start_local_ray(self.workers, dashboard=self.dashboard)
             self._owns = True
         else:
             ray.init(address=self.address, configure_logging=False, log_to_driver=False)
@@ -265,12 +268,12 @@ class RayExecutor(Executor):
 
 
 def make_executor(name: str = "local", *, workers: int | None = None, address: str | None = None,
-                  max_retries: int = 3) -> Executor:
+                  max_retries: int = 3, dashboard: bool = False) -> Executor:
     """An executor by name: ``"local"`` or ``"ray"`` (``address``: None = a local instance, "auto", "ray://...")."""
     if name == "local":
-        if address is not None:
-            raise BslamError("--address is for the ray executor")
+        if address is not None or dashboard:
+            raise BslamError("--address and --ray-dashboard are for the ray executor")
         return LocalExecutor(workers, max_retries)
     if name == "ray":
-        return RayExecutor(workers, max_retries, address=address)
+        return RayExecutor(workers, max_retries, address=address, dashboard=dashboard)
     raise BslamError(f"unknown executor {name!r}; choose from {list(EXECUTORS)}")

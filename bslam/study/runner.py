@@ -164,7 +164,7 @@ def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
 
 
 def run_study(study, *, executor: str | Executor = "local", address: str | None = None, workers: int | None = None,
-              force=(), verbose: bool = True) -> StudyResult:
+              force=(), verbose: bool = True, dashboard: bool = False) -> StudyResult:
     """Run a study (a study TOML path, a dict or a :class:`StudyConfig`) into its folder.
 
     Parameters
@@ -174,6 +174,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     workers : local processes, or the CPUs of a local Ray instance (default: this machine's CPUs)
     force : stage names to redo once for every variant even though the store has them
     verbose : one line per finished task
+    dashboard : with ``executor="ray"`` and no address: start the local instance with its dashboard (on 127.0.0.1)
 
     Every variant is validated before anything runs (:func:`bslam.study.load_study`).
     """
@@ -190,7 +191,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     out.mkdir(parents=True, exist_ok=True)
     _force(st, store, hashes, force)
     ex = executor if isinstance(executor, Executor) else make_executor(
-        executor, workers=workers, address=address, max_retries=st.resources["max_retries"])
+        executor, workers=workers, address=address, max_retries=st.resources["max_retries"], dashboard=dashboard)
 
     def say(msg):
         if verbose:
