@@ -64,6 +64,14 @@ def test_axes_expand_as_product_or_zip_times_seeds(tmp_path):
     assert [v.labels["gnss.model"] for v in lab.variants] == ["good", "poor"]
 
 
+def test_axis_values_can_depend_on_an_environment_variable(tmp_path, monkeypatch):
+    ax = {"gnss.sigma_h_m": {"values": [1.0, 2.0], "only_if_env": ["", "BSLAM_TEST_STUDY_ENV"]}}
+    monkeypatch.delenv("BSLAM_TEST_STUDY_ENV", raising=False)
+    assert [v.data["gnss"]["sigma_h_m"] for v in study_from_dict(_study(tmp_path, axes=ax)).variants] == [1.0]
+    monkeypatch.setenv("BSLAM_TEST_STUDY_ENV", "1")
+    assert [v.data["gnss"]["sigma_h_m"] for v in study_from_dict(_study(tmp_path, axes=ax)).variants] == [1.0, 2.0]
+
+
 @pytest.mark.parametrize("over, words", [
     ({"axes": {"render": {"spps": [1, 2]}}}, ["s.toml", "render.spps", "v000"]),
     ({"axes": {"trajectory.frames": [10, -1]}}, ["s.toml", "trajectory.frames", "v001"]),
@@ -101,7 +109,7 @@ def test_base_experiment_by_path_resolves_against_the_study_file(tmp_path):
 def test_shipped_studies_load_and_the_receiver_study_renders_once():
     repo = Path(__file__).resolve().parents[1] / "experiments" / "studies"
     cam = load_study(repo / "camera_effects.toml")
-    assert len(cam.variants) == 32 and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
+    assert len(cam.variants) == 32 * (2 if os.environ.get("BSLAM_DSO_BIN") else 1) and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
     rec = load_study(repo / "gnss_receivers.toml")
     hashes = [plan_stages(v.config) for v in rec.variants]
     assert len({h["render"] for h in hashes}) == 1 and len({h["vo"] for h in hashes}) == 1

@@ -17,6 +17,8 @@ A study is a TOML file::
     "fusion.cases" = [["gps"], ["vo-velocity"]]
     # an axis whose values are tables can name them: {values = [...], labels = [...]}
     "gnss.model" = {values = [{sigma_h_m = 1.0}, {sigma_h_m = 3.0}], labels = ["good", "poor"]}
+    # a value used only when an environment variable is set ("" = always): upstream DSO with BSLAM_DSO_BIN
+    "vo.backend" = {values = ["builtin", "upstream"], only_if_env = ["", "BSLAM_DSO_BIN"]}
     # several keys that move together (one axis named "exposure"): one list of values per step
     exposure = {keys = ["effects.timing.exposure_ms", "effects.photometric.exposure_ms"], values = [[2, 2], [8, 8]]}
 
@@ -36,6 +38,7 @@ import copy
 import itertools
 import json
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,10 +136,10 @@ def _axes(tab, file: str) -> list[Axis]:
         for k, v in d.items():
             key = f"{prefix}{k}"
             if isinstance(v, dict) and isinstance(v.get("values"), list):
-                extra = sorted(set(v) - {"values", "labels", "keys"})
+                extra = sorted(set(v) - {"values", "labels", "keys", "only_if_env"})
                 if extra:
                     raise ConfigError(f"{file}: axes.{key}: unknown key(s) {extra} (an axis table has values, "
-                                      "labels, keys)")
+                                      "labels, keys, only_if_env)")
                 keys = v.get("keys", [])
                 if keys and (not isinstance(keys, list) or not all(isinstance(k, str) and k for k in keys)
                              or not all(isinstance(x, list) and len(x) == len(keys) for x in v["values"])):
@@ -147,6 +150,14 @@ def _axes(tab, file: str) -> list[Axis]:
                     labels = [_label(x) for x in v["values"]]
                 if not isinstance(labels, list) or len(labels) != len(v["values"]):
                     raise ConfigError(f"{file}: axes.{key}.labels: must be a list of {len(v['values'])} names")
+                env = v.get("only_if_env")
+                if env is not None:
+                    if not isinstance(env, list) or len(env) != len(v["values"]) or not all(isinstance(e, str) for e in env):
+                        raise ConfigError(f"{file}: axes.{key}.only_if_env: must be a list of {len(v['values'])} "
+                                          "environment variable names ('' = always)")
+                    keep = [j for j, e in enumerate(env) if not e or os.environ.get(e)]
+                    v = {"values": [v["values"][j] for j in keep]}
+                    labels = [labels[j] for j in keep]
                 out.append(Axis(key, list(v["values"]), [str(x) for x in labels], list(keys)))
             elif isinstance(v, dict):
                 walk(v, key + ".")
