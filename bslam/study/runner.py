@@ -2,7 +2,7 @@
 
 The study folder::
 
-    OUT/study.toml       the study as given (resolved paths), OUT/study.json  the plan and what ran
+    OUT/study.json       the plan (runs, axis values, stage hashes) and what each task did
     OUT/store/<stage>/<hash>/   the stage store shared by the variants (bslam.experiment.stages.StageStore)
     OUT/runs/<vNNN_sS>/  one run folder per variant and seed (render and other folders link into the store)
     OUT/study.csv, OUT/study.md, OUT/plots/*.png, OUT/study.rrd   the results (bslam.study.results)
