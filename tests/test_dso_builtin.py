@@ -276,3 +276,35 @@ def test_tracking_failure_is_detected_and_restarts(world):
     assert outs[k_bad + 1].status == FrameStatus.NOT_INITIALISED  # clean restart: bootstrapping again
     res = dso.result()
     assert res.status[k_bad] == FrameStatus.LOST and not res.has_pose[k_bad]
+
+
+def test_black_frames_with_exposure_times_are_lost_and_the_vo_restarts(world):
+    """Frames blacked out by a tiny exposure (0.001 ms, as the exposure times say) carry no texture: LOST.
+
+    With exposure times the photometric model predicts exactly such a black frame (``A ~ 1e-4``), so
+    its error is ~0 for any pose; they were reported TRACKED. The VO must lose track and restart after.
+    """
+    cam = _cam(192, 144)
+    T = np.array([make_pose(rotation_from_rotvec([0.0, 0.06 * np.sin(k / 15.0), 0.0]),
+                            [0.3 * np.sin(k / 20.0), 0.0, 0.08 * k]) for k in range(40)])
+    rng = np.random.default_rng(2)
+    dso = DSO(cam, DSOSettings(n_points=400, candidates_per_kf=400))
+    outs, k_bad = [], None
+    for k in range(len(T)):
+        if k_bad is None and sum(o.status == FrameStatus.TRACKED for o in outs) >= 3:
+            k_bad = k
+        black = k_bad is not None and k_bad <= k < k_bad + 3
+        ex = 0.001 if black else 10.0
+        img = S.render_sequence_arrays(cam, T[k:k + 1], world, gain=[ex / 10.0], noise_sigma=0.0 if black else 1.0,
+                                       rng=rng)[0]
+        outs.append(dso.track(img, k / 25.0, exposure_ms=ex))
+        if k_bad is not None and k > k_bad + 3 and outs[-1].status == FrameStatus.TRACKED:
+            break
+    assert k_bad is not None, "never tracked"
+    st = [o.status for o in outs]
+    assert st[k_bad] == FrameStatus.LOST
+    assert all(s_ != FrameStatus.TRACKED for s_ in st[k_bad:k_bad + 3])  # no pose on a black frame
+    assert st[-1] == FrameStatus.TRACKED, "did not restart after the black frames"
+    res = dso.result()
+    assert not res.has_pose[k_bad:k_bad + 3].any()
+    assert res.segment[len(outs) - 1] == res.segment[k_bad - 1] + 1  # a new segment after the restart

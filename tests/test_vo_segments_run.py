@@ -102,10 +102,10 @@ def test_rendered_street_blacked_out_in_the_middle_restarts_the_vo(tmp_path):
     d = experiment_to_dict(cfg)
     d["scene"]["name"] = "city_straight"
     d["render"].update(max_depth=2, denoise=False)
-    # frames 30-39 nearly unexposed (black); without the exposure times the VO must lose track there
+    # frames 30-39 nearly unexposed (black); the VO, given the exposure times, must lose track there
     d["effects"]["photometric"] = {"exposure_mode": "schedule", "schedule_hold_frames": 10,
                                    "exposure_schedule_ms": [10.0, 10.0, 10.0, 0.001, 10.0, 10.0, 10.0]}
-    d["vo"]["settings"] = {"preset": "default", "n_points": 800, "candidates_per_kf": 900, "use_photometric": False}
+    d["vo"]["settings"] = {"preset": "default", "n_points": 800, "candidates_per_kf": 900}
     d["fusion"].update(cases=["vo-position", "vo-velocity"], sweep_periods=[],
                        custom=[{"name": "aware", "method": "aware_ekf", "gps": "xy", "vo": "velocity"}])
     d["logging"].update(image_every=10)

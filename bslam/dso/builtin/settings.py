@@ -59,6 +59,11 @@ class DSOSettings:
     track_fail_rmse : tracking is declared lost when the final RMSE [grey levels] exceeds this.
     track_fail_inlier_fraction : ... or when fewer than this fraction of visible points are inliers.
     track_max_brightness_change : ... or when ``|log A|`` of the relative affine gain exceeds this.
+    track_min_contrast : ... or when the texture the points show in the new frame, ``A`` times the
+        median contrast (std over the pattern) of the reference points [grey levels], is below this:
+        a (nearly) black or flat frame constrains no pose. With exposure times a black frame is exactly
+        what a tiny exposure predicts (``A ~ t_new / t_ref``), so its photometric error is ~0 whatever
+        the pose; this check makes it LOST.
     rmse_hypothesis_factor : alternative motion hypotheses are tried when the constant-motion
         result's RMSE exceeds this factor times the RMSE of the previous frame.
 
@@ -135,6 +140,7 @@ class DSOSettings:
     track_fail_rmse: float = 30.0
     track_fail_inlier_fraction: float = 0.35
     track_max_brightness_change: float = 0.7
+    track_min_contrast: float = 1.0
     rmse_hypothesis_factor: float = 1.5
     kf_flow_weight: float = 1.0
     kf_flow_t_weight: float = 1.0
@@ -189,6 +195,8 @@ class DSOSettings:
                               f"{self.work_width}x{self.work_height}")
         if self.brightness not in ("auto", "free", "fixed"):
             raise ConfigError(f"brightness must be 'auto', 'free' or 'fixed', got {self.brightness!r}")
+        if not self.track_min_contrast >= 0:
+            raise ConfigError(f"track_min_contrast must be >= 0, got {self.track_min_contrast}")
         for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):
             if getattr(self, k) <= 0:
                 raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")

@@ -139,6 +139,9 @@ def track(ref: TrackRef, new_pyr, T_init, alpha_init, beta_init, s, alpha0=0.0, 
     above ``s.rmse_hypothesis_factor * last_rmse`` (or tracking failed); the lowest RMSE wins.
     """
     nlev = min(len(new_pyr), len(ref.levels))
+    # the reference points' contrast [grey levels]: times A, the texture they show in the new frame
+    vals0 = ref.levels[0][3]
+    contrast = float(np.median(np.std(vals0, axis=1))) if len(vals0) else 0.0
     best = None
     cands = [T_init, *hypotheses]
     for hi, T0 in enumerate(cands):
@@ -158,7 +161,8 @@ def track(ref: TrackRef, new_pyr, T_init, alpha_init, beta_init, s, alpha0=0.0, 
         frac = n_in / max(1, n_vis)
         rmse = rms[-1] if len(rms) == nlev else np.inf
         ok = (np.isfinite(rmse) and rmse < s.track_fail_rmse and frac >= s.track_fail_inlier_fraction
-              and n_vis >= max(20, 0.1 * ref.n) and abs(al - alpha0) < s.track_max_brightness_change)
+              and n_vis >= max(20, 0.1 * ref.n) and abs(al - alpha0) < s.track_max_brightness_change
+              and np.exp(al) * contrast >= s.track_min_contrast)  # a black / flat frame constrains no pose
         res = TrackResult(T, al, be, rmse, frac, n_vis, bool(ok), hi, rms)
         if best is None or (res.ok and (not best.ok or res.rmse < best.rmse)):
             best = res
