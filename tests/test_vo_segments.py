@@ -232,3 +232,52 @@ def test_short_segments_break_no_vo_frame_filter(segments):
         rms = np.sqrt(np.mean(np.sum(r.position_errors(gt)[:, :2] ** 2, axis=1)))
         print(case.name, r.meta["orientation0"].get("heading_source"), round(float(rms), 3))
         assert rms < 1.5, (case.name, rms)
+
+
+def test_bslam_fuse_reads_the_vo_segments_from_files(scene, tmp_path, capsys):
+    """``bslam fuse`` with a three-segment ``bslam vo`` result: the sidecar vo_frames.csv (read beside the TUM
+    file, or given with --vo-frames) makes it place each segment, as FusionInputs with the segments does."""
+    import json
+    import shutil
+
+    from bslam.cli import main
+    from bslam.dso.io import save_vo_result
+    from bslam.gnss import read_gnss_csv, write_gnss_csv
+    from bslam.trajectory import write_tum
+
+    gt, fixes, T, seg = scene
+    write_tum(tmp_path / "gt.tum", gt)
+    write_gnss_csv(tmp_path / "gnss.csv", fixes)
+    status = np.where(seg >= 0, FrameStatus.TRACKED, FrameStatus.LOST).astype(np.int8)
+    save_vo_result(VOResult(gt.t_s, T, status, np.zeros(len(gt), dtype=bool), segment=seg, backend="test"),
+                   tmp_path / "vo.tum")
+    (tmp_path / "bare").mkdir()
+    shutil.copy(tmp_path / "vo.tum", tmp_path / "bare" / "vo.tum")  # the poses alone: no sidecars
+    fx = read_gnss_csv(tmp_path / "gnss.csv")
+    want = {}
+    for pl in ("causal", "oracle"):
+        inp = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T, vo_segment=seg, gt=gt, vo_placement=pl)
+        want[pl] = run_case(paper_case("vo-velocity", gps_period_frames=5), inp).rmse(gt)
+    base = ["fuse", "--gt", str(tmp_path / "gt.tum"), "--gnss", str(tmp_path / "gnss.csv"), "--case", "vo-velocity",
+            "--gps-period-frames", "5"]
+    runs = {"auto": ["--vo", str(tmp_path / "vo.tum")],
+            "given": ["--vo", str(tmp_path / "bare" / "vo.tum"), "--vo-frames", str(tmp_path / "vo_frames.csv")],
+            "oracle": ["--vo", str(tmp_path / "vo.tum"), "--vo-placement", "oracle"],
+            "bare": ["--vo", str(tmp_path / "bare" / "vo.tum")]}
+    m = {}
+    for name, extra in runs.items():
+        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0, name
+        m[name] = json.loads((tmp_path / name / "metrics.json").read_text())
+    for name, pl in (("auto", "causal"), ("given", "causal"), ("oracle", "oracle")):
+        got = [m[name]["rmse_m"][a] for a in "xyz"]
+        np.testing.assert_allclose(got, want[pl], rtol=1e-6)  # the files keep 9 significant digits
+        assert m[name]["vo_restarts"] == 2 and m[name]["inputs"]["vo_segments"] == 3
+    assert m["oracle"]["oracle"] == ["VO segments after a restart placed at ground truth"] and m["auto"]["oracle"] == []
+    # without the frames file the restarts are invisible: one frame for all segments, a much worse result
+    one = run_case(paper_case("vo-velocity", gps_period_frames=5), FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T, gt=gt))
+    np.testing.assert_allclose([m["bare"]["rmse_m"][a] for a in "xyz"], one.rmse(gt), rtol=1e-6)
+    assert m["bare"]["vo_restarts"] == 0
+    assert m["bare"]["rmse_m"]["x"] + m["bare"]["rmse_m"]["y"] > 1.15 * (want["causal"][0] + want["causal"][1])
+    assert main(base[:5] + ["--case", "gps", "--vo-frames", str(tmp_path / "vo_frames.csv"),
+                            "--out", str(tmp_path / "x")]) == 2
+    assert "needs its VO poses" in capsys.readouterr().err

@@ -15,7 +15,15 @@ def register(sub) -> None:
                    help="ground truth, TUM or a Blender camera JSON export (defines the frames)")
     p.add_argument("--gnss", default=None, metavar="FILE",
                    help="GNSS fixes: bslam CSV or NMEA 0183 (required unless --no-gps)")
-    p.add_argument("--vo", default=None, metavar="vo.tum", help="VO poses (TUM, VO frame)")
+    p.add_argument("--vo", default=None, metavar="vo.tum",
+                   help="VO poses (TUM, VO frame); a 'bslam vo' result's vo_frames.csv/vo_meta.json beside it are "
+                        "read automatically (status, tracking segments)")
+    p.add_argument("--vo-frames", default=None, metavar="vo_frames.csv",
+                   help="the VO's frames file (frame,t_s,status,is_keyframe,segment, as 'bslam vo' writes) for a "
+                        "--vo TUM file without its sidecars: each tracking segment is placed on its own")
+    p.add_argument("--vo-placement", choices=("causal", "oracle"), default="causal",
+                   help="VO segments after a restart: chained from the previous one and re-anchored/re-opened "
+                        "by the filter (default), or at their ground-truth first poses (oracle)")
     p.add_argument("--case", required=True, choices=_CASES, help="the paper's test case")
     p.add_argument("--gps-period-frames", type=int, default=1, help="use a GPS fix every N frames (default 1)")
     p.add_argument("--initialized", action="store_true", help="start from the ground-truth state instead of 0")
@@ -95,7 +103,8 @@ def _run(args) -> int:
     m = fuse_files(args.gt, None if args.no_gps else args.gnss, args.out, case=args.case, vo_path=args.vo,
                    gps_period_frames=args.gps_period_frames, initialized=args.initialized, method=args.method,
                    gps="none" if args.no_gps else args.gps_axes, params=params, gnss_epoch=epoch, sweep_periods=periods,
-                   gnss_origin=GeodeticOrigin(*args.origin) if args.origin else None)
+                   gnss_origin=GeodeticOrigin(*args.origin) if args.origin else None, vo_frames_path=args.vo_frames,
+                   vo_placement=args.vo_placement)
     print(f"GNSS ENU origin: {m['inputs'].get('gnss_origin', '?')}")
     if args.case != "gps-period-sweep":
         r = m["rmse_m"]

@@ -141,8 +141,12 @@ def _read_frames_csv(path: Path):
     return np.array(t), np.array(st, dtype=np.int8), np.array(kf, dtype=bool), np.array(seg, dtype=np.int64)
 
 
-def load_vo_result(tum_path, verify: bool = True, frame_t_s=None) -> VOResult:
+def load_vo_result(tum_path, verify: bool = True, frame_t_s=None, frames_path=None) -> VOResult:
     """Read a result written by :func:`save_vo_result`, or a bare TUM file.
+
+    ``frames_path``: a ``*_frames.csv`` of :func:`save_vo_result` given explicitly (frame times, status,
+    keyframes, segments; e.g. renamed, or without its meta file): it is read instead of the sidecars
+    (no checksums to verify) and must list exactly the poses of ``tum_path``.
 
     ``verify`` checks the SHA-256 recorded in the meta file, so a result whose files come from
     different runs (or were cut off) raises :class:`FileFormatError` instead of loading silently.
@@ -154,6 +158,10 @@ def load_vo_result(tum_path, verify: bool = True, frame_t_s=None) -> VOResult:
     paths = sidecar_paths(tum_path)
     if not paths["tum"].exists():
         raise FileFormatError("VO result file does not exist", paths["tum"])
+    if frames_path is not None:
+        paths["frames"] = Path(frames_path)
+        meta = {"backend": "file", "meta": {"source": str(paths["tum"]), "frames": str(frames_path)}}
+        return _result_from_frames(paths, meta, frame_t_s, {})
     if not paths["meta"].exists():
         if paths["frames"].exists():
             raise FileFormatError(f"{paths['meta'].name} is missing: the result was cut off while being written; "
@@ -186,6 +194,17 @@ def load_vo_result(tum_path, verify: bool = True, frame_t_s=None) -> VOResult:
             if _sha256(p.read_bytes()) != want:
                 raise FileFormatError(f"checksum differs from {paths['meta'].name}: the files come from "
                                       "different runs or were edited; rerun the VO (or load with verify=False)", p)
+    points = {}
+    if "points" in meta.get("files", {}):
+        with np.load(paths["points"]) as z:
+            for name in z.files:
+                if not name.startswith("kf_"):
+                    raise FileFormatError(f"unexpected array {name!r}", paths["points"])
+                points[int(name[3:])] = np.array(z[name])
+    return _result_from_frames(paths, meta, frame_t_s, points)
+
+
+def _result_from_frames(paths, meta, frame_t_s, points) -> VOResult:
     t, status, kf, seg = _read_frames_csv(paths["frames"])
     if frame_t_s is not None:
         ft = np.asarray(frame_t_s, dtype=np.float64)
@@ -203,13 +222,6 @@ def load_vo_result(tum_path, verify: bool = True, frame_t_s=None) -> VOResult:
             raise FileFormatError(f"pose timestamps differ from the frame times in {paths['frames'].name}",
                                   paths["tum"])
         T[hp] = tr.T_world_cam
-    points = {}
-    if "points" in meta.get("files", {}):
-        with np.load(paths["points"]) as z:
-            for name in z.files:
-                if not name.startswith("kf_"):
-                    raise FileFormatError(f"unexpected array {name!r}", paths["points"])
-                points[int(name[3:])] = np.array(z[name])
     return VOResult(t, T, status, kf, points, seg, dict(meta.get("timings", {})), str(meta.get("backend", "")),
                     dict(meta.get("meta", {})))
 

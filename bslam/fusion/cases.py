@@ -186,9 +186,41 @@ def vo_poses_at_frames(vo_traj, t_frames, tol_s: float | None = None) -> np.ndar
     return out
 
 
+def vo_result_at_frames(vo_path, t_frames, frames_path=None, tol_s: float | None = None):
+    """A VO result file's poses and segments on the frames: ``(T_vo_cam (N,4,4), segment (N,), info)``.
+
+    ``vo_path``: a result of ``bslam vo`` (``vo.tum`` with its sidecars ``vo_frames.csv`` and
+    ``vo_meta.json``, read automatically: status and tracking segments), a TUM file with its frames
+    CSV given as ``frames_path``, or a bare TUM file (every pose TRACKED, one segment). Each VO frame
+    goes to the frame within ``tol_s`` (default a quarter frame period); frames without one get NaN
+    poses and segment -1. ``info``: ``{"vo_frames": path or None, "vo_segments": count}``.
+    """
+    from bslam.dso.io import load_vo_result, sidecar_paths
+    from bslam.trajectory import Trajectory
+
+    res = load_vo_result(vo_path, frame_t_s=None, frames_path=frames_path)
+    side = sidecar_paths(vo_path)
+    frames_src = frames_path if frames_path is not None else (side["frames"] if side["meta"].exists() else None)
+    hp = res.has_pose
+    traj = Trajectory(res.t_s[hp], res.T_vo_cam[hp]) if hp.any() else None
+    if traj is None:
+        raise InputError(f"{vo_path}: the VO result has no pose")
+    T = vo_poses_at_frames(traj, t_frames, tol_s)
+    seg = np.full(len(T), -1, dtype=np.int64)
+    t_frames = np.asarray(t_frames, dtype=np.float64)
+    k = np.clip(np.searchsorted(t_frames, traj.t_s), 0, len(t_frames) - 1)
+    k0 = np.clip(k - 1, 0, len(t_frames) - 1)
+    k = np.where(np.abs(t_frames[k0] - traj.t_s) <= np.abs(t_frames[k] - traj.t_s), k0, k)  # as vo_poses_at_frames
+    ok = np.all(np.isfinite(T[k]), axis=(1, 2))
+    seg[k[ok]] = res.segment[hp][ok]
+    return T, seg, {"vo_frames": None if frames_src is None else str(frames_src),
+                    "vo_segments": int(len(np.unique(seg[seg >= 0])))}
+
+
 def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, gps_period_frames: int = 1,
                initialized: bool = False, method: str = "paper_kf", gps: str = "xy", params=None,
-               gnss_epoch=None, gnss_origin=None, sweep_periods=SWEEP_PERIODS_FRAMES) -> dict:
+               gnss_epoch=None, gnss_origin=None, sweep_periods=SWEEP_PERIODS_FRAMES, vo_frames_path=None,
+               vo_placement: str = "causal") -> dict:
     """Fuse files and write the results into ``out_dir``; returns the metrics dict.
 
     Frames = the ground-truth poses (TUM). ``gnss_path`` None = GPS off (needs ``gps="none"``).
@@ -196,7 +228,9 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
     ground truth's world: NMEA positions are converted at ``gnss_origin``, default bslam's
     :data:`~bslam.gnss.fixes.DEFAULT_ORIGIN`, the one ``bslam gnss`` uses; NMEA times are relative
     to ``gnss_epoch``, default bslam's writer epoch).
-    VO from a TUM file in the VO frame (poses matched to frames by time).
+    VO from a TUM file in the VO frame (poses matched to frames by time), with its tracking segments
+    when it is a ``bslam vo`` result (sidecar ``vo_frames.csv``) or ``vo_frames_path`` is given
+    (:func:`vo_result_at_frames`); the segments are placed by :class:`FusionInputs` (``vo_placement``).
 
     Writes ``estimate.tum`` (positions; orientation is not estimated and written as identity),
     ``estimate.csv`` (state, position covariance, velocity variances, error vs ground truth,
@@ -208,7 +242,7 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
     from bslam.gnss.fixes import DEFAULT_ORIGIN
     from bslam.gnss.io import DEFAULT_EPOCH, describe_origin
     from bslam.gnss.pipeline import read_gnss_file
-    from bslam.trajectory import Trajectory, read_trajectory, read_tum, write_tum
+    from bslam.trajectory import Trajectory, read_trajectory, write_tum
 
     out_dir = check_output_dir(out_dir, "fusion output folder")  # before any work
     gt = read_trajectory(gt_path)  # TUM or Blender camera JSON
@@ -216,12 +250,15 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
         raise InputError(f"fuse: GNSS fixes are needed for gps={gps!r} (give a GNSS file, or gps='none': GPS off)")
     fixes = None if gnss_path is None else read_gnss_file(gnss_path, epoch=gnss_epoch or DEFAULT_EPOCH,
                                                           origin=gnss_origin, nmea_origin=DEFAULT_ORIGIN)
-    T_vo = None
+    T_vo = seg = None
+    vo_info = {}
     if vo_path is not None:
-        T_vo = vo_poses_at_frames(read_tum(vo_path), gt.t_s)
-    inputs = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt,
+        T_vo, seg, vo_info = vo_result_at_frames(vo_path, gt.t_s, vo_frames_path)
+    elif vo_frames_path is not None:
+        raise InputError(f"fuse: a VO frames file ({vo_frames_path}) needs its VO poses (vo_path)")
+    inputs = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt, vo_segment=seg, vo_placement=vo_placement,
                           meta={"gt": str(gt_path), "gnss": str(gnss_path) if gnss_path is not None else None,
-                                "vo": str(vo_path) if vo_path else None,
+                                "vo": str(vo_path) if vo_path else None, **vo_info,
                                 "gnss_origin": describe_origin(fixes) if fixes is not None else None})
     params = dict(params or {})
     if case == "gps-period-sweep":
@@ -244,6 +281,10 @@ def fuse_files(gt_path, gnss_path, out_dir, *, case: str = "gps", vo_path=None, 
     metrics = res.metrics(inputs, axes=axes)
     metrics["inputs"] = inputs.meta
     metrics["case_config"] = fc.to_dict()
+    metrics["oracle"] = list(res.meta.get("oracle", []))
+    if inputs.has_vo:
+        metrics["vo_restarts"] = int(inputs.n_vo_restarts)
+        metrics["vo_placement"] = inputs.vo_placement
     metrics.update({k: v for k, v in res.extras.items() if k == "alignment"})
     n = len(res)
     est = Trajectory(res.t_s, make_pose(np.broadcast_to(np.eye(3), (n, 3, 3)), res.positions_world),
