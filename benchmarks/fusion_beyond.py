@@ -16,7 +16,7 @@ the filters using x, y only (as the paper). Scenarios:
 * ``loop+restart``: the loop with two VO restarts (at 1/3 and 2/3 of the run, 10 frames lost before each):
   every segment in its own frame (its first camera) and scale (x1, x1.6, x0.7); the filters see the
   segments (placed causally); the scale error is against the last segment's scale. (Code without
-  segment support sees one VO frame with jumps.) The pose graph refuses restarts (no row).
+  segment support sees one VO frame with jumps.) The pose graph has one heading and scale per segment.
 
 Methods: the paper's KF case (4) (VO velocity rotated by the first camera, not scaled) forward and
 RTS-smoothed, the aware EKF (yaw; gated with a 99.9 % chi-square gate where outliers are on) forward
@@ -133,8 +133,6 @@ def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straigh
                     continue
                 c0 = time.process_time()
                 case = make(int(period))
-                if sc.endswith("+restart") and case.method.startswith("posegraph"):
-                    continue  # refuses VO restarts (one heading per window)
                 res = run_case(case, inp)
                 cpu = time.process_time() - c0
                 r = res.rmse(gt)

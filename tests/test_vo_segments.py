@@ -61,6 +61,7 @@ CASES = [
     FusionCase("ctrv", method="ctrv_ukf", gps="xy", vo="velocity", params={"aware": True, "sigma_gps_m": 0.8}),
     FusionCase("ca", method="ca_ekf", gps="xy", vo="velocity", params={"aware": True, "sigma_gps_m": 0.8}),
     FusionCase("pf", method="particle", gps="xy", vo="velocity", params={"n_particles": 300, "sigma_gps_m": 0.8}),
+    FusionCase("pg", method="posegraph", gps="xy", vo="velocity", gps_period_frames=10, params={"sigma_gps_m": 0.8}),
 ]
 
 
@@ -155,12 +156,31 @@ def test_paper_kf_vo_position_reanchors_causal_segments(scene):
         run_case(paper_case("vo-position", gps_period_frames=5, method="paper_kf_numpy"), causal)
 
 
-def test_pose_graph_refuses_restarts_clearly(scene):
+def test_pose_graph_has_one_heading_and_scale_per_segment(scene):
     gt, fixes, T, seg = scene
-    inp = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
-    with pytest.raises(FusionError, match="restarts"):
-        run_case(FusionCase("pg", method="posegraph", gps="xy", vo="velocity"), inp)
+    inp = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)  # causal placement
     assert math.isfinite(inp.n_vo_restarts) and inp.n_vo_restarts == 2
+    pg = FusionCase("pg", method="posegraph", gps="xy", vo="velocity", gps_period_frames=10, params={"sigma_gps_m": 0.8})
+    res = run_case(pg, inp)
+    assert np.all(np.isfinite(res.positions_world))
+    for a, b, s in SEGMENTS:  # each segment's own scale, recovered
+        assert abs(np.median(res.extras["scale"][a:b]) / s - 1) < 0.15, (a, np.median(res.extras["scale"][a:b]), s)
+    yaw = res.extras["yaw_deg"]  # one heading per segment: constant inside, free to differ across
+    for a, b, _s in SEGMENTS:
+        assert np.ptp(yaw[a:b]) < 1e-9
+    rms = np.sqrt(np.mean(np.sum(res.position_errors(gt)[:, :2] ** 2, axis=1)))
+    # ignoring the restarts (one VO frame and scale for all) is far worse
+    one = run_case(pg, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, gt=gt))
+    rms_one = np.sqrt(np.mean(np.sum(one.position_errors(gt)[:, :2] ** 2, axis=1)))
+    print(f"pose graph rmse_xy {rms:.3f} m with segments, {rms_one:.3f} m without")
+    assert rms < 0.8 and rms_one > 4 * rms  # (GNSS sigma 0.8 m every 10 frames)
+    # the causal sliding window too (GNSS every 25 frames, to keep it quick)
+    win = run_case(FusionCase("pgw", method="posegraph_window", gps="xy", vo="velocity", gps_period_frames=25,
+                              params={"sigma_gps_m": 0.8, "window_s": 6.0}), inp)
+    assert np.all(np.isfinite(win.positions_world))
+    rms_w = np.sqrt(np.mean(np.sum(win.position_errors(gt)[:, :2] ** 2, axis=1)))
+    print(f"sliding window rmse_xy {rms_w:.3f} m")
+    assert rms_w < 2.0
 
 
 def test_initial_orientation_from_vo_and_gnss_needs_no_ground_truth():
@@ -201,8 +221,9 @@ def _short_segments_scene(segments):
 
 
 VO_FRAME_CASES = [c for c in CASES if c.method != "paper_kf"]
-#: one of each VO-frame filter family (aware EKF velocity/position, nonlinear EKF, particle), to keep tests quick
-QUICK_CASES = [c for c in VO_FRAME_CASES if c.name in ("aware", "aware-pos", "ca", "pf")]
+#: one of each VO-frame filter family (aware EKF velocity/position, nonlinear EKF, particle, pose graph), to keep
+#: tests quick
+QUICK_CASES = [c for c in VO_FRAME_CASES if c.name in ("aware", "aware-pos", "ca", "pf", "pg")]
 
 
 def test_initial_orientation_defaults_to_no_ground_truth_and_first_pose_is_labelled_oracle(scene):
@@ -225,7 +246,7 @@ def test_initial_orientation_defaults_to_no_ground_truth_and_first_pose_is_label
 ], ids=["first-4-frames", "first-5m", "middle-5-frames"])
 def test_short_segments_break_no_vo_frame_filter(segments):
     gt, inp = _short_segments_scene(segments)
-    for case in QUICK_CASES:
+    for case in QUICK_CASES[:4] if segments[1][1] - segments[1][0] < 10 else QUICK_CASES:  # (pose graph: slow there)
         r = run_case(case, inp)
         assert np.all(np.isfinite(r.positions_world)), case.name
         assert r.meta["orientation0"]["orientation0"] == "gnss" and r.meta["oracle"] == [], case.name

@@ -8,7 +8,12 @@ GNSS fix)::
 
     p_j   (3)  world position [m]
     lam_j (1)  log VO scale at the node [log(VO units / m)]
-    psi   (1)  heading correction of the VO frame, R_world_vo = Rz(psi) R0   (one per window)
+    psi   (1)  heading correction of the VO frame, R_world_vo = Rz(psi) R0   (one per window and VO segment)
+
+VO segments (a VO restart: a new frame and scale): each segment has its own heading ``psi_s`` and
+its own log-scale chain with the prior at its first node; no odometry edge and no scale walk joins
+two segments, only a weak position link ``(p_first - p_last_prev) / sigma_p0``: the GNSS places
+every segment.
 
 Residuals (whitened; ``q`` = VO positions, ``d_j = |q_{j+1} - q_j| / s_j`` the node distance, evaluated
 at the initial guess of each solve and then held fixed)::
@@ -106,60 +111,81 @@ def _chol_whiteners(covs):
     return np.linalg.inv(L)
 
 
-def _solve_nodes(frames, q, g, gc_w, axes, cfg: PoseGraphConfig, x_init, prior=None):
-    """Solve one window with nodes at ``frames``; returns (p (J,3), lam (J,), psi, cost, scipy result).
+def _solve_nodes(frames, q, g, gc_w, axes, cfg: PoseGraphConfig, x_init, prior=None, node_seg=None):
+    """Solve one window with nodes at ``frames``; returns (p (J,3), lam (J,), psi (S,), cost, scipy result).
 
-    The noise of each relative motion (it depends on the node distance) is evaluated at the initial
-    guess and held fixed during the solve, so the analytic sparse Jacobian below is exact.
+    ``node_seg (J,)``: the VO segment of each node as 0..S-1 in time order (None: one segment). Each
+    segment has its own heading ``psi_s`` (variables ``4J + s``) and a log-scale prior at its first
+    node; consecutive nodes of one segment are joined by a VO relative motion and a scale walk,
+    consecutive nodes across a boundary only by a weak position link ``(p_{j+1} - p_j) / sigma_p0``
+    (no odometry across a VO restart). The noise of each relative motion (it depends on the node
+    distance) is evaluated at the initial guess and held fixed during the solve, so the analytic
+    sparse Jacobian below is exact.
     """
     from scipy.optimize import least_squares
     from scipy.sparse import csr_matrix
 
     J = len(frames)
-    dq = np.diff(q[frames], axis=0)  # VO displacement between nodes (world-rotated VO axes)
+    seg = np.zeros(J, dtype=np.int64) if node_seg is None else np.asarray(node_seg, dtype=np.int64)
+    S = int(seg.max()) + 1 if J else 1
+    same = seg[1:] == seg[:-1]  # consecutive node pairs inside one segment
+    e = np.flatnonzero(same)  # odometry edges (node e -> e+1)
+    bnd = np.flatnonzero(~same)  # boundary pairs
+    firsts = np.concatenate([[0], bnd + 1])  # first node of each segment
+    dq = np.diff(q[frames], axis=0)[e]  # VO displacement between nodes (world-rotated VO axes)
     has_g = np.all(np.isfinite(g[frames]), axis=1)
     gi = np.nonzero(has_g)[0]
     m = len(axes)
-    nv = 4 * J + 1  # p (3J), lam (J), psi
+    nv = 4 * J + S  # p (3J), lam (J), psi (S)
     W = gc_w[frames[gi]]  # (G,m,m) whiteners
     Sel = np.eye(3)[axes]  # (m,3)
     lam_i = x_init[3 * J: 4 * J]
-    dist0 = np.linalg.norm(dq, axis=1) / np.exp(lam_i[:-1])
+    dist0 = np.linalg.norm(dq, axis=1) / np.exp(lam_i[e])
     sig = np.sqrt(2 * cfg.sigma_vo_m**2 + cfg.sigma_vo_rel**2 * dist0)  # fixed during the solve
     cs = cfg.sigma_lam_m * np.sqrt(dist0) + 1e-9
     spsi0 = math.radians(cfg.sigma_psi0_deg)
     p_anchor = x_init[0:3].copy()  # weak prior on the first node fixes the gauge of unobserved axes
+    E = len(e)
 
     def unpack(v):
-        return v[: 3 * J].reshape(J, 3), v[3 * J: 4 * J], v[4 * J]
+        return v[: 3 * J].reshape(J, 3), v[3 * J: 4 * J], v[4 * J: 4 * J + S]
+
+    def rz_e(psi):  # Rz(psi) of each edge's segment (E,3,3)
+        ps = psi[seg[e]]
+        c, sn = np.cos(ps), np.sin(ps)
+        R = np.zeros((E, 3, 3))
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -sn, sn, c, 1.0
+        return R
 
     def steps(lam, psi):
-        return (dq @ _rz(psi).T) / np.exp(lam[:-1])[:, None]  # Rz(psi) R0 dq / s
+        return np.einsum("eij,ej->ei", rz_e(psi), dq) / np.exp(lam[e])[:, None]  # Rz(psi_s) R0 dq / s
 
     def fun(v):
         p, lam, psi = unpack(v)
-        r_vo = ((p[1:] - p[:-1]) - steps(lam, psi)) / sig[:, None]
+        r_vo = ((p[e + 1] - p[e]) - steps(lam, psi)) / sig[:, None]
         r_g = np.einsum("kij,kj->ki", W, p[gi][:, axes] - g[frames[gi]][:, axes])
-        r_s = (lam[1:] - lam[:-1]) / cs
-        pri = [(lam[0] - math.log(cfg.scale0)) / cfg.sigma_lam0, (psi - math.radians(cfg.psi0_deg)) / spsi0]
+        r_s = (lam[e + 1] - lam[e]) / cs
+        r_b = (p[bnd + 1] - p[bnd]) / cfg.sigma_p0
+        pri = list((lam[firsts] - math.log(cfg.scale0)) / cfg.sigma_lam0)
+        pri += list((psi - math.radians(cfg.psi0_deg)) / spsi0)
         pri += list((p[0] - p_anchor) / cfg.sigma_p0)
         if prior is not None:
             pp, pl, ppsi, sp, sl, spsi = prior
-            pri += list((p[0] - pp) / sp) + [(lam[0] - pl) / sl, (psi - ppsi) / spsi]
-        return np.concatenate([r_vo.ravel(), r_g.ravel(), r_s, np.array(pri)])
+            pri += list((p[0] - pp) / sp) + [(lam[0] - pl) / sl, (psi[0] - ppsi) / spsi]
+        return np.concatenate([r_vo.ravel(), r_g.ravel(), r_s, r_b.ravel(), np.array(pri)])
 
     def jac(v):
         p, lam, psi = unpack(v)
         st = steps(lam, psi)
         rows, cols, vals = [], [], []
-        j = np.arange(J - 1)
+        j = np.arange(E)
         for a in range(3):  # VO residual rows 3j+a
             r = 3 * j + a
             rows += [r, r, r, r]
-            cols += [3 * (j + 1) + a, 3 * j + a, 3 * J + j, np.full(J - 1, 4 * J)]
-            dpsi = np.array([st[:, 1], -st[:, 0], np.zeros(J - 1)])[a]  # -(e_z x step)_a
+            cols += [3 * (e + 1) + a, 3 * e + a, 3 * J + e, 4 * J + seg[e]]
+            dpsi = np.array([st[:, 1], -st[:, 0], np.zeros(E)])[a]  # -(e_z x step)_a
             vals += [1.0 / sig, -1.0 / sig, st[:, a] / sig, dpsi / sig]  # d step / d lam = -step
-        base = 3 * (J - 1)
+        base = 3 * E
         for c in range(m):  # GNSS rows: W Sel
             for a in range(3):
                 coef = W[:, c, :] @ Sel[:, a]
@@ -168,13 +194,19 @@ def _solve_nodes(frames, q, g, gc_w, axes, cfg: PoseGraphConfig, x_init, prior=N
                 vals.append(coef)
         base += m * len(gi)
         rows += [base + j, base + j]
-        cols += [3 * J + j + 1, 3 * J + j]
+        cols += [3 * J + e + 1, 3 * J + e]
         vals += [1.0 / cs, -1.0 / cs]
-        base += J - 1
-        rows += [np.array([base]), np.array([base + 1]), base + 2 + np.arange(3)]
-        cols += [np.array([3 * J]), np.array([4 * J]), np.arange(3)]
-        vals += [np.array([1.0 / cfg.sigma_lam0]), np.array([1.0 / spsi0]), np.full(3, 1.0 / cfg.sigma_p0)]
-        base += 5
+        base += E
+        nb = np.arange(len(bnd))
+        for a in range(3):  # boundary links
+            rows += [base + 3 * nb + a, base + 3 * nb + a]
+            cols += [3 * (bnd + 1) + a, 3 * bnd + a]
+            vals += [np.full(len(bnd), 1.0 / cfg.sigma_p0), np.full(len(bnd), -1.0 / cfg.sigma_p0)]
+        base += 3 * len(bnd)
+        rows += [base + np.arange(S), base + S + np.arange(S), base + 2 * S + np.arange(3)]
+        cols += [3 * J + firsts, 4 * J + np.arange(S), np.arange(3)]
+        vals += [np.full(S, 1.0 / cfg.sigma_lam0), np.full(S, 1.0 / spsi0), np.full(3, 1.0 / cfg.sigma_p0)]
+        base += 2 * S + 3
         if prior is not None:
             _, _, _, sp, sl, spsi = prior
             rows += [np.array([base, base + 1, base + 2, base + 3, base + 4])]
@@ -196,62 +228,107 @@ def _solve_nodes(frames, q, g, gc_w, axes, cfg: PoseGraphConfig, x_init, prior=N
     sol = least_squares(fun, x_init, jac=jac_fn, method="trf", loss=cfg.loss, f_scale=cfg.f_scale, x_scale="jac",
                         max_nfev=cfg.max_nfev, **kw)
     p, lam, psi = unpack(sol.x)
-    return p, lam, float(psi), float(sol.cost), sol
+    return p, lam, np.array(psi), float(sol.cost), sol
 
 
-def _node_frames(vo_ok, has_fix, stride, lo, hi):
+def _node_frames(vo_ok, has_fix, stride, lo, hi, segment=None):
+    """Node frames in ``[lo, hi)``: every ``stride``-th VO frame of each segment (counted from the window
+    start), its GNSS frames and its first and last VO frames (so every segment's VO is closed)."""
     idx = np.arange(lo, hi)
     sel = idx[(vo_ok[idx] & ((idx - lo) % stride == 0)) | (vo_ok[idx] & has_fix[idx])]
-    if len(sel) == 0 or sel[-1] != hi - 1:
-        if vo_ok[hi - 1]:
-            sel = np.append(sel, hi - 1)
-    return np.unique(sel)
+    ends = []
+    if segment is not None:
+        sg = np.asarray(segment)[idx]
+        ok = vo_ok[idx] & (sg >= 0)
+        f = idx[ok]
+        if len(f):
+            ch = np.flatnonzero(sg[ok][1:] != sg[ok][:-1])
+            ends = list(f[ch]) + list(f[ch + 1])  # last of one segment, first of the next
+    if (len(sel) == 0 or sel[-1] != hi - 1) and vo_ok[hi - 1]:
+        ends.append(hi - 1)
+    return np.unique(np.concatenate([sel, np.asarray(ends, dtype=np.int64)])).astype(np.int64)
 
 
-def _init_vector(frames, q, g, cfg, p_start=None, lam_start=None, psi_start=None):
+def _node_segments(frames, segment):
+    """``(J,)`` 0..S-1 segment index of each node in time order (all 0 without ``segment``)."""
+    if segment is None:
+        return np.zeros(len(frames), dtype=np.int64)
+    sg = np.asarray(segment)[frames]
+    return np.concatenate([[0], np.cumsum(sg[1:] != sg[:-1])]).astype(np.int64)
+
+
+def _init_vector(frames, q, g, cfg, p_start=None, lam_start=None, psi_start=None, node_seg=None):
     J = len(frames)
-    lam0 = math.log(cfg.scale0) if lam_start is None else lam_start
-    psi0 = math.radians(cfg.psi0_deg) if psi_start is None else psi_start
-    s0 = math.exp(lam0)
-    if p_start is None:
-        fix = np.nonzero(np.all(np.isfinite(g[frames]), axis=1))[0]
-        p_start = g[frames[fix[0]]] if len(fix) else np.zeros(3)
-        p_start = np.nan_to_num(p_start)
-    p = p_start + (q[frames] - q[frames[0]]) @ _rz(psi0).T / s0
-    return np.concatenate([p.ravel(), np.full(J, lam0), [psi0]])
+    seg = np.zeros(J, dtype=np.int64) if node_seg is None else np.asarray(node_seg)
+    S = int(seg.max()) + 1 if J else 1
+    lam0 = math.log(cfg.scale0)
+    lam_first = lam0 if lam_start is None else lam_start
+    psi0 = math.radians(cfg.psi0_deg)
+    psi = np.full(S, psi0)
+    if psi_start is not None:  # a scalar (the first segment) or one per segment (NaN: the prior)
+        ps = np.atleast_1d(np.asarray(psi_start, dtype=np.float64))
+        psi[: len(ps)] = np.where(np.isfinite(ps), ps, psi0)[:S]
+    lam = np.full(J, lam0)
+    p = np.zeros((J, 3))
+    prev_end = None
+    for sgi in range(S):
+        nodes = np.flatnonzero(seg == sgi)
+        ls = lam_first if sgi == 0 else lam0
+        lam[nodes] = ls
+        f = frames[nodes]
+        ps = p_start if sgi == 0 else None
+        if ps is None:
+            fix = np.nonzero(np.all(np.isfinite(g[f]), axis=1))[0]
+            ps = g[f[fix[0]]] if len(fix) else (prev_end if prev_end is not None else np.zeros(3))
+            ps = np.nan_to_num(ps)
+        p[nodes] = ps + (q[f] - q[f[0]]) @ _rz(psi[sgi]).T / math.exp(ls)
+        prev_end = p[nodes[-1]]
+    return np.concatenate([p.ravel(), lam, psi])
 
 
-def _fill_frames(N, frames, p, lam, psi, q, vo_ok):
-    """Per-frame positions/log-scales: VO increments from the previous node, closed linearly onto the next."""
+def _fill_frames(N, frames, p, lam, psi, q, vo_ok, node_seg=None):
+    """Per-frame positions, log-scales and headings ``(N,3), (N,), (N,)``: VO increments from the previous
+    node, closed linearly onto the next, inside a segment; across a VO restart (no VO between the two
+    nodes) the position is interpolated linearly and scale/heading held."""
     pos = np.full((N, 3), np.nan)
     lam_f = np.full(N, np.nan)
-    Rz = _rz(psi)
+    psi_f = np.full(N, np.nan)
+    psi = np.atleast_1d(np.asarray(psi, dtype=np.float64))
+    seg = np.zeros(len(frames), dtype=np.int64) if node_seg is None else np.asarray(node_seg)
     for a in range(len(frames)):
         i = frames[a]
         pos[i] = p[a]
         lam_f[i] = lam[a]
+        psi_f[i] = psi[seg[a]]
         if a + 1 < len(frames):
             j = frames[a + 1]
             ks = np.arange(i + 1, j)
             if len(ks):
-                s = math.exp(lam[a])
-                pred = p[a] + (q[ks] - q[i]) @ Rz.T / s
-                pred_j = p[a] + (q[j] - q[i]) @ Rz.T / s
                 u = (ks - i) / (j - i)
-                pos[ks] = pred + u[:, None] * (p[a + 1] - pred_j)
-                lam_f[ks] = lam[a] + u * (lam[a + 1] - lam[a])
+                if seg[a + 1] == seg[a]:
+                    Rz = _rz(psi[seg[a]])
+                    s = math.exp(lam[a])
+                    pred = p[a] + (q[ks] - q[i]) @ Rz.T / s
+                    pred_j = p[a] + (q[j] - q[i]) @ Rz.T / s
+                    pos[ks] = pred + u[:, None] * (p[a + 1] - pred_j)
+                    lam_f[ks] = lam[a] + u * (lam[a + 1] - lam[a])
+                    gap = ~np.all(np.isfinite(pos[ks]), axis=1)  # frames without a VO pose: linear
+                    pos[ks[gap]] = p[a] + u[gap, None] * (p[a + 1] - p[a])
+                else:
+                    pos[ks] = p[a] + u[:, None] * (p[a + 1] - p[a])
+                    lam_f[ks] = lam[a]
+                psi_f[ks] = psi[seg[a]]
     # frames outside the node span: hold the nearest node
     valid = np.isfinite(pos[:, 0])
     if valid.any():
         first, last = np.argmax(valid), N - 1 - np.argmax(valid[::-1])
-        pos[:first] = pos[first]
-        lam_f[:first] = lam_f[first]
-        pos[last + 1:] = pos[last]
-        lam_f[last + 1:] = lam_f[last]
-    return pos, lam_f
+        for arr in (pos, lam_f, psi_f):
+            arr[:first] = arr[first]
+            arr[last + 1:] = arr[last]
+    return pos, lam_f, psi_f
 
 
-def _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg):
+def _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg, segment=None):
     t, vo, g, c = check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov)
     N = len(t)
     R0 = np.eye(3) if R0 is None else np.asarray(R0, dtype=np.float64)
@@ -262,39 +339,50 @@ def _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg):
     if has_fix.any():
         cw[has_fix] = _chol_whiteners(c[has_fix][:, axes][:, :, axes])
     vo_ok = np.all(np.isfinite(vo), axis=1)
+    if segment is not None:
+        if np.shape(segment) != (N,):
+            raise FusionError(f"pose graph: segment must have shape ({N},), got {np.shape(segment)}")
+        segment = np.asarray(segment, dtype=np.int64)
+        vo_ok &= segment >= 0
     if vo_ok.sum() < 2:
         raise FusionError("pose graph: fewer than two frames with a VO pose")
-    return t, q, g, cw, axes, has_fix, vo_ok
+    return t, q, g, cw, axes, has_fix, vo_ok, segment
 
 
-def solve_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraphConfig | None = None
-                     ) -> PoseGraphResult:
-    """Batch solution over the whole run (the reference). Arrays as in :func:`bslam.fusion.aware_ekf.run_aware_ekf`."""
+def solve_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraphConfig | None = None,
+                     segment=None) -> PoseGraphResult:
+    """Batch solution over the whole run (the reference). Arrays as in :func:`bslam.fusion.aware_ekf.run_aware_ekf`.
+
+    ``segment (N,)``: VO tracking segment per frame (None: one); each segment gets its own heading and
+    scale chain, no odometry edge joins two segments (see :func:`_solve_nodes`).
+    """
     cfg = PoseGraphConfig() if config is None else config
-    t, q, g, cw, axes, has_fix, vo_ok = _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg)
+    t, q, g, cw, axes, has_fix, vo_ok, segment = _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg, segment)
     N = len(t)
     t0 = time.perf_counter()
-    frames = _node_frames(vo_ok, has_fix, int(cfg.node_stride), 0, N)
-    x0 = _init_vector(frames, q, g, cfg)
-    p, lam, psi, cost, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0)
-    pos, lam_f = _fill_frames(N, frames, p, lam, psi, q, vo_ok)
-    return PoseGraphResult(t, pos, np.exp(lam_f), np.full(N, math.degrees(psi)), cost, 1, time.perf_counter() - t0, cfg)
+    frames = _node_frames(vo_ok, has_fix, int(cfg.node_stride), 0, N, segment)
+    ns = _node_segments(frames, segment)
+    x0 = _init_vector(frames, q, g, cfg, node_seg=ns)
+    p, lam, psi, cost, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0, node_seg=ns)
+    pos, lam_f, psi_f = _fill_frames(N, frames, p, lam, psi, q, vo_ok, ns)
+    return PoseGraphResult(t, pos, np.exp(lam_f), np.degrees(psi_f), cost, 1, time.perf_counter() - t0, cfg)
 
 
 def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraphConfig | None = None,
-                              window_s: float = 30.0) -> PoseGraphResult:
+                              window_s: float = 30.0, segment=None) -> PoseGraphResult:
     """Causal fixed-lag estimate: a window of ``window_s`` seconds solved at every GNSS fix.
 
     The frames since the previous fix take the newest window's solution (so every output uses only
     measurements up to its own fix time, plus the VO up to the frame itself for the frames after the
     last fix, which are dead-reckoned with the window's scale and heading). The first node of each
     window gets a prior from the previous window (position ``sigma`` 0.5 m, log-scale 0.05, heading 2 deg)
-    — an approximate marginalisation.
+    — an approximate marginalisation. ``segment``: as in :func:`solve_pose_graph` (a window spanning a
+    VO restart has one heading per segment, each seeded from the previous window where it was seen).
     """
     cfg = PoseGraphConfig() if config is None else config
     if not (window_s > 0 and math.isfinite(window_s)):
         raise ConfigError(f"window_s must be positive, got {window_s!r}")
-    t, q, g, cw, axes, has_fix, vo_ok = _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg)
+    t, q, g, cw, axes, has_fix, vo_ok, segment = _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg, segment)
     N = len(t)
     t0 = time.perf_counter()
     pos = np.full((N, 3), np.nan)
@@ -308,38 +396,49 @@ def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: 
     targets = list(fix_frames) + ([N - 1] if (len(fix_frames) == 0 or fix_frames[-1] != N - 1) else [])
     for kf in targets:
         lo = int(np.searchsorted(t, t[kf] - window_s, side="left"))
-        frames = _node_frames(vo_ok, has_fix, int(cfg.node_stride), lo, kf + 1)
+        frames = _node_frames(vo_ok, has_fix, int(cfg.node_stride), lo, kf + 1, segment)
         if len(frames) < 2:
             continue
+        ns = _node_segments(frames, segment)
         prior = None
         if prev is None:
-            x0 = _init_vector(frames, q, g, cfg)
+            x0 = _init_vector(frames, q, g, cfg, node_seg=ns)
         else:
             ppos, plam, ppsi = prev
             f0 = frames[0]
             p_start = ppos[f0] if np.isfinite(ppos[f0, 0]) else None
-            x0 = _init_vector(frames, q, g, cfg, p_start, plam[f0] if np.isfinite(plam[f0]) else None, ppsi)
+            psi_start = np.array([ppsi[frames[np.flatnonzero(ns == k)[0]]] for k in range(int(ns.max()) + 1)])
+            x0 = _init_vector(frames, q, g, cfg, p_start, plam[f0] if np.isfinite(plam[f0]) else None, psi_start,
+                              node_seg=ns)
             if p_start is not None:
-                prior = (p_start, plam[f0], ppsi, 0.5, 0.05, math.radians(2.0))
-        p, lam, psi, c, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0, prior)
+                prior = (p_start, plam[f0], ppsi[f0], 0.5, 0.05, math.radians(2.0))
+        p, lam, psi, c, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0, prior, node_seg=ns)
         n_solves += 1
         cost = c
-        wpos, wlam = _fill_frames(N, frames, p, lam, psi, q, vo_ok)
+        wpos, wlam, wpsi = _fill_frames(N, frames, p, lam, psi, q, vo_ok, ns)
         sel = np.arange(last_done + 1, kf + 1)
         pos[sel] = wpos[sel]
         lam_out[sel] = wlam[sel]
-        psi_out[sel] = psi
+        psi_out[sel] = wpsi[sel]
         last_done = kf
         ppos = np.full((N, 3), np.nan)
         ppos[frames[0]:] = wpos[frames[0]:]
         plam = np.full(N, np.nan)
         plam[frames[0]:] = wlam[frames[0]:]
-        prev = (np.where(np.isfinite(ppos), ppos, pos), np.where(np.isfinite(plam), plam, lam_out), psi)
-    if last_done < N - 1:  # dead-reckon the tail with the last window's scale and heading
+        pps = np.full(N, np.nan)
+        pps[frames[0]:] = wpsi[frames[0]:]
+        prev = (np.where(np.isfinite(ppos), ppos, pos), np.where(np.isfinite(plam), plam, lam_out),
+                np.where(np.isfinite(pps), pps, psi_out))
+    if last_done < N - 1:  # dead-reckon the tail with the last window's scale and heading (within its segment)
         i = last_done
         s = math.exp(lam_out[i])
         ks = np.arange(i + 1, N)
-        pos[ks] = pos[i] + (q[ks] - q[i]) @ _rz(psi_out[i]).T / s
+        ok = vo_ok[ks] if segment is None else vo_ok[ks] & (segment[ks] == segment[i])
+        ok = np.cumprod(ok).astype(bool)  # up to the segment's end; held after it
+        pos[ks] = pos[i]
+        pos[ks[ok]] = pos[i] + (q[ks[ok]] - q[i]) @ _rz(psi_out[i]).T / s
+        if (~ok).any() and ok.any():
+            pos[ks[~ok]] = pos[ks[ok][-1]]
         lam_out[ks] = lam_out[i]
         psi_out[ks] = psi_out[i]
     return PoseGraphResult(t, pos, np.exp(lam_out), np.degrees(psi_out), cost, n_solves, time.perf_counter() - t0, cfg)
@@ -370,18 +469,14 @@ class PoseGraphMethod:
     def run(self, inputs: FusionInputs) -> FusionResult:
         from bslam.fusion.aware_ekf import fusion_arrays, widen_heading_prior
 
-        if inputs.has_vo and inputs.n_vo_restarts:
-            raise FusionError(f"case {self.case.name!r}: the pose graph has one heading correction per window and "
-                              f"does not handle VO restarts yet ({inputs.n_vo_restarts} in this input); use a filter "
-                              "(aware_ekf, nonlinear, particle, paper_kf)")
         a = fusion_arrays(inputs, self.case)
         cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_psi0_deg")
         cov = a["gnss_cov"] if self.sigma_gps is None else float(self.sigma_gps)
         if self.window:
             r = sliding_window_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], cfg,
-                                          self.window_s)
+                                          self.window_s, segment=a["segment"])
         else:
-            r = solve_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], cfg)
+            r = solve_pose_graph(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, a["R0"], cfg, segment=a["segment"])
         N = len(r.t_s)
         state = np.column_stack([r.positions, np.log(r.scale), np.radians(r.yaw_deg)])
         cov_unknown = np.full((N, 5, 5), np.nan)
