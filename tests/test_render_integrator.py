@@ -183,16 +183,16 @@ def test_denoise_keeps_the_delta_part_and_sun_shadow_edges(mi):
     """Denoising with bslam_path's AOVs: the sun's direct part is kept as it is, only sky light is smoothed:
     noise drops, the sun-shadow edges keep the reference's sharpness."""
     from bslam.render import Renderer
-    from bslam.render.denoise import denoise_frame
+    from bslam.render.denoise import DenoiseSettings, denoise_frame, optical_lowpass
 
-    # unit: with no noisy part the filter returns the delta part bit for bit
+    # unit: with no noisy part the filter returns the delta part bit for bit (without the optical low-pass)
     rng = np.random.default_rng(0)
     D = rng.random((12, 16, 3)).astype(np.float32)
     A = np.full_like(D, 0.5)
     N = np.zeros_like(D)
     N[..., 2] = 1
     Z = np.ones((12, 16), np.float32)
-    assert np.array_equal(denoise_frame(D, A, N, Z, delta=D), D)
+    assert np.array_equal(denoise_frame(D, A, N, Z, DenoiseSettings(lowpass_sigma_px=0.0), delta=D), D)
 
     scene = _scene(mi)
     cam = Camera.from_fov(96, 72, 60.0)
@@ -200,6 +200,7 @@ def test_denoise_keeps_the_delta_part_and_sun_shadow_edges(mi):
     raw = Renderer(scene, cam, spp=4, max_depth=2)
     den = Renderer(scene, cam, spp=4, max_depth=2, denoise=True)
     ref = Renderer(scene, cam, spp=256, max_depth=2).render(T, seed=9)
+    ref = optical_lowpass(ref, DenoiseSettings().lowpass_sigma_px)  # the same camera low-pass as the denoised frames
     r1, r2 = raw.render(T, seed=1), raw.render(T, seed=2)
     d1, d2 = den.render(T, seed=1), den.render(T, seed=2)
     assert np.std(d1 - d2) < 0.4 * np.std(r1 - r2)

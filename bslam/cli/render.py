@@ -51,8 +51,9 @@ def register(sub) -> None:
     g.add_argument("--seed", type=int, default=0, help="base seed (frame k uses SeedSequence([seed, k]))")
     g.add_argument("--rgb", action="store_true", help="RGB frames (default 8-bit gray)")
     g.add_argument("--denoise", action="store_true",
-                   help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter): "
-                        "with --spp 4 about 2.4 grey levels of noise (vs ~10 without)")
+                   help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter), "
+                        "then a 0.5 px optical low-pass that removes the edge noise of few samples (where DSO "
+                        "picks its points): --spp 4 --denoise frames initialise and track with upstream DSO")
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")

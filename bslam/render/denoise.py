@@ -14,6 +14,18 @@ and remodulated:
    ``w_c = exp(-(log Y_p - log Y_q)^2 / (sigma_c 2^-i)^2)`` (log luminance of ``E``: keeps sun/shadow edges);
    the result is ``sum w E_q / sum w``.
 3. ``L' = A * E_filtered`` on surface pixels.
+4. Optical low-pass: ``L'`` (sun part included) is convolved with a Gaussian of ``lowpass_sigma_px`` pixels
+   (0 = off). Why: at 4 spp the strongest noise sits on geometric edges and sun-shadow edges, where a pixel's
+   few samples split between two surfaces (coverage noise of the box pixel filter). The guided filter cannot
+   remove it - it stops at normal/depth edges and keeps the sun part as it is - and these edges are exactly
+   where a direct VO such as upstream DSO picks its points. Measured on ``city_straight`` (640x480, max depth 2,
+   against 256 spp): RMS error on DSO-like points 9.1 grey levels with the guided filter alone (16 spp, no
+   filter: 5.9) although the whole-frame RMSE is lower (3.3 vs 4.3); DSO's initialiser rejects frames whose
+   photometric RMSE exceeds 9-13 grey levels (two frames' noise add), so it reset and diverged. With the default
+   0.5 px the error on those points is 5.2 grey levels against a reference under the same low-pass, and upstream
+   DSO initialises at once and tracks that sequence as well as at 16 spp (``python benchmarks/vo.py``, render
+   settings table). The price: image gradients about 14 % lower than a sharp render's, as behind a real
+   camera's optical low-pass.
 
 Deterministic (numpy + a numba kernel; every pixel is computed independently). The filter is biased by design (it trades noise for a slight loss of
 lighting detail below the kernel scale, not of texture detail); :func:`denoise_frame` returns the frame only.
@@ -27,7 +39,7 @@ import numpy as np
 
 from bslam.errors import ConfigError, InputError
 
-__all__ = ["DenoiseSettings", "denoise_frame", "AOV_SPEC", "N_AOV_CHANNELS"]
+__all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "AOV_SPEC", "N_AOV_CHANNELS"]
 
 #: Mitsuba ``aov`` integrator channels requested for denoising (after RGB: albedo, shading normal, depth).
 AOV_SPEC = "a:albedo,n:sh_normal,d:depth"
@@ -57,17 +69,24 @@ class DenoiseSettings:
     sigma_c: float = 0.6
     albedo_min: float = 0.02
     sigma_delta_c: float = 100.0
+    lowpass_sigma_px: float = 0.5
 
     def __post_init__(self):
         if not isinstance(self.n_levels, (int, np.integer)) or not 1 <= self.n_levels <= 6:
             raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [1, 6], got {self.n_levels!r}")
+        lp = self.lowpass_sigma_px
+        if isinstance(lp, bool) or not isinstance(lp, (int, float)) or not np.isfinite(lp) or not 0 <= lp <= 3:
+            raise ConfigError(f"DenoiseSettings.lowpass_sigma_px must be a number in [0, 3] (pixels), got {lp!r}")
         for k in ("sigma_n", "sigma_z", "sigma_c", "albedo_min", "sigma_delta_c"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ConfigError(f"DenoiseSettings.{k} must be a finite number > 0, got {v!r}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["lowpass_sigma_px"] == 0:  # without the low-pass: the same settings (and hashes) as before it existed
+            del d["lowpass_sigma_px"]
+        return d
 
 
 @_numba_njit
@@ -133,7 +152,8 @@ def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = N
         if D.shape != np.shape(L):
             raise InputError(f"denoise_frame: delta shape {D.shape} differs from L {np.shape(L)}")
         rest = np.asarray(L, dtype=np.float32) - D
-        return (D + denoise_frame(rest, albedo, normal, depth, replace(s, sigma_c=s.sigma_delta_c))).astype(np.float32)
+        inner = replace(s, sigma_c=s.sigma_delta_c, lowpass_sigma_px=0.0)
+        return optical_lowpass(D + denoise_frame(rest, albedo, normal, depth, inner), s.lowpass_sigma_px)
     L = np.ascontiguousarray(L, dtype=np.float32)
     A = np.ascontiguousarray(albedo, dtype=np.float32)
     N = np.ascontiguousarray(normal, dtype=np.float32)
@@ -149,4 +169,15 @@ def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = N
         _atrous_level(E, _log_luminance(E), N, Z, surface, 2 ** level, np.float32(1.0 / s.sigma_n ** 2),
                       np.float32(1.0 / s.sigma_z ** 2), np.float32(inv_c), out)
         E, out = out, E
-    return np.where(surface[..., None], Ad * E, L).astype(np.float32)  # L' = max(A, a_min) E
+    return optical_lowpass(np.where(surface[..., None], Ad * E, L), s.lowpass_sigma_px)  # L' = max(A, a_min) E
+
+
+def optical_lowpass(img, sigma_px: float) -> np.ndarray:
+    """Gaussian low-pass of an ``(H, W, C)`` frame over rows and columns (``sigma_px`` pixels, edges replicated);
+    ``sigma_px = 0`` returns the frame unchanged (as float32)."""
+    out = np.asarray(img, dtype=np.float32)
+    if sigma_px <= 0:
+        return out
+    from scipy.ndimage import gaussian_filter
+
+    return gaussian_filter(out, sigma=(float(sigma_px), float(sigma_px), 0.0), mode="nearest", truncate=4.0)
