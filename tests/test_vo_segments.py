@@ -151,9 +151,31 @@ def test_paper_kf_vo_position_reanchors_causal_segments(scene):
     assert res.extras["vo_reanchored_segments"] == 2
     assert len(res.updates["vo_position"]) == 330 - 6 - 2  # no update at the two anchor frames
     assert np.all(np.isfinite(res.positions_world))
-    # the batch KF cannot re-anchor: a clear error, not a wrong number
-    with pytest.raises(FusionError, match="re-anchored"):
-        run_case(paper_case("vo-position", gps_period_frames=5, method="paper_kf_numpy"), causal)
+    # the batch KF re-anchors the same way (one batch run per re-anchored segment)
+    for vo in ("vo-position", "vo-aligned"):
+        a = run_case(paper_case(vo, gps_period_frames=5), causal)
+        b = run_case(paper_case(vo, gps_period_frames=5, method="paper_kf_numpy"), causal)
+        np.testing.assert_allclose(b.positions_world, a.positions_world, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.position_covariance, a.position_covariance, rtol=0, atol=1e-9)
+        assert b.extras["vo_reanchored_segments"] == 2
+        assert {k: len(u) for k, u in b.updates.items()} == {k: len(u) for k, u in a.updates.items()}
+
+
+def test_batch_monte_carlo_reanchors_causal_segments_as_the_per_run_filter(scene):
+    from bslam.fusion import nees
+    from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
+
+    gt, fixes, T, seg = scene
+    causal = FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T, vo_segment=seg, gt=gt)
+    cfg = GnssConfig(sigma_h_m=0.8, sigma_v_m=1.2, period_frames=5)
+    case = paper_case("vo-position", gps_period_frames=5)
+    mc = monte_carlo(causal, case, cfg, n_runs=4, seed=7)
+    for r, g in enumerate(gnss_run_seeds(7, 4)):
+        res = run_case(case, causal.replace(gnss=simulate_gnss(gt, cfg, rng=g)))
+        e = res.position_errors(gt)
+        np.testing.assert_allclose(mc.errors[r], e, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(mc.nees_position[r], nees(e, res.position_covariance), rtol=1e-9, atol=1e-9)
+    assert np.all(np.isfinite(mc.errors))
 
 
 def test_pose_graph_has_one_heading_and_scale_per_segment(scene):

@@ -656,8 +656,7 @@ def _monte_carlo(inputs, case, gnss_config, n_runs: int, seed: int, gt):
     from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
     from bslam.gnss.simulate import simulate_gnss
 
-    reanchor = inputs.n_vo_restarts and inputs.vo_placement == "causal" and case.vo in ("position", "aligned")
-    if case.method in ("paper_kf", "paper_kf_numpy") and not reanchor:
+    if case.method in ("paper_kf", "paper_kf_numpy"):  # (re-anchors causally placed VO segments too)
         mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
         return mc.errors, mc.nees_position
     errs, ne = [], []

@@ -33,7 +33,7 @@ from bslam.fusion.paper_kf import (
     transition_matrix,
 )
 
-__all__ = ["BatchKFOutput", "batch_kf", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo", "gnss_run_seeds"]
+__all__ = ["BatchKFOutput", "batch_kf", "batch_kf_reanchored", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo", "gnss_run_seeds"]
 
 
 @dataclass(eq=False)
@@ -348,12 +348,46 @@ def _shared_numba(F, Q, P0, x, streams, n_frames, update, predict_first, xs, kee
     return Ps
 
 
+def batch_kf_reanchored(F, Q, x0, P0, measurements: list[Measurement], n_frames: int, **kw) -> BatchKFOutput:
+    """:func:`batch_kf` with the re-anchoring of causally placed VO segments (``Measurement.reanchor``).
+
+    As :func:`~bslam.fusion.paper_kf.run_paper_kf` does: at a re-anchored segment's first frame ``k``
+    the stream has no update and the segment's ``z`` is offset per run by ``H x_k - z_k``, ``x_k`` the
+    state after the frame's other updates. The covariances (and gains) do not depend on the offsets,
+    and the states up to frame ``k`` not on the offsets applied from ``k`` on: so the batch is run once
+    per re-anchored segment, in time order, each run giving the ``x_k`` of the next offset, and a last
+    time with all offsets (``1 + restarts`` batch runs, every Monte Carlo run at once). A stream after
+    the re-anchored one may not update at ``k`` (the paper KF's VO stream comes last).
+    """
+    anchors = sorted(((si, np.asarray(f, dtype=np.int64)) for si, m in enumerate(measurements) for f in m.reanchor),
+                     key=lambda a: int(a[1][0]))
+    if not anchors:
+        return batch_kf(F, Q, x0, P0, measurements, n_frames, **kw)
+    cur = [Measurement(m.sensor, m.H, np.array(m.z, dtype=np.float64), m.R) for m in measurements]
+    z_at = {}
+    for si, f in anchors:
+        k = int(f[0])
+        for later in cur[si + 1:]:
+            if np.any(np.isfinite(later.z[..., k, :])):
+                raise FusionError(f"batch_kf_reanchored: stream {later.sensor!r} updates at the re-anchor frame {k} "
+                                  f"after {cur[si].sensor!r}")
+        z_at[k] = np.array(cur[si].z[..., k, :])
+        cur[si].z[..., k, :] = np.nan  # no update at the anchor frame
+    for si, f in anchors:
+        k = int(f[0])
+        out = batch_kf(F, Q, x0, P0, cur, n_frames, **kw)
+        m = cur[si]
+        shift = out.x[:, k] @ m.H.T - z_at[k]  # (B, m): H x_k - z_k per run
+        z = m.z if m.z.ndim == 3 else np.broadcast_to(m.z, (len(shift),) + m.z.shape)
+        z = np.array(z)
+        z[:, f[1:]] += shift[:, None, :]
+        cur[si] = Measurement(m.sensor, m.H, z, m.R)
+    return batch_kf(F, Q, x0, P0, cur, n_frames, **kw)
+
+
 def _setup(inputs: FusionInputs, case: FusionCase):
     p = resolve_params(case.params)
     meas, info = build_measurements(inputs, case, p)
-    if any(m.reanchor for m in meas):
-        raise FusionError(f"case {case.name!r}: VO segments placed causally after a restart are re-anchored at the "
-                          "filter's own estimate, which the batch KF cannot do; run method 'paper_kf' per run")
     x0, P0 = initial_state(inputs, case, p)
     T = 1.0 / inputs.fps if inputs.n_frames > 1 else 0.0
     return p, meas, info, x0, P0, transition_matrix(T), process_noise(T, p["sv"], p["process_noise"])
@@ -362,8 +396,8 @@ def _setup(inputs: FusionInputs, case: FusionCase):
 def run_paper_kf_numpy(inputs: FusionInputs, case: FusionCase) -> FusionResult:
     """The paper's KF with :func:`batch_kf` (batch of one); same result as :func:`~bslam.fusion.paper_kf.run_paper_kf`."""
     p, meas, info, x0, P0, F, Q = _setup(inputs, case)
-    out = batch_kf(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
-                   predict_at_first_frame=p["predict_at_first_frame"])
+    out = batch_kf_reanchored(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
+                              predict_at_first_frame=p["predict_at_first_frame"])
     updates = {}
     for s, (frames, nu, S, nis) in out.updates.items():
         updates[s] = UpdateLog(s, frames, inputs.t_s[frames], nu[0], S, nis[0], np.ones(len(frames), dtype=bool))
@@ -484,8 +518,8 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
                 for r in range(n_runs):
                     R[r, have] = covs[r][idx[have]][:, rows][:, :, rows]
         meas[0] = Measurement(g.sensor, g.H, z, R)
-    out = batch_kf(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
-                   predict_at_first_frame=p["predict_at_first_frame"], engine=engine)
+    out = batch_kf_reanchored(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
+                              predict_at_first_frame=p["predict_at_first_frame"], engine=engine)
     pi = list(POS_IDX)
     if truth_state is not None:
         ts = np.asarray(truth_state, dtype=np.float64)

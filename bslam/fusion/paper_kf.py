@@ -51,7 +51,7 @@ VO segments (:attr:`FusionInputs.vo_segments`): positions and velocities are pla
 velocity is never differenced across a restart; with ``vo="position"``/``"aligned"`` a causally placed
 segment (``VOSegment.anchored`` False) is re-anchored at the filter's own estimate at its first frame
 (no update there). The batch KF (``paper_kf_numpy``, :func:`~bslam.fusion.montecarlo.monte_carlo`)
-refuses such inputs.
+does the same (:func:`~bslam.fusion.montecarlo.batch_kf_reanchored`: one batch run per re-anchored segment).
 
 Conventions (``conventions`` "bslam" or "paper"; each of the three keys below left at None takes the
 value of the chosen convention, an explicit value wins):
