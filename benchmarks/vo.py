@@ -22,6 +22,15 @@ sequences (preset 0 for ``default``, 2 for ``fast``) and its rows are printed un
 ``--sequence DIR`` (repeatable) benchmarks existing sequence folders instead of rendering.
 ``--quick``: one short sequence (the first world, 80 frames at 320x240) for a check in about a minute.
 
+Render settings (issue 21), with ``BSLAM_DSO_BIN`` set (skipped with ``--quick`` or ``--no-render-settings``): a
+second table runs both backends (built-in default preset, upstream preset 0, mode 1) on issue 21's sequence -
+``city_straight``, the right lane (``straight --start 5 -2 --length 20 --speed 5``: 101 poses), 640x480, max
+depth 2 - rendered once per setting into ``--cache-dir``: ``16spp`` (no denoising), ``4spp+dn-nolp`` (the guided
+filter alone, the earlier recommendation) and ``4spp+dn`` (``--denoise`` now, with its optical low-pass). Columns:
+``init`` (built-in: ``yes`` when it tracks a frame, ``restarts`` = segments - 1; upstream: ``yes`` without any
+"INITIALIZATINO FAILED" reset in its log, else the number of resets), ``tracked %`` (upstream: frames with a
+reported pose - it reports marginalised keyframes only), ``ATE m`` / ``ATE %`` after Sim(3).
+
 A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
 benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
 exit status is 1. Scratch folders (upstream's exported dataset and log per run) live in one temporary
@@ -107,6 +116,10 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", default="default,fast")
     ap.add_argument("--quick", action="store_true", help="one short sequence: first world, 80 frames, 320x240")
     ap.add_argument("--keep-scratch", action="store_true", help="keep the scratch folder (upstream datasets, logs)")
+    ap.add_argument("--no-render-settings", action="store_true",
+                    help="skip the render-settings table (issue 21; runs only with BSLAM_DSO_BIN set)")
+    ap.add_argument("--settings-sequence", action="append", default=[], metavar="SETTING=DIR",
+                    help="render-settings table: use this existing render of issue 21's sequence for SETTING")
     ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
     args = ap.parse_args(argv)
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
@@ -228,10 +241,81 @@ def _run(args, scratch: Path) -> int:
             if fp:
                 print(f"speed {p} ({key}): min {min(fp):.1f} over all sizes (target >= {tgt:g} fps at 640x480 "
                       f"on 2 cores): {'met' if min(fp) >= tgt else 'NOT met'}")
+    if upstream is not None and not args.quick and not args.no_render_settings and (args.settings_sequence
+                                                                                      or not args.sequence):
+        failed = failed + _render_settings_table(args, scratch, upstream)
     if failed:
         print(f"{len(failed)} run(s) FAILED (rows above); exit status 1")
         return 1
     return 0
+
+
+#: issue 21's render settings: name -> (spp, denoise)
+def _render_settings():
+    from bslam.render.denoise import DenoiseSettings
+
+    return {"16spp": (16, False), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0)), "4spp+dn": (4, True)}
+
+
+def _render_settings_table(args, scratch: Path, upstream) -> list:
+    """Both backends on issue 21's sequence per render setting; prints the table, returns the failed rows."""
+    from bslam.dso.builtin import run_builtin
+    from bslam.render.denoise import DenoiseSettings
+    from bslam.render.sequence import render_scene
+    from bslam.sequence import Sequence
+    from bslam.trajectory import read_trajectory, straight, write_tum
+
+    # through a TUM file, as `bslam trajectory straight ... --out F.tum` + `bslam render --trajectory F.tum` do
+    write_tum(scratch / "straight.tum", straight(length_m=20.0, speed_mps=5.0, start_xy=(5.0, -2.0)))
+    traj = read_trajectory(scratch / "straight.tum")
+    given = dict(a.split("=", 1) for a in args.settings_sequence)
+    unknown = set(given) - set(_render_settings())
+    if unknown:
+        raise SystemExit(f"--settings-sequence: unknown setting(s) {sorted(unknown)}; use {list(_render_settings())}")
+    rows = []
+    for name, (spp, dn) in _render_settings().items():
+        lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
+        d = Path(given.get(name) or Path(args.cache_dir) / f"rs_city_straight_right_640x480_{len(traj)}_spp{spp}_d2_dn{lp}")
+        try:
+            if name not in given:
+                print(f"[vo bench] rendering {name} -> {d} (resumes if interrupted)", file=sys.stderr, flush=True)
+                render_scene("city_straight", d, trajectory=traj, spp=spp, width=640, height=480, max_depth=2,
+                             denoise=dn, progress=False)
+            seq = Sequence.open(d)
+        except Exception as e:
+            rows.append({"setting": name, "backend": "render", "error": f"{type(e).__name__}: {e}"})
+            continue
+        gt = seq.ground_truth.T_world_cam
+        try:
+            res = run_builtin(seq, preset="default")
+            m = _metrics(res, gt)
+            rows.append({"setting": name, "backend": "builtin/default", **m,
+                         "init": "yes" if res.tracked.any() else "no", "resets": max(m["segments"] - 1, 0)})
+        except Exception as e:
+            rows.append({"setting": name, "backend": "builtin/default", "error": f"{type(e).__name__}: {e}"})
+        work = scratch / f"rs_{name}_upstream0"
+        try:
+            ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
+            log = Path(ures.meta.get("log") or work / "dso.log")
+            resets = log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else -1
+            m = _metrics(ures, gt)
+            rows.append({"setting": name, "backend": "upstream/0", **m, "resets": resets,
+                         "init": "?" if resets < 0 else ("yes" if resets == 0 and ures.has_pose.any() else "no")})
+        except Exception as e:
+            rows.append({"setting": name, "backend": "upstream/0", "error": f"{type(e).__name__}: {e}"})
+        if not args.keep_scratch:
+            shutil.rmtree(work, ignore_errors=True)
+    hdr = (f"{'render setting':<14} {'backend':<16} {'init':>4} {'resets':>6} {'tracked%':>8} {'ATE m':>8} {'ATE %':>7}")
+    print(f"render settings (issue 21): city_straight right lane, {len(traj)} frames, 640x480, max depth 2")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        if "error" in r:
+            print(f"{r['setting']:<14} {r['backend']:<16} FAILED: {' '.join(r['error'].split())[:200]}")
+            continue
+        print(f"{r['setting']:<14} {r['backend']:<16} {r['init']:>4} {r['resets']:>6d} {r['tracked']:>8.1f} "
+              f"{r['ate_m']:>8.4f} {r['ate_pct']:>7.3f}")
+    return [r for r in rows if "error" in r]
 
 
 if __name__ == "__main__":
