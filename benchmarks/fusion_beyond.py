@@ -141,7 +141,14 @@ def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straigh
                        "scale_err_pct": None, "yaw_err_deg": None, "us_per_frame": 1e6 * cpu / len(gt)}
                 if "scale_final" in res.extras:
                     row["scale_err_pct"] = 100.0 * (res.extras["scale_final"] / truth["scale"][-1] - 1.0)
-                    row["yaw_err_deg"] = res.extras["yaw_final_deg"] - 8.0
+                    # the yaw state corrects the filter's initial VO orientation: the first pose (orientation0
+                    # "first_pose") or, by default, a level camera with the heading of the first VO+GNSS fit
+                    o0 = res.meta.get("orientation0") or {}
+                    off = 0.0
+                    if isinstance(o0, dict) and o0.get("orientation0") == "gnss":
+                        R = gt.T_world_cam[0][:3, :3]
+                        off = o0["heading_deg"] - math.degrees(math.atan2(R[1, 2], R[0, 2]))
+                    row["yaw_err_deg"] = (res.extras["yaw_final_deg"] + off - 8.0 + 180.0) % 360.0 - 180.0
                 rows.append(row)
                 if verbose:
                     print(f"  {sc:9s} P={period:3d} {label:26s} rmse_xy {row['rmse_xy']:.3f} m  "
