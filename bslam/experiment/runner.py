@@ -328,7 +328,7 @@ class _Run:
             if getattr(self.scene(), "xml_camera", None) is None:
                 raise ConfigError(f"{self.cfg.source_file or 'experiment'}: camera.from_scene = true but the scene "
                                   f"{self.cfg.scene.name!r} has no sensor")
-            return camera_for_scene(self.scene())
+            return self.cfg.camera.with_lens(camera_for_scene(self.scene()))
         return self.cfg.camera.camera()
 
     def _clip(self) -> tuple[float, float]:

@@ -224,6 +224,12 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                           f"= {photometric.exposure_ms}; the exposure time comes from the photometric pipeline - "
                           "set PhotometricSettings.exposure_ms (or leave the timing's at the same value)")
 
+    # before any work: a writable output folder, and a size that fits in memory
+    check_output_dir(out_dir, "sequence folder")
+    check_render_memory(camera.width, camera.height, spp if renderer is None else renderer.spp,
+                        sampler if renderer is None else renderer.sampler,
+                        timed=timing.line_delay_us > 0 or timing.motion_blur or not camera.is_pinhole,
+                        denoise=bool(denoise) if renderer is None else getattr(renderer, "denoise", None) is not None)
     outputs = tuple(sorted(set(outputs or ())))
     from bslam.render.groundtruth import OUTPUTS
 
@@ -232,12 +238,6 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                           f"{list(OUTPUTS)}")
     if T_cam0_cam1 is not None:
         T_cam0_cam1 = geo.validate_poses(T_cam0_cam1, "T_cam0_cam1")[0]
-    # before any work: a writable output folder, and a size that fits in memory
-    check_output_dir(out_dir, "sequence folder")
-    check_render_memory(camera.width, camera.height, spp if renderer is None else renderer.spp,
-                        sampler if renderer is None else renderer.sampler,
-                        timed=timing.line_delay_us > 0 or timing.motion_blur,
-                        denoise=bool(denoise) if renderer is None else getattr(renderer, "denoise", None) is not None)
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
@@ -298,6 +298,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
     pipe.write_calibration(out)
     state_dir.mkdir(parents=True, exist_ok=True)
+    extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
+                    sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
     chunk = None
     if frame_range is not None:
         a, b = (int(v) for v in frame_range)
@@ -309,8 +311,6 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         # other chunks may be writing theirs right now)
         if chunk is None or any(stale.name.startswith(f".{frame_name(k)}.") for k in chunk):
             stale.unlink(missing_ok=True)
-    extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
-                    sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
 
     # ---- which frames are done
     def record_of(k):
