@@ -136,23 +136,8 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     (folder not writable, disk full, a parent that is a file) raises :class:`OutputError` naming ``path``.
     """
     path = Path(path)
-    tmp = None
-    try:
-        with os_errors(path, prefer_path=True):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            mode = plain_file_mode(path)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            with os.fdopen(fd, "wb") as f:
-                os.fchmod(f.fileno(), mode)
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-    except BaseException:
-        if tmp is not None:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, os_errors(path, prefer_path=True), open(tmp, "wb") as f:
+        f.write(data)
     return path
 
 

@@ -569,20 +569,25 @@ def _gnss_model(cfg: ExperimentConfig) -> dict:
     return dict(cfg.gnss.model)
 
 
-def load_experiment(path) -> ExperimentConfig:
-    """Read an experiment TOML file (errors name the file and the key)."""
+def read_toml(path, what: str = "experiment") -> dict:
+    """The tables of a TOML file; a missing, unreadable or malformed file is a :class:`ConfigError` naming it."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"{path}: experiment file not found") from None
+        raise ConfigError(f"{path}: {what} file not found") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return experiment_from_dict(data, file=str(path), base_dir=str(path.parent))
+
+
+def load_experiment(path) -> ExperimentConfig:
+    """Read an experiment TOML file (errors name the file and the key)."""
+    path = Path(path)
+    return experiment_from_dict(read_toml(path), file=str(path), base_dir=str(path.parent))
 
 
 def experiment_to_dict(cfg: ExperimentConfig) -> dict:

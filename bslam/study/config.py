@@ -39,12 +39,11 @@ import itertools
 import json
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from bslam.errors import ConfigError
-from bslam.experiment.config import ExperimentConfig, experiment_from_dict
+from bslam.experiment.config import ExperimentConfig, experiment_from_dict, read_toml
 
 __all__ = ["METRICS", "Axis", "StudyConfig", "Variant", "load_study", "study_from_dict"]
 
@@ -224,12 +223,9 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     exp_file = file
     if isinstance(base, str):
         p = (Path(base_dir) / base) if not Path(base).is_absolute() else Path(base)
-        try:
-            base = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{file}: base: experiment file not found: {p}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        if not p.exists():
+            raise ConfigError(f"{file}: base: experiment file not found: {p}")
+        base = read_toml(p)
         exp_dir, exp_file = p.parent, str(p)
     elif not isinstance(base, dict):
         raise ConfigError(f"{file}: base: must be an experiment file path or an inline table, got {base!r}")
@@ -302,14 +298,4 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
 def load_study(path) -> StudyConfig:
     """Read and validate a study TOML file (every variant is checked; errors name the file and the key)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: study file not found") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return study_from_dict(data, file=str(path), base_dir=str(path.parent))
+    return study_from_dict(read_toml(path, "study"), file=str(path), base_dir=str(path.parent))
