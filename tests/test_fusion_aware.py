@@ -101,8 +101,9 @@ def test_recovers_scale_and_yaw_and_beats_paper_velocity_case():
 def test_recovers_scale_and_yaw_over_seeds():
     for seed in range(1, 5):
         gt, truth, inp = _scenario(seed)
+        # the yaw checked is the correction of a known initial orientation (the first pose): orientation0 explicit
         r = run_case(FusionCase("aware", method="aware_ekf", gps="xy", vo="velocity", gps_period_frames=50,
-                                params={"sigma_vo": 0.1}), inp)
+                                params={"sigma_vo": 0.1, "orientation0": "first_pose"}), inp)
         late = slice(len(gt) // 2, None)
         se = r.extras["scale"] / truth["scale"] - 1.0
         ye = r.extras["yaw_deg"] - 8.0
