@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import stat
+
 import numpy as np
 import pytest
 
@@ -88,7 +91,12 @@ def test_ros_export_field_by_field(tmp_path, fmt):
         res = write_rosbag2(seq_dir, tmp_path / "bag", t0_ns=t0_ns)
         msgs = _read_rosbag2(res["rosbag2"])
     else:
-        res = write_mcap(seq_dir, tmp_path / "out.mcap", t0_ns=t0_ns)
+        old_umask = os.umask(0o022)
+        try:
+            res = write_mcap(seq_dir, tmp_path / "out.mcap", t0_ns=t0_ns)
+        finally:
+            os.umask(old_umask)
+        assert stat.S_IMODE(os.stat(res["mcap"]).st_mode) == 0o644  # the mode a plain open() gives
         msgs = _read_mcap(res["mcap"])
     by = {}
     for topic, mtype, t, m in msgs:

@@ -39,6 +39,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import InputError
+from bslam.fsutil import atomic_output
 from bslam.sequence import Sequence
 
 __all__ = ["ROS_FORMATS", "TOPICS", "ros_messages", "write_rosbag2", "write_mcap", "run_sidecars", "typestore"]
@@ -283,27 +284,18 @@ def write_mcap(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Path]
     out = Path(out)
     ts = typestore()
     msgs = ros_messages(seq, imu, gnss, t0_ns)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     chans, schemas = {}, {}
-    try:
-        with os.fdopen(fd, "wb") as f:
-            w = Writer(f)
-            w.start(profile="ros2", library="bslam")
-            for seq_no, (topic, mtype, t_ns, msg) in enumerate(msgs):
-                if mtype not in schemas:
-                    text, _ = ts.generate_msgdef(mtype, ros_version=2)
-                    schemas[mtype] = w.register_schema(name=mtype, encoding="ros2msg", data=text.encode())
-                if topic not in chans:
-                    chans[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=schemas[mtype])
-                w.add_message(chans[topic], log_time=t_ns, data=ts.serialize_cdr(msg, mtype), publish_time=t_ns,
-                              sequence=seq_no)
-            w.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # atomic, with the mode a plain open() gives (fsutil.atomic_output fsyncs and renames)
+    with atomic_output(out) as tmp, open(tmp, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="bslam")
+        for seq_no, (topic, mtype, t_ns, msg) in enumerate(msgs):
+            if mtype not in schemas:
+                text, _ = ts.generate_msgdef(mtype, ros_version=2)
+                schemas[mtype] = w.register_schema(name=mtype, encoding="ros2msg", data=text.encode())
+            if topic not in chans:
+                chans[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=schemas[mtype])
+            w.add_message(chans[topic], log_time=t_ns, data=ts.serialize_cdr(msg, mtype), publish_time=t_ns,
+                          sequence=seq_no)
+        w.finish()
     return {"mcap": out, "topics": sorted(chans)}
