@@ -20,17 +20,6 @@ SUN_TRAVEL = SUN_TRAVEL / np.linalg.norm(SUN_TRAVEL)
 E_SUN = 4.0
 
 
-@pytest.fixture(scope="module")
-def mi():
-    from bslam.backend import mitsuba
-
-    m = mitsuba()
-    if not m.variant().startswith(("llvm_", "cuda_")):
-        pytest.skip("bslam_path needs a JIT variant")
-    from bslam.render import integrator
-
-    integrator.register()
-    return m
 
 
 def _scene(mi, bsdf, sky=0.2):

@@ -9,20 +9,6 @@ import pytest
 from bslam import geometry as geo
 from bslam.render.camera import Camera
 
-
-@pytest.fixture(scope="module")
-def mi():
-    from bslam.backend import mitsuba
-
-    m = mitsuba()
-    if not m.variant().startswith(("llvm_", "cuda_")):
-        pytest.skip("bslam_path needs a JIT variant")
-    from bslam.render import integrator
-
-    integrator.register()
-    return m
-
-
 SUN_D = np.array([0.3, -0.4, -0.866])  # travel direction of the sun's light (towards -z: from above)
 SUN_D = SUN_D / np.linalg.norm(SUN_D)
 
