@@ -136,3 +136,54 @@ def test_numba_and_numpy_engines_agree(mc_scene, update):
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-10)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.nis["gps"], b.nis["gps"], rtol=0, atol=1e-9)
+
+
+def test_start_gnss_monte_carlo_equals_per_run_filterpy(mc_scene):
+    """start='gnss': each run starts at its own frame-0 fix with the fix's covariance, and that fix is not
+    used again; the batch Monte Carlo equals filterpy run by run."""
+    gt, inputs = mc_scene
+    cfg = GnssConfig(sigma_h_m=1.0, sigma_v_m=2.0)
+    case = paper_case("gps", gps="xy", start="gnss")
+    mc = monte_carlo(inputs, case, cfg, n_runs=3, seed=5, keep_states=True)
+    for r, g in enumerate(gnss_run_seeds(5, 3)):
+        fx = simulate_gnss(gt, cfg, rng=g)
+        res = run_case(case, inputs.replace(gnss=fx))
+        np.testing.assert_allclose(res.state[0, [0, 2, 4]], fx.enu[0], rtol=0, atol=1e-12)  # no update at frame 0
+        np.testing.assert_allclose(res.position_covariance[0], fx.cov[0], rtol=0, atol=1e-12)
+        assert 0 not in set(res.updates["gps"].frame.tolist())
+        np.testing.assert_allclose(mc.states[r], res.state, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(mc.covariance, res.covariance, rtol=0, atol=1e-10)
+
+
+def test_start_gnss_is_consistent_where_the_paper_start_is_not():
+    """Constant-velocity truth 1.5 m above the origin, GPS x y z as modelled: started from the first fix with
+    its covariance the position NEES is chi2(3) from frame 0 on; the paper's x0 = 0 (sigma 0.02 m) is not."""
+    n = 200
+    t = np.arange(n) / 25.0
+    p = np.column_stack([5.0 + 2.0 * t, -3.0 - 1.0 * t, np.full(n, 1.5)])
+    gt = Trajectory(t, geo.make_pose(np.eye(3), p))
+    inputs = FusionInputs(t_s=t, gt=gt)
+    cfg = GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0)
+    M = 200
+    lo, hi = chi2_mean_bounds(3, M)
+    kw = dict(gps="xyz", sv=1e-12, process_noise="textbook", sigma_v0_mps=10.0)
+    real = monte_carlo(inputs, paper_case("gps", start="gnss", **kw), cfg, n_runs=M, seed=2)
+    per_frame = real.nees_position.mean(axis=0)
+    assert lo < per_frame[0] < hi
+    assert np.mean((per_frame > lo) & (per_frame < hi)) >= 0.9
+    paper = monte_carlo(inputs, paper_case("gps", **kw), cfg, n_runs=M, seed=2)
+    assert paper.nees_position.mean(axis=0)[0] > 100 * hi
+
+
+def test_start_gnss_needs_a_fix_at_the_first_frame_and_excludes_x0(mc_scene):
+    from bslam.errors import ConfigError, FusionError
+
+    gt, inputs = mc_scene
+    fx = simulate_gnss(gt, GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0), rng=np.random.default_rng(0))
+    late = GnssFixes(t_s=fx.t_s[5:], enu=fx.enu[5:], cov=fx.cov[5:], origin=fx.origin)
+    with pytest.raises(FusionError, match="start='gnss' needs a GNSS fix at the first frame"):
+        run_case(paper_case("gps", start="gnss"), inputs.replace(gnss=late))
+    with pytest.raises(ConfigError, match="excludes x0_m and initialized"):
+        run_case(paper_case("gps", start="gnss", initialized=True), inputs.replace(gnss=fx))
+    with pytest.raises(ConfigError, match="start must be one of"):
+        run_case(paper_case("gps", start="first-fix"), inputs.replace(gnss=fx))

@@ -24,6 +24,7 @@ from bslam.fusion.paper_kf import (
     POS_IDX,
     Measurement,
     build_measurements,
+    gnss_start_fix,
     initial_state,
     lever_arm_offsets,
     placed_inputs,
@@ -33,7 +34,8 @@ from bslam.fusion.paper_kf import (
     transition_matrix,
 )
 
-__all__ = ["BatchKFOutput", "batch_kf", "batch_kf_reanchored", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo", "gnss_run_seeds"]
+__all__ = ["BatchKFOutput", "batch_kf", "batch_kf_reanchored", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo",
+           "monte_carlo_case", "gnss_run_seeds"]
 
 
 @dataclass(eq=False)
@@ -502,7 +504,7 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
     if case.gps != "none":
         rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
         idx = inp0.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
-        have = (idx >= 0) & ((np.arange(inputs.n_frames) > 0) | p["update_at_first_frame"])
+        have = (idx >= 0) & ((np.arange(inputs.n_frames) > 0) | (p["update_at_first_frame"] and p["start"] != "gnss"))
         off = lever_arm_offsets(placed_inputs(inp0, p), p)[have]
         z = np.full((n_runs, inputs.n_frames, len(rows)), np.nan)
         for r, fx in enumerate(fixes):
@@ -518,6 +520,15 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
                 for r in range(n_runs):
                     R[r, have] = covs[r][idx[have]][:, rows][:, :, rows]
         meas[0] = Measurement(g.sensor, g.H, z, R)
+    if p["start"] == "gnss":  # each run starts from its own first fix (same reported covariance in every run)
+        i0 = gnss_start_fix(inp0, case)
+        off0 = lever_arm_offsets(placed_inputs(inp0, p), p)[0]
+        covs0 = np.stack([fx.cov[i0] for fx in fixes])
+        if not np.allclose(covs0, covs0[0], rtol=0, atol=0):
+            raise FusionError("monte_carlo: start='gnss' needs the same reported covariance of the first fix in "
+                              "every run (the runs share one covariance recursion)")
+        x0 = np.broadcast_to(x0, (n_runs, len(x0))).copy()
+        x0[:, list(POS_IDX)] = np.stack([fx.enu[i0] for fx in fixes]) - off0
     out = batch_kf_reanchored(F, Q, x0, P0, meas, inputs.n_frames, update=p["update"],
                               predict_at_first_frame=p["predict_at_first_frame"], engine=engine)
     pi = list(POS_IDX)
@@ -549,3 +560,63 @@ def _register():
 
 
 _register()
+
+
+def monte_carlo_case(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int, seed: int = 0):
+    """Position errors ``(M,N,3)`` [m] and position covariances ``(M,N,3,3)`` of ``n_runs`` GNSS noise draws
+    of any registered method, the same draws (:func:`gnss_run_seeds`) for every case.
+
+    The paper's KF runs as one batch (:func:`monte_carlo`); the aware EKF and its RTS smoother run as one
+    batch of the vectorised filter where every draw gets the same filter settings (the initial orientation
+    is fitted to each draw's fixes); other methods run once per draw.
+    """
+    from bslam.fusion.base import run_case
+    from bslam.gnss.simulate import simulate_gnss
+
+    if inputs.gt is None:
+        raise FusionError("monte_carlo_case: inputs need ground truth (gt)")
+    gt = inputs.gt if len(inputs.gt) == inputs.n_frames else inputs.gt.resample(inputs.t_s)
+    if case.method in ("paper_kf", "paper_kf_numpy"):  # (re-anchors causally placed VO segments too)
+        mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
+        pi = list(POS_IDX)
+        P = mc.covariance[..., pi, :][..., pi]
+        return mc.errors, np.broadcast_to(P, mc.errors.shape[:2] + (3, 3))
+    fixes = [simulate_gnss(gt, gnss_config, rng=g) for g in gnss_run_seeds(seed, n_runs)]
+    if case.method in ("aware_ekf", "aware_ekf_rts"):
+        out = _aware_batch(inputs, case, fixes, gt)
+        if out is not None:
+            return out
+    errs, covs = [], []
+    for fx in fixes:
+        res = run_case(case, inputs.replace(gnss=fx))
+        errs.append(res.position_errors(gt))
+        covs.append(res.position_covariance)
+    return np.stack(errs), np.stack(covs)
+
+
+def _aware_batch(inputs, case, fixes, gt):
+    """The aware EKF (RTS) over all draws in one vectorised run, or None where the draws' settings differ."""
+    from dataclasses import replace
+
+    from bslam.fusion.aware_ekf import config_from_params, fusion_arrays, run_aware_ekf, widen_heading_prior
+
+    config, sigma_gps = config_from_params(case.params, case.gps, case.vo)
+    arrs, cfgs = [], []
+    for fx in fixes:
+        a = fusion_arrays(inputs.replace(gnss=fx), case)
+        cfg = widen_heading_prior(config, a["orientation0"], "sigma_rot0_deg")
+        if case.initialized:
+            cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
+        arrs.append(a)
+        cfgs.append(cfg)
+    if any(c != cfgs[0] for c in cfgs[1:]):
+        return None
+    cov = np.stack([a["gnss_cov"] for a in arrs]) if sigma_gps is None else sigma_gps
+    smooth = case.method == "aware_ekf_rts"
+    res = run_aware_ekf(arrs[0]["t_s"], np.stack([a["vo_pos"] for a in arrs]), np.stack([a["gnss_pos"] for a in arrs]),
+                        cov, R0=arrs[0]["R0"], config=cfgs[0], keep_steps=smooth, segment=arrs[0]["segment"])
+    if smooth:
+        from bslam.fusion.smoother import smooth_aware_ekf
+
+        res = smooth_aware_ekf(res)
+    return res.positions - gt.positions[None], np.asarray(res.position_cov)

@@ -12,7 +12,10 @@ per axis block, with ``T`` the frame period::
                                      sv = acceleration spectral density [m^2/s^3])
 
 ``x0 = 0`` (or the ground-truth position and velocity at frame 0 when the case is ``initialized``),
-``P0 = diag(sigma_x0^2, sigma_v0^2, ...)``.
+``P0 = diag(sigma_x0^2, sigma_v0^2, ...)``: the paper's start. ``start="gnss"`` starts as a real system
+would: position = the GNSS fix at frame 0 (lever-arm corrected), its position covariance = that fix's
+reported covariance (all three axes, whatever ``gps`` selects), velocity 0 with ``sigma_v0``; that fix is
+then not used again as an update (it is in the state already).
 
 Per frame ``k``: predict (not at frame 0 unless ``predict_at_first_frame``), then each update whose
 measurement exists at that frame, GPS first, then VO. Update (``z`` as a column ``(m,1)``)::
@@ -63,6 +66,9 @@ value of the chosen convention, an explicit value wins):
   is not used for VO).
 * ``x0_m``: None = zeros (or ground truth when the case is ``initialized``); three numbers = that start
   position [m] with zero velocity (the paper: x0 y0 z0 of its file names). Both conventions default to zeros.
+
+``start``: ``"x0"`` (default, the paper's: ``x0_m`` or zeros with ``sigma_x0_m``) or ``"gnss"`` (the first
+GNSS fix with its reported covariance, see above; excludes ``x0_m`` and ``initialized``).
 """
 
 from __future__ import annotations
@@ -95,6 +101,7 @@ __all__ = [
     "process_noise",
     "selection_matrix",
     "initial_state",
+    "gnss_start_fix",
     "placed_inputs",
     "build_measurements",
     "lever_arm_offsets",
@@ -132,6 +139,7 @@ PAPER_DEFAULTS = {
     "update_at_first_frame": None,
     "vo_frame": None,
     "x0_m": None,
+    "start": "x0",
 }
 #: What each ``conventions`` value sets for the keys left at None.
 CONVENTIONS = {
@@ -147,6 +155,7 @@ _CHOICES = {
     "lever_arm_orientation": ("vo", "oracle", "gt"),
     "conventions": tuple(CONVENTIONS),
     "vo_frame": ("first-camera", "world"),
+    "start": ("x0", "gnss"),
 }
 
 
@@ -350,8 +359,10 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
         z = np.full((n, len(rows)), np.nan)
         have = idx >= 0
         z[have] = (inputs.gnss.enu[idx[have]] - lever_arm_offsets(inputs, params)[have])[:, rows]
+        if params.get("start") == "gnss":
+            z[0] = np.nan  # the start fix is in x0 already
         out.append(Measurement("gps", selection_matrix([POS_IDX[r] for r in rows]), z, _gps_R(inputs, idx, rows, params)))
-        info["gps_updates"] = int(np.sum(idx >= 0))
+        info["gps_updates"] = int(np.sum(np.all(np.isfinite(z), axis=1)))
     if case.vo != "none":
         if not inputs.has_vo:
             raise FusionError(f"case {case.name!r} uses VO ({case.vo}) but no VO poses were given")
@@ -388,10 +399,31 @@ def build_measurements(inputs: FusionInputs, case: FusionCase, params: dict) -> 
     return out, info
 
 
+def gnss_start_fix(inputs: FusionInputs, case: FusionCase) -> int:
+    """Index into ``inputs.gnss`` of the fix a ``start="gnss"`` case starts from: the fix at frame 0."""
+    if inputs.gnss is None or len(inputs.gnss) == 0:
+        raise FusionError(f"case {case.name!r}: start='gnss' needs GNSS fixes")
+    i = int(inputs.gnss_frame_index()[0])
+    if i < 0:
+        raise FusionError(f"case {case.name!r}: start='gnss' needs a GNSS fix at the first frame "
+                          f"(t = {inputs.t_s[0]:.3f} s); the first fix is at t = {inputs.gnss.t_s[0]:.3f} s")
+    return i
+
+
 def initial_state(inputs: FusionInputs, case: FusionCase, params: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``x0 (6,)`` (zeros, ``params["x0_m"]`` with zero velocity, or ground truth when ``case.initialized``)
-    and ``P0 (6,6)``."""
+    """``x0 (6,)`` (zeros, ``params["x0_m"]`` with zero velocity, ground truth when ``case.initialized``, or
+    the first GNSS fix with ``start="gnss"``) and ``P0 (6,6)``."""
     x0 = np.zeros(6)
+    if params.get("start") == "gnss":
+        if case.initialized or params.get("x0_m") is not None:
+            raise ConfigError(f"case {case.name!r}: start='gnss' excludes x0_m and initialized")
+        i = gnss_start_fix(inputs, case)
+        off = lever_arm_offsets(placed_inputs(inputs, params), params)[0]
+        x0[list(POS_IDX)] = inputs.gnss.enu[i] - off
+        P0 = np.diag([0.0, params["sigma_v0_mps"] ** 2] * 3)
+        pi = list(POS_IDX)
+        P0[np.ix_(pi, pi)] = inputs.gnss.cov[i]
+        return x0, P0
     if params.get("x0_m") is not None:
         if case.initialized:
             raise ConfigError(f"case {case.name!r}: x0_m and initialized exclude each other")
