@@ -151,6 +151,10 @@ def _square(x, marker=None):
     return x * x
 
 
+def _omp_threads():
+    return os.environ.get("OMP_NUM_THREADS")
+
+
 def _add(*xs):
     return sum(xs)
 
@@ -165,7 +169,12 @@ def test_local_executor_orders_by_dependencies_and_retries_a_dead_worker(tmp_pat
         ex.close()
     assert rec["a"].result == 9 and rec["b"].result == 16 and rec["c"].result == 3
     assert rec["b"].tries == 2
-    ex = LocalExecutor(workers=1)
+    assert ex.threads == max(1, (os.cpu_count() or 1) // 2)
+    ex = LocalExecutor(workers=1, threads=1)
+    assert ex.threads == 1
+    assert ex.run([Task("t", _omp_threads)])["t"].result == "1"  # the worker's share, as its tasks see it
+    with pytest.raises(BslamError, match="threads"):
+        LocalExecutor(workers=1, threads=0)
     with pytest.raises(BslamError, match="cycle"):
         ex.run([Task("x", _add, deps=("y",)), Task("y", _add, deps=("x",))])
     ex.close()
@@ -266,6 +275,38 @@ def test_tiny_render_study_chunks_are_serial_bytes_and_rerun_redoes_nothing(tmp_
     again = run_study(d, workers=2, verbose=False)
     assert again.cache["stages_ran"] == 0 and again.cache["frames_rendered"] == 0
     assert _table_without_times(again.csv) == _table_without_times(res.csv)
+
+
+@pytest.mark.slow
+def test_a_worker_renders_the_next_chunk_of_a_render_without_reloading_its_scene(tmp_path, monkeypatch):
+    import bslam.scenes
+    from bslam.experiment.runner import render_frames
+    from bslam.experiment.stages import StageStore
+    from bslam.study.runner import _absolute, plan_tasks
+
+    d = _study(tmp_path, base={**TINY_RENDER, "trajectory": {"frames": 4}}, render_chunk_frames=2,
+               axes={"effects.timing.line_delay_us": [0, 30]})
+    st = _absolute(study_from_dict(d))
+    store = StageStore(st.out_dir / "store")
+    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
+    for t in plan_tasks(st, store, hashes, 1):
+        t.fn(*t.args, **t.kwargs)
+    loads = []
+    real = bslam.scenes.load_scene
+    monkeypatch.setattr(bslam.scenes, "load_scene", lambda *a, **k: loads.append(a) or real(*a, **k))
+    warm = {}
+    v0, v1 = st.variants
+    out = [render_frames(v0.config, store, (0, 2), warm=warm), render_frames(v0.config, store, (2, 4), warm=warm)]
+    assert [o["warm"] for o in out] == [False, True] and len(loads) == 1 and out[1]["rendered"] == 2
+    first = warm["renderer"]
+    out.append(render_frames(v1.config, store, (0, 2), warm=warm))  # another render replaces the warm one
+    assert out[-1]["warm"] is False and len(loads) == 2 and warm["renderer"] is not first
+    assert warm["render"] == hashes[v1.run_id]["render"]
+    # the two chunks rendered with one renderer == one serial render of the experiment
+    cfg = dict(v0.data, output=str(tmp_path / "serial"))
+    run(experiment_from_dict(cfg), verbose=False, progress=False)
+    entry = store.entry("render", hashes[v0.run_id]["render"]) / "sequence"
+    assert _frames(entry) == _frames(tmp_path / "serial" / "sequence") and len(_frames(entry)) == 4
 
 
 def _descendants(pid):

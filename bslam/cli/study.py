@@ -20,6 +20,8 @@ def register(sub) -> None:
                    help="start the local Ray instance with its dashboard (on 127.0.0.1; off by default)")
     p.add_argument("--workers", type=int, default=None, help="local processes / CPUs of a local Ray instance "
                                                               "(default: this machine's CPUs)")
+    p.add_argument("--threads", type=int, default=None, help="threads of each local process (default: this "
+                                                              "machine's CPUs // workers)")
     p.add_argument("--force", nargs="+", default=(), metavar="STAGE", choices=STAGES,
                    help=f"redo these stages once for every variant ({' '.join(STAGES)})")
     p.add_argument("--quiet", action="store_true", help="no per-task lines")
@@ -30,7 +32,8 @@ def _run(args) -> int:
     from bslam.study import run_study
 
     res = run_study(args.study, executor=args.executor, address=args.address, workers=args.workers,
-                    force=tuple(args.force), verbose=not args.quiet, dashboard=args.ray_dashboard)
+                    force=tuple(args.force), verbose=not args.quiet, dashboard=args.ray_dashboard,
+                    threads=args.threads)
     print()
     print(res.table)
     print(f"tables: {res.csv}, {res.md}; plots: {len(res.plots)} in {res.out_dir / 'plots'}; "

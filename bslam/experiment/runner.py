@@ -288,12 +288,23 @@ class _Run:
         self.stage("render", inputs, ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
                    self._do_render, clear=["sequence"])
 
-    def _do_render(self, frame_range=None):
+    def _do_render(self, frame_range=None, renderer=None):
         try:
             from bslam.render import render_sequence
         except ImportError:
             raise BslamError("the renderer's render_sequence is not available yet in bslam.render; "
                              "cannot render frames (use vo.backend = 'synthetic' or 'file' meanwhile)") from None
+        kwargs = self._render_kwargs()
+        if frame_range is not None:
+            kwargs["frame_range"] = tuple(frame_range)
+        if renderer is not None:
+            kwargs["renderer"] = renderer
+        seq = _call(render_sequence, kwargs, "render", self.scene(), self.gt(),
+                    self.camera(), self.p["sequence"], progress=self.progress)
+        return {"n_frames": len(seq)} if seq is not None else {}
+
+    def _render_kwargs(self) -> dict:
+        """The keyword arguments of ``render_sequence`` for this experiment's render stage."""
         rc = self.cfg.render
         kwargs = dict(spp=rc.spp, seed=rc.seed if rc.seed >= 0 else self.cfg.seed, sampler=rc.sampler,
                       max_depth=rc.max_depth, gray=not rc.rgb)
@@ -314,11 +325,17 @@ class _Run:
         if self.cfg.camera.rig() is not None:
             kwargs["T_cam0_cam1"] = self.cfg.camera.rig()
         kwargs["near_clip"], kwargs["far_clip"] = self._clip()
-        if frame_range is not None:
-            kwargs["frame_range"] = tuple(frame_range)
-        seq = _call(render_sequence, {**kwargs, **opts}, "render", self.scene(), self.gt(),
-                    self.camera(), self.p["sequence"], progress=self.progress)
-        return {"n_frames": len(seq)} if seq is not None else {}
+        return {**kwargs, **opts}
+
+    def renderer(self):
+        """A :class:`~bslam.render.renderer.Renderer` built as ``render_sequence`` builds it for this render."""
+        import inspect
+
+        from bslam.render.renderer import Renderer
+
+        names = set(inspect.signature(Renderer).parameters) - {"scene", "camera"}
+        kw = self._render_kwargs()
+        return _call(Renderer, {k: v for k, v in kw.items() if k in names}, "render", self.scene(), self.camera())
 
     def camera(self):
         """The [camera] intrinsics, or with ``from_scene`` every intrinsic of the scene XML's sensor."""
@@ -710,12 +727,17 @@ def plan_stages(experiment) -> dict:
     return {s: plan.get(s, r.hashes.get(s, "none")) for s in STAGES}
 
 
-def render_frames(experiment, store, frame_range, *, progress: bool = False) -> dict:
+def render_frames(experiment, store, frame_range, *, progress: bool = False, warm: dict | None = None) -> dict:
     """Render frames ``[start, stop)`` of an experiment's render stage into its stage-store entry.
 
     The entry's ``sequence/`` resumes frame by frame (:func:`bslam.render.render_sequence`, ``frame_range``):
     chunks of one render can run at once as separate tasks, and the run whose render stage later finds the
     entry renders what is missing and finishes it. Needs the trajectory stage's entry in the store.
+
+    ``warm``: a dict the caller keeps between calls (a study worker's): the loaded scene and the renderer of
+    the last render are kept in it, so the next chunk of the same render neither reloads the scene nor
+    rebuilds the renderer (the frames are the same: one serial render uses one renderer for all frames too).
+    Another render replaces them.
     """
     from bslam.trajectory import read_tum
 
@@ -738,9 +760,17 @@ def render_frames(experiment, store, frame_range, *, progress: bool = False) -> 
 
     before = n_done()
     t0 = time.perf_counter()
-    r._do_render(frame_range=frame_range)
+    renderer, reused = None, False
+    if warm is not None and before < frame_range[1] - frame_range[0]:
+        if warm.get("render") == hashes["render"]:
+            r.cache["scene"], renderer, reused = warm["scene"], warm["renderer"], True
+        else:
+            warm.clear()
+            renderer = r.renderer()
+            warm.update(render=hashes["render"], scene=r.scene(), renderer=renderer)
+    r._do_render(frame_range=frame_range, renderer=renderer)
     return {"render": hashes["render"], "frames": list(frame_range), "wall_s": time.perf_counter() - t0,
-            "rendered": n_done() - before}
+            "rendered": n_done() - before, "warm": reused}
 
 
 def run(experiment, *, run_dir=None, verbose: bool = True, progress: bool = True, force=(),

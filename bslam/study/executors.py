@@ -6,8 +6,11 @@ The functions write their outputs atomically and resume what an earlier try fini
 run again after its worker died (``max_retries``) never leaves a half file and redoes little.
 
 * :class:`LocalExecutor` (``local``, the default): a pool of ``workers`` processes on this machine (spawned,
-  not forked: the renderer's threads do not survive a fork). A worker that dies (``kill -9``) breaks the
-  pool; the tasks it held are run again on a new pool, up to ``max_retries`` times each.
+  not forked: the renderer's threads do not survive a fork), each with ``threads`` of the cores (default: an
+  equal share). The processes persist across the tasks and rounds of a run; all are started at once, and
+  each runs an optional ``warmup`` function first (imports, renderer set-up), so no task waits for a worker
+  to start. A worker that dies (``kill -9``) breaks the pool; the tasks it held are run again on a new
+  pool, up to ``max_retries`` times each.
 * :class:`RayExecutor` (``ray``, ``pip install 'bslam[ray]'``): Ray tasks with ``num_cpus``, ``memory`` and
   ``max_retries`` (Ray re-runs a task whose worker process died). ``address=None`` starts a local instance
   with ``workers`` CPUs that listens on 127.0.0.1 only and has no dashboard; ``"auto"`` or
@@ -126,20 +129,40 @@ def _call(fn, args, kwargs):
     return fn(*args, **kwargs)
 
 
-def _worker_init(threads: int) -> None:
-    """A local worker's share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``)."""
+def _worker_init(threads: int, warmup=None) -> None:
+    """A local worker's start: its share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``),
+    then ``warmup()`` (best effort: a failing warm-up leaves the work to the first task, which reports it)."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
+    if warmup is not None:
+        try:
+            warmup()
+        except Exception:  # noqa: BLE001 - an optimisation only; the tasks raise the real error
+            pass
+
+
+def _noop() -> None:
+    return None
 
 
 class LocalExecutor(Executor):
-    """A process pool on this machine (``workers`` processes, spawned)."""
+    """A process pool on this machine: ``workers`` spawned processes of ``threads`` threads each.
+
+    ``threads`` (default: this machine's cores // ``workers``, at least 1) is what a worker's task may use
+    (``OMP_NUM_THREADS``; a Ray task gets its ``num_cpus`` the same way). ``warmup``: a module-level function
+    every worker runs once when it starts (e.g. :func:`bslam.study.tasks.warm_worker`).
+    """
 
     name = "local"
     died_hint = ("; a Python script that runs a study must do so under if __name__ == '__main__': (the pool's "
                  "processes are spawned and import the script)")
 
-    def __init__(self, workers: int | None = None, max_retries: int = 3):
+    def __init__(self, workers: int | None = None, max_retries: int = 3, threads: int | None = None,
+                 warmup=None):
         super().__init__(workers, max_retries)
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise BslamError(f"threads must be an integer >= 1, got {threads!r}")
+        self.threads = threads or max(1, (os.cpu_count() or 1) // self.workers)
+        self.warmup = warmup
         self.pool = None
 
     def _start(self) -> None:
@@ -147,9 +170,12 @@ class LocalExecutor(Executor):
         from concurrent.futures import ProcessPoolExecutor
 
         if self.pool is None:
-            threads = max(1, (os.cpu_count() or 1) // self.workers)  # like Ray: a worker's share of the cores
             self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                            initializer=_worker_init, initargs=(threads,))
+                                            initializer=_worker_init, initargs=(self.threads, self.warmup))
+            # a spawned pool starts a process per submission while none is idle: start them all now (they
+            # warm up while the first tasks are planned or wait on dependencies), not one by one later
+            for _ in range(self.workers):
+                self.pool.submit(_noop)
 
     def _submit(self, task: Task):
         return self.pool.submit(_call, task.fn, task.args, task.kwargs)
@@ -268,12 +294,19 @@ class RayExecutor(Executor):
 
 
 def make_executor(name: str = "local", *, workers: int | None = None, address: str | None = None,
-                  max_retries: int = 3, dashboard: bool = False) -> Executor:
-    """An executor by name: ``"local"`` or ``"ray"`` (``address``: None = a local instance, "auto", "ray://...")."""
+                  max_retries: int = 3, dashboard: bool = False, threads: int | None = None,
+                  warmup=None) -> Executor:
+    """An executor by name: ``"local"`` or ``"ray"`` (``address``: None = a local instance, "auto", "ray://...").
+
+    ``threads`` and ``warmup`` are the local pool's (:class:`LocalExecutor`); a Ray task's threads are its
+    declared CPUs."""
     if name == "local":
         if address is not None or dashboard:
             raise BslamError("--address and --ray-dashboard are for the ray executor")
-        return LocalExecutor(workers, max_retries)
+        return LocalExecutor(workers, max_retries, threads=threads, warmup=warmup)
     if name == "ray":
+        if threads is not None:
+            raise BslamError("--threads is for the local executor (a Ray task uses the CPUs it declares: "
+                             "resources.cpus)")
         return RayExecutor(workers, max_retries, address=address, dashboard=dashboard)
     raise BslamError(f"unknown executor {name!r}; choose from {list(EXECUTORS)}")

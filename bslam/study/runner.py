@@ -32,7 +32,7 @@ from bslam.experiment.stages import STAGES, StageStore
 from bslam.fsutil import atomic_write_json
 from bslam.study.config import StudyConfig, load_study, study_from_dict
 from bslam.study.executors import Executor, Task, make_executor
-from bslam.study.tasks import render_task, stage_task
+from bslam.study.tasks import render_task, stage_task, warm_worker
 
 __all__ = ["StudyResult", "run_study", "plan_tasks"]
 
@@ -164,7 +164,7 @@ def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
 
 
 def run_study(study, *, executor: str | Executor = "local", address: str | None = None, workers: int | None = None,
-              force=(), verbose: bool = True, dashboard: bool = False) -> StudyResult:
+              force=(), verbose: bool = True, dashboard: bool = False, threads: int | None = None) -> StudyResult:
     """Run a study (a study TOML path, a dict or a :class:`StudyConfig`) into its folder.
 
     Parameters
@@ -172,6 +172,8 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     executor : ``"local"`` (a process pool, default), ``"ray"``, or an :class:`~bslam.study.executors.Executor`
     address : Ray cluster address (``"auto"``, ``"ray://host:10001"``); None starts a local loopback instance
     workers : local processes, or the CPUs of a local Ray instance (default: this machine's CPUs)
+    threads : threads of each local process (default: this machine's CPUs // workers); Ray tasks use their
+        declared ``resources.cpus``
     force : stage names to redo once for every variant even though the store has them
     verbose : one line per finished task
     dashboard : with ``executor="ray"`` and no address: start the local instance with its dashboard (on 127.0.0.1)
@@ -191,7 +193,8 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     out.mkdir(parents=True, exist_ok=True)
     _force(st, store, hashes, force)
     ex = executor if isinstance(executor, Executor) else make_executor(
-        executor, workers=workers, address=address, max_retries=st.resources["max_retries"], dashboard=dashboard)
+        executor, workers=workers, address=address, max_retries=st.resources["max_retries"], dashboard=dashboard,
+        threads=threads, warmup=warm_worker if executor == "local" else None)
 
     def say(msg):
         if verbose:
@@ -204,7 +207,8 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
         say(f"{rec.key}: done in {rec.wall_s:.1f} s ({what})" + (f", try {rec.tries}" if rec.tries > 1 else ""))
 
     say(f"study {st.name!r}: {len(st.variants)} run(s) ({len(st.variants) // len(st.seeds)} variant(s) x "
-        f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s) -> {out}")
+        f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s)"
+        + (f" of {ex.threads} thread(s)" if getattr(ex, "threads", None) else "") + f" -> {out}")
     records = {}
     t_tasks = time.perf_counter()
     try:
@@ -219,6 +223,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
              for k, r in records.items()}
     atomic_write_json(out / "study.json", {
         "name": st.name, "source": st.source_file, "executor": ex.name, "workers": ex.workers,
+        "threads": getattr(ex, "threads", None),
         "axes": [{"key": a.key, "values": a.values, "labels": a.labels} for a in st.axes], "seeds": st.seeds,
         "runs": [{"run_id": v.run_id, "variant": v.index, "seed": v.seed, "values": v.values,
                   "hashes": hashes[v.run_id]} for v in st.variants],

@@ -9,7 +9,12 @@ from __future__ import annotations
 import os
 import time
 
-__all__ = ["stage_task", "render_task"]
+__all__ = ["stage_task", "render_task", "warm_worker"]
+
+#: This process's warm render: the scene and renderer of the last render chunk it ran
+#: (:func:`bslam.experiment.runner.render_frames`, ``warm``). A pool worker, or a Ray worker process that
+#: Ray reuses for the next task, renders the next chunk of the same render without reloading the scene.
+_WARM: dict = {}
 
 
 def _threads() -> None:
@@ -20,6 +25,19 @@ def _threads() -> None:
         from bslam.backend import set_thread_count
 
         set_thread_count(int(n))
+
+
+def warm_worker() -> None:
+    """What a local worker does when it starts, before its first task: its share of the cores, the imports
+    every task needs and the renderer's backend (Mitsuba variant, LLVM), so that no task pays for them."""
+    _threads()
+    import bslam.experiment.evaluate  # noqa: F401 - fusion, GNSS and evaluation (a variant's stages)
+    import bslam.experiment.runner  # noqa: F401
+    import bslam.fusion  # noqa: F401
+    import bslam.render.sequence  # noqa: F401
+    from bslam.backend import mitsuba
+
+    mitsuba()
 
 
 def _config(data: dict, file: str, base_dir: str):
@@ -43,6 +61,6 @@ def render_task(data: dict, file: str, base_dir: str, store: str, start: int, st
     from bslam.experiment.runner import render_frames
 
     _threads()
-    out = render_frames(_config(data, file, base_dir), store, (start, stop))
+    out = render_frames(_config(data, file, base_dir), store, (start, stop), warm=_WARM)
     out["pid"] = os.getpid()
     return out
