@@ -374,8 +374,7 @@ def test_killing_a_ray_worker_during_a_render_task_still_gives_the_serial_frames
     assert [t for t in res.tasks.values() if t["kind"] == "render chunk"][0]["result"]["rendered"] < 4  # resumed
 
 
-@pytest.mark.slow
-def test_study_on_a_local_ray_instance_gives_the_local_table(tmp_path):
+def test_study_on_a_local_ray_instance_gives_the_local_table(tmp_path):  # ~15-35 s: in the default run (CI)
     pytest.importorskip("ray")
     d = _study(tmp_path, seeds=[1, 2])
     local = run_study(d, workers=2, verbose=False)
@@ -413,9 +412,8 @@ ray.shutdown()
 """
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2)")
-def test_a_ray_head_started_by_bslam_listens_on_loopback_only():
+def test_a_ray_head_started_by_bslam_listens_on_loopback_only():  # ~10 s: in the default run (CI)
     pytest.importorskip("ray")
     proc = subprocess.run([sys.executable, "-c", RAY_PROBE], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
