@@ -247,8 +247,14 @@ def _channels(img: np.ndarray, gray: bool | None) -> np.ndarray:
 
 def write_sequence_header(seq_dir, camera: Camera, ground_truth: Trajectory, meta: dict,
                           exposure_ms=None) -> Path:
-    """Write everything except the frames: times, intrinsics, ground truth and metadata."""
+    """Write everything except the frames: metadata, times, intrinsics and ground truth.
+
+    ``meta.json`` comes first: it says whose folder this is before any other file is there, so a writer of the
+    same sequence that starts meanwhile (another chunk of a study's render, in another process) finds a bslam
+    sequence with its settings, not a folder of unknown files."""
     seq_dir = Path(seq_dir)
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(seq_dir / "meta.json", meta)
     (seq_dir / FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     write_times(seq_dir / "times.txt", ground_truth.t_s, exposure_ms)
     atomic_write_json(seq_dir / "camera.json", camera.to_dict())
@@ -257,7 +263,6 @@ def write_sequence_header(seq_dir, camera: Camera, ground_truth: Trajectory, met
     except InputError:  # a lens DSO's camera.txt cannot describe (radtan with k3): no camera.txt
         (seq_dir / "camera.txt").unlink(missing_ok=True)
     write_tum(seq_dir / "ground_truth.tum", ground_truth)
-    atomic_write_json(seq_dir / "meta.json", meta)
     return seq_dir
 
 

@@ -157,6 +157,27 @@ def test_corrupt_frame_is_rerendered_and_settings_mismatch_raises(scene, tmp_pat
         render_sequence(scene, tr, CAM, tmp_path / "x", timing=SensorTiming(exposure_ms=3.0), progress=False)
 
 
+def test_a_folder_of_frames_without_meta_json_is_refused_and_one_with_it_continued(scene, tmp_path):
+    from bslam.render import render_sequence
+
+    tr = traj(2)
+    foreign = tmp_path / "foreign"
+    (foreign / "frames").mkdir(parents=True)
+    (foreign / "times.txt").write_text("000000 0.0\n")
+    with pytest.raises(RenderError, match="without bslam's meta.json"):
+        render_sequence(scene, tr, CAM, foreign, spp=4, progress=False)
+    # a header another chunk of the same render has begun (meta.json first, then frames/): continued
+    ref = tmp_path / "ref"
+    render_sequence(scene, tr, CAM, ref, spp=4, progress=False)
+    begun = tmp_path / "begun"
+    (begun / "frames").mkdir(parents=True)
+    meta = json.loads((ref / "meta.json").read_text())
+    (begun / "meta.json").write_text(json.dumps({**meta, "status": "incomplete"}))
+    render_sequence(scene, tr, CAM, begun, spp=4, progress=False, frame_range=(1, 2))
+    render_sequence(scene, tr, CAM, begun, spp=4, progress=False)
+    assert frame_bytes(begun) == frame_bytes(ref)
+
+
 def test_cli_render_xml_with_tum_and_effects(tmp_path):
     from bslam.cli import main
     from bslam.trajectory import write_tum

@@ -309,6 +309,30 @@ def test_a_worker_renders_the_next_chunk_of_a_render_without_reloading_its_scene
     assert _frames(entry) == _frames(tmp_path / "serial" / "sequence") and len(_frames(entry)) == 4
 
 
+def test_a_sequence_header_starts_with_meta_json(tmp_path, monkeypatch):
+    """Chunks of one render start at once in several workers: the first file of the header must say whose
+    folder it is (a folder with times.txt or frames/ but no meta.json is refused as foreign)."""
+    import numpy as np
+
+    import bslam.sequence as S
+    from bslam.camera import Camera
+    from bslam.trajectory import Trajectory
+
+    seen = []
+    real = S.write_times
+
+    def spy(path, *a, **k):
+        seen.append(sorted(p.name for p in Path(path).parent.iterdir()))
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(S, "write_times", spy)
+    T = np.repeat(np.eye(4)[None], 3, axis=0)
+    S.write_sequence_header(tmp_path / "seq", Camera(16, 12, 12.0, 12.0, 8.0, 6.0), Trajectory(np.arange(3) / 25.0, T),
+                            {"test": True})
+    assert seen == [["frames", "meta.json"]]
+    assert json.loads((tmp_path / "seq" / "meta.json").read_text()) == {"test": True}
+
+
 def _descendants(pid):
     """``[(pid, cmdline)]`` of every process below ``pid``."""
     procs = {}

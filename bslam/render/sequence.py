@@ -263,6 +263,11 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     shash = settings_hash(settings)
     meta_path = out / "meta.json"
     state_dir = out / STATE_DIR
+    if (not meta_path.exists() and out.exists() and any(out.iterdir()) and not overwrite
+            and ((out / "times.txt").exists() or (out / FRAMES_DIR).exists()) and not meta_path.exists()):
+        # (meta.json looked for again: another chunk of this render may have started the header meanwhile;
+        # its meta.json comes first, bslam.sequence.write_sequence_header)
+        raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
     if meta_path.exists():
         old = _read_json(meta_path)
         old_hash = old.get("settings_hash") if isinstance(old, dict) else None
@@ -274,9 +279,6 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
             for p in list((out / FRAMES_DIR).glob("*.png")) + list(state_dir.glob("*.json")):
                 p.unlink()
             _clear_extras(out)
-    elif out.exists() and any(out.iterdir()) and not overwrite:
-        if (out / "times.txt").exists() or (out / FRAMES_DIR).exists():
-            raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
 
     # ---- header (times, intrinsics, ground truth, timing records, calibration)
     pipe = SensorPipeline(photometric, camera, np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E3779B9])))
