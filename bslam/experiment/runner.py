@@ -761,7 +761,10 @@ def render_frames(experiment, store, frame_range, *, progress: bool = False, war
     before = n_done()
     t0 = time.perf_counter()
     renderer, reused = None, False
-    if warm is not None and before < frame_range[1] - frame_range[0]:
+    if before == frame_range[1] - frame_range[0]:  # all there (a resumed study): nothing to load
+        return {"render": hashes["render"], "frames": list(frame_range), "wall_s": time.perf_counter() - t0,
+                "rendered": 0, "warm": False}
+    if warm is not None:
         if warm.get("render") == hashes["render"]:
             r.cache["scene"], renderer, reused = warm["scene"], warm["renderer"], True
         else:
