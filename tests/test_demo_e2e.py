@@ -42,7 +42,17 @@ def test_tiny_demo_files_metrics_and_recording(tiny_run):
     assert len(fx) == 40
     assert (rd / "gnss" / "fixes.nmea").read_text().startswith("$GPGGA")
     m = json.loads((rd / "metrics.json").read_text())
-    assert set(m["cases"]) == {"gps", "vo-position", "vo-aligned", "vo-velocity"}
+    paper = {"gps", "vo-position", "vo-aligned", "vo-velocity"}
+    real = {"gnss-only", "kf+vo-velocity", "aware-ekf", "aware-ekf-rts"}
+    assert set(m["cases"]) == paper | real
+    assert {n for n, c in m["cases"].items() if c["block"] == "paper"} == paper
+    assert {n for n, c in m["cases"].items() if c["block"] == "real"} == real
+    # the real-system start: the paper's KF starts at the first fix (its covariance), not at x0 = 0
+    fx0 = read_gnss_csv(rd / "gnss" / "fixes.csv").enu[0]
+    for case in ("gnss-only", "kf+vo-velocity"):
+        np.testing.assert_allclose(read_tum(rd / "fusion" / f"{case}.tum").positions[0], fx0, atol=1e-6)
+    # ... the paper's as published at x0 = 0 (sigma 0.02 m: the first fix, 68 m away, hardly moves it)
+    assert np.linalg.norm(read_tum(rd / "fusion" / "gps.tum").positions[0, :2]) < 0.1 < np.linalg.norm(fx0[:2])
     for case in m["cases"]:
         est = read_tum(rd / "fusion" / f"{case}.tum")
         err = est.positions - gt.positions
@@ -51,7 +61,20 @@ def test_tiny_demo_files_metrics_and_recording(tiny_run):
         assert (rd / "plots" / f"{case}.png").is_file()
         assert (rd / "fusion" / f"{case}.csv").is_file()
     assert (rd / "plots" / "gps_period_sweep.png").is_file()
-    assert [s["period_frames"] for s in m["sweep"]] == [1, 2, 5, 10, 25, 50]
+    assert (rd / "plots" / "gps_period_sweep_comparison.png").is_file()
+    bases = ["vo-velocity", "gnss-only", "kf+vo-velocity", "aware-ekf", "aware-ekf-rts"]
+    assert m["sweep_bases"] == bases
+    for b in bases:
+        assert [s["period_frames"] for s in m["sweep"] if s["base"] == b] == [1, 2, 5, 10, 25, 50]
+    sc = m["sweep_comparison"]
+    assert sc["reference"] == "gnss-only"
+    for row in sc["rows"]:  # the gain is the GNSS-only RMSE xy over the best VO-fused one
+        best = min(row["rmse_xy_m"][b] for b in bases if b != "gnss-only")
+        assert row["gain"] == pytest.approx(row["rmse_xy_m"]["gnss-only"] / best)
+    # consistency: a verdict from the Monte Carlo runs on the axes each case observes
+    assert m["cases"]["vo-velocity"]["consistency"]["axes"] == "xy"
+    assert m["cases"]["aware-ekf"]["consistency"]["axes"] == "xyz"
+    assert all(isinstance(c["consistent"], bool) for c in m["cases"].values())
     assert (rd / "config.toml").is_file() and json.loads((rd / "versions.json").read_text())["mitsuba"]
     # the VO, where it tracked, follows the ground truth up to a similarity
     if "ate" in m["vo"]:
@@ -61,8 +84,14 @@ def test_tiny_demo_files_metrics_and_recording(tiny_run):
     for e in ("world/ground_truth", "world/gnss/fixes", "map/gnss", "map/ground_truth",
               "world/fused/vo-velocity/path"):
         assert e in ents, e
-    for e in ("world/camera", "world/camera/image", "errors/gps/x", "nees/gps", "world/fused/gps/uncertainty"):
+    for e in ("world/camera", "world/camera/image", "errors/gps/x", "nees/gps", "world/fused/gps/uncertainty",
+              "world/camera/image/vo_points", "nees/bounds_2dof/lower", "nees/bounds_3dof/upper", "top/camera"):
         assert ents[e] == ["frame", "time"], e
+    assert "summary" in ents and "top/ground_truth" in ents
     assert c["rows"]["world/camera/image"] >= 40
-    assert sorted(v["kind"] for v in c["views"]) == ["2D", "3D", "Map", "TimeSeries", "TimeSeries"]
+    assert sorted(v["kind"] for v in c["views"]) == ["2D", "2D", "3D", "Map", "TextDocument", "TimeSeries",
+                                                     "TimeSeries"]
     assert "RMSE" in r.summary and "GPS period sweep" in r.summary
+    assert "the paper's cases, as published" in r.summary and "as a real system would run" in r.summary
+    assert "gain over gnss-only" in r.summary
+    assert ("pass (" in r.summary) or ("FAIL (" in r.summary)

@@ -120,6 +120,7 @@ def test_metrics_match_ground_truth_and_files(tmp_path):
     for e in ("world/ground_truth", "world/vo/path", "world/fused/gps/path", "map/gnss", "map/ground_truth"):
         assert e in c["entities"], e
     assert "world/camera/image" not in c["entities"]
-    assert sorted(v["kind"] for v in c["views"]) == ["3D", "Map", "TimeSeries", "TimeSeries"]
+    # no image view without frames; the top view (no map tiles needed), the map and the summary text
+    assert sorted(v["kind"] for v in c["views"]) == ["2D", "3D", "Map", "TextDocument", "TimeSeries", "TimeSeries"]
     with pytest.raises(ConfigError, match="force"):
         run(_cfg(tmp_path), force=("rendering",))

@@ -3,7 +3,8 @@
 The screenshot is taken over the Chrome DevTools protocol after the viewer has really loaded (the
 web viewer's wasm takes seconds of real time on a loaded machine). Checks: the server listens on
 127.0.0.1 only, the page shows the blueprint (3D view on the left with the tracks drawn in their
-colours, time series and map on the right), and the printed URL is the one served.
+colours, camera image with the VO's points, time series and the top view on the right), and the printed URL
+is the one served.
 """
 
 import base64
@@ -213,9 +214,11 @@ def test_bslam_view_web_in_headless_chromium(small_run, tmp_path):
         assert _count(left, fused_gps) > 50
         assert _count(left, gnss) > 20
         assert _count(left, COLORS["vo"]) > 20
-        # the right column holds the other views: the camera image (grey frame pixels), time series lines
-        # (per-axis error colours of the cases) and the map (GNSS fixes in orange)
+        # the right column holds the other views: the camera image with the VO's tracked points (green), time
+        # series lines (per-axis error colours of the cases) and the top view (GNSS fixes in orange, no map
+        # tiles needed)
         assert _count(right, gnss) > 5
+        assert _count(right, (0, 220, 90), tol=40) > 10
         shades = [[int(round(v * f)) for v in fused_gps] for f in (1.0, 0.7, 0.45)]
         assert sum(_count(right, c, tol=25) for c in shades) > 30
     finally:

@@ -47,10 +47,44 @@ def test_recording_entities_timelines_and_blueprint(tmp_path):
     assert c["rows"]["world/camera/image"] >= (n + 1) // 2  # pinhole (static) + every second frame
     assert c["rows"]["world/fused/gps/uncertainty"] >= 6
     kinds = sorted(v["kind"] for v in c["views"])
-    assert kinds == ["2D", "3D", "Map", "TimeSeries", "TimeSeries"]
-    origins = {v["kind"]: v["origin"] for v in c["views"]}
-    assert origins["3D"] == "world" and origins["2D"] == "world/camera/image"
+    assert kinds == ["2D", "2D", "3D", "Map", "TimeSeries", "TimeSeries"]
+    origins = {(v["kind"], v["origin"]) for v in c["views"]}
+    assert {("3D", "world"), ("2D", "world/camera/image"), ("2D", "top"), ("Map", "map")} <= origins
+    assert "top/ground_truth" in ents and "top/fused/gps" in ents and ents["top/camera"] == ["frame", "time"]
+    assert "summary" not in ents and "world/camera/image/vo_points" not in ents
     assert not list(tmp_path.glob(".run.rrd.*"))  # no temp file left
+
+
+def test_recording_vo_points_on_image_bounds_and_summary(tmp_path):
+    """The VO's points are logged on the image frames (scaled with the image), the NEES bounds as constant
+    lines, the summary as a text view beside the 3D view."""
+    gt = loop([[0, 0], [20, 0], [20, 10], [0, 10]], n_frames=12, fps=25.0)
+    n = len(gt)
+    cam = Camera.from_fov(800, 600, 70.0)
+    frames = [write_frame_png(tmp_path / "f" / f"{k:06d}.png", np.full((600, 800), 9, np.uint8)) for k in range(n)]
+    pts = [np.array([[400.0, 300.0], [10.0, 20.0]]) if k % 3 else None for k in range(n)]
+    tr = FusedTrack("gps", gt.t_s, gt.positions, None, np.zeros((n, 3)), np.ones(n), nees_label="gps NEES/3 pass")
+    p = write_recording(tmp_path / "run.rrd", ground_truth=gt, camera=cam, frame_paths=frames, image_max_width=400,
+                        tracks=[tr], vo_image_points=pts, nees_bounds={"bounds_3dof": (0.8, 1.2)},
+                        nees_range=(0, 5), errors_range=(-3, 3), summary_text="table")
+    c = recording_contents(p)
+    ents = c["entities"]
+    assert ents["world/camera/image/vo_points"] == ["frame", "time"]
+    assert c["rows"]["world/camera/image/vo_points"] == n + 1  # style + one (possibly empty) batch per frame
+    assert c["rows"]["nees/bounds_3dof/lower"] == n + 1 and "nees/bounds_3dof/upper" in ents
+    assert "summary" in ents
+    kinds = sorted(v["kind"] for v in c["views"])
+    assert kinds == ["2D", "2D", "3D", "TextDocument", "TimeSeries", "TimeSeries"]
+    from rerun.chunk import RrdReader
+
+    got = []
+    for ch in RrdReader(str(p)).stream():
+        if ch.entity_path.lstrip("/") == "world/camera/image/vo_points":
+            rb = ch.to_record_batch()
+            col = [nm for nm in rb.schema.names if nm.endswith("positions")]
+            if col:
+                got += [v for v in rb.column(col[0]).to_pylist() if v]
+    assert [400.0 * 0.5, 300.0 * 0.5] in [list(x) for v in got for x in v]  # halved with the 400 px wide images
 
 
 def test_ellipsoid_axes_from_covariance():

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run the demo experiment (city loop, built-in VO, paper cases 1-4 + GPS sweep)",
-                       description="Render ~10 s of a shipped city world, run the built-in VO, simulate GNSS, fuse "
-                                   "with the paper's cases 1-4 and the GPS period sweep, evaluate, and write plots "
-                                   "and a Rerun recording. The experiment is bslam/experiment/demo.toml.")
+    p = sub.add_parser("demo", help="run the demo experiment (two city corners, built-in VO, the paper's cases and "
+                                    "bslam's answer, GPS sweep)",
+                       description="Render 12 s (two corners) of a shipped city world, run the built-in VO, simulate "
+                                   "GNSS, fuse with the paper's cases 1-4 as published (x0 = 0) and as a real system "
+                                   "would run (from the first GNSS fix), with the aware EKF and its RTS smoother, "
+                                   "sweep the GPS period, check consistency against Monte Carlo bounds, and write "
+                                   "plots and a Rerun recording. The experiment is bslam/experiment/demo.toml.")
     p.add_argument("--out", default=None, help="run folder (default: runs/demo)")
-    p.add_argument("--frames", type=int, default=None, help="number of frames (default 250 = 10 s)")
+    p.add_argument("--frames", type=int, default=None, help="number of frames (default 300 = 12 s)")
     p.add_argument("--monte-carlo-runs", type=int, default=None, help="Monte Carlo runs per case (default 50)")
     p.add_argument("--width", type=int, default=None, help="image width [px] (default 424)")
     p.add_argument("--height", type=int, default=None, help="image height [px] (default 320)")

@@ -4,6 +4,8 @@
   trajectory (ground truth, GNSS fixes, VO, fused); bottom, the per-axis position error (or the
   Monte Carlo RMSE) over frames.
 * :func:`plot_period_sweep` -- RMSE per axis against the GPS update period.
+* :func:`plot_sweep_comparison` -- horizontal RMSE against the GPS period, one line per case (GNSS only
+  and the VO-fused filters), with the gain of the best VO line over the GNSS-only one.
 
 Functions take plain arrays (no fusion types), write the PNG atomically and return its path.
 """
@@ -18,7 +20,7 @@ import numpy as np
 from bslam.errors import InputError
 from bslam.fsutil import atomic_write_bytes
 
-__all__ = ["plot_fusion_case", "plot_period_sweep", "COLORS"]
+__all__ = ["plot_fusion_case", "plot_period_sweep", "plot_sweep_comparison", "COLORS"]
 
 #: Colours shared with the Rerun recording (RGB 0-255) so figures and viewer agree.
 COLORS = {
@@ -154,5 +156,60 @@ def plot_period_sweep(path, periods_frames, rmse_xyz, fps: float | None = None, 
         sec = ax.secondary_xaxis("top", functions=(lambda f: f / fps, lambda s: s * fps))
         sec.set_xlabel("GPS period [s]")
     ax.set_title(title or "RMSE per axis vs GPS period", fontsize=10, pad=30 if fps else 6)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_sweep_comparison(path, periods_frames, lines: dict, reference: str | None = None, fps: float | None = None,
+                          gains=None, title: str = "", dpi: int = 100) -> Path:
+    """Horizontal RMSE [m] against the GPS period, one line per case (log axes).
+
+    Parameters
+    ----------
+    periods_frames : (P,) GPS periods [frames]
+    lines : ``{label: (P,) RMSE [m]}`` in legend order; ``reference`` (a label) is drawn dashed in grey
+        (GNSS only)
+    gains : (P,) ``reference RMSE / best VO-fused RMSE`` per period (None entries skipped), written above the
+        points: where it exceeds 1 VO fusion wins, shaded
+    """
+    per = np.asarray(periods_frames, dtype=np.float64)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=dpi)
+    cycle = [(0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (86, 180, 233), (148, 103, 189)]
+    k = 0
+    for label, vals in lines.items():
+        v = np.asarray(vals, dtype=np.float64)
+        if v.shape != per.shape:
+            raise InputError(f"plot_sweep_comparison: line {label!r} has {v.shape} values for {per.shape} periods")
+        if label == reference:
+            ax.plot(per, v, "s--", color="0.35", lw=1.8, ms=5, label=label, zorder=3)
+        else:
+            ax.plot(per, v, "o-", color=tuple(c / 255.0 for c in cycle[k % len(cycle)]), lw=1.4, ms=4, label=label)
+            k += 1
+    if gains is not None and reference in lines:
+        ref = np.asarray(lines[reference], dtype=np.float64)
+        for p, g, r in zip(per, gains, ref):
+            if g is None or not np.isfinite(g):
+                continue
+            ax.annotate(f"x{g:.1f}", (p, r), textcoords="offset points", xytext=(0, 7), ha="center", fontsize=7,
+                        color="tab:green" if g > 1 else "tab:red")
+        win = [p for p, g in zip(per, gains) if g is not None and g > 1]
+        if win:
+            ax.axvspan(min(win) / 1.15, max(per) * 1.15, color="tab:green", alpha=0.07, lw=0,
+                       label="VO fusion wins (gain over GNSS only)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xticks(per)
+    ax.set_xticklabels([f"{int(p)}" for p in per])
+    ax.set_xlabel("GPS period [frames]")
+    ax.set_ylabel("RMSE xy [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    if fps:
+        sec = ax.secondary_xaxis("top", functions=(lambda f: f / fps, lambda s: s * fps))
+        sec.set_xticks(per / fps)
+        sec.set_xticklabels([f"{p / fps:g}" for p in per])
+        sec.set_xlabel("GPS period [s]")
+    ax.set_title(title or "RMSE xy vs GPS period", fontsize=10, pad=30 if fps else 6)
     fig.tight_layout()
     return _save(fig, path)

@@ -12,14 +12,15 @@ name             alias    measurements
 ``vo-velocity``  case4    GPS position + VO velocity
 ===============  =======  =====================================
 
-The paper's case 5 is the GPS period sweep of ``sweep_case`` over ``sweep_periods``.
+The paper's case 5 is the GPS period sweep of ``sweep_case`` over ``sweep_periods``; ``sweep_compare``
+cases are swept over the same periods beside it (a GNSS-only line shows what VO fusion adds).
 """
 
 from __future__ import annotations
 
 from bslam.errors import ConfigError
 
-__all__ = ["ALIASES", "resolve_cases", "sweep_cases", "preset_names"]
+__all__ = ["ALIASES", "resolve_cases", "sweep_cases", "swept_bases", "preset_names"]
 
 #: The paper's case numbers -> preset names.
 ALIASES = {"case1": "gps", "case2": "vo-position", "case3": "vo-aligned", "case4": "vo-velocity"}
@@ -74,16 +75,29 @@ def resolve_cases(fusion_cfg) -> list:
             raise ConfigError(f"case name {c.name!r} must not contain slashes or spaces")
     if fusion_cfg.params:
         cases = [c.replace(params=dict(fusion_cfg.params)) for c in cases]
-    sweep = ALIASES.get(fusion_cfg.sweep_case, fusion_cfg.sweep_case)
-    if fusion_cfg.sweep_periods and sweep not in names:
-        raise ConfigError(f"sweep_case {fusion_cfg.sweep_case!r} is not among the cases {names}")
+    if fusion_cfg.sweep_periods:
+        for key, name in [("sweep_case", fusion_cfg.sweep_case)] + [
+                (f"sweep_compare[{i}]", n) for i, n in enumerate(fusion_cfg.sweep_compare)]:
+            if ALIASES.get(name, name) not in names:
+                raise ConfigError(f"{key} {name!r} is not among the cases {names}")
     return cases
 
 
+def swept_bases(fusion_cfg) -> list[str]:
+    """Names of the swept cases: ``sweep_case`` first, then ``sweep_compare`` (aliases resolved, no repeats)."""
+    out = []
+    for n in [fusion_cfg.sweep_case, *fusion_cfg.sweep_compare]:
+        n = ALIASES.get(n, n)
+        if n not in out:
+            out.append(n)
+    return out
+
+
 def sweep_cases(fusion_cfg, cases) -> list:
-    """The swept copies of ``sweep_case``, one per period (named ``<case>@<N>f``)."""
+    """The swept copies of ``sweep_case`` and each ``sweep_compare`` case, one per period (named
+    ``<case>@<N>f``), base by base."""
     if not fusion_cfg.sweep_periods:
         return []
-    sweep = ALIASES.get(fusion_cfg.sweep_case, fusion_cfg.sweep_case)
-    base = next(c for c in cases if c.name == sweep)
-    return [base.replace(name=f"{base.name}@{int(p)}f", gps_period_frames=int(p)) for p in fusion_cfg.sweep_periods]
+    by_name = {c.name: c for c in cases}
+    return [by_name[b].replace(name=f"{b}@{int(p)}f", gps_period_frames=int(p))
+            for b in swept_bases(fusion_cfg) for p in fusion_cfg.sweep_periods]

@@ -86,7 +86,7 @@ class TrajectoryConfig:
     frames: int = 250  #: number of frames (0 = all of the trajectory)
     start_frame: int = 0  #: skip this many frames of the trajectory
     fps: float = 25.0  #: frame rate [1/s] for generated / default trajectories
-    params: dict = field(default_factory=dict)  #: generator keyword arguments (straight/loop)
+    params: dict = field(default_factory=dict)  #: generator keyword arguments (straight/loop); default: spec changes (speed_mps)
 
     def validate(self, err):
         if self.source not in ("default", "file", "straight", "loop"):
@@ -302,6 +302,8 @@ class FusionConfig:
     initialized: bool = False  #: start every preset case from the ground-truth state (paper: x0 = 0)
     sweep_periods: list[int] = field(default_factory=lambda: [1, 2, 5, 10, 25, 50])  #: [] = no sweep
     sweep_case: str = "vo-velocity"  #: the case whose GPS period is swept (the paper's case 5)
+    #: further cases swept over the same periods and drawn beside it (e.g. GNSS only, the aware EKF)
+    sweep_compare: list[str] = field(default_factory=list)
     monte_carlo_runs: int = 20  #: independent GNSS noise draws per case (0 = single run only)
     #: VO segments after a restart: "causal" (chained, re-anchored/re-opened by the filters) or "oracle"
     #: (each at its ground-truth origin pose; results labelled oracle)

@@ -1,7 +1,15 @@
-"""``bslam demo``: the default experiment (``bslam/experiment/demo.toml``, also ``experiments/demo.toml``)."""
+"""``bslam demo``: the default experiment (``bslam/experiment/demo.toml``, also ``experiments/demo.toml``).
+
+Two corners of ``city_loop`` at 5 m/s, rendered and tracked by the built-in VO; the paper's cases 1-4 as
+published (its x0 = 0 start) and, as a real system would run them (from the first GNSS fix), GNSS only, the
+paper's filter with VO velocity and the aware EKF with its RTS smoother; the GPS period sweep of them all with
+the gain of VO fusion over GNSS only; Monte Carlo consistency as pass/fail; plots and a Rerun recording.
+"""
 
 from __future__ import annotations
 
+import os
+import resource
 import time
 from pathlib import Path
 
@@ -44,16 +52,30 @@ def format_report(res: RunResult) -> str:
         lines.append(f"Rerun recording: {res.rrd}")
         lines.append(f"  view it: bslam view {res.run_dir}   (or in a browser: bslam view {res.run_dir} --web)")
     lines.append("stages: " + ", ".join(f"{k} {v}" for k, v in res.stages.items()))
-    lines.append(f"wall time: {res.wall_s:.1f} s")
+    t = getattr(res, "timing", None) or {}
+    if t:
+        lines.append(f"wall time: {res.wall_s:.1f} s; CPU time: {t['cpu_s']:.1f} s (this process and its children, "
+                     f"{os.cpu_count()} cores); load average (1 min) at start {t['load_start']:.2f}, "
+                     f"at end {t['load_end']:.2f}")
+    else:
+        lines.append(f"wall time: {res.wall_s:.1f} s")
     return "\n".join(lines)
+
+
+def _cpu_s() -> float:
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def demo(out=None, *, frames: int | None = None, monte_carlo_runs: int | None = None, width: int | None = None,
          height: int | None = None, spp: int | None = None, verbose: bool = True, progress: bool = True,
          force=()) -> RunResult:
-    """Run the demo experiment (render, built-in VO, the paper's cases 1-4 and the GPS period sweep)."""
-    t0 = time.perf_counter()
+    """Run the demo experiment (render, built-in VO, the paper's cases 1-4 as published and as a real system
+    would run, the aware EKF and its smoother, the GPS period sweep). ``res.timing``: CPU time [s] and the
+    1-minute load average at the start and the end."""
+    t0, c0, l0 = time.perf_counter(), _cpu_s(), os.getloadavg()[0]
     cfg = demo_config(out, frames, monte_carlo_runs, width, height, spp)
     res = run(cfg, verbose=verbose, progress=progress, force=force)
     res.wall_s = time.perf_counter() - t0
+    res.timing = {"cpu_s": _cpu_s() - c0, "load_start": l0, "load_end": os.getloadavg()[0]}
     return res

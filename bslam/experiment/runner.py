@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bslam.errors import BslamError, ConfigError
+from bslam.errors import BslamError, ConfigError, InputError
 from bslam.experiment.cases import resolve_cases, sweep_cases
 from bslam.experiment.config import (
     ExperimentConfig,
@@ -220,8 +220,11 @@ class _Run:
         from bslam.trajectory import loop, read_trajectory, straight, write_tum
 
         tc = self.cfg.trajectory
-        if tc.source == "default":
-            traj = self.scene().default_trajectory(fps=tc.fps)
+        if tc.source == "default":  # params change the world's trajectory spec (e.g. speed_mps)
+            try:
+                traj = self.scene().default_trajectory(fps=tc.fps, **tc.params)
+            except InputError as e:
+                raise ConfigError(f"{self.cfg.source_file or 'experiment'}: trajectory.params: {e}") from None
         elif tc.source == "file":
             path = self.cfg.resolve_input(tc.file)
             traj = read_trajectory(path)  # TUM or Blender camera JSON, told apart by content
@@ -551,7 +554,8 @@ class _Run:
 
     def _do_fusion(self):
         from bslam.experiment.fusion_io import save_fusion_result
-        from bslam.fusion import run_case
+        from bslam.fusion import nees, run_case
+        from bslam.fusion.montecarlo import monte_carlo_case
 
         fc = self.cfg.fusion
         cases = resolve_cases(fc)
@@ -593,10 +597,11 @@ class _Run:
 
                 it = tqdm(todo, desc=f"fusion Monte Carlo ({M} runs per case)", unit="case", leave=False)
             for c in it:
-                err, ne = _monte_carlo(inputs, c, gcfg, M, mc_seed, gt)
+                err, pcov = monte_carlo_case(inputs, c, gcfg, n_runs=M, seed=mc_seed)
                 if c in cases:
                     arrays[f"{c.name}__errors"] = err
-                    arrays[f"{c.name}__nees"] = ne
+                    arrays[f"{c.name}__nees"] = nees(err, pcov)  # x y z, each run with its own covariance
+                    arrays[f"{c.name}__nees_xy"] = nees(err[..., :2], pcov[..., :2, :2])
                     rm = np.sqrt(np.mean(err * err, axis=(0, 1)))
                     summary["monte_carlo"][c.name] = {"rmse_m": dict(zip("xyz", map(float, rm))),
                                                       "rmse_xy_m": float(np.hypot(rm[0], rm[1]))}
@@ -604,7 +609,7 @@ class _Run:
                     mc_sweep.append(err)
             np.savez_compressed(out_dir / "monte_carlo.npz", **arrays)
         for j, sc in enumerate(sweeps):
-            row = {"case": sc.name, "period_frames": sc.gps_period_frames,
+            row = {"case": sc.name, "base": sc.name.rsplit("@", 1)[0], "period_frames": sc.gps_period_frames,
                    "period_s": sc.gps_period_frames / inputs.fps,
                    "rmse_m": dict(zip("xyz", map(float, sweep_single[j])))}
             if M > 0:
@@ -613,10 +618,11 @@ class _Run:
                 row["mc_rmse_m"] = dict(zip("xyz", map(float, rm)))
             summary["sweep"].append(row)
         if sweeps:
-            lines = ["period_frames,period_s,rmse_x_m,rmse_y_m,rmse_z_m" + (",mc_rmse_x_m,mc_rmse_y_m,mc_rmse_z_m"
-                                                                          if M > 0 else "")]
+            lines = ["case,period_frames,period_s,rmse_x_m,rmse_y_m,rmse_z_m"
+                     + (",mc_rmse_x_m,mc_rmse_y_m,mc_rmse_z_m" if M > 0 else "")]
             for row in summary["sweep"]:
-                vals = [row["period_frames"], f"{row['period_s']:.6g}"] + [f"{row['rmse_m'][a]:.6f}" for a in "xyz"]
+                vals = [row["base"], row["period_frames"], f"{row['period_s']:.6g}"] + [f"{row['rmse_m'][a]:.6f}"
+                                                                                        for a in "xyz"]
                 if M > 0:
                     vals += [f"{row['mc_rmse_m'][a]:.6f}" for a in "xyz"]
                 lines.append(",".join(map(str, vals)))
@@ -646,7 +652,7 @@ class _Run:
             self.log("logging: Rerun recording disabled (logging.rerun = false)")
             return
         inputs = {"logging": dataclasses.asdict(lc), "camera": dataclasses.asdict(self.cfg.camera),
-                  **{k: self.hashes.get(k) for k in ("trajectory", "render", "vo", "gnss", "fusion")}}
+                  **{k: self.hashes.get(k) for k in ("trajectory", "render", "vo", "gnss", "fusion", "evaluation")}}
         if self.hashes.get("imu", "none") != "none":
             inputs["imu"] = self.hashes["imu"]
         self.stage("logging", inputs, ["run.rrd"], self._do_logging)
@@ -661,28 +667,6 @@ class _Run:
 def _export_output(fmt: str) -> str:
     """The run-folder path (relative) an export format writes."""
     return {"rosbag2": "export/rosbag2", "mcap": "export/sequence.mcap"}.get(fmt, f"export/{fmt}")
-
-
-def _monte_carlo(inputs, case, gnss_config, n_runs: int, seed: int, gt):
-    """``(errors (M,N,3), position NEES (M,N))`` of ``n_runs`` GNSS noise draws.
-
-    The paper's KF uses the fusion package's vectorised Monte Carlo; other methods run once per draw
-    with the same seeds (:func:`bslam.fusion.montecarlo.gnss_run_seeds`).
-    """
-    from bslam.fusion import nees, run_case
-    from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
-    from bslam.gnss.simulate import simulate_gnss
-
-    if case.method in ("paper_kf", "paper_kf_numpy"):  # (re-anchors causally placed VO segments too)
-        mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
-        return mc.errors, mc.nees_position
-    errs, ne = [], []
-    for g in gnss_run_seeds(seed, n_runs):
-        res = run_case(case, inputs.replace(gnss=simulate_gnss(gt, gnss_config, rng=g)))
-        e = res.position_errors(gt)
-        errs.append(e)
-        ne.append(nees(e, res.position_covariance))
-    return np.stack(errs), np.stack(ne)
 
 
 def _call(fn, kwargs: dict, where: str, *args, **fixed):

@@ -342,13 +342,23 @@ class SceneHandle:
     def has_default_trajectory(self) -> bool:
         return bool(self._meta and "trajectory" in self._meta)
 
-    def default_trajectory(self, fps: float = 25.0):
-        """The world's default camera :class:`~bslam.trajectory.Trajectory` (our world frame, CV poses)."""
+    def default_trajectory(self, fps: float = 25.0, **changes):
+        """The world's default camera :class:`~bslam.trajectory.Trajectory` (our world frame, CV poses).
+
+        ``changes`` replace entries of the world's trajectory spec (e.g. ``speed_mps``); a key the spec
+        does not have raises :class:`~bslam.errors.InputError` naming the keys it has.
+        """
         if not self.has_default_trajectory:
             raise SceneError(f"{self.xml_path}: no default trajectory (only shipped worlds, or XMLs with a "
                              f"'{FORMAT}' sidecar {self.xml_path.with_suffix('.json').name}, have one); "
                              "pass a trajectory (TUM file or Blender camera export; `bslam render --trajectory FILE`)")
-        return world_trajectory(self._meta["trajectory"], fps=fps, name=f"{self.name}_default")
+        spec = dict(self._meta["trajectory"])
+        unknown = sorted(set(changes) - (set(spec) - {"kind"}))
+        if unknown:
+            raise InputError(f"{self.name}: default trajectory: unknown setting(s) {unknown}; "
+                             f"it has {sorted(set(spec) - {'kind'})}")
+        spec.update(changes)
+        return world_trajectory(spec, fps=fps, name=f"{self.name}_default")
 
     def still_trajectory(self, frames: int = 1, fps: float = 25.0):
         """The XML sensor's camera held still: ``frames`` poses ``xml_T_world_cam`` at ``t = k / fps``."""

@@ -16,9 +16,15 @@ Entity tree (world = our Z-up frame, metres)::
     world/fused/<case>/uncertainty   k-sigma position covariance ellipsoid at the current frame
     world/camera                ground-truth camera pose per frame (Transform3D)
     world/camera/image          pinhole + current frame (JPEG) -> frustum in 3D, image view
+    world/camera/image/vo_points   the VO's tracked points in the current frame [px] (on the image)
     errors/<case>/{x,y,z}       signed per-axis position error [m] per frame
-    nees/<case>                 NEES of the position per frame
-    map/gnss, map/ground_truth  GNSS fixes and ground truth as lat/lon (map view)
+    nees/<case>                 NEES of the position per frame (or what the caller gives: the Monte Carlo average
+                                NEES / dof), with its pass/fail in the legend
+    nees/bounds_<d>dof/{lower,upper}  its 95% chi-square bounds (constant lines), when given
+    top/...                     top view in metres (x East right, y North up): ground truth, GNSS, VO, fused
+                                tracks and current positions; readable offline (no map tiles)
+    map/gnss, map/ground_truth  GNSS fixes and ground truth as lat/lon (map view: needs internet map tiles)
+    summary                     the run's summary table (text)
     imu/gyro/{x,y,z}            IMU angular rate [rad/s] per sample (body = camera axes), when the run has an IMU
     imu/accel/{x,y,z}           IMU specific force [m/s^2] per sample
 
@@ -39,7 +45,8 @@ from bslam.fsutil import atomic_output
 __all__ = ["FusedTrack", "write_recording", "build_blueprint", "default_eye", "ENTITY_PATHS", "CASE_PALETTE"]
 
 #: Colours of fused tracks, one per case (RGB), cycling.
-CASE_PALETTE = [(213, 50, 50), (204, 121, 167), (0, 158, 115), (148, 103, 189), (240, 228, 66), (140, 86, 75)]
+CASE_PALETTE = [(213, 50, 50), (204, 121, 167), (0, 158, 115), (148, 103, 189), (240, 228, 66), (140, 86, 75),
+                (188, 189, 34), (23, 190, 207)]
 
 ENTITY_PATHS = {
     "ground_truth": "world/ground_truth",
@@ -52,6 +59,9 @@ ENTITY_PATHS = {
     "nees": "nees",
     "map_gnss": "map/gnss",
     "map_gt": "map/ground_truth",
+    "vo_image_points": "world/camera/image/vo_points",
+    "top": "top",
+    "summary": "summary",
 }
 
 
@@ -67,6 +77,7 @@ class FusedTrack:
     cov_pos : (N,3,3) position covariance [m^2] or None
     errors_xyz : (N,3) signed error vs ground truth [m] or None
     nees : (N,) NEES per frame or None
+    nees_label : legend text of the NEES series (default ``"<name> NEES"``), e.g. with its pass/fail
     """
 
     name: str
@@ -75,6 +86,7 @@ class FusedTrack:
     cov_pos: np.ndarray | None = None
     errors_xyz: np.ndarray | None = None
     nees: np.ndarray | None = None
+    nees_label: str | None = None
 
 
 def _rr():
@@ -101,10 +113,17 @@ def default_eye(positions) -> tuple[list, list]:
 
 
 def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool = True,
-                    has_nees: bool = True, eye=None, has_imu: bool = False):
-    """The default layout: 3D view | (camera image, error and NEES time series, GNSS map).
+                    has_nees: bool = True, eye=None, has_imu: bool = False, nees_range=None,
+                    has_summary: bool = False, nees_name: str = "NEES (position)", top_bounds=None,
+                    errors_range=None):
+    """The default layout: 3D view (| summary tab) | (camera image with the VO's points, error and NEES time
+    series, top view (| GNSS map tab)).
 
     ``eye``: optional ``(position, look_target)`` of the 3D view's camera (see :func:`default_eye`).
+    ``nees_range``, ``errors_range``: ``(lo, hi)`` of the NEES and error plots' y axes (clipped so the
+    steady state stays visible).
+    ``top_bounds``: ``((x0, x1), (y0, y1))`` of the top view [m, y North up]. The map view needs internet
+    map tiles; the top view, first, needs none.
     """
     import rerun.blueprint as rrb
 
@@ -114,18 +133,32 @@ def build_blueprint(case_names: list[str], has_image: bool = True, has_map: bool
 
     right = []
     if has_image:
-        right.append(rrb.Spatial2DView(origin=ENTITY_PATHS["image"], name="camera image"))
-    right.append(rrb.TimeSeriesView(origin="errors", name="position error per axis [m]"))
+        right.append(rrb.Spatial2DView(origin=ENTITY_PATHS["image"], name="camera image + VO points"))
+    if errors_range is None:
+        right.append(rrb.TimeSeriesView(origin="errors", name="position error per axis [m]"))
+    else:
+        lo, hi = map(float, errors_range)
+        right.append(rrb.TimeSeriesView(origin="errors", name=f"position error per axis [m] (clipped at {lo:g}..{hi:g})",
+                                        axis_y=rrb.ScalarAxis(range=(lo, hi), zoom_lock=False)))
     if has_nees:
-        right.append(rrb.TimeSeriesView(origin="nees", name="NEES (position)"))
+        ax = {} if nees_range is None else {"axis_y": rrb.ScalarAxis(range=tuple(map(float, nees_range)),
+                                                                     zoom_lock=False)}
+        right.append(rrb.TimeSeriesView(origin="nees", name=nees_name, **ax))
     if has_imu:
         right.append(rrb.Tabs(rrb.TimeSeriesView(origin="imu/gyro", name="IMU gyro [rad/s]"),
                               rrb.TimeSeriesView(origin="imu/accel", name="IMU accel [m/s^2]")))
-    if has_map:
-        right.append(rrb.MapView(origin="map", name="GNSS map"))
+    tb = {}
+    if top_bounds is not None:
+        (x0, x1), (y0, y1) = top_bounds
+        tb = {"visual_bounds": rrb.VisualBounds2D(x_range=(float(x0), float(x1)), y_range=(float(-y1), float(-y0)))}
+    top = rrb.Spatial2DView(origin=ENTITY_PATHS["top"], name="top view [m] (x East, y North)", **tb)
+    right.append(rrb.Tabs(top, rrb.MapView(origin="map", name="GNSS map (internet tiles)")) if has_map else top)
+    left = rrb.Spatial3DView(origin="world", name="3D world", **eye_kw)
+    if has_summary:
+        left = rrb.Tabs(left, rrb.TextDocumentView(origin=ENTITY_PATHS["summary"], name="summary"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="3D world", **eye_kw),
+            left,
             rrb.Vertical(*right),
             column_shares=[3, 2],
         ),
@@ -190,6 +223,12 @@ def write_recording(
     recording_id: str | None = None,
     recording_name: str | None = None,
     imu=None,
+    vo_image_points=None,
+    nees_bounds: dict | None = None,
+    nees_range=None,
+    nees_name: str = "NEES (position)",
+    summary_text: str | None = None,
+    errors_range=None,
 ) -> Path:
     """Write one run as a Rerun ``.rrd`` file with the default blueprint (atomically).
 
@@ -212,6 +251,13 @@ def write_recording(
     recording_id : stable id (e.g. the run's config hash) so reloading replaces the old recording
     imu : :class:`~bslam.imu.ImuData` (or anything with ``t_s``, ``gyro_radps``, ``accel_mps2``), optional:
         logged as the scalar series ``imu/gyro/{x,y,z}`` and ``imu/accel/{x,y,z}`` (body = camera axes)
+    vo_image_points : per frame (index = frame) an ``(M,2)`` array of the VO's tracked points in that frame's
+        image [px, the camera's full resolution] or None; drawn on the camera image
+    nees_bounds : ``{label: (lower, upper)}`` constant bounds drawn with the NEES series (e.g. the Monte
+        Carlo 95% bounds); ``nees_range``: the NEES plot's y range; ``nees_name``: its title;
+        ``errors_range``: the error plot's y range [m]
+    summary_text : the run's summary table, shown in a tab beside the 3D view
+    The top view (``top/``, metres) shows the tracks without map tiles.
     """
     rr = _rr()
     path = Path(path)
@@ -224,12 +270,19 @@ def write_recording(
     has_image = camera is not None
     has_map = gnss_latlon is not None or gt_latlon is not None
     has_nees = any(tr.nees is not None for tr in tracks)
+    lo, hi = gt.positions[:, :2].min(axis=0), gt.positions[:, :2].max(axis=0)
+    pad = max(5.0, 0.1 * float(np.max(hi - lo)))
     bp = build_blueprint(case_names, has_image=has_image, has_map=has_map, has_nees=has_nees,
-                         eye=default_eye(gt.positions), has_imu=imu is not None)
+                         eye=default_eye(gt.positions), has_imu=imu is not None, nees_range=nees_range,
+                         has_summary=summary_text is not None, nees_name=nees_name,
+                         top_bounds=((lo[0] - pad, hi[0] + pad), (lo[1] - pad, hi[1] + pad)),
+                         errors_range=errors_range)
+    img_scale = 1.0
     ext = float(np.max(np.ptp(gt.positions[:, :2], axis=0))) if len(gt) > 1 else 0.0
     cap_m = max(2.0, 0.25 * ext)  # unobserved axes grow without bound; keep the 3D view readable
     if camera is not None and camera.width > image_max_width:
-        camera = camera.scaled(image_max_width / camera.width)  # the logged images are downscaled to this
+        img_scale = image_max_width / camera.width
+        camera = camera.scaled(img_scale)  # the logged images are downscaled to this
 
     rec = rr.RecordingStream(application_id, recording_id=recording_id or None)
     rr.set_log_time_enabled(False, recording=rec)
@@ -241,6 +294,13 @@ def write_recording(
             _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_points_world, tracks)
             _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_quality,
                           gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m)
+            _log_top(rr, rec, gt, t0, gnss_enu, vo, tracks)
+            if nees_bounds:
+                _log_bounds(rr, rec, gt, t0, nees_bounds)
+            if camera is not None and vo_image_points is not None:
+                _log_vo_image_points(rr, rec, gt, t0, vo_image_points, img_scale, image_every)
+            if summary_text is not None:
+                rec.log(ENTITY_PATHS["summary"], rr.TextDocument(summary_text), static=True)
             if imu is not None:
                 _log_imu(rr, rec, imu, gt, t0)
             rec.flush()
@@ -284,7 +344,8 @@ def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pt
                         rr.SeriesLines(colors=[_rgb(COLORS[a]) if len(tracks) == 1 else _shade(c, k)],
                                        names=[f"{name} {a}"], widths=[1.5]), static=True)
         if tr.nees is not None:
-            rec.log(f"nees/{name}", rr.SeriesLines(colors=[c], names=[f"{name} NEES"], widths=[1.5]), static=True)
+            rec.log(f"nees/{name}", rr.SeriesLines(colors=[c], names=[tr.nees_label or f"{name} NEES"], widths=[1.5]),
+                    static=True)
     if camera is not None:
         rec.log(ENTITY_PATHS["image"],
                 rr.Pinhole(focal_length=[float(camera.fx), float(camera.fy)], width=int(camera.width),
@@ -297,6 +358,57 @@ def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pt
         rec.log(ENTITY_PATHS["map_gt"], rr.GeoLineStrings(lat_lon=[np.asarray(gt_latlon, dtype=np.float64)],
                                                           colors=[_rgb(COLORS["ground_truth"])],
                                                           radii=[2.0]), static=True)
+
+
+def _top_xy(p):
+    """World x, y [m] as 2D view coordinates (2D views point y down: North up needs -y)."""
+    p = np.asarray(p, dtype=np.float64)
+    return np.c_[p[:, 0], -p[:, 1]]
+
+
+def _log_top(rr, rec, gt, t0, gnss_enu, vo, tracks) -> None:
+    """The top view: every track in metres, and the current positions per frame."""
+    top = ENTITY_PATHS["top"]
+    rec.log(f"{top}/ground_truth", rr.LineStrips2D([_top_xy(gt.positions)], colors=[_rgb(COLORS["ground_truth"])],
+                                                   radii=[_UI(2.0)], labels=["ground truth"]), static=True)
+    if gnss_enu is not None and len(gnss_enu):
+        rec.log(f"{top}/gnss", rr.Points2D(_top_xy(gnss_enu), colors=[_rgb(COLORS["gnss"])], radii=[_UI(2.0)]),
+                static=True)
+    if vo is not None:
+        rec.log(f"{top}/vo", rr.LineStrips2D([_top_xy(vo.positions)], colors=[_rgb(COLORS["vo"])], radii=[_UI(1.5)]),
+                static=True)
+    idx = [rr.TimeColumn("frame", sequence=np.arange(len(gt))), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    rec.log(f"{top}/camera", rr.Points2D.from_fields(colors=[_rgb(COLORS["ground_truth"])], radii=[_UI(5.0)]),
+            static=True)
+    rec.send_columns(f"{top}/camera", indexes=idx, columns=rr.Points2D.columns(positions=_top_xy(gt.positions)))
+    for i, tr in enumerate(tracks):
+        c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
+        name = _safe(tr.name)
+        rec.log(f"{top}/fused/{name}", rr.LineStrips2D([_top_xy(tr.positions)], colors=[c], radii=[_UI(1.5)],
+                                                         labels=[name]), static=True)
+
+
+def _log_bounds(rr, rec, gt, t0, bounds: dict) -> None:
+    """Constant bound lines over all frames beside the NEES series (``nees/<label>/{lower,upper}``)."""
+    n = len(gt)
+    idx = [rr.TimeColumn("frame", sequence=np.arange(n)), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    for label, (lo, hi) in bounds.items():
+        name = _safe(label)
+        for part, v in (("lower", lo), ("upper", hi)):
+            rec.log(f"nees/{name}/{part}", rr.SeriesLines(colors=[[90, 90, 90]], names=[f"{label} {part}"],
+                                                          widths=[1.0]), static=True)
+            rec.send_columns(f"nees/{name}/{part}", indexes=idx, columns=rr.Scalars.columns(scalars=np.full(n, float(v))))
+
+
+def _log_vo_image_points(rr, rec, gt, t0, pts, scale: float, every: int) -> None:
+    """The VO's tracked points on the logged image frames (pixel coordinates scaled like the images)."""
+    path = ENTITY_PATHS["vo_image_points"]
+    rec.log(path, rr.Points2D.from_fields(colors=[[0, 220, 90]], radii=[_UI(1.5)]), static=True)
+    for k in range(0, min(len(gt), len(pts)), max(1, int(every))):
+        p = pts[k]
+        rec.set_time("frame", sequence=int(k))
+        rec.set_time("time", duration=float(gt.t_s[k] - t0))
+        rec.log(path, rr.Points2D(np.zeros((0, 2)) if p is None else np.asarray(p, dtype=np.float64) * scale))
 
 
 def _shade(c, k):
