@@ -84,6 +84,7 @@ __all__ = [
     "velocity_jacobian",
     "state_names",
     "config_from_params",
+    "initial_scale_prior",
     "fusion_arrays",
     "to_fusion_result",
     "AwareEKFMethod",
@@ -609,6 +610,7 @@ def run_aware_ekf(
     config: AwareEKFConfig | None = None,
     keep_steps: bool = False,
     segment=None,
+    scale0=None,
 ) -> AwareEKFResult:
     """Run the scale- and alignment-aware EKF over a whole sequence.
 
@@ -625,6 +627,8 @@ def run_aware_ekf(
     segment : (N,) VO tracking segment per frame (None: one); VO velocities are never differenced
         across a boundary and the VO-frame states are re-opened (:func:`reopen_vo_frame`) at the first
         frame of each segment after the first
+    scale0 : ``(scale0 (B,), sigma_lam0 (B,))`` per-run initial VO scale and log-scale std, replacing the
+        config's (Monte Carlo runs whose initial scale was fitted to each run's fixes); None: the config's
 
     Returns
     -------
@@ -670,6 +674,12 @@ def run_aware_ekf(
     P0[0:3] = cfg.sigma_p0**2
     x[:, lay.lam] = math.log(cfg.scale0)
     P0[lay.lam] = cfg.sigma_lam0**2
+    s0 = np.full(B, float(cfg.scale0))
+    if scale0 is not None:
+        s0, sl0 = (np.broadcast_to(np.asarray(v, dtype=np.float64), (B,)).copy() for v in scale0)
+        if not (np.all(s0 > 0) and np.all(np.isfinite(s0)) and np.all(sl0 >= 0)):
+            raise InputError("scale0: per-run scales must be positive and finite, their log stds >= 0")
+        x[:, lay.lam] = np.log(s0)
     rot0 = np.radians(np.atleast_1d(np.asarray(cfg.rot0_deg, dtype=np.float64)))
     if rot0.size not in (1, lay.n_rot):
         raise ConfigError(f"rot0_deg: expected {lay.n_rot} value(s) for rotation={cfg.rotation!r}, got {rot0.size}")
@@ -681,9 +691,13 @@ def run_aware_ekf(
     if lay.kap is not None:
         P0[lay.kap] = cfg.sigma_kappa0**2
     R_init, _ = _rotation(x, lay, R0)
-    x[:, lay.u] = cfg.scale0 * np.einsum("bji,j->bi", R_init, np.asarray(cfg.v0, dtype=np.float64))  # u = s R^T v
+    x[:, lay.u] = s0[:, None] * np.einsum("bji,j->bi", R_init, np.asarray(cfg.v0, dtype=np.float64))  # u = s R^T v
     P0[lay.u] = (cfg.scale0 * cfg.sigma_v0) ** 2
     P = np.broadcast_to(np.diag(P0), (B, n, n)).copy()
+    if scale0 is not None:
+        P[:, lay.lam, lay.lam] = sl0**2
+        for i in range(lay.u.start, lay.u.stop):
+            P[:, i, i] = (s0 * cfg.sigma_v0) ** 2
 
     out_x = np.empty((B, N, n))
     out_P = np.empty((B, N, n, n))
@@ -876,11 +890,14 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
     Keys: every :class:`AwareEKFConfig` field except ``gnss_axes``/``vo_measurement`` (taken from the
     case's ``gps`` and ``vo``), plus ``sigma_gps_m`` (None: the fixes' reported covariance), ``gate``
     (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``,
-    ``orientation0`` / ``orientation0_min_dist_m`` (read by :func:`fusion_arrays`).
+    ``orientation0`` / ``orientation0_min_dist_m`` (read by :func:`fusion_arrays`). ``scale0 = "gnss"``: the
+    initial VO scale from the first VO+GNSS fit (:func:`initial_scale_prior`).
     """
     params = check_method_params("aware_ekf", params, _CONFIG_KEYS | _EXTRA_KEYS, gps=gps,
                                  gps_allowed=("xy", "xyz"), vo=vo, vo_allowed=("velocity", "position"))
     kw = {k: v for k, v in params.items() if k in _CONFIG_KEYS}
+    if kw.get("scale0") == "gnss":  # set per run from the first VO+GNSS fit (initial_scale_prior)
+        del kw["scale0"]
     for k in ("p0", "v0", "rot0_deg"):
         if isinstance(kw.get(k), list):
             kw[k] = tuple(kw[k])
@@ -942,6 +959,16 @@ def widen_heading_prior(config, orientation0: dict, field_name: str):
     if sig is None or getattr(config, field_name) >= sig:
         return config
     return replace(config, **{field_name: float(sig)})
+
+
+def initial_scale_prior(config, orientation0: dict, params):
+    """``config`` with ``scale0`` and ``sigma_lam0`` from the first VO+GNSS fit (``orientation0["vo_units_per_m"]``
+    and ``["sigma_log_scale"]``, :func:`bslam.fusion.inputs.initial_vo_orientation`) when ``params["scale0"]`` is
+    ``"gnss"`` and the fit has a scale; else unchanged (the default scale prior, 1 with log-std ``sigma_lam0``)."""
+    o = orientation0 or {}
+    if (params or {}).get("scale0") != "gnss" or not o.get("vo_units_per_m"):
+        return config
+    return replace(config, scale0=float(o["vo_units_per_m"]), sigma_lam0=float(o["sigma_log_scale"]))
 
 
 def velocity_model_inputs(inputs, case, config, sigma_gps=None):
@@ -1034,6 +1061,7 @@ class AwareEKFMethod:
     def run(self, inputs, smooth: bool = False):
         a = fusion_arrays(inputs, self.case)
         cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_rot0_deg")
+        cfg = initial_scale_prior(cfg, a["orientation0"], self.case.params)
         if self.case.initialized:
             if inputs.gt is None:
                 raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")

@@ -226,7 +226,8 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     * ``"vo+gnss"``: the first VO+GNSS alignment, a position + yaw + scale fit (Umeyama) of the
       level-rotated VO positions to the fixes of the segment's first frames, until the fixes span
       ``min_dist_m`` metres (horizontal); ``info["sigma_heading_deg"]`` is None (the filters' own prior
-      std of the heading applies),
+      std of the heading applies); the fit's scale is ``info["vo_units_per_m"]``, with the std of its log
+      ``info["sigma_log_scale"] = max(0.05, 3 sigma_h / span)`` (None for the sources below without a fit),
     * ``"vo+gnss (short)"``: the first segment's fixes never span ``min_dist_m`` (a VO that loses track
       early) but span at least 3 fix sigmas: the same fit over all of its frames, with a prior heading
       std ``degrees(atan(3 sigma_h / span))`` (at least 10 deg),
@@ -255,9 +256,14 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     sigma_h = float(np.median(np.sqrt(np.maximum(0.5 * (cov[:, 0, 0] + cov[:, 1, 1]), 1e-12))))
     min_span = 3.0 * sigma_h
 
+    scale = {}
+
     def fit(use):
         src = inputs.vo_positions()[use] @ R_WORLD_CAM_LEVEL.T
         sim = geo.umeyama(src, inputs.gnss.enu[gidx[use]], with_scale=True, yaw_only=True)
+        sp = float(np.max(np.linalg.norm(inputs.gnss.enu[gidx[use], :2] - inputs.gnss.enu[gidx[use[0]], :2], axis=1)))
+        if sim.scale > 0:  # the same fit's scale: metres per VO unit
+            scale.update(vo_units_per_m=1.0 / float(sim.scale), sigma_log_scale=max(0.05, 3.0 * sigma_h / sp))
         return sim.R @ R_WORLD_CAM_LEVEL
 
     f = frames0[gidx[frames0] >= 0]
@@ -289,7 +295,8 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
         R0 = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ R_WORLD_CAM_LEVEL
     return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)),
                 "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2]))), "heading_source": source,
-                "sigma_heading_deg": sigma}
+                "sigma_heading_deg": sigma, "vo_units_per_m": scale.get("vo_units_per_m"),
+                "sigma_log_scale": scale.get("sigma_log_scale")}
 
 
 def with_initial_orientation(inputs, mode: str = "gnss", min_dist_m: float = 20.0):
