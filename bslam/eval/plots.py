@@ -169,8 +169,8 @@ def plot_sweep_comparison(path, periods_frames, lines: dict, reference: str | No
     periods_frames : (P,) GPS periods [frames]
     lines : ``{label: (P,) RMSE [m]}`` in legend order; ``reference`` (a label) is drawn dashed in grey
         (GNSS only)
-    gains : (P,) ``reference RMSE / best VO-fused RMSE`` per period (None entries skipped), written above the
-        points: where it exceeds 1 VO fusion wins, shaded
+    gains : (P,) ``reference RMSE / best VO-fused RMSE`` per period (None entries skipped), written along the
+        bottom: where it exceeds 1 VO fusion wins, shaded
     """
     per = np.asarray(periods_frames, dtype=np.float64)
     plt = _pyplot()
@@ -186,17 +186,20 @@ def plot_sweep_comparison(path, periods_frames, lines: dict, reference: str | No
         else:
             ax.plot(per, v, "o-", color=tuple(c / 255.0 for c in cycle[k % len(cycle)]), lw=1.4, ms=4, label=label)
             k += 1
+    allv = np.concatenate([np.asarray(v, dtype=np.float64) for v in lines.values()]) if lines else np.ones(1)
+    allv = allv[np.isfinite(allv) & (allv > 0)]
+    if len(allv):  # room below the lowest line for the gains
+        ax.set_ylim(allv.min() / 2.5, allv.max() * 1.5)
     if gains is not None and reference in lines:
-        ref = np.asarray(lines[reference], dtype=np.float64)
-        for p, g, r in zip(per, gains, ref):
+        for p, g in zip(per, gains):  # along the bottom edge, clear of the lines
             if g is None or not np.isfinite(g):
                 continue
-            ax.annotate(f"x{g:.1f}", (p, r), textcoords="offset points", xytext=(0, 7), ha="center", fontsize=7,
-                        color="tab:green" if g > 1 else "tab:red")
+            ax.annotate(f"x{g:.1f}", (p, 0.03), xycoords=("data", "axes fraction"), ha="center", fontsize=8,
+                        color="tab:green" if g > 1 else "tab:red", fontweight="bold")
         win = [p for p, g in zip(per, gains) if g is not None and g > 1]
         if win:
             ax.axvspan(min(win) / 1.15, max(per) * 1.15, color="tab:green", alpha=0.07, lw=0,
-                       label="VO fusion wins (gain over GNSS only)")
+                       label="VO fusion wins: xN = GNSS-only / best VO-fused RMSE")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xticks(per)
