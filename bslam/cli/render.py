@@ -54,6 +54,10 @@ def register(sub) -> None:
                    help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter), "
                         "then a 0.5 px optical low-pass that removes the edge noise of few samples (where DSO "
                         "picks its points): --spp 4 --denoise frames initialise and track with upstream DSO")
+    g.add_argument("--lighting", choices=("path", "baked"), default="path",
+                   help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
+                        "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
+                        "and frames trace only camera and sun rays on diffuse surfaces (static scenes)")
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")
@@ -173,6 +177,8 @@ def _run(args) -> int:
         extra["lens"] = {"model": args.lens, "distortion": list(args.distortion or []), "focal_px": args.focal}
     if args.outputs:
         extra["outputs"] = list(args.outputs)
+    if args.lighting != "path":
+        extra["lighting"] = args.lighting
     if args.stereo_baseline:
         if args.stereo_baseline < 0:
             raise InputError(f"--stereo-baseline must be > 0, got {args.stereo_baseline}")

@@ -198,10 +198,32 @@ class RenderConfig:
     #: dense ground truth per frame, any of "depth" (range [m]), "normals", "flow" (formats: bslam.sequence)
     outputs: list[str] = field(default_factory=list)
     options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
+    #: "path" (every frame path-traced) or "baked" (smooth sky + bounce light baked once per scene and cached,
+    #: sun per frame: bslam.render.bake; static worlds of triangle meshes)
+    lighting: str = "path"
+    bake: dict = field(default_factory=dict)  #: bslam.render.bake.BakeSettings keys (lighting = "baked")
 
     def validate(self, err):
         if not 1 <= self.spp <= 65536:
             err("spp", f"must be in [1, 65536], got {self.spp}")
+        from bslam.render.integrator import LIGHTING
+
+        if self.lighting not in LIGHTING:
+            err("lighting", f"must be one of {list(LIGHTING)}, got {self.lighting!r}")
+        if self.bake:
+            from bslam.render.bake import BakeSettings
+
+            known = set(BakeSettings.__dataclass_fields__)
+            bad = sorted(set(self.bake) - known)
+            if bad:
+                err("bake", f"unknown key(s) {bad}; known: {sorted(known)}")
+            else:
+                try:
+                    BakeSettings(**self.bake)
+                except ConfigError as e:
+                    err("bake", str(e))
+            if self.lighting != "baked":
+                err("bake", "is only used with lighting = \"baked\"")
         from bslam.render.integrator import MAX_DEPTH_LIMIT
 
         if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:

@@ -284,8 +284,12 @@ class _Run:
                      else f"render: skipped (VO backend {self.cfg.vo.backend!r} needs no frames)")
             return
         rc = self.cfg.render
+        rd = dataclasses.asdict(rc)
+        if rd.get("lighting") == "path" and not rd.get("bake"):  # path lighting: the stage hash as before the option
+            rd.pop("lighting")
+            rd.pop("bake")
         inputs = {"trajectory": self.hashes["trajectory"], "scene": self.scene_inputs(),
-                  "camera": dataclasses.asdict(self.cfg.camera), "render": dataclasses.asdict(rc),
+                  "camera": dataclasses.asdict(self.cfg.camera), "render": rd,
                   "effects": dataclasses.asdict(self.cfg.effects),
                   "seed": rc.seed if rc.seed >= 0 else self.cfg.seed}
         self.stage("render", inputs, ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
@@ -313,6 +317,10 @@ class _Run:
                       max_depth=rc.max_depth, gray=not rc.rgb)
         if rc.denoise:
             kwargs["denoise"] = True
+        if rc.lighting != "path":
+            kwargs["lighting"] = rc.lighting
+            if rc.bake:
+                kwargs["bake"] = dict(rc.bake)
         if self.cfg.effects.photometric:
             kwargs["photometric"] = dict(self.cfg.effects.photometric)
         if self.cfg.effects.timing:

@@ -63,7 +63,8 @@ except ImportError:  # pragma: no cover - numba is a dependency; plain Python fa
 
 @dataclass(frozen=True)
 class DenoiseSettings:
-    """Parameters of the guided a-trous filter (see the module docstring)."""
+    """Parameters of the guided a-trous filter (see the module docstring); ``n_levels = 0``: no guided filter,
+    only the optical low-pass (for frames without lighting noise, e.g. baked lighting)."""
 
     n_levels: int = 4
     sigma_n: float = 0.3
@@ -74,8 +75,9 @@ class DenoiseSettings:
     lowpass_sigma_px: float = 0.5
 
     def __post_init__(self):
-        if not isinstance(self.n_levels, (int, np.integer)) or not 1 <= self.n_levels <= 6:
-            raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [1, 6], got {self.n_levels!r}")
+        if not isinstance(self.n_levels, (int, np.integer)) or not 0 <= self.n_levels <= 6:
+            raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [0, 6] (0: the optical low-pass "
+                              f"alone), got {self.n_levels!r}")
         lp = self.lowpass_sigma_px
         if isinstance(lp, bool) or not isinstance(lp, (int, float)) or not np.isfinite(lp) or not 0 <= lp <= 3:
             raise ConfigError(f"DenoiseSettings.lowpass_sigma_px must be a number in [0, 3] (pixels), got {lp!r}")

@@ -70,9 +70,17 @@ MAX_DEPTH_LIMIT = 8
 #: shipped worlds' earlier sky map had a 1 deg disc)
 SUN_RADIUS_DEG = 1.0
 
-def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False) -> dict:
+#: ``lighting`` property values: ``path`` (every frame path-traced) or ``baked`` (see the module docstring)
+LIGHTING = ("path", "baked")
+
+
+def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False,
+                    lighting: str = "path") -> dict:
     """Plugin dict of ``bslam_path`` for ``mi.load_dict``."""
-    return {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
+    d = {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
+    if lighting != "path":  # the path default keeps the dict (and settings hashes) as before the option existed
+        d["lighting"] = str(lighting)
+    return d
 
 
 def register() -> None:
@@ -100,6 +108,9 @@ def _make_class(mi):
             r = float(props.get("sun_radius_deg", SUN_RADIUS_DEG))
             if not 0.0 < r < 10.0:
                 raise ValueError(f"{PLUGIN}: sun_radius_deg must be in (0, 10), got {r}")
+            self.lighting = str(props.get("lighting", "path"))
+            if self.lighting not in LIGHTING:
+                raise ValueError(f"{PLUGIN}: lighting must be one of {LIGHTING}, got {self.lighting!r}")
             self.cos_disc = math.cos(math.radians(r))
             self.inv_disc_omega = 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
 
@@ -107,7 +118,7 @@ def _make_class(mi):
             return list(AOV_NAMES) if self.want_aovs else []
 
         def to_string(self):
-            return f"BslamPath[max_depth={self.max_depth}, aovs={self.want_aovs}]"
+            return f"BslamPath[max_depth={self.max_depth}, aovs={self.want_aovs}, lighting={self.lighting}]"
 
         def sample(self, scene, sampler, ray_, medium=None, active=True):
             ems = list(scene.emitters())
@@ -122,6 +133,12 @@ def _make_class(mi):
                 all_ptrs = scene.emitters_dr()
                 smooth_map = mi.UInt32(smooth_idx)
             ctx = mi.BSDFContext()
+            baked = self.lighting == "baked" and self.max_depth >= 2
+            if baked:
+                from bslam.render.bake import ATTRIBUTE
+                # trace-time: does any surface need the full path at the camera vertex?
+                any_glossy = any(not _smooth_flags(mi, sh.bsdf().flags()) for sh in scene.shapes()
+                                 if sh.bsdf() is not None)
 
             ray = mi.Ray3f(ray_)
             active = mi.Bool(active)
@@ -190,6 +207,16 @@ def _make_class(mi):
                 if last:
                     break
                 active = hit
+                if first and baked:
+                    # baked smooth lighting on diffuse surfaces: L += A (E_s / pi), E_s / pi interpolated from the
+                    # refined mesh's vertices; the delta lights below stay per frame; glossy lanes go on as paths
+                    diffuse = hit & _smooth_flags(mi, bsdf.flags())
+                    alb = bsdf.eval_diffuse_reflectance(si, diffuse)
+                    irr = mi.Color3f(si.shape.eval_attribute_3(ATTRIBUTE, si, diffuse))
+                    c = dr.select(diffuse, mi.Spectrum(alb * irr), 0.0)
+                    L += c
+                    if self.want_aovs:
+                        aov[3] += c  # no sampling noise: kept out of the denoiser's filter as the delta part is
                 # ---- every delta light: one deterministic shadow ray each
                 for e in delta:
                     ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
@@ -203,6 +230,10 @@ def _make_class(mi):
                     L += c
                     if first and self.want_aovs:
                         aov[3] += c
+                if first and baked:
+                    if not any_glossy:
+                        break  # every surface is baked: the frame is one camera ray plus the delta lights
+                    active &= ~diffuse
                 # ---- one MIS sample of the smooth lights (sky, area lights)
                 if n_s > 0:
                     u_sel = sampler.next_1d(active)
@@ -246,3 +277,9 @@ def _make_class(mi):
             return out
 
     return BslamPath
+
+
+def _smooth_flags(mi, flags):
+    """Whether BSDF ``flags`` have no glossy or delta lobe (a diffuse surface that baked lighting covers)."""
+    rough = mi.has_flag(flags, mi.BSDFFlags.Glossy) | mi.has_flag(flags, mi.BSDFFlags.Delta)
+    return not rough if isinstance(rough, bool) else ~rough

@@ -23,7 +23,7 @@ from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
 from bslam.render import integrator as bslam_integrator
 from bslam.render.camera import SAMPLERS, Camera, sampler_spp, sensor_dict, to_mitsuba_transform
-from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame
+from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame, optical_lowpass
 
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
@@ -87,7 +87,14 @@ class Renderer:
     denoise : ``False`` (default), ``True`` or a :class:`bslam.render.denoise.DenoiseSettings`: apply the
         feature-guided filter of :mod:`bslam.render.denoise` to every frame, guided by the primary hit's
         albedo, shading normal and depth (AOVs of ``bslam_path``, which also keeps the delta lights' direct
-        part out of the filter; for other integrators a pass of Mitsuba's ``aov`` integrator, same seed)
+        part out of the filter; for other integrators a pass of Mitsuba's ``aov`` integrator, same seed);
+        ``DenoiseSettings(n_levels=0)`` is the optical low-pass alone (no AOVs are rendered)
+    lighting : ``'path'`` (default: every frame path-traced) or ``'baked'``: the scene's smooth lighting (sky and
+        bounces, everything but the delta lights' direct part) is baked once at mesh vertices
+        (:mod:`bslam.render.bake`, cached on disk) and frames read it on diffuse surfaces: one camera ray and the
+        sun's shadow ray per sample, no lighting noise; glossy surfaces keep the full path. Static scenes of
+        triangle meshes, JIT variants, the default integrator (or a ``bslam_path`` dict)
+    bake : :class:`bslam.render.bake.BakeSettings` for ``lighting='baked'`` (default ``BakeSettings()``)
 
     Notes
     -----
@@ -96,7 +103,7 @@ class Renderer:
 
     def __init__(self, scene, camera: Camera, spp: int = 16, sampler: str = "ldsampler", max_depth: int = 3,
                  seed: int = 0, integrator=None, near_clip: float = 0.01, far_clip: float = 1.0e4,
-                 denoise=False):
+                 denoise=False, lighting: str = "path", bake=None):
         from bslam.backend import mitsuba
 
         mi = mitsuba()
@@ -137,12 +144,22 @@ class Renderer:
         elif not isinstance(denoise, DenoiseSettings):
             raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
         self.denoise = denoise
+        self.lowpass_only = denoise is not None and denoise.n_levels == 0
+        self.lighting = self._check_lighting(lighting, integrator)
+        self.bake_info = None
+        if self.lighting == "baked":
+            self._bake(scene, bake)
+        wants_aovs = denoise is not None and not self.lowpass_only
         if isinstance(integrator, dict) and integrator.get("type") == bslam_integrator.PLUGIN:
             bslam_integrator.register()
-            if denoise is not None:
+            if wants_aovs:
                 integrator = {**integrator, "aovs": True}
+            if self.lighting == "baked":
+                integrator = {**integrator, "lighting": "baked"}
         if integrator is None:
-            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=denoise is not None)
+            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs)
+            if self.lighting == "baked":
+                self.integrator_desc["lighting"] = "baked"
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"
@@ -162,13 +179,46 @@ class Renderer:
         # Denoising guides: bslam_path returns albedo, normal, depth and the noise-free delta-light part as
         # AOVs of the same samples. Other integrators get a separate cheap AOV pass with the same seed: the
         # sampler then gives both passes the same pixel positions (and times), so L / albedo is consistent.
-        self.own_aovs = (denoise is not None and isinstance(self.integrator_desc, dict)
+        self.own_aovs = (wants_aovs and isinstance(self.integrator_desc, dict)
                          and self.integrator_desc.get("type") == bslam_integrator.PLUGIN)
         self.aov_integrator = (mi.load_dict({"type": "aov", "aovs": AOV_SPEC})
-                               if denoise is not None and not self.own_aovs else None)
+                               if wants_aovs and not self.own_aovs else None)
         self.frames_rendered = 0
 
     # ------------------------------------------------------------------ helpers
+    def _check_lighting(self, lighting, integrator) -> str:
+        from bslam.backend import is_jit_variant
+
+        if lighting not in bslam_integrator.LIGHTING:
+            raise ConfigError(f"Renderer: lighting must be one of {list(bslam_integrator.LIGHTING)}, got {lighting!r}")
+        if lighting == "baked":
+            if not is_jit_variant(self._mi.variant()):
+                raise ConfigError(f"Renderer: lighting='baked' needs a JIT variant (llvm/cuda), not {self._mi.variant()}")
+            if integrator is not None and not (isinstance(integrator, dict)
+                                               and integrator.get("type") == bslam_integrator.PLUGIN):
+                raise ConfigError("Renderer: lighting='baked' works with the default integrator (bslam_path) only, "
+                                  f"got integrator={integrator!r}")
+            if self.max_depth < 2:
+                raise ConfigError(f"Renderer: lighting='baked' needs max_depth >= 2, got {self.max_depth}")
+        return lighting
+
+    def _bake(self, scene, bake) -> None:
+        """Replace ``self.scene`` by the baked scene (refined meshes with the smooth-lighting attribute)."""
+        from bslam.render.bake import BakeSettings, baked_scene
+
+        if bake is None:
+            bake = BakeSettings()
+        elif isinstance(bake, dict):
+            try:
+                bake = BakeSettings(**bake)
+            except TypeError as e:
+                raise ConfigError(f"Renderer: bad bake settings {bake!r}: {e}") from None
+        elif not isinstance(bake, BakeSettings):
+            raise ConfigError(f"Renderer: bake must be a BakeSettings or a dict, got {bake!r}")
+        files = scene.files() if callable(getattr(scene, "files", None)) else ()
+        self.scene, self.bake_info = baked_scene(self.scene, self.max_depth, bake, files=files)
+        self.bake_settings = bake
+
     @staticmethod
     def _check_spp(spp) -> int:
         if not isinstance(spp, (int, np.integer)) or spp < 1:
@@ -194,6 +244,8 @@ class Renderer:
             "variant": self._mi.variant(),
             "filter": "box",
             "denoise": None if self.denoise is None else self.denoise.to_dict(),
+            **({} if self.lighting == "path" else
+               {"lighting": self.lighting, "bake": {**self.bake_settings.to_dict(), "key": self.bake_info["key"]}}),
         }
 
     def sensor_to_world(self, T_world_cam) -> np.ndarray:
@@ -207,7 +259,9 @@ class Renderer:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
-        if self.denoise is not None and self.own_aovs:
+        if self.lowpass_only:
+            out = optical_lowpass(out[..., :3], self.denoise.lowpass_sigma_px)
+        elif self.denoise is not None and self.own_aovs:
             if out.shape[-1] != 3 + bslam_integrator.N_AOV_CHANNELS:
                 raise RenderError(f"denoising needs 3 + {bslam_integrator.N_AOV_CHANNELS} channels from "
                                   f"{bslam_integrator.PLUGIN}, got {out.shape[-1]}")

@@ -150,7 +150,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
                     frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False,
                     near_clip: float = 0.01, far_clip: float = 1.0e4, outputs=(), T_cam0_cam1=None,
-                    frame_range: tuple[int, int] | None = None) -> Sequence | None:
+                    frame_range: tuple[int, int] | None = None, lighting: str = "path",
+                    bake=None) -> Sequence | None:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -161,8 +162,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         and rows/time samples between frames use its interpolation (extrapolated at the ends)
     camera : intrinsics (``fx == fy``)
     out_dir : sequence folder (created)
-    spp, seed, sampler, max_depth, integrator, denoise, near_clip, far_clip : renderer settings
-        (:class:`bslam.render.Renderer`)
+    spp, seed, sampler, max_depth, integrator, denoise, near_clip, far_clip, lighting, bake : renderer settings
+        (:class:`bslam.render.Renderer`; ``lighting='baked'`` bakes the scene's smooth lighting once, cached)
     gray : 8-bit gray frames (default) or RGB
     timing : :class:`SensorTiming` (rolling shutter, motion blur); default: global instantaneous shutter. The
         exposure *time* of each frame comes from the photometric pipeline (``PhotometricSettings.exposure_ms``
@@ -241,7 +242,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     scene_obj = _load_scene(scene)
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
-                            integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip)
+                            integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip,
+                            lighting=lighting, bake=bake)
     elif renderer.camera != camera:
         raise InputError("render_sequence: the given renderer was built for another camera")
     out = Path(out_dir)

@@ -1,0 +1,210 @@
+"""Baked smooth lighting (bslam.render.bake, Renderer(lighting='baked')): mesh refinement, the bake of an
+analytic scene, baked frames against path-traced ones, the cache, time-sampled rendering, config errors."""
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.errors import ConfigError
+from bslam.render.camera import Camera
+
+SKY = [0.3, 0.4, 0.6]
+ALBEDO = [0.6, 0.5, 0.4]
+SUN_D = np.array([0.3, -0.4, -0.866]) / np.linalg.norm([0.3, -0.4, -0.866])
+
+
+# ------------------------------------------------------------------ refinement (numpy only)
+def _grid_quad(n=1, size=10.0):
+    V = np.array([[0, 0, 0], [size, 0, 0], [size, size * 0.3, 0], [0, size * 0.3, 0]], dtype=float)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    N = np.tile([0.0, 0.0, 1.0], (4, 1))
+    UV = V[:, :2] / size
+    return V, N, UV, F
+
+
+def test_subdivide_bounds_edges_keeps_area_and_has_no_cracks():
+    from bslam.render.bake import _edges, subdivide
+
+    V, N, UV, F = _grid_quad()
+    V2, N2, UV2, F2 = subdivide(V, N, UV, F, 0.7)
+    _, length = _edges(V2, F2)
+    assert length.max() <= 0.7
+    area = 0.5 * np.linalg.norm(np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]]), axis=1)
+    assert area.sum() == pytest.approx(10.0 * 3.0, rel=1e-12)
+    # winding kept: every face normal still +z
+    n = np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]])
+    assert np.all(n[:, 2] > 0)
+    # crack-free: every interior edge is shared by exactly two faces, boundary edges by one and lie on the
+    # original boundary (no T-junctions: a vertex in the middle of another face's edge would leave an edge once)
+    e = np.sort(np.concatenate([F2[:, [0, 1]], F2[:, [1, 2]], F2[:, [2, 0]]]), axis=1)
+    uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    assert set(cnt) <= {1, 2}
+    b = uniq[cnt == 1]
+    on_boundary = lambda p: (np.isclose(p[:, 0], 0) | np.isclose(p[:, 0], 10) | np.isclose(p[:, 1], 0)  # noqa: E731
+                             | np.isclose(p[:, 1], 3))
+    assert on_boundary(V2[b[:, 0]]).all() and on_boundary(V2[b[:, 1]]).all()
+    # attributes interpolated: UVs stay the metric position / size, normals unit +z
+    assert np.allclose(UV2, V2[:, :2] / 10.0)
+    assert np.allclose(N2, [0, 0, 1])
+
+
+def test_bake_settings_reject_bad_values():
+    from bslam.render.bake import BakeSettings
+
+    with pytest.raises(ConfigError, match="spacing_m"):
+        BakeSettings(spacing_m=0.0)
+    with pytest.raises(ConfigError, match="min_spacing_m"):
+        BakeSettings(spacing_m=1.0, min_spacing_m=2.0)
+    with pytest.raises(ConfigError, match="spp"):
+        BakeSettings(spp=0)
+
+
+# ------------------------------------------------------------------ scenes of Python-built meshes
+def _mesh(mi, name, V, F, bsdf, N=None, UV=None):
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    m = mi.Mesh(name, len(V), len(F), props, N is not None, UV is not None)
+    p = mi.traverse(m)
+    p["vertex_positions"] = mi.Float(np.asarray(V, dtype=np.float32).ravel())
+    p["faces"] = mi.UInt32(np.asarray(F, dtype=np.uint32).ravel())
+    if N is not None:
+        p["vertex_normals"] = mi.Float(np.asarray(N, dtype=np.float32).ravel())
+    if UV is not None:
+        p["vertex_texcoords"] = mi.Float(np.asarray(UV, dtype=np.float32).ravel())
+    p.update()
+    return m
+
+
+def _diffuse(mi, rgb):
+    return mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse",
+                                                      "reflectance": {"type": "rgb", "value": list(rgb)}}})
+
+
+def _plane_scene(mi, sun=False, box=False):
+    V = np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], dtype=float)
+    d = {"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": SKY}},
+         "floor": _mesh(mi, "floor", V, [[0, 1, 2], [0, 2, 3]], _diffuse(mi, ALBEDO), N=np.tile([0, 0, 1.0], (4, 1)),
+                        UV=V[:, :2] / 12 + 0.5)}
+    if box:
+        d["box"] = {"type": "cube", "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0.6]).scale(0.6),
+                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.3, 0.7, 0.5]}}}
+    if sun:
+        d["sun"] = {"type": "directional", "direction": SUN_D.tolist(), "irradiance": {"type": "rgb", "value": 3.0}}
+    return mi.load_dict(d)
+
+
+def test_plane_under_constant_sky_irradiance_is_pi_L(mi, tmp_path):
+    """Nothing but the sky above an infinite-looking plane: E = pi L_sky, so E / pi = L_sky, at any depth."""
+    from bslam.render.bake import ATTRIBUTE, BakeSettings, baked_scene
+
+    for depth in (2, 3):
+        sc, info = baked_scene(_plane_scene(mi), depth, BakeSettings(spacing_m=4.0, spp=64, max_rounds=0),
+                               cache=tmp_path)
+        assert not info["cache_hit"]
+        m = sc.shapes()[0]
+        E = np.array(mi.traverse(m)[ATTRIBUTE]).reshape(-1, 3)
+        assert len(E) == info["n_vertices"] > 4  # refined: 12 m edges at 4 m spacing
+        assert np.allclose(E, SKY, rtol=0.02), E
+
+
+def test_baked_frame_matches_path_traced_and_sun_stays_exact(mi, tmp_path, monkeypatch):
+    """Plane + box under sun and sky, depth 3: baked and path-traced image means agree to 3 %, blocks to a few %;
+    the sun-lit floor's sun part is the exact delta-light term in both."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+
+    scene = _plane_scene(mi, sun=True, box=True)
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    ref = Renderer(scene, cam, spp=256, max_depth=3).render(T, seed=3)
+    rb = Renderer(scene, cam, spp=16, max_depth=3, lighting="baked",
+                  bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256))
+    img = rb.render(T, seed=1)
+    assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03
+
+    def blocks(x):
+        return x.reshape(6, 6, 8, 6, 3).mean(axis=(1, 3))
+    assert np.abs(blocks(img) - blocks(ref)).max() < 0.06 * blocks(ref).max()
+    # baked frames have no lighting noise: two seeds differ only at edges (floor interior window)
+    img2 = rb.render(T, seed=2)
+    win = (slice(30, 36), slice(2, 14))
+    assert np.std(img[win] - img2[win]) < 1e-3 * img[win].mean()
+    assert rb.settings()["lighting"] == "baked" and rb.settings()["bake"]["key"] == rb.bake_info["key"]
+    assert "lighting" not in Renderer(scene, cam, spp=4).settings()  # path settings (and hashes) unchanged
+
+
+def test_cache_hit_and_key_changes_with_lighting_and_depth(mi, tmp_path):
+    from bslam.render.bake import BakeSettings, baked_scene
+
+    s = BakeSettings(spacing_m=4.0, spp=8, max_rounds=0)
+    _, a = baked_scene(_plane_scene(mi, sun=True), 3, s, cache=tmp_path)
+    _, b = baked_scene(_plane_scene(mi, sun=True), 3, s, cache=tmp_path)
+    assert not a["cache_hit"] and b["cache_hit"] and a["key"] == b["key"] and b["bake_s"] == 0
+    _, c = baked_scene(_plane_scene(mi, sun=True), 2, s, cache=tmp_path)
+    _, d = baked_scene(_plane_scene(mi, sun=False), 3, s, cache=tmp_path)
+    assert len({a["key"], c["key"], d["key"]}) == 3
+
+
+def test_time_sampled_frames_work_with_baked_lighting(mi, tmp_path, monkeypatch):
+    """Rolling shutter + motion blur (the per-ray pose-table kernel) on a baked scene: a camera that stands
+    still gives the plain baked frame (to the anti-aliasing noise)."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+
+    scene = _plane_scene(mi, sun=True, box=True)
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    r = Renderer(scene, cam, spp=16, max_depth=3, lighting="baked", bake=BakeSettings(spacing_m=1.0, spp=32))
+    plain = r.render(T, seed=1)
+    knots = np.broadcast_to(T, (36, 3, 4, 4))
+    timed = r.render_knots(knots, seed=1, motion_blur=True, time_samples=4)
+    assert abs(timed.mean() - plain.mean()) / plain.mean() < 0.01
+    assert np.abs(timed - plain).mean() < 0.02 * plain.mean()
+
+
+def test_bad_lighting_value_raises_config_error(mi):
+    from bslam.render import Renderer
+
+    with pytest.raises(ConfigError, match="lighting"):
+        Renderer(_plane_scene(mi), Camera.from_fov(16, 12, 60.0), spp=4, lighting="bakd")
+    with pytest.raises(ConfigError, match="lighting='baked'"):
+        Renderer(_plane_scene(mi), Camera.from_fov(16, 12, 60.0), spp=4, lighting="baked",
+                 integrator={"type": "path"})
+
+
+@pytest.mark.parametrize("text,where", [
+    ("[render]\nlighting = 'bakd'", "render.lighting: must be one of ['path', 'baked']"),
+    ("[render]\nlighting = 'baked'\nbake = {spacing = 1.0}", "render.bake: unknown key(s) ['spacing']"),
+    ("[render]\nlighting = 'baked'\nbake = {spp = 0}", "render.bake: BakeSettings.spp"),
+])
+def test_experiment_config_names_the_key(tmp_path, text, where):
+    from bslam.experiment.config import load_experiment
+
+    p = tmp_path / "e.toml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError) as ei:
+        load_experiment(p)
+    assert str(p) in str(ei.value) and where in str(ei.value), str(ei.value)
+
+
+@pytest.mark.slow
+def test_shipped_world_baked_mean_matches_path(mi, tmp_path, monkeypatch):
+    """A small city_straight frame at depth 3: the baked frame's mean within 3 % of a path-traced one."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.render.bake import BakeSettings
+    from bslam.scenes import list_scenes, load_scene
+
+    if not {d["name"]: d["built"] for d in list_scenes()}.get("city_straight"):
+        pytest.skip("city_straight not built")
+    h = load_scene("city_straight")
+    cam = camera_for_scene(h, 80, 60)
+    tr = h.default_trajectory(25.0)
+    T = tr.T_world_cam[len(tr) // 2]
+    ref = Renderer(h, cam, spp=256, max_depth=3).render(T, seed=1)
+    rb = Renderer(h, cam, spp=16, max_depth=3, lighting="baked",
+                  bake=BakeSettings(spacing_m=8.0, min_spacing_m=2.0, max_rounds=1, spp=32))
+    img = rb.render(T, seed=1)
+    assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03, (img.mean(), ref.mean())
