@@ -219,6 +219,16 @@ def test_tables_aggregate_seeds_as_mean_and_sample_spread_and_read_old_keys(tmp_
     assert r1["vo_tracked_pct_mean"] == pytest.approx(80.0) and r1["vo_tracked_pct_std"] is None  # one seed left
     md = format_markdown(st, rows, cols)
     assert "| v000 | 0.5 | 2 | 75 ± 35.36 |" in md
+    from bslam.study.results import _plots
+
+    paths = _plots(st, tmp_path / "study", cols)
+    names = {p.name for p in paths}
+    assert "vo_ate_rmse_m__gnss_sigma_h_m.png" in names and "rmse_xy_m__gnss_sigma_h_m.png" in names
+    assert "overview.png" in names and not any(n.startswith("render_s") for n in names)  # no render data
+    from PIL import Image
+
+    w, h = Image.open(tmp_path / "study" / "plots" / "overview.png").size
+    assert h > w  # one row per metric with data (tracked, restarts, ATE, RPE, RMSE, consistent) by one axis
 
 
 def test_study_recording_has_one_entity_per_variant_run(tmp_path):

@@ -169,9 +169,54 @@ def _csv(study, rows, cols) -> str:
     return buf.getvalue()
 
 
+def _series(study, per_run: dict, a, m: str, cols: list[str]):
+    """``(x, [(label, mean, std)])`` of metric ``m`` against axis ``a``: the mean over the other axes' values and
+    the seeds at each value of ``a``, one series per fusion case for per-case metrics (series without data left out)."""
+    xs = list(range(len(a.values)))
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
+    out = []
+    for c in (c for c in cols if c == m or c.startswith(f"{m}[")):
+        mean, std = [], []
+        for lab in a.labels:
+            vals = [per_run[v.run_id].get(c) for v in study.variants if v.labels[a.key] == lab]
+            vals = [x for x in vals if x is not None]
+            mean.append(np.mean(vals) if vals else np.nan)
+            std.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
+        mean, std = np.array(mean), np.array(std)
+        if np.isfinite(mean).any():
+            out.append((c[len(m) + 1:-1] if "[" in c else m, mean, std))
+    return ([float(v) for v in a.values] if numeric else xs), numeric, out
+
+
+def _draw(ax, a, numeric: bool, x, series, ylabel: str, legend: bool) -> None:
+    for label, mean, std in series:
+        ax.plot(x, mean, marker="o", label=label)
+        ax.fill_between(x, mean - std, mean + std, alpha=0.2)
+    if not numeric:
+        ax.set_xticks(list(range(len(a.labels))), a.labels, rotation=20)
+    ax.set_xlabel(a.key)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    if legend and len(series) > 1:
+        ax.legend(fontsize=7)
+
+
+def _save(fig, p: Path, dpi: int) -> Path:
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.tmp.png")
+    fig.savefig(tmp, dpi=dpi)
+    tmp.replace(p)
+    return p
+
+
+#: metrics the overview leaves out (stage times say nothing about the effects)
+_OVERVIEW_SKIP = ("render_s", "vo_s")
+
+
 def _plots(study, out_dir: Path, cols: list[str]) -> list[Path]:
-    """Each metric against each axis: the mean over the other axes' values and the seeds, +-1 std as a band;
-    one line per fusion case for per-case metrics."""
+    """Each metric against each axis (``plots/<metric>__<axis>.png``): the mean over the other axes' values and
+    the seeds, +-1 std as a band; one line per fusion case for per-case metrics. And ``plots/overview.png``:
+    every metric but the stage times (rows) against every axis (columns) in one figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,49 +224,37 @@ def _plots(study, out_dir: Path, cols: list[str]) -> list[Path]:
 
     per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
     paths = []
+    grid = {}
     for a in study.axes:
-        xs = list(range(len(a.values)))
-        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
-        xval = [float(v) for v in a.values] if numeric else xs
         for m in study.metrics:
-            series = [c for c in cols if c == m or c.startswith(f"{m}[")]
+            x, numeric, series = _series(study, per_run, a, m, cols)
             if not series:
                 continue
+            grid[(m, a.key)] = (a, numeric, x, series)
             fig, ax = plt.subplots(figsize=(6, 4))
-            drew = False
-            for c in series:
-                mean, std = [], []
-                for lab in a.labels:
-                    vals = [per_run[v.run_id].get(c) for v in study.variants if v.labels[a.key] == lab]
-                    vals = [x for x in vals if x is not None]
-                    mean.append(np.mean(vals) if vals else np.nan)
-                    std.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
-                mean, std = np.array(mean), np.array(std)
-                if not np.isfinite(mean).any():
-                    continue
-                label = c[len(m) + 1:-1] if "[" in c else m
-                ax.plot(xval, mean, marker="o", label=label)
-                ax.fill_between(xval, mean - std, mean + std, alpha=0.2)
-                drew = True
-            if not drew:
-                plt.close(fig)
-                continue
-            if not numeric:
-                ax.set_xticks(xs, a.labels, rotation=20)
-            ax.set_xlabel(a.key)
-            ax.set_ylabel(METRICS[m])
+            _draw(ax, a, numeric, x, series, METRICS[m], legend=True)
             ax.set_title(f"{study.name}: {m} vs {a.key}")
-            ax.grid(alpha=0.3)
-            if len(series) > 1:
-                ax.legend(fontsize=8)
             fig.tight_layout()
-            p = out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png"
-            p.parent.mkdir(parents=True, exist_ok=True)
-            tmp = p.with_name(f".{p.name}.tmp.png")
-            fig.savefig(tmp, dpi=100)
+            paths.append(_save(fig, out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png", 100))
             plt.close(fig)
-            tmp.replace(p)
-            paths.append(p)
+    rows = [m for m in study.metrics if m not in _OVERVIEW_SKIP and any((m, a.key) in grid for a in study.axes)]
+    if rows and study.axes:
+        n_r, n_c = len(rows), len(study.axes)
+        fig, axs = plt.subplots(n_r, n_c, figsize=(2.8 * n_c, 2.1 * n_r), squeeze=False, sharey="row")
+        for i, m in enumerate(rows):
+            for j, a in enumerate(study.axes):
+                ax = axs[i][j]
+                if (m, a.key) not in grid:
+                    ax.set_visible(False)
+                    continue
+                a_, numeric, x, series = grid[(m, a.key)]
+                _draw(ax, a_, numeric, x, series, m if j == 0 else "", legend=(j == n_c - 1))
+                if i < n_r - 1:
+                    ax.set_xlabel("")
+        fig.suptitle(f"study {study.name}: mean over the other axes and the seeds (band: +-1 std)", fontsize=10)
+        fig.tight_layout()
+        paths.append(_save(fig, out_dir / "plots" / "overview.png", 70))
+        plt.close(fig)
     return paths
 
 
