@@ -1,21 +1,32 @@
-"""Study executors on one render-bound study: ``python benchmarks/study.py [--frames 8 --size 64x48]``.
+"""Study executors on one render-bound study: ``python benchmarks/study.py [--frames 32 --size 320x240 --chunk 8]``.
 
 The study: 2 renders (rolling shutter off / on) x 2 GNSS sigmas (4 variants sharing the renders), synthetic VO
 (the frames are rendered, ``render.options.force``, but the VO costs nothing), frame chunks of ``--chunk``
-frames. Each row runs it from an empty study folder:
+frames. Each row runs it from an empty study folder.
 
-* ``bare loop``: the same tasks called one after the other in this process (no executor, no pool);
-* ``local x1`` / ``local x2``: the process pool with 1 and 2 workers;
+What is compared (a worker is one core, as a Ray task of ``num_cpus = 1`` is; the renderer's thread pool takes
+the worker's ``threads``):
+
+* ``bare loop``: the same tasks called one after the other in this process on one thread (no executor, no
+  pool): the work itself;
+* ``local x1``: the process pool, 1 worker of 1 thread - the bare loop plus the pool's costs;
+* ``local x2``: 2 workers of 1 thread each - the speed-up target is against ``local x1``;
+* ``local x1 2 thr``: 1 worker using both cores (2 threads): how well one process uses 2 cores (Python parts of
+  a task - scene set-up, denoiser, PNG writing, fusion - run on one core);
 * ``ray 2 nodes``: a Ray cluster of two worker nodes of one CPU each started on this machine
   (``ray.cluster_utils.Cluster``, the processes ``ray start`` runs; loopback only), when Ray is installed;
 * ``rerun (local x2)``: the study again on the finished folder (every stage from the store).
 
-Columns: wall time of the whole study [s], of its tasks alone [s] (``StudyResult.tasks_wall_s``: without the
-planning, tables, plots and recording, which the bare loop does not do), speed-up of the task time against
-``local x1``, per-task overhead ``(tasks wall - bare loop) / tasks`` [s] (on one worker: local x1; and Ray, whose
-two nodes share this machine's cores), Ray's task time against the local pool's, and the cache: stages run /
-reused and frames rendered. Targets: local x2 >= 1.7 x
-local x1 on a machine with 2 free cores; Ray's overhead <= 10 % of the local pool's wall time.
+An untimed bare loop first compiles the kernels into Dr.Jit's disk cache (``~/.drjit``), so that no row pays
+for compiling them. Columns: wall time of the whole study [s]; of its tasks alone [s] (``StudyResult.tasks_wall_s``: without the
+planning, tables, plots and recording, which the bare loop does not do); CPU time of this process and its
+pool workers [s] (not Ray's: its processes are not this process's children); speed-up of the task time against
+``local x1``; per-task overhead ``(tasks wall - bare loop) / tasks`` [s] (local x1); Ray's task time against
+``local x2``'s (same cores, same workers); the cache: stages run / reused and frames rendered. The load average
+is printed before and after, and the capacity: the CPU time 2 busy processes get together over what 1 gets
+(2.00 on 2 free cores; on a shared machine less, and no 2-worker speed-up can exceed it): compare the rows of
+one run, and the CPU times.
+Targets: local x2 >= 1.7 x local x1 with 2 free cores; Ray's overhead <= 10 % of the local pool's time.
 """
 
 from __future__ import annotations
@@ -52,6 +63,8 @@ def _bare(d: dict) -> tuple[float, int]:
     from bslam.study.config import study_from_dict
     from bslam.study.runner import _absolute, plan_tasks
 
+    before = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"  # one thread, as one worker of one core (the tasks apply it)
     t0 = time.perf_counter()
     st = _absolute(study_from_dict(d))
     store = StageStore(st.out_dir / "store")
@@ -61,7 +74,44 @@ def _bare(d: dict) -> tuple[float, int]:
         for t in plan_tasks(st, store, hashes, rnd):
             t.fn(*t.args, **t.kwargs)
             n += 1
+    if before is None:
+        del os.environ["OMP_NUM_THREADS"]
+    else:
+        os.environ["OMP_NUM_THREADS"] = before
     return time.perf_counter() - t0, n
+
+
+def _spin(seconds: float, q) -> None:
+    t0, c0 = time.perf_counter(), time.process_time()
+    while time.perf_counter() - t0 < seconds:
+        pass
+    q.put(time.process_time() - c0)
+
+
+def _capacity(seconds: float = 2.0) -> float:
+    """CPU time 2 busy processes get together, over what 1 gets (2.0 on 2 free cores): the most any 2-worker
+    speed-up can be here and now (other users' processes, the scheduler's per-session groups)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    got = []
+    for n in (1, 2):
+        q = ctx.Queue()
+        ps = [ctx.Process(target=_spin, args=(seconds, q)) for _ in range(n)]
+        for p in ps:
+            p.start()
+        for p in ps:
+            p.join()
+        got.append(sum(q.get() for _ in range(n)))
+    return got[1] / max(got[0], 1e-9)
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (the pool's workers, once the pool is closed)."""
+    import resource
+
+    return sum(getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+               for f in ("ru_utime", "ru_stime"))
 
 
 def _ray_cluster(n_nodes: int):
@@ -82,9 +132,9 @@ def _ray_cluster(n_nodes: int):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=8)
-    ap.add_argument("--size", default="64x48", help="WxH pixels")
-    ap.add_argument("--chunk", type=int, default=2, help="frames per render task")
+    ap.add_argument("--frames", type=int, default=32)
+    ap.add_argument("--size", default="320x240", help="WxH pixels")
+    ap.add_argument("--chunk", type=int, default=8, help="frames per render task")
     ap.add_argument("--no-ray", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
@@ -92,16 +142,22 @@ def main(argv=None) -> int:
     from bslam.study.executors import RayExecutor
 
     root = Path(tempfile.mkdtemp(prefix="bslam_bench_study_"))
-    rows = []
+    rows = []  # (name, wall, result, tasks wall, cpu)
+    load0 = os.getloadavg()
+    cap0 = _capacity()
     try:
+        _bare(_study(root / "warm-up", a.frames, w, h, a.chunk))  # untimed: compiles the kernels into Dr.Jit's
+        # disk cache, so no row pays for compiling (a second study on a machine would not either)
         d = _study(root / "bare", a.frames, w, h, a.chunk)
+        c0 = _cpu()
         wall, n_tasks = _bare(d)
-        rows.append(("bare loop", wall, None, wall))
-        for name, kw in (("local x1", {"workers": 1}), ("local x2", {"workers": 2})):
+        rows.append(("bare loop", wall, None, wall, _cpu() - c0))
+        for name, kw in (("local x1", {"workers": 1, "threads": 1}), ("local x2", {"workers": 2, "threads": 1}),
+                         ("local x1 2 thr", {"workers": 1, "threads": 2})):
             d = _study(root / name.replace(" ", "_"), a.frames, w, h, a.chunk)
-            t0 = time.perf_counter()
+            c0, t0 = _cpu(), time.perf_counter()
             res = run_study(d, verbose=False, **kw)
-            rows.append((name, time.perf_counter() - t0, res, res.tasks_wall_s))
+            rows.append((name, time.perf_counter() - t0, res, res.tasks_wall_s, _cpu() - c0))
         try:
             import ray  # noqa: F401
 
@@ -117,14 +173,14 @@ def main(argv=None) -> int:
                 d = _study(root / "ray", a.frames, w, h, a.chunk)
                 t0 = time.perf_counter()
                 res = run_study(d, executor=RayExecutor(workers=2, address=c.address), verbose=False)
-                rows.append(("ray 2 nodes", time.perf_counter() - t0, res, res.tasks_wall_s))
+                rows.append(("ray 2 nodes", time.perf_counter() - t0, res, res.tasks_wall_s, None))
                 ray.shutdown()
             finally:
                 c.shutdown()
         d = _study(root / "local_x2", a.frames, w, h, a.chunk)
-        t0 = time.perf_counter()
-        res = run_study(d, workers=2, verbose=False)
-        rows.append(("rerun (local x2)", time.perf_counter() - t0, res, res.tasks_wall_s))
+        c0, t0 = _cpu(), time.perf_counter()
+        res = run_study(d, workers=2, threads=1, verbose=False)
+        rows.append(("rerun (local x2)", time.perf_counter() - t0, res, res.tasks_wall_s, _cpu() - c0))
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
@@ -132,16 +188,19 @@ def main(argv=None) -> int:
     one = next(r[3] for r in rows if r[0] == "local x1")
     two = next(r[3] for r in rows if r[0] == "local x2")
     print(f"study: 4 variants (2 renders x {a.frames} frames at {w}x{h}, chunks of {a.chunk}), {n_tasks} tasks; "
-          f"machine: {os.cpu_count()} CPUs")
-    print(f"{'run':<18} {'wall [s]':>9} {'tasks [s]':>10} {'speed-up':>9} {'overhead/task [s]':>18} {'vs local':>9} "
-          f"{'stages ran/reused':>18} {'frames rendered':>16}")
-    for name, wall, res, tasks in rows:
+          f"machine: {os.cpu_count()} CPUs; load average before {load0[0]:.1f}, after {os.getloadavg()[0]:.1f}")
+    print(f"{'run':<18} {'wall [s]':>9} {'tasks [s]':>10} {'CPU [s]':>8} {'speed-up':>9} {'overhead/task [s]':>18} "
+          f"{'vs local':>9} {'stages ran/reused':>18} {'frames rendered':>16}")
+    for name, wall, res, tasks, cpu in rows:
         sp = f"{one / tasks:.2f}x" if name.startswith(("local", "ray")) else ""
-        ov = f"{(tasks - bare) / n_tasks:.2f}" if name in ("local x1", "ray 2 nodes") else ""
+        ov = f"{(tasks - bare) / n_tasks:.2f}" if name == "local x1" else ""
         vs = f"{tasks / two:.2f}" if name == "ray 2 nodes" else ""
         cache = f"{res.cache['stages_ran']}/{res.cache['stages_reused']}" if res is not None else ""
         fr = str(res.cache["frames_rendered"]) if res is not None else ""
-        print(f"{name:<18} {wall:9.1f} {tasks:10.1f} {sp:>9} {ov:>18} {vs:>9} {cache:>18} {fr:>16}")
+        cp = f"{cpu:.1f}" if cpu is not None else ""
+        print(f"{name:<18} {wall:9.1f} {tasks:10.1f} {cp:>8} {sp:>9} {ov:>18} {vs:>9} {cache:>18} {fr:>16}")
+    print(f"capacity: 2 busy processes got {cap0:.2f}x the CPU of 1 before the rows, {_capacity():.2f}x after "
+          "(2.00 = 2 free cores; the local x2 speed-up cannot exceed it)")
     print("targets: local x2 >= 1.7x local x1 (2 free cores); ray 2 nodes tasks <= 1.10 x local x2")
     return 0
 
