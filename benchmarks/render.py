@@ -14,6 +14,10 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
   (target: noise <= 3 grey levels at >= 1 frame/s, 640x480, 2 cores);
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0);
+* baked lighting (``Renderer(lighting="baked")``, :mod:`bslam.render.bake`) beside today's VO-grade setting in the
+  noise table (4 spp + the guided denoiser, 4 spp + the 0.5 px low-pass alone, no filter, 1 spp independent and
+  2 spp stratified + low-pass), with the bake's size and cost in a note; ``--only lighting`` runs just path vs baked:
+  per world the warm frame of both (and the bake: computed or a cache hit), then that noise table;
 * the glossy world (``--only glossy`` runs just these): ``downtown_loop``'s wet-road puddles contre-jour (sun
   ahead at 20 deg, its disc and its reflection in view), warm ms/frame, noise, RMSE against a many-spp reference
   and sharpness beside the diffuse rows above, for ``bslam_path`` (16 spp; 4 spp + denoise) and Mitsuba's ``path``
@@ -63,8 +67,6 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
     mi = mitsuba()
     import drjit as dr
 
-    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
-    from bslam.effects.timing import SensorTiming
     from bslam.render import Renderer, camera_for_scene, render_sequence
     from bslam.render.camera import to_mitsuba_transform
     from bslam.scenes import WORLD_NAMES, list_scenes, load_scene
@@ -141,6 +143,20 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                  f"wall ratio {ours_w / bare_w:.3f}", f"CPU ratio {ours_c / bare_c:.3f}", "target <= 1.15"))
     print(_fmt_row(rows[-1], (26, 14, 14, 18, 16, 16)), flush=True)
 
+    rows += noise_rows(h, cam, tr, quick, notes, default_world)
+    rows += effect_rows(h, cam, tr)
+    rows += glossy_rows(width, height, quick, notes)
+    rows += dataset_rows(h, cam, tr, quick)
+    return rows, notes
+
+
+def noise_rows(h, cam, tr, quick: bool, notes: list, world: str, lighting_only: bool = False) -> list:
+    """Noise, RMSE against a many-spp reference, sharpness and (VO-grade candidates) pipeline frames/s."""
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render import Renderer, render_sequence
+    from bslam.render.denoise import DenoiseSettings
+
+    rows = []
     # ---- noise (grey levels), ideal 8-bit gray conversion; error and sharpness against a reference
     pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
 
@@ -163,12 +179,32 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
         ("bslam_path d3, 4 spp + denoise", dict(spp=4, max_depth=3, denoise=True), 3, True),
         ("bslam_path d2, 4 spp + denoise", dict(spp=4, max_depth=2, denoise=True), 2, True),
     ]
-    if not quick:
+    if not quick and not lighting_only:
         configs.insert(2, ("Mitsuba path, ldsampler 4 spp + denoise", dict(spp=4, integrator=stock, denoise=True),
                            3, False))
+    if lighting_only:  # today's VO-grade settings beside the baked ones
+        configs = [c for c in configs if c[3]]
+    lowpass = DenoiseSettings(n_levels=0)
+    configs += [  # baked smooth lighting (bslam.render.bake): camera + sun rays per sample on diffuse surfaces
+        ("baked d3, 4 spp + denoise", dict(spp=4, max_depth=3, lighting="baked", denoise=True), 3, True),
+        ("baked d3, 4 spp + low-pass only", dict(spp=4, max_depth=3, lighting="baked", denoise=lowpass), 3, True),
+        ("baked d3, 4 spp, no filter", dict(spp=4, max_depth=3, lighting="baked"), 3, True),
+        ("baked d3, 1 spp independent + low-pass", dict(spp=1, sampler="independent", max_depth=3,
+                                                       lighting="baked", denoise=lowpass), 3, True),
+        ("baked d3, 2 spp stratified + low-pass", dict(spp=2, sampler="stratified", max_depth=3,
+                                                      lighting="baked", denoise=lowpass), 3, True),
+    ]
     n_seq = 3 if quick else 6
     for label, kw, md, candidate in configs:
-        r = Renderer(h, cam, **kw)
+        with Timer() as t_make:
+            r = Renderer(h, cam, **kw)
+        if r.bake_info is not None and not any("bake:" in n for n in notes):
+            b = r.bake_info
+            notes.append(f"bake: {world} depth 3, {b['n_vertices']} vertices / {b['n_faces']} faces "
+                         f"(baked per round {b['baked_per_round']}), "
+                         + (f"cache hit, loaded in {t_make.wall:.1f} s" if b["cache_hit"] else
+                            f"baked in {b['bake_s']:.0f} s (load {b['load_s']:.1f} s)")
+                         + f"; settings {b['settings']}")
         r.render(T, seed=100)  # compile / warm
         with Timer() as t1:
             a = r.render(T, seed=1)
@@ -188,13 +224,26 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                     render_sequence(h, sub, cam, os.path.join(tmp, "seq"), progress=False, renderer=r)
             fps = n_seq / ts.wall
             ok = noise <= 3.0 and fps >= 1.0
-            cols += [f"pipeline {fps:.2f} fps", "VO-grade target met" if ok else "target NOT met"]
+            cols += [f"pipeline {fps:.2f} fps (CPU {ts.cpu / n_seq:.2f} s/frame)",
+                     "VO-grade target met" if ok else "target NOT met",
+                     "issue-20 target (>= 3.6 fps) met" if ok and fps >= 3.6 else ""]
         else:
             cols += ["VO-grade" if noise <= 3.0 else "noisy"]
         rows.append(tuple(cols))
-        print(_fmt_row(rows[-1], (46, 12, 18, 14, 14, 10, 18, 20)), flush=True)
-    notes.append(f"noise rows: city frame {len(tr) // 2}; reference = bslam_path {spp_ref} spp (no denoise) "
+        print(_fmt_row(rows[-1], (46, 12, 18, 14, 14, 10, 36, 20, 20)), flush=True)
+    notes.append(f"noise rows: {world} frame {len(tr) // 2}; reference = bslam_path {spp_ref} spp (no denoise) "
                  "of the same depth; gradient = mean |horizontal gradient| / the reference's (1 = as sharp)")
+    return rows
+
+
+def effect_rows(h, cam, tr) -> list:
+    """Rolling shutter / motion blur cost at equal spp, and kernels compiled while poses change."""
+    import drjit as dr
+
+    from bslam.effects.timing import SensorTiming
+    from bslam.render import Renderer
+
+    rows = []
 
     # ---- effects at equal spp
     spp_e = 4
@@ -227,9 +276,7 @@ def run(quick: bool = False, keep_cache: bool = False, width: int = 640, height:
                      f"CPU x{cpu / plain_cpu:.3f}", f"kernels compiled while moving: {compiled}",
                      "target <= 1.2" if label == "RS + MB" else ""))
         print(_fmt_row(rows[-1], (36, 10, 12, 12, 34, 12)), flush=True)
-    rows += glossy_rows(width, height, quick, notes)
-    rows += dataset_rows(h, cam, tr, quick)
-    return rows, notes
+    return rows
 
 
 #: the glossy benchmark frame: downtown_loop, camera ~7 m before the big puddle, sun straight ahead at 20 deg
@@ -263,6 +310,8 @@ def glossy_rows(width: int, height: int, quick: bool = False, notes=None) -> lis
         ("bslam_path d3, ldsampler 16 spp", dict(spp=16, max_depth=3)),
         ("bslam_path d3, 4 spp + denoise", dict(spp=4, max_depth=3, denoise=True)),
         ("Mitsuba path, ldsampler 16 spp", dict(spp=16, integrator={"type": "path", "max_depth": 3})),
+        # baked lighting: the wet road (glossy) keeps the full path per frame, the rest reads the bake
+        ("baked d3, 4 spp + denoise", dict(spp=4, max_depth=3, lighting="baked", denoise=True)),
     ]
     rows = []
     for label, kw in configs:
@@ -341,14 +390,66 @@ def dataset_rows(h, cam, tr, quick: bool = False) -> list:
     return rows
 
 
+def lighting_rows(width: int, height: int, quick: bool, worlds=None) -> tuple[list, list]:
+    """``--only lighting``: path vs baked lighting (issue 20), all in this one run: per world the warm frame of
+    today's VO-grade setting (depth 3, 4 spp + denoise) and of baked lighting (4 spp + the 0.5 px low-pass), with
+    the bake's cost; then the noise / RMSE / pipeline table on the first world."""
+    from bslam.backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.render.denoise import DenoiseSettings
+    from bslam.scenes import WORLD_NAMES, list_scenes, load_scene
+
+    built = {d["name"]: d.get("built", False) for d in list_scenes()}
+    names = [n for n in (worlds or WORLD_NAMES) if built.get(n)]
+    notes = [f"variant {mi.variant()}, drjit threads {dr.thread_count()}, load average {os.getloadavg()[0]:.1f} "
+             f"(1 min) on {os.cpu_count()} CPUs"]
+    rows = []
+    n_warm = 2 if quick else 4
+    for name in names:
+        h = load_scene(name)
+        cam = camera_for_scene(h, width, height)
+        tr = h.default_trajectory(25.0)
+        idx = np.linspace(len(tr) * 0.2, len(tr) * 0.8, n_warm + 1).astype(int)
+        base = None
+        for label, kw in (("path d3, 4 spp + denoise", dict(spp=4, denoise=True)),
+                          ("baked d3, 4 spp + low-pass", dict(spp=4, lighting="baked",
+                                                              denoise=DenoiseSettings(n_levels=0)))):
+            with Timer() as t_make:
+                r = Renderer(h, cam, max_depth=3, **kw)
+            with Timer() as t_first:
+                r.render(tr.T_world_cam[idx[0]], seed=0)
+            with Timer() as t_warm:
+                for j, k in enumerate(idx[1:]):
+                    r.render(tr.T_world_cam[k], seed=j + 1)
+            ms, cpu = 1000 * t_warm.wall / n_warm, t_warm.cpu / n_warm
+            base = base or (ms, cpu)
+            b = r.bake_info
+            bake = "" if b is None else (f"bake {'cache hit' if b['cache_hit'] else 'computed'} "
+                                         f"{t_make.wall:.0f} s, {b['n_faces']} faces")
+            rows.append((f"{name}: {label}", f"first {1000 * t_first.wall:.0f} ms", f"warm {ms:.0f} ms",
+                         f"{1000 / ms:.2f} fps", f"CPU {cpu:.2f} s/frame", f"wall x{ms / base[0]:.3f}",
+                         f"CPU x{cpu / base[1]:.3f}", bake))
+            print(_fmt_row(rows[-1], (44, 12, 12, 10, 18, 12, 12, 30)), flush=True)
+    if names:
+        h = load_scene(names[0])
+        rows += noise_rows(h, camera_for_scene(h, width, height), h.default_trajectory(25.0), quick, notes,
+                           names[0], lighting_only=True)
+    return rows, notes
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="default world only, spp 1/4, fewer frames")
     p.add_argument("--keep-cache", action="store_true", help="use the normal drjit kernel cache (first frame "
                                                             "then measures a disk-cache load, not a compile)")
     p.add_argument("--worlds", nargs="+", help="worlds to time (default all shipped)")
-    p.add_argument("--only", choices=("dataset", "glossy"),
-                   help="run only these rows (dataset: lens, stereo, depth/flow; glossy: the wet-road world)")
+    p.add_argument("--only", choices=("dataset", "glossy", "lighting"),
+                   help="run only these rows (dataset: lens, stereo, depth/flow; glossy: the wet-road world; "
+                        "lighting: path vs baked lighting per world, and the VO-grade noise table)")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
     args = p.parse_args(argv)
@@ -360,6 +461,10 @@ def main(argv=None) -> int:
         h = load_scene((args.worlds or WORLD_NAMES)[0])
         rows, notes = dataset_rows(h, camera_for_scene(h, args.size[0], args.size[1]), h.default_trajectory(25.0),
                                    args.quick), []
+    elif args.only == "lighting":
+        if not args.keep_cache and "DRJIT_CACHE_DIR" not in os.environ:
+            os.environ["DRJIT_CACHE_DIR"] = tempfile.mkdtemp(prefix="bslam_bench_drjit_")
+        rows, notes = lighting_rows(args.size[0], args.size[1], args.quick, args.worlds)
     elif args.only == "glossy":
         notes = []
         rows = glossy_rows(args.size[0], args.size[1], args.quick, notes)

@@ -208,3 +208,27 @@ def test_shipped_world_baked_mean_matches_path(mi, tmp_path, monkeypatch):
                   bake=BakeSettings(spacing_m=8.0, min_spacing_m=2.0, max_rounds=1, spp=32))
     img = rb.render(T, seed=1)
     assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03, (img.mean(), ref.mean())
+
+
+def test_denoise_on_baked_diffuse_scene_is_the_lowpass_alone(mi, tmp_path, monkeypatch):
+    """No lighting noise in baked diffuse frames: denoise=True keeps only the 0.5 px low-pass (no AOV channels);
+    with a glossy surface the guided filter stays (its path-traced pixels are noisy)."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+    from bslam.render.denoise import optical_lowpass
+
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    s = BakeSettings(spacing_m=2.0, spp=16, max_rounds=0)
+    scene = _plane_scene(mi, sun=True, box=True)
+    r = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
+    assert r.lowpass_only and r.denoise.n_levels == 0 and not r.own_aovs
+    raw = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s).render(T, seed=5)
+    assert np.allclose(r.render(T, seed=5), optical_lowpass(raw, 0.5), atol=1e-6)
+    glossy = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
+                           "floor": _mesh(mi, "floor", np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0.0]]), [[0, 1, 2]],
+                                          mi.load_dict({"type": "roughplastic", "alpha": 0.1}),
+                                          N=np.tile([0, 0, 1.0], (3, 1)))})
+    rg = Renderer(glossy, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
+    assert not rg.lowpass_only and rg.own_aovs

@@ -137,8 +137,7 @@ def _make_class(mi):
             if baked:
                 from bslam.render.bake import ATTRIBUTE
                 # trace-time: does any surface need the full path at the camera vertex?
-                any_glossy = any(not _smooth_flags(mi, sh.bsdf().flags()) for sh in scene.shapes()
-                                 if sh.bsdf() is not None)
+                any_glossy = has_glossy(mi, scene)
 
             ray = mi.Ray3f(ray_)
             active = mi.Bool(active)
@@ -277,6 +276,11 @@ def _make_class(mi):
             return out
 
     return BslamPath
+
+
+def has_glossy(mi, scene) -> bool:
+    """Whether any shape of ``scene`` has a BSDF with a glossy or delta lobe (not covered by baked lighting)."""
+    return any(not _smooth_flags(mi, sh.bsdf().flags()) for sh in scene.shapes() if sh.bsdf() is not None)
 
 
 def _smooth_flags(mi, flags):

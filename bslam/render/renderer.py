@@ -94,6 +94,8 @@ class Renderer:
         (:mod:`bslam.render.bake`, cached on disk) and frames read it on diffuse surfaces: one camera ray and the
         sun's shadow ray per sample, no lighting noise; glossy surfaces keep the full path. Static scenes of
         triangle meshes, JIT variants, the default integrator (or a ``bslam_path`` dict)
+        With ``denoise=True`` and no glossy surface in the scene, baked frames get the optical low-pass alone
+        (``DenoiseSettings(n_levels=0)``): there is no lighting noise for the guided filter.
     bake : :class:`bslam.render.bake.BakeSettings` for ``lighting='baked'`` (default ``BakeSettings()``)
 
     Notes
@@ -137,6 +139,7 @@ class Renderer:
         except Exception as e:  # noqa: BLE001 - Mitsuba raises plain RuntimeError
             raise RenderError(f"Renderer: cannot build the sensor for {camera}: {e}") from e
         self._params = mi.traverse(self.sensor)
+        auto_denoise = denoise is True
         if denoise is True:
             denoise = DenoiseSettings()
         elif denoise is False or denoise is None:
@@ -144,11 +147,15 @@ class Renderer:
         elif not isinstance(denoise, DenoiseSettings):
             raise ConfigError(f"Renderer: denoise must be a bool or DenoiseSettings, got {denoise!r}")
         self.denoise = denoise
-        self.lowpass_only = denoise is not None and denoise.n_levels == 0
         self.lighting = self._check_lighting(lighting, integrator)
         self.bake_info = None
         if self.lighting == "baked":
             self._bake(scene, bake)
+            if auto_denoise and not bslam_integrator.has_glossy(mi, self.scene):
+                # baked frames of diffuse scenes have no lighting noise for the guided filter to remove: only its
+                # optical low-pass is kept (the edge-coverage noise of few samples, issue 21)
+                denoise = self.denoise = DenoiseSettings(n_levels=0)
+        self.lowpass_only = denoise is not None and denoise.n_levels == 0
         wants_aovs = denoise is not None and not self.lowpass_only
         if isinstance(integrator, dict) and integrator.get("type") == bslam_integrator.PLUGIN:
             bslam_integrator.register()
