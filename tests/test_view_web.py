@@ -193,33 +193,37 @@ def test_bslam_view_web_in_headless_chromium(small_run, tmp_path):
                 s.settimeout(1.0)
                 assert s.connect_ex((addr, web_port)) != 0, f"web viewer reachable on {addr}"
 
-        fused_gps = CASE_PALETTE[0]
+        # the fifth case, gnss-only, is the first one started from the first fix: it follows the camera (the
+        # paper's cases start at x0 = 0, the world origin 68 m away, out of the view framed on the camera path)
+        fused_real = CASE_PALETTE[4]
         gnss = COLORS["gnss"]
         w3d = 0.6  # the 3D view takes the left 3/5 of the window (column shares 3:2)
 
+        vo_points = (0, 220, 90)  # the VO's tracked points on the camera image (they come with the images)
+
         def ready(img):
-            left = img[:, : int(img.shape[1] * w3d)]
-            return _count(left, fused_gps) > 50 and _count(left, gnss) > 20
+            left, right = img[:, : int(img.shape[1] * w3d)], img[:, int(img.shape[1] * w3d):]
+            return _count(left, fused_real) > 50 and _count(left, gnss) > 20 and _count(right, vo_points, 40) > 10
 
         img, ok = _screenshot_when(url, ready)
         shot = Path(tmp_path) / "viewer.png"
         import cv2
 
         cv2.imwrite(str(shot), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        assert ok, f"tracks not drawn in the 3D view within the time limit (screenshot: {shot})"
+        assert ok, f"tracks (3D view) or VO points (camera image) not drawn within the time limit (screenshot: {shot})"
         h, w = img.shape[:2]
         left = img[:, : int(w * w3d)]
         right = img[:, int(w * w3d):]
         # tracks in the 3D view, in their colours: fused (case palette), GNSS fixes, VO
-        assert _count(left, fused_gps) > 50
+        assert _count(left, fused_real) > 50
         assert _count(left, gnss) > 20
         assert _count(left, COLORS["vo"]) > 20
         # the right column holds the other views: the camera image with the VO's tracked points (green), time
         # series lines (per-axis error colours of the cases) and the top view (GNSS fixes in orange, no map
         # tiles needed)
         assert _count(right, gnss) > 5
-        assert _count(right, (0, 220, 90), tol=40) > 10
-        shades = [[int(round(v * f)) for v in fused_gps] for f in (1.0, 0.7, 0.45)]
+        assert _count(right, vo_points, tol=40) > 10
+        shades = [[int(round(v * f)) for v in fused_real] for f in (1.0, 0.7, 0.45)]
         assert sum(_count(right, c, tol=25) for c in shades) > 30
     finally:
         proc.terminate()

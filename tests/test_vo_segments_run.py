@@ -101,6 +101,7 @@ def test_rendered_street_blacked_out_in_the_middle_restarts_the_vo(tmp_path):
     cfg = demo_config(tmp_path / "run", frames=70, monte_carlo_runs=0, width=320, height=240, spp=4)
     d = experiment_to_dict(cfg)
     d["scene"]["name"] = "city_straight"
+    d["trajectory"].update(params={}, start_frame=0)  # the world's own path and speed (the demo drives faster)
     d["render"].update(max_depth=2, denoise=False)
     # frames 30-39 nearly unexposed (black); the VO, given the exposure times, must lose track there
     d["effects"]["photometric"] = {"exposure_mode": "schedule", "schedule_hold_frames": 10,
