@@ -110,6 +110,11 @@ def test_shipped_studies_load_and_the_receiver_study_renders_once():
     repo = Path(__file__).resolve().parents[1] / "experiments" / "studies"
     cam = load_study(repo / "camera_effects.toml")
     assert len(cam.variants) == 32 * (2 if os.environ.get("BSLAM_DSO_BIN") else 1) and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
+    assert {v.data["gnss"]["period_frames"] for v in cam.variants} == {25}  # GPS every 25 frames
+    quick = load_study(repo / "camera_effects_quick.toml")  # the README's reduced run: 16 renders, same axes
+    assert len({plan_stages(v.config)["render"] for v in quick.variants}) == len(quick.variants) == 16
+    assert {a.key for a in quick.axes} == {a.key for a in cam.axes} - {"vo.backend"}
+    assert {v.data["gnss"]["period_frames"] for v in quick.variants} == {25}
     rec = load_study(repo / "gnss_receivers.toml")
     hashes = [plan_stages(v.config) for v in rec.variants]
     assert len({h["render"] for h in hashes}) == 1 and len({h["vo"] for h in hashes}) == 1
