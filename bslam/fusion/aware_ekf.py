@@ -208,7 +208,9 @@ class AwareEKFConfig:
     scale_rate : add the log-scale drift rate per metre ``kap`` to the state, ``lam' = lam + kap |v| dt``
         (a monocular VO's scale drifts steadily; a plain random walk lags behind such a ramp)
     sigma_kappa_m, sigma_kappa0 : random walk of ``kap`` [1/m per sqrt(m)] and its prior std [1/m]
-    p0, sigma_p0 : initial position [m] (``None``: the first GNSS fix, else zeros) and its std [m]
+    p0, sigma_p0 : initial position [m] and its std [m]; ``p0 = None``: a run with a fix at frame 0 starts
+        at that fix with its reported covariance (``sigma_p0`` on the axes it does not measure) and does not
+        use it again as an update; a run without one starts at zeros with ``sigma_p0``
     v0, sigma_v0 : initial velocity [m/s] and std [m/s]
     scale0, sigma_lam0 : initial VO scale [VO units/m] and std of its logarithm
     rot0_deg, sigma_rot0_deg : initial rotation correction (yaw: a scalar, full: a rotation vector)
@@ -666,11 +668,12 @@ def run_aware_ekf(
     # --- initial state
     x = np.zeros((B, n))
     P0 = np.zeros(n)
+    from_fix = np.zeros(B, dtype=bool)  # runs started from their frame-0 fix (not used again as an update)
     if cfg.p0 is not None:
         x[:, 0:3] = np.asarray(cfg.p0, dtype=np.float64)
     else:
-        first = np.where(has_fix[:, 0:1], g[:, 0], 0.0)  # first fix if the run starts with one
-        x[:, 0:3] = first
+        from_fix = has_fix[:, 0].copy()
+        x[:, 0:3] = np.where(from_fix[:, None], g[:, 0], 0.0)  # first fix if the run starts with one
     P0[0:3] = cfg.sigma_p0**2
     x[:, lay.lam] = math.log(cfg.scale0)
     P0[lay.lam] = cfg.sigma_lam0**2
@@ -694,6 +697,10 @@ def run_aware_ekf(
     x[:, lay.u] = s0[:, None] * np.einsum("bji,j->bi", R_init, np.asarray(cfg.v0, dtype=np.float64))  # u = s R^T v
     P0[lay.u] = (cfg.scale0 * cfg.sigma_v0) ** 2
     P = np.broadcast_to(np.diag(P0), (B, n, n)).copy()
+    if from_fix.any():  # x0 = the fix: its reported covariance on the measured axes (sigma_p0 on the others)
+        ia = np.asarray(axes)
+        blk = gc[:, 0][:, ia][:, :, ia]
+        P[:, ia[:, None], ia] = np.where(from_fix[:, None, None], blk, P[:, ia[:, None], ia])
     if scale0 is not None:
         P[:, lay.lam, lay.lam] = sl0**2
         for i in range(lay.u.start, lay.u.stop):
@@ -783,7 +790,7 @@ def run_aware_ekf(
         else:
             F, xp, Pp = np.broadcast_to(np.eye(n), (B, n, n)).copy(), x.copy(), P.copy()
         # GNSS update (first, as in the paper), with gating
-        okg = has_fix[:, k]
+        okg = has_fix[:, k] & ~from_fix if k == 0 else has_fix[:, k]  # the start fix is in x0 already
         if okg.any():
             z = np.where(okg[:, None], g[:, k][:, axes], 0.0)
             Rm = gc[:, k][:, axes][:, :, axes]

@@ -386,7 +386,8 @@ class NonlinearConfig:
     vo_scale : known VO scale [VO units/m] when not aware
     gnss_axes : ``"xy"`` or ``"xyz"``
     sigma_vo : VO velocity noise [m/s] (converted to VO units by the scale)
-    p0 / v0 : initial position / world velocity (``None``: first GNSS fix / zeros), ``sigma_p0``, ``sigma_v0``
+    p0 / v0 : initial position / world velocity (``None``: first GNSS fix / zeros), ``sigma_p0``, ``sigma_v0``;
+        started from the frame-0 fix, the position takes that fix's covariance and the fix is not used again
     sigma_psi0_deg, sigma_omega0 : CTRV heading [deg] and turn-rate [rad/s] prior stds
     init_from_vo : with ``v0`` all zero, start the velocity from the first VO velocity (divided by the
         prior scale) and the heading std at ``sigma_dpsi0_deg + 5`` deg
@@ -512,6 +513,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
     policy = cfg.gate or GatePolicy(mode="none")
 
     # initial state
+    from_fix = cfg.p0 is None and bool(has_fix[0])  # start at the frame-0 fix (not used again as an update)
     p0 = np.asarray(cfg.p0, dtype=np.float64) if cfg.p0 is not None else (g[0] if has_fix[0] else np.zeros(3))
     x = np.zeros(n)
     n0 = len(model.names)
@@ -528,6 +530,8 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
         P0 = np.diag([cfg.sigma_p0**2] * 3 + [cfg.sigma_v0**2] * 3 + [1.0] * 3)
     P = np.zeros((n, n))
     P[:n0, :n0] = P0
+    if from_fix:  # the fix's reported covariance on the axes it measures (sigma_p0 on the others)
+        P[np.ix_(axes, axes)] = gc[0][np.ix_(axes, axes)]
     if model.aware:
         x[model.i_lam] = math.log(cfg.scale0)
         x[model.i_dpsi] = 0.0
@@ -624,7 +628,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
                 x, P = predict(x, P, dt)
             if starts[k]:  # VO restart: new VO frame and scale
                 x, P = model.reopen(x, P, cfg.scale0, cfg.sigma_lam0, math.radians(cfg.sigma_dpsi0_deg), cfg.sigma_v0)
-        if has_fix[k]:
+        if has_fix[k] and not (k == 0 and from_fix):
             Rm = gc[k][np.ix_(axes, axes)]
             x, P, d2, y, S, ok = update(x, P, g[k, list(axes)], Rm, lambda X: model.h_gnss(X, axes), len(axes), True)
             nis_g[k] = d2

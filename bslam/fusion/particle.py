@@ -133,7 +133,7 @@ class ParticleConfig:
     gnss_axes : ``"xy"`` or ``"xyz"``
     sigma_vo : VO velocity noise [m/s]; sigma_acc : position diffusion [m/sqrt(s)] ("vo" motion)
     sigma_lam_m : log-scale random walk per sqrt(metre); sigma_dpsi_t : heading-offset walk [rad/sqrt(s)]
-    p0, sigma_p0 : initial position (``None``: first fix) and std [m]; v0, sigma_v0 : ctrv/ca initial velocity
+    p0, sigma_p0 : initial position (``None``: first fix, drawn with its covariance and not weighted by it again) and std [m]; v0, sigma_v0 : ctrv/ca initial velocity
     scale0, sigma_lam0, sigma_dpsi0_deg : priors of the scale and heading offset
     outlier_prob, outlier_scale : GNSS outlier mixture (``0``: plain Gaussian)
     resample_threshold : resample when ESS < threshold * M; roughen : jitter of lam/dpsi after resampling
@@ -240,13 +240,19 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
         starts = segment_starts(segment)
     vo_ok = np.all(np.isfinite(dvo), axis=1)
     p0 = np.asarray(cfg.p0, dtype=np.float64) if cfg.p0 is not None else (g[0] if has_fix[0] else np.zeros(3))
+    from_fix = cfg.p0 is None and bool(has_fix[0])  # start at the frame-0 fix (not weighted by it again)
+    L0 = cfg.sigma_p0 * np.eye(3)  # initial position spread: sigma_p0, or the fix's covariance on its axes
+    if from_fix:
+        C0 = cfg.sigma_p0**2 * np.eye(3)
+        C0[np.ix_(axes, axes)] = gc[0][np.ix_(axes, axes)]
+        L0 = np.linalg.cholesky(C0)
 
     if cfg.motion == "vo":
         names = ("x", "y", "z", "log_scale", "dpsi")
         i_lam, i_dpsi = 3, 4
         angles = (4,)
         X = np.empty((M, 5))
-        X[:, 0:3] = p0 + cfg.sigma_p0 * rng.standard_normal((M, 3))
+        X[:, 0:3] = p0 + rng.standard_normal((M, 3)) @ L0.T
         model = None
     else:
         model = make_model(cfg.motion, cfg.aware, sigma_lam_m=cfg.sigma_lam_m, sigma_dpsi_t=cfg.sigma_dpsi_t,
@@ -259,7 +265,7 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
         X = np.zeros((M, model.n))
         s0 = cfg.scale0 if cfg.aware else 1.0
         for j in range(M):  # small M-loop only at start
-            pj = p0 + cfg.sigma_p0 * rng.standard_normal(3)
+            pj = p0 + L0 @ rng.standard_normal(3)
             vj = v0 + cfg.sigma_v0 * rng.standard_normal(3)
             X[j, :n0] = model.initial_from(pj, vj, s0)
     if i_lam is not None:
@@ -314,7 +320,7 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
                     # per-particle noise s^2 sigma^2 I (VO units); isotropic, so the log-likelihood is closed form
                     var = (s_vo * cfg.sigma_vo) ** 2
                     logw += -0.5 * (np.sum(r * r, axis=1) / var + 3 * np.log(2 * math.pi * var))
-        if has_fix[k]:
+        if has_fix[k] and not (k == 0 and from_fix):
             R = gc[k][np.ix_(axes, axes)]
             mp, Cp = weighted_mean_cov(X[:, axes], normalize_log_weights(logw))
             residuals.append((k, g[k, axes] - mp, Cp + R))  # innovation against the predicted cloud
