@@ -141,6 +141,17 @@ def test_cache_hit_and_key_changes_with_lighting_and_depth(mi, tmp_path):
     _, a = baked_scene(_plane_scene(mi, sun=True), 3, s, cache=tmp_path)
     _, b = baked_scene(_plane_scene(mi, sun=True), 3, s, cache=tmp_path)
     assert not a["cache_hit"] and b["cache_hit"] and a["key"] == b["key"] and b["bake_s"] == 0
+    # a cached bake lands on the right shapes (Mitsuba may list a scene's shapes in another order per load)
+    orig = _plane_scene(mi, sun=True, box=True)
+    baked_scene(orig, 3, s, cache=tmp_path)
+    again = _plane_scene(mi, sun=True, box=True)
+    sc, info = baked_scene(again, 3, s, cache=tmp_path)
+    assert info["cache_hit"]
+    by_id = {str(x.id()): x for x in again.shapes()}
+    for x in sc.shapes():
+        o = by_id[str(x.id())]
+        assert str(x.bsdf()) == str(o.bsdf())
+        assert np.allclose([list(x.bbox().min), list(x.bbox().max)], [list(o.bbox().min), list(o.bbox().max)])
     _, c = baked_scene(_plane_scene(mi, sun=True), 2, s, cache=tmp_path)
     _, d = baked_scene(_plane_scene(mi, sun=False), 3, s, cache=tmp_path)
     assert len({a["key"], c["key"], d["key"]}) == 3

@@ -51,7 +51,7 @@ __all__ = ["BakeSettings", "ATTRIBUTE", "BAKE_VERSION", "subdivide", "bake_key",
 #: per-vertex attribute of the baked meshes: smooth irradiance / pi (RGB)
 ATTRIBUTE = "vertex_bslam_irr"
 #: bumped whenever the bake's meaning changes (invalidates cached bakes)
-BAKE_VERSION = 1
+BAKE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ class BakeSettings:
     min_spacing_m: float = 0.25
     contrast: float = 0.25
     max_rounds: int = 3
-    spp: int = 128
+    spp: int = 64
     seed: int = 0
     offset_m: float = 1e-2
 
@@ -171,10 +171,23 @@ def subdivide(V, N, UV, F, spacing: float):
 
 
 # ---------------------------------------------------------------------------------------------- scene access
+def _ordered_shapes(mi, scene) -> list:
+    """The scene's shapes in a canonical order (Mitsuba loads shapes in parallel: ``scene.shapes()``'s order can
+    differ between two loads of one file): by id, vertex and face count, then the first vertex."""
+    def key(sh):
+        if not isinstance(sh, mi.Mesh):
+            return (str(sh.id()), 0, 0, ())
+        p = mi.traverse(sh)
+        v = np.array(p["vertex_positions"], dtype=np.float64)[:3]
+        return (str(sh.id()), int(sh.vertex_count()), int(sh.face_count()), tuple(v.round(6)))
+    return sorted(scene.shapes(), key=key)
+
+
 def _meshes(mi, scene):
-    """``[(shape, V, N or None, UV or None, F)]`` of the scene's shapes; non-mesh shapes raise SceneError."""
+    """``[(shape, V, N or None, UV or None, F)]`` of the scene's shapes (canonical order); non-mesh shapes raise
+    SceneError."""
     out = []
-    for s in scene.shapes():
+    for s in _ordered_shapes(mi, scene):
         if not isinstance(s, mi.Mesh):
             raise SceneError(f"baked lighting needs triangle meshes; shape {s.id()!r} is a {type(s).__name__} "
                              "(use lighting='path' for this scene)")
@@ -370,6 +383,7 @@ def _bake_arrays(mi, scene, max_depth: int, s: BakeSettings) -> dict:
         arrays[f"F{k}"] = F.astype(np.uint32)
         arrays[f"E{k}"] = np.maximum(Ek, 0.0).astype(np.float32)
     arrays["rounds"] = np.array(stats, dtype=np.int64)
+    arrays["ids"] = np.array([str(sh.id()) for sh in _ordered_shapes(mi, scene)])
     return arrays
 
 
@@ -386,7 +400,11 @@ def _nudged(V, F, idx):
 
 def _build_scene(mi, scene, arrays: dict):
     d = {"type": "scene"}
-    for k, s in enumerate(scene.shapes()):
+    shapes = _ordered_shapes(mi, scene)
+    ids = [str(s.id()) for s in shapes]
+    if "ids" in arrays and [str(x) for x in arrays["ids"]] != ids:
+        raise RenderError(f"bake cache: shape ids {list(arrays['ids'])} do not match the scene's {ids}")
+    for k, s in enumerate(shapes):
         V, N, F, E = arrays[f"V{k}"], arrays[f"N{k}"], arrays[f"F{k}"], arrays[f"E{k}"]
         UV = arrays.get(f"UV{k}")
         props = mi.Properties()
@@ -400,7 +418,8 @@ def _build_scene(mi, scene, arrays: dict):
         p["faces"] = mi.UInt32(F.ravel())
         p.update()
         m.add_attribute(ATTRIBUTE, 3, mi.Float(E.ravel()))
-        d[f"shape_{k}"] = m
+        name = str(s.id())
+        d[name if name and name not in d and not name.startswith("emitter_") else f"shape_{k}"] = m  # keeps the ids
     for k, e in enumerate(scene.emitters()):
         d[f"emitter_{k}"] = e
     return mi.load_dict(d)
