@@ -15,8 +15,8 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0);
 * baked lighting (``Renderer(lighting="baked")``, :mod:`bslam.render.bake`) beside today's VO-grade setting in the
-  noise table (4 spp + the guided denoiser, 4 spp + the 0.5 px low-pass alone, no filter, 1 spp independent and
-  2 spp stratified + low-pass), with the bake's size and cost in a note; ``--only lighting`` runs just path vs baked:
+  noise table (4 spp + the 0.5 px low-pass alone - what ``denoise=True`` gives a baked diffuse world -, no filter,
+  1 spp independent and 4 spp stratified + low-pass), with the bake's size and cost in a note; ``--only lighting`` runs just path vs baked:
   per world the warm frame of both (and the bake: computed or a cache hit), then that noise table;
 * the glossy world (``--only glossy`` runs just these): ``downtown_loop``'s wet-road puddles contre-jour (sun
   ahead at 20 deg, its disc and its reflection in view), warm ms/frame, noise, RMSE against a many-spp reference
@@ -186,12 +186,11 @@ def noise_rows(h, cam, tr, quick: bool, notes: list, world: str, lighting_only: 
         configs = [c for c in configs if c[3]]
     lowpass = DenoiseSettings(n_levels=0)
     configs += [  # baked smooth lighting (bslam.render.bake): camera + sun rays per sample on diffuse surfaces
-        ("baked d3, 4 spp + denoise", dict(spp=4, max_depth=3, lighting="baked", denoise=True), 3, True),
         ("baked d3, 4 spp + low-pass only", dict(spp=4, max_depth=3, lighting="baked", denoise=lowpass), 3, True),
         ("baked d3, 4 spp, no filter", dict(spp=4, max_depth=3, lighting="baked"), 3, True),
         ("baked d3, 1 spp independent + low-pass", dict(spp=1, sampler="independent", max_depth=3,
                                                        lighting="baked", denoise=lowpass), 3, True),
-        ("baked d3, 2 spp stratified + low-pass", dict(spp=2, sampler="stratified", max_depth=3,
+        ("baked d3, 4 spp stratified + low-pass", dict(spp=4, sampler="stratified", max_depth=3,
                                                       lighting="baked", denoise=lowpass), 3, True),
     ]
     n_seq = 3 if quick else 6
