@@ -243,3 +243,36 @@ def test_denoise_on_baked_diffuse_scene_is_the_lowpass_alone(mi, tmp_path, monke
                                           N=np.tile([0, 0, 1.0], (3, 1)))})
     rg = Renderer(glossy, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
     assert not rg.lowpass_only and rg.own_aovs
+
+
+def test_glossy_surfaces_keep_the_full_path(mi, tmp_path, monkeypatch):
+    """A rough-plastic floor (diffuse + glossy lobes) under sun and sky: baked lighting leaves its pixels to the
+    full path, so the frame's mean equals the path-traced one (to noise) and a diffuse box beside it is baked."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+
+    V = np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], dtype=float)
+    scene = mi.load_dict({
+        "type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": SKY}},
+        "sun": {"type": "directional", "direction": SUN_D.tolist(), "irradiance": {"type": "rgb", "value": 3.0}},
+        "floor": _mesh(mi, "floor", V, [[0, 1, 2], [0, 2, 3]],
+                       mi.load_dict({"type": "roughplastic", "alpha": 0.2,
+                                     "diffuse_reflectance": {"type": "rgb", "value": ALBEDO}}),
+                       N=np.tile([0, 0, 1.0], (4, 1))),
+        "box": {"type": "cube", "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0.6]).scale(0.6),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.3, 0.7, 0.5]}}}})
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    ref = Renderer(scene, cam, spp=256, max_depth=3).render(T, seed=3)
+    img = Renderer(scene, cam, spp=256, max_depth=3, lighting="baked",
+                   bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)).render(T, seed=4)
+    assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03
+    floor = (slice(28, 36), slice(0, 48))  # the floor in front of the box: glossy, path-traced in both
+    assert abs(img[floor].mean() - ref[floor].mean()) / ref[floor].mean() < 0.03
+    # the glossy floor keeps the path's sky sampling noise (two seeds differ), where a baked floor would not
+    r4 = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked",
+                  bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256))
+    a, b = r4.render(T, seed=1), r4.render(T, seed=2)
+    win = (slice(30, 36), slice(2, 14))
+    assert np.std(a[win] - b[win]) > 0.01 * a[win].mean()
