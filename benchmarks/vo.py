@@ -23,13 +23,17 @@ sequences (preset 0 for ``default``, 2 for ``fast``) and its rows are printed un
 ``--quick``: one short sequence (the first world, 80 frames at 320x240) for a check in about a minute.
 
 Render settings (issue 21), with ``BSLAM_DSO_BIN`` set (skipped with ``--quick`` or ``--no-render-settings``): a
-second table runs both backends (built-in default preset, upstream preset 0, mode 1) on issue 21's sequence -
-``city_straight``, the right lane (``straight --start 5 -2 --length 20 --speed 5``: 101 poses), 640x480, max
-depth 2 - rendered once per setting into ``--cache-dir``: ``16spp`` (no denoising), ``4spp+dn-nolp`` (the guided
-filter alone, the earlier recommendation) and ``4spp+dn`` (``--denoise`` now, with its optical low-pass). Columns:
-``init`` (built-in: ``yes`` when it tracks a frame, ``restarts`` = segments - 1; upstream: ``yes`` without any
-"INITIALIZATINO FAILED" reset in its log, else the number of resets), ``tracked %`` (upstream: frames with a
-reported pose - it reports marginalised keyframes only), ``ATE m`` / ``ATE %`` after Sim(3).
+second table runs both backends (built-in default preset, upstream preset 0, mode 1) on issue 21's two sequences -
+``city_straight``, the right lane (``straight --start 5 -2 --length 20 --speed 5``: 101 poses) and the centre lane
+(``--start 5 0``), 640x480, max depth 2 - rendered once per setting into ``--cache-dir``: ``16spp`` (no
+denoising), ``4spp+dn-nolp`` (the guided filter alone, the earlier recommendation) and ``4spp+dn`` (``--denoise``,
+with its optical low-pass: the recommended VO-grade setting). ``--settings-sequence [LANE:]SETTING=DIR`` uses an
+existing render instead (no lane: the right lane). Columns: ``init`` (built-in: ``yes`` when it tracks a frame,
+``restarts`` = segments - 1; upstream: ``yes`` without any "INITIALIZATINO FAILED" reset in its log, else the
+number of resets), ``tracked %`` (upstream: frames with a reported pose - it reports marginalised keyframes only),
+``ATE m`` / ``ATE %`` after Sim(3). On the centre lane upstream DSO's initialiser builds a wrong map from the first
+frames whatever the render setting; whether its reset check (photometric RMSE > 9 at the fourth keyframe) throws
+that map away is close to a coin flip there (see the README, "Rendering").
 
 A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
 benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
@@ -257,64 +261,89 @@ def _render_settings():
     return {"16spp": (16, False), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0)), "4spp+dn": (4, True)}
 
 
+#: issue 21's benchmark sequences on city_straight (``straight --start X Y --length 20 --speed 5``): lane -> start
+RENDER_SETTINGS_LANES = {"right": (5.0, -2.0), "centre": (5.0, 0.0)}
+
+
+def _parse_settings_sequences(items) -> dict:
+    """``[LANE:]SETTING=DIR`` entries -> ``{(lane, setting): DIR}`` (no lane: the right lane)."""
+    given = {}
+    for a in items:
+        if "=" not in a:
+            raise SystemExit(f"--settings-sequence {a!r}: expected [LANE:]SETTING=DIR")
+        key, d = a.split("=", 1)
+        lane, _, name = key.rpartition(":")
+        lane = lane or "right"
+        if lane not in RENDER_SETTINGS_LANES or name not in _render_settings():
+            raise SystemExit(f"--settings-sequence {a!r}: unknown lane or setting; lanes {list(RENDER_SETTINGS_LANES)}, "
+                             f"settings {list(_render_settings())}")
+        given[(lane, name)] = d
+    return given
+
+
 def _render_settings_table(args, scratch: Path, upstream) -> list:
-    """Both backends on issue 21's sequence per render setting; prints the table, returns the failed rows."""
+    """Both backends on issue 21's sequences per render setting; prints the table, returns the failed rows."""
     from bslam.dso.builtin import run_builtin
     from bslam.render.denoise import DenoiseSettings
     from bslam.render.sequence import render_scene
     from bslam.sequence import Sequence
     from bslam.trajectory import read_trajectory, straight, write_tum
 
-    # through a TUM file, as `bslam trajectory straight ... --out F.tum` + `bslam render --trajectory F.tum` do
-    write_tum(scratch / "straight.tum", straight(length_m=20.0, speed_mps=5.0, start_xy=(5.0, -2.0)))
-    traj = read_trajectory(scratch / "straight.tum")
-    given = dict(a.split("=", 1) for a in args.settings_sequence)
-    unknown = set(given) - set(_render_settings())
-    if unknown:
-        raise SystemExit(f"--settings-sequence: unknown setting(s) {sorted(unknown)}; use {list(_render_settings())}")
+    given = _parse_settings_sequences(args.settings_sequence)
     rows = []
-    for name, (spp, dn) in _render_settings().items():
-        lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
-        d = Path(given.get(name) or Path(args.cache_dir) / f"rs_city_straight_right_640x480_{len(traj)}_spp{spp}_d2_dn{lp}")
-        try:
-            if name not in given:
-                print(f"[vo bench] rendering {name} -> {d} (resumes if interrupted)", file=sys.stderr, flush=True)
-                render_scene("city_straight", d, trajectory=traj, spp=spp, width=640, height=480, max_depth=2,
-                             denoise=dn, progress=False)
-            seq = Sequence.open(d)
-        except Exception as e:
-            rows.append({"setting": name, "backend": "render", "error": f"{type(e).__name__}: {e}"})
-            continue
-        gt = seq.ground_truth.T_world_cam
-        try:
-            res = run_builtin(seq, preset="default")
-            m = _metrics(res, gt)
-            rows.append({"setting": name, "backend": "builtin/default", **m,
-                         "init": "yes" if res.tracked.any() else "no", "resets": max(m["segments"] - 1, 0)})
-        except Exception as e:
-            rows.append({"setting": name, "backend": "builtin/default", "error": f"{type(e).__name__}: {e}"})
-        work = scratch / f"rs_{name}_upstream0"
-        try:
-            ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
-            log = Path(ures.meta.get("log") or work / "dso.log")
-            resets = log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else -1
-            m = _metrics(ures, gt)
-            rows.append({"setting": name, "backend": "upstream/0", **m, "resets": resets,
-                         "init": "?" if resets < 0 else ("yes" if resets == 0 and ures.has_pose.any() else "no")})
-        except Exception as e:
-            rows.append({"setting": name, "backend": "upstream/0", "error": f"{type(e).__name__}: {e}"})
-        if not args.keep_scratch:
-            shutil.rmtree(work, ignore_errors=True)
-    hdr = (f"{'render setting':<14} {'backend':<16} {'init':>4} {'resets':>6} {'tracked%':>8} {'ATE m':>8} {'ATE %':>7}")
-    print(f"render settings (issue 21): city_straight right lane, {len(traj)} frames, 640x480, max depth 2")
+    n_poses = 0
+    for lane, start_xy in RENDER_SETTINGS_LANES.items():
+        # through a TUM file, as `bslam trajectory straight ... --out F.tum` + `bslam render --trajectory F.tum` do
+        write_tum(scratch / f"straight_{lane}.tum", straight(length_m=20.0, speed_mps=5.0, start_xy=start_xy))
+        traj = read_trajectory(scratch / f"straight_{lane}.tum")
+        n_poses = len(traj)
+        for name, (spp, dn) in _render_settings().items():
+            lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
+            d = Path(given.get((lane, name))
+                     or Path(args.cache_dir) / f"rs_city_straight_{lane}_640x480_{len(traj)}_spp{spp}_d2_dn{lp}")
+            label = {"setting": name, "lane": lane}
+            try:
+                if (lane, name) not in given:
+                    print(f"[vo bench] rendering {lane} {name} -> {d} (resumes if interrupted)", file=sys.stderr,
+                          flush=True)
+                    render_scene("city_straight", d, trajectory=traj, spp=spp, width=640, height=480, max_depth=2,
+                                 denoise=dn, progress=False)
+                seq = Sequence.open(d)
+            except Exception as e:
+                rows.append({**label, "backend": "render", "error": f"{type(e).__name__}: {e}"})
+                continue
+            gt = seq.ground_truth.T_world_cam
+            try:
+                res = run_builtin(seq, preset="default")
+                m = _metrics(res, gt)
+                rows.append({**label, "backend": "builtin/default", **m,
+                             "init": "yes" if res.tracked.any() else "no", "resets": max(m["segments"] - 1, 0)})
+            except Exception as e:
+                rows.append({**label, "backend": "builtin/default", "error": f"{type(e).__name__}: {e}"})
+            work = scratch / f"rs_{lane}_{name}_upstream0"
+            try:
+                ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
+                log = Path(ures.meta.get("log") or work / "dso.log")
+                resets = log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else -1
+                m = _metrics(ures, gt)
+                rows.append({**label, "backend": "upstream/0", **m, "resets": resets,
+                             "init": "?" if resets < 0 else ("yes" if resets == 0 and ures.has_pose.any() else "no")})
+            except Exception as e:
+                rows.append({**label, "backend": "upstream/0", "error": f"{type(e).__name__}: {e}"})
+            if not args.keep_scratch:
+                shutil.rmtree(work, ignore_errors=True)
+    hdr = (f"{'lane':<6} {'render setting':<14} {'backend':<16} {'init':>4} {'resets':>6} {'tracked%':>8} "
+           f"{'ATE m':>8} {'ATE %':>7}")
+    print(f"render settings (issue 21): city_straight right and centre lanes, {n_poses} frames each, 640x480, "
+          "max depth 2")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         if "error" in r:
-            print(f"{r['setting']:<14} {r['backend']:<16} FAILED: {' '.join(r['error'].split())[:200]}")
+            print(f"{r['lane']:<6} {r['setting']:<14} {r['backend']:<16} FAILED: {' '.join(r['error'].split())[:200]}")
             continue
-        print(f"{r['setting']:<14} {r['backend']:<16} {r['init']:>4} {r['resets']:>6d} {r['tracked']:>8.1f} "
-              f"{r['ate_m']:>8.4f} {r['ate_pct']:>7.3f}")
+        print(f"{r['lane']:<6} {r['setting']:<14} {r['backend']:<16} {r['init']:>4} {r['resets']:>6d} "
+              f"{r['tracked']:>8.1f} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f}")
     return [r for r in rows if "error" in r]
 
 
