@@ -417,7 +417,8 @@ def _build_scene(mi, scene, arrays: dict):
             p["vertex_texcoords"] = mi.Float(UV.ravel())
         p["faces"] = mi.UInt32(F.ravel())
         p.update()
-        m.add_attribute(ATTRIBUTE, 3, mi.Float(E.ravel()))
+        # add_attribute copies its values from a host vector; a JIT array there is read element by element
+        m.add_attribute(ATTRIBUTE, 3, np.ascontiguousarray(E.ravel(), dtype=np.float32))
         name = str(s.id())
         d[name if name and name not in d and not name.startswith("emitter_") else f"shape_{k}"] = m  # keeps the ids
     for k, e in enumerate(scene.emitters()):
