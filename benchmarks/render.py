@@ -389,7 +389,7 @@ def dataset_rows(h, cam, tr, quick: bool = False) -> list:
     return rows
 
 
-def lighting_rows(width: int, height: int, quick: bool, worlds=None) -> tuple[list, list]:
+def lighting_rows(width: int, height: int, quick: bool, worlds=None, noise_table: bool = True) -> tuple[list, list]:
     """``--only lighting``: path vs baked lighting (issue 20), all in this one run: per world the warm frame of
     today's VO-grade setting (depth 3, 4 spp + denoise) and of baked lighting (4 spp + the 0.5 px low-pass), with
     the bake's cost; then the noise / RMSE / pipeline table on the first world."""
@@ -433,7 +433,7 @@ def lighting_rows(width: int, height: int, quick: bool, worlds=None) -> tuple[li
                          f"{1000 / ms:.2f} fps", f"CPU {cpu:.2f} s/frame", f"wall x{ms / base[0]:.3f}",
                          f"CPU x{cpu / base[1]:.3f}", bake))
             print(_fmt_row(rows[-1], (44, 12, 12, 10, 18, 12, 12, 30)), flush=True)
-    if names:
+    if names and noise_table:
         h = load_scene(names[0])
         rows += noise_rows(h, camera_for_scene(h, width, height), h.default_trajectory(25.0), quick, notes,
                            names[0], lighting_only=True)
@@ -449,6 +449,7 @@ def main(argv=None) -> int:
     p.add_argument("--only", choices=("dataset", "glossy", "lighting"),
                    help="run only these rows (dataset: lens, stereo, depth/flow; glossy: the wet-road world; "
                         "lighting: path vs baked lighting per world, and the VO-grade noise table)")
+    p.add_argument("--no-noise-table", action="store_true", help="--only lighting: the per-world rows only")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
     args = p.parse_args(argv)
@@ -463,7 +464,8 @@ def main(argv=None) -> int:
     elif args.only == "lighting":
         if not args.keep_cache and "DRJIT_CACHE_DIR" not in os.environ:
             os.environ["DRJIT_CACHE_DIR"] = tempfile.mkdtemp(prefix="bslam_bench_drjit_")
-        rows, notes = lighting_rows(args.size[0], args.size[1], args.quick, args.worlds)
+        rows, notes = lighting_rows(args.size[0], args.size[1], args.quick, args.worlds,
+                                    noise_table=not args.no_noise_table)
     elif args.only == "glossy":
         notes = []
         rows = glossy_rows(args.size[0], args.size[1], args.quick, notes)
