@@ -48,6 +48,13 @@ Texture filtering: at the camera vertex the hit's texture-coordinate partials ar
 differentials, scaled so that each sample's lookup covers ``texture_footprint_px`` pixels (default 1;
 0 = no partials, i.e. unfiltered lookups); :mod:`bslam.render.mipmap` textures use them.
 
+Baked lighting (``lighting = "baked"``, :mod:`bslam.render.bake`): the scene's meshes carry the smooth irradiance
+``E_s / pi`` (everything but the delta lights' direct part) per vertex. At a camera vertex whose BSDF has no glossy
+or delta lobe the integrator adds ``albedo * E_s / pi`` (the attribute interpolated at the hit) to the delta lights'
+shadow-ray terms and stops there; glossy lanes go on as full paths. A scene without any glossy BSDF traces no
+further vertex at all (decided at trace time). The added term has no sampling noise and is part of the ``delta``
+AOV, so the denoiser leaves it alone.
+
 Registered as the Mitsuba plugin ``bslam_path`` by :func:`register`; the JIT variants trace ``sample``
 once and reuse the kernel (the loop over path vertices is unrolled at trace time). Scalar variants are
 not supported (they would call Python per sample); the renderer falls back to Mitsuba's ``path`` there.
