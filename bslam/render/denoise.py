@@ -25,9 +25,12 @@ and remodulated:
    0.5 px the error on those points is 5.2 grey levels against a reference under the same low-pass, and upstream
    DSO initialises at once and tracks that sequence as well as at 16 spp (``python benchmarks/vo.py``, render
    settings table). The price: image gradients about 14 % lower than a sharp render's, as behind a real
-   camera's optical low-pass. (The centre lane of that street still fails: DSO's initialiser builds a wrong map
-   there from the first frames; at 16 spp its residual check rejects it, on these smoother frames the wrong map's
-   residual stays just under the check's threshold. See the README.)
+   camera's optical low-pass. (The centre lane of that street is not a frame problem: there DSO's initialiser
+   converges to a wrong map - its translation tilted 35-55 deg off the true forward motion, traded against a
+   growing pitch/yaw - from any start before about frame 28, on every setting tried (16 spp, 16 spp + this
+   low-pass, 64 spp, 4 spp + denoise); whether DSO keeps it depends only on whether the photometric RMSE at its
+   fourth keyframe lands above its reset threshold of 9 grey levels, which the noisier 16-spp frames happen to
+   reach. At 8 m/s instead of 5 m/s it initialises right on these frames. See the README, "Rendering".)
 
 Deterministic (numpy + a numba kernel; every pixel is computed independently). The filter is biased by design (it trades noise for a slight loss of
 lighting detail below the kernel scale, not of texture detail); :func:`denoise_frame` returns the frame only.
