@@ -226,3 +226,15 @@ def test_consistency_verdict_is_monte_carlo_per_frame_not_single_run_mean():
     s = chi2_summary(v, dof=2)
     assert s.verdict is True and s.n_runs == M
     assert chi2_summary(nees(1.5 * e, np.broadcast_to(np.eye(2), (M, N, 2, 2))), dof=2).verdict is False
+
+
+def test_chi2_summary_says_which_way_a_failed_test_fails():
+    rng = np.random.default_rng(5)
+    e = rng.standard_normal((40, 200, 3))
+    ok = chi2_summary(np.sum(e**2, axis=-1), dof=3)
+    assert ok.verdict and ok.direction is None
+    wide = chi2_summary(np.sum((0.5 * e) ** 2, axis=-1), dof=3)  # covariance 4x the errors' -> NEES / 4
+    assert wide.verdict is False and wide.direction == "conservative" and wide.frac_frames_below > 0.9
+    tight = chi2_summary(np.sum((2.0 * e) ** 2, axis=-1), dof=3)
+    assert tight.verdict is False and tight.direction == "overconfident" and tight.frac_frames_above > 0.9
+    assert tight.as_dict()["direction"] == "overconfident"

@@ -412,11 +412,24 @@ class ChiSquareSummary:
     confidence: float
     n_runs: int = 1
     verdict: bool | None = None  #: Monte Carlo per-frame test (None: single run, no verdict)
+    frac_frames_below: float = float("nan")  #: run-average under the lower bound: covariance too wide (conservative)
+    frac_frames_above: float = float("nan")  #: run-average over the upper bound: covariance too small (overconfident)
+
+    @property
+    def direction(self) -> str | None:
+        """Which way a failed test fails: ``"conservative"`` (more frames under the lower bound: the covariance is
+        larger than the errors), ``"overconfident"`` (more over the upper bound), None when it passes or has no
+        verdict."""
+        if self.verdict is None or self.verdict:
+            return None
+        return "conservative" if self.frac_frames_below > self.frac_frames_above else "overconfident"
 
     def as_dict(self) -> dict:
         return {"mean": self.mean, "lower": self.lower, "upper": self.upper, "inside": self.inside,
                 "dof": self.dof, "n_samples": self.n_samples, "frac_frames_inside": self.frac_frames_inside,
                 "confidence": self.confidence, "n_runs": self.n_runs, "verdict": self.verdict,
+                "frac_frames_below": self.frac_frames_below, "frac_frames_above": self.frac_frames_above,
+                "direction": self.direction,
                 "verdict_basis": ("Monte Carlo average per frame vs chi-square bounds" if self.n_runs > 1
                                   else "none (single run: mean is information only)")}
 
@@ -446,6 +459,10 @@ def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary
     flo = chi2.ppf(a, m * dof) / m
     fhi = chi2.ppf(1 - a, m * dof) / m
     ok = np.isfinite(per_frame)
-    frac = float(np.mean((per_frame[ok] >= flo) & (per_frame[ok] <= fhi))) if ok.any() else float("nan")
+    nan = float("nan")
+    frac = float(np.mean((per_frame[ok] >= flo) & (per_frame[ok] <= fhi))) if ok.any() else nan
+    below = float(np.mean(per_frame[ok] < flo)) if ok.any() else nan
+    above = float(np.mean(per_frame[ok] > fhi)) if ok.any() else nan
     verdict = bool(frac >= confidence - 0.05) if m > 1 and ok.any() else None
-    return ChiSquareSummary(mean, lo, hi, bool(lo <= mean <= hi), int(dof), n, frac, confidence, int(m), verdict)
+    return ChiSquareSummary(mean, lo, hi, bool(lo <= mean <= hi), int(dof), n, frac, confidence, int(m), verdict,
+                            below, above)

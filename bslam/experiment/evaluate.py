@@ -181,6 +181,7 @@ def _case_metrics(r, name: str, arrs: dict, fusion_metrics: dict, mc_err, mc_nee
     mcx = out.get("monte_carlo", {}).get(f"nees_{axes}")
     out["consistency"] = {"axes": axes, "verdict": mcx["verdict"] if mcx else None,
                           "frac_frames_inside": mcx["frac_frames_inside"] if mcx else None,
+                          "direction": mcx.get("direction") if mcx else None,
                           "mc_mean_nees": mcx["mean"] if mcx else None, "dof": len(axes)}
     out["consistent"] = mcx["verdict"] if mcx else None
     return out
@@ -239,7 +240,8 @@ def _consistency_cell(m: dict) -> str:
     c = m.get("consistency") or {}
     if c.get("verdict") is None:
         return "-"
-    return f"{'pass' if c['verdict'] else 'FAIL'} ({100 * c['frac_frames_inside']:.0f}%, {c['axes']})"
+    why = f", {c['direction']}" if not c["verdict"] and c.get("direction") else ""
+    return f"{'pass' if c['verdict'] else 'FAIL'} ({100 * c['frac_frames_inside']:.0f}%, {c['axes']}{why})"
 
 
 def summary_tables(metrics: dict) -> str:
@@ -284,7 +286,8 @@ def summary_tables(metrics: dict) -> str:
     if runs:
         parts.append(f"consistent (MC NEES): pass when the average NEES over the {runs} Monte Carlo runs lies in its "
                      "95% chi-square bounds on >= 90% of the frames (share of frames inside; axes judged: those the "
-                     "case observes)")
+                     "case observes); a FAIL says which way: conservative (the covariance is wider than the errors: "
+                     "more frames under the bounds) or overconfident (more over them)")
     if any(m.get("oracle") for m in metrics["cases"].values()):
         parts.append("[oracle]: used ground truth beyond the first pose (" + "; ".join(
             f"{n}: {', '.join(m['oracle'])}" for n, m in metrics["cases"].items() if m.get("oracle"))
