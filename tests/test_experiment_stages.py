@@ -124,3 +124,19 @@ def test_metrics_match_ground_truth_and_files(tmp_path):
     assert sorted(v["kind"] for v in c["views"]) == ["2D", "3D", "Map", "TextDocument", "TimeSeries", "TimeSeries"]
     with pytest.raises(ConfigError, match="force"):
         run(_cfg(tmp_path), force=("rendering",))
+
+
+def test_monte_carlo_arrays_are_written_atomically_with_the_plain_mode(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        r = run(_cfg(tmp_path), verbose=False, progress=False)
+    finally:
+        os.umask(old)
+    p = r.run_dir / "fusion" / "monte_carlo.npz"
+    assert p.is_file() and (p.stat().st_mode & 0o777) == 0o644
+    with np.load(p) as z:
+        assert {"gps__errors", "gps__nees", "vo-velocity__errors"} <= set(z.files)
+        assert z["gps__errors"].shape[0] == 3  # monte_carlo_runs
+    assert not list(p.parent.glob(".monte_carlo.npz.*"))  # no temporary left behind

@@ -29,7 +29,7 @@ from bslam.experiment.config import (
     to_toml,
 )
 from bslam.experiment.stages import STAGES, StageBook, StageStore, file_digest, stage_hash
-from bslam.fsutil import atomic_write_json, atomic_write_text
+from bslam.fsutil import atomic_output, atomic_write_json, atomic_write_text
 
 __all__ = ["RunResult", "run", "run_paths", "package_versions", "plan_stages", "render_frames"]
 
@@ -615,7 +615,8 @@ class _Run:
                                                       "rmse_xy_m": float(np.hypot(rm[0], rm[1]))}
                 else:
                     mc_sweep.append(err)
-            np.savez_compressed(out_dir / "monte_carlo.npz", **arrays)
+            with atomic_output(out_dir / "monte_carlo.npz") as tmp, open(tmp, "wb") as f:  # a file object: no ".npz" added
+                np.savez_compressed(f, **arrays)
         for j, sc in enumerate(sweeps):
             row = {"case": sc.name, "base": sc.name.rsplit("@", 1)[0], "period_frames": sc.gps_period_frames,
                    "period_s": sc.gps_period_frames / inputs.fps,
