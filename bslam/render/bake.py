@@ -102,8 +102,7 @@ def _split_round(V, N, UV, F, split):
     midpoints (one new vertex per edge, appended) and re-triangulate each face by its number of split edges
     (1: two triangles, 2: three, 3: four), keeping the winding. Marks must agree between the two faces of an
     edge (they do when they are a function of the edge)."""
-    e = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1)
-    ek = np.sort(e, axis=2).reshape(-1, 2)
+    ek = np.sort(_face_edges(F), axis=2).reshape(-1, 2)
     uniq, inv = np.unique(ek[split.ravel()], axis=0, return_inverse=True)
     base = len(V)
     V = np.concatenate([V, 0.5 * (V[uniq[:, 0]] + V[uniq[:, 1]])])
@@ -143,8 +142,14 @@ def _split_round(V, N, UV, F, split):
     return V, N, UV, np.concatenate(out), uniq
 
 
+def _face_edges(F):
+    """``(M, 3, 2)`` vertex indices of each face's edges ``(v0, v1), (v1, v2), (v2, v0)``."""
+    return np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1)
+
+
 def _edges(V, F):
-    e = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1)
+    """Each face's edges (:func:`_face_edges`) and their lengths ``(M, 3)``."""
+    e = _face_edges(F)
     length = np.linalg.norm(V[e[..., 0]] - V[e[..., 1]], axis=2)
     return e, length
 
@@ -256,17 +261,15 @@ def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk
     P = np.asarray(P, dtype=np.float32).reshape(-1, 3)
     Nrm = np.asarray(Nrm, dtype=np.float32).reshape(-1, 3)
     n = len(P)
-    spp = int(settings.spp)
     bi.register()
     integ = mi.load_dict({**bi.integrator_dict(max_depth, aovs=True), "texture_footprint_px": 0.0})
-    per = max(1, chunk_rays // spp)  # points per chunk
     out = np.zeros((n, 3), dtype=np.float64)
     count = np.zeros(n, dtype=np.float64)
     # low-discrepancy samples per point (as the frames' ldsampler): far less variance than independent ones
-    sampler = mi.load_dict({"type": "ldsampler", "sample_count": spp})
+    sampler = mi.load_dict({"type": "ldsampler", "sample_count": int(settings.spp)})
     spp = int(sampler.sample_count())  # (a power of two)
     sampler.set_samples_per_wavefront(spp)
-    per = max(1, chunk_rays // spp)
+    per = max(1, chunk_rays // spp)  # points per chunk
     h = float(settings.offset_m)
     for ci, i0 in enumerate(range(0, n, per)):
         i1 = min(n, i0 + per)
@@ -278,8 +281,8 @@ def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk
         ray = mi.Ray3f(p + nn * h, -nn)
         ray.maxt = mi.Float(2.0 * h)
         L, _, aov = integ.sample(scene, sampler, ray, None, True)
-        si = scene.ray_intersect(ray)  # (the integrator's first hit, again: its shading normal must be the point's)
-        facing = si.is_valid() & (dr.dot(si.sh_frame.n, nn) > 0.5)
+        # the first hit's shading normal (the ``nn`` AOV, 0 where the ray missed) must be the point's own
+        facing = dr.dot(mi.Vector3f(aov[3], aov[4], aov[5]), nn) > 0.5
         L = mi.Color3f(L)
         A = mi.Color3f(aov[0], aov[1], aov[2])
         D = mi.Color3f(aov[7], aov[8], aov[9])

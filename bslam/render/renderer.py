@@ -28,17 +28,18 @@ from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, deno
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
 
-def default_integrator_dict(max_depth: int = 3, aovs: bool = False) -> dict:
+def default_integrator_dict(max_depth: int = 3, aovs: bool = False, lighting: str = "path") -> dict:
     """Path tracer with a low maximum depth (2 = direct light, 3 = direct light plus one indirect bounce).
 
     On JIT variants :mod:`bslam.render.integrator`'s ``bslam_path`` (every sun-like light sampled at every
-    vertex; ``aovs`` adds the denoiser's channels), on scalar variants Mitsuba's ``path``.
+    vertex; ``aovs`` adds the denoiser's channels; ``lighting``: see :class:`Renderer`), on scalar variants
+    Mitsuba's ``path`` (path lighting only: the renderer refuses ``lighting='baked'`` there).
     """
     from bslam.backend import is_jit_variant, mitsuba
 
     if is_jit_variant(mitsuba().variant()):
         bslam_integrator.register()
-        return bslam_integrator.integrator_dict(max_depth, aovs=aovs)
+        return bslam_integrator.integrator_dict(max_depth, aovs=aovs, lighting=lighting)
     return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
 
 
@@ -164,9 +165,7 @@ class Renderer:
             if self.lighting == "baked":
                 integrator = {**integrator, "lighting": "baked"}
         if integrator is None:
-            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs)
-            if self.lighting == "baked":
-                self.integrator_desc["lighting"] = "baked"
+            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs, lighting=self.lighting)
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"

@@ -265,9 +265,9 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     shash = settings_hash(settings)
     meta_path = out / "meta.json"
     state_dir = out / STATE_DIR
-    if (not meta_path.exists() and out.exists() and any(out.iterdir()) and not overwrite
+    if (out.exists() and any(out.iterdir()) and not overwrite
             and ((out / "times.txt").exists() or (out / FRAMES_DIR).exists()) and not meta_path.exists()):
-        # (meta.json looked for again: another chunk of this render may have started the header meanwhile;
+        # (meta.json is looked for last: another chunk of this render may have started the header meanwhile;
         # its meta.json comes first, bslam.sequence.write_sequence_header)
         raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
     if meta_path.exists():
