@@ -465,8 +465,7 @@ def _gps_used(r, case, fixes):
 
 def write_run_recording(r) -> Path:
     """Write ``run.rrd`` from the run folder's files (the logging stage)."""
-    from scipy.stats import chi2
-
+    from bslam.fusion.base import chi2_mean_bounds
     from bslam.gnss.geodesy import enu_to_geodetic
     from bslam.viz import FusedTrack, write_recording
 
@@ -504,8 +503,8 @@ def write_run_recording(r) -> Path:
         name = f"{c.name}_oracle" if oracle.get(c.name) else c.name  # entity path says so
         tracks.append(FusedTrack(name, a["t_s"], a["positions"], a["position_cov"], err, ne,
                                  nees_label=f"{name} {what} ({axes}){tag}"))
-    bounds = {f"bounds_{d}dof": (chi2.ppf(0.025, runs * d) / (runs * d), chi2.ppf(0.975, runs * d) / (runs * d))
-              for d in sorted(dofs)}
+    # the per-frame 95% bounds of the Monte Carlo average NEES (a mean of `runs` chi-square(d) values), per dof
+    bounds = {f"bounds_{d}dof": tuple(b / d for b in chi2_mean_bounds(d, runs)) for d in sorted(dofs)}
     segs, aligned, _placed, has, sims = _vo_parts(r)
     vo_world = pts = None
     ok = np.isfinite(aligned[:, 0, 0])

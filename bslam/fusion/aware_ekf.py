@@ -1065,7 +1065,10 @@ class AwareEKFMethod:
         self.case = case
         self.config, self.sigma_gps = config_from_params(case.params, case.gps, case.vo)
 
-    def run(self, inputs, smooth: bool = False):
+    def prepare(self, inputs) -> tuple[dict, AwareEKFConfig, object]:
+        """What :func:`run_aware_ekf` gets for ``inputs``: the arrays (:func:`fusion_arrays`), this run's config
+        (heading and scale priors from the first VO+GNSS fit, the ground-truth start when ``initialized``) and
+        the GNSS noise (the fixes' covariance, or ``sigma_gps_m``)."""
         a = fusion_arrays(inputs, self.case)
         cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_rot0_deg")
         cfg = initial_scale_prior(cfg, a["orientation0"], self.case.params)
@@ -1073,7 +1076,10 @@ class AwareEKFMethod:
             if inputs.gt is None:
                 raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")
             cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
-        cov = a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps
+        return a, cfg, (a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps)
+
+    def run(self, inputs, smooth: bool = False):
+        a, cfg, cov = self.prepare(inputs)
         res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], cov, R0=a["R0"], config=cfg, keep_steps=smooth,
                             segment=a["segment"])
         method = "aware_ekf"

@@ -598,29 +598,19 @@ def _aware_batch(inputs, case, fixes, gt):
     """The aware EKF (RTS) over all draws in one vectorised run, or None where the draws' settings differ."""
     from dataclasses import replace
 
-    from bslam.fusion.aware_ekf import (
-        config_from_params,
-        fusion_arrays,
-        initial_scale_prior,
-        run_aware_ekf,
-        widen_heading_prior,
-    )
+    from bslam.fusion.aware_ekf import AwareEKFMethod, run_aware_ekf
 
-    config, sigma_gps = config_from_params(case.params, case.gps, case.vo)
+    method = AwareEKFMethod(case)
     arrs, cfgs = [], []
-    for fx in fixes:
-        a = fusion_arrays(inputs.replace(gnss=fx), case)
-        cfg = initial_scale_prior(widen_heading_prior(config, a["orientation0"], "sigma_rot0_deg"), a["orientation0"],
-                                  case.params)
-        if case.initialized:
-            cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
+    for fx in fixes:  # each draw prepared as a single run of the method is
+        a, cfg, _ = method.prepare(inputs.replace(gnss=fx))
         arrs.append(a)
         cfgs.append(cfg)
     scale0 = (np.array([c.scale0 for c in cfgs]), np.array([c.sigma_lam0 for c in cfgs]))  # may differ per draw
     same = [replace(c, scale0=1.0, sigma_lam0=1.0) for c in cfgs]
     if any(c != same[0] for c in same[1:]):
         return None
-    cov = np.stack([a["gnss_cov"] for a in arrs]) if sigma_gps is None else sigma_gps
+    cov = np.stack([a["gnss_cov"] for a in arrs]) if method.sigma_gps is None else method.sigma_gps
     smooth = case.method == "aware_ekf_rts"
     res = run_aware_ekf(arrs[0]["t_s"], np.stack([a["vo_pos"] for a in arrs]), np.stack([a["gnss_pos"] for a in arrs]),
                         cov, R0=arrs[0]["R0"], config=cfgs[0], keep_steps=smooth, segment=arrs[0]["segment"],
