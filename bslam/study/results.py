@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bslam.fsutil import atomic_write_text
+from bslam.fsutil import atomic_write_bytes, atomic_write_text
 from bslam.study.config import CASE_METRICS, METRICS
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown"]
@@ -170,8 +170,9 @@ def _csv(study, rows, cols) -> str:
 
 
 def _series(study, per_run: dict, a, m: str, cols: list[str]):
-    """``(x, [(label, mean, std)])`` of metric ``m`` against axis ``a``: the mean over the other axes' values and
-    the seeds at each value of ``a``, one series per fusion case for per-case metrics (series without data left out)."""
+    """``(x, numeric, [(label, mean, std)])`` of metric ``m`` against axis ``a``: the x positions (the values of a
+    numeric axis, else 0, 1, ...), whether the axis is numeric, and the mean over the other axes' values and the
+    seeds at each value of ``a``, one series per fusion case for per-case metrics (series without data left out)."""
     xs = list(range(len(a.values)))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
     out = []
@@ -202,11 +203,10 @@ def _draw(ax, a, numeric: bool, x, series, ylabel: str, legend: bool) -> None:
 
 
 def _save(fig, p: Path, dpi: int) -> Path:
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp.png")
-    fig.savefig(tmp, dpi=dpi)
-    tmp.replace(p)
-    return p
+    """The figure as a PNG at ``p``, written atomically (:func:`bslam.fsutil.atomic_write_bytes`)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return atomic_write_bytes(p, buf.getvalue())
 
 
 #: metrics the overview leaves out (stage times say nothing about the effects)

@@ -360,6 +360,11 @@ def _log_static(rr, rec, gt, camera, gnss_enu, gnss_latlon, gt_latlon, vo, vo_pt
                                                           radii=[2.0]), static=True)
 
 
+def _timeline(rr, frames, t_rel_s):
+    """The index columns of a series on both timelines: ``frame`` (sequence) and ``time`` [s since the first frame]."""
+    return [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=t_rel_s)]
+
+
 def _top_xy(p):
     """World x, y [m] as 2D view coordinates (2D views point y down: North up needs -y)."""
     p = np.asarray(p, dtype=np.float64)
@@ -377,7 +382,7 @@ def _log_top(rr, rec, gt, t0, gnss_enu, vo, tracks) -> None:
     if vo is not None:
         rec.log(f"{top}/vo", rr.LineStrips2D([_top_xy(vo.positions)], colors=[_rgb(COLORS["vo"])], radii=[_UI(1.5)]),
                 static=True)
-    idx = [rr.TimeColumn("frame", sequence=np.arange(len(gt))), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    idx = _timeline(rr, np.arange(len(gt)), gt.t_s - t0)
     rec.log(f"{top}/camera", rr.Points2D.from_fields(colors=[_rgb(COLORS["ground_truth"])], radii=[_UI(5.0)]),
             static=True)
     rec.send_columns(f"{top}/camera", indexes=idx, columns=rr.Points2D.columns(positions=_top_xy(gt.positions)))
@@ -391,7 +396,7 @@ def _log_top(rr, rec, gt, t0, gnss_enu, vo, tracks) -> None:
 def _log_bounds(rr, rec, gt, t0, bounds: dict) -> None:
     """Constant bound lines over all frames beside the NEES series (``nees/<label>/{lower,upper}``)."""
     n = len(gt)
-    idx = [rr.TimeColumn("frame", sequence=np.arange(n)), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    idx = _timeline(rr, np.arange(n), gt.t_s - t0)
     for label, (lo, hi) in bounds.items():
         name = _safe(label)
         for part, v in (("lower", lo), ("upper", hi)):
@@ -419,7 +424,7 @@ def _shade(c, k):
 def _log_imu(rr, rec, imu, gt, t0) -> None:
     """IMU samples as scalar series on both timelines (frame = the nearest frame)."""
     t = np.asarray(imu.t_s, dtype=np.float64)
-    idx = [rr.TimeColumn("frame", sequence=_frame_index(gt.t_s, t)), rr.TimeColumn("time", duration=t - t0)]
+    idx = _timeline(rr, _frame_index(gt.t_s, t), t - t0)
     for name, values in (("gyro", imu.gyro_radps), ("accel", imu.accel_mps2)):
         v = np.asarray(values, dtype=np.float64)
         for k, a in enumerate("xyz"):
@@ -431,7 +436,7 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
                   gnss_t_s, gnss_enu, tracks, k_sigma, ellipsoid_every, cap_m):
     n = len(gt)
     frames = np.arange(n)
-    idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=gt.t_s - t0)]
+    idx = _timeline(rr, frames, gt.t_s - t0)
     # camera pose per frame (parent-from-child = world-from-camera)
     rec.send_columns(ENTITY_PATHS["camera"], indexes=idx,
                      columns=rr.Transform3D.columns(translation=gt.positions, mat3x3=gt.rotations))
@@ -441,13 +446,13 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
         rec.log("world/gnss/current", rr.Points3D.from_fields(colors=[_rgb(COLORS["gnss"])], radii=[_UI(6.0)]),
                 static=True)
         rec.send_columns("world/gnss/current",
-                         indexes=[rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=gt_t - t0)],
+                         indexes=_timeline(rr, fi, gt_t - t0),
                          columns=rr.Points3D.columns(positions=np.asarray(gnss_enu, dtype=np.float64)))
     for i, tr in enumerate(tracks):
         name = _safe(tr.name)
         t = np.asarray(tr.t_s, dtype=np.float64)
         fi = _frame_index(gt.t_s, t)
-        tix = [rr.TimeColumn("frame", sequence=fi), rr.TimeColumn("time", duration=t - t0)]
+        tix = _timeline(rr, fi, t - t0)
         c = _rgb(CASE_PALETTE[i % len(CASE_PALETTE)])
         rec.log(f"world/fused/{name}/position", rr.Points3D.from_fields(colors=[c], radii=[_UI(6.0)]), static=True)
         rec.send_columns(f"world/fused/{name}/position", indexes=tix,
@@ -457,14 +462,12 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
             for k, a in enumerate("xyz"):
                 ok = np.isfinite(e[:, k])
                 rec.send_columns(f"errors/{name}/{a}",
-                                 indexes=[rr.TimeColumn("frame", sequence=fi[ok]),
-                                          rr.TimeColumn("time", duration=t[ok] - t0)],
+                                 indexes=_timeline(rr, fi[ok], t[ok] - t0),
                                  columns=rr.Scalars.columns(scalars=e[ok, k]))
         if tr.nees is not None:
             v = np.asarray(tr.nees, dtype=np.float64)
             ok = np.isfinite(v)
-            rec.send_columns(f"nees/{name}", indexes=[rr.TimeColumn("frame", sequence=fi[ok]),
-                                                      rr.TimeColumn("time", duration=t[ok] - t0)],
+            rec.send_columns(f"nees/{name}", indexes=_timeline(rr, fi[ok], t[ok] - t0),
                              columns=rr.Scalars.columns(scalars=v[ok]))
         if tr.cov_pos is not None:
             sel = np.arange(0, len(t), max(1, int(ellipsoid_every)))
@@ -476,8 +479,7 @@ def _log_temporal(rr, rec, gt, t0, camera, frame_paths, image_every, jpeg_qualit
                     rr.Ellipsoids3D.from_fields(colors=[c], fill_mode=rr.components.FillMode.MajorWireframe,
                                                 line_radii=[_UI(1.0)]), static=True)
             rec.send_columns(f"world/fused/{name}/uncertainty",
-                             indexes=[rr.TimeColumn("frame", sequence=fi[sel]),
-                                      rr.TimeColumn("time", duration=t[sel] - t0)],
+                             indexes=_timeline(rr, fi[sel], t[sel] - t0),
                              columns=rr.Ellipsoids3D.columns(
                                  centers=np.asarray(tr.positions, dtype=np.float64)[sel],
                                  half_sizes=half, quaternions=q))
