@@ -15,9 +15,10 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
 * one row per camera effect (rolling shutter, motion blur, both) at equal spp: ms/frame and ratio to the
   plain frame (target RS+MB <= 1.2), and the number of kernels compiled while poses change (target 0);
 * baked lighting (``Renderer(lighting="baked")``, :mod:`bslam.render.bake`) beside today's VO-grade setting in the
-  noise table (4 spp + the 0.5 px low-pass alone - what ``denoise=True`` gives a baked diffuse world -, no filter,
-  1 spp independent and 4 spp stratified + low-pass), with the bake's size and cost in a note; ``--only lighting`` runs just path vs baked:
-  per world the warm frame of both (and the bake: computed or a cache hit), then that noise table;
+  noise table (4 spp + the 0.5 px low-pass alone - what ``denoise=True`` gives a baked world -, no filter,
+  1 spp independent and 4 spp stratified + low-pass), with the bake's size and cost in a note; ``--only lighting``
+  runs just path vs baked: per world the warm frame of both (and the bake: computed or a cache hit), then per world
+  the noise table of today's depth-3 setting and the two baked 4-spp rows, each with the whole pipeline's frames/s;
 * the glossy world (``--only glossy`` runs just these): ``downtown_loop``'s wet-road puddles contre-jour (sun
   ahead at 20 deg, its disc and its reflection in view), warm ms/frame, noise, RMSE against a many-spp reference
   and sharpness beside the diffuse rows above, for ``bslam_path`` (16 spp; 4 spp + denoise) and Mitsuba's ``path``
@@ -169,7 +170,7 @@ def noise_rows(h, cam, tr, quick: bool, notes: list, world: str, lighting_only: 
     T = tr.T_world_cam[len(tr) // 2]
     spp_ref = 64 if quick else 256
     refs = {}
-    for md in (2, 3):
+    for md in ((3,) if lighting_only else (2, 3)):
         refs[md] = u8(Renderer(h, cam, spp=spp_ref, max_depth=md).render(T, seed=12345))
     stock = {"type": "path", "max_depth": 3}
     configs = [  # label, Renderer kwargs, max_depth of the reference, VO-grade candidate
@@ -182,22 +183,26 @@ def noise_rows(h, cam, tr, quick: bool, notes: list, world: str, lighting_only: 
     if not quick and not lighting_only:
         configs.insert(2, ("Mitsuba path, ldsampler 4 spp + denoise", dict(spp=4, integrator=stock, denoise=True),
                            3, False))
-    if lighting_only:  # today's VO-grade settings beside the baked ones
-        configs = [c for c in configs if c[3]]
+    if lighting_only:  # today's VO-grade setting (depth 3) beside the baked ones
+        configs = [c for c in configs if c[3] and c[2] == 3]
     lowpass = DenoiseSettings(n_levels=0)
-    configs += [  # baked smooth lighting (bslam.render.bake): camera + sun rays per sample on diffuse surfaces
-        ("baked d3, 4 spp + low-pass only", dict(spp=4, max_depth=3, lighting="baked", denoise=lowpass), 3, True),
+    configs += [  # baked smooth lighting (bslam.render.bake): camera + sun rays per sample, one reflection segment
+        ("baked d3, 4 spp + low-pass (denoise=True)", dict(spp=4, max_depth=3, lighting="baked", denoise=True), 3,
+         True),
         ("baked d3, 4 spp, no filter", dict(spp=4, max_depth=3, lighting="baked"), 3, True),
-        ("baked d3, 1 spp independent + low-pass", dict(spp=1, sampler="independent", max_depth=3,
-                                                       lighting="baked", denoise=lowpass), 3, True),
-        ("baked d3, 4 spp stratified + low-pass", dict(spp=4, sampler="stratified", max_depth=3,
-                                                      lighting="baked", denoise=lowpass), 3, True),
     ]
+    if not lighting_only:
+        configs += [
+            ("baked d3, 1 spp independent + low-pass", dict(spp=1, sampler="independent", max_depth=3,
+                                                           lighting="baked", denoise=lowpass), 3, True),
+            ("baked d3, 4 spp stratified + low-pass", dict(spp=4, sampler="stratified", max_depth=3,
+                                                          lighting="baked", denoise=lowpass), 3, True),
+        ]
     n_seq = 3 if quick else 6
     for label, kw, md, candidate in configs:
         with Timer() as t_make:
             r = Renderer(h, cam, **kw)
-        if r.bake_info is not None and not any("bake:" in n for n in notes):
+        if r.bake_info is not None and not any(f"bake: {world} " in n for n in notes):
             b = r.bake_info
             notes.append(f"bake: {world} depth 3, {b['n_vertices']} vertices / {b['n_faces']} faces "
                          f"(baked per round {b['baked_per_round']}), "
@@ -228,8 +233,10 @@ def noise_rows(h, cam, tr, quick: bool, notes: list, world: str, lighting_only: 
                      "issue-20 target (>= 3.6 fps) met" if ok and fps >= 3.6 else ""]
         else:
             cols += ["VO-grade" if noise <= 3.0 else "noisy"]
+        if lighting_only:
+            cols[0] = f"{world}: {cols[0]}"
         rows.append(tuple(cols))
-        print(_fmt_row(rows[-1], (46, 12, 18, 14, 14, 10, 36, 20, 20)), flush=True)
+        print(_fmt_row(rows[-1], (60 if lighting_only else 46, 12, 18, 14, 14, 10, 36, 20, 20)), flush=True)
     notes.append(f"noise rows: {world} frame {len(tr) // 2}; reference = bslam_path {spp_ref} spp (no denoise) "
                  "of the same depth; gradient = mean |horizontal gradient| / the reference's (1 = as sharp)")
     return rows
@@ -309,8 +316,9 @@ def glossy_rows(width: int, height: int, quick: bool = False, notes=None) -> lis
         ("bslam_path d3, ldsampler 16 spp", dict(spp=16, max_depth=3)),
         ("bslam_path d3, 4 spp + denoise", dict(spp=4, max_depth=3, denoise=True)),
         ("Mitsuba path, ldsampler 16 spp", dict(spp=16, integrator={"type": "path", "max_depth": 3})),
-        # baked lighting: the wet road (glossy) keeps the full path per frame, the rest reads the bake
-        ("baked d3, 4 spp + denoise", dict(spp=4, max_depth=3, lighting="baked", denoise=True)),
+        # baked lighting: the bake through every diffuse lobe, one sampled reflection segment on the wet road;
+        # denoise=True is the 0.5 px low-pass there
+        ("baked d3, 4 spp + low-pass (denoise=True)", dict(spp=4, max_depth=3, lighting="baked", denoise=True)),
     ]
     rows = []
     for label, kw in configs:
@@ -392,7 +400,7 @@ def dataset_rows(h, cam, tr, quick: bool = False) -> list:
 def lighting_rows(width: int, height: int, quick: bool, worlds=None, noise_table: bool = True) -> tuple[list, list]:
     """``--only lighting``: path vs baked lighting (issue 20), all in this one run: per world the warm frame of
     today's VO-grade setting (depth 3, 4 spp + denoise) and of baked lighting (4 spp + the 0.5 px low-pass), with
-    the bake's cost; then the noise / RMSE / pipeline table on the first world."""
+    the bake's cost; then per world (the first only with ``quick``) the noise / RMSE / pipeline table of both."""
     from bslam.backend import mitsuba
 
     mi = mitsuba()
@@ -433,10 +441,11 @@ def lighting_rows(width: int, height: int, quick: bool, worlds=None, noise_table
                          f"{1000 / ms:.2f} fps", f"CPU {cpu:.2f} s/frame", f"wall x{ms / base[0]:.3f}",
                          f"CPU x{cpu / base[1]:.3f}", bake))
             print(_fmt_row(rows[-1], (44, 12, 12, 10, 18, 12, 12, 30)), flush=True)
-    if names and noise_table:
-        h = load_scene(names[0])
-        rows += noise_rows(h, camera_for_scene(h, width, height), h.default_trajectory(25.0), quick, notes,
-                           names[0], lighting_only=True)
+    if noise_table:  # noise, RMSE against a many-spp reference and pipeline frames/s, per world
+        for name in names[:1] if quick else names:
+            h = load_scene(name)
+            rows += noise_rows(h, camera_for_scene(h, width, height), h.default_trajectory(25.0), quick, notes,
+                               name, lighting_only=True)
     return rows, notes
 
 

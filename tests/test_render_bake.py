@@ -221,9 +221,9 @@ def test_shipped_world_baked_mean_matches_path(mi, tmp_path, monkeypatch):
     assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03, (img.mean(), ref.mean())
 
 
-def test_denoise_on_baked_diffuse_scene_is_the_lowpass_alone(mi, tmp_path, monkeypatch):
-    """No lighting noise in baked diffuse frames: denoise=True keeps only the 0.5 px low-pass (no AOV channels);
-    with a glossy surface the guided filter stays (its path-traced pixels are noisy)."""
+def test_denoise_on_baked_scenes_is_the_lowpass_alone(mi, tmp_path, monkeypatch):
+    """No lighting noise in baked frames: denoise=True keeps only the 0.5 px low-pass (no AOV channels), with
+    or without a glossy surface in the scene."""
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
     from bslam.render.bake import BakeSettings
@@ -232,47 +232,71 @@ def test_denoise_on_baked_diffuse_scene_is_the_lowpass_alone(mi, tmp_path, monke
     cam = Camera.from_fov(48, 36, 60.0)
     T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
     s = BakeSettings(spacing_m=2.0, spp=16, max_rounds=0)
-    scene = _plane_scene(mi, sun=True, box=True)
-    r = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
-    assert r.lowpass_only and r.denoise.n_levels == 0 and not r.own_aovs
-    raw = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s).render(T, seed=5)
-    assert np.allclose(r.render(T, seed=5), optical_lowpass(raw, 0.5), atol=1e-6)
-    glossy = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
-                           "floor": _mesh(mi, "floor", np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0.0]]), [[0, 1, 2]],
-                                          mi.load_dict({"type": "roughplastic", "alpha": 0.1}),
-                                          N=np.tile([0, 0, 1.0], (3, 1)))})
-    rg = Renderer(glossy, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
-    assert not rg.lowpass_only and rg.own_aovs
+    for scene in (_plane_scene(mi, sun=True, box=True), _glossy_scene(mi, 0.1)):
+        r = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s, denoise=True)
+        assert r.lowpass_only and r.denoise.n_levels == 0 and not r.own_aovs
+        raw = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked", bake=s).render(T, seed=5)
+        assert np.allclose(r.render(T, seed=5), optical_lowpass(raw, 0.5), atol=1e-6)
 
 
-def test_glossy_surfaces_keep_the_full_path(mi, tmp_path, monkeypatch):
-    """A rough-plastic floor (diffuse + glossy lobes) under sun and sky: baked lighting leaves its pixels to the
-    full path, so the frame's mean equals the path-traced one (to noise) and a diffuse box beside it is baked."""
+def _glossy_scene(mi, alpha, sun=True, box=True, sky=SKY):
+    """A rough-plastic floor (diffuse substrate + GGX coating of roughness ``alpha``) under a constant sky, with
+    the sun and a diffuse box beside the camera's view of the floor."""
+    V = np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], dtype=float)
+    d = {"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": list(sky)}},
+         "floor": _mesh(mi, "floor", V, [[0, 1, 2], [0, 2, 3]],
+                        mi.load_dict({"type": "roughplastic", "alpha": float(alpha),
+                                      "diffuse_reflectance": {"type": "rgb", "value": ALBEDO}}),
+                        N=np.tile([0, 0, 1.0], (4, 1)))}
+    if sun:
+        d["sun"] = {"type": "directional", "direction": SUN_D.tolist(), "irradiance": {"type": "rgb", "value": 3.0}}
+    if box:
+        d["box"] = {"type": "cube", "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0.6]).scale(0.6),
+                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.3, 0.7, 0.5]}}}
+    return mi.load_dict(d)
+
+
+def test_glossy_surface_bakes_its_irradiance_not_its_reflection(mi, tmp_path):
+    """A rough-plastic floor under nothing but the sky: its bake is the irradiance E / pi = L_sky, as a diffuse
+    floor's is (the bake's white Lambertian stand-in), not its view-dependent coating reflection."""
+    from bslam.render.bake import ATTRIBUTE, BakeSettings, baked_scene
+
+    for alpha in (0.03, 0.3):
+        sc, _ = baked_scene(_glossy_scene(mi, alpha, sun=False, box=False), 3,
+                            BakeSettings(spacing_m=4.0, spp=64, max_rounds=0), cache=tmp_path)
+        E = np.array(mi.traverse(sc.shapes()[0])[ATTRIBUTE]).reshape(-1, 3)
+        assert np.allclose(E, SKY, rtol=0.02), (alpha, E)
+
+
+@pytest.mark.parametrize("alpha,depth", [(0.2, 3), (0.03, 3), (0.2, 2)])
+def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha, depth):
+    """The rough-plastic floor beside a box under sun and sky: the baked frame (bake through the diffuse lobes,
+    one sampled reflection segment) against the path-traced one at many spp: image and floor means to 3 %,
+    8x8-pixel blocks (the box's reflection included) to 6 % of the brightest; at depth 2 the reflection shows only
+    the sky, as the path's does. At 4 spp the baked floor is less noisy than the path-traced one."""
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
     from bslam.render.bake import BakeSettings
 
-    V = np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], dtype=float)
-    scene = mi.load_dict({
-        "type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": SKY}},
-        "sun": {"type": "directional", "direction": SUN_D.tolist(), "irradiance": {"type": "rgb", "value": 3.0}},
-        "floor": _mesh(mi, "floor", V, [[0, 1, 2], [0, 2, 3]],
-                       mi.load_dict({"type": "roughplastic", "alpha": 0.2,
-                                     "diffuse_reflectance": {"type": "rgb", "value": ALBEDO}}),
-                       N=np.tile([0, 0, 1.0], (4, 1))),
-        "box": {"type": "cube", "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0.6]).scale(0.6),
-                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.3, 0.7, 0.5]}}}})
+    scene = _glossy_scene(mi, alpha)
     cam = Camera.from_fov(48, 36, 60.0)
     T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
-    ref = Renderer(scene, cam, spp=256, max_depth=3).render(T, seed=3)
-    img = Renderer(scene, cam, spp=256, max_depth=3, lighting="baked",
-                   bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)).render(T, seed=4)
-    assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03
-    floor = (slice(28, 36), slice(0, 48))  # the floor in front of the box: glossy, path-traced in both
+    bake = BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)
+    ref = Renderer(scene, cam, spp=1024, max_depth=depth).render(T, seed=3)
+    img = Renderer(scene, cam, spp=256, max_depth=depth, lighting="baked", bake=bake).render(T, seed=4)
+    assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03, (img.mean(), ref.mean())
+    floor = (slice(28, 36), slice(0, 48))  # the floor in front of the box
     assert abs(img[floor].mean() - ref[floor].mean()) / ref[floor].mean() < 0.03
-    # the glossy floor keeps the path's sky sampling noise (two seeds differ), where a baked floor would not
-    r4 = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked",
-                  bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256))
-    a, b = r4.render(T, seed=1), r4.render(T, seed=2)
+
+    def blocks(x):
+        return x.reshape(6, 6, 8, 6, 3).mean(axis=(1, 3))
+    assert np.abs(blocks(img) - blocks(ref)).max() < 0.06 * blocks(ref).max()
+    # noise at 4 spp: two seeds, baked against path, on the floor
     win = (slice(30, 36), slice(2, 14))
-    assert np.std(a[win] - b[win]) > 0.01 * a[win].mean()
+
+    def noise(**kw):
+        r = Renderer(scene, cam, spp=4, max_depth=depth, **kw)
+        return float(np.std(r.render(T, seed=1)[win] - r.render(T, seed=2)[win]))
+    assert noise(lighting="baked", bake=bake) < noise()
+
+

@@ -6,7 +6,7 @@ outgoing radiance ``L = Le + sum_k (A / pi) E_k cos_k V_k + (A / pi) E_s(x)``: t
 times ``E_s``, the irradiance from everything else (the sky, seen or occluded, and the light of the
 ``max_depth - 2`` further bounces). ``E_s`` is smooth and view independent, so it is path-traced once per scene,
 lighting and ``max_depth`` at mesh vertices and interpolated across triangles; a frame then costs one camera
-ray and the sun's shadow ray per sample on diffuse surfaces (glossy ones keep the full path, see the
+ray and the sun's shadow ray per sample (glossy and specular lobes add one reflection segment, see the
 integrator's ``lighting`` property).
 
 The bake:
@@ -18,7 +18,8 @@ The bake:
    ``p + eps n``; each gets the emission its ray reaches (the sky, an area light; not the sun's disc, whose
    light is the delta sun's shadow ray) plus the radiance ``bslam_path`` of depth ``max_depth - 1`` returns
    along it (the hidden first segment is this ray), so ``E_s / pi = mean(L)`` (cosine-weighted estimator of
-   ``int L cos dw / pi``);
+   ``int L cos dw / pi``); the point's own BSDF is replaced by a white Lambertian for this (``bake_white``), so
+   glossy surfaces get their irradiance too, not their view-dependent reflection;
 3. a vertex buried inside closed geometry (e.g. the ground's vertices under a building: most of its rays hit
    back faces) takes the mean of its unburied neighbours, so its darkness does not bleed into the
    triangles that stick out of the building;
@@ -51,7 +52,7 @@ __all__ = ["BakeSettings", "ATTRIBUTE", "BAKE_VERSION", "subdivide", "bake_key",
 #: per-vertex attribute of the baked meshes: smooth irradiance / pi (RGB)
 ATTRIBUTE = "vertex_bslam_irr"
 #: bumped whenever the bake's meaning changes (invalidates cached bakes)
-BAKE_VERSION = 2
+BAKE_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -246,11 +247,11 @@ def bake_key(scene, max_depth: int, settings: BakeSettings, files=()) -> str:
 def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk_rays: int = 1 << 21):
     """Smooth irradiance / pi ``(n, 3)`` at points ``P (n,3)`` of the scene's surfaces with normals ``Nrm (n,3)``.
 
-    Each sample is ``bslam_path`` (depth ``max_depth``, AOVs on) along a short ray that ends on the surface at
-    the point (from ``offset_m`` above it, along ``-n``): its radiance minus the delta lights' direct part (the
-    ``delta`` AOV), divided by the hit's albedo (the ``albedo`` AOV), is ``E_s / pi`` for a diffuse surface
-    (``f = A / pi``), estimated with the integrator's own sky MIS and bounces. Samples whose ray misses or
-    whose albedo is ~0 are left out; returns ``(E / pi (n, 3), number of samples used (n,))``.
+    Each sample is ``bslam_path`` (depth ``max_depth``, AOVs on, ``bake_white``: the hit's BSDF replaced by a
+    white Lambertian) along a short ray that ends on the surface at the point (from ``offset_m`` above it, along
+    ``-n``): its radiance minus the delta lights' direct part (the ``delta`` AOV), divided by the hit's albedo
+    (the ``albedo`` AOV, 1), is ``E_s / pi`` (``f = 1 / pi``), estimated with the integrator's own sky MIS and
+    bounces, on any surface. Samples whose ray misses are left out; returns ``(E / pi (n, 3), number of samples used (n,))``.
     """
     from bslam.backend import mitsuba
     from bslam.render import integrator as bi
@@ -262,7 +263,8 @@ def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk
     Nrm = np.asarray(Nrm, dtype=np.float32).reshape(-1, 3)
     n = len(P)
     bi.register()
-    integ = mi.load_dict({**bi.integrator_dict(max_depth, aovs=True), "texture_footprint_px": 0.0})
+    integ = mi.load_dict({**bi.integrator_dict(max_depth, aovs=True), "texture_footprint_px": 0.0,
+                          "bake_white": True})
     out = np.zeros((n, 3), dtype=np.float64)
     count = np.zeros(n, dtype=np.float64)
     # low-discrepancy samples per point (as the frames' ldsampler): far less variance than independent ones

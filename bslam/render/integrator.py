@@ -49,11 +49,20 @@ differentials, scaled so that each sample's lookup covers ``texture_footprint_px
 0 = no partials, i.e. unfiltered lookups); :mod:`bslam.render.mipmap` textures use them.
 
 Baked lighting (``lighting = "baked"``, :mod:`bslam.render.bake`): the scene's meshes carry the smooth irradiance
-``E_s / pi`` (everything but the delta lights' direct part) per vertex. At a camera vertex whose BSDF has no glossy
-or delta lobe the integrator adds ``albedo * E_s / pi`` (the attribute interpolated at the hit) to the delta lights'
-shadow-ray terms and stops there; glossy lanes go on as full paths. A scene without any glossy BSDF traces no
-further vertex at all (decided at trace time). The added term has no sampling noise and is part of the ``delta``
-AOV, so the denoiser leaves it alone.
+``E_s / pi`` (everything but the delta lights' direct part) per vertex. A camera vertex then takes, with no
+sampling noise, the bake through its diffuse lobes, ``f_d(wi, n) pi (E_s / pi)`` (``A E_s / pi`` for a Lambertian
+BSDF; a coating's substrate at normal incidence), plus the delta lights' shadow-ray terms; this is the ``delta``
+AOV, which a denoiser leaves alone. A surface with glossy or delta lobes (wet asphalt, paint, glass) adds, with
+those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment
+that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
+surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface's own reflections are left
+out, as is a second segment through glass). Its texture is looked up with the lobe's footprint (a ray cone
+``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is kept
+out of the ``delta`` AOV: its lobe can be narrower than the shadows' detail. A scene without any glossy BSDF
+traces no second segment at all (decided at trace time).
+
+For the bake itself (``bake_white = true``) a white Lambertian stands in for the camera vertex's BSDF, so that the
+radiance minus the ``delta`` AOV estimates ``E_s / pi`` on any surface, glossy ones included.
 
 Registered as the Mitsuba plugin ``bslam_path`` by :func:`register`; the JIT variants trace ``sample``
 once and reuse the kernel (the loop over path vertices is unrolled at trace time). Scalar variants are
@@ -120,6 +129,12 @@ def _make_class(mi):
                 raise ValueError(f"{PLUGIN}: lighting must be one of {LIGHTING}, got {self.lighting!r}")
             self.cos_disc = math.cos(math.radians(r))
             self.inv_disc_omega = 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
+            # the bake's estimator (bslam.render.bake): a white Lambertian stands in for the camera vertex's BSDF, so
+            # the radiance minus its delta part is the smooth irradiance / pi of any surface (glossy ones too)
+            self._white = None
+            if bool(props.get("bake_white", False)):
+                self._white = mi.load_dict({"type": "twosided", "bsdf": {
+                    "type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}})
 
         def aov_names(self):
             return list(AOV_NAMES) if self.want_aovs else []
@@ -128,24 +143,10 @@ def _make_class(mi):
             return f"BslamPath[max_depth={self.max_depth}, aovs={self.want_aovs}, lighting={self.lighting}]"
 
         def sample(self, scene, sampler, ray_, medium=None, active=True):
-            ems = list(scene.emitters())
-            delta = [e for e in ems if mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
-            suns = [e for e in delta if mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection)]
-            p_l = self.inv_disc_omega  # solid-angle density of a uniformly sampled sun disc
-            smooth_idx = [i for i, e in enumerate(ems) if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
-            n_s = len(smooth_idx)
-            has_area = any(not ems[i].is_environment() for i in smooth_idx)
-            env = scene.environment()
-            if n_s > 1:
-                all_ptrs = scene.emitters_dr()
-                smooth_map = mi.UInt32(smooth_idx)
+            lt = _Lights(mi, scene)
+            if self.lighting == "baked" and self.max_depth >= 2:
+                return self._sample_baked(mi, dr, scene, lt, sampler, ray_, active)
             ctx = mi.BSDFContext()
-            baked = self.lighting == "baked" and self.max_depth >= 2
-            if baked:
-                from bslam.render.bake import ATTRIBUTE
-                # trace-time: does any surface need the full path at the camera vertex?
-                any_glossy = has_glossy(mi, scene)
-
             ray = mi.Ray3f(ray_)
             active = mi.Bool(active)
             L = mi.Spectrum(0.0)
@@ -158,53 +159,22 @@ def _make_class(mi):
             for depth in range(self.max_depth):
                 last = depth == self.max_depth - 1
                 first = depth == 0
-                if last and not has_area and not first:
+                if last and not lt.has_area and not first:
                     # the last segment only collects sky radiance and the sun disc: an occlusion test is enough
-                    if env is not None or suns:
-                        esc = active & ~scene.ray_test(ray, active)
-                        L += self._disc(mi, dr, suns, ray, esc, beta, prev_pdf, prev_delta, p_l)
-                    if env is not None:
-                        si_e = dr.zeros(mi.SurfaceInteraction3f)
-                        si_e.wi = -ray.d
-                        si_e.t = dr.inf
-                        ds = dr.zeros(mi.DirectionSample3f)
-                        ds.d = ray.d
-                        Le = env.eval(si_e, esc)
-                        p_e = env.pdf_direction(prev_si, ds, esc) / n_s
-                        w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
-                        L += dr.select(esc, beta * Le * w, 0.0)
+                    L = self._escaped(mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta)
                     break
                 si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=first, active=active)
                 hit = active & si.is_valid()
-                if first and self.footprint_px > 0:
-                    # texture footprint for mip-mapped textures (bslam_bitmap): mi.render scales the ray
-                    # differentials to one sample's share of the pixel (1 / sqrt(spp)); each lookup here
-                    # covers footprint_px whole pixels instead, so the pixel is the texture filtered by
-                    # box * box (a 2-pixel triangle, as a sensor's optical low-pass gives) with less noise
-                    rd = mi.RayDifferential3f(mi.Ray3f(ray_))  # (a RayDifferential3f copy drops the differentials)
-                    rd.o_x, rd.o_y, rd.d_x, rd.d_y = ray_.o_x, ray_.o_y, ray_.d_x, ray_.d_y
-                    rd.has_differentials = True
-                    rd.scale_differential(dr.opaque(mi.Float, self.footprint_px * math.sqrt(sampler.sample_count())))
-                    si.compute_uv_partials(rd)
                 if first:
-                    valid = hit | (env is not None and not self.hide)
-                # ---- emission reached by this segment (area light hit, or the sky)
-                if n_s > 0 and not (first and self.hide):
-                    em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
-                    Le = em.eval(si, active)
-                    if first:
-                        w = mi.Float(1.0)
-                    else:
-                        ds = mi.DirectionSample3f(scene, si, prev_si)
-                        p_e = em.pdf_direction(prev_si, ds, active) / n_s
-                        w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
-                    L += dr.select(active, beta * Le * w, 0.0)
-                if suns and not (first and self.hide):
-                    # a directional sun is a delta light (lit by the shadow rays below); rays see it as a disc of
-                    # apparent radius r and radiance E / Omega, Omega = 2 pi (1 - cos r): camera rays with
-                    # weight 1, BSDF-sampled rays with the MIS weight against the shadow ray (module docstring)
-                    L += self._disc(mi, dr, suns, ray, active & ~si.is_valid(), beta, prev_pdf, prev_delta, p_l)
-                bsdf = si.bsdf(ray)
+                    self._uv_partials(mi, dr, si, ray_, sampler)
+                    valid = hit | (lt.env is not None and not self.hide)
+                if not (first and self.hide):
+                    # area lights and the sky reached by this segment; a directional sun is a delta light (lit by
+                    # the shadow rays below) that rays see as a disc of apparent radius r and radiance E / Omega,
+                    # Omega = 2 pi (1 - cos r): camera rays with weight 1, BSDF-sampled rays with the MIS weight
+                    # against the shadow ray (module docstring)
+                    L = self._seen(mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first)
+                bsdf = self._white if (first and self._white is not None) else si.bsdf(ray)
                 if first and self.want_aovs:
                     alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
                     nrm = dr.select(hit, si.sh_frame.n, 0.0)
@@ -213,48 +183,13 @@ def _make_class(mi):
                 if last:
                     break
                 active = hit
-                if first and baked:
-                    # baked smooth lighting on diffuse surfaces: L += A (E_s / pi), E_s / pi interpolated from the
-                    # refined mesh's vertices; the delta lights below stay per frame; glossy lanes go on as paths
-                    diffuse = hit & _smooth_flags(mi, bsdf.flags())
-                    alb = bsdf.eval_diffuse_reflectance(si, diffuse)
-                    irr = mi.Color3f(si.shape.eval_attribute_3(ATTRIBUTE, si, diffuse))
-                    c = dr.select(diffuse, mi.Spectrum(alb * irr), 0.0)
-                    L += c
-                    if self.want_aovs:
-                        aov[3] += c  # no sampling noise: kept out of the denoiser's filter as the delta part is
                 # ---- every delta light: one deterministic shadow ray each
-                for e in delta:
-                    ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
-                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-                    if any(e is s for s in suns):  # the sun: MIS against BSDF-sampled rays hitting its disc
-                        f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
-                        f = f * (p_l * p_l / (p_l * p_l + dr.square(p_b)))
-                    else:
-                        f = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
-                    c = dr.select(ok, beta * f * ew, 0.0)
-                    L += c
-                    if first and self.want_aovs:
-                        aov[3] += c
-                if first and baked:
-                    if not any_glossy:
-                        break  # every surface is baked: the frame is one camera ray plus the delta lights
-                    active &= ~diffuse
+                c = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
+                L += c
+                if first and self.want_aovs:
+                    aov[3] += c
                 # ---- one MIS sample of the smooth lights (sky, area lights)
-                if n_s > 0:
-                    u_sel = sampler.next_1d(active)
-                    if n_s == 1:
-                        emj = ems[smooth_idx[0]]
-                        ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
-                    else:
-                        j = dr.minimum(mi.UInt32(u_sel * n_s), n_s - 1)
-                        emj = dr.gather(mi.EmitterPtr, all_ptrs, dr.gather(mi.UInt32, smooth_map, j, active), active)
-                        ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
-                    ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-                    f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
-                    p_e = ds.pdf / n_s
-                    w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
-                    L += dr.select(ok, beta * f * ew * (w * n_s), 0.0)
+                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
                 # ---- continue along a BSDF sample
                 bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
                 beta *= bw
@@ -269,9 +204,189 @@ def _make_class(mi):
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
             return L, valid, out
 
-        def _disc(self, mi, dr, suns, ray, esc, beta, p_b, after_delta, p_l):
+        def _sample_baked(self, mi, dr, scene, lt, sampler, ray_, active):
+            """``lighting = "baked"`` (module docstring): the camera vertex takes the bake through its diffuse lobes
+            and the delta lights by shadow rays; its glossy and delta lobes take one MIS sample of the smooth lights
+            and trace one BSDF-sampled segment to what they reflect: the sky, the sun's disc, or a surface's baked
+            radiance plus its delta lights."""
+            from bslam.render.bake import ATTRIBUTE
+
+            any_glossy = has_glossy(mi, scene)  # trace-time: a diffuse world traces no second segment at all
+            ctx = mi.BSDFContext()
+            ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
+            ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
+            one = mi.Spectrum(1.0)
+            ray = mi.Ray3f(ray_)
+            active = mi.Bool(active)
+            si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=True, active=active)
+            hit = active & si.is_valid()
+            self._uv_partials(mi, dr, si, ray_, sampler)
+            valid = hit | (lt.env is not None and not self.hide)
+            L = mi.Spectrum(0.0)
+            if not self.hide:  # emitters and the sun's disc seen directly (weight 1)
+                L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
+            bsdf = si.bsdf(ray)
+            # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
+            # glossy term weighted against the glossy segment that reaches its disc)
+            c = self._baked_radiance(mi, dr, si, bsdf, hit, ctx_d, ATTRIBUTE)
+            if any_glossy:
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one, (ctx_d, ctx_g))
+                c += c_d
+                L += c_g
+            else:
+                c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one)
+            L += c
+            if any_glossy:
+                g = hit & ~_smooth_flags(mi, bsdf.flags())
+                # the glossy lobes' share of the smooth lights: light sampling and the BSDF segment, MIS-weighted
+                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_g, one)
+                bs, beta = bsdf.sample(ctx_g, si, sampler.next_1d(g), sampler.next_2d(g), g)
+                g &= (bs.pdf > 0) & dr.any(beta != 0.0)
+                after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+                ray2 = si.spawn_ray(si.to_world(bs.wo))
+                if self.max_depth >= 3:  # the reflected surface's direct light is the path's third segment
+                    si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
+                    hit2 = g & si2.is_valid()
+                    if self.footprint_px > 0:
+                        self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
+                    L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False)
+                    bsdf2 = si2.bsdf(ray2)
+                    c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, ATTRIBUTE)
+                    c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
+                    L += beta * c2
+                else:  # depth 2: a reflection shows only the sky and the sun's disc
+                    L = self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta)
+            out = []
+            if self.want_aovs:
+                alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
+                nrm = dr.select(hit, si.sh_frame.n, 0.0)
+                dep = dr.select(hit, si.t, 0.0)
+                out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, c[0], c[1], c[2]]
+            return L, valid, out
+
+        # ------------------------------------------------------------------ estimators shared by both lightings
+        def _uv_partials(self, mi, dr, si, ray_, sampler):
+            """Texture footprint of the camera vertex for mip-mapped textures (``bslam_bitmap``)."""
+            if self.footprint_px <= 0:
+                return
+            # mi.render scales the ray differentials to one sample's share of the pixel (1 / sqrt(spp)); each
+            # lookup here covers footprint_px whole pixels instead, so the pixel is the texture filtered by
+            # box * box (a 2-pixel triangle, as a sensor's optical low-pass gives) with less noise
+            rd = mi.RayDifferential3f(mi.Ray3f(ray_))  # (a RayDifferential3f copy drops the differentials)
+            rd.o_x, rd.o_y, rd.d_x, rd.d_y = ray_.o_x, ray_.o_y, ray_.d_x, ray_.d_y
+            rd.has_differentials = True
+            rd.scale_differential(dr.opaque(mi.Float, self.footprint_px * math.sqrt(sampler.sample_count())))
+            si.compute_uv_partials(rd)
+
+        def _lobe_partials(self, mi, dr, si, ray, pdf, after_delta):
+            """Texture footprint of a glossy lobe's hit: a ray cone as wide as the lobe, ``1 / sqrt(pi p)`` [rad]
+            for a sample of solid-angle density ``p`` (a cone of half-angle ``theta`` spans ``pi theta^2``; none
+            after a delta lobe), so a sample reads the texture averaged over the lobe's width: the reflection's
+            mean is unchanged, its texture noise at few samples lower."""
+            w = dr.select(after_delta, 0.0, dr.minimum(dr.rsqrt(math.pi * dr.maximum(pdf, 1e-4)), 0.5))
+            fr = mi.Frame3f(ray.d)
+            rd = mi.RayDifferential3f(ray)
+            rd.o_x, rd.o_y = ray.o, ray.o
+            rd.d_x, rd.d_y = dr.normalize(ray.d + w * fr.s), dr.normalize(ray.d + w * fr.t)
+            rd.has_differentials = True
+            si.compute_uv_partials(rd)
+
+        def _mis_emission(self, mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta, active):
+            """Power-heuristic weight of emission reached by a BSDF sample (density ``prev_pdf`` at ``prev_si``)
+            against the light sample of the same emitter: ``p_b^2 / (p_b^2 + p_e^2)``, 1 after a delta lobe."""
+            ds = mi.DirectionSample3f(lt.scene, si, prev_si)
+            p_e = em.pdf_direction(prev_si, ds, active) / lt.n_s
+            return dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+
+        def _seen(self, mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first):
+            """What a segment sees where it ends: an area light's or the sky's emission (weight 1 for camera rays,
+            else the MIS weight against light sampling) and, where it escapes, the sun's disc; returns ``L`` plus
+            them."""
+            if lt.n_s > 0:
+                em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
+                w = mi.Float(1.0) if first else self._mis_emission(mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta,
+                                                                  active)
+                L += dr.select(active, beta * em.eval(si, active) * w, 0.0)
+            if lt.suns:
+                L += self._disc(mi, dr, lt.suns, ray, active & ~si.is_valid(), beta,
+                                  mi.Float(1.0) if first else prev_pdf, mi.Bool(True) if first else prev_delta)
+            return L
+
+        def _escaped(self, mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta):
+            """A last segment that only needs the sky and the sun's disc where it escapes (an occlusion test); returns
+            ``L`` plus them."""
+            if lt.env is None and not lt.suns:
+                return L
+            esc = active & ~scene.ray_test(ray, active)
+            L += self._disc(mi, dr, lt.suns, ray, esc, beta, prev_pdf, prev_delta)
+            if lt.env is not None:
+                si_e = dr.zeros(mi.SurfaceInteraction3f)
+                si_e.wi = -ray.d
+                si_e.t = dr.inf
+                ds = dr.zeros(mi.DirectionSample3f)
+                ds.d = ray.d
+                p_e = lt.env.pdf_direction(prev_si, ds, esc) / lt.n_s
+                w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+                L += dr.select(esc, beta * lt.env.eval(si_e, esc) * w, 0.0)
+            return L
+
+        def _delta_lights(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, split=None, disc_mis=True):
+            """Every delta light by one deterministic shadow ray: ``beta f(wo, d_k) E_k V(d_k)`` summed over ``k``. The
+            sun's term takes the weight ``p_l^2 / (p_l^2 + p_b^2)`` against BSDF samples that reach its disc
+            (``disc_mis``; no such sample follows where it is off). With ``split = (ctx_d, ctx_g)`` (baked lighting,
+            which samples only the glossy lobes) the sum is returned in two parts, the diffuse lobes' and the
+            glossy lobes' (only those weighted): a glossy lobe narrower than the pixel's shadow detail aliases,
+            so the sharp sun highlight is kept apart from the noise-free part."""
+            p_l = self.inv_disc_omega
+            out = mi.Spectrum(0.0)
+            out_g = mi.Spectrum(0.0)
+            for e in lt.delta:
+                ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
+                ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+                wo = si.to_local(ds.d)
+                if not (disc_mis and any(e is s for s in lt.suns)):
+                    f = bsdf.eval(ctx, si, wo, ok)
+                elif split is None:
+                    f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
+                    f = f * (p_l * p_l / (p_l * p_l + dr.square(p_b)))
+                else:
+                    f_g, p_g = bsdf.eval_pdf(split[1], si, wo, ok)
+                    out_g += dr.select(ok, beta * f_g * (p_l * p_l / (p_l * p_l + dr.square(p_g))) * ew, 0.0)
+                    f = bsdf.eval(split[0], si, wo, ok)
+                out += dr.select(ok, beta * f * ew, 0.0)
+            return out if split is None else (out, out_g)
+
+        def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta):
+            """One multiple-importance-sampled sample of the smooth lights (sky, area lights): an emitter ``j`` out
+            of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``."""
+            if lt.n_s == 0:
+                return mi.Spectrum(0.0)
+            u_sel = sampler.next_1d(active)
+            if lt.n_s == 1:
+                emj = lt.ems[lt.smooth_idx[0]]
+            else:
+                j = dr.minimum(mi.UInt32(u_sel * lt.n_s), lt.n_s - 1)
+                emj = dr.gather(mi.EmitterPtr, lt.all_ptrs, dr.gather(mi.UInt32, lt.smooth_map, j, active), active)
+            ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
+            ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+            f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+            p_e = ds.pdf / lt.n_s
+            w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
+            return dr.select(ok, beta * f * ew * (w * lt.n_s), 0.0)
+
+        def _baked_radiance(self, mi, dr, si, bsdf, m, ctx_d, attribute):
+            """The bake through the diffuse lobes: ``f_d(wi, n) pi (E_s / pi)``, ``E_s / pi`` interpolated from the
+            refined mesh's vertices (for a Lambertian BSDF ``A E_s / pi``; a coating's substrate brings its own
+            Fresnel and internal-scattering factors, taken at normal incidence)."""
+            wo = mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))  # (a two-sided BSDF's back face)
+            f = bsdf.eval(ctx_d, si, wo, m)
+            irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
+            return dr.select(m, f * (math.pi * irr), 0.0)
+
+        def _disc(self, mi, dr, suns, ray, esc, beta, p_b, after_delta):
             """Radiance of the sun discs seen along the escaping rays ``esc``: ``E / Omega`` times ``beta`` and the MIS
             weight ``p_b^2 / (p_l^2 + p_b^2)`` (1 for camera rays and after a delta lobe, ``after_delta``)."""
+            p_l = self.inv_disc_omega
             w = dr.select(after_delta, 1.0, dr.square(p_b) / (p_l * p_l + dr.square(p_b)))
             out = mi.Spectrum(0.0)
             for e in suns:
@@ -283,6 +398,23 @@ def _make_class(mi):
             return out
 
     return BslamPath
+
+
+class _Lights:
+    """A scene's emitters as the integrator uses them (read at trace time)."""
+
+    def __init__(self, mi, scene):
+        self.scene = scene
+        self.ems = list(scene.emitters())
+        self.delta = [e for e in self.ems if mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+        self.suns = [e for e in self.delta if mi.has_flag(e.flags(), mi.EmitterFlags.DeltaDirection)]
+        self.smooth_idx = [i for i, e in enumerate(self.ems) if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+        self.n_s = len(self.smooth_idx)
+        self.has_area = any(not self.ems[i].is_environment() for i in self.smooth_idx)
+        self.env = scene.environment()
+        if self.n_s > 1:
+            self.all_ptrs = scene.emitters_dr()
+            self.smooth_map = mi.UInt32(self.smooth_idx)
 
 
 def has_glossy(mi, scene) -> bool:

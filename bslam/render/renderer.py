@@ -92,11 +92,13 @@ class Renderer:
         ``DenoiseSettings(n_levels=0)`` is the optical low-pass alone (no AOVs are rendered)
     lighting : ``'path'`` (default: every frame path-traced) or ``'baked'``: the scene's smooth lighting (sky and
         bounces, everything but the delta lights' direct part) is baked once at mesh vertices
-        (:mod:`bslam.render.bake`, cached on disk) and frames read it on diffuse surfaces: one camera ray and the
-        sun's shadow ray per sample, no lighting noise; glossy surfaces keep the full path. Static scenes of
-        triangle meshes, JIT variants, the default integrator (or a ``bslam_path`` dict)
-        With ``denoise=True`` and no glossy surface in the scene, baked frames get the optical low-pass alone
-        (``DenoiseSettings(n_levels=0)``): there is no lighting noise for the guided filter.
+        (:mod:`bslam.render.bake`, cached on disk) and frames read it through every surface's diffuse lobes: one
+        camera ray and the sun's shadow ray per sample, no lighting noise; glossy and specular lobes add one
+        sampled reflection segment (the sky, the sun's disc, or the baked radiance of what they reflect). Static
+        scenes of triangle meshes, JIT variants, the default integrator (or a ``bslam_path`` dict).
+        With ``denoise=True`` baked frames get the optical low-pass alone (``DenoiseSettings(n_levels=0)``):
+        there is no lighting noise for the guided filter; what is left (edges, glossy reflections) is the noise
+        of the samples, measured in ``benchmarks/render.py``.
     bake : :class:`bslam.render.bake.BakeSettings` for ``lighting='baked'`` (default ``BakeSettings()``)
 
     Notes
@@ -152,9 +154,10 @@ class Renderer:
         self.bake_info = None
         if self.lighting == "baked":
             self._bake(scene, bake)
-            if auto_denoise and not bslam_integrator.has_glossy(mi, self.scene):
-                # baked frames of diffuse scenes have no lighting noise for the guided filter to remove: only its
-                # optical low-pass is kept (the edge-coverage noise of few samples, issue 21)
+            if auto_denoise:
+                # baked frames have no lighting noise for the guided filter to remove: only its optical low-pass is
+                # kept (the edge-coverage noise of few samples, issue 21; the glossy reflections' sampling noise,
+                # issue 20)
                 denoise = self.denoise = DenoiseSettings(n_levels=0)
         self.lowpass_only = denoise is not None and denoise.n_levels == 0
         wants_aovs = denoise is not None and not self.lowpass_only
