@@ -19,7 +19,7 @@ from bslam.experiment import experiment_from_dict, run
 from bslam.experiment.cases import resolve_cases
 from bslam.experiment.runner import plan_stages
 from bslam.study import load_study, run_study, study_from_dict
-from bslam.study.executors import LocalExecutor, Task
+from bslam.study.executors import Executor, LocalExecutor, Task
 
 SYN = {  # no render: synthetic VO from the ground truth
     "trajectory": {"source": "straight", "frames": 25, "fps": 25.0, "params": {"speed_mps": 2.0}},
@@ -183,6 +183,81 @@ def test_local_executor_orders_by_dependencies_and_retries_a_dead_worker(tmp_pat
     with pytest.raises(BslamError, match="cycle"):
         ex.run([Task("x", _add, deps=("y",)), Task("y", _add, deps=("x",))])
     ex.close()
+
+
+class _InProcess(Executor):
+    """A backend in this process: a submitted task runs when it is waited for, first submitted first."""
+
+    name = "in-process"
+
+    def __init__(self, room=None):
+        super().__init__(workers=1)
+        self.room, self.queue, self.order, self.most = room, [], [], 0
+
+    def _start(self):
+        pass
+
+    def _room(self):
+        return self.room
+
+    def _submit(self, task):
+        self.queue.append(task)
+        self.order.append(task.key)
+        self.most = max(self.most, len(self.queue))
+        return task.key
+
+    def _wait(self, handles):
+        t = self.queue.pop(0)
+        return [(t.key, t.fn(*t.args))], []
+
+    def close(self):
+        pass
+
+
+def test_tasks_start_in_the_order_they_got_ready_and_no_more_at_once_than_the_room():
+    # as a study plans them: render a's chunks, a's VO, render b's chunks, b's VO
+    tasks = ([Task(f"a{i}", _add, (i,)) for i in range(3)] + [Task("vo a", _add, deps=("a0", "a1", "a2"))]
+             + [Task(f"b{i}", _add, (i,)) for i in range(3)] + [Task("vo b", _add, deps=("b0", "b1", "b2"))])
+    ex = _InProcess(room=2)
+    rec = ex.run(tasks)
+    # a's VO got ready after every chunk of b did: it starts after them (a pool's queue runs them so too)
+    assert ex.order == ["a0", "a1", "a2", "b0", "b1", "b2", "vo a", "vo b"] and ex.most == 2
+    assert rec["b2"].result == 2 and rec["vo b"].tries == 1
+    ex = _InProcess()  # no room limit (the local pool): every ready task at once
+    ex.run(tasks)
+    assert ex.order == ["a0", "a1", "a2", "b0", "b1", "b2", "vo a", "vo b"] and ex.most == 6
+
+
+def test_ray_starts_tasks_of_different_kinds_in_the_order_given_and_warms_its_worker(tmp_path):  # ~7 s: default
+    pytest.importorskip("ray")
+    import ray
+
+    from bslam.study.executors import RayExecutor, start_local_ray
+
+    marks = tmp_path / "warm"
+    marks.mkdir()
+
+    def warm():
+        (marks / f"{os.getpid()}_{time.time()}").touch()
+
+    def started(key):
+        t0 = time.time()
+        time.sleep(0.2)
+        return os.getpid(), t0
+
+    start_local_ray(1)
+    try:
+        ex = RayExecutor(workers=1, warmup=warm)
+        # two kinds (their memory differs): given all at once, Ray ran them as x0 x1 y0 y1 y2 x2
+        tasks = [Task(f"{k}{i}", started, (f"{k}{i}",), memory_mb=m) for i in range(3) for k, m in (("x", 100), ("y", 120))]
+        rec = ex.run(tasks)
+    finally:
+        ray.shutdown()
+    assert sorted(rec, key=lambda k: rec[k].result[1]) == [t.key for t in tasks]
+    warmed = [p.name.split("_") for p in marks.iterdir()]
+    assert len(warmed) == 1  # one warm-up per CPU of the cluster, before the tasks, in the process that ran them
+    assert {r.result[0] for r in rec.values()} == {int(warmed[0][0])}
+    assert float(warmed[0][1]) < min(r.result[1] for r in rec.values())
 
 
 # ----------------------------------------------------------------------------- results

@@ -14,7 +14,11 @@ run again after its worker died (``max_retries``) never leaves a half file and r
 * :class:`RayExecutor` (``ray``, ``pip install 'bslam[ray]'``): Ray tasks with ``num_cpus``, ``memory`` and
   ``max_retries`` (Ray re-runs a task whose worker process died). ``address=None`` starts a local instance
   with ``workers`` CPUs that listens on 127.0.0.1 only and has no dashboard; ``"auto"`` or
-  ``"ray://host:port"`` joins a running cluster (started with ``ray start``).
+  ``"ray://host:port"`` joins a running cluster (started with ``ray start``). Ray gets a task only when the
+  cluster has a CPU free for it, so the tasks start in the pool's order (Ray's own queues do not keep it);
+  the optional ``warmup`` runs once per CPU of the cluster when the executor starts, as the pool's does.
+
+Both run tasks in the order they became ready (their dependencies finished), first ready first.
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ class Executor:
 
     name = "executor"
     died_hint = ""  #: added to the error when a task's workers died too often
+    warmup = None  #: a module-level function each worker runs once when it starts (backends that start workers)
 
     def __init__(self, workers: int | None = None, max_retries: int = 3):
         self.workers = int(workers or max(1, os.cpu_count() or 1))
@@ -84,11 +89,19 @@ class Executor:
         done: set[str] = set()
         running: dict = {}  # handle -> key
         started: dict[str, float] = {}
+        ready: list[str] = []  # tasks whose dependencies finished, not yet submitted, in the order they got ready
+        seen: set[str] = set()  # ready, running or done
         self._start()
         while len(done) < len(tasks):
-            for t in tasks:
-                if t.key in done or t.key in started or not all(d in done for d in t.deps):
-                    continue
+            new = [t.key for t in tasks if t.key not in seen and all(d in done for d in t.deps)]
+            ready += new
+            seen.update(new)
+            room = self._room()
+            while ready:  # first ready, first submitted (as a pool's queue runs them), while the CPUs have room
+                t = by_key[ready[0]]
+                if room is not None and running and sum(by_key[k].cpus for k in running.values()) + t.cpus > room:
+                    break
+                ready.pop(0)
                 started[t.key] = time.perf_counter()
                 records[t.key].tries += 1
                 running[self._submit(t)] = t.key
@@ -102,17 +115,25 @@ class Executor:
                 done.add(key)
                 if on_done is not None:
                     on_done(rec)
-            for h in lost:  # a worker died: run the task again (its function resumes)
+            again = []
+            for h in lost:  # a worker died: run the task again (its function resumes), before the others
                 key = running.pop(h)
                 if records[key].tries > self.max_retries:
                     raise BslamError(f"task {key!r}: its worker died {records[key].tries} times "
                                      f"(max_retries = {self.max_retries}){self.died_hint}")
                 del started[key]
+                again.append(key)
+            ready[:0] = again
         return records
 
     # ---- backend hooks
     def _start(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _room(self) -> float | None:
+        """CPUs the running tasks may use together (None: submit every ready task; the backend runs them in
+        the order given)."""
+        return None
 
     def _submit(self, task: Task):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -138,6 +159,14 @@ def _worker_init(threads: int, warmup=None) -> None:
             warmup()
         except Exception:  # noqa: BLE001 - an optimisation only; the tasks raise the real error
             pass
+
+
+def _warm_call(warmup) -> None:
+    """A Ray worker's warm-up (best effort, as a local worker's)."""
+    try:
+        warmup()
+    except Exception:  # noqa: BLE001 - an optimisation only; the tasks raise the real error
+        pass
 
 
 def _noop() -> None:
@@ -235,30 +264,55 @@ def start_local_ray(num_cpus: int, dashboard: bool = False, **init_kwargs):
 
 
 class RayExecutor(Executor):
-    """Ray tasks (``num_cpus``, ``memory``, ``max_retries``) on a cluster or a local loopback-only instance."""
+    """Ray tasks (``num_cpus``, ``memory``, ``max_retries``) on a cluster or a local loopback-only instance.
+
+    At most as many tasks are given to Ray at once as the cluster has CPUs (``ray.cluster_resources()``,
+    read again whenever tasks are submitted, so nodes that join are used; an autoscaler therefore sees no queue
+    beyond the cluster's CPUs). ``warmup``: a module-level function run once per CPU of the cluster, spread
+    over the nodes, when the executor starts (e.g. :func:`bslam.study.tasks.warm_worker`): Ray starts a
+    worker process only when a task first needs one, so without it the first task on each worker waits for
+    the process to start and pays the imports.
+    """
 
     name = "ray"
 
     def __init__(self, workers: int | None = None, max_retries: int = 3, address: str | None = None,
-                 dashboard: bool = False):
+                 dashboard: bool = False, warmup=None):
         super().__init__(workers, max_retries)
         self.address = address
         self.dashboard = dashboard
+        self.warmup = warmup
         self._owns = False
         self._remote = {}
+        self._warming = None  # the warm-up tasks' refs, once submitted
 
     def _start(self) -> None:
         try:
             import ray
         except ImportError:
             raise BslamError("the ray executor needs Ray: pip install 'bslam[ray]'") from None
-        if ray.is_initialized():
-            return
-        if self.address is None:
-            start_local_ray(self.workers, dashboard=self.dashboard)
-            self._owns = True
-        else:
-            ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+        if not ray.is_initialized():
+            if self.address is None:
+                start_local_ray(self.workers, dashboard=self.dashboard)
+                self._owns = True
+            else:
+                ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+        if self.warmup is not None and self._warming is None:
+            # one per CPU, spread over the nodes, not waited for (Ray reuses the warmed worker processes)
+            n = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            fn = ray.remote(_warm_call)
+            self._warming = [fn.options(num_cpus=1, scheduling_strategy="SPREAD", max_retries=0).remote(self.warmup)
+                             for _ in range(n)]
+
+    def _room(self) -> float:
+        # Ray does not start queued tasks in the order they were submitted (it queues them per function and
+        # resources, and leases workers per queue): given every ready task at once, it ran the chunks of a
+        # study's second render after the first render's VO and variants, whose dependants then ran one
+        # after the other at the end while the other worker idled. Given only what its CPUs run now, it
+        # starts them in the order given.
+        import ray
+
+        return float(ray.cluster_resources().get("CPU", 1.0))
 
     def _submit(self, task: Task):
         import ray
@@ -286,6 +340,7 @@ class RayExecutor(Executor):
         return out, []
 
     def close(self) -> None:
+        self._warming = None
         if self._owns:
             import ray
 
@@ -298,8 +353,8 @@ def make_executor(name: str = "local", *, workers: int | None = None, address: s
                   warmup=None) -> Executor:
     """An executor by name: ``"local"`` or ``"ray"`` (``address``: None = a local instance, "auto", "ray://...").
 
-    ``threads`` and ``warmup`` are the local pool's (:class:`LocalExecutor`); a Ray task's threads are its
-    declared CPUs."""
+    ``threads`` is the local pool's (:class:`LocalExecutor`); a Ray task's threads are its declared CPUs.
+    ``warmup``: what each worker runs once when it starts (both executors)."""
     if name == "local":
         if address is not None or dashboard:
             raise BslamError("--address and --ray-dashboard are for the ray executor")
@@ -308,5 +363,5 @@ def make_executor(name: str = "local", *, workers: int | None = None, address: s
         if threads is not None:
             raise BslamError("--threads is for the local executor (a Ray task uses the CPUs it declares: "
                              "resources.cpus)")
-        return RayExecutor(workers, max_retries, address=address, dashboard=dashboard)
+        return RayExecutor(workers, max_retries, address=address, dashboard=dashboard, warmup=warmup)
     raise BslamError(f"unknown executor {name!r}; choose from {list(EXECUTORS)}")

@@ -170,6 +170,7 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     Parameters
     ----------
     executor : ``"local"`` (a process pool, default), ``"ray"``, or an :class:`~bslam.study.executors.Executor`
+        (one without a ``warmup`` gets :func:`bslam.study.tasks.warm_worker`)
     address : Ray cluster address (``"auto"``, ``"ray://host:10001"``); None starts a local loopback instance
     workers : local processes, or the CPUs of a local Ray instance (default: this machine's CPUs)
     threads : threads of each local process (default: this machine's CPUs // workers); Ray tasks use their
@@ -194,7 +195,9 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     _force(st, store, hashes, force)
     ex = executor if isinstance(executor, Executor) else make_executor(
         executor, workers=workers, address=address, max_retries=st.resources["max_retries"], dashboard=dashboard,
-        threads=threads, warmup=warm_worker if executor == "local" else None)
+        threads=threads, warmup=warm_worker)
+    if ex.warmup is None:  # an executor given without a warm-up of its own gets the study's
+        ex.warmup = warm_worker
 
     def say(msg):
         if verbose:
