@@ -65,7 +65,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import ConfigError, FusionError, InputError
-from bslam.fusion.base import check_method_params, register_method
+from bslam.fusion.base import check_method_params, kf_update, register_method
 from bslam.fusion.robust import GatePolicy, gate_decision
 
 __all__ = [
@@ -588,21 +588,6 @@ def _check_inputs(t_s, vo_pos, gnss_pos, gnss_cov):
     return t, vo, g, c, has_fix, batched or np.asarray(gnss_pos).ndim == 3
 
 
-def _kf_update(x, P, y, H, Rm, active):
-    """Joseph-form update ``P = (I-KH)P(I-KH)^T + K R K^T`` where ``active``; returns x, P, NIS."""
-    S = H @ P @ np.swapaxes(H, -1, -2) + Rm
-    PHt = P @ np.swapaxes(H, -1, -2)
-    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # K = P H^T S^-1
-    nis = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
-    n = x.shape[-1]
-    IKH = np.eye(n) - K @ H
-    Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)
-    Pn = 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
-    xn = x + np.einsum("bij,bj->bi", K, y)
-    a = active[:, None]
-    return np.where(a, xn, x), np.where(a[..., None], Pn, P), np.where(active, nis, np.nan)
-
-
 def run_aware_ekf(
     t_s,
     vo_pos,
@@ -757,7 +742,7 @@ def run_aware_ekf(
                 Rm = Rm * rs[:, None, None]
                 first = (np.where(ok, d2, np.nan), np.where(ok[:, None], y, np.nan),
                          np.where(ok[:, None, None], S, np.nan), active)
-            xn, Pn, _ = _kf_update(x, P, y, H, Rm, active)
+            xn, Pn, _ = kf_update(x, P, y, H, Rm, active)
             xi = xn
             if lay.t is None and vel_mode:
                 break  # the velocity model is linear: one pass is exact
@@ -806,7 +791,7 @@ def run_aware_ekf(
                 infl = np.zeros((B, n))
                 infl[:, axes] = y**2
                 P[:, np.arange(3), np.arange(3)] += np.where(forced[:, None], infl[:, 0:3], 0.0)
-            x, P, nis = _kf_update(x, P, y, HgB, Rm * rs[:, None, None], active)
+            x, P, nis = kf_update(x, P, y, HgB, Rm * rs[:, None, None], active)
             nis_g[:, k] = np.where(okg, d2, np.nan)
             innov_g[:, k] = np.where(okg[:, None], y, np.nan)
             S_g[:, k] = np.where(okg[:, None, None], S, np.nan)

@@ -65,6 +65,7 @@ __all__ = [
     "rmse_per_axis",
     "nees",
     "chi2_mean_bounds",
+    "kf_update",
     "GPS_MODES",
     "VO_MODES",
 ]
@@ -377,6 +378,32 @@ def nees(errors, cov) -> np.ndarray:
     # inverting P on its own batch shape (often shared across runs) and broadcasting is much cheaper
     # than solving per error vector
     return np.einsum("...i,...ij,...j->...", e, np.linalg.inv(P), e)
+
+
+def kf_update(x, P, y, H, Rm, active):
+    """Batched Kalman update in Joseph form where ``active``; the rest of the batch is returned unchanged.
+
+    Parameters
+    ----------
+    x : (B, n) states; P : (B, n, n) covariances
+    y : (B, m) innovations ``z - h(x)``; H : (B, m, n) measurement Jacobians; Rm : (B, m, m) noise covariances
+    active : (B,) bool, which runs take the update
+
+    Returns
+    -------
+    x, P : updated (new arrays); nis : (B,) normalised innovation squared ``y^T S^-1 y`` (NaN where inactive)
+    """
+    S = H @ P @ np.swapaxes(H, -1, -2) + Rm  # S = H P H^T + R
+    PHt = P @ np.swapaxes(H, -1, -2)
+    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # K = P H^T S^-1
+    nis = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
+    n = x.shape[-1]
+    IKH = np.eye(n) - K @ H
+    Pn = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)  # (I-KH) P (I-KH)^T + K R K^T
+    Pn = 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
+    xn = x + np.einsum("bij,bj->bi", K, y)  # x + K y
+    a = active[:, None]
+    return np.where(a, xn, x), np.where(a[..., None], Pn, P), np.where(active, nis, np.nan)
 
 
 def chi2_mean_bounds(dof: int, n_samples: int, alpha: float = 0.05) -> tuple[float, float]:

@@ -53,13 +53,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.errors import ConfigError, FusionError
-from bslam.fusion.aware_ekf import _kf_update, check_single_run_arrays
+from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import (
     FusionCase,
     FusionInputs,
     FusionResult,
     UpdateRecorder,
     check_method_params,
+    kf_update,
     register_method,
 )
 from bslam.fusion.robust import GatePolicy, gate_decision
@@ -600,7 +601,7 @@ def run_nonlinear(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: NonlinearCon
             R_eff = R_eff + (float(rs) - 1.0) * Rm
         # Joseph form, the linear filter's update: (I-KH) P (I-KH)^T + K R K^T stays positive where the
         # short form P - K S K^T cancels (a precise fix against a wide prior)
-        xn, Pn, _ = _kf_update(x[None], P[None], y[None], H[None], R_eff[None], np.ones(1, dtype=bool))
+        xn, Pn, _ = kf_update(x[None], P[None], y[None], H[None], R_eff[None], np.ones(1, dtype=bool))
         xn = xn[0]
         for i in model.all_angles:
             xn[i] = wrap_angle(xn[i])
