@@ -239,14 +239,14 @@ def test_denoise_on_baked_scenes_is_the_lowpass_alone(mi, tmp_path, monkeypatch)
         assert np.allclose(r.render(T, seed=5), optical_lowpass(raw, 0.5), atol=1e-6)
 
 
-def _glossy_scene(mi, alpha, sun=True, box=True, sky=SKY):
-    """A rough-plastic floor (diffuse substrate + GGX coating of roughness ``alpha``) under a constant sky, with
-    the sun and a diffuse box beside the camera's view of the floor."""
+def _glossy_scene(mi, alpha, sun=True, box=True, sky=SKY, bsdf=None):
+    """A rough-plastic floor (diffuse substrate + GGX coating of roughness ``alpha``; or the plugin dict ``bsdf``)
+    under a constant sky, with the sun and a diffuse box beside the camera's view of the floor."""
     V = np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], dtype=float)
     d = {"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": list(sky)}},
          "floor": _mesh(mi, "floor", V, [[0, 1, 2], [0, 2, 3]],
-                        mi.load_dict({"type": "roughplastic", "alpha": float(alpha),
-                                      "diffuse_reflectance": {"type": "rgb", "value": ALBEDO}}),
+                        mi.load_dict(bsdf or {"type": "roughplastic", "alpha": float(alpha),
+                                              "diffuse_reflectance": {"type": "rgb", "value": ALBEDO}}),
                         N=np.tile([0, 0, 1.0], (4, 1)))}
     if sun:
         d["sun"] = {"type": "directional", "direction": SUN_D.tolist(), "irradiance": {"type": "rgb", "value": 3.0}}
@@ -268,17 +268,24 @@ def test_glossy_surface_bakes_its_irradiance_not_its_reflection(mi, tmp_path):
         assert np.allclose(E, SKY, rtol=0.02), (alpha, E)
 
 
-@pytest.mark.parametrize("alpha,depth", [(0.2, 3), (0.03, 3), (0.2, 2)])
-def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha, depth):
+PRINCIPLED = {"type": "principled", "base_color": {"type": "rgb", "value": ALBEDO}, "roughness": 0.3,
+              "specular": 0.6}
+
+
+@pytest.mark.parametrize("alpha,depth,bsdf", [(0.2, 3, None), (0.03, 3, None), (0.2, 2, None), (0, 3, PRINCIPLED)])
+def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha, depth, bsdf):
     """The rough-plastic floor beside a box under sun and sky: the baked frame (bake through the diffuse lobes,
     one sampled reflection segment) against the path-traced one at many spp: image and floor means to 3 %,
     8x8-pixel blocks (the box's reflection included) to 6 % of the brightest; at depth 2 the reflection shows only
-    the sky, as the path's does. At 4 spp the baked floor is less noisy than the path-traced one."""
+    the sky, as the path's does. At 4 spp the baked floor is less noisy than the path-traced one. A principled
+    floor (its eval ignores lobe masks: all its lobes take the light sample and the segment) as well."""
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
     from bslam.render.bake import BakeSettings
+    from bslam.render.integrator import has_unselectable_lobes
 
-    scene = _glossy_scene(mi, alpha)
+    scene = _glossy_scene(mi, alpha, bsdf=bsdf)
+    assert has_unselectable_lobes(mi, scene) == (bsdf is not None)
     cam = Camera.from_fov(48, 36, 60.0)
     T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
     bake = BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)

@@ -208,10 +208,12 @@ def _make_class(mi):
             """``lighting = "baked"`` (module docstring): the camera vertex takes the bake through its diffuse lobes
             and the delta lights by shadow rays; its glossy and delta lobes take one MIS sample of the smooth lights
             and trace one BSDF-sampled segment to what they reflect: the sky, the sun's disc, or a surface's baked
-            radiance plus its delta lights."""
+            radiance plus its delta lights. A BSDF whose lobes cannot be selected apart (``principled``) takes the
+            light sample and the segment with all its lobes instead of the bake."""
             from bslam.render.bake import ATTRIBUTE
 
             any_glossy = has_glossy(mi, scene)  # trace-time: a diffuse world traces no second segment at all
+            any_mixed = any_glossy and has_unselectable_lobes(mi, scene)
             ctx = mi.BSDFContext()
             ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
             ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
@@ -226,36 +228,26 @@ def _make_class(mi):
             if not self.hide:  # emitters and the sun's disc seen directly (weight 1)
                 L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
             bsdf = si.bsdf(ray)
+            g = hit & ~_smooth_flags(mi, bsdf.flags()) if any_glossy else None
+            mixed = g & ~_lobes_selectable(mi, dr, si, bsdf, g, ctx, ctx_d, ctx_g) if any_mixed else None
+            sel = hit & ~mixed if any_mixed else hit
             # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
-            # glossy term weighted against the glossy segment that reaches its disc)
-            c = self._baked_radiance(mi, dr, si, bsdf, hit, ctx_d, ATTRIBUTE)
+            # glossy term weighted against the glossy segment that reaches its disc, and kept apart)
+            c = self._baked_radiance(mi, dr, si, bsdf, sel, ctx_d, ATTRIBUTE)
             if any_glossy:
-                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one, (ctx_d, ctx_g))
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
                 c += c_d
                 L += c_g
+                if any_mixed:
+                    L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
             else:
                 c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one)
             L += c
             if any_glossy:
-                g = hit & ~_smooth_flags(mi, bsdf.flags())
-                # the glossy lobes' share of the smooth lights: light sampling and the BSDF segment, MIS-weighted
-                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_g, one)
-                bs, beta = bsdf.sample(ctx_g, si, sampler.next_1d(g), sampler.next_2d(g), g)
-                g &= (bs.pdf > 0) & dr.any(beta != 0.0)
-                after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
-                ray2 = si.spawn_ray(si.to_world(bs.wo))
-                if self.max_depth >= 3:  # the reflected surface's direct light is the path's third segment
-                    si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
-                    hit2 = g & si2.is_valid()
-                    if self.footprint_px > 0:
-                        self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
-                    L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False)
-                    bsdf2 = si2.bsdf(ray2)
-                    c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, ATTRIBUTE)
-                    c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
-                    L += beta * c2
-                else:  # depth 2: a reflection shows only the sky and the sun's disc
-                    L = self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta)
+                L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, g & ~mixed if any_mixed else g, ctx_g,
+                                     ATTRIBUTE, any_mixed)
+                if any_mixed:
+                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed)
             out = []
             if self.want_aovs:
                 alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
@@ -263,6 +255,36 @@ def _make_class(mi):
                 dep = dr.select(hit, si.t, 0.0)
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, c[0], c[1], c[2]]
             return L, valid, out
+
+        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed):
+            """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights and one
+            BSDF-sampled segment to the sky, the sun's disc, or the reflected surface's baked radiance plus its delta
+            lights (``max_depth >= 3``); returns ``L`` plus them."""
+            ctx = mi.BSDFContext()
+            ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
+            one = mi.Spectrum(1.0)
+            L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one)
+            bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
+            g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
+            after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            ray2 = si.spawn_ray(si.to_world(bs.wo))
+            if self.max_depth < 3:  # depth 2: a reflection shows only the sky and the sun's disc
+                return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta)
+            si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
+            hit2 = g & si2.is_valid()
+            if self.footprint_px > 0:
+                self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
+            L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False)
+            bsdf2 = si2.bsdf(ray2)
+            c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
+            if any_mixed:  # a reflected principled surface: its diffuse albedo under the bake
+                m2 = hit2 & ~_lobes_selectable(mi, dr, si2, bsdf2, hit2, ctx, ctx_d,
+                                               mi.BSDFContext(mi.TransportMode.Radiance,
+                                                              mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta))
+                irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
+                c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
+            c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
+            return L + beta * c2
 
         # ------------------------------------------------------------------ estimators shared by both lightings
         def _uv_partials(self, mi, dr, si, ray_, sampler):
@@ -420,6 +442,42 @@ class _Lights:
 def has_glossy(mi, scene) -> bool:
     """Whether any shape of ``scene`` has a BSDF with a glossy or delta lobe (not covered by baked lighting)."""
     return any(not _smooth_flags(mi, sh.bsdf().flags()) for sh in scene.shapes() if sh.bsdf() is not None)
+
+
+def _lobes_selectable(mi, dr, si, bsdf, m, ctx, ctx_d, ctx_g):
+    """Per lane: whether the BSDF evaluates its diffuse and its glossy/delta lobes apart (``eval`` under the two
+    type masks sums to the whole at the normal direction); ``principled`` ignores the masks in ``eval``."""
+    wo = mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))
+    err = dr.abs(bsdf.eval(ctx_d, si, wo, m) + bsdf.eval(ctx_g, si, wo, m) - bsdf.eval(ctx, si, wo, m))
+    f = bsdf.eval(ctx, si, wo, m)
+    e = dr.maximum(dr.maximum(err[0], err[1]), err[2])
+    return e <= 1e-6 + 1e-3 * dr.maximum(dr.maximum(f[0], f[1]), f[2])
+
+
+def has_unselectable_lobes(mi, scene) -> bool:
+    """Whether a glossy BSDF of ``scene`` ignores ``BSDFContext`` type masks in ``eval`` (probed at a few
+    directions; baked lighting then traces its lanes with all lobes)."""
+    import drjit as dr
+
+    ctx = mi.BSDFContext()
+    ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
+    ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
+    n = 4
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = dr.normalize(mi.Vector3f([0.0, 0.3, -0.5, 0.7], [0.0, 0.1, 0.4, -0.2], [1.0, 0.9, 0.6, 0.3]))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    si.n = mi.Normal3f(0.0, 0.0, 1.0)
+    si.uv = mi.Point2f(0.5, 0.5)
+    seen = set()
+    for sh in scene.shapes():
+        b = sh.bsdf()
+        if b is None or _smooth_flags(mi, b.flags()) or id(b) in seen:
+            continue
+        seen.add(id(b))
+        ok = _lobes_selectable(mi, dr, si, b, mi.Bool(True), ctx, ctx_d, ctx_g)
+        if not bool(dr.all(ok)):
+            return True
+    return False
 
 
 def _smooth_flags(mi, flags):
