@@ -56,8 +56,10 @@ AOV, which a denoiser leaves alone. A surface with glossy or delta lobes (wet as
 those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment
 that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
 surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface's own reflections are left
-out, as is a second segment through glass). Its texture is looked up with the lobe's footprint (a ray cone
-``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is kept
+out, as is a second segment through glass). A BSDF whose ``eval`` ignores the type masks (Mitsuba's
+``principled``, found per lane) takes the light sample and the segment with all its lobes instead of the bake.
+The reflected surface's texture is looked up with the lobe's footprint (a ray cone ``1 / sqrt(pi p)`` wide for a
+sample of density ``p``). The sun's glossy highlight at the camera vertex is kept
 out of the ``delta`` AOV: its lobe can be narrower than the shadows' detail. A scene without any glossy BSDF
 traces no second segment at all (decided at trace time).
 
