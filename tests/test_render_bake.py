@@ -277,15 +277,18 @@ def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha
     """The rough-plastic floor beside a box under sun and sky: the baked frame (bake through the diffuse lobes,
     one sampled reflection segment) against the path-traced one at many spp: image and floor means to 3 %,
     8x8-pixel blocks (the box's reflection included) to 6 % of the brightest; at depth 2 the reflection shows only
-    the sky, as the path's does. At 4 spp the baked floor is less noisy than the path-traced one. A principled
+    the sky, as the path's does; a near-specular floor (alpha 0.03) takes no light sample of the sky. At 4 spp the
+    baked floor is less noisy than the path-traced one. A principled
     floor (its eval ignores lobe masks: all its lobes take the light sample and the segment) as well."""
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
     from bslam.render.bake import BakeSettings
-    from bslam.render.integrator import has_unselectable_lobes
+    from bslam.render.integrator import has_unselectable_lobes, lobes_all_narrow
 
     scene = _glossy_scene(mi, alpha, bsdf=bsdf)
     assert has_unselectable_lobes(mi, scene) == (bsdf is not None)
+    # alpha 0.03: no light sample of the sky at the floor, the reflection segment alone (weight 1)
+    assert lobes_all_narrow(mi, scene) == (alpha == 0.03)
     cam = Camera.from_fov(48, 36, 60.0)
     T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
     bake = BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)

@@ -246,10 +246,14 @@ def _make_class(mi):
                 c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one)
             L += c
             if any_glossy:
+                # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
+                # the sky's light sample would cost a third of the frame for no less noise (issue 20)
+                nee = not lobes_all_narrow(mi, scene)
                 L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, g & ~mixed if any_mixed else g, ctx_g,
-                                     ATTRIBUTE, any_mixed)
+                                     ATTRIBUTE, any_mixed, nee)
                 if any_mixed:
-                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed)
+                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed,
+                                         True)
             out = []
             if self.want_aovs:
                 alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
@@ -258,25 +262,27 @@ def _make_class(mi):
                 out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, c[0], c[1], c[2]]
             return L, valid, out
 
-        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed):
-            """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights and one
-            BSDF-sampled segment to the sky, the sun's disc, or the reflected surface's baked radiance plus its delta
-            lights (``max_depth >= 3``); returns ``L`` plus them."""
+        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee):
+            """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights (``nee``;
+            else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
+            or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
+            them."""
             ctx = mi.BSDFContext()
             ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
             one = mi.Spectrum(1.0)
-            L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one)
+            if nee:
+                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one)
             bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
             g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
             after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
             ray2 = si.spawn_ray(si.to_world(bs.wo))
             if self.max_depth < 3:  # depth 2: a reflection shows only the sky and the sun's disc
-                return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta)
+                return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta, nee)
             si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
             hit2 = g & si2.is_valid()
             if self.footprint_px > 0:
                 self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
-            L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False)
+            L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
             bsdf2 = si2.bsdf(ray2)
             c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
             if any_mixed:  # a reflected principled surface: its diffuse albedo under the bake
@@ -322,13 +328,13 @@ def _make_class(mi):
             p_e = em.pdf_direction(prev_si, ds, active) / lt.n_s
             return dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
 
-        def _seen(self, mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first):
-            """What a segment sees where it ends: an area light's or the sky's emission (weight 1 for camera rays,
-            else the MIS weight against light sampling) and, where it escapes, the sun's disc; returns ``L`` plus
-            them."""
+        def _seen(self, mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first, nee=True):
+            """What a segment sees where it ends: an area light's or the sky's emission (weight 1 for camera rays
+            and where no light sample was taken, ``nee`` false; else the MIS weight against light sampling) and,
+            where it escapes, the sun's disc; returns ``L`` plus them."""
             if lt.n_s > 0:
                 em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
-                w = mi.Float(1.0) if first else self._mis_emission(mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta,
+                w = mi.Float(1.0) if first or not nee else self._mis_emission(mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta,
                                                                   active)
                 L += dr.select(active, beta * em.eval(si, active) * w, 0.0)
             if lt.suns:
@@ -336,7 +342,7 @@ def _make_class(mi):
                                   mi.Float(1.0) if first else prev_pdf, mi.Bool(True) if first else prev_delta)
             return L
 
-        def _escaped(self, mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta):
+        def _escaped(self, mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta, nee=True):
             """A last segment that only needs the sky and the sun's disc where it escapes (an occlusion test); returns
             ``L`` plus them."""
             if lt.env is None and not lt.suns:
@@ -350,7 +356,7 @@ def _make_class(mi):
                 ds = dr.zeros(mi.DirectionSample3f)
                 ds.d = ray.d
                 p_e = lt.env.pdf_direction(prev_si, ds, esc) / lt.n_s
-                w = dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+                w = dr.select(prev_delta | (not nee), 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
                 L += dr.select(esc, beta * lt.env.eval(si_e, esc) * w, 0.0)
             return L
 
@@ -454,6 +460,36 @@ def _lobes_selectable(mi, dr, si, bsdf, m, ctx, ctx_d, ctx_g):
     f = bsdf.eval(ctx, si, wo, m)
     e = dr.maximum(dr.maximum(err[0], err[1]), err[2])
     return e <= 1e-6 + 1e-3 * dr.maximum(dr.maximum(f[0], f[1]), f[2])
+
+
+#: a glossy lobe whose pdf at the mirror direction (normal incidence) is at least this [1/sr] is near-specular
+#: (GGX alpha <~ 0.06): baked lighting samples only the BSDF for the smooth light it reflects
+NARROW_LOBE_PDF = 20.0
+
+
+def lobes_all_narrow(mi, scene) -> bool:
+    """Whether every glossy BSDF of ``scene`` is near-specular (:data:`NARROW_LOBE_PDF`, probed at normal
+    incidence; delta lobes count as narrow); False for a scene without glossy BSDFs."""
+    import drjit as dr
+
+    ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
+    si = dr.zeros(mi.SurfaceInteraction3f, 1)
+    si.wi = mi.Vector3f(0.0, 0.0, 1.0)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    si.n = mi.Normal3f(0.0, 0.0, 1.0)
+    si.uv = mi.Point2f(0.5, 0.5)
+    found = False
+    for sh in scene.shapes():
+        b = sh.bsdf()
+        if b is None or _smooth_flags(mi, b.flags()):
+            continue
+        found = True
+        if not mi.has_flag(b.flags(), mi.BSDFFlags.Glossy):
+            continue  # delta lobes only
+        p = float(b.pdf(ctx_g, si, mi.Vector3f(0.0, 0.0, 1.0))[0])
+        if not p >= NARROW_LOBE_PDF:
+            return False
+    return found
 
 
 def has_unselectable_lobes(mi, scene) -> bool:
