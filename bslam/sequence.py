@@ -82,6 +82,7 @@ __all__ = [
     "Sequence",
     "write_times",
     "read_times",
+    "encode_frame_png",
     "write_frame_png",
     "read_png",
     "decode_image",
@@ -194,8 +195,8 @@ def read_times(path) -> tuple[list[str], np.ndarray, np.ndarray | None]:
     return ids, t, (np.array(ex) if ncols == 3 else None)
 
 
-def write_frame_png(path, img: np.ndarray) -> Path:
-    """Encode an 8-bit (H,W) or (H,W,3) RGB image as PNG (deterministic bytes) and write atomically."""
+def encode_frame_png(img: np.ndarray, path=None) -> bytes:
+    """PNG bytes (deterministic) of an 8-bit or 16-bit (H,W) or (H,W,3) RGB image; ``path`` names it in errors."""
     import cv2
 
     img = np.asarray(img)
@@ -206,7 +207,12 @@ def write_frame_png(path, img: np.ndarray) -> Path:
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise FileFormatError("PNG encoding failed", path)
-    return atomic_write_bytes(path, buf.tobytes())
+    return buf.tobytes()
+
+
+def write_frame_png(path, img: np.ndarray) -> Path:
+    """Encode an 8-bit (H,W) or (H,W,3) RGB image as PNG (deterministic bytes) and write atomically."""
+    return atomic_write_bytes(path, encode_frame_png(img, path))
 
 
 def read_png(path, gray: bool | None = None) -> np.ndarray:

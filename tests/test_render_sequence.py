@@ -210,3 +210,31 @@ def test_cli_render_xml_with_tum_and_effects(tmp_path):
     np.testing.assert_allclose(rs["t_last"] - rs["t_first"], 35 * 80e-6, atol=1e-9)
     assert main(["render", str(xml), "--trajectory", str(tmp_path / "t.tum"), "--frames", "3", "--width", "48",
                  "--height", "36", "--spp", "1", "--out", str(out), "--no-progress"]) == 2  # settings mismatch
+
+
+def test_a_failed_frame_write_is_raised_and_the_run_resumes(scene, tmp_path, monkeypatch):
+    """Frames are written on a writer thread while the next one renders: a write that fails (here frame 2's)
+    is raised by render_sequence, the frames before it are complete (PNG and record), and rerunning renders
+    what is missing to the bytes of an uninterrupted run."""
+    import bslam.render.sequence as rs
+    from bslam.render import render_sequence
+
+    tr = traj(6)
+    ref = render_sequence(scene, tr, CAM, tmp_path / "ref", spp=4, seed=2, progress=False)
+    real = rs._write_frame
+
+    def failing(png_path, png, record_path, record):
+        if record["frame"] == 2:
+            raise OSError("disk full (test)")
+        real(png_path, png, record_path, record)
+
+    monkeypatch.setattr(rs, "_write_frame", failing)
+    with pytest.raises(OSError, match="disk full"):
+        render_sequence(scene, tr, CAM, tmp_path / "run", spp=4, seed=2, progress=False)
+    run = tmp_path / "run"
+    assert sorted(p.name for p in (run / "frames").glob("*.png"))[:2] == ["000000.png", "000001.png"]
+    assert not (run / "frames" / "000002.png").exists()
+    assert sorted(p.name for p in (run / ".bslam_render").glob("0*.json"))[:2] == ["000000.json", "000001.json"]
+    monkeypatch.setattr(rs, "_write_frame", real)
+    render_sequence(scene, tr, CAM, run, spp=4, seed=2, progress=False)
+    assert frame_bytes(run) == frame_bytes(ref.root)

@@ -29,6 +29,8 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -44,10 +46,18 @@ from bslam.effects.timing import (
     write_sensor_timing_json,
 )
 from bslam.errors import ConfigError, InputError, RenderError
-from bslam.fsutil import atomic_write_json, check_output_dir
+from bslam.fsutil import atomic_write_bytes, atomic_write_json, check_output_dir
 from bslam.render.camera import camera_for_scene, clip_for_scene
 from bslam.render.memory import check_render_memory
-from bslam.sequence import FRAMES_DIR, Sequence, frame_name, write_frame_png, write_sequence_header, write_times
+from bslam.sequence import (
+    FRAMES_DIR,
+    Sequence,
+    encode_frame_png,
+    frame_name,
+    write_frame_png,
+    write_sequence_header,
+    write_times,
+)
 from bslam.trajectory import Trajectory
 
 __all__ = ["render_sequence", "render_scene", "camera_for_scene", "frame_seed", "settings_hash", "STATE_DIR",
@@ -345,6 +355,10 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         bar = tqdm(total=n, initial=n - len(todo), unit="frame", desc=f"render {out.name}", dynamic_ncols=True)
     pipe_after = -1  # the pipeline's state is the one after this frame
     t_render = 0.0
+    # PNG encoding and the two atomic writes (each with its fsync) of frame k run on one writer thread while
+    # frame k + 1 renders; at most WRITE_AHEAD frames wait there, in order, and a write's error is raised here
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-frame-writer")
+    pending: deque = deque()
     try:
         for k in todo:
             if pipe_after != k - 1 and k > 0 and (agc or records[k - 1] is not None):
@@ -357,19 +371,30 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                                         exposure_ms=exposure_ms)
             img, stats = pipe.process(rad, exposure_ms, gain, sun_pixel=sun_pixel(camera, T_k, sun_dir),
                                       gray=gray, frame=k)
-            png = write_frame_png(out / FRAMES_DIR / f"{frame_name(k)}.png", img)
-            r = {"frame": k, "settings_hash": shash, "png_sha256": hashlib.sha256(png.read_bytes()).hexdigest(),
+            png_path = out / FRAMES_DIR / f"{frame_name(k)}.png"
+            png = encode_frame_png(img, png_path)
+            r = {"frame": k, "settings_hash": shash, "png_sha256": hashlib.sha256(png).hexdigest(),
                  "exposure_ms": float(exposure_ms), "gain": float(gain), "seed": frame_seed(seed, k),
                  "stats": stats, "photometric_state": pipe.state_dict(),
                  "files": extra.frame(k, exposure_ms, gain),
                  "render_s": time.perf_counter() - t0}
-            atomic_write_json(state_dir / f"{frame_name(k)}.json", r)
+            while len(pending) >= WRITE_AHEAD:
+                pending.popleft().result()
+                if bar is not None:
+                    bar.update(1)
+            # the record after its PNG: a frame whose record is missing (interrupted here) renders again
+            pending.append(writer.submit(_write_frame, png_path, png, state_dir / f"{frame_name(k)}.json", r))
             records[k] = r
             pipe_after = k
             t_render += r["render_s"]
+        while pending:
+            pending.popleft().result()
             if bar is not None:
                 bar.update(1)
     finally:
+        for f in pending:  # interrupted or failed: let the frames already handed over finish writing
+            f.exception()
+        writer.shutdown(wait=True)
         if bar is not None:
             bar.close()
 
@@ -390,6 +415,16 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     meta["mean_brightness"] = [r["stats"]["mean_brightness"] for r in records]
     atomic_write_json(meta_path, meta)
     return Sequence.open(out)
+
+
+#: frames handed to the writer thread and not yet written, at most
+WRITE_AHEAD = 2
+
+
+def _write_frame(png_path: Path, png: bytes, record_path: Path, record: dict) -> None:
+    """One frame's files, each atomically: its PNG, then its resume record."""
+    atomic_write_bytes(png_path, png)
+    atomic_write_json(record_path, record)
 
 
 def _clear_extras(out: Path) -> None:
