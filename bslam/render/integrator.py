@@ -156,7 +156,7 @@ def _make_class(mi):
             prev_si = dr.zeros(mi.SurfaceInteraction3f)
             prev_pdf = mi.Float(1.0)
             prev_delta = mi.Bool(True)   # camera vertex: emission is taken with weight 1
-            aov = None
+            delta0 = mi.Spectrum(0.0)  # the delta lights' part at the camera vertex (none at max_depth 1)
             valid = mi.Bool(False)
             for depth in range(self.max_depth):
                 last = depth == self.max_depth - 1
@@ -177,19 +177,18 @@ def _make_class(mi):
                     # against the shadow ray (module docstring)
                     L = self._seen(mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first)
                 bsdf = self._white if (first and self._white is not None) else si.bsdf(ray)
-                if first and self.want_aovs:
-                    alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
-                    nrm = dr.select(hit, si.sh_frame.n, 0.0)
-                    dep = dr.select(hit, si.t, 0.0)
-                    aov = [alb, nrm, dep, mi.Spectrum(0.0)]
+                if first:
+                    # the camera vertex, for the AOVs (a copy of the mask: ``active`` aliases ``hit`` and is and-ed
+                    # in place below)
+                    si0, bsdf0, hit0 = si, bsdf, mi.Bool(hit)
                 if last:
                     break
                 active = hit
                 # ---- every delta light: one deterministic shadow ray each
                 c = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
                 L += c
-                if first and self.want_aovs:
-                    aov[3] += c
+                if first:
+                    delta0 = c
                 # ---- one MIS sample of the smooth lights (sky, area lights)
                 L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
                 # ---- continue along a BSDF sample
@@ -200,11 +199,16 @@ def _make_class(mi):
                 prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
                 ray = si.spawn_ray(si.to_world(bs.wo))
                 active &= (bs.pdf > 0) & dr.any(bw != 0.0)
-            out = []
-            if self.want_aovs:  # aov was filled at the camera vertex (depth 0 always intersects)
-                alb, nrm, dep, dl = aov
-                out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, dl[0], dl[1], dl[2]]
-            return L, valid, out
+            # (depth 0 always intersects: si0 exists)
+            return L, valid, (self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else [])
+
+        def _aovs(self, mi, dr, si, bsdf, hit, delta):
+            """The denoiser's channels (:data:`AOV_NAMES`) at the camera vertex: albedo, shading normal, distance and
+            the noise-free part ``delta``."""
+            alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
+            nrm = dr.select(hit, si.sh_frame.n, 0.0)
+            dep = dr.select(hit, si.t, 0.0)
+            return [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, delta[0], delta[1], delta[2]]
 
         def _sample_baked(self, mi, dr, scene, lt, sampler, ray_, active):
             """``lighting = "baked"`` (module docstring): the camera vertex takes the bake through its diffuse lobes
@@ -216,9 +220,7 @@ def _make_class(mi):
 
             any_glossy = has_glossy(mi, scene)  # trace-time: a diffuse world traces no second segment at all
             any_mixed = any_glossy and has_unselectable_lobes(mi, scene)
-            ctx = mi.BSDFContext()
-            ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
-            ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
+            ctx, ctx_d, ctx_g = _contexts(mi)
             one = mi.Spectrum(1.0)
             ray = mi.Ray3f(ray_)
             active = mi.Bool(active)
@@ -231,7 +233,7 @@ def _make_class(mi):
                 L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
             bsdf = si.bsdf(ray)
             g = hit & ~_smooth_flags(mi, bsdf.flags()) if any_glossy else None
-            mixed = g & ~_lobes_selectable(mi, dr, si, bsdf, g, ctx, ctx_d, ctx_g) if any_mixed else None
+            mixed = g & ~_lobes_selectable(mi, dr, si, bsdf, g) if any_mixed else None
             sel = hit & ~mixed if any_mixed else hit
             # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
             # glossy term weighted against the glossy segment that reaches its disc, and kept apart)
@@ -254,21 +256,14 @@ def _make_class(mi):
                 if any_mixed:
                     L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed,
                                          True)
-            out = []
-            if self.want_aovs:
-                alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
-                nrm = dr.select(hit, si.sh_frame.n, 0.0)
-                dep = dr.select(hit, si.t, 0.0)
-                out = [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, c[0], c[1], c[2]]
-            return L, valid, out
+            return L, valid, (self._aovs(mi, dr, si, bsdf, hit, c) if self.want_aovs else [])
 
         def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee):
             """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights (``nee``;
             else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
             or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
             them."""
-            ctx = mi.BSDFContext()
-            ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
+            ctx, ctx_d, _ = _contexts(mi)
             one = mi.Spectrum(1.0)
             if nee:
                 L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one)
@@ -286,9 +281,7 @@ def _make_class(mi):
             bsdf2 = si2.bsdf(ray2)
             c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
             if any_mixed:  # a reflected principled surface: its diffuse albedo under the bake
-                m2 = hit2 & ~_lobes_selectable(mi, dr, si2, bsdf2, hit2, ctx, ctx_d,
-                                               mi.BSDFContext(mi.TransportMode.Radiance,
-                                                              mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta))
+                m2 = hit2 & ~_lobes_selectable(mi, dr, si2, bsdf2, hit2)
                 irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
                 c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
             c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
@@ -408,8 +401,7 @@ def _make_class(mi):
             """The bake through the diffuse lobes: ``f_d(wi, n) pi (E_s / pi)``, ``E_s / pi`` interpolated from the
             refined mesh's vertices (for a Lambertian BSDF ``A E_s / pi``; a coating's substrate brings its own
             Fresnel and internal-scattering factors, taken at normal incidence)."""
-            wo = mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))  # (a two-sided BSDF's back face)
-            f = bsdf.eval(ctx_d, si, wo, m)
+            f = bsdf.eval(ctx_d, si, _normal_dir(mi, dr, si), m)
             irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
             return dr.select(m, f * (math.pi * irr), 0.0)
 
@@ -430,6 +422,39 @@ def _make_class(mi):
     return BslamPath
 
 
+def _contexts(mi):
+    """BSDF contexts of baked lighting: all lobes, the diffuse lobes only, the glossy and delta lobes only."""
+    return (mi.BSDFContext(), mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse),
+            mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta))
+
+
+def _normal_dir(mi, dr, si):
+    """The shading normal as a local direction on the side ``si.wi`` comes from (a two-sided BSDF's back face)."""
+    return mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))
+
+
+def _probe(mi, dr, wi):
+    """A surface interaction of ``len(wi)`` lanes with local directions ``wi``, z-up frame, uv (0.5, 0.5): for
+    trace-time questions about a BSDF."""
+    x, y, z = (list(c) for c in zip(*wi))
+    si = dr.zeros(mi.SurfaceInteraction3f, len(x))
+    si.wi = dr.normalize(mi.Vector3f(x, y, z))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    si.n = mi.Normal3f(0.0, 0.0, 1.0)
+    si.uv = mi.Point2f(0.5, 0.5)
+    return si
+
+
+def _glossy_bsdfs(mi, scene) -> list:
+    """The distinct BSDFs of ``scene``'s shapes that have a glossy or delta lobe."""
+    out = {}
+    for sh in scene.shapes():
+        b = sh.bsdf()
+        if b is not None and not _smooth_flags(mi, b.flags()):
+            out.setdefault(id(b), b)
+    return list(out.values())
+
+
 class _Lights:
     """A scene's emitters as the integrator uses them (read at trace time)."""
 
@@ -448,16 +473,18 @@ class _Lights:
 
 
 def has_glossy(mi, scene) -> bool:
-    """Whether any shape of ``scene`` has a BSDF with a glossy or delta lobe (not covered by baked lighting)."""
-    return any(not _smooth_flags(mi, sh.bsdf().flags()) for sh in scene.shapes() if sh.bsdf() is not None)
+    """Whether any shape of ``scene`` has a BSDF with a glossy or delta lobe (baked lighting then traces their
+    reflection segment)."""
+    return bool(_glossy_bsdfs(mi, scene))
 
 
-def _lobes_selectable(mi, dr, si, bsdf, m, ctx, ctx_d, ctx_g):
+def _lobes_selectable(mi, dr, si, bsdf, m):
     """Per lane: whether the BSDF evaluates its diffuse and its glossy/delta lobes apart (``eval`` under the two
     type masks sums to the whole at the normal direction); ``principled`` ignores the masks in ``eval``."""
-    wo = mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))
-    err = dr.abs(bsdf.eval(ctx_d, si, wo, m) + bsdf.eval(ctx_g, si, wo, m) - bsdf.eval(ctx, si, wo, m))
+    ctx, ctx_d, ctx_g = _contexts(mi)
+    wo = _normal_dir(mi, dr, si)
     f = bsdf.eval(ctx, si, wo, m)
+    err = dr.abs(bsdf.eval(ctx_d, si, wo, m) + bsdf.eval(ctx_g, si, wo, m) - f)
     e = dr.maximum(dr.maximum(err[0], err[1]), err[2])
     return e <= 1e-6 + 1e-3 * dr.maximum(dr.maximum(f[0], f[1]), f[2])
 
@@ -472,24 +499,11 @@ def lobes_all_narrow(mi, scene) -> bool:
     incidence; delta lobes count as narrow); False for a scene without glossy BSDFs."""
     import drjit as dr
 
-    ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
-    si = dr.zeros(mi.SurfaceInteraction3f, 1)
-    si.wi = mi.Vector3f(0.0, 0.0, 1.0)
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
-    si.n = mi.Normal3f(0.0, 0.0, 1.0)
-    si.uv = mi.Point2f(0.5, 0.5)
-    found = False
-    for sh in scene.shapes():
-        b = sh.bsdf()
-        if b is None or _smooth_flags(mi, b.flags()):
-            continue
-        found = True
-        if not mi.has_flag(b.flags(), mi.BSDFFlags.Glossy):
-            continue  # delta lobes only
-        p = float(b.pdf(ctx_g, si, mi.Vector3f(0.0, 0.0, 1.0))[0])
-        if not p >= NARROW_LOBE_PDF:
-            return False
-    return found
+    bsdfs = _glossy_bsdfs(mi, scene)
+    si = _probe(mi, dr, [(0.0, 0.0, 1.0)])
+    ctx_g = _contexts(mi)[2]
+    return bool(bsdfs) and all(float(b.pdf(ctx_g, si, mi.Vector3f(0.0, 0.0, 1.0))[0]) >= NARROW_LOBE_PDF
+                               for b in bsdfs if mi.has_flag(b.flags(), mi.BSDFFlags.Glossy))
 
 
 def has_unselectable_lobes(mi, scene) -> bool:
@@ -497,25 +511,8 @@ def has_unselectable_lobes(mi, scene) -> bool:
     directions; baked lighting then traces its lanes with all lobes)."""
     import drjit as dr
 
-    ctx = mi.BSDFContext()
-    ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
-    ctx_g = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta)
-    n = 4
-    si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.wi = dr.normalize(mi.Vector3f([0.0, 0.3, -0.5, 0.7], [0.0, 0.1, 0.4, -0.2], [1.0, 0.9, 0.6, 0.3]))
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
-    si.n = mi.Normal3f(0.0, 0.0, 1.0)
-    si.uv = mi.Point2f(0.5, 0.5)
-    seen = set()
-    for sh in scene.shapes():
-        b = sh.bsdf()
-        if b is None or _smooth_flags(mi, b.flags()) or id(b) in seen:
-            continue
-        seen.add(id(b))
-        ok = _lobes_selectable(mi, dr, si, b, mi.Bool(True), ctx, ctx_d, ctx_g)
-        if not bool(dr.all(ok)):
-            return True
-    return False
+    si = _probe(mi, dr, [(0.0, 0.0, 1.0), (0.3, 0.1, 0.9), (-0.5, 0.4, 0.6), (0.7, -0.2, 0.3)])
+    return any(not bool(dr.all(_lobes_selectable(mi, dr, si, b, mi.Bool(True)))) for b in _glossy_bsdfs(mi, scene))
 
 
 def _smooth_flags(mi, flags):
