@@ -249,9 +249,9 @@ def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk
 
     Each sample is ``bslam_path`` (depth ``max_depth``, AOVs on, ``bake_white``: the hit's BSDF replaced by a
     white Lambertian) along a short ray that ends on the surface at the point (from ``offset_m`` above it, along
-    ``-n``): its radiance minus the delta lights' direct part (the ``delta`` AOV), divided by the hit's albedo
-    (the ``albedo`` AOV, 1), is ``E_s / pi`` (``f = 1 / pi``), estimated with the integrator's own sky MIS and
-    bounces, on any surface. Samples whose ray misses are left out; returns ``(E / pi (n, 3), number of samples used (n,))``.
+    ``-n``): its radiance minus the delta lights' direct part (the ``delta`` AOV) is ``E_s / pi`` (``f = 1 / pi``),
+    estimated with the integrator's own sky MIS and bounces, on any surface. Samples whose ray misses the
+    point's surface are left out; returns ``(E / pi (n, 3), number of samples used (n,))``.
     """
     from bslam.backend import mitsuba
     from bslam.render import integrator as bi
@@ -283,13 +283,10 @@ def bake_irradiance(scene, P, Nrm, max_depth: int, settings: BakeSettings, chunk
         ray = mi.Ray3f(p + nn * h, -nn)
         ray.maxt = mi.Float(2.0 * h)
         L, _, aov = integ.sample(scene, sampler, ray, None, True)
-        # the first hit's shading normal (the ``nn`` AOV, 0 where the ray missed) must be the point's own
-        facing = dr.dot(mi.Vector3f(aov[3], aov[4], aov[5]), nn) > 0.5
-        L = mi.Color3f(L)
-        A = mi.Color3f(aov[0], aov[1], aov[2])
-        D = mi.Color3f(aov[7], aov[8], aov[9])
-        ok = facing & dr.all(A > 1e-3)  # the ray reached the point's surface, with some albedo in every channel
-        r = dr.select(ok, (L - D) / dr.maximum(A, 1e-3), 0.0)
+        # the ray reached the point's own surface: the first hit's shading normal (the ``nn`` AOV, 0 where the ray
+        # missed) is the point's
+        ok = dr.dot(mi.Vector3f(aov[3], aov[4], aov[5]), nn) > 0.5
+        r = dr.select(ok, mi.Color3f(L) - mi.Color3f(aov[7], aov[8], aov[9]), 0.0)  # L - delta = E_s / pi
         w = dr.select(ok, 1.0, 0.0)
         dr.eval(r, w)
         ch = [dr.block_sum(r[c], spp) for c in range(3)] + [dr.block_sum(w, spp)]

@@ -392,9 +392,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
             if bar is not None:
                 bar.update(1)
     finally:
-        for f in pending:  # interrupted or failed: let the frames already handed over finish writing
-            f.exception()
-        writer.shutdown(wait=True)
+        writer.shutdown(wait=True)  # interrupted or failed: the frames already handed over finish writing
         if bar is not None:
             bar.close()
 
