@@ -79,3 +79,29 @@ def test_lowpass_removes_edge_coverage_noise():
 def test_lowpass_setting_checked(bad):
     with pytest.raises(ConfigError, match="lowpass_sigma_px"):
         DenoiseSettings(lowpass_sigma_px=bad)
+
+
+@pytest.mark.slow
+def test_fresh_compile_and_cached_kernel_give_the_same_bytes(tmp_path):
+    """The guided filter's numba kernel, compiled in a fresh cache and then loaded from it by a second process,
+    gives byte-identical output: the first run after a clone renders the same frames as later runs."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "dn.py"
+    script.write_text(
+        "import sys, numpy as np\n"
+        "from bslam.render.denoise import denoise_frame\n"
+        "rng = np.random.default_rng(3)\n"
+        "L = rng.random((48, 64, 3), dtype=np.float32)\n"
+        "A = rng.random((48, 64, 3), dtype=np.float32) * 0.8 + 0.1\n"
+        "N = rng.normal(size=(48, 64, 3)).astype(np.float32)\n"
+        "N /= np.linalg.norm(N, axis=2, keepdims=True)\n"
+        "Z = rng.random((48, 64), dtype=np.float32) + 1.0\n"
+        "np.save(sys.argv[1], denoise_frame(L, A, N, Z))\n")
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba_cache")}
+    for name in ("fresh.npy", "cached.npy"):
+        subprocess.run([sys.executable, str(script), str(tmp_path / name)], check=True, env=env)
+    fresh, cached = np.load(tmp_path / "fresh.npy"), np.load(tmp_path / "cached.npy")
+    assert any((tmp_path / "numba_cache").rglob("*.nbc"))  # the second process did load a cached kernel
+    assert fresh.tobytes() == cached.tobytes()
