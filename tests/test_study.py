@@ -444,9 +444,15 @@ def _descendants(pid):
     return out
 
 
+#: frames of the one-chunk render a worker is killed in: enough that the chunk is still rendering when the first
+#: frame's record appears (frames are written on a thread while the next renders; 4 tiny frames could all be done)
+KILL_FRAMES = 24
+
+
 def _kill_worker_mid_render(tmp_path, executor, is_worker):
     """Run a one-chunk study; kill the worker that renders once its first frame is written; compare frames."""
-    d = _study(tmp_path, base={**TINY_RENDER, "trajectory": {"frames": 4}}, render_chunk_frames=4, axes={})
+    d = _study(tmp_path, base={**TINY_RENDER, "trajectory": {"frames": KILL_FRAMES}}, render_chunk_frames=KILL_FRAMES,
+               axes={})
     state = tmp_path / "study" / "store" / "render"
     killed = []
 
@@ -470,7 +476,7 @@ def _kill_worker_mid_render(tmp_path, executor, is_worker):
     cfg = json.loads((res.out_dir / "runs" / "v000_s0" / "config.json").read_text())
     cfg["output"] = str(tmp_path / "serial")
     run(experiment_from_dict(cfg), verbose=False, progress=False)
-    assert _frames(tmp_path / "serial" / "sequence") == _frames(seq) and len(_frames(seq)) == 4
+    assert _frames(tmp_path / "serial" / "sequence") == _frames(seq) and len(_frames(seq)) == KILL_FRAMES
     return res
 
 
@@ -485,7 +491,7 @@ def test_killing_a_worker_during_a_render_task_still_gives_the_serial_frames(tmp
 def test_killing_a_ray_worker_during_a_render_task_still_gives_the_serial_frames(tmp_path):
     pytest.importorskip("ray")
     res = _kill_worker_mid_render(tmp_path, "ray", lambda cmd: cmd.startswith("ray::render_task"))
-    assert [t for t in res.tasks.values() if t["kind"] == "render chunk"][0]["result"]["rendered"] < 4  # resumed
+    assert [t for t in res.tasks.values() if t["kind"] == "render chunk"][0]["result"]["rendered"] < KILL_FRAMES  # resumed
 
 
 def test_study_on_a_local_ray_instance_gives_the_local_table(tmp_path):  # ~15-35 s: in the default run (CI)
