@@ -358,6 +358,17 @@ class DSO:
     def _make_keyframe(self, fr: Frame):
         s = self.s
         win = self.window
+        # The keyframes that this one pushes out of the window leave before it is optimised: that step
+        # no longer constrains them (their points are out of view of the new keyframe), and left in it
+        # a leaving keyframe slid by up to 0.09 VO units (1.7 m on the demo route) just before it was
+        # dropped, and that slide was its reported pose. Their pose is the one the window last fitted
+        # with all their observations.
+        for i in reversed(win.choose_marginalization(fr)):
+            f = win.frames[i]
+            self.points_vo[f.index] = win.points_world(f.kf_id)
+            win.marginalize_frame(i)
+            self.records[f.index]["T_cw"] = f.T_cw.copy()
+            f.pyr = None  # free the images
         win.add_keyframe(fr)
         win.activate()
         win.optimize(s.ba_iters)
@@ -365,14 +376,6 @@ class DSO:
         newest = len(win.frames) - 1
         gone = ~win.points.res_on[:, newest] & (win.points.host != fr.kf_id)
         win.marginalize_points(gone)
-        while len(win.frames) > s.window_size:
-            i = win.choose_marginalization()
-            f = win.frames[i]
-            pw = win.points_world(f.kf_id)
-            self.points_vo[f.index] = pw
-            win.marginalize_frame(i)
-            self.records[f.index]["T_cw"] = f.T_cw.copy()
-            f.pyr = None  # free the images
         self._after_keyframe(fr)
 
     def _after_keyframe(self, fr: Frame):

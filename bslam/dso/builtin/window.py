@@ -346,25 +346,41 @@ class Window:
         self.cand = self.cand.subset(self.cand.host != f.kf_id)
         return f
 
-    def choose_marginalization(self) -> int:
-        """Index of the keyframe to drop: one (not among the two newest) whose points are mostly
-        invisible in the newest keyframe, else the one maximising the distance score
-        ``sqrt(d(i, newest)) * sum_j 1 / (d(i, j) + eps)`` (keeps a spatially spread window)."""
+    def choose_marginalization(self, newest: Frame, min_visible: float = 0.05) -> list[int]:
+        """Window indices of the keyframes to drop when ``newest`` (tracked, not yet in the window)
+        becomes a keyframe, chosen *before* the window is optimised with it: while the window would
+        hold more than ``window_size`` keyframes, the oldest one (not the current newest) whose
+        hosted points are (almost) all out of view in ``newest`` (fewer than ``min_visible`` of them
+        project into it, or it hosts none), else the one maximising the distance score
+        ``sqrt(d(i, newest)) * sum_j 1 / (d(i, j) + eps)`` (keeps a spatially spread window).
+        """
         n = len(self.frames)
-        newest = n - 1
+        out: list[int] = []
+        if n + 1 <= self.s.window_size:
+            return out
         hidx = self.host_index(self.points.host)
-        for i in range(n - 2):
-            m = hidx == i
-            if m.sum() == 0 or self.points.res_on[m, newest].mean() < 0.05:
-                return i
-        pos = [inv(f.T_cw)[:3, 3] for f in self.frames]
-        best, bi = -1.0, 0
-        for i in range(n - 2):
-            di = np.linalg.norm(pos[i] - pos[newest])
-            sc = np.sqrt(di) * sum(1.0 / (np.linalg.norm(pos[i] - pos[j]) + 1e-5) for j in range(n - 1) if j != i)
-            if sc > best:
-                best, bi = sc, i
-        return bi
+        vis = np.isfinite(self.track_points_in(newest)[0])
+        pos = [inv(f.T_cw)[:3, 3] for f in self.frames] + [inv(newest.T_cw)[:3, 3]]
+        while n + 1 - len(out) > self.s.window_size:
+            rest = [i for i in range(n) if i not in out] + [n]  # kept keyframes and the newest (index n)
+            pick = None
+            for i in rest[:-2]:
+                m = hidx == i
+                if m.sum() == 0 or vis[m].mean() < min_visible:
+                    pick = i
+                    break
+            if pick is None:
+                best = -1.0
+                for i in rest[:-2]:
+                    di = np.linalg.norm(pos[i] - pos[n])
+                    sc = np.sqrt(di) * sum(1.0 / (np.linalg.norm(pos[i] - pos[j]) + 1e-5)
+                                           for j in rest[:-1] if j != i)
+                    if sc > best:
+                        best, pick = sc, i
+            if pick is None:
+                break
+            out.append(pick)
+        return sorted(out)
 
     # ------------------------------------------------------------------ candidates
     def add_candidates(self, frame: Frame, uv: np.ndarray, rho_min=None, rho_max=None):
