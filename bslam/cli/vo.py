@@ -70,9 +70,20 @@ def _run(args) -> int:
     print(describe_sequence(seq))
     res = run_vo(seq, backend=args.backend, settings=settings, out=args.out, resume=not args.force)
     print(res.summary())
-    if "resumed_from" in res.meta:
-        print(f"(result of the same run found in {args.out}; --force runs again)")
     for note in res.meta.get("notes", []):
         print(f"note: {note}")
-    print(f"wrote {args.out}")
+    if res.doubtful.any():
+        print(f"note: {int(res.doubtful.sum())} frame(s) DOUBTFUL (their pose contradicts the neighbouring poses; "
+              f"not in {args.out}, listed in its _frames.csv): {res.meta.get('doubtful', {}).get('frames')}")
+    if "resumed_from" in res.meta:
+        print(f"nothing to do: {args.out} already holds the result of this run (same backend, settings and "
+              "frames); --force runs again")
+    else:
+        print(f"wrote {args.out}")
+    if not res.tracked.any():
+        import sys
+
+        why = res.meta.get("init_failure") or "the backend reported no pose"
+        print(f"warning: no frame tracked: {why}", file=sys.stderr)
+        return 1
     return 0

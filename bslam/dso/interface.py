@@ -32,6 +32,7 @@ __all__ = [
     "place_in_world",
     "complete_by_interpolation",
     "result_from_poses",
+    "flag_doubtful_poses",
 ]
 
 
@@ -42,6 +43,9 @@ class FrameStatus(IntEnum):
     NOT_INITIALISED = 1  #: VO still bootstrapping; no pose
     LOST = 2  #: tracking failed at this frame; no pose (a restart may follow)
     INTERPOLATED = 3  #: pose filled in by interpolation between estimated poses (not a VO output)
+    #: pose estimated, but it failed the consistency check against the VO's own neighbouring poses
+    #: (:func:`flag_doubtful_poses`); kept in ``T_vo_cam`` for inspection, not used (no ``has_pose``)
+    DOUBTFUL = 4
 
 
 @dataclass(eq=False)
@@ -84,7 +88,8 @@ class VOResult:
         if self.segment is None:
             self.segment = np.where(self.has_pose, 0, -1)
         self.segment = np.asarray(self.segment, dtype=np.int64)
-        hp = self.has_pose
+        # a DOUBTFUL frame's pose is kept when the backend gave one (not in saved results: NaN there)
+        hp = self.has_pose | ((self.status == FrameStatus.DOUBTFUL) & np.isfinite(self.T_vo_cam).all(axis=(1, 2)))
         if hp.any():
             geo.validate_poses(self.T_vo_cam[hp], "VOResult.T_vo_cam")
 
@@ -96,6 +101,11 @@ class VOResult:
     @property
     def tracked(self) -> np.ndarray:
         return self.status == FrameStatus.TRACKED
+
+    @property
+    def doubtful(self) -> np.ndarray:
+        """Frames whose estimated pose failed the consistency check (status DOUBTFUL)."""
+        return self.status == FrameStatus.DOUBTFUL
 
     @property
     def tracked_fraction(self) -> float:
@@ -126,7 +136,8 @@ class VOResult:
         c = self.counts()
         tot = self.timings.get("total_s")
         tail = f", {tot:.2f} s" if isinstance(tot, (int, float)) else ""
-        return (f"{self.backend or 'vo'}: {len(self)} frames, {c['TRACKED']} tracked, {c['INTERPOLATED']} interpolated, "
+        return (f"{self.backend or 'vo'}: {len(self)} frames, {c['TRACKED']} tracked, {c['DOUBTFUL']} doubtful, "
+                f"{c['INTERPOLATED']} interpolated, "
                 f"{c['NOT_INITIALISED']} not initialised, {c['LOST']} lost, {c['keyframes']} keyframes, "
                 f"{c['segments']} segment(s){tail}")
 
@@ -332,7 +343,7 @@ def complete_by_interpolation(result: VOResult) -> VOResult:
         if len(idx) < 2:
             continue
         gap = np.arange(idx[0], idx[-1] + 1)
-        gap = gap[~result.has_pose[gap]]
+        gap = gap[~result.has_pose[gap] & (result.status[gap] != FrameStatus.DOUBTFUL)]
         if len(gap) == 0:
             continue
         T[gap] = geo.interpolate_poses(result.t_s[idx], result.T_vo_cam[idx], result.t_s[gap])
@@ -343,6 +354,106 @@ def complete_by_interpolation(result: VOResult) -> VOResult:
     meta["interpolated_frames"] = int(meta.get("interpolated_frames", 0)) + filled
     return VOResult(result.t_s, T, status, result.is_keyframe, dict(result.points_vo), segment,
                     dict(result.timings), result.backend, meta)
+
+
+def _local_deviation(t, p, nb, k) -> tuple[float, float]:
+    """Distance of frame ``k``'s position from a least-squares polynomial in time through its neighbours
+    ``nb`` (quadratic with >= 5 of them, else linear), refitted once without the quarter that fit
+    worst; and the neighbours' median step per frame interval. Returns ``(distance, step)``."""
+    tt = t[nb] - t[k]
+    deg = 2 if len(nb) >= 5 else 1
+    keep = np.ones(len(nb), bool)
+    for _ in range(2 if len(nb) >= 5 else 1):
+        coef, *_ = np.linalg.lstsq(np.vander(tt[keep], deg + 1), p[nb][keep], rcond=None)
+        r = np.linalg.norm(np.vander(tt, deg + 1) @ coef - p[nb], axis=1)
+        keep = r <= np.quantile(r, 0.75)
+    steps = np.linalg.norm(np.diff(p[nb], axis=0), axis=1) / np.maximum(np.diff(t[nb]), 1e-12)
+    return float(np.linalg.norm(p[k] - coef[-1])), float(np.median(steps)) * float(np.median(np.diff(t[nb])))
+
+
+def _doubtful_in_segment(t, p, judged, factor, half_window, floor) -> list[tuple[int, float]]:
+    """Positions (index into ``t``) flagged by :func:`flag_doubtful_poses` in one segment, worst first,
+    with their deviation over the local step."""
+    alive = np.ones(len(t), bool)
+    ratio = np.zeros(len(t))
+    out = []
+
+    def neighbours(j):
+        return np.flatnonzero(alive[:j])[-half_window:], j + 1 + np.flatnonzero(alive[j + 1:])[:half_window]
+
+    def judge(j):
+        left, right = neighbours(j)
+        if not judged[j] or len(left) == 0 or len(right) == 0 or len(left) + len(right) < 3:
+            ratio[j] = 0.0
+            return
+        dev, step = _local_deviation(t, p, np.r_[left, right], j)
+        ratio[j] = dev / max(step, floor)
+
+    for j in range(len(t)):
+        judge(j)
+    while True:
+        j = int(np.argmax(np.where(alive, ratio, 0.0)))
+        if not ratio[j] > factor:
+            return out
+        left, right = neighbours(j)
+        alive[j] = False
+        out.append((j, float(ratio[j])))
+        for i in np.r_[left, right]:
+            judge(int(i))
+
+
+def flag_doubtful_poses(result: VOResult, factor: float = 1.0, half_window: int = 5,
+                        floor: float | None = None) -> VOResult:
+    """Mark TRACKED poses that contradict the VO's own neighbouring poses as DOUBTFUL.
+
+    Per tracking segment, each TRACKED frame's position is compared with a robust polynomial in time
+    through its ``half_window`` nearest trusted neighbours on each side (frames with a pose of the same
+    segment, itself excluded; :func:`_local_deviation`). The frame is DOUBTFUL when
+
+        ``|p_k - p_hat_k| > factor * max(s_k, floor)``
+
+    with ``s_k`` the neighbours' median step per frame interval (the local motion, VO units) and
+    ``floor`` (default: the larger of 1e-3 times the segment's extent and a quarter of its median
+    step) keeping the jitter of a stop or a static camera from counting as an error. A camera moves
+    smoothly at the frame rate: a pose a whole step off the curve its neighbours trace is a gross
+    error of the VO (e.g. a keyframe that slid in the window, and the frames tracked against it),
+    not motion. The worst frame is flagged first and stops being anyone's neighbour, then its
+    neighbours are judged again, until none exceeds the bound (so a run of bad frames does not hide
+    itself). Frames at the ends of a segment (no neighbour on one side) are not judged.
+    ``factor <= 0`` disables the check.
+
+    Returns a new :class:`VOResult`; ``meta['doubtful']`` lists the frames and the check's settings.
+    """
+    if factor <= 0:
+        return result
+    if half_window < 1:
+        raise InputError(f"flag_doubtful_poses: half_window must be >= 1, got {half_window}")
+    status = result.status.copy()
+    flagged = []
+    for seg in np.unique(result.segment[result.tracked]):
+        idx = np.flatnonzero(result.has_pose & (result.segment == seg))
+        if len(idx) < 4:
+            continue
+        t = result.t_s[idx]
+        p = result.T_vo_cam[idx, :3, 3]
+        if floor is not None:
+            fl = float(floor)
+        else:  # a stop within the segment, or a static camera: its jitter is no gross error
+            seg_step = float(np.median(np.linalg.norm(np.diff(p, axis=0), axis=1) / np.maximum(np.diff(t), 1e-12))
+                             * np.median(np.diff(t)))
+            fl = max(1e-3 * float(np.max(np.ptp(p, axis=0))), 0.25 * seg_step)
+        judged = status[idx] == FrameStatus.TRACKED
+        flagged += [(int(idx[j]), r) for j, r in _doubtful_in_segment(t, p, judged, factor, half_window, fl)]
+    flagged.sort()
+    for k, _ in flagged:
+        status[k] = FrameStatus.DOUBTFUL
+    meta = dict(result.meta)
+    meta["doubtful"] = {"frames": [k for k, _ in flagged], "deviation_over_step": [round(r, 3) for _, r in flagged],
+                        "check": f"position more than {factor:g} local step(s) off the robust quadratic through "
+                                 f"{half_window} trusted neighbours on each side", "factor": float(factor),
+                        "half_window": int(half_window)}
+    return VOResult(result.t_s, result.T_vo_cam, status, result.is_keyframe, dict(result.points_vo),
+                    result.segment, dict(result.timings), result.backend, meta)
 
 
 def result_from_poses(frame_t_s, pose_t_s, T_vo_cam, *, keyframes: bool = False, backend: str = "",

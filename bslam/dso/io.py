@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bslam import geometry as geo
 from bslam.dso.interface import FrameStatus, VOResult, register_backend, result_from_poses
 from bslam.errors import FileFormatError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -89,6 +90,12 @@ def save_vo_result(result: VOResult, tum_path, precision: int = 9) -> dict[str, 
         written["points"] = paths["points"]
     atomic_write_text(paths["tum"], tum_text)
     atomic_write_text(paths["frames"], csv_text)
+    rmeta = dict(result.meta)
+    dbt = result.doubtful & np.isfinite(result.T_vo_cam).all(axis=(1, 2))
+    if dbt.any():  # their poses are not in the TUM file (not trusted), but kept here for inspection
+        rmeta["doubtful"] = {**rmeta.get("doubtful", {}), "poses_tum": [
+            [float(v) for v in row] for row in np.column_stack(
+                [result.t_s[dbt], *geo.translation_quat_xyzw_from_poses(result.T_vo_cam[dbt])])]}
     meta = {
         "format": "bslam-vo-result",
         "version": FORMAT_VERSION,
@@ -97,7 +104,7 @@ def save_vo_result(result: VOResult, tum_path, precision: int = 9) -> dict[str, 
         "counts": result.counts(),
         "status_legend": {s.name: int(s) for s in FrameStatus},
         "timings": result.timings,
-        "meta": result.meta,
+        "meta": rmeta,
         "files": files,
         "sha256": sums,
     }
@@ -222,6 +229,14 @@ def _result_from_frames(paths, meta, frame_t_s, points) -> VOResult:
             raise FileFormatError(f"pose timestamps differ from the frame times in {paths['frames'].name}",
                                   paths["tum"])
         T[hp] = tr.T_world_cam
+    rows = (meta.get("meta", {}).get("doubtful") or {}).get("poses_tum") or []
+    if rows:  # DOUBTFUL frames' own poses, matched by time
+        rows = np.asarray(rows, dtype=np.float64)
+        dk = np.flatnonzero(status == FrameStatus.DOUBTFUL)
+        if rows.shape != (len(dk), 8) or np.max(np.abs(rows[:, 0] - t[dk])) > 1e-6:
+            raise FileFormatError(f"meta.doubtful.poses_tum does not match the DOUBTFUL frames of "
+                                  f"{paths['frames'].name}", paths["meta"])
+        T[dk] = geo.poses_from_translation_quat_xyzw(rows[:, 1:4], rows[:, 4:8])
     return VOResult(t, T, status, kf, points, seg, dict(meta.get("timings", {})), str(meta.get("backend", "")),
                     dict(meta.get("meta", {})))
 

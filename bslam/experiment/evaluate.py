@@ -77,7 +77,8 @@ def _vo_metrics(r) -> dict:
     segs, _aligned, placed, has, _sims = _vo_parts(r)
     out = {"backend": vo.backend, "n_frames": int(len(vo.t_s)), "frames_with_pose": int(has.sum()),
            "frames_covered": int(has.sum()), "covered_fraction": float(np.mean(has)) if len(has) else 0.0,
-           "tracked_fraction": vo.tracked_fraction, "segments": len(segs), "restarts": max(len(segs) - 1, 0),
+           "tracked_fraction": vo.tracked_fraction, "doubtful": int(vo.doubtful.sum()),
+           "segments": len(segs), "restarts": max(len(segs) - 1, 0),
            "timings": {k: v for k, v in vo.timings.items() if isinstance(v, (int, float))}}
     if has.sum() < 3:
         out["note"] = "fewer than 3 VO poses: no trajectory metrics"
@@ -262,7 +263,8 @@ def summary_tables(metrics: dict) -> str:
         title += f" turning {metrics['heading_change_deg']:.0f} deg"
     vo = metrics.get("vo", {})
     if "ate" in vo:
-        title += (f"; VO ({vo['backend']}): {100 * vo['tracked_fraction']:.0f}% tracked, "
+        dbt = f"{vo['doubtful']} doubtful (not used), " if vo.get("doubtful") else ""
+        title += (f"; VO ({vo['backend']}): {100 * vo['tracked_fraction']:.0f}% tracked, {dbt}"
                   f"{vo.get('restarts', 0)} restart(s), ATE ({vo['ate']['align']}) RMSE "
                   f"{vo['ate']['trans_m']['rmse']:.3f} m")
     elif vo:

@@ -44,6 +44,7 @@ class Bootstrap:
         self.prev = None
         self.alive = None
         self.n_frames = 0
+        self.why = "no second frame yet"  # why the last frame did not initialise (for the user)
 
     @staticmethod
     def _u8(img):
@@ -70,6 +71,7 @@ class Bootstrap:
         self.n_frames += 1
         idx = np.nonzero(self.alive)[0]
         if len(idx) < 8:
+            self.why = f"{len(idx)} corners left to track from the bootstrap's first frame (too little texture)"
             return None
         lk = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev, g, self.pk[idx], None, **lk)
@@ -83,9 +85,13 @@ class Bootstrap:
         self.prev = g
         idx = np.nonzero(self.alive)[0]
         if len(idx) < self.s.init_min_inliers:
+            self.why = (f"{len(idx)} corners tracked from the bootstrap's first frame, fewer than "
+                        f"init_min_inliers = {self.s.init_min_inliers} (too little texture, or the view changed too fast)")
             return None
         a, b = self.p0[idx].astype(np.float64), self.pk[idx].astype(np.float64)
-        if np.median(np.linalg.norm(a - b, axis=1)) < 1.0:
+        med_px = float(np.median(np.linalg.norm(a - b, axis=1)))
+        if med_px < 1.0:
+            self.why = f"the image barely moves (median corner motion {med_px:.2f} px < 1 px): a static camera"
             return None
         return self._two_view(a, b)
 
@@ -97,13 +103,17 @@ class Bootstrap:
         method = getattr(cv2, "USAC_MAGSAC", cv2.RANSAC)
         E, mask = cv2.findEssentialMat(a, b, K, method=method, prob=0.999, threshold=0.5)
         if E is None or E.shape != (3, 3):
+            self.why = "no essential matrix fits the corner tracks"
             return None
         mask = mask.ravel().astype(bool)
         if mask.sum() < self.s.init_min_inliers:
+            self.why = f"{int(mask.sum())} essential-matrix inliers < init_min_inliers = {self.s.init_min_inliers}"
             return None
         n_in, R, t, mpose = cv2.recoverPose(E, a, b, K, mask=mask.astype(np.uint8).copy())
         inl = mpose.ravel() > 0
         if inl.sum() < self.s.init_min_inliers or inl.sum() < 0.9 * mask.sum():
+            self.why = (f"cheirality: only {int(inl.sum())} of {int(mask.sum())} inliers in front of both cameras "
+                        "(an ambiguous two-view geometry, e.g. a turn with little translation)")
             return None  # cheirality: most RANSAC inliers must lie in front of both cameras
         t = t.ravel()
         Kinv = np.linalg.inv(K)
@@ -115,6 +125,9 @@ class Bootstrap:
         par = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
         med = float(np.median(par))
         if med < self.s.init_min_parallax_deg:
+            self.why = (f"too little parallax: median {med:.2f} deg < init_min_parallax_deg = "
+                        f"{self.s.init_min_parallax_deg} (the camera turns or moves too little; a monocular VO "
+                        "needs translation)")
             return None
         # midpoint triangulation in the first camera: X = s ra, with s from least squares
         # s_a R ra - s_b rb = -t
@@ -128,6 +141,7 @@ class Bootstrap:
         Xb = X @ R.T + t
         front &= Xb[:, 2] > 0
         if front.mean() < 0.9:
+            self.why = f"only {100 * front.mean():.0f} % of the triangulated corners in front of both cameras"
             return None
         rho = 1.0 / z[front]
         scale = float(np.median(rho))  # make the median inverse depth 1

@@ -118,6 +118,9 @@ class DSOSettings:
     ------
     refine_output_poses : in :class:`VOResult`, express each non-keyframe relative to its
         reference keyframe's final (optimised) pose instead of the pose at tracking time.
+    doubtful_factor : in :class:`VOResult`, a TRACKED pose more than this many local steps off the
+        robust curve through its neighbours' poses is reported as DOUBTFUL
+        (:func:`bslam.dso.interface.flag_doubtful_poses`); 0 disables the check.
     """
 
     work_width: int = 0
@@ -166,6 +169,7 @@ class DSOSettings:
     noise_adaptive: bool = True
     noise_reference_rmse: float = 4.0
     refine_output_poses: bool = True
+    doubtful_factor: float = 1.0
 
     @classmethod
     def preset(cls, name: str, **overrides) -> DSOSettings:
@@ -197,6 +201,8 @@ class DSOSettings:
             raise ConfigError(f"brightness must be 'auto', 'free' or 'fixed', got {self.brightness!r}")
         if not self.track_min_contrast >= 0:
             raise ConfigError(f"track_min_contrast must be >= 0, got {self.track_min_contrast}")
+        if not self.doubtful_factor >= 0:
+            raise ConfigError(f"doubtful_factor must be >= 0 (0: no check), got {self.doubtful_factor}")
         for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):
             if getattr(self, k) <= 0:
                 raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")

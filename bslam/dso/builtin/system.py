@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.camera import Camera
-from bslam.dso.interface import FrameStatus, VOResult
+from bslam.dso.interface import FrameStatus, VOResult, flag_doubtful_poses
 from bslam.errors import InputError
 
 from . import kernels as K
@@ -90,6 +90,7 @@ class DSO:
             lv += 1
         self.levels = lv
         self.records: list[dict] = []
+        self.init_why = "no frame yet"  # why the VO has not initialised (yet), for the user
         self.points_vo: dict[int, np.ndarray] = {}
         self.segment = -1
         self._reset_tracking()
@@ -218,6 +219,7 @@ class DSO:
             return
         res = self.boot.add(self._unfiltered)
         self.boot_buf.append((idx, t_s, exposure, img))
+        self.init_why = self.boot.why
         if res is None:
             if self.boot.n_frames > self.s.init_max_frames or self.boot.alive.sum() < self.s.init_min_inliers:
                 self.boot.reset(self._unfiltered)
@@ -250,13 +252,17 @@ class DSO:
         # the seeded intervals are loose; refine on the wide baseline
         n_act = win.activate()
         if n_act < 50:
+            self.init_why = f"the two-view map gave {n_act} direct points (< 50)"
             return False
         win.optimize(2 * s.ba_iters)
         ba = win.last_ba
         if len(win.points) < 50 or not ba or ba["rmse"] > s.track_fail_rmse:
+            self.init_why = (f"the two-view map did not hold in the window optimisation ({len(win.points)} points, "
+                             f"photometric RMSE {ba.get('rmse', float('nan')):.1f} > {s.track_fail_rmse:g})")
             return False
         rho_med = float(np.median(win.points.rho))
         if not (rho_med > 0):
+            self.init_why = "the two-view map has no positive depths"
             return False
         self.segment += 1
         self.window = win
@@ -439,7 +445,14 @@ class DSO:
              "noise_sigma_first_frame": self.noise_sigma0, "n_keyframes": int(kf.sum()),
              "work_size": [self.camera.width, self.camera.height],
              "segments_note": "each segment has its own VO frame (its first keyframe's camera) and scale"}
+        if not (st == FrameStatus.TRACKED).any():
+            m["init_failure"] = self.init_why
+            m.setdefault("notes", []).append(f"the VO never initialised in {n} frames: {self.init_why}")
+        elif self.state == "bootstrap":
+            m.setdefault("notes", []).append(f"tracking was lost and the VO had not initialised again by the last "
+                                             f"frame: {self.init_why}")
         if meta:
             m.update(meta)
-        return VOResult(np.array([r["t_s"] for r in self.records]), T, st, kf, self.keyframe_points(), seg, timings,
-                        "builtin", m)
+        res = VOResult(np.array([r["t_s"] for r in self.records]), T, st, kf, self.keyframe_points(), seg, timings,
+                       "builtin", m)
+        return flag_doubtful_poses(res, self.base_s.doubtful_factor)
