@@ -197,6 +197,21 @@ class Camera:
         sx, sy = w / self.width, h / self.height
         return Camera(w, h, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, self.model, self.distortion)
 
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
+        """Intrinsics of the pixel window ``[x0, x0+width) x [y0, y0+height)`` of this camera's image.
+
+        The same camera (rays, lens coefficients): only the principal point moves, to
+        ``(cx - x0, cy - y0)``. The window must lie inside the image (:class:`InputError` otherwise).
+        """
+        vals = (x0, y0, width, height)
+        if not all(isinstance(v, (int, np.integer)) for v in vals):
+            raise InputError(f"crop window must be whole pixels, got x0={x0!r} y0={y0!r} {width!r}x{height!r}")
+        if x0 < 0 or y0 < 0 or width <= 0 or height <= 0 or x0 + width > self.width or y0 + height > self.height:
+            raise InputError(f"crop window x0={x0} y0={y0} {width}x{height} does not lie inside the "
+                             f"{self.width}x{self.height} image")
+        return Camera(int(width), int(height), self.fx, self.fy, self.cx - int(x0), self.cy - int(y0), self.model,
+                      self.distortion)
+
     def dso_camera_txt(self) -> str:
         """Upstream DSO ``camera.txt`` (absolute pixels, LF line endings).
 

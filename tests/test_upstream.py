@@ -3,8 +3,9 @@
 The stand-in is a small Python script written by the test. Like the real binary it takes
 ``key=value`` flags, reads ``times.txt`` from the parent of ``files=`` and writes ``result.txt`` into
 its CWD; it also checks what upstream DSO is known to need (no trailing slash on ``files=``, as many
-``times.txt`` lines as images, 8-bit grey PNGs, LF-only pinhole ``camera.txt``, mode 0 only with
-``gamma=`` and ``vignette=``), and fails loudly otherwise. ``FAKE_DSO_MODE`` picks a failure.
+``times.txt`` lines as images, 8-bit grey PNGs of camera.txt's input size, LF-only pinhole ``camera.txt``,
+mode 0 only with ``gamma=`` and ``vignette=``), and fails loudly otherwise; an output size whose image
+pyramid has fewer than 3 levels kills it with SIGSEGV, as it does the real binary (1226x370). ``FAKE_DSO_MODE`` picks a failure.
 """
 
 import json
@@ -77,6 +78,23 @@ if b"\r" in cam:
 cl = cam.decode().split("\n")
 if len(cl) != 5 or not cl[0].startswith("Pinhole ") or cl[2] != "none":
     fail("camera.txt is not the 4-line pinhole form")
+w_in, h_in = (int(v) for v in cl[1].split())
+w_out, h_out = (int(v) for v in cl[3].split())
+if (w_in, h_in) != (w_out, h_out):
+    fail("rectification 'none' needs the input and output sizes to match")
+for n, h in zip(names, heads):
+    if (int.from_bytes(h[16:20], "big"), int.from_bytes(h[20:24], "big")) != (w_in, h_in):
+        fail(f"{{n}}: wrong image size (camera.txt says {{w_in}}x{{h_in}})")
+# DSO's pyramid (setGlobalCalib): halve while both sides are even and > 5000 px, at most 6 levels
+lv, w, h = 1, w_out, h_out
+while w % 2 == 0 and h % 2 == 0 and w * h > 5000 and lv < 6:
+    w, h, lv = w // 2, h // 2, lv + 1
+if lv < 3:
+    print("I need higher resolution. I will probably segfault.")
+    sys.stdout.flush()
+    os.kill(os.getpid(), signal.SIGSEGV)
+if lv > 5:
+    fail("assertion failed: coarsestLvl < 5")
 if flags["mode"] == "0":
     for k in ("gamma", "vignette"):
         if not Path(flags.get(k, "/nonexistent")).exists():
@@ -85,7 +103,7 @@ if flags["mode"] == "0":
         fail("pcalib.txt needs 256 values on line 1")
 elif "gamma" in flags or "vignette" in flags:
     fail("gamma=/vignette= given without mode=0")
-Path("args.json").write_text(json.dumps({{"argv": sys.argv, "cwd": os.getcwd()}}))
+Path("args.json").write_text(json.dumps({{"argv": sys.argv, "cwd": os.getcwd(), "camera": cl, "levels": lv}}))
 with open(os.environ.get("FAKE_DSO_CALLS", "calls.txt"), "a") as f:
     f.write("call\n")
 print(f"stand-in DSO: {{len(names)}} images, mode {{flags['mode']}}, preset {{flags['preset']}}")
@@ -122,18 +140,20 @@ def write_stand_in(path: Path) -> Path:
     return path
 
 
-def make_sequence(root: Path, n=14, photometric=False, exposure=True) -> Sequence:
+def make_sequence(root: Path, n=14, photometric=False, exposure=True, size=(160, 128)) -> Sequence:
+    """A small bslam sequence of random frames; 160x128 is about the smallest size upstream DSO takes (3 levels)."""
+    W, H = size
     gt = loop([[0, 0], [6, 0], [6, 4], [0, 4]], speed_mps=2.0, corner_radius_m=1.5, fps=10.0, height_m=1.5)
     gt = gt[10 : 10 + n]
     gt = Trajectory(gt.t_s - gt.t_s[0] + 1.0, gt.T_world_cam, name="gt")
     ex = list(np.linspace(5.0, 9.0, n)) if exposure else None
-    write_sequence_header(root, Camera(32, 24, 24.0, 24.0, 16.0, 12.0), gt, {"test": "upstream"}, exposure_ms=ex)
+    write_sequence_header(root, Camera(W, H, 120.0, 120.0, W / 2, H / 2), gt, {"test": "upstream"}, exposure_ms=ex)
     rng = np.random.default_rng(1)
     for k in range(n):
-        write_frame_png(root / "frames" / f"{k:06d}.png", rng.integers(0, 256, (24, 32, 3), dtype=np.uint8))
+        write_frame_png(root / "frames" / f"{k:06d}.png", rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
     if photometric:
         atomic_write_text(root / "pcalib.txt", " ".join(f"{v:.3f}" for v in np.arange(256) * 1.0) + "\n")
-        write_frame_png(root / "vignette.png", np.full((24, 32), 200, np.uint8))
+        write_frame_png(root / "vignette.png", np.full((H, W), 200, np.uint8))
     return Sequence.open(root)
 
 
@@ -432,3 +452,90 @@ def test_relative_out_gives_dso_absolute_paths_that_exist(seq, tmp_path, monkeyp
         assert (Path(seen["cwd"]) / value).exists(), (key, value)  # as DSO resolves it, from its CWD
     assert Path(paths["calib"]) == tmp_path / "runs" / "x" / "vo_work" / "dataset" / "camera.txt"
     assert int(load_vo_result(tmp_path / "runs" / "x" / "vo.tum").tracked.sum()) == 5
+
+
+# ----------------------------------------------------------------------------- the image size DSO's pyramid takes
+
+@pytest.mark.parametrize("w,h,levels", [(640, 480, 4), (1226, 370, 2), (1216, 368, 5), (1241, 376, 1),
+                                        (752, 480, 5), (1280, 1024, 6), (160, 128, 3), (32, 24, 1)])
+def test_dso_pyramid_levels_follow_dsos_rule(w, h, levels):
+    # halve while both sides are even and the level has > 5000 px, at most 6 levels (DSO's setGlobalCalib)
+    assert up.dso_pyramid_levels(w, h) == levels
+
+
+def test_output_crop_for_any_size():
+    # KITTI's 1226x370 crashed DSO (2 levels); 1216x368 is the window a user verified by hand (5 levels)
+    assert up.dso_output_crop(1226, 370) == (5, 1, 1216, 368)
+    assert up.dso_output_crop(1241, 376) == (4, 4, 1232, 368)
+    for ok in ((640, 480), (752, 480), (424, 320), (160, 128)):  # already taken as they are: left whole
+        assert up.dso_output_crop(*ok) == (0, 0, *ok)
+    assert up.dso_output_crop(1280, 1024)[2:] == (1264, 1024)  # 6 levels would pass the tracker's 5
+    rng = np.random.default_rng(3)
+    sizes = [tuple(int(v) for v in s) for s in rng.integers(160, 2200, size=(400, 2))]
+    sizes += [(w, h) for w in range(160, 200) for h in range(160, 171)]
+    for W, H in sizes:
+        x0, y0, w, h = up.dso_output_crop(W, H)
+        assert up.DSO_MIN_LEVELS <= up.dso_pyramid_levels(w, h) <= up.DSO_MAX_LEVELS, (W, H, w, h)
+        assert 0 <= W - w < 32 and 0 <= H - h < 32 and (x0, y0) == ((W - w) // 2, (H - h) // 2), (W, H)
+        if up.DSO_MIN_LEVELS <= up.dso_pyramid_levels(W, H) <= up.DSO_MAX_LEVELS:
+            assert up.dso_pyramid_levels(w, h) >= up.dso_pyramid_levels(W, H)  # never fewer levels than given
+    for tiny in ((32, 24), (140, 140), (100, 180)):
+        with pytest.raises(InputError, match="too small for upstream DSO"):
+            up.dso_output_crop(*tiny)
+
+
+def test_dso_dataset_crop_keeps_the_pixels_and_moves_the_principal_point(tmp_path):
+    seq = make_sequence(tmp_path / "s", n=3, photometric=True, size=(170, 134))
+    crop = up.dso_output_crop(170, 134)
+    assert crop == (1, 1, 168, 132)
+    ds = write_dso_dataset(seq, tmp_path / "d", crop=crop)
+    from bslam.sequence import read_png
+
+    for k in range(3):
+        full = read_png(seq.frame_path(k), gray=True)
+        assert np.array_equal(read_png(ds.images / f"{ds.names[k]}.png"), full[1:133, 1:169])
+    lines = ds.camera.read_text().split("\n")
+    fx, fy, cx, cy = (float(v) for v in lines[0].split()[1:5])
+    assert (fx, fy) == (120.0, 120.0)
+    assert cx == pytest.approx(85.0 - 1 - 0.5) and cy == pytest.approx(67.0 - 1 - 0.5)  # DSO: pixel centre at 0
+    assert lines[1] == lines[3] == "168 132" and lines[2] == "none"
+    assert read_png(ds.vignette).shape == (132, 168) and ds.crop == crop
+    # the same folder exported again without the crop: every frame rewritten, none of the cropped ones reused
+    ds2 = write_dso_dataset(seq, tmp_path / "d")
+    assert read_png(ds2.images / f"{ds2.names[0]}.png").shape == (134, 170) and ds2.crop is None
+    assert ds2.camera.read_text().split("\n")[1] == "170 134"
+    with pytest.raises(InputError, match="does not lie inside"):
+        write_dso_dataset(seq, tmp_path / "d3", crop=(4, 0, 168, 132))
+    assert not (tmp_path / "d3").exists()
+
+
+def test_run_upstream_hands_dso_a_size_its_pyramid_takes(tmp_path, monkeypatch, fake):
+    # 170x134 halves once (85 is odd): 2 levels, the real binary (and the stand-in) die with SIGSEGV
+    seq = make_sequence(tmp_path / "s", size=(170, 134))
+    T = use_truth(monkeypatch, seq, tmp_path)
+    r = up.run_upstream(seq, dso_bin=fake, work_dir=tmp_path / "w")
+    seen = json.loads((tmp_path / "w" / "run" / "args.json").read_text())
+    assert seen["camera"][1] == "168 132" and seen["levels"] == 3
+    assert r.meta["dso_input_window"] == [1, 1, 168, 132] and r.meta["dso_pyramid_levels"] == 3
+    assert list(np.flatnonzero(r.tracked)) == [3, 5, 6, 8, 10]
+    np.testing.assert_allclose(r.T_vo_cam[[3, 5, 6, 8, 10]], T, atol=1e-9)  # a crop is the same camera
+    with pytest.raises(InputError, match="too small"):
+        up.run_upstream(make_sequence(tmp_path / "tiny", n=3, size=(64, 48)), dso_bin=fake, work_dir=tmp_path / "w2")
+    assert not (tmp_path / "w2").exists()
+
+
+def test_cli_upstream_on_the_kitti_layout(tmp_path, monkeypatch, fake, capsys):
+    from bslam.dso.export import write_kitti
+
+    seq = make_sequence(tmp_path / "s", size=(250, 170))  # KITTI-like: an odd half-width
+    write_kitti(seq, tmp_path / "kitti", name="06")
+    use_truth(monkeypatch, seq, tmp_path)
+    out = tmp_path / "res" / "vo.tum"
+    rc = cli_main(["vo", str(tmp_path / "kitti"), "--backend", "upstream", "--dso-bin", str(fake), "--out", str(out),
+                   "--timeout", "60"])
+    assert rc == 0, capsys.readouterr().err
+    back = load_vo_result(out)
+    assert list(np.flatnonzero(back.tracked)) == [3, 5, 6, 8, 10] and back.meta["dso_input_window"] == [1, 1, 248, 168]
+    # the folder itself, as bslam's own readers take it
+    r = up.run_upstream(tmp_path / "kitti" / "sequences" / "06", dso_bin=fake, work_dir=tmp_path / "w")
+    assert list(np.flatnonzero(r.tracked)) == [3, 5, 6, 8, 10]

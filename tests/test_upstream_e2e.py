@@ -120,7 +120,7 @@ def test_e2e_pipeline_with_stand_in(tmp_path, monkeypatch):
     sys.path.insert(0, str(Path(__file__).parent))
     from test_upstream import use_truth, write_stand_in
 
-    seq = render_box_sequence(tmp_path / "seq", n=30, width=64, height=48, ss=2)
+    seq = render_box_sequence(tmp_path / "seq", n=30, width=160, height=128, ss=2)  # DSO takes >= ~160x128
     img = seq.load_frame(0)
     assert img.std() > 15  # textured, not flat
     frames = list(range(4, 24, 2))

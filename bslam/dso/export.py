@@ -83,17 +83,22 @@ def _as_sequence(seq) -> Sequence:
 
 # ----------------------------------------------------------------------------- images
 
-def _png_is_gray8(path: Path) -> bool:
-    """True if the PNG's header says 8-bit greyscale (colour type 0, bit depth 8)."""
+def _png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """``(width, height, bit depth, colour type)`` from a PNG's IHDR, ``None`` if it is no readable PNG."""
     try:
         with open(path, "rb") as f:
             head = f.read(26)
     except OSError:
-        return False
+        return None
     if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        return False
-    depth, colour = struct.unpack(">BB", head[24:26])
-    return depth == 8 and colour == 0
+        return None
+    return struct.unpack(">IIBB", head[16:26])
+
+
+def _png_is_gray8(path: Path) -> bool:
+    """True if the PNG's header says 8-bit greyscale (colour type 0, bit depth 8)."""
+    h = _png_header(path)
+    return h is not None and h[2] == 8 and h[3] == 0
 
 
 def _gray8(img: np.ndarray) -> np.ndarray:
@@ -107,26 +112,37 @@ def _gray8(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def _up_to_date(dst: Path, src: Path) -> bool:
+def _up_to_date(dst: Path, src: Path, size: tuple[int, int] | None = None) -> bool:
+    """``dst`` exists, is not older than ``src`` and (``size`` given) is a PNG of that ``(width, height)``:
+    an export of another crop (or none) in the same folder is rewritten, never reused."""
     try:
         d = dst.stat()
     except FileNotFoundError:
         return False
-    return d.st_size > 0 and d.st_mtime_ns >= src.stat().st_mtime_ns
+    if not (d.st_size > 0 and d.st_mtime_ns >= src.stat().st_mtime_ns):
+        return False
+    if size is not None:
+        h = _png_header(dst)
+        return h is not None and (h[0], h[1]) == tuple(size)
+    return True
 
 
-def _export_frame_bytes(seq: Sequence, k: int) -> bytes:
-    """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is).
+def _export_frame_bytes(seq: Sequence, k: int, crop: tuple[int, int, int, int] | None = None) -> bytes:
+    """PNG bytes of frame ``k`` as 8-bit grey (the file itself when it already is and ``crop`` is ``None``).
 
     The frame is decoded first, as ``bslam vo`` reads it: a truncated or corrupt PNG, or one of another
     size than ``camera.json``, raises :class:`FileFormatError` naming the file instead of being copied.
+    ``crop = (x0, y0, width, height)`` keeps only that pixel window.
     """
     src = seq.frame_path(k)
     img = seq.load_frame(k, gray=False)
-    if seq.frames_as_stored and _png_is_gray8(src):  # (a dataset reader may undistort the stored file)
+    if crop is None and seq.frames_as_stored and _png_is_gray8(src):  # (a dataset reader may undistort the file)
         return src.read_bytes()
     import cv2
 
+    if crop is not None:
+        x0, y0, w, h = crop
+        img = img[y0:y0 + h, x0:x0 + w]
     img = _gray8(img)
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
@@ -134,8 +150,10 @@ def _export_frame_bytes(seq: Sequence, k: int) -> bytes:
     return buf.tobytes()
 
 
-def _write_image_folder(seq: Sequence, folder: Path, names: list[str]) -> Path:
-    """Frames as ``folder/<name>.png`` (8-bit grey). Removes stale ``.png`` files DSO would also read."""
+def _write_image_folder(seq: Sequence, folder: Path, names: list[str],
+                        crop: tuple[int, int, int, int] | None = None) -> Path:
+    """Frames as ``folder/<name>.png`` (8-bit grey; only the ``crop`` window when given). Removes stale ``.png``
+    files DSO would also read."""
     folder.mkdir(parents=True, exist_ok=True)
     wanted = {f"{n}.png" for n in names}
     for entry in folder.iterdir():
@@ -146,23 +164,25 @@ def _write_image_folder(seq: Sequence, folder: Path, names: list[str]) -> Path:
         else:
             raise InputError(f"{folder}: unexpected entry {entry.name!r}; the image folder must hold only "
                              "the exported frames (readers take every entry)")
+    size = (crop[2], crop[3]) if crop is not None else (seq.camera.width, seq.camera.height)
     for k, n in enumerate(names):
         dst = folder / f"{n}.png"
-        if _up_to_date(dst, seq.frame_path(k)):
+        if _up_to_date(dst, seq.frame_path(k), size):
             continue
         if not seq.frame_path(k).exists():
             raise FileFormatError("frame missing (incomplete render)", seq.frame_path(k))
-        atomic_write_bytes(dst, _export_frame_bytes(seq, k))
+        atomic_write_bytes(dst, _export_frame_bytes(seq, k, crop))
     return folder
 
 
-def _write_image_zip(seq: Sequence, zip_path: Path, names: list[str]) -> Path:
+def _write_image_zip(seq: Sequence, zip_path: Path, names: list[str],
+                     crop: tuple[int, int, int, int] | None = None) -> Path:
     """All frames as ``<name>.png`` members of an uncompressed zip (PNG is compressed already)."""
     with atomic_output(zip_path) as tmp:  # fsync, plain file mode, rename; removed on failure
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
             for k, n in enumerate(names):
                 info = zipfile.ZipInfo(f"{n}.png", date_time=(1980, 1, 1, 0, 0, 0))  # fixed date: same bytes
-                z.writestr(info, _export_frame_bytes(seq, k))
+                z.writestr(info, _export_frame_bytes(seq, k, crop))
     return zip_path
 
 
@@ -242,6 +262,7 @@ class DsoDataset:
     n_frames: int
     names: tuple[str, ...]
     has_exposure: bool
+    crop: tuple[int, int, int, int] | None = None  # (x0, y0, width, height) of the frames written, None: whole
 
     @property
     def photometric(self) -> bool:
@@ -252,7 +273,8 @@ class DsoDataset:
         return str(self.images).rstrip("/")
 
 
-def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | None = None) -> DsoDataset:
+def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | None = None,
+                      crop: tuple[int, int, int, int] | None = None) -> DsoDataset:
     """Write the DSO dataset layout of a sequence (see the module docstring).
 
     Parameters
@@ -262,12 +284,24 @@ def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | 
     images : ``'folder'`` (``OUT/images/``) or ``'zip'`` (``OUT/images.zip``)
     photometric : write ``pcalib.txt`` + ``vignette.png``. ``None``: when the sequence has both;
         ``True``: the sequence must have both (else :class:`InputError`); ``False``: never.
+    crop : ``(x0, y0, width, height)`` [px]: write only this pixel window of every frame (and of the
+        vignette), with ``camera.txt`` of :meth:`Camera.cropped` (principal point moved by ``-x0, -y0``;
+        the camera's poses are unchanged). ``None``: whole frames. A window outside the image raises
+        :class:`InputError` before anything is written.
     """
     seq = _as_sequence(seq)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if images not in ("folder", "zip"):
         raise InputError(f"images must be 'folder' or 'zip', got {images!r}")
+    camera = seq.camera
+    if crop is not None:
+        crop = tuple(int(v) if isinstance(v, (int, np.integer)) else v for v in crop)
+        if len(crop) != 4:
+            raise InputError(f"crop must be (x0, y0, width, height), got {crop!r}")
+        camera = seq.camera.cropped(*crop)
+        if crop == (0, 0, seq.camera.width, seq.camera.height):
+            crop = None
+    out.mkdir(parents=True, exist_ok=True)
     names = _names(len(seq))
     have_photo = seq.pcalib_path is not None and seq.vignette_path is not None
     if photometric is True and not have_photo:
@@ -275,31 +309,38 @@ def write_dso_dataset(seq, out_dir, images: str = "folder", photometric: bool | 
         raise InputError(f"{seq.root}: photometric calibration requested but {' and '.join(missing)} missing")
     use_photo = have_photo if photometric is None else bool(photometric)
     if images == "folder":
-        img_path = _write_image_folder(seq, out / "images", names)
+        img_path = _write_image_folder(seq, out / "images", names, crop)
         if (out / "images.zip").exists():
             (out / "images.zip").unlink()
     else:
-        img_path = _write_image_zip(seq, out / "images.zip", names)
-    cam_path = atomic_write_text(out / "camera.txt", dso_camera_txt(seq.camera))
+        img_path = _write_image_zip(seq, out / "images.zip", names, crop)
+    cam_path = atomic_write_text(out / "camera.txt", dso_camera_txt(camera))
     times_path = write_times(out / "times.txt", seq.t_s, seq.exposure_ms, ids=names)
     pc = vg = None
     if use_photo:
         pc = atomic_write_text(out / "pcalib.txt", format_pcalib(read_pcalib(seq.pcalib_path)))
-        if seq.frames_as_stored:
+        if seq.frames_as_stored and crop is None:
             check_vignette(seq.vignette_path, seq.camera)
             vg = atomic_write_bytes(out / "vignette.png", seq.vignette_path.read_bytes())
+        elif seq.frames_as_stored:  # the same window as the frames
+            check_vignette(seq.vignette_path, seq.camera)
+            x0, y0, w, h = crop
+            vg = write_frame_png(out / "vignette.png", read_png(seq.vignette_path, gray=False)[y0:y0 + h, x0:x0 + w])
         else:  # frames undistorted by bslam.datasets: the vignette moved onto their grid like them (16-bit)
             v = read_png(seq.vignette_path, gray=False)
             if v.ndim != 2 or v.shape[::-1] != seq.stored_size or not v.max() > 0:
                 raise FileFormatError(f"vignette must be a non-zero single-channel image of the stored size "
                                       f"{seq.stored_size}, got {v.shape[::-1]}", seq.vignette_path)
             r = np.clip(seq.rectify(v.astype(np.float64)) / float(v.max()), 0.0, 1.0)
+            if crop is not None:
+                r = r[crop[1]:crop[1] + crop[3], crop[0]:crop[0] + crop[2]]
             vg = write_frame_png(out / "vignette.png", np.round(r * 65535).astype(np.uint16))
     else:
         for stale in ("pcalib.txt", "vignette.png"):
             if (out / stale).exists():
                 (out / stale).unlink()
-    return DsoDataset(out, img_path, cam_path, times_path, pc, vg, len(seq), tuple(names), seq.exposure_ms is not None)
+    return DsoDataset(out, img_path, cam_path, times_path, pc, vg, len(seq), tuple(names), seq.exposure_ms is not None,
+                      crop)
 
 
 def write_tum_ground_truth(seq, path) -> Path | None:

@@ -14,6 +14,17 @@ Steps (:func:`run_upstream`):
    the VO frame of :class:`~bslam.dso.interface.VOResult`) and map each pose to the frame with the
    nearest timestamp.
 
+Image size. DSO builds its image pyramid by halving the image while both sides are even and the
+level has more than 5000 pixels, up to 6 levels (``setGlobalCalib`` in its ``util/globalCalib.cpp``).
+With fewer than 3 levels it warns "I will probably segfault" and does (its pixel selector reads
+levels 1 and 2): KITTI's 1226x370 halves once (613 is odd) and crashes at once. With 6 levels its
+coarse tracker starts at level 5, past the 5 per-level entries its residual vectors hold (an
+``assert(coarsestLvl < 5)`` in a default build). So the adapter hands DSO a centred pixel crop of each
+frame whose pyramid has 3 to 5 levels (:func:`dso_output_crop`: the most levels, then the most pixels;
+at most 31 px less per side), with the principal point moved by the crop offset
+(:meth:`~bslam.camera.Camera.cropped`): the same camera, so its poses need no change. Images too small
+for 3 levels raise :class:`~bslam.errors.InputError` before anything runs.
+
 Upstream DSO writes only *marginalised keyframes*: no non-keyframes, none of the last 5-7
 keyframes still in its window, nothing before initialisation, and after a reset only the last
 attempt. Frames without a pose are NOT_INITIALISED (before the first reported keyframe) or LOST
@@ -39,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from bslam import geometry as geo
+from bslam.datasets import open_sequence
 from bslam.dso.export import DsoDataset, write_dso_dataset
 from bslam.dso.interface import VOResult, complete_by_interpolation, register_backend, result_from_poses
 from bslam.errors import ExternalToolError, FileFormatError, InputError, VOError
@@ -51,6 +63,8 @@ __all__ = [
     "DSO_BIN_NAME",
     "UPSTREAM_NOTE",
     "find_dso_binary",
+    "dso_pyramid_levels",
+    "dso_output_crop",
     "dso_command",
     "ProcessOutcome",
     "run_process",
@@ -98,6 +112,56 @@ def find_dso_binary(dso_bin=None) -> Path:
         raise ExternalToolError(f"upstream DSO binary {DSO_BIN_NAME!r} not found (no dso_bin setting, "
                                 f"${DSO_BIN_ENV} unset, not on PATH); {_HOW_TO}")
     return Path(found).resolve()
+
+
+#: DSO's ``PYR_LEVELS`` (its ``util/settings.h``)
+DSO_PYR_LEVELS = 6
+#: the fewest levels DSO runs with (its pixel selector reads levels 1 and 2), the most its tracker takes
+DSO_MIN_LEVELS, DSO_MAX_LEVELS = 3, 5
+
+
+def dso_pyramid_levels(width: int, height: int) -> int:
+    """Levels of upstream DSO's image pyramid for a ``width x height`` output image.
+
+    DSO halves the image while both sides are even and the current level has more than 5000 pixels,
+    up to :data:`DSO_PYR_LEVELS` levels (level 0 is the image itself).
+    """
+    w, h, n = int(width), int(height), 1
+    while w % 2 == 0 and h % 2 == 0 and w * h > 5000 and n < DSO_PYR_LEVELS:
+        w //= 2
+        h //= 2
+        n += 1
+    return n
+
+
+def dso_output_crop(width: int, height: int) -> tuple[int, int, int, int]:
+    """The centred pixel window ``(x0, y0, w, h)`` of a ``width x height`` image that upstream DSO takes.
+
+    Among windows at most 31 px smaller per side, those whose pyramid (:func:`dso_pyramid_levels`) has
+    :data:`DSO_MIN_LEVELS` to :data:`DSO_MAX_LEVELS` levels qualify; the one with the most levels, then
+    the most pixels, then the most even trim is chosen (``x0 = (width - w) // 2``, same for ``y0``). An
+    accepted size comes back whole: 640x480 -> (0, 0, 640, 480); KITTI's 1226x370 -> (5, 1, 1216, 368).
+    Raises :class:`InputError` when no window qualifies (images of about 20000 pixels or fewer).
+    """
+    W, H = int(width), int(height)
+    if W <= 0 or H <= 0:
+        raise InputError(f"image size must be positive, got {width}x{height}")
+    best = None
+    for dh in range(min(32, H)):
+        for dw in range(min(32, W)):
+            w, h = W - dw, H - dh
+            levels = dso_pyramid_levels(w, h)
+            if not DSO_MIN_LEVELS <= levels <= DSO_MAX_LEVELS:
+                continue
+            key = (levels, w * h, -abs(dw - dh))
+            if best is None or key > best[0]:
+                best = (key, w, h)
+    if best is None:
+        raise InputError(f"images of {W}x{H} px are too small for upstream DSO: its image pyramid needs at least "
+                         f"{DSO_MIN_LEVELS} levels (sides halved while even and above 5000 px per level; it "
+                         f"crashes otherwise), i.e. about 20000 px or more")
+    _, w, h = best
+    return (W - w) // 2, (H - h) // 2, w, h
 
 
 def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | None = None, quiet: bool = True,
@@ -256,7 +320,8 @@ def parse_dso_result(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _as_sequence(seq) -> Sequence:
-    return seq if isinstance(seq, Sequence) else Sequence.open(seq)
+    # a folder in any layout bslam reads (its own, TUM-mono, EuRoC, KITTI), as `bslam vo` opens it
+    return seq if isinstance(seq, Sequence) else open_sequence(seq)
 
 
 def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = None, photometric: bool | None = None,
@@ -284,11 +349,13 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
     Returns
     -------
     :class:`VOResult` over all frames of the sequence; ``meta`` records the command, mode, preset,
-    notes, log path and origin frame; ``timings`` export_s, dso_wall_s, parse_s, total_s,
-    per_frame_ms.
+    notes, log path, origin frame and the pixel window DSO was given (``dso_input_window``,
+    :func:`dso_output_crop`); ``timings`` export_s, dso_wall_s, parse_s, total_s, per_frame_ms.
+    Raises :class:`InputError` for frames too small for DSO's pyramid, before anything is written.
     """
     t_start = time.perf_counter()
     seq = _as_sequence(sequence)
+    crop = dso_output_crop(seq.camera.width, seq.camera.height)  # InputError for too small images, before any work
     binary = find_dso_binary(dso_bin)
     own_tmp = work_dir is None
     work = Path(tempfile.mkdtemp(prefix="bslam_dso_")) if own_tmp else Path(work_dir)
@@ -300,7 +367,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
         timeout_s = 120.0 + 2.0 * len(seq)
     try:
         t0 = time.perf_counter()
-        ds = write_dso_dataset(seq, work / "dataset", images=images, photometric=photometric)
+        ds = write_dso_dataset(seq, work / "dataset", images=images, photometric=photometric, crop=crop)
         export_s = time.perf_counter() - t0
         cmd = dso_command(binary, ds, preset=preset, mode=mode, quiet=quiet, nomt=nomt, start=start, end=end,
                           extra=extra_args)
@@ -334,6 +401,8 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
             "photometric": ds.photometric,
             "exposure_times": ds.has_exposure,
             "origin_frame": k0,
+            "dso_input_window": list(crop),  # x0, y0, width, height of the frames DSO was given [px]
+            "dso_pyramid_levels": dso_pyramid_levels(crop[2], crop[3]),
             "keyframes_reported": int(len(t_pose)),
             "poses_are": "marginalised keyframes only",
             "notes": notes,
