@@ -35,6 +35,21 @@ number of resets), ``tracked %`` (upstream: frames with a reported pose - it rep
 frames whatever the render setting; whether its reset check (photometric RMSE > 9 at the fourth keyframe) throws
 that map away is close to a coin flip there (see the README, "Rendering").
 
+Real data (issue 27): ``--real PATH`` (repeatable) or ``BSLAM_VO_REAL=PATH1:PATH2`` (``os.pathsep``-separated)
+names real sequences in any layout ``bslam vo`` reads (KITTI odometry ``sequences/<name>/`` with
+``poses/<name>.txt``, EuRoC ``mav0/``, TUM-mono, bslam's own) with ground truth; keep the data outside the
+repository (KITTI is CC BY-NC-SA 3.0). Per sequence, the built-in VO (preset ``default``) and, with
+``BSLAM_DSO_BIN`` set, upstream DSO (preset 0, mode 1) on the same frames: ``frames``, ``tracked %``
+(upstream: frames it reports, i.e. its marginalised keyframes), ``doubt`` (frames with status DOUBTFUL, where
+the VO has that status; ``-`` otherwise), ``restarts`` (built-in: segments - 1; upstream: its "INITIALIZATINO
+FAILED" resets), ``ATE m`` / ``ATE %`` (RMSE over every frame with a pose, DOUBTFUL ones left out, after a Sim(3) alignment
+per segment, in % of the ground-truth path length of those frames), ``max err m`` (the largest position error of a
+TRACKED frame after that alignment), ``fps`` (frames / wall-clock seconds of the VO run). Where upstream
+reported poses, a third row ``builtin@upKF`` gives the built-in VO's figures on just the frames upstream
+reported. Targets (issue 27, driving): ATE <= upstream's on the same frames (<= 0.4 % where unknown), no
+TRACKED frame more than 2 m off, fps >= upstream's. Without real paths the section is skipped with a note.
+``--real-only`` skips the synthetic tables.
+
 A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
 benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
 exit status is 1. Scratch folders (upstream's exported dataset and log per run) live in one temporary
@@ -55,17 +70,27 @@ from pathlib import Path
 import numpy as np
 
 
-def _metrics(res, gt_T) -> dict:
+def _metrics(res, gt_T, mask=None) -> dict:
+    """Tracking and accuracy figures of a VO result against ground truth ``gt_T`` (N,4,4) (see the module
+    docstring); ``mask`` (N,) bool restricts them to those frames."""
     from bslam.geometry import umeyama
 
-    m = res.has_pose
+    from bslam.dso.interface import FrameStatus
+
+    m = np.isfinite(res.T_vo_cam[:, :3, 3]).all(axis=1)  # every frame with a pose the VO vouches for:
+    doubtful = FrameStatus.__members__.get("DOUBTFUL")  # (a VO with that status says not to use those)
+    if doubtful is not None:
+        m = m & (res.status != doubtful)
+    if mask is not None:
+        m = m & mask
     out = {"frames": len(res.t_s), "tracked": 100.0 * float(np.mean(res.tracked)), "segments": 0,
-           "ate_m": float("nan"), "ate_pct": float("nan"), "drift_pct": float("nan")}
+           "ate_m": float("nan"), "ate_pct": float("nan"), "drift_pct": float("nan"), "max_err_m": float("nan"),
+           "posed": int(m.sum())}
     if m.sum() < 3:
         return out
     segs = sorted(set(res.segment[m].tolist()))
     out["segments"] = len(segs)
-    err2 = []
+    err2, tracked = [], []
     for sg in segs:
         ms = m & (res.segment == sg)
         if ms.sum() < 3:
@@ -73,11 +98,17 @@ def _metrics(res, gt_T) -> dict:
         p, g = res.T_vo_cam[ms, :3, 3], gt_T[ms, :3, 3]
         sim = umeyama(p, g, with_scale=True)
         err2.append(np.sum((sim.apply_points(p) - g) ** 2, axis=1))
+        tracked.append(res.tracked[ms])
+    if not err2:
+        return out
     e = np.concatenate(err2)
+    et = e[np.concatenate(tracked)]
     gp = gt_T[m, :3, 3]
     length = float(np.sum(np.linalg.norm(np.diff(gp, axis=0), axis=1)))
     out["ate_m"] = float(np.sqrt(np.mean(e)))
     out["ate_pct"] = 100.0 * out["ate_m"] / max(length, 1e-9)
+    out["length_m"] = length
+    out["max_err_m"] = float(np.sqrt(et.max())) if len(et) else float("nan")
     # scale drift within the largest segment
     sg = max(segs, key=lambda s_: int(np.sum(m & (res.segment == s_))))
     idx = np.nonzero(m & (res.segment == sg))[0]
@@ -125,7 +156,12 @@ def main(argv=None) -> int:
     ap.add_argument("--settings-sequence", action="append", default=[], metavar="SETTING=DIR",
                     help="render-settings table: use this existing render of issue 21's sequence for SETTING")
     ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
+    ap.add_argument("--real", action="append", default=[], metavar="PATH",
+                    help="real sequence with ground truth (KITTI/EuRoC/TUM-mono/bslam layout; repeatable; also "
+                         "$BSLAM_VO_REAL, os.pathsep-separated)")
+    ap.add_argument("--real-only", action="store_true", help="only the real-data table (no rendering)")
     args = ap.parse_args(argv)
+    args.real = list(args.real) + [p for p in os.environ.get("BSLAM_VO_REAL", "").split(os.pathsep) if p]
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
         if getattr(args, k) is None:
             setattr(args, k, quick if args.quick else full)
@@ -141,6 +177,110 @@ def main(argv=None) -> int:
 
 
 def _run(args, scratch: Path) -> int:
+    rc = 0 if args.real_only else _run_synthetic(args, scratch)
+    failed = _real_table(args, scratch)
+    if failed:
+        print(f"{len(failed)} real-data run(s) FAILED (rows above); exit status 1")
+    return 1 if rc or failed else 0
+
+
+def _upstream_resets(res, work: Path) -> int:
+    """How often upstream DSO threw its map away ("INITIALIZATINO FAILED" in its log); -1 without a log."""
+    log = Path(res.meta.get("log") or work / "dso.log")
+    return log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else -1
+
+
+def _real_table(args, scratch: Path) -> list:
+    """The real-data table (issue 27); prints it (or why it is skipped) and returns the failed rows."""
+    if not args.real:
+        print("real-data section skipped: no sequence given (--real PATH or BSLAM_VO_REAL=PATH[:PATH...]; e.g. a "
+              "KITTI odometry clip sequences/<name>/ with poses/<name>.txt, kept outside the repository)")
+        return []
+    from bslam.datasets import open_sequence
+    from bslam.dso.builtin import run_builtin
+    from bslam.dso.interface import FrameStatus, backend_names, get_backend
+    from bslam.errors import VOError
+
+    upstream = get_backend("upstream") if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names() else None
+    doubtful = FrameStatus.__members__.get("DOUBTFUL")
+    rows, seqs = [], []
+    for path in args.real:
+        name = Path(path).name or str(path)
+        try:
+            seq = open_sequence(path)
+            if seq.ground_truth is None:
+                raise ValueError(f"{path}: no ground truth found (the table needs it)")
+            seqs.append((name, seq))
+        except Exception as e:
+            rows.append(_failed_row(name, "open", e))
+    if seqs:  # numba kernels compiled (or loaded) once, outside the timings
+        try:
+            run_builtin(seqs[0][1], preset="fast", max_frames=15)
+        except Exception as e:
+            print(f"[vo bench] warm-up run failed: {e}", file=sys.stderr, flush=True)
+    for name, seq in seqs:
+        gt = seq.ground_truth.T_world_cam
+        label = f"{name} ({seq.camera.width}x{seq.camera.height})"
+        bres = None
+        try:
+            t0 = time.perf_counter()
+            bres = run_builtin(seq, preset="default")
+            wall = time.perf_counter() - t0
+            m = _metrics(bres, gt)
+            n_doubt = int(np.sum(bres.status == doubtful)) if doubtful is not None else None
+            rows.append({**m, "world": label, "backend": "builtin/default", "fps": len(seq) / wall,
+                         "restarts": max(m["segments"] - 1, 0), "doubtful": n_doubt})
+        except Exception as e:
+            print(f"[vo bench] {name} builtin failed: {e}", file=sys.stderr, flush=True)
+            rows.append(_failed_row(label, "builtin/default", e))
+        if upstream is None:
+            continue
+        work = scratch / f"real_{name}_upstream0"
+        try:
+            ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
+            um = _metrics(ures, gt)
+            wall = ures.timings.get("dso_wall_s", float("nan"))
+            win = ures.meta.get("dso_input_window")
+            rows.append({**um, "world": label, "backend": "upstream/0", "fps": len(seq) / wall,
+                         "restarts": _upstream_resets(ures, work), "doubtful": None,
+                         "note": f"DSO given {win[2]}x{win[3]} at ({win[0]}, {win[1]})" if win else ""})
+            if bres is not None and um["posed"] >= 3:
+                bm = _metrics(bres, gt, mask=np.isfinite(ures.T_vo_cam[:, 0, 3]))
+                rows.append({**bm, "world": label, "backend": "builtin@upKF", "fps": float("nan"),
+                             "restarts": max(bm["segments"] - 1, 0), "doubtful": None})
+        except Exception as e:
+            print(f"[vo bench] {name} upstream failed: {' '.join(str(e).split())[:300]}", file=sys.stderr, flush=True)
+            row = _failed_row(label, "upstream/0", e)
+            log = work / "dso.log"
+            resets = log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else 0
+            if isinstance(e, VOError) and "result is empty" in str(e):  # DSO ran and reported nothing: a figure
+                row["error"] = (f"no pose reported: did not initialise ({resets} 'INITIALIZATINO FAILED' resets "
+                                "in its log)")
+                row["no_init"] = True
+            rows.append(row)
+        if not args.keep_scratch:
+            shutil.rmtree(work, ignore_errors=True)
+    hdr = (f"{'sequence':<28} {'backend':<16} {'frames':>6} {'tracked%':>8} {'doubt':>5} {'restarts':>8} "
+           f"{'ATE m':>8} {'ATE %':>7} {'max err m':>9} {'fps':>6}")
+    print(f"real data (issue 27): built-in VO (default preset){' and upstream DSO (preset 0, mode 1)' if upstream else ''}"
+          f"{'' if upstream else '; upstream skipped: BSLAM_DSO_BIN not set'}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        if "error" in r:
+            print(f"{r['world']:<28} {r['backend']:<16} {'' if r.get('no_init') else 'FAILED: '}{r['error'][:220]}")
+            continue
+        dv = "-" if r.get("doubtful") is None else str(r["doubtful"])
+        print(f"{r['world']:<28} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {dv:>5} {r['restarts']:>8d} "
+              f"{r['ate_m']:>8.3f} {r['ate_pct']:>7.3f} {r['max_err_m']:>9.3f} {r['fps']:>6.1f}"
+              f"{'  ' + r['note'] if r.get('note') else ''}")
+    for r in rows:
+        if "length_m" in r and r["backend"] == "builtin/default":
+            print(f"{r['world']}: ground-truth path {r['length_m']:.1f} m over the frames with a built-in pose")
+    return [r for r in rows if "error" in r and not r.get("no_init")]
+
+
+def _run_synthetic(args, scratch: Path) -> int:
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import backend_names, get_backend
     from bslam.sequence import Sequence

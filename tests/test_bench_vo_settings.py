@@ -30,3 +30,66 @@ def test_settings_sequence_lane_prefix(vo):
 def test_settings_sequence_rejects_unknown(vo, bad):
     with pytest.raises(SystemExit, match="settings-sequence"):
         vo._parse_settings_sequences([bad])
+
+
+# ----------------------------------------------------------------------------- the real-data table (issue 27)
+
+def _vo_result(gt_T, scale=0.5, bad=None, shift=1.0, no_pose=()):
+    """A VO result that is the ground truth relative to frame 0, scaled; frame ``bad`` moved by ``shift`` VO units."""
+    import numpy as np
+
+    from bslam import geometry as geo
+    from bslam.dso.interface import FrameStatus, VOResult
+
+    T = geo.invert(gt_T[0]) @ gt_T
+    T[:, :3, 3] *= scale
+    if bad is not None:
+        T[bad, 1, 3] += shift
+    status = np.full(len(T), FrameStatus.TRACKED, dtype=np.int8)
+    for k in no_pose:
+        T[k] = np.nan
+        status[k] = FrameStatus.NOT_INITIALISED
+    return VOResult(np.arange(len(T)) * 0.1, T, status, np.zeros(len(T), bool))
+
+
+def test_metrics_give_the_largest_error_of_a_tracked_frame(vo):
+    import numpy as np
+
+    gt = np.tile(np.eye(4), (20, 1, 1))
+    gt[:, 0, 3] = np.arange(20.0)  # 1 m per frame along x
+    res = _vo_result(gt, bad=7, shift=1.0, no_pose=(0, 1))  # frame 7: 1 VO unit = 2 m off
+    m = vo._metrics(res, gt)
+    assert m["posed"] == 18 and m["length_m"] == 17.0
+    assert 1.5 < m["max_err_m"] < 2.0 and m["max_err_m"] > 3 * m["ate_m"]
+    assert m["ate_pct"] == 100.0 * m["ate_m"] / 17.0
+    clean = vo._metrics(res, gt, mask=np.arange(20) != 7)  # the same frames without the bad one
+    assert clean["posed"] == 17 and clean["ate_m"] < 1e-9 and clean["max_err_m"] < 1e-9
+
+
+def test_real_section_skipped_without_a_path(vo, tmp_path, capsys):
+    import argparse
+
+    assert vo._real_table(argparse.Namespace(real=[], keep_scratch=False), tmp_path) == []
+    assert "real-data section skipped: no sequence given" in capsys.readouterr().out
+
+
+def test_real_section_on_a_kitti_folder(vo, tmp_path, monkeypatch, capsys):
+    import argparse
+    import sys
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_upstream import make_sequence
+
+    from bslam.dso.export import write_kitti
+
+    write_kitti(make_sequence(tmp_path / "s", n=14), tmp_path / "kitti", name="06")
+    monkeypatch.delenv("BSLAM_DSO_BIN", raising=False)
+    monkeypatch.setattr("bslam.dso.builtin.run_builtin",
+                        lambda seq, preset="default", max_frames=None: _vo_result(seq.ground_truth.T_world_cam))
+    args = argparse.Namespace(real=[str(tmp_path / "kitti"), str(tmp_path / "missing")], keep_scratch=False)
+    failed = vo._real_table(args, tmp_path / "scratch")
+    out = capsys.readouterr().out
+    assert "upstream skipped: BSLAM_DSO_BIN not set" in out
+    row = next(ln for ln in out.splitlines() if "builtin/default" in ln).split()
+    assert row[:2] == ["kitti", "(160x128)"] and row[3:8] == ["14", "100.0", "-", "0", "0.000"]
+    assert [r["world"] for r in failed] == ["missing"] and "FAILED" in out
