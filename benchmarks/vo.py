@@ -73,9 +73,8 @@ import numpy as np
 def _metrics(res, gt_T, mask=None) -> dict:
     """Tracking and accuracy figures of a VO result against ground truth ``gt_T`` (N,4,4) (see the module
     docstring); ``mask`` (N,) bool restricts them to those frames."""
-    from bslam.geometry import umeyama
-
     from bslam.dso.interface import FrameStatus
+    from bslam.geometry import umeyama
 
     m = np.isfinite(res.T_vo_cam[:, :3, 3]).all(axis=1)  # every frame with a pose the VO vouches for:
     doubtful = FrameStatus.__members__.get("DOUBTFUL")  # (a VO with that status says not to use those)
