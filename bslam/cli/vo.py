@@ -76,7 +76,7 @@ def _run(args) -> int:
         print(f"note: {int(res.doubtful.sum())} frame(s) DOUBTFUL (their pose contradicts the neighbouring poses; "
               f"not in {args.out}, listed in its _frames.csv): {res.meta.get('doubtful', {}).get('frames')}")
     if "resumed_from" in res.meta:
-        print(f"nothing to do: {args.out} already holds the result of this run (same backend, settings and "
+        print(f"nothing to do: the result of the same run found in {args.out} (same backend, settings and "
               "frames); --force runs again")
     else:
         print(f"wrote {args.out}")

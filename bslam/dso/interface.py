@@ -136,7 +136,8 @@ class VOResult:
         c = self.counts()
         tot = self.timings.get("total_s")
         tail = f", {tot:.2f} s" if isinstance(tot, (int, float)) else ""
-        return (f"{self.backend or 'vo'}: {len(self)} frames, {c['TRACKED']} tracked, {c['DOUBTFUL']} doubtful, "
+        dbt = f", {c['DOUBTFUL']} doubtful" if c["DOUBTFUL"] else ""
+        return (f"{self.backend or 'vo'}: {len(self)} frames, {c['TRACKED']} tracked{dbt}, "
                 f"{c['INTERPOLATED']} interpolated, "
                 f"{c['NOT_INITIALISED']} not initialised, {c['LOST']} lost, {c['keyframes']} keyframes, "
                 f"{c['segments']} segment(s){tail}")
@@ -420,11 +421,13 @@ def flag_doubtful_poses(result: VOResult, factor: float = 1.0, half_window: int 
     not motion. The worst frame is flagged first and stops being anyone's neighbour, then its
     neighbours are judged again, until none exceeds the bound (so a run of bad frames does not hide
     itself). Frames at the ends of a segment (no neighbour on one side) are not judged.
-    ``factor <= 0`` disables the check.
+    ``factor = 0`` disables the check.
 
     Returns a new :class:`VOResult`; ``meta['doubtful']`` lists the frames and the check's settings.
     """
-    if factor <= 0:
+    if not factor >= 0:
+        raise InputError(f"flag_doubtful_poses: factor must be >= 0 (0: no check), got {factor!r}")
+    if factor == 0:
         return result
     if half_window < 1:
         raise InputError(f"flag_doubtful_poses: half_window must be >= 1, got {half_window}")

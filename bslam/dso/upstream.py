@@ -52,7 +52,13 @@ import numpy as np
 from bslam import geometry as geo
 from bslam.datasets import open_sequence
 from bslam.dso.export import DsoDataset, write_dso_dataset
-from bslam.dso.interface import VOResult, complete_by_interpolation, register_backend, result_from_poses
+from bslam.dso.interface import (
+    VOResult,
+    complete_by_interpolation,
+    flag_doubtful_poses,
+    register_backend,
+    result_from_poses,
+)
 from bslam.errors import ExternalToolError, FileFormatError, InputError, VOError
 from bslam.fsutil import atomic_write_text
 from bslam.sequence import Sequence
@@ -327,7 +333,8 @@ def _as_sequence(seq) -> Sequence:
 def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = None, photometric: bool | None = None,
                  images: str = "folder", timeout_s: float | None = None, work_dir=None, log_path=None,
                  interpolate: bool = False, quiet: bool = True, nomt: bool = False, start: int | None = None,
-                 end: int | None = None, extra_args: dict | None = None, keep_work: bool | None = None) -> VOResult:
+                 end: int | None = None, extra_args: dict | None = None, keep_work: bool | None = None,
+                 doubtful_factor: float = 1.0) -> VOResult:
     """Run upstream ``dso_dataset`` on a sequence and return its poses for every frame.
 
     Parameters
@@ -345,6 +352,8 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
     interpolate : fill frames between reported keyframes (status INTERPOLATED)
     start, end : DSO's ``start=``/``end=`` frame range; extra_args : more DSO flags
     keep_work : keep the scratch folder (default: keep when ``work_dir`` was given)
+    doubtful_factor : DSO's keyframe poses more than this many local steps off the curve through their
+        neighbours are DOUBTFUL (:func:`~bslam.dso.interface.flag_doubtful_poses`); 0 turns it off
 
     Returns
     -------
@@ -411,6 +420,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
             "log_tail": _tail(outcome.stdout + "\n" + outcome.stderr, 20),
         }
         res.meta.update(meta)
+        res = flag_doubtful_poses(res, doubtful_factor)
         if interpolate:
             res = complete_by_interpolation(res)
         parse_s = time.perf_counter() - t1
