@@ -238,3 +238,29 @@ def test_chi2_summary_says_which_way_a_failed_test_fails():
     tight = chi2_summary(np.sum((2.0 * e) ** 2, axis=-1), dof=3)
     assert tight.verdict is False and tight.direction == "overconfident" and tight.frac_frames_above > 0.9
     assert tight.as_dict()["direction"] == "overconfident"
+
+
+def test_consistency_verdict_bounds_each_frame_by_its_count_of_finite_runs():
+    """Exact chi-square(3) data with 25 of 50 runs NaN on every frame (a different half per frame): each frame's
+    average is over 25 values, so its bounds are those of 25 values; judged against 50-run bounds it failed."""
+    from bslam.eval import chi2_frame_bounds, chi2_mean_bounds
+
+    rng = np.random.default_rng(11)
+    M, N, dof = 50, 400, 3
+    v = rng.chisquare(dof, (M, N))
+    for k in range(N):
+        v[rng.permutation(M)[:25], k] = np.nan
+    s = chi2_summary(v, dof=dof)
+    assert s.n_runs == M and s.verdict is True
+    assert 0.92 <= s.frac_frames_inside <= 0.98
+    mean, lo, hi, count = chi2_frame_bounds(v, dof)
+    assert np.all(count == 25)
+    assert np.allclose(lo, chi2_mean_bounds(dof, 25)[0]) and np.allclose(hi, chi2_mean_bounds(dof, 25)[1])
+    # mixed counts: a frame with all 50 runs keeps the 50-run bounds, a frame with none has no bounds
+    v2 = v.copy()
+    v2[:, 0] = rng.chisquare(dof, M)
+    v2[:, 1] = np.nan
+    mean2, lo2, hi2, count2 = chi2_frame_bounds(v2, dof)
+    assert count2[0] == 50 and lo2[0] == pytest.approx(chi2_mean_bounds(dof, 50)[0])
+    assert count2[1] == 0 and np.isnan(mean2[1]) and np.isnan(lo2[1])
+    assert chi2_summary(v2, dof=dof).verdict is True

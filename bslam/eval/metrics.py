@@ -38,6 +38,8 @@ __all__ = [
     "cumulative_rmse",
     "monte_carlo_rmse",
     "ChiSquareSummary",
+    "chi2_mean_bounds",
+    "chi2_frame_bounds",
     "chi2_summary",
     "nees",
 ]
@@ -434,10 +436,68 @@ class ChiSquareSummary:
                                   else "none (single run: mean is information only)")}
 
 
-def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary:
-    """Summarise NEES/NIS values ``(N,)`` (one run) or ``(M,N)`` (M Monte Carlo runs) of ``dof`` dimensions."""
+def chi2_mean_bounds(dof: int, n_samples, alpha: float = 0.05):
+    """Two-sided ``1-alpha`` interval of the mean of ``n_samples`` independent chi-square(``dof``) values.
+
+    ``n * mean ~ chi2(n dof)``, so the bounds are ``chi2.ppf(alpha/2, n dof) / n`` and
+    ``chi2.ppf(1 - alpha/2, n dof) / n``. The one bounds function of bslam: the Monte Carlo verdict
+    (:func:`chi2_summary`) and the bands drawn beside NEES series both use it.
+
+    Parameters
+    ----------
+    dof : degrees of freedom of one value
+    n_samples : int, or an int array (e.g. each frame's count of finite runs); entries < 1 give NaN bounds
+    alpha : 1 - confidence
+
+    Returns
+    -------
+    (lower, upper) : floats for an int ``n_samples``, else arrays of its shape
+    """
     from scipy.stats import chi2
 
+    n = np.asarray(n_samples)
+    if not np.issubdtype(n.dtype, np.integer):
+        if not np.all(n == np.round(n)):
+            raise InputError(f"chi2_mean_bounds: n_samples must be whole numbers, got {n_samples!r}")
+        n = n.astype(np.int64)
+    if int(dof) < 1:
+        raise InputError(f"chi2_mean_bounds: dof must be >= 1, got {dof!r}")
+    if not 0 < alpha < 1:
+        raise InputError(f"chi2_mean_bounds: alpha must be in (0, 1), got {alpha!r}")
+    ok = n >= 1
+    k = np.where(ok, n, 1) * int(dof)
+    lo = np.where(ok, chi2.ppf(alpha / 2, k) / np.where(ok, n, 1), np.nan)
+    hi = np.where(ok, chi2.ppf(1 - alpha / 2, k) / np.where(ok, n, 1), np.nan)
+    if n.ndim == 0:
+        return float(lo), float(hi)
+    return lo, hi
+
+
+def chi2_frame_bounds(values, dof: int, confidence: float = 0.95):
+    """Per-frame Monte Carlo average of ``values (M,N)`` and its chi-square bounds from each frame's own count.
+
+    A frame's average is over its finite runs only, so its bounds are those of a mean of that many
+    values (:func:`chi2_mean_bounds`); a frame where no run is finite gets NaN everywhere.
+
+    Returns
+    -------
+    mean (N,), lower (N,), upper (N,), count (N,) int: finite runs per frame
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        v = v[None]
+    if v.ndim != 2:
+        raise InputError(f"chi2_frame_bounds: expected (N,) or (M,N) values, got shape {v.shape}")
+    finite = np.isfinite(v)
+    count = finite.sum(axis=0)
+    total = np.where(finite, v, 0.0).sum(axis=0)
+    mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    lo, hi = chi2_mean_bounds(dof, count, 1.0 - confidence)
+    return mean, lo, hi, count
+
+
+def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary:
+    """Summarise NEES/NIS values ``(N,)`` (one run) or ``(M,N)`` (M Monte Carlo runs) of ``dof`` dimensions."""
     v = np.asarray(values, dtype=np.float64)
     if v.ndim == 1:
         v = v[None]
@@ -450,15 +510,13 @@ def chi2_summary(values, dof: int, confidence: float = 0.95) -> ChiSquareSummary
     if n == 0:
         nan = float("nan")
         return ChiSquareSummary(nan, nan, nan, False, int(dof), 0, nan, confidence, int(v.shape[0]), None)
-    a = (1.0 - confidence) / 2.0
     mean = float(np.mean(v[finite]))
-    lo = float(chi2.ppf(a, n * dof) / n)
-    hi = float(chi2.ppf(1 - a, n * dof) / n)
+    lo, hi = chi2_mean_bounds(dof, n, 1.0 - confidence)
     m = v.shape[0]
-    per_frame = np.nanmean(v, axis=0)
-    flo = chi2.ppf(a, m * dof) / m
-    fhi = chi2.ppf(1 - a, m * dof) / m
+    # each frame judged against the bounds of its own number of finite runs
+    per_frame, flo, fhi, _count = chi2_frame_bounds(v, dof, confidence)
     ok = np.isfinite(per_frame)
+    flo, fhi = flo[ok], fhi[ok]
     nan = float("nan")
     frac = float(np.mean((per_frame[ok] >= flo) & (per_frame[ok] <= fhi))) if ok.any() else nan
     below = float(np.mean(per_frame[ok] < flo)) if ok.any() else nan

@@ -45,6 +45,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import ConfigError, FusionError, InputError
+from bslam.eval.metrics import chi2_mean_bounds  # the one bounds function (re-exported)
 from bslam.fusion import inputs as _inp
 from bslam.gnss.fixes import GnssFixes
 from bslam.trajectory import Trajectory, validate_times
@@ -405,17 +406,6 @@ def kf_update(x, P, y, H, Rm, active):
     a = active[:, None]
     return np.where(a, xn, x), np.where(a[..., None], Pn, P), np.where(active, nis, np.nan)
 
-
-def chi2_mean_bounds(dof: int, n_samples: int, alpha: float = 0.05) -> tuple[float, float]:
-    """Two-sided ``1-alpha`` interval of the mean of ``n_samples`` independent chi-square(dof) variables.
-
-    ``n_samples * mean ~ chi2(n_samples * dof)``, so the bounds are
-    ``chi2.ppf(alpha/2, n dof) / n`` and ``chi2.ppf(1 - alpha/2, n dof) / n``.
-    """
-    from scipy.stats import chi2
-
-    k = int(n_samples) * int(dof)
-    return float(chi2.ppf(alpha / 2, k) / n_samples), float(chi2.ppf(1 - alpha / 2, k) / n_samples)
 
 
 # ----------------------------------------------------------------------------- results
