@@ -71,10 +71,17 @@ def test_tiny_demo_files_metrics_and_recording(tiny_run):
     for row in sc["rows"]:  # the gain is the GNSS-only RMSE xy over the best VO-fused one
         best = min(row["rmse_xy_m"][b] for b in bases if b != "gnss-only")
         assert row["gain"] == pytest.approx(row["rmse_xy_m"]["gnss-only"] / best)
-    # consistency: a verdict from the Monte Carlo runs on the axes each case observes
+    # consistency: a verdict from the Monte Carlo runs on the axes each case observes, only for the cases whose
+    # modelled errors were all redrawn (GNSS only); the rendered VO is one track: its cases are conditional
     assert m["cases"]["vo-velocity"]["consistency"]["axes"] == "xy"
     assert m["cases"]["aware-ekf"]["consistency"]["axes"] == "xyz"
-    assert all(isinstance(c["consistent"], bool) for c in m["cases"].values())
+    assert m["monte_carlo_redrawn"] == ["gnss"]
+    for c in m["cases"].values():
+        if c["vo"] == "none":
+            assert isinstance(c["consistent"], bool) and c["consistency"]["test"] == "unconditional"
+        else:
+            assert c["consistent"] is None and c["consistency"]["test"] == "conditional"
+    assert "no test: 1 VO track" in r.summary
     assert (rd / "config.toml").is_file() and json.loads((rd / "versions.json").read_text())["mitsuba"]
     # the VO, where it tracked, follows the ground truth up to a similarity
     if "ate" in m["vo"]:

@@ -88,8 +88,9 @@ def test_three_segment_vo_file_through_bslam_run(tmp_path):
 
     ents = recording_contents(rd / "run.rrd")["entities"]
     assert any(e.startswith("world/fused/aware_oracle") for e in ents)
-    # the consistency verdict comes from the Monte Carlo runs
-    assert m["cases"]["aware"]["consistent"] in (True, False)
+    # a VO read from a file is one track: its Monte Carlo (GNSS redrawn only) is conditional on it, no verdict
+    assert m["cases"]["aware"]["consistent"] is None
+    assert m["cases"]["aware"]["consistency"]["test"] == "conditional"
     assert m["cases"]["aware"]["nees_xy"]["verdict"] is None  # single run: no verdict
 
 

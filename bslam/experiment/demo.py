@@ -3,7 +3,9 @@
 Two corners of ``city_loop`` at 5 m/s, rendered and tracked by the built-in VO; the paper's cases 1-4 as
 published (its x0 = 0 start) and, as a real system would run them (from the first GNSS fix), GNSS only, the
 paper's filter with VO velocity and the aware EKF with its RTS smoother; the GPS period sweep of them all with
-the gain of VO fusion over GNSS only; Monte Carlo consistency as pass/fail; plots and a Rerun recording.
+the gain of VO fusion over GNSS only; Monte Carlo consistency as pass/fail for the cases without VO (the
+rendered VO is one track: the cases using it show their NEES given that track, no verdict); plots and a Rerun
+recording.
 """
 
 from __future__ import annotations

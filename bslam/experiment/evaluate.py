@@ -14,7 +14,7 @@ from bslam.experiment.fusion_io import load_fusion_arrays
 from bslam.trajectory import Trajectory
 
 __all__ = ["evaluate_run", "write_run_recording", "summary_tables", "sweep_comparison", "case_block", "observed_axes",
-           "BLOCKS", "heading_change_deg"]
+           "BLOCKS", "heading_change_deg", "consistency_scope"]
 
 
 def _vo_parts(r):
@@ -136,8 +136,31 @@ def case_block(case) -> str:
     return "other" if p.get("p0") is not None else "real"
 
 
+def consistency_scope(case, redrawn) -> dict:
+    """What a case's Monte Carlo consistency result may claim, given the error sources the runs ``redrawn``.
+
+    ``{"redrawn": [...], "fixed": [...], "test": "unconditional" | "conditional"}``: unconditional when every
+    error source the case models was redrawn (:func:`bslam.fusion.montecarlo.fixed_sources`); then the per-frame
+    chi-square test is valid and gives a verdict. Conditional (e.g. a rendered VO: one track, GNSS redrawn
+    only): the runs share that track's errors, the bounds do not apply, and there is no verdict.
+    """
+    from bslam.fusion.montecarlo import VERDICT_CONDITIONAL, fixed_sources
+
+    fixed = list(fixed_sources(case, redrawn)) if case is not None else []
+    return {"redrawn": list(redrawn), "fixed": fixed, "test": VERDICT_CONDITIONAL if fixed else "unconditional"}
+
+
+def _conditional(summary: dict) -> dict:
+    """A chi-square summary of runs that held an error source fixed: its verdict and bound fractions removed."""
+    out = {k: v for k, v in summary.items() if k not in ("verdict", "direction", "frac_frames_inside",
+                                                          "frac_frames_below", "frac_frames_above", "inside")}
+    out["verdict_basis"] = ("none: conditional on one VO track (only the GNSS noise was redrawn), so the chi-square "
+                            "bounds do not apply")
+    return out
+
+
 def _case_metrics(r, name: str, arrs: dict, fusion_metrics: dict, mc_err, mc_nees=None, mc_nees_xy=None,
-                  case=None) -> dict:
+                  case=None, redrawn=("gnss",)) -> dict:
     ec = r.cfg.evaluation
     gt = r.gt()
     pos = arrs["positions"]
@@ -176,13 +199,22 @@ def _case_metrics(r, name: str, arrs: dict, fusion_metrics: dict, mc_err, mc_nee
                     Pk = np.broadcast_to(cov[ok][:, :2, :2], (mc_err.shape[0],) + cov[ok][:, :2, :2].shape)
                     out["monte_carlo"]["nees_xy"] = chi2_summary(nees(mc_err[:, ok, :2], Pk), dof=2).as_dict()
     # the consistency verdict on the observed axes: Monte Carlo average NEES per frame vs its chi-square
-    # bounds (None: no MC runs)
+    # bounds (None: no MC runs, or runs that held a modelled error source fixed: conditional, no verdict)
     axes = observed_axes(case) if case is not None else "xy"
     mcx = out.get("monte_carlo", {}).get(f"nees_{axes}")
+    scope = consistency_scope(case, redrawn)
+    if mcx and scope["fixed"]:
+        for k in ("nees_xy", "nees_xyz"):
+            if k in out["monte_carlo"]:
+                out["monte_carlo"][k] = _conditional(out["monte_carlo"][k])
+        out["consistency"] = {"axes": axes, "verdict": None, **scope, "conditional_mc_mean_nees": mcx["mean"],
+                              "dof": len(axes)}
+        out["consistent"] = None
+        return out
     out["consistency"] = {"axes": axes, "verdict": mcx["verdict"] if mcx else None,
                           "frac_frames_inside": mcx["frac_frames_inside"] if mcx else None,
                           "direction": mcx.get("direction") if mcx else None,
-                          "mc_mean_nees": mcx["mean"] if mcx else None, "dof": len(axes)}
+                          "mc_mean_nees": mcx["mean"] if mcx else None, "dof": len(axes), **scope}
     out["consistent"] = mcx["verdict"] if mcx else None
     return out
 
@@ -238,6 +270,8 @@ def _frames(n: int) -> str:
 
 def _consistency_cell(m: dict) -> str:
     c = m.get("consistency") or {}
+    if c.get("test") == "conditional" and c.get("conditional_mc_mean_nees") is not None:
+        return f"no test: 1 VO track (NEES/{c['dof']} {c['conditional_mc_mean_nees'] / c['dof']:.2f})"
     if c.get("verdict") is None:
         return "-"
     why = f", {c['direction']}" if not c["verdict"] and c.get("direction") else ""
@@ -284,10 +318,18 @@ def summary_tables(metrics: dict) -> str:
                 btitle += f" (x0 = 0 is the world origin, {metrics['start_offset_m']:.1f} m from the first camera)"
             parts.append(format_table(rows, cols, title=btitle))
     if runs:
-        parts.append(f"consistent (MC NEES): pass when the average NEES over the {runs} Monte Carlo runs lies in its "
-                     "95% chi-square bounds on >= 90% of the frames (share of frames inside; axes judged: those the "
-                     "case observes); a FAIL says which way: conservative (the covariance is wider than the errors: "
-                     "more frames under the bounds) or overconfident (more over them)")
+        redrawn = metrics.get("monte_carlo_redrawn") or ["gnss"]
+        what = " and the VO's errors" if "vo" in redrawn else ""
+        parts.append(f"consistent (MC NEES): each of the {runs} Monte Carlo runs redraws the GNSS noise{what}; a case "
+                     "whose modelled errors were all redrawn gets the test: pass when the average NEES over the runs "
+                     "lies in its 95% chi-square bounds on >= 90% of the frames (share of frames inside; axes "
+                     "judged: those the case observes); a FAIL says which way: conservative (the covariance is "
+                     "wider than the errors: more frames under the bounds) or overconfident (more over them)")
+        if any((m.get("consistency") or {}).get("test") == "conditional" for m in metrics["cases"].values()):
+            parts.append("no test: 1 VO track: the case uses the one VO track of this run (rendered or read from a file: not redrawn), "
+                         "so its runs share that track's errors and the chi-square bounds do not apply; the number "
+                         "is the runs' average NEES per dof given that track, not a consistency verdict (a verdict "
+                         "over full-pipeline seeds needs a study)")
     if any(m.get("oracle") for m in metrics["cases"].values()):
         parts.append("[oracle]: used ground truth beyond the first pose (" + "; ".join(
             f"{n}: {', '.join(m['oracle'])}" for n, m in metrics["cases"].items() if m.get("oracle"))
@@ -366,7 +408,10 @@ def evaluate_run(r):
                "path_length_m": gt.path_length_m(), "heading_change_deg": heading_change_deg(gt),
                "start_offset_m": float(np.linalg.norm(gt.positions[0])),
                "vo": _vo_metrics(r), "cases": {},
-               "monte_carlo_runs": fsum["monte_carlo"]["runs"], "sweep": fsum["sweep"],
+               "monte_carlo_runs": fsum["monte_carlo"]["runs"],
+               "monte_carlo_redrawn": fsum["monte_carlo"].get("redrawn", ["gnss"]) if fsum["monte_carlo"]["runs"]
+               else [],
+               "sweep": fsum["sweep"],
                "sweep_case": r.cfg.fusion.sweep_case if fsum["sweep"] else None,
                "sweep_bases": swept_bases(r.cfg.fusion) if fsum["sweep"] else [],
                "gnss": {"n_fixes": len(r.fixes())}}
@@ -375,7 +420,8 @@ def evaluate_run(r):
         arrs = load_fusion_arrays(fdir / c.name)
         arrays[c.name] = arrs
         m = _case_metrics(r, c.name, arrs, fsum["cases"][c.name]["metrics"], mc.get(f"{c.name}__errors"),
-                          mc.get(f"{c.name}__nees"), mc.get(f"{c.name}__nees_xy"), case=c)
+                          mc.get(f"{c.name}__nees"), mc.get(f"{c.name}__nees_xy"), case=c,
+                          redrawn=metrics["monte_carlo_redrawn"])
         m["description"] = c.description or f"gps={c.gps}, vo={c.vo}"
         m["method"] = c.method
         m["block"] = case_block(c)
@@ -465,7 +511,7 @@ def _gps_used(r, case, fixes):
 
 def write_run_recording(r) -> Path:
     """Write ``run.rrd`` from the run folder's files (the logging stage)."""
-    from bslam.fusion.base import chi2_mean_bounds
+    from bslam.eval import chi2_frame_bounds
     from bslam.gnss.geodesy import enu_to_geodetic
     from bslam.viz import FusedTrack, write_recording
 
@@ -479,7 +525,7 @@ def write_run_recording(r) -> Path:
     mc_path = r.p["fusion"] / "monte_carlo.npz"
     mc = dict(np.load(mc_path)) if mc_path.is_file() else {}
     runs = int(fsum.get("monte_carlo", {}).get("runs", 0))
-    tracks, dofs = [], set()
+    tracks, bands = [], {}
     for c in cases:
         a = load_fusion_arrays(r.p["fusion"] / c.name)
         err = a["positions"] - gt.positions
@@ -489,22 +535,31 @@ def write_run_recording(r) -> Path:
         # NEES / dof on the observed axes: the Monte Carlo average per frame (what the consistency test
         # judges) when there are runs, else this run's
         key = f"{c.name}__nees" if axes == "xyz" else f"{c.name}__nees_xy"
+        cm = metrics["cases"].get(c.name, {})
+        conditional = (cm.get("consistency") or {}).get("test") == "conditional"
         if key in mc:
-            ne = np.nanmean(mc[key], axis=0) / d
-            what = f"MC({runs}) NEES/{d}"
-            dofs.add(d)
+            ne, lo, hi, count = chi2_frame_bounds(mc[key], d)  # each frame over its finite runs
+            ne = ne / d
+            what = f"MC({runs}) NEES/{d}" + (" given 1 VO track, no test" if conditional else "")
+            if not conditional:  # the bounds apply only where every modelled error was redrawn
+                bands.setdefault((d, count.tobytes()), (c.name, lo / d, hi / d))
         else:
             ok = np.all(np.isfinite(a["position_cov"]), axis=(1, 2))
             ne = np.full(len(err), np.nan)
             ne[ok] = nees(err[ok][:, sel], a["position_cov"][ok][:, sel][:, :, sel]) / d
             what = f"NEES/{d}"
-        verdict = metrics["cases"].get(c.name, {}).get("consistent")
+        verdict = cm.get("consistent")
         tag = "" if verdict is None else (" pass" if verdict else " FAIL")
         name = f"{c.name}_oracle" if oracle.get(c.name) else c.name  # entity path says so
         tracks.append(FusedTrack(name, a["t_s"], a["positions"], a["position_cov"], err, ne,
                                  nees_label=f"{name} {what} ({axes}){tag}"))
-    # the per-frame 95% bounds of the Monte Carlo average NEES (a mean of `runs` chi-square(d) values), per dof
-    bounds = {f"bounds_{d}dof": tuple(b / d for b in chi2_mean_bounds(d, runs)) for d in sorted(dofs)}
+    # the per-frame 95% bounds of the Monte Carlo average NEES / dof (a mean of each frame's finite runs'
+    # chi-square(d) values), one band per dof, or per case where the cases' counts of finite runs differ
+    per_dof = {}
+    for d, _cnt in bands:
+        per_dof[d] = per_dof.get(d, 0) + 1
+    bounds = {(f"bounds_{d}dof" if per_dof[d] == 1 else f"bounds_{d}dof_{name}"): (lo, hi)
+              for (d, _cnt), (name, lo, hi) in sorted(bands.items(), key=lambda kv: kv[0][0])}
     segs, aligned, _placed, has, sims = _vo_parts(r)
     vo_world = pts = None
     ok = np.isfinite(aligned[:, 0, 0])

@@ -412,6 +412,17 @@ class _Run:
         return {"backend": res.backend, "tracked_fraction": res.tracked_fraction,
                 "timings": {k: v for k, v in res.timings.items() if isinstance(v, (int, float))}}
 
+    def vo_redraw(self):
+        """A function ``rng -> T_vo_cam (N,4,4)`` drawing the synthetic VO afresh (its settings, another
+        generator) for the Monte Carlo runs, or None where the VO is one fixed track (rendered, or a file)."""
+        vc = self.cfg.vo
+        if vc.backend != "synthetic":
+            return None
+        from bslam.fusion.synthetic import synthetic_vo
+
+        settings, gt = dict(vc.settings), self.gt()
+        return lambda rng: _call(synthetic_vo, {**settings, "rng": rng}, "vo.settings", gt)[0]
+
     def vo(self):
         if "vo" not in self.cache:
             from bslam.dso.io import load_vo_result
@@ -563,7 +574,7 @@ class _Run:
     def _do_fusion(self):
         from bslam.experiment.fusion_io import save_fusion_result
         from bslam.fusion import nees, run_case
-        from bslam.fusion.montecarlo import monte_carlo_case
+        from bslam.fusion.montecarlo import monte_carlo_case, redrawn_sources
 
         fc = self.cfg.fusion
         cases = resolve_cases(fc)
@@ -590,13 +601,16 @@ class _Run:
             self.log(f"fusion: {case.name}: RMSE x/y/z = "
                      + " / ".join(f"{v:.3f}" for v in res.rmse(gt)) + " m")
         sweep_single = [run_case(sc, inputs).rmse(gt) for sc in sweeps]
-        # Monte Carlo: independent GNSS noise draws (simulated GNSS only); the same draws for every case
+        # Monte Carlo: independent GNSS noise draws (simulated GNSS only) and, with a synthetic VO, independent VO
+        # draws; the same draws for every case. A rendered VO is one track: results of cases using it are
+        # conditional on it (no consistency verdict, see evaluate)
         M = fc.monte_carlo_runs if not self.cfg.gnss.file else 0
         mc_sweep = []
         if M > 0:
             gcfg = self.gnss_config()
             mc_seed = _derived_seed(self.cfg.seed, _STREAM_MC)
-            summary["monte_carlo"] = {"runs": M, "seed": mc_seed}
+            vo_redraw = self.vo_redraw()
+            summary["monte_carlo"] = {"runs": M, "seed": mc_seed, "redrawn": list(redrawn_sources(vo_redraw))}
             arrays = {}
             todo = list(cases) + list(sweeps)
             it = todo
@@ -605,7 +619,7 @@ class _Run:
 
                 it = tqdm(todo, desc=f"fusion Monte Carlo ({M} runs per case)", unit="case", leave=False)
             for c in it:
-                err, pcov = monte_carlo_case(inputs, c, gcfg, n_runs=M, seed=mc_seed)
+                err, pcov = monte_carlo_case(inputs, c, gcfg, n_runs=M, seed=mc_seed, vo_redraw=vo_redraw)
                 if c in cases:
                     arrays[f"{c.name}__errors"] = err
                     arrays[f"{c.name}__nees"] = nees(err, pcov)  # x y z, each run with its own covariance

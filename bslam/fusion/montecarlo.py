@@ -35,7 +35,8 @@ from bslam.fusion.paper_kf import (
 )
 
 __all__ = ["BatchKFOutput", "batch_kf", "batch_kf_reanchored", "run_paper_kf_numpy", "MonteCarloResult", "monte_carlo",
-           "monte_carlo_case", "gnss_run_seeds"]
+           "monte_carlo_case", "gnss_run_seeds", "vo_run_seeds", "draw_vo", "redrawn_sources", "fixed_sources",
+           "VERDICT_CONDITIONAL"]
 
 
 @dataclass(eq=False)
@@ -424,9 +425,59 @@ def gnss_run_seeds(seed: int, n_runs: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(int(n_runs))]
 
 
+def vo_run_seeds(seed: int, n_runs: int) -> list[np.random.Generator]:
+    """Generators of the VO redraws of ``n_runs`` runs, independent of :func:`gnss_run_seeds` for the same seed
+    (``SeedSequence([seed, 1]).spawn``)."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 1]).spawn(int(n_runs))]
+
+
+#: What a Monte Carlo verdict is called when some error source the case models was held fixed (one VO track):
+#: the chi-square bounds assume every modelled error is redrawn, so such a result is no consistency test.
+VERDICT_CONDITIONAL = "conditional"
+
+
+def redrawn_sources(vo_redraw) -> tuple[str, ...]:
+    """The error sources a Monte Carlo redraws per run: ``("gnss",)`` or ``("gnss", "vo")``."""
+    return ("gnss", "vo") if vo_redraw is not None else ("gnss",)
+
+
+def fixed_sources(case: FusionCase, redrawn) -> tuple[str, ...]:
+    """The error sources ``case`` models but the Monte Carlo held fixed (empty: the verdict is unconditional).
+
+    A case models the GNSS noise when it uses GPS and the VO's errors when it uses VO. The runs' average NEES
+    per frame is chi-square(``runs dof``) / ``runs`` only when every modelled source was redrawn; with one
+    VO track for all runs the errors share that track's error and the bounds do not apply.
+    """
+    used = (["gnss"] if case.gps != "none" else []) + (["vo"] if case.vo != "none" else [])
+    return tuple(u for u in used if u not in set(redrawn))
+
+
+def draw_vo(vo_redraw, inputs: FusionInputs, n_runs: int, seed: int) -> list[np.ndarray] | None:
+    """``n_runs`` VO draws ``T_vo_cam (N,4,4)`` from ``vo_redraw(rng)`` (generators :func:`vo_run_seeds`), each
+    with the frames that have a pose in ``inputs`` (the runs share one update schedule); None without a redraw."""
+    if vo_redraw is None:
+        return None
+    if not inputs.has_vo:
+        raise InputError("monte_carlo: a VO redraw was given but the inputs have no VO")
+    out = []
+    for g in vo_run_seeds(seed, n_runs):
+        T = np.asarray(vo_redraw(g), dtype=np.float64)
+        if T.shape != inputs.T_vo_cam.shape:
+            raise InputError(f"monte_carlo: a VO redraw has shape {T.shape}, the inputs' VO {inputs.T_vo_cam.shape}")
+        if not np.array_equal(np.all(np.isfinite(T), axis=(1, 2)), inputs.vo_valid):
+            raise FusionError("monte_carlo: a VO redraw has poses on other frames than the inputs' VO")
+        out.append(T)
+    return out
+
+
+def _run_inputs(inputs: FusionInputs, fixes, vos, r: int) -> FusionInputs:
+    """Run ``r``'s inputs: its GNSS fixes and, when redrawn, its VO."""
+    return inputs.replace(gnss=fixes[r]) if vos is None else inputs.replace(gnss=fixes[r], T_vo_cam=vos[r])
+
+
 @dataclass(eq=False)
 class MonteCarloResult:
-    """``M`` runs of one case with independent GNSS noise.
+    """``M`` runs of one case with independent GNSS noise (and VO errors, when ``redrawn`` says so).
 
     Attributes
     ----------
@@ -452,6 +503,7 @@ class MonteCarloResult:
     covariance: np.ndarray
     nees_axes: str = "xyz"
     states: np.ndarray | None = None
+    redrawn: tuple = ("gnss",)  #: error sources redrawn per run (:func:`redrawn_sources`)
 
     @property
     def rmse_per_frame(self) -> np.ndarray:
@@ -472,6 +524,7 @@ class MonteCarloResult:
             "rmse_m": {"x": float(r[0]), "y": float(r[1]), "z": float(r[2])},
             "nees_position_mean": float(np.mean(self.nees_position)),
             "nis_mean": {k: float(np.mean(v)) for k, v in self.nis.items() if v.size},
+            "redrawn": list(self.redrawn),
         }
         if self.nees_state is not None:
             out["nees_state_mean"] = float(np.mean(self.nees_state))
@@ -480,11 +533,14 @@ class MonteCarloResult:
 
 def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int = 100, seed: int = 0,
                 truth_state=None, nees_axes: str = "xyz", keep_states: bool = False,
-                engine: str = "numba") -> MonteCarloResult:
+                engine: str = "numba", vo_redraw=None) -> MonteCarloResult:
     """Run ``case`` ``n_runs`` times with GNSS fixes simulated by ``gnss_config`` with independent seeds.
 
-    ``inputs`` supplies frame times, ground truth (required) and VO (held fixed across runs; its
-    ``gnss`` is replaced). ``truth_state (N,6)`` (``[x vx y vy z vz]``) enables the full-state NEES;
+    ``inputs`` supplies frame times, ground truth (required) and VO (its ``gnss`` is replaced). The VO is
+    held fixed across runs unless ``vo_redraw`` is given: a function ``rng -> T_vo_cam (N,4,4)`` (e.g. a
+    synthetic VO, :func:`bslam.fusion.synthetic.synthetic_vo`) called once per run with its own generator
+    (:func:`vo_run_seeds`); only then does a case with VO have every modelled error redrawn
+    (:func:`fixed_sources`). ``truth_state (N,6)`` (``[x vx y vy z vz]``) enables the full-state NEES;
     errors are against ``truth_state`` positions when given, else the ground-truth positions.
     ``engine`` is passed to :func:`batch_kf`.
     """
@@ -499,8 +555,17 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
     if len(gt) != inputs.n_frames:
         gt = gt.resample(inputs.t_s)
     fixes = [simulate_gnss(gt, gnss_config, rng=g) for g in gens]
-    inp0 = inputs.replace(gnss=fixes[0])
+    vos = draw_vo(vo_redraw, inputs, n_runs, seed) if case.vo != "none" else None
+    inp0 = _run_inputs(inputs, fixes, vos, 0)
     p, meas, info, x0, P0, F, Q = _setup(inp0, case)
+    if vos is not None:  # the VO stream (last) per run; R, schedule and re-anchored segments are shared
+        v = meas[-1]
+        zs = [v.z] + [build_measurements(_run_inputs(inputs, fixes, vos, r), case, p)[0][-1].z
+                      for r in range(1, n_runs)]
+        z = np.stack(zs)
+        if np.any(np.isfinite(z).all(axis=-1) != np.isfinite(v.z).all(axis=-1)):
+            raise FusionError("monte_carlo: the VO redraws give different VO update schedules")
+        meas[-1] = Measurement(v.sensor, v.H, z, v.R, v.reanchor)
     if case.gps != "none":
         rows = [0, 1] if case.gps == "xy" else [0, 1, 2]
         idx = inp0.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
@@ -550,7 +615,8 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
     dof = {s: (u[1].shape[-1] if u[1] is not None else 0) for s, u in out.updates.items()}
     return MonteCarloResult(t_s=np.array(inputs.t_s), case=case.name, n_runs=int(n_runs), errors=err,
                             nees_position=ne_pos, nees_state=ne_state, nis=nis, nis_dof=dof, covariance=P,
-                            nees_axes=nees_axes, states=out.x if keep_states else None)
+                            nees_axes=nees_axes, states=out.x if keep_states else None,
+                            redrawn=redrawn_sources(vos))
 
 
 def _register():
@@ -562,9 +628,14 @@ def _register():
 _register()
 
 
-def monte_carlo_case(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int, seed: int = 0):
+def monte_carlo_case(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: int, seed: int = 0,
+                     vo_redraw=None):
     """Position errors ``(M,N,3)`` [m] and position covariances ``(M,N,3,3)`` of ``n_runs`` GNSS noise draws
     of any registered method, the same draws (:func:`gnss_run_seeds`) for every case.
+
+    ``vo_redraw`` (``rng -> T_vo_cam (N,4,4)``): each run gets its own VO as well (the same draws,
+    :func:`vo_run_seeds`, for every case that uses VO); without it every run uses the inputs' one VO track and the
+    result is conditional on it (:func:`fixed_sources`).
 
     The paper's KF runs as one batch (:func:`monte_carlo`); the aware EKF and its RTS smoother run as one
     batch of the vectorised filter where every draw gets the same filter settings (the initial orientation
@@ -577,33 +648,36 @@ def monte_carlo_case(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_r
         raise FusionError("monte_carlo_case: inputs need ground truth (gt)")
     gt = inputs.gt if len(inputs.gt) == inputs.n_frames else inputs.gt.resample(inputs.t_s)
     if case.method in ("paper_kf", "paper_kf_numpy"):  # (re-anchors causally placed VO segments too)
-        mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed)
+        mc = monte_carlo(inputs, case, gnss_config, n_runs=n_runs, seed=seed, vo_redraw=vo_redraw)
         pi = list(POS_IDX)
         P = mc.covariance[..., pi, :][..., pi]
         return mc.errors, np.broadcast_to(P, mc.errors.shape[:2] + (3, 3))
     fixes = [simulate_gnss(gt, gnss_config, rng=g) for g in gnss_run_seeds(seed, n_runs)]
+    vos = draw_vo(vo_redraw, inputs, n_runs, seed) if case.vo != "none" else None
+    runs = [_run_inputs(inputs, fixes, vos, r) for r in range(n_runs)]
     if case.method in ("aware_ekf", "aware_ekf_rts"):
-        out = _aware_batch(inputs, case, fixes, gt)
+        out = _aware_batch(runs, case, gt)
         if out is not None:
             return out
     errs, covs = [], []
-    for fx in fixes:
-        res = run_case(case, inputs.replace(gnss=fx))
+    for inp in runs:
+        res = run_case(case, inp)
         errs.append(res.position_errors(gt))
         covs.append(res.position_covariance)
     return np.stack(errs), np.stack(covs)
 
 
-def _aware_batch(inputs, case, fixes, gt):
-    """The aware EKF (RTS) over all draws in one vectorised run, or None where the draws' settings differ."""
+def _aware_batch(runs, case, gt):
+    """The aware EKF (RTS) over all draws (``runs``: each draw's inputs) in one vectorised run, or None where the
+    draws' settings differ."""
     from dataclasses import replace
 
     from bslam.fusion.aware_ekf import AwareEKFMethod, run_aware_ekf
 
     method = AwareEKFMethod(case)
     arrs, cfgs = [], []
-    for fx in fixes:  # each draw prepared as a single run of the method is
-        a, cfg, _ = method.prepare(inputs.replace(gnss=fx))
+    for inp in runs:  # each draw prepared as a single run of the method is
+        a, cfg, _ = method.prepare(inp)
         arrs.append(a)
         cfgs.append(cfg)
     scale0 = (np.array([c.scale0 for c in cfgs]), np.array([c.sigma_lam0 for c in cfgs]))  # may differ per draw

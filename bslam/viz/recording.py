@@ -253,8 +253,8 @@ def write_recording(
         logged as the scalar series ``imu/gyro/{x,y,z}`` and ``imu/accel/{x,y,z}`` (body = camera axes)
     vo_image_points : per frame (index = frame) an ``(M,2)`` array of the VO's tracked points in that frame's
         image [px, the camera's full resolution] or None; drawn on the camera image
-    nees_bounds : ``{label: (lower, upper)}`` constant bounds drawn with the NEES series (e.g. the Monte
-        Carlo 95% bounds); ``nees_range``: the NEES plot's y range; ``nees_name``: its title;
+    nees_bounds : ``{label: (lower, upper)}`` bounds drawn with the NEES series, each a constant or ``(N,)`` per
+        frame (e.g. the Monte Carlo 95% bounds); ``nees_range``: the NEES plot's y range; ``nees_name``: its title;
         ``errors_range``: the error plot's y range [m]
     summary_text : the run's summary table, shown in a tab beside the 3D view
     The top view (``top/``, metres) shows the tracks without map tiles.
@@ -394,7 +394,8 @@ def _log_top(rr, rec, gt, t0, gnss_enu, vo, tracks) -> None:
 
 
 def _log_bounds(rr, rec, gt, t0, bounds: dict) -> None:
-    """Constant bound lines over all frames beside the NEES series (``nees/<label>/{lower,upper}``)."""
+    """Bound lines over all frames beside the NEES series (``nees/<label>/{lower,upper}``): each bound a constant
+    or an ``(N,)`` array (per frame, e.g. from each frame's count of finite Monte Carlo runs)."""
     n = len(gt)
     idx = _timeline(rr, np.arange(n), gt.t_s - t0)
     for label, (lo, hi) in bounds.items():
@@ -402,7 +403,8 @@ def _log_bounds(rr, rec, gt, t0, bounds: dict) -> None:
         for part, v in (("lower", lo), ("upper", hi)):
             rec.log(f"nees/{name}/{part}", rr.SeriesLines(colors=[[90, 90, 90]], names=[f"{label} {part}"],
                                                           widths=[1.0]), static=True)
-            rec.send_columns(f"nees/{name}/{part}", indexes=idx, columns=rr.Scalars.columns(scalars=np.full(n, float(v))))
+            vals = np.broadcast_to(np.asarray(v, dtype=np.float64), (n,))  # constant, or one value per frame
+            rec.send_columns(f"nees/{name}/{part}", indexes=idx, columns=rr.Scalars.columns(scalars=vals))
 
 
 def _log_vo_image_points(rr, rec, gt, t0, pts, scale: float, every: int) -> None:

@@ -1,0 +1,99 @@
+"""The Monte Carlo consistency verdict is valid for what was redrawn.
+
+The chi-square bounds of the runs' average NEES per frame assume that every error the filter models is drawn
+afresh in every run. A synthetic VO is redrawn per run (its own generators); a rendered VO is one track, and a
+Monte Carlo over GNSS noise alone is conditional on it: it gets no pass/FAIL.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from bslam import geometry as geo
+from bslam.eval import chi2_summary, nees
+from bslam.fusion import FusionCase, FusionInputs, synthetic_vo
+from bslam.fusion.montecarlo import fixed_sources, monte_carlo_case, redrawn_sources
+from bslam.gnss import GnssConfig
+from bslam.trajectory import Trajectory
+
+#: camera looking along world +x, level (CV axes: x right = -y world, y down = -z world, z forward = +x world)
+_R_FWD_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def _straight(n=1000, fps=25.0, speed=2.0):
+    t = np.arange(n) / fps
+    p = np.column_stack([speed * t, np.zeros(n), np.full(n, 1.5)])
+    return Trajectory(t, geo.make_pose(np.broadcast_to(_R_FWD_X, (n, 3, 3)), p))
+
+
+def test_consistent_fusion_passes_with_the_vo_redrawn_and_a_frozen_vo_does_not():
+    """GNSS x y z (1 m) + VO velocity whose per-frame increments carry white noise (0.02 m, i.e. 0.5 m/s at
+    25 fps) that the filter models exactly: with the VO redrawn per run ~95% of the frames lie inside the
+    bounds; with one VO track for all 50 runs (what was done for every VO before) under half."""
+    gt = _straight()
+    walk = 0.02
+    vo_kw = dict(scale=1.0, walk_pos_m=walk)
+    case = FusionCase("kf", method="paper_kf", gps="xyz", vo="velocity", initialized=True,
+                      params={"sv": 3.0, "process_noise": "textbook", "sigma_x0_m": 1e3, "sigma_v0_mps": 1e3,
+                              "sigma_vo_velocity": walk * 25.0, "vo_velocity_first": "skip"})
+    cfg = GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0)
+    redraw = lambda rng: synthetic_vo(gt, rng=rng, **vo_kw)[0]  # noqa: E731
+    T_vo, _ = synthetic_vo(gt, rng=np.random.default_rng(1), **vo_kw)
+    inputs = FusionInputs(t_s=gt.t_s, T_vo_cam=T_vo, gt=gt)
+    fr = {}
+    for label, vr in (("redrawn", redraw), ("frozen", None)):
+        err, cov = monte_carlo_case(inputs, case, cfg, n_runs=50, seed=11, vo_redraw=vr)
+        s = chi2_summary(nees(err, cov)[:, 1:], dof=3)
+        fr[label] = s
+    assert 0.9 <= fr["redrawn"].frac_frames_inside <= 1.0 and fr["redrawn"].verdict is True
+    assert fr["frozen"].frac_frames_inside < 0.6
+    assert fixed_sources(case, redrawn_sources(redraw)) == ()
+    assert fixed_sources(case, redrawn_sources(None)) == ("vo",)
+    assert fixed_sources(case.replace(vo="none"), redrawn_sources(None)) == ()
+
+
+def _experiment(tmp_path, name, vo, rerun=False):
+    from bslam.experiment import experiment_from_dict
+
+    return experiment_from_dict({
+        "name": name, "seed": 4, "output": str(tmp_path / name),
+        "trajectory": {"source": "straight", "frames": 120, "fps": 25.0, "params": {"speed_mps": 4.0}},
+        "vo": vo, "gnss": {"sigma_h_m": 1.0, "sigma_v_m": 1.0},
+        "fusion": {"cases": ["gps", "vo-velocity"], "sweep_periods": [], "monte_carlo_runs": 8,
+                   "custom": [{"name": "aware", "method": "aware_ekf", "gps": "xyz", "vo": "velocity"}]},
+        "logging": {"plots": False, "rerun": rerun, "ellipsoid_every": 40}})
+
+
+def test_a_frozen_vo_gets_no_pass_or_fail_and_a_redrawn_one_does(tmp_path):
+    """A synthetic VO is redrawn per Monte Carlo run: every case gets the verdict. The same VO given as a file
+    is one track: the cases using it are labelled conditional (no verdict, no pass/FAIL in the summary or the
+    recording's NEES names), the GNSS-only case keeps its verdict."""
+    from bslam.experiment import run
+
+    syn = run(_experiment(tmp_path, "syn", {"backend": "synthetic",
+                                            "settings": {"scale": 0.5, "walk_pos_m": 0.004}}, rerun=True),
+              verbose=False, progress=False)
+    ms = json.loads((syn.run_dir / "metrics.json").read_text())
+    assert ms["monte_carlo_redrawn"] == ["gnss", "vo"]
+    for c in ("gps", "vo-velocity", "aware"):
+        assert ms["cases"][c]["consistency"]["test"] == "unconditional"
+        assert isinstance(ms["cases"][c]["consistent"], bool)
+
+    frozen = run(_experiment(tmp_path, "file", {"backend": "file", "file": str(syn.run_dir / "vo.tum")}),
+                 verbose=False, progress=False)
+    mf = json.loads((frozen.run_dir / "metrics.json").read_text())
+    assert mf["monte_carlo_redrawn"] == ["gnss"]
+    assert isinstance(mf["cases"]["gps"]["consistent"], bool)
+    for c in ("vo-velocity", "aware"):
+        con = mf["cases"][c]["consistency"]
+        assert mf["cases"][c]["consistent"] is None and con["verdict"] is None
+        assert con["test"] == "conditional" and con["fixed"] == ["vo"]
+        assert "verdict" not in mf["cases"][c]["monte_carlo"]["nees_xyz"]
+        assert np.isfinite(con["conditional_mc_mean_nees"])
+    rows = {line.split()[0]: line for line in frozen.summary.splitlines() if line.split()}
+    for c in ("vo-velocity", "aware"):
+        assert "no test: 1 VO track" in rows[c] and "pass" not in rows[c] and "FAIL" not in rows[c]
+    assert ("pass (" in rows["gps"]) or ("FAIL (" in rows["gps"])
+    assert "the chi-square bounds do not apply" in frozen.summary
