@@ -34,10 +34,15 @@ Conventions converted here, once:
 * Photometric calibration (tum-mono, bslam): ``pcalib.txt`` and ``vignette.png`` are used when present;
   the vignette is moved onto the undistorted grid with the frames' map (:meth:`DatasetSequence.rectify`).
 * Time. EuRoC nanosecond stamps -> ``t_ns / 1e9`` s; KITTI and TUM are seconds already.
-* Ground truth. TUM files are camera-to-world already; EuRoC gives the body's pose in its world
-  (``p_RS_R``, ``q_RS`` w-first), ``T_world_cam = T_world_body @ T_BS`` with ``T_BS`` of ``cam0/sensor.yaml``; KITTI poses are
-  camera 0 in the first camera's frame. A ground truth sampled at other times than the frames is
-  interpolated (linear position, slerp) at the frame times that lie between two samples at most
+* Ground truth (``T_world_cam``, camera-to-world). TUM files (``ground_truth.tum``, ``groundtruth.txt``) are
+  camera-to-world already and are read as given: their world is the file's own (bslam's exports write bslam's
+  Z-up world; a foreign file's world is whatever its source used, not levelled or checked here). EuRoC gives the
+  body's pose in its ground-truth frame (``p_RS_R``, ``q_RS`` w-first), kept as given (bslam takes its z as up
+  and does not check it), ``T_world_cam = T_world_body @ T_BS`` with ``T_BS`` of ``cam0/sensor.yaml``. KITTI
+  poses are camera 0 in the first camera's frame (y down, z forward); they are levelled into bslam's Z-up world
+  once, here: ``T_world_cam = KITTI_T_WORLD_CAM0 @ T_cam0_cam`` (first camera at the origin looking along +X,
+  its up along +Z; level as far as KITTI's camera is mounted level). A ground truth sampled at other times than
+  the frames is interpolated (linear position, slerp) at the frame times that lie between two samples at most
   :data:`MAX_GT_GAP_S` apart; ``Sequence.ground_truth`` then holds only those frames.
 """
 
@@ -62,6 +67,7 @@ from bslam.trajectory import Trajectory, read_tum
 __all__ = [
     "LAYOUTS",
     "MAX_GT_GAP_S",
+    "KITTI_T_WORLD_CAM0",
     "FovLens",
     "lens_is_pinhole",
     "rectified_camera",
@@ -76,6 +82,14 @@ __all__ = [
 ]
 
 MAX_GT_GAP_S = 0.1
+
+#: KITTI's first camera (CV axes: x right, y down, z forward; the car's forward camera) in bslam's Z-up world:
+#: its forward axis becomes world +X, its left (-x) world +Y, its up (-y) world +Z, its centre the origin. KITTI
+#: poses (camera 0 in the first camera's frame) are read as ``KITTI_T_WORLD_CAM0 @ T_cam0_cam``.
+KITTI_T_WORLD_CAM0 = np.array([[0.0, 0.0, 1.0, 0.0],
+                               [-1.0, 0.0, 0.0, 0.0],
+                               [0.0, -1.0, 0.0, 0.0],
+                               [0.0, 0.0, 0.0, 1.0]])
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 LENS_MODELS = ("pinhole", "radtan", "fov", "equidistant")
 _N_COEFFS = {"pinhole": 0, "radtan": 4, "fov": 1, "equidistant": 4}
@@ -684,7 +698,9 @@ def _open_kitti(root: Path) -> DatasetSequence:
         T = _read_kitti_poses(poses_p)
         if len(T) != len(t):
             raise FileFormatError(f"{len(T)} poses but {len(t)} frames in {times_p}", poses_p)
-        gt = Trajectory(t, T, name="ground_truth", meta={"source": str(poses_p)})
+        # level into bslam's Z-up world once, here: the first camera's up (-y) becomes +Z, forward (z) +X
+        gt = Trajectory(t, KITTI_T_WORLD_CAM0 @ T, name="ground_truth",
+                        meta={"source": str(poses_p), "world": "KITTI_T_WORLD_CAM0 @ first camera's frame"})
     meta = {"dataset": {"layout": "kitti", "P0": P0.tolist(), "ground_truth": str(poses_p) if gt else None}}
     return DatasetSequence(sdir, [f.stem for f in files], t, cam, None, gt, meta, layout="kitti", image_files=files)
 

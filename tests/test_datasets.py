@@ -12,7 +12,14 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
-from bslam.datasets import FovLens, detect_layout, open_sequence, parse_dso_camera_txt, undistort_maps
+from bslam.datasets import (
+    KITTI_T_WORLD_CAM0,
+    FovLens,
+    detect_layout,
+    open_sequence,
+    parse_dso_camera_txt,
+    undistort_maps,
+)
 from bslam.dso import export as ex
 from bslam.dso.builtin import run_builtin
 from bslam.dso.builtin import synthetic as S
@@ -75,8 +82,8 @@ def test_export_round_trip_gives_the_same_builtin_vo(rendered, tmp_path, fmt, op
     for k in (0, len(seq) - 1):
         np.testing.assert_array_equal(back.load_frame(k), seq.load_frame(k))
     gt, gt0 = back.ground_truth.T_world_cam, seq.ground_truth.T_world_cam
-    if fmt == "kitti":  # KITTI poses are relative to the first camera
-        gt0 = geo.invert(gt0[0]) @ gt0
+    if fmt == "kitti":  # KITTI poses are relative to the first camera, levelled into the Z-up world when read
+        gt0 = KITTI_T_WORLD_CAM0 @ geo.invert(gt0[0]) @ gt0
     np.testing.assert_allclose(gt, gt0, atol=1e-8)
     if fmt == "tum-mono":  # keeps exposure times, pcalib.txt and vignette.png
         np.testing.assert_allclose(back.exposure_ms, seq.exposure_ms, rtol=1e-6)
@@ -284,7 +291,7 @@ def test_kitti_root_or_sequence_folder_and_poses(rendered, tmp_path):
     a = open_sequence(tmp_path / "k")
     b = open_sequence(tmp_path / "k" / "sequences" / "03")
     assert a.root == b.root and a.ground_truth is not None and b.ground_truth is not None
-    np.testing.assert_allclose(b.ground_truth.T_world_cam[0], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(b.ground_truth.T_world_cam[0], KITTI_T_WORLD_CAM0, atol=1e-12)
     ex.write_kitti(seq, tmp_path / "k", name="04")
     with pytest.raises(InputError, match="2 sequences"):
         open_sequence(tmp_path / "k")
