@@ -97,3 +97,26 @@ def test_a_frozen_vo_gets_no_pass_or_fail_and_a_redrawn_one_does(tmp_path):
         assert "no test: 1 VO track" in rows[c] and "pass" not in rows[c] and "FAIL" not in rows[c]
     assert ("pass (" in rows["gps"]) or ("FAIL (" in rows["gps"])
     assert "the chi-square bounds do not apply" in frozen.summary
+
+
+def test_aware_ekf_passes_where_its_model_is_right(tmp_path):
+    """experiments/synthetic_consistency.toml (its aware EKF case): a synthetic VO with the aware EKF's error model
+    at its default noise figures (white VO velocity noise 0.1 m/s, log-scale random walk 0.001/sqrt(m), unknown
+    scale and heading), redrawn per Monte Carlo run: the aware EKF's NEES lies inside the bounds on 95% of the
+    1000 frames (with one VO track for all runs, as before, the same filter read FAIL: 73%, conservative)."""
+    from pathlib import Path
+
+    from bslam.experiment import experiment_from_dict, run
+    from bslam.experiment.config import experiment_to_dict, load_experiment
+
+    toml = Path(__file__).resolve().parents[1] / "experiments" / "synthetic_consistency.toml"
+    d = experiment_to_dict(load_experiment(toml))
+    d["output"] = str(tmp_path / "run")
+    d["fusion"]["custom"] = [c for c in d["fusion"]["custom"] if c["name"] == "aware-ekf"]
+    d["logging"]["plots"] = False
+    res = run(experiment_from_dict(d, file=str(toml), base_dir=str(toml.parent)), verbose=False, progress=False)
+    m = json.loads((res.run_dir / "metrics.json").read_text())
+    assert m["monte_carlo_redrawn"] == ["gnss", "vo"] and m["monte_carlo_runs"] == 50
+    c = m["cases"]["aware-ekf"]["consistency"]
+    assert c["test"] == "unconditional" and c["verdict"] is True and c["frac_frames_inside"] >= 0.9
+    assert 2.5 < c["mc_mean_nees"] < 3.5

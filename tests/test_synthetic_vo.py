@@ -72,3 +72,25 @@ def test_invalid_frames_and_result(gt):
         synthetic_vo(gt, noise_pos_m=0.1)  # no rng
     with pytest.raises(InputError):
         synthetic_vo(gt, scale=-1.0)
+
+
+def test_log_scale_random_walk_over_distance(gt):
+    """walk_log_scale_per_sqrt_m: log s_k - log s_0 is a random walk with variance sigma^2 * path length, the
+    increments keep the local scale; without it the draws (and bytes) are those of before it existed."""
+    sig = 0.02
+    L = None
+    ends = []
+    for seed in range(300):
+        T, truth = synthetic_vo(gt, scale=0.5, walk_log_scale_per_sqrt_m=sig, rng=np.random.default_rng(seed))
+        ends.append(math.log(truth["scale"][-1] / 0.5))
+        L = truth["path_length_m"][-1]
+    assert np.var(ends) == pytest.approx(sig**2 * L, rel=0.2)
+    assert abs(np.mean(ends)) < 3 * sig * math.sqrt(L / 300)
+    # the VO increments are the ground truth's at the local (midpoint) scale
+    d_vo = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    d_gt = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
+    s_mid = np.sqrt(truth["scale"][1:] * truth["scale"][:-1])
+    np.testing.assert_allclose(d_vo / d_gt, s_mid, rtol=1e-9)
+    a, _ = synthetic_vo(gt, scale=0.5, noise_pos_m=0.01, rng=np.random.default_rng(3))
+    b, _ = synthetic_vo(gt, scale=0.5, noise_pos_m=0.01, walk_log_scale_per_sqrt_m=0.0, rng=np.random.default_rng(3))
+    assert a.tobytes() == b.tobytes()

@@ -15,9 +15,11 @@ from a ground-truth :class:`~bslam.trajectory.Trajectory` the way a monocular VO
    ``T_world_cam0`` (as the paper does) then sees a heading error of ``yaw_deg``.
 
 2. **Scale and its drift.** The VO scale (VO units per metre) at path length ``l`` [m] is
-   ``s(l) = scale * exp(scale_drift_per_m * l)`` (so ``scale_drift_per_m = 0.01`` grows the scale
-   by about 1 % per metre travelled). Noise-free VO positions are integrated from ground-truth
-   increments, each scaled at its midpoint::
+   ``s(l) = scale * exp(scale_drift_per_m * l + W(l))`` (so ``scale_drift_per_m = 0.01`` grows the scale
+   by about 1 % per metre travelled); ``W`` is a random walk of the log-scale over the distance travelled,
+   ``W_k = W_{k-1} + N(0, walk_log_scale_per_sqrt_m^2 d_k)`` (``W_0 = 0``; the aware EKF's ``sigma_lam_m``
+   model), zero by default. Noise-free VO positions are integrated from ground-truth increments, each scaled
+   at its midpoint (the log-scale half-way between frames ``k-1`` and ``k``)::
 
        p_vo[0]  = s(0) R_vo_world (p_w[0] - t_world_vo)
        p_vo[k]  = p_vo[k-1] + s(l_k - d_k / 2) Q_k R_vo_world (p_w[k] - p_w[k-1]),   d_k = |p_w[k] - p_w[k-1]|
@@ -39,7 +41,8 @@ from a ground-truth :class:`~bslam.trajectory.Trajectory` the way a monocular VO
    initialised or lost); ``truth["valid"]`` says which frames have a pose.
 
 All random draws come from the given ``rng`` in a fixed order (walk_pos, walk_rot, noise_pos,
-noise_rot; each ``(N,3)``, drawn only when its sigma is > 0), so the same seed gives the same bytes.
+noise_rot, each ``(N,3)``; then walk_log_scale ``(N,)``; each drawn only when its sigma is > 0), so the same
+seed gives the same bytes (and settings without the log-scale walk the bytes they gave before it existed).
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ def synthetic_vo(
     noise_rot_deg: float = 0.0,
     walk_pos_m: float = 0.0,
     walk_rot_deg: float = 0.0,
+    walk_log_scale_per_sqrt_m: float = 0.0,
     invalid_frames=None,
     rng: np.random.Generator | None = None,
 ) -> tuple[np.ndarray, dict]:
@@ -92,6 +96,8 @@ def synthetic_vo(
     noise_rot_deg : white rotation noise std per rotation-vector axis [deg]
     walk_pos_m : random-walk std per axis per frame added to the position increments [m]
     walk_rot_deg : random-walk std per axis per frame of a rotation drift ``Q_k`` [deg]
+    walk_log_scale_per_sqrt_m : random walk of the log-scale per square root of the distance travelled
+        [1/sqrt(m)] (the aware EKF's ``sigma_lam_m``)
     invalid_frames : optional (N,) bool mask or index array of frames without a VO pose (NaN)
     rng : numpy Generator; required when any noise/walk sigma is > 0
 
@@ -109,7 +115,7 @@ def synthetic_vo(
     if not (scale > 0 and math.isfinite(scale)):
         raise InputError(f"synthetic_vo: scale must be positive and finite, got {scale!r}")
     sig = {"noise_pos_m": noise_pos_m, "noise_rot_deg": noise_rot_deg, "walk_pos_m": walk_pos_m,
-           "walk_rot_deg": walk_rot_deg}
+           "walk_rot_deg": walk_rot_deg, "walk_log_scale_per_sqrt_m": walk_log_scale_per_sqrt_m}
     for k, v in sig.items():
         if not (v >= 0 and math.isfinite(v)):
             raise InputError(f"synthetic_vo: {k} must be >= 0 and finite, got {v!r}")
@@ -130,13 +136,20 @@ def synthetic_vo(
         inc_w[1:] = np.diff(p_w, axis=0)
         d[1:] = np.linalg.norm(inc_w[1:], axis=1)
     ell = np.cumsum(d)  # l_k, path length at frame k
-    s_frame = scale * np.exp(scale_drift_per_m * ell)  # s(l_k)
-    s_mid = scale * np.exp(scale_drift_per_m * (ell - 0.5 * d))  # s(l_k - d_k/2)
 
     walk_p = rng.normal(0.0, walk_pos_m, (n, 3)) if walk_pos_m > 0 else np.zeros((n, 3))
     walk_r = rng.normal(0.0, math.radians(walk_rot_deg), (n, 3)) if walk_rot_deg > 0 else None
     noise_p = rng.normal(0.0, noise_pos_m, (n, 3)) if noise_pos_m > 0 else None
     noise_r = rng.normal(0.0, math.radians(noise_rot_deg), (n, 3)) if noise_rot_deg > 0 else None
+    W = np.zeros(n)  # log-scale random walk over distance, W_0 = 0
+    if walk_log_scale_per_sqrt_m > 0:
+        w = rng.standard_normal(n) * walk_log_scale_per_sqrt_m * np.sqrt(d)
+        w[0] = 0.0
+        W = np.cumsum(w)
+    W_mid = W.copy()
+    W_mid[1:] = 0.5 * (W[1:] + W[:-1])
+    s_frame = scale * np.exp(scale_drift_per_m * ell + W)  # s(l_k)
+    s_mid = scale * np.exp(scale_drift_per_m * (ell - 0.5 * d) + W_mid)  # s(l_k - d_k/2)
 
     # rotation drift Q_k = Q_{k-1} exp(w_k), Q_0 = I
     Q = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
