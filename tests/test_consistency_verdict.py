@@ -120,3 +120,50 @@ def test_aware_ekf_passes_where_its_model_is_right(tmp_path):
     c = m["cases"]["aware-ekf"]["consistency"]
     assert c["test"] == "unconditional" and c["verdict"] is True and c["frac_frames_inside"] >= 0.9
     assert 2.5 < c["mc_mean_nees"] < 3.5
+
+
+def test_a_study_judges_consistency_over_its_seeds(tmp_path):
+    """A study's seeds are full-pipeline draws: with the synthetic VO and the GNSS both following the seed, each
+    case gets the test over the seeds' single runs; a source the seeds share (a fixed GNSS or render seed, a VO
+    file) leaves the cases that model it without one."""
+    from bslam.experiment import experiment_from_dict
+    from bslam.study import run_study, study_from_dict
+    from bslam.study.results import _single_run_nees, format_seeds_consistency, redrawn_over_seeds, seeds_consistency
+
+    base = {"trajectory": {"source": "loop", "frames": 150, "fps": 25.0,
+                           "params": {"waypoints_xy": [[0, 0], [40, 0], [40, 30], [0, 30]], "speed_mps": 5.0,
+                                      "corner_radius_m": 6.0}},
+            "vo": {"backend": "synthetic", "settings": {"scale": 0.5, "yaw_deg": 5.0, "walk_pos_m": 0.004}},
+            "gnss": {"sigma_h_m": 1.0, "sigma_v_m": 1.0},
+            "fusion": {"cases": ["gps"], "sweep_periods": [], "monte_carlo_runs": 0,
+                       "custom": [{"name": "aware", "method": "aware_ekf", "gps": "xyz", "vo": "velocity",
+                                   "params": {"scale0": "gnss"}}]},
+            "logging": {"plots": False, "rerun": False}}
+    seeds = [0, 1, 2]
+    st = study_from_dict({"name": "seeds", "output": str(tmp_path / "study"), "base": base, "seeds": seeds,
+                          "axes": {"gnss.sigma_h_m": [1.0]}})
+    res = run_study(st, workers=1, threads=1, verbose=False)
+    assert "## Consistency over seeds" in res.table
+    rows = {r["case"]: r for r in seeds_consistency(st, tmp_path / "study")}
+    for case, axes in (("gps", "xy"), ("aware", "xyz")):
+        r = rows[case]
+        assert r["redrawn"] == ["gnss", "vo"] and r["test"] == "unconditional" and r["seeds"] == 3
+        # the seeds' single runs' per-frame NEES against the bounds of 3 values
+        draws = np.stack([_single_run_nees(tmp_path / "study" / "runs" / f"v000_s{s}", case, axes)[1]
+                          for s in seeds])
+        sm = chi2_summary(draws, dof=len(axes))
+        assert r["frac_frames_inside"] == sm.frac_frames_inside and r["verdict"] == sm.verdict
+    # what the seeds redraw follows the settings
+    def cfg(**over):
+        d = json.loads(json.dumps(base))
+        for k, v in over.items():
+            d[k] = {**d[k], **v}
+        return experiment_from_dict(d)
+
+    assert redrawn_over_seeds(cfg()) == ("gnss", "vo")
+    assert redrawn_over_seeds(cfg(gnss={"seed": 7})) == ("vo",)
+    assert redrawn_over_seeds(cfg(vo={"backend": "file", "file": "vo.tum", "settings": {}})) == ("gnss",)
+    cond = {"variant": "v001", "case": "aware", "seeds": 3, "axes": "xyz", "redrawn": ["vo"], "fixed": ["gnss"],
+            "test": "conditional", "mean_nees_per_dof": 1.2}
+    row = format_seeds_consistency([cond]).splitlines()[-1]
+    assert "no test: gnss the same in every seed" in row and "pass" not in row and "FAIL" not in row

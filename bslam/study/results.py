@@ -18,7 +18,8 @@ import numpy as np
 from bslam.fsutil import atomic_write_bytes, atomic_write_text
 from bslam.study.config import CASE_METRICS, METRICS
 
-__all__ = ["run_metrics", "aggregate", "write_results", "format_markdown"]
+__all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
+           "format_seeds_consistency"]
 
 
 def _get(d, *keys):
@@ -296,12 +297,128 @@ def _recording(study, out_dir: Path) -> Path | None:
     return write_study_recording(out_dir / "study.rrd", gts, tracks, recording_name=f"study {study.name}")
 
 
+def redrawn_over_seeds(cfg) -> tuple[str, ...]:
+    """The error sources that differ between the seeds of a variant (full-pipeline draws): ``"gnss"`` unless a
+    receiver file or a fixed GNSS seed is given; ``"vo"`` for a synthetic VO, or for a VO run on frames rendered
+    with the experiment's seed (not a fixed render seed, a dataset sequence or a VO file)."""
+    out = []
+    if not cfg.gnss.file and cfg.gnss.seed < 0:
+        out.append("gnss")
+    vc = cfg.vo
+    if vc.backend == "synthetic" or (vc.backend != "file" and not vc.sequence and cfg.render.seed < 0):
+        out.append("vo")
+    return tuple(out)
+
+
+def _single_run_nees(run_dir: Path, case: str, axes: str):
+    """``(t_s (N,), nees (N,))``: the frame times and the per-frame NEES of one run's fused case on ``axes`` (NaN
+    where its covariance is not finite), or None where the run's files are missing."""
+    from bslam.errors import BslamError
+    from bslam.eval import nees
+    from bslam.experiment.fusion_io import load_fusion_arrays
+    from bslam.trajectory import read_tum
+
+    try:
+        gt = read_tum(run_dir / "ground_truth.tum")
+        a = load_fusion_arrays(run_dir / "fusion" / case)
+    except (OSError, ValueError, KeyError, BslamError):  # a failed or unfinished run: it has no draw to give
+        return None
+    sel = ["xyz".index(x) for x in axes]
+    err = (a["positions"] - gt.positions)[:, sel]
+    P = a["position_cov"][:, sel][:, :, sel]
+    ok = np.all(np.isfinite(P), axis=(1, 2)) & np.all(np.isfinite(err), axis=1)
+    out = np.full(len(err), np.nan)
+    if ok.any():
+        out[ok] = nees(err[ok], P[ok])
+    return np.asarray(gt.t_s), out
+
+
+def seeds_consistency(study, out_dir) -> list[dict]:
+    """The consistency test over a variant's seeds: each seed's run is one full-pipeline draw (render, VO and
+    GNSS, see :func:`redrawn_over_seeds`), so the seeds' average NEES per frame of its single fused run is judged
+    against the chi-square bounds of the seeds' count (:func:`bslam.eval.chi2_summary`), on the axes each case
+    observes. One row per variant and case with at least two seeds: ``test`` ``"unconditional"`` (a verdict) or
+    ``"conditional"`` (a source the case models did not differ between seeds: no verdict)."""
+    from types import SimpleNamespace
+
+    from bslam.eval import chi2_summary
+    from bslam.fusion.montecarlo import fixed_sources
+
+    out_dir = Path(out_dir)
+    rows = []
+    for idx in sorted({v.index for v in study.variants}):
+        vs = [v for v in study.variants if v.index == idx]
+        if len(vs) < 2:
+            continue
+        metrics = {}
+        for v in vs:
+            try:
+                metrics[v.run_id] = json.loads((out_dir / "runs" / v.run_id / "metrics.json").read_text())
+            except (OSError, ValueError):
+                continue
+        if len(metrics) < 2:
+            continue
+        redrawn = redrawn_over_seeds(vs[0].config)
+        first = next(iter(metrics.values()))
+        for case, cm in (first.get("cases") or {}).items():
+            axes = (cm.get("consistency") or {}).get("axes") or "xy"
+            fc = SimpleNamespace(gps=cm.get("gps", "xy"), vo=cm.get("vo", "none"))
+            fixed = list(fixed_sources(fc, redrawn))
+            draws, times = [], None
+            for v in vs:
+                if v.run_id not in metrics:
+                    continue
+                got = _single_run_nees(out_dir / "runs" / v.run_id, case, axes)
+                if got is None:
+                    continue
+                t, ne = got
+                if times is None:
+                    times = t
+                elif len(t) != len(times) or not np.allclose(t, times, atol=1e-6):
+                    draws = []
+                    break
+                draws.append(ne)
+            row = {"variant": f"v{idx:03d}", **{k: vs[0].labels[k] for k in vs[0].labels}, "case": case,
+                   "seeds": len(draws), "axes": axes, "redrawn": list(redrawn), "fixed": fixed,
+                   "test": "conditional" if fixed else "unconditional"}
+            if len(draws) >= 2:
+                sm = chi2_summary(np.stack(draws), dof=len(axes))
+                row["mean_nees_per_dof"] = sm.mean / len(axes)
+                if not fixed:
+                    row.update(verdict=sm.verdict, frac_frames_inside=sm.frac_frames_inside, direction=sm.direction)
+            rows.append(row)
+    return rows
+
+
+def format_seeds_consistency(rows: list[dict]) -> str:
+    """The seeds' consistency rows as a Markdown section ('' without rows)."""
+    if not rows:
+        return ""
+    lines = ["", "## Consistency over seeds (full-pipeline draws)", "",
+             "Each seed's run is one draw of what differs between seeds (redrawn); the seeds' average NEES per "
+             "frame of the single fused run against its 95% chi-square bounds, pass when >= 90% of the frames lie "
+             "inside. A case that models a source the seeds share (fixed) gets no test.", "",
+             "| variant | case | seeds | axes | redrawn | consistent (seeds NEES) | mean NEES/dof |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["test"] == "conditional":
+            cell = f"no test: {', '.join(r['fixed'])} the same in every seed"
+        elif r.get("verdict") is None:
+            cell = "-"
+        else:
+            why = f", {r['direction']}" if not r["verdict"] and r.get("direction") else ""
+            cell = f"{'pass' if r['verdict'] else 'FAIL'} ({100 * r['frac_frames_inside']:.0f}%{why})"
+        m = r.get("mean_nees_per_dof")
+        lines.append(f"| {r['variant']} | {r['case']} | {r['seeds']} | {r['axes']} | {', '.join(r['redrawn']) or '-'} "
+                     f"| {cell} | {'' if m is None else f'{m:.3g}'} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_results(res) -> None:
     """Fill a :class:`~bslam.study.runner.StudyResult`: rows, tables, plots, recording and cache counts."""
     st, out = res.study, res.out_dir
     rows, cols = aggregate(st, out)
     res.rows = rows
-    res.table = format_markdown(st, rows, cols)
+    res.table = format_markdown(st, rows, cols) + format_seeds_consistency(seeds_consistency(st, out))
     res.md = atomic_write_text(out / "study.md", res.table)
     res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, cols))
     res.plots = _plots(st, out, cols)
