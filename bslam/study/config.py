@@ -59,7 +59,8 @@ METRICS = {
     "rmse_3d_m": "fused RMSE 3-D [m] (per fusion case)",
     "mc_rmse_xy_m": "Monte Carlo RMSE xy [m] (per fusion case)",
     "nees_xy": "mean NEES xy, 1 run (per fusion case; 2 = consistent)",
-    "consistent_pct": "runs whose Monte Carlo NEES verdict is consistent [%] (per fusion case)",
+    "consistent_pct": "runs whose Monte Carlo NEES verdict is consistent [%] (per fusion case; empty where a run's "
+                      "VO is one track, rendered or a file: see 'Consistency over seeds')",
 }
 CASE_METRICS = ("rmse_xy_m", "rmse_3d_m", "mc_rmse_xy_m", "nees_xy", "consistent_pct")
 
