@@ -90,7 +90,7 @@ def test_a_frozen_vo_gets_no_pass_or_fail_and_a_redrawn_one_does(tmp_path):
         con = mf["cases"][c]["consistency"]
         assert mf["cases"][c]["consistent"] is None and con["verdict"] is None
         assert con["test"] == "conditional" and con["fixed"] == ["vo"]
-        assert "verdict" not in mf["cases"][c]["monte_carlo"]["nees_xyz"]
+        assert not {"verdict", "lower", "upper", "frac_frames_inside"} & set(mf["cases"][c]["monte_carlo"]["nees_xyz"])
         assert np.isfinite(con["conditional_mc_mean_nees"])
     rows = {line.split()[0]: line for line in frozen.summary.splitlines() if line.split()}
     for c in ("vo-velocity", "aware"):

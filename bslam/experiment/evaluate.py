@@ -152,8 +152,8 @@ def consistency_scope(case, redrawn) -> dict:
 
 def _conditional(summary: dict) -> dict:
     """A chi-square summary of runs that held an error source fixed: its verdict and bound fractions removed."""
-    out = {k: v for k, v in summary.items() if k not in ("verdict", "direction", "frac_frames_inside",
-                                                          "frac_frames_below", "frac_frames_above", "inside")}
+    out = {k: v for k, v in summary.items() if k not in ("verdict", "direction", "frac_frames_inside", "lower",
+                                                          "upper", "frac_frames_below", "frac_frames_above", "inside")}
     out["verdict_basis"] = ("none: conditional on one VO track (only the GNSS noise was redrawn), so the chi-square "
                             "bounds do not apply")
     return out
