@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from bslam import geometry as geo
 from bslam.eval import chi2_summary, nees
@@ -167,3 +168,30 @@ def test_a_study_judges_consistency_over_its_seeds(tmp_path):
             "test": "conditional", "mean_nees_per_dof": 1.2}
     row = format_seeds_consistency([cond]).splitlines()[-1]
     assert "no test: gnss the same in every seed" in row and "pass" not in row and "FAIL" not in row
+
+
+@pytest.mark.parametrize("vo", ["velocity", "position", "aligned"])
+def test_batched_monte_carlo_with_the_vo_redrawn_equals_per_run_filters(vo):
+    """Each batched run uses its own VO draw (and, with a lever arm, that VO's orientation): the paper KF's batch
+    and the aware EKF's batch equal per-run filters on that run's GNSS and VO."""
+    from bslam.fusion import run_case
+    from bslam.fusion.montecarlo import gnss_run_seeds, vo_run_seeds
+    from bslam.gnss import simulate_gnss
+    from bslam.trajectory import loop
+
+    gt = loop([[0, 0], [40, 0], [40, 30], [0, 30]], corner_radius_m=6.0, speed_mps=5.0, n_frames=150)
+    kw = dict(scale=0.5, yaw_deg=3.0, walk_pos_m=0.004, noise_rot_deg=0.2)
+    redraw = lambda rng: synthetic_vo(gt, rng=rng, **kw)[0]  # noqa: E731
+    inputs = FusionInputs(t_s=gt.t_s, T_vo_cam=redraw(np.random.default_rng(0)), gt=gt)
+    cfg = GnssConfig(sigma_h_m=1.0, sigma_v_m=1.0)
+    cases = [FusionCase("kf", method="paper_kf", gps="xyz", vo=vo,
+                         params={"start": "gnss", "lever_arm_cam": [0.3, -1.2, 0.5]})]
+    if vo == "velocity":
+        cases.append(FusionCase("aw", method="aware_ekf", gps="xyz", vo="velocity", params={"scale0": "gnss"}))
+    for case in cases:
+        err, cov = monte_carlo_case(inputs, case, cfg, n_runs=3, seed=5, vo_redraw=redraw)
+        for r, (g, h) in enumerate(zip(gnss_run_seeds(5, 3), vo_run_seeds(5, 3))):
+            res = run_case(case, inputs.replace(gnss=simulate_gnss(gt, cfg, rng=g), T_vo_cam=redraw(h)))
+            np.testing.assert_allclose(err[r], res.position_errors(gt), rtol=0, atol=1e-8)
+            np.testing.assert_allclose(cov[r], res.position_covariance, rtol=0, atol=1e-8)
+        assert not np.allclose(err[0], err[1])

@@ -575,7 +575,9 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
         for r, fx in enumerate(fixes):
             if len(fx) != len(fixes[0]) or not np.array_equal(fx.t_s, fixes[0].t_s):
                 raise FusionError("monte_carlo: GNSS fix times differ between runs")
-            z[r, have] = (fx.enu[idx[have]] - off)[:, rows]
+            off_r = off if vos is None or p.get("lever_arm_cam") is None else \
+                lever_arm_offsets(placed_inputs(_run_inputs(inputs, fixes, vos, r), p), p)[have]  # its own VO
+            z[r, have] = (fx.enu[idx[have]] - off_r)[:, rows]
         g = meas[0]
         R = g.R
         if p["gps_r"] == "reported":
@@ -587,7 +589,11 @@ def monte_carlo(inputs: FusionInputs, case: FusionCase, gnss_config, *, n_runs: 
         meas[0] = Measurement(g.sensor, g.H, z, R)
     if p["start"] == "gnss":  # each run starts from its own first fix (same reported covariance in every run)
         i0 = gnss_start_fix(inp0, case)
-        off0 = lever_arm_offsets(placed_inputs(inp0, p), p)[0]
+        if vos is None or p.get("lever_arm_cam") is None:
+            off0 = lever_arm_offsets(placed_inputs(inp0, p), p)[0]
+        else:  # each draw's first VO orientation
+            off0 = np.stack([lever_arm_offsets(placed_inputs(_run_inputs(inputs, fixes, vos, r), p), p)[0]
+                             for r in range(n_runs)])
         covs0 = np.stack([fx.cov[i0] for fx in fixes])
         if not np.allclose(covs0, covs0[0], rtol=0, atol=0):
             raise FusionError("monte_carlo: start='gnss' needs the same reported covariance of the first fix in "
