@@ -326,8 +326,9 @@ def summary_tables(metrics: dict) -> str:
                      "judged: those the case observes); a FAIL says which way: conservative (the covariance is "
                      "wider than the errors: more frames under the bounds) or overconfident (more over them)")
         if any((m.get("consistency") or {}).get("test") == "conditional" for m in metrics["cases"].values()):
-            parts.append("no test: 1 VO track: the case uses the one VO track of this run (rendered or read from a file: not redrawn), "
-                         "so its runs share that track's errors and the chi-square bounds do not apply; the number "
+            parts.append("no test: 1 VO track: the case uses the one VO track of this run (rendered or read from a "
+                         "file: not redrawn), so its runs share that track's errors and the chi-square bounds do not "
+                         "apply; the number "
                          "is the runs' average NEES per dof given that track, not a consistency verdict (a verdict "
                          "over full-pipeline seeds needs a study)")
     if any(m.get("oracle") for m in metrics["cases"].values()):

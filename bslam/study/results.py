@@ -398,7 +398,8 @@ def format_seeds_consistency(rows: list[dict]) -> str:
              "Each seed's run is one draw of what differs between seeds (redrawn); the seeds' average NEES per "
              "frame of the single fused run against its 95% chi-square bounds, pass when >= 90% of the frames lie "
              "inside. A case that models a source the seeds share (fixed) gets no test.", "",
-             "| variant | case | seeds | axes | redrawn | consistent (seeds NEES) | mean NEES/dof |", "|---|---|---|---|---|---|---|"]
+             "| variant | case | seeds | axes | redrawn | consistent (seeds NEES) | mean NEES/dof |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["test"] == "conditional":
             cell = f"no test: {', '.join(r['fixed'])} the same in every seed"
