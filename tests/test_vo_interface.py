@@ -246,7 +246,14 @@ def test_registry_and_run_vo(seq, tmp_path, oracle_backend):
     import os
 
     st = seq.frame_path(0).stat()
-    os.utime(seq.frame_path(0), ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    os.utime(seq.frame_path(0), ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # touched, same bytes: resumed
+    run_vo(seq.root, backend="test_oracle", settings={"scale": 0.3}, out=out)
+    assert len(oracle_backend) == 2
+    from PIL import Image
+
+    img = np.array(Image.open(seq.frame_path(0)))
+    img[0, 0] = 255 - img[0, 0]  # re-rendered: other bytes
+    Image.fromarray(img).save(seq.frame_path(0))
     run_vo(seq.root, backend="test_oracle", settings={"scale": 0.3}, out=out)
     assert len(oracle_backend) == 3
     run_vo(seq.root, backend="test_oracle", settings={"scale": 0.3}, out=out, resume=False)

@@ -16,26 +16,55 @@ from bslam.errors import ConfigError, FileFormatError, VOError
 from bslam.fsutil import check_output_file, os_errors
 from bslam.sequence import Sequence
 
-__all__ = ["run_vo", "sequence_fingerprint", "backend_settings"]
+__all__ = ["run_vo", "sequence_fingerprint", "vo_code_fingerprint", "backend_settings", "VO_CODE"]
 
 
 def sequence_fingerprint(seq: Sequence) -> str:
-    """SHA-256 over times, intrinsics (and a dataset's lens) and each frame's name, size and modification time.
+    """SHA-256 over what a VO reads of a sequence, by content: times and exposures, intrinsics (and a dataset's
+    lens and layout), the bytes of every frame, the photometric calibration files and the ground truth (its
+    times and poses, exactly).
 
-    Changes when a sequence is re-rendered, so a cached VO result of the old frames is not reused.
+    Changes when a sequence is re-rendered or its ground truth replaced, so a cached VO result (or stage) of the
+    old frames is not reused; a copy of the same frames elsewhere gives the same fingerprint.
     """
+    from bslam.digest import canonical, file_digest
+
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(seq.t_s).tobytes())
-    h.update(json.dumps(seq.camera.to_dict(), sort_keys=True).encode())
+    h.update(np.ascontiguousarray(seq.t_s, dtype=np.float64).tobytes())
+    if seq.exposure_ms is not None:
+        h.update(b"exposure" + np.ascontiguousarray(seq.exposure_ms, dtype=np.float64).tobytes())
+    h.update(canonical(seq.camera.to_dict()).encode())
     if isinstance(seq.meta, dict) and "dataset" in seq.meta:  # layout, lens model of a dataset read by bslam.datasets
-        h.update(json.dumps(seq.meta["dataset"], sort_keys=True, default=str).encode())
+        h.update(canonical(seq.meta["dataset"]).encode())
     for p in seq.frame_paths():
-        st = p.stat()
-        h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+        h.update(f"{p.name}:".encode() + bytes.fromhex(file_digest(p)))
     for p in (seq.pcalib_path, seq.vignette_path):
         if p is not None:
-            h.update(p.read_bytes())
+            h.update(p.name.encode() + bytes.fromhex(file_digest(p)))
+    gt = seq.ground_truth
+    if gt is not None:
+        h.update(b"ground_truth" + np.ascontiguousarray(gt.t_s, dtype=np.float64).tobytes()
+                 + np.ascontiguousarray(gt.T_world_cam, dtype=np.float64).tobytes())
     return h.hexdigest()
+
+
+#: the modules every VO run goes through (besides its backend's own)
+VO_CODE = ("bslam.dso.run", "bslam.dso.io", "bslam.dso.interface")
+
+
+def vo_code_fingerprint(backend: str) -> str:
+    """Fingerprint of the code a VO backend runs: :data:`VO_CODE` and the backend's module with every bslam module
+    it imports (:func:`bslam.digest.code_fingerprint`); a backend registered from outside bslam adds its module
+    file's bytes."""
+    from bslam.digest import code_fingerprint, file_digest
+
+    runner = get_backend(backend)
+    mod = inspect.getmodule(runner)
+    name = getattr(mod, "__name__", "")
+    if name.startswith("bslam."):
+        return code_fingerprint((*VO_CODE, name))
+    src = inspect.getsourcefile(mod) if mod is not None else None
+    return code_fingerprint(VO_CODE) + ":" + (file_digest(src) if src else f"module {name!r} without a source file")
 
 
 def backend_settings(runner) -> tuple[set[str], bool]:
@@ -52,7 +81,9 @@ def backend_settings(runner) -> tuple[set[str], bool]:
 
 
 def _canon(obj) -> str:
-    return json.dumps(obj, sort_keys=True, default=str)
+    from bslam.digest import canonical
+
+    return canonical(obj)
 
 
 def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None, resume: bool = True) -> VOResult:
@@ -68,8 +99,9 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
         with a ``work_dir`` setting gets ``<out stem>_work/`` next to it unless one is given. Checked
         before the VO runs (:func:`bslam.fsutil.check_output_file`): an unwritable location raises
         :class:`~bslam.errors.OutputError` at once.
-    resume : with ``out`` already holding a complete result of the same backend, settings and
-        sequence (same frames), load it instead of running again
+    resume : with ``out`` already holding a complete result of the same backend, settings, backend code
+        (:func:`vo_code_fingerprint`) and sequence (same frame bytes, :func:`sequence_fingerprint`), load it
+        instead of running again
 
     Returns
     -------
@@ -87,7 +119,7 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
                           f"accepted: {', '.join(sorted(names)) or 'none'}")
     fp = sequence_fingerprint(seq)
     run_info = {"backend": backend, "settings": json.loads(_canon(settings)), "sequence": str(seq.root),
-                "sequence_fingerprint": fp}
+                "sequence_fingerprint": fp, "code": vo_code_fingerprint(backend)}
     if out is not None:
         out = check_output_file(out, "VO result")  # before any work: a VO run can take long
         if resume and sidecar_paths(out)["meta"].exists():
@@ -98,6 +130,7 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
             if prev is not None:
                 r = prev.meta.get("run", {})
                 if (r.get("backend") == backend and r.get("sequence_fingerprint") == fp
+                        and r.get("code") == run_info["code"]
                         and _canon(r.get("settings")) == _canon(run_info["settings"])):
                     prev.meta["resumed_from"] = str(out)
                     return prev

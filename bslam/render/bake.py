@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -46,8 +45,8 @@ import numpy as np
 
 from bslam.errors import ConfigError, RenderError, SceneError
 
-__all__ = ["BakeSettings", "ATTRIBUTE", "BAKE_VERSION", "subdivide", "bake_key", "baked_scene", "cache_dir",
-           "bake_irradiance"]
+__all__ = ["BakeSettings", "ATTRIBUTE", "BAKE_VERSION", "BAKE_CODE", "subdivide", "bake_key", "bake_context",
+           "scene_content_digest", "baked_scene", "cache_dir", "bake_irradiance"]
 
 #: per-vertex attribute of the baked meshes: smooth irradiance / pi (RGB)
 ATTRIBUTE = "vertex_bslam_irr"
@@ -207,28 +206,70 @@ def _meshes(mi, scene):
 
 
 def _hash_value(h, v) -> None:
+    """Feed a Mitsuba parameter value into ``h`` by dtype, shape and bytes (a transform by its matrix)."""
+    if hasattr(v, "matrix"):
+        v = v.matrix
     try:
         a = np.asarray(v)
-        if a.dtype == object:
-            raise TypeError
+        ok = a.dtype != object
+    except (TypeError, ValueError, RuntimeError):
+        ok = False
+    if ok:
         h.update(str(a.dtype).encode() + str(a.shape).encode())
         h.update(np.ascontiguousarray(a).tobytes())
-    except (TypeError, ValueError, RuntimeError):
-        h.update(repr(v).encode())
+    else:  # a non-numeric parameter (a plugin reference): its description
+        h.update(type(v).__name__.encode() + repr(v).encode())
 
 
-def bake_key(scene, max_depth: int, settings: BakeSettings, files=()) -> str:
-    """Hex key of a bake: geometry, BSDF descriptions, emitter parameters, ``files``' bytes, depth, settings."""
+#: the modules whose code a bake's values depend on (their source enters the key; BAKE_VERSION stays for
+#: changes of meaning the code does not show, e.g. in Mitsuba's behaviour)
+BAKE_CODE = ("bslam.render.bake", "bslam.render.integrator")
+
+
+def scene_content_digest(scene) -> str:
+    """SHA-256 (hex) of every parameter ``mi.traverse(scene)`` exposes (geometry, BSDF and texture data, emitters),
+    by key, dtype, shape and bytes: the contents of a scene that came without its files (a raw ``mi.Scene``)."""
     from bslam.backend import mitsuba
 
     mi = mitsuba()
+    p = mi.traverse(scene)
     h = hashlib.sha256()
-    h.update(json.dumps({"v": BAKE_VERSION, "max_depth": int(max_depth), "settings": settings.to_dict()},
-                        sort_keys=True).encode())
+    for k in sorted(p.keys()):
+        h.update(k.encode() + b"\0")
+        _hash_value(h, p[k])
+    return h.hexdigest()
+
+
+def bake_context() -> dict:
+    """What a bake depends on besides the scene and its settings: Mitsuba's variant (llvm and cuda bakes are
+    not the same numbers) and version, Dr.Jit's version, the bake and integrator code (:data:`BAKE_CODE`)."""
+    import drjit as dr
+
+    from bslam.backend import mitsuba
+    from bslam.digest import code_fingerprint
+
+    mi = mitsuba()
+    return {"variant": str(mi.variant()), "mitsuba": str(mi.__version__), "drjit": str(dr.__version__),
+            "code": code_fingerprint(BAKE_CODE)}
+
+
+def bake_key(scene, max_depth: int, settings: BakeSettings, files=()) -> str:
+    """Hex key of a bake: geometry, BSDF descriptions, emitter parameters, ``files``' bytes (a raw scene without
+    files: :func:`scene_content_digest`, its textures' data included), depth, settings and :func:`bake_context`."""
+    from bslam.backend import mitsuba
+    from bslam.digest import canonical
+
+    mi = mitsuba()
+    h = hashlib.sha256()
+    h.update(canonical({"v": BAKE_VERSION, "max_depth": int(max_depth), "settings": settings.to_dict(),
+                        "context": bake_context()}).encode())
     for s, V, N, UV, F in _meshes(mi, scene):
         for a in (V.astype(np.float32), F, None if N is None else N.astype(np.float32),
                   None if UV is None else UV.astype(np.float32)):
-            _hash_value(h, a)
+            if a is not None:
+                _hash_value(h, a)
+            else:
+                h.update(b"none")
         h.update(str(s.bsdf()).encode())
     for e in scene.emitters():
         h.update(str(e).encode())
@@ -236,7 +277,10 @@ def bake_key(scene, max_depth: int, settings: BakeSettings, files=()) -> str:
         for k in sorted(p.keys()):
             h.update(k.encode())
             _hash_value(h, p[k])
-    for f in sorted({str(Path(f).resolve()) for f in files}):
+    files = sorted({str(Path(f).resolve()) for f in files})
+    if not files:
+        h.update(b"content:" + scene_content_digest(scene).encode())
+    for f in files:
         h.update(f.encode())
         with open(f, "rb") as fh:
             h.update(hashlib.sha256(fh.read()).digest())

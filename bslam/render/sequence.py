@@ -74,14 +74,31 @@ def frame_seed(seed: int, k: int) -> int:
 
 
 def _canonical(obj) -> str:
-    from bslam.fsutil import _default
+    from bslam.digest import canonical
 
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_default)
+    return canonical(obj)
 
 
 def settings_hash(settings: dict) -> str:
-    """First 16 hex digits of the SHA-256 of the canonical JSON of ``settings``."""
+    """First 16 hex digits of the SHA-256 of the lossless canonical JSON of ``settings`` (:func:`bslam.digest.canonical`:
+    arrays by their bytes, floats exactly; an object it cannot hash raises TypeError)."""
     return hashlib.sha256(_canonical(settings).encode()).hexdigest()[:16]
+
+
+#: the modules whose code makes a frame's pixels (their source, and every bslam module they import, enters the
+#: settings hash and the render stage's key: :func:`bslam.digest.code_fingerprint`)
+RENDER_CODE = ("bslam.render.sequence", "bslam.render.renderer", "bslam.render.integrator", "bslam.render.bake",
+               "bslam.render.denoise", "bslam.render.mipmap", "bslam.render.camera", "bslam.render.groundtruth",
+               "bslam.effects", "bslam.effects.photometric", "bslam.effects.timing", "bslam.scenes.loader",
+               "bslam.sequence")
+#: installed packages whose versions enter the settings hash (with the Mitsuba variant, in the renderer's settings)
+RENDER_BACKENDS = ("numpy", "mitsuba", "drjit", "numba", "pillow", "opencv-python-headless")
+
+
+def _code_info() -> dict:
+    from bslam.digest import code_fingerprint, package_versions_of
+
+    return {"code": code_fingerprint(RENDER_CODE), "backends": package_versions_of(RENDER_BACKENDS)}
 
 
 def _trajectory_digest(traj: Trajectory) -> str:
@@ -92,16 +109,26 @@ def _trajectory_digest(traj: Trajectory) -> str:
 
 
 def _scene_info(scene_obj, renderer) -> dict:
+    """The scene's part of the settings: name, frame, and the contents it is made of: the SHA-256 of the XML, of
+    every file it references and of its sidecar ``<stem>.json`` (a :class:`~bslam.scenes.SceneHandle`), or of
+    every parameter of a raw ``mi.Scene`` (:func:`bslam.render.bake.scene_content_digest`)."""
+    from bslam.digest import files_digest
+
     info = {"name": renderer.scene_name or str(getattr(scene_obj, "name", "") or ""),
             "T_scene_world": renderer.T_scene_world.tolist()}
     xml = getattr(scene_obj, "xml_path", None)
     if xml:
         p = Path(xml)
         info["xml_path"] = str(p)
-        try:
-            info["xml_sha256"] = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-        except OSError:
-            info["xml_sha256"] = None
+    if callable(getattr(scene_obj, "files", None)):
+        files = list(scene_obj.files())
+        if xml and Path(xml).with_suffix(".json").is_file():
+            files.append(Path(xml).with_suffix(".json"))
+        info["files_sha256"] = files_digest(files, root=Path(xml).parent if xml else None)
+    else:
+        from bslam.render.bake import scene_content_digest
+
+        info["content_sha256"] = scene_content_digest(getattr(scene_obj, "scene", scene_obj))
     up = getattr(scene_obj, "up_axis", None)
     if up is not None:
         info["up_axis"] = up
@@ -110,8 +137,20 @@ def _scene_info(scene_obj, renderer) -> dict:
         info["texture_filter"] = tf
     params = getattr(scene_obj, "params", None)
     if isinstance(params, dict):
-        info["params"] = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in params.items()}
+        info["params"] = {k: (v if isinstance(v, (int, float, str, bool)) else _param_value(v, k))
+                          for k, v in params.items()}
     return info
+
+
+def _param_value(v, k):
+    """A scene parameter that is not a plain number or string, losslessly (a list of numbers, an array)."""
+    from bslam.digest import canonical
+
+    try:
+        return json.loads(canonical(v))
+    except TypeError:
+        raise InputError(f"render_sequence: scene parameter {k!r} = {v!r} ({type(v).__name__}) cannot enter the "
+                         "settings hash; pass numbers or strings") from None
 
 
 def sun_pixel(camera: Camera, T_world_cam, sun_direction_world) -> tuple[float, float] | None:
@@ -267,6 +306,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         "timing": timing.to_dict(),
         "photometric": photometric.to_dict(),
         "trajectory": {"name": trajectory.name, "poses": n_total, "sha256": _trajectory_digest(trajectory)},
+        **_code_info(),
     }
     if outputs:  # only when used: older folders keep their settings hash
         settings["outputs"] = list(outputs)
