@@ -558,7 +558,10 @@ def _check_delegated(cfg: ExperimentConfig, file: str) -> None:
         PhotometricSettings = None
     if PhotometricSettings is not None and cfg.effects.photometric:
         try:
-            _make_settings(PhotometricSettings, cfg.effects.photometric)
+            ph = dict(cfg.effects.photometric)
+            if ph.get("response_file"):  # relative to this file's folder, not the CWD (as the render stage reads it)
+                ph["response_file"] = str(cfg.resolve_input(str(ph["response_file"])))
+            _make_settings(PhotometricSettings, ph)
         except (ConfigError, TypeError, ValueError) as e:
             raise ConfigError(f"{file}: effects.photometric: {e}") from None
     try:

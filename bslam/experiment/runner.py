@@ -8,7 +8,6 @@ resumes where it stopped.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import platform
@@ -28,7 +27,8 @@ from bslam.experiment.config import (
     load_experiment,
     to_toml,
 )
-from bslam.experiment.stages import STAGES, StageBook, StageStore, file_digest, stage_hash
+from bslam.experiment.stage_table import STAGE_TABLE, _render_enabled, plan_keys, response_file, stage_key
+from bslam.experiment.stages import STAGES, StageBook, StageStore
 from bslam.fsutil import atomic_output, atomic_write_json, atomic_write_text
 
 __all__ = ["RunResult", "run", "run_paths", "package_versions", "plan_stages", "render_frames"]
@@ -120,10 +120,9 @@ _STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = 1, 2, 3, 4
 
 class _Run:
     def __init__(self, cfg: ExperimentConfig, run_dir: Path, verbose: bool, progress: bool, force: tuple,
-                 store: StageStore | None = None, plan: dict | None = None):
+                 store: StageStore | None = None):
         self.cfg = cfg
         self.store = store  # a stage store shared with other run folders (a study), or None
-        self.plan = plan  # plan only: {stage: hash} of every stage, nothing runs or is written
         self.dir = run_dir
         self.p = run_paths(run_dir)
         self.book = StageBook(run_dir)
@@ -137,20 +136,30 @@ class _Run:
     # ---- logging
     def log(self, msg: str) -> None:
         line = f"[{time.strftime('%H:%M:%S')}] {msg}"
-        if self.plan is not None:
-            return
         if self.verbose:
             print(line, flush=True)
         with open(self.p["log"], "a", encoding="utf-8") as f:
             f.write(line + "\n")
 
     # ---- stage driver
-    def stage(self, name: str, inputs: dict, outputs: list[str], fn, clear: list[str] | None = None) -> None:
-        h = stage_hash(name, inputs)
-        self.hashes[name] = h
-        if self.plan is not None:
-            self.plan[name] = h
+    def run_stage(self, name: str) -> None:
+        """Run (or reuse) one stage as its :data:`~bslam.experiment.stage_table.STAGE_TABLE` entry declares: its key
+        from the table's inputs alone, its outputs, the method that does the work."""
+        spec = STAGE_TABLE[name]
+        skip = spec.skip(self.cfg)
+        if skip is not None:
+            status, msg = skip
+            self.hashes[name] = "none"
+            if status is not None:
+                self.status[name] = status
+            if msg:
+                self.log(msg)
             return
+        h, inputs = stage_key(spec, self.cfg, self.hashes)
+        self.stage(name, h, inputs, spec.outputs(self.cfg), getattr(self, spec.run(self.cfg)), spec.clear(self.cfg))
+
+    def stage(self, name: str, h: str, inputs: dict, outputs: list[str], fn, clear: list[str] | None = None) -> None:
+        self.hashes[name] = h
         if name not in self.force and self.book.is_done(name, h):
             self.status[name] = "reused"
             self.log(f"{name}: inputs unchanged ({h[:12]}), reusing outputs")
@@ -161,7 +170,9 @@ class _Run:
             return
         self.log(f"{name}: running ({h[:12]})")
         clear = clear if clear is not None else outputs
-        self.book.begin(name, h, clear)
+        moved = self.book.begin(name, h, clear)
+        if moved is not None:
+            self.log(f"{name}: the outputs of other inputs were moved to {moved.relative_to(self.dir)}")
         if self.store is not None:
             self.store.prepare(name, h, self.dir, outputs)
         t0 = time.perf_counter()
@@ -174,12 +185,6 @@ class _Run:
         self.log(f"{name}: done in {wall:.1f} s")
 
     # ---- helpers
-    def _input_file(self, p: str) -> tuple[Path, str]:
-        path = self.cfg.resolve_input(p)
-        if not path.is_file():
-            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: file not found: {path}")
-        return path, file_digest(path)
-
     def scene(self):
         if "scene" not in self.cache:
             try:
@@ -195,27 +200,7 @@ class _Run:
                                              sun=sc.sun or None)
         return self.cache["scene"]
 
-    def scene_inputs(self) -> dict:
-        sc = dataclasses.asdict(self.cfg.scene)
-        if sc["name"].endswith(".xml"):
-            path = self.cfg.resolve_input(sc["name"])
-            sc["xml_digest"] = file_digest(path) if path.is_file() else None
-        return sc
-
     # ================================================================ stages
-    def run_trajectory(self):
-        if self.cfg.vo.sequence:  # the dataset's own ground truth
-            self.stage("trajectory", {"vo_sequence": self._dataset_inputs()}, ["ground_truth.tum"],
-                       self._do_dataset_trajectory)
-            return
-        tc = self.cfg.trajectory
-        inputs = {"trajectory": dataclasses.asdict(tc)}
-        if tc.source == "file":
-            _, inputs["file_digest"] = self._input_file(tc.file)
-        if tc.source == "default":
-            inputs["scene"] = self.scene_inputs()
-        self.stage("trajectory", inputs, ["ground_truth.tum"], self._do_trajectory)
-
     def _do_trajectory(self):
         from bslam.trajectory import loop, read_trajectory, straight, write_tum
 
@@ -252,11 +237,6 @@ class _Run:
             self.cache["gt"] = read_tum(self.p["ground_truth"], name="ground_truth")
         return self.cache["gt"]
 
-    def _dataset_inputs(self) -> dict:
-        from bslam.dso.run import sequence_fingerprint
-
-        return {"path": str(self.sequence().root), "fingerprint": sequence_fingerprint(self.sequence())}
-
     def _do_dataset_trajectory(self):
         from bslam.trajectory import write_tum
 
@@ -272,28 +252,7 @@ class _Run:
 
     @property
     def render_enabled(self) -> bool:
-        if self.cfg.vo.sequence:
-            return False
-        return self.cfg.vo.backend not in ("synthetic", "file") or bool(self.cfg.render.options.get("force", False))
-
-    def run_render(self):
-        if not self.render_enabled:
-            self.status["render"] = "skipped"
-            self.hashes["render"] = "none"
-            self.log(f"render: skipped (the VO reads {self.cfg.vo.sequence})" if self.cfg.vo.sequence
-                     else f"render: skipped (VO backend {self.cfg.vo.backend!r} needs no frames)")
-            return
-        rc = self.cfg.render
-        rd = dataclasses.asdict(rc)
-        if rd.get("lighting") == "path" and not rd.get("bake"):  # path lighting: the stage hash as before the option
-            rd.pop("lighting")
-            rd.pop("bake")
-        inputs = {"trajectory": self.hashes["trajectory"], "scene": self.scene_inputs(),
-                  "camera": dataclasses.asdict(self.cfg.camera), "render": rd,
-                  "effects": dataclasses.asdict(self.cfg.effects),
-                  "seed": rc.seed if rc.seed >= 0 else self.cfg.seed}
-        self.stage("render", inputs, ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
-                   self._do_render, clear=["sequence"])
+        return _render_enabled(self.cfg)
 
     def _do_render(self, frame_range=None, renderer=None):
         try:
@@ -323,6 +282,9 @@ class _Run:
                 kwargs["bake"] = dict(rc.bake)
         if self.cfg.effects.photometric:
             kwargs["photometric"] = dict(self.cfg.effects.photometric)
+            rf = response_file(self.cfg)
+            if rf is not None:  # relative to the config file's folder (a worker's CWD is elsewhere)
+                kwargs["photometric"]["response_file"] = str(rf)
         if self.cfg.effects.timing:
             from bslam.effects.timing import SensorTiming
 
@@ -376,18 +338,6 @@ class _Run:
                 self.cache["seq"] = Sequence.open(self.p["sequence"])
         return self.cache["seq"]
 
-    def run_vo(self):
-        vc = self.cfg.vo
-        inputs = {"vo": dataclasses.asdict(vc), "render": self.hashes["render"], "trajectory": self.hashes["trajectory"]}
-        if vc.backend == "file":
-            _, inputs["file_digest"] = self._input_file(vc.file)
-        if vc.backend == "synthetic":
-            inputs["seed"] = self.cfg.seed
-        if vc.sequence:
-            inputs["sequence"] = self._dataset_inputs()
-        self.stage("vo", inputs, ["vo.tum"], self._do_vo, clear=["vo.tum", "vo_frames.csv", "vo_meta.json",
-                                                                 "vo_points.npz", "vo_work"])
-
     def _do_vo(self):
         from bslam.dso.io import load_vo_result, save_vo_result
 
@@ -432,14 +382,6 @@ class _Run:
         g = self.cfg.gnss.seed
         return g if g >= 0 else _derived_seed(self.cfg.seed, _STREAM_GNSS)
 
-    def run_gnss(self):
-        gc = self.cfg.gnss
-        inputs = {"gnss": dataclasses.asdict(gc), "trajectory": self.hashes["trajectory"], "seed": self.gnss_seed}
-        if gc.file:
-            _, inputs["file_digest"] = self._input_file(gc.file)
-        self.stage("gnss", inputs, ["gnss/fixes.csv", "gnss/fixes.nmea", "gnss/fixes.gpx"], self._do_gnss,
-                   clear=["gnss"])
-
     def _do_gnss(self):
         from bslam.gnss.io import read_gnss_csv, read_nmea, write_gnss_csv, write_gpx, write_nmea
 
@@ -460,15 +402,6 @@ class _Run:
     def imu_seed(self) -> int:
         s = self.cfg.imu.seed
         return s if s >= 0 else _derived_seed(self.cfg.seed, _STREAM_IMU)
-
-    def run_imu(self):
-        ic = self.cfg.imu
-        if not ic.enabled:  # no IMU: no stage at all (runs without [imu] look as before)
-            self.hashes["imu"] = "none"
-            return
-        inputs = {"imu": dataclasses.asdict(ic), "trajectory": self.hashes["trajectory"], "seed": self.imu_seed,
-                  "source": dataclasses.asdict(self.cfg.trajectory)}
-        self.stage("imu", inputs, ["imu/imu.csv"], self._do_imu, clear=["imu"])
 
     def _imu_trajectory(self):
         """The ground truth, with the generator's analytic motion attached when it was generated."""
@@ -503,17 +436,6 @@ class _Run:
             self.cache["imu"] = read_imu_csv(self.p["imu_csv"])
         return self.cache.get("imu")
 
-    def run_export(self):
-        ec = self.cfg.export
-        if not ec.formats:  # no export: no stage (runs without [export] look as before)
-            return
-        if not self.render_enabled:
-            raise ConfigError(f"{self.cfg.source_file or 'experiment'}: [export] needs rendered frames, but "
-                              f"vo.backend = {self.cfg.vo.backend!r} renders none (set render.options.force = true)")
-        inputs = {"export": dataclasses.asdict(ec), **{k: self.hashes.get(k) for k in ("render", "gnss", "imu")}}
-        outs = [_export_output(f) for f in ec.formats]
-        self.stage("export", inputs, outs, self._do_export, clear=["export"])
-
     def _do_export(self):
         from bslam.dso.export import export_sequence
 
@@ -540,13 +462,6 @@ class _Run:
 
             self.cache["fixes"] = read_gnss_csv(self.p["gnss_csv"])
         return self.cache["fixes"]
-
-    def run_fusion(self):
-        fc = self.cfg.fusion
-        inputs = {"fusion": dataclasses.asdict(fc), "trajectory": self.hashes["trajectory"],
-                  "vo": self.hashes["vo"], "gnss": self.hashes["gnss"], "gnss_model": dataclasses.asdict(self.cfg.gnss),
-                  "seed": self.cfg.seed}
-        self.stage("fusion", inputs, ["fusion/summary.json"], self._do_fusion, clear=["fusion"])
 
     def _fusion_inputs(self, fixes=None):
         from bslam.fusion import FusionInputs
@@ -639,13 +554,6 @@ class _Run:
         atomic_write_json(out_dir / "summary.json", _jsonable(summary))
         return {"cases": [c.name for c in cases], "sweep": len(sweeps), "monte_carlo_runs": M}
 
-    def run_evaluation(self):
-        inputs = {"evaluation": dataclasses.asdict(self.cfg.evaluation), "plots": self.cfg.logging.plots,
-                  "fusion": self.hashes["fusion"], "vo": self.hashes["vo"], "gnss": self.hashes["gnss"],
-                  "trajectory": self.hashes["trajectory"]}
-        self.stage("evaluation", inputs, ["metrics.json", "summary.txt"], self._do_evaluation,
-                   clear=["metrics.json", "summary.txt", "plots"])
-
     def _do_evaluation(self):
         from bslam.experiment.evaluate import evaluate_run
 
@@ -653,18 +561,6 @@ class _Run:
         atomic_write_json(self.p["metrics"], _jsonable(metrics))
         atomic_write_text(self.p["summary"], table + "\n")
         return {"plots": [str(Path(p).relative_to(self.dir)) for p in plots]}
-
-    def run_logging(self):
-        lc = self.cfg.logging
-        if not lc.rerun:
-            self.status["logging"] = "skipped"
-            self.log("logging: Rerun recording disabled (logging.rerun = false)")
-            return
-        inputs = {"logging": dataclasses.asdict(lc), "camera": dataclasses.asdict(self.cfg.camera),
-                  **{k: self.hashes.get(k) for k in ("trajectory", "render", "vo", "gnss", "fusion", "evaluation")}}
-        if self.hashes.get("imu", "none") != "none":
-            inputs["imu"] = self.hashes["imu"]
-        self.stage("logging", inputs, ["run.rrd"], self._do_logging)
 
     def _do_logging(self):
         from bslam.experiment.evaluate import write_run_recording
@@ -710,14 +606,10 @@ def _jsonable(o):
 
 
 def plan_stages(experiment) -> dict:
-    """``{stage: hash}`` of an experiment's stages, computed from its inputs alone (nothing runs or is written);
-    ``"none"`` for a stage that is skipped (no render for the synthetic VO, no IMU)."""
-    cfg = _as_config(experiment)
-    plan: dict = {}
-    r = _Run(cfg, cfg.run_dir, False, False, (), plan=plan)
-    for name in STAGES:
-        getattr(r, f"run_{name}")()
-    return {s: plan.get(s, r.hashes.get(s, "none")) for s in STAGES}
+    """``{stage: hash}`` of an experiment's stages, computed from the stage table alone
+    (:mod:`bslam.experiment.stage_table`; nothing runs or is written); ``"none"`` for a stage that is skipped
+    (no render for the synthetic VO, no IMU)."""
+    return plan_keys(_as_config(experiment))
 
 
 def render_frames(experiment, store, frame_range, *, progress: bool = False, warm: dict | None = None) -> dict:
@@ -823,8 +715,8 @@ def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float,
     r.log(f"experiment {cfg.name!r} -> {rd}")
     if previous_owner is not None:
         r.log(f"run folder taken over from {previous_owner} (--force)")
-    for name in STAGES:  # each stage's run_<name>, in order
-        getattr(r, f"run_{name}")()
+    for name in STAGES:  # each stage as the stage table declares it, in order
+        r.run_stage(name)
         if name == upto:
             break
     if upto is not None and STAGES.index(upto) < STAGES.index("evaluation"):

@@ -7,8 +7,11 @@ Each stage writes ``stages/<name>.json`` *after* all its outputs::
 
 A stage is reused when that manifest exists, its hash equals the hash of the current inputs, and
 every listed output exists. Otherwise it runs again; a stage whose previous *started* hash
-(``stages/<name>.started``) differs from the current one first removes its stale outputs, so an
-interrupted stage with unchanged inputs resumes (e.g. the renderer keeps the frames it finished).
+(``stages/<name>.started``) or manifest hash differs from the current one first moves its outputs of those
+other inputs to ``superseded/<name>/<old hash>/`` (never deleted: a long render of older code or settings stays
+the user's), so an interrupted stage with unchanged inputs resumes (e.g. the renderer keeps the frames it
+finished) and one with changed inputs starts clean. The hash itself is computed from the stage table
+(:mod:`bslam.experiment.stage_table`).
 
 A :class:`StageStore` shares stage outputs between run folders (a study's variants): an entry
 ``STORE/<stage>/<hash>/`` holds one stage's outputs under their run-folder paths and its ``manifest.json``
@@ -21,7 +24,6 @@ out of it into a run folder whose stage has the same hash.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import os
 import shutil
@@ -30,28 +32,14 @@ from pathlib import Path
 from bslam import __version__
 from bslam.fsutil import atomic_write_json
 
-__all__ = ["STAGES", "stage_hash", "file_digest", "StageBook", "StageStore"]
+__all__ = ["STAGES", "StageBook", "StageStore", "SUPERSEDED_DIR"]
 
 #: Stage order. Each stage's inputs include the hashes of the stages it reads.
 STAGES = ("trajectory", "render", "vo", "gnss", "imu", "export", "fusion", "evaluation", "logging")
 
 
-def _canon(obj) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
-
-
-def stage_hash(stage: str, inputs: dict) -> str:
-    """SHA-256 of a stage's name, the bslam version and its (JSON-able) inputs."""
-    return hashlib.sha256(_canon({"stage": stage, "bslam": __version__, "inputs": inputs}).encode()).hexdigest()
-
-
-def file_digest(path) -> str:
-    """SHA-256 of a file's bytes (for input files named in the config)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+#: where a run folder keeps the outputs of a stage's earlier inputs (``superseded/<stage>/<hash>/``)
+SUPERSEDED_DIR = "superseded"
 
 
 def _now() -> str:
@@ -80,30 +68,47 @@ class StageBook:
             return False
         return all((self.run_dir / o).exists() for o in m.get("outputs", []))
 
-    def begin(self, stage: str, h: str, outputs_to_clear: list[str]) -> None:
-        """Mark a stage as started; remove stale outputs when the last start had other inputs."""
+    def begin(self, stage: str, h: str, outputs_to_clear: list[str]) -> Path | None:
+        """Mark a stage as started. When the last start or the manifest had other inputs, their outputs are moved
+        to ``superseded/<stage>/<old hash>/`` (returned; None when nothing moved), never deleted; a link to a
+        stage-store folder is only unlinked (the store keeps the entry of the other hash)."""
         self.dir.mkdir(parents=True, exist_ok=True)
         started = self.dir / f"{stage}.started"
         prev = started.read_text().strip() if started.is_file() else None
         man = self.manifest(stage)
         stale = (prev is not None and prev != h) or (man is not None and man.get("hash") != h)
+        moved = None
         if stale:
+            old = (man.get("hash") if man is not None and man.get("hash") != h else None) or prev or "unknown"
             for rel in outputs_to_clear:
                 p = self.run_dir / rel
                 if p.is_symlink():  # a folder in a stage store: the entry of the other hash stays
                     p.unlink()
-                elif p.is_dir():
-                    shutil.rmtree(p)
                 elif p.exists():
-                    p.unlink()
+                    if moved is None:
+                        moved = _fresh_dir(self.run_dir / SUPERSEDED_DIR / stage / str(old)[:16])
+                    dst = moved / rel
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(p, dst)
         (self.dir / f"{stage}.json").unlink(missing_ok=True)
         started.write_text(h + "\n")
         self._t0 = _now()
+        return moved
 
     def finish(self, stage: str, h: str, inputs: dict, outputs: list[str], wall_s: float, extra=None) -> None:
         atomic_write_json(self.dir / f"{stage}.json", {
             "stage": stage, "hash": h, "inputs": inputs, "outputs": outputs, "started": getattr(self, "_t0", None),
             "finished": _now(), "wall_s": round(float(wall_s), 3), "bslam": __version__, **(extra or {})})
+
+
+def _fresh_dir(base: Path) -> Path:
+    """``base``, or ``base-2``, ``base-3`` ... : the first that does not exist yet (created)."""
+    p, i = base, 1
+    while p.exists():
+        i += 1
+        p = base.with_name(f"{base.name}-{i}")
+    p.mkdir(parents=True)
+    return p
 
 
 def _remove(p: Path) -> None:
