@@ -9,10 +9,12 @@ run again after its worker died (``max_retries``) never leaves a half file and r
   not forked: the renderer's threads do not survive a fork), each with ``threads`` of the cores (default: an
   equal share). The processes persist across the tasks and rounds of a run; all are started at once, and
   each runs an optional ``warmup`` function first (imports, renderer set-up), so no task waits for a worker
-  to start. A worker that dies (``kill -9``) breaks the pool; the tasks it held are run again on a new
-  pool, up to ``max_retries`` times each.
-* :class:`RayExecutor` (``ray``, ``pip install 'bslam[ray]'``): Ray tasks with ``num_cpus``, ``memory`` and
-  ``max_retries`` (Ray re-runs a task whose worker process died). ``address=None`` starts a local instance
+  to start. Each worker runs one task at a time and the executor knows which: a worker that dies
+  (``kill -9``, out of memory) loses only its own task, which runs again on a new worker (up to
+  ``max_retries`` times); the other workers and their tasks go on.
+* :class:`RayExecutor` (``ray``, ``pip install 'bslam[ray]'``): Ray tasks with ``num_cpus`` and ``memory``;
+  a task whose worker process or node died is submitted again by the executor itself (Ray's own retries are
+  off, so ``tries`` counts every try). ``address=None`` starts a local instance
   with ``workers`` CPUs that listens on 127.0.0.1 only and has no dashboard; ``"auto"`` or
   ``"ray://host:port"`` joins a running cluster (started with ``ray start``). Ray gets a task only when the
   cluster has a CPU free for it, so the tasks start in the pool's order (Ray's own queues do not keep it);
@@ -55,7 +57,7 @@ class TaskRecord:
     key: str
     kind: str
     result: object = None
-    tries: int = 0
+    tries: int = 0  #: times it was started (1 + the times its worker died under it)
     wall_s: float = 0.0
 
 
@@ -173,17 +175,65 @@ def _noop() -> None:
     return None
 
 
+def _worker_main(conn, threads: int, warmup) -> None:
+    """A local worker: says it is up, warms up, then runs one task at a time from ``conn`` until told to stop
+    (``None``) or the executor is gone (the pipe closed)."""
+    conn.send(("up", None, None))
+    _worker_init(threads, warmup)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):  # the executor's process ended: so does its worker
+            return
+        if msg is None:
+            return
+        job, fn, args, kwargs = msg
+        try:
+            out = ("ok", job, fn(*args, **kwargs))
+        except BaseException as e:  # noqa: BLE001 - the task's error goes back to the executor
+            out = ("err", job, e)
+        try:
+            conn.send(out)
+        except Exception as e:  # noqa: BLE001 - a result or error that does not pickle
+            conn.send(("err", job, BslamError(f"the task's {'result' if out[0] == 'ok' else 'error'} could not be "
+                                              f"sent back from its worker ({type(e).__name__}: {e}): {out[2]!r}")))
+
+
+class _Job:
+    """A task handed to the local pool: waiting, then held by one worker, then finished."""
+
+    __slots__ = ("task", "worker", "state", "result")
+
+    def __init__(self, task: Task):
+        self.task, self.worker, self.state, self.result = task, None, "queued", None
+
+
+class _Proc:
+    """One local worker process and the pipe to it."""
+
+    def __init__(self, ctx, threads: int, warmup):
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, threads, warmup), daemon=True,
+                                name="bslam-study-worker")
+        self.proc.start()
+        child.close()
+        self.job: _Job | None = None
+        self.up = False  # said it is up (spawned and imported: the script's main guard worked)
+
+
 class LocalExecutor(Executor):
     """A process pool on this machine: ``workers`` spawned processes of ``threads`` threads each.
 
     ``threads`` (default: this machine's cores // ``workers``, at least 1) is what a worker's task may use
     (``OMP_NUM_THREADS``; a Ray task gets its ``num_cpus`` the same way). ``warmup``: a module-level function
-    every worker runs once when it starts (e.g. :func:`bslam.study.tasks.warm_worker`).
+    every worker runs once when it starts (e.g. :func:`bslam.study.tasks.warm_worker`). A worker that dies loses
+    only the task it was running (that task is tried again, counted in its ``tries``); a new worker takes its place.
     """
 
     name = "local"
-    died_hint = ("; a Python script that runs a study must do so under if __name__ == '__main__': (the pool's "
-                 "processes are spawned and import the script)")
+    #: why workers die before they run anything, most often
+    startup_hint = ("; a Python script that runs a study must do so under if __name__ == '__main__': (the pool's "
+                    "processes are spawned and import the script)")
 
     def __init__(self, workers: int | None = None, max_retries: int = 3, threads: int | None = None,
                  warmup=None):
@@ -192,56 +242,102 @@ class LocalExecutor(Executor):
             raise BslamError(f"threads must be an integer >= 1, got {threads!r}")
         self.threads = threads or max(1, (os.cpu_count() or 1) // self.workers)
         self.warmup = warmup
-        self.pool = None
+        self.procs: list[_Proc] | None = None
+        self._queue: list[_Job] = []
+        self._early_deaths = 0  # workers that died before they were up (spawn failed, no main guard)
+
+    @property
+    def pool(self):
+        """The worker processes (None when closed)."""
+        return self.procs
+
+    def _new_proc(self) -> _Proc:
+        import multiprocessing as mp
+
+        return _Proc(mp.get_context("spawn"), self.threads, self.warmup)
 
     def _start(self) -> None:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        if self.pool is None:
-            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                            initializer=_worker_init, initargs=(self.threads, self.warmup))
-            # a spawned pool starts a process per submission while none is idle: start them all now (they
-            # warm up while the first tasks are planned or wait on dependencies), not one by one later
-            for _ in range(self.workers):
-                self.pool.submit(_noop)
+        if self.procs is None:  # all at once: they warm up while the first tasks are planned or wait
+            self.procs = [self._new_proc() for _ in range(self.workers)]
 
     def _submit(self, task: Task):
-        return self.pool.submit(_call, task.fn, task.args, task.kwargs)
+        job = _Job(task)
+        self._queue.append(job)
+        return job
+
+    def _dispatch(self) -> None:
+        for w in self.procs:
+            if not self._queue:
+                return
+            if w.job is None and w.proc.is_alive():
+                job = self._queue[0]
+                try:
+                    w.conn.send((id(job), job.task.fn, job.task.args, job.task.kwargs))
+                except (OSError, ValueError):  # it died just now: its sentinel says so, the job waits for another
+                    continue
+                self._queue.pop(0)
+                job.worker, job.state, w.job = w, "running", job
+
+    def _replace(self, w: _Proc) -> None:
+        w.conn.close()
+        w.proc.join(timeout=1)
+        if not w.up:
+            self._early_deaths += 1
+            if self._early_deaths > max(3, self.max_retries) * self.workers:
+                raise BslamError(f"local workers died {self._early_deaths} times before running a task (exit code "
+                                 f"{w.proc.exitcode}){self.startup_hint}")
+        self.procs[self.procs.index(w)] = self._new_proc()
 
     def _wait(self, handles):
-        from concurrent.futures import FIRST_COMPLETED, wait
-        from concurrent.futures.process import BrokenProcessPool
+        from multiprocessing.connection import wait
 
-        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
-        if not any(isinstance(f.exception(), BrokenProcessPool) for f in finished):
-            out = []
-            for f in finished:
-                if f.exception() is not None:
-                    raise f.exception()
-                out.append((f, f.result()))
-            return out, []
-        # a worker died and broke the pool: every task the pool held ends; keep the results that came back,
-        # run the others again on a new pool
-        wait(handles)
-        out, lost = [], []
-        for f in handles:
-            e = f.exception()
-            if e is None:
-                out.append((f, f.result()))
-            elif isinstance(e, BrokenProcessPool):
-                lost.append(f)
-            else:
-                raise e
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        self.pool = None
-        self._start()
-        return out, lost
+        while True:
+            self._dispatch()
+            finished = [(j, j.result) for j in handles if j.state == "done"]
+            lost = [j for j in handles if j.state == "lost"]
+            if finished or lost:
+                for j in lost:
+                    j.state = "queued"  # the base class submits it again (a new _Job)
+                return finished, lost
+            by_conn = {w.conn: w for w in self.procs}
+            by_sentinel = {w.proc.sentinel: w for w in self.procs}
+            for obj in wait(list(by_conn) + list(by_sentinel)):
+                w = by_conn.get(obj) or by_sentinel.get(obj)
+                if w.conn.closed:
+                    continue
+                dead = False
+                while not dead:  # read what it sent before it died, if anything
+                    try:
+                        if not w.conn.poll():
+                            break
+                        kind, _job, value = w.conn.recv()
+                    except (EOFError, OSError):
+                        dead = True
+                        break
+                    if kind == "up":
+                        w.up = True
+                        continue
+                    job, w.job = w.job, None
+                    if kind == "err":
+                        raise value
+                    job.state, job.result = "done", value
+                if dead or not w.proc.is_alive():
+                    if w.job is not None:  # its task, and only its, is lost
+                        w.job.state, w.job = "lost", None
+                    self._replace(w)
 
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
+        if self.procs is not None:
+            for w in self.procs:
+                try:
+                    w.conn.send(None)
+                except (OSError, ValueError):
+                    pass
+            for w in self.procs:  # a running task finishes first (as a pool's shutdown waits for it)
+                w.proc.join()
+                w.conn.close()
+            self.procs = None
+            self._queue = []
 
 
 #: Environment that keeps a Ray instance started here on the loopback interface: with it, Ray takes
@@ -284,6 +380,7 @@ class RayExecutor(Executor):
         self.warmup = warmup
         self._owns = False
         self._remote = {}
+        self._keys = {}  # ObjectRef -> task key
         self._warming = None  # the warm-up tasks' refs, once submitted
 
     def _start(self) -> None:
@@ -317,27 +414,37 @@ class RayExecutor(Executor):
     def _submit(self, task: Task):
         import ray
 
-        opts = {"num_cpus": task.cpus, "max_retries": self.max_retries, "retry_exceptions": False}
+        # Ray's own retries off: a try lost with its worker or node comes back from _wait and is submitted again
+        # by Executor.run, so the task's record counts every try
+        opts = {"num_cpus": task.cpus, "max_retries": 0, "retry_exceptions": False}
         if task.memory_mb:
             opts["memory"] = int(task.memory_mb) * 1024 * 1024
         fn = self._remote.get(id(task.fn))
         if fn is None:
             fn = self._remote[id(task.fn)] = ray.remote(task.fn)
-        return fn.options(**opts).remote(*task.args, **task.kwargs)
+        ref = fn.options(**opts).remote(*task.args, **task.kwargs)
+        self._keys[ref] = task.key
+        return ref
 
     def _wait(self, handles):
         import ray
 
+        lost_kinds = tuple(getattr(ray.exceptions, n) for n in ("WorkerCrashedError", "NodeDiedError",
+                                                                 "OutOfMemoryError", "LocalRayletDiedError")
+                           if hasattr(ray.exceptions, n))
         ready, _ = ray.wait(handles, num_returns=1)
-        out = []
+        out, lost = [], []
         for h in ready:
+            key = self._keys.pop(h, "?")
             try:
                 out.append((h, ray.get(h)))
             except ray.exceptions.RayTaskError as e:  # the task's own error, as raised in the task
                 raise e.as_instanceof_cause() from None
-            except ray.exceptions.RayError as e:  # its worker died more than max_retries times, a node was lost ...
-                raise BslamError(f"a task failed on Ray ({type(e).__name__}): {e}") from None
-        return out, []
+            except lost_kinds:  # its worker process or node died under it: try again (Executor.run counts)
+                lost.append(h)
+            except ray.exceptions.RayError as e:
+                raise BslamError(f"task {key!r} failed on Ray ({type(e).__name__}): {e}") from None
+        return out, lost
 
     def close(self) -> None:
         self._warming = None
