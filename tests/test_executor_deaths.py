@@ -68,3 +68,18 @@ def test_ray_counts_every_try_of_a_task_whose_worker_died(tmp_path):
     finally:
         ex.close()
     assert rec["killer"].result == "ok" and rec["killer"].tries == 2
+
+
+def _fail(msg):
+    raise ValueError(msg)
+
+
+def test_a_task_error_comes_back_with_its_task_and_traceback():
+    ex = LocalExecutor(workers=1, threads=1)
+    try:
+        with pytest.raises(ValueError, match="boom") as ei:
+            ex.run([Task("fails", _fail, ("boom",))])
+    finally:
+        ex.close()
+    notes = "\n".join(getattr(ei.value, "__notes__", []))
+    assert "task 'fails'" in notes and "_fail" in notes  # the worker's traceback

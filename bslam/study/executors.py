@@ -191,6 +191,10 @@ def _worker_main(conn, threads: int, warmup) -> None:
         try:
             out = ("ok", job, fn(*args, **kwargs))
         except BaseException as e:  # noqa: BLE001 - the task's error goes back to the executor
+            import traceback
+
+            tb = traceback.format_exc().rstrip()
+            e.add_note(f"in the local worker (pid {os.getpid()}):\n{tb}")
             out = ("err", job, e)
         try:
             conn.send(out)
@@ -245,11 +249,6 @@ class LocalExecutor(Executor):
         self.procs: list[_Proc] | None = None
         self._queue: list[_Job] = []
         self._early_deaths = 0  # workers that died before they were up (spawn failed, no main guard)
-
-    @property
-    def pool(self):
-        """The worker processes (None when closed)."""
-        return self.procs
 
     def _new_proc(self) -> _Proc:
         import multiprocessing as mp
@@ -319,6 +318,7 @@ class LocalExecutor(Executor):
                         continue
                     job, w.job = w.job, None
                     if kind == "err":
+                        value.add_note(f"(raised by task {job.task.key!r})")
                         raise value
                     job.state, job.result = "done", value
                 if dead or not w.proc.is_alive():
