@@ -307,7 +307,7 @@ def test_a_render_folder_refuses_to_resume_after_a_texture_or_code_change(tmp_pa
 
     def render():
         sc = load_scene(d / "w.xml")
-        render_sequence(sc, sc.default_trajectory()[:1], cam, tmp_path / "seq", spp=1, max_depth=2, progress=False)
+        render_sequence(sc, sc.default_trajectory()[:1], cam, tmp_path / "seq", spp=4, max_depth=2, progress=False)
 
     render()
     render()  # same inputs: resumes (nothing to do)
