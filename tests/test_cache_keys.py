@@ -320,3 +320,17 @@ def test_a_render_folder_refuses_to_resume_after_a_texture_or_code_change(tmp_pa
     monkeypatch.setattr(rs, "_code_info", lambda: {**info, "code": "0" * 64})  # as after an edit of the renderer
     with pytest.raises(RenderError, match=r"other settings \(differ: code"):
         render()
+
+
+def test_a_study_worker_that_computes_other_keys_than_the_planner_refuses(tmp_path):
+    from bslam.errors import BslamError
+    from bslam.study.tasks import stage_task
+
+    data = {**SYN, "output": str(tmp_path / "run")}
+    cfg = experiment_from_dict(data)
+    expect = plan_stages(cfg)
+    out = stage_task(data, "t.toml (v000)", str(tmp_path), str(tmp_path / "store"), "gnss", expect=expect)
+    assert out["stages"]["gnss"] == "ran"
+    other = {**expect, "vo": "0" * 64}  # as planned by other code (another node's bslam, another variant)
+    with pytest.raises(BslamError, match=r"other keys than the study's planner for stage\(s\) vo"):
+        stage_task(data, "t.toml (v000)", str(tmp_path), str(tmp_path / "store"), None, expect=other)

@@ -114,6 +114,7 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
                 seen.add(h)
                 traj.append(Task(f"trajectory:{h[:12]}", stage_task,
                                  (v.data, f"{st.source_file} ({v.run_id})", st.base_dir, str(store.root), "trajectory"),
+                                 {"expect": hashes[v.run_id]},
                                  cpus=st.resources["cpus"], memory_mb=st.resources["memory_mb"] or _BASE_MB,
                                  kind="trajectory"))
         return traj
@@ -137,16 +138,19 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
             keys = []
             for a in range(0, n, size):
                 key = f"render:{hr[:12]}:{a}"
-                tasks.append(Task(key, render_task, args(v, a, min(a + size, n)), deps=tuple(keys[-1:]) if agc else (),
+                tasks.append(Task(key, render_task, args(v, a, min(a + size, n)), {"expect": hs},
+                                  deps=tuple(keys[-1:]) if agc else (),
                                   kind="render chunk", cpus=res["cpus"],
                                   memory_mb=res["memory_mb"] or _render_mb(v.config)))
                 keys.append(key)
             chunks[hr] = keys
         if hv not in vo_task:
             key = f"vo:{hv[:12]}"
-            tasks.append(Task(key, stage_task, args(v, "vo"), deps=tuple(chunks.get(hr, ())), kind="vo", **kw))
+            tasks.append(Task(key, stage_task, args(v, "vo"), {"expect": hs}, deps=tuple(chunks.get(hr, ())),
+                              kind="vo", **kw))
             vo_task[hv] = key
-        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), deps=(vo_task[hv],), kind="variant", **kw))
+        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), {"expect": hs}, deps=(vo_task[hv],),
+                          kind="variant", **kw))
     return tasks
 
 
