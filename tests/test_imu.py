@@ -21,7 +21,9 @@ from bslam.imu import (
     trajectory_kinematics,
     write_imu_csv,
 )
-from bslam.imu.model import apply_errors_arrays
+from bslam.imu.model import DEFAULT_T_CAM_IMU, apply_errors_arrays
+from bslam.imu.motion import body_kinematics, spline_kinematics
+from bslam.imu.simulate import imu_kinematics
 from bslam.trajectory import Trajectory, loop, straight, write_tum
 from bslam.trajectory.generators import camera_rotation, path_motion
 
@@ -37,31 +39,50 @@ def wavy(duration_s=10.0, fps=25.0) -> Trajectory:
     return Trajectory(t, geo.make_pose(R, p), name="wavy")
 
 
-def _dead_reckon(traj, imu):
-    v0 = trajectory_kinematics(traj, traj.t_s[:1]).v_world[0]
-    out = integrate_imu(imu, traj.rotations[0], traj.positions[0], v0)
-    idx = np.searchsorted(imu.t_s, traj.t_s - 1e-9)
-    assert np.allclose(imu.t_s[idx], traj.t_s, atol=1e-12, rtol=0)  # every frame time is a sample time
-    dp = np.linalg.norm(out["p_world"][idx] - traj.positions, axis=1)
-    dr = geo.rotation_angle_deg(np.swapaxes(out["R_world_body"][idx], 1, 2) @ traj.rotations)
+def _dead_reckon(traj, imu, cfg=IDEAL_IMU):
+    """Strapdown from the IMU body's state at the first sample (in the margin before the first frame) through
+    all samples; errors against the IMU body's own poses ``T_world_cam @ T_cam_imu`` at the frames."""
+    k0 = imu_kinematics(traj, imu.t_s[:1], cfg)
+    out = integrate_imu(imu, k0.R_world_body[0], k0.p_world[0], k0.v_world[0])
+    t_imu = traj.t_s + cfg.time_offset_s  # the frame's instant on the IMU's clock
+    idx = np.searchsorted(imu.t_s, t_imu - 1e-9)
+    assert np.allclose(imu.t_s[idx], t_imu, atol=1e-9, rtol=0)  # every frame time is a sample time
+    T_wi = traj.T_world_cam @ cfg.T_cam_imu_matrix
+    dp = np.linalg.norm(out["p_world"][idx] - T_wi[:, :3, 3], axis=1)
+    dr = geo.rotation_angle_deg(np.swapaxes(out["R_world_body"][idx], 1, 2) @ T_wi[:, :3, :3])
     return dp, dr
 
 
 def test_noise_free_imu_integrates_back_to_the_trajectory():
     traj = wavy(10.0)
     imu = simulate_imu(traj, IDEAL_IMU, rng=np.random.default_rng(0))
-    assert imu.meta["kinematics"] == "spline" and len(imu) == 2001 and imu.rate_hz == pytest.approx(200.0)
+    # 1 s of margin on both sides of the 10 s of frames
+    assert imu.meta["kinematics"] == "spline" and len(imu) == 2401 and imu.rate_hz == pytest.approx(200.0)
+    assert imu.t_s[0] == pytest.approx(-1.0) and imu.t_s[-1] == pytest.approx(11.0)
     dp, dr = _dead_reckon(traj, imu)
     assert traj.path_length_m() > 15.0
-    assert dp.max() < 1e-3  # < 1 mm over 10 s at 200 Hz
+    assert dp.max() < 1e-3  # < 1 mm over 12 s at 200 Hz (the lever arm's terms included)
     assert dr.max() < 1e-3  # degrees
+    # a time offset: the sample stamped s measured the motion at s - offset
+    cfg = IDEAL_IMU.replace(time_offset_s=0.015)
+    shifted = simulate_imu(traj, cfg, rng=np.random.default_rng(0))
+    np.testing.assert_allclose(shifted.t_s, imu.t_s)  # same stamps on the IMU's clock
+    i = np.searchsorted(imu.t_s, 5.0 - 1e-9)
+    np.testing.assert_allclose(shifted.gyro_radps[i + 3], imu.gyro_radps[i], atol=1e-12)  # 3 samples = 15 ms later
+    dp, dr = _dead_reckon(traj, shifted, cfg)
+    assert dp.max() < 1e-3 and dr.max() < 1e-3
+    # the lever arm matters: the same samples against the camera's own poses are centimetres off
+    at_cam = IDEAL_IMU.replace(T_cam_imu=tuple(np.eye(4).ravel()))
+    with pytest.raises(AssertionError):
+        dp, _ = _dead_reckon(traj, imu, at_cam)
+        assert dp.max() < 1e-3
 
 
 def test_dead_reckoning_detects_a_wrong_imu():
     traj = wavy(10.0)
     imu = simulate_imu(traj, IDEAL_IMU.replace(gravity_mps2=9.7), rng=np.random.default_rng(0))
     dp, _ = _dead_reckon(traj, imu.__class__(imu.t_s, imu.gyro_radps, imu.accel_mps2,
-                                             meta={"gravity_mps2": 9.80665}))
+                                             meta={"gravity_mps2": 9.80665}))  # (12 s with the margins)
     assert dp.max() > 1.0  # 0.1 m/s^2 over 10 s: ~5 m
 
 
@@ -94,18 +115,35 @@ def test_generated_trajectories_use_analytic_kinematics_and_edited_ones_the_spli
         trajectory_kinematics(moved, moved.t_s, method="analytic")
     with pytest.raises(InputError, match="outside"):
         trajectory_kinematics(traj, [traj.t_s[-1] + 1.0])
-    # the analytic IMU dead-reckons a constant-speed rounded loop too; its curvature jumps (C1 path) cost mm
-    imu = simulate_imu(loop(LOOP_WP, corner_radius_m=4.0, n_frames=251), IDEAL_IMU, rng=np.random.default_rng(0))
-    dp, _ = _dead_reckon(loop(LOOP_WP, corner_radius_m=4.0, n_frames=251), imu)
+    # the analytic IMU at the camera dead-reckons a constant-speed rounded loop too; its curvature jumps cost mm
+    lp = loop(LOOP_WP, corner_radius_m=4.0, n_frames=251)
+    at_cam = IDEAL_IMU.replace(T_cam_imu=tuple(np.eye(4).ravel()))
+    imu = simulate_imu(lp, at_cam, rng=np.random.default_rng(0))
+    assert imu.meta["kinematics"] == "analytic"
+    dp, _ = _dead_reckon(lp, imu, at_cam)
     assert dp.max() < 0.01
+    # with a lever arm the turn-rate steps would make the IMU's velocity jump (here 25 cm of drift over 12 s):
+    # auto takes the spline through the poses, analytic refuses
+    imu = simulate_imu(lp, IDEAL_IMU, rng=np.random.default_rng(0))
+    assert imu.meta["kinematics"] == "spline"
+    dp, _ = _dead_reckon(lp, imu)
+    assert dp.max() < 0.01
+    with pytest.raises(InputError, match="lever arm"):
+        simulate_imu(lp, IDEAL_IMU, rng=np.random.default_rng(0), method="analytic")
 
 
 def test_ideal_imu_values_at_rest_and_on_a_straight_line():
     tr = straight(n_frames=50, speed_mps=2.0, heading_deg=30.0, pitch_deg=0.0)
-    imu = simulate_imu(tr, IDEAL_IMU, rng=np.random.default_rng(0))
-    # level camera (y down): specific force is +g along -y (up), no rotation, constant speed
+    at_cam = IDEAL_IMU.replace(T_cam_imu=tuple(np.eye(4).ravel()))
+    imu = simulate_imu(tr, at_cam, rng=np.random.default_rng(0))
+    # an IMU at the level camera (y down): specific force is +g along -y (up), no rotation, constant speed
     np.testing.assert_allclose(imu.accel_mps2, np.tile([0.0, -9.80665, 0.0], (len(imu), 1)), atol=1e-9)
     np.testing.assert_allclose(imu.gyro_radps, 0.0, atol=1e-12)
+    # the default mounting: IMU axes forward-left-up, a degree off: +g on (nearly) its z axis
+    R_ci = np.array(DEFAULT_T_CAM_IMU).reshape(4, 4)[:3, :3]
+    mounted = simulate_imu(tr, IDEAL_IMU, rng=np.random.default_rng(0))
+    np.testing.assert_allclose(mounted.accel_mps2, np.tile(R_ci.T @ [0.0, -9.80665, 0.0], (len(imu), 1)), atol=1e-9)
+    assert 9.79 < mounted.accel_mps2[0, 2] < 9.80665 and 0.02 < np.abs(mounted.accel_mps2[0, :2]).max() < 0.3
     # a circle's analytic turn rate: v / r about world up = camera -y
     traj = loop([[0, 0], [10, 0], [10, 10], [0, 10]], corner_radius_m=3.0, n_frames=200, speed_mps=1.5)
     kin = trajectory_kinematics(traj, traj.t_s)
@@ -201,10 +239,17 @@ def test_cli_imu(tmp_path, capsys):
 
     gt = write_tum(tmp_path / "gt.tum", wavy(2.0))
     assert main(["imu", str(gt), "--out", str(tmp_path / "imu.csv"), "--seed", "3", "--rate", "100"]) == 0
-    assert "201 samples at 100 Hz" in capsys.readouterr().out
+    assert "401 samples at 100 Hz" in capsys.readouterr().out  # 2 s of frames and 1 s of margin on each side
     imu = read_imu_csv(tmp_path / "imu.csv")
-    ref = simulate_imu(wavy(2.0), ImuConfig(rate_hz=100.0), rng=np.random.default_rng(3))
+    from bslam.seeding import stream_rng
+
+    ref = simulate_imu(wavy(2.0), ImuConfig(rate_hz=100.0), rng=stream_rng(3, "imu0"))
     np.testing.assert_allclose(imu.gyro_radps, ref.gyro_radps, atol=1e-6)  # TUM keeps 9 digits
+    # the IMU's noise is its own stream: not the draws of default_rng(seed) that `bslam gnss --seed 3` takes
+    plain = simulate_imu(wavy(2.0), ImuConfig(rate_hz=100.0), rng=np.random.default_rng(3))
+    ideal = simulate_imu(wavy(2.0), IDEAL_IMU.replace(rate_hz=100.0), rng=np.random.default_rng(0))
+    n1, n2 = (imu.accel_mps2 - ideal.accel_mps2).ravel(), (plain.accel_mps2 - ideal.accel_mps2).ravel()
+    assert abs(np.corrcoef(n1 - n1.mean(), n2 - n2.mean())[0, 1]) < 0.2
     assert main(["imu", str(tmp_path / "missing.tum"), "--out", str(tmp_path / "x.csv")]) == 2
 
 
@@ -239,9 +284,11 @@ def test_experiment_imu_stage(tmp_path):
     assert r.stages["imu"] == "ran"
     imu = read_imu_csv(tmp_path / "run" / "imu" / "imu.csv")
     gt = loop(LOOP_WP, corner_radius_m=4.0, n_frames=60)
-    assert len(imu) == 237 and imu.t_s[0] == gt.t_s[0] and imu.t_s[-1] == pytest.approx(gt.t_s[-1])
+    # 1 s of margin on each side of the 2.36 s of frames
+    assert len(imu) == 437 and imu.t_s[0] == gt.t_s[0] - 1.0 and imu.t_s[-1] == pytest.approx(gt.t_s[-1] + 1.0)
     man = json.loads((tmp_path / "run" / "stages" / "imu.json").read_text())
-    assert man["kinematics"] == "analytic" and man["n_samples"] == 237
+    assert man["kinematics"] == "spline" and man["n_samples"] == 437  # a rounded loop + a lever arm: the spline
+    np.testing.assert_allclose(imu.T_cam_imu.ravel(), DEFAULT_T_CAM_IMU)  # the sidecar says where the IMU is
     # the run's samples are the simulator's with the stage's seed: noise-free they are the ideal IMU,
     # with noise close to it (biased by the 0.1 m/s^2 turn-on accelerometer bias)
     ideal = simulate_imu(gt, IDEAL_IMU.replace(rate_hz=100.0), rng=np.random.default_rng(0))
@@ -249,3 +296,85 @@ def test_experiment_imu_stage(tmp_path):
     assert 0.01 < np.abs(d.mean(axis=0)).max() < 0.5 and np.abs(imu.gyro_radps - ideal.gyro_radps).max() < 0.05
     r2 = run(exp, verbose=False, progress=False)
     assert r2.stages["imu"] == "reused"
+
+
+def test_imu_body_kinematics_match_finite_differences_of_its_own_pose():
+    """The IMU's velocity, acceleration, rate and angular acceleration (lever arm included) against central
+    differences of its own pose ``T_world_cam(t) @ T_cam_imu`` (the camera's spline poses, no lever-arm formula)."""
+    traj = wavy(6.0)
+    T_ci = np.array(DEFAULT_T_CAM_IMU).reshape(4, 4)
+    t = np.linspace(0.5, 5.5, 25)
+    h = 1e-3
+
+    def pose(tt):
+        k = spline_kinematics(traj, tt)
+        return geo.make_pose(k.R_world_body, k.p_world) @ T_ci
+
+    P0, Pp, Pm = pose(t), pose(t + h), pose(t - h)
+    kin = imu_kinematics(traj, t, IDEAL_IMU, method="spline")
+    np.testing.assert_allclose(kin.p_world, P0[:, :3, 3], atol=1e-12)
+    np.testing.assert_allclose(kin.R_world_body, P0[:, :3, :3], atol=1e-12)
+    v_fd = (Pp[:, :3, 3] - Pm[:, :3, 3]) / (2 * h)
+    a_fd = (Pp[:, :3, 3] - 2 * P0[:, :3, 3] + Pm[:, :3, 3]) / h**2
+    w_fd = geo.rotvec_from_rotation(np.swapaxes(Pm[:, :3, :3], 1, 2) @ Pp[:, :3, :3]) / (2 * h)  # body frame
+    np.testing.assert_allclose(kin.v_world, v_fd, atol=1e-6)
+    np.testing.assert_allclose(kin.a_world, a_fd, atol=2e-5)
+    np.testing.assert_allclose(kin.omega_body, w_fd, atol=1e-6)
+    k_p = imu_kinematics(traj, t + h, IDEAL_IMU, method="spline")
+    k_m = imu_kinematics(traj, t - h, IDEAL_IMU, method="spline")
+    np.testing.assert_allclose(kin.alpha_body, (k_p.omega_body - k_m.omega_body) / (2 * h), atol=1e-5)
+    # the lever arm's terms are large enough to matter: the camera's acceleration is not the IMU's
+    cam = spline_kinematics(traj, t)
+    lever = np.linalg.norm(kin.a_world - cam.a_world, axis=1)
+    assert lever.max() > 0.02 and np.abs(a_fd - cam.a_world).max() > 0.02
+    # an analytic path (at the camera no lever arm; here a locked heading, so no turn-rate steps either)
+    lp = loop(LOOP_WP, corner_radius_m=4.0, n_frames=251, orientation="locked")
+    ka = imu_kinematics(lp, t, IDEAL_IMU)
+    assert ka.method == "analytic"
+    body = body_kinematics(trajectory_kinematics(lp, t), T_ci)
+    np.testing.assert_allclose(ka.a_world, body.a_world, atol=1e-12)
+
+
+def test_imu_margin_extrapolates_the_end_motion_smoothly():
+    traj = wavy(3.0)
+    imu = simulate_imu(traj, IDEAL_IMU.replace(margin_s=0.5), rng=np.random.default_rng(0))
+    assert imu.t_s[0] == pytest.approx(-0.5) and imu.t_s[-1] == pytest.approx(3.5) and len(imu) == 801
+    # no step in rate or specific force where the extrapolation takes over (first/last frame)
+    for t_edge in (0.0, 3.0):
+        i = int(np.argmin(np.abs(imu.t_s - t_edge)))
+        dw = np.abs(np.diff(imu.gyro_radps[i - 2:i + 3], axis=0)).max()
+        df = np.abs(np.diff(imu.accel_mps2[i - 2:i + 3], axis=0)).max()
+        assert dw < 2e-3 and df < 2e-2
+    with pytest.raises(ConfigError, match="margin_s"):
+        ImuConfig(margin_s=-1.0)
+    with pytest.raises(ConfigError, match="rigid"):
+        ImuConfig(T_cam_imu=tuple((2 * np.eye(4)).ravel()))
+
+
+def test_imu_csv_has_one_header_line_and_a_sidecar(tmp_path):
+    imu = simulate_imu(wavy(1.0), ADIS16448.replace(time_offset_s=0.004), rng=np.random.default_rng(1))
+    p = write_imu_csv(tmp_path / "imu.csv", imu)
+    # an independent reader: numpy's genfromtxt takes the one header line as the column names
+    a = np.genfromtxt(p, delimiter=",", names=True)
+    assert a.dtype.names[:7] == ("t_s", "gyro_x_radps", "gyro_y_radps", "gyro_z_radps", "accel_x_mps2",
+                                 "accel_y_mps2", "accel_z_mps2")
+    assert len(a) == len(imu) and not np.isnan(a["t_s"]).any()
+    np.testing.assert_allclose(a["accel_z_mps2"], imu.accel_mps2[:, 2], rtol=1e-11)
+    side = json.loads((tmp_path / "imu.json").read_text())
+    assert side["time_offset_s"] == 0.004 and side["gyro_noise_density"] == [1.6968e-4] * 3
+    back = read_imu_csv(p)
+    np.testing.assert_allclose(back.T_cam_imu.ravel(), DEFAULT_T_CAM_IMU)
+    assert back.time_offset_s == 0.004 and back.meta["config"]["accel_random_walk"] == [3.0e-3] * 3
+    # a sidecar of another CSV is refused; without a sidecar the CSV reads but places the IMU nowhere
+    other = tmp_path / "other.csv"
+    other.write_text("\n".join(p.read_text().splitlines()[:-5]) + "\n")
+    (tmp_path / "other.json").write_text((tmp_path / "imu.json").read_text())
+    with pytest.raises(FileFormatError, match="another CSV"):
+        read_imu_csv(other)
+    (tmp_path / "other.json").unlink()
+    assert read_imu_csv(other).T_cam_imu is None
+    # bslam's first format (# lines before the header; the IMU was the camera) still reads
+    old = tmp_path / "old.csv"
+    old.write_text("# bslam imu csv v1: body = camera frame\n# rate_hz=200 gravity_mps2=9.80665\n"
+                   + p.read_text())
+    np.testing.assert_array_equal(read_imu_csv(old).T_cam_imu, np.eye(4))

@@ -108,12 +108,14 @@ def _as_config(experiment) -> ExperimentConfig:
     raise ConfigError(f"run: expected an ExperimentConfig, a dict or a TOML path, got {type(experiment).__name__}")
 
 
-def _derived_seed(seed: int, *path: int) -> int:
-    """A 32-bit seed derived from the master seed and a stream path (NumPy SeedSequence)."""
-    return int(np.random.SeedSequence([int(seed), *map(int, path)]).generate_state(1)[0])
+def _derived_seed(seed: int, stream: str) -> int:
+    """A 32-bit seed derived from the master seed and the stream's name (:mod:`bslam.seeding`)."""
+    from bslam.seeding import stream_seed
+
+    return stream_seed(seed, stream)
 
 
-_STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = 1, 2, 3, 4
+_STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = "gnss", "montecarlo", "vo", "imu0"
 
 
 # ----------------------------------------------------------------------------- the runner

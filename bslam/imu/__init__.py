@@ -1,7 +1,7 @@
 """IMU: the :class:`ImuData` type, a gyroscope + accelerometer simulator from a trajectory's kinematics,
 a MEMS error model, CSV files, strapdown integration and Allan-deviation analysis.
 
-Body frame = camera frame (CV axes); see :mod:`bslam.imu.data` for the conventions.
+The IMU is a body of its own at ``T_cam_imu`` (IMU -> camera 0) with a time offset; see :mod:`bslam.imu.data`.
 """
 
 from bslam.imu.allan import allan_deviation, fit_noise_figures, log_taus

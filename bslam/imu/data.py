@@ -1,7 +1,9 @@
 """The :class:`ImuData` type: a time series of gyroscope and accelerometer samples.
 
-Frames and units: the IMU body frame is the camera frame (CV axes: x right, y down, z forward), so
-``T_cam_imu`` is the identity. ``gyro_radps`` is the angular velocity of the body relative to the
+Frames and units: the IMU is a body of its own, at ``T_cam_imu`` (IMU -> camera 0, Kalibr's convention;
+``meta['T_cam_imu']``, 16 numbers row-major) with Kalibr's time offset ``meta['time_offset_s']``
+(``t_imu = t_cam + time_offset_s``); data without them (bslam's first CSV format) had the IMU at the camera
+(identity, CV axes). ``t_s`` are the IMU clock's stamps. ``gyro_radps`` is the angular velocity of the body relative to the
 world, in the body frame [rad/s]; ``accel_mps2`` is the specific force ``R_world_body^T (a_world - g_world)``
 in the body frame [m/s^2] (an IMU at rest, z up, reads ``+g`` on its up axis). World = bslam's
 (Z up), gravity ``g_world = (0, 0, -gravity_mps2)``.
@@ -71,6 +73,17 @@ class ImuData:
     def rate_hz(self) -> float:
         """Median sample rate [Hz] (``nan`` for a single sample)."""
         return float(1.0 / np.median(np.diff(self.t_s))) if len(self) > 1 else float("nan")
+
+    @property
+    def T_cam_imu(self) -> np.ndarray | None:
+        """(4,4) IMU -> camera 0, or ``None`` when the data does not say where the IMU is."""
+        v = self.meta.get("T_cam_imu")
+        return None if v is None else np.array(v, dtype=np.float64).reshape(4, 4)
+
+    @property
+    def time_offset_s(self) -> float:
+        """Kalibr's ``timeshift_cam_imu`` [s] (``t_imu = t_cam + offset``; 0 when not recorded)."""
+        return float(self.meta.get("time_offset_s", 0.0))
 
     @property
     def gravity_mps2(self) -> float:

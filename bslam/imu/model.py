@@ -19,6 +19,14 @@ bias step std ``sigma_b / sqrt(rate_hz)``. Defaults: the ADIS16448 figures of th
 dataset's ``imu0/sensor.yaml`` (gyro 1.6968e-4 rad/s/sqrt(Hz), 1.9393e-5 rad/s^2/sqrt(Hz); accel
 2.0e-3 m/s^2/sqrt(Hz), 3.0e-3 m/s^3/sqrt(Hz)); constant bias, scale and misalignment default to 0.
 
+Mounting and clock (:attr:`ImuConfig.T_cam_imu`, :attr:`ImuConfig.time_offset_s`): the IMU is a body of its own,
+rigidly attached to camera 0 at ``T_cam_imu`` (IMU -> camera, Kalibr's convention). The default is a realistic
+mounting: IMU axes x forward, y left, z up (a vehicle's FLU), turned off the camera's axes by a small mounting
+error (rotation vector (0.6, -0.9, 1.2) deg about the IMU axes), its origin ``(0.08, 0.05, -0.20)`` m in the camera
+frame (8 cm right of, 5 cm below and 20 cm behind the camera). ``time_offset_s`` is Kalibr's ``timeshift_cam_imu``:
+``t_imu = t_cam + time_offset_s`` (the IMU sample stamped ``s`` measured the motion the camera saw at ``s -
+time_offset_s``). ``margin_s``: samples start this long before the first frame and end this long after the last.
+
 Random draws (from the given Generator, always all of them, in this order): turn-on biases gyro
 (3,), accel (3,); scale factors gyro (3,), accel (3,); misalignments gyro (6,), accel (6,) (row-major
 off-diagonal); white noise gyro (M,3), accel (M,3); bias steps gyro (M,3), accel (M,3). Same seed,
@@ -36,11 +44,37 @@ import numpy as np
 from bslam.errors import ConfigError
 from bslam.imu.data import GRAVITY_MPS2
 
-__all__ = ["ImuConfig", "ADIS16448", "IDEAL_IMU", "draw_calibration", "apply_errors_arrays"]
+__all__ = ["ImuConfig", "ADIS16448", "IDEAL_IMU", "DEFAULT_T_CAM_IMU", "draw_calibration", "apply_errors_arrays"]
 
 _PER_AXIS = ("gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk",
              "gyro_bias_sigma", "accel_bias_sigma", "gyro_scale_sigma", "accel_scale_sigma",
              "gyro_misalignment_sigma_rad", "accel_misalignment_sigma_rad")
+
+
+def _default_T_cam_imu() -> tuple:
+    from bslam import geometry as geo
+
+    R_flu = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # columns: IMU x fwd, y left, z up
+    R = R_flu @ geo.rotation_from_rotvec(np.radians([0.6, -0.9, 1.2]))  # a small mounting error
+    T = geo.make_pose(R, [0.08, 0.05, -0.20])
+    return tuple(float(x) for x in T.ravel())
+
+
+#: The default IMU mounting ``T_cam_imu`` (16 numbers, row-major; see the module docstring).
+DEFAULT_T_CAM_IMU = _default_T_cam_imu()
+
+
+def _rigid16(v, name: str) -> tuple:
+    from bslam import geometry as geo
+
+    arr = np.asarray(v, dtype=np.float64) if not isinstance(v, str) else np.zeros(0)
+    if arr.size != 16 or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"ImuConfig.{name} must be 16 finite numbers (a 4x4 rigid transform, row-major), got {v!r}")
+    T = arr.reshape(4, 4)
+    if not (np.allclose(T[3], [0, 0, 0, 1], atol=1e-9) and geo.is_rotation(T[:3, :3], 1e-6)):
+        raise ConfigError(f"ImuConfig.{name} must be a rigid transform (orthonormal rotation with det +1, last row "
+                          f"0 0 0 1), got {v!r}")
+    return tuple(float(x) for x in T.ravel())
 
 
 def _axes(v, name: str) -> tuple:
@@ -66,6 +100,9 @@ class ImuConfig:
     gyro_bias_sigma, accel_bias_sigma : std of the random turn-on bias [rad/s], [m/s^2]
     gyro_scale_sigma, accel_scale_sigma : std of the scale-factor error [fraction]
     gyro_misalignment_sigma_rad, accel_misalignment_sigma_rad : std of the axis misalignment [rad]
+    T_cam_imu : 16 numbers, row-major 4x4: the IMU's pose in camera 0's frame (IMU -> camera) [m]
+    time_offset_s : Kalibr's ``timeshift_cam_imu`` [s]: ``t_imu = t_cam + time_offset_s``
+    margin_s : IMU samples this long before the first and after the last frame [s] (>= 0)
     """
 
     rate_hz: float = 200.0
@@ -82,6 +119,9 @@ class ImuConfig:
     accel_scale_sigma: tuple = 0.0
     gyro_misalignment_sigma_rad: tuple = 0.0
     accel_misalignment_sigma_rad: tuple = 0.0
+    T_cam_imu: tuple = DEFAULT_T_CAM_IMU
+    time_offset_s: float = 0.0
+    margin_s: float = 1.0
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -90,6 +130,15 @@ class ImuConfig:
         if not (isinstance(self.gravity_mps2, (int, float)) and math.isfinite(self.gravity_mps2)
                 and self.gravity_mps2 >= 0):
             raise ConfigError(f"ImuConfig.gravity_mps2 must be a finite number >= 0, got {self.gravity_mps2!r}")
+        for k in ("time_offset_s", "margin_s"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"ImuConfig.{k} must be a finite number [s], got {v!r}")
+        if self.margin_s < 0:
+            raise ConfigError(f"ImuConfig.margin_s must be >= 0, got {self.margin_s!r}")
+        object.__setattr__(self, "time_offset_s", float(self.time_offset_s))
+        object.__setattr__(self, "margin_s", float(self.margin_s))
+        object.__setattr__(self, "T_cam_imu", _rigid16(self.T_cam_imu, "T_cam_imu"))
         object.__setattr__(self, "rate_hz", float(self.rate_hz))
         object.__setattr__(self, "gravity_mps2", float(self.gravity_mps2))
         for k in _PER_AXIS:
@@ -118,8 +167,13 @@ class ImuConfig:
     def dt_s(self) -> float:
         return 1.0 / self.rate_hz
 
+    @property
+    def T_cam_imu_matrix(self) -> np.ndarray:
+        """``T_cam_imu`` as a (4,4) array (IMU -> camera 0)."""
+        return np.array(self.T_cam_imu, dtype=np.float64).reshape(4, 4)
+
     def ideal(self) -> ImuConfig:
-        """The same rate and gravity without any error."""
+        """The same rate, gravity, mounting and clock without any error."""
         zero = (0.0, 0.0, 0.0)
         return self.replace(**{k: zero for k in _PER_AXIS}, gyro_bias_radps=zero, accel_bias_mps2=zero)
 

@@ -10,6 +10,14 @@ Two sources, both smooth where the IMU needs derivatives:
   positions (scipy ``CubicSpline``, not-a-knot ends, C2) and a rotation spline through the
   orientations (scipy ``RotationSpline``: continuous angular rate and acceleration). Both pass
   exactly through the poses, so the IMU describes the motion the renderer saw between frames.
+
+Outside the trajectory's time span (the IMU's margin before the first and after the last frame,
+``extrapolate=True``) the motion continues from the nearest end with that end's world acceleration and
+body angular rate held constant: ``p = p_e + v_e dt + a_e dt^2 / 2``, ``R = R_e exp(dt [omega_e]x)``
+(angular acceleration 0). Inside the span nothing changes.
+
+:func:`body_kinematics` moves the kinematics to a body rigidly attached to the camera (the IMU at
+``T_cam_imu``), with the lever arm's tangential and centripetal terms.
 """
 
 from __future__ import annotations
@@ -21,7 +29,8 @@ import numpy as np
 from bslam.errors import InputError
 from bslam.trajectory import Trajectory
 
-__all__ = ["Kinematics", "trajectory_kinematics", "spline_kinematics", "analytic_kinematics", "KINEMATICS_METHODS"]
+__all__ = ["Kinematics", "trajectory_kinematics", "spline_kinematics", "analytic_kinematics", "body_kinematics",
+           "KINEMATICS_METHODS"]
 
 KINEMATICS_METHODS = ("auto", "analytic", "spline")
 _MATCH_TOL_M = 1e-6
@@ -30,11 +39,12 @@ _MATCH_TOL_RAD = 1e-6
 
 @dataclass(frozen=True, eq=False)
 class Kinematics:
-    """Body (= camera) motion at ``t_s (M,)``.
+    """Motion of a rigid body (the camera, or the IMU via :func:`body_kinematics`) at ``t_s (M,)``.
 
-    ``p_world (M,3)`` [m], ``v_world (M,3)`` [m/s], ``a_world (M,3)`` [m/s^2] (of the camera centre),
+    ``p_world (M,3)`` [m], ``v_world (M,3)`` [m/s], ``a_world (M,3)`` [m/s^2] (of the body's origin),
     ``R_world_body (M,3,3)``, ``omega_body (M,3)`` [rad/s] (angular velocity in the body frame),
-    ``method``: "analytic" or "spline".
+    ``method``: "analytic" or "spline"; ``alpha_body (M,3)`` [rad/s^2] (angular acceleration in the body frame,
+    the time derivative of ``omega_body``).
     """
 
     t_s: np.ndarray
@@ -44,6 +54,7 @@ class Kinematics:
     R_world_body: np.ndarray
     omega_body: np.ndarray
     method: str
+    alpha_body: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -70,7 +81,9 @@ def spline_kinematics(traj: Trajectory, t_s) -> Kinematics:
     rs = RotationSpline(traj.t_s, Rotation.from_matrix(traj.rotations))
     R = rs(t).as_matrix()
     omega_body = rs(t, 1)  # scipy's rotation-spline rate is in the rotating (body) frame
-    return Kinematics(t, ps(t), ps(t, 1), ps(t, 2), R, np.asarray(omega_body, dtype=np.float64), "spline")
+    alpha_body = rs(t, 2)  # its derivative (body frame too: d/dt R^T w_world = R^T alpha_world)
+    return Kinematics(t, ps(t), ps(t, 1), ps(t, 2), R, np.asarray(omega_body, dtype=np.float64), "spline",
+                      np.asarray(alpha_body, dtype=np.float64).reshape(len(t), 3))
 
 
 def analytic_kinematics(traj: Trajectory, t_s) -> Kinematics:
@@ -91,14 +104,67 @@ def analytic_kinematics(traj: Trajectory, t_s) -> Kinematics:
     m = path_motion(spec, t)
     R = m["R_world_cam"]
     omega_body = np.einsum("nji,nj->ni", R, m["omega_world"])
-    return Kinematics(t, m["p_world"], m["v_world"], m["a_world"], R, omega_body, "analytic")
+    alpha_body = np.einsum("nji,nj->ni", R, m["alpha_world"])  # d/dt (R^T w) = R^T alpha - w_b x w_b = R^T alpha
+    return Kinematics(t, m["p_world"], m["v_world"], m["a_world"], R, omega_body, "analytic", alpha_body)
 
 
-def trajectory_kinematics(traj: Trajectory, t_s, method: str = "auto") -> Kinematics:
+def trajectory_kinematics(traj: Trajectory, t_s, method: str = "auto", extrapolate: bool = False) -> Kinematics:
     """Kinematics at ``t_s``: ``"analytic"``, ``"spline"``, or ``"auto"`` (analytic when the trajectory
-    has a matching ``meta['motion']``, else the spline)."""
+    has a matching ``meta['motion']``, else the spline). ``extrapolate``: times outside the trajectory
+    continue its end motion (module docstring) instead of raising :class:`InputError`."""
     if method not in KINEMATICS_METHODS:
         raise InputError(f"kinematics method must be one of {', '.join(KINEMATICS_METHODS)}, got {method!r}")
+    if extrapolate:
+        return _extrapolated(traj, t_s, method)
+    return _inside(traj, t_s, method)
+
+
+def _extrapolated(traj: Trajectory, t_s, method: str) -> Kinematics:
+    from bslam import geometry as geo
+
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    lo, hi = float(traj.t_s[0]), float(traj.t_s[-1])
+    kin = _inside(traj, np.clip(t, lo, hi), method)
+    p, v, a = np.array(kin.p_world), np.array(kin.v_world), np.array(kin.a_world)
+    R, w = np.array(kin.R_world_body), np.array(kin.omega_body)
+    alpha = np.zeros_like(w) if kin.alpha_body is None else np.array(kin.alpha_body)
+    out = (t < lo) | (t > hi)
+    if np.any(out):
+        dt = np.where(t < lo, t - lo, t - hi)[out][:, None]
+        p[out] = p[out] + v[out] * dt + 0.5 * a[out] * dt * dt
+        v[out] = v[out] + a[out] * dt
+        R[out] = R[out] @ geo.rotation_from_rotvec(w[out] * dt)
+        alpha[out] = 0.0
+    return Kinematics(t, p, v, a, R, w, kin.method, alpha)
+
+
+def body_kinematics(kin: Kinematics, T_cam_body) -> Kinematics:
+    """Kinematics of a body rigidly attached to the moving one at ``T_cam_body`` (body -> camera; e.g. the IMU).
+
+    With ``r = t(T_cam_body)`` (lever arm, camera frame), ``R_cb = R(T_cam_body)``, camera rate ``w`` and
+    angular acceleration ``alpha`` (camera frame)::
+
+        p_b = p + R r        v_b = v + R (w x r)        a_b = a + R (alpha x r + w x (w x r))
+        R_world_b = R R_cb   w_b = R_cb^T w             alpha_b = R_cb^T alpha
+
+    ``kin.alpha_body`` must be known (both kinematics sources give it).
+    """
+    T = np.asarray(T_cam_body, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"body_kinematics: T_cam_body must be (4,4), got {T.shape}")
+    if kin.alpha_body is None:
+        raise InputError("body_kinematics: the kinematics carry no angular acceleration")
+    R_cb, r = T[:3, :3], T[:3, 3]
+    R = kin.R_world_body
+    w, al = kin.omega_body, kin.alpha_body
+    wr = np.cross(w, r)
+    lever_v = np.einsum("nij,nj->ni", R, wr)
+    lever_a = np.einsum("nij,nj->ni", R, np.cross(al, r) + np.cross(w, wr))
+    return Kinematics(np.array(kin.t_s), kin.p_world + R @ r, kin.v_world + lever_v, kin.a_world + lever_a,
+                      R @ R_cb, w @ R_cb, kin.method, al @ R_cb)
+
+
+def _inside(traj: Trajectory, t_s, method: str) -> Kinematics:
     if method == "spline":
         return spline_kinematics(traj, t_s)
     if method == "analytic":

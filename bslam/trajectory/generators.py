@@ -134,6 +134,11 @@ class RoundedPath:
     def length_m(self) -> float:
         return float(self._cum[-1])
 
+    @property
+    def n_arcs(self) -> int:
+        """Number of corner arcs (each begins and ends with a curvature jump)."""
+        return sum(seg.kind == "arc" for seg in self._segs)
+
     def sample(self, s_m) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(M,2)`` and headings ``(M,)`` [rad] at arc lengths ``s_m`` (wrapped if closed)."""
         s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
