@@ -62,7 +62,7 @@ def _same_vo(a, b):
     np.testing.assert_array_equal(a.T_vo_cam, b.T_vo_cam)
 
 
-@pytest.mark.parametrize("fmt, options", [("tum-mono", {}), ("tum-mono", {"images": "zip"}), ("euroc", {}),
+@pytest.mark.parametrize("fmt, options", [("tum-mono", {}), ("tum-mono", {"images": "zip"}), ("euroc", {"t0_ns": 0}),
                                           ("kitti", {"name": "07"})])
 def test_export_round_trip_gives_the_same_builtin_vo(rendered, tmp_path, fmt, options):
     seq, vo_photo, vo_plain = rendered
@@ -89,15 +89,18 @@ def test_export_round_trip_gives_the_same_builtin_vo(rendered, tmp_path, fmt, op
     assert vo_plain.tracked_fraction > 0.9
 
 
-def test_euroc_names_have_one_width_so_name_order_is_time_order(rendered, tmp_path):
+def test_euroc_names_are_the_stamps_at_a_realistic_epoch(rendered, tmp_path):
     seq = rendered[0]
-    ex.write_euroc(seq, tmp_path / "e")  # t0_ns = 0: stamps 0 ... 440000000 ns
+    ex.write_euroc(seq, tmp_path / "e")  # default t0_ns: 2025-01-01T00:00:00Z
     data = tmp_path / "e" / "mav0" / "cam0" / "data"
     names = sorted(p.name for p in data.iterdir())
     rows = (tmp_path / "e" / "mav0" / "cam0" / "data.csv").read_text().splitlines()[1:]
-    assert [r.split(",")[1] for r in rows] == names  # sorted by name == listed in time order
-    assert len({len(n) for n in names}) == 1 and names[0] == "000000000.png"
-    assert [int(r.split(",")[0]) for r in rows] == [round(t * 1e9) for t in seq.t_s]
+    stamps = [int(r.split(",")[0]) for r in rows]
+    assert [r.split(",")[1] for r in rows] == names  # sorted by name == listed in time order (one width)
+    assert names == [f"{x}.png" for x in stamps]  # what EuRoC loaders build from the stamp
+    assert stamps == [ex.DEFAULT_T0_NS + round(t * 1e9) for t in seq.t_s]
+    back = open_sequence(tmp_path / "e")
+    np.testing.assert_allclose(back.t_s - back.t_s[0], seq.t_s, rtol=0, atol=1e-6)  # float seconds at 1.7e9 s
 
 
 def test_bslam_vo_reads_an_exported_tum_mono_folder(rendered, tmp_path, capsys):
@@ -415,3 +418,29 @@ def test_camera_txt_full_and_explicit_output_pinhole(tmp_path):
     p.write_text("0.55 0.7 0.49 0.51 2.5\n96 72\nfull\n96 72\n")  # corners beyond 90 deg: no 'full' view
     with pytest.raises(FileFormatError, match="beyond 90 degrees"):
         parse_dso_camera_txt(p)
+
+
+def test_experiment_vo_undistorts_rendered_lens_frames_as_bslam_vo_does(rendered, tmp_path):
+    """A radtan lens + the built-in VO in an experiment: the runner hands the VO the undistorted sequence
+    (it raised "the built-in VO models a pinhole camera" after rendering)."""
+    import dataclasses
+
+    from bslam.dso.run import run_vo
+    from bslam.experiment.config import experiment_from_dict
+    from bslam.experiment.runner import _Run
+
+    seq = rendered[0]
+    cfg = experiment_from_dict({"name": "lens", "output": str(tmp_path / "run"), "vo": {"backend": "builtin"}})
+    r = _Run(cfg, tmp_path / "run", False, False, ())
+    lens = dataclasses.replace(seq.camera, model="radtan", distortion=(-0.05, 0.01, 0.0, 0.0, 0.0))
+    root = r.p["sequence"]
+    write_sequence_header(root, lens, seq.ground_truth, {"test": True})
+    for k in range(len(seq)):
+        write_frame_png(root / "frames" / f"{frame_name(k)}.png", seq.load_frame(k))
+    opened = r.sequence()
+    assert opened.camera.is_pinhole and opened.lens.model == "radtan"
+    cli = open_sequence(root)  # what `bslam vo` reads
+    assert opened.camera == cli.camera
+    np.testing.assert_array_equal(opened.load_frame(3), cli.load_frame(3))
+    res = run_vo(opened, backend="builtin", settings=VO, out=tmp_path / "vo.tum")
+    assert len(res.t_s) == len(seq)

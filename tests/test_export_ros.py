@@ -163,7 +163,17 @@ def test_ros_export_field_by_field(tmp_path, fmt):
         assert tr.transform.translation.x == pytest.approx(gt.positions[k, 0])
     (_, _, st), = by["/tf_static"]
     kids = {tr.child_frame_id: tr for tr in st.transforms}
-    assert kids["cam1"].transform.translation.x == pytest.approx(0.12) and kids["imu0"].transform.rotation.w == 1.0
+    assert kids["cam1"].transform.translation.x == pytest.approx(0.12)
+    # the IMU's own mounting (not the identity), and a frame for the GNSS fixes (the camera's position)
+    for child, T_ref in (("imu0", imu.T_cam_imu), ("gnss", np.eye(4))):
+        tr = kids[child].transform
+        assert kids[child].header.frame_id == "cam0"
+        T = geo.poses_from_translation_quat_xyzw([tr.translation.x, tr.translation.y, tr.translation.z],
+                                                 [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w])
+        np.testing.assert_allclose(T.reshape(4, 4), T_ref, atol=1e-12)
+    assert np.linalg.norm(imu.T_cam_imu[:3, 3]) > 0.1
+    # the tf_static message comes before every message that needs it (the IMU's margin starts 1 s early)
+    assert by["/tf_static"][0][1] <= min(t for _, _, t, _ in msgs)
     # time order
     ts_all = [t for _, _, t, _ in msgs]
     assert ts_all == sorted(ts_all)
@@ -172,7 +182,29 @@ def test_ros_export_field_by_field(tmp_path, fmt):
 def test_ros_export_mono_without_sidecars(tmp_path):
     seq_dir, gt, *_ = make_run(tmp_path, stereo=False, n=4)
     topics = {m[0] for m in ros_messages(seq_dir, imu=False, gnss=False)}
-    assert topics == {"/cam0/image_raw", "/cam0/camera_info", "/cam0/depth", "/ground_truth/pose", "/tf", "/tf_static"}
+    assert topics == {"/cam0/image_raw", "/cam0/camera_info", "/cam0/depth", "/ground_truth/pose", "/tf"}
+
+
+def test_ros_export_depth_conventions_and_default_epoch(tmp_path):
+    from bslam.dso.export import DEFAULT_T0_NS
+
+    seq_dir, gt, *_ = make_run(tmp_path, stereo=False, n=4)
+    seq = Sequence.open(seq_dir)
+    msgs = list(ros_messages(seq_dir, imu=False, gnss=False, depth="both"))
+    by = {}
+    for topic, _, t, m in msgs:
+        by.setdefault(topic, []).append((t, m))
+    assert len(by["/cam0/depth"]) == len(by["/cam0/range"]) == 4
+    for k in range(3):
+        for topic, ref in (("/cam0/depth", seq.load_depth(k, z=True)), ("/cam0/range", seq.load_depth(k))):
+            m = by[topic][k][1]
+            d = np.frombuffer(np.asarray(m.data, dtype=np.uint8).tobytes(), "<f4").reshape(H, W)
+            np.testing.assert_array_equal(d[3:], ref[3:])
+            assert np.all(np.isinf(d[:3]))
+    assert {m[0] for m in ros_messages(seq_dir, imu=False, gnss=False, depth="none")} == {
+        "/cam0/image_raw", "/cam0/camera_info", "/ground_truth/pose", "/tf"}
+    # stamps start at a realistic epoch by default (tf2 takes a zero stamp for "latest")
+    assert by["/cam0/image_raw"][0][0] == DEFAULT_T0_NS + round(gt.t_s[0] * 1e9) and DEFAULT_T0_NS > 10**18
 
 
 def test_cli_export_rosbag2_and_mcap(tmp_path, capsys):
@@ -215,10 +247,15 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
 
     seq0, seq1 = Sequence.open(seq_dir), Sequence.open(seq_dir / CAM1_DIR)
     np.testing.assert_array_equal(read_png(mav0 / "cam1" / "data" / names1[3]), seq1.load_frame(3))
+    # EuRoC's names are the stamps themselves (loaders build "<stamp>.png" from data.csv)
+    stamps = [int(r.split(",")[0]) for r in (mav0 / "cam0" / "data.csv").read_text().splitlines()[1:]]
+    assert names0 == sorted(f"{x}.png" for x in stamps)
     y0 = parse_euroc_sensor_yaml(mav0 / "cam0" / "sensor.yaml")
     y1 = parse_euroc_sensor_yaml(mav0 / "cam1" / "sensor.yaml")
-    np.testing.assert_allclose(y1["T_BS"], T01, atol=1e-12)
-    np.testing.assert_allclose(y0["T_BS"], np.eye(4))
+    T_ci = imu.T_cam_imu  # EuRoC's body frame is the IMU: T_BS = T_imu_cam
+    np.testing.assert_allclose(y1["T_BS"], geo.invert(T_ci) @ T01, atol=1e-12)
+    np.testing.assert_allclose(y0["T_BS"], geo.invert(T_ci), atol=1e-12)
+    assert all(isinstance(v, float) for v in _yaml(mav0 / "cam0" / "sensor.yaml")["T_BS"]["data"])
     assert y1["intrinsics"] == pytest.approx([seq1.camera.fx, seq1.camera.fy, *seq1.camera.K()[:2, 2]])
     assert y1["distortion_model"] == "radial-tangential"
     assert y1["distortion_coefficients"] == pytest.approx(list(cam.distortion[:4]))
@@ -228,11 +265,16 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     np.testing.assert_array_equal(a[:, 0].astype(np.int64), 10**9 + np.round(imu.t_s * 1e9).astype(np.int64))
     np.testing.assert_allclose(a[:, 1:4], imu.gyro_radps, rtol=1e-11, atol=1e-14)
     np.testing.assert_allclose(a[:, 4:7], imu.accel_mps2, rtol=1e-11)
-    # ground truth carries the IMU's true biases at the frame times
+    # ground truth: the body's (the IMU's) pose, and the IMU's true biases at the frame times (200 of the margin
+    # samples before the first frame, then every 8th)
     gt_rows = (mav0 / "state_groundtruth_estimate0" / "data.csv").read_text().splitlines()[1:]
     g = np.array([[float(v) for v in r.split(",")] for r in gt_rows])
-    np.testing.assert_allclose(g[:, 11:14], imu.gyro_bias_radps[::8][: len(gt)], rtol=1e-9, atol=1e-15)
-    np.testing.assert_allclose(g[:, 14:17], imu.accel_bias_mps2[::8][: len(gt)], rtol=1e-9, atol=1e-15)
+    T_wi = gt.T_world_cam @ T_ci
+    np.testing.assert_allclose(g[:, 1:4], T_wi[:, :3, 3], atol=1e-8)
+    q_wxyz = geo.translation_quat_xyzw_from_poses(T_wi)[1][:, [3, 0, 1, 2]]
+    np.testing.assert_allclose(np.abs(np.sum(g[:, 4:8] * q_wxyz, axis=1)), 1.0, atol=1e-8)
+    np.testing.assert_allclose(g[:, 11:14], imu.gyro_bias_radps[200::8][: len(gt)], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(g[:, 14:17], imu.accel_bias_mps2[200::8][: len(gt)], rtol=1e-9, atol=1e-15)
     yi = _yaml(mav0 / "imu0" / "sensor.yaml")
     assert yi["sensor_type"] == "imu" and yi["rate_hz"] == pytest.approx(200.0)
     assert yi["gyroscope_noise_density"] == pytest.approx(1.6968e-4)
@@ -244,9 +286,13 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     assert cc["cam0"]["resolution"] == [seq0.camera.width, seq0.camera.height]
     assert cc["cam0"]["distortion_model"] == "radtan" and cc["cam1"]["rostopic"] == "/cam1/image_raw"
     assert cc["cam1"]["distortion_coeffs"] == pytest.approx(list(cam.distortion[:4]))  # frames as stored
-    np.testing.assert_allclose(cc["cam0"]["T_cam_imu"], np.eye(4))
+    np.testing.assert_allclose(cc["cam0"]["T_cam_imu"], T_ci, atol=1e-12)
     np.testing.assert_allclose(cc["cam1"]["T_cn_cnm1"], geo.invert(T01), atol=1e-12)
-    np.testing.assert_allclose(cc["cam1"]["T_cam_imu"], geo.invert(T01), atol=1e-12)
+    np.testing.assert_allclose(cc["cam1"]["T_cam_imu"], geo.invert(T01) @ T_ci, atol=1e-12)
+    assert cc["cam0"]["cam_overlaps"] == [1] and cc["cam1"]["cam_overlaps"] == [0]
+    assert cc["cam0"]["timeshift_cam_imu"] == 0.0 and isinstance(cc["cam1"]["timeshift_cam_imu"], float)
+    assert all(isinstance(v, float) for row in cc["cam0"]["T_cam_imu"] for v in row)  # 1.0, not 1
+    assert all(isinstance(v, float) for v in cc["cam0"]["intrinsics"])
     ki = _yaml(out / "imu.yaml")
     assert ki["rostopic"] == "/imu0" and ki["update_rate"] == pytest.approx(200.0)
     assert ki["gyroscope_random_walk"] == pytest.approx(1.9393e-5)

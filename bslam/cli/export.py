@@ -12,7 +12,9 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--zip", action="store_true", help="tum-mono: images.zip instead of images/")
     p.add_argument("--no-photometric", action="store_true", help="tum-mono: leave out pcalib.txt / vignette.png")
-    p.add_argument("--t0-ns", type=int, default=0, help="euroc, rosbag2, mcap: nanoseconds added to every stamp (default 0)")
+    p.add_argument("--t0-ns", type=int, default=None,
+                   help="euroc, rosbag2, mcap: nanoseconds added to every stamp (default 2025-01-01T00:00:00Z, "
+                        "bslam.dso.export.DEFAULT_T0_NS)")
     p.add_argument("--kitti-name", default="00", help="kitti: sequence name (default 00)")
     p.add_argument("--imu", default=None, metavar="CSV",
                    help="rosbag2/mcap: IMU CSV (default: the run folder's imu/imu.csv when present)")
@@ -25,16 +27,17 @@ def _run(args) -> int:
     from bslam.dso.export import export_sequence
 
     opts = {}
+    t0 = {} if args.t0_ns is None else {"t0_ns": args.t0_ns}  # None: the library's default epoch
     if args.fmt == "tum-mono":
         opts["images"] = "zip" if args.zip else "folder"
         if args.no_photometric:
             opts["photometric"] = False
     elif args.fmt == "euroc":
-        opts["t0_ns"] = args.t0_ns
+        opts.update(t0)
     elif args.fmt == "kitti":
         opts["name"] = args.kitti_name
     elif args.fmt in ("rosbag2", "mcap"):
-        opts.update(t0_ns=args.t0_ns, imu=args.imu, gnss=args.gnss)
+        opts.update(**t0, imu=args.imu, gnss=args.gnss)
     paths = export_sequence(args.seq_dir, args.fmt, args.out, **opts)
     for k, v in paths.items():
         print(f"{k}: {v}")

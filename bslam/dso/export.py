@@ -14,16 +14,20 @@ Layouts (``OUT`` is the export folder):
 
 * EuRoC MAV (:func:`write_euroc`)::
 
-      OUT/mav0/cam0/data/<t_ns>.png (zero padded to one width), OUT/mav0/cam0/data.csv ("#timestamp [ns],filename"),
-      OUT/mav0/cam0/sensor.yaml (T_BS = identity: the body frame is the camera),
-      OUT/mav0/state_groundtruth_estimate0/data.csv (EuRoC's 17 columns, w-first quaternion)
+      OUT/mav0/cam0/data/<t_ns>.png (the stamp itself, as EuRoC loaders build the name), OUT/mav0/cam0/data.csv
+      ("#timestamp [ns],filename"), OUT/mav0/cam0/sensor.yaml (T_BS = T_imu_cam: EuRoC's body frame is the IMU;
+      without an IMU the body is cam0 and cam0's T_BS the identity),
+      OUT/mav0/state_groundtruth_estimate0/data.csv (EuRoC's 17 columns, w-first quaternion: the body's pose,
+      velocity and the IMU's true biases at the frame times)
 
 * KITTI odometry (:func:`write_kitti`)::
 
       OUT/sequences/<name>/image_0/000000.png, .../times.txt (seconds, "%.9e"), .../calib.txt (P0..P3, Tr),
       OUT/poses/<name>.txt  12 values per line: row-major top 3x4 of inv(T_0) T_k (first pose identity)
 
-Every layout also gets ``ground_truth.tum`` at ``OUT/`` when the sequence has ground truth.
+Every layout also gets ``ground_truth.tum`` at ``OUT/`` (camera 0's poses, bslam's convention) when the sequence
+has ground truth. Stamps: ``t0_ns + round(t_s * 1e9)`` with ``t0_ns`` = :data:`DEFAULT_T0_NS` (2025-01-01 00:00 UTC)
+unless given: a realistic epoch (a zero stamp is "latest" to ROS tf2, and small stamps have names of other widths).
 Files are written atomically; images already exported (and not older than their source) are
 skipped, so an interrupted export resumes.
 """
@@ -47,6 +51,7 @@ from bslam.trajectory import Trajectory, write_tum
 
 __all__ = [
     "EXPORT_FORMATS",
+    "DEFAULT_T0_NS",
     "DsoDataset",
     "dso_camera_txt",
     "read_pcalib",
@@ -67,6 +72,8 @@ __all__ = [
 ]
 
 EXPORT_FORMATS = ("euroc", "tum-mono", "kitti", "rosbag2", "mcap")
+#: Default epoch added to every exported stamp [ns]: 2025-01-01T00:00:00Z.
+DEFAULT_T0_NS = 1_735_689_600_000_000_000
 
 EUROC_GT_HEADER = (
     "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
@@ -355,10 +362,13 @@ def euroc_distortion(camera: Camera) -> tuple[str, list]:
 
 
 def euroc_sensor_yaml(camera: Camera, rate_hz: float, T_BS=None) -> str:
-    """EuRoC ``cam0/sensor.yaml``: pinhole intrinsics ``[fu, fv, cu, cv]`` with pixel (0,0) centre at 0 and the
-    lens' distortion (:func:`euroc_distortion`)."""
+    """EuRoC ``cam0/sensor.yaml``: ``T_BS`` (sensor -> body: the IMU, or cam0 without one; default the identity),
+    pinhole intrinsics ``[fu, fv, cu, cv]`` with pixel (0,0) centre at 0 and the lens' distortion
+    (:func:`euroc_distortion`). Numbers are YAML floats."""
+    from bslam.dso.export_kalibr import yaml_float
+
     K = camera.K()
-    I4 = (np.eye(4) if T_BS is None else np.asarray(T_BS, dtype=np.float64)).ravel()  # sensor -> body (= cam0)
+    T = (np.eye(4) if T_BS is None else np.asarray(T_BS, dtype=np.float64)).ravel()
     dist_model, dist = euroc_distortion(camera)
     lens = "ideal pinhole, no distortion" if camera.is_pinhole else f"{camera.model} lens, rendered per ray"
     return (
@@ -366,26 +376,27 @@ def euroc_sensor_yaml(camera: Camera, rate_hz: float, T_BS=None) -> str:
         "sensor_type: camera\n"
         f"comment: bslam rendered camera ({lens})\n"
         "\n"
-        "# Sensor extrinsics wrt. the body-frame (the body frame is the camera).\n"
+        "# Sensor extrinsics wrt. the body-frame (the IMU; without an IMU, cam0).\n"
         "T_BS:\n"
         "  cols: 4\n"
         "  rows: 4\n"
-        f"  data: {_fmt_list(I4, '{:.1f}' if T_BS is None else '{:.12g}')}\n"
+        f"  data: [{', '.join(yaml_float(v) for v in T)}]\n"
         "\n"
         "# Camera specific definitions.\n"
-        f"rate_hz: {rate_hz:.9g}\n"
+        f"rate_hz: {yaml_float(rate_hz)}\n"
         f"resolution: [{camera.width}, {camera.height}]\n"
         "camera_model: pinhole\n"
-        f"intrinsics: {_fmt_list([camera.fx, camera.fy, K[0, 2], K[1, 2]])} #fu, fv, cu, cv\n"
+        f"intrinsics: [{', '.join(yaml_float(v) for v in [camera.fx, camera.fy, K[0, 2], K[1, 2]])}] #fu, fv, cu, cv\n"
         f"distortion_model: {dist_model}\n"
-        f"distortion_coefficients: [{', '.join(repr(float(v)) for v in dist)}]\n"
+        f"distortion_coefficients: [{', '.join(yaml_float(v) for v in dist)}]\n"
     )
 
 
 def euroc_groundtruth_csv(traj: Trajectory, stamps_ns: list[int], imu=None) -> str:
     """EuRoC ground-truth CSV: ``ns, p xyz [m], q wxyz, v xyz [m/s], gyro bias [rad/s], accel bias [m/s^2]``.
 
-    The biases are the simulated IMU's true ones at the pose times (linear interpolation of its samples) when
+    ``traj`` is the body's trajectory (the IMU's with an IMU). The biases are the simulated IMU's true ones at
+    the pose times (on the IMU's clock, ``t + imu.time_offset_s``; linear interpolation of its samples) when
     ``imu`` (:class:`~bslam.imu.ImuData` with biases) is given, else 0.
     """
     if len(stamps_ns) != len(traj):
@@ -396,7 +407,8 @@ def euroc_groundtruth_csv(traj: Trajectory, stamps_ns: list[int], imu=None) -> s
     bias = np.zeros((len(traj), 6))
     if imu is not None and imu.gyro_bias_radps is not None and imu.accel_bias_mps2 is not None:
         b = np.hstack([imu.gyro_bias_radps, imu.accel_bias_mps2])
-        bias = np.column_stack([np.interp(traj.t_s, imu.t_s, b[:, j]) for j in range(6)])
+        t_imu = traj.t_s + imu.time_offset_s
+        bias = np.column_stack([np.interp(t_imu, imu.t_s, b[:, j]) for j in range(6)])
     lines = [EUROC_GT_HEADER]
     for i, ns in enumerate(stamps_ns):
         vals = [*p[i], q[i, 3], q[i, 0], q[i, 1], q[i, 2], *v[i]]
@@ -410,35 +422,41 @@ def _rate_hz(t_s) -> float:
     return float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
 
 
-def write_euroc(seq, out_dir, t0_ns: int = 0, imu=None) -> dict[str, Path]:
+def write_euroc(seq, out_dir, t0_ns: int = DEFAULT_T0_NS, imu=None) -> dict[str, Path]:
     """EuRoC MAV layout (``mav0/cam0``, ``mav0/cam1`` for a stereo sequence, ``mav0/imu0`` with an IMU,
-    ``mav0/state_groundtruth_estimate0``); stamps ``t0_ns + t_s*1e9``; Kalibr ``camchain.yaml`` (and
-    ``imu.yaml``) at ``OUT/`` (:mod:`bslam.dso.export_kalibr`).
+    ``mav0/state_groundtruth_estimate0``); stamps ``t0_ns + t_s*1e9`` (frames on their clock, IMU samples on
+    the IMU's); image names are the stamps; Kalibr ``camchain.yaml`` (and ``imu.yaml``) at ``OUT/``
+    (:mod:`bslam.dso.export_kalibr`).
 
     ``imu``: :class:`~bslam.imu.ImuData` or an IMU CSV; ``None``: the run folder's ``imu/imu.csv`` when present;
-    ``False``: none.
+    ``False``: none. With an IMU the body frame is the IMU (EuRoC's convention): the cameras' ``T_BS`` are
+    ``T_imu_cam`` and the ground truth is the IMU's pose and velocity; without one the body is cam0.
     """
     seq = _as_sequence(seq)
     out = Path(out_dir)
     ns = euroc_stamps_ns(seq.t_s, t0_ns)
-    width = len(str(ns[-1]))  # one width (zero padded): name order is time order
-    names = [f"{x:0{width}d}" for x in ns]
+    names = [str(x) for x in ns]  # <stamp>.png, as EuRoC loaders build it from data.csv's first column
     rows = [EUROC_CAM_HEADER] + [f"{x},{n}.png" for x, n in zip(ns, names)]
     T01 = seq.T_cam0_cam1
+    imu = _load_imu(seq, imu)
+    T_c0_imu = _imu_mounting(imu)
+    T_body_cam0 = np.eye(4) if T_c0_imu is None else geo.invert(T_c0_imu)
     paths = {}
-    for i, (s, T_BS) in enumerate([(seq, None)] + ([(_cam1(seq), T01)] if T01 is not None else [])):
+    cams = [(seq, np.eye(4))] + ([(_cam1(seq), np.asarray(T01, dtype=np.float64))] if T01 is not None else [])
+    for i, (s, T_c0_ci) in enumerate(cams):
         cam = out / "mav0" / f"cam{i}"
         sfx = "" if i == 0 else str(i)
         _write_image_folder(s, cam / "data", names)
         paths["images" + sfx] = cam / "data"
         paths["cam_csv" + sfx] = atomic_write_text(cam / "data.csv", "\n".join(rows) + "\n")
         paths["sensor_yaml" + sfx] = atomic_write_text(cam / "sensor.yaml",
-                                                       euroc_sensor_yaml(s.camera, _rate_hz(s.t_s), T_BS))
-    imu = _load_imu(seq, imu)
+                                                       euroc_sensor_yaml(s.camera, _rate_hz(s.t_s), T_body_cam0 @ T_c0_ci))
     paths.update(_imu_and_kalibr(seq, out, imu if imu is not None else False, t0_ns, euroc=True))
     if seq.ground_truth is not None:
+        gt = seq.ground_truth
+        body = gt if T_c0_imu is None else Trajectory(gt.t_s, gt.T_world_cam @ T_c0_imu, name=f"{gt.name}_imu")
         paths["gt_csv"] = atomic_write_text(out / "mav0" / "state_groundtruth_estimate0" / "data.csv",
-                                            euroc_groundtruth_csv(seq.ground_truth, ns, imu))
+                                            euroc_groundtruth_csv(body, ns, imu))
         paths["ground_truth"] = write_tum_ground_truth(seq, out / "ground_truth.tum")
     return paths
 
@@ -505,14 +523,29 @@ def _load_imu(seq: Sequence, imu):
     return imu
 
 
+def _imu_mounting(imu) -> np.ndarray | None:
+    """``T_cam0_imu`` of the IMU data (``None`` without IMU); data that does not say where the IMU is raises."""
+    if imu is None:
+        return None
+    T = imu.T_cam_imu
+    if T is None:
+        where = imu.meta.get("source", "the IMU data")
+        raise InputError(f"{where}: says nothing of where the IMU is mounted (T_cam_imu; bslam writes it to the CSV's "
+                         "sidecar imu.json): the export's calibration files would be wrong")
+    return T
+
+
 def _imu_and_kalibr(seq: Sequence, out: Path, imu, t0_ns: int, euroc: bool) -> dict[str, Path]:
     """Kalibr camchain (+ imu) yaml at ``out``; with ``euroc`` also ``mav0/imu0/``."""
     from bslam.dso import export_kalibr as kb
 
     T01 = seq.T_cam0_cam1
     cams = [seq.camera] + ([_cam1(seq).camera] if T01 is not None else [])
-    paths = {"camchain_yaml": atomic_write_text(out / "camchain.yaml", kb.kalibr_camchain_yaml(cams, T01))}
     imu = _load_imu(seq, imu)
+    T_c0_imu = _imu_mounting(imu)
+    shift = 0.0 if imu is None else imu.time_offset_s
+    paths = {"camchain_yaml": atomic_write_text(out / "camchain.yaml",
+                                                kb.kalibr_camchain_yaml(cams, T01, T_c0_imu, shift))}
     if imu is None:
         return paths
     paths["imu_yaml"] = atomic_write_text(out / "imu.yaml", kb.kalibr_imu_yaml(imu))
@@ -574,13 +607,14 @@ def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
     """Export a sequence as ``fmt`` (one of :data:`EXPORT_FORMATS`) into ``out_dir``.
 
     Options: tum-mono ``images='folder'|'zip'``, ``photometric``; euroc ``t0_ns``, ``imu``; kitti ``name``, ``imu``;
-    rosbag2 / mcap ``imu``, ``gnss`` (objects or CSV paths; default the run folder's), ``t0_ns``
+    rosbag2 / mcap ``imu``, ``gnss`` (objects or CSV paths; default the run folder's), ``t0_ns``, ``depth``
+    ("z" | "range" | "both" | "none")
     (:mod:`bslam.dso.export_ros`: ``OUT/rosbag2/`` or ``OUT/sequence.mcap``, with Kalibr yaml at ``OUT/``).
     """
     seq = _as_sequence(seq)
     writers = {"euroc": (write_euroc, {"t0_ns", "imu"}), "tum-mono": (write_tum_mono, {"images", "photometric"}),
-               "kitti": (write_kitti, {"name", "imu"}), "rosbag2": (_write_rosbag2, {"imu", "gnss", "t0_ns"}),
-               "mcap": (_write_mcap, {"imu", "gnss", "t0_ns"})}
+               "kitti": (write_kitti, {"name", "imu"}), "rosbag2": (_write_rosbag2, {"imu", "gnss", "t0_ns", "depth"}),
+               "mcap": (_write_mcap, {"imu", "gnss", "t0_ns", "depth"})}
     if fmt not in writers:
         raise InputError(f"unknown export format {fmt!r}; one of {', '.join(EXPORT_FORMATS)}")
     fn, allowed = writers[fmt]

@@ -1,23 +1,32 @@
 """ROS 2 exports of a sequence: a rosbag2 folder (``rosbags``) or one MCAP file (``mcap``), CDR messages.
 
-Topics (frame ids in brackets; stamps = ``t0_ns + t_s * 1e9``, header stamp = bag time)::
+Topics (frame ids in brackets; stamps = ``t0_ns + t_s * 1e9``, header stamp = bag time; ``t0_ns`` defaults to
+:data:`bslam.dso.export.DEFAULT_T0_NS`, a realistic epoch: tf2 reads a zero stamp as "latest")::
 
     /cam0/image_raw      sensor_msgs/msg/Image        [cam0]   mono8 (or rgb8) frames, one per frame time
     /cam0/camera_info    sensor_msgs/msg/CameraInfo   [cam0]   K, D, R = I, P = [K | 0] per frame
-    /cam0/depth          sensor_msgs/msg/Image        [cam0]   when the sequence has depth: 32FC1 z-depth [m] (REP 118:
-                                                               along the optical axis; +Inf where the ray hits nothing)
+    /cam0/depth          sensor_msgs/msg/Image        [cam0]   when the sequence has depth and ``depth`` is "z" or
+                                                               "both": 32FC1 z-depth [m] (REP 118: along the optical
+                                                               axis; +Inf where the ray hits nothing)
+    /cam0/range          sensor_msgs/msg/Image        [cam0]   ``depth`` "range" or "both": 32FC1 range [m], the
+                                                               distance from the camera centre along the pixel's ray
+                                                               (the convention of the run folder's depth/*.npy)
     /cam1/image_raw, /cam1/camera_info (, /cam1/depth) [cam1]  stereo sequences (rig.json): P = [K | K t] with
                                                                t = translation of T_cam1_cam0 when the rig is
                                                                not rotated (ROS stereo convention, Tx = -fx B)
-    /imu0                sensor_msgs/msg/Imu          [imu0]   angular velocity, linear acceleration (specific
+    /imu0                sensor_msgs/msg/Imu          [imu0]   stamps on the IMU's clock; angular velocity, linear acceleration (specific
                                                                force); covariances diag(sigma^2 rate) of the
                                                                white noise; orientation_covariance[0] = -1
     /gnss/fix            sensor_msgs/msg/NavSatFix    [gnss]   WGS84 lat/lon/ellipsoidal height, the fix's ENU
                                                                covariance (row-major, COVARIANCE_TYPE_KNOWN)
     /ground_truth/pose   geometry_msgs/msg/PoseStamped [world] T_world_cam0 per frame
     /tf                  tf2_msgs/msg/TFMessage                world -> cam0 per frame (ground truth)
-    /tf_static           tf2_msgs/msg/TFMessage                cam0 -> cam1 (rig), cam0 -> imu0 (identity: the
-                                                               IMU body is the camera)
+    /tf_static           tf2_msgs/msg/TFMessage                cam0 -> cam1 (rig), cam0 -> imu0 (the IMU's
+                                                               mounting T_cam_imu), cam0 -> gnss (identity: the
+                                                               simulated fixes measure the camera's position)
+
+The IMU's time offset (Kalibr's ``timeshift_cam_imu``) has no place in a ROS message: it is in the Kalibr
+``camchain.yaml`` written next to the bag.
 
 Distortion models in CameraInfo: ``plumb_bob`` (k1 k2 p1 p2 k3) for pinhole and radtan, ``equidistant``
 (k1..k4) for the fisheye. World = bslam's (ENU at the GNSS origin, Z up); camera frames CV axes (ROS
@@ -46,10 +55,14 @@ __all__ = ["ROS_FORMATS", "TOPICS", "ros_messages", "write_rosbag2", "write_mcap
 
 ROS_FORMATS = ("rosbag2", "mcap")
 TOPICS = {
-    "image": "/{cam}/image_raw", "camera_info": "/{cam}/camera_info", "depth": "/{cam}/depth", "imu": "/imu0",
+    "image": "/{cam}/image_raw", "camera_info": "/{cam}/camera_info", "depth": "/{cam}/depth",
+    "range": "/{cam}/range", "imu": "/imu0",
     "gnss": "/gnss/fix",
     "pose": "/ground_truth/pose", "tf": "/tf", "tf_static": "/tf_static",
 }
+DEPTH_MODES = ("z", "range", "both", "none")
+_DEPTH_TOPICS = {"z": (("depth", True),), "range": (("range", False),), "both": (("depth", True), ("range", False)),
+                 "none": ()}
 _TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo", "imu": "sensor_msgs/msg/Imu",
           "gnss": "sensor_msgs/msg/NavSatFix", "pose": "geometry_msgs/msg/PoseStamped",
           "tf": "tf2_msgs/msg/TFMessage", "tf_static": "tf2_msgs/msg/TFMessage"}
@@ -133,8 +146,8 @@ def _frame_image(ts, s: Sequence, k: int, t_ns: int, frame: str):
     return _image(ts, s.load_frame(k, gray=False), t_ns, frame)
 
 
-def _depth_image(ts, s: Sequence, k: int, t_ns: int, frame: str):
-    z = s.load_depth(k, z=True).astype(np.float32)
+def _depth_image(ts, s: Sequence, k: int, t_ns: int, frame: str, z: bool = True):
+    z = s.load_depth(k, z=z).astype(np.float32)
     z = np.where(z > 0, z, np.float32(np.inf)).astype("<f4")  # REP 118: +Inf = no return
     return ts.types["sensor_msgs/msg/Image"](header=_header(ts, t_ns, frame), height=z.shape[0], width=z.shape[1],
                                              encoding="32FC1", is_bigendian=0, step=z.shape[1] * 4,
@@ -156,7 +169,7 @@ def _vec3(ts, v):
     return ts.types["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
+def ros_messages(seq, imu=None, gnss=None, t0_ns: int | None = None, depth: str = "z"):
     """All messages of the export, sorted by time: an iterator of ``(topic, msgtype, t_ns, message)``
     (frames are read one at a time, as they are consumed).
 
@@ -165,8 +178,15 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
     seq : :class:`~bslam.sequence.Sequence` or its folder
     imu : :class:`~bslam.imu.ImuData` or an IMU CSV; gnss : :class:`~bslam.gnss.GnssFixes` or a GNSS CSV.
         ``None``: the run folder's files when present (:func:`run_sidecars`); ``False``: left out
-    t0_ns : nanoseconds added to every stamp
+    t0_ns : nanoseconds added to every stamp (default :data:`bslam.dso.export.DEFAULT_T0_NS`)
+    depth : "z" (``/camN/depth``, REP 118), "range" (``/camN/range``), "both" or "none"
     """
+    if depth not in DEPTH_MODES:
+        raise InputError(f"depth must be one of {', '.join(DEPTH_MODES)}, got {depth!r}")
+    if t0_ns is None:
+        from bslam.dso.export import DEFAULT_T0_NS
+
+        t0_ns = DEFAULT_T0_NS
     if not isinstance(seq, Sequence):
         from bslam.datasets import open_sequence
 
@@ -188,12 +208,24 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int = 0):
             out.append((TOPICS["camera_info"].format(cam=name), _TYPES["camera_info"], int(ns[k]),
                         _camera_info(ts, s.camera, int(ns[k]), name, Pt)))
             if s.has_output("depth", k):
-                out.append((TOPICS["depth"].format(cam=name), _TYPES["image"], int(ns[k]),
-                            partial(_depth_image, ts, s, k, int(ns[k]), name)))
-    statics = [_transform(ts, np.eye(4), int(ns[0]), "cam0", "imu0")]
+                for kind, is_z in _DEPTH_TOPICS[depth]:
+                    out.append((TOPICS[kind].format(cam=name), _TYPES["image"], int(ns[k]),
+                                partial(_depth_image, ts, s, k, int(ns[k]), name, is_z)))
+    statics = []
+    if imu is not None:
+        from bslam.dso.export import _imu_mounting
+
+        statics.append(_transform(ts, _imu_mounting(imu), int(ns[0]), "cam0", "imu0"))
+    if fixes is not None:
+        statics.append(_transform(ts, np.eye(4), int(ns[0]), "cam0", "gnss"))
     if T01 is not None:
         statics.append(_transform(ts, T01, int(ns[0]), "cam0", "cam1"))
-    out.append((TOPICS["tf_static"], _TYPES["tf_static"], int(ns[0]), ts.types[_TYPES["tf_static"]](transforms=statics)))
+    if statics:  # stamped with the earliest message (the IMU's margin starts before the first frame)
+        t_static = int(min(ns[0], _ns(imu.t_s[:1], t0_ns)[0])) if imu is not None else int(ns[0])
+        for tr in statics:
+            tr.header.stamp = _stamp(ts, t_static)
+        out.append((TOPICS["tf_static"], _TYPES["tf_static"], t_static,
+                    ts.types[_TYPES["tf_static"]](transforms=statics)))
     gt = seq.ground_truth
     if gt is not None:
         t, q = geo.translation_quat_xyzw_from_poses(gt.T_world_cam)
@@ -251,7 +283,7 @@ def _replace(tmp: Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def write_rosbag2(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Path]:
+def write_rosbag2(seq, out, imu=None, gnss=None, t0_ns: int | None = None, depth: str = "z") -> dict[str, Path]:
     """A ROS 2 bag folder ``out`` (sqlite3 storage, ``metadata.yaml`` version 8, the oldest the ``rosbags``
     writer offers; messages of the Humble type store) with the topics of the module docstring.
 
@@ -261,7 +293,7 @@ def write_rosbag2(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Pa
 
     out = Path(out)
     ts = typestore()
-    msgs = ros_messages(seq, imu, gnss, t0_ns)
+    msgs = ros_messages(seq, imu, gnss, t0_ns, depth)
     tmp = _fresh_target(out)
     try:
         bag = tmp / "bag"
@@ -277,13 +309,13 @@ def write_rosbag2(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Pa
     return {"rosbag2": out, "topics": sorted(conns)}
 
 
-def write_mcap(seq, out, imu=None, gnss=None, t0_ns: int = 0) -> dict[str, Path]:
+def write_mcap(seq, out, imu=None, gnss=None, t0_ns: int | None = None, depth: str = "z") -> dict[str, Path]:
     """One MCAP file ``out`` (ROS 2 profile: ``ros2msg`` schemas, ``cdr`` messages), written with ``mcap``."""
     from mcap.writer import Writer
 
     out = Path(out)
     ts = typestore()
-    msgs = ros_messages(seq, imu, gnss, t0_ns)
+    msgs = ros_messages(seq, imu, gnss, t0_ns, depth)
     chans, schemas = {}, {}
     # atomic, with the mode a plain open() gives (fsutil.atomic_output fsyncs and renames)
     with atomic_output(out) as tmp, open(tmp, "wb") as f:

@@ -279,7 +279,12 @@ class ExportConfig:
     """
 
     formats: list[str] = field(default_factory=list)  #: export formats, in order; [] = no export stage
-    t0_ns: int = 0  #: nanoseconds added to every stamp (rosbag2, mcap, euroc)
+    #: nanoseconds added to every stamp (rosbag2, mcap, euroc); default 2025-01-01T00:00:00Z
+    #: (= bslam.dso.export.DEFAULT_T0_NS: a zero stamp is "latest" to ROS tf2)
+    t0_ns: int = 1_735_689_600_000_000_000
+    #: rosbag2/mcap depth topics: "z" (/camN/depth, REP 118 z-depth), "range" (/camN/range, distance along the
+    #: pixel's ray, as the run folder's depth/*.npy), "both", "none"
+    depth: str = "z"
 
     def validate(self, err):
         from bslam.dso.export import EXPORT_FORMATS
@@ -291,6 +296,8 @@ class ExportConfig:
             err("formats", f"a format is listed twice: {self.formats}")
         if self.t0_ns < 0:
             err("t0_ns", f"must be >= 0, got {self.t0_ns}")
+        if self.depth not in ("z", "range", "both", "none"):
+            err("depth", f"must be 'z', 'range', 'both' or 'none', got {self.depth!r}")
 
 
 @dataclass

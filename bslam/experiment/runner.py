@@ -369,13 +369,12 @@ class _Run:
 
     def sequence(self):
         from bslam.datasets import open_sequence
-        from bslam.sequence import Sequence
 
         if "seq" not in self.cache:
             if self.cfg.vo.sequence:  # a dataset in any layout bslam.datasets reads
                 self.cache["seq"] = open_sequence(self.cfg.resolve_input(self.cfg.vo.sequence))
-            else:
-                self.cache["seq"] = Sequence.open(self.p["sequence"])
+            else:  # the rendered frames; through a lens they come undistorted for the VO, as `bslam vo` reads them
+                self.cache["seq"] = open_sequence(self.p["sequence"], layout="bslam")
         return self.cache["seq"]
 
     def run_vo(self):
@@ -470,7 +469,7 @@ class _Run:
             return
         inputs = {"imu": dataclasses.asdict(ic), "trajectory": self.hashes["trajectory"], "seed": self.imu_seed,
                   "source": dataclasses.asdict(self.cfg.trajectory)}
-        self.stage("imu", inputs, ["imu/imu.csv"], self._do_imu, clear=["imu"])
+        self.stage("imu", inputs, ["imu/imu.csv", "imu/imu.json"], self._do_imu, clear=["imu"])
 
     def _imu_trajectory(self):
         """The ground truth, with the generator's analytic motion attached when it was generated."""
@@ -525,7 +524,7 @@ class _Run:
             opts = {}
             if f in ("rosbag2", "mcap"):
                 opts = {"t0_ns": ec.t0_ns, "imu": self.imu() if self.cfg.imu.enabled else False,
-                        "gnss": self.fixes()}
+                        "gnss": self.fixes(), "depth": ec.depth}
             elif f in ("euroc", "kitti"):
                 opts = {"imu": self.imu() if self.cfg.imu.enabled else False}
                 if f == "euroc":
