@@ -24,7 +24,8 @@ def test_shipped_dataset_experiment_exports_a_ros2_bag(tmp_path):
     from bslam.sequence import Sequence
 
     d = tomllib.loads(EXP.read_text())
-    # the shipped file, smaller: 6 frames at 64x48, 4 spp, VO from ground truth (the frames are still rendered)
+    # the shipped file, smaller: its first 6 frames at 64x48, 4 spp, VO from ground truth (the frames are still
+    # rendered)
     d["output"] = str(tmp_path / "run")
     d["trajectory"]["frames"] = 6
     d["camera"].update(width=64, height=48)
@@ -54,7 +55,9 @@ def test_shipped_dataset_experiment_exports_a_ros2_bag(tmp_path):
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             first.setdefault(conn.topic, ts.deserialize_cdr(raw, conn.msgtype))
     assert counts["/cam0/image_raw"] == counts["/cam1/image_raw"] == 6
-    assert counts["/imu0"] == len(imu) == 41 and counts["/gnss/fix"] == len(fixes) == 2
+    # 0.2 s of frames and 1 s of IMU margin on each side at 200 Hz
+    assert counts["/imu0"] == len(imu) == 441 and counts["/gnss/fix"] == len(fixes) == 2
+    assert imu.T_cam_imu is not None and np.linalg.norm(imu.T_cam_imu[:3, 3]) > 0.1
     assert counts["/ground_truth/pose"] == counts["/tf"] == 6 and counts["/tf_static"] == 1
     assert counts["/cam0/depth"] == counts["/cam1/depth"] == 6
     np.testing.assert_array_equal(np.asarray(first["/cam1/image_raw"].data).reshape(48, 64),
@@ -62,4 +65,7 @@ def test_shipped_dataset_experiment_exports_a_ros2_bag(tmp_path):
     assert first["/imu0"].angular_velocity.x == pytest.approx(imu.gyro_radps[0, 0])
     mav0 = run_dir / "export" / "euroc" / "mav0"
     assert (mav0 / "cam1" / "data.csv").exists() and (mav0 / "imu0" / "data.csv").exists()
-    assert (run_dir / "export" / "euroc" / "camchain.yaml").exists()
+    cc = (run_dir / "export" / "euroc" / "camchain.yaml").read_text()
+    assert "T_cam_imu" in cc and "timeshift_cam_imu: 0.0" in cc and "cam_overlaps: [1]" in cc
+    names = sorted(p.name for p in (mav0 / "cam0" / "data").iterdir())
+    assert names[0] == f"{1_735_689_600_000_000_000}.png"  # the stamp itself, at the default epoch

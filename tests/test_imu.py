@@ -378,3 +378,82 @@ def test_imu_csv_has_one_header_line_and_a_sidecar(tmp_path):
     old.write_text("# bslam imu csv v1: body = camera frame\n# rate_hz=200 gravity_mps2=9.80665\n"
                    + p.read_text())
     np.testing.assert_array_equal(read_imu_csv(old).T_cam_imu, np.eye(4))
+
+
+EXCITED = dict(speed_variation=0.5, speed_period_s=7.0, pitch_amplitude_deg=2.0, pitch_period_s=3.1,
+               roll_amplitude_deg=2.5, roll_period_s=4.3, heave_amplitude_m=0.05, heave_period_s=2.3)
+
+
+def test_excited_path_motion_matches_finite_differences():
+    """Speed changes, pitch, roll and heave: the analytic velocity, acceleration, rate and angular acceleration
+    against central differences of the analytic pose (away from the rounded corners' curvature jumps)."""
+    traj = loop(LOOP_WP, corner_radius_m=4.0, n_frames=251, speed_mps=3.0, **EXCITED)
+    spec = traj.meta["motion"]
+    t = np.linspace(0.3, 9.7, 60)
+    h = 1e-4
+    m0, mp, mm = path_motion(spec, t), path_motion(spec, t + h), path_motion(spec, t - h)
+    kp = np.abs(np.linalg.norm(mp["a_world"][:, :2] - mm["a_world"][:, :2], axis=1))
+    smooth = kp < 1e-2  # no line/arc joint within +-h
+    assert smooth.sum() > 50
+    np.testing.assert_allclose(m0["v_world"][smooth], ((mp["p_world"] - mm["p_world"]) / (2 * h))[smooth], atol=1e-6)
+    np.testing.assert_allclose(m0["a_world"][smooth], ((mp["v_world"] - mm["v_world"]) / (2 * h))[smooth], atol=1e-5)
+    w_fd = geo.rotvec_from_rotation(mp["R_world_cam"] @ np.swapaxes(mm["R_world_cam"], 1, 2)) / (2 * h)
+    np.testing.assert_allclose(m0["omega_world"][smooth], w_fd[smooth], atol=1e-6)
+    al_fd = (mp["omega_world"] - mm["omega_world"]) / (2 * h)
+    np.testing.assert_allclose(m0["alpha_world"][smooth], al_fd[smooth], atol=1e-5)
+    # really excited: speed 1.5-4.5 m/s, tangential acceleration, pitch and roll rates about the camera's x and z
+    speed = np.linalg.norm(m0["v_world"][:, :2], axis=1)
+    assert speed.min() < 2.0 and speed.max() > 4.0
+    wb = np.einsum("nji,nj->ni", m0["R_world_cam"], m0["omega_world"])
+    assert np.abs(wb[:, 0]).max() > 0.05 and np.abs(wb[:, 2]).max() > 0.05
+    np.testing.assert_allclose(path_motion(spec, traj.t_s)["p_world"], traj.positions, atol=1e-9)
+    # on a path without corners (no curvature jumps, which the sampled IMU cannot hold exactly) the IMU dead-reckons
+    # the excited motion: at the camera (analytic kinematics) and with the default lever arm
+    from bslam.trajectory.generators import path
+
+    line = path([[0.0, 0.0], [80.0, 30.0]], speed_mps=3.0, n_frames=251, **EXCITED)
+    for cfg in (IDEAL_IMU.replace(T_cam_imu=tuple(np.eye(4).ravel())), IDEAL_IMU):
+        imu = simulate_imu(line, cfg, rng=np.random.default_rng(0))
+        assert imu.meta["kinematics"] == "analytic"
+        dp, dr = _dead_reckon(line, imu, cfg)
+        assert dp.max() < 1e-3 and dr.max() < 1e-3
+    with pytest.raises(InputError, match="n_frames"):
+        loop(LOOP_WP, speed_variation=0.3)
+    with pytest.raises(InputError, match="speed_variation"):
+        loop(LOOP_WP, n_frames=10, speed_variation=1.0)
+
+
+def test_shipped_dataset_experiment_excites_the_imu(capsys):
+    """experiments/stereo_imu_dataset.toml: >= 15 s, two corners, speed changes, pitch and roll; the numbers the
+    README quotes (noise-free IMU at the default mounting, over the frames)."""
+    import tomllib
+    from pathlib import Path
+
+    from bslam.experiment.config import load_experiment
+
+    exp = Path(__file__).resolve().parents[1] / "experiments" / "stereo_imu_dataset.toml"
+    cfg = load_experiment(exp)
+    d = tomllib.loads(exp.read_text())
+    tc = cfg.trajectory
+    assert tc.source == "loop"
+    traj = loop(fps=tc.fps, **tc.params)[: tc.frames]
+    assert traj.duration_s >= 15.0
+    unit = ImuConfig.from_dict(dict(cfg.imu.model)).ideal()
+    assert np.linalg.norm(unit.T_cam_imu_matrix[:3, 3]) > 0.1 and d["imu"]["enabled"]
+    imu = simulate_imu(loop(fps=tc.fps, **tc.params), unit, rng=np.random.default_rng(0))
+    m = (imu.t_s >= traj.t_s[0]) & (imu.t_s <= traj.t_s[-1])
+    kin = imu_kinematics(loop(fps=tc.fps, **tc.params), imu.t_s[m], unit)
+    speed = np.linalg.norm(kin.v_world, axis=1)
+    a_h = kin.a_world[:, :2]
+    w = imu.gyro_radps[m]  # IMU axes: x forward (roll), y left (pitch), z up (yaw)
+    heading = np.unwrap(np.arctan2(traj.rotations[:, 1, 2], traj.rotations[:, 0, 2]))
+    turned = np.degrees(heading[-1] - heading[0])
+    rms = np.sqrt(np.mean(w * w, axis=0))
+    with capsys.disabled():
+        print(f"\nstereo_imu_dataset: {traj.duration_s:.2f} s, {traj.path_length_m():.1f} m, turns {turned:.0f} deg, "
+              f"speed {speed.min():.2f}-{speed.max():.2f} m/s, horizontal accel std {a_h.std(axis=0).round(2)} m/s^2, "
+              f"vertical {kin.a_world[:, 2].std():.2f}, gyro rms (x, y, z) {rms.round(3)} rad/s")
+    assert turned > 170.0
+    assert speed.max() / speed.min() > 2.5
+    assert a_h.std(axis=0).min() > 0.5 and kin.a_world[:, 2].std() > 0.1  # accelerations in every direction
+    assert rms[0] > 0.02 and rms[1] > 0.02 and rms[2] > 0.1  # roll, pitch and yaw rates

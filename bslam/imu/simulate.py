@@ -61,10 +61,11 @@ def _turn_rate_jumps(traj: Trajectory) -> bool:
 def imu_kinematics(traj: Trajectory, stamps_s, config: ImuConfig, method: str = "auto") -> Kinematics:
     """Kinematics of the IMU body (at ``config.T_cam_imu``) for the samples stamped ``stamps_s`` on its clock.
 
-    A rounded path's analytic motion turns at a rate that steps where a line meets an arc: at a lever arm that
-    is an instant jump of the IMU's velocity (``Δw x r``) that no accelerometer sample holds. With a lever arm,
-    ``"auto"`` therefore takes the spline through the poses (C2: the step becomes a ramp between frames) and
-    ``"analytic"`` raises :class:`InputError`.
+    A rounded path's analytic motion turns at a rate that steps where a line meets an arc (the path is C1: its
+    curvature jumps): at a lever arm that is an instant jump of the IMU's velocity (``Δw x r``) that no
+    accelerometer sample holds. With a lever arm, ``"auto"`` therefore takes the spline through the frame poses
+    (C2: the step becomes a ramp over about two frame intervals, with the spline's small ringing around it; the
+    spline passes through every frame pose) and ``"analytic"`` raises :class:`InputError`.
     """
     lever = float(np.linalg.norm(config.T_cam_imu_matrix[:3, 3]))
     if method in ("auto", "analytic") and lever > 0 and _turn_rate_jumps(traj):

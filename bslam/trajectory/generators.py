@@ -177,6 +177,51 @@ class RoundedPath:
         return kappa[idx]
 
 
+_EXC_AMPLITUDES = ("speed_variation", "pitch_amplitude_rad", "roll_amplitude_rad", "heave_amplitude_m")
+_EXC_WAVES = {"pitch": ("pitch_amplitude_rad", "pitch_period_s"), "roll": ("roll_amplitude_rad", "roll_period_s"),
+              "heave": ("heave_amplitude_m", "heave_period_s")}
+
+
+def _excitation(speed_variation, speed_period_s, pitch_amplitude_deg, pitch_period_s, roll_amplitude_deg,
+                roll_period_s, heave_amplitude_m, heave_period_s) -> dict:
+    vals = {"speed_variation": speed_variation, "speed_period_s": speed_period_s,
+            "pitch_amplitude_deg": pitch_amplitude_deg, "pitch_period_s": pitch_period_s,
+            "roll_amplitude_deg": roll_amplitude_deg, "roll_period_s": roll_period_s,
+            "heave_amplitude_m": heave_amplitude_m, "heave_period_s": heave_period_s}
+    for k, v in vals.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"path: {k} must be a finite number, got {v!r}")
+        if k.endswith("_period_s") and v <= 0:
+            raise InputError(f"path: {k} must be > 0, got {v!r}")
+    if not 0.0 <= speed_variation < 1.0:
+        raise InputError(f"path: speed_variation must be in [0, 1) (the speed never reaches 0), got {speed_variation!r}")
+    return {"speed_variation": float(speed_variation), "speed_period_s": float(speed_period_s),
+            "pitch_amplitude_rad": math.radians(pitch_amplitude_deg), "pitch_period_s": float(pitch_period_s),
+            "roll_amplitude_rad": math.radians(roll_amplitude_deg), "roll_period_s": float(roll_period_s),
+            "heave_amplitude_m": float(heave_amplitude_m), "heave_period_s": float(heave_period_s)}
+
+
+def _arc(v0: float, exc: dict | None, tau):
+    """Arc length travelled, speed and its rate at ``tau`` [s]: ``(s, v, dv)`` of ``v0 (1 - a cos(w tau))``."""
+    tau = np.asarray(tau, dtype=np.float64)
+    a = 0.0 if exc is None else exc["speed_variation"]
+    if a == 0.0:
+        return v0 * tau, np.full_like(tau, v0), np.zeros_like(tau)
+    w = 2.0 * math.pi / exc["speed_period_s"]
+    return v0 * (tau - a / w * np.sin(w * tau)), v0 * (1.0 - a * np.cos(w * tau)), v0 * a * w * np.sin(w * tau)
+
+
+def _wave(exc: dict | None, kind: str, tau):
+    """``(x, dx, ddx)`` of the ``A sin(2 pi tau / T)`` excitation ``kind`` (pitch / roll [rad], heave [m])."""
+    tau = np.asarray(tau, dtype=np.float64)
+    if exc is None or not exc[_EXC_WAVES[kind][0]]:
+        z = np.zeros_like(tau)
+        return z, z, z
+    A, T = exc[_EXC_WAVES[kind][0]], exc[_EXC_WAVES[kind][1]]
+    w = 2.0 * math.pi / T
+    return A * np.sin(w * tau), A * w * np.cos(w * tau), -A * w * w * np.sin(w * tau)
+
+
 def path(
     waypoints_xy,
     *,
@@ -194,8 +239,16 @@ def path(
     start_offset_m: float = 0.0,
     t0_s: float = 0.0,
     name: str = "path",
+    speed_variation: float = 0.0,
+    speed_period_s: float = 10.0,
+    pitch_amplitude_deg: float = 0.0,
+    pitch_period_s: float = 3.0,
+    roll_amplitude_deg: float = 0.0,
+    roll_period_s: float = 4.0,
+    heave_amplitude_m: float = 0.0,
+    heave_period_s: float = 2.0,
 ) -> Trajectory:
-    """Constant-speed camera trajectory along a rounded polyline.
+    """Camera trajectory along a rounded polyline: constant speed, or with the excitation a VIO needs.
 
     Parameters
     ----------
@@ -211,6 +264,14 @@ def path(
     orientation : ``"follow"`` (heading = path tangent + ``heading_offset_deg``) or ``"locked"``
         (constant heading ``locked_heading_deg``, default the initial path heading)
     start_offset_m : arc length where the camera starts [m]
+    speed_variation, speed_period_s : speed ``v(tau) = speed_mps (1 - speed_variation cos(2 pi tau / T))``
+        (``tau = t - t0_s``; ``0 <= speed_variation < 1``: starts at the slowest, never stops); with a
+        variation give ``n_frames``
+    pitch_amplitude_deg, pitch_period_s : pitch ``pitch_deg + A sin(2 pi tau / T)`` (a vehicle's pitching)
+    roll_amplitude_deg, roll_period_s : roll about the optical axis ``A sin(2 pi tau / T)``
+    heave_amplitude_m, heave_period_s : height ``height_m + A sin(2 pi tau / T)``
+
+    All excitation terms are analytic (:func:`path_motion`): the IMU sees exactly the motion rendered.
     """
     if not (speed_mps > 0 and math.isfinite(speed_mps)):
         raise InputError(f"speed_mps must be positive and finite, got {speed_mps}")
@@ -218,8 +279,12 @@ def path(
         raise InputError(f"fps must be positive and finite, got {fps}")
     if orientation not in ("follow", "locked"):
         raise InputError(f"orientation must be 'follow' or 'locked', got {orientation!r}")
+    exc = _excitation(speed_variation, speed_period_s, pitch_amplitude_deg, pitch_period_s, roll_amplitude_deg,
+                      roll_period_s, heave_amplitude_m, heave_period_s)
     rp = RoundedPath(waypoints_xy, corner_radius_m, closed)
     total = rp.length_m * (laps if closed else 1.0) - (0.0 if closed else start_offset_m)
+    if n_frames is None and exc["speed_variation"] > 0:
+        raise InputError("path: with a speed variation give n_frames (the duration is not a whole number of laps)")
     if n_frames is None:
         if closed:  # frames cover [0, laps * L): the step after the last frame returns to the start
             n_frames = int(math.ceil(total / speed_mps * fps - 1e-9))
@@ -228,7 +293,7 @@ def path(
     if n_frames < 1:
         raise InputError(f"n_frames must be >= 1, got {n_frames}")
     t = t0_s + np.arange(n_frames) / fps
-    s = start_offset_m + speed_mps * (t - t0_s)
+    s = start_offset_m + _arc(speed_mps, exc, t - t0_s)[0]
     if not closed and s[-1] > rp.length_m + 1e-6:
         raise InputError(
             f"n_frames={n_frames} at {speed_mps} m/s runs past the end of the {rp.length_m:.3f} m path"
@@ -239,8 +304,9 @@ def path(
     else:
         psi0 = head[0] if locked_heading_deg is None else math.radians(locked_heading_deg)
         psi = np.full_like(head, psi0)
-    R = camera_rotation(psi, math.radians(pitch_deg))
-    p = np.column_stack([xy, np.full(len(xy), float(height_m))])
+    th, ph, hz = (_wave(exc, k, t - t0_s)[0] for k in ("pitch", "roll", "heave"))
+    R = camera_rotation(psi, math.radians(pitch_deg) + th, ph)
+    p = np.column_stack([xy, float(height_m) + hz])
     meta = {
         "generator": "loop" if closed else "path",
         "speed_mps": float(speed_mps),
@@ -262,6 +328,7 @@ def path(
             "heading_offset_deg": float(heading_offset_deg),
             "start_offset_m": float(start_offset_m),
             "t0_s": float(t0_s),
+            **({"excitation": exc} if any(exc[k] for k in _EXC_AMPLITUDES) else {}),
         },
     }
     return Trajectory(t, geo.make_pose(R, p), name=name, meta=meta)
@@ -280,38 +347,55 @@ def path_motion(spec: dict, t_s) -> dict[str, np.ndarray]:
     -------
     dict with ``p_world (M,3)`` [m], ``v_world (M,3)`` [m/s], ``a_world (M,3)`` [m/s^2],
     ``R_world_cam (M,3,3)``, ``omega_world (M,3)`` [rad/s] (camera angular velocity in the world) and
-    ``alpha_world (M,3)`` [rad/s^2] (angular acceleration; 0 between the curvature jumps).
-    Constant speed: the acceleration is the centripetal ``v^2 kappa`` towards the arc centre; a
-    camera that follows the path turns at ``v kappa`` about world +Z (pitch is constant).
+    ``alpha_world (M,3)`` [rad/s^2] (angular acceleration; between the curvature jumps).
+    The acceleration is the tangential ``dv/dt`` plus the centripetal ``v^2 kappa`` towards the arc centre
+    (plus the heave's); a camera that follows the path turns at ``v kappa`` about world +Z, and pitches and
+    rolls with the excitation terms (:func:`path`).
     """
     if spec.get("generator") != "path":
         raise InputError(f"path_motion: not a path() motion spec: {spec!r}")
     t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
     rp = RoundedPath(spec["waypoints_xy"], spec["corner_radius_m"], spec["closed"])
-    v = float(spec["speed_mps"])
-    s = spec["start_offset_m"] + v * (t - spec["t0_s"])
+    v0 = float(spec["speed_mps"])
+    exc = spec.get("excitation")
+    tau = t - spec["t0_s"]
+    ds, v, dv = _arc(v0, exc, tau)
+    s = spec["start_offset_m"] + ds
     xy, head = rp.sample(s)
     kappa = rp.curvature(s)
     if not spec["closed"]:
         outside = (s < 0.0) | (s > rp.length_m + 1e-9)
         if np.any(outside):
-            raise InputError(f"path_motion: times outside the path ({rp.length_m:.3f} m at {v} m/s)")
-    tangent = np.column_stack([np.cos(head), np.sin(head), np.zeros_like(head)])
-    normal = np.column_stack([-np.sin(head), np.cos(head), np.zeros_like(head)])  # left of the tangent
+            raise InputError(f"path_motion: times outside the path ({rp.length_m:.3f} m at {v0} m/s)")
+    zeros = np.zeros_like(t)
+    tangent = np.column_stack([np.cos(head), np.sin(head), zeros])
+    normal = np.column_stack([-np.sin(head), np.cos(head), zeros])  # left of the tangent
     if spec["orientation"] == "follow":
         psi = head + math.radians(spec["heading_offset_deg"])
-        psi_rate = v * kappa
+        psi_rate, psi_acc = v * kappa, dv * kappa
     else:
         psi = np.full_like(head, spec["heading_rad"])
-        psi_rate = np.zeros_like(head)
-    zeros = np.zeros_like(t)
+        psi_rate, psi_acc = zeros, zeros
+    th, dth, ddth = _wave(exc, "pitch", tau)
+    ph, dph, ddph = _wave(exc, "roll", tau)
+    hz, dhz, ddhz = _wave(exc, "heave", tau)
+    R0 = camera_rotation(psi, math.radians(spec["pitch_deg"]) + th)  # before the roll about the optical axis
+    x0, z0 = R0[..., 0], R0[..., 2]
+    up = np.array([0.0, 0.0, 1.0])
+    # R = R0(psi, theta) Rz(phi): heading turns about world up, pitch about the unrolled x axis (d z / d theta =
+    # x0 x z0), roll about the optical axis z0
+    w_head = psi_rate[:, None] * up
+    omega = w_head + dth[:, None] * x0 + dph[:, None] * z0
+    dx0 = np.cross(w_head, x0)  # x0 depends on the heading only
+    dz0 = np.cross(w_head + dth[:, None] * x0, z0)
+    alpha = psi_acc[:, None] * up + ddth[:, None] * x0 + dth[:, None] * dx0 + ddph[:, None] * z0 + dph[:, None] * dz0
     return {
-        "p_world": np.column_stack([xy, np.full(len(t), spec["height_m"])]),
-        "v_world": v * tangent,
-        "a_world": (v * v * kappa)[:, None] * normal,
-        "R_world_cam": camera_rotation(psi, math.radians(spec["pitch_deg"])),
-        "omega_world": np.column_stack([zeros, zeros, psi_rate]),
-        "alpha_world": np.zeros((len(t), 3)),
+        "p_world": np.column_stack([xy, spec["height_m"] + hz]),
+        "v_world": v[:, None] * tangent + dhz[:, None] * up,
+        "a_world": dv[:, None] * tangent + (v * v * kappa)[:, None] * normal + ddhz[:, None] * up,
+        "R_world_cam": camera_rotation(psi, math.radians(spec["pitch_deg"]) + th, ph),
+        "omega_world": omega,
+        "alpha_world": alpha,
     }
 
 
@@ -372,8 +456,11 @@ def loop(
     locked_heading_deg: float | None = None,
     t0_s: float = 0.0,
     name: str = "loop",
+    start_offset_m: float = 0.0,
+    **excitation,
 ) -> Trajectory:
-    """Closed loop through ``waypoints_xy`` with rounded corners, at constant speed."""
+    """Closed loop through ``waypoints_xy`` with rounded corners, at constant speed or with :func:`path`'s
+    excitation keywords (``speed_variation``, ``pitch_amplitude_deg``, ...)."""
     return path(
         waypoints_xy,
         speed_mps=speed_mps,
@@ -388,4 +475,6 @@ def loop(
         locked_heading_deg=locked_heading_deg,
         t0_s=t0_s,
         name=name,
+        start_offset_m=start_offset_m,
+        **excitation,
     )
