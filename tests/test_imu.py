@@ -214,7 +214,7 @@ def test_allan_deviation_recovers_noise_figures_static_and_moving():
     # seeds K's std was 1.6-2.7 %, worst of 240 draws 9.4 %); the analysis takes the samples minus the
     # noise-free IMU of the same motion
     unit = ImuConfig(rate_hz=50.0, gyro_noise_density=1e-3, gyro_random_walk=3.5e-3, accel_noise_density=1e-2,
-                     accel_random_walk=3e-2)
+                     accel_random_walk=3e-2, T_cam_imu=tuple(np.eye(4).ravel()))  # at the camera: analytic
     traj = loop(LOOP_WP, corner_radius_m=4.0, fps=10.0, laps=64.0)
     assert traj.duration_s > 2400
     meas = simulate_imu(traj, unit, rng=np.random.default_rng(12))
