@@ -3,7 +3,8 @@ with an interpreter that has ``pyorbslam3`` (GPL-3.0; kept out of bslam's proces
 
 argv: ``JOB.json`` with ``vocabulary``, ``settings``, ``sensor`` ("IMU_STEREO" | "STEREO"), ``frames`` (list of
 ``[t_s, left_png, right_png]``), ``imu_csv`` (rows ``t_s,gx,gy,gz,ax,ay,az``), ``out`` (JSON written at the end:
-per frame the tracking state, pose_valid, imu_initialized and the 4x4 ``pose_wc``).
+per frame the tracking state, pose_valid, imu_initialized and the 4x4 ``pose_wc``; ``OUT.euroc.txt``: ORB-SLAM3's
+final trajectory, ``SaveTrajectoryEuRoC``).
 """
 
 from __future__ import annotations
@@ -34,11 +35,15 @@ def main(job_path: str) -> int:
         res = slam.track_stereo(a, b, float(t), imu=chunk)
         rows.append({"t_s": float(t), "state": str(res.state), "pose_valid": bool(res.pose_valid),
                      "imu_initialized": bool(slam.imu_initialized()) if imu is not None else False,
-                     "pose_wc": np.asarray(res.pose_wc, dtype=np.float64).tolist()})
+                     "pose_wc": np.asarray(res.pose_wc, dtype=np.float64).reshape(4, 4).tolist()
+                     if res.pose_valid else None})
         t_prev = t
     wall = time.perf_counter() - t0
     slam.shutdown()
-    json.dump({"frames": rows, "wall_s": wall}, open(job["out"], "w"))
+    # the final map's trajectory (every tracked frame, in the world after the IMU's initialisations and the last
+    # bundle adjustment; inertial modes write the body's = the IMU's poses): "t[ns] tx ty tz qx qy qz qw"
+    slam.save_trajectory_euroc(job["out"] + ".euroc.txt")
+    json.dump({"frames": rows, "wall_s": wall, "final": job["out"] + ".euroc.txt"}, open(job["out"], "w"))
     return 0
 
 

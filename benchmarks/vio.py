@@ -16,9 +16,10 @@ What bslam prepares (``--work DIR``, default a temporary folder):
 * the IMU samples on the frames' clock (``t_imu - time_offset_s``); ORB-SLAM3 takes, per frame, the samples
   after the previous frame up to this one (the first frame gets the IMU's margin before it).
 
-Printed per mode: frames, frames with a valid pose, when the IMU initialised (stereo-inertial), ATE after an
-SE(3) alignment (metric: no scale fitted) and the Sim(3) scale, against camera 0's ground truth, over the
-frames with a valid pose; ORB-SLAM3's wall time. Exit status 1 when a run fails.
+Printed per mode: frames, frames with a valid pose, the first frame with one, when the IMU initialised
+(stereo-inertial), ATE (position RMSE, rotation RMSE) after an SE(3) alignment (metric: no scale fitted) and the
+Sim(3) scale, against camera 0's ground truth, over the frames with a valid pose; ORB-SLAM3's wall time. Exit
+status 1 when a run fails.
 """
 
 from __future__ import annotations
@@ -212,7 +213,7 @@ def prepare(run_dir: Path, work: Path, n_frames: int | None, vocab_every: int) -
     np.savetxt(work / "imu.csv", np.column_stack([t_cam, imu.gyro_radps, imu.accel_mps2]), delimiter=",",
                fmt="%.9f")
     frames = [[float(seq.t_s[k]), str(paths0[k]), str(s1.frame_path(k))] for k in range(n)]
-    return {"seq": seq, "n": n, "frames": frames}
+    return {"seq": seq, "n": n, "frames": frames, "T_cam_imu": imu.T_cam_imu}
 
 
 def run_mode(py: str, work: Path, prep: dict, sensor: str) -> dict:
@@ -226,23 +227,39 @@ def run_mode(py: str, work: Path, prep: dict, sensor: str) -> dict:
     return {"sensor": sensor, **json.loads((work / f"{sensor}.json").read_text())}
 
 
-def evaluate(res: dict, seq) -> dict:
+def _final_trajectory(path: Path):
+    """ORB-SLAM3's ``SaveTrajectoryEuRoC`` file: ``t[ns] tx ty tz qx qy qz qw`` per tracked frame."""
+    from bslam.trajectory import Trajectory
+
+    a = np.loadtxt(path, ndmin=2)
+    return Trajectory(a[:, 0] / 1e9, geo.poses_from_translation_quat_xyzw(a[:, 1:4], a[:, 4:8]), name="orbslam3")
+
+
+def evaluate(res: dict, seq, T_cam_imu, inertial: bool) -> dict:
+    """Counts from the per-frame results; ATE of ORB-SLAM3's final trajectory (the IMU's poses in the inertial
+    modes, camera 0's otherwise) against the matching ground truth."""
     from bslam.eval.metrics import ate
     from bslam.trajectory import Trajectory
 
     rows = res["frames"]
-    ok = np.array([r["pose_valid"] for r in rows])
-    out = {"frames": len(rows), "valid": int(ok.sum())}
+    out = {"frames": len(rows), "valid": sum(r["pose_valid"] for r in rows)}
     inits = [r["t_s"] for r in rows if r["imu_initialized"]]
     out["imu_init_s"] = inits[0] if inits else None
-    if ok.sum() >= 3:
-        t = np.array([r["t_s"] for r in rows])[ok]
-        T = np.array([r["pose_wc"] for r in rows])[ok]
-        est = Trajectory(t, T, name="orbslam3")
+    first = [r["t_s"] for r in rows if r["pose_valid"]]
+    out["first_pose_s"] = first[0] if first else None
+    final = Path(res["final"])
+    if final.is_file() and final.stat().st_size > 0:
+        est = _final_trajectory(final)
         gt = seq.ground_truth
-        se3 = ate(gt, est, align="se3")
-        sim3 = ate(gt, est, align="sim3")
-        out.update(ate_se3_m=se3.trans.rmse, rot_deg=se3.rot.rmse, scale=sim3.alignment.scale)
+        if inertial:
+            gt = Trajectory(gt.t_s, gt.T_world_cam @ T_cam_imu, name="ground_truth_imu")
+        if len(est) >= 3:
+            se3 = ate(gt, est, align="se3")
+            sim3 = ate(gt, est, align="sim3")
+            span = (gt.t_s >= se3.t_s[0] - 1e-6) & (gt.t_s <= se3.t_s[-1] + 1e-6)
+            steps = np.linalg.norm(np.diff(gt.positions[span], axis=0), axis=1)
+            out.update(ate_se3_m=se3.trans.rmse, rot_deg=se3.rot.rmse, scale=sim3.alignment.scale, n_final=len(est),
+                       length_m=float(steps.sum()))
     out["wall_s"] = res.get("wall_s")
     return out
 
@@ -263,8 +280,9 @@ def main(argv=None) -> int:
     work = a.work or Path(tempfile.mkdtemp(prefix="bslam_vio_"))
     prep = prepare(a.run_dir, work, a.frames, a.vocab_every)
     print(f"vio: {prep['n']} frames of {a.run_dir}, work folder {work}")
-    print("| mode | frames | valid | IMU initialised at [s] | ATE SE(3) [m] | Sim(3) scale | wall [s] |")
-    print("|---|---|---|---|---|---|---|")
+    print("| mode | frames | valid | first pose at [s] | IMU initialised at [s] | final poses | over [m] | "
+          "ATE SE(3) [m] | rot [deg] | Sim(3) scale | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     failed = False
     for mode in a.modes:
         res = run_mode(py, work, prep, mode)
@@ -272,11 +290,16 @@ def main(argv=None) -> int:
             failed = True
             print(f"| {mode} | FAILED: {res['error']} |")
             continue
-        e = evaluate(res, prep["seq"])
+        e = evaluate(res, prep["seq"], prep["T_cam_imu"], mode.startswith("IMU"))
         init = "-" if mode == "STEREO" else ("never" if e["imu_init_s"] is None else f"{e['imu_init_s']:.2f}")
         ate_s = f"{e['ate_se3_m']:.3f}" if "ate_se3_m" in e else "-"
         sc = f"{e['scale']:.4f}" if "scale" in e else "-"
-        print(f"| {mode} | {e['frames']} | {e['valid']} | {init} | {ate_s} | {sc} | {e['wall_s']:.1f} |")
+        rot = f"{e['rot_deg']:.2f}" if "rot_deg" in e else "-"
+        fp = "-" if e["first_pose_s"] is None else f"{e['first_pose_s']:.2f}"
+        nf = e.get("n_final", 0)
+        ln = f"{e['length_m']:.1f}" if "length_m" in e else "-"
+        print(f"| {mode} | {e['frames']} | {e['valid']} | {fp} | {init} | {nf} | {ln} | {ate_s} | {rot} | {sc} | "
+              f"{e['wall_s']:.1f} |")
     return 1 if failed else 0
 
 
