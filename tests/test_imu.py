@@ -381,7 +381,8 @@ def test_imu_csv_has_one_header_line_and_a_sidecar(tmp_path):
 
 
 EXCITED = dict(speed_variation=0.5, speed_period_s=7.0, pitch_amplitude_deg=2.0, pitch_period_s=3.1,
-               roll_amplitude_deg=2.5, roll_period_s=4.3, heave_amplitude_m=0.05, heave_period_s=2.3)
+               roll_amplitude_deg=2.5, roll_period_s=4.3, heave_amplitude_m=0.05, heave_period_s=2.3,
+               vibration_mps2=0.6, vibration_hz=9.0)
 
 
 def test_excited_path_motion_matches_finite_differences():
@@ -457,3 +458,22 @@ def test_shipped_dataset_experiment_excites_the_imu(capsys):
     assert speed.max() / speed.min() > 2.5
     assert a_h.std(axis=0).min() > 0.5 and kin.a_world[:, 2].std() > 0.1  # accelerations in every direction
     assert rms[0] > 0.02 and rms[1] > 0.02 and rms[2] > 0.1  # roll, pitch and yaw rates
+
+
+def test_vibration_survives_the_spline_a_lever_arm_on_a_rounded_path_takes():
+    """A road's 9 Hz vibration is too fast for a spline through 25 fps poses: with a lever arm on a rounded loop
+    (the spline case) it is taken out of the poses and added back analytically, and the IMU still dead-reckons."""
+    lp = loop(LOOP_WP, corner_radius_m=4.0, n_frames=251, speed_mps=2.0, vibration_mps2=0.6, vibration_hz=9.0)
+    calm = loop(LOOP_WP, corner_radius_m=4.0, n_frames=251, speed_mps=2.0)
+    assert np.abs(lp.positions[:, 2] - calm.positions[:, 2]).max() == pytest.approx(0.6 / (2 * np.pi * 9) ** 2, rel=0.01)
+    a = simulate_imu(lp, IDEAL_IMU, rng=np.random.default_rng(0))
+    b = simulate_imu(calm, IDEAL_IMU, rng=np.random.default_rng(0))
+    assert a.meta["kinematics"] == "spline"
+    R_ci = IDEAL_IMU.T_cam_imu_matrix[:3, :3]
+    up_imu = np.einsum("ij,nj->ni", R_ci.T, np.einsum("nji,j->ni", lp.rotations[:1].repeat(len(a), 0), [0, 0, 1.0]))
+    d = np.sum((a.accel_mps2 - b.accel_mps2) * up_imu, axis=1)  # along (about) the IMU's up axis
+    tau = a.t_s - lp.t_s[0]
+    fit = np.linalg.lstsq(np.column_stack([np.sin(2 * np.pi * 9 * tau), np.cos(2 * np.pi * 9 * tau)]), d, rcond=None)[0]
+    assert fit[0] == pytest.approx(0.6, rel=0.02) and abs(fit[1]) < 0.02
+    dp, dr = _dead_reckon(lp, a)
+    assert dp.max() < 0.002 and dr.max() < 0.01

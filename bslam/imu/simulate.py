@@ -73,10 +73,31 @@ def imu_kinematics(traj: Trajectory, stamps_s, config: ImuConfig, method: str = 
             raise InputError(f"IMU kinematics: {traj.name!r} turns at a rate that steps at its corners (a rounded "
                              f"path); with the IMU's {lever:.3f} m lever arm its analytic velocity would jump there. "
                              "Use kinematics 'spline' (or 'auto'), or put the IMU at the camera (no lever arm)")
-        method = "spline"
+        return body_kinematics(_spline_with_vibration(traj, stamps_s, config), config.T_cam_imu_matrix)
     t_cam = np.asarray(stamps_s, dtype=np.float64) - config.time_offset_s
     kin = trajectory_kinematics(traj, t_cam, method, extrapolate=True)
     return body_kinematics(kin, config.T_cam_imu_matrix)
+
+
+def _spline_with_vibration(traj: Trajectory, stamps_s, config: ImuConfig) -> Kinematics:
+    """The spline through the poses for the slow motion; a generated vibration (too fast for a spline through
+    the frames, a pure vertical translation) is taken out of the poses first and added back analytically."""
+    from bslam import geometry as geo
+    from bslam.trajectory.generators import vibration_motion
+
+    t_cam = np.asarray(stamps_s, dtype=np.float64) - config.time_offset_s
+    spec = traj.meta["motion"]
+    z_f = vibration_motion(spec, traj.t_s)[0]
+    if not np.any(z_f):
+        return trajectory_kinematics(traj, t_cam, "spline", extrapolate=True)
+    p = traj.positions.copy()
+    p[:, 2] -= z_f
+    base = Trajectory(traj.t_s, geo.make_pose(traj.rotations, p), name=traj.name)
+    kin = trajectory_kinematics(base, t_cam, "spline", extrapolate=True)
+    z, dz, ddz = vibration_motion(spec, t_cam)
+    up = np.array([0.0, 0.0, 1.0])
+    return Kinematics(kin.t_s, kin.p_world + z[:, None] * up, kin.v_world + dz[:, None] * up,
+                      kin.a_world + ddz[:, None] * up, kin.R_world_body, kin.omega_body, "spline", kin.alpha_body)
 
 
 def ideal_imu(kin: Kinematics, gravity_mps2: float) -> tuple[np.ndarray, np.ndarray]:

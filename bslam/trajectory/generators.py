@@ -30,6 +30,7 @@ __all__ = [
     "loop",
     "path",
     "path_motion",
+    "vibration_motion",
 ]
 
 DEFAULT_FPS = 25.0
@@ -177,28 +178,34 @@ class RoundedPath:
         return kappa[idx]
 
 
-_EXC_AMPLITUDES = ("speed_variation", "pitch_amplitude_rad", "roll_amplitude_rad", "heave_amplitude_m")
+_EXC_AMPLITUDES = ("speed_variation", "pitch_amplitude_rad", "roll_amplitude_rad", "heave_amplitude_m",
+                   "vibration_amplitude_m")
 _EXC_WAVES = {"pitch": ("pitch_amplitude_rad", "pitch_period_s"), "roll": ("roll_amplitude_rad", "roll_period_s"),
-              "heave": ("heave_amplitude_m", "heave_period_s")}
+              "heave": ("heave_amplitude_m", "heave_period_s"),
+              "vibration": ("vibration_amplitude_m", "vibration_period_s")}
 
 
 def _excitation(speed_variation, speed_period_s, pitch_amplitude_deg, pitch_period_s, roll_amplitude_deg,
-                roll_period_s, heave_amplitude_m, heave_period_s) -> dict:
+                roll_period_s, heave_amplitude_m, heave_period_s, vibration_mps2=0.0, vibration_hz=9.0) -> dict:
     vals = {"speed_variation": speed_variation, "speed_period_s": speed_period_s,
             "pitch_amplitude_deg": pitch_amplitude_deg, "pitch_period_s": pitch_period_s,
             "roll_amplitude_deg": roll_amplitude_deg, "roll_period_s": roll_period_s,
-            "heave_amplitude_m": heave_amplitude_m, "heave_period_s": heave_period_s}
+            "heave_amplitude_m": heave_amplitude_m, "heave_period_s": heave_period_s,
+            "vibration_mps2": vibration_mps2, "vibration_hz": vibration_hz}
     for k, v in vals.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise InputError(f"path: {k} must be a finite number, got {v!r}")
-        if k.endswith("_period_s") and v <= 0:
+        if (k.endswith("_period_s") or k == "vibration_hz") and v <= 0:
             raise InputError(f"path: {k} must be > 0, got {v!r}")
     if not 0.0 <= speed_variation < 1.0:
         raise InputError(f"path: speed_variation must be in [0, 1) (the speed never reaches 0), got {speed_variation!r}")
     return {"speed_variation": float(speed_variation), "speed_period_s": float(speed_period_s),
             "pitch_amplitude_rad": math.radians(pitch_amplitude_deg), "pitch_period_s": float(pitch_period_s),
             "roll_amplitude_rad": math.radians(roll_amplitude_deg), "roll_period_s": float(roll_period_s),
-            "heave_amplitude_m": float(heave_amplitude_m), "heave_period_s": float(heave_period_s)}
+            "heave_amplitude_m": float(heave_amplitude_m), "heave_period_s": float(heave_period_s),
+            # a vertical sine of acceleration amplitude A at f: displacement -A / (2 pi f)^2 sin(2 pi f tau)
+            "vibration_amplitude_m": -float(vibration_mps2) / (2.0 * math.pi * float(vibration_hz)) ** 2,
+            "vibration_period_s": 1.0 / float(vibration_hz)}
 
 
 def _arc(v0: float, exc: dict | None, tau):
@@ -214,7 +221,7 @@ def _arc(v0: float, exc: dict | None, tau):
 def _wave(exc: dict | None, kind: str, tau):
     """``(x, dx, ddx)`` of the ``A sin(2 pi tau / T)`` excitation ``kind`` (pitch / roll [rad], heave [m])."""
     tau = np.asarray(tau, dtype=np.float64)
-    if exc is None or not exc[_EXC_WAVES[kind][0]]:
+    if exc is None or not exc.get(_EXC_WAVES[kind][0]):
         z = np.zeros_like(tau)
         return z, z, z
     A, T = exc[_EXC_WAVES[kind][0]], exc[_EXC_WAVES[kind][1]]
@@ -247,6 +254,8 @@ def path(
     roll_period_s: float = 4.0,
     heave_amplitude_m: float = 0.0,
     heave_period_s: float = 2.0,
+    vibration_mps2: float = 0.0,
+    vibration_hz: float = 9.0,
 ) -> Trajectory:
     """Camera trajectory along a rounded polyline: constant speed, or with the excitation a VIO needs.
 
@@ -270,6 +279,8 @@ def path(
     pitch_amplitude_deg, pitch_period_s : pitch ``pitch_deg + A sin(2 pi tau / T)`` (a vehicle's pitching)
     roll_amplitude_deg, roll_period_s : roll about the optical axis ``A sin(2 pi tau / T)``
     heave_amplitude_m, heave_period_s : height ``height_m + A sin(2 pi tau / T)``
+    vibration_mps2, vibration_hz : the body's vertical vibration (a road's): acceleration ``A sin(2 pi f tau)``
+        [m/s^2], a displacement of ``A / (2 pi f)^2`` (0.19 mm for 0.6 m/s^2 at 9 Hz)
 
     All excitation terms are analytic (:func:`path_motion`): the IMU sees exactly the motion rendered.
     """
@@ -280,7 +291,7 @@ def path(
     if orientation not in ("follow", "locked"):
         raise InputError(f"orientation must be 'follow' or 'locked', got {orientation!r}")
     exc = _excitation(speed_variation, speed_period_s, pitch_amplitude_deg, pitch_period_s, roll_amplitude_deg,
-                      roll_period_s, heave_amplitude_m, heave_period_s)
+                      roll_period_s, heave_amplitude_m, heave_period_s, vibration_mps2, vibration_hz)
     rp = RoundedPath(waypoints_xy, corner_radius_m, closed)
     total = rp.length_m * (laps if closed else 1.0) - (0.0 if closed else start_offset_m)
     if n_frames is None and exc["speed_variation"] > 0:
@@ -304,9 +315,9 @@ def path(
     else:
         psi0 = head[0] if locked_heading_deg is None else math.radians(locked_heading_deg)
         psi = np.full_like(head, psi0)
-    th, ph, hz = (_wave(exc, k, t - t0_s)[0] for k in ("pitch", "roll", "heave"))
+    th, ph, hz, vz = (_wave(exc, k, t - t0_s)[0] for k in ("pitch", "roll", "heave", "vibration"))
     R = camera_rotation(psi, math.radians(pitch_deg) + th, ph)
-    p = np.column_stack([xy, float(height_m) + hz])
+    p = np.column_stack([xy, float(height_m) + hz + vz])
     meta = {
         "generator": "loop" if closed else "path",
         "speed_mps": float(speed_mps),
@@ -332,6 +343,13 @@ def path(
         },
     }
     return Trajectory(t, geo.make_pose(R, p), name=name, meta=meta)
+
+
+def vibration_motion(spec: dict, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertical vibration of a :func:`path` motion spec at ``t_s (M,)``: ``(z [m], dz/dt [m/s], d2z/dt2
+    [m/s^2])`` (zeros without one). It is a pure translation along world Z, part of :func:`path_motion`'s."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    return _wave(spec.get("excitation"), "vibration", t - spec["t0_s"])
 
 
 def path_motion(spec: dict, t_s) -> dict[str, np.ndarray]:
@@ -378,7 +396,7 @@ def path_motion(spec: dict, t_s) -> dict[str, np.ndarray]:
         psi_rate, psi_acc = zeros, zeros
     th, dth, ddth = _wave(exc, "pitch", tau)
     ph, dph, ddph = _wave(exc, "roll", tau)
-    hz, dhz, ddhz = _wave(exc, "heave", tau)
+    hz, dhz, ddhz = (a + b for a, b in zip(_wave(exc, "heave", tau), _wave(exc, "vibration", tau)))
     R0 = camera_rotation(psi, math.radians(spec["pitch_deg"]) + th)  # before the roll about the optical axis
     x0, z0 = R0[..., 0], R0[..., 2]
     up = np.array([0.0, 0.0, 1.0])
