@@ -88,7 +88,7 @@ def _axes(v, name: str) -> tuple:
 class ImuConfig:
     """Settings of :func:`bslam.imu.simulate_imu` (see the module docstring for the error model).
 
-    Per-axis figures take one number (all axes) or three (x, y, z of the body = camera frame).
+    Per-axis figures take one number (all axes) or three (x, y, z of the IMU body frame).
 
     Attributes
     ----------

@@ -25,7 +25,7 @@ Entity tree (world = our Z-up frame, metres)::
                                 tracks and current positions; readable offline (no map tiles)
     map/gnss, map/ground_truth  GNSS fixes and ground truth as lat/lon (map view: needs internet map tiles)
     summary                     the run's summary table (text)
-    imu/gyro/{x,y,z}            IMU angular rate [rad/s] per sample (body = camera axes), when the run has an IMU
+    imu/gyro/{x,y,z}            IMU angular rate [rad/s] per sample (the IMU body's axes, T_cam_imu), when the run has an IMU
     imu/accel/{x,y,z}           IMU specific force [m/s^2] per sample
 
 Timelines: ``frame`` (sequence) and ``time`` (duration, seconds from the first frame).
@@ -250,7 +250,7 @@ def write_recording(
     The 3D view starts from a 3/4 bird's-eye view of the ground truth (:func:`default_eye`).
     recording_id : stable id (e.g. the run's config hash) so reloading replaces the old recording
     imu : :class:`~bslam.imu.ImuData` (or anything with ``t_s``, ``gyro_radps``, ``accel_mps2``), optional:
-        logged as the scalar series ``imu/gyro/{x,y,z}`` and ``imu/accel/{x,y,z}`` (body = camera axes)
+        logged as the scalar series ``imu/gyro/{x,y,z}`` and ``imu/accel/{x,y,z}`` (the IMU body's axes)
     vo_image_points : per frame (index = frame) an ``(M,2)`` array of the VO's tracked points in that frame's
         image [px, the camera's full resolution] or None; drawn on the camera image
     nees_bounds : ``{label: (lower, upper)}`` constant bounds drawn with the NEES series (e.g. the Monte
