@@ -108,12 +108,14 @@ def _as_config(experiment) -> ExperimentConfig:
     raise ConfigError(f"run: expected an ExperimentConfig, a dict or a TOML path, got {type(experiment).__name__}")
 
 
-def _derived_seed(seed: int, *path: int) -> int:
-    """A 32-bit seed derived from the master seed and a stream path (NumPy SeedSequence)."""
-    return int(np.random.SeedSequence([int(seed), *map(int, path)]).generate_state(1)[0])
+def _derived_seed(seed: int, stream: str) -> int:
+    """A 32-bit seed derived from the master seed and the stream's name (:mod:`bslam.seeding`)."""
+    from bslam.seeding import stream_seed
+
+    return stream_seed(seed, stream)
 
 
-_STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = 1, 2, 3, 4
+_STREAM_GNSS, _STREAM_MC, _STREAM_VO, _STREAM_IMU = "gnss", "montecarlo", "vo", "imu0"
 
 
 # ----------------------------------------------------------------------------- the runner
@@ -329,13 +331,12 @@ class _Run:
 
     def sequence(self):
         from bslam.datasets import open_sequence
-        from bslam.sequence import Sequence
 
         if "seq" not in self.cache:
             if self.cfg.vo.sequence:  # a dataset in any layout bslam.datasets reads
                 self.cache["seq"] = open_sequence(self.cfg.resolve_input(self.cfg.vo.sequence))
-            else:
-                self.cache["seq"] = Sequence.open(self.p["sequence"])
+            else:  # the rendered frames; through a lens they come undistorted for the VO, as `bslam vo` reads them
+                self.cache["seq"] = open_sequence(self.p["sequence"], layout="bslam")
         return self.cache["seq"]
 
     def _do_vo(self):
@@ -456,7 +457,7 @@ class _Run:
             opts = {}
             if f in ("rosbag2", "mcap"):
                 opts = {"t0_ns": ec.t0_ns, "imu": self.imu() if self.cfg.imu.enabled else False,
-                        "gnss": self.fixes()}
+                        "gnss": self.fixes(), "depth": ec.depth}
             elif f in ("euroc", "kitti"):
                 opts = {"imu": self.imu() if self.cfg.imu.enabled else False}
                 if f == "euroc":

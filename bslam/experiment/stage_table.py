@@ -355,7 +355,7 @@ STAGE_TABLE: dict[str, StageSpec] = {s.name: s for s in (
         clear=lambda cfg: ["gnss"], run=lambda cfg: "_do_gnss"),
     StageSpec(
         "imu", reads=("trajectory",), config=_imu_config, code=lambda cfg: ("bslam.imu", "bslam.trajectory"),
-        backends=("numpy", "scipy"), outputs=lambda cfg: ["imu/imu.csv"], clear=lambda cfg: ["imu"],
+        backends=("numpy", "scipy"), outputs=lambda cfg: ["imu/imu.csv", "imu/imu.json"], clear=lambda cfg: ["imu"],
         run=lambda cfg: "_do_imu", skip=lambda cfg: None if cfg.imu.enabled else (None, None)),
     StageSpec(
         "export", reads=("render", "gnss", "imu"), config=lambda cfg: {"export": _asdict(cfg.export)},
