@@ -61,6 +61,9 @@ def register(sub) -> None:
     g = p.add_argument_group("scene")
     g.add_argument("--up-axis", choices=("z", "y"), help="scene up axis (y for mitsuba-blender exports)")
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="XML $parameter; repeatable")
+    g.add_argument("--as-written", action="store_true",
+                   help="an XML written by the mitsuba-blender add-on: keep its known conversion errors (Blender's "
+                        "principled roughness squared twice, ...) instead of correcting them at load")
     gs = g.add_mutually_exclusive_group()
     gs.add_argument("--sun", type=float, nargs=2, metavar=("AZ", "EL"),
                     help="sun azimuth/elevation [deg] (the world's $sun_* parameters, or an XML's directional "
@@ -192,7 +195,8 @@ def _run(args) -> int:
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=args.max_depth, timing=timing, photometric=phot,
-                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise, **extra)
+                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise,
+                       addon_fixes=not args.as_written, **extra)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
           f"fx={c.fx:.3f} cx={c.cx:.3f} cy={c.cy:.3f}")

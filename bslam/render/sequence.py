@@ -509,7 +509,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
                  width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
                  cx: float | None = None, cy: float | None = None, up_axis: str | None = None,
                  params: dict | None = None, sun=None, sun_ahead_elevation_deg: float | None = None,
-                 lens: dict | None = None, **render_kwargs) -> Sequence:
+                 lens: dict | None = None, addon_fixes: bool = True, **render_kwargs) -> Sequence:
     """Load a world or XML (``bslam.scenes.load_scene``), pick the camera and trajectory, render the sequence.
 
     Parameters
@@ -524,7 +524,8 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     width, height, fov_x_deg, cx, cy : intrinsics (see :func:`camera_for_scene`: by default every intrinsic of
         the XML's sensor, else those of a Blender camera export given as ``trajectory``); the XML sensor's
         near and far clip distances are used too
-    up_axis, params, sun : passed to ``load_scene``
+    up_axis, params, sun, addon_fixes : passed to ``load_scene`` (``addon_fixes=False``: an XML the mitsuba-blender
+        add-on wrote is rendered as written, its conversion errors included)
     sun_ahead_elevation_deg : put the sun straight ahead of the first frame at this elevation (contre-jour)
     lens : ``{"model": "radtan" | "equidistant", "distortion": [...], "focal_px": f (optional, replaces fx = fy)}``:
         render through that lens model (:class:`bslam.camera.Camera`)
@@ -538,7 +539,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     if sun_ahead_elevation_deg is not None and sun is not None:
         raise ConfigError("render_scene: give sun or sun_ahead_elevation_deg, not both")
     check_output_dir(out_dir, "sequence folder")  # before loading the scene
-    handle = load_scene(source, up_axis=up_axis, params=params, sun=sun)
+    handle = load_scene(source, up_axis=up_axis, params=params, sun=sun, addon_fixes=addon_fixes)
     if trajectory is None:
         traj = handle.default_trajectory(fps) if handle.has_default_trajectory else handle.still_trajectory(
             frames or 1, fps)
@@ -547,7 +548,7 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     else:
         traj = read_trajectory(trajectory)
     if sun_ahead_elevation_deg is not None:
-        handle = load_scene(source, up_axis=up_axis, params=params,
+        handle = load_scene(source, up_axis=up_axis, params=params, addon_fixes=addon_fixes,
                             sun=sun_ahead(traj, 0, elevation_deg=float(sun_ahead_elevation_deg)))
     cam = camera_for_scene(handle, width, height, fov_x_deg, cx, cy, fallback=traj.meta.get("camera"))
     if lens:

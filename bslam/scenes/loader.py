@@ -26,6 +26,7 @@ XML file and the missing path or element.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import time
@@ -44,6 +45,7 @@ __all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_
            "TEXTURE_FILTERS", "sun_placement"]
 
 _UP_TAG = re.compile(r"bslam:up_axis=([yz])")
+_log = logging.getLogger("bslam.scenes")
 
 
 def resolve_source(source) -> tuple[Path, bool]:
@@ -159,10 +161,13 @@ class SceneHandle:
         mitsuba-blender add-on writes a sun lamp)
     params : dict of the parameters passed to Mitsuba; declared : dict of the XML's defaults
     load_time_s : float, wall time of ``mi.load_file``
+    addon : None, or (an XML the mitsuba-blender add-on wrote, :mod:`bslam.scenes.addon`) a dict: ``marks`` (what
+        told it apart), ``fixes`` (:class:`~bslam.scenes.addon.AddonFix` list, each logged on one line),
+        ``applied`` (False with ``addon_fixes=False``: the XML loaded as written), ``notes`` (what was kept as written)
     """
 
     def __init__(self, source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False,
-                 texture_filter=None):
+                 texture_filter=None, addon_fixes: bool = True):
         from bslam.backend import mitsuba
 
         self.xml_path, self.shipped = resolve_source(source)
@@ -203,9 +208,10 @@ class SceneHandle:
                 line = info.line_of(raw)
                 where = f"{self.xml_path}:{line}" if line else f"{self.xml_path}"
                 raise SceneError(f"{where}: missing file {raw!r} (resolved to {p}) referenced by {what}")
+        text = self._addon_text(info, params, addon_fixes)
         mi = mitsuba()
         self.texture_filter = _choose_texture_filter(texture_filter, mi.variant())
-        mip_text = _mipmapped_xml(info) if self.texture_filter == "mipmap" else None
+        mip_text = _mipmapped_xml(info, text) if self.texture_filter == "mipmap" else None
         if self.texture_filter == "mipmap" and mip_text is None:
             self.texture_filter = "bitmap"  # nothing to filter, or a bitmap option bslam_bitmap lacks
         t0 = time.perf_counter()
@@ -216,6 +222,8 @@ class SceneHandle:
 
                 mipmap.register()
                 self.scene = _load_string_at(mi, mip_text, self.xml_path.parent, str_params)
+            elif text != info.text:
+                self.scene = _load_string_at(mi, text, self.xml_path.parent, str_params)
             else:
                 self.scene = mi.load_file(str(self.xml_path), **str_params)
         except Exception as e:  # Mitsuba raises RuntimeError/ValueError with its own text
@@ -247,6 +255,26 @@ class SceneHandle:
             self.sun_direction_world = self._directional_sun()
 
     # ------------------------------------------------------------------ helpers
+    def _addon_text(self, info: XmlInfo, params: dict, apply: bool) -> str:
+        """The XML text to load: with the add-on's conversion errors corrected (one log line each) when the file
+        is an add-on export and ``apply``; sets ``self.addon``."""
+        from bslam.scenes import addon
+
+        self.addon = None
+        marks = addon.detect_addon(info)
+        if marks is None:
+            return info.text
+        fixes, notes = addon.addon_fixes(info, params)
+        self.addon = {"marks": marks, "fixes": fixes, "notes": notes, "applied": bool(apply and fixes)}
+        how = ("correcting" if apply else "NOT correcting (addon_fixes=False / --as-written)")
+        _log.warning("%s: written by the mitsuba-blender add-on (%s); %s %d conversion error(s)", self.xml_path,
+                     "; ".join(marks["addon"]), how, len(fixes))
+        for f in fixes:
+            _log.warning("%s: %s%s", self.xml_path, "" if apply else "kept: ", f.message())
+        for n in notes:
+            _log.warning("%s: %s", self.xml_path, n)
+        return addon.apply_fixes(info.text, fixes) if apply else info.text
+
     def _read_meta(self) -> dict | None:
         p = self.xml_path.with_suffix(".json")
         if not p.is_file():
@@ -486,9 +514,10 @@ def _choose_texture_filter(texture_filter, variant: str) -> str:
     return texture_filter
 
 
-def _mipmapped_xml(info: XmlInfo):
-    """The XML text with every ``bitmap`` texture as ``bslam_bitmap`` (same line numbers), or None when
-    there is none, or when one uses an option or image format ``bslam_bitmap`` does not support."""
+def _mipmapped_xml(info: XmlInfo, text: str | None = None):
+    """The XML text (``text``: the file's after other same-line edits; default ``info.text``) with every ``bitmap``
+    texture as ``bslam_bitmap`` (same line numbers), or None when there is none, or when one uses an option or
+    image format ``bslam_bitmap`` does not support."""
     from bslam.render.mipmap import SUPPORTED_PROPS, SUPPORTED_SUFFIXES
 
     bitmaps = [el for el in info.root.iter("texture") if el.get("type") == "bitmap"]
@@ -500,7 +529,7 @@ def _mipmapped_xml(info: XmlInfo):
                 return None
             if child.get("name") == "filename" and Path(child.get("value", "")).suffix.lower() not in SUPPORTED_SUFFIXES:
                 return None
-    text, n = _BITMAP_TYPE.subn(r"\1\2bslam_bitmap\2", info.text)
+    text, n = _BITMAP_TYPE.subn(r"\1\2bslam_bitmap\2", info.text if text is None else text)
     return text if n == len(bitmaps) else None
 
 
@@ -518,7 +547,7 @@ def _load_string_at(mi, text: str, folder: Path, params: dict):
 
 
 def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False,
-               texture_filter=None) -> SceneHandle:
+               texture_filter=None, addon_fixes: bool = True) -> SceneHandle:
     """Load a shipped world (by name) or any Mitsuba 3 XML file once.
 
     Parameters
@@ -534,9 +563,12 @@ def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_pa
         the trilinear mip-mapped :mod:`bslam.render.mipmap` texture (the file is unchanged; a bitmap option
         or image format it lacks keeps Mitsuba's ``bitmap`` for the whole scene); ``'bitmap'``: as written
         (the default on scalar variants)
+    addon_fixes : an XML written by the mitsuba-blender add-on (:func:`bslam.scenes.addon.detect_addon`) has its
+        known conversion errors corrected at load (Blender's principled roughness squared twice, ...; each named in
+        one log line, the file unchanged); False loads it as written (the lines still name what would change)
     """
     return SceneHandle(source, up_axis=up_axis, params=params, sun=sun, ignore_unknown_params=ignore_unknown_params,
-                       texture_filter=texture_filter)
+                       texture_filter=texture_filter, addon_fixes=addon_fixes)
 
 
 def _dir_size(p: Path) -> int:

@@ -1,0 +1,172 @@
+"""XML written by the mitsuba-blender add-on (issue 31): told apart, its conversion errors corrected at load.
+
+The fixture is written here in the add-on's form (Mitsuba 3.5's XML writer: ``<scene version="2.1.0">``, its section
+comments, ``mat-`` material ids, every principled parameter the add-on writes, Cycles' Max Bounces as ``max_depth``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from bslam.scenes import addon
+from bslam.scenes import meshes as M
+from bslam.scenes.loader import parse_scene_xml
+
+PRINCIPLED = """\t<bsdf type="twosided" id="mat-{name}" name="mat-{name}">
+\t\t<bsdf type="principled" name="bsdf">
+\t\t\t<rgb value="0.500000 0.500000 0.500000" name="base_color"/>
+\t\t\t<rgb value="1.000000 1.000000 1.000000" name="spec_tint"/>
+\t\t\t<float name="spec_trans" value="0.000000"/>
+\t\t\t<float name="metallic" value="{metallic}"/>
+\t\t\t<float name="anisotropic" value="0.000000"/>
+{roughness}
+\t\t\t<float name="sheen" value="0.000000"/>
+\t\t\t<rgb value="1.000000 1.000000 1.000000" name="sheen_tint"/>
+\t\t\t<float name="clearcoat" value="{clearcoat}"/>
+\t\t\t<float name="clearcoat_gloss" value="0.000900"/>
+\t\t\t<float name="specular" value="0.500000"/>
+\t\t</bsdf>
+\t</bsdf>
+"""
+
+
+def addon_xml(folder, *, writer=True, roughness="0.040000", clearcoat="0.000000", max_bounces=1, mat_ids=True):
+    """An add-on style XML (a principled plane, roughness written squared, a sun lamp) in ``folder``."""
+    (folder / "meshes").mkdir(parents=True, exist_ok=True)
+    q = M.quad((-4, 0, -4), (0, 0, 8), (8, 0, 0))  # a Y-up ground plane, normal +y
+    (folder / "meshes" / "Plane.ply").write_bytes(M.ply_bytes(q))
+    rough = (f'\t\t\t<float name="roughness" value="{roughness}"/>' if not roughness.startswith("tex:") else
+             f'\t\t\t<texture type="bitmap" name="roughness"><string name="filename" value="{roughness[4:]}"/>'
+             '</texture>')
+    head = ('<scene version="2.1.0">\n\n<!-- Defaults, these can be set via the command line: -Darg=value -->\n\n'
+            if writer else '<scene version="3.0.0">\n\n')
+    mat = PRINCIPLED.format(name="PlaneMat", metallic="0.500000", roughness=rough, clearcoat=clearcoat)
+    if not mat_ids:
+        mat = mat.replace('id="mat-PlaneMat" name="mat-PlaneMat"', 'id="ground" name="ground"')
+    xml = (head + '\t<default name="spp" value="4096"/>\n'
+           '<!-- Camera and Rendering Parameters -->\n'
+           f'\t<integrator type="path" id="elm__0" name="elm__0">\n\t\t<integer name="max_depth" value="{max_bounces}"/>\n'
+           '\t</integrator>\n'
+           '\t<sensor type="perspective" id="elm__4" name="elm__4">\n'
+           '\t\t<float name="fov" value="50.000000"/>\n'
+           '\t\t<transform name="to_world"><lookat origin="0, 1.2, 4" target="0, 0, 0" up="0, 1, 0"/></transform>\n'
+           '\t\t<film type="hdrfilm" name="film"><integer name="width" value="64"/><integer name="height" '
+           'value="48"/></film>\n\t</sensor>\n'
+           '<!-- Materials -->\n' + mat +
+           '<!-- Emitters -->\n'
+           '\t<emitter type="constant" id="elm__1" name="elm__1"><rgb value="0.2 0.25 0.35" name="radiance"/></emitter>\n'
+           '\t<emitter type="directional" id="elm__2" name="elm__2"><rgb value="3.0 3.0 3.0" name="irradiance"/>\n'
+           '\t\t<vector name="direction" x="0" y="-0.5" z="1"/></emitter>\n'
+           '<!-- Shapes -->\n'
+           f'\t<shape type="ply" id="elm__3" name="elm__3"><string name="filename" value="meshes/Plane.ply"/>\n'
+           f'\t\t<ref id="{"mat-PlaneMat" if mat_ids else "ground"}" name="bsdf"/></shape>\n'
+           '</scene>\n')
+    p = folder / "scene.xml"
+    p.write_text(xml)
+    return p
+
+
+def test_detects_the_addon_only_with_both_kinds_of_marks(tmp_path):
+    a = tmp_path / "a"
+    marks = addon.detect_addon(parse_scene_xml(addon_xml(a)))
+    assert marks is not None and len(marks["writer"]) == 2 and len(marks["addon"]) == 2
+    # Mitsuba's XML writer alone (someone's own dict_to_xml) is not the add-on ...
+    b = tmp_path / "b"
+    p = addon_xml(b, mat_ids=False)
+    p.write_text(p.read_text().replace('<float name="sheen" value="0.000000"/>', ""))
+    assert addon.detect_addon(parse_scene_xml(p)) is None
+    # ... and neither is a hand-written file with mat- ids (bslam's own Blender-style test XMLs)
+    c = tmp_path / "c"
+    assert addon.detect_addon(parse_scene_xml(addon_xml(c, writer=False))) is None
+    assert addon.addon_fixes(parse_scene_xml(c / "scene.xml")) == ([], [])
+    # the principled parameter set alone is a mark of the add-on
+    d = tmp_path / "d"
+    assert addon.detect_addon(parse_scene_xml(addon_xml(d, mat_ids=False))) is not None
+
+
+def test_fixes_roughness_tints_coat_and_depth_keeping_line_numbers(tmp_path):
+    p = addon_xml(tmp_path, clearcoat="0.500000", max_bounces=1)
+    info = parse_scene_xml(p)
+    fixes, notes = addon.addon_fixes(info)
+    by = {f.param: f for f in fixes}
+    assert set(by) == {"roughness", "spec_tint", "clearcoat_gloss", "max_depth"}, fixes
+    assert float(by["roughness"].new) == pytest.approx(0.2)  # Blender's 0.2, written 0.04
+    assert float(by["clearcoat_gloss"].new) == 1.0  # Coat Roughness 0.03: alpha 0.0009, the glossiest Mitsuba allows
+    assert by["spec_tint"].new == "0 0 0"
+    assert by["max_depth"].new == "3"  # Cycles 1 bounce: camera ray, one bounce, light = 3 segments
+    assert notes == []
+    text = addon.apply_fixes(info.text, fixes)
+    lines, fixed_lines = info.text.splitlines(), text.splitlines()
+    assert len(lines) == len(fixed_lines)
+    changed = [i + 1 for i, (a, b) in enumerate(zip(lines, fixed_lines)) if a != b]
+    assert sorted(changed) == sorted(f.line for f in fixes)
+    assert '<float name="roughness" value="0.2"/>' in text and '<integer name="max_depth" value="3"/>' in text
+    # sheen 0 and clearcoat 0: their tint and gloss change nothing and are left alone
+    fixes0, _ = addon.addon_fixes(parse_scene_xml(addon_xml(tmp_path / "b")))
+    assert {f.param for f in fixes0} == {"roughness", "spec_tint", "max_depth"}
+
+
+def test_roughness_texture_and_parameters_are_kept(tmp_path):
+    from PIL import Image
+
+    (tmp_path / "textures").mkdir()
+    Image.fromarray(np.full((4, 4), 128, np.uint8)).save(tmp_path / "textures" / "r.png")
+    fixes, _ = addon.addon_fixes(parse_scene_xml(addon_xml(tmp_path, roughness="tex:textures/r.png")))
+    assert "roughness" not in {f.param for f in fixes}  # a texture is written unsquared: right as it is
+    fixes, notes = addon.addon_fixes(parse_scene_xml(addon_xml(tmp_path / "b", roughness="$r")))
+    assert "roughness" not in {f.param for f in fixes} and any("roughness" in n for n in notes)
+
+
+def _principled_roughness(mi, handle):
+    for sh in handle.scene.shapes():
+        for k, v in mi.traverse(sh.bsdf()).items():
+            if k.endswith("roughness.value"):
+                return float(np.array(v).ravel()[0])
+    raise AssertionError("no principled roughness found")
+
+
+def test_load_corrects_and_logs_each_fix_and_the_switch_keeps_the_xml(tmp_path, caplog):
+    import mitsuba as mi
+
+    from bslam.scenes import load_scene
+
+    p = addon_xml(tmp_path)
+    with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
+        h = load_scene(p)
+    assert h.addon["applied"] and len(h.addon["fixes"]) == 3
+    assert _principled_roughness(mi, h) == pytest.approx(0.2, abs=1e-6)
+    msgs = [r.getMessage() for r in caplog.records]
+    assert sum("roughness 0.040000 -> 0.2" in m for m in msgs) == 1
+    assert sum("max_depth 1 -> 3" in m for m in msgs) == 1
+    assert any("written by the mitsuba-blender add-on" in m for m in msgs)
+    assert p.read_text().count('value="0.040000"') == 1  # the file itself is never changed
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
+        raw = load_scene(p, addon_fixes=False)
+    assert not raw.addon["applied"]
+    assert _principled_roughness(mi, raw) == pytest.approx(0.04, abs=1e-6)
+    assert any("NOT correcting" in r.getMessage() for r in caplog.records)
+    # a file that is not the add-on's loads as before: no addon record
+    q = addon_xml(tmp_path / "plain", writer=False)
+    assert load_scene(q).addon is None
+
+
+def test_corrected_roughness_widens_the_sun_highlight(tmp_path, mi):
+    """The plane's sun highlight at roughness 0.2 (alpha 0.04) covers many more pixels than at alpha 0.0016."""
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.scenes import load_scene
+
+    p = addon_xml(tmp_path)
+    areas = []
+    for fixes in (True, False):
+        h = load_scene(p, addon_fixes=fixes)
+        r = Renderer(h, camera_for_scene(h), spp=16, max_depth=2)
+        y = np.asarray(r.render(h.xml_T_world_cam, seed=1), dtype=np.float64)[..., :3].mean(axis=2)
+        areas.append(int((y > 0.5 * y.max()).sum()))
+    print("half-max areas fixed/as written", areas)
+    assert areas[0] > 3 * max(areas[1], 1), areas
+    assert math.isfinite(areas[0])
