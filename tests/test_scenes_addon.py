@@ -170,3 +170,33 @@ def test_corrected_roughness_widens_the_sun_highlight(tmp_path, mi):
     print("half-max areas fixed/as written", areas)
     assert areas[0] > 3 * max(areas[1], 1), areas
     assert math.isfinite(areas[0])
+
+
+def test_render_notes_say_when_depth_or_colour_differ_from_the_xml(tmp_path):
+    from bslam.cli.render import render_notes
+    from bslam.scenes.loader import xml_render_request
+
+    p = addon_xml(tmp_path, max_bounces=12)  # Blender's default Max Bounces
+    req = xml_render_request(p)
+    assert (req["max_depth"], req["max_depth_written"], req["pixel_format"], req["addon"]) == (14, 12, "rgb", True)
+    assert xml_render_request(p, addon_fixes=False)["max_depth"] == 12
+    notes = render_notes(p, 3, False, rgb=False)
+    assert len(notes) == 2
+    assert "path depth 3" in notes[0] and "max_depth 14" in notes[0] and "Max Bounces" in notes[0]
+    assert "bslam's default" in notes[0] and "at most 8" in notes[0]
+    assert "grey" in notes[1] and "RGB" in notes[1]
+    notes = render_notes(p, 5, True, rgb=True)
+    assert len(notes) == 1 and "as --max-depth asks" in notes[0]
+    q = addon_xml(tmp_path / "b", max_bounces=1)
+    assert render_notes(q, 3, False, rgb=True) == []  # 1 bounce = depth 3, RGB asked: nothing to say
+    assert len(render_notes(q, 3, False, rgb=True, addon_fixes=False)) == 1  # as written it asks depth 1
+    assert render_notes("city_straight", 3, False, rgb=False) == []  # a shipped world asks nothing
+
+
+def test_cli_render_prints_the_notes(tmp_path, capsys):
+    from bslam.cli import main
+
+    p = addon_xml(tmp_path, max_bounces=12)
+    assert main(["render", str(p), "--spp", "4", "--no-progress", "--out", str(tmp_path / "seq")]) == 0
+    out = capsys.readouterr().out
+    assert "note: rendering path depth 3" in out and "note: rendering 8-bit grey" in out

@@ -47,7 +47,9 @@ def register(sub) -> None:
     g.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16; ldsampler rounds up to 4^k)")
     g.add_argument("--sampler", default="ldsampler", help="ldsampler (default), independent, stratified, "
                                                           "multijitter, orthogonal")
-    g.add_argument("--max-depth", type=int, default=3, help="path-tracer depth: 2 = direct sun and sky light, 3 = plus one indirect bounce (default 3)")
+    g.add_argument("--max-depth", type=int, default=None,
+                   help="path-tracer depth: 2 = direct sun and sky light, 3 = plus one indirect bounce (default 3, "
+                        "whatever an XML's integrator asks: a note says so)")
     g.add_argument("--seed", type=int, default=0, help="base seed (frame k uses SeedSequence([seed, k]))")
     g.add_argument("--rgb", action="store_true", help="RGB frames (default 8-bit gray)")
     g.add_argument("--denoise", action="store_true",
@@ -165,6 +167,33 @@ def check_sun_flags(scene, sun, sun_ahead) -> None:
                          "(the shipped worlds do) nor a directional emitter (a Blender sun lamp)")
 
 
+#: ``bslam render``'s path depth when --max-depth is not given
+DEFAULT_MAX_DEPTH = 3
+
+
+def render_notes(scene, max_depth, max_depth_given: bool, rgb: bool, params=None, addon_fixes: bool = True) -> list:
+    """Lines saying where ``bslam render`` renders another path depth or colour mode than the XML asks, and why."""
+    from bslam.render.integrator import MAX_DEPTH_LIMIT
+    from bslam.scenes.loader import xml_render_request
+
+    req = xml_render_request(scene, params, addon_fixes=addon_fixes)
+    out = []
+    d = req["max_depth"]
+    if d is not None and d != max_depth:
+        asked = "unlimited depth (-1)" if d < 0 else f"max_depth {d}"
+        if req["addon"] and addon_fixes and req["max_depth_written"] != d:
+            asked += f" (it says {req['max_depth_written']}: Cycles' Max Bounces, + 2 as Mitsuba counts)"
+        why = ("as --max-depth asks" if max_depth_given else
+               f"bslam's default: {DEFAULT_MAX_DEPTH} segments (one indirect bounce) keep frames fast for VO")
+        limit = f"; at most {MAX_DEPTH_LIMIT}" if d < 0 or d > MAX_DEPTH_LIMIT else ""
+        out.append(f"note: rendering path depth {max_depth}, the XML's {req['integrator']} integrator asks {asked}: "
+                   f"{why} (--max-depth N{limit})")
+    if req["pixel_format"] is not None and not rgb and req["pixel_format"] not in ("y", "luminance", "ya"):
+        out.append(f"note: rendering 8-bit grey, the XML's film is {req['pixel_format'].upper()}: grey is bslam's "
+                   "default for monocular VO (--rgb for colour frames)")
+    return out
+
+
 def _run(args) -> int:
     from bslam.effects.photometric import PhotometricSettings
     from bslam.effects.timing import SensorTiming
@@ -174,6 +203,10 @@ def _run(args) -> int:
     timing = SensorTiming(exposure_ms=phot.exposure_ms, line_delay_us=args.rolling_shutter_line_delay_us,
                           readout=args.readout, motion_blur=args.motion_blur, time_samples=args.time_samples)
     check_sun_flags(args.scene, args.sun, args.sun_ahead)
+    max_depth = DEFAULT_MAX_DEPTH if args.max_depth is None else args.max_depth
+    for line in render_notes(args.scene, max_depth, args.max_depth is not None, args.rgb, _params(args.param),
+                             addon_fixes=not args.as_written):
+        print(line)
     out = args.out or str(Path("renders") / Path(args.scene).stem)
     extra = {}
     if args.lens != "pinhole" or args.distortion or args.focal:
@@ -194,7 +227,7 @@ def _run(args) -> int:
                        width=args.width, height=args.height, fov_x_deg=args.fov, cx=args.cx, cy=args.cy,
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
-                       sampler=args.sampler, max_depth=args.max_depth, timing=timing, photometric=phot,
+                       sampler=args.sampler, max_depth=max_depth, timing=timing, photometric=phot,
                        progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise,
                        addon_fixes=not args.as_written, **extra)
     c = seq.camera

@@ -42,7 +42,7 @@ from bslam.scenes.build import FORMAT, SHIPPED_DIR, WORLD_NAMES, world_trajector
 from bslam.scenes.sun import Sun, as_sun
 
 __all__ = ["SceneHandle", "load_scene", "list_scenes", "resolve_source", "parse_scene_xml", "XmlInfo",
-           "TEXTURE_FILTERS", "sun_placement"]
+           "TEXTURE_FILTERS", "sun_placement", "xml_render_request"]
 
 _UP_TAG = re.compile(r"bslam:up_axis=([yz])")
 _log = logging.getLogger("bslam.scenes")
@@ -496,6 +496,49 @@ def sun_placement(source) -> str | None:
     if any(em.get("type") == "directional" for em in info.root.iter("emitter")):
         return "directional"
     return None
+
+
+def xml_render_request(source, params=None, addon_fixes: bool = True) -> dict:
+    """What the XML's own integrator and film ask for, from the XML text alone (no Mitsuba).
+
+    Returns ``{"integrator": type or None, "max_depth": int or None (-1 = unlimited; Mitsuba's default 6 for a
+    ``path`` integrator without one; for an add-on XML with ``addon_fixes`` the corrected value, Cycles' Max
+    Bounces + 2), "max_depth_written": the value in the file, "pixel_format": the film's (``'rgb'`` by default) or
+    None without a film, "addon": whether the add-on wrote it}``; a shipped world gives all None.
+    """
+    from bslam.scenes import addon
+
+    path, shipped = resolve_source(source)
+    out = {"integrator": None, "max_depth": None, "max_depth_written": None, "pixel_format": None, "addon": False}
+    if shipped:
+        return out
+    info = parse_scene_xml(path)
+    params = dict(params or {})
+    integ = next((c for c in info.root if c.tag == "integrator"), None)
+    if integ is not None:
+        out["integrator"] = integ.get("type")
+        for c in integ:
+            if c.get("name") == "max_depth":
+                try:
+                    out["max_depth_written"] = out["max_depth"] = int(info.substitute(c.get("value", ""), params))
+                except ValueError:
+                    pass
+        if out["max_depth"] is None and out["integrator"] in ("path", "volpath", "volpathmis"):
+            out["max_depth"] = 6  # Mitsuba's default
+    if addon.detect_addon(info) is not None:
+        out["addon"] = True
+        if addon_fixes:
+            for f in addon.addon_fixes(info, params)[0]:
+                if f.param == "max_depth":
+                    out["max_depth"] = int(f.new)
+    for s in info.root.iter("sensor"):
+        for film in s.iter("film"):
+            out["pixel_format"] = "rgb"
+            for c in film:
+                if c.get("name") == "pixel_format":
+                    out["pixel_format"] = info.substitute(c.get("value", "rgb"), params).strip().lower()
+        break
+    return out
 
 
 TEXTURE_FILTERS = ("mipmap", "bitmap")
