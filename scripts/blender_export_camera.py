@@ -12,6 +12,12 @@ the effective render resolution (``resolution_x/y * resolution_percentage / 100`
 Each frame also records its ``lens_mm`` (an animated focal length is reported, the top-level value
 is the first frame's).
 
+Also (version 2): ``suns``, every sun lamp that renders (``name``, ``towards_world``: the unit vector towards the
+sun in Blender's world, its ``strength`` [W/m^2] and ``color``, its ``angle_deg``: the sun's apparent diameter,
+which the mitsuba-blender add-on does not export), with ``sun`` the first of them (or null), and ``view``: the
+colour management bslam's 8-bit frames are compared with (``view_transform``, ``look``, ``exposure``, ``gamma``,
+``display_device``). The file is written with the user's umask (as any file Blender writes).
+
 The camera poses are evaluated per frame through the dependency graph (parents, constraints and
 drivers included). The mitsuba-blender add-on exports only the current frame's camera; this script
 supplies the whole animation. The pure helpers below (no ``bpy``) are importable for testing.
@@ -27,7 +33,7 @@ import sys
 import tempfile
 
 FORMAT = "bslam-blender-camera"
-VERSION = 1
+VERSION = 2
 
 
 # ----------------------------------------------------------------------------- pure helpers (no bpy)
@@ -67,7 +73,29 @@ def matrix_rows(M) -> list[list[float]]:
     return rows
 
 
-def make_export(camera: dict, frames: list, fps: float, frame_start: int) -> dict:
+def sun_description(name: str, matrix_world, strength: float, color, angle_rad: float) -> dict:
+    """A sun lamp for the export: Blender's sun shines along its local -Z, so ``towards_world`` (the direction
+    towards the sun) is the normalised third column of ``matrix_world``."""
+    rows = matrix_rows(matrix_world)
+    z = [rows[i][2] for i in range(3)]
+    n = math.sqrt(sum(v * v for v in z))
+    if not n > 0:
+        raise ValueError(f"sun lamp {name!r}: degenerate matrix_world")
+    if not (math.isfinite(strength) and strength >= 0):
+        raise ValueError(f"sun lamp {name!r}: strength must be >= 0, got {strength!r}")
+    if not (math.isfinite(angle_rad) and 0 <= angle_rad <= math.pi):
+        raise ValueError(f"sun lamp {name!r}: angle must be in [0, pi] rad, got {angle_rad!r}")
+    return {"name": str(name), "towards_world": [v / n for v in z], "strength": float(strength),
+            "color": [float(c) for c in list(color)[:3]], "angle_deg": math.degrees(float(angle_rad))}
+
+
+def view_description(view_transform: str, look: str, exposure: float, gamma: float, display_device: str) -> dict:
+    """The scene's colour management (Render Properties > Color Management)."""
+    return {"view_transform": str(view_transform), "look": str(look), "exposure": float(exposure),
+            "gamma": float(gamma), "display_device": str(display_device)}
+
+
+def make_export(camera: dict, frames: list, fps: float, frame_start: int, suns=None, view=None) -> dict:
     """The export document.
 
     Parameters
@@ -76,6 +104,7 @@ def make_export(camera: dict, frames: list, fps: float, frame_start: int) -> dic
         resolution_y, shift_x, shift_y`` (and optional ``name``, ``pixel_aspect``)
     frames : list of ``(frame, matrix_world, lens_mm)``
     fps : frames per second; frame ``f`` is at time ``(f - frame_start) / fps``
+    suns : list of :func:`sun_description` dicts (``sun`` is the first, or None); view : :func:`view_description`
     """
     if not frames:
         raise ValueError("no frames to export")
@@ -93,15 +122,24 @@ def make_export(camera: dict, frames: list, fps: float, frame_start: int) -> dic
             doc[k] = camera[k]
     doc["frames"] = [{"frame": int(f), "matrix_world": matrix_rows(M), "lens_mm": float(lens)}
                      for f, M, lens in frames]
+    if suns is not None:
+        doc["suns"] = list(suns)
+        doc["sun"] = doc["suns"][0] if doc["suns"] else None
+    if view is not None:
+        doc["view"] = dict(view)
     return doc
 
 
 def write_json_atomic(path: str, doc: dict) -> None:
-    """Write ``doc`` as JSON to ``path`` via a temporary file in the same folder and ``os.replace``."""
+    """Write ``doc`` as JSON to ``path`` via a temporary file in the same folder and ``os.replace``; the file gets
+    the mode a plain ``open(path, 'w')`` would (0666 less the umask; ``mkstemp`` alone makes it 0600)."""
     folder = os.path.dirname(os.path.abspath(path)) or "."
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=folder)
     try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.fchmod(fd, 0o666 & ~mask)
         with os.fdopen(fd, "w") as fh:
             json.dump(doc, fh, indent=1)
             fh.write("\n")
@@ -185,7 +223,15 @@ def export(args) -> dict:  # pragma: no cover - needs bpy
         "shift_y": d.shift_y,
         "pixel_aspect": [r.pixel_aspect_x, r.pixel_aspect_y],
     }
-    doc = make_export(camera, frames, fps, f0)
+    suns = []
+    for ob in scene.objects:
+        if ob.type == "LIGHT" and ob.data.type == "SUN" and not ob.hide_render:
+            ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            suns.append(sun_description(ob.name, [list(row) for row in ev.matrix_world], ob.data.energy,
+                                        ob.data.color, ob.data.angle))
+    vs = scene.view_settings
+    view = view_description(vs.view_transform, vs.look, vs.exposure, vs.gamma, scene.display_settings.display_device)
+    doc = make_export(camera, frames, fps, f0, suns=suns, view=view)
     write_json_atomic(args.out, doc)
     print(f"blender_export_camera: wrote {len(frames)} frames of {cam.name!r} at {fps:.6g} fps to {args.out}")
     return doc

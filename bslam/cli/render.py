@@ -71,6 +71,9 @@ def register(sub) -> None:
                     help="sun azimuth/elevation [deg] (the world's $sun_* parameters, or an XML's directional "
                          "emitter, e.g. a Blender sun lamp)")
     gs.add_argument("--sun-ahead", type=float, metavar="EL", help="contre-jour: sun ahead of the first frame at EL deg")
+    g.add_argument("--sun-angle", type=float, metavar="DEG",
+                   help="the sun's apparent diameter [deg] as Blender's sun Angle (default: the Blender camera "
+                        "export's sun lamp, else a 2 deg disc)")
     g = p.add_argument_group("sensor timing (rolling shutter, motion blur)")
     g.add_argument("--rolling-shutter-line-delay-us", type=float, default=0.0,
                    help="readout time per row [us]; 0 = global shutter (default)")
@@ -229,7 +232,7 @@ def _run(args) -> int:
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=max_depth, timing=timing, photometric=phot,
                        progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise,
-                       addon_fixes=not args.as_written, **extra)
+                       addon_fixes=not args.as_written, sun_angle_deg=args.sun_angle, **extra)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
           f"fx={c.fx:.3f} cx={c.cx:.3f} cy={c.cy:.3f}")

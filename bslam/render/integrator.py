@@ -93,11 +93,13 @@ LIGHTING = ("path", "baked")
 
 
 def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False,
-                    lighting: str = "path") -> dict:
-    """Plugin dict of ``bslam_path`` for ``mi.load_dict``."""
+                    lighting: str = "path", sun_radius_deg: float | None = None) -> dict:
+    """Plugin dict of ``bslam_path`` for ``mi.load_dict`` (``sun_radius_deg``: None = :data:`SUN_RADIUS_DEG`)."""
     d = {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
     if lighting != "path":  # the path default keeps the dict (and settings hashes) as before the option existed
         d["lighting"] = str(lighting)
+    if sun_radius_deg is not None:  # (likewise)
+        d["sun_radius_deg"] = float(sun_radius_deg)
     return d
 
 

@@ -28,18 +28,21 @@ from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, deno
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
 
-def default_integrator_dict(max_depth: int = 3, aovs: bool = False, lighting: str = "path") -> dict:
+def default_integrator_dict(max_depth: int = 3, aovs: bool = False, lighting: str = "path",
+                            sun_radius_deg: float | None = None) -> dict:
     """Path tracer with a low maximum depth (2 = direct light, 3 = direct light plus one indirect bounce).
 
     On JIT variants :mod:`bslam.render.integrator`'s ``bslam_path`` (every sun-like light sampled at every
     vertex; ``aovs`` adds the denoiser's channels; ``lighting``: see :class:`Renderer`), on scalar variants
-    Mitsuba's ``path`` (path lighting only: the renderer refuses ``lighting='baked'`` there).
+    Mitsuba's ``path`` (path lighting only: the renderer refuses ``lighting='baked'`` there; it has no sun disc, so
+    ``sun_radius_deg`` is not used there).
     """
     from bslam.backend import is_jit_variant, mitsuba
 
     if is_jit_variant(mitsuba().variant()):
         bslam_integrator.register()
-        return bslam_integrator.integrator_dict(max_depth, aovs=aovs, lighting=lighting)
+        return bslam_integrator.integrator_dict(max_depth, aovs=aovs, lighting=lighting,
+                                                sun_radius_deg=sun_radius_deg)
     return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
 
 
@@ -100,6 +103,9 @@ class Renderer:
         there is no lighting noise for the guided filter; what is left (edges, glossy reflections) is the noise
         of the samples, measured in ``benchmarks/render.py``.
     bake : :class:`bslam.render.bake.BakeSettings` for ``lighting='baked'`` (default ``BakeSettings()``)
+    sun_radius_deg : apparent radius [deg] of the disc a ``directional`` sun shows to camera rays and glossy
+        reflections (``bslam_path``; None = :data:`bslam.render.integrator.SUN_RADIUS_DEG`; a Blender sun lamp's
+        Angle is its diameter, so half of it)
 
     Notes
     -----
@@ -108,7 +114,7 @@ class Renderer:
 
     def __init__(self, scene, camera: Camera, spp: int = 16, sampler: str = "ldsampler", max_depth: int = 3,
                  seed: int = 0, integrator=None, near_clip: float = 0.01, far_clip: float = 1.0e4,
-                 denoise=False, lighting: str = "path", bake=None):
+                 denoise=False, lighting: str = "path", bake=None, sun_radius_deg: float | None = None):
         from bslam.backend import mitsuba
 
         mi = mitsuba()
@@ -124,6 +130,12 @@ class Renderer:
             raise ConfigError(f"Renderer: max_depth must be <= {bslam_integrator.MAX_DEPTH_LIMIT} for the default "
                               f"integrator (bslam_path unrolls its path), got {max_depth}; pass "
                               "integrator={'type': 'path', 'max_depth': N} for longer paths")
+        if sun_radius_deg is not None:
+            r = sun_radius_deg
+            if isinstance(r, bool) or not isinstance(r, (int, float, np.floating)) or not 0.0 < r < 10.0:
+                raise ConfigError(f"Renderer: sun_radius_deg must be a number in (0, 10) deg, got {r!r}")
+            sun_radius_deg = float(r)
+        self.sun_radius_deg = sun_radius_deg
         self.camera = camera
         self.spp = self._check_spp(spp)
         self.sampler = sampler
@@ -167,8 +179,11 @@ class Renderer:
                 integrator = {**integrator, "aovs": True}
             if self.lighting == "baked":
                 integrator = {**integrator, "lighting": "baked"}
+            if sun_radius_deg is not None:
+                integrator = {**integrator, "sun_radius_deg": sun_radius_deg}
         if integrator is None:
-            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs, lighting=self.lighting)
+            self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs, lighting=self.lighting,
+                                                           sun_radius_deg=sun_radius_deg)
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import math
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -64,6 +66,7 @@ __all__ = ["render_sequence", "render_scene", "camera_for_scene", "frame_seed", 
            "sun_pixel"]
 
 STATE_DIR = ".bslam_render"
+_log = logging.getLogger("bslam.render")
 
 
 def frame_seed(seed: int, k: int) -> int:
@@ -161,7 +164,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
                     frames: int | None = None, overwrite: bool = False, renderer=None, denoise=False,
                     near_clip: float = 0.01, far_clip: float = 1.0e4, outputs=(), T_cam0_cam1=None,
                     frame_range: tuple[int, int] | None = None, lighting: str = "path",
-                    bake=None) -> Sequence | None:
+                    bake=None, sun_radius_deg: float | None = None) -> Sequence | None:
     """Render ``trajectory`` with ``camera`` into the sequence folder ``out_dir`` and return it opened.
 
     Parameters
@@ -172,7 +175,8 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         and rows/time samples between frames use its interpolation (extrapolated at the ends)
     camera : intrinsics (``fx == fy``)
     out_dir : sequence folder (created)
-    spp, seed, sampler, max_depth, integrator, denoise, near_clip, far_clip, lighting, bake : renderer settings
+    spp, seed, sampler, max_depth, integrator, denoise, near_clip, far_clip, lighting, bake, sun_radius_deg : renderer
+        settings
         (:class:`bslam.render.Renderer`; ``lighting='baked'`` bakes the scene's smooth lighting once, cached)
     gray : 8-bit gray frames (default) or RGB
     timing : :class:`SensorTiming` (rolling shutter, motion blur); default: global instantaneous shutter. The
@@ -253,7 +257,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     if renderer is None:
         renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
                             integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip,
-                            lighting=lighting, bake=bake)
+                            lighting=lighting, bake=bake, sun_radius_deg=sun_radius_deg)
     elif renderer.camera != camera:
         raise InputError("render_sequence: the given renderer was built for another camera")
     out = Path(out_dir)
@@ -505,11 +509,50 @@ class _Extras:
             write_times(self.cam1_dir / "times.txt", self.gt.t_s, dso_exposure)
 
 
+#: the smallest and largest sun disc radius bslam_path draws [deg] (a Blender Angle of 0 is a point sun)
+SUN_RADIUS_RANGE_DEG = (0.005, 9.9)
+
+
+def sun_radius_for_angle(angle_deg: float) -> float:
+    """The disc radius [deg] for a sun of apparent diameter ``angle_deg`` (Blender's sun Angle), within
+    :data:`SUN_RADIUS_RANGE_DEG` (a log line says when it is clipped)."""
+    a = float(angle_deg)
+    if not (math.isfinite(a) and 0.0 <= a <= 180.0):
+        raise ConfigError(f"sun angle must be in [0, 180] deg, got {angle_deg!r}")
+    lo, hi = SUN_RADIUS_RANGE_DEG
+    r = min(max(a / 2.0, lo), hi)
+    if r != a / 2.0:
+        _log.warning("sun angle %.4g deg: bslam draws the sun's disc with radius %.4g deg (its range is %s)", a, r,
+                     SUN_RADIUS_RANGE_DEG)
+    return r
+
+
+def view_notes(view) -> list:
+    """What bslam does not reproduce of a Blender export's colour management (``meta['blender_view']``): bslam's
+    8-bit frames use the sRGB response of Blender's Standard view transform, no look, exposure 0, gamma 1."""
+    if not view:
+        return []
+    out = []
+    vt = view.get("view_transform")
+    if vt != "Standard":
+        out.append(f"Blender's view transform is {vt!r}: bslam's frames use an sRGB response, as Blender's 'Standard' "
+                   "does, and do not reproduce it (tones differ; set Standard in Blender to compare)")
+    if view.get("look", "None") not in ("None", "", None):
+        out.append(f"Blender's look {view['look']!r} is not reproduced")
+    if abs(float(view.get("exposure", 0.0))) > 1e-9:
+        out.append(f"Blender's exposure {view['exposure']:+g} EV is not applied (bslam's exposure: "
+                   "PhotometricSettings.exposure_ms / --exposure-ms; x 2^EV)")
+    if abs(float(view.get("gamma", 1.0)) - 1.0) > 1e-9:
+        out.append(f"Blender's display gamma {view['gamma']:g} is not applied")
+    return out
+
+
 def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None, fps: float = 25.0,
                  width: int | None = None, height: int | None = None, fov_x_deg: float | None = None,
                  cx: float | None = None, cy: float | None = None, up_axis: str | None = None,
                  params: dict | None = None, sun=None, sun_ahead_elevation_deg: float | None = None,
-                 lens: dict | None = None, addon_fixes: bool = True, **render_kwargs) -> Sequence:
+                 lens: dict | None = None, addon_fixes: bool = True, sun_angle_deg: float | None = None,
+                 **render_kwargs) -> Sequence:
     """Load a world or XML (``bslam.scenes.load_scene``), pick the camera and trajectory, render the sequence.
 
     Parameters
@@ -529,6 +572,10 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
     sun_ahead_elevation_deg : put the sun straight ahead of the first frame at this elevation (contre-jour)
     lens : ``{"model": "radtan" | "equidistant", "distortion": [...], "focal_px": f (optional, replaces fx = fy)}``:
         render through that lens model (:class:`bslam.camera.Camera`)
+    sun_angle_deg : the sun's apparent diameter [deg] (``sun_radius_deg`` = half of it); default: a Blender camera
+        export's sun lamp Angle (``scripts/blender_export_camera.py`` version 2), else
+        :data:`bslam.render.integrator.SUN_RADIUS_DEG` as radius. A Blender export whose colour management is not
+        Blender's Standard view (bslam's sRGB response) is named in a log line: its frames will differ in tone.
     render_kwargs : passed to :func:`render_sequence` (spp, seed, gray, timing, photometric, overwrite, outputs,
         T_cam0_cam1, ...)
     """
@@ -558,6 +605,14 @@ def render_scene(source, out_dir, *, trajectory=None, frames: int | None = None,
         cam = dataclasses.replace(cam, model=str(lens.get("model", "pinhole")),
                                   distortion=tuple(lens.get("distortion") or ()),
                                   **({} if f is None else {"fx": float(f), "fy": float(f)}))
+    angle = sun_angle_deg
+    bsun = traj.meta.get("blender_sun")
+    if angle is None and bsun is not None and handle.sun_direction_world is not None:
+        angle = float(bsun["angle_deg"])
+    if angle is not None:
+        render_kwargs.setdefault("sun_radius_deg", sun_radius_for_angle(angle))
+    for line in view_notes(traj.meta.get("blender_view")):
+        _log.warning("%s: %s", traj.meta.get("source", traj.name), line)
     near, far = clip_for_scene(handle)
     render_kwargs.setdefault("near_clip", near)
     render_kwargs.setdefault("far_clip", far)

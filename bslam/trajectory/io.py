@@ -122,6 +122,11 @@ class BlenderCamera:
         self.shift_y = float(get("shift_y", 0.0))
         if self.sensor_fit not in ("AUTO", "HORIZONTAL", "VERTICAL"):
             raise FileFormatError(f"sensor_fit must be AUTO/HORIZONTAL/VERTICAL, got {self.sensor_fit!r}", path)
+        #: the first sun lamp (version 2 exports): ``towards_world`` (3,) unit vector (our Z-up world is Blender's),
+        #: ``strength`` [W/m^2], ``color``, ``angle_deg`` (apparent diameter); None when absent
+        self.sun = _blender_sun(d.get("sun"), path)
+        #: the scene's colour management (``view_transform``, ``look``, ``exposure``, ``gamma``); None when absent
+        self.view = _blender_view(d.get("view"), path)
 
     @property
     def fx_px(self) -> float:
@@ -147,6 +152,42 @@ class BlenderCamera:
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("lens_mm", "sensor_width_mm", "sensor_height_mm", "sensor_fit",
                                               "width", "height", "shift_x", "shift_y")}
+
+
+def _blender_sun(d, path):
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise FileFormatError(f"field 'sun' must be an object or null, got {type(d).__name__}", path)
+    try:
+        v = np.array(d["towards_world"], dtype=np.float64).reshape(3)
+        angle = float(d.get("angle_deg", 0.0))
+        strength = float(d.get("strength", 0.0))
+    except (KeyError, TypeError, ValueError) as e:
+        raise FileFormatError(f"field 'sun': needs 'towards_world' (3 numbers), numeric 'angle_deg' and 'strength' "
+                              f"({e})", path) from None
+    n = float(np.linalg.norm(v))
+    if not np.all(np.isfinite(v)) or n < 1e-9:
+        raise FileFormatError(f"sun.towards_world must be a finite non-zero vector, got {d['towards_world']!r}", path)
+    if not (math.isfinite(angle) and 0.0 <= angle <= 180.0):
+        raise FileFormatError(f"sun.angle_deg must be in [0, 180], got {angle!r}", path)
+    if not (math.isfinite(strength) and strength >= 0):
+        raise FileFormatError(f"sun.strength must be >= 0, got {strength!r}", path)
+    return {"name": str(d.get("name", "")), "towards_world": (v / n).tolist(), "strength": strength,
+            "color": [float(c) for c in d.get("color", [1.0, 1.0, 1.0])], "angle_deg": angle}
+
+
+def _blender_view(d, path):
+    if d is None:
+        return None
+    if not isinstance(d, dict) or "view_transform" not in d:
+        raise FileFormatError("field 'view' must be an object with 'view_transform'", path)
+    try:
+        return {"view_transform": str(d["view_transform"]), "look": str(d.get("look", "None")),
+                "exposure": float(d.get("exposure", 0.0)), "gamma": float(d.get("gamma", 1.0)),
+                "display_device": str(d.get("display_device", "sRGB"))}
+    except (TypeError, ValueError) as e:
+        raise FileFormatError(f"field 'view': exposure and gamma must be numbers ({e})", path) from None
 
 
 def read_blender_camera_json(path) -> tuple[Trajectory, BlenderCamera]:
@@ -221,11 +262,16 @@ def read_trajectory(path, name: str | None = None) -> Trajectory:
 
     The format is detected by content (:func:`trajectory_format`). A Blender export's intrinsics are kept in
     ``trajectory.meta['blender_camera']`` (:meth:`BlenderCamera.to_dict`) and ``trajectory.meta['camera']``
-    (its :class:`~bslam.camera.Camera`).
+    (its :class:`~bslam.camera.Camera`), its sun lamp and colour management (version 2 exports) in
+    ``meta['blender_sun']`` and ``meta['blender_view']`` (:attr:`BlenderCamera.sun`, :attr:`BlenderCamera.view`).
     """
     path = Path(path)
     if trajectory_format(path) == "blender":
         traj, cam = read_blender_camera_json(path)
         meta = dict(traj.meta, format="blender", blender_camera=cam.to_dict(), camera=cam.camera())
+        if cam.sun is not None:
+            meta["blender_sun"] = cam.sun
+        if cam.view is not None:
+            meta["blender_view"] = cam.view
         return Trajectory(traj.t_s, traj.T_world_cam, name=name if name is not None else traj.name, meta=meta)
     return read_tum(path, name=name)
