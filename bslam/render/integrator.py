@@ -75,6 +75,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
            "SUN_RADIUS_DEG"]
 
@@ -220,8 +222,13 @@ def _make_class(mi):
             light sample and the segment with all its lobes instead of the bake."""
             from bslam.render.bake import ATTRIBUTE
 
-            any_glossy = has_glossy(mi, scene)  # trace-time: a diffuse world traces no second segment at all
-            any_mixed = any_glossy and has_unselectable_lobes(mi, scene)
+            # trace-time: which kinds of glossy BSDF the scene has (a diffuse world traces no second segment at all)
+            glossy = _glossy_bsdfs(mi, scene)
+            any_glossy = bool(glossy)
+            unsel = _unselectable(mi, glossy)
+            splits = principled_splits(mi, unsel)  # principled BSDFs whose diffuse part _pr_diffuse evaluates
+            n_sel = len(glossy) - len(unsel)  # glossy BSDFs whose lobes the type masks select
+            any_mixed = len(unsel) > len(splits)  # the rest: all their lobes traced, no bake
             ctx, ctx_d, ctx_g = _contexts(mi)
             one = mi.Spectrum(1.0)
             ray = mi.Ray3f(ray_)
@@ -235,41 +242,69 @@ def _make_class(mi):
                 L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
             bsdf = si.bsdf(ray)
             g = hit & ~_smooth_flags(mi, bsdf.flags()) if any_glossy else None
-            mixed = g & ~_lobes_selectable(mi, dr, si, bsdf, g) if any_mixed else None
-            sel = hit & ~mixed if any_mixed else hit
+            pr = _pr_params(mi, dr, bsdf, splits, g) if splits else None
+            spl = g & pr["ok"] if splits else None  # split principled lanes: baked like the selectable ones
+            rest = g & ~spl if splits else g
+            mixed = rest & ~_lobes_selectable(mi, dr, si, bsdf, rest) if any_mixed else None
+            sel_g = (rest & ~mixed if any_mixed else rest) if n_sel else None
+            sel = hit
+            if any_mixed:
+                sel = sel & ~mixed
+            if splits:
+                sel = sel & ~spl
             # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
             # glossy term weighted against the glossy segment that reaches its disc, and kept apart)
             c = self._baked_radiance(mi, dr, si, bsdf, sel, ctx_d, ATTRIBUTE)
-            if any_glossy:
+            if n_sel:
                 c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
                 c += c_d
                 L += c_g
-                if any_mixed:
-                    L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
             else:
-                c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, hit, ctx, one)
+                c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one)
+            if any_mixed:
+                L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
+            if splits:
+                c += self._pr_baked(mi, dr, si, bsdf, spl, pr, ATTRIBUTE)
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, spl, ctx, one, pr=pr)
+                c += c_d
+                L += c_g
             L += c
             if any_glossy:
                 # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
                 # the sky's light sample would cost a third of the frame for no less noise (issue 20)
                 nee = not lobes_all_narrow(mi, scene)
-                L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, g & ~mixed if any_mixed else g, ctx_g,
-                                     ATTRIBUTE, any_mixed, nee)
+                if n_sel:
+                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, sel_g, ctx_g, ATTRIBUTE, any_mixed,
+                                         nee, splits=splits)
                 if any_mixed:
                     L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed,
-                                         True)
+                                         True, splits=splits)
+                if splits:  # the glossy part (all lobes sampled, the diffuse part's value taken out)
+                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, spl, ctx, ATTRIBUTE, any_mixed,
+                                         True, pr=pr, splits=splits)
             return L, valid, (self._aovs(mi, dr, si, bsdf, hit, c) if self.want_aovs else [])
 
-        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee):
+        def _pr_baked(self, mi, dr, si, bsdf, m, pr, attribute):
+            """The bake through a split principled BSDF's diffuse part: ``f_d(wi, n) pi (E_s / pi)``."""
+            f = _pr_diffuse(mi, dr, si, bsdf, _normal_dir(mi, dr, si), pr, m)
+            irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
+            return dr.select(m, f * (math.pi * irr), 0.0)
+
+        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee, pr=None,
+                        splits=()):
             """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights (``nee``;
             else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
             or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
-            them."""
+            them. With ``pr`` (a split principled BSDF, :func:`_pr_params`) the glossy part ``f - f_d``: sampled from
+            the whole BSDF (its ``sample`` ignores type masks) with the weight ``(f - f_d) / p``."""
             ctx, ctx_d, _ = _contexts(mi)
             one = mi.Spectrum(1.0)
             if nee:
-                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one)
+                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one, pr=pr)
             bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
+            if pr is not None:
+                fd = _pr_diffuse(mi, dr, si, bsdf, bs.wo, pr, g & (bs.pdf > 0))
+                beta = dr.select(bs.pdf > 0, beta - fd / dr.maximum(bs.pdf, 1e-30), 0.0)
             g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
             after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
             ray2 = si.spawn_ray(si.to_world(bs.wo))
@@ -282,8 +317,13 @@ def _make_class(mi):
             L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
             bsdf2 = si2.bsdf(ray2)
             c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
-            if any_mixed:  # a reflected principled surface: its diffuse albedo under the bake
-                m2 = hit2 & ~_lobes_selectable(mi, dr, si2, bsdf2, hit2)
+            m2 = hit2
+            if splits:  # a reflected split principled surface: its diffuse part under the bake
+                pr2 = _pr_params(mi, dr, bsdf2, splits, m2)
+                c2 = dr.select(pr2["ok"], self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute), c2)
+                m2 = m2 & ~pr2["ok"]
+            if any_mixed:  # another BSDF whose lobes cannot be selected apart: its albedo under the bake
+                m2 = m2 & ~_lobes_selectable(mi, dr, si2, bsdf2, m2)
                 irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
                 c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
             c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
@@ -355,13 +395,16 @@ def _make_class(mi):
                 L += dr.select(esc, beta * lt.env.eval(si_e, esc) * w, 0.0)
             return L
 
-        def _delta_lights(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, split=None, disc_mis=True):
+        def _delta_lights(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, split=None, disc_mis=True,
+                          pr=None):
             """Every delta light by one deterministic shadow ray: ``beta f(wo, d_k) E_k V(d_k)`` summed over ``k``. The
             sun's term takes the weight ``p_l^2 / (p_l^2 + p_b^2)`` against BSDF samples that reach its disc
             (``disc_mis``; no such sample follows where it is off). With ``split = (ctx_d, ctx_g)`` (baked lighting,
             which samples only the glossy lobes) the sum is returned in two parts, the diffuse lobes' and the
             glossy lobes' (only those weighted): a glossy lobe narrower than the pixel's shadow detail aliases,
-            so the sharp sun highlight is kept apart from the noise-free part."""
+            so the sharp sun highlight is kept apart from the noise-free part. With ``pr`` (a split principled BSDF) the
+            two parts are ``f_d`` (:func:`_pr_diffuse`) and ``f - f_d``, the latter weighted with the whole BSDF's pdf
+            (it is what the glossy segment samples)."""
             p_l = self.inv_disc_omega
             out = mi.Spectrum(0.0)
             out_g = mi.Spectrum(0.0)
@@ -369,6 +412,13 @@ def _make_class(mi):
                 ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
                 ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
                 wo = si.to_local(ds.d)
+                if pr is not None:
+                    f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
+                    f_d = _pr_diffuse(mi, dr, si, bsdf, wo, pr, ok)
+                    w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
+                    out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
+                    out += dr.select(ok, beta * f_d * ew, 0.0)
+                    continue
                 if not (disc_mis and any(e is s for s in lt.suns)):
                     f = bsdf.eval(ctx, si, wo, ok)
                 elif split is None:
@@ -379,11 +429,12 @@ def _make_class(mi):
                     out_g += dr.select(ok, beta * f_g * (p_l * p_l / (p_l * p_l + dr.square(p_g))) * ew, 0.0)
                     f = bsdf.eval(split[0], si, wo, ok)
                 out += dr.select(ok, beta * f * ew, 0.0)
-            return out if split is None else (out, out_g)
+            return out if (split is None and pr is None) else (out, out_g)
 
-        def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta):
+        def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, pr=None):
             """One multiple-importance-sampled sample of the smooth lights (sky, area lights): an emitter ``j`` out
-            of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``."""
+            of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``
+            (``pr``: a split principled BSDF's glossy part, ``f - f_d``)."""
             if lt.n_s == 0:
                 return mi.Spectrum(0.0)
             u_sel = sampler.next_1d(active)
@@ -395,6 +446,8 @@ def _make_class(mi):
             ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
             ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
             f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+            if pr is not None:
+                f = f - _pr_diffuse(mi, dr, si, bsdf, si.to_local(ds.d), pr, ok)
             p_e = ds.pdf / lt.n_s
             w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
             return dr.select(ok, beta * f * ew * (w * lt.n_s), 0.0)
@@ -511,10 +564,106 @@ def lobes_all_narrow(mi, scene) -> bool:
 def has_unselectable_lobes(mi, scene) -> bool:
     """Whether a glossy BSDF of ``scene`` ignores ``BSDFContext`` type masks in ``eval`` (probed at a few
     directions; baked lighting then traces its lanes with all lobes)."""
+    return bool(_unselectable(mi, _glossy_bsdfs(mi, scene)))
+
+
+#: the principled parameters :func:`_pr_diffuse` reads (uniform values only; a texture leaves the BSDF unsplit)
+_PR_KEYS = ("metallic", "roughness", "spec_trans", "sheen", "sheen_tint", "flatness")
+
+
+def _unselectable(mi, bsdfs) -> list:
+    """Those of ``bsdfs`` whose ``eval`` ignores ``BSDFContext`` type masks (probed at a few directions)."""
     import drjit as dr
 
     si = _probe(mi, dr, [(0.0, 0.0, 1.0), (0.3, 0.1, 0.9), (-0.5, 0.4, 0.6), (0.7, -0.2, 0.3)])
-    return any(not bool(dr.all(_lobes_selectable(mi, dr, si, b, mi.Bool(True)))) for b in _glossy_bsdfs(mi, scene))
+    return [b for b in bsdfs if not bool(dr.all(_lobes_selectable(mi, dr, si, b, mi.Bool(True))))]
+
+
+def principled_splits(mi, bsdfs) -> list:
+    """``[(bsdf, params)]`` for those of ``bsdfs`` (or of a scene's glossy BSDFs) that are Mitsuba's ``principled``
+    (or a ``twosided`` one) with uniform ``metallic``, ``roughness``, ``sheen``, ``sheen_tint`` (any ``base_color``),
+    no transmission and no flatness: their diffuse part is evaluated by :func:`_pr_diffuse`, so baked lighting applies
+    to them (read at trace time; ``params``: floats and ``twosided``)."""
+    if isinstance(bsdfs, mi.Scene):
+        bsdfs = _glossy_bsdfs(mi, bsdfs)
+    out = []
+    for b in bsdfs:
+        desc = str(b)
+        two = desc.startswith("TwoSided")
+        if "Principled BSDF" not in desc or desc.count("Principled BSDF") != (2 if two else 1):
+            continue
+        p = mi.traverse(b)
+        pre = "brdf_0." if two else ""
+        vals = {}
+        for k in _PR_KEYS:
+            key = f"{pre}{k}.value"
+            if key not in p:
+                break
+            try:
+                vals[k] = float(np.array(p[key], dtype=np.float64).reshape(-1)[0]) if np.size(p[key]) == 1 else None
+            except (TypeError, ValueError):
+                vals[k] = None
+            if vals[k] is None:
+                break
+        else:
+            if two and any(k.startswith("brdf_1.") for k in p.keys()):
+                continue  # a twosided with another BSDF on its back
+            if vals["spec_trans"] == 0.0 and vals["flatness"] == 0.0:
+                out.append((b, dict(vals, twosided=two)))
+    return out
+
+
+def _pr_params(mi, dr, bsdf, splits, m):
+    """Per lane (``m``): the parameters of the split principled BSDF the lane's ``bsdf`` pointer is (``ok``), else
+    ``ok`` false."""
+    ok = mi.Bool(False)
+    out = {k: mi.Float(0.0) for k in _PR_KEYS}
+    two = mi.Bool(False)
+    for b, vals in splits:
+        is_b = m & (bsdf == mi.BSDFPtr(b))
+        ok |= is_b
+        for k in _PR_KEYS:
+            out[k] = dr.select(is_b, vals[k], out[k])
+        two = dr.select(is_b, bool(vals["twosided"]), two)
+    out["ok"] = ok
+    out["twosided"] = two
+    return out
+
+
+def _schlick_weight(dr, c):
+    x = dr.clip(1.0 - c, 0.0, 1.0)
+    return dr.square(dr.square(x)) * x
+
+
+def _pr_diffuse(mi, dr, si, bsdf, wo, pr, m):
+    """The diffuse part of Mitsuba's ``principled`` (times the cosine, as ``eval``): Burley's diffuse with retro-
+    reflection and the sheen lobe, from its documented model (Burley 2012/2015, as Mitsuba's ``principled``)::
+
+        f_d = (1 - metallic) (1 - spec_trans) |cos_o| base / pi (f_diff + f_retro)
+              + sheen (1 - metallic) F_D c_sheen |cos_o|
+        f_diff = (1 - F_i / 2)(1 - F_o / 2),  f_retro = R_r (F_o + F_i + F_o F_i (R_r - 1)),  R_r = 2 roughness cos_d^2
+
+    ``F_x = (1 - |cos_x|)^5`` (Schlick weights), ``cos_d`` the cosine between the half vector and ``wo``, ``F_D`` its
+    Schlick weight, ``c_sheen = lerp(1, base / lum(base), sheen_tint)``. Zero unless ``wi`` and ``wo`` are on one
+    side (the front one unless the BSDF is ``twosided``). ``eval - f_d`` is the specular and clearcoat part."""
+    wi = si.wi
+    ci, co = wi.z, wo.z
+    ok = m & (ci * co > 0) & (pr["twosided"] | (ci > 0))
+    aci, aco = dr.abs(ci), dr.abs(co)
+    wh = dr.normalize(wi + wo)
+    cos_d = dr.dot(wh, wo)
+    fi, fo = _schlick_weight(dr, aci), _schlick_weight(dr, aco)
+    f_diff = (1.0 - 0.5 * fi) * (1.0 - 0.5 * fo)
+    rr = 2.0 * pr["roughness"] * dr.square(cos_d)
+    f_retro = rr * (fo + fi + fo * fi * (rr - 1.0))
+    base = mi.Color3f(bsdf.eval_diffuse_reflectance(si, ok))
+    brdf = (1.0 - pr["metallic"]) * (1.0 - pr["spec_trans"])
+    val = base * (brdf * aco * (1.0 / math.pi) * (f_diff + f_retro))
+    lum = 0.212671 * base[0] + 0.715160 * base[1] + 0.072169 * base[2]
+    tint = dr.select(lum > 0.0, base / dr.maximum(lum, 1e-30), mi.Color3f(1.0))
+    c_sheen = dr.lerp(mi.Color3f(1.0), tint, pr["sheen_tint"])
+    val += c_sheen * (pr["sheen"] * (1.0 - pr["metallic"]) * _schlick_weight(dr, dr.abs(cos_d)) * aco)
+    return dr.select(ok, mi.Spectrum(val), 0.0)
 
 
 def _smooth_flags(mi, flags):

@@ -1,0 +1,110 @@
+"""Baked lighting on Mitsuba's ``principled`` (issue 31 item 2): its diffuse part evaluated by our own model
+(:func:`bslam.render.integrator._pr_diffuse`), so its lanes take the bake instead of the whole path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bslam import geometry as geo
+from bslam.camera import Camera
+
+BASE = [0.6, 0.3, 0.1]
+
+
+def _dirs(rng, n):
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2])
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("twosided", [True, False])
+def test_diffuse_part_is_principled_without_its_specular(mi, twosided):
+    """At ``specular = 0`` (eta 1: no Fresnel reflection) and no metal or coat, principled is its diffuse, retro-
+    reflection and sheen lobes alone: ours equals Mitsuba's eval to float precision, front and back; with the
+    specular, metal and coat lobes the rest ``f - f_d`` is never negative."""
+    import drjit as dr
+
+    from bslam.render import integrator as bi
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    wi, wo = _dirs(rng, n), _dirs(rng, n)
+    back = rng.random(n) < 0.3
+    wi[back, 2] *= -1
+    wo[back, 2] *= -1
+    wo[rng.random(n) < 0.1, 2] *= -1  # some transmission-side directions: no diffuse there
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(*(wi[:, k] for k in range(3)))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    si.n = mi.Normal3f(0.0, 0.0, 1.0)
+    W = mi.Vector3f(*(wo[:, k] for k in range(3)))
+    cases = [({"metallic": 0.0, "roughness": 0.3, "specular": 0.0}, True),
+             ({"metallic": 0.0, "roughness": 0.9, "specular": 0.0, "sheen": 0.6, "sheen_tint": 0.4}, True),
+             ({"metallic": 0.5, "roughness": 0.2, "specular": 0.5}, False),
+             ({"metallic": 0.2, "roughness": 0.5, "specular": 0.5, "sheen": 0.3, "clearcoat": 0.5,
+               "clearcoat_gloss": 0.7}, False)]
+    for params, exact in cases:
+        d = {"type": "principled", "base_color": {"type": "rgb", "value": BASE}, "sheen_tint": 0.0, **params}
+        b = mi.load_dict({"type": "twosided", "bsdf": d} if twosided else d)
+        splits = bi.principled_splits(mi, [b])
+        assert len(splits) == 1 and splits[0][1]["twosided"] == twosided
+        ptr = mi.BSDFPtr(b)
+        pr = bi._pr_params(mi, dr, ptr, splits, mi.Bool(True))
+        fd = np.array(bi._pr_diffuse(mi, dr, si, ptr, W, pr, mi.Bool(True)))
+        f = np.array(b.eval(mi.BSDFContext(), si, W))
+        if exact:
+            assert np.abs(f - fd).max() < 1e-5 * max(f.max(), 1.0), params
+            assert fd.max() > 0.05
+        else:
+            assert (f - fd).min() > -1e-5 * f.max(), params
+            assert (f - fd).max() > 0.1  # the glossy part is there
+
+
+def test_principled_splits_only_what_it_can_evaluate(mi):
+    from bslam.render import integrator as bi
+
+    ok = mi.load_dict({"type": "principled", "roughness": 0.4, "base_color": {"type": "checkerboard"}})
+    glass = mi.load_dict({"type": "principled", "roughness": 0.4, "spec_trans": 0.5})
+    flat = mi.load_dict({"type": "principled", "roughness": 0.4, "flatness": 0.3})
+    rough_tex = mi.load_dict({"type": "principled", "roughness": {"type": "checkerboard"}})
+    plastic = mi.load_dict({"type": "roughplastic"})
+    got = [b for b, _ in bi.principled_splits(mi, [ok, glass, flat, rough_tex, plastic])]
+    assert len(got) == 1 and got[0] is ok
+
+
+def _floor_scene(mi, bsdf):
+    from tests.test_render_bake import _glossy_scene
+
+    return _glossy_scene(mi, 0, bsdf=bsdf)
+
+
+def test_principled_floor_takes_the_bake(mi, tmp_path, monkeypatch):
+    """Blender's default material (Principled, roughness 0.5, metallic 0, as the add-on exports it; and a metallic
+    0.5 one for the means): the baked frame agrees with the path-traced one (means to 3 %) and, at 4 spp, is far less
+    noisy on the floor: its diffuse part is the bake (before, principled lanes took the whole path: 0.0202 vs path's
+    0.0196 on the metallic one, as noisy as path tracing; the default one is 5x less noisy now)."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    bake = BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=256)
+    floor = (slice(28, 36), slice(0, 48))
+    for metallic in (0.5, 0.0):
+        bsdf = {"type": "twosided", "bsdf": {"type": "principled", "base_color": {"type": "rgb", "value": BASE},
+                                              "roughness": 0.5, "metallic": metallic}}
+        scene = _floor_scene(mi, bsdf)
+        ref = Renderer(scene, cam, spp=1024, max_depth=3).render(T, seed=3)
+        img = Renderer(scene, cam, spp=256, max_depth=3, lighting="baked", bake=bake).render(T, seed=4)
+        assert abs(img.mean() - ref.mean()) / ref.mean() < 0.03, (metallic, img.mean(), ref.mean())
+        assert abs(img[floor].mean() - ref[floor].mean()) / ref[floor].mean() < 0.03, metallic
+    win = (slice(30, 36), slice(2, 14))
+
+    def noise(**kw):
+        r = Renderer(scene, cam, spp=4, max_depth=3, **kw)
+        return float(np.std(r.render(T, seed=1)[win] - r.render(T, seed=2)[win]))
+    nb, npath = noise(lighting="baked", bake=bake), noise()
+    print(f"floor noise at 4 spp: baked {nb:.4f}, path {npath:.4f}")
+    assert nb < 0.4 * npath, (nb, npath)
