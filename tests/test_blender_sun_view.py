@@ -119,3 +119,23 @@ def test_render_scene_uses_the_exported_sun_angle_and_names_the_view(tmp_path, m
     assert any("'AgX'" in r.getMessage() for r in caplog.records)
     print("sun disc areas", areas)
     assert 3.0 < areas[6.0] / max(areas[3.0], 1) < 5.0, areas  # (6 / 3)^2 = 4
+
+
+def test_a_disc_sun_blurs_its_highlight_and_keeps_its_energy(tmp_path, mi):
+    """With a sun angle (``sun_radius_deg``) the shadow rays sample the sun's disc: the principled plane's sun
+    highlight spreads (lower peak, larger half-max area), the image's mean stays (the same irradiance)."""
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.scenes import load_scene
+    from tests.test_scenes_addon import addon_xml
+
+    h = load_scene(addon_xml(tmp_path))
+    out = {}
+    for r in (None, 4.0):
+        ren = Renderer(h, camera_for_scene(h), spp=64, max_depth=2, sun_radius_deg=r)
+        assert ren.integrator_desc.get("sun_disc", False) == (r is not None)
+        y = np.asarray(ren.render(h.xml_T_world_cam, seed=1), dtype=np.float64).mean(axis=2)
+        out[r] = (y.max(), int((y > 0.5 * y.max()).sum()), y.mean())
+    (p0, a0, m0), (p1, a1, m1) = out[None], out[4.0]
+    print("peak, half-max area, mean: delta sun", out[None], "4 deg disc", out[4.0])
+    assert p1 < 0.7 * p0 and a1 > 1.5 * a0, out
+    assert abs(m1 - m0) < 0.03 * m0, out

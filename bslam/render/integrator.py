@@ -44,6 +44,12 @@ alias), and a delta lobe sees only the disc. The shadow ray evaluates the lobe a
 lobe about as wide as the disc the sum approximates the integral over the disc (to the lobe's variation
 across 1 deg).
 
+With ``sun_disc = true`` (set by :func:`integrator_dict` when a ``sun_radius_deg`` is given, e.g. a Blender sun
+lamp's Angle) the shadow ray's direction is drawn uniformly in the disc instead (density ``1 / Omega = p_l``,
+weight ``E``): the estimator those MIS weights assume, unbiased for a disc sun: soft shadows and highlights as wide
+as Cycles' (a roughness 0.2 highlight under a 2 deg sun: half-max area 432 px, Cycles 432; the centre ray gave
+337), at the cost of sampling noise in penumbrae and highlights (the ``delta`` AOV is then not noise-free there).
+
 Texture filtering: at the camera vertex the hit's texture-coordinate partials are computed from the ray
 differentials, scaled so that each sample's lookup covers ``texture_footprint_px`` pixels (default 1;
 0 = no partials, i.e. unfiltered lookups); :mod:`bslam.render.mipmap` textures use them.
@@ -56,8 +62,12 @@ AOV, which a denoiser leaves alone. A surface with glossy or delta lobes (wet as
 those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment
 that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
 surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface's own reflections are left
-out, as is a second segment through glass). A BSDF whose ``eval`` ignores the type masks (Mitsuba's
-``principled``, found per lane) takes the light sample and the segment with all its lobes instead of the bake.
+out, as is a second segment through glass). Mitsuba's ``principled`` ignores the type masks in ``eval`` and
+``sample``; its diffuse part ``f_d`` (Burley's diffuse, retro-reflection and sheen) is evaluated here
+(:func:`_pr_diffuse`, for uniform metallic, roughness and sheen; found per lane by BSDF pointer), so it takes the
+bake through ``f_d`` and, for ``f - f_d``, the light sample and one segment sampled from the whole BSDF with the
+weight ``(f - f_d) / p``. Any other BSDF whose ``eval`` ignores the masks (found per lane) takes the light sample
+and the segment with all its lobes instead of the bake.
 The reflected surface's texture is looked up with the lobe's footprint (a ray cone ``1 / sqrt(pi p)`` wide for a
 sample of density ``p``). The sun's glossy highlight at the camera vertex is kept
 out of the ``delta`` AOV: its lobe can be narrower than the shadows' detail. A scene without any glossy BSDF
@@ -96,12 +106,15 @@ LIGHTING = ("path", "baked")
 
 def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False,
                     lighting: str = "path", sun_radius_deg: float | None = None) -> dict:
-    """Plugin dict of ``bslam_path`` for ``mi.load_dict`` (``sun_radius_deg``: None = :data:`SUN_RADIUS_DEG`)."""
+    """Plugin dict of ``bslam_path`` for ``mi.load_dict``. ``sun_radius_deg``: None = the delta sun, its disc of
+    :data:`SUN_RADIUS_DEG` seen by rays only; a number: the sun is a disc of that radius everywhere (``sun_disc``:
+    its shadow rays sample the disc, soft shadows and highlights, as Blender's sun Angle)."""
     d = {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
     if lighting != "path":  # the path default keeps the dict (and settings hashes) as before the option existed
         d["lighting"] = str(lighting)
     if sun_radius_deg is not None:  # (likewise)
         d["sun_radius_deg"] = float(sun_radius_deg)
+        d["sun_disc"] = True
     return d
 
 
@@ -134,6 +147,7 @@ def _make_class(mi):
             if self.lighting not in LIGHTING:
                 raise ValueError(f"{PLUGIN}: lighting must be one of {LIGHTING}, got {self.lighting!r}")
             self.cos_disc = math.cos(math.radians(r))
+            self.sun_disc = bool(props.get("sun_disc", False))
             self.inv_disc_omega = 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
             # the bake's estimator (bslam.render.bake): a white Lambertian stands in for the camera vertex's BSDF, so
             # the radiance minus its delta part is the smooth irradiance / pi of any surface (glossy ones too)
@@ -409,9 +423,18 @@ def _make_class(mi):
             out = mi.Spectrum(0.0)
             out_g = mi.Spectrum(0.0)
             for e in lt.delta:
-                ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
-                ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-                wo = si.to_local(ds.d)
+                if self.sun_disc and any(e is s for s in lt.suns):
+                    # a disc sun: a direction uniform in the disc (density 1 / Omega = p_l, radiance E / Omega: the
+                    # weight is E), the estimator the MIS weights below already assume
+                    ds, ew = e.sample_direction(si, mi.Point2f(0.5), active)
+                    d = mi.Frame3f(ds.d).to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active),
+                                                                                 self.cos_disc))
+                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray(d), active)
+                    wo = si.to_local(d)
+                else:
+                    ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
+                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+                    wo = si.to_local(ds.d)
                 if pr is not None:
                     f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
                     f_d = _pr_diffuse(mi, dr, si, bsdf, wo, pr, ok)
