@@ -24,6 +24,9 @@ Prints one table (all figures measured in this one run, at 640x480 unless noted)
   and sharpness beside the diffuse rows above, for ``bslam_path`` (16 spp; 4 spp + denoise) and Mitsuba's ``path``
   (which has no sun disc: not in the sky, not in reflections by delta lobes; the puddles' glossy lobe it lights
   with the delta sun as bslam_path does);
+* the Blender test scene against Cycles (``--only blender``, when a Python with bpy and the mitsuba-blender add-on
+  are found, else skipped with a note; :func:`blender_rows`): MAD and highlight area with the add-on's errors
+  corrected and as written, CPU-s per frame against Cycles at depth 3 and 6, baked against path on principled;
 * dataset outputs (``--only dataset`` runs just these): a frame through a radial-tangential and an
   equidistant fisheye lens (per-ray table in the time-sampled kernel) vs. the plain pinhole frame, and the whole
   per-frame pipeline (``render_sequence``) with a stereo rig, with depth + normals + flow, and with both, vs. the
@@ -449,15 +452,179 @@ def lighting_rows(width: int, height: int, quick: bool, worlds=None, noise_table
     return rows, notes
 
 
+def _blender_cycles_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("blender_cycles", os.path.join(os.path.dirname(__file__),
+                                                                                "blender_cycles.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _principled_street(world: str = "city_straight") -> str:
+    """The shipped world with Blender's default material on every surface (as the add-on exports a street whose
+    materials are Blender's default Principled BSDF: roughness 0.5, metallic 0, specular 0.5, the texture as base
+    colour), written to a temporary XML; returns its path."""
+    from bslam.scenes import SHIPPED_DIR
+
+    src = SHIPPED_DIR / world / f"{world}.xml"
+    t = src.read_text()
+    t = t.replace('<bsdf type="diffuse">', '<bsdf type="principled"><float name="roughness" value="0.5"/>')
+    t = t.replace('name="reflectance"', 'name="base_color"')
+    t = t.replace('"../_textures/', f'"{SHIPPED_DIR}/_textures/').replace('"meshes/', f'"{src.parent}/meshes/')
+    out = os.path.join(tempfile.mkdtemp(prefix="bslam_bench_principled_"), f"{world}_principled.xml")
+    with open(out, "w") as f:
+        f.write(t)
+    return out
+
+
+def principled_street_rows(width: int, height: int, quick: bool, notes: list) -> list:
+    """Baked against path lighting on a principled street (:func:`_principled_street`), depth 3, the middle frame of
+    the world's trajectory: RMSE against a 256-spp path reference (8-bit grey) and CPU-s per warm frame."""
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.render.denoise import DenoiseSettings
+    from bslam.scenes import load_scene
+
+    os.environ.setdefault("BSLAM_BAKE_CACHE", tempfile.mkdtemp(prefix="bslam_bench_bake_"))
+    world = load_scene("city_straight")
+    h = load_scene(_principled_street("city_straight"), up_axis="z")
+    tr = world.default_trajectory(25.0)
+    T = tr.T_world_cam[len(tr) // 2]
+    cam = camera_for_scene(world, width, height)
+    pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
+
+    def u8(rad):
+        return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
+
+    spp_ref = 64 if quick else 256
+    ref = u8(Renderer(h, cam, spp=spp_ref, max_depth=3).render(T, seed=12345))
+    rows, base = [], None
+    low = DenoiseSettings(n_levels=0)
+    for label, kw in (("path d3, 16 spp", dict(spp=16)),
+                      ("path d3, 16 spp + low-pass", dict(spp=16, denoise=low)),
+                      ("baked d3, 16 spp", dict(spp=16, lighting="baked")),
+                      ("baked d3, 4 spp", dict(spp=4, lighting="baked")),
+                      ("baked d3, 4 spp + low-pass (--denoise)", dict(spp=4, lighting="baked", denoise=True))):
+        with Timer() as tm:
+            r = Renderer(h, cam, max_depth=3, **kw)
+        r.render(T, seed=100)
+        with Timer() as t:
+            for k in range(3):
+                img = r.render(T, seed=k + 1)
+        cpu = t.cpu / 3
+        base = base or cpu
+        rmse = float(np.sqrt(np.mean((u8(img) - ref) ** 2)))
+        b = r.bake_info
+        bake = "" if b is None else ("bake cache hit" if b["cache_hit"] else
+                                     f"bake {tm.wall:.0f} s wall, {b['n_faces']} faces (once per scene)")
+        rows.append((f"principled street: {label}", f"RMSE vs {spp_ref}-spp path {rmse:.2f} grey",
+                     f"CPU {cpu:.3f} s/frame", f"x{base / cpu:.2f} vs path 16 spp", bake))
+        print(_fmt_row(rows[-1], (56, 28, 20, 20, 40)), flush=True)
+    notes.append("principled street: city_straight with Blender's default Principled BSDF (roughness 0.5, metallic "
+                 "0, its textures as base colour) on every surface, middle frame, load average "
+                 f"{os.getloadavg()[0]:.1f}")
+    return rows
+
+
+def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
+    """``--only blender`` (issue 31): the Blender test scene (``benchmarks/blender_scene.py``: sun lamp, Principled
+    plane roughness 0.2 metallic 0.5, textured Principled box), exported by the mitsuba-blender add-on, against
+    Cycles: the 8-bit frames' MAD and the sun highlight's half-max area with the add-on's errors corrected and as
+    written (depth 3, Cycles Max Bounces 1); CPU-s per frame of both at 16 spp, depth 3 and 6; then baked against
+    path lighting on the principled scene (RMSE against a 256-spp path reference, CPU-s per warm frame). First the
+    principled street (:func:`principled_street_rows`, no Blender needed); the Cycles rows are skipped with a note
+    where no Python with bpy (or no add-on) is found (:mod:`blender_cycles`)."""
+    bc = _blender_cycles_module()
+    ok, why = bc.available()
+    rows = principled_street_rows(width, height, quick, notes)
+    if not ok:
+        notes.append(f"Cycles comparison skipped: {why}")
+        print(f"Cycles comparison skipped: {why}", flush=True)
+        return rows
+    import logging
+
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.render.sequence import sun_radius_for_angle
+    from bslam.scenes import load_scene
+    from bslam.trajectory import read_trajectory
+
+    logging.getLogger("bslam").setLevel(logging.ERROR)  # the add-on fix lines, once per load
+    samples = 64 if quick else 256
+    tmp = tempfile.mkdtemp(prefix="bslam_bench_blender_")
+    os.environ.setdefault("BSLAM_BAKE_CACHE", os.path.join(tmp, "bake"))
+    d3 = os.path.join(tmp, "d3")
+    rec = bc.make_scene(d3, (width, height), samples, max_bounces=1)
+    cy = bc.cycles_frames(d3)
+    a_cy = bc.highlight_area(cy["linear"])
+    notes.append(f"Cycles {samples} samples (no denoiser, no adaptive sampling), view transform "
+                 f"{rec['cycles']['view_transform']}; bslam {samples} spp, its sun a 2 deg disc as the lamp's Angle")
+    for fixes in (True, False):
+        b = bc.bslam_frames(d3, spp=samples, max_depth=3, addon_fixes=fixes)
+        m = bc.mad(b["rgb8"], cy["rgb8"])
+        a = bc.highlight_area(b["linear"])
+        label = "add-on errors corrected" if fixes else "XML as written (--as-written)"
+        rows.append((f"Cycles vs bslam, {label}", f"MAD {m:.2f}/255", f"highlight {a} px vs Cycles {a_cy} px "
+                     f"({100 * (a / a_cy - 1):+.0f} %)",
+                     "target met (MAD <= 3, area within 20 %)" if m <= 3 and abs(a / a_cy - 1) <= 0.2 else
+                     "target NOT met"))
+        print(_fmt_row(rows[-1], (50, 14, 40, 40)), flush=True)
+    # ---- speed at 16 spp, depth 3 and 6 (Cycles Max Bounces = depth - 2), CPU-s per frame
+    tr = read_trajectory(os.path.join(d3, "camera.json"))
+    T = tr.T_world_cam[0]
+    radius = sun_radius_for_angle(tr.meta["blender_sun"]["angle_deg"])
+    h = load_scene(os.path.join(d3, "scene.xml"))
+    cam = camera_for_scene(h)
+    for depth in (3, 6):
+        cyc = bc.make_scene(os.path.join(tmp, f"speed{depth}"), (width, height), 16, max_bounces=depth - 2,
+                            export=False)["cycles"]
+        r = Renderer(h, cam, spp=16, max_depth=depth, sun_radius_deg=radius)
+        r.render(T, seed=0)
+        with Timer() as t:
+            for k in range(3):
+                r.render(T, seed=k + 1)
+        cpu = t.cpu / 3
+        rows.append((f"speed depth {depth}, 16 spp", f"Cycles CPU {cyc['cpu_s']:.2f} s", f"bslam CPU {cpu:.2f} s",
+                     f"x{cyc['cpu_s'] / cpu:.2f} faster"))
+        print(_fmt_row(rows[-1], (50, 20, 20, 16)), flush=True)
+    # ---- principled: baked against path lighting, depth 3
+    pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
+
+    def u8(rad):
+        return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
+
+    ref = u8(Renderer(h, cam, spp=256, max_depth=3, sun_radius_deg=radius).render(T, seed=12345))
+    base = None
+    for label, kw in (("path d3, 16 spp", dict(spp=16)), ("baked d3, 16 spp", dict(spp=16, lighting="baked")),
+                      ("baked d3, 4 spp", dict(spp=4, lighting="baked"))):
+        r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, **kw)
+        r.render(T, seed=100)
+        with Timer() as t:
+            for k in range(3):
+                img = r.render(T, seed=k + 1)
+        cpu = t.cpu / 3
+        base = base or cpu
+        rmse = float(np.sqrt(np.mean((u8(img) - ref) ** 2)))
+        bake = "" if r.bake_info is None else (f"bake {r.bake_info['bake_s']:.1f} s, {r.bake_info['n_faces']} "
+                                               f"faces (once per scene)")
+        rows.append((f"principled scene: {label}", f"RMSE vs 256-spp path {rmse:.2f} grey",
+                     f"CPU {cpu:.3f} s/frame", f"x{base / cpu:.2f} vs path", bake))
+        print(_fmt_row(rows[-1], (50, 28, 20, 14, 30)), flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="default world only, spp 1/4, fewer frames")
     p.add_argument("--keep-cache", action="store_true", help="use the normal drjit kernel cache (first frame "
                                                             "then measures a disk-cache load, not a compile)")
     p.add_argument("--worlds", nargs="+", help="worlds to time (default all shipped)")
-    p.add_argument("--only", choices=("dataset", "glossy", "lighting"),
+    p.add_argument("--only", choices=("dataset", "glossy", "lighting", "blender"),
                    help="run only these rows (dataset: lens, stereo, depth/flow; glossy: the wet-road world; "
-                        "lighting: path vs baked lighting per world, and the VO-grade noise table)")
+                        "lighting: path vs baked lighting per world, and the VO-grade noise table; blender: the "
+                        "Blender test scene against Cycles, needs a Python with bpy, see benchmarks/blender_cycles.py)")
     p.add_argument("--no-noise-table", action="store_true", help="--only lighting: the per-world rows only")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
@@ -475,6 +642,9 @@ def main(argv=None) -> int:
             os.environ["DRJIT_CACHE_DIR"] = tempfile.mkdtemp(prefix="bslam_bench_drjit_")
         rows, notes = lighting_rows(args.size[0], args.size[1], args.quick, args.worlds,
                                     noise_table=not args.no_noise_table)
+    elif args.only == "blender":
+        notes = []
+        rows = blender_rows(args.size[0], args.size[1], args.quick, notes)
     elif args.only == "glossy":
         notes = []
         rows = glossy_rows(args.size[0], args.size[1], args.quick, notes)
