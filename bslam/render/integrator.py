@@ -258,6 +258,8 @@ def _make_class(mi):
             g = hit & ~_smooth_flags(mi, bsdf.flags()) if any_glossy else None
             pr = _pr_params(mi, dr, bsdf, splits, g) if splits else None
             spl = g & pr["ok"] if splits else None  # split principled lanes: baked like the selectable ones
+            if splits:  # the base colour (a texture lookup) once for the four evaluations of f_d below
+                pr["base"] = mi.Color3f(bsdf.eval_diffuse_reflectance(si, spl))
             rest = g & ~spl if splits else g
             mixed = rest & ~_lobes_selectable(mi, dr, si, bsdf, rest) if any_mixed else None
             sel_g = (rest & ~mixed if any_mixed else rest) if n_sel else None
@@ -269,19 +271,27 @@ def _make_class(mi):
             # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
             # glossy term weighted against the glossy segment that reaches its disc, and kept apart)
             c = self._baked_radiance(mi, dr, si, bsdf, sel, ctx_d, ATTRIBUTE)
-            if n_sel:
-                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
+            if splits:
+                c += self._pr_baked(mi, dr, si, bsdf, spl, pr, ATTRIBUTE)
+            if splits and not n_sel:
+                # one shadow ray per delta light for the diffuse and the split principled lanes together (the diffuse
+                # lanes' whole value is their diffuse part)
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel | spl, ctx, one, pr=pr)
                 c += c_d
                 L += c_g
             else:
-                c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one)
+                if n_sel:
+                    c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
+                    c += c_d
+                    L += c_g
+                else:
+                    c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one)
+                if splits:
+                    c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, spl, ctx, one, pr=pr)
+                    c += c_d
+                    L += c_g
             if any_mixed:
                 L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
-            if splits:
-                c += self._pr_baked(mi, dr, si, bsdf, spl, pr, ATTRIBUTE)
-                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, spl, ctx, one, pr=pr)
-                c += c_d
-                L += c_g
             L += c
             if any_glossy:
                 # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
@@ -330,12 +340,14 @@ def _make_class(mi):
                 self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
             L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
             bsdf2 = si2.bsdf(ray2)
-            c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
             m2 = hit2
             if splits:  # a reflected split principled surface: its diffuse part under the bake
                 pr2 = _pr_params(mi, dr, bsdf2, splits, m2)
-                c2 = dr.select(pr2["ok"], self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute), c2)
+                c2 = self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute)
                 m2 = m2 & ~pr2["ok"]
+                c2 += self._baked_radiance(mi, dr, si2, bsdf2, m2, ctx_d, attribute)
+            else:
+                c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
             if any_mixed:  # another BSDF whose lobes cannot be selected apart: its albedo under the bake
                 m2 = m2 & ~_lobes_selectable(mi, dr, si2, bsdf2, m2)
                 irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
@@ -435,9 +447,9 @@ def _make_class(mi):
                     ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
                     ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
                     wo = si.to_local(ds.d)
-                if pr is not None:
+                if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
                     f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
-                    f_d = _pr_diffuse(mi, dr, si, bsdf, wo, pr, ok)
+                    f_d = dr.select(pr["ok"], _pr_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
                     w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
                     out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
                     out += dr.select(ok, beta * f_d * ew, 0.0)
@@ -679,7 +691,7 @@ def _pr_diffuse(mi, dr, si, bsdf, wo, pr, m):
     f_diff = (1.0 - 0.5 * fi) * (1.0 - 0.5 * fo)
     rr = 2.0 * pr["roughness"] * dr.square(cos_d)
     f_retro = rr * (fo + fi + fo * fi * (rr - 1.0))
-    base = mi.Color3f(bsdf.eval_diffuse_reflectance(si, ok))
+    base = pr["base"] if "base" in pr else mi.Color3f(bsdf.eval_diffuse_reflectance(si, ok))
     brdf = (1.0 - pr["metallic"]) * (1.0 - pr["spec_trans"])
     val = base * (brdf * aco * (1.0 / math.pi) * (f_diff + f_retro))
     lum = 0.212671 * base[0] + 0.715160 * base[1] + 0.072169 * base[2]
