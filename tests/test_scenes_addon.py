@@ -144,6 +144,7 @@ def test_load_corrects_and_logs_each_fix_and_the_switch_keeps_the_xml(tmp_path, 
     assert sum("max_depth 1 -> 3" in m for m in msgs) == 1
     assert any("written by the mitsuba-blender add-on" in m for m in msgs)
     assert p.read_text().count('value="0.040000"') == 1  # the file itself is never changed
+    assert h.info()["mitsuba_blender_addon"]["applied"] and len(h.info()["mitsuba_blender_addon"]["fixes"]) == 3
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
         raw = load_scene(p, addon_fixes=False)

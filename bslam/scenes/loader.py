@@ -446,6 +446,9 @@ class SceneHandle:
                                                   "elevation_deg": self.sun.elevation_deg},
             "xml_camera": None if self.xml_camera is None else self.xml_camera.to_dict(),
             "texture_filter": self.texture_filter,
+            "mitsuba_blender_addon": None if self.addon is None else {
+                "applied": self.addon["applied"], "fixes": [f.message() for f in self.addon["fixes"]],
+                "notes": list(self.addon["notes"])},
         }
         if self.has_default_trajectory:
             tr = self.default_trajectory()
