@@ -237,8 +237,9 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     base = copy.deepcopy(base)
     _merge(base, over, file)
     name = data.get("name", Path(file).stem if file != "<dict>" else "study")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigError(f"{file}: name: must be a non-empty name without '/', got {name!r}")
+    if (not isinstance(name, str) or not name.strip() or name in (".", "..") or any(c in name for c in "/\\\0")):
+        raise ConfigError(f"{file}: name: must be a non-empty name without '/', '\\', and not '.' or '..' (the "
+                          f"default output is studies/<name>), got {name!r}")
     output = data.get("output", f"studies/{name}")
     if not isinstance(output, str) or not output:
         raise ConfigError(f"{file}: output: must be a folder path, got {output!r}")

@@ -126,6 +126,11 @@ class Executor:
             ready[:0] = again
         return records
 
+    def start(self) -> None:
+        """Start the backend now (connect to the cluster, start the processes); :meth:`run` does it too. Raises
+        what keeps it from starting, so a caller can check that before it changes anything."""
+        self._start()
+
     # ---- backend hooks
     def _start(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -17,18 +17,29 @@ runs the planner knows which variants share a render or a VO. The tasks, in two 
 
 Rerunning a study redoes nothing (every stage is found in the store); an interrupted study resumes (the
 store's entries are finished or resume, frames per frame).
+
+The folder is claimed and locked as a run folder is (:func:`bslam.experiment.runfolder.claim_study_folder`):
+a study runs only into a new or empty folder or one of its own (marker ``.bslam_study.json``), and a second
+study into the same folder stops at once naming the PID that holds it.
+
+``force`` (``bslam study --force STAGE``) destroys nothing before the work that replaces it can start: once
+the executor is up, the forced entries move to ``store/.replaced/<stage>/<hash>`` (one rename each); when the
+study ends - finished, failed or (at the next start) killed - each such entry is dropped if its new entry
+finished, and moved back otherwise (the run folders then read the old stage's outputs again).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from bslam.errors import ConfigError
+from bslam.experiment.runfolder import claim_study_folder
 from bslam.experiment.runner import plan_stages
-from bslam.experiment.stages import STAGES, StageStore
+from bslam.experiment.stages import STAGES, StageBook, StageStore
 from bslam.fsutil import atomic_write_json
 from bslam.study.config import StudyConfig, load_study, study_from_dict
 from bslam.study.executors import Executor, Task, make_executor
@@ -150,17 +161,56 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
     return tasks
 
 
+REPLACED = ".replaced"  #: store/.replaced/<stage>/<hash>: an entry --force replaces, until its new one finished
+
+
 def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
-    """Remove the store entries and run-folder manifests of the forced stages, so they run again (once)."""
+    """Set the store entries of the forced stages aside (one rename each, see the module doc) and remove the
+    run folders' manifests of those stages, so they run again (once)."""
     for stage in force:
         for v in st.variants:
             h = hashes[v.run_id][stage]
             if h != "none":
-                e = store.entry(stage, h)
-                if e.is_dir():
+                e, aside = store.entry(stage, h), store.root / REPLACED / stage / h
+                if e.is_dir() and not aside.exists():  # an entry set aside before and not settled stays the old one
+                    aside.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(e, aside)
+                elif e.is_dir():
                     shutil.rmtree(e)
             rd = Path(v.data["output"])
             (rd / "stages" / f"{stage}.json").unlink(missing_ok=True)
+
+
+def _settle(st: StudyConfig, store: StageStore, hashes: dict) -> list[str]:
+    """Drop each set-aside entry whose new entry finished; move back the others (a forced stage that did not
+    finish: failed, or killed in an earlier run) and give the run folders their outputs again. Returns the
+    entries moved back (``stage/hash``)."""
+    root = store.root / REPLACED
+    back = []
+    if not root.is_dir():
+        return back
+    for stage_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        for aside in sorted(p for p in stage_dir.iterdir() if p.is_dir()):
+            stage, h = stage_dir.name, aside.name
+            if store.has(stage, h):
+                shutil.rmtree(aside)
+                continue
+            e = store.entry(stage, h)
+            if e.is_dir():
+                shutil.rmtree(e)
+            e.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(aside, e)
+            back.append(f"{stage}/{h[:12]}")
+            for v in st.variants:  # run folders whose forced stage did not finish read the old outputs again
+                if hashes.get(v.run_id, {}).get(stage) == h:
+                    rd = Path(v.data["output"])
+                    if rd.is_dir() and not StageBook(rd).is_done(stage, h):
+                        store.fetch(stage, h, rd)
+        if not any(stage_dir.iterdir()):
+            stage_dir.rmdir()
+    if not any(root.iterdir()):
+        root.rmdir()
+    return back
 
 
 def run_study(study, *, executor: str | Executor = "local", address: str | None = None, workers: int | None = None,
@@ -181,27 +231,36 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
 
     Every variant is validated before anything runs (:func:`bslam.study.load_study`).
     """
-    from bslam.study.results import write_results
-
     t0 = time.perf_counter()
     st = _absolute(_as_study(study))
     bad = sorted(set(force) - set(STAGES))
     if bad:
         raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+    with claim_study_folder(st.out_dir, st.name):
+        return _run_claimed(st, t0, executor, address, workers, force, verbose, dashboard, threads)
+
+
+def _run_claimed(st: StudyConfig, t0: float, executor, address, workers, force, verbose, dashboard,
+                 threads) -> StudyResult:
+    from bslam.study.results import write_results
+
     out = st.out_dir
     store = StageStore(out / "store")
     hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
-    out.mkdir(parents=True, exist_ok=True)
-    _force(st, store, hashes, force)
+
+    def say(msg):
+        if verbose:
+            print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    back = _settle(st, store, hashes)  # what a study killed during a --force left set aside
+    if back:
+        say(f"restored {len(back)} store entr{'y' if len(back) == 1 else 'ies'} an interrupted --force had set "
+            f"aside: {', '.join(back)}")
     ex = executor if isinstance(executor, Executor) else make_executor(
         executor, workers=workers, address=address, max_retries=st.resources["max_retries"], dashboard=dashboard,
         threads=threads, warmup=warm_worker)
     if ex.warmup is None:  # an executor given without a warm-up of its own gets the study's
         ex.warmup = warm_worker
-
-    def say(msg):
-        if verbose:
-            print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
     def done(rec):
         r = rec.result or {}
@@ -209,18 +268,23 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
                 else ", ".join(f"{k}={v}" for k, v in (r.get("stages") or {}).items() if v != "skipped"))
         say(f"{rec.key}: done in {rec.wall_s:.1f} s ({what})" + (f", try {rec.tries}" if rec.tries > 1 else ""))
 
-    say(f"study {st.name!r}: {len(st.variants)} run(s) ({len(st.variants) // len(st.seeds)} variant(s) x "
-        f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s)"
-        + (f" of {ex.threads} thread(s)" if getattr(ex, "threads", None) else "") + f" -> {out}")
     records = {}
-    t_tasks = time.perf_counter()
     try:
+        ex.start()  # the executor is up (a Ray cluster connected, the pool's processes started) before --force
+        say(f"study {st.name!r}: {len(st.variants)} run(s) ({len(st.variants) // len(st.seeds)} variant(s) x "
+            f"{len(st.seeds)} seed(s)) on {ex.name} with {ex.workers} worker(s)"
+            + (f" of {ex.threads} thread(s)" if getattr(ex, "threads", None) else "") + f" -> {out}")
+        _force(st, store, hashes, force)
+        t_tasks = time.perf_counter()
         for rnd in (1, 2):
             tasks = plan_tasks(st, store, hashes, rnd)
             if tasks:
                 records.update(ex.run(tasks, on_done=done))
     finally:
         ex.close()
+        back = _settle(st, store, hashes)
+        if back:
+            say(f"--force: the study stopped before {', '.join(back)} finished again; the old entries are back")
     t_tasks = time.perf_counter() - t_tasks
     tasks = {k: {"kind": r.kind, "tries": r.tries, "wall_s": round(r.wall_s, 3), "result": r.result}
              for k, r in records.items()}
