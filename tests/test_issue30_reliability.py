@@ -3,6 +3,8 @@ orphans, no silently wrong data, no tracebacks. One section per class of fault."
 
 import copy
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -143,3 +145,257 @@ def test_force_killed_midway_is_settled_at_the_next_start(tmp_path):
     res = run_study(d, executor=InProcess(), verbose=False)
     assert res.cache["stages_ran"] == 0  # the old entries came back: nothing lost, nothing redone
     assert res.csv.read_text() == first.csv.read_text()
+
+
+# ============================================================================= orphans
+
+def _children_of(pid: int) -> list[int]:
+    """PIDs whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _wait_gone(pids, timeout_s=15.0) -> list[int]:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.2)
+    return [p for p in pids if _alive(p)]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_kill_9_of_bslam_view_web_takes_the_rerun_server_with_it(tmp_path):
+    import signal
+    import socket
+    import time
+
+    import rerun as rr
+
+    rrd = tmp_path / "orphan_test.rrd"
+    rec = rr.RecordingStream("bslam_test", recording_id="orphan")
+    rec.save(str(rrd))
+    rec.log("world/p", rr.Points3D([[0.0, 0.0, 0.0]]))
+    rec.flush()
+    rec.disconnect()
+    proc = subprocess.Popen([sys.executable, "-m", "bslam", "view", str(rrd), "--web"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    server = []
+    try:
+        deadline = time.monotonic() + 60
+        port = None
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if "web viewer port" in line:
+                port = int(line.split("web viewer port ")[1].split(",")[0])
+            if line.startswith("open: "):
+                break
+        server = [p for p in _children_of(proc.pid)]
+        assert port and server, "the server did not start"
+        os.kill(proc.pid, signal.SIGKILL)  # no handler runs: only the kernel can stop the server now
+        proc.wait(10)
+        left = _wait_gone(server)
+        for p in left:
+            os.kill(p, signal.SIGKILL)
+        assert not left, f"the rerun server outlived bslam view: {left}"
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", port))  # and its port is free again
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_kill_9_of_bslam_study_leaves_no_worker_or_resource_tracker(tmp_path):
+    import signal
+    import time
+
+    from bslam.experiment.config import to_toml
+
+    (tmp_path / "s.toml").write_text(to_toml(_study(tmp_path)))
+    proc = subprocess.Popen([sys.executable, "-m", "bslam", "study", str(tmp_path / "s.toml"), "--workers", "2",
+                             "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        kids = []
+        while time.monotonic() < deadline and proc.poll() is None:
+            kids = _children_of(proc.pid)
+            if len(kids) >= 3:  # the resource tracker and the two workers
+                break
+            time.sleep(0.05)
+        assert len(kids) >= 3, f"the study's processes did not start (children {kids})"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        left = _wait_gone(kids)
+        for p in left:
+            os.kill(p, signal.SIGKILL)
+        assert not left, f"processes outlived the killed study: {left}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+# ============================================================================= half exports
+
+def _tiny_sequence(root: Path, n: int = 4):
+    import numpy as np
+
+    from bslam.camera import Camera
+    from bslam.sequence import Sequence, write_frame_png, write_sequence_header
+    from bslam.trajectory import straight
+
+    write_sequence_header(root, Camera(32, 24, 24.0, 24.0, 16.0, 12.0), straight(n_frames=n, fps=10.0, speed_mps=1.0),
+                          {"test": "issue30"})
+    rng = np.random.default_rng(3)
+    for k in range(n):
+        write_frame_png(root / "frames" / f"{k:06d}.png", rng.integers(0, 256, (24, 32), dtype=np.uint8))
+    return Sequence.open(root)
+
+
+@pytest.mark.parametrize("fmt", ["tum-mono", "euroc", "kitti"])
+def test_an_export_that_meets_a_corrupt_frame_writes_nothing(tmp_path, capsys, fmt):
+    from bslam.cli import main
+
+    seq = _tiny_sequence(tmp_path / "seq", n=6)
+    p = seq.frame_path(4)  # the good frames 0..3 come first
+    p.write_bytes(p.read_bytes()[:40])
+    rc = main(["export", str(seq.root), "--format", fmt, "--out", str(tmp_path / "out")])
+    assert rc == 2 and "000004.png" in capsys.readouterr().err
+    written = [q for q in (tmp_path / "out").rglob("*") if q.is_file()] if (tmp_path / "out").exists() else []
+    assert written == [], f"a half dataset was left: {written}"
+
+
+# ============================================================================= hangs and unbounded memory
+
+def test_every_typed_size_is_checked_against_its_limit_before_work(tmp_path, capsys, monkeypatch):
+    import time
+
+    from bslam.cli import main
+    from bslam.study.config import study_from_dict
+    from bslam.trajectory import Trajectory, straight, write_tum
+
+    t0 = time.perf_counter()
+    big = {"gnss": {"sigma_h_m": [0.1 * (i + 1) for i in range(1000)], "sigma_v_m": [0.1 * (i + 1) for i in range(1000)]}}
+    with pytest.raises(ConfigError, match=r"1,000,000 runs of a study.*limit of 10,000.*BSLAM_MAX_STUDY_RUNS"):
+        study_from_dict(_study(tmp_path, axes=big))
+    with pytest.raises(ConfigError, match=r"trajectory.frames: 1,000,000,000 .*BSLAM_MAX_FRAMES"):
+        study_from_dict(_study(tmp_path, axes={"trajectory.frames": [1e9]}))
+
+    gt = tmp_path / "gt.tum"
+    write_tum(gt, straight(n_frames=250, fps=25.0, speed_mps=1.0))  # 10 s
+    assert main(["imu", str(gt), "--out", str(tmp_path / "imu.csv"), "--rate", "1e9"]) == 2
+    err = capsys.readouterr().err
+    assert "IMU at 1e+09 Hz over 9.96 s" in err and "BSLAM_MAX_IMU_SAMPLES" in err, err
+    tr = straight(n_frames=3, fps=1.0, speed_mps=1.0)
+    write_tum(gt, Trajectory(tr.t_s + [0.0, 1.0, 1e6], tr.T_world_cam))  # a gap of 10^6 s between two poses
+    assert main(["imu", str(gt), "--out", str(tmp_path / "imu.csv")]) == 2
+    assert "BSLAM_MAX_IMU_SAMPLES" in capsys.readouterr().err
+    assert main(["trajectory", "straight", "--frames", "1000000000", "--out", str(tmp_path / "t.tum")]) == 2
+    assert "BSLAM_MAX_FRAMES" in capsys.readouterr().err
+    assert not (tmp_path / "imu.csv").exists() and not (tmp_path / "t.tum").exists()
+    assert time.perf_counter() - t0 < 30  # refused at once, not after minutes of work
+
+    monkeypatch.setenv("BSLAM_MAX_FRAMES", "2000")  # the variable lifts (here: lowers) the limit
+    assert main(["trajectory", "straight", "--frames", "2001", "--out", str(tmp_path / "t.tum")]) == 2
+    assert "limit of 2,000" in capsys.readouterr().err
+    assert main(["trajectory", "straight", "--frames", "2000", "--out", str(tmp_path / "t.tum")]) == 0
+
+    for argv in (["demo", "--frames", "0"], ["study", "x.toml", "--workers", "0"], ["paper", "reproduce", "x", "--out",
+                 "y", "--fps", "0"], ["view", "x", "--port", "70000"], ["imu", "x", "--out", "y", "--rate", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2, argv
+        err = capsys.readouterr().err
+        assert "must be" in err or "a TCP port is 1..65535" in err, (argv, err)
+    with pytest.raises(BslamError, match="workers must be an integer >= 1"):
+        from bslam.study.executors import LocalExecutor
+
+        LocalExecutor(workers=0)
+
+
+# ============================================================================= wrong data without a warning
+
+def test_export_refuses_an_imu_on_another_clock_with_the_numbers(tmp_path, capsys):
+    import numpy as np
+
+    from bslam.cli import main
+    from bslam.imu import ImuData, write_imu_csv
+
+    seq = _tiny_sequence(tmp_path / "seq")  # frames at 0 .. 0.3 s
+    t = 1000.0 + np.arange(50) / 200.0
+    write_imu_csv(tmp_path / "imu.csv", ImuData(t, np.zeros((50, 3)), np.tile([0, 0, 9.81], (50, 1)),
+                                                meta={"rate_hz": 200.0, "gravity_mps2": 9.81}))
+    for fmt in ("euroc", "mcap"):
+        rc = main(["export", str(seq.root), "--format", fmt, "--out", str(tmp_path / fmt), "--imu",
+                   str(tmp_path / "imu.csv")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "t = 1000 .. 1000.25 s" in err and "frames t = 0 .. 0.3 s" in err, (fmt, err)
+        assert not (tmp_path / fmt).exists() or not any((tmp_path / fmt).rglob("*.*"))
+
+
+def test_a_study_axis_the_base_does_not_use_is_refused(tmp_path):
+    # synthetic VO on a generated trajectory loads no scene: an axis over worlds (one of them unknown) would label
+    # one and the same run with two worlds
+    d = _study(tmp_path, axes={"scene.name": ["no_such_world", "city_straight"]})
+    with pytest.raises(ConfigError, match=r"axes.scene.name: changes no stage's inputs.*vo.backend = 'synthetic'"):
+        run_study(d, executor=InProcess(), verbose=False)
+    assert not (tmp_path / "study").exists()
+
+
+# ============================================================================= tracebacks and vague messages
+
+def test_bad_input_gives_one_line_not_a_traceback(tmp_path, capsys, monkeypatch):
+    from bslam.cli import main
+
+    seq = _tiny_sequence(tmp_path / "seq")
+    # a backend setting it cannot run without
+    assert main(["vo", str(seq.root), "--backend", "file", "--out", str(tmp_path / "vo.tum")]) == 2
+    assert "needs the setting(s) ['path']" in capsys.readouterr().err
+    # a stamp offset beyond what the format holds
+    for fmt, hint in (("euroc", "int64"), ("mcap", "int32 seconds")):
+        assert main(["export", str(seq.root), "--format", fmt, "--out", str(tmp_path / fmt),
+                     "--t0-ns", str(10**19)]) == 2
+        err = capsys.readouterr().err
+        assert hint in err and "--t0-ns <=" in err, err
+    # a port another program holds, in one line
+    import socket
+
+    import rerun as rr
+
+    rrd = tmp_path / "r.rrd"
+    rec = rr.RecordingStream("bslam_test", recording_id="ports")
+    rec.save(str(rrd))
+    rec.log("p", rr.Points3D([[0.0, 0.0, 0.0]]))
+    rec.flush()
+    rec.disconnect()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        taken = s.getsockname()[1]
+        assert main(["view", str(rrd), "--web", "--port", str(taken)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"port {taken} on 127.0.0.1 is in use" in err, err
+    # any file is not a recording
+    (tmp_path / "notes.rrd").write_text("hello")
+    assert main(["view", str(tmp_path / "notes.rrd"), "--web"]) == 2
+    assert "is not a Rerun recording" in capsys.readouterr().err

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 from bslam.cli import main
-from bslam.errors import ConfigError, FileFormatError
+from bslam.errors import BslamError, ConfigError, FileFormatError
 from bslam.fusion import FusionCase, FusionInputs, run_case
 from bslam.fusion.paper_files import (
     first_rows_norm_rmse,
     parse_paper_file_name,
     read_paper_file,
     reproduce_paper_file,
+    reproduce_paper_files,
 )
 from bslam.geometry import make_pose
 from bslam.trajectory import Trajectory, read_tum, write_tum
@@ -340,3 +341,15 @@ def test_experiment_fusion_params_take_the_paper_conventions():
         res = run_case(c, inputs)
         np.testing.assert_allclose(res.positions_world[0], [1.0, 2.0, 0.0])
         assert all(log.frame[0] >= 1 for log in res.updates.values())
+
+
+def test_a_stray_file_among_good_ones_stops_before_anything_is_written(authors_dir, tmp_path):
+    d, _, made = authors_dir
+    folder = tmp_path / "files"
+    folder.mkdir()
+    for key in ("gps", "dso"):
+        (folder / made[key]["name"]).write_bytes((d / made[key]["name"]).read_bytes())
+    (folder / "zz_notes.txt").write_text("my notes, not an authors' file\n")  # sorted after the good ones
+    with pytest.raises(BslamError, match="zz_notes"):
+        reproduce_paper_files(folder, tmp_path / "out", plots=False)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

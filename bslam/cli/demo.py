@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bslam.cli._args import non_negative_int, positive_int
+
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the demo experiment (two city corners, built-in VO, the paper's cases and "
@@ -12,11 +14,11 @@ def register(sub) -> None:
                                    "sweep the GPS period, check consistency against Monte Carlo bounds, and write "
                                    "plots and a Rerun recording. The experiment is bslam/experiment/demo.toml.")
     p.add_argument("--out", default=None, help="run folder (default: runs/demo)")
-    p.add_argument("--frames", type=int, default=None, help="number of frames (default 300 = 12 s)")
-    p.add_argument("--monte-carlo-runs", type=int, default=None, help="Monte Carlo runs per case (default 50)")
-    p.add_argument("--width", type=int, default=None, help="image width [px] (default 424)")
-    p.add_argument("--height", type=int, default=None, help="image height [px] (default 320)")
-    p.add_argument("--spp", type=int, default=None, help="samples per pixel (default 4, denoised)")
+    p.add_argument("--frames", type=positive_int, default=None, help="number of frames (default 300 = 12 s)")
+    p.add_argument("--monte-carlo-runs", type=non_negative_int, default=None, help="Monte Carlo runs per case (default 50)")
+    p.add_argument("--width", type=positive_int, default=None, help="image width [px] (default 424)")
+    p.add_argument("--height", type=positive_int, default=None, help="image height [px] (default 320)")
+    p.add_argument("--spp", type=positive_int, default=None, help="samples per pixel (default 4, denoised)")
     p.add_argument("--force", nargs="+", default=(), metavar="STAGE", help="redo these stages")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_demo)

@@ -15,7 +15,7 @@ def register(sub) -> None:
     p.add_argument("--t0-ns", type=int, default=0, help="euroc, rosbag2, mcap: nanoseconds added to every stamp (default 0)")
     p.add_argument("--kitti-name", default="00", help="kitti: sequence name (default 00)")
     p.add_argument("--imu", default=None, metavar="CSV",
-                   help="rosbag2/mcap: IMU CSV (default: the run folder's imu/imu.csv when present)")
+                   help="euroc, kitti, rosbag2, mcap: IMU CSV (default: the run folder's imu/imu.csv when present)")
     p.add_argument("--gnss", default=None, metavar="CSV",
                    help="rosbag2/mcap: GNSS CSV (default: the run folder's gnss/fixes.csv when present)")
     p.set_defaults(func=_run)
@@ -23,6 +23,7 @@ def register(sub) -> None:
 
 def _run(args) -> int:
     from bslam.dso.export import export_sequence
+    from bslam.errors import InputError
 
     opts = {}
     if args.fmt == "tum-mono":
@@ -30,11 +31,20 @@ def _run(args) -> int:
         if args.no_photometric:
             opts["photometric"] = False
     elif args.fmt == "euroc":
-        opts["t0_ns"] = args.t0_ns
+        opts.update(t0_ns=args.t0_ns, imu=args.imu)
     elif args.fmt == "kitti":
-        opts["name"] = args.kitti_name
+        opts.update(name=args.kitti_name, imu=args.imu)
     elif args.fmt in ("rosbag2", "mcap"):
         opts.update(t0_ns=args.t0_ns, imu=args.imu, gnss=args.gnss)
+    given = {"--imu": args.imu, "--gnss": args.gnss, "--zip": args.zip or None, "--no-photometric":
+             args.no_photometric or None, "--t0-ns": args.t0_ns or None,
+             "--kitti-name": None if args.kitti_name == "00" else args.kitti_name}
+    takes = {"euroc": {"--imu", "--t0-ns"}, "kitti": {"--imu", "--kitti-name"}, "tum-mono": {"--zip", "--no-photometric"},
+             "rosbag2": {"--imu", "--gnss", "--t0-ns"}, "mcap": {"--imu", "--gnss", "--t0-ns"}}[args.fmt]
+    ignored = sorted(k for k, v in given.items() if v is not None and k not in takes)
+    if ignored:  # an option the format does not use is refused, not silently dropped
+        raise InputError(f"--format {args.fmt} does not use {', '.join(ignored)} (it takes "
+                         f"{', '.join(sorted(takes))})")
     paths = export_sequence(args.seq_dir, args.fmt, args.out, **opts)
     for k, v in paths.items():
         print(f"{k}: {v}")

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from bslam.cli._args import positive_float
+
 
 def register(sub) -> None:
     p = sub.add_parser("imu", help="simulate IMU samples from a ground-truth TUM trajectory (CSV)")
     p.add_argument("gt", metavar="GT.tum", help="ground-truth trajectory (TUM or Blender camera JSON); body = camera")
     p.add_argument("--out", required=True, help="output CSV (t, gyro xyz [rad/s], accel xyz [m/s^2], true biases)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same samples)")
-    p.add_argument("--rate", type=float, default=200.0, help="sample rate [Hz] (default 200)")
+    p.add_argument("--rate", type=positive_float, default=200.0, help="sample rate [Hz] (default 200)")
     p.add_argument("--ideal", action="store_true", help="no errors (noise-free samples)")
     e = p.add_argument_group("errors (defaults: EuRoC's ADIS16448)")
     e.add_argument("--gyro-noise", type=float, default=None, help="gyro white noise density [rad/s/sqrt(Hz)]")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bslam.cli._args import positive_float
+
 _SHOWN = [("label", "file"), ("max_diff_m", "max_diff_m"), ("rmse_x_m", "rmse_x"), ("rmse_y_m", "rmse_y"),
           ("rmse_z_m", "rmse_z"), ("stored_x", "stored_x"), ("stored_y", "stored_y"), ("stored_z", "stored_z"),
           ("joseph_rmse_x_m", "joseph_x"), ("joseph_rmse_y_m", "joseph_y"), ("joseph_rmse_z_m", "joseph_z")]
@@ -21,7 +23,7 @@ def register(sub) -> None:
                     "Exit status 1 if any file differs from its stored estimate by more than 1e-5 m.")
     r.add_argument("path", metavar="FILE_OR_DIR", help="one authors' .txt file or a folder of them")
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    r.add_argument("--fps", type=float, default=None, help="frame rate of the files (default 25)")
+    r.add_argument("--fps", type=positive_float, default=None, help="frame rate of the files (default 25)")
     r.add_argument("--no-plots", action="store_true", help="skip the per-file figures")
     r.set_defaults(func=_reproduce)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from bslam.cli._args import positive_float, positive_int
 from bslam.errors import ConfigError, InputError
 
 
@@ -20,8 +21,8 @@ def register(sub) -> None:
     p.add_argument("--trajectory", help="TUM file (t tx ty tz qx qy qz qw, camera-to-world, CV axes) or a Blender "
                                         "camera JSON export (scripts/blender_export_camera.py); default: the "
                                         "world's default trajectory, else the XML's own camera (still, --frames N)")
-    p.add_argument("--fps", type=float, default=25.0, help="frame rate of the default trajectory (default 25)")
-    p.add_argument("--frames", type=int, help="render only the first N frames")
+    p.add_argument("--fps", type=positive_float, default=25.0, help="frame rate of the default trajectory (default 25)")
+    p.add_argument("--frames", type=positive_int, help="render only the first N frames")
     p.add_argument("--out", help="sequence folder (default renders/<scene>)")
     p.add_argument("--overwrite", action="store_true", help="replace a folder rendered with other settings")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

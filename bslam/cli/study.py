@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bslam.cli._args import positive_int
+
 
 def register(sub) -> None:
     from bslam.experiment.stages import STAGES
@@ -18,9 +20,9 @@ def register(sub) -> None:
                         "instance that listens on 127.0.0.1 only")
     p.add_argument("--ray-dashboard", action="store_true",
                    help="start the local Ray instance with its dashboard (on 127.0.0.1; off by default)")
-    p.add_argument("--workers", type=int, default=None, help="local processes / CPUs of a local Ray instance "
+    p.add_argument("--workers", type=positive_int, default=None, help="local processes / CPUs of a local Ray instance "
                                                               "(default: this machine's CPUs)")
-    p.add_argument("--threads", type=int, default=None, help="threads of each local process (default: this "
+    p.add_argument("--threads", type=positive_int, default=None, help="threads of each local process (default: this "
                                                               "machine's CPUs // workers)")
     p.add_argument("--force", nargs="+", default=(), metavar="STAGE", choices=STAGES,
                    help=f"redo these stages once for every variant ({' '.join(STAGES)})")

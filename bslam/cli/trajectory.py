@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from bslam.cli._args import positive_float, positive_int
 from bslam.errors import InputError
 
 
@@ -12,15 +13,15 @@ def register(sub) -> None:
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
 
     def common(q):
-        q.add_argument("--speed", type=float, default=1.6667, help="speed [m/s] (default 1.6667 = 6.7 cm/frame at 25 fps)")
-        q.add_argument("--fps", type=float, default=25.0, help="frame rate [1/s] (default 25)")
+        q.add_argument("--speed", type=positive_float, default=1.6667, help="speed [m/s] (default 1.6667 = 6.7 cm/frame at 25 fps)")
+        q.add_argument("--fps", type=positive_float, default=25.0, help="frame rate [1/s] (default 25)")
         q.add_argument("--height", type=float, default=1.5, help="camera height [m]")
         q.add_argument("--pitch", type=float, default=0.0, help="camera pitch [deg], positive up")
         q.add_argument("--out", required=True, help="output TUM file")
 
     s = kinds.add_parser("straight", help="straight line at constant velocity")
     s.add_argument("--length", type=float, default=None, help="length [m]")
-    s.add_argument("--frames", type=int, default=None, help="number of frames (instead of --length)")
+    s.add_argument("--frames", type=positive_int, default=None, help="number of frames (instead of --length)")
     s.add_argument("--heading", type=float, default=0.0, help="direction of travel [deg] from +X")
     s.add_argument("--start", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"))
     s.add_argument("--camera-yaw", type=float, default=0.0, help="camera yaw relative to travel [deg]")
@@ -32,7 +33,7 @@ def register(sub) -> None:
                     help="JSON list of [x, y] corners, e.g. '[[0,0],[40,0],[40,30],[0,30]]'")
     lp.add_argument("--corner-radius", type=float, default=3.0, help="corner radius [m]")
     lp.add_argument("--laps", type=float, default=1.0)
-    lp.add_argument("--frames", type=int, default=None)
+    lp.add_argument("--frames", type=positive_int, default=None)
     lp.add_argument("--locked", action="store_true", help="keep the camera heading fixed (no rotation)")
     lp.add_argument("--locked-heading", type=float, default=None, help="heading [deg] when --locked")
     common(lp)

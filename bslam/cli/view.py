@@ -5,6 +5,8 @@ from __future__ import annotations
 import signal
 import time
 
+from bslam.cli._args import port
+
 
 def register(sub) -> None:
     p = sub.add_parser("view", help="open a run's recording (run.rrd) in the Rerun viewer",
@@ -12,8 +14,8 @@ def register(sub) -> None:
                                    "Rerun's web viewer bound to 127.0.0.1 only and print the URL.")
     p.add_argument("run_dir", help="run folder (or an .rrd file)")
     p.add_argument("--web", action="store_true", help="serve to the web viewer instead of opening a window")
-    p.add_argument("--port", type=int, default=0, help="web viewer HTTP port (default: a free port)")
-    p.add_argument("--grpc-port", type=int, default=0, help="gRPC port the viewer reads from (default: a free port)")
+    p.add_argument("--port", type=port, default=0, help="web viewer HTTP port (default: a free port)")
+    p.add_argument("--grpc-port", type=port, default=0, help="gRPC port the viewer reads from (default: a free port)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1; anything else exposes the run to the network)")
     p.set_defaults(func=_view)

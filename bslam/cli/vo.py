@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 
+from bslam.cli._args import positive_float
 from bslam.errors import InputError
 
 
@@ -24,7 +25,7 @@ def register(sub) -> None:
     p.add_argument("--dso-bin", help="upstream: path of dso_dataset (else $BSLAM_DSO_BIN, else PATH)")
     p.add_argument("--preset", type=int, help="upstream: DSO preset 0..3")
     p.add_argument("--mode", type=int, help="upstream: DSO mode (default 0 with photometric calibration, else 1)")
-    p.add_argument("--timeout", type=float, help="upstream: time limit [s]")
+    p.add_argument("--timeout", type=positive_float, help="upstream: time limit [s]")
     p.add_argument("--interpolate", action="store_true",
                    help="upstream: fill frames between reported keyframes (flagged INTERPOLATED)")
     p.add_argument("--force", action="store_true", help="run again even if --out holds a result of the same run")

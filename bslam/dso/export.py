@@ -40,7 +40,7 @@ import numpy as np
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.datasets import open_sequence
-from bslam.errors import FileFormatError, InputError
+from bslam.errors import FileFormatError, InputError, OutputError
 from bslam.fsutil import atomic_output, atomic_write_bytes, atomic_write_text, check_output_dir, os_errors
 from bslam.sequence import Sequence, read_png, write_frame_png, write_times
 from bslam.trajectory import Trajectory, write_tum
@@ -588,5 +588,74 @@ def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
     if unknown:
         raise InputError(f"export format {fmt!r} takes options {sorted(allowed)}, got unknown {sorted(unknown)}")
     check_output_dir(out_dir, "export folder")  # before any work
-    with os_errors(out_dir):
-        return fn(seq, out_dir, **options)
+    options = dict(options)
+    _check_t0_ns(seq, fmt, options.get("t0_ns", 0))
+    if "imu" in allowed:  # one clock: the IMU (and GNSS) must overlap the frames' times
+        options.update(_sidecars_on_the_frames_clock(seq, fmt, options))
+    check_frames(seq)  # the whole sequence before the first file is written: no half dataset
+    import sqlite3
+
+    try:
+        with os_errors(out_dir):
+            return fn(seq, out_dir, **options)
+    except sqlite3.Error as e:  # a bag's storage (rosbag2): disk full, read-only, ... while writing
+        raise OutputError(f"cannot write the ROS 2 bag in {out_dir}: {e} (nothing was moved into place)") from None
+
+
+#: largest stamp a format can hold [ns]: EuRoC's and a bag's int64 nanoseconds, a ROS header's int32 seconds
+_MAX_STAMP_NS = {"euroc": 2**63 - 1, "rosbag2": (2**31 - 1) * 10**9 + 999_999_999,
+                 "mcap": (2**31 - 1) * 10**9 + 999_999_999}
+
+
+def _check_t0_ns(seq: Sequence, fmt: str, t0_ns) -> None:
+    """``t0_ns`` an integer that keeps every stamp of ``fmt`` in its range (before anything is written)."""
+    if fmt not in _MAX_STAMP_NS:
+        return
+    if isinstance(t0_ns, bool) or not isinstance(t0_ns, (int, np.integer)):
+        raise InputError(f"t0_ns must be an integer number of nanoseconds, got {t0_ns!r}")
+    t = np.asarray(seq.t_s, dtype=np.float64)
+    hi = int(t0_ns) + int(round(float(t.max()) * 1e9)) if len(t) else int(t0_ns)
+    lim = _MAX_STAMP_NS[fmt]
+    if hi > lim:
+        what = "a ROS header's int32 seconds" if fmt != "euroc" else "EuRoC's int64 nanoseconds"
+        raise InputError(f"t0_ns = {int(t0_ns)}: the last frame's stamp would be {hi} ns, beyond {what} (at most "
+                         f"{lim} ns); pass --t0-ns <= {lim - (hi - int(t0_ns))}")
+
+
+def _sidecars_on_the_frames_clock(seq: Sequence, fmt: str, options: dict) -> dict:
+    """The IMU (and for rosbag2/mcap the GNSS) an export would write, loaded once (given, a CSV, or the run
+    folder's), refused with the numbers when its times do not overlap the frames' (:class:`InputError`)."""
+    if fmt in ("rosbag2", "mcap"):
+        from bslam.dso.export_ros import _load
+
+        imu, gnss = _load(options.get("imu"), options.get("gnss"), seq)
+        found = {"imu": imu, "gnss": gnss}
+    else:
+        found = {"imu": _load_imu(seq, options.get("imu"))}
+    t = np.asarray(seq.t_s, dtype=np.float64)
+    a, b = float(t.min()), float(t.max())
+    for what, data in found.items():
+        if data is None or not len(data):
+            continue
+        ts = np.asarray(data.t_s, dtype=np.float64)
+        lo, hi = float(ts.min()), float(ts.max())
+        if hi < a or lo > b:
+            given = options.get(what)
+            src = f" ({given})" if isinstance(given, (str, Path)) else ""
+            raise InputError(f"the {what.upper()}{src} covers t = {lo:.6g} .. {hi:.6g} s, the frames t = {a:.6g} .. "
+                             f"{b:.6g} s: no overlap, so they do not share one clock (an export writes them on one "
+                             f"timeline); shift the {what.upper()}'s times onto the frames' clock")
+    return {k: (v if v is not None else False) for k, v in found.items()}
+
+
+def check_frames(seq) -> None:
+    """Decode every frame of a sequence (and of its second camera) as ``bslam vo`` would, before anything is
+    written: a missing, truncated or corrupt PNG, or one of another size than ``camera.json``, raises
+    :class:`FileFormatError` naming the file."""
+    seq = _as_sequence(seq)
+    seqs = [seq] + ([seq.camera_sequence(1)] if getattr(seq, "T_cam0_cam1", None) is not None else [])
+    for s in seqs:
+        for k in range(len(s)):
+            if not s.frame_path(k).exists():
+                raise FileFormatError("frame missing (incomplete render)", s.frame_path(k))
+            s.load_frame(k, gray=False)

@@ -51,6 +51,16 @@ def backend_settings(runner) -> tuple[set[str], bool]:
     return names, var_kw
 
 
+def required_settings(runner) -> set[str]:
+    """The settings a runner cannot run without (its parameters after the sequence that have no default)."""
+    out = set()
+    for i, (name, prm) in enumerate(inspect.signature(runner).parameters.items()):
+        if (i > 0 and prm.default is inspect.Parameter.empty
+                and prm.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)):
+            out.add(name)
+    return out
+
+
 def _canon(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=str)
 
@@ -85,6 +95,10 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
     if unknown and not var_kw:
         raise ConfigError(f"VO backend {backend!r}: unknown setting(s) {sorted(unknown)}; "
                           f"accepted: {', '.join(sorted(names)) or 'none'}")
+    missing = sorted(required_settings(runner) - set(settings))
+    if missing:
+        raise ConfigError(f"VO backend {backend!r} needs the setting(s) {missing} (bslam vo: "
+                          + " ".join(f"--set {m}=..." for m in missing) + "; an experiment: [vo.settings])")
     fp = sequence_fingerprint(seq)
     run_info = {"backend": backend, "settings": json.loads(_canon(settings)), "sequence": str(seq.root),
                 "sequence_fingerprint": fp}

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bslam.errors import ConfigError
+from bslam.limits import limit
 
 __all__ = [
     "SceneConfig",
@@ -95,6 +96,10 @@ class TrajectoryConfig:
             err("file", "is required when source = 'file'")
         if self.frames < 0:
             err("frames", f"must be >= 0, got {self.frames}")
+        if self.frames > limit("frames") or self.start_frame > limit("frames"):
+            key = "frames" if self.frames > limit("frames") else "start_frame"
+            err(key, f"{getattr(self, key):,} is more than the limit of {limit('frames'):,} frames of a trajectory "
+                     f"(bslam.limits; set BSLAM_MAX_FRAMES to lift it if you mean it)")
         if self.start_frame < 0:
             err("start_frame", f"must be >= 0, got {self.start_frame}")
         if not (self.fps > 0 and math.isfinite(self.fps)):

@@ -503,7 +503,12 @@ def reproduce_paper_files(file_or_dir, out_dir, *, fps: float = PAPER_FPS, plots
     dup = sorted({s for s in names if names.count(s) > 1})
     if dup:
         raise InputError(f"{file_or_dir}: file names that map to the same output folder: {dup}")
-    rows = []
+    from bslam.fsutil import check_output_dir
+
+    check_output_dir(out_dir, "output folder")
+    # every file is read and reproduced before the first output is written: a stray or broken file among
+    # them stops the command with nothing written (not after the good ones)
+    plan = []
     for path, slug in zip(paths, names):
         folder = out_dir / slug
         raw_sha = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -517,18 +522,20 @@ def reproduce_paper_files(file_or_dir, out_dir, *, fps: float = PAPER_FPS, plots
         outputs = [folder / "estimate_paper.tum", folder / "estimate_joseph.tum"] + ([folder / "plot.png"] if plots else [])
         if (done and done.get("source_sha256") == raw_sha and (done.get("plot") or not plots)
                 and all(p.is_file() for p in outputs)):
-            row = {k: done[k] for k, _ in TABLE_COLUMNS}
-            tag = "(done before)"
+            plan.append((path, folder, {k: done[k] for k, _ in TABLE_COLUMNS}, None))
         else:
             rep = reproduce_paper_file(read_paper_file(path), fps)
+            plan.append((path, folder, rep.row(), rep))
+    rows = []
+    for path, folder, row, rep in plan:
+        if rep is not None:
             _write_one(rep, folder, plots)
-            row = rep.row()
-            tag = ""
         rows.append(row)
         if echo is not None:
             echo(f"{'ok  ' if row['ok'] else 'DIFF'} max |bslam - stored| {row['max_diff_m']:.1e} m  "
                  f"RMSE x/y/z {row['rmse_x_m']:.3f}/{row['rmse_y_m']:.3f}/{row['rmse_z_m']:.3f} m  "
-                 f"(stored {row['stored_x']:.3f}/{row['stored_y']:.3f}/{row['stored_z']:.3f})  {path.name} {tag}")
+                 f"(stored {row['stored_x']:.3f}/{row['stored_y']:.3f}/{row['stored_z']:.3f})  {path.name} "
+                 f"{'(done before)' if rep is None else ''}")
     atomic_write_text(out_dir / "paper_table.csv", table_csv(rows))
     atomic_write_text(out_dir / "paper_table.md", table_markdown(rows))
     return rows

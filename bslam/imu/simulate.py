@@ -21,6 +21,7 @@ from bslam.errors import InputError
 from bslam.imu.data import ImuData
 from bslam.imu.model import ImuConfig, apply_errors_arrays
 from bslam.imu.motion import Kinematics, trajectory_kinematics
+from bslam.limits import check_limit
 from bslam.trajectory import Trajectory
 
 __all__ = ["imu_times", "ideal_imu", "simulate_imu"]
@@ -30,7 +31,12 @@ def imu_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
     """Sample times ``t_start_s + k / rate_hz`` in ``[t_start_s, t_end_s]`` (``(M,)`` [s])."""
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise InputError(f"rate_hz must be positive, got {rate_hz!r}")
-    n = int(math.floor((t_end_s - t_start_s) * rate_hz + 1e-9)) + 1  # never past t_end_s by more than 1e-9 s
+    if not (math.isfinite(t_start_s) and math.isfinite(t_end_s)):
+        raise InputError(f"IMU: sample span [{t_start_s}, {t_end_s}] s is not finite")
+    n_f = math.floor((t_end_s - t_start_s) * rate_hz + 1e-9) + 1  # never past t_end_s by more than 1e-9 s
+    check_limit("imu_samples", n_f, f"IMU at {rate_hz:g} Hz over {t_end_s - t_start_s:.6g} s (the trajectory's "
+                                    f"first to last pose) would be")
+    n = int(n_f)
     if n < 2:
         raise InputError(f"IMU: [{t_start_s}, {t_end_s}] s is shorter than one sample period at {rate_hz} Hz")
     return t_start_s + np.arange(n) / rate_hz

@@ -44,6 +44,7 @@ from pathlib import Path
 
 from bslam.errors import ConfigError
 from bslam.experiment.config import ExperimentConfig, experiment_from_dict, read_toml
+from bslam.limits import check_limit
 
 __all__ = ["METRICS", "Axis", "StudyConfig", "Variant", "load_study", "study_from_dict"]
 
@@ -273,6 +274,10 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     keys = [k for a in axes for k in (a.keys or [a.key])]
     if len(set(keys)) != len(keys):
         raise ConfigError(f"{file}: axes: a key given twice in {keys}")
+    n_variants = (len(axes[0].values) if combine == "zip" and axes else math.prod(len(a.values) for a in axes))
+    check_limit("study_runs", n_variants * len(seeds),
+                f"{file}: axes ({' x '.join(str(len(a.values)) for a in axes) or 'none'}"
+                f"{', zip' if combine == 'zip' else ''}) x {len(seeds)} seed(s) would make", ConfigError)
     st = StudyConfig(name=name, output=output, base=base, base_dir=str(exp_dir), axes=axes, seeds=list(seeds),
                      combine=combine, metrics=list(metrics), render_chunk_frames=chunk, resources=res,
                      source_file=file)

@@ -67,9 +67,9 @@ class Executor:
     warmup = None  #: a module-level function each worker runs once when it starts (backends that start workers)
 
     def __init__(self, workers: int | None = None, max_retries: int = 3):
-        self.workers = int(workers or max(1, os.cpu_count() or 1))
-        if self.workers < 1:
-            raise BslamError(f"workers must be >= 1, got {workers}")
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise BslamError(f"workers must be an integer >= 1 (or None: this machine's CPUs), got {workers!r}")
+        self.workers = int(workers if workers is not None else max(1, os.cpu_count() or 1))
         self.max_retries = int(max_retries)
 
     def run(self, tasks: list[Task], on_done=None) -> dict[str, TaskRecord]:
@@ -155,9 +155,14 @@ def _call(fn, args, kwargs):
     return fn(*args, **kwargs)
 
 
-def _worker_init(threads: int, warmup=None) -> None:
-    """A local worker's start: its share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``),
-    then ``warmup()`` (best effort: a failing warm-up leaves the work to the first task, which reports it)."""
+def _worker_init(threads: int, warmup=None, parent_pid: int | None = None) -> None:
+    """A local worker's start: it dies with the process that started it (:func:`bslam.children.die_with_parent`:
+    a ``kill -9`` of ``bslam study`` leaves no worker behind, and so no resource tracker, which ends when its
+    last user does), takes its share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``),
+    then runs ``warmup()`` (best effort: a failing warm-up leaves the work to the first task, which reports it)."""
+    from bslam.children import die_with_parent
+
+    die_with_parent(parent_pid)
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if warmup is not None:
         try:
@@ -205,7 +210,7 @@ class LocalExecutor(Executor):
 
         if self.pool is None:
             self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                            initializer=_worker_init, initargs=(self.threads, self.warmup))
+                                            initializer=_worker_init, initargs=(self.threads, self.warmup, os.getpid()))
             # a spawned pool starts a process per submission while none is idle: start them all now (they
             # warm up while the first tasks are planned or wait on dependencies), not one by one later
             for _ in range(self.workers):
@@ -264,8 +269,10 @@ def start_local_ray(num_cpus: int, dashboard: bool = False, **init_kwargs):
     ray_constants.ENABLE_RAY_CLUSTER = False  # read when Ray picks the node address (ray imported earlier)
     if dashboard:
         init_kwargs.setdefault("dashboard_host", "127.0.0.1")
-    return ray.init(num_cpus=num_cpus, include_dashboard=bool(dashboard), _node_ip_address="127.0.0.1",
-                    configure_logging=False, log_to_driver=False, **init_kwargs)
+    # address="local": always a new instance. Without it Ray joins a cluster it finds (RAY_ADDRESS, or one a
+    # `ray start` on this machine registered) and then refuses num_cpus with a ValueError
+    return ray.init(address="local", num_cpus=num_cpus, include_dashboard=bool(dashboard),
+                    _node_ip_address="127.0.0.1", configure_logging=False, log_to_driver=False, **init_kwargs)
 
 
 class RayExecutor(Executor):
@@ -301,7 +308,13 @@ class RayExecutor(Executor):
                 start_local_ray(self.workers, dashboard=self.dashboard)
                 self._owns = True
             else:
-                ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+                try:
+                    ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+                except (ConnectionError, ValueError, RuntimeError, TimeoutError) as e:
+                    msg = " ".join(str(e).split())
+                    raise BslamError(f"cannot join the Ray cluster at --address {self.address}: "
+                                     f"{msg or type(e).__name__} (is it running? 'ray status' on its head node)"
+                                     ) from None
         if self.warmup is not None and self._warming is None:
             # one per CPU, spread over the nodes, not waited for (Ray reuses the warmed worker processes)
             n = max(1, int(ray.cluster_resources().get("CPU", 1)))

@@ -30,6 +30,7 @@ finished, and moved back otherwise (the run folders then read the old stage's ou
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -236,17 +237,39 @@ def run_study(study, *, executor: str | Executor = "local", address: str | None 
     bad = sorted(set(force) - set(STAGES))
     if bad:
         raise ConfigError(f"force: unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
+    check_axes_matter(st, hashes)
     with claim_study_folder(st.out_dir, st.name):
-        return _run_claimed(st, t0, executor, address, workers, force, verbose, dashboard, threads)
+        return _run_claimed(st, t0, executor, address, workers, force, verbose, dashboard, threads, hashes)
+
+
+def check_axes_matter(st: StudyConfig, hashes: dict) -> None:
+    """Refuse an axis that changes no stage's inputs: its variants would be the same runs labelled with values
+    none of them used (``scene.name`` over worlds, even unknown ones, on a base whose VO is synthetic and
+    whose trajectory is generated: no stage loads the scene). ``hashes``: :func:`plan_stages` per run id."""
+    for i, a in enumerate(st.axes):
+        if len(a.values) < 2:
+            continue
+        groups: dict = {}
+        for v in st.variants:  # the runs that differ only in this axis' value
+            others = tuple(json.dumps(v.values[b.key], sort_keys=True, default=str) for j, b in enumerate(st.axes)
+                           if j != i)
+            groups.setdefault((others, v.seed), set()).add(tuple(sorted(hashes[v.run_id].items())))
+        if all(len(g) == 1 for g in groups.values()):
+            base = st.variants[0].config
+            raise ConfigError(f"{st.source_file}: axes.{a.key}: changes no stage's inputs (every value gives the same "
+                              f"trajectory, render, VO, GNSS, fusion, ...): the base does not use it (vo.backend = "
+                              f"{base.vo.backend!r}, trajectory.source = {base.trajectory.source!r}), so its "
+                              "variants would be one run labelled with values none of them used; remove the axis or "
+                              "make the base use it")
 
 
 def _run_claimed(st: StudyConfig, t0: float, executor, address, workers, force, verbose, dashboard,
-                 threads) -> StudyResult:
+                 threads, hashes) -> StudyResult:
     from bslam.study.results import write_results
 
     out = st.out_dir
     store = StageStore(out / "store")
-    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
 
     def say(msg):
         if verbose:

@@ -20,6 +20,7 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.errors import InputError
+from bslam.limits import check_limit
 from bslam.trajectory.core import Trajectory
 
 __all__ = [
@@ -222,6 +223,7 @@ def path(
             n_frames = int(math.floor(total / speed_mps * fps + 1e-9)) + 1
     if n_frames < 1:
         raise InputError(f"n_frames must be >= 1, got {n_frames}")
+    check_limit("frames", n_frames, "trajectory: would have")
     t = t0_s + np.arange(n_frames) / fps
     s = start_offset_m + speed_mps * (t - t0_s)
     if not closed and s[-1] > rp.length_m + 1e-6:

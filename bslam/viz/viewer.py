@@ -29,7 +29,20 @@ def find_recording(run_dir_or_rrd) -> Path:
         p = p / "run.rrd"
     if not p.is_file():
         raise InputError(f"no Rerun recording at {p} (run the experiment first: bslam run EXPERIMENT.toml)")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
+    if not head.startswith(RRD_MAGIC):
+        shown = head.decode("ascii", "replace") if head else "an empty file"
+        raise InputError(f"{p} is not a Rerun recording (an .rrd file starts with {RRD_MAGIC.decode()}, this one with "
+                         f"{shown!r}); give a run folder or the .rrd bslam wrote")
     return p
+
+
+#: the first bytes of a Rerun recording file (``RRF2`` in Rerun 0.41; the digit is the encoding version)
+RRD_MAGIC = b"RRF"
 
 
 def has_display() -> bool:
@@ -65,6 +78,36 @@ def view(run_dir_or_rrd, wait: bool = False) -> str:
         return f"viewer closed ({' '.join(cmd)})"
     subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return f"opened the Rerun viewer: {' '.join(cmd)}"
+
+
+def _rerun_binary() -> list[str] | None:
+    """The viewer binary the ``rerun`` entry point would start (``rerun_cli/rerun``), to start it directly: the
+    entry point is a Python wrapper whose child would not get the parent-death signal."""
+    import importlib.util
+
+    if "RERUN_CLI_PATH" in os.environ:
+        return [os.environ["RERUN_CLI_PATH"]]
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or not spec.origin:
+        return None
+    exe = Path(spec.origin).with_name("rerun.exe" if sys.platform == "win32" else "rerun")
+    return [str(exe)] if exe.is_file() and os.access(exe, os.X_OK) else None
+
+
+def _check_port(host: str, port: int, option: str) -> None:
+    """Refuse, in one line, a port out of range or one another program listens on (before rerun starts)."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
+        raise InputError(f"{option}: a TCP port is 1..65535 (0 or None: pick a free one), got {port!r}")
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            import errno
+
+            if e.errno == errno.EADDRINUSE:
+                raise InputError(f"{option} {port}: port {port} on {host} is in use by another program; "
+                                 f"pick another {option} (or 0 for a free one)") from None
+            raise InputError(f"{option} {port}: cannot listen on {host}:{port} ({e.strerror})") from None
 
 
 def _free_port(host: str) -> int:
@@ -146,16 +189,24 @@ def serve_web(run_dir_or_rrd, host: str = "127.0.0.1", web_port: int | None = No
     -------
     :class:`WebViewer` with the ``url`` to open in a browser.
     """
+    from bslam.children import popen_kwargs
+
     rrd = find_recording(run_dir_or_rrd)
+    if web_port and grpc_port and web_port == grpc_port:
+        raise InputError(f"web viewer port and gRPC port must differ (both {web_port})")
+    for p, opt in ((web_port, "--port"), (grpc_port, "--grpc-port")):
+        if p:
+            _check_port(host, p, opt)
     web_port = web_port or _free_port(host)
     grpc_port = grpc_port or _free_port(host)
     if web_port == grpc_port:
         raise InputError(f"web viewer port and gRPC port must differ (both {web_port})")
-    cmd = _rerun_cmd() + ["--serve-web", str(rrd), "--web-viewer-port", str(web_port), "--port", str(grpc_port),
-                          "--bind", host]
+    # the viewer binary itself (not the Python wrapper), in its own session, killed by the kernel when this
+    # process ends in any way (kill -9 included: bslam.children)
+    cmd = (_rerun_binary() or _rerun_cmd()) + ["--serve-web", str(rrd), "--web-viewer-port", str(web_port),
+                                               "--port", str(grpc_port), "--bind", host]
     log = tempfile.TemporaryFile()
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, **popen_kwargs())
     deadline = time.monotonic() + timeout_s
     try:
         while time.monotonic() < deadline:
