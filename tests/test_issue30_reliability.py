@@ -399,3 +399,19 @@ def test_bad_input_gives_one_line_not_a_traceback(tmp_path, capsys, monkeypatch)
     (tmp_path / "notes.rrd").write_text("hello")
     assert main(["view", str(tmp_path / "notes.rrd"), "--web"]) == 2
     assert "is not a Rerun recording" in capsys.readouterr().err
+
+
+def test_bslam_starts_its_own_ray_instance_even_where_ray_would_join_another(monkeypatch):  # ~10 s
+    pytest.importorskip("ray")
+    from bslam.limits import limit
+    from bslam.study.executors import RayExecutor, Task
+
+    # RAY_ADDRESS (or a cluster a `ray start` registered on this machine) makes a plain ray.init() join that
+    # cluster, where num_cpus is refused with a ValueError; bslam's own loopback instance must start regardless
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    ex = RayExecutor(workers=1)
+    try:
+        recs = ex.run([Task("a", limit, ("frames",))])  # a function every Ray worker can import
+        assert recs["a"].result == limit("frames") and ex._owns
+    finally:
+        ex.close()
