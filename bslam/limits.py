@@ -11,9 +11,10 @@ limit                   default        what it bounds (and what one unit costs)
 ======================  =============  ====================================================================
 ``frames``              1,000,000      frames of one trajectory (11 h at 25 fps; ~1 KiB of poses and
                                        bookkeeping each, plus a rendered frame each)
-``imu_samples``         20,000,000     samples of one simulated IMU (28 h at 200 Hz; ~1 KiB each while
-                                       the kinematics are evaluated: 20 GB at the limit is the largest
-                                       a 32 GB machine survives)
+``imu_samples``         20,000,000     samples of one simulated IMU (28 h at 200 Hz; measured peak
+                                       490-590 B each while simulated from a TUM file's spline, so
+                                       ~10-12 GB at the limit, and the CSV's lines on top)
+``gnss_fixes``          20,000,000     fixes of one simulated GNSS receiver (``rate_hz``; as IMU samples)
 ``study_runs``          10,000         runs of one study (variants x seeds; each is validated, planned
                                        and given a run folder before anything runs: ~3 ms each)
 ======================  =============  ====================================================================
@@ -34,6 +35,7 @@ __all__ = ["LIMITS", "limit", "check_limit"]
 LIMITS = {
     "frames": (1_000_000, "frames of a trajectory"),
     "imu_samples": (20_000_000, "IMU samples"),
+    "gnss_fixes": (20_000_000, "GNSS fixes"),
     "study_runs": (10_000, "runs of a study (variants x seeds)"),
 }
 

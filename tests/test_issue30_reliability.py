@@ -312,7 +312,15 @@ def test_every_typed_size_is_checked_against_its_limit_before_work(tmp_path, cap
     assert "BSLAM_MAX_IMU_SAMPLES" in capsys.readouterr().err
     assert main(["trajectory", "straight", "--frames", "1000000000", "--out", str(tmp_path / "t.tum")]) == 2
     assert "BSLAM_MAX_FRAMES" in capsys.readouterr().err
+    write_tum(gt, straight(n_frames=50, fps=25.0, speed_mps=1.0))
+    assert main(["gnss", str(gt), "--out", str(tmp_path / "g.csv"), "--rate-hz", "1e9"]) == 2
+    assert "GNSS at 1e+09 Hz" in (err := capsys.readouterr().err) and "BSLAM_MAX_GNSS_FIXES" in err, err
+    for length in ("inf", "nan", "1e15"):
+        assert main(["trajectory", "straight", "--length", length, "--out", str(tmp_path / "t.tum")]) == 2, length
+        err = capsys.readouterr().err
+        assert "finite length" in err or "BSLAM_MAX_FRAMES" in err, err
     assert not (tmp_path / "imu.csv").exists() and not (tmp_path / "t.tum").exists()
+    assert not (tmp_path / "g.csv").exists()
     assert time.perf_counter() - t0 < 30  # refused at once, not after minutes of work
 
     monkeypatch.setenv("BSLAM_MAX_FRAMES", "2000")  # the variable lifts (here: lowers) the limit

@@ -47,6 +47,7 @@ import numpy as np
 
 from bslam.errors import ConfigError, InputError
 from bslam.gnss.fixes import DEFAULT_ORIGIN, GeodeticOrigin, GnssFixes
+from bslam.limits import check_limit
 from bslam.trajectory import Trajectory
 
 __all__ = ["GnssConfig", "simulate_gnss", "gauss_markov", "PAPER_GNSS"]
@@ -188,7 +189,9 @@ def simulate_gnss(gt: Trajectory, config: GnssConfig | None = None, *, rng: np.r
         T = gt.T_world_cam[frames]
     else:
         t0, t1 = gt.t_s[0] + c.phase_s, gt.t_s[-1]
-        m = int(math.floor((t1 - t0) * c.rate_hz + 1e-9)) + 1 if t1 >= t0 else 0
+        m_f = math.floor((t1 - t0) * c.rate_hz + 1e-9) + 1 if t1 >= t0 else 0
+        check_limit("gnss_fixes", m_f, f"GNSS at {c.rate_hz:g} Hz over {t1 - t0:.6g} s would be")
+        m = int(m_f)
         t_valid = t0 + np.arange(m) / c.rate_hz
         T = gt.at(t_valid) if m else np.zeros((0, 4, 4))
         kk = np.searchsorted(gt.t_s, t_valid)

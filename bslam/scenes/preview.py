@@ -49,6 +49,9 @@ def preview(source, out_png, *, frame: int = 0, width: int | None = 320, height:
     cam = camera_for_scene(h, width, height, fallback=getattr(tr, "meta", {}).get("camera"))
     near, far = clip_for_scene(h)
     spp = sampler_spp("ldsampler", int(spp))
+    from bslam.render.memory import check_render_memory
+
+    check_render_memory(cam.width, cam.height, spp)  # before the render: a 100000 px wide preview is refused
     sensor = mi.load_dict(sensor_dict(cam, spp=spp, sampler="ldsampler", to_world=h.sensor_to_world(T)[0],
                                       near_clip=near, far_clip=far))
     from bslam.render.renderer import default_integrator_dict

@@ -334,6 +334,10 @@ def straight(
     if (length_m is None) == (n_frames is None):
         raise InputError("straight: give exactly one of length_m and n_frames")
     if n_frames is None:
+        if not (isinstance(length_m, (int, float)) and math.isfinite(length_m) and length_m >= 0):
+            raise InputError(f"straight: length_m must be a finite length >= 0 [m], got {length_m!r}")
+        if not (speed_mps > 0 and math.isfinite(speed_mps) and fps > 0 and math.isfinite(fps)):
+            raise InputError(f"straight: speed_mps and fps must be positive and finite, got {speed_mps!r}, {fps!r}")
         n_frames = int(math.floor(length_m / speed_mps * fps + 1e-9)) + 1
     h = math.radians(heading_deg)
     start = np.asarray(start_xy, dtype=np.float64)
