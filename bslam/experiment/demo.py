@@ -13,6 +13,7 @@ import resource
 import time
 from pathlib import Path
 
+from bslam.errors import InputError
 from bslam.experiment.config import experiment_from_dict, experiment_to_dict, load_experiment
 from bslam.experiment.runner import RunResult, run
 
@@ -30,6 +31,8 @@ def demo_config(out=None, frames: int | None = None, monte_carlo_runs: int | Non
     if out is not None:
         d["output"] = str(out)
     if frames is not None:
+        if int(frames) < 1:  # in an experiment file 0 means "the whole trajectory"; the demo takes a count
+            raise InputError(f"demo: frames must be >= 1, got {frames} (the default is 300 = 12 s)")
         d["trajectory"]["frames"] = int(frames)
     if monte_carlo_runs is not None:
         d["fusion"]["monte_carlo_runs"] = int(monte_carlo_runs)

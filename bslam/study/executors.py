@@ -305,7 +305,13 @@ class RayExecutor(Executor):
             raise BslamError("the ray executor needs Ray: pip install 'bslam[ray]'") from None
         if not ray.is_initialized():
             if self.address is None:
-                start_local_ray(self.workers, dashboard=self.dashboard)
+                try:
+                    start_local_ray(self.workers, dashboard=self.dashboard)
+                except Exception as e:  # noqa: BLE001 - Ray raises plain Exception (a node that timed out ...)
+                    msg = " ".join(str(e).split())
+                    raise BslamError(f"could not start a local Ray instance ({type(e).__name__}: {msg}); a loaded "
+                                     "or memory-limited machine (ulimit -v) can keep its servers from starting "
+                                     "in time: try again, or use --executor local") from None
                 self._owns = True
             else:
                 try:
