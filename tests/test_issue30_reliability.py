@@ -106,30 +106,7 @@ def test_a_second_study_into_a_folder_in_use_stops_at_once_naming_the_pid(tmp_pa
     run_study(d, executor=InProcess(), verbose=False)  # released: the study runs
 
 
-@pytest.mark.parametrize("fail", ["start", "variant"])
-def test_force_destroys_nothing_when_the_replacing_work_fails(tmp_path, fail):
-    from bslam.experiment.runner import plan_stages
-    from bslam.experiment.stages import StageStore
-    from bslam.study.config import study_from_dict
-
-    d = _study(tmp_path)
-    run_study(d, executor=InProcess(), verbose=False)
-    out = tmp_path / "study"
-    before = _snapshot(out)
-    ex = InProcess(fail_start=fail == "start", fail_kind="variant" if fail == "variant" else None)
-    with pytest.raises(BslamError, match="test"):
-        run_study(d, executor=ex, verbose=False, force=("fusion", "gnss"))
-    store = StageStore(out / "store")
-    for v in study_from_dict(d).variants:
-        hs = plan_stages(v.config)
-        assert store.has("fusion", hs["fusion"]) and store.has("gnss", hs["gnss"])
-    assert not (out / "store" / ".replaced").exists()
-    assert _snapshot(out) == before  # every file as it was: store, run folders, study.csv
-    again = run_study(d, executor=InProcess(), verbose=False, force=("fusion",))
-    assert again.cache["stages_ran"] == 2 and not (out / "store" / ".replaced").exists()
-
-
-def test_force_killed_midway_is_settled_at_the_next_start(tmp_path):
+def test_force_destroys_nothing_when_the_replacing_work_fails_or_is_killed(tmp_path):
     from bslam.experiment.runner import plan_stages
     from bslam.experiment.stages import StageStore
     from bslam.study.config import study_from_dict
@@ -137,14 +114,27 @@ def test_force_killed_midway_is_settled_at_the_next_start(tmp_path):
 
     d = _study(tmp_path)
     first = run_study(d, executor=InProcess(), verbose=False)
+    out = tmp_path / "study"
+    store = StageStore(out / "store")
+    before = _snapshot(out)
+    for ex in (InProcess(fail_start=True), InProcess(fail_kind="variant")):  # cannot start; fails midway
+        with pytest.raises(BslamError, match="test"):
+            run_study(d, executor=ex, verbose=False, force=("fusion", "gnss"))
+        for v in study_from_dict(d).variants:
+            hs = plan_stages(v.config)
+            assert store.has("fusion", hs["fusion"]) and store.has("gnss", hs["gnss"])
+        assert not (out / "store" / ".replaced").exists()
+        assert _snapshot(out) == before  # every file as it was: store, run folders, study.csv
+
     st = _absolute(study_from_dict(d))
-    hashes = {v.run_id: plan_stages(v.config) for v in st.variants}
-    store = StageStore(tmp_path / "study" / "store")
-    _force(st, store, hashes, ("fusion",))  # as a study killed right after setting the entries aside
-    assert (tmp_path / "study" / "store" / ".replaced" / "fusion").is_dir()
+    _force(st, store, {v.run_id: plan_stages(v.config) for v in st.variants}, ("fusion",))  # killed right here
+    assert (out / "store" / ".replaced" / "fusion").is_dir()
     res = run_study(d, executor=InProcess(), verbose=False)
-    assert res.cache["stages_ran"] == 0  # the old entries came back: nothing lost, nothing redone
+    assert res.cache["stages_ran"] == 0  # the old entries came back at the start: nothing lost, nothing redone
     assert res.csv.read_text() == first.csv.read_text()
+
+    again = run_study(d, executor=InProcess(), verbose=False, force=("fusion",))  # and a force that works
+    assert again.cache["stages_ran"] == 2 and not (out / "store" / ".replaced").exists()
 
 
 # ============================================================================= orphans
