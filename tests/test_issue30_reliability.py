@@ -2,6 +2,7 @@
 orphans, no silently wrong data, no tracebacks. One section per class of fault."""
 
 import copy
+import json
 import os
 import subprocess
 import sys
@@ -81,6 +82,11 @@ def test_study_refuses_a_folder_of_user_files_another_study_and_dot_dot(tmp_path
     run_study(_study(tmp_path), executor=InProcess(), verbose=False)
     with pytest.raises(RunFolderError, match="belongs to study 't', not 'other'"):
         run_study(_study(tmp_path, name="other"), executor=InProcess(), verbose=False)
+    (tmp_path / "study" / ".bslam_study.json").unlink()  # a study folder made before the marker existed
+    with pytest.raises(RunFolderError, match="belongs to study 't', not 'other'"):  # its study.json names it
+        run_study(_study(tmp_path, name="other"), executor=InProcess(), verbose=False)
+    assert run_study(_study(tmp_path), executor=InProcess(), verbose=False).cache["stages_ran"] == 0
+    assert json.loads((tmp_path / "study" / ".bslam_study.json").read_text())["study"] == "t"  # claimed again
 
     monkeypatch.chdir(tmp_path)
     for bad in ("..", ".", "a\\b"):
@@ -393,6 +399,20 @@ def test_bad_input_gives_one_line_not_a_traceback(tmp_path, capsys, monkeypatch)
         assert main(["view", str(rrd), "--web", "--port", str(taken)]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"port {taken} on 127.0.0.1 is in use" in err, err
+    # a bag whose storage fails while it is written (disk full, ...): sqlite3's error, named, and no half bag
+    import sqlite3
+
+    import rosbags.rosbag2
+
+    def broken(self, *a, **k):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(rosbags.rosbag2.Writer, "write", broken)
+    assert main(["export", str(seq.root), "--format", "rosbag2", "--out", str(tmp_path / "bag")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write the ROS 2 bag" in err and "disk is full" in err, err
+    assert not (tmp_path / "bag" / "rosbag2").exists()
+    monkeypatch.undo()
     # any file is not a recording
     (tmp_path / "notes.rrd").write_text("hello")
     assert main(["view", str(tmp_path / "notes.rrd"), "--web"]) == 2
