@@ -372,6 +372,11 @@ def test_bad_input_gives_one_line_not_a_traceback(tmp_path, capsys, monkeypatch)
     from bslam.cli import main
 
     seq = _tiny_sequence(tmp_path / "seq")
+    # a study or experiment file that is not text
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfename = 1\n")
+    for cmd in ("study", "run"):
+        assert main([cmd, str(tmp_path / "bin.toml")]) == 2
+        assert "bin.toml: not a UTF-8 text file" in capsys.readouterr().err
     # a backend setting it cannot run without
     assert main(["vo", str(seq.root), "--backend", "file", "--out", str(tmp_path / "vo.tum")]) == 2
     assert "needs the setting(s) ['path']" in capsys.readouterr().err
