@@ -281,6 +281,18 @@ def test_an_export_that_meets_a_corrupt_frame_writes_nothing(tmp_path, capsys, f
     assert written == [], f"a half dataset was left: {written}"
 
 
+@pytest.mark.parametrize("fmt", ["tum-mono", "kitti"])
+def test_an_export_into_its_own_sequence_folder_is_refused(tmp_path, capsys, fmt):
+    from bslam.cli import main
+
+    seq = _tiny_sequence(tmp_path / "seq")
+    before = {p: p.read_bytes() for p in seq.root.rglob("*") if p.is_file()}
+    for out in (seq.root, seq.root / "frames"):
+        assert main(["export", str(seq.root), "--format", fmt, "--out", str(out)]) == 2
+        assert "is the sequence folder" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in seq.root.rglob("*") if p.is_file()} == before  # times.txt, frames untouched
+
+
 # ============================================================================= hangs and unbounded memory
 
 def test_every_typed_size_is_checked_against_its_limit_before_work(tmp_path, capsys, monkeypatch):

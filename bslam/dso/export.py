@@ -588,6 +588,11 @@ def export_sequence(seq, fmt: str, out_dir, **options) -> dict[str, Path]:
     if unknown:
         raise InputError(f"export format {fmt!r} takes options {sorted(allowed)}, got unknown {sorted(unknown)}")
     check_output_dir(out_dir, "export folder")  # before any work
+    src, dst = Path(seq.root).resolve(), Path(out_dir).expanduser().resolve()
+    if dst == src or src in dst.parents:
+        raise InputError(f"export folder {out_dir} is the sequence folder {seq.root} or inside it: the export would "
+                         "replace its files (times.txt, ground truth) or add entries its readers take; use another "
+                         "--out")
     options = dict(options)
     _check_t0_ns(seq, fmt, options.get("t0_ns", 0))
     if "imu" in allowed:  # one clock: the IMU (and GNSS) must overlap the frames' times
