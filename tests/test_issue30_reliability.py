@@ -376,6 +376,13 @@ def test_a_study_axis_the_base_does_not_use_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"axes.scene.name: changes no stage's inputs.*vo.backend = 'synthetic'"):
         run_study(d, executor=InProcess(), verbose=False)
     assert not (tmp_path / "study").exists()
+    zipped = _study(tmp_path, combine="zip", axes={"scene.name": ["no_such_world", "city_straight"],
+                                                   "gnss.sigma_v_m": [1.0, 2.0]})
+    run_study(zipped, executor=InProcess(), verbose=False)  # zipped with an axis that is used: runs
+    zipped["axes"]["gnss.sigma_v_m"] = [1.0, 1.0]
+    zipped["output"] = str(tmp_path / "z2")
+    with pytest.raises(ConfigError, match="changes no stage's inputs"):
+        run_study(zipped, executor=InProcess(), verbose=False)
 
 
 # ============================================================================= tracebacks and vague messages

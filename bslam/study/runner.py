@@ -251,11 +251,12 @@ def check_axes_matter(st: StudyConfig, hashes: dict) -> None:
         if len(a.values) < 2:
             continue
         groups: dict = {}
-        for v in st.variants:  # the runs that differ only in this axis' value
-            others = tuple(json.dumps(v.values[b.key], sort_keys=True, default=str) for j, b in enumerate(st.axes)
-                           if j != i)
-            groups.setdefault((others, v.seed), set()).add(tuple(sorted(hashes[v.run_id].items())))
-        if all(len(g) == 1 for g in groups.values()):
+        for v in st.variants:  # the runs that differ only in this axis' value (with zip: all axes move together)
+            others = () if st.combine == "zip" else tuple(
+                json.dumps(v.values[b.key], sort_keys=True, default=str) for j, b in enumerate(st.axes) if j != i)
+            groups.setdefault((others, v.seed), []).append(tuple(sorted(hashes[v.run_id].items())))
+        compared = [g for g in groups.values() if len(g) > 1]
+        if compared and all(len(set(g)) == 1 for g in compared):
             base = st.variants[0].config
             raise ConfigError(f"{st.source_file}: axes.{a.key}: changes no stage's inputs (every value gives the same "
                               f"trajectory, render, VO, GNSS, fusion, ...): the base does not use it (vo.backend = "
