@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bslam.cli._args import positive_float
+
 
 def register(sub) -> None:
     p = sub.add_parser("imu", help="simulate IMU samples from a ground-truth TUM trajectory (CSV)")
@@ -9,7 +11,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output CSV (t, gyro xyz [rad/s], accel xyz [m/s^2], true biases)")
     p.add_argument("--seed", type=int, default=0,
                    help="random seed: the noise comes from its stream 'imu0' (bslam.seeding; same seed, same samples)")
-    p.add_argument("--rate", type=float, default=200.0, help="sample rate [Hz] (default 200)")
+    p.add_argument("--rate", type=positive_float, default=200.0, help="sample rate [Hz] (default 200)")
     p.add_argument("--ideal", action="store_true", help="no errors (noise-free samples)")
     m = p.add_argument_group("mounting and clock (defaults: bslam.imu.model's realistic mounting, no offset)")
     m.add_argument("--at-camera", action="store_true", help="put the IMU at the camera (T_cam_imu = identity)")

@@ -69,9 +69,9 @@ class Executor:
     warmup = None  #: a module-level function each worker runs once when it starts (backends that start workers)
 
     def __init__(self, workers: int | None = None, max_retries: int = 3):
-        self.workers = int(workers or max(1, os.cpu_count() or 1))
-        if self.workers < 1:
-            raise BslamError(f"workers must be >= 1, got {workers}")
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise BslamError(f"workers must be an integer >= 1 (or None: this machine's CPUs), got {workers!r}")
+        self.workers = int(workers if workers is not None else max(1, os.cpu_count() or 1))
         self.max_retries = int(max_retries)
 
     def run(self, tasks: list[Task], on_done=None) -> dict[str, TaskRecord]:
@@ -128,6 +128,11 @@ class Executor:
             ready[:0] = again
         return records
 
+    def start(self) -> None:
+        """Start the backend now (connect to the cluster, start the processes); :meth:`run` does it too. Raises
+        what keeps it from starting, so a caller can check that before it changes anything."""
+        self._start()
+
     # ---- backend hooks
     def _start(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -152,9 +157,14 @@ def _call(fn, args, kwargs):
     return fn(*args, **kwargs)
 
 
-def _worker_init(threads: int, warmup=None) -> None:
-    """A local worker's start: its share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``),
-    then ``warmup()`` (best effort: a failing warm-up leaves the work to the first task, which reports it)."""
+def _worker_init(threads: int, warmup=None, parent_pid: int | None = None) -> None:
+    """A local worker's start: it dies with the process that started it (:func:`bslam.children.die_with_parent`:
+    a ``kill -9`` of ``bslam study`` leaves no worker behind, and so no resource tracker, which ends when its
+    last user does), takes its share of the cores, in the variable thread pools read (``OMP_NUM_THREADS``),
+    then runs ``warmup()`` (best effort: a failing warm-up leaves the work to the first task, which reports it)."""
+    from bslam.children import die_with_parent
+
+    die_with_parent(parent_pid)
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if warmup is not None:
         try:
@@ -175,11 +185,11 @@ def _noop() -> None:
     return None
 
 
-def _worker_main(conn, threads: int, warmup) -> None:
+def _worker_main(conn, threads: int, warmup, parent_pid: int | None = None) -> None:
     """A local worker: says it is up, warms up, then runs one task at a time from ``conn`` until told to stop
     (``None``) or the executor is gone (the pipe closed)."""
     conn.send(("up", None, None))
-    _worker_init(threads, warmup)
+    _worker_init(threads, warmup, parent_pid)
     while True:
         try:
             msg = conn.recv()
@@ -217,7 +227,7 @@ class _Proc:
 
     def __init__(self, ctx, threads: int, warmup):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_worker_main, args=(child, threads, warmup), daemon=True,
+        self.proc = ctx.Process(target=_worker_main, args=(child, threads, warmup, os.getpid()), daemon=True,
                                 name="bslam-study-worker")
         self.proc.start()
         child.close()
@@ -355,8 +365,10 @@ def start_local_ray(num_cpus: int, dashboard: bool = False, **init_kwargs):
     ray_constants.ENABLE_RAY_CLUSTER = False  # read when Ray picks the node address (ray imported earlier)
     if dashboard:
         init_kwargs.setdefault("dashboard_host", "127.0.0.1")
-    return ray.init(num_cpus=num_cpus, include_dashboard=bool(dashboard), _node_ip_address="127.0.0.1",
-                    configure_logging=False, log_to_driver=False, **init_kwargs)
+    # address="local": always a new instance. Without it Ray joins a cluster it finds (RAY_ADDRESS, or one a
+    # `ray start` on this machine registered) and then refuses num_cpus with a ValueError
+    return ray.init(address="local", num_cpus=num_cpus, include_dashboard=bool(dashboard),
+                    _node_ip_address="127.0.0.1", configure_logging=False, log_to_driver=False, **init_kwargs)
 
 
 class RayExecutor(Executor):
@@ -390,10 +402,22 @@ class RayExecutor(Executor):
             raise BslamError("the ray executor needs Ray: pip install 'bslam[ray]'") from None
         if not ray.is_initialized():
             if self.address is None:
-                start_local_ray(self.workers, dashboard=self.dashboard)
+                try:
+                    start_local_ray(self.workers, dashboard=self.dashboard)
+                except Exception as e:  # noqa: BLE001 - Ray raises plain Exception (a node that timed out ...)
+                    msg = " ".join(str(e).split())
+                    raise BslamError(f"could not start a local Ray instance ({type(e).__name__}: {msg}); a loaded "
+                                     "or memory-limited machine (ulimit -v) can keep its servers from starting "
+                                     "in time: try again, or use --executor local") from None
                 self._owns = True
             else:
-                ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+                try:
+                    ray.init(address=self.address, configure_logging=False, log_to_driver=False)
+                except (ConnectionError, ValueError, RuntimeError, TimeoutError) as e:
+                    msg = " ".join(str(e).split())
+                    raise BslamError(f"cannot join the Ray cluster at --address {self.address}: "
+                                     f"{msg or type(e).__name__} (is it running? 'ray status' on its head node)"
+                                     ) from None
         if self.warmup is not None and self._warming is None:
             # one per CPU, spread over the nodes, not waited for (Ray reuses the warmed worker processes)
             n = max(1, int(ray.cluster_resources().get("CPU", 1)))
