@@ -457,3 +457,21 @@ def test_bslam_starts_its_own_ray_instance_even_where_ray_would_join_another(mon
         assert recs["a"].result == limit("frames") and ex._owns
     finally:
         ex.close()
+
+
+def test_an_experiment_imu_rate_is_checked_before_the_render(tmp_path):
+    """[imu] rate_hz needs the trajectory's duration: checked right after the trajectory stage, before any frame."""
+    import bslam
+    from bslam.experiment.config import experiment_from_dict
+
+    cfg = experiment_from_dict({
+        "name": "imu_rate", "output": str(tmp_path / "run"),
+        "scene": {"name": "city_straight"},
+        "trajectory": {"source": "straight", "frames": 50, "fps": 25.0},
+        "camera": {"width": 64, "height": 48},
+        "vo": {"backend": "builtin"},
+        "imu": {"enabled": True, "rate_hz": 1e9},
+    })
+    with pytest.raises(ConfigError, match=r"\[imu\] rate_hz = 1e\+09 over the trajectory's .*BSLAM_MAX_IMU_SAMPLES"):
+        bslam.run(cfg, verbose=False, progress=False)
+    assert not (tmp_path / "run" / "sequence").exists()  # nothing rendered

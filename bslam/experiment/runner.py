@@ -429,14 +429,32 @@ class _Run:
             made = _call(loop, {"fps": tc.fps, **tc.params}, "trajectory.params")
         return Trajectory(gt.t_s, gt.T_world_cam, name=gt.name, meta={"motion": made.meta.get("motion")})
 
-    def _do_imu(self):
-        from bslam.imu import ImuConfig, simulate_imu, write_imu_csv
+    def _imu_config(self):
+        from bslam.imu import ImuConfig
 
-        ic = self.cfg.imu
         try:
-            cfg = ImuConfig.from_dict(dict(ic.model))
+            return ImuConfig.from_dict(dict(self.cfg.imu.model))
         except (ConfigError, TypeError) as e:
             raise ConfigError(f"{self.cfg.source_file or 'experiment'}: [imu]: {e}") from None
+
+    def check_sizes(self) -> None:
+        """Sizes that need the trajectory (known after its stage, before the render): the IMU's sample count."""
+        if not self.cfg.imu.enabled:
+            return
+        from bslam.limits import check_limit
+
+        cfg = self._imu_config()
+        gt = self.gt()
+        span = float(gt.t_s[-1] - gt.t_s[0]) + 2.0 * float(getattr(cfg, "margin_s", 0.0))
+        check_limit("imu_samples", span * float(cfg.rate_hz) + 1,
+                    f"{self.cfg.source_file or 'experiment'}: [imu] rate_hz = {cfg.rate_hz:g} over the trajectory's "
+                    f"{span:.6g} s (margins included) would be", ConfigError)
+
+    def _do_imu(self):
+        from bslam.imu import simulate_imu, write_imu_csv
+
+        ic = self.cfg.imu
+        cfg = self._imu_config()
         imu = simulate_imu(self._imu_trajectory(), cfg, rng=np.random.default_rng(self.imu_seed), method=ic.kinematics)
         write_imu_csv(self.p["imu_csv"], imu)
         return {"n_samples": len(imu), "rate_hz": cfg.rate_hz, "kinematics": imu.meta["kinematics"]}
@@ -732,6 +750,8 @@ def _run_claimed(cfg, rd: Path, verbose: bool, progress: bool, force, t0: float,
         r.log(f"run folder taken over from {previous_owner} (--force)")
     for name in STAGES:  # each stage as the stage table declares it, in order
         r.run_stage(name)
+        if name == "trajectory":
+            r.check_sizes()  # before the render: a size that needs the trajectory's duration
         if name == upto:
             break
     if upto is not None and STAGES.index(upto) < STAGES.index("evaluation"):
