@@ -46,8 +46,9 @@ def test_kitti_ground_truth_is_levelled_into_the_z_up_world(tmp_path):
     np.testing.assert_allclose(R[-1, :, 2], [0.0, 1.0, 0.0], atol=1e-6)
     assert gt.positions[-1, 0] > 10 and gt.positions[-1, 1] > 10
 
-    # a level car's ideal IMU (body = camera) measures +9.81 m/s^2 up: along the camera's -y, i.e. world +Z
-    imu = simulate_imu(gt, ImuConfig().ideal(), rng=np.random.default_rng(0))
+    # a level car's ideal IMU mounted at the camera measures +9.81 m/s^2 up: along the camera's -y, i.e. world +Z
+    at_camera = ImuConfig().ideal().replace(T_cam_imu=tuple(np.eye(4).ravel()), margin_s=0.0)
+    imu = simulate_imu(gt, at_camera, rng=np.random.default_rng(0))
     Rb = gt.at(imu.t_s)[:, :3, :3]
     f_world = np.einsum("nij,nj->ni", Rb, imu.accel_mps2)
     mid = slice(len(f_world) // 4, 3 * len(f_world) // 4)  # away from the spline's ends

@@ -313,7 +313,7 @@ def test_every_typed_size_is_checked_against_its_limit_before_work(tmp_path, cap
     write_tum(gt, straight(n_frames=250, fps=25.0, speed_mps=1.0))  # 10 s
     assert main(["imu", str(gt), "--out", str(tmp_path / "imu.csv"), "--rate", "1e9"]) == 2
     err = capsys.readouterr().err
-    assert "IMU at 1e+09 Hz over 9.96 s" in err and "BSLAM_MAX_IMU_SAMPLES" in err, err
+    assert "IMU at 1e+09 Hz over 11.96 s" in err and "BSLAM_MAX_IMU_SAMPLES" in err, err  # 9.96 s + 2 x 1 s margin
     tr = straight(n_frames=3, fps=1.0, speed_mps=1.0)
     write_tum(gt, Trajectory(tr.t_s + [0.0, 1.0, 1e6], tr.T_world_cam))  # a gap of 10^6 s between two poses
     assert main(["imu", str(gt), "--out", str(tmp_path / "imu.csv")]) == 2

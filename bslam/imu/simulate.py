@@ -39,7 +39,7 @@ def imu_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
         raise InputError(f"IMU: sample span [{t_start_s}, {t_end_s}] s is not finite")
     n_f = math.floor((t_end_s - t_start_s) * rate_hz + 1e-9) + 1  # never past t_end_s by more than 1e-9 s
     check_limit("imu_samples", n_f, f"IMU at {rate_hz:g} Hz over {t_end_s - t_start_s:.6g} s (the trajectory's "
-                                    f"first to last pose) would be")
+                                    f"first to last pose, with the IMU's margins) would be")
     n = int(n_f)
     if n < 2:
         raise InputError(f"IMU: [{t_start_s}, {t_end_s}] s is shorter than one sample period at {rate_hz} Hz")

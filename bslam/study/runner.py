@@ -251,6 +251,19 @@ def check_axes_matter(st: StudyConfig, hashes: dict) -> None:
     """Refuse an axis that changes no stage's inputs: its variants would be the same runs labelled with values
     none of them used (``scene.name`` over worlds, even unknown ones, on a base whose VO is synthetic and
     whose trajectory is generated: no stage loads the scene). ``hashes``: :func:`plan_stages` per run id."""
+    import dataclasses
+
+    from bslam.experiment.stage_table import STAGE_TABLE, stage_key
+
+    def unnamed(v):  # evaluation and logging keys hold the run's name, which every variant has its own of
+        h = dict(hashes[v.run_id])
+        cfg = dataclasses.replace(v.config, name="")
+        for s in ("evaluation", "logging"):
+            if h.get(s, "none") != "none":
+                h[s] = stage_key(STAGE_TABLE[s], cfg, h)[0]
+        return tuple(sorted(h.items()))
+
+    keys = {}
     for i, a in enumerate(st.axes):
         if len(a.values) < 2:
             continue
@@ -258,7 +271,9 @@ def check_axes_matter(st: StudyConfig, hashes: dict) -> None:
         for v in st.variants:  # the runs that differ only in this axis' value (with zip: all axes move together)
             others = () if st.combine == "zip" else tuple(
                 json.dumps(v.values[b.key], sort_keys=True, default=str) for j, b in enumerate(st.axes) if j != i)
-            groups.setdefault((others, v.seed), []).append(tuple(sorted(hashes[v.run_id].items())))
+            if v.run_id not in keys:
+                keys[v.run_id] = unnamed(v)
+            groups.setdefault((others, v.seed), []).append(keys[v.run_id])
         compared = [g for g in groups.values() if len(g) > 1]
         if compared and all(len(set(g)) == 1 for g in compared):
             base = st.variants[0].config
