@@ -37,6 +37,9 @@ LIMITS = {
     "imu_samples": (20_000_000, "IMU samples"),
     "gnss_fixes": (20_000_000, "GNSS fixes"),
     "study_runs": (10_000, "runs of a study (variants x seeds)"),
+    # one frame is traced as one wavefront of width x height x spp lanes, each holding a path's state (a few
+    # hundred bytes): 2^26 lanes (1920x1080 at 32 spp) is several GB
+    "samples_per_frame": (2**26, "samples of one frame (width x height x spp, traced as one wavefront)"),
 }
 
 

@@ -475,3 +475,18 @@ def test_an_experiment_imu_rate_is_checked_before_the_render(tmp_path):
     with pytest.raises(ConfigError, match=r"\[imu\] rate_hz = 1e\+09 over the trajectory's .*BSLAM_MAX_IMU_SAMPLES"):
         bslam.run(cfg, verbose=False, progress=False)
     assert not (tmp_path / "run" / "sequence").exists()  # nothing rendered
+
+
+def test_samples_per_frame_are_checked_before_work(tmp_path, capsys):
+    """render --spp 1e8 failed deep in Dr.Jit ("custom op"); now refused at once, in the CLI and in a config."""
+    from bslam.cli import main
+    from bslam.experiment.config import experiment_from_dict
+
+    assert main(["render", "city_straight", "--frames", "2", "--width", "640", "--height", "480", "--spp",
+                 "100000000", "--out", str(tmp_path / "seq")]) == 2
+    err = capsys.readouterr().err
+    assert "samples of one frame" in err and "BSLAM_MAX_SAMPLES_PER_FRAME" in err, err
+    assert not (tmp_path / "seq" / "frames").exists() or not any((tmp_path / "seq" / "frames").iterdir())
+    with pytest.raises(ConfigError, match=r"render.spp.*samples per frame.*BSLAM_MAX_SAMPLES_PER_FRAME"):
+        experiment_from_dict({"name": "big", "scene": {"name": "city_straight"}, "camera": {"width": 640, "height": 480},
+                              "render": {"spp": 100000000}})

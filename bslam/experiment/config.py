@@ -423,6 +423,13 @@ class ExperimentConfig:
     def validate(self, err):
         if not self.name or any(c in self.name for c in "/\\"):
             err("name", f"must be a non-empty name without slashes, got {self.name!r}")
+        from bslam.limits import limit
+
+        n = self.camera.width * self.camera.height * self.render.spp
+        if self.render.spp >= 1 and n > limit("samples_per_frame"):
+            err("render.spp", f"{self.render.spp} samples per pixel at {self.camera.width}x{self.camera.height} are "
+                              f"{n:,} samples per frame, more than the limit of {limit('samples_per_frame'):,} "
+                              "(bslam.limits; set BSLAM_MAX_SAMPLES_PER_FRAME to lift it if you mean it)")
 
     # --- paths
     def resolve_input(self, p: str) -> Path:

@@ -137,8 +137,8 @@ class Renderer:
             sun_radius_deg = float(r)
         self.sun_radius_deg = sun_radius_deg
         self.camera = camera
-        self.spp = self._check_spp(spp)
         self.sampler = sampler
+        self.spp = self._check_spp(spp)
         self.max_depth = int(max_depth)
         self.seed = int(seed)
         self.near_clip, self.far_clip = float(near_clip), float(far_clip)
@@ -243,10 +243,18 @@ class Renderer:
         self.scene, self.bake_info = baked_scene(self.scene, self.max_depth, bake, files=files)
         self.bake_settings = bake
 
-    @staticmethod
-    def _check_spp(spp) -> int:
+    def _check_spp(self, spp) -> int:
+        """``spp`` as an int, checked before any work: positive, and the frame's wavefront (width x height x
+        the sampler's count) within :mod:`bslam.limits`' ``samples_per_frame``."""
+        from bslam.limits import check_limit
+
         if not isinstance(spp, (int, np.integer)) or spp < 1:
             raise ConfigError(f"spp must be a positive integer, got {spp!r}")
+        W, H = self.camera.width, self.camera.height
+        what = f"a {W}x{H} frame at {int(spp)} samples per pixel would be"
+        check_limit("samples_per_frame", W * H * int(spp), what, ConfigError)  # before asking the sampler
+        check_limit("samples_per_frame", W * H * self._effective_spp(int(spp)),
+                    what + " (the sampler's count)", ConfigError)
         return int(spp)
 
     def _effective_spp(self, spp: int) -> int:
