@@ -489,4 +489,4 @@ def test_samples_per_frame_are_checked_before_work(tmp_path, capsys):
     assert not (tmp_path / "seq" / "frames").exists() or not any((tmp_path / "seq" / "frames").iterdir())
     with pytest.raises(ConfigError, match=r"render.spp.*samples per frame.*BSLAM_MAX_SAMPLES_PER_FRAME"):
         experiment_from_dict({"name": "big", "scene": {"name": "city_straight"}, "camera": {"width": 640, "height": 480},
-                              "render": {"spp": 100000000}})
+                              "render": {"spp": 65536}})  # within [1, 65536], but 2e10 samples per frame
