@@ -367,6 +367,17 @@ def test_export_refuses_an_imu_on_another_clock_with_the_numbers(tmp_path, capsy
         err = capsys.readouterr().err
         assert rc == 2 and "t = 1000 .. 1000.25 s" in err and "frames t = 0 .. 0.3 s" in err, (fmt, err)
         assert not (tmp_path / fmt).exists() or not any((tmp_path / fmt).rglob("*.*"))
+    # an IMU that covers only some of the frames: written, with a warning that names the numbers
+    from bslam.imu import ImuConfig, simulate_imu
+
+    full = simulate_imu(seq.ground_truth, ImuConfig().replace(margin_s=0.0), rng=np.random.default_rng(0))
+    k = full.t_s >= 0.15
+    write_imu_csv(tmp_path / "imu_part.csv", ImuData(full.t_s[k], full.gyro_radps[k], full.accel_mps2[k],
+                                                     meta=dict(full.meta)))
+    with pytest.warns(UserWarning, match=r"IMU covers t = 0.15 .. 0.3 s, the frames t = 0 .. 0.3 s: \d+ of \d+ frames"):
+        rc = main(["export", str(seq.root), "--format", "mcap", "--out", str(tmp_path / "part"), "--imu",
+                   str(tmp_path / "imu_part.csv")])
+    assert rc == 0, capsys.readouterr().err
 
 
 def test_a_study_axis_the_base_does_not_use_is_refused(tmp_path):

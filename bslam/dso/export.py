@@ -725,6 +725,12 @@ def _sidecars_on_the_frames_clock(seq: Sequence, fmt: str, options: dict) -> dic
             raise InputError(f"the {what.upper()}{src} covers t = {lo:.6g} .. {hi:.6g} s, the frames t = {a:.6g} .. "
                              f"{b:.6g} s: no overlap, so they do not share one clock (an export writes them on one "
                              f"timeline); shift the {what.upper()}'s times onto the frames' clock")
+        if what == "imu" and (lo > a + 1e-6 or hi < b - 1e-6):  # some frames have no inertial data around them
+            import warnings
+
+            uncovered = int(np.sum((t < lo - 1e-6) | (t > hi + 1e-6)))
+            warnings.warn(f"the IMU covers t = {lo:.6g} .. {hi:.6g} s, the frames t = {a:.6g} .. {b:.6g} s: {uncovered} "
+                          f"of {len(t)} frames lie outside it (a VIO finds no IMU samples there)", stacklevel=3)
     return {k: (v if v is not None else False) for k, v in found.items()}
 
 
