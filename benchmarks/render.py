@@ -479,6 +479,16 @@ def _principled_street(world: str = "city_straight") -> str:
     return out
 
 
+def _warm_cpu_and_rmse(r, T, ref, to_u8, n: int = 3) -> tuple[float, float]:
+    """CPU-s per warm frame of renderer ``r`` at pose ``T`` (one frame first, to compile; then ``n`` timed with other
+    seeds), and the last frame's RMSE [8-bit grey] against ``ref`` (``to_u8``: radiance -> 8-bit grey)."""
+    r.render(T, seed=100)
+    with Timer() as t:
+        for k in range(n):
+            img = r.render(T, seed=k + 1)
+    return t.cpu / n, float(np.sqrt(np.mean((to_u8(img) - ref) ** 2)))
+
+
 def principled_street_rows(width: int, height: int, quick: bool, notes: list) -> list:
     """Baked against path lighting on a principled street (:func:`_principled_street`), depth 3, the middle frame of
     the world's trajectory: RMSE against a 256-spp path reference (8-bit grey) and CPU-s per warm frame."""
@@ -509,13 +519,8 @@ def principled_street_rows(width: int, height: int, quick: bool, notes: list) ->
                       ("baked d3, 4 spp + low-pass (--denoise)", dict(spp=4, lighting="baked", denoise=True))):
         with Timer() as tm:
             r = Renderer(h, cam, max_depth=3, **kw)
-        r.render(T, seed=100)
-        with Timer() as t:
-            for k in range(3):
-                img = r.render(T, seed=k + 1)
-        cpu = t.cpu / 3
+        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
         base = base or cpu
-        rmse = float(np.sqrt(np.mean((u8(img) - ref) ** 2)))
         b = r.bake_info
         bake = "" if b is None else ("bake cache hit" if b["cache_hit"] else
                                      f"bake {tm.wall:.0f} s wall, {b['n_faces']} faces (once per scene)")
@@ -600,13 +605,8 @@ def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
     for label, kw in (("path d3, 16 spp", dict(spp=16)), ("baked d3, 16 spp", dict(spp=16, lighting="baked")),
                       ("baked d3, 4 spp", dict(spp=4, lighting="baked"))):
         r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, **kw)
-        r.render(T, seed=100)
-        with Timer() as t:
-            for k in range(3):
-                img = r.render(T, seed=k + 1)
-        cpu = t.cpu / 3
+        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
         base = base or cpu
-        rmse = float(np.sqrt(np.mean((u8(img) - ref) ** 2)))
         bake = "" if r.bake_info is None else (f"bake {r.bake_info['bake_s']:.1f} s, {r.bake_info['n_faces']} "
                                                f"faces (once per scene)")
         rows.append((f"principled scene: {label}", f"RMSE vs 256-spp path {rmse:.2f} grey",
