@@ -82,3 +82,31 @@ def test_turn_has_no_gross_frame_error(turn_run):
     # the camera moves 0.12 m per frame; the old order reported keyframes 1.8 m off (ATE 0.47 m)
     assert a.trans_error.max() < 0.2, a.trans_error.max()
     assert a.trans.rmse < 0.08, a.trans.rmse
+
+
+def test_every_keyframe_the_new_one_does_not_see_leaves_before_its_optimisation():
+    """Keyframes whose points the new keyframe does not see all leave (not one per new keyframe, and not only once
+    the window is full): a keyframe hosting no point stayed on and, once the first keyframe's gauge prior had left,
+    slid 1.27 VO units in one step (camera_effects_quick, blur without rolling shutter: ATE 3.8 m)."""
+    from bslam.dso.builtin.frames import Frame, Intrinsics, build_pyramid, select_points
+    from bslam.dso.builtin.se3 import inv
+    from bslam.dso.builtin.window import Points, Window
+
+    world = S.street_world(np.random.default_rng(7))
+    cam = Camera.from_fov(160, 120, 70.0)
+    win = Window(Intrinsics.from_camera(cam), DSOSettings(n_points=300), (cam.height, cam.width))
+    frames = []
+    for k in range(5):  # keyframes 0..3 in the window, frame 4 the new one
+        T = make_pose(rotation_from_rotvec([0.0, 0.0, 0.0]), [0.0, 0.0, 0.3 * k])
+        img, z = S.render(cam, T, world, depth=True)
+        f = Frame(k, 0.04 * k, 1.0, build_pyramid(img.astype(np.float32), 3))
+        f.T_cw = inv(T)
+        frames.append((f, z))
+    for k, (f, _z) in enumerate(frames[:4]):
+        win.add_keyframe(f, fix=(k == 0))
+        if k in (0, 3):  # keyframes 0 and 3 host points; 1 and 2 host none
+            win.add_candidates(f, select_points(f.pyr, 200, 7.0, 0.75))
+    c = win.cand
+    rho = np.array([1.0 / frames[int(h)][1][int(round(v)), int(round(u))] for h, u, v in zip(c.host, c.u, c.v)])
+    win.points = Points(c.host, c.u, c.v, rho, c.vals, c.w, np.ones((len(c.u), 4), bool))
+    assert win.choose_marginalization(frames[4][0]) == [1, 2]

@@ -364,11 +364,11 @@ class DSO:
     def _make_keyframe(self, fr: Frame):
         s = self.s
         win = self.window
-        # The keyframes that this one pushes out of the window leave before it is optimised: that step
-        # no longer constrains them (their points are out of view of the new keyframe), and left in it
-        # a leaving keyframe slid by up to 0.09 VO units (1.7 m on the demo route) just before it was
-        # dropped, and that slide was its reported pose. Their pose is the one the window last fitted
-        # with all their observations.
+        # The keyframes that this one pushes out of the window (every one whose points it no longer sees,
+        # then the distance score's) leave before it is optimised: that step no longer constrains them,
+        # and left in it a leaving keyframe slid by up to 0.09 VO units (1.7 m on the demo route) just
+        # before it was dropped, and that slide was its reported pose. Their pose is the one the window
+        # last fitted with all their observations.
         for i in reversed(win.choose_marginalization(fr)):
             f = win.frames[i]
             self.points_vo[f.index] = win.points_world(f.kf_id)

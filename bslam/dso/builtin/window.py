@@ -348,35 +348,32 @@ class Window:
 
     def choose_marginalization(self, newest: Frame, min_visible: float = 0.05) -> list[int]:
         """Window indices of the keyframes to drop when ``newest`` (tracked, not yet in the window)
-        becomes a keyframe, chosen *before* the window is optimised with it: while the window would
-        hold more than ``window_size`` keyframes, the oldest one (not the current newest) whose
-        hosted points are (almost) all out of view in ``newest`` (fewer than ``min_visible`` of them
-        project into it, or it hosts none), else the one maximising the distance score
-        ``sqrt(d(i, newest)) * sum_j 1 / (d(i, j) + eps)`` (keeps a spatially spread window).
+        becomes a keyframe, chosen *before* the window is optimised with it (paper sec. 3.3):
+
+        * every keyframe but the current newest one whose hosted points are (almost) all out of view
+          in ``newest`` (fewer than ``min_visible`` of them project into it, or it hosts none): the
+          new keyframe's optimisation would barely constrain it, and left in, such a keyframe slid
+          along its weakest direction (a demo-route keyframe hosting no point moved 1.27 VO units in
+          one step once the first keyframe's gauge prior had left);
+        * then, while the window would hold more than ``window_size`` keyframes, the one maximising
+          the distance score ``sqrt(d(i, newest)) * sum_j 1 / (d(i, j) + eps)`` (keeps a spatially
+          spread window), never the current newest one.
         """
         n = len(self.frames)
-        out: list[int] = []
-        if n + 1 <= self.s.window_size:
-            return out
+        if n == 0:
+            return []
         hidx = self.host_index(self.points.host)
         vis = np.isfinite(self.track_points_in(newest)[0])
+        out = [i for i in range(n - 1) if not (hidx == i).any() or vis[hidx == i].mean() < min_visible]
         pos = [inv(f.T_cw)[:3, 3] for f in self.frames] + [inv(newest.T_cw)[:3, 3]]
         while n + 1 - len(out) > self.s.window_size:
             rest = [i for i in range(n) if i not in out] + [n]  # kept keyframes and the newest (index n)
-            pick = None
+            best, pick = -1.0, None
             for i in rest[:-2]:
-                m = hidx == i
-                if m.sum() == 0 or vis[m].mean() < min_visible:
-                    pick = i
-                    break
-            if pick is None:
-                best = -1.0
-                for i in rest[:-2]:
-                    di = np.linalg.norm(pos[i] - pos[n])
-                    sc = np.sqrt(di) * sum(1.0 / (np.linalg.norm(pos[i] - pos[j]) + 1e-5)
-                                           for j in rest[:-1] if j != i)
-                    if sc > best:
-                        best, pick = sc, i
+                di = np.linalg.norm(pos[i] - pos[n])
+                sc = np.sqrt(di) * sum(1.0 / (np.linalg.norm(pos[i] - pos[j]) + 1e-5) for j in rest[:-1] if j != i)
+                if sc > best:
+                    best, pick = sc, i
             if pick is None:
                 break
             out.append(pick)
