@@ -212,8 +212,19 @@ def test_kill_9_of_bslam_view_web_takes_the_rerun_server_with_it(tmp_path):
         for p in left:
             os.kill(p, signal.SIGKILL)
         assert not left, f"the rerun server outlived bslam view: {left}"
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", port))  # and its port is free again
+        # and its port is free again (within a few seconds: the kernel tears the dead server's sockets down after
+        # the process is gone; a listener that stayed would keep the bind failing)
+        free_by = time.monotonic() + 5
+        while True:
+            with socket.socket() as s:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    s.bind(("127.0.0.1", port))
+                    break
+                except OSError:
+                    if time.monotonic() > free_by:
+                        raise
+            time.sleep(0.1)
     finally:
         if proc.poll() is None:
             proc.kill()
