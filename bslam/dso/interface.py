@@ -88,7 +88,7 @@ class VOResult:
         if self.segment is None:
             self.segment = np.where(self.has_pose, 0, -1)
         self.segment = np.asarray(self.segment, dtype=np.int64)
-        # a DOUBTFUL frame's pose is kept when the backend gave one (not in saved results: NaN there)
+        # a DOUBTFUL frame's pose is kept when the backend gave one (saved in vo_meta.json, not in vo.tum)
         hp = self.has_pose | ((self.status == FrameStatus.DOUBTFUL) & np.isfinite(self.T_vo_cam).all(axis=(1, 2)))
         if hp.any():
             geo.validate_poses(self.T_vo_cam[hp], "VOResult.T_vo_cam")

@@ -445,7 +445,7 @@ class _Run:
 
         cfg = self._imu_config()
         gt = self.gt()
-        span = float(gt.t_s[-1] - gt.t_s[0]) + 2.0 * float(getattr(cfg, "margin_s", 0.0))
+        span = float(gt.t_s[-1] - gt.t_s[0]) + 2.0 * float(cfg.margin_s)
         check_limit("imu_samples", span * float(cfg.rate_hz) + 1,
                     f"{self.cfg.source_file or 'experiment'}: [imu] rate_hz = {cfg.rate_hz:g} over the trajectory's "
                     f"{span:.6g} s (margins included) would be", ConfigError)
