@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bslam import geometry as geo  # noqa: E402
-from bslam.dso.export_kalibr import yaml_float  # noqa: E402
+from bslam.datasets.kalibr import yaml_float  # noqa: E402
 
 CHILD = Path(__file__).with_name("_orbslam3_child.py")
 
@@ -188,8 +188,8 @@ def _python() -> str | None:
 
 
 def prepare(run_dir: Path, work: Path, n_frames: int | None, vocab_every: int) -> dict:
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.imu import read_imu_csv
-    from bslam.sequence import Sequence
 
     seq = Sequence.open(run_dir / "sequence")
     T01 = seq.T_cam0_cam1

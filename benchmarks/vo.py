@@ -280,9 +280,9 @@ def _real_table(args, scratch: Path) -> list:
 
 
 def _run_synthetic(args, scratch: Path) -> int:
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import backend_names, get_backend
-    from bslam.sequence import Sequence
 
     rows = []
     if args.sequence:
@@ -422,10 +422,10 @@ def _parse_settings_sequences(items) -> dict:
 
 def _render_settings_table(args, scratch: Path, upstream) -> list:
     """Both backends on issue 21's sequences per render setting; prints the table, returns the failed rows."""
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.dso.builtin import run_builtin
     from bslam.render.denoise import DenoiseSettings
     from bslam.render.sequence import render_scene
-    from bslam.sequence import Sequence
     from bslam.trajectory import read_trajectory, straight, write_tum
 
     given = _parse_settings_sequences(args.settings_sequence)

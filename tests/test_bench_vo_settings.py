@@ -80,7 +80,7 @@ def test_real_section_on_a_kitti_folder(vo, tmp_path, monkeypatch, capsys):
     sys.path.insert(0, str(ROOT / "tests"))
     from test_upstream import make_sequence
 
-    from bslam.dso.export import write_kitti
+    from bslam.datasets.kitti import write_kitti
 
     write_kitti(make_sequence(tmp_path / "s", n=14), tmp_path / "kitti", name="06")
     monkeypatch.delenv("BSLAM_DSO_BIN", raising=False)

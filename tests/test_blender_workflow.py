@@ -197,8 +197,8 @@ def test_camera_for_scene_scales_keep_fov_axis_and_principal_point(tmp_path, T_c
 def test_render_cli_without_trajectory_renders_the_xml_camera(tmp_path, T_cam, capsys):
     from bslam.camera import Camera
     from bslam.cli import main
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.scenes import load_scene
-    from bslam.sequence import Sequence
 
     xml = blender_xml(tmp_path, T_cam, shift=(0.1, -0.05), film=(48, 32), near_clip=0.5)
     out = tmp_path / "seq"
@@ -355,9 +355,9 @@ def test_spp_rounding_warns_once_per_run_and_preview_default_is_not_rounded(tmp_
 
 @pytest.mark.slow  # a whole experiment with a render stage (~5-10 s)
 def test_experiment_camera_from_scene_renders_the_xml_intrinsics(tmp_path, T_cam):
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.experiment import experiment_from_dict, run
     from bslam.scenes import load_scene
-    from bslam.sequence import Sequence
 
     xml = blender_xml(tmp_path, T_cam, fov_axis="y", shift=(0.1, -0.05), film=(40, 30), near_clip=0.4,
                       sun_form=None)

@@ -180,7 +180,7 @@ def _tiny_sequence(root: Path) -> None:
     from PIL import Image
 
     from bslam.camera import Camera
-    from bslam.sequence import FRAMES_DIR, frame_name, write_sequence_header
+    from bslam.datasets.bslam_layout import FRAMES_DIR, frame_name, write_sequence_header
     from bslam.trajectory import straight
 
     gt = straight(n_frames=3, fps=10.0)
@@ -193,8 +193,8 @@ def _tiny_sequence(root: Path) -> None:
 def test_sequence_fingerprint_reads_frame_bytes_and_the_ground_truth(tmp_path):
     from PIL import Image
 
+    from bslam.datasets.bslam_layout import FRAMES_DIR, Sequence, frame_name
     from bslam.dso.run import sequence_fingerprint
-    from bslam.sequence import FRAMES_DIR, Sequence, frame_name
 
     root = tmp_path / "seq"
     _tiny_sequence(root)
@@ -267,9 +267,9 @@ def test_bake_key_differs_across_variants_and_reads_a_raw_scenes_textures(tmp_pa
 # ----------------------------------------------------------------------------- VO resume
 
 def test_run_vo_does_not_resume_a_result_of_other_backend_code(tmp_path, monkeypatch):
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.dso import interface
     from bslam.dso.run import run_vo
-    from bslam.sequence import Sequence
 
     root = tmp_path / "seq"
     _tiny_sequence(root)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bslam.camera import Camera
+from bslam.datasets.bslam_layout import read_times, write_times
 from bslam.effects.calibration import (
     irradiance_from_image,
     read_pcalib,
@@ -18,7 +19,6 @@ from bslam.effects.calibration import (
 from bslam.effects.photometric import PhotometricSettings, SensorPipeline, inverse_response, vignette_map
 from bslam.errors import FileFormatError, InputError
 from bslam.fsutil import atomic_write_json
-from bslam.sequence import read_times, write_times
 
 
 def test_pcalib_round_trip_and_format(tmp_path):
@@ -80,7 +80,7 @@ def test_vignette_round_trip_16bit_and_8bit(tmp_path):
 
 
 def test_sequence_calibration_round_trip_with_times(tmp_path):
-    """pcalib + vignette from the pipeline, exposures through bslam.sequence.write_times, read back together."""
+    """pcalib + vignette from the pipeline, exposures through bslam.datasets.bslam_layout.write_times, read back together."""
     cam = Camera.from_fov(64, 48, 70.0)
     s = PhotometricSettings(exposure_mode="jitter", jitter_sigma=0.2, response="gamma", gamma=2.4,
                             vignette_coeffs=(-0.35,))
@@ -123,7 +123,8 @@ def test_irradiance_from_image_undoes_the_model():
 
 def test_full_sequence_with_agc_round_trips_through_sequence_open(tmp_path):
     """Render loop as the renderer does it: frames, t*g in times.txt, calibration files; read back."""
-    from bslam.sequence import Sequence, write_frame_png, write_sequence_header
+    from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+    from bslam.datasets.images import write_frame_png
     from bslam.trajectory import straight
 
     cam = Camera.from_fov(64, 48, 70.0)

@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from bslam.camera import Camera
+from bslam.datasets.bslam_layout import Sequence, read_times, write_sequence_header, write_times
+from bslam.datasets.images import write_frame_png
 from bslam.errors import FileFormatError, InputError
-from bslam.sequence import Sequence, read_times, write_frame_png, write_sequence_header, write_times
 from bslam.trajectory import straight
 
 

@@ -16,12 +16,12 @@ EXP = Path(__file__).resolve().parents[1] / "experiments" / "stereo_imu_dataset.
 def test_shipped_dataset_experiment_exports_a_ros2_bag(tmp_path):
     from rosbags.rosbag2 import Reader
 
-    from bslam.dso.export_ros import typestore
+    from bslam.datasets.bslam_layout import Sequence
+    from bslam.datasets.ros import typestore
     from bslam.experiment import run
     from bslam.experiment.config import experiment_from_dict
     from bslam.gnss import read_gnss_csv
     from bslam.imu import read_imu_csv
-    from bslam.sequence import Sequence
 
     d = tomllib.loads(EXP.read_text())
     # the shipped file, smaller: its first 6 frames at 64x48, 4 spp, VO from ground truth (the frames are still

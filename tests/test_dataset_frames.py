@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bslam.datasets import KITTI_T_WORLD_CAM0, open_sequence
+from bslam.datasets import open_sequence
+from bslam.datasets.images import write_frame_png
+from bslam.datasets.kitti import KITTI_T_WORLD_CAM0
 from bslam.gnss import GnssConfig, simulate_gnss
 from bslam.imu import ImuConfig, simulate_imu
-from bslam.sequence import write_frame_png
 
 
 def _kitti_folder(root, n=60, fps=10.0, speed=8.0, turn_deg=90.0):

@@ -12,20 +12,19 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
-from bslam.datasets import (
-    KITTI_T_WORLD_CAM0,
-    FovLens,
-    detect_layout,
-    open_sequence,
-    parse_dso_camera_txt,
-    undistort_maps,
-)
-from bslam.dso import export as ex
+from bslam.datasets import detect_layout, open_sequence
+from bslam.datasets.bslam_layout import Sequence, frame_name, write_sequence_header
+from bslam.datasets.common import DEFAULT_T0_NS
+from bslam.datasets.euroc import write_euroc
+from bslam.datasets.images import write_frame_png
+from bslam.datasets.kitti import KITTI_T_WORLD_CAM0, write_kitti
+from bslam.datasets.lens import FovLens, undistort_maps
+from bslam.datasets.registry import export_sequence
+from bslam.datasets.tum_mono import parse_dso_camera_txt, write_tum_mono
 from bslam.dso.builtin import run_builtin
 from bslam.dso.builtin import synthetic as S
 from bslam.errors import ConfigError, FileFormatError, InputError
 from bslam.fsutil import atomic_write_text
-from bslam.sequence import Sequence, frame_name, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, read_tum, write_tum
 
 VO = {"n_points": 300, "candidates_per_kf": 300}
@@ -73,7 +72,7 @@ def _same_vo(a, b):
                                           ("kitti", {"name": "07"})])
 def test_export_round_trip_gives_the_same_builtin_vo(rendered, tmp_path, fmt, options):
     seq, vo_photo, vo_plain = rendered
-    ex.export_sequence(seq, fmt, tmp_path / "out", **options)
+    export_sequence(seq, fmt, tmp_path / "out", **options)
     back = open_sequence(tmp_path / "out")
     assert detect_layout(tmp_path / "out") == fmt
     assert back.camera.width == seq.camera.width and back.camera.height == seq.camera.height
@@ -98,14 +97,14 @@ def test_export_round_trip_gives_the_same_builtin_vo(rendered, tmp_path, fmt, op
 
 def test_euroc_names_are_the_stamps_at_a_realistic_epoch(rendered, tmp_path):
     seq = rendered[0]
-    ex.write_euroc(seq, tmp_path / "e")  # default t0_ns: 2025-01-01T00:00:00Z
+    write_euroc(seq, tmp_path / "e")  # default t0_ns: 2025-01-01T00:00:00Z
     data = tmp_path / "e" / "mav0" / "cam0" / "data"
     names = sorted(p.name for p in data.iterdir())
     rows = (tmp_path / "e" / "mav0" / "cam0" / "data.csv").read_text().splitlines()[1:]
     stamps = [int(r.split(",")[0]) for r in rows]
     assert [r.split(",")[1] for r in rows] == names  # sorted by name == listed in time order (one width)
     assert names == [f"{x}.png" for x in stamps]  # what EuRoC loaders build from the stamp
-    assert stamps == [ex.DEFAULT_T0_NS + round(t * 1e9) for t in seq.t_s]
+    assert stamps == [DEFAULT_T0_NS + round(t * 1e9) for t in seq.t_s]
     back = open_sequence(tmp_path / "e")
     np.testing.assert_allclose(back.t_s - back.t_s[0], seq.t_s, rtol=0, atol=1e-6)  # float seconds at 1.7e9 s
 
@@ -133,7 +132,7 @@ def test_unknown_layout_lists_what_was_looked_for(tmp_path):
 
 
 def test_tum_mono_counts_and_camera_txt_errors(rendered, tmp_path):
-    ex.write_tum_mono(rendered[0], tmp_path / "tm")
+    write_tum_mono(rendered[0], tmp_path / "tm")
     (tmp_path / "tm" / "images" / "000003.png").unlink()
     with pytest.raises(FileFormatError, match="11 images but 12 frames"):
         open_sequence(tmp_path / "tm")
@@ -290,19 +289,19 @@ def test_euroc_ground_truth_is_the_camera_pose_at_frame_times(tmp_path):
 
 def test_kitti_root_or_sequence_folder_and_poses(rendered, tmp_path):
     seq = rendered[0]
-    ex.write_kitti(seq, tmp_path / "k", name="03")
+    write_kitti(seq, tmp_path / "k", name="03")
     a = open_sequence(tmp_path / "k")
     b = open_sequence(tmp_path / "k" / "sequences" / "03")
     assert a.root == b.root and a.ground_truth is not None and b.ground_truth is not None
     np.testing.assert_allclose(b.ground_truth.T_world_cam[0], KITTI_T_WORLD_CAM0, atol=1e-12)
-    ex.write_kitti(seq, tmp_path / "k", name="04")
+    write_kitti(seq, tmp_path / "k", name="04")
     with pytest.raises(InputError, match="2 sequences"):
         open_sequence(tmp_path / "k")
 
 
 def test_tum_groundtruth_at_another_rate_is_interpolated(rendered, tmp_path):
     seq = rendered[0]
-    ex.write_tum_mono(seq, tmp_path / "tm")
+    write_tum_mono(seq, tmp_path / "tm")
     (tmp_path / "tm" / "ground_truth.tum").unlink()
     T = np.repeat(np.eye(4)[None], 9, 0)
     T[:, 0, 3] = np.arange(9) * 0.1
@@ -315,7 +314,7 @@ def test_tum_groundtruth_at_another_rate_is_interpolated(rendered, tmp_path):
 
 def test_zip_members_read_like_files(rendered, tmp_path):
     seq = rendered[0]
-    ex.write_tum_mono(seq, tmp_path / "z", images="zip")
+    write_tum_mono(seq, tmp_path / "z", images="zip")
     back = open_sequence(tmp_path / "z")
     assert back.frame_path(3) == tmp_path / "z" / "images.zip"
     np.testing.assert_array_equal(back.load_frame(5), seq.load_frame(5))
@@ -352,7 +351,7 @@ def test_distorted_dataset_with_vignette_runs_and_exports_undistorted(tmp_path):
     for key in ("fx", "fy", "cx", "cy"):  # camera.txt holds 9 significant digits
         assert getattr(back.camera, key) == pytest.approx(getattr(seq.camera, key), rel=1e-8)
     np.testing.assert_array_equal(back.load_frame(1), seq.load_frame(1))
-    from bslam.sequence import read_png
+    from bslam.datasets.images import read_png
 
     np.testing.assert_allclose(read_png(back.vignette_path) / 65535.0, v_out / v_out.max(), atol=1e-5)
 
@@ -363,7 +362,7 @@ def test_experiment_runs_the_vo_on_a_dataset(rendered, tmp_path):
     from bslam.experiment import experiment_from_dict, run
 
     seq, _, vo_plain = rendered
-    ex.write_euroc(seq, tmp_path / "euroc")
+    write_euroc(seq, tmp_path / "euroc")
     d = {"name": "ds", "output": str(tmp_path / "run"),
          "vo": {"backend": "builtin", "sequence": str(tmp_path / "euroc"), "settings": VO},
          "fusion": {"cases": ["gps", "vo-velocity"], "sweep_periods": [], "monte_carlo_runs": 0},
@@ -398,7 +397,7 @@ def test_render_through_a_lens_reads_the_same_from_every_export(tmp_path):
     assert own.camera.is_pinhole and not own.frames_as_stored and own.camera.fx < lens.fx  # crop zooms in
     frame = own.load_frame(1)
     for fmt in ("tum-mono", "euroc"):
-        ex.export_sequence(tmp_path / "seq", fmt, tmp_path / fmt)  # keeps the stored (distorted) frames and the lens
+        export_sequence(tmp_path / "seq", fmt, tmp_path / fmt)  # keeps the stored (distorted) frames and the lens
         back = open_sequence(tmp_path / fmt)
         assert back.stored_size == (96, 72) and open_sequence(tmp_path / fmt, keep_lens=True).camera.model == "radtan"
         for key in ("fx", "fy", "cx", "cy"):

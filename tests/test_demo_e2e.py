@@ -21,9 +21,9 @@ def tiny_run(tmp_path_factory):
 
 
 def test_tiny_demo_files_metrics_and_recording(tiny_run):
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.dso.io import load_vo_result
     from bslam.gnss.io import read_gnss_csv
-    from bslam.sequence import Sequence
     from bslam.trajectory import read_tum
     from bslam.viz import recording_contents
 

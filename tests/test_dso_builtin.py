@@ -184,7 +184,8 @@ def _ate(res, T_gt):
 
 def test_end_to_end_short_sequence_via_backend(world, tmp_path):
     """Whole pipeline through the VO interface on a written sequence folder; deterministic."""
-    from bslam.sequence import Sequence, frame_name, write_frame_png, write_sequence_header
+    from bslam.datasets.bslam_layout import Sequence, frame_name, write_sequence_header
+    from bslam.datasets.images import write_frame_png
     from bslam.trajectory import Trajectory
 
     cam = _cam(256, 192)

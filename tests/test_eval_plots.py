@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from bslam.datasets.images import read_png
 from bslam.errors import InputError
 from bslam.eval.plots import COLORS, plot_fusion_case, plot_period_sweep
-from bslam.sequence import read_png
 
 
 def _has_colour(img, rgb, tol=12, min_px=30):

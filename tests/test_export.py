@@ -9,10 +9,14 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
-from bslam.dso import export as ex
+from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+from bslam.datasets.euroc import euroc_stamps_ns, write_euroc
+from bslam.datasets.images import png_is_gray8, read_png, write_frame_png
+from bslam.datasets.kitti import kitti_pose_lines, write_kitti
+from bslam.datasets.registry import EXPORT_FORMATS, export_sequence
+from bslam.datasets.tum_mono import check_vignette, dso_camera_txt, read_pcalib, write_dso_dataset, write_tum_mono
 from bslam.errors import FileFormatError, InputError
 from bslam.fsutil import atomic_write_text
-from bslam.sequence import Sequence, read_png, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, read_tum
 
 GOLDEN = Path(__file__).parent / "data" / "vo_golden"
@@ -44,7 +48,7 @@ def golden_sequence(root: Path, rgb: bool = False, photometric: bool = False, ex
 
 def test_dso_camera_and_times_golden(tmp_path):
     seq = golden_sequence(tmp_path / "seq")
-    ds = ex.write_dso_dataset(seq, tmp_path / "out")
+    ds = write_dso_dataset(seq, tmp_path / "out")
     assert ds.camera.read_bytes() == (GOLDEN / "dso_camera.txt").read_bytes()
     assert b"\r" not in ds.camera.read_bytes()
     assert ds.times.read_bytes() == (GOLDEN / "dso_times.txt").read_bytes()
@@ -53,7 +57,7 @@ def test_dso_camera_and_times_golden(tmp_path):
     assert not ds.photometric and ds.pcalib is None
     # without exposures: two columns
     seq2 = golden_sequence(tmp_path / "seq2", exposure=False)
-    ds2 = ex.write_dso_dataset(seq2, tmp_path / "out2")
+    ds2 = write_dso_dataset(seq2, tmp_path / "out2")
     rows = [ln.split() for ln in ds2.times.read_text().splitlines()]
     assert rows == [["000000", "0.000000000"], ["000001", "0.040000000"], ["000002", "0.080000000"],
                     ["000003", "0.120000000"]]
@@ -61,7 +65,7 @@ def test_dso_camera_and_times_golden(tmp_path):
 
 def test_dso_images_are_the_frames_in_8bit_grey(tmp_path):
     seq = golden_sequence(tmp_path / "seq", rgb=True)
-    ds = ex.write_dso_dataset(seq, tmp_path / "out")
+    ds = write_dso_dataset(seq, tmp_path / "out")
     names = sorted(p.name for p in ds.images.iterdir())
     assert names == [f"{k:06d}.png" for k in range(4)]
     import cv2
@@ -71,13 +75,13 @@ def test_dso_images_are_the_frames_in_8bit_grey(tmp_path):
         want = cv2.cvtColor(seq.load_frame(k, gray=False), cv2.COLOR_RGB2GRAY)
         assert got.dtype == np.uint8 and got.ndim == 2
         np.testing.assert_array_equal(got, want)
-        assert ex._png_is_gray8(ds.images / names[k])
+        assert png_is_gray8(ds.images / names[k])
     # grey sources are copied byte for byte
     seq_g = golden_sequence(tmp_path / "seqg")
-    dsg = ex.write_dso_dataset(seq_g, tmp_path / "outg")
+    dsg = write_dso_dataset(seq_g, tmp_path / "outg")
     assert (dsg.images / "000002.png").read_bytes() == seq_g.frame_path(2).read_bytes()
     # zip variant: the same members, and the folder is not used
-    dz = ex.write_dso_dataset(seq, tmp_path / "outz", images="zip")
+    dz = write_dso_dataset(seq, tmp_path / "outz", images="zip")
     with zipfile.ZipFile(dz.images) as z:
         assert sorted(z.namelist()) == names
         assert z.read("000001.png") == (ds.images / "000001.png").read_bytes()
@@ -90,16 +94,16 @@ def test_stale_images_removed_and_foreign_entries_rejected(tmp_path):
     (out / "images").mkdir(parents=True)
     (out / "images" / "000099.png").write_bytes(b"old")
     (out / "images" / ".000001.png.abc.tmp").write_bytes(b"half")
-    ds = ex.write_dso_dataset(seq, out)
+    ds = write_dso_dataset(seq, out)
     assert sorted(p.name for p in ds.images.iterdir()) == [f"{k:06d}.png" for k in range(4)]
     (out / "images" / "notes.txt").write_text("x")
     with pytest.raises(InputError, match="notes.txt"):
-        ex.write_dso_dataset(seq, out)
+        write_dso_dataset(seq, out)
 
 
 def test_pcalib_and_vignette(tmp_path):
     seq = golden_sequence(tmp_path / "seq", photometric=True)
-    ds = ex.write_dso_dataset(seq, tmp_path / "out")
+    ds = write_dso_dataset(seq, tmp_path / "out")
     assert ds.photometric
     text = ds.pcalib.read_text()
     assert text.count("\n") == 1 and text.endswith("\n") and "\r" not in text
@@ -108,39 +112,39 @@ def test_pcalib_and_vignette(tmp_path):
     np.testing.assert_allclose(vals, np.round(255.0 * (np.arange(256) / 255.0) ** 2.2, 6), atol=1e-9)
     assert ds.vignette.read_bytes() == seq.vignette_path.read_bytes()
     # photometric=False leaves them out (and removes stale copies)
-    ds2 = ex.write_dso_dataset(seq, tmp_path / "out", photometric=False)
+    ds2 = write_dso_dataset(seq, tmp_path / "out", photometric=False)
     assert ds2.pcalib is None and not (tmp_path / "out" / "pcalib.txt").exists()
     # requested but missing
     seq_np = golden_sequence(tmp_path / "seq_np")
     with pytest.raises(InputError, match="pcalib.txt and vignette.png missing"):
-        ex.write_dso_dataset(seq_np, tmp_path / "o3", photometric=True)
+        write_dso_dataset(seq_np, tmp_path / "o3", photometric=True)
 
 
 def test_pcalib_validation(tmp_path):
     p = tmp_path / "pcalib.txt"
     p.write_text(" ".join(str(v) for v in range(255)) + "\n")
     with pytest.raises(FileFormatError, match="at least 256 values"):
-        ex.read_pcalib(p)
+        read_pcalib(p)
     p.write_text(" ".join(str(v) for v in [0, 2, 1] + list(range(3, 256))) + "\n")
     with pytest.raises(FileFormatError, match="increasing"):
-        ex.read_pcalib(p)
+        read_pcalib(p)
     p.write_text("a " * 256)
     with pytest.raises(FileFormatError, match=r"pcalib.txt:1"):
-        ex.read_pcalib(p)
+        read_pcalib(p)
     v = tmp_path / "v.png"
     write_frame_png(v, np.zeros((5, 8), np.uint8))
     with pytest.raises(FileFormatError, match="8x5, camera is 8x6"):
-        ex.check_vignette(v, Camera(8, 6, 10.0, 10.0, 4.0, 3.0))
+        check_vignette(v, Camera(8, 6, 10.0, 10.0, 4.0, 3.0))
 
 
 def test_dso_camera_txt_refuses_corner_principal_point():
     with pytest.raises(InputError, match="relative"):
-        ex.dso_camera_txt(Camera(8, 6, 10.0, 10.0, 1.2, 1.4))
+        dso_camera_txt(Camera(8, 6, 10.0, 10.0, 1.2, 1.4))
 
 
 def test_tum_mono_layout(tmp_path):
     seq = golden_sequence(tmp_path / "seq", photometric=True)
-    paths = ex.write_tum_mono(seq, tmp_path / "out")
+    paths = write_tum_mono(seq, tmp_path / "out")
     assert set(paths) == {"images", "times", "camera", "pcalib", "vignette", "ground_truth"}
     gt = read_tum(paths["ground_truth"])
     np.testing.assert_allclose(gt.T_world_cam, seq.ground_truth.T_world_cam, atol=1e-9)
@@ -149,7 +153,7 @@ def test_tum_mono_layout(tmp_path):
 
 def test_euroc_golden(tmp_path):
     seq = golden_sequence(tmp_path / "seq")
-    paths = ex.write_euroc(seq, tmp_path / "out", t0_ns=1_000_000_000)
+    paths = write_euroc(seq, tmp_path / "out", t0_ns=1_000_000_000)
     mav = tmp_path / "out" / "mav0"
     assert paths["cam_csv"] == mav / "cam0" / "data.csv"
     assert paths["cam_csv"].read_text() == (GOLDEN / "euroc_cam0_data.csv").read_text()
@@ -163,18 +167,18 @@ def test_euroc_golden(tmp_path):
 
 def test_euroc_stamps_are_exact_integers():
     t = np.arange(3000) / 30.0  # 1/30 s is not a float; stamps must still be exact rounded ns
-    ns = ex.euroc_stamps_ns(t, t0_ns=1403636579763555584)
+    ns = euroc_stamps_ns(t, t0_ns=1403636579763555584)
     assert ns[1] - ns[0] == 33333333 and ns[3] - ns[0] == 100000000
     assert ns[2999] == 1403636579763555584 + 99966666667
     with pytest.raises(InputError, match="closer than 1 ns"):
-        ex.euroc_stamps_ns([0.0, 1e-10])
+        euroc_stamps_ns([0.0, 1e-10])
     with pytest.raises(InputError, match="t0_ns"):
-        ex.euroc_stamps_ns([-1.0, 0.0])
+        euroc_stamps_ns([-1.0, 0.0])
 
 
 def test_kitti_golden(tmp_path):
     seq = golden_sequence(tmp_path / "seq")
-    paths = ex.write_kitti(seq, tmp_path / "out", name="07")
+    paths = write_kitti(seq, tmp_path / "out", name="07")
     assert paths["poses"] == tmp_path / "out" / "poses" / "07.txt"
     assert paths["poses"].read_text() == (GOLDEN / "kitti_poses.txt").read_text()
     assert paths["times"].read_text() == (GOLDEN / "kitti_times.txt").read_text()
@@ -183,13 +187,13 @@ def test_kitti_golden(tmp_path):
     for line in paths["poses"].read_text().splitlines():
         assert len(line.split()) == 12
     with pytest.raises(InputError, match="plain folder name"):
-        ex.write_kitti(seq, tmp_path / "o2", name="../x")
+        write_kitti(seq, tmp_path / "o2", name="../x")
 
 
 def test_kitti_poses_recover_relative_motion():
     rng = np.random.default_rng(3)
     T = geo.make_pose(geo.rotation_from_rotvec(rng.normal(0, 0.5, (5, 3))), rng.normal(0, 3, (5, 3)))
-    rows = np.array([[float(v) for v in ln.split()] for ln in ex.kitti_pose_lines(T).splitlines()])
+    rows = np.array([[float(v) for v in ln.split()] for ln in kitti_pose_lines(T).splitlines()])
     rel = np.tile(np.eye(4), (5, 1, 1))
     rel[:, :3, :4] = rows.reshape(5, 3, 4)
     np.testing.assert_allclose(rel[0], np.eye(4), atol=1e-12)
@@ -199,12 +203,13 @@ def test_kitti_poses_recover_relative_motion():
 def test_export_dispatch_and_cli(tmp_path, capsys):
     seq = golden_sequence(tmp_path / "seq")
     with pytest.raises(InputError, match="unknown export format"):
-        ex.export_sequence(seq, "bag", tmp_path / "x")
+        export_sequence(seq, "bag", tmp_path / "x")
     with pytest.raises(InputError, match="unknown"):
-        ex.export_sequence(seq, "kitti", tmp_path / "x", t0_ns=5)
-    from bslam.cli.export import FORMATS
+        export_sequence(seq, "kitti", tmp_path / "x", t0_ns=5)
+    from bslam.cli import build_parser
 
-    assert FORMATS == ex.EXPORT_FORMATS
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices["export"]
+    assert tuple(next(a for a in sub._actions if a.dest == "fmt").choices) == EXPORT_FORMATS  # the registry's list
     assert cli_main(["export", str(tmp_path / "seq"), "--format", "euroc", "--out", str(tmp_path / "e"),
                      "--t0-ns", "1000000000"]) == 0
     assert (tmp_path / "e" / "mav0" / "cam0" / "data.csv").read_text() == (GOLDEN / "euroc_cam0_data.csv").read_text()
@@ -219,10 +224,10 @@ def test_export_dispatch_and_cli(tmp_path, capsys):
 
 def test_export_resumes_without_rewriting_images(tmp_path):
     seq = golden_sequence(tmp_path / "seq", rgb=True)
-    ds = ex.write_dso_dataset(seq, tmp_path / "out")
+    ds = write_dso_dataset(seq, tmp_path / "out")
     before = {p.name: p.stat().st_mtime_ns for p in ds.images.iterdir()}
     (ds.images / "000002.png").unlink()  # interrupted export
-    ds = ex.write_dso_dataset(seq, tmp_path / "out")
+    ds = write_dso_dataset(seq, tmp_path / "out")
     after = {p.name: p.stat().st_mtime_ns for p in ds.images.iterdir()}
     assert set(after) == set(before)
     assert all(after[n] == before[n] for n in before if n != "000002.png")

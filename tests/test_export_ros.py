@@ -13,19 +13,12 @@ pytest.importorskip("mcap")
 
 from bslam import geometry as geo  # noqa: E402
 from bslam.camera import Camera  # noqa: E402
-from bslam.dso.export_ros import ros_messages, typestore, write_mcap, write_rosbag2  # noqa: E402
+from bslam.datasets.bslam_layout import CAM1_DIR, RIG_FILE, Sequence, write_array, write_rig, write_sequence_header
+from bslam.datasets.images import write_frame_png
+from bslam.datasets.ros import ros_messages, typestore, write_mcap, write_rosbag2  # noqa: E402
 from bslam.gnss import GnssConfig, simulate_gnss, write_gnss_csv  # noqa: E402
 from bslam.gnss.geodesy import enu_to_geodetic  # noqa: E402
 from bslam.imu import ImuConfig, simulate_imu, write_imu_csv  # noqa: E402
-from bslam.sequence import (  # noqa: E402
-    CAM1_DIR,
-    RIG_FILE,
-    Sequence,
-    write_array,
-    write_frame_png,
-    write_rig,
-    write_sequence_header,
-)
 from bslam.trajectory import Trajectory, loop  # noqa: E402
 
 W, H = 32, 24
@@ -186,7 +179,7 @@ def test_ros_export_mono_without_sidecars(tmp_path):
 
 
 def test_ros_export_depth_conventions_and_default_epoch(tmp_path):
-    from bslam.dso.export import DEFAULT_T0_NS
+    from bslam.datasets.common import DEFAULT_T0_NS
 
     seq_dir, gt, *_ = make_run(tmp_path, stereo=False, n=4)
     seq = Sequence.open(seq_dir)
@@ -232,8 +225,8 @@ def _yaml(path):
 
 
 def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
-    from bslam.datasets import parse_euroc_sensor_yaml
-    from bslam.dso.export import export_sequence
+    from bslam.datasets.euroc import parse_euroc_sensor_yaml
+    from bslam.datasets.registry import export_sequence
 
     seq_dir, gt, cam, imu, _fixes, T01 = make_run(tmp_path)
     out = tmp_path / "euroc"
@@ -243,7 +236,7 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
     names1 = sorted(p.name for p in (mav0 / "cam1" / "data").iterdir())
     assert names0 == names1 and len(names1) == len(gt)
     # cam1 is exported as cam0 is: frames as stored, the lens in sensor.yaml
-    from bslam.sequence import read_png
+    from bslam.datasets.images import read_png
 
     seq0, seq1 = Sequence.open(seq_dir), Sequence.open(seq_dir / CAM1_DIR)
     np.testing.assert_array_equal(read_png(mav0 / "cam1" / "data" / names1[3]), seq1.load_frame(3))
@@ -299,7 +292,7 @@ def test_euroc_export_has_imu0_cam1_and_kalibr_yaml(tmp_path):
 
 
 def test_kitti_export_has_image_1_and_p1(tmp_path):
-    from bslam.dso.export import export_sequence
+    from bslam.datasets.registry import export_sequence
 
     seq_dir, gt, cam, *_ = make_run(tmp_path, lens=False)
     out = tmp_path / "kitti"

@@ -268,7 +268,8 @@ def _tiny_sequence(root: Path, n: int = 4):
     import numpy as np
 
     from bslam.camera import Camera
-    from bslam.sequence import Sequence, write_frame_png, write_sequence_header
+    from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+    from bslam.datasets.images import write_frame_png
     from bslam.trajectory import straight
 
     write_sequence_header(root, Camera(32, 24, 24.0, 24.0, 16.0, 12.0), straight(n_frames=n, fps=10.0, speed_mps=1.0),

@@ -101,8 +101,9 @@ def test_experiment_camera_lens_stereo_and_outputs_keys():
 
 
 def test_exports_describe_or_refuse_the_lens():
+    from bslam.datasets.euroc import euroc_sensor_yaml
+    from bslam.datasets.kitti import kitti_calib_txt
     from bslam.dso.builtin.system import DSO
-    from bslam.dso.export import euroc_sensor_yaml, kitti_calib_txt
 
     y = euroc_sensor_yaml(FISHEYE, 25.0)
     assert "distortion_model: equidistant" in y and "[0.02, -0.01, 0.003, -0.0005]" in y

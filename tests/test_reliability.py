@@ -20,11 +20,12 @@ import pytest
 
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
+from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+from bslam.datasets.images import write_frame_png
 from bslam.errors import ConfigError, FileFormatError, OutputError, RenderError, RunFolderError
 from bslam.experiment import experiment_from_dict, load_experiment, run
 from bslam.experiment.runfolder import LOCK_NAME, MARKER_NAME, claim_run_folder, folder_owner
 from bslam.fsutil import atomic_output, atomic_write_bytes, atomic_write_text, check_output_dir, check_output_file
-from bslam.sequence import Sequence, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, straight, write_tum
 
 REPO = Path(__file__).resolve().parents[1]
@@ -99,7 +100,7 @@ def test_written_files_get_the_mode_plain_open_gives(tmp_path, umask, expect):
             tmp.write_bytes(b"123")
         assert (tmp_path / "b.bin").stat().st_mode & 0o777 == expect
         # the other writers that used mkstemp: the tum-mono zip export and the Rerun recording
-        from bslam.dso.export import write_dso_dataset
+        from bslam.datasets.tum_mono import write_dso_dataset
 
         seq = tiny_sequence(tmp_path / "seq")
         ds = write_dso_dataset(seq, tmp_path / "ds", images="zip")
@@ -369,7 +370,7 @@ def test_export_refuses_a_truncated_frame_like_vo(tmp_path, capsys):
     # a frame of the wrong size is refused too
     write_frame_png(p, np.zeros((10, 10), np.uint8))
     with pytest.raises(FileFormatError, match=r"000002\.png.*10x10, camera\.json says 32x24"):
-        from bslam.dso.export import export_sequence
+        from bslam.datasets.registry import export_sequence
 
         export_sequence(seq.root, "kitti", tmp_path / "k2")
 

@@ -70,8 +70,8 @@ def rendered(tmp_path_factory):
 
 
 def test_layout_and_resume(rendered):
+    from bslam.datasets.bslam_layout import Sequence
     from bslam.render import render_sequence
-    from bslam.sequence import Sequence
 
     mi, scene, tr, seq, kw = rendered
     assert np.allclose(seq.T_cam0_cam1, T01)

@@ -9,9 +9,9 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.camera import Camera
+from bslam.datasets.bslam_layout import Sequence
 from bslam.effects.timing import SensorTiming, read_rolling_shutter_csv
 from bslam.errors import ConfigError, RenderError
-from bslam.sequence import Sequence
 from bslam.trajectory import Trajectory
 
 pytestmark = pytest.mark.mitsuba

@@ -404,7 +404,7 @@ def test_a_sequence_header_starts_with_meta_json(tmp_path, monkeypatch):
     folder it is (a folder with times.txt or frames/ but no meta.json is refused as foreign)."""
     import numpy as np
 
-    import bslam.sequence as S
+    import bslam.datasets.bslam_layout as S
     from bslam.camera import Camera
     from bslam.trajectory import Trajectory
 

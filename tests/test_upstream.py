@@ -21,12 +21,13 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
+from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+from bslam.datasets.images import write_frame_png
+from bslam.datasets.tum_mono import write_dso_dataset
 from bslam.dso import FrameStatus, load_vo_result, place_in_world, run_vo
 from bslam.dso import upstream as up
-from bslam.dso.export import write_dso_dataset
 from bslam.errors import ExternalToolError, FileFormatError, InputError, VOError
 from bslam.fsutil import atomic_write_text
-from bslam.sequence import Sequence, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, loop
 
 S = FrameStatus
@@ -489,7 +490,7 @@ def test_dso_dataset_crop_keeps_the_pixels_and_moves_the_principal_point(tmp_pat
     crop = up.dso_output_crop(170, 134)
     assert crop == (1, 1, 168, 132)
     ds = write_dso_dataset(seq, tmp_path / "d", crop=crop)
-    from bslam.sequence import read_png
+    from bslam.datasets.images import read_png
 
     for k in range(3):
         full = read_png(seq.frame_path(k), gray=True)
@@ -525,7 +526,7 @@ def test_run_upstream_hands_dso_a_size_its_pyramid_takes(tmp_path, monkeypatch, 
 
 
 def test_cli_upstream_on_the_kitti_layout(tmp_path, monkeypatch, fake, capsys):
-    from bslam.dso.export import write_kitti
+    from bslam.datasets.kitti import write_kitti
 
     seq = make_sequence(tmp_path / "s", size=(250, 170))  # KITTI-like: an odd half-width
     write_kitti(seq, tmp_path / "kitti", name="06")

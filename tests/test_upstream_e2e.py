@@ -20,8 +20,9 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.camera import Camera
+from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+from bslam.datasets.images import write_frame_png
 from bslam.dso import FrameStatus, run_vo
-from bslam.sequence import Sequence, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory
 
 BOX_LO = np.array([-4.0, -5.0, 0.0])

@@ -6,8 +6,8 @@ import pytest
 rr = pytest.importorskip("rerun")
 
 from bslam.camera import Camera  # noqa: E402
+from bslam.datasets.images import write_frame_png  # noqa: E402
 from bslam.errors import InputError  # noqa: E402
-from bslam.sequence import write_frame_png  # noqa: E402
 from bslam.trajectory import loop  # noqa: E402
 from bslam.viz import FusedTrack, recording_contents, write_recording  # noqa: E402
 from bslam.viz.recording import _ellipsoids  # noqa: E402

@@ -8,10 +8,11 @@ import pytest
 
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
+from bslam.datasets.bslam_layout import write_sequence_header
+from bslam.datasets.images import write_frame_png
 from bslam.dso.builtin import DSO, DSOSettings
 from bslam.dso.builtin import synthetic as S
 from bslam.geometry import make_pose
-from bslam.sequence import write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory
 
 

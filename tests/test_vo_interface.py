@@ -8,6 +8,8 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
+from bslam.datasets.bslam_layout import Sequence, write_sequence_header
+from bslam.datasets.images import write_frame_png
 from bslam.dso import (
     FrameStatus,
     VOResult,
@@ -23,7 +25,6 @@ from bslam.dso import (
 )
 from bslam.dso import interface as itf
 from bslam.errors import ConfigError, FileFormatError, InputError, VOError
-from bslam.sequence import Sequence, write_frame_png, write_sequence_header
 from bslam.trajectory import Trajectory, loop, write_tum
 
 S = FrameStatus

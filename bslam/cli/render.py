@@ -40,7 +40,7 @@ def register(sub) -> None:
                                                            "(default: from --fov as for a pinhole)")
     g.add_argument("--stereo-baseline", type=float, metavar="M",
                    help="also render a second camera M metres to the right into SEQ/cam1 (same time model)")
-    g = p.add_argument_group("dense ground truth (per frame, formats in bslam.sequence)")
+    g = p.add_argument_group("dense ground truth (per frame, formats in bslam.datasets.bslam_layout)")
     g.add_argument("--outputs", nargs="+", choices=("depth", "normals", "flow"), default=[],
                    help="depth (range [m], float32 .npy), normals (camera frame), flow (forward to the next frame, "
                         "with a visibility mask)")

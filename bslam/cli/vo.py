@@ -1,7 +1,7 @@
 """``bslam vo SEQ_DIR --backend NAME --out vo.tum``: run a VO backend on a sequence folder.
 
-SEQ_DIR may be in any layout :mod:`bslam.datasets` reads: bslam's own (a render), TUM-mono / DSO,
-EuRoC MAV or KITTI odometry (detected; ``--layout`` names it).
+SEQ_DIR may be in any layout :mod:`bslam.datasets` reads (:data:`bslam.datasets.registry.LAYOUTS`: bslam's own,
+TUM-mono / DSO, EuRoC MAV, KITTI odometry; detected, ``--layout`` names it).
 """
 
 from __future__ import annotations
@@ -9,15 +9,15 @@ from __future__ import annotations
 import json
 
 from bslam.cli._args import positive_float
+from bslam.datasets.registry import LAYOUTS
 from bslam.errors import InputError
 
 
 def register(sub) -> None:
     p = sub.add_parser("vo", help="run visual odometry (builtin, upstream DSO, ...) on a sequence folder")
     p.add_argument("seq_dir", metavar="SEQ_DIR", nargs="?",
-                   help="sequence folder: a bslam render, TUM-mono (images/, times.txt, camera.txt), EuRoC (mav0/), "
-                        "or KITTI odometry (image_0/, times.txt, calib.txt)")
-    p.add_argument("--layout", help="the folder's layout: bslam, tum-mono, euroc or kitti (default: detected)")
+                   help="sequence folder: " + "; ".join(f"{lay.title} ({lay.wants})" for lay in LAYOUTS))
+    p.add_argument("--layout", help=f"the folder's layout: {', '.join(lay.name for lay in LAYOUTS)} (default: detected)")
     p.add_argument("--backend", default="builtin", help="VO backend name (default builtin; see --list-backends)")
     p.add_argument("--out", help="result TUM file; sidecars <stem>_frames.csv, <stem>_meta.json next to it")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

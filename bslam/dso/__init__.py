@@ -2,7 +2,7 @@
 
 Public entry points: :func:`run_vo` (a backend by name on a sequence), :class:`VOResult` and
 :class:`FrameStatus`, :func:`save_vo_result` / :func:`load_vo_result`, :func:`place_in_world`,
-and the dataset writers in :mod:`bslam.dso.export`. Backends register themselves in the registry
+(dataset readers and writers: :mod:`bslam.datasets`). Backends register themselves in the registry
 (``register_backend``); ``builtin`` and ``upstream`` load on first use.
 """
 

@@ -10,11 +10,11 @@ import time
 import numpy as np
 
 from bslam.datasets import open_sequence
+from bslam.datasets.bslam_layout import Sequence
 from bslam.dso.interface import VOResult, get_backend
 from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
 from bslam.errors import ConfigError, FileFormatError, VOError
 from bslam.fsutil import check_output_file, os_errors
-from bslam.sequence import Sequence
 
 __all__ = ["run_vo", "sequence_fingerprint", "vo_code_fingerprint", "backend_settings", "VO_CODE"]
 
@@ -102,7 +102,7 @@ def run_vo(seq, backend: str = "builtin", settings: dict | None = None, out=None
     Parameters
     ----------
     seq : sequence folder in any layout :func:`bslam.datasets.open_sequence` reads (bslam's own, TUM-mono,
-        EuRoC, KITTI), or an open :class:`~bslam.sequence.Sequence`
+        EuRoC, KITTI), or an open :class:`~bslam.datasets.bslam_layout.Sequence`
     backend : registered backend name (``builtin``, ``upstream``, ...; see ``backend_names()``)
     settings : keyword settings for the backend (unknown keys raise :class:`ConfigError`)
     out : TUM path of the result (sidecars next to it, :func:`bslam.dso.io.save_vo_result`). A backend

@@ -2,7 +2,7 @@
 
 Steps (:func:`run_upstream`):
 
-1. write DSO's dataset layout into ``WORK/dataset/`` (:func:`bslam.dso.export.write_dso_dataset`:
+1. write DSO's dataset layout into ``WORK/dataset/`` (:func:`bslam.datasets.tum_mono.write_dso_dataset`:
    8-bit grey images, ``camera.txt``, ``times.txt`` with exposures when known, ``pcalib.txt`` and
    ``vignette.png`` when the photometric model is on);
 2. run the binary headless in ``WORK/run/`` (its CWD: ``result.txt`` is written there) with
@@ -51,7 +51,8 @@ import numpy as np
 
 from bslam import geometry as geo
 from bslam.datasets import open_sequence
-from bslam.dso.export import DsoDataset, write_dso_dataset
+from bslam.datasets.bslam_layout import Sequence
+from bslam.datasets.tum_mono import DsoDataset, write_dso_dataset
 from bslam.dso.interface import (
     VOResult,
     complete_by_interpolation,
@@ -61,7 +62,6 @@ from bslam.dso.interface import (
 )
 from bslam.errors import ExternalToolError, FileFormatError, InputError, VOError
 from bslam.fsutil import atomic_write_text
-from bslam.sequence import Sequence
 from bslam.trajectory import read_tum
 
 __all__ = [
@@ -339,7 +339,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
 
     Parameters
     ----------
-    sequence : :class:`~bslam.sequence.Sequence` or its folder
+    sequence : :class:`~bslam.datasets.bslam_layout.Sequence` or its folder
     dso_bin : path of ``dso_dataset`` (else ``$BSLAM_DSO_BIN``, else ``PATH``)
     preset : DSO preset 0..3 (0: 2000 points, full resolution; 2: 800 points at 424x320)
     mode : DSO mode (default: 0 with photometric calibration, 1 without)

@@ -8,7 +8,7 @@ Formats, as upstream DSO reads them:
   :mod:`bslam.effects.photometric`), one line, LF ending.
 * ``vignette.png``: a gray 8- or 16-bit image at the input image size holding the relative
   attenuation ``V(x)``; we write 16-bit, ``round(65535 V)``, with ``V = 1`` at the principal point.
-* exposure times [ms] are the third column of ``times.txt`` (:func:`bslam.sequence.write_times`).
+* exposure times [ms] are the third column of ``times.txt`` (:func:`bslam.datasets.bslam_layout.write_times`).
 
 With these, the photometrically corrected irradiance of pixel ``x`` of a frame with exposure ``t``
 is ``B(x) = G^{-1}(I(x)) / (V(x) t)`` (DSO's model; gain folds into ``t`` as ``t g``).
@@ -128,7 +128,7 @@ def read_photometric_calibration(seq_dir) -> tuple[np.ndarray, np.ndarray, np.nd
     """
     import json
 
-    from bslam.sequence import read_times
+    from bslam.datasets.bslam_layout import read_times
 
     root = Path(seq_dir)
     g = read_pcalib(root / "pcalib.txt")

@@ -200,7 +200,7 @@ class RenderConfig:
     seed: int = -1  #: render seed; -1 = the experiment seed
     rgb: bool = False  #: write RGB frames instead of grayscale
     denoise: bool = False  #: feature-guided denoising of each frame (bslam.render.denoise): fewer spp, clean frames
-    #: dense ground truth per frame, any of "depth" (range [m]), "normals", "flow" (formats: bslam.sequence)
+    #: dense ground truth per frame, any of "depth" (range [m]), "normals", "flow" (formats: bslam.datasets.bslam_layout)
     outputs: list[str] = field(default_factory=list)
     options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
     #: "path" (every frame path-traced) or "baked" (smooth sky + bounce light baked once per scene and cached,
@@ -277,7 +277,7 @@ class ImuSection:
 
 @dataclass
 class ExportConfig:
-    """``[export]``: write the run's sequence (with its IMU and GNSS) for other systems (:mod:`bslam.dso.export`).
+    """``[export]``: write the run's sequence (with its IMU and GNSS) for other systems (:mod:`bslam.datasets`).
 
     ``run/export/rosbag2/`` (ROS 2 bag), ``run/export/sequence.mcap``, ``run/export/<layout>/`` for the
     folder layouts (euroc, kitti, tum-mono).
@@ -285,14 +285,14 @@ class ExportConfig:
 
     formats: list[str] = field(default_factory=list)  #: export formats, in order; [] = no export stage
     #: nanoseconds added to every stamp (rosbag2, mcap, euroc); default 2025-01-01T00:00:00Z
-    #: (= bslam.dso.export.DEFAULT_T0_NS: a zero stamp is "latest" to ROS tf2)
+    #: (= bslam.datasets.common.DEFAULT_T0_NS: a zero stamp is "latest" to ROS tf2)
     t0_ns: int = 1_735_689_600_000_000_000
     #: rosbag2/mcap depth topics: "z" (/camN/depth, REP 118 z-depth), "range" (/camN/range, distance along the
     #: pixel's ray, as the run folder's depth/*.npy), "both", "none"
     depth: str = "z"
 
     def validate(self, err):
-        from bslam.dso.export import EXPORT_FORMATS
+        from bslam.datasets.registry import EXPORT_FORMATS
 
         for f in self.formats:
             if f not in EXPORT_FORMATS:

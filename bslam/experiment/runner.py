@@ -467,7 +467,7 @@ class _Run:
         return self.cache.get("imu")
 
     def _do_export(self):
-        from bslam.dso.export import export_sequence
+        from bslam.datasets.registry import export_sequence
 
         ec = self.cfg.export
         extra = {}
@@ -670,8 +670,8 @@ def render_frames(experiment, store, frame_range, *, progress: bool = False, war
     r = _Run(cfg, cfg.run_dir, False, progress, (), store=store)
     r.cache["gt"] = read_tum(gt_path, name="ground_truth")
     r.p["sequence"] = seq_dir
+    from bslam.datasets.bslam_layout import frame_name
     from bslam.render.sequence import STATE_DIR
-    from bslam.sequence import frame_name
 
     def n_done():
         return sum((seq_dir / STATE_DIR / f"{frame_name(k)}.json").is_file() for k in range(*frame_range))

@@ -359,7 +359,7 @@ STAGE_TABLE: dict[str, StageSpec] = {s.name: s for s in (
         run=lambda cfg: "_do_imu", skip=lambda cfg: None if cfg.imu.enabled else (None, None)),
     StageSpec(
         "export", reads=("render", "gnss", "imu"), config=lambda cfg: {"export": _asdict(cfg.export)},
-        code=lambda cfg: ("bslam.dso.export",), outputs=_export_outputs, clear=lambda cfg: ["export"],
+        code=lambda cfg: ("bslam.datasets.registry",), outputs=_export_outputs, clear=lambda cfg: ["export"],
         run=lambda cfg: "_do_export", skip=lambda cfg: None if cfg.export.formats else (None, None),
         check=_export_check),
     StageSpec(

@@ -13,7 +13,7 @@ lens as the rendered frame; the exact lens direction of each centre, ``Camera.pi
   ``k+1``'s centre (a shadow-ray test of the segment).
 
 Units are metres: the scene transform ``T_scene_world`` is rigid, so scene distances are world distances.
-File formats are those of :mod:`bslam.sequence` (``depth/``, ``normals/``, ``flow/``, ``flow_valid/``).
+File formats are those of :mod:`bslam.datasets.bslam_layout` (``depth/``, ``normals/``, ``flow/``, ``flow_valid/``).
 """
 
 from __future__ import annotations
@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from bslam import geometry as geo
+from bslam.datasets.bslam_layout import OUTPUT_DIRS, write_array
+from bslam.datasets.images import write_frame_png
 from bslam.effects.timesampled import lens_arrays, pose_table, segments_visible, trace_pixel_centres
 from bslam.effects.timing import SensorTiming, row_mid_times
 from bslam.errors import InputError
-from bslam.sequence import OUTPUT_DIRS, write_array, write_frame_png
 
 __all__ = ["OUTPUTS", "frame_geometry", "forward_flow", "write_outputs"]
 

@@ -43,9 +43,9 @@ WRAP_MODES = ("repeat", "clamp", "mirror")
 
 def read_image_linear(path, raw: bool = False) -> np.ndarray:
     """``(H, W, 3)`` float64 linear values of an 8/16-bit image (grey is replicated; alpha is dropped)."""
+    from bslam.datasets.images import read_png
     from bslam.effects.photometric import srgb_decode
     from bslam.errors import BslamError, SceneError
-    from bslam.sequence import read_png
 
     try:
         img = read_png(path, gray=False)  # OpenCV reads every format listed in SUPPORTED_SUFFIXES

@@ -1,4 +1,4 @@
-"""Render a trajectory into a sequence folder (the layout of :mod:`bslam.sequence`): resumable, deterministic.
+"""Render a trajectory into a sequence folder (the layout of :mod:`bslam.datasets.bslam_layout`): resumable, deterministic.
 
 ``render_sequence(scene, trajectory, camera, out_dir, ...)`` writes, besides the layout's files
 (frames, ``times.txt`` with exposure times, ``camera.json``/``camera.txt``, ``ground_truth.tum``,
@@ -40,6 +40,8 @@ import numpy as np
 from bslam import __version__
 from bslam import geometry as geo
 from bslam.camera import Camera
+from bslam.datasets.bslam_layout import FRAMES_DIR, Sequence, frame_name, write_sequence_header, write_times
+from bslam.datasets.images import encode_frame_png, write_frame_png
 from bslam.effects.timing import (
     TIMING_DEFINITION,
     SensorTiming,
@@ -51,15 +53,6 @@ from bslam.errors import ConfigError, InputError, RenderError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, check_output_dir
 from bslam.render.camera import camera_for_scene, clip_for_scene
 from bslam.render.memory import check_render_memory
-from bslam.sequence import (
-    FRAMES_DIR,
-    Sequence,
-    encode_frame_png,
-    frame_name,
-    write_frame_png,
-    write_sequence_header,
-    write_times,
-)
 from bslam.trajectory import Trajectory
 
 __all__ = ["render_sequence", "render_scene", "camera_for_scene", "frame_seed", "settings_hash", "STATE_DIR",
@@ -93,7 +86,7 @@ def settings_hash(settings: dict) -> str:
 RENDER_CODE = ("bslam.render.sequence", "bslam.render.renderer", "bslam.render.integrator", "bslam.render.bake",
                "bslam.render.denoise", "bslam.render.mipmap", "bslam.render.camera", "bslam.render.groundtruth",
                "bslam.effects", "bslam.effects.photometric", "bslam.effects.timing", "bslam.scenes.loader",
-               "bslam.sequence")
+               "bslam.datasets.bslam_layout")
 #: installed packages whose versions enter the settings hash (with the Mitsuba variant, in the renderer's settings)
 RENDER_BACKENDS = ("numpy", "mitsuba", "drjit", "numba", "pillow", "opencv-python-headless")
 
@@ -227,9 +220,9 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     overwrite : replace a folder rendered with other settings (otherwise that raises :class:`RenderError`)
     renderer : reuse an existing :class:`Renderer` for this scene and camera (its settings win over spp etc.)
     outputs : dense ground truth to write per frame, any of ``"depth"``, ``"normals"``, ``"flow"``
-        (:mod:`bslam.render.groundtruth`; formats in :mod:`bslam.sequence`)
+        (:mod:`bslam.render.groundtruth`; formats in :mod:`bslam.datasets.bslam_layout`)
     T_cam0_cam1 : (4,4) stereo extrinsic (cam1 -> cam0, CV axes, metres): also render a second camera with the
-        same intrinsics and time model into ``cam1/`` (layout in :mod:`bslam.sequence`)
+        same intrinsics and time model into ``cam1/`` (layout in :mod:`bslam.datasets.bslam_layout`)
     frame_range : ``(start, stop)``: render only the missing frames ``start <= k < stop`` and return ``None``
         without finishing the folder (a chunk of a long render run as its own task, e.g. by a study; several
         chunks may run at once on one folder). A later call without it renders what is still missing and
@@ -238,7 +231,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
 
     Returns
     -------
-    :class:`bslam.sequence.Sequence` (``None`` with ``frame_range``)
+    :class:`bslam.datasets.bslam_layout.Sequence` (``None`` with ``frame_range``)
 
     Before the scene is loaded, the output folder is checked (:func:`bslam.fsutil.check_output_dir`:
     :class:`~bslam.errors.OutputError`) and the memory the render needs is estimated
@@ -322,7 +315,7 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     if (out.exists() and any(out.iterdir()) and not overwrite
             and ((out / "times.txt").exists() or (out / FRAMES_DIR).exists()) and not meta_path.exists()):
         # (meta.json is looked for last: another chunk of this render may have started the header meanwhile;
-        # its meta.json comes first, bslam.sequence.write_sequence_header)
+        # its meta.json comes first, bslam.datasets.bslam_layout.write_sequence_header)
         raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
     if meta_path.exists():
         old = _read_json(meta_path)
@@ -473,7 +466,7 @@ def _clear_extras(out: Path) -> None:
     """Remove what a previous render's outputs and second camera left (overwrite)."""
     import shutil
 
-    from bslam.sequence import CAM1_DIR, OUTPUT_DIRS, RIG_FILE
+    from bslam.datasets.bslam_layout import CAM1_DIR, OUTPUT_DIRS, RIG_FILE
 
     for folder, _ in OUTPUT_DIRS.values():
         if (out / folder).is_dir():
@@ -488,8 +481,8 @@ class _Extras:
 
     def __init__(self, out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
                  sun_dir, nominal_ms):
+        from bslam.datasets.bslam_layout import CAM1_DIR, RIG_FILE, write_rig
         from bslam.effects.photometric import SensorPipeline
-        from bslam.sequence import CAM1_DIR, RIG_FILE, write_rig
 
         self.out, self.renderer, self.trajectory, self.timing = Path(out), renderer, trajectory, timing
         self.outputs, self.T01, self.gt, self.seed, self.gray, self.sun_dir = outputs, T_cam0_cam1, gt, seed, gray, sun_dir
@@ -499,7 +492,7 @@ class _Extras:
             meta["files"]["outputs"] = {k: f"{k}/NNNNNN.npy" for k in outputs}
             if "flow" in outputs:
                 meta["files"]["outputs"]["flow_valid"] = "flow_valid/NNNNNN.png"
-            meta["outputs"] = "dense ground truth at pixel centres: see bslam.sequence (depth = range [m])"
+            meta["outputs"] = "dense ground truth at pixel centres: see bslam.datasets.bslam_layout (depth = range [m])"
         if T_cam0_cam1 is None:
             self.pipe1 = None
             return

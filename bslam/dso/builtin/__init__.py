@@ -80,7 +80,7 @@ def run_frames(camera, frames, t_s, exposure_ms=None, settings: DSOSettings | No
 
 def run_builtin(sequence, preset="default", use_photometric: bool = True, max_frames: int | None = None,
                 progress=None, **overrides) -> VOResult:
-    """VO-interface runner: the built-in DSO over a :class:`bslam.sequence.Sequence`.
+    """VO-interface runner: the built-in DSO over a :class:`bslam.datasets.bslam_layout.Sequence`.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""On-disk layout of a rendered image sequence (written by ``bslam.render``, read by VO and exporters).
+"""bslam's own sequence folder (written by ``bslam.render``, read by VO and exporters) and the Sequence types.
 
 A sequence folder ``SEQ/`` holds::
 
@@ -14,7 +14,7 @@ A sequence folder ``SEQ/`` holds::
 
 ``times.txt`` is the master list: frame ``k`` of the sequence is line ``k``, its image is
 ``frames/{id}.png``. A frame listed there whose PNG is missing is an incomplete render.
-Every file is written atomically (:mod:`bslam.fsutil`).
+Every file is written atomically (:mod:`bslam.fsutil`); frames are PNG (:mod:`bslam.datasets.images`).
 
 Lens: ``camera.json`` has ``model`` (``"radtan"`` or ``"equidistant"``) and ``distortion`` (OpenCV order:
 ``k1 k2 p1 p2 k3`` / ``k1 k2 k3 k4``) when the lens is not a pinhole (:class:`bslam.camera.Camera`); the
@@ -55,17 +55,30 @@ share the time model: the same frame instants, rolling-shutter row times, exposu
 gain (hardware-synchronised stereo; the AGC meters camera 0); camera 1 draws its own sensor noise.
 ``Sequence.open(SEQ)`` opens camera 0 with the rig (``seq.T_cam0_cam1``, ``seq.camera_sequence(1)``);
 ``Sequence.open(SEQ / "cam1")`` opens camera 1 alone.
+
+Reading: :meth:`Sequence.open` reads the folder as stored. Opened as a dataset (:func:`open_bslam`, what
+``bslam vo`` and :func:`bslam.datasets.open_sequence` do), frames rendered through a lens are undistorted onto
+the pinhole camera ``crop`` at their size (:func:`bslam.datasets.lens.rectified_camera`; what the
+``camera.txt`` bslam writes for the lens says) and a lens with all coefficients zero is a pinhole camera.
+:class:`DatasetSequence` is the :class:`Sequence` every dataset reader returns when its frames are undistorted
+on load or stored elsewhere than ``frames/`` (another layout, a zip).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import zipfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from bslam.camera import Camera
+from bslam.datasets.common import DatasetFormat
+from bslam.datasets.images import decode_image, read_png
+from bslam.datasets.lens import FovLens, lens_is_pinhole, rectified_camera, undistort_maps
 from bslam.errors import FileFormatError, InputError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
 from bslam.trajectory import Trajectory, read_tum, write_tum
@@ -82,11 +95,14 @@ __all__ = [
     "Sequence",
     "write_times",
     "read_times",
-    "encode_frame_png",
-    "write_frame_png",
-    "read_png",
-    "decode_image",
     "write_sequence_header",
+    "DatasetSequence",
+    "match_bslam",
+    "open_bslam",
+    "as_sequence",
+    "camera1_sequence",
+    "write_tum_ground_truth",
+    "FORMAT",
 ]
 
 FRAMES_DIR = "frames"
@@ -193,62 +209,6 @@ def read_times(path) -> tuple[list[str], np.ndarray, np.ndarray | None]:
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise FileFormatError("timestamps must be finite and strictly increasing", path)
     return ids, t, (np.array(ex) if ncols == 3 else None)
-
-
-def encode_frame_png(img: np.ndarray, path=None) -> bytes:
-    """PNG bytes (deterministic) of an 8-bit or 16-bit (H,W) or (H,W,3) RGB image; ``path`` names it in errors."""
-    import cv2
-
-    img = np.asarray(img)
-    if img.dtype not in (np.uint8, np.uint16):
-        raise FileFormatError(f"frame must be uint8 or uint16, got {img.dtype}", path)
-    if img.ndim == 3:
-        img = img[..., ::-1]  # RGB -> OpenCV's BGR
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    if not ok:
-        raise FileFormatError("PNG encoding failed", path)
-    return buf.tobytes()
-
-
-def write_frame_png(path, img: np.ndarray) -> Path:
-    """Encode an 8-bit (H,W) or (H,W,3) RGB image as PNG (deterministic bytes) and write atomically."""
-    return atomic_write_bytes(path, encode_frame_png(img, path))
-
-
-def read_png(path, gray: bool | None = None) -> np.ndarray:
-    """Read a PNG as uint8/uint16; ``gray=True`` converts RGB to grayscale, ``False`` keeps channels (RGB order).
-
-    Alpha is dropped (grey + alpha reads as grey)."""
-    import cv2
-
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FileFormatError("cannot read image (missing or corrupt)", path)
-    return _channels(img, gray)
-
-
-def decode_image(data: bytes, gray: bool | None = None, source=None) -> np.ndarray:
-    """:func:`read_png` for encoded image bytes (PNG, JPEG, ...; e.g. a zip member); ``source`` names it in errors."""
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FileFormatError("cannot decode image (corrupt or not an image)", source)
-    return _channels(img, gray)
-
-
-def _channels(img: np.ndarray, gray: bool | None) -> np.ndarray:
-    """OpenCV's decoded BGR(A)/grey(+alpha) -> grey or RGB (see :func:`read_png`)."""
-    import cv2
-
-    if img.ndim == 3 and img.shape[2] <= 2:  # grey (+ alpha)
-        img = img[..., 0]
-    elif img.ndim == 3:
-        img = img[..., :3][..., ::-1]
-        if gray:
-            img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
-    return np.ascontiguousarray(img)
 
 
 def write_sequence_header(seq_dir, camera: Camera, ground_truth: Trajectory, meta: dict,
@@ -399,3 +359,139 @@ class Sequence:
     def vignette_path(self) -> Path | None:
         p = self.root / "vignette.png"
         return p if p.exists() else None
+
+
+# ----------------------------------------------------------------------------- the Sequence of a dataset reader
+
+@dataclass
+class DatasetSequence(Sequence):
+    """A sequence read from a dataset layout (see the module docstring).
+
+    ``image_files[k]`` is frame ``k``'s stored image (a member name when ``archive`` is a zip);
+    ``lens`` the stored images' camera (:class:`Camera` with a lens model, or :class:`FovLens`) when
+    ``load_frame`` undistorts them onto the pinhole ``camera``.
+    """
+
+    layout: str = ""
+    image_files: list = field(default_factory=list)
+    archive: Path | None = None
+    lens: Camera | FovLens | None = None
+    pcalib_file: Path | None = None
+    vignette_file: Path | None = None
+
+    @cached_property
+    def _maps(self):
+        return undistort_maps(self.lens, self.camera) if self.lens is not None else None
+
+    @property
+    def frames_as_stored(self) -> bool:
+        return self.lens is None and self.archive is None
+
+    def keeping_lens(self) -> DatasetSequence:
+        """This sequence with its frames as stored and the lens on ``camera``, where :class:`Camera` has the lens
+        model (for exports, whose formats carry a lens); unchanged otherwise (no lens, or a FOV lens)."""
+        return dataclasses.replace(self, camera=self.lens, lens=None) if isinstance(self.lens, Camera) else self
+
+    @property
+    def stored_size(self) -> tuple[int, int]:
+        c = self.lens if self.lens is not None else self.camera
+        return c.width, c.height
+
+    def frame_path(self, k: int) -> Path:
+        """The file holding frame ``k`` (the zip for an archive)."""
+        return self.archive if self.archive is not None else Path(self.image_files[k])
+
+    def _read_stored(self, k: int, gray) -> np.ndarray:
+        if self.archive is None:
+            return read_png(self.image_files[k], gray=gray)
+        name = self.image_files[k]
+        try:
+            with zipfile.ZipFile(self.archive) as z:
+                data = z.read(name)
+        except (OSError, KeyError, zipfile.BadZipFile) as e:
+            raise FileFormatError(f"cannot read member {name!r}: {e}", self.archive) from None
+        return decode_image(data, gray=gray, source=f"{self.archive}:{name}")
+
+    def rectify(self, image) -> np.ndarray:
+        """An image on the stored frames' pixel grid moved onto :attr:`camera`'s grid (bilinear)."""
+        import cv2
+
+        img = np.asarray(image)
+        if self._maps is None:
+            return np.array(img)
+        border = cv2.BORDER_REPLICATE if img.dtype.kind == "f" else cv2.BORDER_CONSTANT
+        return cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=border, borderValue=0)
+
+    def load_frame(self, k: int, gray: bool = True) -> np.ndarray:
+        img = self._read_stored(k, gray)
+        W, H = self.stored_size
+        if img.shape[:2] != (H, W):
+            raise FileFormatError(f"image is {img.shape[1]}x{img.shape[0]}, the calibration says {W}x{H}",
+                                  self.frame_path(k) if self.archive is None else f"{self.archive}:{self.image_files[k]}")
+        return self.rectify(img) if self.lens is not None else img
+
+    @property
+    def pcalib_path(self) -> Path | None:
+        return self.pcalib_file
+
+    @property
+    def vignette_path(self) -> Path | None:
+        return self.vignette_file
+
+
+# ----------------------------------------------------------------------------- opened as a dataset
+
+def match_bslam(p: Path) -> bool:
+    """``p`` holds a bslam sequence: ``times.txt``, ``camera.json`` and ``frames/``."""
+    return (p / "times.txt").is_file() and (p / "camera.json").is_file() and (p / FRAMES_DIR).is_dir()
+
+
+def open_bslam(root, keep_lens: bool = False) -> Sequence:
+    """A bslam sequence folder opened as a dataset (module docstring): frames through a lens undistorted (``crop``)
+    onto a pinhole camera, or with ``keep_lens`` as stored (the lens on ``camera``; for exports)."""
+    root = Path(root)
+    seq = Sequence.open(root)
+    if lens_is_pinhole(seq.camera):  # (a lens model with all coefficients zero is a pinhole)
+        return seq if seq.camera.is_pinhole else dataclasses.replace(seq, camera=seq.camera.pinhole())
+    lens = seq.camera  # rendered through a lens: undistorted like the camera.txt bslam writes for it says (crop)
+    out = rectified_camera(lens, "crop", lens.width, lens.height, root / "camera.json")
+    if keep_lens:
+        return seq
+    meta = {**seq.meta, "dataset": {"layout": "bslam", "lens": lens.to_dict()}}
+    return DatasetSequence(root, seq.ids, seq.t_s, out, seq.exposure_ms, seq.ground_truth, meta, layout="bslam",
+                           image_files=seq.frame_paths(), lens=lens, pcalib_file=seq.pcalib_path,
+                           vignette_file=seq.vignette_path)
+
+
+WANTS = f"times.txt + camera.json + {FRAMES_DIR}/"
+
+
+def as_sequence(seq) -> Sequence:
+    """``seq`` itself when it is an open :class:`Sequence` (any layout), else the bslam sequence folder ``seq`` opened
+    as exports read it (:func:`open_bslam` with ``keep_lens``). Other layouts: open them first with
+    :func:`bslam.datasets.open_sequence` (``keep_lens=True``)."""
+    if isinstance(seq, Sequence):
+        return seq
+    p = Path(seq)
+    if not p.is_dir():
+        raise FileFormatError("sequence folder does not exist", p)
+    if not match_bslam(p):
+        raise FileFormatError(f"not a bslam sequence folder (looked for {WANTS}); open a folder of another layout "
+                              "with bslam.datasets.open_sequence(path, keep_lens=True) and pass the sequence", p)
+    return open_bslam(p, keep_lens=True)
+
+
+def camera1_sequence(seq: Sequence) -> Sequence:
+    """Camera 1 of a stereo sequence, opened as camera 0 is for an export (:func:`as_sequence`: a lens stays)."""
+    return as_sequence(Path(seq.root) / CAM1_DIR)
+
+
+def write_tum_ground_truth(seq, path) -> Path | None:
+    """The sequence's ground truth as a TUM file at ``path`` (``None`` when it has none)."""
+    seq = as_sequence(seq)
+    if seq.ground_truth is None:
+        return None
+    return write_tum(path, seq.ground_truth)
+
+
+FORMAT = DatasetFormat("bslam", "bslam render", wants=WANTS, match=match_bslam, open=open_bslam)

@@ -1,7 +1,10 @@
 """ROS 2 exports of a sequence: a rosbag2 folder (``rosbags``) or one MCAP file (``mcap``), CDR messages.
 
+bslam writes these formats and does not read them back as a sequence (no ``open``: they are not layouts
+:func:`bslam.datasets.open_sequence` detects).
+
 Topics (frame ids in brackets; stamps = ``t0_ns + t_s * 1e9``, header stamp = bag time; ``t0_ns`` defaults to
-:data:`bslam.dso.export.DEFAULT_T0_NS`, a realistic epoch: tf2 reads a zero stamp as "latest")::
+:data:`bslam.datasets.common.DEFAULT_T0_NS`, a realistic epoch: tf2 reads a zero stamp as "latest")::
 
     /cam0/image_raw      sensor_msgs/msg/Image        [cam0]   mono8 (or rgb8) frames, one per frame time
     /cam0/camera_info    sensor_msgs/msg/CameraInfo   [cam0]   K, D, R = I, P = [K | 0] per frame
@@ -26,7 +29,8 @@ Topics (frame ids in brackets; stamps = ``t0_ns + t_s * 1e9``, header stamp = ba
                                                                simulated fixes measure the camera's position)
 
 The IMU's time offset (Kalibr's ``timeshift_cam_imu``) has no place in a ROS message: it is in the Kalibr
-``camchain.yaml`` written next to the bag.
+``camchain.yaml`` written next to the bag (:mod:`bslam.datasets.kalibr`; ``OUT/rosbag2/`` or ``OUT/sequence.mcap``
+with the yaml at ``OUT/``).
 
 Distortion models in CameraInfo: ``plumb_bob`` (k1 k2 p1 p2 k3) for pinhole and radtan, ``equidistant``
 (k1..k4) for the fisheye. World = bslam's (ENU at the GNSS origin, Z up); camera frames CV axes (ROS
@@ -47,11 +51,14 @@ from pathlib import Path
 import numpy as np
 
 from bslam import geometry as geo
+from bslam.datasets.bslam_layout import Sequence, as_sequence
+from bslam.datasets.common import DEFAULT_T0_NS, DatasetFormat
+from bslam.datasets.kalibr import imu_mounting, write_kalibr_files
 from bslam.errors import InputError
 from bslam.fsutil import atomic_output
-from bslam.sequence import Sequence
 
-__all__ = ["ROS_FORMATS", "TOPICS", "ros_messages", "write_rosbag2", "write_mcap", "run_sidecars", "typestore"]
+__all__ = ["ROS_FORMATS", "TOPICS", "ros_messages", "write_rosbag2", "write_mcap", "run_sidecars", "load_sidecars",
+           "typestore", "export_rosbag2", "export_mcap", "ROSBAG2", "MCAP"]
 
 ROS_FORMATS = ("rosbag2", "mcap")
 TOPICS = {
@@ -85,9 +92,11 @@ def run_sidecars(seq: Sequence) -> dict[str, Path]:
     return out
 
 
-def _load(imu, gnss, seq: Sequence):
+def load_sidecars(imu, gnss, seq: Sequence):
+    """``(imu, gnss)`` an export writes: given objects, CSV paths read, ``None``: the run folder's
+    (:func:`run_sidecars`); ``False``, missing or empty: ``None``."""
     from bslam.gnss.io import read_gnss_csv
-    from bslam.imu import read_imu_csv
+    from bslam.imu.io import read_imu_csv
 
     side = run_sidecars(seq)
     imu = side.get("imu") if imu is None else imu
@@ -175,24 +184,20 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int | None = None, depth: str 
 
     Parameters
     ----------
-    seq : :class:`~bslam.sequence.Sequence` or its folder
+    seq : an open :class:`~bslam.datasets.bslam_layout.Sequence` (any layout, ``keep_lens=True``) or a bslam
+        sequence folder
     imu : :class:`~bslam.imu.ImuData` or an IMU CSV; gnss : :class:`~bslam.gnss.GnssFixes` or a GNSS CSV.
         ``None``: the run folder's files when present (:func:`run_sidecars`); ``False``: left out
-    t0_ns : nanoseconds added to every stamp (default :data:`bslam.dso.export.DEFAULT_T0_NS`)
+    t0_ns : nanoseconds added to every stamp (default :data:`bslam.datasets.common.DEFAULT_T0_NS`)
     depth : "z" (``/camN/depth``, REP 118), "range" (``/camN/range``), "both" or "none"
     """
     if depth not in DEPTH_MODES:
         raise InputError(f"depth must be one of {', '.join(DEPTH_MODES)}, got {depth!r}")
     if t0_ns is None:
-        from bslam.dso.export import DEFAULT_T0_NS
-
         t0_ns = DEFAULT_T0_NS
-    if not isinstance(seq, Sequence):
-        from bslam.datasets import open_sequence
-
-        seq = open_sequence(seq, keep_lens=True)  # any layout bslam reads; frames as stored, the lens in CameraInfo
+    seq = as_sequence(seq)  # (a folder: bslam's layout; frames as stored, the lens in CameraInfo)
     ts = typestore()
-    imu, fixes = _load(imu, gnss, seq)
+    imu, fixes = load_sidecars(imu, gnss, seq)
     out = []
     ns = _ns(seq.t_s, t0_ns)
     T01 = seq.T_cam0_cam1
@@ -213,9 +218,7 @@ def ros_messages(seq, imu=None, gnss=None, t0_ns: int | None = None, depth: str 
                                 partial(_depth_image, ts, s, k, int(ns[k]), name, is_z)))
     statics = []
     if imu is not None:
-        from bslam.dso.export import _imu_mounting
-
-        statics.append(_transform(ts, _imu_mounting(imu), int(ns[0]), "cam0", "imu0"))
+        statics.append(_transform(ts, imu_mounting(imu), int(ns[0]), "cam0", "imu0"))
     if fixes is not None:
         statics.append(_transform(ts, np.eye(4), int(ns[0]), "cam0", "gnss"))
     if T01 is not None:
@@ -331,3 +334,30 @@ def write_mcap(seq, out, imu=None, gnss=None, t0_ns: int | None = None, depth: s
                           sequence=seq_no)
         w.finish()
     return {"mcap": out, "topics": sorted(chans)}
+
+
+# ----------------------------------------------------------------------------- as export formats
+
+def export_rosbag2(seq, out_dir, **options) -> dict[str, Path]:
+    """``OUT/rosbag2/`` (:func:`write_rosbag2`) with the Kalibr yaml at ``OUT/``."""
+    paths = write_rosbag2(seq, Path(out_dir) / "rosbag2", **options)
+    return {**paths, **write_kalibr_files(seq, Path(out_dir), options.get("imu"))}
+
+
+def export_mcap(seq, out_dir, **options) -> dict[str, Path]:
+    """``OUT/sequence.mcap`` (:func:`write_mcap`) with the Kalibr yaml at ``OUT/``."""
+    paths = write_mcap(seq, Path(out_dir) / "sequence.mcap", **options)
+    return {**paths, **write_kalibr_files(seq, Path(out_dir), options.get("imu"))}
+
+
+def _sidecars(seq: Sequence, options: dict) -> dict:
+    imu, gnss = load_sidecars(options.get("imu"), options.get("gnss"), seq)
+    return {"imu": imu, "gnss": gnss}
+
+
+#: a ROS header's stamp: int32 seconds and nanoseconds
+_ROS_STAMP_LIMIT = ((2**31 - 1) * 10**9 + 999_999_999, "a ROS header's int32 seconds")
+ROSBAG2 = DatasetFormat("rosbag2", "ROS 2 bag", write=export_rosbag2, options=frozenset({"imu", "gnss", "t0_ns", "depth"}),
+                        sidecars=_sidecars, stamp_limit=_ROS_STAMP_LIMIT)
+MCAP = DatasetFormat("mcap", "MCAP", write=export_mcap, options=frozenset({"imu", "gnss", "t0_ns", "depth"}),
+                     sidecars=_sidecars, stamp_limit=_ROS_STAMP_LIMIT)
