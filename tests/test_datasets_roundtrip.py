@@ -314,3 +314,16 @@ def test_kalibr_round_trip(tmp_path):
     assert noise["gyroscope_noise_density"] == float(np.max(cfg["gyro_noise_density"]))
     assert noise["accelerometer_random_walk"] == float(np.max(cfg["accel_random_walk"]))
     assert noise["update_rate"] == imu.rate_hz and noise["rostopic"] == "/imu0"  # (the rate the samples show)
+
+
+def test_a_writer_given_a_folder_of_another_layout_says_to_open_it_first(tmp_path):
+    """Writers open a folder as bslam's layout (they do not import the registry); export_sequence opens any."""
+    from bslam.datasets.euroc import write_euroc
+    from bslam.errors import FileFormatError
+
+    seq = make_run(tmp_path)
+    export_sequence(seq, "tum-mono", tmp_path / "tm")
+    with pytest.raises(FileFormatError, match="open_sequence"):
+        write_euroc(tmp_path / "tm", tmp_path / "e1")
+    export_sequence(tmp_path / "tm", "euroc", tmp_path / "e2", t0_ns=0, imu=False)  # any layout
+    _same_poses(open_sequence(tmp_path / "e2").ground_truth.T_world_cam, _poses(), atol=5e-9)

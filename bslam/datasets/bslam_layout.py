@@ -441,6 +441,10 @@ class DatasetSequence(Sequence):
 
 # ----------------------------------------------------------------------------- opened as a dataset
 
+#: what a bslam sequence folder holds (named in detection errors)
+WANTS = f"times.txt + camera.json + {FRAMES_DIR}/"
+
+
 def match_bslam(p: Path) -> bool:
     """``p`` holds a bslam sequence: ``times.txt``, ``camera.json`` and ``frames/``."""
     return (p / "times.txt").is_file() and (p / "camera.json").is_file() and (p / FRAMES_DIR).is_dir()
@@ -454,6 +458,7 @@ def open_bslam(root, keep_lens: bool = False) -> Sequence:
     if lens_is_pinhole(seq.camera):  # (a lens model with all coefficients zero is a pinhole)
         return seq if seq.camera.is_pinhole else dataclasses.replace(seq, camera=seq.camera.pinhole())
     lens = seq.camera  # rendered through a lens: undistorted like the camera.txt bslam writes for it says (crop)
+    # (with keep_lens too: a lens that cannot be undistorted inside the image is refused either way)
     out = rectified_camera(lens, "crop", lens.width, lens.height, root / "camera.json")
     if keep_lens:
         return seq
@@ -461,9 +466,6 @@ def open_bslam(root, keep_lens: bool = False) -> Sequence:
     return DatasetSequence(root, seq.ids, seq.t_s, out, seq.exposure_ms, seq.ground_truth, meta, layout="bslam",
                            image_files=seq.frame_paths(), lens=lens, pcalib_file=seq.pcalib_path,
                            vignette_file=seq.vignette_path)
-
-
-WANTS = f"times.txt + camera.json + {FRAMES_DIR}/"
 
 
 def as_sequence(seq) -> Sequence:

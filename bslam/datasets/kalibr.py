@@ -133,7 +133,9 @@ def load_imu(seq: Sequence, imu):
     if imu is None or imu is False:
         return None
     if not hasattr(imu, "gyro_radps"):
-        from bslam.imu.io import read_imu_csv  # (the reader alone: a VO key follows this module, not the simulator)
+        # the CSV reader alone: the VO stage's code key follows the dataset modules, and must not take in the
+        # IMU simulator (bslam.imu's __init__ imports it)
+        from bslam.imu.io import read_imu_csv
 
         imu = read_imu_csv(imu)
     return imu
