@@ -283,7 +283,7 @@ def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
     from bslam.render.bake import BakeSettings
-    from bslam.render.integrator import has_unselectable_lobes, lobes_all_narrow
+    from bslam.render.lobes import has_unselectable_lobes, lobes_all_narrow
 
     scene = _glossy_scene(mi, alpha, bsdf=bsdf)
     assert has_unselectable_lobes(mi, scene) == (bsdf is not None)

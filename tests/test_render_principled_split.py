@@ -1,5 +1,5 @@
 """Baked lighting on Mitsuba's ``principled`` (issue 31 item 2): its diffuse part evaluated by our own model
-(:func:`bslam.render.integrator._pr_diffuse`), so its lanes take the bake instead of the whole path."""
+(:func:`bslam.render.lobes.principled_diffuse`), so its lanes take the bake instead of the whole path."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def test_diffuse_part_is_principled_without_its_specular(mi, twosided):
     specular, metal and coat lobes the rest ``f - f_d`` is never negative."""
     import drjit as dr
 
-    from bslam.render import integrator as bi
+    from bslam.render import lobes as bi
 
     rng = np.random.default_rng(0)
     n = 4000
@@ -50,8 +50,8 @@ def test_diffuse_part_is_principled_without_its_specular(mi, twosided):
         splits = bi.principled_splits(mi, [b])
         assert len(splits) == 1 and splits[0][1]["twosided"] == twosided
         ptr = mi.BSDFPtr(b)
-        pr = bi._pr_params(mi, dr, ptr, splits, mi.Bool(True))
-        fd = np.array(bi._pr_diffuse(mi, dr, si, ptr, W, pr, mi.Bool(True)))
+        pr = bi.principled_params(mi, dr, ptr, splits, mi.Bool(True))
+        fd = np.array(bi.principled_diffuse(mi, dr, si, ptr, W, pr, mi.Bool(True)))
         f = np.array(b.eval(mi.BSDFContext(), si, W))
         if exact:
             assert np.abs(f - fd).max() < 1e-5 * max(f.max(), 1.0), params
@@ -62,7 +62,7 @@ def test_diffuse_part_is_principled_without_its_specular(mi, twosided):
 
 
 def test_principled_splits_only_what_it_can_evaluate(mi):
-    from bslam.render import integrator as bi
+    from bslam.render import lobes as bi
 
     ok = mi.load_dict({"type": "principled", "roughness": 0.4, "base_color": {"type": "checkerboard"}})
     glass = mi.load_dict({"type": "principled", "roughness": 0.4, "spec_trans": 0.5})

@@ -44,12 +44,11 @@ from pathlib import Path
 import numpy as np
 
 from bslam.errors import ConfigError, RenderError, SceneError
+from bslam.render.integrator import ATTRIBUTE
 
 __all__ = ["BakeSettings", "ATTRIBUTE", "BAKE_VERSION", "BAKE_CODE", "subdivide", "bake_key", "bake_context",
            "scene_content_digest", "baked_scene", "cache_dir", "bake_irradiance"]
 
-#: per-vertex attribute of the baked meshes: smooth irradiance / pi (RGB)
-ATTRIBUTE = "vertex_bslam_irr"
 #: bumped whenever the bake's meaning changes (invalidates cached bakes)
 BAKE_VERSION = 3
 

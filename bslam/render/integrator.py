@@ -63,10 +63,10 @@ those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lig
 that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
 surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface's own reflections are left
 out, as is a second segment through glass). Mitsuba's ``principled`` ignores the type masks in ``eval`` and
-``sample``; its diffuse part ``f_d`` (Burley's diffuse, retro-reflection and sheen) is evaluated here
-(:func:`_pr_diffuse`, for uniform metallic, roughness and sheen; found per lane by BSDF pointer), so it takes the
-bake through ``f_d`` and, for ``f - f_d``, the light sample and one segment sampled from the whole BSDF with the
-weight ``(f - f_d) / p``. Any other BSDF whose ``eval`` ignores the masks (found per lane) takes the light sample
+``sample``; its diffuse part ``f_d`` (Burley's diffuse, retro-reflection and sheen) is evaluated by
+:func:`bslam.render.lobes.principled_diffuse` (for uniform metallic, roughness and sheen; found per lane by BSDF
+pointer), so it takes the bake through ``f_d`` and, for ``f - f_d``, the light sample and one segment sampled from
+the whole BSDF with the weight ``(f - f_d) / p``. Any other BSDF whose ``eval`` ignores the masks (found per lane) takes the light sample
 and the segment with all its lobes instead of the bake.
 The reflected surface's texture is looked up with the lobe's footprint (a ray cone ``1 / sqrt(pi p)`` wide for a
 sample of density ``p``). The sun's glossy highlight at the camera vertex is kept
@@ -84,11 +84,23 @@ not supported (they would call Python per sample); the renderer falls back to Mi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-import numpy as np
+from bslam.render.lobes import (
+    contexts,
+    glossy_bsdfs,
+    lobes_all_narrow,
+    lobes_selectable,
+    normal_dir,
+    principled_diffuse,
+    principled_params,
+    principled_splits,
+    smooth_flags,
+    unselectable,
+)
 
 __all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
-           "SUN_RADIUS_DEG"]
+           "SUN_RADIUS_DEG", "LIGHTING", "ATTRIBUTE", "PathSettings"]
 
 PLUGIN = "bslam_path"
 #: AOV channel names (after RGB) when ``aovs`` is on, in this order
@@ -102,6 +114,8 @@ SUN_RADIUS_DEG = 1.0
 
 #: ``lighting`` property values: ``path`` (every frame path-traced) or ``baked`` (see the module docstring)
 LIGHTING = ("path", "baked")
+#: the per-vertex attribute of the meshes :mod:`bslam.render.bake` refines and bakes: smooth irradiance / pi (RGB)
+ATTRIBUTE = "vertex_bslam_irr"
 
 
 def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False,
@@ -125,424 +139,473 @@ def register() -> None:
     register_plugin("integrator", PLUGIN, _make_class)
 
 
+@dataclass(frozen=True)
+class PathSettings:
+    """The properties of a ``bslam_path`` plugin (:func:`integrator_dict`; defaults as there), checked.
+
+    ``max_depth`` in ``[1, MAX_DEPTH_LIMIT]`` path segments, ``texture_footprint_px`` in ``[0, 16]`` pixels,
+    ``sun_radius_deg`` in ``(0, 10)`` degrees, ``lighting`` one of :data:`LIGHTING`; a value out of range raises
+    ``ValueError`` naming the property. ``sun_disc``: the sun's shadow rays sample its disc; ``bake_white``: a
+    white Lambertian replaces the camera vertex's BSDF (the bake's estimator, :mod:`bslam.render.bake`).
+    """
+
+    max_depth: int = 3
+    aovs: bool = False
+    hide_emitters: bool = False
+    texture_footprint_px: float = 1.0
+    sun_radius_deg: float = SUN_RADIUS_DEG
+    lighting: str = "path"
+    sun_disc: bool = False
+    bake_white: bool = False
+
+    def __post_init__(self):
+        if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
+            raise ValueError(f"{PLUGIN}: max_depth must be in [1, {MAX_DEPTH_LIMIT}], got {self.max_depth}")
+        if not 0.0 <= self.texture_footprint_px <= 16.0:
+            raise ValueError(f"{PLUGIN}: texture_footprint_px must be in [0, 16], got {self.texture_footprint_px}")
+        if not 0.0 < self.sun_radius_deg < 10.0:
+            raise ValueError(f"{PLUGIN}: sun_radius_deg must be in (0, 10), got {self.sun_radius_deg}")
+        if self.lighting not in LIGHTING:
+            raise ValueError(f"{PLUGIN}: lighting must be one of {LIGHTING}, got {self.lighting!r}")
+
+    @classmethod
+    def from_props(cls, props) -> PathSettings:
+        """From the plugin's ``mi.Properties`` (or any mapping with ``get(name, default)``, e.g. a dict)."""
+        return cls(max_depth=int(props.get("max_depth", 3)), aovs=bool(props.get("aovs", False)),
+                   hide_emitters=bool(props.get("hide_emitters", False)),
+                   texture_footprint_px=float(props.get("texture_footprint_px", 1.0)),
+                   sun_radius_deg=float(props.get("sun_radius_deg", SUN_RADIUS_DEG)),
+                   lighting=str(props.get("lighting", "path")), sun_disc=bool(props.get("sun_disc", False)),
+                   bake_white=bool(props.get("bake_white", False)))
+
+    @property
+    def cos_disc(self) -> float:
+        """Cosine of the sun disc's apparent radius."""
+        return math.cos(math.radians(self.sun_radius_deg))
+
+    @property
+    def inv_disc_omega(self) -> float:
+        """``1 / Omega`` [1/sr], ``Omega = 2 pi (1 - cos r)`` the sun disc's solid angle."""
+        return 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
+
+    def describe(self) -> str:
+        """The plugin's ``to_string``."""
+        return f"BslamPath[max_depth={self.max_depth}, aovs={self.aovs}, lighting={self.lighting}]"
+
+
 def _make_class(mi):
-    """The integrator class for the current variant (``mi.SamplingIntegrator`` exists once a variant is set)."""
-    import drjit as dr
+    """The Mitsuba plugin class for the current variant (``mi.SamplingIntegrator`` exists once a variant is set):
+    its properties are read into :class:`PathSettings`, its ``sample`` is :meth:`_Tracer.sample`."""
 
     class BslamPath(mi.SamplingIntegrator):
         def __init__(self, props):
             super().__init__(props)
-            self.max_depth = int(props.get("max_depth", 3))
-            if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
-                raise ValueError(f"{PLUGIN}: max_depth must be in [1, {MAX_DEPTH_LIMIT}], got {self.max_depth}")
-            self.want_aovs = bool(props.get("aovs", False))
-            self.hide = bool(props.get("hide_emitters", False))
-            self.footprint_px = float(props.get("texture_footprint_px", 1.0))
-            if not 0.0 <= self.footprint_px <= 16.0:
-                raise ValueError(f"{PLUGIN}: texture_footprint_px must be in [0, 16], got {self.footprint_px}")
-            r = float(props.get("sun_radius_deg", SUN_RADIUS_DEG))
-            if not 0.0 < r < 10.0:
-                raise ValueError(f"{PLUGIN}: sun_radius_deg must be in (0, 10), got {r}")
-            self.lighting = str(props.get("lighting", "path"))
-            if self.lighting not in LIGHTING:
-                raise ValueError(f"{PLUGIN}: lighting must be one of {LIGHTING}, got {self.lighting!r}")
-            self.cos_disc = math.cos(math.radians(r))
-            self.sun_disc = bool(props.get("sun_disc", False))
-            self.inv_disc_omega = 1.0 / (2.0 * math.pi * (1.0 - self.cos_disc))
-            # the bake's estimator (bslam.render.bake): a white Lambertian stands in for the camera vertex's BSDF, so
-            # the radiance minus its delta part is the smooth irradiance / pi of any surface (glossy ones too)
-            self._white = None
-            if bool(props.get("bake_white", False)):
-                self._white = mi.load_dict({"type": "twosided", "bsdf": {
-                    "type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}})
+            self.settings = PathSettings.from_props(props)
+            self.tracer = _Tracer(mi, self.settings)
 
         def aov_names(self):
-            return list(AOV_NAMES) if self.want_aovs else []
+            return list(AOV_NAMES) if self.settings.aovs else []
 
         def to_string(self):
-            return f"BslamPath[max_depth={self.max_depth}, aovs={self.want_aovs}, lighting={self.lighting}]"
+            return self.settings.describe()
 
         def sample(self, scene, sampler, ray_, medium=None, active=True):
-            lt = _Lights(mi, scene)
-            if self.lighting == "baked" and self.max_depth >= 2:
-                return self._sample_baked(mi, dr, scene, lt, sampler, ray_, active)
-            ctx = mi.BSDFContext()
-            ray = mi.Ray3f(ray_)
-            active = mi.Bool(active)
-            L = mi.Spectrum(0.0)
-            beta = mi.Spectrum(1.0)
-            prev_si = dr.zeros(mi.SurfaceInteraction3f)
-            prev_pdf = mi.Float(1.0)
-            prev_delta = mi.Bool(True)   # camera vertex: emission is taken with weight 1
-            delta0 = mi.Spectrum(0.0)  # the delta lights' part at the camera vertex (none at max_depth 1)
-            valid = mi.Bool(False)
-            for depth in range(self.max_depth):
-                last = depth == self.max_depth - 1
-                first = depth == 0
-                if last and not lt.has_area and not first:
-                    # the last segment only collects sky radiance and the sun disc: an occlusion test is enough
-                    L = self._escaped(mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta)
-                    break
-                si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=first, active=active)
-                hit = active & si.is_valid()
-                if first:
-                    self._uv_partials(mi, dr, si, ray_, sampler)
-                    valid = hit | (lt.env is not None and not self.hide)
-                if not (first and self.hide):
-                    # area lights and the sky reached by this segment; a directional sun is a delta light (lit by
-                    # the shadow rays below) that rays see as a disc of apparent radius r and radiance E / Omega,
-                    # Omega = 2 pi (1 - cos r): camera rays with weight 1, BSDF-sampled rays with the MIS weight
-                    # against the shadow ray (module docstring)
-                    L = self._seen(mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first)
-                bsdf = self._white if (first and self._white is not None) else si.bsdf(ray)
-                if first:
-                    # the camera vertex, for the AOVs (a copy of the mask: ``active`` aliases ``hit`` and is and-ed
-                    # in place below)
-                    si0, bsdf0, hit0 = si, bsdf, mi.Bool(hit)
-                if last:
-                    break
-                active = hit
-                # ---- every delta light: one deterministic shadow ray each
-                c = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
-                L += c
-                if first:
-                    delta0 = c
-                # ---- one MIS sample of the smooth lights (sky, area lights)
-                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
-                # ---- continue along a BSDF sample
-                bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
-                beta *= bw
-                prev_si = si
-                prev_pdf = bs.pdf
-                prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
-                ray = si.spawn_ray(si.to_world(bs.wo))
-                active &= (bs.pdf > 0) & dr.any(bw != 0.0)
-            # (depth 0 always intersects: si0 exists)
-            return L, valid, (self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else [])
-
-        def _aovs(self, mi, dr, si, bsdf, hit, delta):
-            """The denoiser's channels (:data:`AOV_NAMES`) at the camera vertex: albedo, shading normal, distance and
-            the noise-free part ``delta``."""
-            alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
-            nrm = dr.select(hit, si.sh_frame.n, 0.0)
-            dep = dr.select(hit, si.t, 0.0)
-            return [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, delta[0], delta[1], delta[2]]
-
-        def _sample_baked(self, mi, dr, scene, lt, sampler, ray_, active):
-            """``lighting = "baked"`` (module docstring): the camera vertex takes the bake through its diffuse lobes
-            and the delta lights by shadow rays; its glossy and delta lobes take one MIS sample of the smooth lights
-            and trace one BSDF-sampled segment to what they reflect: the sky, the sun's disc, or a surface's baked
-            radiance plus its delta lights. A BSDF whose lobes cannot be selected apart (``principled``) takes the
-            light sample and the segment with all its lobes instead of the bake."""
-            from bslam.render.bake import ATTRIBUTE
-
-            # trace-time: which kinds of glossy BSDF the scene has (a diffuse world traces no second segment at all)
-            glossy = _glossy_bsdfs(mi, scene)
-            any_glossy = bool(glossy)
-            unsel = _unselectable(mi, glossy)
-            splits = principled_splits(mi, unsel)  # principled BSDFs whose diffuse part _pr_diffuse evaluates
-            n_sel = len(glossy) - len(unsel)  # glossy BSDFs whose lobes the type masks select
-            any_mixed = len(unsel) > len(splits)  # the rest: all their lobes traced, no bake
-            ctx, ctx_d, ctx_g = _contexts(mi)
-            one = mi.Spectrum(1.0)
-            ray = mi.Ray3f(ray_)
-            active = mi.Bool(active)
-            si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=True, active=active)
-            hit = active & si.is_valid()
-            self._uv_partials(mi, dr, si, ray_, sampler)
-            valid = hit | (lt.env is not None and not self.hide)
-            L = mi.Spectrum(0.0)
-            if not self.hide:  # emitters and the sun's disc seen directly (weight 1)
-                L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
-            bsdf = si.bsdf(ray)
-            g = hit & ~_smooth_flags(mi, bsdf.flags()) if any_glossy else None
-            pr = _pr_params(mi, dr, bsdf, splits, g) if splits else None
-            spl = g & pr["ok"] if splits else None  # split principled lanes: baked like the selectable ones
-            if splits:  # the base colour (a texture lookup) once for the four evaluations of f_d below
-                pr["base"] = mi.Color3f(bsdf.eval_diffuse_reflectance(si, spl))
-            rest = g & ~spl if splits else g
-            mixed = rest & ~_lobes_selectable(mi, dr, si, bsdf, rest) if any_mixed else None
-            sel_g = (rest & ~mixed if any_mixed else rest) if n_sel else None
-            sel = hit
-            if any_mixed:
-                sel = sel & ~mixed
-            if splits:
-                sel = sel & ~spl
-            # the noise-free part: the bake through the diffuse lobes and every delta light's shadow ray (the sun's
-            # glossy term weighted against the glossy segment that reaches its disc, and kept apart)
-            c = self._baked_radiance(mi, dr, si, bsdf, sel, ctx_d, ATTRIBUTE)
-            if splits:
-                c += self._pr_baked(mi, dr, si, bsdf, spl, pr, ATTRIBUTE)
-            if splits and not n_sel:
-                # one shadow ray per delta light for the diffuse and the split principled lanes together (the diffuse
-                # lanes' whole value is their diffuse part)
-                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel | spl, ctx, one, pr=pr)
-                c += c_d
-                L += c_g
-            else:
-                if n_sel:
-                    c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
-                    c += c_d
-                    L += c_g
-                else:
-                    c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one)
-                if splits:
-                    c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, spl, ctx, one, pr=pr)
-                    c += c_d
-                    L += c_g
-            if any_mixed:
-                L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
-            L += c
-            if any_glossy:
-                # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
-                # the sky's light sample would cost a third of the frame for no less noise (issue 20)
-                nee = not lobes_all_narrow(mi, scene)
-                if n_sel:
-                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, sel_g, ctx_g, ATTRIBUTE, any_mixed,
-                                         nee, splits=splits)
-                if any_mixed:
-                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, mixed, ctx, ATTRIBUTE, any_mixed,
-                                         True, splits=splits)
-                if splits:  # the glossy part (all lobes sampled, the diffuse part's value taken out)
-                    L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, spl, ctx, ATTRIBUTE, any_mixed,
-                                         True, pr=pr, splits=splits)
-            return L, valid, (self._aovs(mi, dr, si, bsdf, hit, c) if self.want_aovs else [])
-
-        def _pr_baked(self, mi, dr, si, bsdf, m, pr, attribute):
-            """The bake through a split principled BSDF's diffuse part: ``f_d(wi, n) pi (E_s / pi)``."""
-            f = _pr_diffuse(mi, dr, si, bsdf, _normal_dir(mi, dr, si), pr, m)
-            irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
-            return dr.select(m, f * (math.pi * irr), 0.0)
-
-        def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee, pr=None,
-                        splits=()):
-            """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights (``nee``;
-            else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
-            or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
-            them. With ``pr`` (a split principled BSDF, :func:`_pr_params`) the glossy part ``f - f_d``: sampled from
-            the whole BSDF (its ``sample`` ignores type masks) with the weight ``(f - f_d) / p``."""
-            ctx, ctx_d, _ = _contexts(mi)
-            one = mi.Spectrum(1.0)
-            if nee:
-                L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one, pr=pr)
-            bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
-            if pr is not None:
-                fd = _pr_diffuse(mi, dr, si, bsdf, bs.wo, pr, g & (bs.pdf > 0))
-                beta = dr.select(bs.pdf > 0, beta - fd / dr.maximum(bs.pdf, 1e-30), 0.0)
-            g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
-            after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
-            ray2 = si.spawn_ray(si.to_world(bs.wo))
-            if self.max_depth < 3:  # depth 2: a reflection shows only the sky and the sun's disc
-                return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta, nee)
-            si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
-            hit2 = g & si2.is_valid()
-            if self.footprint_px > 0:
-                self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
-            L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
-            bsdf2 = si2.bsdf(ray2)
-            m2 = hit2
-            if splits:  # a reflected split principled surface: its diffuse part under the bake
-                pr2 = _pr_params(mi, dr, bsdf2, splits, m2)
-                c2 = self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute)
-                m2 = m2 & ~pr2["ok"]
-                c2 += self._baked_radiance(mi, dr, si2, bsdf2, m2, ctx_d, attribute)
-            else:
-                c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
-            if any_mixed:  # another BSDF whose lobes cannot be selected apart: its albedo under the bake
-                m2 = m2 & ~_lobes_selectable(mi, dr, si2, bsdf2, m2)
-                irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
-                c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
-            c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
-            return L + beta * c2
-
-        # ------------------------------------------------------------------ estimators shared by both lightings
-        def _uv_partials(self, mi, dr, si, ray_, sampler):
-            """Texture footprint of the camera vertex for mip-mapped textures (``bslam_bitmap``)."""
-            if self.footprint_px <= 0:
-                return
-            # mi.render scales the ray differentials to one sample's share of the pixel (1 / sqrt(spp)); each
-            # lookup here covers footprint_px whole pixels instead, so the pixel is the texture filtered by
-            # box * box (a 2-pixel triangle, as a sensor's optical low-pass gives) with less noise
-            rd = mi.RayDifferential3f(mi.Ray3f(ray_))  # (a RayDifferential3f copy drops the differentials)
-            rd.o_x, rd.o_y, rd.d_x, rd.d_y = ray_.o_x, ray_.o_y, ray_.d_x, ray_.d_y
-            rd.has_differentials = True
-            rd.scale_differential(dr.opaque(mi.Float, self.footprint_px * math.sqrt(sampler.sample_count())))
-            si.compute_uv_partials(rd)
-
-        def _lobe_partials(self, mi, dr, si, ray, pdf, after_delta):
-            """Texture footprint of a glossy lobe's hit: a ray cone as wide as the lobe, ``1 / sqrt(pi p)`` [rad]
-            for a sample of solid-angle density ``p`` (a cone of half-angle ``theta`` spans ``pi theta^2``; none
-            after a delta lobe), so a sample reads the texture averaged over the lobe's width: the reflection's
-            mean is unchanged, its texture noise at few samples lower."""
-            w = dr.select(after_delta, 0.0, dr.minimum(dr.rsqrt(math.pi * dr.maximum(pdf, 1e-4)), 0.5))
-            fr = mi.Frame3f(ray.d)
-            rd = mi.RayDifferential3f(ray)
-            rd.o_x, rd.o_y = ray.o, ray.o
-            rd.d_x, rd.d_y = dr.normalize(ray.d + w * fr.s), dr.normalize(ray.d + w * fr.t)
-            rd.has_differentials = True
-            si.compute_uv_partials(rd)
-
-        def _mis_emission(self, mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta, active):
-            """Power-heuristic weight of emission reached by a BSDF sample (density ``prev_pdf`` at ``prev_si``)
-            against the light sample of the same emitter: ``p_b^2 / (p_b^2 + p_e^2)``, 1 after a delta lobe."""
-            ds = mi.DirectionSample3f(lt.scene, si, prev_si)
-            p_e = em.pdf_direction(prev_si, ds, active) / lt.n_s
-            return dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
-
-        def _seen(self, mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first, nee=True):
-            """What a segment sees where it ends: an area light's or the sky's emission (weight 1 for camera rays
-            and where no light sample was taken, ``nee`` false; else the MIS weight against light sampling) and,
-            where it escapes, the sun's disc; returns ``L`` plus them."""
-            if lt.n_s > 0:
-                em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
-                w = mi.Float(1.0) if first or not nee else self._mis_emission(mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta,
-                                                                  active)
-                L += dr.select(active, beta * em.eval(si, active) * w, 0.0)
-            if lt.suns:
-                L += self._disc(mi, dr, lt.suns, ray, active & ~si.is_valid(), beta,
-                                  mi.Float(1.0) if first else prev_pdf, mi.Bool(True) if first else prev_delta)
-            return L
-
-        def _escaped(self, mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta, nee=True):
-            """A last segment that only needs the sky and the sun's disc where it escapes (an occlusion test); returns
-            ``L`` plus them."""
-            if lt.env is None and not lt.suns:
-                return L
-            esc = active & ~scene.ray_test(ray, active)
-            L += self._disc(mi, dr, lt.suns, ray, esc, beta, prev_pdf, prev_delta)
-            if lt.env is not None:
-                si_e = dr.zeros(mi.SurfaceInteraction3f)
-                si_e.wi = -ray.d
-                si_e.t = dr.inf
-                ds = dr.zeros(mi.DirectionSample3f)
-                ds.d = ray.d
-                p_e = lt.env.pdf_direction(prev_si, ds, esc) / lt.n_s
-                w = dr.select(prev_delta | (not nee), 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
-                L += dr.select(esc, beta * lt.env.eval(si_e, esc) * w, 0.0)
-            return L
-
-        def _delta_lights(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, split=None, disc_mis=True,
-                          pr=None):
-            """Every delta light by one deterministic shadow ray: ``beta f(wo, d_k) E_k V(d_k)`` summed over ``k``. The
-            sun's term takes the weight ``p_l^2 / (p_l^2 + p_b^2)`` against BSDF samples that reach its disc
-            (``disc_mis``; no such sample follows where it is off). With ``split = (ctx_d, ctx_g)`` (baked lighting,
-            which samples only the glossy lobes) the sum is returned in two parts, the diffuse lobes' and the
-            glossy lobes' (only those weighted): a glossy lobe narrower than the pixel's shadow detail aliases,
-            so the sharp sun highlight is kept apart from the noise-free part. With ``pr`` (a split principled BSDF) the
-            two parts are ``f_d`` (:func:`_pr_diffuse`) and ``f - f_d``, the latter weighted with the whole BSDF's pdf
-            (it is what the glossy segment samples)."""
-            p_l = self.inv_disc_omega
-            out = mi.Spectrum(0.0)
-            out_g = mi.Spectrum(0.0)
-            for e in lt.delta:
-                if self.sun_disc and any(e is s for s in lt.suns):
-                    # a disc sun: a direction uniform in the disc (density 1 / Omega = p_l, radiance E / Omega: the
-                    # weight is E), the estimator the MIS weights below already assume
-                    ds, ew = e.sample_direction(si, mi.Point2f(0.5), active)
-                    d = mi.Frame3f(ds.d).to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active),
-                                                                                 self.cos_disc))
-                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray(d), active)
-                    wo = si.to_local(d)
-                else:
-                    ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
-                    ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-                    wo = si.to_local(ds.d)
-                if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
-                    f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
-                    f_d = dr.select(pr["ok"], _pr_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
-                    w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
-                    out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
-                    out += dr.select(ok, beta * f_d * ew, 0.0)
-                    continue
-                if not (disc_mis and any(e is s for s in lt.suns)):
-                    f = bsdf.eval(ctx, si, wo, ok)
-                elif split is None:
-                    f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
-                    f = f * (p_l * p_l / (p_l * p_l + dr.square(p_b)))
-                else:
-                    f_g, p_g = bsdf.eval_pdf(split[1], si, wo, ok)
-                    out_g += dr.select(ok, beta * f_g * (p_l * p_l / (p_l * p_l + dr.square(p_g))) * ew, 0.0)
-                    f = bsdf.eval(split[0], si, wo, ok)
-                out += dr.select(ok, beta * f * ew, 0.0)
-            return out if (split is None and pr is None) else (out, out_g)
-
-        def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, pr=None):
-            """One multiple-importance-sampled sample of the smooth lights (sky, area lights): an emitter ``j`` out
-            of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``
-            (``pr``: a split principled BSDF's glossy part, ``f - f_d``)."""
-            if lt.n_s == 0:
-                return mi.Spectrum(0.0)
-            u_sel = sampler.next_1d(active)
-            if lt.n_s == 1:
-                emj = lt.ems[lt.smooth_idx[0]]
-            else:
-                j = dr.minimum(mi.UInt32(u_sel * lt.n_s), lt.n_s - 1)
-                emj = dr.gather(mi.EmitterPtr, lt.all_ptrs, dr.gather(mi.UInt32, lt.smooth_map, j, active), active)
-            ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
-            ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-            f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
-            if pr is not None:
-                f = f - _pr_diffuse(mi, dr, si, bsdf, si.to_local(ds.d), pr, ok)
-            p_e = ds.pdf / lt.n_s
-            w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
-            return dr.select(ok, beta * f * ew * (w * lt.n_s), 0.0)
-
-        def _baked_radiance(self, mi, dr, si, bsdf, m, ctx_d, attribute):
-            """The bake through the diffuse lobes: ``f_d(wi, n) pi (E_s / pi)``, ``E_s / pi`` interpolated from the
-            refined mesh's vertices (for a Lambertian BSDF ``A E_s / pi``; a coating's substrate brings its own
-            Fresnel and internal-scattering factors, taken at normal incidence)."""
-            f = bsdf.eval(ctx_d, si, _normal_dir(mi, dr, si), m)
-            irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
-            return dr.select(m, f * (math.pi * irr), 0.0)
-
-        def _disc(self, mi, dr, suns, ray, esc, beta, p_b, after_delta):
-            """Radiance of the sun discs seen along the escaping rays ``esc``: ``E / Omega`` times ``beta`` and the MIS
-            weight ``p_b^2 / (p_l^2 + p_b^2)`` (1 for camera rays and after a delta lobe, ``after_delta``)."""
-            p_l = self.inv_disc_omega
-            w = dr.select(after_delta, 1.0, dr.square(p_b) / (p_l * p_l + dr.square(p_b)))
-            out = mi.Spectrum(0.0)
-            for e in suns:
-                ref = dr.zeros(mi.Interaction3f)
-                ref.p = ray.o
-                ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
-                inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
-                out += dr.select(inside, beta * ew * (self.inv_disc_omega * w), 0.0)
-            return out
+            return self.tracer.sample(scene, sampler, ray_, active)
 
     return BslamPath
 
 
-def _contexts(mi):
-    """BSDF contexts of baked lighting: all lobes, the diffuse lobes only, the glossy and delta lobes only."""
-    return (mi.BSDFContext(), mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse),
-            mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Glossy | mi.BSDFFlags.Delta))
+class _Tracer:
+    """The estimators of ``bslam_path`` (module docstring) for one :class:`PathSettings`: :meth:`sample` traces a
+    wavefront of rays; ``mi`` and ``dr`` are the current variant's Mitsuba and Dr.Jit."""
 
+    def __init__(self, mi, settings: PathSettings):
+        import drjit as dr
 
-def _normal_dir(mi, dr, si):
-    """The shading normal as a local direction on the side ``si.wi`` comes from (a two-sided BSDF's back face)."""
-    return mi.Vector3f(0.0, 0.0, dr.select(si.wi.z < 0, -1.0, 1.0))
+        self.mi, self.dr = mi, dr
+        self.max_depth = settings.max_depth
+        self.want_aovs = settings.aovs
+        self.hide = settings.hide_emitters
+        self.footprint_px = settings.texture_footprint_px
+        self.lighting = settings.lighting
+        self.cos_disc = settings.cos_disc
+        self.sun_disc = settings.sun_disc
+        self.inv_disc_omega = settings.inv_disc_omega
+        # the bake's estimator (bslam.render.bake): a white Lambertian stands in for the camera vertex's BSDF, so
+        # the radiance minus its delta part is the smooth irradiance / pi of any surface (glossy ones too)
+        self._white = None
+        if settings.bake_white:
+            self._white = mi.load_dict({"type": "twosided", "bsdf": {
+                "type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}})
 
+    def sample(self, scene, sampler, ray_, active=True):
+        """``(L, valid, aovs)`` of the rays ``ray_`` (``mi.SamplingIntegrator.sample``, with no medium)."""
+        mi, dr = self.mi, self.dr
+        lt = _Lights(mi, scene)
+        if self.lighting == "baked" and self.max_depth >= 2:
+            return self._sample_baked(mi, dr, scene, lt, sampler, ray_, active)
+        return self._sample_path(mi, dr, scene, lt, sampler, ray_, active)
 
-def _probe(mi, dr, wi):
-    """A surface interaction of ``len(wi)`` lanes with local directions ``wi``, z-up frame, uv (0.5, 0.5): for
-    trace-time questions about a BSDF."""
-    x, y, z = (list(c) for c in zip(*wi))
-    si = dr.zeros(mi.SurfaceInteraction3f, len(x))
-    si.wi = dr.normalize(mi.Vector3f(x, y, z))
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
-    si.n = mi.Normal3f(0.0, 0.0, 1.0)
-    si.uv = mi.Point2f(0.5, 0.5)
-    return si
+    def _sample_path(self, mi, dr, scene, lt, sampler, ray_, active):
+        """``lighting = "path"``: every vertex takes the delta lights by shadow rays and one MIS sample of the smooth
+        lights, then continues along a BSDF sample (module docstring)."""
+        ctx = mi.BSDFContext()
+        ray = mi.Ray3f(ray_)
+        active = mi.Bool(active)
+        L = mi.Spectrum(0.0)
+        beta = mi.Spectrum(1.0)
+        prev_si = dr.zeros(mi.SurfaceInteraction3f)
+        prev_pdf = mi.Float(1.0)
+        prev_delta = mi.Bool(True)   # camera vertex: emission is taken with weight 1
+        delta0 = mi.Spectrum(0.0)  # the delta lights' part at the camera vertex (none at max_depth 1)
+        valid = mi.Bool(False)
+        for depth in range(self.max_depth):
+            last = depth == self.max_depth - 1
+            first = depth == 0
+            if last and not lt.has_area and not first:
+                # the last segment only collects sky radiance and the sun disc: an occlusion test is enough
+                L = self._escaped(mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta)
+                break
+            si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=first, active=active)
+            hit = active & si.is_valid()
+            if first:
+                self._uv_partials(mi, dr, si, ray_, sampler)
+                valid = hit | (lt.env is not None and not self.hide)
+            if not (first and self.hide):
+                # area lights and the sky reached by this segment; a directional sun is a delta light (lit by
+                # the shadow rays below) that rays see as a disc of apparent radius r and radiance E / Omega,
+                # Omega = 2 pi (1 - cos r): camera rays with weight 1, BSDF-sampled rays with the MIS weight
+                # against the shadow ray (module docstring)
+                L = self._seen(mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first)
+            bsdf = self._white if (first and self._white is not None) else si.bsdf(ray)
+            if first:
+                # the camera vertex, for the AOVs (a copy of the mask: ``active`` aliases ``hit`` and is and-ed
+                # in place below)
+                si0, bsdf0, hit0 = si, bsdf, mi.Bool(hit)
+            if last:
+                break
+            active = hit
+            # ---- every delta light: one deterministic shadow ray each
+            c = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
+            L += c
+            if first:
+                delta0 = c
+            # ---- one MIS sample of the smooth lights (sky, area lights)
+            L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta)
+            # ---- continue along a BSDF sample
+            bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
+            beta *= bw
+            prev_si = si
+            prev_pdf = bs.pdf
+            prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            ray = si.spawn_ray(si.to_world(bs.wo))
+            active &= (bs.pdf > 0) & dr.any(bw != 0.0)
+        # (depth 0 always intersects: si0 exists)
+        return L, valid, (self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else [])
 
+    def _aovs(self, mi, dr, si, bsdf, hit, delta):
+        """The denoiser's channels (:data:`AOV_NAMES`) at the camera vertex: albedo, shading normal, distance and
+        the noise-free part ``delta``."""
+        alb = dr.select(hit, bsdf.eval_diffuse_reflectance(si, hit), 0.0)
+        nrm = dr.select(hit, si.sh_frame.n, 0.0)
+        dep = dr.select(hit, si.t, 0.0)
+        return [alb[0], alb[1], alb[2], nrm[0], nrm[1], nrm[2], dep, delta[0], delta[1], delta[2]]
 
-def _glossy_bsdfs(mi, scene) -> list:
-    """The distinct BSDFs of ``scene``'s shapes that have a glossy or delta lobe."""
-    out = {}
-    for sh in scene.shapes():
-        b = sh.bsdf()
-        if b is not None and not _smooth_flags(mi, b.flags()):
-            out.setdefault(id(b), b)
-    return list(out.values())
+    def _sample_baked(self, mi, dr, scene, lt, sampler, ray_, active):
+        """``lighting = "baked"`` (module docstring): the camera vertex takes the bake through its diffuse lobes
+        and the delta lights by shadow rays; its glossy and delta lobes take one MIS sample of the smooth lights
+        and trace one BSDF-sampled segment to what they reflect: the sky, the sun's disc, or a surface's baked
+        radiance plus its delta lights. A BSDF whose lobes cannot be selected apart (``principled``) takes the
+        light sample and the segment with all its lobes instead of the bake. Steps: :func:`_baked_plan` (trace
+        time), the camera vertex, :meth:`_baked_lanes`, :meth:`_baked_direct`, :meth:`_baked_reflections`."""
+        plan = _baked_plan(mi, scene)
+        one = mi.Spectrum(1.0)
+        ray = mi.Ray3f(ray_)
+        active = mi.Bool(active)
+        si = scene.ray_intersect(ray, mi.RayFlags.All, coherent=True, active=active)
+        hit = active & si.is_valid()
+        self._uv_partials(mi, dr, si, ray_, sampler)
+        valid = hit | (lt.env is not None and not self.hide)
+        L = mi.Spectrum(0.0)
+        if not self.hide:  # emitters and the sun's disc seen directly (weight 1)
+            L = self._seen(mi, dr, scene, lt, L, si, ray, active, one, None, None, None, True)
+        bsdf = si.bsdf(ray)
+        lanes = self._baked_lanes(mi, dr, si, bsdf, hit, plan)
+        c, L = self._baked_direct(mi, dr, scene, lt, L, si, bsdf, sampler, lanes, plan)
+        L += c
+        if plan.any_glossy:
+            L = self._baked_reflections(mi, dr, scene, lt, L, si, bsdf, sampler, lanes, plan)
+        return L, valid, (self._aovs(mi, dr, si, bsdf, hit, c) if self.want_aovs else [])
+
+    def _baked_lanes(self, mi, dr, si, bsdf, hit, plan):
+        """The camera vertex's lanes by how baked lighting treats their BSDF (:class:`_BakedLanes`)."""
+        splits = plan.splits
+        g = hit & ~smooth_flags(mi, bsdf.flags()) if plan.any_glossy else None
+        pr = principled_params(mi, dr, bsdf, splits, g) if splits else None
+        spl = g & pr["ok"] if splits else None  # split principled lanes: baked like the selectable ones
+        if splits:  # the base colour (a texture lookup) once for the four evaluations of f_d below
+            pr["base"] = mi.Color3f(bsdf.eval_diffuse_reflectance(si, spl))
+        rest = g & ~spl if splits else g
+        mixed = rest & ~lobes_selectable(mi, dr, si, bsdf, rest) if plan.any_mixed else None
+        sel_g = (rest & ~mixed if plan.any_mixed else rest) if plan.n_sel else None
+        sel = hit
+        if plan.any_mixed:
+            sel = sel & ~mixed
+        if splits:
+            sel = sel & ~spl
+        return _BakedLanes(sel=sel, sel_g=sel_g, spl=spl, pr=pr, mixed=mixed)
+
+    def _baked_direct(self, mi, dr, scene, lt, L, si, bsdf, sampler, lanes, plan):
+        """The camera vertex's noise-free part ``c``: the bake through the diffuse lobes and every delta light's
+        shadow ray; the sun's glossy term (weighted against the glossy segment that reaches its disc) is kept
+        apart, added to ``L``. Returns ``(c, L)``."""
+        ctx, ctx_d, ctx_g = contexts(mi)
+        one = mi.Spectrum(1.0)
+        sel, spl, pr, mixed = lanes.sel, lanes.spl, lanes.pr, lanes.mixed
+        splits, n_sel = plan.splits, plan.n_sel
+        c = self._baked_radiance(mi, dr, si, bsdf, sel, ctx_d, ATTRIBUTE)
+        if splits:
+            c += self._pr_baked(mi, dr, si, bsdf, spl, pr, ATTRIBUTE)
+        if splits and not n_sel:
+            # one shadow ray per delta light for the diffuse and the split principled lanes together (the diffuse
+            # lanes' whole value is their diffuse part)
+            c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel | spl, ctx, one, pr=pr)
+            c += c_d
+            L += c_g
+        else:
+            if n_sel:
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one, (ctx_d, ctx_g))
+                c += c_d
+                L += c_g
+            else:
+                c += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, sel, ctx, one)
+            if splits:
+                c_d, c_g = self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, spl, ctx, one, pr=pr)
+                c += c_d
+                L += c_g
+        if plan.any_mixed:
+            L += self._delta_lights(mi, dr, scene, lt, si, bsdf, sampler, mixed, ctx, one)
+        return c, L
+
+    def _baked_reflections(self, mi, dr, scene, lt, L, si, bsdf, sampler, lanes, plan):
+        """The camera vertex's glossy and delta lobes (:meth:`_reflection`, once per kind of lane); returns ``L``
+        plus them."""
+        ctx, _, ctx_g = contexts(mi)
+        # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
+        # the sky's light sample would cost a third of the frame for no less noise (issue 20)
+        nee = not lobes_all_narrow(mi, scene)
+        any_mixed, splits = plan.any_mixed, plan.splits
+        if plan.n_sel:
+            L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.sel_g, ctx_g, ATTRIBUTE, any_mixed,
+                                 nee, splits=splits)
+        if any_mixed:
+            L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.mixed, ctx, ATTRIBUTE, any_mixed,
+                                 True, splits=splits)
+        if splits:  # the glossy part (all lobes sampled, the diffuse part's value taken out)
+            L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.spl, ctx, ATTRIBUTE, any_mixed,
+                                 True, pr=lanes.pr, splits=splits)
+        return L
+
+    def _pr_baked(self, mi, dr, si, bsdf, m, pr, attribute):
+        """The bake through a split principled BSDF's diffuse part: ``f_d(wi, n) pi (E_s / pi)``."""
+        f = principled_diffuse(mi, dr, si, bsdf, normal_dir(mi, dr, si), pr, m)
+        irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
+        return dr.select(m, f * (math.pi * irr), 0.0)
+
+    def _reflection(self, mi, dr, scene, lt, L, si, bsdf, sampler, g, ctx_l, attribute, any_mixed, nee, pr=None,
+                    splits=()):
+        """The lobes of ``ctx_l`` at the camera vertex (lanes ``g``): one MIS sample of the smooth lights (``nee``;
+        else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
+        or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
+        them. With ``pr`` (a split principled BSDF, :func:`principled_params`) the glossy part ``f - f_d``: sampled from
+        the whole BSDF (its ``sample`` ignores type masks) with the weight ``(f - f_d) / p``."""
+        ctx, ctx_d, _ = contexts(mi)
+        one = mi.Spectrum(1.0)
+        if nee:
+            L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one, pr=pr)
+        bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
+        if pr is not None:
+            fd = principled_diffuse(mi, dr, si, bsdf, bs.wo, pr, g & (bs.pdf > 0))
+            beta = dr.select(bs.pdf > 0, beta - fd / dr.maximum(bs.pdf, 1e-30), 0.0)
+        g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
+        after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+        ray2 = si.spawn_ray(si.to_world(bs.wo))
+        if self.max_depth < 3:  # depth 2: a reflection shows only the sky and the sun's disc
+            return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta, nee)
+        si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
+        hit2 = g & si2.is_valid()
+        if self.footprint_px > 0:
+            self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
+        L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
+        bsdf2 = si2.bsdf(ray2)
+        m2 = hit2
+        if splits:  # a reflected split principled surface: its diffuse part under the bake
+            pr2 = principled_params(mi, dr, bsdf2, splits, m2)
+            c2 = self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute)
+            m2 = m2 & ~pr2["ok"]
+            c2 += self._baked_radiance(mi, dr, si2, bsdf2, m2, ctx_d, attribute)
+        else:
+            c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
+        if any_mixed:  # another BSDF whose lobes cannot be selected apart: its albedo under the bake
+            m2 = m2 & ~lobes_selectable(mi, dr, si2, bsdf2, m2)
+            irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, m2))
+            c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
+        c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
+        return L + beta * c2
+
+    # ------------------------------------------------------------------ estimators shared by both lightings
+    def _uv_partials(self, mi, dr, si, ray_, sampler):
+        """Texture footprint of the camera vertex for mip-mapped textures (``bslam_bitmap``)."""
+        if self.footprint_px <= 0:
+            return
+        # mi.render scales the ray differentials to one sample's share of the pixel (1 / sqrt(spp)); each
+        # lookup here covers footprint_px whole pixels instead, so the pixel is the texture filtered by
+        # box * box (a 2-pixel triangle, as a sensor's optical low-pass gives) with less noise
+        rd = mi.RayDifferential3f(mi.Ray3f(ray_))  # (a RayDifferential3f copy drops the differentials)
+        rd.o_x, rd.o_y, rd.d_x, rd.d_y = ray_.o_x, ray_.o_y, ray_.d_x, ray_.d_y
+        rd.has_differentials = True
+        rd.scale_differential(dr.opaque(mi.Float, self.footprint_px * math.sqrt(sampler.sample_count())))
+        si.compute_uv_partials(rd)
+
+    def _lobe_partials(self, mi, dr, si, ray, pdf, after_delta):
+        """Texture footprint of a glossy lobe's hit: a ray cone as wide as the lobe, ``1 / sqrt(pi p)`` [rad]
+        for a sample of solid-angle density ``p`` (a cone of half-angle ``theta`` spans ``pi theta^2``; none
+        after a delta lobe), so a sample reads the texture averaged over the lobe's width: the reflection's
+        mean is unchanged, its texture noise at few samples lower."""
+        w = dr.select(after_delta, 0.0, dr.minimum(dr.rsqrt(math.pi * dr.maximum(pdf, 1e-4)), 0.5))
+        fr = mi.Frame3f(ray.d)
+        rd = mi.RayDifferential3f(ray)
+        rd.o_x, rd.o_y = ray.o, ray.o
+        rd.d_x, rd.d_y = dr.normalize(ray.d + w * fr.s), dr.normalize(ray.d + w * fr.t)
+        rd.has_differentials = True
+        si.compute_uv_partials(rd)
+
+    def _mis_emission(self, mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta, active):
+        """Power-heuristic weight of emission reached by a BSDF sample (density ``prev_pdf`` at ``prev_si``)
+        against the light sample of the same emitter: ``p_b^2 / (p_b^2 + p_e^2)``, 1 after a delta lobe."""
+        ds = mi.DirectionSample3f(lt.scene, si, prev_si)
+        p_e = em.pdf_direction(prev_si, ds, active) / lt.n_s
+        return dr.select(prev_delta, 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+
+    def _seen(self, mi, dr, scene, lt, L, si, ray, active, beta, prev_si, prev_pdf, prev_delta, first, nee=True):
+        """What a segment sees where it ends: an area light's or the sky's emission (weight 1 for camera rays
+        and where no light sample was taken, ``nee`` false; else the MIS weight against light sampling) and,
+        where it escapes, the sun's disc; returns ``L`` plus them."""
+        if lt.n_s > 0:
+            em = si.emitter(scene, active)  # the sky where the ray escaped; null (-> 0) on plain surfaces
+            w = mi.Float(1.0) if first or not nee else self._mis_emission(mi, dr, lt, em, si, prev_si, prev_pdf, prev_delta,
+                                                              active)
+            L += dr.select(active, beta * em.eval(si, active) * w, 0.0)
+        if lt.suns:
+            L += self._disc(mi, dr, lt.suns, ray, active & ~si.is_valid(), beta,
+                              mi.Float(1.0) if first else prev_pdf, mi.Bool(True) if first else prev_delta)
+        return L
+
+    def _escaped(self, mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta, nee=True):
+        """A last segment that only needs the sky and the sun's disc where it escapes (an occlusion test); returns
+        ``L`` plus them."""
+        if lt.env is None and not lt.suns:
+            return L
+        esc = active & ~scene.ray_test(ray, active)
+        L += self._disc(mi, dr, lt.suns, ray, esc, beta, prev_pdf, prev_delta)
+        if lt.env is not None:
+            si_e = dr.zeros(mi.SurfaceInteraction3f)
+            si_e.wi = -ray.d
+            si_e.t = dr.inf
+            ds = dr.zeros(mi.DirectionSample3f)
+            ds.d = ray.d
+            p_e = lt.env.pdf_direction(prev_si, ds, esc) / lt.n_s
+            w = dr.select(prev_delta | (not nee), 1.0, dr.square(prev_pdf) / (dr.square(prev_pdf) + dr.square(p_e)))
+            L += dr.select(esc, beta * lt.env.eval(si_e, esc) * w, 0.0)
+        return L
+
+    def _delta_lights(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, split=None, disc_mis=True,
+                      pr=None):
+        """Every delta light by one deterministic shadow ray: ``beta f(wo, d_k) E_k V(d_k)`` summed over ``k``. The
+        sun's term takes the weight ``p_l^2 / (p_l^2 + p_b^2)`` against BSDF samples that reach its disc
+        (``disc_mis``; no such sample follows where it is off). With ``split = (ctx_d, ctx_g)`` (baked lighting,
+        which samples only the glossy lobes) the sum is returned in two parts, the diffuse lobes' and the
+        glossy lobes' (only those weighted): a glossy lobe narrower than the pixel's shadow detail aliases,
+        so the sharp sun highlight is kept apart from the noise-free part. With ``pr`` (a split principled BSDF) the
+        two parts are ``f_d`` (:func:`~bslam.render.lobes.principled_diffuse`) and ``f - f_d``, the latter weighted
+        with the whole BSDF's pdf (it is what the glossy segment samples)."""
+        p_l = self.inv_disc_omega
+        out = mi.Spectrum(0.0)
+        out_g = mi.Spectrum(0.0)
+        for e in lt.delta:
+            if self.sun_disc and any(e is s for s in lt.suns):
+                # a disc sun: a direction uniform in the disc (density 1 / Omega = p_l, radiance E / Omega: the
+                # weight is E), the estimator the MIS weights below already assume
+                ds, ew = e.sample_direction(si, mi.Point2f(0.5), active)
+                d = mi.Frame3f(ds.d).to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active),
+                                                                             self.cos_disc))
+                ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray(d), active)
+                wo = si.to_local(d)
+            else:
+                ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
+                ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+                wo = si.to_local(ds.d)
+            if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
+                f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
+                f_d = dr.select(pr["ok"], principled_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
+                w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
+                out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
+                out += dr.select(ok, beta * f_d * ew, 0.0)
+                continue
+            if not (disc_mis and any(e is s for s in lt.suns)):
+                f = bsdf.eval(ctx, si, wo, ok)
+            elif split is None:
+                f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
+                f = f * (p_l * p_l / (p_l * p_l + dr.square(p_b)))
+            else:
+                f_g, p_g = bsdf.eval_pdf(split[1], si, wo, ok)
+                out_g += dr.select(ok, beta * f_g * (p_l * p_l / (p_l * p_l + dr.square(p_g))) * ew, 0.0)
+                f = bsdf.eval(split[0], si, wo, ok)
+            out += dr.select(ok, beta * f * ew, 0.0)
+        return out if (split is None and pr is None) else (out, out_g)
+
+    def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, pr=None):
+        """One multiple-importance-sampled sample of the smooth lights (sky, area lights): an emitter ``j`` out
+        of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``
+        (``pr``: a split principled BSDF's glossy part, ``f - f_d``)."""
+        if lt.n_s == 0:
+            return mi.Spectrum(0.0)
+        u_sel = sampler.next_1d(active)
+        if lt.n_s == 1:
+            emj = lt.ems[lt.smooth_idx[0]]
+        else:
+            j = dr.minimum(mi.UInt32(u_sel * lt.n_s), lt.n_s - 1)
+            emj = dr.gather(mi.EmitterPtr, lt.all_ptrs, dr.gather(mi.UInt32, lt.smooth_map, j, active), active)
+        ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
+        ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
+        f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+        if pr is not None:
+            f = f - principled_diffuse(mi, dr, si, bsdf, si.to_local(ds.d), pr, ok)
+        p_e = ds.pdf / lt.n_s
+        w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
+        return dr.select(ok, beta * f * ew * (w * lt.n_s), 0.0)
+
+    def _baked_radiance(self, mi, dr, si, bsdf, m, ctx_d, attribute):
+        """The bake through the diffuse lobes: ``f_d(wi, n) pi (E_s / pi)``, ``E_s / pi`` interpolated from the
+        refined mesh's vertices (for a Lambertian BSDF ``A E_s / pi``; a coating's substrate brings its own
+        Fresnel and internal-scattering factors, taken at normal incidence)."""
+        f = bsdf.eval(ctx_d, si, normal_dir(mi, dr, si), m)
+        irr = mi.Color3f(si.shape.eval_attribute_3(attribute, si, m))
+        return dr.select(m, f * (math.pi * irr), 0.0)
+
+    def _disc(self, mi, dr, suns, ray, esc, beta, p_b, after_delta):
+        """Radiance of the sun discs seen along the escaping rays ``esc``: ``E / Omega`` times ``beta`` and the MIS
+        weight ``p_b^2 / (p_l^2 + p_b^2)`` (1 for camera rays and after a delta lobe, ``after_delta``)."""
+        p_l = self.inv_disc_omega
+        w = dr.select(after_delta, 1.0, dr.square(p_b) / (p_l * p_l + dr.square(p_b)))
+        out = mi.Spectrum(0.0)
+        for e in suns:
+            ref = dr.zeros(mi.Interaction3f)
+            ref.p = ray.o
+            ds, ew = e.sample_direction(ref, mi.Point2f(0.5), esc)
+            inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
+            out += dr.select(inside, beta * ew * (self.inv_disc_omega * w), 0.0)
+        return out
 
 
 class _Lights:
@@ -562,146 +625,39 @@ class _Lights:
             self.smooth_map = mi.UInt32(self.smooth_idx)
 
 
-def has_glossy(mi, scene) -> bool:
-    """Whether any shape of ``scene`` has a BSDF with a glossy or delta lobe (baked lighting then traces their
-    reflection segment)."""
-    return bool(_glossy_bsdfs(mi, scene))
+@dataclass(frozen=True)
+class _BakedPlan:
+    """Trace-time facts about a scene's glossy BSDFs for baked lighting (a diffuse world traces no second segment).
+
+    ``any_glossy``: some shape has a glossy or delta lobe; ``splits``: the principled BSDFs whose diffuse part
+    :func:`~bslam.render.lobes.principled_diffuse` evaluates (:func:`~bslam.render.lobes.principled_splits`);
+    ``n_sel``: glossy BSDFs whose lobes the type masks select; ``any_mixed``: the rest (all their lobes traced, no
+    bake)."""
+
+    any_glossy: bool
+    splits: list
+    n_sel: int
+    any_mixed: bool
 
 
-def _lobes_selectable(mi, dr, si, bsdf, m):
-    """Per lane: whether the BSDF evaluates its diffuse and its glossy/delta lobes apart (``eval`` under the two
-    type masks sums to the whole at the normal direction); ``principled`` ignores the masks in ``eval``."""
-    ctx, ctx_d, ctx_g = _contexts(mi)
-    wo = _normal_dir(mi, dr, si)
-    f = bsdf.eval(ctx, si, wo, m)
-    err = dr.abs(bsdf.eval(ctx_d, si, wo, m) + bsdf.eval(ctx_g, si, wo, m) - f)
-    e = dr.maximum(dr.maximum(err[0], err[1]), err[2])
-    return e <= 1e-6 + 1e-3 * dr.maximum(dr.maximum(f[0], f[1]), f[2])
+def _baked_plan(mi, scene) -> _BakedPlan:
+    """:class:`_BakedPlan` of ``scene`` (Python over its BSDFs, at trace time)."""
+    glossy = glossy_bsdfs(mi, scene)
+    unsel = unselectable(mi, glossy)
+    splits = principled_splits(mi, unsel)
+    return _BakedPlan(any_glossy=bool(glossy), splits=splits, n_sel=len(glossy) - len(unsel),
+                      any_mixed=len(unsel) > len(splits))
 
 
-#: a glossy lobe whose pdf at the mirror direction (normal incidence) is at least this [1/sr] is near-specular
-#: (GGX alpha <~ 0.06): baked lighting samples only the BSDF for the smooth light it reflects
-NARROW_LOBE_PDF = 20.0
+@dataclass(frozen=True)
+class _BakedLanes:
+    """Lane masks of the camera vertex under baked lighting (``None`` where the plan has no such lanes): ``sel``
+    takes the bake through the diffuse lobes (type masks select them, or no glossy lobe), ``sel_g`` its glossy lobes
+    apart, ``spl`` split principled BSDFs (``pr``: their :func:`~bslam.render.lobes.principled_params`), ``mixed``
+    BSDFs traced with all their lobes."""
 
-
-def lobes_all_narrow(mi, scene) -> bool:
-    """Whether every glossy BSDF of ``scene`` is near-specular (:data:`NARROW_LOBE_PDF`, probed at normal
-    incidence; delta lobes count as narrow); False for a scene without glossy BSDFs."""
-    import drjit as dr
-
-    bsdfs = _glossy_bsdfs(mi, scene)
-    si = _probe(mi, dr, [(0.0, 0.0, 1.0)])
-    ctx_g = _contexts(mi)[2]
-    return bool(bsdfs) and all(float(b.pdf(ctx_g, si, mi.Vector3f(0.0, 0.0, 1.0))[0]) >= NARROW_LOBE_PDF
-                               for b in bsdfs if mi.has_flag(b.flags(), mi.BSDFFlags.Glossy))
-
-
-def has_unselectable_lobes(mi, scene) -> bool:
-    """Whether a glossy BSDF of ``scene`` ignores ``BSDFContext`` type masks in ``eval`` (probed at a few
-    directions; baked lighting then traces its lanes with all lobes)."""
-    return bool(_unselectable(mi, _glossy_bsdfs(mi, scene)))
-
-
-#: the principled parameters :func:`_pr_diffuse` reads (uniform values only; a texture leaves the BSDF unsplit)
-_PR_KEYS = ("metallic", "roughness", "spec_trans", "sheen", "sheen_tint", "flatness")
-
-
-def _unselectable(mi, bsdfs) -> list:
-    """Those of ``bsdfs`` whose ``eval`` ignores ``BSDFContext`` type masks (probed at a few directions)."""
-    import drjit as dr
-
-    si = _probe(mi, dr, [(0.0, 0.0, 1.0), (0.3, 0.1, 0.9), (-0.5, 0.4, 0.6), (0.7, -0.2, 0.3)])
-    return [b for b in bsdfs if not bool(dr.all(_lobes_selectable(mi, dr, si, b, mi.Bool(True))))]
-
-
-def principled_splits(mi, bsdfs) -> list:
-    """``[(bsdf, params)]`` for those of ``bsdfs`` (or of a scene's glossy BSDFs) that are Mitsuba's ``principled``
-    (or a ``twosided`` one) with uniform ``metallic``, ``roughness``, ``sheen``, ``sheen_tint`` (any ``base_color``),
-    no transmission and no flatness: their diffuse part is evaluated by :func:`_pr_diffuse`, so baked lighting applies
-    to them (read at trace time; ``params``: floats and ``twosided``)."""
-    if isinstance(bsdfs, mi.Scene):
-        bsdfs = _glossy_bsdfs(mi, bsdfs)
-    out = []
-    for b in bsdfs:
-        desc = str(b)
-        two = desc.startswith("TwoSided")
-        if "Principled BSDF" not in desc or desc.count("Principled BSDF") != (2 if two else 1):
-            continue
-        p = mi.traverse(b)
-        pre = "brdf_0." if two else ""
-        vals = {}
-        for k in _PR_KEYS:
-            key = f"{pre}{k}.value"
-            if key not in p:
-                break
-            try:
-                vals[k] = float(np.array(p[key], dtype=np.float64).reshape(-1)[0]) if np.size(p[key]) == 1 else None
-            except (TypeError, ValueError):
-                vals[k] = None
-            if vals[k] is None:
-                break
-        else:
-            if two and any(k.startswith("brdf_1.") for k in p.keys()):
-                continue  # a twosided with another BSDF on its back
-            if vals["spec_trans"] == 0.0 and vals["flatness"] == 0.0:
-                out.append((b, dict(vals, twosided=two)))
-    return out
-
-
-def _pr_params(mi, dr, bsdf, splits, m):
-    """Per lane (``m``): the parameters of the split principled BSDF the lane's ``bsdf`` pointer is (``ok``), else
-    ``ok`` false."""
-    ok = mi.Bool(False)
-    out = {k: mi.Float(0.0) for k in _PR_KEYS}
-    two = mi.Bool(False)
-    for b, vals in splits:
-        is_b = m & (bsdf == mi.BSDFPtr(b))
-        ok |= is_b
-        for k in _PR_KEYS:
-            out[k] = dr.select(is_b, vals[k], out[k])
-        two = dr.select(is_b, bool(vals["twosided"]), two)
-    out["ok"] = ok
-    out["twosided"] = two
-    return out
-
-
-def _schlick_weight(dr, c):
-    x = dr.clip(1.0 - c, 0.0, 1.0)
-    return dr.square(dr.square(x)) * x
-
-
-def _pr_diffuse(mi, dr, si, bsdf, wo, pr, m):
-    """The diffuse part of Mitsuba's ``principled`` (times the cosine, as ``eval``): Burley's diffuse with retro-
-    reflection and the sheen lobe, from its documented model (Burley 2012/2015, as Mitsuba's ``principled``)::
-
-        f_d = (1 - metallic) (1 - spec_trans) |cos_o| base / pi (f_diff + f_retro)
-              + sheen (1 - metallic) F_D c_sheen |cos_o|
-        f_diff = (1 - F_i / 2)(1 - F_o / 2),  f_retro = R_r (F_o + F_i + F_o F_i (R_r - 1)),  R_r = 2 roughness cos_d^2
-
-    ``F_x = (1 - |cos_x|)^5`` (Schlick weights), ``cos_d`` the cosine between the half vector and ``wo``, ``F_D`` its
-    Schlick weight, ``c_sheen = lerp(1, base / lum(base), sheen_tint)``. Zero unless ``wi`` and ``wo`` are on one
-    side (the front one unless the BSDF is ``twosided``). ``eval - f_d`` is the specular and clearcoat part."""
-    wi = si.wi
-    ci, co = wi.z, wo.z
-    ok = m & (ci * co > 0) & (pr["twosided"] | (ci > 0))
-    aci, aco = dr.abs(ci), dr.abs(co)
-    wh = dr.normalize(wi + wo)
-    cos_d = dr.dot(wh, wo)
-    fi, fo = _schlick_weight(dr, aci), _schlick_weight(dr, aco)
-    f_diff = (1.0 - 0.5 * fi) * (1.0 - 0.5 * fo)
-    rr = 2.0 * pr["roughness"] * dr.square(cos_d)
-    f_retro = rr * (fo + fi + fo * fi * (rr - 1.0))
-    base = pr["base"] if "base" in pr else mi.Color3f(bsdf.eval_diffuse_reflectance(si, ok))
-    brdf = (1.0 - pr["metallic"]) * (1.0 - pr["spec_trans"])
-    val = base * (brdf * aco * (1.0 / math.pi) * (f_diff + f_retro))
-    lum = 0.212671 * base[0] + 0.715160 * base[1] + 0.072169 * base[2]
-    tint = dr.select(lum > 0.0, base / dr.maximum(lum, 1e-30), mi.Color3f(1.0))
-    c_sheen = dr.lerp(mi.Color3f(1.0), tint, pr["sheen_tint"])
-    val += c_sheen * (pr["sheen"] * (1.0 - pr["metallic"]) * _schlick_weight(dr, dr.abs(cos_d)) * aco)
-    return dr.select(ok, mi.Spectrum(val), 0.0)
-
-
-def _smooth_flags(mi, flags):
-    """Whether BSDF ``flags`` have no glossy or delta lobe (a diffuse surface that baked lighting covers)."""
-    rough = mi.has_flag(flags, mi.BSDFFlags.Glossy) | mi.has_flag(flags, mi.BSDFFlags.Delta)
-    return not rough if isinstance(rough, bool) else ~rough
+    sel: object
+    sel_g: object
+    spl: object
+    pr: dict | None
+    mixed: object
