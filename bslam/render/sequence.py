@@ -16,6 +16,9 @@ run's and the PNG's SHA-256 matches the record. Rerunning the same call renders 
 continues the auto-exposure state from the last done frame; temporary files an interrupted atomic write
 left behind (``*.tmp`` in ``frames/`` and ``.bslam_render/``, e.g. after ``kill -9``) are removed. A folder
 rendered with other settings raises :class:`RenderError` naming the differing settings (``overwrite=True`` replaces it).
+Those decisions are pure functions of :mod:`bslam.render.resume`; :func:`render_sequence` runs its named steps
+(:func:`_check_args`, :func:`_render_settings`, :func:`~bslam.render.resume.prepare_folder`, then a
+:class:`_SequenceJob`: header, frames on a writer thread, final metadata).
 
 Determinism: frame ``k`` is rendered with seed ``SeedSequence([seed, k]).generate_state(1)[0]`` and the
 photometric pipeline draws its noise from ``(seed, k)`` streams, so the same call gives the same PNG bytes,
@@ -33,12 +36,13 @@ import math
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from bslam import __version__
 from bslam import geometry as geo
+from bslam._version import __version__
 from bslam.camera import Camera
 from bslam.effects.timing import (
     TIMING_DEFINITION,
@@ -51,6 +55,16 @@ from bslam.errors import ConfigError, InputError, RenderError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, check_output_dir
 from bslam.render.camera import camera_for_scene, clip_for_scene
 from bslam.render.memory import check_render_memory
+from bslam.render.resume import (
+    STATE_DIR,
+    chunk_range,
+    done_record,
+    plan_frames,
+    prepare_folder,
+    remove_stale_tmp,
+    settings_hash,
+    state_to_load,
+)
 from bslam.sequence import (
     FRAMES_DIR,
     Sequence,
@@ -65,7 +79,6 @@ from bslam.trajectory import Trajectory
 __all__ = ["render_sequence", "render_scene", "camera_for_scene", "frame_seed", "settings_hash", "STATE_DIR",
            "sun_pixel"]
 
-STATE_DIR = ".bslam_render"
 _log = logging.getLogger("bslam.render")
 
 
@@ -74,18 +87,6 @@ def frame_seed(seed: int, k: int) -> int:
     if int(seed) < 0 or int(k) < 0:
         raise InputError(f"frame_seed: seed and frame index must be >= 0, got {seed}, {k}")
     return int(np.random.SeedSequence([int(seed), int(k)]).generate_state(1)[0])
-
-
-def _canonical(obj) -> str:
-    from bslam.digest import canonical
-
-    return canonical(obj)
-
-
-def settings_hash(settings: dict) -> str:
-    """First 16 hex digits of the SHA-256 of the lossless canonical JSON of ``settings`` (:func:`bslam.digest.canonical`:
-    arrays by their bytes, floats exactly; an object it cannot hash raises TypeError)."""
-    return hashlib.sha256(_canonical(settings).encode()).hexdigest()[:16]
 
 
 #: the modules whose code makes a frame's pixels (their source, and every bslam module they import, enters the
@@ -178,25 +179,6 @@ def _load_scene(scene):
     return scene
 
 
-def _read_json(p: Path):
-    try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-def _diff_keys(a, b, prefix="") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            if k not in a or k not in b:
-                out.append(prefix + k)
-            else:
-                out += _diff_keys(a[k], b[k], prefix + k + ".")
-        return out
-    return [] if _canonical(a) == _canonical(b) else [prefix.rstrip(".") or "(value)"]
-
-
 def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, spp: int = 16, seed: int = 0,
                     gray: bool = True, sampler: str = "ldsampler", max_depth: int = 3, integrator=None,
                     timing: SensorTiming | None = None, photometric=None, progress: bool = True,
@@ -244,8 +226,63 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
     :class:`~bslam.errors.OutputError`) and the memory the render needs is estimated
     (:mod:`bslam.render.memory`): beyond the machine's memory it raises :class:`RenderError` with the estimate.
     """
-    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
-    from bslam.render.renderer import Renderer
+    args = _check_args(trajectory, camera, frames=frames, seed=seed, photometric=photometric, timing=timing,
+                       outputs=outputs, T_cam0_cam1=T_cam0_cam1, frame_range=frame_range)
+    timing, photometric = args.timing, args.photometric
+    # before any work: a writable output folder, and a size that fits in memory
+    check_output_dir(out_dir, "sequence folder")
+    check_render_memory(camera.width, camera.height, spp if renderer is None else renderer.spp,
+                        sampler if renderer is None else renderer.sampler,
+                        timed=timing.line_delay_us > 0 or timing.motion_blur or not camera.is_pinhole,
+                        denoise=bool(denoise) if renderer is None else getattr(renderer, "denoise", None) is not None)
+    scene_obj = _load_scene(scene)
+    if renderer is None:
+        from bslam.render.renderer import Renderer
+
+        renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
+                            integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip,
+                            lighting=lighting, bake=bake, sun_radius_deg=sun_radius_deg)
+    elif renderer.camera != camera:
+        raise InputError("render_sequence: the given renderer was built for another camera")
+    out = Path(out_dir)
+    settings = _render_settings(scene_obj, renderer, trajectory, args, seed, gray)
+    shash = settings_hash(settings)
+    prepare_folder(out, settings, shash, overwrite)
+    job = _SequenceJob(out, scene_obj, renderer, camera, trajectory, args, seed, gray, shash)
+    job.write_header(settings)
+    remove_stale_tmp(out, args.chunk)
+    # which frames are done, which to render
+    records: list[dict | None] = [done_record(out, k, shash) for k in range(args.n)]
+    agc = photometric.exposure_mode == "agc"
+    todo = plan_frames([r is not None for r in records], args.chunk, agc, where=str(out))
+    t_render = job.render(todo, records, agc, progress)
+    if args.chunk is not None:
+        return None
+    job.finish(records, len(todo), t_render)
+    return Sequence.open(out)
+
+
+@dataclass(frozen=True)
+class _Args:
+    """:func:`render_sequence`'s arguments, checked (:func:`_check_args`)."""
+
+    n: int  #: frames to render (the first ``n`` poses)
+    n_total: int  #: poses of the trajectory
+    photometric: object  #: PhotometricSettings
+    timing: SensorTiming
+    outputs: tuple  #: dense ground-truth outputs, sorted
+    T_cam0_cam1: np.ndarray | None  #: (4,4) stereo extrinsic or None
+    chunk: range | None  #: the frames of ``frame_range``, or None
+
+
+def _check_args(trajectory, camera, *, frames=None, seed=0, photometric=None, timing=None, outputs=(),
+                T_cam0_cam1=None, frame_range=None) -> _Args:
+    """Check :func:`render_sequence`'s arguments before any work (no file is read or written); a wrong one raises
+    :class:`InputError` or :class:`ConfigError` naming it. ``photometric``: ``PhotometricSettings``, a dict for
+    ``PhotometricSettings.from_dict`` or ``None`` (ideal); ``timing`` ``None``: a global shutter with the
+    photometric exposure."""
+    from bslam.effects.photometric import PhotometricSettings
+    from bslam.render.groundtruth import OUTPUTS
 
     if not isinstance(trajectory, Trajectory):
         raise InputError(f"render_sequence: trajectory must be a Trajectory, got {type(trajectory).__name__}")
@@ -277,210 +314,166 @@ def render_sequence(scene, trajectory: Trajectory, camera: Camera, out_dir, *, s
         raise ConfigError(f"render_sequence: timing.exposure_ms = {timing.exposure_ms} but photometric.exposure_ms "
                           f"= {photometric.exposure_ms}; the exposure time comes from the photometric pipeline - "
                           "set PhotometricSettings.exposure_ms (or leave the timing's at the same value)")
-
-    # before any work: a writable output folder, and a size that fits in memory
-    check_output_dir(out_dir, "sequence folder")
-    check_render_memory(camera.width, camera.height, spp if renderer is None else renderer.spp,
-                        sampler if renderer is None else renderer.sampler,
-                        timed=timing.line_delay_us > 0 or timing.motion_blur or not camera.is_pinhole,
-                        denoise=bool(denoise) if renderer is None else getattr(renderer, "denoise", None) is not None)
     outputs = tuple(sorted(set(outputs or ())))
-    from bslam.render.groundtruth import OUTPUTS
-
     if set(outputs) - set(OUTPUTS):
         raise ConfigError(f"render_sequence: unknown outputs {sorted(set(outputs) - set(OUTPUTS))}; choose from "
                           f"{list(OUTPUTS)}")
     if T_cam0_cam1 is not None:
         T_cam0_cam1 = geo.validate_poses(T_cam0_cam1, "T_cam0_cam1")[0]
-    scene_obj = _load_scene(scene)
-    if renderer is None:
-        renderer = Renderer(scene_obj, camera, spp=spp, sampler=sampler, max_depth=max_depth, seed=seed,
-                            integrator=integrator, denoise=denoise, near_clip=near_clip, far_clip=far_clip,
-                            lighting=lighting, bake=bake, sun_radius_deg=sun_radius_deg)
-    elif renderer.camera != camera:
-        raise InputError("render_sequence: the given renderer was built for another camera")
-    out = Path(out_dir)
-    gt = trajectory[:n]
+    return _Args(n=n, n_total=n_total, photometric=photometric, timing=timing, outputs=outputs,
+                 T_cam0_cam1=T_cam0_cam1, chunk=chunk_range(frame_range, n))
 
+
+def _render_settings(scene_obj, renderer, trajectory, args: _Args, seed, gray) -> dict:
+    """Everything that changes a frame's pixels (its hash is the folder's settings hash; module docstring)."""
     settings = {
         "scene": _scene_info(scene_obj, renderer),
         "renderer": renderer.settings(),
         "seed": int(seed),
         "gray": bool(gray),
-        "timing": timing.to_dict(),
-        "photometric": photometric.to_dict(),
-        "trajectory": {"name": trajectory.name, "poses": n_total, "sha256": _trajectory_digest(trajectory)},
+        "timing": args.timing.to_dict(),
+        "photometric": args.photometric.to_dict(),
+        "trajectory": {"name": trajectory.name, "poses": args.n_total, "sha256": _trajectory_digest(trajectory)},
         **_code_info(),
     }
-    if outputs:  # only when used: older folders keep their settings hash
-        settings["outputs"] = list(outputs)
-    if T_cam0_cam1 is not None:
-        settings["rig"] = {"T_cam0_cam1": T_cam0_cam1.tolist()}
-    shash = settings_hash(settings)
-    meta_path = out / "meta.json"
-    state_dir = out / STATE_DIR
-    if (out.exists() and any(out.iterdir()) and not overwrite
-            and ((out / "times.txt").exists() or (out / FRAMES_DIR).exists()) and not meta_path.exists()):
-        # (meta.json is looked for last: another chunk of this render may have started the header meanwhile;
-        # its meta.json comes first, bslam.sequence.write_sequence_header)
-        raise RenderError(f"{out}: holds a sequence without bslam's meta.json; use overwrite=True to replace it")
-    if meta_path.exists():
-        old = _read_json(meta_path)
-        old_hash = old.get("settings_hash") if isinstance(old, dict) else None
-        if old_hash != shash:
-            if not overwrite:
-                diff = _diff_keys(old.get("settings", {}), settings) if isinstance(old, dict) else ["meta.json"]
-                raise RenderError(f"{out}: rendered with other settings (differ: {', '.join(diff[:8]) or '?'}); "
-                                  "use another folder or overwrite=True (--overwrite) to replace it")
-            for p in list((out / FRAMES_DIR).glob("*.png")) + list(state_dir.glob("*.json")):
-                p.unlink()
-            _clear_extras(out)
-
-    # ---- header (times, intrinsics, ground truth, timing records, calibration)
-    pipe = SensorPipeline(photometric, camera, np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E3779B9])))
-    meta = {
-        "bslam_version": __version__,
-        "settings": settings,
-        "settings_hash": shash,
-        "status": "incomplete",
-        "frames": n,
-        "frame_seed": "SeedSequence([seed, k]).generate_state(1)[0]",
-        "frame_time": TIMING_DEFINITION,
-        "photometric": pipe.metadata(),
-        "files": {"sensor_timing": "sensor_timing.json", "rolling_shutter": "rolling_shutter.csv",
-                  "state": f"{STATE_DIR}/NNNNNN.json"},
-    }
-    nominal = np.full(n, photometric.exposure_ms)
-    write_sequence_header(out, camera, gt, meta, exposure_ms=nominal)
-    rec = rolling_shutter_records(trajectory, timing, camera.height, frame_times_s=gt.t_s)
-    write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
-    pipe.write_calibration(out)
-    state_dir.mkdir(parents=True, exist_ok=True)
-    extra = _Extras(out, renderer, trajectory, timing, outputs, T_cam0_cam1, gt, meta, photometric, seed, gray,
-                    sun_dir=getattr(scene_obj, "sun_direction_world", None), nominal_ms=nominal)
-    chunk = None
-    if frame_range is not None:
-        a, b = (int(v) for v in frame_range)
-        if not 0 <= a < b <= n:
-            raise InputError(f"render_sequence: frame_range must satisfy 0 <= start < stop <= {n}, got {frame_range!r}")
-        chunk = range(a, b)
-    for stale in list(state_dir.glob("*.tmp")) + list((out / FRAMES_DIR).glob("*.tmp")):
-        # an atomic write interrupted by kill -9: never renamed, never read (a chunk removes only its own:
-        # other chunks may be writing theirs right now)
-        if chunk is None or any(stale.name.startswith(f".{frame_name(k)}.") for k in chunk):
-            stale.unlink(missing_ok=True)
-
-    # ---- which frames are done
-    def record_of(k):
-        r = _read_json(state_dir / f"{frame_name(k)}.json")
-        png = out / FRAMES_DIR / f"{frame_name(k)}.png"
-        if not isinstance(r, dict) or r.get("settings_hash") != shash or not png.exists():
-            return None
-        if hashlib.sha256(png.read_bytes()).hexdigest() != r.get("png_sha256"):
-            return None
-        for rel, digest in (r.get("files") or {}).items():  # cam1 frame, dense outputs
-            f = out / rel
-            if not f.exists() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
-                return None
-        return r
-
-    records: list[dict | None] = [record_of(k) for k in range(n)]
-    todo = [k for k in (range(n) if chunk is None else chunk) if records[k] is None]
-    agc = photometric.exposure_mode == "agc"
-    if chunk is not None and agc and todo and todo[0] > 0 and records[todo[0] - 1] is None:
-        raise RenderError(f"{out}: frame {todo[0] - 1} is not rendered yet; with exposure_mode = 'agc' a chunk "
-                          f"starting at frame {todo[0]} continues its auto exposure (render the chunks in order)")
-
-    sun_dir = getattr(scene_obj, "sun_direction_world", None)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, initial=n - len(todo), unit="frame", desc=f"render {out.name}", dynamic_ncols=True)
-    pipe_after = -1  # the pipeline's state is the one after this frame
-    t_render = 0.0
-    # PNG encoding and the two atomic writes (each with its fsync) of frame k run on one writer thread while
-    # frame k + 1 renders; at most WRITE_AHEAD frames wait there, in order, and a write's error is raised here
-    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-frame-writer")
-    pending: deque = deque()
-    try:
-        for k in todo:
-            if pipe_after != k - 1 and k > 0 and (agc or records[k - 1] is not None):
-                pipe.load_state_dict(records[k - 1]["photometric_state"])  # else: exposures are pure in k
-            pipe_after = k - 1
-            t0 = time.perf_counter()
-            exposure_ms, gain = pipe.next_exposure(k)
-            T_k = gt.T_world_cam[k]
-            rad = renderer.render_timed(trajectory, float(gt.t_s[k]), timing, seed=frame_seed(seed, k),
-                                        exposure_ms=exposure_ms)
-            img, stats = pipe.process(rad, exposure_ms, gain, sun_pixel=sun_pixel(camera, T_k, sun_dir),
-                                      gray=gray, frame=k)
-            png_path = out / FRAMES_DIR / f"{frame_name(k)}.png"
-            png = encode_frame_png(img, png_path)
-            r = {"frame": k, "settings_hash": shash, "png_sha256": hashlib.sha256(png).hexdigest(),
-                 "exposure_ms": float(exposure_ms), "gain": float(gain), "seed": frame_seed(seed, k),
-                 "stats": stats, "photometric_state": pipe.state_dict(),
-                 "files": extra.frame(k, exposure_ms, gain),
-                 "render_s": time.perf_counter() - t0}
-            while len(pending) >= WRITE_AHEAD:
-                pending.popleft().result()
-                if bar is not None:
-                    bar.update(1)
-            # the record after its PNG: a frame whose record is missing (interrupted here) renders again
-            pending.append(writer.submit(_write_frame, png_path, png, state_dir / f"{frame_name(k)}.json", r))
-            records[k] = r
-            pipe_after = k
-            t_render += r["render_s"]
-        while pending:
-            pending.popleft().result()
-            if bar is not None:
-                bar.update(1)
-    finally:
-        writer.shutdown(wait=True)  # interrupted or failed: the frames already handed over finish writing
-        if bar is not None:
-            bar.close()
-
-    if chunk is not None:
-        return None
-    # ---- finish: actual exposures, timing file, final metadata
-    exposure = np.array([r["exposure_ms"] for r in records])
-    # DSO's image model I = G(t V B) has no separate gain: times.txt carries t * g (the photometric
-    # exposure); sensor_timing.json keeps the exposure *time*, which sets the motion-blur window.
-    dso_exposure = np.array([r["exposure_ms"] * r["gain"] for r in records])
-    write_times(out / "times.txt", gt.t_s, dso_exposure)
-    write_sensor_timing_json(out / "sensor_timing.json", timing, camera.height, exposure_ms=exposure)
-    extra.finish(dso_exposure)
-    meta["status"] = "complete"
-    meta["rendered_this_run"] = len(todo)
-    meta["render_seconds_this_run"] = t_render
-    meta["gain"] = [r["gain"] for r in records]
-    meta["mean_brightness"] = [r["stats"]["mean_brightness"] for r in records]
-    atomic_write_json(meta_path, meta)
-    return Sequence.open(out)
+    if args.outputs:  # only when used: older folders keep their settings hash
+        settings["outputs"] = list(args.outputs)
+    if args.T_cam0_cam1 is not None:
+        settings["rig"] = {"T_cam0_cam1": args.T_cam0_cam1.tolist()}
+    return settings
 
 
 #: frames handed to the writer thread and not yet written, at most
 WRITE_AHEAD = 2
 
 
+class _SequenceJob:
+    """One :func:`render_sequence` call on its folder, after the checks, in steps: :meth:`write_header`, the frames
+    (:meth:`render`, one :meth:`render_frame` each) and the final metadata (:meth:`finish`)."""
+
+    def __init__(self, out: Path, scene_obj, renderer, camera: Camera, trajectory, args: _Args, seed, gray, shash):
+        from bslam.effects.photometric import SensorPipeline
+
+        self.out, self.renderer, self.camera, self.trajectory, self.args = out, renderer, camera, trajectory, args
+        self.seed, self.gray, self.shash = seed, gray, shash
+        self.timing, self.n = args.timing, args.n
+        self.gt = trajectory[:args.n]
+        self.sun_dir = getattr(scene_obj, "sun_direction_world", None)
+        self.pipe = SensorPipeline(args.photometric, camera, np.random.default_rng(
+            np.random.SeedSequence([int(seed), 0x9E3779B9])))
+        self.meta: dict = {}
+        self.extra: _Extras | None = None
+
+    def write_header(self, settings: dict) -> None:
+        """The header: ``meta.json`` (status incomplete), times (nominal exposures), intrinsics, ground truth, timing
+        records, calibration, and the second camera's and the outputs' parts (:class:`_Extras`)."""
+        out, camera, photometric, n, gt = self.out, self.camera, self.args.photometric, self.n, self.gt
+        self.meta = {
+            "bslam_version": __version__,
+            "settings": settings,
+            "settings_hash": self.shash,
+            "status": "incomplete",
+            "frames": n,
+            "frame_seed": "SeedSequence([seed, k]).generate_state(1)[0]",
+            "frame_time": TIMING_DEFINITION,
+            "photometric": self.pipe.metadata(),
+            "files": {"sensor_timing": "sensor_timing.json", "rolling_shutter": "rolling_shutter.csv",
+                      "state": f"{STATE_DIR}/NNNNNN.json"},
+        }
+        nominal = np.full(n, photometric.exposure_ms)
+        write_sequence_header(out, camera, gt, self.meta, exposure_ms=nominal)
+        rec = rolling_shutter_records(self.trajectory, self.timing, camera.height, frame_times_s=gt.t_s)
+        write_rolling_shutter_csv(out / "rolling_shutter.csv", rec)
+        self.pipe.write_calibration(out)
+        (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
+        self.extra = _Extras(out, self.renderer, self.trajectory, self.timing, self.args.outputs, self.args.T_cam0_cam1,
+                             gt, self.meta, photometric, self.seed, self.gray, sun_dir=self.sun_dir, nominal_ms=nominal)
+
+    def render_frame(self, k: int) -> tuple[Path, bytes, dict]:
+        """Render, process and encode frame ``k`` (the pipeline in its state after frame ``k - 1``), and its cam1
+        frame and outputs; returns ``(PNG path, PNG bytes, record)``."""
+        t0 = time.perf_counter()
+        exposure_ms, gain = self.pipe.next_exposure(k)
+        T_k = self.gt.T_world_cam[k]
+        rad = self.renderer.render_timed(self.trajectory, float(self.gt.t_s[k]), self.timing,
+                                         seed=frame_seed(self.seed, k), exposure_ms=exposure_ms)
+        img, stats = self.pipe.process(rad, exposure_ms, gain, sun_pixel=sun_pixel(self.camera, T_k, self.sun_dir),
+                                       gray=self.gray, frame=k)
+        png_path = self.out / FRAMES_DIR / f"{frame_name(k)}.png"
+        png = encode_frame_png(img, png_path)
+        r = {"frame": k, "settings_hash": self.shash, "png_sha256": hashlib.sha256(png).hexdigest(),
+             "exposure_ms": float(exposure_ms), "gain": float(gain), "seed": frame_seed(self.seed, k),
+             "stats": stats, "photometric_state": self.pipe.state_dict(),
+             "files": self.extra.frame(k, exposure_ms, gain),
+             "render_s": time.perf_counter() - t0}
+        return png_path, png, r
+
+    def render(self, todo: list[int], records: list, agc: bool, progress: bool) -> float:
+        """Render the frames ``todo`` in order, filling ``records``; returns the seconds spent rendering.
+
+        PNG encoding and the two atomic writes (each with its fsync) of frame k run on one writer thread while
+        frame k + 1 renders; at most :data:`WRITE_AHEAD` frames wait there, in order, and a write's error is raised
+        here. Interrupted or failed, the frames already handed over finish writing."""
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.n, initial=self.n - len(todo), unit="frame", desc=f"render {self.out.name}",
+                       dynamic_ncols=True)
+        pipe_after = -1  # the pipeline's state is the one after this frame
+        t_render = 0.0
+        writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-frame-writer")
+        pending: deque = deque()
+
+        def wait_one():
+            pending.popleft().result()
+            if bar is not None:
+                bar.update(1)
+        try:
+            for k in todo:
+                if state_to_load(k, pipe_after, agc, records[k - 1] is not None if k > 0 else False):
+                    self.pipe.load_state_dict(records[k - 1]["photometric_state"])
+                pipe_after = k - 1
+                png_path, png, r = self.render_frame(k)
+                while len(pending) >= WRITE_AHEAD:
+                    wait_one()
+                # the record after its PNG: a frame whose record is missing (interrupted here) renders again
+                pending.append(writer.submit(_write_frame, png_path, png,
+                                             self.out / STATE_DIR / f"{frame_name(k)}.json", r))
+                records[k] = r
+                pipe_after = k
+                t_render += r["render_s"]
+            while pending:
+                wait_one()
+        finally:
+            writer.shutdown(wait=True)
+            if bar is not None:
+                bar.close()
+        return t_render
+
+    def finish(self, records: list[dict], rendered: int, t_render: float) -> None:
+        """Every frame done: the actual exposures into ``times.txt`` and ``sensor_timing.json``, the final
+        ``meta.json`` (status complete)."""
+        out, meta = self.out, self.meta
+        exposure = np.array([r["exposure_ms"] for r in records])
+        # DSO's image model I = G(t V B) has no separate gain: times.txt carries t * g (the photometric
+        # exposure); sensor_timing.json keeps the exposure *time*, which sets the motion-blur window.
+        dso_exposure = np.array([r["exposure_ms"] * r["gain"] for r in records])
+        write_times(out / "times.txt", self.gt.t_s, dso_exposure)
+        write_sensor_timing_json(out / "sensor_timing.json", self.timing, self.camera.height, exposure_ms=exposure)
+        self.extra.finish(dso_exposure)
+        meta["status"] = "complete"
+        meta["rendered_this_run"] = rendered
+        meta["render_seconds_this_run"] = t_render
+        meta["gain"] = [r["gain"] for r in records]
+        meta["mean_brightness"] = [r["stats"]["mean_brightness"] for r in records]
+        atomic_write_json(out / "meta.json", meta)
+
+
 def _write_frame(png_path: Path, png: bytes, record_path: Path, record: dict) -> None:
     """One frame's files, each atomically: its PNG, then its resume record."""
     atomic_write_bytes(png_path, png)
     atomic_write_json(record_path, record)
-
-
-def _clear_extras(out: Path) -> None:
-    """Remove what a previous render's outputs and second camera left (overwrite)."""
-    import shutil
-
-    from bslam.sequence import CAM1_DIR, OUTPUT_DIRS, RIG_FILE
-
-    for folder, _ in OUTPUT_DIRS.values():
-        if (out / folder).is_dir():
-            shutil.rmtree(out / folder)
-    if (out / CAM1_DIR).is_dir():
-        shutil.rmtree(out / CAM1_DIR)
-    (out / RIG_FILE).unlink(missing_ok=True)
 
 
 class _Extras:
