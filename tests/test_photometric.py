@@ -336,7 +336,7 @@ def test_frame_rng_streams_independent():
 def test_cli_options_build_settings():
     import argparse
 
-    from bslam.effects.photometric import add_photometric_arguments, photometric_settings_from_args
+    from bslam.effects.options import add_photometric_arguments, photometric_settings_from_args
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--exposure-ms", type=float, dest="own")  # a command's own flag is kept

@@ -2,7 +2,8 @@
 
 Importing this package is light (numpy only; no Mitsuba): the submodules are loaded on first use.
 
-* :mod:`bslam.effects.photometric` - ``PhotometricSettings``, ``SensorPipeline`` (radiance -> 8 bits)
+* :mod:`bslam.effects.photometric` - ``PhotometricSettings``, ``SensorPipeline`` (radiance -> 8 bits); its response
+  curve and quantisation in :mod:`bslam.effects.response`, its command-line options in :mod:`bslam.effects.options`
 * :mod:`bslam.effects.agc` - the auto-exposure controller
 * :mod:`bslam.effects.glare` - bloom and ghost flares
 * :mod:`bslam.effects.calibration` - DSO ``pcalib.txt`` / ``vignette.png`` readers and writers
@@ -21,8 +22,8 @@ _LAZY = {
     "GlareSettings": "bslam.effects.glare",
     "apply_glare": "bslam.effects.glare",
     "sun_pixel_from_direction": "bslam.effects.glare",
-    "add_photometric_arguments": "bslam.effects.photometric",
-    "photometric_settings_from_args": "bslam.effects.photometric",
+    "add_photometric_arguments": "bslam.effects.options",
+    "photometric_settings_from_args": "bslam.effects.options",
     "read_pcalib": "bslam.effects.calibration",
     "write_pcalib": "bslam.effects.calibration",
     "read_vignette": "bslam.effects.calibration",

@@ -50,6 +50,16 @@ import numpy as np
 from bslam.camera import Camera
 from bslam.effects.agc import agc_step, linearise_mean, split_exposure_gain
 from bslam.effects.glare import GlareSettings, apply_glare
+from bslam.effects.response import (
+    Quantiser,
+    inverse_response,
+    quantisation_thresholds,
+    quantise,
+    response_forward,
+    response_inverse,
+    srgb_decode,
+    srgb_encode,
+)
 from bslam.errors import ConfigError, InputError
 
 __all__ = [
@@ -68,8 +78,6 @@ __all__ = [
     "Quantiser",
     "luminance",
     "frame_rng",
-    "add_photometric_arguments",
-    "photometric_settings_from_args",
 ]
 
 IMAGE_FORMATION = (
@@ -299,132 +307,6 @@ class PhotometricSettings:
             raise ConfigError(f"{source}: {e}") from None
         except TypeError as e:
             raise ConfigError(f"{source}: {e}") from None
-
-
-# ----------------------------------------------------------------------------------------- response
-
-def srgb_encode(x):
-    """IEC 61966-2-1 sRGB encoding of linear values in [0, 1] (float64)."""
-    x = np.asarray(x, dtype=np.float64)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
-
-
-def srgb_decode(y):
-    """Inverse of :func:`srgb_encode`: sRGB-encoded values in [0, 1] to linear (float64)."""
-    y = np.asarray(y, dtype=np.float64)
-    return np.where(y <= 0.04045, y / 12.92, np.power((np.maximum(y, 0.04045) + 0.055) / 1.055, 2.4))
-
-
-def _table_nodes(settings: PhotometricSettings):
-    g = np.asarray(settings.response_table, dtype=np.float64)
-    gn = (g - g[0]) / (g[-1] - g[0])  # normalised irradiance at code values k/(N-1)
-    return np.linspace(0.0, 1.0, g.size), gn
-
-
-def response_forward(x, settings: PhotometricSettings) -> np.ndarray:
-    """``f(x)``: linear signal in [0, 1] -> normalised image value in [0, 1] (input clipped to [0, 1])."""
-    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
-    r = settings.response
-    if r == "linear":
-        return x
-    if r == "gamma":
-        return np.power(x, 1.0 / settings.gamma)  # f(x) = x^(1/gamma)
-    if r == "srgb":
-        return srgb_encode(x)
-    k, gn = _table_nodes(settings)
-    return np.interp(x, gn, k)
-
-
-def response_inverse(y, settings: PhotometricSettings) -> np.ndarray:
-    """``f^{-1}(y)``: normalised image value in [0, 1] -> linear signal in [0, 1]."""
-    y = np.clip(np.asarray(y, dtype=np.float64), 0.0, 1.0)
-    r = settings.response
-    if r == "linear":
-        return y
-    if r == "gamma":
-        return np.power(y, settings.gamma)
-    if r == "srgb":
-        return srgb_decode(y)
-    k, gn = _table_nodes(settings)
-    return np.interp(y, k, gn)
-
-
-def inverse_response(settings: PhotometricSettings) -> np.ndarray:
-    """DSO's inverse response ``G^{-1}(k) = 255 f^{-1}(k/255)``, ``k = 0..255``, float64 (256,).
-
-    This is exactly what :meth:`SensorPipeline.write_calibration` writes to ``pcalib.txt``; the
-    linear signal of an image value ``I`` is ``G^{-1}(I) / 255`` (up to quantisation).
-    """
-    return 255.0 * response_inverse(np.arange(256) / 255.0, settings)
-
-
-def quantisation_thresholds(settings: PhotometricSettings) -> np.ndarray:
-    """Linear-signal thresholds ``f^{-1}((k - 1/2)/255)``, ``k = 1..255`` (255,), float64, increasing."""
-    return response_inverse((np.arange(1, 256) - 0.5) / 255.0, settings)
-
-
-def _round_up_f32(th: np.ndarray) -> np.ndarray:
-    """float32 thresholds rounded up, so ``x >= th32`` for float32 ``x`` equals ``x >= th`` in float64."""
-    th32 = th.astype(np.float32)
-    return np.where(th32.astype(np.float64) < th, np.nextafter(th32, np.float32(np.inf)), th32)
-
-
-class Quantiser:
-    """Fast exact ``I = #{k : th_k <= x}`` for float32 ``x`` (the 8-bit quantisation of :func:`quantise`).
-
-    ``[0, 1)`` is cut into ``2^16`` bins; per bin we store the count of thresholds at or below its
-    left edge and the next threshold inside the bin (``+inf`` if none), so a pixel costs two table
-    look-ups and one comparison. Bins holding two or more thresholds (the steep toe of a gamma
-    curve) are rare; their pixels fall back to a binary search.
-    """
-
-    BINS = 1 << 16
-
-    def __init__(self, thresholds):
-        th = np.asarray(thresholds, dtype=np.float64)
-        if th.shape != (255,) or np.any(np.diff(th) <= 0) or th[0] <= 0 or th[-1] >= 1:
-            raise InputError("thresholds must be 255 strictly increasing values in (0, 1)")
-        self.th32 = _round_up_f32(th)
-        edges = (np.arange(self.BINS + 1) / self.BINS).astype(np.float32)  # exact in float32
-        lo = np.searchsorted(self.th32, edges[:-1], side="right")  # thresholds <= left edge
-        hi = np.searchsorted(self.th32, edges[1:], side="left")  # thresholds < right edge
-        cnt = hi - lo
-        self.lo = lo.astype(np.uint8)
-        nxt = np.full(self.BINS, np.inf, dtype=np.float32)
-        one = cnt >= 1
-        nxt[one] = self.th32[lo[one]]
-        self.next = nxt
-        self.multi = cnt >= 2
-        self.has_multi = bool(self.multi.any())
-        # pixels that can be in a multi-threshold bin lie below this value (typically the toe)
-        self._multi_below = np.float32((np.flatnonzero(self.multi).max() + 1) / self.BINS) if self.has_multi else None
-        self._below_one = np.nextafter(np.float32(1.0), np.float32(0.0))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float32)
-        xc = np.clip(x, np.float32(0.0), self._below_one)
-        b = (xc * np.float32(self.BINS)).astype(np.int32)  # bin index; the multiply is exact
-        out = np.take(self.lo, b)  # (np.take is several times faster than fancy indexing here)
-        out += xc >= np.take(self.next, b)  # at most one threshold inside the bin
-        if self.has_multi:
-            cand = np.flatnonzero(xc < self._multi_below)
-            if cand.size:
-                cand = cand[self.multi[b.ravel()[cand]]]
-                out.ravel()[cand] = np.searchsorted(self.th32, xc.ravel()[cand], side="right").astype(np.uint8)
-        return out
-
-
-def quantise(x: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """``I = round(255 f(clip(x, 0, 1)))`` as uint8, via the thresholds of :func:`quantisation_thresholds`.
-
-    ``I`` is the number of thresholds ``<= x``. float32 input is compared against float32
-    thresholds rounded up (exactly ``x >= th`` in float64); float64 input in float64.
-    """
-    th = np.asarray(thresholds, dtype=np.float64)
-    xv = np.asarray(x)
-    if xv.dtype == np.float32:
-        return Quantiser(th)(xv)
-    return np.searchsorted(th, xv.astype(np.float64), side="right").astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------------------- vignette
@@ -752,97 +634,3 @@ class SensorPipeline:
         seq_dir = Path(seq_dir)
         return [write_pcalib(seq_dir / "pcalib.txt", self._inv255),
                 write_vignette(seq_dir / "vignette.png", self.vignette_map())]
-
-
-# ----------------------------------------------------------------------------------------- CLI
-
-def _floats_csv(text: str) -> tuple:
-    import argparse
-
-    try:
-        return tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-
-
-# (flag, settings key or special, argparse kwargs)
-_CLI_OPTIONS = (
-    ("--exposure-ms", "exposure_ms", dict(type=float, help="exposure time [ms] (fixed, or jitter/AGC start; default 10)")),
-    ("--gain", "gain", dict(type=float, help="analog gain (default 1)")),
-    ("--agc", "exposure_mode=agc", dict(action="store_true", help="automatic exposure/gain control")),
-    ("--agc-target", "agc_target", dict(type=float, help="AGC target mean brightness, 0..255 (default 110)")),
-    ("--agc-rate-limit", "agc_rate_limit", dict(type=float, help="AGC max relative change of exposure*gain per frame (default 0.15)")),
-    ("--exposure-jitter", "jitter_sigma", dict(type=float, metavar="SIGMA", help="random exposure x (1 + N(0, SIGMA)) per frame")),
-    ("--exposure-schedule-ms", "exposure_schedule_ms", dict(type=_floats_csv, metavar="T1,T2,...", help="cyclic exposure schedule [ms]")),
-    ("--exposure-min-ms", "exposure_min_ms", dict(type=float, help="lower exposure limit [ms]")),
-    ("--exposure-max-ms", "exposure_max_ms", dict(type=float, help="upper exposure limit [ms] (keep below the frame period)")),
-    ("--gain-max", "gain_max", dict(type=float, help="upper gain limit (AGC)")),
-    ("--response", "response", dict(choices=("linear", "gamma", "srgb"), help="camera response curve (default srgb)")),
-    ("--gamma", "gamma", dict(type=float, help="gamma of --response gamma (default 2.2)")),
-    ("--response-file", "response_file", dict(metavar="PCALIB", help="inverse response table (DSO pcalib.txt)")),
-    ("--vignette", "vignette_coeffs", dict(type=_floats_csv, metavar="A1,A2,...", help="vignetting V = 1 + A1 r^2 + A2 r^4 + ... (write --vignette=-0.3,0.02)")),
-    ("--shot-noise", "shot_noise", dict(action="store_true", help="photon shot noise")),
-    ("--full-well-e", "full_well_e", dict(type=float, help="electrons at full scale (default 10000)")),
-    ("--read-noise-dn", "read_noise_dn", dict(type=float, help="read noise std [linear DN of 255]")),
-    ("--noise-model", "noise_model", dict(choices=NOISE_MODELS, help="shot noise: exact poisson or faster gaussian")),
-    ("--glare", "glare.enabled", dict(action="store_true", help="bloom and ghost flares from very bright pixels")),
-    ("--glare-threshold", "glare.threshold", dict(type=float, help="radiance above which light causes glare (default 10)")),
-    ("--glare-strength", "glare.strength", dict(type=float, help="fraction of bright energy in the halo (default 0.03)")),
-)
-
-
-def _dest(flag: str) -> str:
-    return "photometric_" + flag.lstrip("-").replace("-", "_")
-
-
-def add_photometric_arguments(parser) -> None:
-    """Add the photometric options (``--exposure-ms``, ``--agc``, ``--shot-noise``, ``--glare`` ...).
-
-    Every option defaults to "not given" (the settings' defaults apply). Flags the parser already
-    defines are skipped, so a command may define e.g. its own ``--exposure-ms``. Read them back
-    with :func:`photometric_settings_from_args`.
-    """
-    existing = set(getattr(parser, "_option_string_actions", {}))
-    group = parser.add_argument_group("photometric camera model (default: ideal images)")
-    for flag, _key, kw in _CLI_OPTIONS:
-        if flag in existing:
-            continue
-        kw = dict(kw)
-        if kw.get("action") != "store_true":
-            kw.setdefault("default", None)
-            if "choices" not in kw:
-                kw.setdefault("metavar", flag.lstrip("-").split("-")[-1].upper())
-        group.add_argument(flag, dest=_dest(flag), **kw)
-
-
-def photometric_settings_from_args(args, base=None) -> PhotometricSettings:
-    """Settings from parsed CLI options over ``base`` (a :class:`PhotometricSettings`, a dict or None).
-
-    ``--exposure-jitter`` selects mode ``jitter``, ``--exposure-schedule-ms`` mode ``schedule``,
-    ``--agc`` mode ``agc``; an option not given keeps the base value.
-    """
-    d = base.to_dict() if isinstance(base, PhotometricSettings) else dict(base or {})
-    glare = dict(d.get("glare", {}))
-    modes = []
-    for flag, key, _kw in _CLI_OPTIONS:
-        v = getattr(args, _dest(flag), None)
-        if v is None or v is False:
-            continue
-        if key == "exposure_mode=agc":
-            modes.append("agc")
-        elif key.startswith("glare."):
-            glare[key[6:]] = v
-        else:
-            d[key] = v
-            if key == "jitter_sigma":
-                modes.append("jitter")
-            elif key == "exposure_schedule_ms":
-                modes.append("schedule")
-    if len(modes) > 1:
-        raise ConfigError(f"command line: choose one exposure mode, got {modes} (--agc, --exposure-jitter, "
-                          "--exposure-schedule-ms)")
-    if modes:
-        d["exposure_mode"] = modes[0]
-    if glare:
-        d["glare"] = glare
-    return PhotometricSettings.from_dict(d, source="command line")
