@@ -1,4 +1,4 @@
-"""bslam_bitmap (bslam.render.mipmap): pyramid and atlas, equality with Mitsuba's bitmap up close, the
+"""bslam_bitmap (bslam.scenes.mipmap): pyramid and atlas, equality with Mitsuba's bitmap up close, the
 pixel-footprint average far away, and the loader's swap of bitmap textures."""
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.effects.photometric import srgb_decode
-from bslam.render import mipmap as mm
+from bslam.scenes import mipmap as mm
 from bslam.render.camera import Camera
 from bslam.scenes.build import texture_png_bytes
 

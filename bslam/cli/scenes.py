@@ -88,7 +88,7 @@ def _info(args) -> int:
 
 
 def _preview(args) -> int:
-    from bslam.scenes import preview
+    from bslam.render.preview import preview
 
     tr = None
     if args.trajectory:

@@ -52,7 +52,7 @@ as Cycles' (a roughness 0.2 highlight under a 2 deg sun: half-max area 432 px, C
 
 Texture filtering: at the camera vertex the hit's texture-coordinate partials are computed from the ray
 differentials, scaled so that each sample's lookup covers ``texture_footprint_px`` pixels (default 1;
-0 = no partials, i.e. unfiltered lookups); :mod:`bslam.render.mipmap` textures use them.
+0 = no partials, i.e. unfiltered lookups); :mod:`bslam.scenes.mipmap` textures use them.
 
 Baked lighting (``lighting = "baked"``, :mod:`bslam.render.bake`): the scene's meshes carry the smooth irradiance
 ``E_s / pi`` (everything but the delta lights' direct part) per vertex. A camera vertex then takes, with no

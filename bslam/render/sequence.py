@@ -92,7 +92,7 @@ def frame_seed(seed: int, k: int) -> int:
 #: the modules whose code makes a frame's pixels (their source, and every bslam module they import, enters the
 #: settings hash and the render stage's key: :func:`bslam.digest.code_fingerprint`)
 RENDER_CODE = ("bslam.render.sequence", "bslam.render.renderer", "bslam.render.integrator", "bslam.render.bake",
-               "bslam.render.denoise", "bslam.render.mipmap", "bslam.render.camera", "bslam.render.groundtruth",
+               "bslam.render.denoise", "bslam.scenes.mipmap", "bslam.render.camera", "bslam.render.groundtruth",
                "bslam.effects", "bslam.effects.photometric", "bslam.effects.timing", "bslam.scenes.loader",
                "bslam.sequence")
 #: installed packages whose versions enter the settings hash (with the Mitsuba variant, in the renderer's settings)

@@ -6,12 +6,12 @@ Public API::
     h.scene, h.T_scene_world, h.xml_camera, h.xml_T_world_cam, h.default_trajectory(), h.sun_direction_world
     list_scenes(); build_scenes(out_dir=None, names=None, seed=0)
     sun_ahead(trajectory, frame_index, elevation_deg) -> Sun      # contre-jour: load_scene(..., sun=...)
-    preview(name_or_xml, "view.png", frame=0)                    # a quick look (auto-exposed PNG)
+
+A quick look (renders, so it lives with the renderer): ``bslam.render.preview.preview(name_or_xml, "view.png")``.
 """
 
 from bslam.scenes.build import SHIPPED_DIR, WORLD_NAMES, build_scenes
 from bslam.scenes.loader import SceneHandle, list_scenes, load_scene, parse_scene_xml
-from bslam.scenes.preview import preview
 from bslam.scenes.sun import Sun, sun_ahead, sun_direction, sun_from_direction
 
 __all__ = [
@@ -23,7 +23,6 @@ __all__ = [
     "list_scenes",
     "load_scene",
     "parse_scene_xml",
-    "preview",
     "sun_ahead",
     "sun_direction",
     "sun_from_direction",

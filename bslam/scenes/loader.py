@@ -218,7 +218,7 @@ class SceneHandle:
         try:
             str_params = {k: str(v) for k, v in params.items()}
             if mip_text is not None:
-                from bslam.render import mipmap
+                from bslam.scenes import mipmap
 
                 mipmap.register()
                 self.scene = _load_string_at(mi, mip_text, self.xml_path.parent, str_params)
@@ -564,7 +564,7 @@ def _mipmapped_xml(info: XmlInfo, text: str | None = None):
     """The XML text (``text``: the file's after other same-line edits; default ``info.text``) with every ``bitmap``
     texture as ``bslam_bitmap`` (same line numbers), or None when there is none, or when one uses an option or
     image format ``bslam_bitmap`` does not support."""
-    from bslam.render.mipmap import SUPPORTED_PROPS, SUPPORTED_SUFFIXES
+    from bslam.scenes.mipmap import SUPPORTED_PROPS, SUPPORTED_SUFFIXES
 
     bitmaps = [el for el in info.root.iter("texture") if el.get("type") == "bitmap"]
     if not bitmaps:
@@ -606,7 +606,7 @@ def load_scene(source, *, up_axis=None, params=None, sun=None, ignore_unknown_pa
         ``$sun_azimuth`` / ``$sun_elevation`` when the XML declares them, else turns its first ``directional``
         emitter (a Blender sun lamp) to that direction (see :func:`bslam.scenes.sun.sun_ahead` for contre-jour)
     texture_filter : ``'mipmap'`` (the default on llvm/cuda variants): every ``bitmap`` texture is loaded as
-        the trilinear mip-mapped :mod:`bslam.render.mipmap` texture (the file is unchanged; a bitmap option
+        the trilinear mip-mapped :mod:`bslam.scenes.mipmap` texture (the file is unchanged; a bitmap option
         or image format it lacks keeps Mitsuba's ``bitmap`` for the whole scene); ``'bitmap'``: as written
         (the default on scalar variants)
     addon_fixes : an XML written by the mitsuba-blender add-on (:func:`bslam.scenes.addon.detect_addon`) has its
