@@ -159,7 +159,9 @@ def beyond_rows(laps: float = 2.0, periods=(10, 50), scenarios=("loop", "straigh
 def observability_report(laps: float = 1.0) -> str:
     """Heading std before/after the first turn (yaw mode) and roll-about-travel std (full rotation)."""
     from bslam.fusion import FusionCase
-    from bslam.fusion.aware_ekf import AwareEKFConfig, fusion_arrays, run_aware_ekf
+    from bslam.fusion.aware_filter import run_aware_ekf
+    from bslam.fusion.aware_model import AwareEKFConfig
+    from bslam.fusion.inputs import fusion_arrays
 
     gt, truth, inp = _scenario("loop", laps, 50)
     head = np.unwrap(np.arctan2(np.gradient(gt.positions[:, 1]), np.gradient(gt.positions[:, 0])))

@@ -11,12 +11,12 @@ from bslam import geometry as geo
 from bslam.errors import ConfigError, InputError
 from bslam.eval.metrics import chi2_summary, nees
 from bslam.fusion import FusionCase, FusionInputs, run_case
-from bslam.fusion.aware_ekf import (
+from bslam.fusion.aware_filter import run_aware_ekf
+from bslam.fusion.aware_model import (
     AwareEKFConfig,
     AwareLayout,
     left_jacobian_so3,
     process_model,
-    run_aware_ekf,
     vo_position_model,
 )
 from bslam.fusion.cases import paper_case
@@ -118,7 +118,7 @@ def test_observability_roll_about_travel_direction_needs_a_turn():
     head = np.unwrap(np.arctan2(np.gradient(gt.positions[:, 1]), np.gradient(gt.positions[:, 0])))
     turn_start = int(np.argmax(np.abs(head - head[0]) > math.radians(1.0)))
     second_turn = int(np.argmax(np.abs(head - head[0]) > math.radians(91.0)))
-    from bslam.fusion.aware_ekf import fusion_arrays
+    from bslam.fusion.inputs import fusion_arrays
 
     a = fusion_arrays(inp, FusionCase("a", gps="xyz", vo="velocity", gps_period_frames=50))
     res = run_aware_ekf(a["t_s"], a["vo_pos"], a["gnss_pos"], a["gnss_cov"], R0=a["R0"],
@@ -146,7 +146,7 @@ def _simulate_model(cfg, R0, B, N, period, rng):
     x = np.zeros((B, n))
     x[:, 0:3] = cfg.p0
     x[:, lay.lam] = math.log(cfg.scale0)
-    from bslam.fusion.aware_ekf import _rotation
+    from bslam.fusion.aware_model import vo_rotation as _rotation
 
     R, _ = _rotation(x, lay, R0)
     x[:, 3:6] = cfg.scale0 * np.einsum("bji,j->bi", R, np.asarray(cfg.v0))

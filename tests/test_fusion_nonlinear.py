@@ -11,14 +11,8 @@ from bslam.errors import ConfigError
 from bslam.eval.metrics import chi2_summary, nees
 from bslam.fusion import FusionCase, FusionInputs, run_case
 from bslam.fusion.base import chi2_mean_bounds
-from bslam.fusion.nonlinear import (
-    CAModel,
-    CTRVModel,
-    NonlinearConfig,
-    numerical_jacobian,
-    run_nonlinear,
-    wrap_angle,
-)
+from bslam.fusion.motion_models import CAModel, CTRVModel, numerical_jacobian, wrap_angle
+from bslam.fusion.nonlinear import NonlinearConfig, run_nonlinear
 from bslam.fusion.synthetic import synthetic_vo
 from bslam.gnss.simulate import GnssConfig, simulate_gnss
 from bslam.trajectory import loop

@@ -5,8 +5,9 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.fusion import FusionInputs, chi2_mean_bounds, run_case
+from bslam.fusion.batch_kf import batch_kf
 from bslam.fusion.cases import paper_case
-from bslam.fusion.montecarlo import batch_kf, gnss_run_seeds, monte_carlo
+from bslam.fusion.montecarlo import gnss_run_seeds, monte_carlo
 from bslam.fusion.paper_kf import Measurement, process_noise, selection_matrix, transition_matrix
 from bslam.gnss import GnssConfig, GnssFixes, simulate_gnss
 from bslam.trajectory import Trajectory, loop

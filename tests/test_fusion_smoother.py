@@ -7,7 +7,7 @@ import pytest
 
 from bslam.errors import FusionError, InputError
 from bslam.fusion import FusionCase, FusionInputs, run_case
-from bslam.fusion.aware_ekf import run_aware_ekf
+from bslam.fusion.aware_filter import run_aware_ekf
 from bslam.fusion.smoother import rts_smooth, rts_smooth_linear, smooth_aware_ekf
 from bslam.fusion.synthetic import synthetic_vo
 from bslam.gnss.simulate import GnssConfig, simulate_gnss

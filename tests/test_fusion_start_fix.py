@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bslam.fusion.aware_ekf import AwareEKFConfig, run_aware_ekf
+from bslam.fusion.aware_filter import run_aware_ekf
+from bslam.fusion.aware_model import AwareEKFConfig
 from bslam.fusion.nonlinear import NonlinearConfig, run_nonlinear
 from bslam.fusion.particle import ParticleConfig, run_particle_filter
 

@@ -1,7 +1,9 @@
 """Fusion of VO and GNSS: the common interface (:mod:`bslam.fusion.base`), synthetic VO, and filters.
 
 Filters register themselves with :func:`register_method` and are run with :func:`run_case`;
-:func:`method_names` lists them (importing every module of this package once).
+:func:`method_names` lists them (importing the built-in methods' modules,
+:data:`bslam.fusion.base.BUILTIN_METHOD_MODULES`, once). The package imports only the interface and the
+synthetic VO; the filters import the interface, never this package.
 """
 
 from bslam.fusion.base import (

@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import math
-import pkgutil
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -612,7 +611,17 @@ class Fuser(Protocol):
 
 
 _METHODS: dict[str, Callable[[FusionCase], Fuser]] = {}
-_SKIP_AUTOLOAD = {"base", "synthetic"}
+#: the modules of bslam's own methods, each registering its methods on import (loaded on the first look-up;
+#: named here so that this module imports none of them: they import it)
+BUILTIN_METHOD_MODULES = (
+    "bslam.fusion.paper_kf",
+    "bslam.fusion.batch_kf",
+    "bslam.fusion.aware_ekf",
+    "bslam.fusion.smoother",
+    "bslam.fusion.nonlinear",
+    "bslam.fusion.particle",
+    "bslam.fusion.posegraph",
+)
 
 
 def register_method(name: str, factory: Callable[[FusionCase], Fuser]) -> None:
@@ -623,12 +632,8 @@ def register_method(name: str, factory: Callable[[FusionCase], Fuser]) -> None:
 
 
 def _load_builtin_methods() -> None:
-    import bslam.fusion as pkg
-
-    for info in pkgutil.iter_modules(pkg.__path__):
-        if info.name.startswith("_") or info.name in _SKIP_AUTOLOAD:
-            continue
-        importlib.import_module(f"{pkg.__name__}.{info.name}")
+    for mod in BUILTIN_METHOD_MODULES:
+        importlib.import_module(mod)
 
 
 def method_names() -> list[str]:
@@ -660,19 +665,22 @@ def run_case(case: FusionCase, inputs: FusionInputs) -> FusionResult:
     res.method = res.method or case.method
     res.case = case.name
     res.meta.setdefault("case", case.to_dict())
-    res.meta["oracle"] = oracle_uses(case, inputs, res)
+    res.meta["oracle"] = oracle_uses(case, inputs, res, fuser)
     return res
 
 
-def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | None = None) -> list[str]:
+def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | None = None,
+                fuser: Fuser | None = None) -> list[str]:
     """What ground truth beyond the first pose ``case`` uses on ``inputs`` (empty: none).
 
     Such a result is labelled ``oracle`` (summary, metrics, plots, recording): it is no achievable
     number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``),
-    the paper KF's all-frames VO alignment and ground-truth lever-arm orientation, and a VO-frame
-    filter (aware EKF, nonlinear, particle, pose graph; ``result.meta["orientation0"]``) whose initial
-    VO orientation is the first ground-truth pose (``orientation0="first_pose"``; the default
-    ``"gnss"`` uses none). (The first pose placing the paper KF's VO, as the paper does, is not counted.)
+    a VO-frame filter (aware EKF, nonlinear, particle, pose graph; ``result.meta["orientation0"]``) whose
+    initial VO orientation is the first ground-truth pose (``orientation0="first_pose"``; the default
+    ``"gnss"`` uses none), and what the method itself reports through an ``oracle_uses()`` method of its
+    :class:`Fuser` (``fuser``; default: one made for ``case``), e.g. the paper KF's all-frames VO alignment
+    and ground-truth lever-arm orientation. (The first pose placing the paper KF's VO, as the paper does,
+    is not counted.)
     """
     out = []
     o0 = (result.meta.get("orientation0") if result is not None else None) or {}
@@ -680,9 +688,8 @@ def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | N
         out.append("initial VO orientation from the first ground-truth pose (orientation0='first_pose')")
     if case.vo != "none" and inputs.has_vo and inputs.vo_placement == "oracle" and inputs.n_vo_restarts:
         out.append("VO segments after a restart placed at ground truth")
-    if case.method.startswith("paper_kf"):
-        from bslam.fusion.paper_kf import oracle_uses as paper_oracle
-        from bslam.fusion.paper_kf import resolve_params
-
-        out += paper_oracle(case, resolve_params(case.params))
+    fuser = get_method(case.method)(case) if fuser is None else fuser
+    own = getattr(fuser, "oracle_uses", None)
+    if callable(own):
+        out += own()
     return out

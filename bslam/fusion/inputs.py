@@ -1,7 +1,8 @@
 """Placing the VO's tracking segments and the GNSS fixes on the frames, once, for every filter.
 
 Pure functions on arrays; :class:`bslam.fusion.base.FusionInputs` calls them and every filter reads
-the results from there.
+the results from there. The VO-frame filters (aware EKF, nonlinear EKF/UKF, particle filter, pose graph)
+take plain arrays made here too (:func:`fusion_arrays`, checked by :func:`check_filter_arrays`).
 
 VO segments
 -----------
@@ -25,6 +26,8 @@ fixes more than ``1e-6 s`` before the first frame or after the last frame are dr
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 __all__ = [
@@ -42,6 +45,12 @@ __all__ = [
     "R_WORLD_CAM_LEVEL",
     "initial_vo_orientation",
     "with_initial_orientation",
+    "check_filter_arrays",
+    "check_single_run_arrays",
+    "vo_velocity_from_positions",
+    "fusion_arrays",
+    "widen_heading_prior",
+    "velocity_model_inputs",
 ]
 
 #: How the VO-frame filters get the first VO segment's orientation in the world: ``"gnss"`` (the
@@ -314,3 +323,161 @@ def with_initial_orientation(inputs, mode: str = "gnss", min_dist_m: float = 20.
     p0 = inputs.gnss.enu[inputs.gnss_frame_index()[info["frames"][0]]]
     info["orientation0"] = "gnss"
     return inputs.replace(T_world_cam0=geo.make_pose(R0, p0)), info
+
+
+# ----------------------------------------------------------------------------- arrays for the VO-frame filters
+
+
+def check_filter_arrays(t_s, vo_pos, gnss_pos, gnss_cov):
+    """Check and broadcast the array inputs of the VO-frame filters (:func:`bslam.fusion.aware_filter.run_aware_ekf`).
+
+    Parameters
+    ----------
+    t_s : (N,) frame times [s], N >= 2, finite, strictly increasing
+    vo_pos : (N,3) or (B,N,3) VO positions [VO units], NaN rows: no pose
+    gnss_pos : (N,3) or (B,N,3) GNSS fixes [m], NaN rows: no fix
+    gnss_cov : scalar std [m], (N,3,3) or (B,N,3,3) fix covariances [m^2]
+
+    Returns
+    -------
+    t (N,), vo (B,N,3), g (B,N,3), c (B,N,3,3) (float64, broadcast views), has_fix (B,N) bool, batched (bool:
+    a batch axis was given). Raises :class:`~bslam.errors.InputError` naming the argument at fault.
+    """
+    from bslam.errors import InputError
+
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 2:
+        raise InputError(f"t_s: expected (N,) with N >= 2, got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise InputError("t_s: times must be finite and strictly increasing")
+    n = len(t)
+    vo = np.asarray(vo_pos, dtype=np.float64)
+    batched = vo.ndim == 3
+    vo = vo if batched else vo[None]
+    if vo.shape[1:] != (n, 3):
+        raise InputError(f"vo_pos: expected (N,3) or (B,N,3) with N={n}, got {np.shape(vo_pos)}")
+    g = np.asarray(gnss_pos, dtype=np.float64)
+    g = g if g.ndim == 3 else g[None]
+    if g.shape[1:] != (n, 3):
+        raise InputError(f"gnss_pos: expected (N,3) or (B,N,3) with N={n} (NaN rows: no fix), got {np.shape(gnss_pos)}")
+    B = max(vo.shape[0], g.shape[0])
+    if vo.shape[0] not in (1, B) or g.shape[0] not in (1, B):
+        raise InputError(f"vo_pos and gnss_pos batch sizes differ: {vo.shape[0]} vs {g.shape[0]}")
+    vo = np.broadcast_to(vo, (B, n, 3))
+    g = np.broadcast_to(g, (B, n, 3))
+    c = np.asarray(gnss_cov, dtype=np.float64)
+    if c.ndim == 0:
+        c = np.broadcast_to(np.eye(3) * float(c) ** 2, (B, n, 3, 3))  # a scalar is a std [m]
+    elif c.shape in ((n, 3, 3), (B, n, 3, 3)):
+        c = np.broadcast_to(c, (B, n, 3, 3))
+    else:
+        raise InputError(f"gnss_cov: expected a scalar std, (N,3,3) or (B,N,3,3), got {c.shape}")
+    has_fix = np.all(np.isfinite(g), axis=-1)
+    if not np.all(np.isfinite(c[has_fix])):
+        raise InputError("gnss_cov: covariance of a fix is not finite")
+    return t, vo, g, c, has_fix, batched or np.asarray(gnss_pos).ndim == 3
+
+
+def check_single_run_arrays(t_s, vo_pos, gnss_pos, gnss_cov):
+    """The input checks of :func:`check_filter_arrays` for filters that take one run (no batch axis).
+
+    Returns float64 copies ``(t (N,), vo (N,3), gnss (N,3), gnss_cov (N,3,3))``; a scalar
+    ``gnss_cov`` is a std [m]. Raises :class:`~bslam.errors.InputError` naming the argument at fault.
+    """
+    from bslam.errors import InputError
+
+    t, vo, g, c, _, batched = check_filter_arrays(t_s, vo_pos, gnss_pos, gnss_cov)
+    if batched or c.ndim != 4 or c.shape[0] != 1:
+        raise InputError("vo_pos / gnss_pos / gnss_cov: this filter takes one run, not a (B,N,...) batch")
+    return t, np.array(vo[0]), np.array(g[0]), np.array(c[0])
+
+
+def vo_velocity_from_positions(t_s, p_vo, segment=None) -> tuple[np.ndarray, np.ndarray]:
+    """VO velocities by finite differences, ``v_k = (p_k - p_{k-1}) / (t_k - t_{k-1})``.
+
+    Parameters
+    ----------
+    t_s : (N,) times [s]
+    p_vo : (..., N, 3) VO positions, NaN where the VO has no pose
+    segment : (N,) VO segment per frame (None: one segment); no velocity across a segment boundary
+
+    Returns
+    -------
+    v : (..., N, 3) [VO units/s], NaN at frame 0, where either frame is missing or at a boundary
+    valid : (..., N) bool
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    p = np.asarray(p_vo, dtype=np.float64)
+    v = np.full(p.shape, np.nan)
+    v[..., 1:, :] = np.diff(p, axis=-2) / np.diff(t)[:, None]  # v_k = (p_k - p_{k-1}) / (t_k - t_{k-1})
+    if segment is not None:
+        v[..., ~same_segment_step(segment), :] = np.nan
+    valid = np.all(np.isfinite(v), axis=-1)
+    return v, valid
+
+
+def fusion_arrays(inputs, case) -> dict:
+    """Plain arrays for the VO-frame filters (:func:`bslam.fusion.aware_filter.run_aware_ekf`, ...) from :class:`~bslam.fusion.base.FusionInputs` and a case.
+
+    The first VO segment's orientation in the world (the prior ``R0`` of the rotation states) comes
+    from ``case.params["orientation0"]``: ``"gnss"`` (default; no ground truth: a level camera with the
+    heading of the first VO+GNSS alignment over ``orientation0_min_dist_m`` (20) metres, or, where the
+    first segment is shorter, a wider heading prior, :func:`bslam.fusion.inputs.initial_vo_orientation`)
+    or ``"first_pose"`` (the first ground-truth pose, as the paper places its VO; results are labelled
+    ``oracle``). ``"orientation0"`` of the result says which, with the heading source and its prior std
+    (``sigma_heading_deg``; None: the filter's own), applied with :func:`widen_heading_prior`.
+    """
+    from bslam.errors import FusionError
+
+    if not inputs.has_vo:
+        raise FusionError(f"case {case.name!r}: the aware EKF needs VO poses")
+    if inputs.gnss is None:
+        raise FusionError(f"case {case.name!r}: the aware EKF needs GNSS fixes")
+    info = {"orientation0": "none (no VO pose)"}
+    if inputs.vo_valid.any() and not (case.vo == "none" and case.params.get("orientation0") is None):
+        inputs, info = with_initial_orientation(inputs, case.params.get("orientation0", "gnss"),
+                                                float(case.params.get("orientation0_min_dist_m", 20.0)))
+    if inputs.T_world_cam0 is None:
+        raise FusionError(f"case {case.name!r}: T_world_cam0 (or gt) is needed for the prior VO orientation R0 "
+                          "(or orientation0='gnss')")
+    n = inputs.n_frames
+    idx = inputs.gps_update_index(case.gps_period_frames, case.gps_phase_frames)
+    g = np.full((n, 3), np.nan)
+    c = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    have = idx >= 0
+    g[have] = inputs.gnss.enu[idx[have]]
+    c[have] = inputs.gnss.cov[idx[have]]
+    # VO positions in world axes per segment (R_j p_vo): the filters' R0 is then the identity and their
+    # rotation states correct each segment's placement; segments tell them where the VO restarted
+    segs = inputs.vo_segments
+    return {"t_s": np.array(inputs.t_s), "vo_pos": inputs.vo_positions_rotated(), "gnss_pos": g, "gnss_cov": c,
+            "R0": np.eye(3), "segment": np.array(inputs.vo_segment),
+            "R_world_vo_prior": np.array(segs[-1].world_from_vo.R) if segs else np.eye(3),
+            "R_world_vo0": np.array(segs[0].world_from_vo.R) if segs else np.eye(3), "orientation0": info}
+
+
+def widen_heading_prior(config, orientation0: dict, field_name: str):
+    """``config`` with its heading prior std ``field_name`` [deg] raised to ``orientation0["sigma_heading_deg"]``
+    (the std of a heading taken from a short VO+GNSS fit or the GNSS motion; see
+    :func:`bslam.fusion.inputs.initial_vo_orientation`), unchanged when that is None or smaller."""
+    sig = (orientation0 or {}).get("sigma_heading_deg")
+    if sig is None or getattr(config, field_name) >= sig:
+        return config
+    return replace(config, **{field_name: float(sig)})
+
+
+def velocity_model_inputs(inputs, case, config, sigma_gps=None):
+    """Shared set-up of the VO-velocity-driven filters (nonlinear EKF/UKF, particle filter).
+
+    Returns ``(arrays, vo_pos, config, gnss_cov)``: the :func:`fusion_arrays`, VO positions (all NaN
+    when ``case.vo == "none"``), ``config`` started from ground truth when ``case.initialized``
+    (fields ``p0``, ``v0``; ``sigma_dpsi0_deg`` widened by :func:`widen_heading_prior`), and the GNSS covariance
+    (reported, or ``sigma_gps`` [m] when given).
+    """
+    a = fusion_arrays(inputs, case)
+    config = widen_heading_prior(config, a["orientation0"], "sigma_dpsi0_deg")
+    vo = a["vo_pos"] if case.vo == "velocity" else np.full_like(a["vo_pos"], np.nan)
+    if case.initialized:
+        config = replace(config, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
+    cov = a["gnss_cov"] if sigma_gps is None else float(sigma_gps)
+    return a, vo, config, cov

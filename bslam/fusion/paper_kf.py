@@ -54,7 +54,7 @@ VO segments (:attr:`FusionInputs.vo_segments`): positions and velocities are pla
 velocity is never differenced across a restart; with ``vo="position"``/``"aligned"`` a causally placed
 segment (``VOSegment.anchored`` False) is re-anchored at the filter's own estimate at its first frame
 (no update there). The batch KF (``paper_kf_numpy``, :func:`~bslam.fusion.montecarlo.monte_carlo`)
-does the same (:func:`~bslam.fusion.montecarlo.batch_kf_reanchored`: one batch run per re-anchored segment).
+does the same (:func:`~bslam.fusion.batch_kf.batch_kf_reanchored`: one batch run per re-anchored segment).
 
 Conventions (``conventions`` "bslam" or "paper"; each of the three keys below left at None takes the
 value of the chosen convention, an explicit value wins):
@@ -502,6 +502,10 @@ class PaperKF:
 
     def run(self, inputs: FusionInputs) -> FusionResult:
         return run_paper_kf(inputs, self.case)
+
+    def oracle_uses(self) -> list[str]:
+        """What of the ground truth beyond the first pose this case uses (:func:`oracle_uses`)."""
+        return oracle_uses(self.case, resolve_params(self.case.params))
 
 
 register_method("paper_kf", PaperKF)

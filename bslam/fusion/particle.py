@@ -33,7 +33,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.errors import ConfigError, FusionError, InputError
-from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import (
     FusionCase,
     FusionInputs,
@@ -42,6 +41,7 @@ from bslam.fusion.base import (
     check_method_params,
     register_method,
 )
+from bslam.fusion.inputs import check_single_run_arrays, velocity_model_inputs
 
 __all__ = [
     "systematic_resample",
@@ -219,7 +219,7 @@ def run_particle_filter(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: Partic
         each restart ``lam`` and ``dpsi`` are drawn again from their priors (VO-unit motion states are
         re-expressed at the prior scale)
     """
-    from bslam.fusion.nonlinear import make_model, wrap_angle
+    from bslam.fusion.motion_models import make_model, wrap_angle
 
     cfg = ParticleConfig() if config is None else config
     if not isinstance(rng, np.random.Generator):
@@ -366,8 +366,6 @@ class ParticleMethod:
         self.case = case
 
     def run(self, inputs: FusionInputs) -> FusionResult:
-        from bslam.fusion.aware_ekf import velocity_model_inputs
-
         a, vo, cfg, cov = velocity_model_inputs(inputs, self.case, self.config, self.sigma_gps)
         r = run_particle_filter(a["t_s"], vo, a["gnss_pos"], cov, R0=a["R0"], config=cfg,
                                 rng=np.random.default_rng(self.seed), segment=a["segment"])

@@ -44,8 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bslam.errors import ConfigError, FusionError
-from bslam.fusion.aware_ekf import check_single_run_arrays
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, check_method_params, register_method
+from bslam.fusion.inputs import check_single_run_arrays, fusion_arrays, widen_heading_prior
 
 __all__ = ["PoseGraphConfig", "PoseGraphResult", "solve_pose_graph", "sliding_window_pose_graph", "PoseGraphMethod"]
 
@@ -351,7 +351,7 @@ def _prep(t_s, vo_pos, gnss_pos, gnss_cov, R0, cfg, segment=None):
 
 def solve_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraphConfig | None = None,
                      segment=None) -> PoseGraphResult:
-    """Batch solution over the whole run (the reference). Arrays as in :func:`bslam.fusion.aware_ekf.run_aware_ekf`.
+    """Batch solution over the whole run (the reference). Arrays as in :func:`bslam.fusion.aware_filter.run_aware_ekf`.
 
     ``segment (N,)``: VO tracking segment per frame (None: one); each segment gets its own heading and
     scale chain, no odometry edge joins two segments (see :func:`_solve_nodes`).
@@ -467,8 +467,6 @@ class PoseGraphMethod:
         self.case = case
 
     def run(self, inputs: FusionInputs) -> FusionResult:
-        from bslam.fusion.aware_ekf import fusion_arrays, widen_heading_prior
-
         a = fusion_arrays(inputs, self.case)
         cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_psi0_deg")
         cov = a["gnss_cov"] if self.sigma_gps is None else float(self.sigma_gps)

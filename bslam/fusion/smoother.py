@@ -14,10 +14,11 @@ forward filter's wherever the later measurements carry information about earlier
 * :func:`rts_smooth` — the pure backward pass on arrays (batched over leading axes).
 * :func:`rts_smooth_linear` — for a linear KF given only its filtered output, ``F`` and ``Q``.
 * :func:`smooth_paper_kf` — a :class:`~bslam.fusion.base.FusionResult` of the paper's KF, smoothed.
-* :func:`smooth_aware_ekf` — an :class:`~bslam.fusion.aware_ekf.AwareEKFResult` run with
+* :func:`smooth_aware_ekf` — an :class:`~bslam.fusion.aware_filter.AwareEKFResult` run with
   ``keep_steps=True``, smoothed (scale and alignment too).
 
-Registered methods ``"paper_kf_rts"`` and ``"aware_ekf_rts"`` run the forward filter and smooth it.
+Registered methods ``"paper_kf_rts"`` and ``"aware_ekf_rts"`` run the forward filter and smooth it. The
+smoother depends on the filters (:mod:`bslam.fusion.paper_kf`, :mod:`bslam.fusion.aware_ekf`), never the reverse.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ import dataclasses
 import numpy as np
 
 from bslam.errors import FusionError, InputError
+from bslam.fusion.aware_ekf import AwareEKFMethod
 from bslam.fusion.base import FusionCase, FusionInputs, FusionResult, register_method
+from bslam.fusion.paper_kf import POS_IDX, VEL_IDX, PaperKF, process_noise, transition_matrix
 
 __all__ = [
     "rts_smooth",
@@ -116,8 +119,6 @@ def smooth_paper_kf(result: FusionResult) -> FusionResult:
     Uses the forward run's ``meta["params"]`` (``sv``, ``process_noise``) and ``meta["fps"]`` to rebuild
     ``F`` and ``Q``. Updates (innovations) are those of the forward pass.
     """
-    from bslam.fusion.paper_kf import POS_IDX, VEL_IDX, process_noise, transition_matrix
-
     try:
         p = result.meta["params"]
         fps = float(result.meta["fps"])
@@ -135,7 +136,7 @@ def smooth_paper_kf(result: FusionResult) -> FusionResult:
 
 
 def smooth_aware_ekf(result):
-    """RTS-smoothed copy of an :class:`~bslam.fusion.aware_ekf.AwareEKFResult` (run with ``keep_steps=True``).
+    """RTS-smoothed copy of an :class:`~bslam.fusion.aware_filter.AwareEKFResult` (run with ``keep_steps=True``).
 
     The backward pass runs over every filter step (half steps included) and keeps one state per frame.
     """
@@ -153,24 +154,25 @@ class PaperKFRTS:
     """Registered method ``"paper_kf_rts"``: the paper's KF (same params) followed by RTS smoothing."""
 
     def __init__(self, case: FusionCase):
-        from bslam.fusion.paper_kf import PaperKF
-
         self._fwd = PaperKF(case)
 
     def run(self, inputs: FusionInputs) -> FusionResult:
         return smooth_paper_kf(self._fwd.run(inputs))
+
+    def oracle_uses(self) -> list[str]:
+        """The forward filter's use of ground truth (:meth:`bslam.fusion.paper_kf.PaperKF.oracle_uses`)."""
+        return self._fwd.oracle_uses()
 
 
 class AwareEKFRTS:
     """Registered method ``"aware_ekf_rts"``: the aware EKF (same params as ``"aware_ekf"``) + RTS."""
 
     def __init__(self, case: FusionCase):
-        from bslam.fusion.aware_ekf import AwareEKFMethod
-
         self._fwd = AwareEKFMethod(case)
 
     def run(self, inputs: FusionInputs) -> FusionResult:
-        return self._fwd.run(inputs, smooth=True)
+        res, arrays = self._fwd.forward(inputs, keep_steps=True)
+        return self._fwd.finish(inputs, smooth_aware_ekf(res), arrays, "aware_ekf_rts")
 
 
 register_method("paper_kf_rts", PaperKFRTS)
