@@ -66,7 +66,8 @@ class AwareEKFResult:
         where there was no update
     steps : records for the RTS smoother (``None`` unless ``keep_steps``): dict with ``F ([B,] S,n,n)``,
         ``x_pred, x_filt (B,S,n)``, ``P_pred, P_filt (B,S,n,n)``, ``frame (S,)`` (frame index whose
-        final state a step produces, -1 for a half step)
+        final state a step produces; -1 for a step that ends before a frame's last state: the half step
+        before a VO velocity update, the step before a VO re-open)
     R0 : (3,3) prior VO orientation
     time_per_step_s : wall time per frame and run [s]
     config : the :class:`AwareEKFConfig`
