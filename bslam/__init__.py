@@ -3,11 +3,10 @@
 Light at import: heavy modules (mitsuba, rerun) load only when the stage that needs them runs.
 """
 
-__version__ = "0.1.0"
-
-from bslam.camera import Camera  # noqa: E402
-from bslam.errors import BslamError  # noqa: E402
-from bslam.trajectory import Trajectory, read_tum, write_tum  # noqa: E402
+from bslam._version import __version__
+from bslam.camera import Camera
+from bslam.errors import BslamError
+from bslam.trajectory import Trajectory, read_tum, write_tum
 
 __all__ = ["__version__", "BslamError", "Camera", "Trajectory", "read_tum", "write_tum", "run", "study"]
 

@@ -12,7 +12,7 @@ import importlib
 import pkgutil
 import sys
 
-from bslam import __version__
+from bslam._version import __version__
 from bslam.errors import BslamError
 
 __all__ = ["main", "build_parser"]

@@ -35,12 +35,23 @@ from pathlib import Path
 
 from bslam.digest import code_fingerprint, digest, file_digest, files_digest, mitsuba_variant, package_versions_of
 from bslam.errors import ConfigError, SceneError
+from bslam.experiment.steps import evaluation as _evaluation
+from bslam.experiment.steps import export as _export
+from bslam.experiment.steps import fusion as _fusion
+from bslam.experiment.steps import gnss as _gnss
+from bslam.experiment.steps import imu as _imu
+from bslam.experiment.steps import render as _render
+from bslam.experiment.steps import trajectory as _trajectory
+from bslam.experiment.steps import vo as _vo
+from bslam.experiment.steps import vo_synthetic as _vo_synthetic
+from bslam.experiment.steps.common import STREAM_GNSS, STREAM_IMU, export_output, response_file, section_seed
 
 __all__ = ["StageSpec", "STAGE_TABLE", "stage_key", "plan_keys", "scene_files", "response_file", "GLUE"]
 
 #: modules of the runner itself, part of every stage's code (hashed as files, not followed: they import every stage)
 GLUE = ("bslam/experiment/runner.py", "bslam/experiment/config.py", "bslam/experiment/stage_table.py",
-        "bslam/experiment/stages.py")
+        "bslam/experiment/stages.py", "bslam/experiment/context.py")
+
 
 def _nothing(cfg) -> dict:
     return {}
@@ -52,7 +63,7 @@ def _none(cfg):
 
 @dataclass(frozen=True)
 class StageSpec:
-    """One stage: its inputs (what its key is made of), its outputs and the runner method that does it.
+    """One stage: its inputs (what its key is made of), its outputs and the function that does it.
 
     Attributes
     ----------
@@ -65,7 +76,8 @@ class StageSpec:
     variant : whether the Mitsuba variant enters the key
     outputs : ``cfg -> list`` of run-folder paths that must exist when it is done
     clear : ``cfg -> list`` of run-folder paths it owns (moved aside when its inputs change), None = outputs
-    run : ``cfg -> str``, the name of the ``_Run`` method that does the work
+    run : ``cfg -> function``: the function that does the work, ``f(ctx) -> dict`` (the manifest's extra
+        record) with ``ctx`` a :class:`~bslam.experiment.context.RunContext` (:mod:`bslam.experiment.steps`)
     skip : ``cfg -> None`` (runs) or ``(status, message)``: the stage does not run (key "none"); status None
         = it is left out silently (as a run without ``[imu]`` or ``[export]``)
     check : ``cfg -> None``, raises ConfigError when the config cannot run this stage
@@ -80,7 +92,7 @@ class StageSpec:
     variant: bool = False
     outputs: Callable = lambda cfg: []  # noqa: E731
     clear: Callable = _none
-    run: Callable = lambda cfg: ""  # noqa: E731
+    run: Callable = lambda cfg: None  # noqa: E731
     skip: Callable = _none
     check: Callable = _none
     extra: dict = field(default_factory=dict)
@@ -144,14 +156,6 @@ def scene_files(cfg, *, sidecar_only: bool = False) -> list[Path]:
     return out
 
 
-def response_file(cfg) -> Path | None:
-    """``effects.photometric.response_file`` resolved against the config file's folder (not the CWD), or None."""
-    rf = (cfg.effects.photometric or {}).get("response_file")
-    if not rf:
-        return None
-    return cfg.resolve_input(str(rf))
-
-
 def _dataset_digest(cfg) -> dict:
     from bslam.datasets import open_sequence
     from bslam.dso.run import sequence_fingerprint
@@ -164,12 +168,6 @@ def _dataset_digest(cfg) -> dict:
 
 def _asdict(x) -> dict:
     return dataclasses.asdict(x)
-
-
-def _seed(cfg, section_seed: int, stream: int) -> int:
-    from bslam.experiment.runner import _derived_seed
-
-    return section_seed if section_seed >= 0 else _derived_seed(cfg.seed, stream)
 
 
 def _render_enabled(cfg) -> bool:
@@ -201,8 +199,8 @@ def _traj_files(cfg):
 
 def _traj_code(cfg):
     if cfg.vo.sequence:
-        return ("bslam.datasets", "bslam.trajectory")
-    return ("bslam.trajectory", "bslam.scenes.build")
+        return ("bslam.datasets", "bslam.trajectory", _trajectory.__name__)
+    return ("bslam.trajectory", "bslam.scenes.build", _trajectory.__name__)
 
 
 # render
@@ -226,7 +224,7 @@ def _render_files(cfg):
 def _render_code(cfg):
     from bslam.render.sequence import RENDER_CODE
 
-    return RENDER_CODE
+    return (*RENDER_CODE, _render.__name__)
 
 
 def _render_backends() -> tuple:
@@ -271,11 +269,11 @@ def _vo_code(cfg):
     b = cfg.vo.backend
     from bslam.dso.run import VO_CODE
 
-    base = VO_CODE
     if b == "file":
-        return base
+        return (*VO_CODE, _vo.__name__)
     if b == "synthetic":
-        return (*base, "bslam.fusion.synthetic")
+        return (*VO_CODE, "bslam.fusion.synthetic", _vo_synthetic.__name__)
+    base = (*VO_CODE, _vo.__name__)
     if b in ("builtin", "upstream"):
         return (*base, f"bslam.dso.{b}")
     from bslam.dso.interface import get_backend
@@ -302,9 +300,7 @@ def _vo_foreign_code(cfg) -> dict:
 
 # gnss, imu
 def _gnss_config(cfg):
-    from bslam.experiment.runner import _STREAM_GNSS
-
-    return {"gnss": _asdict(cfg.gnss), "seed": _seed(cfg, cfg.gnss.seed, _STREAM_GNSS)}
+    return {"gnss": _asdict(cfg.gnss), "seed": section_seed(cfg.seed, cfg.gnss.seed, STREAM_GNSS)}
 
 
 def _gnss_files(cfg):
@@ -312,17 +308,19 @@ def _gnss_files(cfg):
 
 
 def _imu_config(cfg):
-    from bslam.experiment.runner import _STREAM_IMU
-
-    return {"imu": _asdict(cfg.imu), "seed": _seed(cfg, cfg.imu.seed, _STREAM_IMU),
+    return {"imu": _asdict(cfg.imu), "seed": section_seed(cfg.seed, cfg.imu.seed, STREAM_IMU),
             "source": _asdict(cfg.trajectory)}  # a generated trajectory's analytic motion
 
 
 # export
 def _export_outputs(cfg):
-    from bslam.experiment.runner import _export_output
+    return [export_output(f) for f in cfg.export.formats]
 
-    return [_export_output(f) for f in cfg.export.formats]
+
+def _vo_run(cfg):
+    b = cfg.vo.backend
+    return _vo.run_vo_file if b == "file" else _vo_synthetic.run_vo_synthetic if b == "synthetic" else \
+        _vo.run_vo_backend
 
 
 def _export_check(cfg):
@@ -335,54 +333,54 @@ STAGE_TABLE: dict[str, StageSpec] = {s.name: s for s in (
     StageSpec(
         "trajectory", config=_traj_config, files=_traj_files, code=_traj_code,
         outputs=lambda cfg: ["ground_truth.tum"],
-        run=lambda cfg: "_do_dataset_trajectory" if cfg.vo.sequence else "_do_trajectory"),
+        run=lambda cfg: _trajectory.run_dataset_trajectory if cfg.vo.sequence else _trajectory.run_trajectory),
     StageSpec(
         "render", reads=("trajectory",), config=_render_config, files=_render_files, code=_render_code,
         backends=("numpy", "mitsuba", "drjit", "numba", "pillow", "opencv-python-headless"), variant=True,
         outputs=lambda cfg: ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
-        clear=lambda cfg: ["sequence"], run=lambda cfg: "_do_render", skip=_render_skip),
+        clear=lambda cfg: ["sequence"], run=lambda cfg: _render.run_render, skip=_render_skip),
     StageSpec(
         "vo", reads=("render", "trajectory"), config=_vo_config,
         files=lambda cfg: {**_vo_files(cfg), **_vo_foreign_code(cfg)}, code=_vo_code,
         backends=("numpy", "scipy", "numba", "opencv-python-headless"),
         outputs=lambda cfg: ["vo.tum"],
         clear=lambda cfg: ["vo.tum", "vo_frames.csv", "vo_meta.json", "vo_points.npz", "vo_work"],
-        run=lambda cfg: "_do_vo"),
+        run=_vo_run),
     StageSpec(
         "gnss", reads=("trajectory",), config=_gnss_config, files=_gnss_files,
-        code=lambda cfg: ("bslam.gnss.simulate", "bslam.gnss.io"),
+        code=lambda cfg: ("bslam.gnss.simulate", "bslam.gnss.io", _gnss.__name__),
         outputs=lambda cfg: ["gnss/fixes.csv", "gnss/fixes.nmea", "gnss/fixes.gpx"],
-        clear=lambda cfg: ["gnss"], run=lambda cfg: "_do_gnss"),
+        clear=lambda cfg: ["gnss"], run=lambda cfg: _gnss.run_gnss),
     StageSpec(
-        "imu", reads=("trajectory",), config=_imu_config, code=lambda cfg: ("bslam.imu", "bslam.trajectory"),
+        "imu", reads=("trajectory",), config=_imu_config, code=lambda cfg: ("bslam.imu", "bslam.trajectory", _imu.__name__),
         backends=("numpy", "scipy"), outputs=lambda cfg: ["imu/imu.csv", "imu/imu.json"], clear=lambda cfg: ["imu"],
-        run=lambda cfg: "_do_imu", skip=lambda cfg: None if cfg.imu.enabled else (None, None)),
+        run=lambda cfg: _imu.run_imu, skip=lambda cfg: None if cfg.imu.enabled else (None, None)),
     StageSpec(
         "export", reads=("render", "gnss", "imu"), config=lambda cfg: {"export": _asdict(cfg.export)},
-        code=lambda cfg: ("bslam.dso.export",), outputs=_export_outputs, clear=lambda cfg: ["export"],
-        run=lambda cfg: "_do_export", skip=lambda cfg: None if cfg.export.formats else (None, None),
+        code=lambda cfg: ("bslam.dso.export", _export.__name__), outputs=_export_outputs,
+        clear=lambda cfg: ["export"], run=lambda cfg: _export.run_export, skip=lambda cfg: None if cfg.export.formats else (None, None),
         check=_export_check),
     StageSpec(
         "fusion", reads=("trajectory", "vo", "gnss"),
         config=lambda cfg: {"fusion": _asdict(cfg.fusion), "gnss_model": _asdict(cfg.gnss), "seed": cfg.seed},
         code=lambda cfg: ("bslam.fusion", "bslam.fusion.montecarlo", "bslam.fusion.inputs",
                           "bslam.experiment.fusion_io", "bslam.experiment.cases", "bslam.gnss.simulate",
-                          "bslam.dso.io"),
+                          "bslam.dso.io", _fusion.__name__),
         backends=("numpy", "scipy", "numba", "filterpy"), outputs=lambda cfg: ["fusion/summary.json"],
-        clear=lambda cfg: ["fusion"], run=lambda cfg: "_do_fusion"),
+        clear=lambda cfg: ["fusion"], run=lambda cfg: _fusion.run_fusion),
     StageSpec(
         "evaluation", reads=("fusion", "vo", "gnss", "trajectory"),
         # the run's name is written into metrics.json and the plots' titles
         config=lambda cfg: {"name": cfg.name, "evaluation": _asdict(cfg.evaluation), "plots": cfg.logging.plots},
-        code=lambda cfg: ("bslam.experiment.evaluate", "bslam.eval"),
+        code=lambda cfg: ("bslam.experiment.evaluate", "bslam.eval", _evaluation.__name__),
         backends=("numpy", "scipy", "matplotlib"), outputs=lambda cfg: ["metrics.json", "summary.txt"],
-        clear=lambda cfg: ["metrics.json", "summary.txt", "plots"], run=lambda cfg: "_do_evaluation"),
+        clear=lambda cfg: ["metrics.json", "summary.txt", "plots"], run=lambda cfg: _evaluation.run_evaluation),
     StageSpec(
         "logging", reads=("trajectory", "render", "vo", "gnss", "imu", "fusion", "evaluation"),
         # the run's name is the recording's name and part of its id
         config=lambda cfg: {"name": cfg.name, "logging": _asdict(cfg.logging), "camera": _asdict(cfg.camera)},
-        code=lambda cfg: ("bslam.experiment.evaluate", "bslam.viz"),
-        backends=("numpy", "rerun-sdk"), outputs=lambda cfg: ["run.rrd"], run=lambda cfg: "_do_logging",
+        code=lambda cfg: ("bslam.experiment.evaluate", "bslam.viz", _evaluation.__name__),
+        backends=("numpy", "rerun-sdk"), outputs=lambda cfg: ["run.rrd"], run=lambda cfg: _evaluation.run_logging,
         skip=lambda cfg: None if cfg.logging.rerun else
         ("skipped", "logging: Rerun recording disabled (logging.rerun = false)")),
 )}

@@ -29,7 +29,7 @@ import os
 import shutil
 from pathlib import Path
 
-from bslam import __version__
+from bslam._version import __version__
 from bslam.fsutil import atomic_write_json
 
 __all__ = ["STAGES", "StageBook", "StageStore", "SUPERSEDED_DIR"]
@@ -68,9 +68,10 @@ class StageBook:
             return False
         return all((self.run_dir / o).exists() for o in m.get("outputs", []))
 
-    def begin(self, stage: str, h: str, outputs_to_clear: list[str]) -> Path | None:
-        """Mark a stage as started. When the last start or the manifest had other inputs, their outputs are moved
-        to ``superseded/<stage>/<old hash>/`` (returned; None when nothing moved), never deleted; a link to a
+    def begin(self, stage: str, h: str, outputs_to_clear: list[str], fresh: bool = False) -> Path | None:
+        """Mark a stage as started. When the last start or the manifest had other inputs, or ``fresh`` (a forced
+        stage: it must not resume from outputs of the same inputs either), the outputs are moved to
+        ``superseded/<stage>/<hash>/`` (returned; None when nothing moved), never deleted; a link to a
         stage-store folder is only unlinked (the store keeps the entry of the other hash)."""
         self.dir.mkdir(parents=True, exist_ok=True)
         started = self.dir / f"{stage}.started"
@@ -78,21 +79,34 @@ class StageBook:
         man = self.manifest(stage)
         stale = (prev is not None and prev != h) or (man is not None and man.get("hash") != h)
         moved = None
-        if stale:
+        if stale or fresh:
             old = (man.get("hash") if man is not None and man.get("hash") != h else None) or prev or "unknown"
-            for rel in outputs_to_clear:
-                p = self.run_dir / rel
-                if p.is_symlink():  # a folder in a stage store: the entry of the other hash stays
-                    p.unlink()
-                elif p.exists():
-                    if moved is None:
-                        moved = _fresh_dir(self.run_dir / SUPERSEDED_DIR / stage / str(old)[:16])
-                    dst = moved / rel
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(p, dst)
+            if not stale:
+                old = h
+            moved = self.set_aside(stage, str(old), outputs_to_clear)
         (self.dir / f"{stage}.json").unlink(missing_ok=True)
         started.write_text(h + "\n")
         self._t0 = _now()
+        return moved
+
+    def set_aside(self, stage: str, old: str, outputs: list[str], copies_of: Path | None = None) -> Path | None:
+        """Move a stage's ``outputs`` (run-folder paths) to ``superseded/<stage>/<old[:16]>/`` (returned; None when
+        none was there). A link into a stage store is only unlinked. ``copies_of``: a stage-store entry these
+        outputs are copies of (it is kept until their stage ran again): they are removed instead of moved."""
+        moved = None
+        for rel in outputs:
+            p = self.run_dir / rel
+            if p.is_symlink():  # a folder in a stage store: the entry of the other hash stays
+                p.unlink()
+            elif p.exists():
+                if copies_of is not None and (copies_of / rel).exists():
+                    _remove(p)
+                    continue
+                if moved is None:
+                    moved = _fresh_dir(self.run_dir / SUPERSEDED_DIR / stage / old[:16])
+                dst = moved / rel
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(p, dst)
         return moved
 
     def finish(self, stage: str, h: str, inputs: dict, outputs: list[str], wall_s: float, extra=None) -> None:

@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bslam import __version__
 from bslam import geometry as geo
+from bslam._version import __version__
 from bslam.camera import Camera
 from bslam.effects.timing import (
     TIMING_DEFINITION,

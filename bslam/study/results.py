@@ -1,5 +1,8 @@
 """A study's results: ``study.csv`` and ``study.md`` (one row per variant), plots, and ``study.rrd``.
 
+``study.csv`` holds the result columns only; the wall times (:data:`TIMING_COLUMNS`) go to ``timings.csv``
+(same rows), so two runs of a study give byte-identical ``study.csv`` files.
+
 Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
 defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean and
 sample standard deviation (``std`` empty with one seed). Per-case metrics become one column per fusion case.
@@ -19,7 +22,10 @@ from bslam.fsutil import atomic_write_bytes, atomic_write_text
 from bslam.study.config import CASE_METRICS, METRICS
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
-           "format_seeds_consistency"]
+           "format_seeds_consistency", "TIMING_COLUMNS"]
+
+#: columns that are wall times (they differ between two runs of the same study): ``timings.csv``, not ``study.csv``
+TIMING_COLUMNS = ("render_s", "vo_s")
 
 
 def _get(d, *keys):
@@ -421,7 +427,8 @@ def write_results(res) -> None:
     res.rows = rows
     res.table = format_markdown(st, rows, cols) + format_seeds_consistency(seeds_consistency(st, out))
     res.md = atomic_write_text(out / "study.md", res.table)
-    res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, cols))
+    res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, [c for c in cols if c not in TIMING_COLUMNS]))
+    res.timings_csv = atomic_write_text(out / "timings.csv", _csv(st, rows, [c for c in cols if c in TIMING_COLUMNS]))
     res.plots = _plots(st, out, cols)
     res.rrd = _recording(st, out)
     ran = reused = rendered = 0

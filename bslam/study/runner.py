@@ -6,6 +6,7 @@ The study folder::
     OUT/store/<stage>/<hash>/   the stage store shared by the variants (bslam.experiment.stages.StageStore)
     OUT/runs/<vNNN_sS>/  one run folder per variant and seed (render and other folders link into the store)
     OUT/study.csv, OUT/study.md, OUT/plots/*.png, OUT/study.rrd   the results (bslam.study.results)
+    OUT/timings.csv      the wall-time columns (render_s, vo_s), apart: study.csv is the same bytes on a rerun
 
 Stage hashes come from the inputs alone (:func:`bslam.experiment.runner.plan_stages`), so before anything
 runs the planner knows which variants share a render or a VO. The tasks, in two rounds:
@@ -58,6 +59,7 @@ class StudyResult:
     out_dir : the study folder; study : the parsed study
     rows : one dict per variant (axis values, metrics' mean and spread over seeds)
     table : the Markdown table (``study.md``); csv, md, rrd : their paths; plots : PNG paths
+    timings_csv : ``timings.csv``, the wall-time columns (``study.csv`` holds the results only)
     tasks : {task key: {kind, tries, wall_s, result}}
     cache : {"stages_ran": n, "stages_reused": n, "frames_rendered": n}
     wall_s : wall time [s]; tasks_wall_s : of it, the time the executor ran tasks (without planning and results)
@@ -68,6 +70,7 @@ class StudyResult:
     rows: list = field(default_factory=list)
     table: str = ""
     csv: Path | None = None
+    timings_csv: Path | None = None
     md: Path | None = None
     plots: list = field(default_factory=list)
     rrd: Path | None = None
@@ -170,11 +173,17 @@ REPLACED = ".replaced"  #: store/.replaced/<stage>/<hash>: an entry --force repl
 
 
 def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
-    """Set the store entries of the forced stages aside (one rename each, see the module doc) and remove the
-    run folders' manifests of those stages, so they run again (once)."""
+    """Set the store entries of the forced stages aside (one rename each, see the module doc) and clear those
+    stages in the run folders (manifest removed; outputs that are copies of the entry set aside removed, others
+    moved to ``superseded/``), so they run again (once), from scratch: a stage that resumes from its own outputs
+    (the VO loads a ``vo.tum`` of the same settings, the renderer keeps finished frames) finds none."""
+    from bslam.experiment.stage_table import STAGE_TABLE
+
     for stage in force:
+        spec = STAGE_TABLE[stage]
         for v in st.variants:
             h = hashes[v.run_id][stage]
+            aside = None
             if h != "none":
                 e, aside = store.entry(stage, h), store.root / REPLACED / stage / h
                 if e.is_dir() and not aside.exists():  # an entry set aside before and not settled stays the old one
@@ -183,6 +192,13 @@ def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
                 elif e.is_dir():
                     shutil.rmtree(e)
             rd = Path(v.data["output"])
+            book = StageBook(rd)
+            if h != "none" and rd.is_dir():
+                man = book.manifest(stage) or {}
+                same = man.get("hash") == h and aside is not None and aside.is_dir()
+                clear = spec.clear(v.config)
+                book.set_aside(stage, str(man.get("hash") or h), clear if clear is not None else spec.outputs(v.config),
+                               copies_of=aside if same else None)
             (rd / "stages" / f"{stage}.json").unlink(missing_ok=True)
 
 
