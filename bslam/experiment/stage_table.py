@@ -81,6 +81,10 @@ class StageSpec:
     skip : ``cfg -> None`` (runs) or ``(status, message)``: the stage does not run (key "none"); status None
         = it is left out silently (as a run without ``[imu]`` or ``[export]``)
     check : ``cfg -> None``, raises ConfigError when the config cannot run this stage
+    study : how a study's planner (:func:`bslam.study.runner.plan_tasks`) runs it ahead of the variants, once per
+        distinct key: ``"chunks"`` (frame chunks that run at once, then finished by its dependants' task),
+        ``"task"`` (one task of its own, after the chunks and tasks of the stages it reads), None (inside each
+        variant's task, reused from the store where another variant ran it)
     """
 
     name: str
@@ -95,6 +99,7 @@ class StageSpec:
     run: Callable = lambda cfg: None  # noqa: E731
     skip: Callable = _none
     check: Callable = _none
+    study: str | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -338,14 +343,14 @@ STAGE_TABLE: dict[str, StageSpec] = {s.name: s for s in (
         "render", reads=("trajectory",), config=_render_config, files=_render_files, code=_render_code,
         backends=("numpy", "mitsuba", "drjit", "numba", "pillow", "opencv-python-headless"), variant=True,
         outputs=lambda cfg: ["sequence/times.txt", "sequence/camera.json", "sequence/frames"],
-        clear=lambda cfg: ["sequence"], run=lambda cfg: _render.run_render, skip=_render_skip),
+        clear=lambda cfg: ["sequence"], run=lambda cfg: _render.run_render, skip=_render_skip, study="chunks"),
     StageSpec(
         "vo", reads=("render", "trajectory"), config=_vo_config,
         files=lambda cfg: {**_vo_files(cfg), **_vo_foreign_code(cfg)}, code=_vo_code,
         backends=("numpy", "scipy", "numba", "opencv-python-headless"),
         outputs=lambda cfg: ["vo.tum"],
         clear=lambda cfg: ["vo.tum", "vo_frames.csv", "vo_meta.json", "vo_points.npz", "vo_work"],
-        run=_vo_run),
+        run=_vo_run, study="task"),
     StageSpec(
         "gnss", reads=("trajectory",), config=_gnss_config, files=_gnss_files,
         code=lambda cfg: ("bslam.gnss.simulate", "bslam.gnss.io", _gnss.__name__),

@@ -15,6 +15,8 @@ runs the planner knows which variants share a render or a VO. The tasks, in two 
 2. per distinct render, frame chunks of ``render_chunk_frames`` (in order with the closed-loop auto exposure,
    at once otherwise); per distinct VO, one task that finishes the render and runs the VO (after the
    chunks); per variant, one task that runs all its stages, reusing from the store what is there.
+   Which stages run as chunks or tasks of their own, and what they wait for, is read from the stage table
+   (:data:`bslam.experiment.stage_table.STAGE_TABLE`: ``study`` and ``reads``).
 
 Rerunning a study redoes nothing (every stage is found in the store); an interrupted study resumes (the
 store's entries are finished or resume, frames per frame).
@@ -140,13 +142,19 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
     def args(v, *rest):
         return (v.data, f"{file} ({v.run_id})", st.base_dir, str(store.root), *rest)
 
+    from bslam.experiment.stage_table import STAGE_TABLE
+
+    chunked = [s for s in STAGES if STAGE_TABLE[s].study == "chunks"]
+    tasked = [s for s in STAGES if STAGE_TABLE[s].study == "task"]
+    if chunked not in ([], ["render"]):  # frame chunks are the render's (render_frames)
+        raise ConfigError(f"plan_tasks: only the render stage runs in frame chunks, the stage table says {chunked}")
     tasks: list[Task] = []
-    chunks: dict[str, list[str]] = {}
-    vo_task: dict[str, str] = {}
+    chunks: dict[str, list[str]] = {}  # render key -> its chunk tasks
+    own: dict[tuple, str] = {}  # (stage, key) -> the task that runs it
     for v in st.variants:
         hs = hashes[v.run_id]
-        hr, hv = hs["render"], hs["vo"]
-        if hr != "none" and hr not in chunks and not store.has("render", hr):
+        hr = hs.get("render", "none")
+        if chunked and hr != "none" and hr not in chunks and not store.has("render", hr):
             n = _n_frames(store, hs["trajectory"])
             size = st.render_chunk_frames or n
             agc = (v.config.effects.photometric or {}).get("exposure_mode") == "agc"
@@ -159,12 +167,20 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
                                   memory_mb=res["memory_mb"] or _render_mb(v.config)))
                 keys.append(key)
             chunks[hr] = keys
-        if hv not in vo_task:
-            key = f"vo:{hv[:12]}"
-            tasks.append(Task(key, stage_task, args(v, "vo"), {"expect": hs}, deps=tuple(chunks.get(hr, ())),
-                              kind="vo", **kw))
-            vo_task[hv] = key
-        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), {"expect": hs}, deps=(vo_task[hv],),
+        mine = []
+        for name in tasked:  # after the chunks and the tasks of the stages it reads (the stage table's reads)
+            h = hs[name]
+            if h == "none":
+                continue
+            if (name, h) not in own:
+                reads = STAGE_TABLE[name].reads
+                deps = [k for r in reads if r in chunked for k in chunks.get(hs[r], ())]
+                deps += [own[(r, hs[r])] for r in reads if (r, hs[r]) in own]
+                key = f"{name}:{h[:12]}"
+                tasks.append(Task(key, stage_task, args(v, name), {"expect": hs}, deps=tuple(deps), kind=name, **kw))
+                own[(name, h)] = key
+            mine.append(own[(name, h)])
+        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), {"expect": hs}, deps=tuple(mine),
                           kind="variant", **kw))
     return tasks
 
