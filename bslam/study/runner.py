@@ -6,6 +6,7 @@ The study folder::
     OUT/store/<stage>/<hash>/   the stage store shared by the variants (bslam.experiment.stages.StageStore)
     OUT/runs/<vNNN_sS>/  one run folder per variant and seed (render and other folders link into the store)
     OUT/study.csv, OUT/study.md, OUT/plots/*.png, OUT/study.rrd   the results (bslam.study.results)
+    OUT/timings.csv      the wall-time columns (render_s, vo_s), apart: study.csv is the same bytes on a rerun
 
 Stage hashes come from the inputs alone (:func:`bslam.experiment.runner.plan_stages`), so before anything
 runs the planner knows which variants share a render or a VO. The tasks, in two rounds:
@@ -14,6 +15,8 @@ runs the planner knows which variants share a render or a VO. The tasks, in two 
 2. per distinct render, frame chunks of ``render_chunk_frames`` (in order with the closed-loop auto exposure,
    at once otherwise); per distinct VO, one task that finishes the render and runs the VO (after the
    chunks); per variant, one task that runs all its stages, reusing from the store what is there.
+   Which stages run as chunks or tasks of their own, and what they wait for, is read from the stage table
+   (:data:`bslam.experiment.stage_table.STAGE_TABLE`: ``study`` and ``reads``).
 
 Rerunning a study redoes nothing (every stage is found in the store); an interrupted study resumes (the
 store's entries are finished or resume, frames per frame).
@@ -58,6 +61,7 @@ class StudyResult:
     out_dir : the study folder; study : the parsed study
     rows : one dict per variant (axis values, metrics' mean and spread over seeds)
     table : the Markdown table (``study.md``); csv, md, rrd : their paths; plots : PNG paths
+    timings_csv : ``timings.csv``, the wall-time columns (``study.csv`` holds the results only)
     tasks : {task key: {kind, tries, wall_s, result}}
     cache : {"stages_ran": n, "stages_reused": n, "frames_rendered": n}
     wall_s : wall time [s]; tasks_wall_s : of it, the time the executor ran tasks (without planning and results)
@@ -68,6 +72,7 @@ class StudyResult:
     rows: list = field(default_factory=list)
     table: str = ""
     csv: Path | None = None
+    timings_csv: Path | None = None
     md: Path | None = None
     plots: list = field(default_factory=list)
     rrd: Path | None = None
@@ -137,13 +142,19 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
     def args(v, *rest):
         return (v.data, f"{file} ({v.run_id})", st.base_dir, str(store.root), *rest)
 
+    from bslam.experiment.stage_table import STAGE_TABLE
+
+    chunked = [s for s in STAGES if STAGE_TABLE[s].study == "chunks"]
+    tasked = [s for s in STAGES if STAGE_TABLE[s].study == "task"]
+    if chunked not in ([], ["render"]):  # frame chunks are the render's (render_frames)
+        raise ConfigError(f"plan_tasks: only the render stage runs in frame chunks, the stage table says {chunked}")
     tasks: list[Task] = []
-    chunks: dict[str, list[str]] = {}
-    vo_task: dict[str, str] = {}
+    chunks: dict[str, list[str]] = {}  # render key -> its chunk tasks
+    own: dict[tuple, str] = {}  # (stage, key) -> the task that runs it
     for v in st.variants:
         hs = hashes[v.run_id]
-        hr, hv = hs["render"], hs["vo"]
-        if hr != "none" and hr not in chunks and not store.has("render", hr):
+        hr = hs.get("render", "none")
+        if chunked and hr != "none" and hr not in chunks and not store.has("render", hr):
             n = _n_frames(store, hs["trajectory"])
             size = st.render_chunk_frames or n
             agc = (v.config.effects.photometric or {}).get("exposure_mode") == "agc"
@@ -156,12 +167,20 @@ def plan_tasks(st: StudyConfig, store: StageStore, hashes: dict, round: int) -> 
                                   memory_mb=res["memory_mb"] or _render_mb(v.config)))
                 keys.append(key)
             chunks[hr] = keys
-        if hv not in vo_task:
-            key = f"vo:{hv[:12]}"
-            tasks.append(Task(key, stage_task, args(v, "vo"), {"expect": hs}, deps=tuple(chunks.get(hr, ())),
-                              kind="vo", **kw))
-            vo_task[hv] = key
-        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), {"expect": hs}, deps=(vo_task[hv],),
+        mine = []
+        for name in tasked:  # after the chunks and the tasks of the stages it reads (the stage table's reads)
+            h = hs[name]
+            if h == "none":
+                continue
+            if (name, h) not in own:
+                reads = STAGE_TABLE[name].reads
+                deps = [k for r in reads if r in chunked for k in chunks.get(hs[r], ())]
+                deps += [own[(r, hs[r])] for r in reads if (r, hs[r]) in own]
+                key = f"{name}:{h[:12]}"
+                tasks.append(Task(key, stage_task, args(v, name), {"expect": hs}, deps=tuple(deps), kind=name, **kw))
+                own[(name, h)] = key
+            mine.append(own[(name, h)])
+        tasks.append(Task(f"run:{v.run_id}", stage_task, args(v, None), {"expect": hs}, deps=tuple(mine),
                           kind="variant", **kw))
     return tasks
 
@@ -170,11 +189,17 @@ REPLACED = ".replaced"  #: store/.replaced/<stage>/<hash>: an entry --force repl
 
 
 def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
-    """Set the store entries of the forced stages aside (one rename each, see the module doc) and remove the
-    run folders' manifests of those stages, so they run again (once)."""
+    """Set the store entries of the forced stages aside (one rename each, see the module doc) and clear those
+    stages in the run folders (manifest removed; outputs that are copies of the entry set aside removed, others
+    moved to ``superseded/``), so they run again (once), from scratch: a stage that resumes from its own outputs
+    (the VO loads a ``vo.tum`` of the same settings, the renderer keeps finished frames) finds none."""
+    from bslam.experiment.stage_table import STAGE_TABLE
+
     for stage in force:
+        spec = STAGE_TABLE[stage]
         for v in st.variants:
             h = hashes[v.run_id][stage]
+            aside = None
             if h != "none":
                 e, aside = store.entry(stage, h), store.root / REPLACED / stage / h
                 if e.is_dir() and not aside.exists():  # an entry set aside before and not settled stays the old one
@@ -183,6 +208,13 @@ def _force(st: StudyConfig, store: StageStore, hashes: dict, force) -> None:
                 elif e.is_dir():
                     shutil.rmtree(e)
             rd = Path(v.data["output"])
+            book = StageBook(rd)
+            if h != "none" and rd.is_dir():
+                man = book.manifest(stage) or {}
+                same = man.get("hash") == h and aside is not None and aside.is_dir()
+                clear = spec.clear(v.config)
+                book.set_aside(stage, str(man.get("hash") or h), clear if clear is not None else spec.outputs(v.config),
+                               copies_of=aside if same else None)
             (rd / "stages" / f"{stage}.json").unlink(missing_ok=True)
 
 
