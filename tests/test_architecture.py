@@ -195,3 +195,19 @@ def test_no_module_over_700_lines_without_a_reason():
             if LONG_REASON not in doc:
                 bad.append(f"{p.relative_to(ROOT)} ({n} lines)")
     assert not bad, f"over {MAX_LINES} lines without '{LONG_REASON} ...' in the docstring: {bad}"
+
+
+def test_directions_inside_rooms():
+    """The smoother uses the filters, never the reverse; the fusion interface imports no filter; a stage's module
+    never imports the runner's glue (its code fingerprint, and so its key, would then be every stage's); dataset
+    writers never import the VO."""
+    from bslam.experiment.stage_table import GLUE
+
+    g = import_graph()
+    assert "bslam.fusion.smoother" not in g["bslam.fusion.aware_ekf"]
+    assert {t for t in g["bslam.fusion.base"] if t.startswith("bslam.fusion")} <= {"bslam.fusion.inputs"}
+    glue = {p.removesuffix(".py").replace("/", ".") for p in GLUE}
+    steps = [m for m in g if m.startswith("bslam.experiment.steps.")]
+    assert len(steps) >= 9
+    assert {m: sorted(set(g[m]) & glue) for m in steps if set(g[m]) & glue} == {}
+    assert not [m for m in g if m.startswith("bslam.datasets") and any(t.startswith("bslam.dso") for t in g[m])]
