@@ -222,3 +222,32 @@ def test_case_adapter_and_errors():
         run_aware_ekf(np.array([0.0, 0.0, 1.0]), np.zeros((3, 3)), np.zeros((3, 3)), 1.0)
     with pytest.raises(InputError):
         run_aware_ekf(np.arange(3.0), np.zeros((4, 3)), np.zeros((3, 3)), 1.0)
+
+
+def test_vo_gate_reacquires_after_a_lock_out():
+    """A confidently wrong velocity (prior 0.1 m/s std, 45 deg off) on a 15 m-radius circle at 5 m/s with exact VO:
+    a hard VO gate that never forces refuses every VO measurement (the filter dead-reckons, 4.8 m off); with
+    re-acquisition after 10 refusals in a row it adopts the VO and stays within the GNSS noise."""
+    from bslam.fusion.aware_ekf import VO_MAX_REJECTS, config_from_params
+    from bslam.fusion.robust import GatePolicy, chi2_threshold
+
+    rng = np.random.default_rng(0)
+    fps, N, r, v = 25.0, 300, 15.0, 5.0
+    t = np.arange(N) / fps
+    truth = np.stack([r * np.sin(v / r * t), r * (1 - np.cos(v / r * t)), np.zeros(N)], 1)
+    vo = truth + 0.002 * rng.normal(size=(N, 3))
+    G = np.full((N, 3), np.nan)
+    gi = np.arange(0, N, 25)
+    G[gi] = truth[gi] + rng.normal(size=(len(gi), 3))
+    out = {}
+    for K in (0, VO_MAX_REJECTS):
+        cfg = AwareEKFConfig(gnss_axes="xyz", vo_measurement="velocity", p0=(0.0, 0.0, 0.0), v0=(3.5, -3.5, 0.0),
+                             sigma_v0=0.1, scale0=1.0, gate_vo=GatePolicy("reject", 0.9999, K))
+        res = run_aware_ekf(t, vo, G, 1.0, config=cfg)
+        e = np.linalg.norm(res.x[:, :2] - truth[:, :2], axis=1)
+        out[K] = (e[-100:].max(), np.mean(res.nis_vo[50:] <= chi2_threshold(3, 0.9999)))
+    assert out[0][0] > 3.0 and out[0][1] == 0.0  # locked out: no VO measurement passes after frame 50
+    assert out[VO_MAX_REJECTS][0] < 1.5 and out[VO_MAX_REJECTS][1] > 0.95
+    # the case parameter: default re-acquisition, 0 = never force
+    assert config_from_params({"gate_vo": "reject"})[0].gate_vo.max_consecutive_rejects == VO_MAX_REJECTS
+    assert config_from_params({"gate_vo": "reject", "gate_vo_max_rejects": 0})[0].gate_vo.max_consecutive_rejects == 0

@@ -32,10 +32,14 @@ __all__ = [
 ]
 
 
+#: VO measurements the gate may refuse in a row before the next is used (inflated; re-acquisition after a lock-out):
+#: 10 frames = 0.4 s at 25 fps, longer than a bad-keyframe burst, short against a turn
+VO_MAX_REJECTS = 10
+
 _CONFIG_KEYS = {f.name for f in dataclasses.fields(AwareEKFConfig)} - {"gnss_axes", "vo_measurement", "gate", "gate_vo"}
 #: keys of every VO-frame filter (read by :func:`bslam.fusion.inputs.fusion_arrays`): see :func:`bslam.fusion.inputs.with_initial_orientation`
 ORIENTATION_KEYS = {"orientation0", "orientation0_min_dist_m"}
-_EXTRA_KEYS = {"sigma_gps_m", "gate", "gate_prob", "gate_max_rejects", "gate_vo", "gate_vo_prob"} | ORIENTATION_KEYS
+_EXTRA_KEYS = {"sigma_gps_m", "gate", "gate_prob", "gate_max_rejects", "gate_vo", "gate_vo_prob", "gate_vo_max_rejects"} | ORIENTATION_KEYS
 
 
 def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[AwareEKFConfig, float | None]:
@@ -43,7 +47,8 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
 
     Keys: every :class:`AwareEKFConfig` field except ``gnss_axes``/``vo_measurement`` (taken from the
     case's ``gps`` and ``vo``), plus ``sigma_gps_m`` (None: the fixes' reported covariance), ``gate``
-    (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``,
+    (``"none"``/``"reject"``/``"inflate"``), ``gate_prob``, ``gate_max_rejects``, ``gate_vo``, ``gate_vo_prob``, ``gate_vo_max_rejects`` (default
+    :data:`VO_MAX_REJECTS`: VO measurements refused in a row before re-acquisition, 0 = never),
     ``orientation0`` / ``orientation0_min_dist_m`` (read by :func:`~bslam.fusion.inputs.fusion_arrays`). ``scale0 = "gnss"``: the
     initial VO scale from the first VO+GNSS fit (:func:`initial_scale_prior`).
     """
@@ -60,7 +65,8 @@ def config_from_params(params, gps: str = "xyz", vo: str = "velocity") -> tuple[
         kw["gate"] = GatePolicy(gate, float(params.get("gate_prob", 0.999)), int(params.get("gate_max_rejects", 5)))
     gate_vo = params.get("gate_vo", "none")
     if gate_vo != "none":
-        kw["gate_vo"] = GatePolicy(gate_vo, float(params.get("gate_vo_prob", 0.9999)), 0)
+        kw["gate_vo"] = GatePolicy(gate_vo, float(params.get("gate_vo_prob", 0.9999)),
+                                   int(params.get("gate_vo_max_rejects", VO_MAX_REJECTS)))
     sg = params.get("sigma_gps_m")
     return AwareEKFConfig(gnss_axes=gps, vo_measurement=vo, **kw), (None if sg is None else float(sg))
 

@@ -179,7 +179,7 @@ def ekf_predict(x, P, dt: float, layout: AwareLayout, cfg: AwareEKFConfig, R0):
     return F, xn, 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
-def vo_update(x, P, z, ok, layout: AwareLayout, cfg: AwareEKFConfig, R0):
+def vo_update(x, P, z, ok, layout: AwareLayout, cfg: AwareEKFConfig, R0, n_rejected=None):
     """The VO update (iterated EKF) of runs ``ok (B,)`` with measurements ``z (B,3)``: ``(x', P', UpdateInfo)``.
 
     The model is :func:`~bslam.fusion.aware_model.vo_velocity_model` (``cfg.vo_measurement="velocity"``,
@@ -191,6 +191,13 @@ def vo_update(x, P, z, ok, layout: AwareLayout, cfg: AwareEKFConfig, R0):
 
     The gate (``cfg.gate_vo``, 3 dof) judges the first pass's innovation ``y_0``, ``S_0 = H_0 P H_0^T + R``
     (reported in the :class:`UpdateInfo`); ``"inflate"`` scales ``R`` for every pass.
+
+    Re-acquisition after a lock-out: a run whose VO measurements the gate has refused
+    ``cfg.gate_vo.max_consecutive_rejects`` times in a row (``n_rejected (B,)``, counted by
+    :meth:`AwareEKF.update_vo`; None: never forced) uses the next one with ``R`` scaled by ``d2 / threshold``,
+    which puts its innovation on the gate: a bounded pull towards the VO, repeated each frame until a
+    measurement passes the gate on its own. Without it, a state that drifted while the VO was refused (a burst
+    of bad VO in a turn) refuses every later, correct, VO measurement: the filter dead-reckons to the end.
     """
     vel_mode = cfg.vo_measurement == "velocity"
     model = vo_velocity_model if vel_mode else vo_position_model
@@ -206,8 +213,10 @@ def vo_update(x, P, z, ok, layout: AwareLayout, cfg: AwareEKFConfig, R0):
         if it == 0:
             S = H @ P @ np.swapaxes(H, -1, -2) + Rm  # S = H P H^T + R
             d2 = np.einsum("bi,bi->b", y, np.linalg.solve(S, y[..., None])[..., 0])
-            acc, rs = gate_decision(d2, 3, policy)
+            acc, rs = gate_decision(d2, 3, policy, n_rejected)
             active = ok & acc
+            forced = active & (d2 > policy.threshold(3))  # re-acquisition: R <- R d2/thr (innovation on the gate)
+            rs = np.where(forced, np.maximum(rs, d2 / policy.threshold(3)), rs)
             Rm = Rm * rs[:, None, None]
             first = UpdateInfo(np.where(ok, d2, np.nan), np.where(ok[:, None], y, np.nan),
                                np.where(ok[:, None, None], S, np.nan), active, ok & ~acc)
@@ -262,7 +271,7 @@ class AwareEKF:
     ``F`` is the Jacobian of the last :meth:`predict` or :meth:`reopen` (identity before either) and
     ``x_prior``/``P_prior`` the moments it produced (the initial ones before either); the RTS smoother
     reads them (:func:`run_aware_ekf` with ``keep_steps``). ``n_rejected (B,)`` counts each run's GNSS fixes
-    refused in a row. Every method replaces the arrays (none is modified in place).
+    refused in a row, ``n_rejected_vo (B,)`` its VO measurements not passing the gate in a row. Every method replaces the arrays (none is modified in place).
     """
 
     def __init__(self, x, P, config: AwareEKFConfig, R0):
@@ -276,6 +285,7 @@ class AwareEKF:
         self.x_prior = x.copy()
         self.P_prior = P.copy()
         self.n_rejected = np.zeros(B, dtype=np.int64)
+        self.n_rejected_vo = np.zeros(B, dtype=np.int64)
 
     def predict(self, dt: float) -> None:
         """Propagate over ``dt`` [s] (:func:`ekf_predict`)."""
@@ -286,10 +296,15 @@ class AwareEKF:
         """Re-open the VO-frame states at a VO restart (:func:`~bslam.fusion.aware_model.reopen_vo_frame`)."""
         self.F, self.x_prior, self.P_prior = reopen_vo_frame(self.x, self.P, self.layout, self.config, self.R0)
         self.x, self.P = self.x_prior, self.P_prior
+        self.n_rejected_vo = np.zeros_like(self.n_rejected_vo)  # a new VO frame: its measurements start afresh
 
     def update_vo(self, z, ok) -> UpdateInfo:
         """VO update of runs ``ok (B,)`` with ``z (B,3)`` [VO units or VO units/s] (:func:`vo_update`)."""
-        self.x, self.P, info = vo_update(self.x, self.P, z, ok, self.layout, self.config, self.R0)
+        self.x, self.P, info = vo_update(self.x, self.P, z, ok, self.layout, self.config, self.R0, self.n_rejected_vo)
+        policy = self.config.gate_vo
+        if policy is not None:  # a run re-acquiring (forced) stays counted until one passes the gate on its own
+            passed = info.accepted & ~(info.nis > policy.threshold(3))
+            self.n_rejected_vo = np.where(ok & ~passed, self.n_rejected_vo + 1, np.where(passed, 0, self.n_rejected_vo))
         return info
 
     def update_gnss(self, fix, fix_cov, ok) -> UpdateInfo:
