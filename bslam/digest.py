@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -106,8 +107,9 @@ def file_digest(path) -> str:
 
 
 def files_digest(paths, root=None) -> dict[str, str]:
-    """``{name: SHA-256}`` of files; names relative to ``root`` when below it (keys do not change when a
-    project folder moves), else the resolved path."""
+    """``{name: SHA-256}`` of files; names relative to ``root`` (``../`` for files beside or above it, such as a
+    world's shared textures), so keys do not change when a project folder moves or is checked out elsewhere;
+    the resolved path only where no relative path exists (another drive)."""
     out = {}
     base = Path(root).resolve() if root is not None else None
     for p in paths:
@@ -115,7 +117,7 @@ def files_digest(paths, root=None) -> dict[str, str]:
         name = str(rp)
         if base is not None:
             try:
-                name = rp.relative_to(base).as_posix()
+                name = Path(os.path.relpath(rp, base)).as_posix()
             except ValueError:
                 pass
         out[name] = file_digest(rp)

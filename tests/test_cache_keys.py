@@ -174,6 +174,29 @@ def test_texture_sidecar_and_response_file_contents_enter_exactly_their_stages(t
     assert Path(r._render_kwargs()["photometric"]["response_file"]) == d / "pcalib.txt"
 
 
+def test_keys_do_not_change_when_the_project_moves_with_textures_beside_the_world(tmp_path):
+    """A world whose texture lives beside its XML's folder (as the shipped worlds share ``scenes/_textures``): a copy
+    of the project elsewhere plans the same keys (the texture is named relative to the XML: ``../``), and
+    editing the texture still changes the render key."""
+    import shutil
+
+    from PIL import Image
+
+    from bslam.experiment import load_experiment
+
+    d = _world(tmp_path / "a")
+    shared = d.parent / "_textures"
+    shared.mkdir()
+    shutil.move(d / "tex" / "wall.png", shared / "wall.png")
+    (d / "w.xml").write_text(_XML.replace('value="tex/wall.png"', 'value="../_textures/wall.png"'))
+    shutil.copytree(tmp_path / "a", tmp_path / "b" / "moved")
+    ha = plan_stages(load_experiment(d / "exp.toml"))
+    hb = plan_stages(load_experiment(tmp_path / "b" / "moved" / "world" / "exp.toml"))
+    assert ha == hb
+    Image.fromarray(np.full((4, 4, 3), 101, np.uint8)).save(shared / "wall.png")
+    assert _changed(ha, plan_stages(load_experiment(d / "exp.toml"))) == {"render", "vo", "fusion", "evaluation"}
+
+
 # ----------------------------------------------------------------------------- datasets
 
 def _tiny_sequence(root: Path) -> None:
