@@ -188,7 +188,7 @@ def test_heavy_libraries_are_imported_only_where_they_belong(lib, allowed):
 
 def test_no_module_over_700_lines_without_a_reason():
     bad = []
-    for m, p in _modules().items():
+    for p in _modules().values():
         n = len(p.read_text().splitlines())
         if n > MAX_LINES:
             doc = ast.get_docstring(ast.parse(p.read_text())) or ""
