@@ -141,6 +141,38 @@ def test_tum_mono_round_trip_of_a_lens(tmp_path):
         np.testing.assert_array_equal(rect.load_frame(k), rect_bslam.load_frame(k))  # ... with the same pixels
 
 
+@pytest.mark.parametrize("size, window", [((1226, 370), (5, 1, 1216, 368)), ((640, 480), (0, 0, 640, 480))])
+def test_tum_mono_camera_txt_names_the_window_upstream_dso_takes(tmp_path, size, window):
+    """KITTI's 1226x370 crashes upstream DSO (its pyramid); the export keeps every pixel and asks DSO, in lines 3-4,
+    for the window ``dso_output_crop`` picks: the pinhole camera of that window (DSO crops at whole pixels), and
+    reading the export back gives that camera and exactly those pixels. A size DSO takes stays ``none``."""
+    from bslam.datasets.tum_mono import dso_camera_txt, parse_dso_camera_txt
+
+    Wk, Hk = size
+    cam = Camera(Wk, Hk, 707.0912, 707.0912, 601.8873, 183.1104)
+    root = tmp_path / "run" / "sequence"
+    write_sequence_header(root, cam, Trajectory(T_S[:2], _poses()[:2], name="gt"), {})
+    frames = np.random.default_rng(5).integers(0, 256, (2, Hk, Wk), dtype=np.uint8)
+    for k, img in enumerate(frames):
+        write_frame_png(root / "frames" / f"{k:06d}.png", img)
+    paths = export_sequence(Sequence.open(root), "tum-mono", tmp_path / "tm")
+    lines = paths["camera"].read_text().splitlines()
+    x0, y0, w, h = window
+    assert lines[1] == f"{Wk} {Hk}" and lines[3] == f"{w} {h}"
+    assert lines[2] == ("none" if window == (0, 0, Wk, Hk) else lines[2])
+    lens, out = parse_dso_camera_txt(paths["camera"])
+    assert lens == cam
+    want = cam.cropped(x0, y0, w, h)
+    np.testing.assert_allclose([out.width, out.height, out.fx, out.fy, out.cx, out.cy],
+                               [want.width, want.height, want.fx, want.fy, want.cx, want.cy], rtol=0, atol=1e-6)
+    back = open_sequence(tmp_path / "tm")
+    for k in range(2):
+        np.testing.assert_array_equal(back.load_frame(k), frames[k][y0:y0 + h, x0:x0 + w])
+    # a lens: DSO rectifies ("crop") onto the window's size
+    rt = Camera(Wk, Hk, 707.0912, 707.0912, 601.8873, 183.1104, "radtan", (-0.1, 0.01, 0.0, 0.0, 0.0))
+    assert dso_camera_txt(rt).splitlines()[2:] == ["crop", f"{w} {h}"]
+
+
 # ----------------------------------------------------------------------------- EuRoC
 
 @pytest.mark.parametrize("t0_ns", [0, None])

@@ -21,6 +21,7 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.cli import main as cli_main
+from bslam.datasets import tum_mono as tm
 from bslam.datasets.bslam_layout import Sequence, write_sequence_header
 from bslam.datasets.images import write_frame_png
 from bslam.datasets.tum_mono import write_dso_dataset
@@ -476,9 +477,9 @@ def test_output_crop_for_any_size():
     sizes += [(w, h) for w in range(160, 200) for h in range(160, 171)]
     for W, H in sizes:
         x0, y0, w, h = up.dso_output_crop(W, H)
-        assert up.DSO_MIN_LEVELS <= up.dso_pyramid_levels(w, h) <= up.DSO_MAX_LEVELS, (W, H, w, h)
+        assert tm.DSO_MIN_LEVELS <= up.dso_pyramid_levels(w, h) <= tm.DSO_MAX_LEVELS, (W, H, w, h)
         assert 0 <= W - w < 32 and 0 <= H - h < 32 and (x0, y0) == ((W - w) // 2, (H - h) // 2), (W, H)
-        if up.DSO_MIN_LEVELS <= up.dso_pyramid_levels(W, H) <= up.DSO_MAX_LEVELS:
+        if tm.DSO_MIN_LEVELS <= up.dso_pyramid_levels(W, H) <= tm.DSO_MAX_LEVELS:
             assert up.dso_pyramid_levels(w, h) >= up.dso_pyramid_levels(W, H)  # never fewer levels than given
     for tiny in ((32, 24), (140, 140), (100, 180)):
         with pytest.raises(InputError, match="too small for upstream DSO"):

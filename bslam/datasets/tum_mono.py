@@ -5,7 +5,9 @@ Layout (``SEQ`` read, ``OUT`` written)::
     images/000000.png ...   8-bit grey, zero-padded names (DSO reads every entry, sorted; readers take any
                             image suffix); or images.zip (``images='zip'``; needs DSO built with libzip)
     times.txt               "id t_s [exposure_ms]"; DSO reads it from the parent of files=
-    camera.txt              "Pinhole fx fy cx cy 0" / "W H" / "none" / "W H" (LF only; pixel (0,0) centre at 0)
+    camera.txt              "Pinhole fx fy cx cy 0" / "W H" / "none" / "W H" (LF only; pixel (0,0) centre at 0);
+                            at a size DSO's pyramid cannot take, lines 3-4 name the window DSO takes
+                            (:func:`dso_camera_txt`, :func:`dso_output_crop`)
     pcalib.txt              photometric model: >= 256 increasing values of the inverse response (optional)
     vignette.png            photometric model: vignetting map at input size (optional)
     ground_truth.tum        ground truth (TUM, camera-to-world; read also as TUM's groundtruth.txt)
@@ -63,6 +65,11 @@ __all__ = [
     "parse_dso_camera_txt",
     "open_tum_mono",
     "dso_camera_txt",
+    "dso_output_crop",
+    "dso_pyramid_levels",
+    "DSO_PYR_LEVELS",
+    "DSO_MIN_LEVELS",
+    "DSO_MAX_LEVELS",
     "read_pcalib",
     "format_pcalib",
     "check_vignette",
@@ -181,18 +188,86 @@ def open_tum_mono(root, keep_lens: bool = False) -> DatasetSequence:
 
 # ----------------------------------------------------------------------------- writing
 
-def dso_camera_txt(camera: Camera) -> str:
+#: DSO's ``PYR_LEVELS`` (its ``util/settings.h``)
+DSO_PYR_LEVELS = 6
+#: the fewest levels DSO runs with (its pixel selector reads levels 1 and 2), the most its tracker takes
+DSO_MIN_LEVELS, DSO_MAX_LEVELS = 3, 5
+
+
+def dso_pyramid_levels(width: int, height: int) -> int:
+    """Levels of upstream DSO's image pyramid for a ``width x height`` output image.
+
+    DSO halves the image while both sides are even and the current level has more than 5000 pixels,
+    up to :data:`DSO_PYR_LEVELS` levels (level 0 is the image itself).
+    """
+    w, h, n = int(width), int(height), 1
+    while w % 2 == 0 and h % 2 == 0 and w * h > 5000 and n < DSO_PYR_LEVELS:
+        w //= 2
+        h //= 2
+        n += 1
+    return n
+
+
+def dso_output_crop(width: int, height: int) -> tuple[int, int, int, int]:
+    """The centred pixel window ``(x0, y0, w, h)`` of a ``width x height`` image that upstream DSO takes.
+
+    Among windows at most 31 px smaller per side, those whose pyramid (:func:`dso_pyramid_levels`) has
+    :data:`DSO_MIN_LEVELS` to :data:`DSO_MAX_LEVELS` levels qualify; the one with the most levels, then
+    the most pixels, then the most even trim is chosen (``x0 = (width - w) // 2``, same for ``y0``). An
+    accepted size comes back whole: 640x480 -> (0, 0, 640, 480); KITTI's 1226x370 -> (5, 1, 1216, 368).
+    Raises :class:`InputError` when no window qualifies (images of about 20000 pixels or fewer).
+    """
+    W, H = int(width), int(height)
+    if W <= 0 or H <= 0:
+        raise InputError(f"image size must be positive, got {width}x{height}")
+    best = None
+    for dh in range(min(32, H)):
+        for dw in range(min(32, W)):
+            w, h = W - dw, H - dh
+            levels = dso_pyramid_levels(w, h)
+            if not DSO_MIN_LEVELS <= levels <= DSO_MAX_LEVELS:
+                continue
+            key = (levels, w * h, -abs(dw - dh))
+            if best is None or key > best[0]:
+                best = (key, w, h)
+    if best is None:
+        raise InputError(f"images of {W}x{H} px are too small for upstream DSO: its image pyramid needs at least "
+                         f"{DSO_MIN_LEVELS} levels (sides halved while even and above 5000 px per level; it "
+                         f"crashes otherwise), i.e. about 20000 px or more")
+    _, w, h = best
+    return (W - w) // 2, (H - h) // 2, w, h
+
+
+def dso_camera_txt(camera: Camera, whole: bool = True) -> str:
     """DSO ``camera.txt`` for ``camera`` (absolute pixels; DSO's principal point is ``cx - 0.5``).
 
     DSO takes values as relative to the image size when both principal-point values are below 1,
     so a principal point that close to the corner cannot be written in this form: raises
     :class:`InputError`.
+
+    ``whole``: the images are stored at ``camera``'s size, whatever it is; when that size is one upstream DSO
+    cannot take (its pyramid, :func:`dso_output_crop`: KITTI's 1226x370 crashes it), lines 3-4 ask DSO for the
+    window :func:`dso_output_crop` chooses: a pinhole camera gets that window's own intrinsics (relative to the
+    output size, so DSO's rectifier crops at whole-pixel offsets), a distorted one ``crop`` at the window's
+    size. Images too small for DSO at any size keep their own size (DSO cannot run on them at all).
     """
     K = camera.K()
     if K[0, 2] < 1.0 and K[1, 2] < 1.0:
         raise InputError(f"camera principal point ({K[0, 2]}, {K[1, 2]}) (DSO convention) is below 1 px on "
                          "both axes: DSO would read it as relative values")
     text = camera.dso_camera_txt()
+    if whole:
+        try:
+            x0, y0, w, h = dso_output_crop(camera.width, camera.height)
+        except InputError:
+            x0, y0, w, h = 0, 0, camera.width, camera.height
+        if (w, h) != (camera.width, camera.height):
+            lines = text.split("\n")
+            if camera.model == "pinhole":
+                c = camera.cropped(x0, y0, w, h)  # DSO: fx = a w, cx - 0.5 = c w - 0.5 (pixel centres at 0)
+                lines[2] = f"{c.fx / w:.12g} {c.fy / h:.12g} {c.cx / w:.12g} {c.cy / h:.12g} 0"
+            lines[3] = f"{w} {h}"
+            text = "\n".join(lines)
     if "\r" in text:  # CRLF crashes DSO's calibration reader
         raise InputError("camera.txt must have LF line endings")
     return text

@@ -52,7 +52,7 @@ import numpy as np
 from bslam import geometry as geo
 from bslam.datasets import open_sequence
 from bslam.datasets.bslam_layout import Sequence
-from bslam.datasets.tum_mono import DsoDataset, write_dso_dataset
+from bslam.datasets.tum_mono import DsoDataset, dso_output_crop, dso_pyramid_levels, write_dso_dataset
 from bslam.dso.interface import (
     VOResult,
     complete_by_interpolation,
@@ -69,8 +69,6 @@ __all__ = [
     "DSO_BIN_NAME",
     "UPSTREAM_NOTE",
     "find_dso_binary",
-    "dso_pyramid_levels",
-    "dso_output_crop",
     "dso_command",
     "ProcessOutcome",
     "run_process",
@@ -118,56 +116,6 @@ def find_dso_binary(dso_bin=None) -> Path:
         raise ExternalToolError(f"upstream DSO binary {DSO_BIN_NAME!r} not found (no dso_bin setting, "
                                 f"${DSO_BIN_ENV} unset, not on PATH); {_HOW_TO}")
     return Path(found).resolve()
-
-
-#: DSO's ``PYR_LEVELS`` (its ``util/settings.h``)
-DSO_PYR_LEVELS = 6
-#: the fewest levels DSO runs with (its pixel selector reads levels 1 and 2), the most its tracker takes
-DSO_MIN_LEVELS, DSO_MAX_LEVELS = 3, 5
-
-
-def dso_pyramid_levels(width: int, height: int) -> int:
-    """Levels of upstream DSO's image pyramid for a ``width x height`` output image.
-
-    DSO halves the image while both sides are even and the current level has more than 5000 pixels,
-    up to :data:`DSO_PYR_LEVELS` levels (level 0 is the image itself).
-    """
-    w, h, n = int(width), int(height), 1
-    while w % 2 == 0 and h % 2 == 0 and w * h > 5000 and n < DSO_PYR_LEVELS:
-        w //= 2
-        h //= 2
-        n += 1
-    return n
-
-
-def dso_output_crop(width: int, height: int) -> tuple[int, int, int, int]:
-    """The centred pixel window ``(x0, y0, w, h)`` of a ``width x height`` image that upstream DSO takes.
-
-    Among windows at most 31 px smaller per side, those whose pyramid (:func:`dso_pyramid_levels`) has
-    :data:`DSO_MIN_LEVELS` to :data:`DSO_MAX_LEVELS` levels qualify; the one with the most levels, then
-    the most pixels, then the most even trim is chosen (``x0 = (width - w) // 2``, same for ``y0``). An
-    accepted size comes back whole: 640x480 -> (0, 0, 640, 480); KITTI's 1226x370 -> (5, 1, 1216, 368).
-    Raises :class:`InputError` when no window qualifies (images of about 20000 pixels or fewer).
-    """
-    W, H = int(width), int(height)
-    if W <= 0 or H <= 0:
-        raise InputError(f"image size must be positive, got {width}x{height}")
-    best = None
-    for dh in range(min(32, H)):
-        for dw in range(min(32, W)):
-            w, h = W - dw, H - dh
-            levels = dso_pyramid_levels(w, h)
-            if not DSO_MIN_LEVELS <= levels <= DSO_MAX_LEVELS:
-                continue
-            key = (levels, w * h, -abs(dw - dh))
-            if best is None or key > best[0]:
-                best = (key, w, h)
-    if best is None:
-        raise InputError(f"images of {W}x{H} px are too small for upstream DSO: its image pyramid needs at least "
-                         f"{DSO_MIN_LEVELS} levels (sides halved while even and above 5000 px per level; it "
-                         f"crashes otherwise), i.e. about 20000 px or more")
-    _, w, h = best
-    return (W - w) // 2, (H - h) // 2, w, h
 
 
 def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | None = None, quiet: bool = True,
