@@ -106,6 +106,30 @@ def _vo_metrics(r) -> dict:
                       "rot_deg": error_stats(rr).as_dict()}
     ok = np.isfinite(placed[:, 0, 0])
     out["ate_placed_unscaled"] = ate(gt, Trajectory(vo.t_s[ok], placed[ok], name="vo_placed"), align="none").as_dict()
+    g = _vo_gnss_placed(r, vo, gt)
+    if g is not None:
+        out["ate_gnss_placed"] = g
+    return out
+
+
+def _vo_gnss_placed(r, vo, gt) -> dict | None:
+    """The VO as a user with GNSS would have it (:func:`bslam.eval.gnss_placement.place_vo_by_gnss`: each pose
+    placed by the Sim(3) fit of its segment's positions to the fixes received so far) against the ground truth,
+    unaligned; None without a GNSS file."""
+    from bslam.eval import error_stats
+    from bslam.eval.gnss_placement import place_vo_by_gnss
+
+    if not Path(r.p["gnss_csv"]).is_file():
+        return None
+    fx = r.fixes()
+    placed, _used = place_vo_by_gnss(vo.t_s, vo.T_vo_cam, vo.has_pose, vo.segment, fx.t_s, fx.enu, fx.t_valid_s)
+    ok = np.isfinite(placed[:, 0, 3])
+    out = {"align": "none", "placement": "causal: Sim(3) of each VO segment to the GNSS fixes received up to each "
+                                         "frame (no ground truth, no later fix)",
+           "min_fixes": 3, "frames_placed": int(ok.sum()), "placed_fraction": float(np.mean(ok)) if len(ok) else 0.0}
+    if ok.any():
+        e = np.linalg.norm(placed[ok, :3, 3] - gt.positions[ok], axis=1)
+        out["trans_m"] = error_stats(e).as_dict()
     return out
 
 
