@@ -298,7 +298,8 @@ def test_tables_aggregate_seeds_as_mean_and_sample_spread_and_read_old_keys(tmp_
     assert r0["render_s_mean"] is None  # no render in these runs
     assert r1["vo_tracked_pct_mean"] == pytest.approx(80.0) and r1["vo_tracked_pct_std"] is None  # one seed left
     md = format_markdown(st, rows, cols)
-    assert "| v000 | 0.5 | 2 | 75 ± 35.36 |" in md
+    assert "| v000 (baseline) | 0.5 | 2 | 75 [50, 100] |" in md
+    assert "| v001 | 2 | 2 | 80 (+5) |" in md  # one seed left: no range; the change from the baseline
     from bslam.study.results import _plots
 
     paths = _plots(st, tmp_path / "study", cols)

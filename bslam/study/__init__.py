@@ -10,16 +10,18 @@ See :mod:`bslam.study.config` (the study file), :mod:`bslam.study.runner` (plann
 """
 
 from bslam.study.config import METRICS, StudyConfig, load_study, study_from_dict
+from bslam.study.refine import run_refined
+from bslam.study.report import report
 from bslam.study.runner import StudyResult, run_study
 
-__all__ = ["METRICS", "StudyConfig", "StudyResult", "load_study", "run_study", "study_from_dict"]
+__all__ = ["METRICS", "StudyConfig", "StudyResult", "load_study", "report", "run_refined", "run_study", "study_from_dict"]
 
 
 class _CallableModule(__import__("types").ModuleType):
     """``bslam.study(...)`` runs a study even after ``import bslam.study`` replaced the function of that name."""
 
     def __call__(self, study, **kwargs):
-        return run_study(study, **kwargs)
+        return run_refined(study, **kwargs)  # run_study, then the refinement rounds the study asks for
 
 
 __import__("sys").modules[__name__].__class__ = _CallableModule

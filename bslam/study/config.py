@@ -22,6 +22,16 @@ A study is a TOML file::
     # several keys that move together (one axis named "exposure"): one list of values per step
     exposure = {keys = ["effects.timing.exposure_ms", "effects.photometric.exposure_ms"], values = [[2, 2], [8, 8]]}
 
+    # the baseline the table's deltas and the breaking points start from: a level (label or value) per axis
+    # (default: every axis' first level); or baseline = "v000", a variant of the grid
+    baseline = {"effects.timing.line_delay_us" = 0}
+    [breaking]                          # the breaking point per axis (the other axes at the baseline)
+    tracked_pct_min = 95.0              # tracking below this [%] (mean over seeds) breaks (default 95)
+    ate_max_m = 0.25                    # ATE above this [m] breaks (default: no ATE criterion)
+    ate_metric = "vo_ate_rmse_m"        # which ATE: the oracle-aligned one or "vo_gnss_ate_rmse_m"
+    refine_steps = 2                    # bisection steps between the last good and first bad level (numeric
+                                        # one-key axes; each adds one variant per seed and step; default 0)
+
     [resources]                         # what each task declares to the executor (Ray) and its retries
     cpus = 1.0
     memory_mb = 0                       # 0: renders declare the renderer's estimate, other tasks 512 MiB
@@ -46,7 +56,8 @@ from bslam.errors import ConfigError
 from bslam.experiment.config import ExperimentConfig, experiment_from_dict, read_toml
 from bslam.limits import check_limit
 
-__all__ = ["METRICS", "Axis", "StudyConfig", "Variant", "load_study", "study_from_dict"]
+__all__ = ["METRICS", "BREAKING", "Axis", "StudyConfig", "Variant", "add_refined_variant", "load_study", "numeric_axis",
+           "study_from_dict"]
 
 #: Columns a study can tabulate (``metrics``): name -> description. Per fusion case: the case-keyed ones.
 METRICS = {
@@ -54,18 +65,28 @@ METRICS = {
     "vo_restarts": "VO restarts (segments - 1)",
     "vo_ate_rmse_m": "VO ATE RMSE [m] (each segment aligned on its own)",
     "vo_rpe_rmse_m": "VO RPE RMSE [m] (per evaluation.rpe_delta_frames, over segments)",
+    "vo_gnss_ate_rmse_m": "VO placed by GNSS alone, causally (each pose by the Sim(3) of its segment to the fixes "
+                          "received so far; no ground truth): ATE RMSE [m], unaligned",
+    "vo_gnss_placed_pct": "frames the GNSS placement could place (3 fixes of the segment received) [%]",
     "render_s": "render stage wall time [s]",
     "vo_s": "VO stage wall time [s]",
     "rmse_xy_m": "fused RMSE xy [m] (per fusion case)",
     "rmse_3d_m": "fused RMSE 3-D [m] (per fusion case)",
     "mc_rmse_xy_m": "Monte Carlo RMSE xy [m] (per fusion case)",
     "nees_xy": "mean NEES xy, 1 run (per fusion case; 2 = consistent)",
+    "fused_ate_m": "fused ATE RMSE [m] (per fusion case; evaluation.fused_align, by default none: absolute)",
+    "gain_over_gnss": "GNSS-only ATE / this case's ATE, per run (per fusion case; > 1: the case beats GNSS alone)",
     "consistent_pct": "runs whose Monte Carlo NEES verdict is consistent [%] (per fusion case; empty where a run's "
                       "VO is one track, rendered or a file: see 'Consistency over seeds')",
 }
-CASE_METRICS = ("rmse_xy_m", "rmse_3d_m", "mc_rmse_xy_m", "nees_xy", "consistent_pct")
+CASE_METRICS = ("rmse_xy_m", "rmse_3d_m", "mc_rmse_xy_m", "nees_xy", "fused_ate_m", "gain_over_gnss",
+                "consistent_pct")
 
-_KEYS = {"name", "output", "base", "set", "seeds", "combine", "metrics", "render_chunk_frames", "axes", "resources"}
+_KEYS = {"name", "output", "base", "set", "seeds", "combine", "metrics", "render_chunk_frames", "axes", "resources",
+         "baseline", "breaking"}
+#: ``[breaking]`` defaults (see the module docstring)
+BREAKING = {"tracked_pct_min": 95.0, "ate_max_m": None, "ate_metric": "vo_ate_rmse_m", "refine_steps": 0}
+_ATE_METRICS = ("vo_ate_rmse_m", "vo_gnss_ate_rmse_m")
 _RESOURCES = {"cpus": 1.0, "memory_mb": 0, "max_retries": 3}
 
 
@@ -114,6 +135,11 @@ class StudyConfig:
     resources: dict = field(default_factory=lambda: dict(_RESOURCES))
     source_file: str = "<dict>"
     variants: list[Variant] = field(default_factory=list)
+    baseline: dict = field(default_factory=dict)  #: {axis key: level index} of the baseline variant
+    breaking: dict = field(default_factory=lambda: dict(BREAKING))
+    definition: dict = field(default_factory=dict)  #: the study as a dict that rebuilds it (base merged, set applied)
+    refined: list = field(default_factory=list)  #: [{axis key: value}] of the variants a refinement added
+    exp_file: str = ""  #: the base experiment's file (or the study file for an inline base)
 
     @property
     def out_dir(self) -> Path:
@@ -282,24 +308,117 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     st = StudyConfig(name=name, output=output, base=base, base_dir=str(exp_dir), axes=axes, seeds=list(seeds),
                      combine=combine, metrics=list(metrics), render_chunk_frames=chunk, resources=res,
                      source_file=file)
-    out_dir = Path(output)
-    for i, combo in enumerate(_combos(axes, combine, file)):
-        values = {a.key: a.values[j] for a, j in zip(axes, combo)}
-        labels = {a.key: a.labels[j] for a, j in zip(axes, combo)}
-        settings = {k: x for a, j in zip(axes, combo) for k, x in a.settings(j).items()}
-        desc = ", ".join(f"{k} = {json.dumps(v, default=str)}" for k, v in settings.items()) or "the base experiment"
-        where = f"{file} (variant v{i:03d}: {desc}; base {exp_file})"
-        for seed in seeds:
-            d = copy.deepcopy(base)
-            for k, v in settings.items():
-                _set_key(d, k, v, file)
-            d["seed"] = seed
-            run_id = f"v{i:03d}_s{seed}"
-            d["name"] = f"{name}-{run_id}"
-            d["output"] = str(out_dir / "runs" / run_id)
-            cfg = experiment_from_dict(d, file=where, base_dir=str(exp_dir))
-            st.variants.append(Variant(i, run_id, values, labels, seed, d, cfg))
+    st.definition = {**{k: copy.deepcopy(v) for k, v in data.items() if k != "set"}, "base": copy.deepcopy(base)}
+    st.exp_file = exp_file
+    combos = _combos(axes, combine, file)
+    st.baseline = _baseline(data.get("baseline"), axes, combos, file)
+    st.breaking = _breaking(data.get("breaking", {}), file)
+    for i, combo in enumerate(combos):
+        _add_variants(st, i, {a.key: a.values[j] for a, j in zip(axes, combo)},
+                      {a.key: a.labels[j] for a, j in zip(axes, combo)},
+                      {k: x for a, j in zip(axes, combo) for k, x in a.settings(j).items()})
     return st
+
+
+def _add_variants(st: StudyConfig, i: int, values: dict, labels: dict, settings: dict) -> list[Variant]:
+    """Append variant ``i`` (one per seed) with these axis values/labels and experiment ``settings``."""
+    file, exp_dir = st.source_file, st.base_dir
+    desc = ", ".join(f"{k} = {json.dumps(v, default=str)}" for k, v in settings.items()) or "the base experiment"
+    where = f"{file} (variant v{i:03d}: {desc}; base {st.exp_file or file})"
+    out = []
+    for seed in st.seeds:
+        d = copy.deepcopy(st.base)
+        for k, v in settings.items():
+            _set_key(d, k, v, file)
+        d["seed"] = seed
+        run_id = f"v{i:03d}_s{seed}"
+        d["name"] = f"{st.name}-{run_id}"
+        d["output"] = str(Path(st.output) / "runs" / run_id)
+        cfg = experiment_from_dict(d, file=where, base_dir=str(exp_dir))
+        out.append(Variant(i, run_id, values, labels, seed, d, cfg))
+    st.variants.extend(out)
+    return out
+
+
+def numeric_axis(a: Axis) -> bool:
+    """Whether an axis is one key with numbers for values (it can be refined between levels)."""
+    return not a.keys and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
+
+
+def add_refined_variant(st: StudyConfig, key: str, value) -> list[Variant]:
+    """Add a variant (one per seed) with axis ``key`` at ``value`` (between its grid levels) and the other axes at
+    the baseline; returns the new variants (none when it is there already)."""
+    a = next(x for x in st.axes if x.key == key)
+    if not numeric_axis(a):
+        raise ConfigError(f"{st.source_file}: axes.{key}: only a one-key numeric axis can be refined")
+    for v in st.variants:
+        if v.values[key] == value and all(v.labels[b.key] == b.labels[st.baseline[b.key]] for b in st.axes
+                                          if b.key != key):
+            return []
+    values = {b.key: (value if b.key == key else b.values[st.baseline[b.key]]) for b in st.axes}
+    labels = {b.key: (_label(value) if b.key == key else b.labels[st.baseline[b.key]]) for b in st.axes}
+    settings = {k: x for b in st.axes if b.key != key for k, x in b.settings(st.baseline[b.key]).items()}
+    settings[key] = value
+    st.refined.append({key: value})
+    return _add_variants(st, max(v.index for v in st.variants) + 1, values, labels, settings)
+
+
+def _baseline(spec, axes: list[Axis], combos, file: str) -> dict:
+    """``{axis key: level index}`` of the baseline (see the module docstring)."""
+    if spec is None:
+        return {a.key: 0 for a in axes}
+    if isinstance(spec, str):
+        if not (spec[:1] == "v" and spec[1:].isdigit() and int(spec[1:]) < len(combos)):
+            raise ConfigError(f"{file}: baseline: {spec!r} is not a variant of the grid (v000 ... "
+                              f"v{len(combos) - 1:03d})")
+        return {a.key: j for a, j in zip(axes, combos[int(spec[1:])])}
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{file}: baseline: must be a variant name (\"v000\") or a table of axis levels, got {spec!r}")
+    keys = {a.key for a in axes}
+    unknown = sorted(set(spec) - keys)
+    if unknown:
+        raise ConfigError(f"{file}: baseline: unknown axis/axes {unknown}; the axes are {sorted(keys)}")
+    out = {}
+    for a in axes:
+        if a.key not in spec:
+            out[a.key] = 0
+            continue
+        want = spec[a.key]
+        hit = [j for j, (v, lab) in enumerate(zip(a.values, a.labels)) if want == lab or (want == v and type(want) is not bool) or want is v]
+        if not hit:
+            raise ConfigError(f"{file}: baseline.{a.key}: {want!r} is none of the axis' levels {a.labels}")
+        out[a.key] = hit[0]
+    if combos and tuple(out[a.key] for a in axes) not in set(combos):
+        raise ConfigError(f"{file}: baseline: the levels {spec} are not one variant of the grid (combine = 'zip')")
+    return out
+
+
+def _breaking(spec, file: str) -> dict:
+    """The ``[breaking]`` table, validated, over :data:`BREAKING`'s defaults."""
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{file}: breaking: must be a table, got {spec!r}")
+    unknown = sorted(set(spec) - set(BREAKING))
+    if unknown:
+        raise ConfigError(f"{file}: breaking: unknown key(s) {unknown}; known: {sorted(BREAKING)}")
+    out = {**BREAKING, **spec}
+
+    def num(k, v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not (num("tracked_pct_min", out["tracked_pct_min"]) and 0 <= out["tracked_pct_min"] <= 100):
+        raise ConfigError(f"{file}: breaking.tracked_pct_min: must be a number in [0, 100] [%], got "
+                          f"{out['tracked_pct_min']!r}")
+    if out["ate_max_m"] is not None and not (num("ate_max_m", out["ate_max_m"]) and out["ate_max_m"] > 0):
+        raise ConfigError(f"{file}: breaking.ate_max_m: must be a number > 0 [m], got {out['ate_max_m']!r}")
+    if out["ate_metric"] not in _ATE_METRICS:
+        raise ConfigError(f"{file}: breaking.ate_metric: must be one of {list(_ATE_METRICS)}, got {out['ate_metric']!r}")
+    r = out["refine_steps"]
+    if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 10:
+        raise ConfigError(f"{file}: breaking.refine_steps: must be an integer in [0, 10], got {r!r}")
+    out["tracked_pct_min"] = float(out["tracked_pct_min"])
+    if out["ate_max_m"] is not None:
+        out["ate_max_m"] = float(out["ate_max_m"])
+    return out
 
 
 def load_study(path) -> StudyConfig:

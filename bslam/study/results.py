@@ -1,8 +1,10 @@
 """A study's results: ``study.csv`` and ``study.md`` (one row per variant), plots, and ``study.rrd``.
 
 Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
-defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean and
-sample standard deviation (``std`` empty with one seed). Per-case metrics become one column per fusion case.
+defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean, sample
+standard deviation (``std`` empty with one seed), min and max. Per-case metrics become one column per fusion case.
+The Markdown (baseline row, deltas, breaking points) is :mod:`bslam.study.report`'s, the plots
+:mod:`bslam.study.plots`'.
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bslam.fsutil import atomic_write_bytes, atomic_write_text
-from bslam.study.config import CASE_METRICS, METRICS
+from bslam.fsutil import atomic_write_text
+from bslam.study.config import CASE_METRICS
+from bslam.study.plots import study_plots as _plots
+from bslam.study.report import format_markdown, write_provenance
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
            "format_seeds_consistency"]
@@ -85,12 +89,22 @@ def run_metrics(run_dir) -> dict:
     out["vo_restarts"] = _num(restarts)
     out["vo_ate_rmse_m"] = _num(_get(vo, "ate", "trans_m", "rmse"))
     out["vo_rpe_rmse_m"] = _rpe(vo)
+    g = vo.get("ate_gnss_placed") or {}
+    out["vo_gnss_ate_rmse_m"] = _num(_get(g, "trans_m", "rmse"))
+    pf = _num(g.get("placed_fraction"))
+    out["vo_gnss_placed_pct"] = None if pf is None else 100.0 * pf
     out["render_s"] = _render_seconds(run_dir)
     try:
         out["vo_s"] = _num(json.loads((run_dir / "stages" / "vo.json").read_text()).get("wall_s"))
     except (OSError, ValueError):
         out["vo_s"] = None
-    for case, c in (m.get("cases") or {}).items():
+    cases = m.get("cases") or {}
+    ref = gnss_only_case(cases)
+    ref_ate = _num(_get(cases.get(ref), "ate_m", "rmse")) if ref else None
+    for case, c in cases.items():
+        ate_c = _num(_get(c, "ate_m", "rmse"))
+        out[f"fused_ate_m[{case}]"] = ate_c
+        out[f"gain_over_gnss[{case}]"] = ref_ate / ate_c if ref_ate is not None and ate_c else None
         out[f"rmse_xy_m[{case}]"] = _num(c.get("rmse_xy_m"))
         out[f"rmse_3d_m[{case}]"] = _num(c.get("rmse_3d_m"))
         out[f"mc_rmse_xy_m[{case}]"] = _num(_get(c, "monte_carlo", "rmse_xy_m"))
@@ -98,6 +112,21 @@ def run_metrics(run_dir) -> dict:
         verdict = c.get("consistent")
         out[f"consistent_pct[{case}]"] = None if verdict is None else 100.0 * float(bool(verdict))
     return out
+
+
+def gnss_only_case(cases: dict) -> str | None:
+    """The first fusion case (of a run's ``metrics.json``) that uses GNSS and nothing else (no VO, no IMU): the
+    reference of ``gain_over_gnss``; None without one."""
+    for name, c in cases.items():
+        if (isinstance(c, dict) and c.get("vo") == "none" and c.get("gps") not in (None, "none")
+                and "imu" not in str(c.get("method", ""))):
+            return name
+    return None
+
+
+def variant_name(v) -> str:
+    """A variant's name in tables: its run folder's name without the seed (``v003``)."""
+    return v.run_id.rsplit("_s", 1)[0]
 
 
 def _columns(metrics: list[str], per_run: list[dict]) -> list[str]:
@@ -125,138 +154,28 @@ def aggregate(study, out_dir) -> tuple[list[dict], list[str]]:
     rows = []
     for idx in sorted({v.index for v in study.variants}):
         vs = [v for v in study.variants if v.index == idx]
-        row = {"variant": f"v{idx:03d}", **{a.key: vs[0].labels[a.key] for a in study.axes}, "seeds": len(vs)}
+        row = {"variant": variant_name(vs[0]), **{a.key: vs[0].labels[a.key] for a in study.axes}, "seeds": len(vs)}
         for c in cols:
             vals = [per_run[v.run_id].get(c) for v in vs]
             vals = [x for x in vals if x is not None]
             row[f"{c}_mean"] = float(np.mean(vals)) if vals else None
             row[f"{c}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else None
+            row[f"{c}_min"] = float(np.min(vals)) if vals else None
+            row[f"{c}_max"] = float(np.max(vals)) if vals else None
+            row[f"{c}_n"] = len(vals)
         rows.append(row)
     return rows, cols
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
-def format_markdown(study, rows: list[dict], cols: list[str]) -> str:
-    """The study table as Markdown: axis values, then ``mean ± std`` of each column."""
-    head = ["variant"] + [a.key for a in study.axes] + ["seeds"] + list(cols)
-    lines = [f"# study {study.name}", "",
-             f"{len(rows)} variant(s) x {len(study.seeds)} seed(s) ({', '.join(map(str, study.seeds))}); "
-             "cells: mean ± sample std over seeds", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = [r["variant"]] + [str(r[a.key]) for a in study.axes] + [str(r["seeds"])]
-        for c in cols:
-            m, s = r[f"{c}_mean"], r[f"{c}_std"]
-            cells.append("" if m is None else (_fmt(m) + (f" ± {_fmt(s)}" if s is not None else "")))
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Columns: " + "; ".join(f"{k}: {v}" for k, v in METRICS.items() if k in study.metrics)]
-    return "\n".join(lines) + "\n"
-
-
 def _csv(study, rows, cols) -> str:
     buf = io.StringIO()
-    fields = ["variant"] + [a.key for a in study.axes] + ["seeds"] + [f"{c}_{s}" for c in cols for s in ("mean", "std")]
+    fields = (["variant"] + [a.key for a in study.axes] + ["seeds"]
+              + [f"{c}_{s}" for c in cols for s in ("mean", "std", "min", "max")])
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
         w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k])) for k in fields})
     return buf.getvalue()
-
-
-def _series(study, per_run: dict, a, m: str, cols: list[str]):
-    """``(x, numeric, [(label, mean, std)])`` of metric ``m`` against axis ``a``: the x positions (the values of a
-    numeric axis, else 0, 1, ...), whether the axis is numeric, and the mean over the other axes' values and the
-    seeds at each value of ``a``, one series per fusion case for per-case metrics (series without data left out)."""
-    xs = list(range(len(a.values)))
-    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
-    out = []
-    for c in (c for c in cols if c == m or c.startswith(f"{m}[")):
-        mean, std = [], []
-        for lab in a.labels:
-            vals = [per_run[v.run_id].get(c) for v in study.variants if v.labels[a.key] == lab]
-            vals = [x for x in vals if x is not None]
-            mean.append(np.mean(vals) if vals else np.nan)
-            std.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
-        mean, std = np.array(mean), np.array(std)
-        if np.isfinite(mean).any():
-            out.append((c[len(m) + 1:-1] if "[" in c else m, mean, std))
-    return ([float(v) for v in a.values] if numeric else xs), numeric, out
-
-
-def _draw(ax, a, numeric: bool, x, series, ylabel: str, legend: bool) -> None:
-    for label, mean, std in series:
-        ax.plot(x, mean, marker="o", label=label)
-        ax.fill_between(x, mean - std, mean + std, alpha=0.2)
-    if not numeric:
-        ax.set_xticks(list(range(len(a.labels))), a.labels, rotation=20)
-    ax.set_xlabel(a.key)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    if legend and len(series) > 1:
-        ax.legend(fontsize=7)
-
-
-def _save(fig, p: Path, dpi: int) -> Path:
-    """The figure as a PNG at ``p``, written atomically (:func:`bslam.fsutil.atomic_write_bytes`)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return atomic_write_bytes(p, buf.getvalue())
-
-
-#: metrics the overview leaves out (stage times say nothing about the effects)
-_OVERVIEW_SKIP = ("render_s", "vo_s")
-
-
-def _plots(study, out_dir: Path, cols: list[str]) -> list[Path]:
-    """Each metric against each axis (``plots/<metric>__<axis>.png``): the mean over the other axes' values and
-    the seeds, +-1 std as a band; one line per fusion case for per-case metrics. And ``plots/overview.png``:
-    every metric but the stage times (rows) against every axis (columns) in one figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
-    paths = []
-    grid = {}
-    for a in study.axes:
-        for m in study.metrics:
-            x, numeric, series = _series(study, per_run, a, m, cols)
-            if not series:
-                continue
-            grid[(m, a.key)] = (a, numeric, x, series)
-            fig, ax = plt.subplots(figsize=(6, 4))
-            _draw(ax, a, numeric, x, series, METRICS[m], legend=True)
-            ax.set_title(f"{study.name}: {m} vs {a.key}")
-            fig.tight_layout()
-            paths.append(_save(fig, out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png", 100))
-            plt.close(fig)
-    rows = [m for m in study.metrics if m not in _OVERVIEW_SKIP and any((m, a.key) in grid for a in study.axes)]
-    if rows and study.axes:
-        n_r, n_c = len(rows), len(study.axes)
-        fig, axs = plt.subplots(n_r, n_c, figsize=(2.8 * n_c, 2.1 * n_r), squeeze=False, sharey="row")
-        for i, m in enumerate(rows):
-            for j, a in enumerate(study.axes):
-                ax = axs[i][j]
-                if (m, a.key) not in grid:
-                    ax.set_visible(False)
-                    continue
-                a_, numeric, x, series = grid[(m, a.key)]
-                _draw(ax, a_, numeric, x, series, m if j == 0 else "", legend=(j == n_c - 1))
-                if i < n_r - 1:
-                    ax.set_xlabel("")
-        fig.suptitle(f"study {study.name}: mean over the other axes and the seeds (band: +-1 std)", fontsize=10)
-        fig.tight_layout()
-        paths.append(_save(fig, out_dir / "plots" / "overview.png", 70))
-        plt.close(fig)
-    return paths
 
 
 def _recording(study, out_dir: Path) -> Path | None:
@@ -378,7 +297,7 @@ def seeds_consistency(study, out_dir) -> list[dict]:
                     draws = []
                     break
                 draws.append(ne)
-            row = {"variant": f"v{idx:03d}", **{k: vs[0].labels[k] for k in vs[0].labels}, "case": case,
+            row = {"variant": variant_name(vs[0]), **{k: vs[0].labels[k] for k in vs[0].labels}, "case": case,
                    "seeds": len(draws), "axes": axes, "redrawn": list(redrawn), "fixed": fixed,
                    "test": "conditional" if fixed else "unconditional"}
             if len(draws) >= 2:
@@ -417,9 +336,10 @@ def format_seeds_consistency(rows: list[dict]) -> str:
 def write_results(res) -> None:
     """Fill a :class:`~bslam.study.runner.StudyResult`: rows, tables, plots, recording and cache counts."""
     st, out = res.study, res.out_dir
+    prov = write_provenance(st, out)  # the commit of the code that ran it, and the study that rebuilds the report
     rows, cols = aggregate(st, out)
     res.rows = rows
-    res.table = format_markdown(st, rows, cols) + format_seeds_consistency(seeds_consistency(st, out))
+    res.table = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, out))
     res.md = atomic_write_text(out / "study.md", res.table)
     res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, cols))
     res.plots = _plots(st, out, cols)
