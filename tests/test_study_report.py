@@ -223,3 +223,21 @@ def test_a_refinement_level_is_one_variant_per_seed_at_the_baseline(tmp_path):
     with pytest.raises(ConfigError, match="numeric"):
         st2 = study_from_dict(_study(tmp_path, axes={"m": {"keys": [A, "gnss.sigma_v_m"], "values": [[1.0, 1.0]]}}))
         add_refined_variant(st2, "m", [2.0, 2.0])
+
+
+def test_zip_studies_break_along_the_zipped_levels_and_refuse_refinement(tmp_path):
+    from bslam.study.report import breaking_points
+    from bslam.study.results import aggregate
+
+    st = study_from_dict(_study(tmp_path, combine="zip", axes={A: [0.5, 1.0, 2.0], "gnss.sigma_v_m": [1.0, 2.0, 3.0]}))
+    for v in st.variants:
+        _write_run(tmp_path / "study" / "runs" / v.run_id, 0.5 if v.values[A] >= 1.0 else 1.0, 0.01, 0.1, 1.0, 0.5)
+    rows, cols = aggregate(st, tmp_path / "study")
+    pa, pv = breaking_points(st, rows)
+    assert pa["breaks_at"] == "1" and pa["last_good"] == "0.5" and pv["breaks_at"] == "2"
+    from bslam.study.results import _plots
+
+    names = {p.name for p in _plots(st, tmp_path / "study", cols)}
+    assert "vo_tracked_pct__gnss_sigma_h_m.png" in names and not any(n.startswith("facets__") for n in names)
+    with pytest.raises(ConfigError, match="refine_steps.*zip"):
+        study_from_dict(_study(tmp_path, combine="zip", axes={A: [0.5, 1.0]}, breaking={"refine_steps": 1}))

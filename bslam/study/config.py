@@ -313,6 +313,9 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
     combos = _combos(axes, combine, file)
     st.baseline = _baseline(data.get("baseline"), axes, combos, file)
     st.breaking = _breaking(data.get("breaking", {}), file)
+    if st.breaking["refine_steps"] and combine == "zip":
+        raise ConfigError(f"{file}: breaking.refine_steps: a refinement varies one axis with the others at the "
+                          "baseline, which combine = 'zip' has no variants for; use combine = 'product'")
     for i, combo in enumerate(combos):
         _add_variants(st, i, {a.key: a.values[j] for a, j in zip(axes, combo)},
                       {a.key: a.labels[j] for a, j in zip(axes, combo)},

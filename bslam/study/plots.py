@@ -120,6 +120,8 @@ def _lines_for(study, lv: _Axes, m: str, cols: list[str], a):
                  if partner else [(m, {}, m)])
     else:
         return [], {}, None
+    if study.combine == "zip":  # the axes move together: each level is one variant, nothing to hold fixed
+        return ([(lab, {}, c) for lab, _e, c in lines] if case_cols else [(m, {}, m)]), {}, None
     fixed = {b.key: lv.base[b.key] for b in others if partner is None or b.key != partner.key}
     return lines, fixed, partner
 
@@ -161,7 +163,7 @@ def study_plots(study, out_dir, cols: list[str]) -> list[Path]:
             fig.tight_layout()
             paths.append(_save(fig, out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png", 100))
             plt.close(fig)
-    if len(study.axes) >= 2:
+    if len(study.axes) >= 2 and study.combine != "zip":
         paths += _facets(plt, study, per_run, lv, cols, out_dir)
     paths += _compared(plt, study, per_run, lv, out_dir)
     rows = [m for m in study.metrics if m not in _OVERVIEW_SKIP and any((m, a.key) in grid for a in study.axes)]
@@ -203,7 +205,7 @@ def _compared(plt, study, per_run, lv: _Axes, out_dir: Path) -> list[Path]:
              + [(f"fused: {c}", {}, f"fused_ate_m[{c}]") for c in cases])
     out = []
     for a in study.axes:
-        fixed = {b.key: lv.base[b.key] for b in study.axes if b.key != a.key}
+        fixed = {} if study.combine == "zip" else {b.key: lv.base[b.key] for b in study.axes if b.key != a.key}
         fig, ax = plt.subplots(figsize=(6, 4))
         drawn = _panel(ax, study, per_run, lv, a, lines, fixed, "ATE RMSE [m], absolute")
         xs, _numeric = lv.x(a.key)

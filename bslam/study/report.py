@@ -76,7 +76,8 @@ def _broken(row: dict, crit: dict) -> tuple[bool | None, str]:
 
 
 def breaking_points(study, rows: list[dict]) -> list[dict]:
-    """Per axis with the other axes at the baseline: the levels in order and the first that breaks.
+    """Per axis with the other axes at the baseline (with ``combine = "zip"``: along the zipped levels), the
+    levels in order and the first that breaks.
 
     Returns one dict per axis: ``axis``, ``levels`` ([(label, broken or None, why)]), ``last_good`` and
     ``breaks_at`` (labels, None where there is none), ``bracket`` ((good value, bad value) of a numeric axis
@@ -88,7 +89,8 @@ def breaking_points(study, rows: list[dict]) -> list[dict]:
     for a in study.axes:
         levels = []
         for lab, x in _levels(study, a):
-            want = {**base, a.key: lab}
+            # with combine = "zip" the axes move together: a level is the one variant that has it
+            want = {a.key: lab} if study.combine == "zip" else {**base, a.key: lab}
             row = next((r for r in rows if all(r[k] == w for k, w in want.items())), None)
             if row is None:
                 continue
