@@ -241,3 +241,10 @@ def test_zip_studies_break_along_the_zipped_levels_and_refuse_refinement(tmp_pat
     assert "vo_tracked_pct__gnss_sigma_h_m.png" in names and not any(n.startswith("facets__") for n in names)
     with pytest.raises(ConfigError, match="refine_steps.*zip"):
         study_from_dict(_study(tmp_path, combine="zip", axes={A: [0.5, 1.0]}, breaking={"refine_steps": 1}))
+
+
+def test_a_study_that_json_cannot_record_is_refused_before_any_run(tmp_path):
+    import datetime
+
+    with pytest.raises(ConfigError, match="s.toml.*recorded"):
+        study_from_dict(_study(tmp_path, axes={"gnss.notes": [datetime.date(2020, 1, 1)]}), file="s.toml")

@@ -309,6 +309,11 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
                      combine=combine, metrics=list(metrics), render_chunk_frames=chunk, resources=res,
                      source_file=file)
     st.definition = {**{k: copy.deepcopy(v) for k, v in data.items() if k != "set"}, "base": copy.deepcopy(base)}
+    try:  # the study folder records it (provenance.json, for bslam study report): say so now, not after the runs
+        json.dumps(st.definition)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{file}: the study (with its base) must be plain values to be recorded in the study "
+                          f"folder: {e} (a TOML date or time?)") from None
     st.exp_file = exp_file
     combos = _combos(axes, combine, file)
     st.baseline = _baseline(data.get("baseline"), axes, combos, file)

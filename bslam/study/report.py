@@ -18,7 +18,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from bslam.errors import BslamError, ConfigError
+from bslam.errors import BslamError
 from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 __all__ = ["breaking_points", "format_markdown", "format_breaking", "provenance", "report", "readme_block",
@@ -318,9 +318,6 @@ def report(study_dir, readme=None, plot_to=None) -> dict:
 
 def write_provenance(study, out_dir) -> dict:
     """Record what runs the study now (:func:`provenance`) in ``out_dir/provenance.json``; returns it."""
-    prov = provenance(study)
-    try:
-        atomic_write_json(Path(out_dir) / PROVENANCE, prov)
-    except TypeError as e:  # a definition that JSON cannot hold (TOML dates): say so rather than write half
-        raise ConfigError(f"{study.source_file}: the study cannot be recorded as JSON ({e})") from None
+    prov = provenance(study)  # plain values: study_from_dict checked the definition
+    atomic_write_json(Path(out_dir) / PROVENANCE, prov)
     return prov
