@@ -235,7 +235,7 @@ def load_study_folder(study_dir):
         prov = json.loads(p.read_text())
     except FileNotFoundError:
         raise BslamError(f"{study_dir}: no {PROVENANCE}: not a study folder, or one run before bslam recorded "
-                         "what ran it (run the study again: nothing is redone but the tables)") from None
+                         "what ran it (run the study again: the store keeps its stages, only those whose code changed run again)") from None
     except (OSError, ValueError) as e:
         raise BslamError(f"{p}: unreadable ({e})") from None
     if not isinstance(prov, dict) or not isinstance(prov.get("definition"), dict):
