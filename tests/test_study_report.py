@@ -69,8 +69,8 @@ def test_baseline_by_label_value_or_variant():
 
 
 def test_breaking_point_per_axis_at_the_baseline_and_the_bracket(tmp_path):
-    from bslam.study.report import breaking_points
     from bslam.study.results import aggregate
+    from bslam.study.tables import breaking_points
 
     st = _two_axes(tmp_path)
     _fake(st, tmp_path / "study")
@@ -91,8 +91,7 @@ def test_breaking_point_per_axis_at_the_baseline_and_the_bracket(tmp_path):
 
 
 def test_table_has_the_baseline_row_first_deltas_seed_ranges_and_the_gain_over_gnss(tmp_path):
-    from bslam.study.report import format_markdown
-    from bslam.study.results import aggregate, run_metrics
+    from bslam.study.results import aggregate, format_markdown, run_metrics
 
     st = _two_axes(tmp_path, baseline={A: 1.0}, metrics=["vo_tracked_pct", "vo_ate_rmse_m", "vo_gnss_ate_rmse_m",
                                                          "gain_over_gnss"])
@@ -209,8 +208,7 @@ def test_report_of_a_folder_without_provenance_says_so(tmp_path):
 
 
 def test_a_refinement_level_is_one_variant_per_seed_at_the_baseline(tmp_path):
-    from bslam.study.config import add_refined_variant
-    from bslam.study.refine import refine_step
+    from bslam.study.config import add_refined_variant, refine_step
     from bslam.study.results import aggregate
 
     st = _two_axes(tmp_path, seeds=(1, 2), baseline={B: 0.05})
@@ -226,8 +224,8 @@ def test_a_refinement_level_is_one_variant_per_seed_at_the_baseline(tmp_path):
 
 
 def test_zip_studies_break_along_the_zipped_levels_and_refuse_refinement(tmp_path):
-    from bslam.study.report import breaking_points
     from bslam.study.results import aggregate
+    from bslam.study.tables import breaking_points
 
     st = study_from_dict(_study(tmp_path, combine="zip", axes={A: [0.5, 1.0, 2.0], "gnss.sigma_v_m": [1.0, 2.0, 3.0]}))
     for v in st.variants:

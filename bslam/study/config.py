@@ -55,9 +55,10 @@ from pathlib import Path
 from bslam.errors import ConfigError
 from bslam.experiment.config import ExperimentConfig, experiment_from_dict, read_toml
 from bslam.limits import check_limit
+from bslam.study.levels import numeric_axis
 
 __all__ = ["METRICS", "BREAKING", "Axis", "StudyConfig", "Variant", "add_refined_variant", "load_study", "numeric_axis",
-           "study_from_dict"]
+           "refine_step", "study_from_dict"]
 
 #: Columns a study can tabulate (``metrics``): name -> description. Per fusion case: the case-keyed ones.
 METRICS = {
@@ -348,11 +349,6 @@ def _add_variants(st: StudyConfig, i: int, values: dict, labels: dict, settings:
     return out
 
 
-def numeric_axis(a: Axis) -> bool:
-    """Whether an axis is one key with numbers for values (it can be refined between levels)."""
-    return not a.keys and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
-
-
 def add_refined_variant(st: StudyConfig, key: str, value) -> list[Variant]:
     """Add a variant (one per seed) with axis ``key`` at ``value`` (between its grid levels) and the other axes at
     the baseline; returns the new variants (none when it is there already)."""
@@ -369,6 +365,29 @@ def add_refined_variant(st: StudyConfig, key: str, value) -> list[Variant]:
     settings[key] = value
     st.refined.append({key: value})
     return _add_variants(st, max(v.index for v in st.variants) + 1, values, labels, settings)
+
+
+def refine_step(st: StudyConfig, rows: list[dict]) -> list[Variant]:
+    """One bisection round (``breaking.refine_steps``): per one-key numeric axis whose breaking point lies between
+    two levels (:func:`bslam.study.tables.breaking_points`, the other axes at the baseline), add the level halfway
+    between the last good and the first bad one (integer axes: the integer halfway, none when none lies between);
+    returns the new variants (one per seed and level)."""
+    from bslam.study.tables import breaking_points
+
+    new = []
+    for p in breaking_points(st, rows):
+        a = next(x for x in st.axes if x.key == p["axis"])
+        if p["bracket"] is None or not numeric_axis(a):
+            continue
+        lo, hi = p["bracket"]
+        if all(isinstance(v, int) for v in a.values):
+            mid = (int(lo) + int(hi)) // 2
+            if mid in (int(lo), int(hi)):
+                continue
+        else:
+            mid = (float(lo) + float(hi)) / 2.0
+        new += add_refined_variant(st, a.key, mid)
+    return new
 
 
 def _baseline(spec, axes: list[Axis], combos, file: str) -> dict:

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from bslam.fsutil import atomic_write_bytes
+from bslam.study.levels import axis_levels
 
 __all__ = ["study_plots"]
 
@@ -59,9 +60,7 @@ class _Axes:
     """The study's levels per axis (grid and refined) and where they sit on an x axis."""
 
     def __init__(self, study):
-        from bslam.study.report import _levels
-
-        self.levels = {a.key: _levels(study, a) for a in study.axes}
+        self.levels = {a.key: axis_levels(study, a) for a in study.axes}
         self.base = {a.key: a.labels[study.baseline.get(a.key, 0)] for a in study.axes}
 
     def x(self, key: str):
@@ -134,17 +133,15 @@ def _legend(ax, study, title: str | None = None):
     ax.legend(handles=h, fontsize=6, title=title, title_fontsize=6)
 
 
-def study_plots(study, out_dir, cols: list[str]) -> list[Path]:
-    """Write the study's plots (see the module doc); returns their paths."""
+def study_plots(study, out_dir, cols: list[str], per_run: dict) -> list[Path]:
+    """Write the study's plots (see the module doc) from ``per_run`` ({run id: {column: value}},
+    :func:`bslam.study.results.run_metrics`); returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bslam.study.results import run_metrics
-
     out_dir = Path(out_dir)
-    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
     lv = _Axes(study)
     paths, grid = [], {}
     for a in study.axes:

@@ -3,7 +3,7 @@
 Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
 defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean, sample
 standard deviation (``std`` empty with one seed), min and max. Per-case metrics become one column per fusion case.
-The Markdown (baseline row, deltas, breaking points) is :mod:`bslam.study.report`'s, the plots
+The Markdown (baseline row, deltas, breaking points) is :mod:`bslam.study.tables`', the plots
 :mod:`bslam.study.plots`'.
 """
 
@@ -13,17 +13,21 @@ import csv
 import io
 import json
 import math
+import subprocess
 from pathlib import Path
 
 import numpy as np
 
-from bslam.fsutil import atomic_write_text
-from bslam.study.config import CASE_METRICS
-from bslam.study.plots import study_plots as _plots
-from bslam.study.report import format_markdown, write_provenance
+from bslam.errors import BslamError
+from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
+from bslam.study import tables
+from bslam.study.config import CASE_METRICS, METRICS, add_refined_variant, study_from_dict
+from bslam.study.plots import study_plots
+
+PROVENANCE = "provenance.json"  #: in the study folder, written when the study runs (:func:`write_provenance`)
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
-           "format_seeds_consistency"]
+           "format_seeds_consistency", "provenance", "write_provenance", "load_study_folder", "report"]
 
 
 def _get(d, *keys):
@@ -165,6 +169,18 @@ def aggregate(study, out_dir) -> tuple[list[dict], list[str]]:
             row[f"{c}_n"] = len(vals)
         rows.append(row)
     return rows, cols
+
+
+def format_markdown(study, rows: list[dict], cols: list[str], prov: dict | None = None) -> str:
+    """``study.md`` (:func:`bslam.study.tables.format_markdown` with the metrics' descriptions)."""
+    return tables.format_markdown(study, rows, cols, prov, METRICS)
+
+
+def _plots(study, out_dir, cols: list[str]) -> list[Path]:
+    """The study's plots (:func:`bslam.study.plots.study_plots`) from its run folders."""
+    out_dir = Path(out_dir)
+    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
+    return study_plots(study, out_dir, cols, per_run)
 
 
 def _csv(study, rows, cols) -> str:
@@ -352,3 +368,101 @@ def write_results(res) -> None:
             reused += s == "reused"
         rendered += int(r.get("rendered", 0) or 0)
     res.cache = {"stages_ran": ran, "stages_reused": reused, "frames_rendered": rendered}
+
+
+# ----------------------------------------------------------------------------- provenance
+
+def _git(args, cwd: Path) -> str | None:
+    try:
+        p = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return p.stdout.strip() if p.returncode == 0 else None
+
+
+def provenance(study) -> dict:
+    """What ran the study (taken at run time): the commit of the bslam checkout whose code ran (None when bslam is
+    not in a git checkout), whether it had uncommitted changes, bslam's version; and the study's definition."""
+    import bslam
+
+    root = Path(bslam.__file__).resolve().parent.parent
+    commit = _git(["rev-parse", "HEAD"], root)
+    dirty = None
+    if commit:
+        st = _git(["status", "--porcelain", "--untracked-files=no", "--", "bslam"], root)
+        dirty = bool(st) if st is not None else None
+    return {"commit": commit, "dirty": dirty, "bslam_version": bslam.__version__, "source": study.source_file,
+            "base_dir": study.base_dir, "definition": study.definition, "refined": list(study.refined)}
+
+
+def load_study_folder(study_dir):
+    """``(study, provenance)`` of a study folder: the study rebuilt from its ``provenance.json`` (the output set
+    to ``study_dir``, refined variants added again)."""
+    study_dir = Path(study_dir)
+    p = study_dir / PROVENANCE
+    try:
+        prov = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise BslamError(f"{study_dir}: no {PROVENANCE}: not a study folder, or one run before bslam recorded "
+                         "what ran it (run the study again: the store keeps its stages, only those whose code changed run again)") from None
+    except (OSError, ValueError) as e:
+        raise BslamError(f"{p}: unreadable ({e})") from None
+    if not isinstance(prov, dict) or not isinstance(prov.get("definition"), dict):
+        raise BslamError(f"{p}: definition: missing or not a table")
+    d = {**prov["definition"], "output": str(study_dir)}
+    st = study_from_dict(d, file=str(prov.get("source") or p), base_dir=str(prov.get("base_dir") or study_dir))
+    for r in prov.get("refined") or []:
+        for k, v in r.items():
+            add_refined_variant(st, k, v)
+    return st, prov
+
+
+
+
+def report(study_dir, readme=None, plot_to=None) -> dict:
+    """Rebuild a study folder's tables and plots from its runs (``bslam study report``); with ``readme``, rewrite
+    its block for this study (see the module doc) and copy ``plots/overview.png`` to ``plot_to`` (default:
+    ``docs/<study name>.png`` beside the README), linked from the block.
+
+    Returns ``{"md", "csv", "plots", "readme"}`` (paths; readme None without one)."""
+    study_dir = Path(study_dir)
+    st, prov = load_study_folder(study_dir)
+    rows, cols = aggregate(st, study_dir)
+    md = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, study_dir))
+    out = {"md": atomic_write_text(study_dir / "study.md", md),
+           "csv": atomic_write_text(study_dir / "study.csv", _csv(st, rows, cols)),
+           "plots": _plots(st, study_dir, cols), "readme": None}
+    if readme is not None:
+        readme = Path(readme)
+        try:
+            text = readme.read_text()
+        except OSError as e:
+            raise BslamError(f"{readme}: cannot read the README ({e})") from None
+        plot_rel = None
+        over = study_dir / "plots" / "overview.png"
+        if over.is_file():
+            dst = Path(plot_to) if plot_to else readme.parent / "docs" / f"{st.name}.png"
+            atomic_write_bytes(dst, over.read_bytes())
+            try:
+                plot_rel = dst.resolve().relative_to(readme.parent.resolve()).as_posix()
+            except ValueError:
+                plot_rel = str(dst.resolve())
+        try:
+            shown = study_dir.resolve().relative_to(readme.parent.resolve()).as_posix()
+        except ValueError:
+            shown = str(study_dir)
+        new = tables.replace_block(text, st.name, tables.readme_block(st, rows, cols, prov, shown, plot_rel),
+                                     str(readme))
+        if new != text:
+            atomic_write_text(readme, new)
+        out["readme"] = readme
+    return out
+
+
+
+
+def write_provenance(study, out_dir) -> dict:
+    """Record what runs the study now (:func:`provenance`) in ``out_dir/provenance.json``; returns it."""
+    prov = provenance(study)  # plain values: study_from_dict checked the definition
+    atomic_write_json(Path(out_dir) / PROVENANCE, prov)
+    return prov

@@ -1,30 +1,19 @@
-"""A study's report: ``study.md`` (baseline row, deltas, breaking points), provenance, and the README block.
+"""A study's tables: ``study.md`` (baseline row, deltas, breaking points) and the README block (pure text).
 
 * :func:`breaking_points` - per axis, the other axes at the baseline: the smallest level at which the VO's
   tracking (mean over seeds) falls below ``breaking.tracked_pct_min`` or its ATE exceeds ``breaking.ate_max_m``.
 * :func:`format_markdown` - the table: the baseline row first, then every variant with each cell's change
   from the baseline; the seeds' min-max where there are several.
-* :func:`provenance` - what the study records at run time (``provenance.json``): the git commit of the bslam
-  code that ran it (``git rev-parse HEAD`` where bslam's package lives; ``dirty`` with uncommitted changes),
-  bslam's version, and the study as a dict that rebuilds it (for ``bslam study report``).
-* :func:`report` - ``bslam study report STUDY_DIR [--readme README.md]``: rebuild the tables and plots from the
-  study folder, and rewrite the README's block between ``<!-- bslam-study:NAME -->`` and
-  ``<!-- /bslam-study:NAME -->`` (nothing outside it), naming the commit the study ran at.
+* :func:`readme_block`, :func:`replace_block` - the README's block between ``<!-- bslam-study:NAME -->`` and
+  ``<!-- /bslam-study:NAME -->`` (``bslam study report``, :func:`bslam.study.results.report`).
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-from pathlib import Path
-
 from bslam.errors import BslamError
-from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
+from bslam.study.levels import axis_levels
 
-__all__ = ["breaking_points", "format_markdown", "format_breaking", "provenance", "report", "readme_block",
-           "PROVENANCE"]
-
-PROVENANCE = "provenance.json"  #: in the study folder, written when the study runs
+__all__ = ["breaking_points", "format_markdown", "format_breaking", "readme_block", "replace_block"]
 
 
 def _fmt(v) -> str:
@@ -43,20 +32,6 @@ def baseline_row(study, rows: list[dict]) -> dict | None:
     """The row of the baseline variant (``study.baseline``), or None when it has none (no axes: the one row)."""
     want = {a.key: a.labels[study.baseline.get(a.key, 0)] for a in study.axes}
     return next((r for r in rows if all(r[k] == lab for k, lab in want.items())), None)
-
-
-def _levels(study, a) -> list[tuple[str, float | None]]:
-    """``[(label, numeric value or None)]`` of axis ``a`` over the study's variants (grid and refined), in order:
-    by value for a numeric axis, the study file's order otherwise."""
-    from bslam.study.config import numeric_axis
-
-    seen = {}
-    for v in study.variants:
-        seen.setdefault(v.labels[a.key], v.values[a.key])
-    if numeric_axis(a):
-        return sorted(((lab, float(x)) for lab, x in seen.items()), key=lambda t: t[1])
-    order = {lab: j for j, lab in enumerate(a.labels)}
-    return sorted(((lab, None) for lab in seen), key=lambda t: order.get(t[0], len(order)))
 
 
 def _broken(row: dict, crit: dict) -> tuple[bool | None, str]:
@@ -88,7 +63,7 @@ def breaking_points(study, rows: list[dict]) -> list[dict]:
     out = []
     for a in study.axes:
         levels = []
-        for lab, x in _levels(study, a):
+        for lab, x in axis_levels(study, a):
             # with combine = "zip" the axes move together: a level is the one variant that has it
             want = {a.key: lab} if study.combine == "zip" else {**base, a.key: lab}
             row = next((r for r in rows if all(r[k] == w for k, w in want.items())), None)
@@ -182,10 +157,10 @@ def _commit_line(prov: dict | None) -> str:
     return f"run at commit {prov['commit'][:12]}" + (" with uncommitted changes" if prov.get("dirty") else "")
 
 
-def format_markdown(study, rows: list[dict], cols: list[str], prov: dict | None = None) -> str:
-    """``study.md``: the table (baseline row, deltas, seeds' min-max), the breaking points, the column legend."""
-    from bslam.study.config import METRICS
-
+def format_markdown(study, rows: list[dict], cols: list[str], prov: dict | None = None,
+                    columns_doc: dict | None = None) -> str:
+    """``study.md``: the table (baseline row, deltas, seeds' min-max), the breaking points, and the legend of the
+    study's metrics (``columns_doc``: {metric: description}, :data:`bslam.study.METRICS`)."""
     base = baseline_row(study, rows)
     n_seeds = len(study.seeds)
     lines = [f"# study {study.name}", "",
@@ -195,57 +170,9 @@ def format_markdown(study, rows: list[dict], cols: list[str], prov: dict | None 
              + (f", (change from the baseline {base['variant']})" if base is not None else "") + ".", ""]
     lines += _table(study, rows, cols)
     lines += _times_table(study, rows, cols)
-    lines += ["", "Columns: " + "; ".join(f"{k}: {v}" for k, v in METRICS.items() if k in study.metrics)]
+    if columns_doc:
+        lines += ["", "Columns: " + "; ".join(f"{k}: {v}" for k, v in columns_doc.items() if k in study.metrics)]
     return "\n".join(lines) + "\n" + format_breaking(study, breaking_points(study, rows))
-
-
-# ----------------------------------------------------------------------------- provenance
-
-def _git(args, cwd: Path) -> str | None:
-    try:
-        p = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return p.stdout.strip() if p.returncode == 0 else None
-
-
-def provenance(study) -> dict:
-    """What ran the study (taken at run time): the commit of the bslam checkout whose code ran (None when bslam is
-    not in a git checkout), whether it had uncommitted changes, bslam's version; and the study's definition."""
-    import bslam
-
-    root = Path(bslam.__file__).resolve().parent.parent
-    commit = _git(["rev-parse", "HEAD"], root)
-    dirty = None
-    if commit:
-        st = _git(["status", "--porcelain", "--untracked-files=no", "--", "bslam"], root)
-        dirty = bool(st) if st is not None else None
-    return {"commit": commit, "dirty": dirty, "bslam_version": bslam.__version__, "source": study.source_file,
-            "base_dir": study.base_dir, "definition": study.definition, "refined": list(study.refined)}
-
-
-def load_study_folder(study_dir):
-    """``(study, provenance)`` of a study folder: the study rebuilt from its ``provenance.json`` (the output set
-    to ``study_dir``, refined variants added again)."""
-    from bslam.study.config import add_refined_variant, study_from_dict
-
-    study_dir = Path(study_dir)
-    p = study_dir / PROVENANCE
-    try:
-        prov = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise BslamError(f"{study_dir}: no {PROVENANCE}: not a study folder, or one run before bslam recorded "
-                         "what ran it (run the study again: the store keeps its stages, only those whose code changed run again)") from None
-    except (OSError, ValueError) as e:
-        raise BslamError(f"{p}: unreadable ({e})") from None
-    if not isinstance(prov, dict) or not isinstance(prov.get("definition"), dict):
-        raise BslamError(f"{p}: definition: missing or not a table")
-    d = {**prov["definition"], "output": str(study_dir)}
-    st = study_from_dict(d, file=str(prov.get("source") or p), base_dir=str(prov.get("base_dir") or study_dir))
-    for r in prov.get("refined") or []:
-        for k, v in r.items():
-            add_refined_variant(st, k, v)
-    return st, prov
 
 
 def readme_block(study, rows: list[dict], cols: list[str], prov: dict | None, study_dir: str,
@@ -275,49 +202,3 @@ def replace_block(text: str, name: str, block: str, where: str) -> str:
     return text[:i] + "\n" + block + text[j:]
 
 
-def report(study_dir, readme=None, plot_to=None) -> dict:
-    """Rebuild a study folder's tables and plots from its runs (``bslam study report``); with ``readme``, rewrite
-    its block for this study (see the module doc) and copy ``plots/overview.png`` to ``plot_to`` (default:
-    ``docs/<study name>.png`` beside the README), linked from the block.
-
-    Returns ``{"md", "csv", "plots", "readme"}`` (paths; readme None without one)."""
-    from bslam.study.results import _csv, _plots, aggregate, format_seeds_consistency, seeds_consistency
-
-    study_dir = Path(study_dir)
-    st, prov = load_study_folder(study_dir)
-    rows, cols = aggregate(st, study_dir)
-    md = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, study_dir))
-    out = {"md": atomic_write_text(study_dir / "study.md", md),
-           "csv": atomic_write_text(study_dir / "study.csv", _csv(st, rows, cols)),
-           "plots": _plots(st, study_dir, cols), "readme": None}
-    if readme is not None:
-        readme = Path(readme)
-        try:
-            text = readme.read_text()
-        except OSError as e:
-            raise BslamError(f"{readme}: cannot read the README ({e})") from None
-        plot_rel = None
-        over = study_dir / "plots" / "overview.png"
-        if over.is_file():
-            dst = Path(plot_to) if plot_to else readme.parent / "docs" / f"{st.name}.png"
-            atomic_write_bytes(dst, over.read_bytes())
-            try:
-                plot_rel = dst.resolve().relative_to(readme.parent.resolve()).as_posix()
-            except ValueError:
-                plot_rel = str(dst.resolve())
-        try:
-            shown = study_dir.resolve().relative_to(readme.parent.resolve()).as_posix()
-        except ValueError:
-            shown = str(study_dir)
-        new = replace_block(text, st.name, readme_block(st, rows, cols, prov, shown, plot_rel), str(readme))
-        if new != text:
-            atomic_write_text(readme, new)
-        out["readme"] = readme
-    return out
-
-
-def write_provenance(study, out_dir) -> dict:
-    """Record what runs the study now (:func:`provenance`) in ``out_dir/provenance.json``; returns it."""
-    prov = provenance(study)  # plain values: study_from_dict checked the definition
-    atomic_write_json(Path(out_dir) / PROVENANCE, prov)
-    return prov
