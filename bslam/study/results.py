@@ -1,5 +1,8 @@
 """A study's results: ``study.csv`` and ``study.md`` (one row per variant), plots, and ``study.rrd``.
 
+``study.csv`` holds the result columns only; the wall times (:data:`TIMING_COLUMNS`) go to ``timings.csv``
+(same rows), so two runs of a study give byte-identical ``study.csv`` files.
+
 Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
 defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean, sample
 standard deviation (``std`` empty with one seed), min and max. Per-case metrics become one column per fusion case.
@@ -27,7 +30,10 @@ from bslam.study.plots import study_plots
 PROVENANCE = "provenance.json"  #: in the study folder, written when the study runs (:func:`write_provenance`)
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
-           "format_seeds_consistency", "provenance", "write_provenance", "load_study_folder", "report"]
+           "format_seeds_consistency", "TIMING_COLUMNS", "provenance", "write_provenance", "load_study_folder", "report"]
+
+#: columns that are wall times (they differ between two runs of the same study): ``timings.csv``, not ``study.csv``
+TIMING_COLUMNS = tables.TIME_COLUMNS
 
 
 def _get(d, *keys):
@@ -357,7 +363,8 @@ def write_results(res) -> None:
     res.rows = rows
     res.table = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, out))
     res.md = atomic_write_text(out / "study.md", res.table)
-    res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, cols))
+    res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, [c for c in cols if c not in TIMING_COLUMNS]))
+    res.timings_csv = atomic_write_text(out / "timings.csv", _csv(st, rows, [c for c in cols if c in TIMING_COLUMNS]))
     res.plots = _plots(st, out, cols)
     res.rrd = _recording(st, out)
     ran = reused = rendered = 0
@@ -383,15 +390,15 @@ def _git(args, cwd: Path) -> str | None:
 def provenance(study) -> dict:
     """What ran the study (taken at run time): the commit of the bslam checkout whose code ran (None when bslam is
     not in a git checkout), whether it had uncommitted changes, bslam's version; and the study's definition."""
-    import bslam
+    from bslam._version import __version__
 
-    root = Path(bslam.__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]  # the checkout holding bslam/ (this file: bslam/study/results.py)
     commit = _git(["rev-parse", "HEAD"], root)
     dirty = None
     if commit:
         st = _git(["status", "--porcelain", "--untracked-files=no", "--", "bslam"], root)
         dirty = bool(st) if st is not None else None
-    return {"commit": commit, "dirty": dirty, "bslam_version": bslam.__version__, "source": study.source_file,
+    return {"commit": commit, "dirty": dirty, "bslam_version": __version__, "source": study.source_file,
             "base_dir": study.base_dir, "definition": study.definition, "refined": list(study.refined)}
 
 
@@ -424,13 +431,15 @@ def report(study_dir, readme=None, plot_to=None) -> dict:
     its block for this study (see the module doc) and copy ``plots/overview.png`` to ``plot_to`` (default:
     ``docs/<study name>.png`` beside the README), linked from the block.
 
-    Returns ``{"md", "csv", "plots", "readme"}`` (paths; readme None without one)."""
+    Returns ``{"md", "csv", "timings_csv", "plots", "readme"}`` (paths; readme None without one)."""
     study_dir = Path(study_dir)
     st, prov = load_study_folder(study_dir)
     rows, cols = aggregate(st, study_dir)
     md = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, study_dir))
     out = {"md": atomic_write_text(study_dir / "study.md", md),
-           "csv": atomic_write_text(study_dir / "study.csv", _csv(st, rows, cols)),
+           "csv": atomic_write_text(study_dir / "study.csv", _csv(st, rows, [c for c in cols if c not in TIMING_COLUMNS])),
+           "timings_csv": atomic_write_text(study_dir / "timings.csv",
+                                            _csv(st, rows, [c for c in cols if c in TIMING_COLUMNS])),
            "plots": _plots(st, study_dir, cols), "readme": None}
     if readme is not None:
         readme = Path(readme)
