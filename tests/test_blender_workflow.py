@@ -331,8 +331,8 @@ def test_spp_rounding_warns_once_per_run_and_preview_default_is_not_rounded(tmp_
     import bslam.render.camera as rc
     from bslam.render import Renderer, camera_for_scene
     from bslam.render.camera import sampler_spp
-    from bslam.scenes import load_scene
     from bslam.render.preview import PREVIEW_SPP, preview
+    from bslam.scenes import load_scene
 
     monkeypatch.setattr(rc, "_SPP_CACHE", {})
     assert sampler_spp("ldsampler", PREVIEW_SPP, warn=False) == PREVIEW_SPP

@@ -6,8 +6,8 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.effects.photometric import srgb_decode
-from bslam.scenes import mipmap as mm
 from bslam.render.camera import Camera
+from bslam.scenes import mipmap as mm
 from bslam.scenes.build import texture_png_bytes
 
 

@@ -9,9 +9,9 @@ import pytest
 
 from bslam import geometry as geo
 from bslam.camera import Camera
+from bslam.render.coverage import albedo_coverage, render_coverage
 from bslam.scenes import WORLD_NAMES, load_scene
 from bslam.scenes import meshes as M
-from bslam.render.coverage import albedo_coverage, render_coverage
 
 MARKER = np.array([1.2, 4.0, 1.1])  # our Z-up world [m]
 
