@@ -118,6 +118,7 @@ def _capture(monkeypatch):
                                [(ln.get_label(), list(ln.get_xdata()), list(ln.get_ydata())) for ln in ax.get_lines()],
                                [c.get_paths()[0].vertices[:, 1] for c in ax.collections if c.get_paths()])
                               for ax in fig.axes if ax.get_visible()]
+        figs[Path(p).name + ":images"] = [im.get_array().filled(float("nan")) for ax in fig.axes for im in ax.images]
         return Path(p)
 
     monkeypatch.setattr(P, "_save", save)
@@ -143,6 +144,8 @@ def test_plots_show_the_interaction_and_bands_only_from_seeds(tmp_path, monkeypa
     [(legend, lines, _b)] = figs["gain_over_gnss__gnss_sigma_h_m.png"]
     assert {lab: y for lab, _x, y in lines} == {"gps": [1.0] * 3, "vo-velocity": [2.0] * 3}
     assert "overview.png" in figs and "facets__vo_tracked_pct.png" in figs
+    [Z] = figs["heatmap__vo_tracked_pct.png:images"]  # rows: B's levels, columns: A's
+    assert Z.tolist() == [[100.0, 100.0, 100.0], [100.0, 100.0, 50.0]]
     [(legend, lines, _b)] = figs["ate_compared__gnss_sigma_h_m.png"]  # like against like: all absolute
     got = {lab: y for lab, _x, y in lines}
     assert got["VO placed by GNSS alone (causal)"] == pytest.approx([0.1, 0.2, 0.4])

@@ -8,6 +8,8 @@ band is the seeds' min-max of that variant (so it stays inside the data: never b
   level of the *next* axis (the interaction of the two), or, for a per-case metric, one line per fusion case.
 * ``plots/facets__<column>.png`` (two or more axes): the column against the first axis, one line per level of
   the second, one panel per combination of the other axes' levels.
+* ``plots/heatmap__<column>.png`` (two or more axes, ``combine = "product"``): the seeds' mean of the column
+  over the first two axes' grid levels, the other axes at the baseline, each cell written out.
 * ``plots/ate_compared__<axis>.png``: what fusion wins back, like against like (all absolute, nothing aligned to
   the truth after the fact): the VO placed by GNSS alone (causal), every fused case, and, dashed, the VO's
   oracle-aligned ATE that no user has; the other axes at the baseline.
@@ -162,6 +164,7 @@ def study_plots(study, out_dir, cols: list[str], per_run: dict) -> list[Path]:
             plt.close(fig)
     if len(study.axes) >= 2 and study.combine != "zip":
         paths += _facets(plt, study, per_run, lv, cols, out_dir)
+        paths += _heatmaps(plt, study, per_run, lv, cols, out_dir)
     paths += _compared(plt, study, per_run, lv, out_dir)
     rows = [m for m in study.metrics if m not in _OVERVIEW_SKIP and any((m, a.key) in grid for a in study.axes)]
     if rows and study.axes:
@@ -219,6 +222,47 @@ def _compared(plt, study, per_run, lv: _Axes, out_dir: Path) -> list[Path]:
         _legend(ax, study)
         fig.tight_layout()
         out.append(_save(fig, out_dir / "plots" / f"ate_compared__{a.key.replace('.', '_')}.png", 100))
+        plt.close(fig)
+    return out
+
+
+def _heatmaps(plt, study, per_run, lv: _Axes, cols: list[str], out_dir: Path) -> list[Path]:
+    """``plots/heatmap__<column>.png`` (see the module doc)."""
+    a, b = study.axes[0], study.axes[1]
+    fixed = {c.key: lv.base[c.key] for c in study.axes[2:]}
+    out = []
+    for col in cols:
+        m = col.split("[", 1)[0]
+        if m in _OVERVIEW_SKIP:
+            continue
+        Z = np.full((len(b.labels), len(a.labels)), np.nan)
+        for i, lb in enumerate(b.labels):
+            for j, la in enumerate(a.labels):
+                p = _point(study, per_run, col, {**fixed, a.key: la, b.key: lb})
+                if p is not None:
+                    Z[i, j] = p[0]
+        if not np.isfinite(Z).any():
+            continue
+        fig, ax = plt.subplots(figsize=(1.2 * len(a.labels) + 3, 0.6 * len(b.labels) + 2))
+        im = ax.imshow(Z, aspect="auto", cmap="viridis", origin="lower")
+        lo, hi = np.nanmin(Z), np.nanmax(Z)
+        for i in range(Z.shape[0]):
+            for j in range(Z.shape[1]):
+                if np.isfinite(Z[i, j]):  # dark text on the light (high) end of viridis
+                    light = hi > lo and (Z[i, j] - lo) / (hi - lo) > 0.6
+                    ax.text(j, i, f"{Z[i, j]:.3g}", ha="center", va="center", fontsize=7, color="k" if light else "w")
+        ax.set_xticks(range(len(a.labels)), a.labels, rotation=20)
+        ax.set_yticks(range(len(b.labels)), b.labels)
+        ax.set_xlabel(a.key)
+        ax.set_ylabel(b.key)
+        fig.colorbar(im, ax=ax, label=_SHORT.get(m, m))
+        at = ", ".join(f"{k} = {x}" for k, x in fixed.items())
+        n = len(study.seeds)
+        ax.set_title(f"{study.name}: {col}, mean over {n} seed{'s' if n > 1 else ''}" + (f"\n(at {at})" if at else ""),
+                     fontsize=9)
+        fig.tight_layout()
+        safe = col.replace(".", "_").replace("[", "__").replace("]", "")
+        out.append(_save(fig, out_dir / "plots" / f"heatmap__{safe}.png", 80))
         plt.close(fig)
     return out
 
