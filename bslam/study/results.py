@@ -4,8 +4,10 @@
 (same rows), so two runs of a study give byte-identical ``study.csv`` files.
 
 Each run's numbers are read from its ``metrics.json`` (:mod:`bslam.experiment.evaluate`) and stage manifests,
-defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean and
-sample standard deviation (``std`` empty with one seed). Per-case metrics become one column per fusion case.
+defensively (a key an older or newer evaluation lacks is an empty cell); seeds are aggregated as mean, sample
+standard deviation (``std`` empty with one seed), min and max. Per-case metrics become one column per fusion case.
+The Markdown (baseline row, deltas, breaking points) is :mod:`bslam.study.tables`', the plots
+:mod:`bslam.study.plots`'.
 """
 
 from __future__ import annotations
@@ -14,18 +16,24 @@ import csv
 import io
 import json
 import math
+import subprocess
 from pathlib import Path
 
 import numpy as np
 
-from bslam.fsutil import atomic_write_bytes, atomic_write_text
-from bslam.study.config import CASE_METRICS, METRICS
+from bslam.errors import BslamError
+from bslam.fsutil import atomic_write_bytes, atomic_write_json, atomic_write_text
+from bslam.study import tables
+from bslam.study.config import CASE_METRICS, METRICS, add_refined_variant, study_from_dict
+from bslam.study.plots import study_plots
+
+PROVENANCE = "provenance.json"  #: in the study folder, written when the study runs (:func:`write_provenance`)
 
 __all__ = ["run_metrics", "aggregate", "write_results", "format_markdown", "redrawn_over_seeds", "seeds_consistency",
-           "format_seeds_consistency", "TIMING_COLUMNS"]
+           "format_seeds_consistency", "TIMING_COLUMNS", "provenance", "write_provenance", "load_study_folder", "report"]
 
 #: columns that are wall times (they differ between two runs of the same study): ``timings.csv``, not ``study.csv``
-TIMING_COLUMNS = ("render_s", "vo_s")
+TIMING_COLUMNS = tables.TIME_COLUMNS
 
 
 def _get(d, *keys):
@@ -91,12 +99,22 @@ def run_metrics(run_dir) -> dict:
     out["vo_restarts"] = _num(restarts)
     out["vo_ate_rmse_m"] = _num(_get(vo, "ate", "trans_m", "rmse"))
     out["vo_rpe_rmse_m"] = _rpe(vo)
+    g = vo.get("ate_gnss_placed") or {}
+    out["vo_gnss_ate_rmse_m"] = _num(_get(g, "trans_m", "rmse"))
+    pf = _num(g.get("placed_fraction"))
+    out["vo_gnss_placed_pct"] = None if pf is None else 100.0 * pf
     out["render_s"] = _render_seconds(run_dir)
     try:
         out["vo_s"] = _num(json.loads((run_dir / "stages" / "vo.json").read_text()).get("wall_s"))
     except (OSError, ValueError):
         out["vo_s"] = None
-    for case, c in (m.get("cases") or {}).items():
+    cases = m.get("cases") or {}
+    ref = gnss_only_case(cases)
+    ref_ate = _num(_get(cases.get(ref), "ate_m", "rmse")) if ref else None
+    for case, c in cases.items():
+        ate_c = _num(_get(c, "ate_m", "rmse"))
+        out[f"fused_ate_m[{case}]"] = ate_c
+        out[f"gain_over_gnss[{case}]"] = ref_ate / ate_c if ref_ate is not None and ate_c else None
         out[f"rmse_xy_m[{case}]"] = _num(c.get("rmse_xy_m"))
         out[f"rmse_3d_m[{case}]"] = _num(c.get("rmse_3d_m"))
         out[f"mc_rmse_xy_m[{case}]"] = _num(_get(c, "monte_carlo", "rmse_xy_m"))
@@ -104,6 +122,21 @@ def run_metrics(run_dir) -> dict:
         verdict = c.get("consistent")
         out[f"consistent_pct[{case}]"] = None if verdict is None else 100.0 * float(bool(verdict))
     return out
+
+
+def gnss_only_case(cases: dict) -> str | None:
+    """The first fusion case (of a run's ``metrics.json``) that uses GNSS and nothing else (no VO, no IMU): the
+    reference of ``gain_over_gnss``; None without one."""
+    for name, c in cases.items():
+        if (isinstance(c, dict) and c.get("vo") == "none" and c.get("gps") not in (None, "none")
+                and "imu" not in str(c.get("method", ""))):
+            return name
+    return None
+
+
+def variant_name(v) -> str:
+    """A variant's name in tables: its run folder's name without the seed (``v003``)."""
+    return v.run_id.rsplit("_s", 1)[0]
 
 
 def _columns(metrics: list[str], per_run: list[dict]) -> list[str]:
@@ -131,138 +164,40 @@ def aggregate(study, out_dir) -> tuple[list[dict], list[str]]:
     rows = []
     for idx in sorted({v.index for v in study.variants}):
         vs = [v for v in study.variants if v.index == idx]
-        row = {"variant": f"v{idx:03d}", **{a.key: vs[0].labels[a.key] for a in study.axes}, "seeds": len(vs)}
+        row = {"variant": variant_name(vs[0]), **{a.key: vs[0].labels[a.key] for a in study.axes}, "seeds": len(vs)}
         for c in cols:
             vals = [per_run[v.run_id].get(c) for v in vs]
             vals = [x for x in vals if x is not None]
             row[f"{c}_mean"] = float(np.mean(vals)) if vals else None
             row[f"{c}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else None
+            row[f"{c}_min"] = float(np.min(vals)) if vals else None
+            row[f"{c}_max"] = float(np.max(vals)) if vals else None
+            row[f"{c}_n"] = len(vals)
         rows.append(row)
     return rows, cols
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
+def format_markdown(study, rows: list[dict], cols: list[str], prov: dict | None = None) -> str:
+    """``study.md`` (:func:`bslam.study.tables.format_markdown` with the metrics' descriptions)."""
+    return tables.format_markdown(study, rows, cols, prov, METRICS)
 
 
-def format_markdown(study, rows: list[dict], cols: list[str]) -> str:
-    """The study table as Markdown: axis values, then ``mean ± std`` of each column."""
-    head = ["variant"] + [a.key for a in study.axes] + ["seeds"] + list(cols)
-    lines = [f"# study {study.name}", "",
-             f"{len(rows)} variant(s) x {len(study.seeds)} seed(s) ({', '.join(map(str, study.seeds))}); "
-             "cells: mean ± sample std over seeds", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = [r["variant"]] + [str(r[a.key]) for a in study.axes] + [str(r["seeds"])]
-        for c in cols:
-            m, s = r[f"{c}_mean"], r[f"{c}_std"]
-            cells.append("" if m is None else (_fmt(m) + (f" ± {_fmt(s)}" if s is not None else "")))
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Columns: " + "; ".join(f"{k}: {v}" for k, v in METRICS.items() if k in study.metrics)]
-    return "\n".join(lines) + "\n"
+def _plots(study, out_dir, cols: list[str]) -> list[Path]:
+    """The study's plots (:func:`bslam.study.plots.study_plots`) from its run folders."""
+    out_dir = Path(out_dir)
+    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
+    return study_plots(study, out_dir, cols, per_run)
 
 
 def _csv(study, rows, cols) -> str:
     buf = io.StringIO()
-    fields = ["variant"] + [a.key for a in study.axes] + ["seeds"] + [f"{c}_{s}" for c in cols for s in ("mean", "std")]
+    fields = (["variant"] + [a.key for a in study.axes] + ["seeds"]
+              + [f"{c}_{s}" for c in cols for s in ("mean", "std", "min", "max")])
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
         w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k])) for k in fields})
     return buf.getvalue()
-
-
-def _series(study, per_run: dict, a, m: str, cols: list[str]):
-    """``(x, numeric, [(label, mean, std)])`` of metric ``m`` against axis ``a``: the x positions (the values of a
-    numeric axis, else 0, 1, ...), whether the axis is numeric, and the mean over the other axes' values and the
-    seeds at each value of ``a``, one series per fusion case for per-case metrics (series without data left out)."""
-    xs = list(range(len(a.values)))
-    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)
-    out = []
-    for c in (c for c in cols if c == m or c.startswith(f"{m}[")):
-        mean, std = [], []
-        for lab in a.labels:
-            vals = [per_run[v.run_id].get(c) for v in study.variants if v.labels[a.key] == lab]
-            vals = [x for x in vals if x is not None]
-            mean.append(np.mean(vals) if vals else np.nan)
-            std.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
-        mean, std = np.array(mean), np.array(std)
-        if np.isfinite(mean).any():
-            out.append((c[len(m) + 1:-1] if "[" in c else m, mean, std))
-    return ([float(v) for v in a.values] if numeric else xs), numeric, out
-
-
-def _draw(ax, a, numeric: bool, x, series, ylabel: str, legend: bool) -> None:
-    for label, mean, std in series:
-        ax.plot(x, mean, marker="o", label=label)
-        ax.fill_between(x, mean - std, mean + std, alpha=0.2)
-    if not numeric:
-        ax.set_xticks(list(range(len(a.labels))), a.labels, rotation=20)
-    ax.set_xlabel(a.key)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    if legend and len(series) > 1:
-        ax.legend(fontsize=7)
-
-
-def _save(fig, p: Path, dpi: int) -> Path:
-    """The figure as a PNG at ``p``, written atomically (:func:`bslam.fsutil.atomic_write_bytes`)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return atomic_write_bytes(p, buf.getvalue())
-
-
-#: metrics the overview leaves out (stage times say nothing about the effects)
-_OVERVIEW_SKIP = ("render_s", "vo_s")
-
-
-def _plots(study, out_dir: Path, cols: list[str]) -> list[Path]:
-    """Each metric against each axis (``plots/<metric>__<axis>.png``): the mean over the other axes' values and
-    the seeds, +-1 std as a band; one line per fusion case for per-case metrics. And ``plots/overview.png``:
-    every metric but the stage times (rows) against every axis (columns) in one figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    per_run = {v.run_id: run_metrics(out_dir / "runs" / v.run_id) for v in study.variants}
-    paths = []
-    grid = {}
-    for a in study.axes:
-        for m in study.metrics:
-            x, numeric, series = _series(study, per_run, a, m, cols)
-            if not series:
-                continue
-            grid[(m, a.key)] = (a, numeric, x, series)
-            fig, ax = plt.subplots(figsize=(6, 4))
-            _draw(ax, a, numeric, x, series, METRICS[m], legend=True)
-            ax.set_title(f"{study.name}: {m} vs {a.key}")
-            fig.tight_layout()
-            paths.append(_save(fig, out_dir / "plots" / f"{m}__{a.key.replace('.', '_')}.png", 100))
-            plt.close(fig)
-    rows = [m for m in study.metrics if m not in _OVERVIEW_SKIP and any((m, a.key) in grid for a in study.axes)]
-    if rows and study.axes:
-        n_r, n_c = len(rows), len(study.axes)
-        fig, axs = plt.subplots(n_r, n_c, figsize=(2.8 * n_c, 2.1 * n_r), squeeze=False, sharey="row")
-        for i, m in enumerate(rows):
-            for j, a in enumerate(study.axes):
-                ax = axs[i][j]
-                if (m, a.key) not in grid:
-                    ax.set_visible(False)
-                    continue
-                a_, numeric, x, series = grid[(m, a.key)]
-                _draw(ax, a_, numeric, x, series, m if j == 0 else "", legend=(j == n_c - 1))
-                if i < n_r - 1:
-                    ax.set_xlabel("")
-        fig.suptitle(f"study {study.name}: mean over the other axes and the seeds (band: +-1 std)", fontsize=10)
-        fig.tight_layout()
-        paths.append(_save(fig, out_dir / "plots" / "overview.png", 70))
-        plt.close(fig)
-    return paths
 
 
 def _recording(study, out_dir: Path) -> Path | None:
@@ -384,7 +319,7 @@ def seeds_consistency(study, out_dir) -> list[dict]:
                     draws = []
                     break
                 draws.append(ne)
-            row = {"variant": f"v{idx:03d}", **{k: vs[0].labels[k] for k in vs[0].labels}, "case": case,
+            row = {"variant": variant_name(vs[0]), **{k: vs[0].labels[k] for k in vs[0].labels}, "case": case,
                    "seeds": len(draws), "axes": axes, "redrawn": list(redrawn), "fixed": fixed,
                    "test": "conditional" if fixed else "unconditional"}
             if len(draws) >= 2:
@@ -423,9 +358,10 @@ def format_seeds_consistency(rows: list[dict]) -> str:
 def write_results(res) -> None:
     """Fill a :class:`~bslam.study.runner.StudyResult`: rows, tables, plots, recording and cache counts."""
     st, out = res.study, res.out_dir
+    prov = write_provenance(st, out)  # the commit of the code that ran it, and the study that rebuilds the report
     rows, cols = aggregate(st, out)
     res.rows = rows
-    res.table = format_markdown(st, rows, cols) + format_seeds_consistency(seeds_consistency(st, out))
+    res.table = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, out))
     res.md = atomic_write_text(out / "study.md", res.table)
     res.csv = atomic_write_text(out / "study.csv", _csv(st, rows, [c for c in cols if c not in TIMING_COLUMNS]))
     res.timings_csv = atomic_write_text(out / "timings.csv", _csv(st, rows, [c for c in cols if c in TIMING_COLUMNS]))
@@ -439,3 +375,103 @@ def write_results(res) -> None:
             reused += s == "reused"
         rendered += int(r.get("rendered", 0) or 0)
     res.cache = {"stages_ran": ran, "stages_reused": reused, "frames_rendered": rendered}
+
+
+# ----------------------------------------------------------------------------- provenance
+
+def _git(args, cwd: Path) -> str | None:
+    try:
+        p = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return p.stdout.strip() if p.returncode == 0 else None
+
+
+def provenance(study) -> dict:
+    """What ran the study (taken at run time): the commit of the bslam checkout whose code ran (None when bslam is
+    not in a git checkout), whether it had uncommitted changes, bslam's version; and the study's definition."""
+    from bslam._version import __version__
+
+    root = Path(__file__).resolve().parents[2]  # the checkout holding bslam/ (this file: bslam/study/results.py)
+    commit = _git(["rev-parse", "HEAD"], root)
+    dirty = None
+    if commit:
+        st = _git(["status", "--porcelain", "--untracked-files=no", "--", "bslam"], root)
+        dirty = bool(st) if st is not None else None
+    return {"commit": commit, "dirty": dirty, "bslam_version": __version__, "source": study.source_file,
+            "base_dir": study.base_dir, "definition": study.definition, "refined": list(study.refined)}
+
+
+def load_study_folder(study_dir):
+    """``(study, provenance)`` of a study folder: the study rebuilt from its ``provenance.json`` (the output set
+    to ``study_dir``, refined variants added again)."""
+    study_dir = Path(study_dir)
+    p = study_dir / PROVENANCE
+    try:
+        prov = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise BslamError(f"{study_dir}: no {PROVENANCE}: not a study folder, or one run before bslam recorded "
+                         "what ran it (run the study again: the store keeps its stages, only those whose code changed run again)") from None
+    except (OSError, ValueError) as e:
+        raise BslamError(f"{p}: unreadable ({e})") from None
+    if not isinstance(prov, dict) or not isinstance(prov.get("definition"), dict):
+        raise BslamError(f"{p}: definition: missing or not a table")
+    d = {**prov["definition"], "output": str(study_dir)}
+    st = study_from_dict(d, file=str(prov.get("source") or p), base_dir=str(prov.get("base_dir") or study_dir))
+    for r in prov.get("refined") or []:
+        for k, v in r.items():
+            add_refined_variant(st, k, v)
+    return st, prov
+
+
+
+
+def report(study_dir, readme=None, plot_to=None) -> dict:
+    """Rebuild a study folder's tables and plots from its runs (``bslam study report``); with ``readme``, rewrite
+    its block for this study (see the module doc) and copy ``plots/overview.png`` to ``plot_to`` (default:
+    ``docs/<study name>.png`` beside the README), linked from the block.
+
+    Returns ``{"md", "csv", "timings_csv", "plots", "readme"}`` (paths; readme None without one)."""
+    study_dir = Path(study_dir)
+    st, prov = load_study_folder(study_dir)
+    rows, cols = aggregate(st, study_dir)
+    md = format_markdown(st, rows, cols, prov) + format_seeds_consistency(seeds_consistency(st, study_dir))
+    out = {"md": atomic_write_text(study_dir / "study.md", md),
+           "csv": atomic_write_text(study_dir / "study.csv", _csv(st, rows, [c for c in cols if c not in TIMING_COLUMNS])),
+           "timings_csv": atomic_write_text(study_dir / "timings.csv",
+                                            _csv(st, rows, [c for c in cols if c in TIMING_COLUMNS])),
+           "plots": _plots(st, study_dir, cols), "readme": None}
+    if readme is not None:
+        readme = Path(readme)
+        try:
+            text = readme.read_text()
+        except OSError as e:
+            raise BslamError(f"{readme}: cannot read the README ({e})") from None
+        plot_rel = None
+        over = study_dir / "plots" / "overview.png"
+        if over.is_file():
+            dst = Path(plot_to) if plot_to else readme.parent / "docs" / f"{st.name}.png"
+            atomic_write_bytes(dst, over.read_bytes())
+            try:
+                plot_rel = dst.resolve().relative_to(readme.parent.resolve()).as_posix()
+            except ValueError:
+                plot_rel = str(dst.resolve())
+        try:
+            shown = study_dir.resolve().relative_to(readme.parent.resolve()).as_posix()
+        except ValueError:
+            shown = str(study_dir)
+        new = tables.replace_block(text, st.name, tables.readme_block(st, rows, cols, prov, shown, plot_rel),
+                                     str(readme))
+        if new != text:
+            atomic_write_text(readme, new)
+        out["readme"] = readme
+    return out
+
+
+
+
+def write_provenance(study, out_dir) -> dict:
+    """Record what runs the study now (:func:`provenance`) in ``out_dir/provenance.json``; returns it."""
+    prov = provenance(study)  # plain values: study_from_dict checked the definition
+    atomic_write_json(Path(out_dir) / PROVENANCE, prov)
+    return prov
