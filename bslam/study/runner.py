@@ -336,6 +336,8 @@ def _run_claimed(st: StudyConfig, t0: float, executor, address, workers, force, 
         threads=threads, warmup=warm_worker)
     if ex.warmup is None:  # an executor given without a warm-up of its own gets the study's
         ex.warmup = warm_worker
+    if ex.log is None:  # what the executor does itself (a Ray instance started, stopped: seconds) goes to the log
+        ex.log = say
 
     def done(rec):
         r = rec.result or {}
