@@ -16,7 +16,8 @@ import pytest
 
 from bslam.children import reap_on_exit
 from bslam.errors import BslamError
-from bslam.study.executors import RAY_DIR_PREFIX, Executor, remove_stale_ray_dirs
+from bslam.study.executors import Executor
+from bslam.study.ray_local import RAY_DIR_PREFIX, remove_stale_ray_dirs
 
 ROOT = Path(__file__).resolve().parents[1]
 RAY_DEFAULT_PORTS = {6379, 8265, 10001}  # GCS, dashboard, Ray Client of a default `ray start --head`
@@ -316,7 +317,7 @@ def test_joining_a_dead_ray_address_fails_in_seconds_and_names_it():  # ~5-10 s:
 
 def test_wait_for_ray_address_returns_when_something_listens():
     pytest.importorskip("ray")
-    from bslam.study.executors import wait_for_ray_address
+    from bslam.study.ray_local import wait_for_ray_address
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
