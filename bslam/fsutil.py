@@ -146,9 +146,10 @@ def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path, obj, indent: int = 2) -> Path:
-    """Write ``obj`` as JSON (sorted keys, trailing newline) atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=indent, sort_keys=True, default=_default) + "\n")
+def atomic_write_json(path, obj, indent: int = 2, sort_keys: bool = True) -> Path:
+    """Write ``obj`` as JSON (sorted keys unless ``sort_keys`` is False: where the order means something, such
+    as a study's axes; trailing newline) atomically."""
+    return atomic_write_text(path, json.dumps(obj, indent=indent, sort_keys=sort_keys, default=_default) + "\n")
 
 
 def _default(o):

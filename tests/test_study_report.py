@@ -249,3 +249,27 @@ def test_a_study_that_json_cannot_record_is_refused_before_any_run(tmp_path):
 
     with pytest.raises(ConfigError, match="s.toml.*recorded"):
         study_from_dict(_study(tmp_path, axes={"gnss.notes": [datetime.date(2020, 1, 1)]}), file="s.toml")
+
+
+def test_report_keeps_the_axis_order_and_refuses_runs_it_would_mislabel(tmp_path):
+    """Axes not in alphabetical order (the variants are numbered in the study file's order): the report rebuilt
+    from the folder labels every row with the levels its run had (provenance.json keeps the order; it sorted
+    the keys before, so the rebuilt product numbered the variants otherwise and v001's row got v002's levels);
+    a study.json that disagrees with the rebuilt variants is refused, naming the run."""
+    from bslam.study import report, run_study
+
+    d = _study(tmp_path, seeds=[1], axes={B: [0.01, 0.05], A: [0.5, 8.0]}, metrics=["vo_tracked_pct"])
+    res = run_study(d, workers=1, verbose=False)
+    out = res.out_dir
+    ran = {r["variant"]: (r[B], r[A]) for r in res.rows}
+    report(out)
+    rows = [ln.split("|") for ln in (out / "study.md").read_text().splitlines() if ln.startswith("| v00")]
+    header = next(ln for ln in (out / "study.md").read_text().splitlines() if ln.startswith("| variant"))
+    cols = [c.strip() for c in header.split("|")]
+    got = {r[1].strip().split()[0]: (r[cols.index(B)].strip(), r[cols.index(A)].strip()) for r in rows}
+    assert got == ran and got["v001"] == ("0.01", "8")
+    sj = json.loads((out / "study.json").read_text())
+    sj["runs"][1]["values"], sj["runs"][2]["values"] = sj["runs"][2]["values"], sj["runs"][1]["values"]
+    (out / "study.json").write_text(json.dumps(sj))
+    with pytest.raises(BslamError, match="study.json: runs: v001_s1 ran with"):
+        report(out)

@@ -421,7 +421,32 @@ def load_study_folder(study_dir):
     for r in prov.get("refined") or []:
         for k, v in r.items():
             add_refined_variant(st, k, v)
+    _check_variants_match_runs(st, study_dir)
     return st, prov
+
+
+def _check_variants_match_runs(st, study_dir: Path) -> None:
+    """Refuse a rebuilt study whose variants are not the ones that ran: each run id's axis values must equal those
+    ``study.json`` recorded when it ran (a table labelled with other levels than its rows' would be silently wrong).
+    """
+    p = Path(study_dir) / "study.json"
+    try:
+        ran = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise BslamError(f"{study_dir}: no study.json (the runs a study records when it runs): cannot check which "
+                         "levels each run folder holds; run the study again") from None
+    except (OSError, ValueError) as e:
+        raise BslamError(f"{p}: unreadable ({e})") from None
+    recorded = {r.get("run_id"): r.get("values") for r in ran.get("runs", []) if isinstance(r, dict)}
+
+    def canon(v):
+        return json.dumps(json.loads(json.dumps(v, default=str)), sort_keys=True)
+
+    for v in st.variants:
+        if v.run_id in recorded and canon(recorded[v.run_id]) != canon(v.values):
+            raise BslamError(f"{p}: runs: {v.run_id} ran with {canon(recorded[v.run_id])}, but the study rebuilt from "
+                             f"{PROVENANCE} gives it {canon(v.values)}: the report would label its row with other "
+                             "levels; run the study again")
 
 
 
@@ -473,5 +498,6 @@ def report(study_dir, readme=None, plot_to=None) -> dict:
 def write_provenance(study, out_dir) -> dict:
     """Record what runs the study now (:func:`provenance`) in ``out_dir/provenance.json``; returns it."""
     prov = provenance(study)  # plain values: study_from_dict checked the definition
-    atomic_write_json(Path(out_dir) / PROVENANCE, prov)
+    # the definition's key order is its meaning (the axes' order numbers the variants): not sorted
+    atomic_write_json(Path(out_dir) / PROVENANCE, prov, sort_keys=False)
     return prov
