@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from test_aware_model import _num_jac
 
 from bslam import geometry as geo
 from bslam.errors import ConfigError, InputError
@@ -23,15 +24,6 @@ from bslam.fusion.cases import paper_case
 from bslam.fusion.synthetic import synthetic_vo
 from bslam.gnss.simulate import GnssConfig, simulate_gnss
 from bslam.trajectory import loop
-
-
-def _num_jac(fun, x, eps=1e-6):
-    cols = []
-    for i in range(len(x)):
-        d = np.zeros_like(x)
-        d[i] = eps
-        cols.append((fun(x + d) - fun(x - d)) / (2 * eps))
-    return np.array(cols).T
 
 
 @pytest.mark.parametrize("rotation", ["yaw", "full"])

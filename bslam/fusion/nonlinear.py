@@ -1,27 +1,8 @@
 """Nonlinear motion models for turning vehicles, as EKF and UKF (filterpy, Merwe sigma points).
 
-Models (world frame, Z up, SI units; implemented in :mod:`bslam.fusion.motion_models`):
-
-**CTRV** — constant turn rate and velocity, state ``[px, py, pz, v, psi, omega, vz]`` (horizontal
-speed ``v`` [m/s] along heading ``psi`` [rad], turn rate ``omega`` [rad/s], vertical velocity)::
-
-    px' = px + v/omega (sin(psi + omega dt) - sin psi)       (omega -> 0:  px + v cos(psi) dt)
-    py' = py + v/omega (cos psi - cos(psi + omega dt))       (omega -> 0:  py + v sin(psi) dt)
-    psi' = psi + omega dt,   v' = v,  omega' = omega,  pz' = pz + vz dt,  vz' = vz
-
-  Process noise: white longitudinal acceleration ``sigma_a``, yaw acceleration ``sigma_yawacc``,
-  vertical acceleration ``sigma_az`` entering through ``G`` (``Q = G diag(sigma^2) G^T / dt`` per unit
-  time, i.e. piecewise-constant accelerations over the step)::
-
-      d[px, py] = dt^2/2 (cos psi, sin psi) a,  d v = dt a,  d psi = dt^2/2 alpha,  d omega = dt alpha,
-      d pz = dt^2/2 a_z,  d vz = dt a_z
-
-**CA** — constant acceleration, state ``[p (3), v (3), a (3)]``, white jerk of PSD ``sigma_jerk^2``
-(continuous-time ``Q`` per axis ``q [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2], [dt^3/6, dt^2/2, dt]]``).
-
-Optionally (``aware=True``) the state is augmented with the VO log-scale ``lam`` (VO units per
-metre) and a heading offset ``dpsi`` of the VO frame, both random walks, as in
-:mod:`bslam.fusion.aware_model`.
+Models: CTRV (constant turn rate and velocity) and CA (constant acceleration), optionally augmented with the VO
+log-scale and a heading offset of the VO frame; their states, equations and process noise are documented beside
+their code in :mod:`bslam.fusion.motion_models`.
 
 Measurements:
 
