@@ -10,20 +10,12 @@ import copy
 import csv
 
 import pytest
+from test_study import TINY_RENDER
 
 from bslam.experiment import experiment_from_dict, run
 from bslam.study import run_study
 
-TINY = {  # 32x24 px, 4 spp, 6 frames of a shipped world, the built-in VO
-    "name": "force",
-    "scene": {"name": "city_straight"},
-    "trajectory": {"frames": 6},
-    "camera": {"width": 32, "height": 24},
-    "render": {"spp": 4, "max_depth": 2},
-    "vo": {"backend": "builtin"},
-    "fusion": {"cases": ["gps", "vo-velocity"], "monte_carlo_runs": 0},
-    "logging": {"plots": False, "rerun": False},
-}
+TINY = {"name": "force", **TINY_RENDER}  # 32x24 px, 4 spp, 6 frames of a shipped world, the built-in VO
 
 
 def _stamp(p):
