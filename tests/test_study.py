@@ -109,7 +109,9 @@ def test_base_experiment_by_path_resolves_against_the_study_file(tmp_path):
 def test_shipped_studies_load_and_the_receiver_study_renders_once():
     repo = Path(__file__).resolve().parents[1] / "experiments" / "studies"
     cam = load_study(repo / "camera_effects.toml")
-    assert len(cam.variants) == 32 * (2 if os.environ.get("BSLAM_DSO_BIN") else 1) and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
+    # 3 line delays x 3 exposures x 2 gain modes x 2 suns = 36 renders x 3 seeds (x 2 VOs with upstream DSO)
+    assert len(cam.variants) == 36 * 3 * (2 if os.environ.get("BSLAM_DSO_BIN") else 1) and {a.key for a in cam.axes} >= {"effects.timing.line_delay_us", "scene.sun"}
+    assert len({plan_stages(v.config)["render"] for v in cam.variants}) == 36 * 3  # the VOs share each render
     assert {v.data["gnss"]["period_frames"] for v in cam.variants} == {25}  # GPS every 25 frames
     quick = load_study(repo / "camera_effects_quick.toml")  # the README's reduced run: 16 renders, same axes
     assert len({plan_stages(v.config)["render"] for v in quick.variants}) == len(quick.variants) == 16
