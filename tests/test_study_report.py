@@ -273,3 +273,19 @@ def test_report_keeps_the_axis_order_and_refuses_runs_it_would_mislabel(tmp_path
     (out / "study.json").write_text(json.dumps(sj))
     with pytest.raises(BslamError, match="study.json: runs: v001_s1 ran with"):
         report(out)
+
+
+def test_report_rebuilds_an_only_if_env_axis_as_it_ran_whatever_the_environment(tmp_path, monkeypatch):
+    """An axis level kept by ``only_if_env`` when the study ran stays in the rebuilt study when the variable is
+    unset at report time (the definition records the axes as resolved, not the environment's say)."""
+    from bslam.study import report, run_study
+
+    monkeypatch.setenv("BSLAM_TEST_EXTRA_LEVEL", "1")
+    d = _study(tmp_path, seeds=[1], axes={A: {"values": [0.5, 2.0, 8.0], "only_if_env": ["", "", "BSLAM_TEST_EXTRA_LEVEL"]}},
+               metrics=["vo_tracked_pct"])
+    res = run_study(d, workers=1, verbose=False)
+    assert len(res.rows) == 3
+    monkeypatch.delenv("BSLAM_TEST_EXTRA_LEVEL")
+    report(res.out_dir)  # before: the rebuilt study had 2 variants, and the report left v002 out
+    md = (res.out_dir / "study.md").read_text()
+    assert "| v002 | 8 |" in md

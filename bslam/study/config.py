@@ -310,6 +310,9 @@ def study_from_dict(data: dict, file: str = "<dict>", base_dir: str = ".") -> St
                      combine=combine, metrics=list(metrics), render_chunk_frames=chunk, resources=res,
                      source_file=file)
     st.definition = {**{k: copy.deepcopy(v) for k, v in data.items() if k != "set"}, "base": copy.deepcopy(base)}
+    if "axes" in data:  # the axes as resolved here (only_if_env applied): a rebuild does not depend on the environment
+        st.definition["axes"] = {a.key: {"values": copy.deepcopy(a.values), "labels": list(a.labels),
+                                         **({"keys": list(a.keys)} if a.keys else {})} for a in axes}
     try:  # the study folder records it (provenance.json, for bslam study report): say so now, not after the runs
         json.dumps(st.definition)
     except (TypeError, ValueError) as e:
