@@ -127,6 +127,10 @@ if mode == "empty":
 if mode == "garbage":
     Path("result.txt").write_text("0.0 1 2 3\n")
     sys.exit(0)
+if mode == "resets":  # what dso_dataset prints when its first map fails its residual test, twice
+    for _ in range(2):
+        print("I THINK INITIALIZATINO FAILED! Resetting.")
+        print("RESETTING!")
 # ok: report the poses given in FAKE_DSO_POSES ("frame tx ty tz qx qy qz qw"), at the times read from times.txt
 out = []
 for ln in Path(os.environ["FAKE_DSO_POSES"]).read_text().splitlines():
@@ -541,3 +545,55 @@ def test_cli_upstream_on_the_kitti_layout(tmp_path, monkeypatch, fake, capsys):
     # the folder itself, as bslam's own readers take it
     r = up.run_upstream(tmp_path / "kitti" / "sequences" / "06", dso_bin=fake, work_dir=tmp_path / "w")
     assert list(np.flatnonzero(r.tracked)) == [3, 5, 6, 8, 10]
+
+
+# ----------------------------------------------------------------------------- resets and wrong first maps
+
+def test_dso_resets_are_counted_and_named(seq, tmp_path, monkeypatch, fake):
+    use_truth(monkeypatch, seq, tmp_path)
+    r = up.run_upstream(seq, dso_bin=fake, work_dir=tmp_path / "w")
+    assert r.meta["dso_events"] == {"resets": 0, "init_failed": 0, "lost": 0}
+    monkeypatch.setenv("FAKE_DSO_MODE", "resets")
+    r = up.run_upstream(seq, dso_bin=fake, work_dir=tmp_path / "w2")
+    assert r.meta["dso_events"] == {"resets": 2, "init_failed": 2, "lost": 0}
+    assert any("DSO reset 2 time(s)" in n and "last attempt" in n for n in r.meta["notes"])
+
+
+def _wrong_map_sequence(tmp_path, monkeypatch, shrink):
+    """A 60-frame sequence whose reported keyframes have a scale that falls by ``shrink`` over the first 2 s."""
+    seq = make_sequence(tmp_path / "seq60", n=60)
+    frames = list(range(2, 60, 2))
+    T = seq.ground_truth.T_world_cam[frames]
+    T_rel = np.linalg.inv(T[0]) @ T
+    t = seq.t_s[frames] - seq.t_s[frames[0]]
+    s = 0.3 * np.where(t < 2.0, shrink ** (-t / 2.0), 1.0 / shrink)  # VO units per metre along the track
+    pos = T_rel[:, :3, 3]
+    step = np.diff(pos, axis=0) * s[1:, None]  # each step at the scale of its time
+    T_rel[:, :3, 3] = np.vstack([pos[:1], pos[:1] + np.cumsum(step, axis=0)])
+    monkeypatch.setenv("FAKE_DSO_POSES", str(write_pose_file(tmp_path / "poses60.txt", frames, T_rel)))
+    return seq, frames
+
+
+def test_a_first_map_whose_scale_collapses_is_reported_not_tracked(tmp_path, monkeypatch, fake, capsys):
+    # the issue's case: DSO's scale went from 0.112 to 0.026 VO units/m in 3.2 s, with no reset
+    seq, frames = _wrong_map_sequence(tmp_path, monkeypatch, shrink=3.0)
+    r = up.run_upstream(seq, dso_bin=fake, work_dir=tmp_path / "w")
+    fm = r.meta["first_map"]["segments"][0]
+    assert fm["verdict"] == "wrong" and fm["ratio"] > 1.5 and fm["frames_doubtful"] == len(frames)
+    assert not r.tracked.any() and list(np.flatnonzero(r.doubtful)) == frames
+    assert any(n.startswith("wrong first map in segment 0") for n in r.meta["notes"])
+    # the CLI says so and exits non-zero; the poses are kept for inspection, not in the TUM file
+    out = tmp_path / "vo.tum"
+    rc = cli_main(["vo", str(seq.root), "--backend", "upstream", "--dso-bin", str(fake), "--out", str(out)])
+    text = capsys.readouterr()
+    assert rc == 1 and "note: wrong first map" in text.out and "its first map is wrong" in text.err
+    back = load_vo_result(out)
+    assert list(np.flatnonzero(back.doubtful)) == frames and not back.has_pose.any()
+    # the same track at one scale (a right map) is tracked; factor 0 turns the check off
+    seq2, _ = _wrong_map_sequence(tmp_path / "right", monkeypatch, shrink=1.0)
+    r2 = up.run_upstream(seq2, dso_bin=fake, work_dir=tmp_path / "w2")
+    assert r2.meta["first_map"]["segments"][0]["verdict"] == "right" and r2.tracked.sum() == len(frames)
+    assert r2.meta["first_map"]["segments"][0]["ratio"] == pytest.approx(1.0, abs=1e-6)
+    seq3, _ = _wrong_map_sequence(tmp_path / "off", monkeypatch, shrink=3.0)
+    r3 = up.run_upstream(seq3, dso_bin=fake, work_dir=tmp_path / "w3", first_map_factor=0)
+    assert r3.tracked.sum() == len(frames) and "first_map" not in r3.meta

@@ -73,9 +73,11 @@ def _run(args) -> int:
     print(res.summary())
     for note in res.meta.get("notes", []):
         print(f"note: {note}")
-    if res.doubtful.any():
-        print(f"note: {int(res.doubtful.sum())} frame(s) DOUBTFUL (their pose contradicts the neighbouring poses; "
-              f"not in {args.out}, listed in its _frames.csv): {res.meta.get('doubtful', {}).get('frames')}")
+    local = res.meta.get("doubtful", {}).get("frames") or []
+    if local:
+        print(f"note: {len(local)} frame(s) DOUBTFUL (their pose contradicts the neighbouring poses; "
+              f"not in {args.out}, listed in its _frames.csv): {local}")
+    wrong_map = [r for r in res.meta.get("first_map", {}).get("segments", []) if r.get("verdict") == "wrong"]
     if "resumed_from" in res.meta:
         print(f"nothing to do: the result of the same run found in {args.out} (same backend, settings and "
               "frames); --force runs again")
@@ -84,7 +86,9 @@ def _run(args) -> int:
     if not res.tracked.any():
         import sys
 
-        why = res.meta.get("init_failure") or "the backend reported no pose"
+        why = res.meta.get("init_failure") or ("its first map is wrong (the scale moved against the true motion; "
+                                               "see the note above), so no pose is reported as tracked"
+                                               if wrong_map else "the backend reported no pose")
         print(f"warning: no frame tracked: {why}", file=sys.stderr)
         return 1
     return 0

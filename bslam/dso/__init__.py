@@ -11,6 +11,7 @@ from bslam.dso.interface import (
     VOResult,
     backend_names,
     complete_by_interpolation,
+    flag_doubtful_poses,
     get_backend,
     origin_frame,
     place_in_world,
@@ -20,6 +21,7 @@ from bslam.dso.interface import (
     vo_to_world,
     world_from_vo,
 )
+from bslam.dso.first_map import check_first_map
 from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
 from bslam.dso.run import run_vo
 
@@ -28,6 +30,8 @@ __all__ = [
     "VOResult",
     "backend_names",
     "complete_by_interpolation",
+    "flag_doubtful_poses",
+    "check_first_map",
     "get_backend",
     "origin_frame",
     "place_in_world",

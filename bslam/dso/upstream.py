@@ -53,6 +53,7 @@ from bslam import geometry as geo
 from bslam.datasets import open_sequence
 from bslam.datasets.bslam_layout import Sequence
 from bslam.datasets.tum_mono import DsoDataset, dso_output_crop, dso_pyramid_levels, write_dso_dataset
+from bslam.dso.first_map import FIRST_MAP_FACTOR, check_first_map
 from bslam.dso.interface import (
     VOResult,
     complete_by_interpolation,
@@ -73,6 +74,7 @@ __all__ = [
     "ProcessOutcome",
     "run_process",
     "parse_dso_result",
+    "dso_events",
     "run_upstream",
 ]
 
@@ -273,6 +275,20 @@ def parse_dso_result(path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(tr.t_s), np.array(tr.T_world_cam)
 
 
+_EVENTS = {  # what dso_dataset prints (main_dso_pangolin.cpp, FullSystem.cpp), spelling included
+    "resets": "RESETTING!",
+    "init_failed": "I THINK INITIALIZATINO FAILED! Resetting.",
+    "lost": "LOST!",
+}
+
+
+def dso_events(stdout: str) -> dict:
+    """Count DSO's own reports in its standard output: ``resets`` (a new system after a failed start),
+    ``init_failed`` (the first keyframes' residual over its bound) and ``lost`` (tracking failed)."""
+    lines = stdout.splitlines()
+    return {k: sum(1 for ln in lines if pat in ln) for k, pat in _EVENTS.items()}
+
+
 def _as_sequence(seq) -> Sequence:
     # a folder in any layout bslam reads (its own, TUM-mono, EuRoC, KITTI), as `bslam vo` opens it
     return seq if isinstance(seq, Sequence) else open_sequence(seq)
@@ -282,7 +298,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
                  images: str = "folder", timeout_s: float | None = None, work_dir=None, log_path=None,
                  interpolate: bool = False, quiet: bool = True, nomt: bool = False, start: int | None = None,
                  end: int | None = None, extra_args: dict | None = None, keep_work: bool | None = None,
-                 doubtful_factor: float = 1.0) -> VOResult:
+                 doubtful_factor: float = 1.0, first_map_factor: float = FIRST_MAP_FACTOR) -> VOResult:
     """Run upstream ``dso_dataset`` on a sequence and return its poses for every frame.
 
     Parameters
@@ -302,12 +318,16 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
     keep_work : keep the scratch folder (default: keep when ``work_dir`` was given)
     doubtful_factor : DSO's keyframe poses more than this many local steps off the curve through their
         neighbours are DOUBTFUL (:func:`~bslam.dso.interface.flag_doubtful_poses`); 0 turns it off
+    first_map_factor : with the sequence's ground truth, a segment whose local scale moves by more than this
+        factor in its first 5 s has a wrong first map, and all its poses are DOUBTFUL
+        (:func:`~bslam.dso.first_map.check_first_map`); 0 turns it off
 
     Returns
     -------
     :class:`VOResult` over all frames of the sequence; ``meta`` records the command, mode, preset,
-    notes, log path, origin frame and the pixel window DSO was given (``dso_input_window``,
-    :func:`dso_output_crop`); ``timings`` export_s, dso_wall_s, parse_s, total_s, per_frame_ms.
+    notes, log path, origin frame, the pixel window DSO was given (``dso_input_window``,
+    :func:`dso_output_crop`), DSO's own resets and failures read from its output (``dso_events``,
+    :func:`dso_events`) and the first-map check (``first_map``); ``timings`` export_s, dso_wall_s, parse_s, total_s, per_frame_ms.
     Raises :class:`InputError` for frames too small for DSO's pyramid, before anything is written.
     """
     t_start = time.perf_counter()
@@ -348,6 +368,10 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
         d_t = float(np.linalg.norm(res.T_vo_cam[k0, :3, 3]))
         d_r = float(geo.rotation_angle_deg(res.T_vo_cam[k0, :3, :3]))
         notes = [UPSTREAM_NOTE]
+        events = dso_events(outcome.stdout)
+        if events["resets"]:
+            notes.append(f"DSO reset {events['resets']} time(s) ({events['init_failed']} first map(s) failed its own "
+                         f"residual test, {events['lost']} lost); only the last attempt's poses are reported")
         if d_t > 1e-6 or d_r > 1e-4:
             notes.append(f"first reported keyframe is not at DSO's origin ({d_t:.3g} VO units, {d_r:.3g} deg)")
         meta = {
@@ -361,6 +385,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
             "dso_input_window": list(crop),  # x0, y0, width, height of the frames DSO was given [px]
             "dso_pyramid_levels": dso_pyramid_levels(crop[2], crop[3]),
             "keyframes_reported": int(len(t_pose)),
+            "dso_events": events,
             "poses_are": "marginalised keyframes only",
             "notes": notes,
             "log": str(log) if keep or log_path is not None else None,
@@ -369,6 +394,7 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
         }
         res.meta.update(meta)
         res = flag_doubtful_poses(res, doubtful_factor)
+        res = check_first_map(res, seq.ground_truth, first_map_factor)
         if interpolate:
             res = complete_by_interpolation(res)
         parse_s = time.perf_counter() - t1
