@@ -1,4 +1,5 @@
-"""An external visual-inertial system on a bslam dataset: ``python benchmarks/vio.py RUN_DIR [--frames N]``.
+"""An external visual-inertial system on a bslam dataset: ``python benchmarks/vio.py RUN_DIR [--frames N]
+[--repeat K] [--ideal-imu]``.
 
 ORB-SLAM3 through the ``pyorbslam3`` wheel (PyPI, GPL-3.0), stereo-inertial (and stereo alone, for comparison),
 on a run folder of ``experiments/stereo_imu_dataset.toml`` (``sequence/`` with ``cam1/`` and ``rig.json``,
@@ -216,15 +217,36 @@ def prepare(run_dir: Path, work: Path, n_frames: int | None, vocab_every: int) -
     return {"seq": seq, "n": n, "frames": frames, "T_cam_imu": imu.T_cam_imu}
 
 
-def run_mode(py: str, work: Path, prep: dict, sensor: str) -> dict:
+def write_ideal_imu(run_dir: Path, work: Path) -> Path:
+    """``work/imu_ideal.csv``: the run's IMU without any error (same motion, mounting, clock and rate), simulated
+    the way ``bslam run`` did (the run folder's ``config.toml``: its trajectory generator's analytic motion and
+    the IMU's kinematics setting), on the frames' clock. It tells what ORB-SLAM3 does with perfect inertial data,
+    so a difference to the noisy IMU is the noise model's and no difference is the data's or ORB-SLAM3's."""
+    from bslam.datasets.bslam_layout import Sequence
+    from bslam.experiment.config import load_experiment
+    from bslam.experiment.steps.imu import imu_model, imu_trajectory
+    from bslam.imu import simulate_imu
+
+    cfg = load_experiment(run_dir / "config.toml")
+    model = imu_model(cfg.imu, str(run_dir / "config.toml")).ideal()
+    gt = Sequence.open(run_dir / "sequence").ground_truth
+    imu = simulate_imu(imu_trajectory(gt, cfg.trajectory), model, rng=np.random.default_rng(0), method=cfg.imu.kinematics)
+    out = work / "imu_ideal.csv"
+    np.savetxt(out, np.column_stack([imu.t_s - imu.time_offset_s, imu.gyro_radps, imu.accel_mps2]), delimiter=",",
+               fmt="%.9f")
+    return out
+
+
+def run_mode(py: str, work: Path, prep: dict, sensor: str, imu_csv: Path | None = None, tag: str = "") -> dict:
+    name = sensor + tag
     job = {"vocabulary": str(work / "vocabulary.txt"), "settings": str(work / "settings.yaml"), "sensor": sensor,
-           "frames": prep["frames"], "imu_csv": str(work / "imu.csv"), "out": str(work / f"{sensor}.json")}
-    (work / f"{sensor}_job.json").write_text(json.dumps(job))
-    r = subprocess.run([py, str(CHILD), str(work / f"{sensor}_job.json")], capture_output=True, text=True)
-    (work / f"{sensor}.log").write_text(r.stdout + r.stderr)
+           "frames": prep["frames"], "imu_csv": str(imu_csv or work / "imu.csv"), "out": str(work / f"{name}.json")}
+    (work / f"{name}_job.json").write_text(json.dumps(job))
+    r = subprocess.run([py, str(CHILD), str(work / f"{name}_job.json")], capture_output=True, text=True)
+    (work / f"{name}.log").write_text(r.stdout + r.stderr)
     if r.returncode != 0:
         return {"sensor": sensor, "error": f"exit {r.returncode}: {(r.stdout + r.stderr)[-400:]}"}
-    return {"sensor": sensor, **json.loads((work / f"{sensor}.json").read_text())}
+    return {"sensor": sensor, **json.loads((work / f"{name}.json").read_text())}
 
 
 def _final_trajectory(path: Path):
@@ -271,7 +293,13 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", nargs="+", default=["IMU_STEREO", "STEREO"])
     ap.add_argument("--vocab-every", type=int, default=4)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--repeat", type=int, default=1, help="runs per mode (ORB-SLAM3 is multi-threaded and "
+                    "not deterministic)")
+    ap.add_argument("--ideal-imu", action="store_true", help="also run the inertial modes on the run's IMU "
+                    "without errors (write_ideal_imu)")
     a = ap.parse_args(argv)
+    if a.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {a.repeat}")
     py = _python()
     if py is None:
         print("vio: skipped: no ORB-SLAM3 (set BSLAM_ORBSLAM3_PYTHON to a Python with pyorbslam3, numpy and "
@@ -284,11 +312,17 @@ def main(argv=None) -> int:
           "ATE SE(3) [m] | rot [deg] | Sim(3) scale | wall [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     failed = False
-    for mode in a.modes:
-        res = run_mode(py, work, prep, mode)
+    jobs = [(m, None, "") for m in a.modes]
+    if a.ideal_imu:
+        ideal = write_ideal_imu(a.run_dir, work)
+        jobs += [(m, ideal, "_ideal_imu") for m in a.modes if m.startswith("IMU")]
+    jobs = [(m, csv, tag + (f"_run{i + 1}" if a.repeat > 1 else "")) for m, csv, tag in jobs for i in range(a.repeat)]
+    for mode, csv, tag in jobs:
+        res = run_mode(py, work, prep, mode, csv, tag)
+        label = mode + (" " + tag.strip("_").replace("_", " ") if tag else "")
         if "error" in res:
             failed = True
-            print(f"| {mode} | FAILED: {res['error']} |")
+            print(f"| {label} | FAILED: {res['error']} |")
             continue
         e = evaluate(res, prep["seq"], prep["T_cam_imu"], mode.startswith("IMU"))
         init = "-" if mode == "STEREO" else ("never" if e["imu_init_s"] is None else f"{e['imu_init_s']:.2f}")
@@ -298,7 +332,7 @@ def main(argv=None) -> int:
         fp = "-" if e["first_pose_s"] is None else f"{e['first_pose_s']:.2f}"
         nf = e.get("n_final", 0)
         ln = f"{e['length_m']:.1f}" if "length_m" in e else "-"
-        print(f"| {mode} | {e['frames']} | {e['valid']} | {fp} | {init} | {nf} | {ln} | {ate_s} | {rot} | {sc} | "
+        print(f"| {label} | {e['frames']} | {e['valid']} | {fp} | {init} | {nf} | {ln} | {ate_s} | {rot} | {sc} | "
               f"{e['wall_s']:.1f} |")
     return 1 if failed else 0
 

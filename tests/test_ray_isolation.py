@@ -222,6 +222,11 @@ def test_another_process_does_not_join_the_ray_instance_a_study_started(tmp_path
         assert auto.get("joined") != gcs, auto  # refused, or (another user's instance running) joined that one
         jobs = [j for j in ray._private.state.jobs()]
         assert len(jobs) == 1, jobs  # only this process ever connected as a driver
+        # no autoscaler monitor (a fixed one-machine instance: it only slowed the start and the stop), and Ray's
+        # own start_monitor is back in place for anyone else's ray.init
+        node = ray._private.worker._global_node
+        assert "raylet" in node.all_processes and "monitor" not in node.all_processes, sorted(node.all_processes)
+        assert ray._private.node.Node.start_monitor.__name__ == "start_monitor"
         # and it still works
         rec = ex.run([Task("a", limit, ("frames",))])
         assert rec["a"].result == limit("frames")

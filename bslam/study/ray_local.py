@@ -11,6 +11,7 @@ Used by :class:`bslam.study.executors.RayExecutor`; Ray is imported inside the f
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -146,14 +147,38 @@ def start_local_ray(num_cpus: int, dashboard: bool = False, **init_kwargs):
         try:
             # address="local": always a new instance. Without it Ray joins a cluster it finds (RAY_ADDRESS, or one a
             # `ray start` on this machine registered) and then refuses num_cpus with a ValueError
-            return ray.init(address="local", num_cpus=num_cpus, include_dashboard=bool(dashboard),
-                            _node_ip_address="127.0.0.1", _temp_dir=ray_dir, configure_logging=False,
-                            log_to_driver=False, **init_kwargs)
+            with _without_autoscaler_monitor():
+                return ray.init(address="local", num_cpus=num_cpus, include_dashboard=bool(dashboard),
+                                _node_ip_address="127.0.0.1", _temp_dir=ray_dir, configure_logging=False,
+                                log_to_driver=False, **init_kwargs)
         finally:  # only the instance's processes carry it, not what this process starts later
             os.environ.pop(RAY_SESSION_ENV, None)
     except BaseException:
         stop_local_ray()
         raise
+
+
+@contextlib.contextmanager
+def _without_autoscaler_monitor():
+    """Start the instance without Ray's autoscaler monitor (``ray start --no-monitor``; ``ray.init`` has no such
+    argument, so its head node's ``start_monitor`` is skipped while it starts). A one-machine instance of a fixed
+    size has nothing to autoscale; the monitor is a Python process that competes for the CPU while the instance
+    starts, and at ``ray.shutdown()`` it ignores SIGTERM until Ray's 1 s grace ends: measured on 2 cores at load
+    2-3.5, start 2.34-2.47 s and stop 0.40-0.47 s without it against 2.43-3.65 s and 1.38-1.47 s with it."""
+    try:
+        from ray._private import node as ray_node
+    except ImportError:  # another Ray layout: start as Ray does
+        yield
+        return
+    original = getattr(ray_node.Node, "start_monitor", None)
+    if original is None:
+        yield
+        return
+    ray_node.Node.start_monitor = lambda self: None
+    try:
+        yield
+    finally:
+        ray_node.Node.start_monitor = original
 
 
 def local_ray_dir() -> str | None:
