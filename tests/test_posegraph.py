@@ -94,3 +94,37 @@ def test_sliding_window_noise_free_matches_truth():
     r = sliding_window_pose_graph(gt.t_s, T_vo[:, :3, 3], g, 0.01, R0=gt.rotations[0], window_s=15.0)
     assert r.n_solves >= 5
     assert np.abs(r.positions - gt.positions).max() < 1e-3
+
+
+def _slow_straight(scale=0.055, period=5, sigma=0.5, seed=2):
+    """The gnss_receivers study's street: 500 frames straight at 1.67 m/s, a VO at 0.055 VO units/m, a fix every
+    ``period`` frames."""
+    from bslam.trajectory import straight
+
+    gt = straight(start_xy=(0.0, 0.0), speed_mps=1.6667, n_frames=500, height_m=1.5)
+    T_vo, _ = synthetic_vo(gt, scale=scale, yaw_deg=3.0, noise_pos_m=0.0005, rng=np.random.default_rng(seed))
+    fx = simulate_gnss(gt, GnssConfig(period_frames=period, sigma_h_m=sigma, sigma_v_m=sigma),
+                       rng=np.random.default_rng(seed))
+    return gt, FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=T_vo, gt=gt)
+
+
+def test_a_scale_far_from_the_prior_converges_from_the_fixes_start():
+    # before: the solve started at the prior (scale 1, 18x too large) and stopped at max_nfev = 100, 7.25 m off
+    # along the street (the study's v008 at 7.2 m RMSE x), with nothing saying so
+    gt, inp = _slow_straight()
+    r = run_case(FusionCase("p", method="posegraph", gps="xy", vo="velocity", gps_period_frames=5), inp)
+    err = r.positions_world[:, :2] - gt.positions[:, :2]
+    assert float(np.sqrt(np.mean(err ** 2))) < 0.2
+    assert abs(r.extras["scale_final"] / 0.055 - 1) < 0.02
+    assert r.extras["unconverged_solves"] == 0 and r.meta["warnings"] == []
+
+
+def test_a_solve_stopped_before_converging_is_reported():
+    gt, inp = _slow_straight()
+    case = FusionCase("p", method="posegraph", gps="xy", vo="velocity", gps_period_frames=5, params={"max_nfev": 2})
+    r = run_case(case, inp)
+    assert r.extras["unconverged_solves"] == 1
+    assert "stopped at max_nfev = 2 before converging in 1 of 1 solve(s)" in r.meta["warnings"][0]
+    w = run_case(FusionCase("w", method="posegraph_window", gps="xy", vo="velocity", gps_period_frames=25,
+                            params={"max_nfev": 1, "window_s": 10.0}), inp)
+    assert w.extras["unconverged_solves"] >= 1 and w.meta["warnings"]

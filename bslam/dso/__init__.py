@@ -6,6 +6,7 @@ Public entry points: :func:`run_vo` (a backend by name on a sequence), :class:`V
 (``register_backend``); ``builtin`` and ``upstream`` load on first use.
 """
 
+from bslam.dso.first_map import check_first_map
 from bslam.dso.interface import (
     FrameStatus,
     VOResult,
@@ -21,7 +22,6 @@ from bslam.dso.interface import (
     vo_to_world,
     world_from_vo,
 )
-from bslam.dso.first_map import check_first_map
 from bslam.dso.io import load_vo_result, save_vo_result, sidecar_paths
 from bslam.dso.run import run_vo
 

@@ -33,6 +33,14 @@ linear correction that closes onto the next node.
 :func:`sliding_window_pose_graph` solves a window of ``window_s`` seconds ending at every GNSS fix
 and keeps the newest part (a causal, fixed-lag estimate), seeding each window with the previous
 solution and a prior on its first node.
+
+Start and convergence. The solver starts from the scale and heading the fixes imply (per VO segment:
+the VO chord between its first fix and the fix farthest from it over the GNSS chord,
+:func:`_data_start`), not from the priors: a monocular VO's unit is arbitrary (the built-in VO's is
+~18 m), and started at ``scale0 = 1`` the trust-region solve crawled along the scale for hundreds of
+evaluations. A solve that still stops at ``max_nfev`` is counted (``PoseGraphResult.unconverged``,
+``extras['unconverged_solves']``) and named in the case's ``meta['warnings']``, which the fusion stage
+logs: its result is not the optimum.
 """
 
 from __future__ import annotations
@@ -70,7 +78,7 @@ class PoseGraphConfig:
     sigma_p0: float = 10.0
     loss: str = "linear"
     f_scale: float = 3.0
-    max_nfev: int = 100
+    max_nfev: int = 200
     dense_max_vars: int = 1500
 
     def __post_init__(self):
@@ -98,6 +106,9 @@ class PoseGraphResult:
     n_solves: int
     time_s: float
     config: PoseGraphConfig
+    #: solves that stopped at ``max_nfev`` before the least-squares solver converged (their result is not
+    #: the optimum: reported as a warning of the fusion case)
+    unconverged: int = 0
 
 
 def _rz(psi):
@@ -257,7 +268,39 @@ def _node_segments(frames, segment):
     return np.concatenate([[0], np.cumsum(sg[1:] != sg[:-1])]).astype(np.int64)
 
 
+INIT_MIN_CHORD_M = 5.0  #: the initial scale/heading come from two fixes at least this far apart [m]
+
+
+def _data_start(f, q, g) -> tuple[float | None, float | None]:
+    """Log-scale and heading correction [rad] of one segment's nodes ``f`` from its GNSS fixes: the VO
+    chord between the first fix and the fix farthest from it over the GNSS chord (``s = |dq| / |dg|``,
+    ``psi = atan2(dg) - atan2(dq)`` in x-y). ``(None, None)`` with fewer than two fixes or a GNSS chord
+    under :data:`INIT_MIN_CHORD_M` (the prior then starts the solve). An initial guess only: the solve
+    is started there, the priors are unchanged."""
+    fix = np.nonzero(np.all(np.isfinite(g[f]), axis=1) & np.all(np.isfinite(q[f]), axis=1))[0]
+    if len(fix) < 2:
+        return None, None
+    g0 = g[f[fix[0]]]
+    d = np.linalg.norm(g[f[fix]] - g0, axis=1)
+    k = int(np.argmax(d))
+    if d[k] < INIT_MIN_CHORD_M:
+        return None, None
+    dg = g[f[fix[k]]] - g0
+    dq = q[f[fix[k]]] - q[f[fix[0]]]
+    nq = float(np.linalg.norm(dq))
+    if not nq > 0:
+        return None, None
+    psi = math.atan2(dg[1], dg[0]) - math.atan2(dq[1], dq[0])
+    if np.hypot(dq[0], dq[1]) < 0.5 * nq or np.hypot(dg[0], dg[1]) < 0.5 * d[k]:
+        psi = None  # mostly vertical: no heading from it
+    else:
+        psi = math.atan2(math.sin(psi), math.cos(psi))
+    return math.log(nq / d[k]), psi
+
+
 def _init_vector(frames, q, g, cfg, p_start=None, lam_start=None, psi_start=None, node_seg=None):
+    """Initial guess: per segment, the scale and heading its fixes imply (:func:`_data_start`; else the
+    priors ``scale0``, ``psi0_deg``), or the given starts (a sliding window's previous solution)."""
     J = len(frames)
     seg = np.zeros(J, dtype=np.int64) if node_seg is None else np.asarray(node_seg)
     S = int(seg.max()) + 1 if J else 1
@@ -265,17 +308,22 @@ def _init_vector(frames, q, g, cfg, p_start=None, lam_start=None, psi_start=None
     lam_first = lam0 if lam_start is None else lam_start
     psi0 = math.radians(cfg.psi0_deg)
     psi = np.full(S, psi0)
-    if psi_start is not None:  # a scalar (the first segment) or one per segment (NaN: the prior)
-        ps = np.atleast_1d(np.asarray(psi_start, dtype=np.float64))
-        psi[: len(ps)] = np.where(np.isfinite(ps), ps, psi0)[:S]
+    given = np.zeros(S, dtype=bool)
+    if psi_start is not None:  # a scalar (the first segment) or one per segment (NaN: not given)
+        ps = np.atleast_1d(np.asarray(psi_start, dtype=np.float64))[:S]
+        psi[: len(ps)] = np.where(np.isfinite(ps), ps, psi0)
+        given[: len(ps)] = np.isfinite(ps)
     lam = np.full(J, lam0)
     p = np.zeros((J, 3))
     prev_end = None
     for sgi in range(S):
         nodes = np.flatnonzero(seg == sgi)
-        ls = lam_first if sgi == 0 else lam0
-        lam[nodes] = ls
         f = frames[nodes]
+        lam_d, psi_d = _data_start(f, q, g)
+        ls = lam_first if sgi == 0 and lam_start is not None else (lam_d if lam_d is not None else lam0)
+        if psi_d is not None and not given[sgi]:
+            psi[sgi] = psi_d
+        lam[nodes] = ls
         ps = p_start if sgi == 0 else None
         if ps is None:
             fix = np.nonzero(np.all(np.isfinite(g[f]), axis=1))[0]
@@ -363,9 +411,10 @@ def solve_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraph
     frames = _node_frames(vo_ok, has_fix, int(cfg.node_stride), 0, N, segment)
     ns = _node_segments(frames, segment)
     x0 = _init_vector(frames, q, g, cfg, node_seg=ns)
-    p, lam, psi, cost, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0, node_seg=ns)
+    p, lam, psi, cost, sol = _solve_nodes(frames, q, g, cw, axes, cfg, x0, node_seg=ns)
     pos, lam_f, psi_f = _fill_frames(N, frames, p, lam, psi, q, vo_ok, ns)
-    return PoseGraphResult(t, pos, np.exp(lam_f), np.degrees(psi_f), cost, 1, time.perf_counter() - t0, cfg)
+    return PoseGraphResult(t, pos, np.exp(lam_f), np.degrees(psi_f), cost, 1, time.perf_counter() - t0, cfg,
+                           int(sol.status == 0))
 
 
 def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: PoseGraphConfig | None = None,
@@ -392,6 +441,7 @@ def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: 
     prev = None  # (frame->position map from the last solution)
     last_done = -1
     n_solves = 0
+    unconverged = 0
     cost = 0.0
     targets = list(fix_frames) + ([N - 1] if (len(fix_frames) == 0 or fix_frames[-1] != N - 1) else [])
     for kf in targets:
@@ -412,8 +462,9 @@ def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: 
                               node_seg=ns)
             if p_start is not None:
                 prior = (p_start, plam[f0], ppsi[f0], 0.5, 0.05, math.radians(2.0))
-        p, lam, psi, c, _ = _solve_nodes(frames, q, g, cw, axes, cfg, x0, prior, node_seg=ns)
+        p, lam, psi, c, sol = _solve_nodes(frames, q, g, cw, axes, cfg, x0, prior, node_seg=ns)
         n_solves += 1
+        unconverged += int(sol.status == 0)  # scipy: 0 = max_nfev reached
         cost = c
         wpos, wlam, wpsi = _fill_frames(N, frames, p, lam, psi, q, vo_ok, ns)
         sel = np.arange(last_done + 1, kf + 1)
@@ -441,7 +492,8 @@ def sliding_window_pose_graph(t_s, vo_pos, gnss_pos, gnss_cov, R0=None, config: 
             pos[ks[~ok]] = pos[ks[ok][-1]]
         lam_out[ks] = lam_out[i]
         psi_out[ks] = psi_out[i]
-    return PoseGraphResult(t, pos, np.exp(lam_out), np.degrees(psi_out), cost, n_solves, time.perf_counter() - t0, cfg)
+    return PoseGraphResult(t, pos, np.exp(lam_out), np.degrees(psi_out), cost, n_solves, time.perf_counter() - t0, cfg,
+                           unconverged)
 
 
 _PG_KEYS = set(PoseGraphConfig.__dataclass_fields__) - {"gnss_axes"} | {"window_s", "sigma_gps_m", "orientation0",
@@ -484,9 +536,12 @@ class PoseGraphMethod:
             method="posegraph_window" if self.window else "posegraph", case=self.case.name,
             extras={"scale": r.scale, "yaw_deg": r.yaw_deg, "scale_final": float(r.scale[-1]),
                     "yaw_final_deg": float(r.yaw_deg[-1]), "n_solves": r.n_solves, "time_s": r.time_s,
-                    "time_per_step_s": r.time_s / N},
+                    "time_per_step_s": r.time_s / N, "unconverged_solves": r.unconverged},
             meta={"config": repr(cfg), "window_s": self.window_s if self.window else None,
-                  "orientation0": a["orientation0"]},
+                  "orientation0": a["orientation0"],
+                  "warnings": [f"the pose graph's least-squares solver stopped at max_nfev = {cfg.max_nfev} before "
+                               f"converging in {r.unconverged} of {r.n_solves} solve(s): its result is not the "
+                               "optimum (raise max_nfev)"] if r.unconverged else []},
         )
 
 

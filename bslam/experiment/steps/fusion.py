@@ -79,6 +79,9 @@ def fuse(fc, inputs, gt, vo, out_dir, *, mc_runs: int, mc_seed: int, gnss_model,
         summary["cases"][case.name] = {"case": case.to_dict(), "metrics": res.metrics(gt),
                                        "oracle": list(res.meta.get("oracle", []))}
         log(f"fusion: {case.name}: RMSE x/y/z = " + " / ".join(f"{v:.3f}" for v in res.rmse(gt)) + " m")
+        for w in res.meta.get("warnings") or []:  # a method's own doubts about its result (e.g. no convergence)
+            log(f"fusion: WARNING: {case.name}: {w}")
+            summary.setdefault("warnings", []).append(f"{case.name}: {w}")
     sweep_single = [run_case(sc, inputs).rmse(gt) for sc in sweeps]
     # Monte Carlo: independent GNSS noise draws (simulated GNSS only) and, with a synthetic VO, independent VO
     # draws; the same draws for every case. A rendered VO is one track: results of cases using it are
