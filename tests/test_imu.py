@@ -185,6 +185,9 @@ def test_imu_csv_round_trip_and_errors(tmp_path):
     np.testing.assert_allclose(back.accel_mps2, imu.accel_mps2, rtol=1e-11)
     np.testing.assert_allclose(back.accel_bias_mps2, imu.accel_bias_mps2, rtol=1e-11)
     assert back.rate_hz == pytest.approx(200.0) and back.gravity_mps2 == pytest.approx(9.80665)
+    # the configured rate, not the float noise of the stamps' intervals (Kalibr's update_rate read 99.99999999999991)
+    assert imu.rate_hz == 200.0 and back.rate_hz == 200.0
+    assert 1.0 / np.median(np.diff(imu.t_s)) != 200.0
     lines = p.read_text().splitlines()
     bad = tmp_path / "bad.csv"
     bad.write_text("\n".join(lines[:5] + [lines[5].replace(",", ",x", 1)] + lines[6:]) + "\n")

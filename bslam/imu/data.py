@@ -71,8 +71,16 @@ class ImuData:
 
     @property
     def rate_hz(self) -> float:
-        """Median sample rate [Hz] (``nan`` for a single sample)."""
-        return float(1.0 / np.median(np.diff(self.t_s))) if len(self) > 1 else float("nan")
+        """Sample rate [Hz]: the rate the data records it was sampled at (``meta['rate_hz']``, a simulation's
+        setting) when the stamps agree with it to 1e-6, else the median of the stamps' intervals (``nan``
+        for a single sample). So a 200 Hz IMU reads 200.0, not the 200.00000000000426 that float stamps give."""
+        if len(self) < 2:
+            return float("nan")
+        measured = float(1.0 / np.median(np.diff(self.t_s)))
+        said = self.meta.get("rate_hz") if isinstance(self.meta, dict) else None
+        if isinstance(said, (int, float)) and said > 0 and abs(measured / float(said) - 1.0) < 1e-6:
+            return float(said)
+        return measured
 
     @property
     def T_cam_imu(self) -> np.ndarray | None:
