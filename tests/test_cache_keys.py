@@ -104,6 +104,17 @@ def test_code_of_each_stage_enters_only_its_key(pkg_copy):
     assert _changed(h3, h4) == {s for s in h4 if h4[s] != "none"}
 
 
+@pytest.mark.parametrize("method_module", ["posegraph", "particle", "nonlinear", "paper_kf"])
+def test_every_fusion_methods_code_enters_the_fusion_key(pkg_copy, method_module):
+    # the method registry imports its modules by name (importlib), which the import scan does not follow: an
+    # edit of the pose graph left the fusion key unchanged, and a study served the old pose-graph results
+    base = experiment_from_dict(SYN)
+    h0 = plan_stages(base)
+    _touch_code(pkg_copy / "fusion" / f"{method_module}.py")
+    h1 = plan_stages(base)
+    assert _changed(h0, h1) == {"fusion", "evaluation"}
+
+
 def test_the_stage_table_and_the_renderer_list_the_same_backends():
     from bslam.experiment.stage_table import STAGE_TABLE
     from bslam.render.sequence import RENDER_BACKENDS

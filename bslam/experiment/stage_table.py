@@ -270,6 +270,17 @@ def _vo_files(cfg):
     return out
 
 
+def _fusion_code(cfg) -> tuple:
+    """The fusion stage's modules, with every built-in method's module: the registry imports them by name
+    (:data:`bslam.fusion.base.BUILTIN_METHOD_MODULES`, ``importlib``), which the import scan does not follow, so
+    without them an edit of the pose graph, the particle filter or the nonlinear filters left the key unchanged."""
+    from bslam.fusion.base import BUILTIN_METHOD_MODULES
+
+    return ("bslam.fusion", "bslam.fusion.montecarlo", "bslam.fusion.inputs", "bslam.experiment.fusion_io",
+            "bslam.experiment.cases", "bslam.gnss.simulate", "bslam.dso.io", _fusion.__name__,
+            *BUILTIN_METHOD_MODULES)
+
+
 def _vo_code(cfg):
     b = cfg.vo.backend
     from bslam.dso.run import VO_CODE
@@ -368,9 +379,7 @@ STAGE_TABLE: dict[str, StageSpec] = {s.name: s for s in (
     StageSpec(
         "fusion", reads=("trajectory", "vo", "gnss"),
         config=lambda cfg: {"fusion": _asdict(cfg.fusion), "gnss_model": _asdict(cfg.gnss), "seed": cfg.seed},
-        code=lambda cfg: ("bslam.fusion", "bslam.fusion.montecarlo", "bslam.fusion.inputs",
-                          "bslam.experiment.fusion_io", "bslam.experiment.cases", "bslam.gnss.simulate",
-                          "bslam.dso.io", _fusion.__name__),
+        code=_fusion_code,
         backends=("numpy", "scipy", "numba", "filterpy"), outputs=lambda cfg: ["fusion/summary.json"],
         clear=lambda cfg: ["fusion"], run=lambda cfg: _fusion.run_fusion),
     StageSpec(
