@@ -96,3 +96,28 @@ def test_no_truth_or_no_motion_is_not_judged():
         with pytest.raises(InputError):
             check_first_map(vo, gt, **bad)
     assert FIRST_MAP_FACTOR > 1
+
+
+def test_a_vo_left_out_by_the_check_makes_its_fusion_results_oracle():
+    # the check reads the ground truth: fusion over a VO it pruned is no achievable number, and says so
+    from bslam.dso.first_map import oracle_uses
+    from bslam.fusion import FusionCase, FusionInputs, run_case
+    from bslam.gnss.simulate import GnssConfig, simulate_gnss
+
+    gt = _truth(300)
+    st = np.zeros(300, np.int8)
+    st[100] = S.LOST
+    seg = np.where(np.arange(300) < 100, 0, 1)
+    seg[100] = -1
+    r0 = _vo(gt, lambda t: np.where(t < 4.0, 0.05, 0.2 * 3.0 ** (-np.minimum(t - 4.0, 3.0) / 3.0)),
+             np.random.default_rng(1), status=st)
+    r = check_first_map(VOResult(r0.t_s, r0.T_vo_cam, r0.status, r0.is_keyframe, segment=seg, backend="t"), gt)
+    used = oracle_uses(r)
+    assert len(used) == 1 and "[1]" in used[0] and "ground truth" in used[0]
+    assert oracle_uses(check_first_map(_vo(gt, lambda t: 0.05 + 0 * t, np.random.default_rng(2)), gt)) == []
+    fx = simulate_gnss(gt, GnssConfig(period_frames=25, sigma_h_m=1.0, sigma_v_m=1.0), rng=np.random.default_rng(3))
+    inp = FusionInputs(t_s=gt.t_s, gnss=fx, T_vo_cam=r.T_vo_cam, vo_valid=r.has_pose, vo_segment=r.segment, gt=gt,
+                       vo_oracle=tuple(used))
+    with_vo = run_case(FusionCase("v", method="paper_kf", gps="xy", vo="velocity"), inp)
+    gnss_only = run_case(FusionCase("g", method="paper_kf", gps="xy", vo="none"), inp)
+    assert used[0] in with_vo.meta["oracle"] and used[0] not in gnss_only.meta["oracle"]

@@ -22,7 +22,7 @@ from bslam.dso.interface import FrameStatus, VOResult
 from bslam.errors import InputError
 from bslam.trajectory import Trajectory
 
-__all__ = ["FIRST_MAP_FACTOR", "FIRST_MAP_WINDOW_S", "local_scales", "check_first_map"]
+__all__ = ["FIRST_MAP_FACTOR", "FIRST_MAP_WINDOW_S", "local_scales", "check_first_map", "oracle_uses"]
 
 #: local scales of the first seconds further apart than this (max/min): a wrong map. Measured on upstream DSO
 #: in the camera_effects study (108 runs, 110 frames, 320x240): the 99 runs with ATE <= 32 mm had ratios
@@ -150,3 +150,17 @@ def check_first_map(result: VOResult, ground_truth: Trajectory | None, factor: f
     meta["first_map"] = check
     return VOResult(result.t_s, result.T_vo_cam, status, result.is_keyframe, dict(result.points_vo),
                     result.segment, dict(result.timings), result.backend, meta)
+
+
+def oracle_uses(result: VOResult) -> list[str]:
+    """What ground truth ``result`` used to choose its frames: the segments :func:`check_first_map` left out.
+
+    A segment judged right is kept as the VO gave it (the check changed nothing there); one judged wrong is
+    left out because of the ground truth, which a real system does not have, so every fusion result using
+    this VO is labelled oracle (:attr:`bslam.fusion.FusionInputs.vo_oracle`).
+    """
+    wrong = [r["segment"] for r in (result.meta.get("first_map") or {}).get("segments", [])
+             if r.get("verdict") == "wrong"]
+    if not wrong:
+        return []
+    return [f"VO segment(s) {wrong} left out as a wrong first map, judged against the ground truth (first-map check)"]

@@ -96,6 +96,7 @@ class FusionInputs:
     vo_placement : ``"causal"`` (default) or ``"oracle"``: how segments after the first are placed
         (see the module doc); ``"oracle"`` uses ground truth beyond the first pose
     T_world_vo : ``{segment: (4,4)}`` placements given by the caller (win over the above)
+    vo_oracle : ground truth the VO result used to choose its frames (:func:`bslam.dso.first_map.oracle_uses`)
     gt : ground-truth :class:`~bslam.trajectory.Trajectory` (evaluation, "initialized" starts,
         alignment cases); interpolated to ``t_s`` when its times differ
     fps : frame rate [1/s]; default ``(N-1) / (t_s[-1] - t_s[0])``
@@ -113,6 +114,7 @@ class FusionInputs:
     vo_segment: np.ndarray | None = None
     vo_placement: str = "causal"
     T_world_vo: Mapping | None = None
+    vo_oracle: tuple = ()
 
     def __post_init__(self):
         t = validate_times(self.t_s, "FusionInputs.t_s")
@@ -674,7 +676,8 @@ def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | N
     """What ground truth beyond the first pose ``case`` uses on ``inputs`` (empty: none).
 
     Such a result is labelled ``oracle`` (summary, metrics, plots, recording): it is no achievable
-    number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``),
+    number. Counted: VO segments after a restart placed at ground truth (``vo_placement="oracle"``), VO frames
+the VO result chose with the ground truth (``inputs.vo_oracle``),
     a VO-frame filter (aware EKF, nonlinear, particle, pose graph; ``result.meta["orientation0"]``) whose
     initial VO orientation is the first ground-truth pose (``orientation0="first_pose"``; the default
     ``"gnss"`` uses none), and what the method itself reports through an ``oracle_uses()`` method of its
@@ -686,8 +689,10 @@ def oracle_uses(case: FusionCase, inputs: FusionInputs, result: FusionResult | N
     o0 = (result.meta.get("orientation0") if result is not None else None) or {}
     if isinstance(o0, dict) and o0.get("orientation0") == "first_pose":
         out.append("initial VO orientation from the first ground-truth pose (orientation0='first_pose')")
-    if case.vo != "none" and inputs.has_vo and inputs.vo_placement == "oracle" and inputs.n_vo_restarts:
-        out.append("VO segments after a restart placed at ground truth")
+    if case.vo != "none" and inputs.has_vo:
+        if inputs.vo_placement == "oracle" and inputs.n_vo_restarts:
+            out.append("VO segments after a restart placed at ground truth")
+        out += list(inputs.vo_oracle)
     fuser = get_method(case.method)(case) if fuser is None else fuser
     own = getattr(fuser, "oracle_uses", None)
     if callable(own):

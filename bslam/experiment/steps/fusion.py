@@ -14,13 +14,15 @@ __all__ = ["fusion_inputs", "fuse", "run_fusion"]
 def fusion_inputs(gt, vo, fixes, vo_placement: str, vo_path, run_dir):
     """The :class:`~bslam.fusion.FusionInputs` of one run: the VO result ``vo`` on the ground-truth frames ``gt``
     (its frame times must be those of ``gt``; ``vo_path`` names it in the error) and the fixes."""
+    from bslam.dso.first_map import oracle_uses
     from bslam.fusion import FusionInputs
 
     if len(vo.t_s) != len(gt) or not np.allclose(vo.t_s, gt.t_s, atol=1e-6):
         raise BslamError(f"VO result has {len(vo.t_s)} frames at other times than the {len(gt)} ground-truth "
                          f"frames ({vo_path})")
     return FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=vo.T_vo_cam, vo_valid=vo.has_pose, vo_segment=vo.segment,
-                        vo_placement=vo_placement, gt=gt, meta={"run_dir": str(run_dir)})
+                        vo_placement=vo_placement, gt=gt, meta={"run_dir": str(run_dir)},
+                        vo_oracle=tuple(oracle_uses(vo)))
 
 
 def _sweep_csv(rows: list, monte_carlo: bool) -> str:
