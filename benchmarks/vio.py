@@ -210,11 +210,16 @@ def prepare(run_dir: Path, work: Path, n_frames: int | None, vocab_every: int) -
     (work / "settings.yaml").write_text(orbslam3_settings(seq.camera, s1.camera, T01, imu.T_cam_imu,
                                                           imu.meta["config"], imu.rate_hz, fps))
     (work / "vocabulary.txt").write_text(train_vocabulary(orb_descriptors(paths0[::vocab_every])))
-    t_cam = imu.t_s - imu.time_offset_s  # the IMU's samples on the frames' clock
-    np.savetxt(work / "imu.csv", np.column_stack([t_cam, imu.gyro_radps, imu.accel_mps2]), delimiter=",",
-               fmt="%.9f")
+    write_imu_for_orbslam3(work / "imu.csv", imu)
     frames = [[float(seq.t_s[k]), str(paths0[k]), str(s1.frame_path(k))] for k in range(n)]
     return {"seq": seq, "n": n, "frames": frames, "T_cam_imu": imu.T_cam_imu}
+
+
+def write_imu_for_orbslam3(path: Path, imu) -> Path:
+    """The child's IMU file: ``t gyro(3) accel(3)`` per sample, on the frames' clock (``t_imu - time_offset_s``)."""
+    np.savetxt(path, np.column_stack([imu.t_s - imu.time_offset_s, imu.gyro_radps, imu.accel_mps2]), delimiter=",",
+               fmt="%.9f")
+    return path
 
 
 def write_ideal_imu(run_dir: Path, work: Path) -> Path:
@@ -231,10 +236,7 @@ def write_ideal_imu(run_dir: Path, work: Path) -> Path:
     model = imu_model(cfg.imu, str(run_dir / "config.toml")).ideal()
     gt = Sequence.open(run_dir / "sequence").ground_truth
     imu = simulate_imu(imu_trajectory(gt, cfg.trajectory), model, rng=np.random.default_rng(0), method=cfg.imu.kinematics)
-    out = work / "imu_ideal.csv"
-    np.savetxt(out, np.column_stack([imu.t_s - imu.time_offset_s, imu.gyro_radps, imu.accel_mps2]), delimiter=",",
-               fmt="%.9f")
-    return out
+    return write_imu_for_orbslam3(work / "imu_ideal.csv", imu)
 
 
 def run_mode(py: str, work: Path, prep: dict, sensor: str, imu_csv: Path | None = None, tag: str = "") -> dict:
