@@ -20,6 +20,7 @@ Without them :func:`available` says why and the comparisons are skipped. The fig
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -63,14 +64,17 @@ def available() -> tuple[bool, str]:
 
 
 def make_scene(out, size=(160, 120), samples: int = 256, max_bounces: int = 1, export: bool = True,
-               timeout_s: float = 900) -> dict:
-    """Build the scene in Blender, export it with the add-on (``export``), render it with Cycles; returns the
-    Cycles record of ``cycles.json`` (CPU seconds of the render included)."""
+               timeout_s: float = 900, street: str | None = None, seed: int = 1) -> dict:
+    """Build the scene in Blender (the test scene, or with ``street`` the JSON of :func:`street_spec`), export it
+    with the add-on (``export``), render it with Cycles (sampling ``seed``); returns the Cycles record of
+    ``cycles.json`` (CPU seconds of the render included)."""
     py = bpy_python()
     cmd = [py, str(SCENE_SCRIPT), "--out", str(out), "--size", str(size[0]), str(size[1]), "--samples", str(samples),
-           "--max-bounces", str(max_bounces)]
+           "--max-bounces", str(max_bounces), "--seed", str(int(seed))]
     if export:
         cmd += ["--addon", addon_dir()]
+    if street:
+        cmd += ["--street", str(street)]
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
     if res.returncode != 0:
@@ -130,3 +134,66 @@ def cycles_frames(scene_dir) -> dict:
     d = Path(scene_dir)
     return {"rgb8": np.asarray(Image.open(d / "cycles.png").convert("RGB")),
             "linear": np.load(d / "cycles_linear.npy")}
+
+
+#: the street's sky in Blender (a constant world colour, linear RGB) and its sun lamp's Angle (Blender's default)
+STREET_SKY = (0.25, 0.35, 0.55)
+STREET_SUN_ANGLE_DEG = 0.526
+
+
+def street_spec(world: str, width: int, height: int, out) -> dict:
+    """The JSON ``benchmarks/blender_scene.py --street`` builds a shipped bslam world from, written to ``out``: its
+    PLY meshes and each one's texture (from the world's XML: shape -> material -> bitmap), its sun (direction and
+    irradiance; Blender's default Angle), a constant sky and the middle pose of its default trajectory as the
+    camera (Blender's camera axes: ``R_world_cam_cv @ diag(1, -1, -1)``); returns the spec."""
+    import xml.etree.ElementTree as ET
+
+    from bslam.render import camera_for_scene
+    from bslam.scenes import SHIPPED_DIR, load_scene
+
+    h = load_scene(world)
+    cam = camera_for_scene(h, width, height)
+    xml = Path(SHIPPED_DIR) / world / f"{world}.xml"
+    root = ET.parse(xml).getroot()
+    tex = {}
+    for b in root.iter("bsdf"):
+        if b.get("id"):
+            f = b.find(".//texture/string[@name='filename']")
+            if f is not None:
+                tex[b.get("id")] = str((xml.parent / f.get("value")).resolve())
+    meshes = []
+    for sh in root.iter("shape"):
+        f, ref = sh.find("string[@name='filename']"), sh.find("ref")
+        if sh.get("type") == "ply" and f is not None and ref is not None and ref.get("id") in tex:
+            meshes.append({"ply": str((xml.parent / f.get("value")).resolve()), "texture": tex[ref.get("id")]})
+    if not meshes:
+        raise RuntimeError(f"{xml}: no textured PLY shape found for the Blender street")
+    irr = None
+    for e in root.iter("emitter"):
+        if e.get("type") == "directional":
+            v = e.find("rgb[@name='irradiance']")
+            irr = [float(x) for x in v.get("value").replace(",", " ").split()]
+    if irr is None or h.sun is None:
+        raise RuntimeError(f"{xml}: no directional sun for the Blender street")
+    tr = h.default_trajectory(25.0)
+    T = tr.T_world_cam[len(tr) // 2]
+    R_bl = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    spec = {"world": world, "meshes": meshes, "sky": list(STREET_SKY),
+            "sun": {"towards": h.sun.direction_world.tolist(), "strength": max(irr),
+                    "color": [c / max(irr) for c in irr], "angle_deg": STREET_SUN_ANGLE_DEG},
+            "camera": {"location": T[:3, 3].tolist(), "R_world_cam_blender": R_bl.tolist(),
+                       "fov_x_deg": math.degrees(2.0 * math.atan(cam.width / 2.0 / cam.fx))},
+            "size": [int(width), int(height)]}
+    Path(out).write_text(json.dumps(spec, indent=1) + "\n")
+    return spec
+
+
+def srgb8(linear) -> np.ndarray:
+    """Linear RGB ``(H, W, 3)`` -> 8-bit sRGB (Blender's Standard view transform), as float64 grey levels."""
+    x = np.clip(np.asarray(linear, np.float64)[..., :3], 0.0, 1.0)
+    return 255.0 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def rmse8(a, b) -> float:
+    """RMSE of two linear RGB images after :func:`srgb8` [grey levels]."""
+    return float(np.sqrt(np.mean((srgb8(a) - srgb8(b)) ** 2)))

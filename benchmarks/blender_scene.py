@@ -3,7 +3,7 @@
 Run with a Python that has ``bpy`` (the Blender 5 wheel; not bslam's venv)::
 
     BPY_PYTHON scripts... benchmarks/blender_scene.py --out DIR [--addon DIR] [--size W H] [--samples N]
-        [--max-bounces B] [--view-transform Standard]
+        [--max-bounces B] [--view-transform Standard] [--street SPEC.json] [--seed S]
 
 The scene (Blender's Z-up world, metres): an 8 m x 8 m ground plane with a Principled BSDF (grey base colour,
 roughness 0.2, metallic 0.5), a 1 m box with a Principled BSDF whose base colour is a checker image texture, a sun
@@ -16,6 +16,10 @@ a 50 mm camera. Writes into ``DIR``:
 * ``camera.json`` from ``scripts/blender_export_camera.py`` (camera, sun, view transform);
 * ``cycles.png`` (8-bit, the scene's view transform) and ``cycles_linear.npy`` (float32 ``(H, W, 3)`` scene-linear
   radiance, the same render before the view transform), ``cycles.json`` (settings and CPU seconds of the render).
+
+With ``--street SPEC.json`` it builds a bslam world instead, as a Blender user would import it (its PLY meshes with
+Blender's default Principled BSDF and their textures, a sun lamp, a constant sky; :func:`build_street`): the
+"exported street" the speed comparison against Cycles runs on (``benchmarks/blender_cycles.py``).
 """
 
 from __future__ import annotations
@@ -107,6 +111,12 @@ def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int 
     bg.inputs["Color"].default_value = (*SKY, 1.0)
     bg.inputs["Strength"].default_value = 1.0
     scene.world = world
+    _cycles_settings(bpy, scene, size, samples, max_bounces, view_transform)
+    return scene
+
+
+def _cycles_settings(bpy, scene, size, samples: int, max_bounces: int, view_transform: str) -> None:
+    """Cycles on the CPU, no denoiser, no adaptive sampling, no clamping; every bounce kind ``max_bounces``."""
     r = scene.render
     r.engine = "CYCLES"
     r.resolution_x, r.resolution_y = int(size[0]), int(size[1])
@@ -129,6 +139,63 @@ def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int 
     scene.view_settings.look = "None"
     scene.view_settings.exposure = 0.0
     scene.view_settings.gamma = 1.0
+
+
+def build_street(bpy, spec: dict, size=(320, 240), samples: int = 16, max_bounces: int = 4,
+                 view_transform="Standard"):
+    """A bslam world as a Blender user would bring it in (``--street SPEC.json``, written by the bslam side:
+    ``benchmarks/render.py --only blender``): every mesh of ``spec["meshes"]`` (``ply``, ``texture``) imported
+    from its PLY with its ``u``/``v`` as the UV map (``v`` flipped: Blender's image origin is the bottom row) and
+    Blender's default Principled BSDF with the texture as base colour; a sun lamp (``spec["sun"]``: ``towards``,
+    ``strength`` [W/m^2], ``color``, ``angle_deg``), a constant sky colour (``spec["sky"]``) and a camera
+    (``spec["camera"]``: ``location``, ``R_world_cam_blender`` 3x3 row-major, ``fov_x_deg``)."""
+    from mathutils import Matrix, Vector
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    for m in spec["meshes"]:
+        bpy.ops.wm.ply_import(filepath=str(m["ply"]))
+        obj = bpy.context.selected_objects[0]
+        me = obj.data
+        n = len(me.vertices)
+        u, v = [0.0] * n, [0.0] * n
+        me.attributes["u"].data.foreach_get("value", u)
+        me.attributes["v"].data.foreach_get("value", v)
+        vi = [0] * len(me.loops)
+        me.loops.foreach_get("vertex_index", vi)
+        uv = me.uv_layers.new(name="UVMap")
+        flat = []
+        for k in vi:
+            flat += [u[k], 1.0 - v[k]]
+        uv.data.foreach_set("uv", flat)
+        me.attributes.remove(me.attributes["u"])
+        me.attributes.remove(me.attributes["v"])
+        img = bpy.data.images.load(str(m["texture"]))
+        me.materials.append(_principled(bpy, Path(m["ply"]).stem, image=img))
+    sun_spec = spec["sun"]
+    bpy.ops.object.light_add(type="SUN", location=(0.0, 0.0, 50.0))
+    sun = bpy.context.object
+    sun.name = "Sun"
+    sun.data.energy = float(sun_spec["strength"])
+    sun.data.color = tuple(sun_spec["color"])
+    sun.data.angle = math.radians(float(sun_spec["angle_deg"]))
+    sun.rotation_euler = Vector(sun_spec["towards"]).normalized().to_track_quat("Z", "Y").to_euler()
+    cs = spec["camera"]
+    bpy.ops.object.camera_add(location=tuple(cs["location"]))
+    cam = bpy.context.object
+    cam.name = "Camera"
+    cam.rotation_euler = Matrix(cs["R_world_cam_blender"]).to_euler()
+    cam.data.sensor_fit = "HORIZONTAL"
+    cam.data.angle_x = math.radians(float(cs["fov_x_deg"]))
+    cam.data.clip_start, cam.data.clip_end = 0.05, 2000.0
+    scene.camera = cam
+    world = bpy.data.worlds.new("World")
+    world.use_nodes = True
+    bg = world.node_tree.nodes.get("Background")
+    bg.inputs["Color"].default_value = (*spec["sky"], 1.0)
+    bg.inputs["Strength"].default_value = 1.0
+    scene.world = world
+    _cycles_settings(bpy, scene, size, samples, max_bounces, view_transform)
     return scene
 
 
@@ -188,12 +255,19 @@ def main(argv=None) -> int:
     p.add_argument("--max-bounces", type=int, default=1, help="Cycles max bounces (bslam depth = bounces + 2)")
     p.add_argument("--view-transform", default="Standard")
     p.add_argument("--no-render", action="store_true")
+    p.add_argument("--street", help="JSON of a bslam world to build instead of the test scene (build_street)")
+    p.add_argument("--seed", type=int, default=1, help="Cycles' sampling seed")
     a = p.parse_args(argv)
     import bpy
 
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    build(bpy, out, tuple(a.size), a.samples, a.max_bounces, a.view_transform)
+    if a.street:
+        build_street(bpy, json.loads(Path(a.street).read_text()), tuple(a.size), a.samples, a.max_bounces,
+                     a.view_transform)
+    else:
+        build(bpy, out, tuple(a.size), a.samples, a.max_bounces, a.view_transform)
+    bpy.context.scene.cycles.seed = int(a.seed)
     bpy.ops.wm.save_as_mainfile(filepath=str(out / "scene.blend"))
     if a.addon:
         export_addon(bpy, Path(a.addon), out / "scene.xml")
@@ -201,8 +275,9 @@ def main(argv=None) -> int:
     import blender_export_camera as bec
 
     bec.export(bec.parse_args(["--", "--out", str(out / "camera.json"), "--frame-start", "1", "--frame-end", "1"]))
-    info = {"scene": {"plane_roughness": PLANE_ROUGHNESS, "plane_metallic": PLANE_METALLIC,
-                      "sun_strength": SUN_STRENGTH, "sun_angle_deg": SUN_ANGLE_DEG}}
+    info = {"scene": ({"street": a.street} if a.street else
+                      {"plane_roughness": PLANE_ROUGHNESS, "plane_metallic": PLANE_METALLIC,
+                       "sun_strength": SUN_STRENGTH, "sun_angle_deg": SUN_ANGLE_DEG})}
     if not a.no_render:
         info["cycles"] = render_cycles(bpy, out)
     (out / "cycles.json").write_text(json.dumps(info, indent=1) + "\n")

@@ -41,6 +41,7 @@ the same) that estimate is pessimistic. Ratios are the robust figures.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -533,6 +534,90 @@ def principled_street_rows(width: int, height: int, quick: bool, notes: list) ->
     return rows
 
 
+def _equal_rmse_cpu(h, cam, T, depth, radius, ref, target, spp0: int, e0: float, cpu0: float, bc):
+    """bslam's CPU-s per warm frame at an RMSE against ``ref`` no worse than ``target``: ``(spp, sampler, cpu, rmse)``;
+    the 16-spp ldsampler figures ``(spp0, e0, cpu0)`` where they already reach it, else the multijitter sampler
+    (stratified like the ldsampler's 16, any square spp) at the square above ``spp0 (e / target)^2`` spp (variance
+    ~ 1 / spp), raised until it does."""
+    from bslam.render import Renderer
+
+    if e0 <= target:
+        return spp0, "ldsampler", cpu0, e0
+    spp, e = spp0, e0
+    for _ in range(4):
+        spp = int(math.ceil(math.sqrt(spp * (e / target) ** 2))) ** 2
+        r = Renderer(h, cam, spp=spp, max_depth=depth, sun_radius_deg=radius, sampler="multijitter")
+        r.render(T, seed=100)
+        errs = []
+        with Timer() as t:
+            for k in range(3):
+                errs.append(bc.rmse8(r.render(T, seed=k + 1), ref))
+        e = float(np.mean(errs))
+        if e <= target:
+            return spp, "multijitter", t.cpu / 3, e
+    return spp, "multijitter (not reached)", t.cpu / 3, e
+
+
+def exported_street_rows(bc, width: int, height: int, quick: bool, tmp: str, world: str = "city_straight") -> list:
+    """bslam against Cycles on a street built in Blender (:func:`blender_cycles.street_spec`: the shipped world's
+    meshes with Blender's default Principled BSDF, a sun lamp, a constant sky) and exported by the add-on, at
+    depth 3 and 6 (Cycles Max Bounces 1 and 4), 16 spp: CPU-s per frame and each renderer's RMSE against its own
+    256-spp frame (8-bit sRGB; bslam's the mean over its 3 timed frames); Cycles' time as its render takes it (scene
+    sync included) and its sampling alone, ``16 (t_16 - t_1) / 15``; bslam's time at equal RMSE
+    (:func:`_equal_rmse_cpu`: where its 16-spp RMSE is above Cycles', the spp that brings it down to Cycles') and
+    the efficiency ratio ``(t_c e_c^2) / (t_b e_b^2)`` (the speed-up at equal RMSE if variance ~ 1 / time); the MAD
+    of the two 256-spp frames says that they show the same picture. The target (issue 31): >= 3x at depth 6 at equal
+    RMSE, measured (not the efficiency extrapolation)."""
+    from bslam.render import Renderer, camera_for_scene
+    from bslam.render.sequence import sun_radius_for_angle
+    from bslam.scenes import load_scene
+    from bslam.trajectory import read_trajectory
+
+    n_ref = 64 if quick else 256
+    spec = os.path.join(tmp, "street.json")
+    bc.street_spec(world, width, height, spec)
+    rows = []
+    d0 = None
+    for depth in (3, 6):
+        bounces = depth - 2
+        cyc = {}
+        for n, seed in ((1, 1), (16, 1), (n_ref, 7)):
+            d = os.path.join(tmp, f"street_d{depth}_{n}")
+            cyc[n] = bc.make_scene(d, (width, height), n, max_bounces=bounces, street=spec, seed=seed,
+                                   export=d0 is None)["cycles"]
+            cyc[n]["linear"] = bc.cycles_frames(d)["linear"]
+            d0 = d0 or d
+        tr = read_trajectory(os.path.join(d0, "camera.json"))
+        T = tr.T_world_cam[0]
+        radius = sun_radius_for_angle(tr.meta["blender_sun"]["angle_deg"])
+        h = load_scene(os.path.join(d0, "scene.xml"))
+        cam = camera_for_scene(h)
+        ref = Renderer(h, cam, spp=n_ref, max_depth=depth, sun_radius_deg=radius).render(T, seed=12345)
+        r = Renderer(h, cam, spp=16, max_depth=depth, sun_radius_deg=radius)
+        r.render(T, seed=100)
+        errs = []
+        with Timer() as t:
+            for k in range(3):
+                errs.append(bc.rmse8(r.render(T, seed=k + 1), ref))
+        cpu, e_b = t.cpu / 3, float(np.mean(errs))
+        c16, c1 = cyc[16]["cpu_s"], cyc[1]["cpu_s"]
+        c_samp = 16.0 * (c16 - c1) / 15.0
+        e_c = bc.rmse8(cyc[16]["linear"], cyc[n_ref]["linear"])
+        spp_eq, smp_eq, cpu_eq, e_eq = _equal_rmse_cpu(h, cam, T, depth, radius, ref, e_c, 16, e_b, cpu, bc)
+        m = bc.mad(bc.srgb8(ref), bc.srgb8(cyc[n_ref]["linear"]))
+        ok = c16 / cpu_eq >= 3.0 and e_eq <= e_c
+        eff = (c16 * e_c ** 2) / (cpu * e_b ** 2)  # efficiency ratio: 1 / (time x variance), variance ~ RMSE^2
+        rows.append((f"exported street depth {depth} (Cycles bounces {bounces})",
+                     f"Cycles 16 spp: CPU {c16:.2f} s (sampling {c_samp:.2f} s), RMSE {e_c:.2f}",
+                     f"bslam 16 spp: CPU {cpu:.2f} s, RMSE {e_b:.2f} (x{c16 / cpu:.2f}; efficiency x{eff:.2f})",
+                     f"bslam at RMSE <= Cycles': {spp_eq} spp {smp_eq}, CPU {cpu_eq:.2f} s, RMSE {e_eq:.2f}: "
+                     f"x{c16 / cpu_eq:.2f} (sampling alone x{c_samp / cpu_eq:.2f})",
+                     f"{n_ref}-spp frames MAD {m:.2f}/255",
+                     ("target met (>= 3x at equal RMSE)" if ok else "target NOT met") if depth == 6 else ""))
+        print(_fmt_row(rows[-1], (40, 52, 40, 90, 26, 30)), flush=True)
+    return rows
+
+
 def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
     """``--only blender`` (issue 31): the Blender test scene (``benchmarks/blender_scene.py``: sun lamp, Principled
     plane roughness 0.2 metallic 0.5, textured Principled box), exported by the mitsuba-blender add-on, against
@@ -594,6 +679,7 @@ def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
         rows.append((f"speed depth {depth}, 16 spp", f"Cycles CPU {cyc['cpu_s']:.2f} s", f"bslam CPU {cpu:.2f} s",
                      f"x{cyc['cpu_s'] / cpu:.2f} faster"))
         print(_fmt_row(rows[-1], (50, 20, 20, 16)), flush=True)
+    rows += exported_street_rows(bc, width, height, quick, tmp)
     # ---- principled: baked against path lighting, depth 3
     pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
 

@@ -44,3 +44,40 @@ def test_addon_export_renders_as_cycles(tmp_path, mi):
     m_raw, a_raw = bc.mad(raw["rgb8"], cy["rgb8"]), bc.highlight_area(raw["linear"])
     print(f"as written: MAD {m_raw:.2f}, highlight {a_raw} px")
     assert m_raw > 3 * m and a_raw < 0.5 * a_cy
+
+
+def test_street_spec_places_a_shipped_world_for_blender(tmp_path):
+    """The exported street's Blender side (no bpy needed): every textured mesh of the world, its sun's direction and
+    irradiance, and the camera of the world's middle pose with Blender's axes (looks down its -Z)."""
+    import json
+
+    import numpy as np
+
+    from bslam.scenes import load_scene
+
+    spec = bc.street_spec("city_straight", 320, 240, tmp_path / "street.json")
+    assert json.loads((tmp_path / "street.json").read_text()) == spec
+    assert len(spec["meshes"]) == 7
+    for m in spec["meshes"]:
+        assert Path(m["ply"]).is_file() and Path(m["texture"]).is_file()
+        assert Path(m["ply"]).stem == Path(m["texture"]).stem
+    h = load_scene("city_straight")
+    assert np.allclose(spec["sun"]["towards"], h.sun.direction_world)
+    assert spec["sun"]["strength"] == 4.0 and np.allclose(spec["sun"]["color"], [1.0, 0.96, 0.9])
+    tr = h.default_trajectory(25.0)
+    T = tr.T_world_cam[len(tr) // 2]
+    R = np.array(spec["camera"]["R_world_cam_blender"])
+    assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    assert np.allclose(-R[:, 2], T[:3, 2]) and np.allclose(-R[:, 1], T[:3, 1])  # -Z forward, +Y up = -y_cv
+    assert np.allclose(spec["camera"]["location"], T[:3, 3])
+    assert abs(spec["camera"]["fov_x_deg"] - 70.0) < 1e-9
+
+
+def test_srgb8_is_blenders_standard_view_transform():
+    import numpy as np
+
+    x = np.array([[[0.0, 0.0031308, 0.5]], [[1.0, 2.0, -1.0]]])
+    y = bc.srgb8(x)
+    assert np.allclose(y[0, 0], [0.0, 255 * 12.92 * 0.0031308, 255 * (1.055 * 0.5 ** (1 / 2.4) - 0.055)])
+    assert np.allclose(y[1, 0], [255.0, 255.0, 0.0])
+    assert bc.rmse8(x, x) == 0.0

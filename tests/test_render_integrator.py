@@ -64,6 +64,51 @@ def test_unbiased_against_mitsuba_path(mi, max_depth, lights):
     assert np.abs(b_ours - b_ref).max() < 0.05 * b_ref.max()
 
 
+def _room(mi):
+    """A closed white room (diffuse albedo 0.8 inside: light bounces many times) lit by a point lamp and an area
+    lamp under its ceiling."""
+    white = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.8}}}
+    return mi.load_dict({
+        "type": "scene",
+        "room": {"type": "cube", "to_world": mi.ScalarTransform4f().scale([3.0, 3.0, 2.0]), "bsdf": white},
+        "bulb": {"type": "point", "position": [1.0, 1.5, 1.0], "intensity": {"type": "rgb", "value": 4.0}},
+        "panel": {"type": "rectangle", "flip_normals": True,
+                  "to_world": mi.ScalarTransform4f().translate([-1.0, 0.0, 1.9]).scale(0.4),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 6.0}}}})
+
+
+def test_russian_roulette_keeps_deep_paths_unbiased(mi):
+    """max_depth 6 in a closed white room, where segments 3-6 (Russian roulette ends most of them; the survivors are
+    traced on a compacted wavefront) carry a large part of the light: the image mean equals Mitsuba's path tracer
+    without roulette to 1.5 %, and so do 6x6-pixel block means to 5 % of the brightest."""
+    from bslam.render.integrator import integrator_dict
+
+    scene = _room(mi)
+    sensor = _sensor(mi, eye=(-2.5, -2.5, -1.2), target=(1.0, 1.0, 0.5))
+    ref = _render(mi, scene, sensor, {"type": "path", "max_depth": 6, "rr_depth": 100}, 1024)
+    d3 = _render(mi, scene, sensor, {"type": "path", "max_depth": 3, "rr_depth": 100}, 256)
+    assert (ref.mean() - d3.mean()) / ref.mean() > 0.3  # the deep segments matter here
+    ours = _render(mi, scene, sensor, integrator_dict(6), 256)
+    rel = abs(ours.mean() - ref.mean()) / ref.mean()
+    assert rel < 0.015, rel
+    b_ref, b_ours = (x.reshape(6, 6, 8, 6, 3).mean(axis=(1, 3)) for x in (ref, ours))
+    assert np.abs(b_ours - b_ref).max() < 0.05 * b_ref.max()
+
+
+def test_deep_paths_keep_the_aovs_and_repeat_to_the_byte(mi):
+    """At max_depth 6 (roulette, the compacted deep segments) the camera vertex's AOVs are those of max_depth 3 with
+    the same seed, and the same seed renders the same bytes."""
+    from bslam.render.integrator import integrator_dict
+
+    scene, sensor = _scene(mi), _sensor(mi)
+    d6 = [_render(mi, scene, sensor, integrator_dict(6, aovs=True), 16, seed=4) for _ in range(2)]
+    d3 = _render(mi, scene, sensor, integrator_dict(3, aovs=True), 16, seed=4)
+    assert d6[0].shape[2] == 3 + 10
+    assert np.array_equal(d6[0], d6[1])
+    assert np.array_equal(d6[0][..., 3:], d3[..., 3:])
+    assert not np.array_equal(d6[0][..., :3], d3[..., :3])
+
+
 def test_delta_light_has_no_sampling_noise(mi):
     """A sun-only scene: two seeds differ only at edges with bslam_path; Mitsuba's path picks the sun
     for some samples only when a second light competes, so its sunlit pixels are noisy."""

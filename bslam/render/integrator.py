@@ -19,6 +19,14 @@ path segments as Mitsuba does: 1 = emitters seen directly, 2 = direct lighting, 
 The last segment only needs to know whether it escapes to the sky, so it is a shadow-ray test when the
 scene has no area lights.
 
+Deep paths (``max_depth >= RR_MIN_DEPTH``, 4): from segment :data:`RR_FROM_SEGMENT` (2) on, Russian roulette
+continues a path with probability ``q = min(sqrt(max beta), 1)`` and divides its throughput by ``q``, and the
+paths still alive there (a fifth to a third in a street, the rest ended by roulette or by the sky) are traced on a
+compacted wavefront (:class:`_Deep`): a vectorised kernel otherwise pays every segment for every lane. On an
+exported principled street (320x240, 16 spp, one run) depth 6 took 2.56 s per frame without either and 1.36 s
+with both (RMSE against a 256-spp frame 6.09 -> 6.84 grey: 1.5x the efficiency); depth 3 took 1.12 s. Frames at
+``max_depth <= 3`` are unchanged (byte-identical).
+
 With ``aovs = true`` the integrator also returns the channels the denoiser of :mod:`bslam.render.denoise`
 needs, from the camera vertex: ``albedo`` (diffuse reflectance, RGB), shading normal ``nn`` (world, XYZ),
 ``depth`` (distance) and ``delta`` (RGB, the part of the radiance that delta lights deliver directly at
@@ -100,7 +108,7 @@ from bslam.render.lobes import (
 )
 
 __all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
-           "SUN_RADIUS_DEG", "LIGHTING", "ATTRIBUTE", "PathSettings"]
+           "SUN_RADIUS_DEG", "LIGHTING", "ATTRIBUTE", "PathSettings", "RR_FROM_SEGMENT", "RR_MIN_DEPTH"]
 
 PLUGIN = "bslam_path"
 #: AOV channel names (after RGB) when ``aovs`` is on, in this order
@@ -108,6 +116,12 @@ AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z", "depth.
 N_AOV_CHANNELS = len(AOV_NAMES)
 #: the vertex loop is unrolled at trace time, so its length is bounded
 MAX_DEPTH_LIMIT = 8
+#: ``lighting = "path"`` at ``max_depth >= RR_MIN_DEPTH``: the first path segment (0 = the camera ray) that Russian
+#: roulette may end, and from which the paths still alive are traced on a compacted wavefront (:class:`_Deep`);
+#: below ``RR_MIN_DEPTH`` (bslam's default depth 3, whose last segment is a cheap test for the sky) every segment is
+#: traced for every lane, as before roulette existed
+RR_FROM_SEGMENT = 2
+RR_MIN_DEPTH = 4
 #: apparent radius of a directional emitter's disc seen by camera rays (the real sun: 0.27 deg; the
 #: shipped worlds' earlier sky map had a 1 deg disc)
 SUN_RADIUS_DEG = 1.0
@@ -259,9 +273,18 @@ class _Tracer:
         prev_delta = mi.Bool(True)   # camera vertex: emission is taken with weight 1
         delta0 = mi.Spectrum(0.0)  # the delta lights' part at the camera vertex (none at max_depth 1)
         valid = mi.Bool(False)
+        aovs, deep = None, None
+        si0 = bsdf0 = hit0 = None  # the camera vertex (set at depth 0)
         for depth in range(self.max_depth):
             last = depth == self.max_depth - 1
             first = depth == 0
+            if depth == RR_FROM_SEGMENT and self.max_depth >= RR_MIN_DEPTH:
+                # the segments Russian roulette thins run on the surviving lanes alone (_Deep)
+                aovs = self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else []
+                deep = _Deep(mi, dr, sampler, L, valid, aovs, ray, active, beta, prev_si, prev_pdf, prev_delta)
+                if deep.n == 0:
+                    break
+                sampler, L, ray, active, beta, prev_si, prev_pdf, prev_delta = deep.state
             if last and not lt.has_area and not first:
                 # the last segment only collects sky radiance and the sun disc: an occlusion test is enough
                 L = self._escaped(mi, dr, scene, lt, L, ray, active, beta, prev_si, prev_pdf, prev_delta)
@@ -300,6 +323,16 @@ class _Tracer:
             prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
             ray = si.spawn_ray(si.to_world(bs.wo))
             active &= (bs.pdf > 0) & dr.any(bw != 0.0)
+            if depth + 1 >= RR_FROM_SEGMENT and self.max_depth >= RR_MIN_DEPTH:
+                # Russian roulette before the segment depth + 1: it is traced with probability
+                # q = min(sqrt(max beta), 1) and then carries beta / q (unbiased: E = q * (beta / q)); the sqrt
+                # keeps paths of dim throughput a little longer than q = max beta would
+                q = dr.minimum(dr.sqrt(dr.max(beta)), 1.0)
+                go = active & (sampler.next_1d(active) < q)
+                beta = dr.select(go, beta / dr.maximum(q, 1e-8), 0.0)
+                active = go
+        if deep is not None:
+            return deep.merge(L), valid, aovs
         # (depth 0 always intersects: si0 exists)
         return L, valid, (self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else [])
 
@@ -606,6 +639,70 @@ class _Tracer:
             inside = esc & (dr.dot(ray.d, ds.d) >= self.cos_disc)
             out += dr.select(inside, beta * ew * (self.inv_disc_omega * w), 0.0)
         return out
+
+
+class _Deep:
+    """The path segments from :data:`RR_FROM_SEGMENT` on, traced on the lanes still alive there (``lighting =
+    "path"``, ``max_depth >= RR_MIN_DEPTH``).
+
+    Russian roulette and escapes to the sky end most paths by the third segment, but a vectorised kernel pays for
+    every lane, alive or not. So the wavefront is evaluated there (the radiance so far, the AOVs and the path
+    state, one kernel), its alive lanes are compressed into a smaller wavefront (``dr.compress``), the remaining
+    segments are traced on that one, and their radiance is added back to its lanes (:meth:`merge`). The compacted
+    lanes draw their random numbers from a PCG32 stream each (:class:`_LaneRng`: seeded from one sample of the
+    pixel's sampler and the lane's index), as the sampler's own state cannot be compacted.
+
+    ``state``: ``(sampler, L, ray, active, beta, prev_si, prev_pdf, prev_delta)`` of the compacted wavefront
+    (``prev_si`` reduced to the :class:`mi.Interaction3f` the MIS weights read); ``n``: its width (0: no lane
+    alive, ``merge`` returns the radiance as it is).
+    """
+
+    def __init__(self, mi, dr, sampler, L, valid, aovs, ray, active, beta, prev_si, prev_pdf, prev_delta):
+        self.dr = dr
+        seed = mi.UInt32(dr.minimum(sampler.next_1d(active) * 4294967296.0, 4294967295.0))
+        dr.eval(L, valid, aovs, ray.o, ray.d, ray.time, active, beta, prev_si.p, prev_si.n, prev_si.time,
+                prev_pdf, prev_delta, seed)
+        self.L = L
+        self.idx = dr.compress(active)
+        self.n = dr.width(self.idx)
+        if self.n == 0:
+            return
+        idx = self.idx
+
+        def g(t, x):
+            return dr.gather(t, x, idx)
+
+        wl = ray.wavelengths if dr.size_v(ray.wavelengths) == 0 else g(type(ray.wavelengths), ray.wavelengths)
+        r = mi.Ray3f(g(mi.Point3f, ray.o), g(mi.Vector3f, ray.d), g(mi.Float, ray.time), wl)
+        it = dr.zeros(mi.Interaction3f, self.n)
+        it.p, it.n, it.time = g(mi.Point3f, prev_si.p), g(mi.Normal3f, prev_si.n), g(mi.Float, prev_si.time)
+        self.state = (_LaneRng(mi, g(mi.UInt32, seed), idx), dr.zeros(mi.Spectrum, self.n), r,
+                      dr.full(mi.Bool, True, self.n), g(mi.Spectrum, beta), it, g(mi.Float, prev_pdf),
+                      g(mi.Bool, prev_delta))
+
+    def merge(self, L_deep):
+        """The whole wavefront's radiance: the part before the compaction plus ``L_deep`` at its lanes."""
+        if self.n == 0:
+            return self.L
+        L = self.L
+        self.dr.scatter_reduce(self.dr.ReduceOp.Add, L, L_deep, self.idx)
+        self.dr.eval(L)  # (the scatter's kernel now: a kernel of the caller's may not read a dirty variable)
+        return L
+
+
+class _LaneRng:
+    """The ``next_1d`` / ``next_2d`` the integrator's estimators call, from a PCG32 stream per lane (``seed`` its
+    initial state, ``lane`` its sequence: distinct lanes, distinct streams)."""
+
+    def __init__(self, mi, seed, lane):
+        self.mi = mi
+        self.rng = mi.PCG32(len(lane), mi.UInt64(seed), mi.UInt64(lane))
+
+    def next_1d(self, active=True):
+        return self.rng.next_float32(active)
+
+    def next_2d(self, active=True):
+        return self.mi.Point2f(self.rng.next_float32(active), self.rng.next_float32(active))
 
 
 class _Lights:
