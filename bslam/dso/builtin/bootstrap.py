@@ -7,7 +7,10 @@ median rotation-compensated triangulation angle reaches ``init_min_parallax_deg`
 essential matrix (MAGSAC++, 0.5 px) is decomposed and the solution with points *in front of both cameras*
 (cheirality) is chosen - the inverted-depth solution has its points behind the cameras and is
 rejected by construction. We further require that >= 90 % of the inliers triangulate in front
-and that the parallax is not explained by a homography alone when it is small. The sparse depths
+and that the parallax is not explained by a homography alone when it is small. "In front" is OpenCV's: within
+50 baselines, so while the corners last the bootstrap also waits for a baseline long for the whole scene; once
+half the first frame's corners are lost (forward driving: distant corners are real and the near ones leave the
+view), only the corners whose parallax exceeds ~1 px vote, at any distance. The sparse depths
 then seed the direct pipeline (depth-filter intervals of the first keyframe's candidates), which
 refines them photometrically.
 
@@ -21,6 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Bootstrap", "BootstrapResult"]
+
+#: recoverPose's distance limit [baselines] for "in front" once far corners may not make the bootstrap wait: none in
+#: practice (OpenCV's default, 50, calls a corner 50 frame steps away "not in front")
+_CHEIRALITY_DISTANCE = 1e12
+#: parallax [px at the focal length] below which a corner's depth sign is noise: it does not vote on cheirality
+_SIGN_PARALLAX_PX = 1.0
 
 
 @dataclass
@@ -93,9 +102,33 @@ class Bootstrap:
         if med_px < 1.0:
             self.why = f"the image barely moves (median corner motion {med_px:.2f} px < 1 px): a static camera"
             return None
-        return self._two_view(a, b)
+        return self._two_view(a, b, running_out=len(idx) < 0.5 * len(self.p0))
 
-    def _two_view(self, a, b) -> BootstrapResult | None:
+    def _cheirality_of_signed(self, E, a, b, mask):
+        """``(R, t, inl)`` from ``E`` with every inlier in front of both cameras at any distance, if >= 90 % of the
+        inliers whose parallax exceeds the sign noise (``_SIGN_PARALLAX_PX``) are in front; else ``(None,)*3`` and
+        :attr:`why` set."""
+        import cv2
+
+        K = self.K
+        _, R, t, mpose, _ = cv2.recoverPose(E, a, b, K, distanceThresh=_CHEIRALITY_DISTANCE,
+                                            mask=mask.astype(np.uint8).copy())
+        Kinv = np.linalg.inv(K)
+        ra = np.c_[a, np.ones(len(a))] @ Kinv.T @ R.T
+        rb = np.c_[b, np.ones(len(b))] @ Kinv.T
+        cosang = np.sum(ra * rb, axis=1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+        signed = mask & (np.arccos(np.clip(cosang, -1, 1)) > _SIGN_PARALLAX_PX / float(K[0, 0]))
+        front = mpose.ravel() > 0
+        n_signed, n_front = int(signed.sum()), int((front & signed).sum())
+        if n_signed < self.s.init_min_inliers or n_front < 0.9 * n_signed or front.sum() < self.s.init_min_inliers:
+            self.why = (f"cheirality: only {n_front} of {n_signed} inliers with parallax in front of both cameras "
+                        "(an ambiguous two-view geometry, e.g. a turn with little translation)")
+            return None, None, None
+        return R, t, front & mask
+
+    def _two_view(self, a, b, running_out: bool = False) -> BootstrapResult | None:
+        """Two-view geometry of the tracks ``a`` -> ``b`` (M,2); ``running_out``: half the bootstrap's corners are
+        lost, so far corners no longer make it wait (see the cheirality test)."""
         import cv2
 
         K = self.K
@@ -109,12 +142,24 @@ class Bootstrap:
         if mask.sum() < self.s.init_min_inliers:
             self.why = f"{int(mask.sum())} essential-matrix inliers < init_min_inliers = {self.s.init_min_inliers}"
             return None
+        # recoverPose counts a corner as in front only within distanceThresh (its default, 50 baselines): while the
+        # corners last, the bootstrap waits until nearly all of them are in front *and* that near, i.e. for a
+        # baseline long for the whole scene
         n_in, R, t, mpose = cv2.recoverPose(E, a, b, K, mask=mask.astype(np.uint8).copy())
         inl = mpose.ravel() > 0
         if inl.sum() < self.s.init_min_inliers or inl.sum() < 0.9 * mask.sum():
-            self.why = (f"cheirality: only {int(inl.sum())} of {int(mask.sum())} inliers in front of both cameras "
-                        "(an ambiguous two-view geometry, e.g. a turn with little translation)")
-            return None  # cheirality: most RANSAC inliers must lie in front of both cameras
+            if not running_out:
+                self.why = (f"cheirality: only {int(inl.sum())} of {int(mask.sum())} inliers in front of both cameras "
+                            "within 50 baselines (distant corners: waiting for a longer baseline; or an ambiguous "
+                            "two-view geometry, e.g. a turn with little translation)")
+                return None  # cheirality: most RANSAC inliers must lie in front of both cameras
+            # Forward driving (KITTI: 1 m per frame, buildings and trees 50-300 m away, corners leaving the view
+            # within a few frames) never gets there: the far corners are real, not behind the camera. Once half the
+            # corners are gone, judge cheirality by the corners whose depth sign the tracks determine (parallax above
+            # ~1 px); the parallax test below still decides whether the baseline is long enough.
+            R, t, inl = self._cheirality_of_signed(E, a, b, mask)
+            if inl is None:
+                return None
         t = t.ravel()
         Kinv = np.linalg.inv(K)
         ra = np.c_[a[inl], np.ones(inl.sum())] @ Kinv.T
