@@ -73,6 +73,74 @@ def test_principled_splits_only_what_it_can_evaluate(mi):
     assert len(got) == 1 and got[0] is ok
 
 
+def test_principled_as_the_addon_writes_it_is_split(mi):
+    """The add-on writes ``sheen_tint`` (and ``spec_tint``) as an RGB colour, white, beside ``sheen = 0``: such a
+    BSDF is split (before, the colour made every exported principled BSDF unsplit, so baked lighting traced their
+    whole path: no bake on a Blender export). A grey tint with sheen is read as its value; a coloured one with sheen
+    keeps the BSDF unsplit."""
+    from bslam.render import lobes as bi
+
+    def pr(**kw):
+        return mi.load_dict({"type": "twosided", "bsdf": {"type": "principled", "roughness": 0.5, **kw}})
+
+    white = {"type": "rgb", "value": [1.0, 1.0, 1.0]}
+    addon = pr(sheen=0.0, sheen_tint=white, spec_tint={"type": "rgb", "value": [0.0, 0.0, 0.0]})
+    grey = pr(sheen=0.4, sheen_tint={"type": "rgb", "value": [0.5, 0.5, 0.5]})
+    tinted = pr(sheen=0.4, sheen_tint={"type": "rgb", "value": [0.9, 0.2, 0.1]})
+    tinted_off = pr(sheen=0.0, sheen_tint={"type": "rgb", "value": [0.9, 0.2, 0.1]})
+    got = {id(b): v for b, v in bi.principled_splits(mi, [addon, grey, tinted, tinted_off])}
+    assert set(got) == {id(addon), id(grey), id(tinted_off)}
+    assert got[id(addon)]["sheen"] == 0.0 and got[id(grey)]["sheen_tint"] == 0.5
+    assert got[id(tinted_off)]["sheen_tint"] == 0.0
+
+
+@pytest.mark.parametrize("theta_deg", [0.0, 45.0, 80.0])
+def test_glossy_part_sampled_from_its_ggx_lobe(mi, theta_deg):
+    """The glossy part's sampling (:func:`principled_glossy_sample`): its pdf is a density (integrates to <= 1 over
+    the hemisphere, ~1 where the mirror rarely leaves it) equal to :func:`principled_glossy_pdf` at the sampled
+    direction; ``(f - f_d) / p`` estimates the same glossy albedo as sampling the whole BSDF (to 3 %), with at least
+    2x lower variance (Blender's default Principled, roughness 0.5, specular 0.5); from behind a twosided BSDF the
+    directions stay on the viewer's side."""
+    import drjit as dr
+
+    from bslam.render import lobes as bi
+
+    n = 100_000
+    rng = np.random.default_rng(1)
+    b = mi.load_dict({"type": "twosided", "bsdf": {"type": "principled", "roughness": 0.5, "specular": 0.5,
+                                                    "base_color": {"type": "rgb", "value": BASE}}})
+    splits = bi.principled_splits(mi, [b])
+    ptr = mi.BSDFPtr(b)
+    pr = bi.principled_params(mi, dr, ptr, splits, mi.Bool(True))
+    th = np.radians(theta_deg)
+    for side in (1.0, -1.0):
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.wi = mi.Vector3f(float(np.sin(th)), 0.0, float(side * np.cos(th)))
+        si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+        si.n = mi.Normal3f(0.0, 0.0, 1.0)
+        u2 = mi.Point2f(rng.random(n), rng.random(n))
+        wo, pdf = bi.principled_glossy_sample(mi, dr, si, pr, u2)
+        ok = np.array(pdf) > 0
+        assert ok.mean() > 0.8
+        assert np.all(np.sign(np.array(wo.z))[ok] == side)
+        assert np.allclose(np.array(bi.principled_glossy_pdf(mi, dr, si, pr, wo))[ok], np.array(pdf)[ok],
+                           rtol=1e-3)
+        # the density over the hemisphere (uniform directions on the viewer's side)
+        v = _dirs(rng, n)
+        v[:, 2] *= side
+        pu = np.array(bi.principled_glossy_pdf(mi, dr, si, pr, mi.Vector3f(*(v[:, k] for k in range(3)))))
+        integral = pu.mean() * 2.0 * np.pi
+        assert 0.8 < integral <= 1.02, integral
+        ctx = mi.BSDFContext()
+        fg = b.eval(ctx, si, wo) - bi.principled_diffuse(mi, dr, si, ptr, wo, pr, mi.Bool(True))
+        g = np.where(ok, np.array(fg[0]) / np.maximum(np.array(pdf), 1e-30), 0.0)
+        bs, w = b.sample(ctx, si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+        fd = bi.principled_diffuse(mi, dr, si, ptr, bs.wo, pr, mi.Bool(True))
+        h = np.where(np.array(bs.pdf) > 0, np.array((w - fd / dr.maximum(bs.pdf, 1e-30))[0]), 0.0)
+        assert abs(g.mean() - h.mean()) < 0.03 * h.mean(), (g.mean(), h.mean())
+        assert g.var() < 0.5 * h.var(), (g.var(), h.var())
+
+
 def _floor_scene(mi, bsdf):
     from tests.test_render_bake import _glossy_scene
 

@@ -101,6 +101,8 @@ from bslam.render.lobes import (
     lobes_selectable,
     normal_dir,
     principled_diffuse,
+    principled_glossy_pdf,
+    principled_glossy_sample,
     principled_params,
     principled_splits,
     smooth_flags,
@@ -451,25 +453,32 @@ class _Tracer:
         else the segment alone finds them, weight 1) and one BSDF-sampled segment to the sky, the sun's disc,
         or the reflected surface's baked radiance plus its delta lights (``max_depth >= 3``); returns ``L`` plus
         them. With ``pr`` (a split principled BSDF, :func:`principled_params`) the glossy part ``f - f_d``: sampled from
-        the whole BSDF (its ``sample`` ignores type masks) with the weight ``(f - f_d) / p``."""
+        its GGX lobe (:func:`~bslam.render.lobes.principled_glossy_sample`; the BSDF's own ``sample`` ignores type
+        masks and mostly picks the diffuse lobe) with the weight ``(f - f_d) / p``; the light sample and the sun's
+        shadow ray weigh against that density."""
         ctx, ctx_d, _ = contexts(mi)
         one = mi.Spectrum(1.0)
         if nee:
             L += self._smooth_sample(mi, dr, scene, lt, si, bsdf, sampler, g, ctx_l, one, pr=pr)
-        bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
-        if pr is not None:
-            fd = principled_diffuse(mi, dr, si, bsdf, bs.wo, pr, g & (bs.pdf > 0))
-            beta = dr.select(bs.pdf > 0, beta - fd / dr.maximum(bs.pdf, 1e-30), 0.0)
-        g = g & (bs.pdf > 0) & dr.any(beta != 0.0)
-        after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
-        ray2 = si.spawn_ray(si.to_world(bs.wo))
+        if pr is None:
+            bs, beta = bsdf.sample(ctx_l, si, sampler.next_1d(g), sampler.next_2d(g), g)
+            wo, pdf = bs.wo, bs.pdf
+            after_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+        else:  # the glossy part f - f_d, sampled from its GGX lobe (principled_glossy_sample)
+            wo, pdf = principled_glossy_sample(mi, dr, si, pr, sampler.next_2d(g))
+            ok = g & (pdf > 0)
+            f = bsdf.eval(ctx_l, si, wo, ok) - principled_diffuse(mi, dr, si, bsdf, wo, pr, ok)
+            beta = dr.select(ok, f / dr.maximum(pdf, 1e-30), 0.0)
+            after_delta = mi.Bool(False)
+        g = g & (pdf > 0) & dr.any(beta != 0.0)
+        ray2 = si.spawn_ray(si.to_world(wo))
         if self.max_depth < 3:  # depth 2: a reflection shows only the sky and the sun's disc
-            return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, bs.pdf, after_delta, nee)
+            return self._escaped(mi, dr, scene, lt, L, ray2, g, beta, si, pdf, after_delta, nee)
         si2 = scene.ray_intersect(ray2, mi.RayFlags.All, coherent=False, active=g)
         hit2 = g & si2.is_valid()
         if self.footprint_px > 0:
-            self._lobe_partials(mi, dr, si2, ray2, bs.pdf, after_delta)
-        L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, bs.pdf, after_delta, False, nee)
+            self._lobe_partials(mi, dr, si2, ray2, pdf, after_delta)
+        L = self._seen(mi, dr, scene, lt, L, si2, ray2, g, beta, si, pdf, after_delta, False, nee)
         bsdf2 = si2.bsdf(ray2)
         m2 = hit2
         if splits:  # a reflected split principled surface: its diffuse part under the bake
@@ -579,8 +588,9 @@ class _Tracer:
                 ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
                 wo = si.to_local(ds.d)
             if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
-                f, p_b = bsdf.eval_pdf(ctx, si, wo, ok)
+                f = bsdf.eval(ctx, si, wo, ok)
                 f_d = dr.select(pr["ok"], principled_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
+                p_b = principled_glossy_pdf(mi, dr, si, pr, wo)  # the glossy segment's density
                 w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
                 out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
                 out += dr.select(ok, beta * f_d * ew, 0.0)
@@ -611,9 +621,12 @@ class _Tracer:
             emj = dr.gather(mi.EmitterPtr, lt.all_ptrs, dr.gather(mi.UInt32, lt.smooth_map, j, active), active)
         ds, ew = emj.sample_direction(si, sampler.next_2d(active), active)
         ok = active & (ds.pdf > 0) & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-        f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
-        if pr is not None:
-            f = f - principled_diffuse(mi, dr, si, bsdf, si.to_local(ds.d), pr, ok)
+        if pr is None:
+            f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+        else:  # the glossy part, weighed against its GGX segment's density
+            wo = si.to_local(ds.d)
+            f = bsdf.eval(ctx, si, wo, ok) - principled_diffuse(mi, dr, si, bsdf, wo, pr, ok)
+            p_b = principled_glossy_pdf(mi, dr, si, pr, wo)
         p_e = ds.pdf / lt.n_s
         w = dr.square(p_e) / (dr.square(p_e) + dr.square(p_b))
         return dr.select(ok, beta * f * ew * (w * lt.n_s), 0.0)

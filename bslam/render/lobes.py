@@ -17,7 +17,8 @@ import numpy as np
 
 __all__ = ["contexts", "normal_dir", "probe", "glossy_bsdfs", "has_glossy", "lobes_selectable", "NARROW_LOBE_PDF",
            "lobes_all_narrow", "has_unselectable_lobes", "PR_KEYS", "unselectable", "principled_splits",
-           "principled_params", "schlick_weight", "principled_diffuse", "smooth_flags"]
+           "principled_params", "schlick_weight", "principled_diffuse", "principled_glossy_sample",
+           "principled_glossy_pdf", "smooth_flags"]
 
 
 def contexts(mi):
@@ -125,10 +126,9 @@ def principled_splits(mi, bsdfs) -> list:
             key = f"{pre}{k}.value"
             if key not in p:
                 break
-            try:
-                vals[k] = float(np.array(p[key], dtype=np.float64).reshape(-1)[0]) if np.size(p[key]) == 1 else None
-            except (TypeError, ValueError):
-                vals[k] = None
+            vals[k] = _uniform_value(p[key])
+            if vals[k] is None and k == "sheen_tint" and vals.get("sheen") == 0.0:
+                vals[k] = 0.0  # no sheen: its tint (the add-on writes a colour, white) does not matter
             if vals[k] is None:
                 break
         else:
@@ -137,6 +137,17 @@ def principled_splits(mi, bsdfs) -> list:
             if vals["spec_trans"] == 0.0 and vals["flatness"] == 0.0:
                 out.append((b, dict(vals, twosided=two)))
     return out
+
+
+def _uniform_value(v):
+    """A traversed parameter's one uniform value: a scalar, or a grey colour's (all channels equal); else None."""
+    try:
+        a = np.array(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if a.size == 1 or (a.size == 3 and np.all(a == a[0])):
+        return float(a[0])
+    return None
 
 
 def principled_params(mi, dr, bsdf, splits, m):
@@ -190,6 +201,39 @@ def principled_diffuse(mi, dr, si, bsdf, wo, pr, m):
     c_sheen = dr.lerp(mi.Color3f(1.0), tint, pr["sheen_tint"])
     val += c_sheen * (pr["sheen"] * (1.0 - pr["metallic"]) * schlick_weight(dr, dr.abs(cos_d)) * aco)
     return dr.select(ok, mi.Spectrum(val), 0.0)
+
+
+def _glossy_frame(mi, dr, si, pr):
+    """``(wi, side, distr)``: the incident direction mirrored to the upper hemisphere (a ``twosided`` BSDF seen from
+    behind), its side (+-1) and the GGX distribution (visible normals) of ``alpha = max(roughness^2, 1e-3)``."""
+    side = dr.select(si.wi.z < 0.0, -1.0, 1.0)
+    wi = mi.Vector3f(si.wi.x, si.wi.y, dr.abs(si.wi.z))
+    alpha = dr.maximum(dr.square(pr["roughness"]), 1e-3)
+    return wi, side, mi.MicrofacetDistribution(mi.MicrofacetType.GGX, alpha, True)
+
+
+def principled_glossy_sample(mi, dr, si, pr, u2):
+    """A direction for the glossy part ``f - f_d`` of a split principled BSDF (:func:`principled_diffuse`): the
+    mirror of ``wi`` about a GGX visible normal of ``alpha = roughness^2`` (the specular lobe's width in Mitsuba's
+    model; Heitz 2018's visible-normal sampling, ``mi.MicrofacetDistribution``), with its solid-angle density
+    ``p(wo) = D_wi(m) / (4 |wo . m|)``. Sampling the whole BSDF instead (its ``sample`` ignores type masks) spends
+    most samples on the diffuse lobe: for Blender's default Principled (roughness 0.5, specular 0.5) the variance of
+    ``(f - f_d) / p`` under constant light is 2.7-5x this one's (0-85 deg incidence). ``wo`` is on ``wi``'s side;
+    returns ``(wo, pdf)`` (local frame; pdf 0 where the mirror leaves the hemisphere)."""
+    wi, side, distr = _glossy_frame(mi, dr, si, pr)
+    m, _ = distr.sample(wi, u2)
+    wo = 2.0 * dr.dot(wi, m) * m - wi  # mirror of wi about m
+    pdf = dr.select(wo.z > 0.0, distr.pdf(wi, m) / dr.maximum(4.0 * dr.abs(dr.dot(wo, m)), 1e-30), 0.0)
+    return mi.Vector3f(wo.x, wo.y, wo.z * side), pdf
+
+
+def principled_glossy_pdf(mi, dr, si, pr, wo):
+    """The density of :func:`principled_glossy_sample` at ``wo`` (local frame; 0 on the other side of ``wi``)."""
+    wi, side, distr = _glossy_frame(mi, dr, si, pr)
+    w = mi.Vector3f(wo.x, wo.y, wo.z * side)
+    m = dr.normalize(wi + w)
+    pdf = distr.pdf(wi, m) / dr.maximum(4.0 * dr.abs(dr.dot(w, m)), 1e-30)
+    return dr.select(w.z > 0.0, pdf, 0.0)
 
 
 def smooth_flags(mi, flags):
