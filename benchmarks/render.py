@@ -615,6 +615,41 @@ def exported_street_rows(bc, width: int, height: int, quick: bool, tmp: str, wor
                      f"{n_ref}-spp frames MAD {m:.2f}/255",
                      ("target met (>= 3x at equal RMSE)" if ok else "target NOT met") if depth == 6 else ""))
         print(_fmt_row(rows[-1], (40, 52, 40, 90, 26, 30)), flush=True)
+        if depth == 3:
+            rows += _street_baked_rows(h, cam, T, radius, n_ref)
+    return rows
+
+
+def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
+    """Issue 31 item 2 on the exported street: baked against path lighting at depth 3, CPU-s per warm frame and RMSE
+    against an ``n_ref``-spp path frame, 8-bit grey through the sensor pipeline (the frames the VO sees). Target:
+    baked >= 3x faster than path at 16 spp with an RMSE no worse."""
+    from bslam.effects.photometric import PhotometricSettings, SensorPipeline
+    from bslam.render import Renderer
+
+    pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
+
+    def u8(rad):
+        return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
+
+    ref = u8(Renderer(h, cam, spp=n_ref, max_depth=3, sun_radius_deg=radius).render(T, seed=12345))
+    rows, base = [], None
+    for label, kw in (("path d3, 16 spp", dict(spp=16)), ("baked d3, 4 spp", dict(spp=4, lighting="baked")),
+                      ("baked d3, 4 spp + low-pass (--denoise)", dict(spp=4, lighting="baked", denoise=True))):
+        with Timer() as tm:
+            r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, **kw)
+        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
+        if base is None:
+            base = (cpu, rmse)
+        verdict = ""
+        if r.bake_info is not None:
+            verdict = ("target met (>= 3x, RMSE <= path's)" if base[0] / cpu >= 3.0 and rmse <= base[1] else
+                       "target NOT met")
+        bake = "" if r.bake_info is None else (f"bake {tm.wall:.0f} s wall, {r.bake_info['n_faces']} faces (once "
+                                               "per scene)")
+        rows.append((f"exported street: {label}", f"RMSE vs {n_ref}-spp path {rmse:.2f} grey", f"CPU {cpu:.3f} s/frame",
+                     f"x{base[0] / cpu:.2f} vs path 16 spp", verdict, bake))
+        print(_fmt_row(rows[-1], (50, 28, 20, 20, 36, 40)), flush=True)
     return rows
 
 
