@@ -436,9 +436,13 @@ class _Tracer:
         if any_mixed:
             L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.mixed, ctx, ATTRIBUTE, any_mixed,
                                  True, splits=splits)
-        if splits:  # the glossy part (all lobes sampled, the diffuse part's value taken out)
+        if splits:
+            # the glossy part f - f_d, its segment drawn from its GGX lobe; a smooth sky reflected in that lobe is
+            # found by the segment alone (weight 1): its light sample, a shadow ray and two BSDF evaluations, cost
+            # a quarter of the frame for no less noise (exported street, 4 spp: 0.46 -> 0.35 CPU-s, RMSE 4.59 ->
+            # 4.57; the principled street's sky map 0.55 -> 0.38 s, 4.72 -> 4.76); area lights keep it
             L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.spl, ctx, ATTRIBUTE, any_mixed,
-                                 True, pr=lanes.pr, splits=splits)
+                                 lt.has_area, pr=lanes.pr, splits=splits)
         return L
 
     def _pr_baked(self, mi, dr, si, bsdf, m, pr, attribute):
