@@ -84,6 +84,22 @@ def test_turn_has_no_gross_frame_error(turn_run):
     assert a.trans.rmse < 0.08, a.trans.rmse
 
 
+def test_turn_accuracy_and_heading(turn_run):
+    """Issue 27: through the 75 deg turn the window keeps no keyframe whose points have mostly left. Before: ATE
+    27 mm, max 57 mm, heading off by 0.43 deg at the end (keyframes kept with 1-30 of their 57-177 points); now
+    9.5 mm, 24 mm, 0.14 deg."""
+    from scipy.spatial.transform import Rotation
+
+    _, res, T, _, _ = turn_run
+    a = ate(Trajectory(0.04 * np.arange(len(T)), T), res.trajectory(), align="sim3")
+    assert a.trans.rmse < 0.015, a.trans.rmse
+    assert a.trans_error.max() < 0.04, a.trans_error.max()
+    V = res.T_vo_cam
+    k0, k1 = np.nonzero(np.isfinite(V[:, 0, 0]))[0][[0, -1]]
+    R_err = (V[k0, :3, :3].T @ V[k1, :3, :3]) @ (T[k0, :3, :3].T @ T[k1, :3, :3]).T
+    assert np.degrees(Rotation.from_matrix(R_err).magnitude()) < 0.25
+
+
 def test_every_keyframe_the_new_one_does_not_see_leaves_before_its_optimisation():
     """Keyframes whose points the new keyframe does not see all leave (not one per new keyframe, and not only once
     the window is full): a keyframe hosting no point stayed on and, once the first keyframe's gauge prior had left,
@@ -110,3 +126,53 @@ def test_every_keyframe_the_new_one_does_not_see_leaves_before_its_optimisation(
     rho = np.array([1.0 / frames[int(h)][1][int(round(v)), int(round(u))] for h, u, v in zip(c.host, c.u, c.v)])
     win.points = Points(c.host, c.u, c.v, rho, c.vals, c.w, np.ones((len(c.u), 4), bool))
     assert win.choose_marginalization(frames[4][0]) == [1, 2]
+
+
+def test_a_keyframe_whose_points_mostly_left_leaves_the_window():
+    """Issue 27: a keyframe leaves once the points of it that the new keyframe sees are fewer than
+    ``kf_min_points_fraction`` of the points ever activated in it. The old test took the fraction of the points it
+    still hosted, which are nearly all visible (the others left the window), so a keyframe stayed as long as it
+    hosted one point: on a turning loop (city_loop, 640x480) the first keyframe, with the gauge prior, stayed 89
+    keyframe steps with 12-60 points seen across a 50 deg turn and tilted the window by 0.13 deg (ATE 37 mm; 5.5 mm
+    when such keyframes leave)."""
+    from bslam.dso.builtin.frames import Frame, Intrinsics, build_pyramid, select_points
+    from bslam.dso.builtin.se3 import inv
+    from bslam.dso.builtin.window import Window
+
+    world = S.street_world(np.random.default_rng(7))
+    cam = Camera.from_fov(160, 120, 70.0)
+    s = DSOSettings(n_points=300)
+
+    def window(keep_fraction):
+        win = Window(Intrinsics.from_camera(cam), s, (cam.height, cam.width))
+        frames = []
+        for k in range(4):  # keyframes 0..2 in the window, frame 3 the new one (0.3 m further on)
+            T = make_pose(rotation_from_rotvec([0.0, 0.0, 0.0]), [0.0, 0.0, 0.3 * k])
+            img, z = S.render(cam, T, world, depth=True)
+            f = Frame(k, 0.04 * k, 1.0, build_pyramid(img.astype(np.float32), 3))
+            f.T_cw = inv(T)
+            frames.append((f, z))
+        for k, (f, z) in enumerate(frames[:3]):
+            win.add_keyframe(f, fix=(k == 0))
+            if k in (0, 1):  # candidates of keyframes 0 and 1 with converged depth intervals around the truth
+                uv = select_points(f.pyr, 200, 7.0, 0.75)
+                rho = 1.0 / z[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+                win.add_candidates(f, uv, 0.98 * rho, 1.02 * rho)
+        win.cand.interval_px[:] = 1.0
+        win.cand.status[:] = 0
+        assert win.activate() > 100  # the ordinary activation path counts the points per keyframe
+        hidx = win.host_index(win.points.host)
+        n0 = int((hidx == 0).sum())
+        assert n0 > 40 and (hidx == 1).sum() > 40
+        # most of keyframe 0's points leave the window (dropped: out of view of a newer keyframe, outliers)
+        rng = np.random.default_rng(1)
+        gone = (hidx == 0) & (rng.random(len(hidx)) > keep_fraction)
+        win.marginalize_points(gone)
+        vis = np.isfinite(win.track_points_in(frames[3][0])[0])[win.host_index(win.points.host) == 0]
+        assert vis.mean() > 0.8  # the survivors are mostly in view of the new keyframe
+        return win, frames[3][0]
+
+    win, new = window(0.1)  # ~10 % of its points left in the window: keyframe 0 leaves
+    assert win.choose_marginalization(new) == [0]
+    win, new = window(0.5)  # half of them: it stays
+    assert win.choose_marginalization(new) == []

@@ -76,6 +76,13 @@ class DSOSettings:
     kf_rmse_factor : force a keyframe when the RMSE exceeds this factor times the RMSE of the
         first frame tracked against the current keyframe.
     window_size : keyframes in the optimisation window (paper: 7).
+    kf_min_points_fraction : a keyframe (other than the newest) leaves the window when fewer of its
+        active points project into the new keyframe than this fraction of the points ever activated in
+        it (paper sec. 3.3: 5 %, of points that include immature ones). Measured (issue 27; see
+        ``Window.choose_marginalization``) on a turning loop (city_loop, 640x480, 200 frames): 0.05 ATE
+        19 mm, 0.1 7.7 mm, 0.2 5.5 mm, 0.3 4.8 mm (before, the fraction was of the points still hosted:
+        37 mm); on the demo route (424x320, 300 frames, 4 sampler seeds) mean 18.5 / 17.1 / 20.9 mm
+        for 0.1 / 0.2 / 0.3 (before: 31.6 mm).
 
     Window optimisation
     -------------------
@@ -152,6 +159,7 @@ class DSOSettings:
     kf_max_interval: int = 20
     kf_rmse_factor: float = 2.0
     window_size: int = 7
+    kf_min_points_fraction: float = 0.2
     ba_iters: int = 6
     marginalize_points: bool = False
     marg_min_obs: int = 2
@@ -201,6 +209,8 @@ class DSOSettings:
             raise ConfigError(f"brightness must be 'auto', 'free' or 'fixed', got {self.brightness!r}")
         if not self.track_min_contrast >= 0:
             raise ConfigError(f"track_min_contrast must be >= 0, got {self.track_min_contrast}")
+        if not 0.0 <= self.kf_min_points_fraction < 1.0:
+            raise ConfigError(f"kf_min_points_fraction must be in [0, 1), got {self.kf_min_points_fraction}")
         if not self.doubtful_factor >= 0:
             raise ConfigError(f"doubtful_factor must be >= 0 (0: no check), got {self.doubtful_factor}")
         for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):

@@ -116,6 +116,7 @@ class Window:
         self.min_dist = settings.activation_min_distance
         self.next_kf_id = 0
         self.last_ba = {}
+        self.n_activated: dict[int, int] = {}  # keyframe id -> points ever activated in it (see choose_marginalization)
 
     # ------------------------------------------------------------------ frames / prior
     def index_of(self, kf_id):
@@ -346,15 +347,21 @@ class Window:
         self.cand = self.cand.subset(self.cand.host != f.kf_id)
         return f
 
-    def choose_marginalization(self, newest: Frame, min_visible: float = 0.05) -> list[int]:
+    def choose_marginalization(self, newest: Frame) -> list[int]:
         """Window indices of the keyframes to drop when ``newest`` (tracked, not yet in the window)
         becomes a keyframe, chosen *before* the window is optimised with it (paper sec. 3.3):
 
-        * every keyframe but the current newest one whose hosted points are (almost) all out of view
-          in ``newest`` (fewer than ``min_visible`` of them project into it, or it hosts none): the
-          new keyframe's optimisation would barely constrain it, and left in, such a keyframe slid
-          along its weakest direction (a demo-route keyframe hosting no point moved 1.27 VO units in
-          one step once the first keyframe's gauge prior had left);
+        * every keyframe but the current newest one that hosts no point, or whose points that
+          project into ``newest`` are fewer than ``kf_min_points_fraction`` of the points ever
+          activated in it (:attr:`n_activated`): the new keyframe's optimisation would barely
+          constrain it, and left in, such a keyframe slid along its weakest direction (a demo-route
+          keyframe hosting no point moved 1.27 VO units in one step once the first keyframe's gauge
+          prior had left). The fraction is of the points it ever had, not of those it still hosts:
+          points that left the view are gone from the window, so the survivors are nearly all
+          visible, and that test kept a keyframe as long as it hosted one point (issue 27: on a
+          turning loop the first keyframe stayed 89 keyframe steps with 12-60 points seen across a
+          50 deg turn; its gauge prior and those points tilted the window by 0.13 deg, the loop's
+          ATE 37 mm);
         * then, while the window would hold more than ``window_size`` keyframes, the one maximising
           the distance score ``sqrt(d(i, newest)) * sum_j 1 / (d(i, j) + eps)`` (keeps a spatially
           spread window), never the current newest one.
@@ -364,7 +371,13 @@ class Window:
             return []
         hidx = self.host_index(self.points.host)
         vis = np.isfinite(self.track_points_in(newest)[0])
-        out = [i for i in range(n - 1) if not (hidx == i).any() or vis[hidx == i].mean() < min_visible]
+        frac = self.s.kf_min_points_fraction
+        out = []
+        for i in range(n - 1):
+            mine = hidx == i
+            had = max(self.n_activated.get(self.frames[i].kf_id, 0), int(mine.sum()))
+            if not mine.any() or vis[mine].sum() < frac * had:
+                out.append(i)
         pos = [inv(f.T_cw)[:3, 3] for f in self.frames] + [inv(newest.T_cw)[:3, 3]]
         while n + 1 - len(out) > self.s.window_size:
             rest = [i for i in range(n) if i not in out] + [n]  # kept keyframes and the newest (index n)
@@ -485,11 +498,19 @@ class Window:
         gs = sel[good]
         newp = Points(c.host[gs], c.u[gs], c.v[gs], rho[good], c.vals[gs], c.w[gs],
                       np.ones((len(gs), len(self.frames)), bool))
-        self.points = self.points.extend(newp)
+        self.add_points(newp)
         rm = np.zeros(len(c), bool)
         rm[sel] = True  # activated or failed refinement: no longer candidates
         self.cand = c.subset(~rm)
         return int(good.sum())
+
+    def add_points(self, pts: Points):
+        """Append active points ``pts`` (their ``res_on`` sized to the window) and count them per host
+        keyframe in :attr:`n_activated`."""
+        self.points = self.points.extend(pts)
+        hosts, counts = np.unique(pts.host, return_counts=True)
+        for h, c in zip(hosts.tolist(), counts.tolist()):
+            self.n_activated[h] = self.n_activated.get(h, 0) + c
 
     # ------------------------------------------------------------------ projections
     def _project(self, hf: Frame, tf: Frame, u, v, rho):
