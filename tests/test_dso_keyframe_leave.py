@@ -38,6 +38,7 @@ def turn_run():
     cam = Camera.from_fov(160, 120, 70.0)
     T = _turn()
     fits = {}  # keyframe index -> (newest keyframe of the last optimisation it was in, its T_cw after it)
+    history = []  # per window optimisation: {keyframe index: T_cw after it}
     left = {}  # keyframe index -> the frame whose keyframe pushed it out
     orig_opt, orig_marg = W.Window.optimize, W.Window.marginalize_frame
     dso = None
@@ -46,6 +47,7 @@ def turn_run():
         out = orig_opt(self, iters)
         for f in self.frames:
             fits[f.index] = (self.frames[-1].index, f.T_cw.copy())
+        history.append({f.index: f.T_cw.copy() for f in self.frames})
         return out
 
     def marginalize_frame(self, idx):
@@ -62,21 +64,24 @@ def turn_run():
             dso.track(S.render_sequence_arrays(cam, T[k:k + 1], world, noise_sigma=1.0, rng=rng)[0], 0.04 * k)
     finally:
         mp.undo()
-    return dso, dso.result(), T, fits, left
+    return dso, dso.result(), T, fits, left, history
 
 
 def test_a_leaving_keyframe_is_not_moved_by_the_step_that_pushes_it_out(turn_run):
-    dso, res, _, fits, left = turn_run
+    dso, res, _, fits, left, history = turn_run
     assert len(left) >= 5
     moved = sorted(k for k, trigger in left.items() if fits[k][0] == trigger)
     assert moved == [], f"keyframes optimised with the keyframe that pushed them out of the window: {moved}"
-    for k in left:  # each reports the pose of its last fit
-        np.testing.assert_array_equal(dso.final_T_cw(k), fits[k][1])
+    kfs = np.nonzero(res.is_keyframe)[0].tolist()
+    for k in left:  # each reports the pose of the last fit that held it and the keyframe made after it
         assert res.is_keyframe[k]
+        nxt = kfs[kfs.index(k) + 1]
+        both = [h for h in history if k in h and nxt in h]
+        np.testing.assert_array_equal(dso.final_T_cw(k), both[-1][k] if both else fits[k][1])
 
 
 def test_turn_has_no_gross_frame_error(turn_run):
-    _, res, T, _, _ = turn_run
+    _, res, T, _, _, _ = turn_run
     assert res.tracked_fraction == 1.0 and res.counts()["segments"] == 1
     a = ate(Trajectory(0.04 * np.arange(len(T)), T), res.trajectory(), align="sim3")
     # the camera moves 0.12 m per frame; the old order reported keyframes 1.8 m off (ATE 0.47 m)
@@ -85,12 +90,12 @@ def test_turn_has_no_gross_frame_error(turn_run):
 
 
 def test_turn_accuracy_and_heading(turn_run):
-    """Issue 27: through the 75 deg turn the window keeps no keyframe whose points have mostly left. Before: ATE
-    27 mm, max 57 mm, heading off by 0.43 deg at the end (keyframes kept with 1-30 of their 57-177 points); now
-    9.5 mm, 24 mm, 0.14 deg."""
+    """Issue 27: through the 75 deg turn the window keeps no keyframe whose points have mostly left, and a keyframe
+    that outlives the next one reports their common fit. Before: ATE 27 mm, max 57 mm, heading off by 0.43 deg at
+    the end (keyframes kept with 1-30 of their 57-177 points); now 8.5 mm, 23 mm, 0.14 deg."""
     from scipy.spatial.transform import Rotation
 
-    _, res, T, _, _ = turn_run
+    _, res, T, _, _, _ = turn_run
     a = ate(Trajectory(0.04 * np.arange(len(T)), T), res.trajectory(), align="sim3")
     assert a.trans.rmse < 0.015, a.trans.rmse
     assert a.trans_error.max() < 0.04, a.trans_error.max()

@@ -369,7 +369,12 @@ class DSO:
         # and left in it a leaving keyframe slid by up to 0.09 VO units (1.7 m on the demo route) just
         # before it was dropped, and that slide was its reported pose. Their pose is the one the window
         # last fitted with all their observations.
-        for i in reversed(win.choose_marginalization(fr)):
+        leaving = win.choose_marginalization(fr)
+        # A keyframe that outlives the keyframe made after it reports the pose of the last fit they were in
+        # together (their snapshot; see final_T_cw), so the frames between them come from one window state.
+        for i in leaving:
+            self._freeze_report(win.frames[i])
+        for i in reversed(leaving):
             f = win.frames[i]
             self.points_vo[f.index] = win.points_world(f.kf_id)
             win.marginalize_frame(i)
@@ -383,6 +388,18 @@ class DSO:
         gone = ~win.points.res_on[:, newest] & (win.points.host != fr.kf_id)
         win.marginalize_points(gone)
         self._after_keyframe(fr)
+
+    def _freeze_report(self, leaving: Frame):
+        """Fix the reported pose of ``leaving`` and of the keyframe made just before it, if that one stays in
+        the window, at their current (last fitted) poses."""
+        for f in self.window.frames:
+            if f.kf_id in (leaving.kf_id, leaving.kf_id - 1) and "T_report" not in self.records[f.index]:
+                self.records[f.index]["T_report"] = f.T_cw.copy()
+
+    def _kf_T_cw(self, f: Frame) -> np.ndarray:
+        """The pose reported for keyframe ``f`` (see :meth:`final_T_cw`)."""
+        r = self.records[f.index]
+        return r["T_report"] if "T_report" in r else f.T_cw
 
     def _after_keyframe(self, fr: Frame):
         s = self.s
@@ -407,13 +424,23 @@ class DSO:
         return out
 
     def final_T_cw(self, idx) -> np.ndarray | None:
+        """The reported world-to-camera pose of frame ``idx`` (None without a pose).
+
+        A keyframe reports its pose of the last window fit that held both it and the keyframe made after it
+        (for most keyframes, which leave first, their last fit); a frame tracked against keyframe ``k``
+        reports ``T_rel`` times ``k``'s reported pose (``refine_output_poses``). Issue 27: a keyframe kept
+        long in the window by the distance score (one that looks down the next street) drifts with the
+        window's gauge and scale after the keyframes around it in time have left; its final pose then no
+        longer fits theirs (demo route: a keyframe kept 130 frames ended 88 mm and 0.13 deg off while the
+        frames around it were ~15 mm off; 0.1-0.26 m kinks at such keyframes on the demo's sampler seeds).
+        """
         r = self.records[idx]
         if r["status"] != FrameStatus.TRACKED:
             return None
         if r["is_kf"] and r["frame"] is not None:
-            return r["frame"].T_cw
+            return self._kf_T_cw(r["frame"])
         if self.s.refine_output_poses and r["ref"] is not None:
-            return r["T_rel"] @ r["ref"].T_cw
+            return r["T_rel"] @ self._kf_T_cw(r["ref"])
         return r["T_cw"]
 
     def result(self, meta: dict | None = None) -> VOResult:
