@@ -38,6 +38,14 @@ Where we differ from the paper (on purpose, measured):
   larger photometric thresholds (``prefilter_sigma``, ``noise_adaptive``); brightness is fixed
   when exposure times are given and constant or the response is known (``brightness="auto"``),
   since a free affine gain on noisy images drifts (regression dilution).
+* A keyframe leaves the window once fewer of its points than ``kf_min_points_fraction`` (20 %) of
+  those ever activated in it are in view of the new keyframe (the paper: 5 % of its points, immature
+  ones included); without a marginalisation prior that keeps the window tied to them, old keyframes
+  seen across a turn through a few points tilted the window (issue 27).
+* Reported poses: a keyframe reports its pose of the last window fit that held both it and the
+  keyframe made after it (for most, their last fit); a frame tracked against it, its relative pose
+  times that. A keyframe the distance score keeps long drifts with the window after its neighbours
+  in time have left; its final pose no longer fits theirs (issue 27).
 * Each residual pattern pixel is projected with the host point's depth (no separate per-pixel
   depths); coarse tracking levels use at most one point per 2x2 pixels.
 """
