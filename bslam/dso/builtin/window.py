@@ -345,6 +345,7 @@ class Window:
         self.free_slots.sort()
         self.points.res_on = np.delete(self.points.res_on, idx, axis=1)
         self.cand = self.cand.subset(self.cand.host != f.kf_id)
+        self.n_activated.pop(f.kf_id, None)
         return f
 
     def choose_marginalization(self, newest: Frame) -> list[int]:
