@@ -22,7 +22,7 @@ scene has no area lights.
 Deep paths (``max_depth >= RR_MIN_DEPTH``, 4): from segment :data:`RR_FROM_SEGMENT` (2) on, Russian roulette
 continues a path with probability ``q = min(sqrt(max beta), 1)`` and divides its throughput by ``q``, and the
 paths still alive there (a fifth to a third in a street, the rest ended by roulette or by the sky) are traced on a
-compacted wavefront (:class:`_Deep`): a vectorised kernel otherwise pays every segment for every lane. On an
+compacted wavefront (:class:`bslam.render.compact.Deep`): a vectorised kernel otherwise pays every segment for every lane. On an
 exported principled street (320x240, 16 spp, one run) depth 6 took 2.56 s per frame without either and 1.36 s
 with both (RMSE against a 256-spp frame 6.09 -> 6.84 grey: 1.5x the efficiency); depth 3 took 1.12 s. Frames at
 ``max_depth <= 3`` are unchanged (byte-identical).
@@ -94,9 +94,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from bslam.render.compact import Deep
 from bslam.render.lobes import (
+    baked_plan,
     contexts,
-    glossy_bsdfs,
     lobes_all_narrow,
     lobes_selectable,
     normal_dir,
@@ -104,9 +105,7 @@ from bslam.render.lobes import (
     principled_glossy_pdf,
     principled_glossy_sample,
     principled_params,
-    principled_splits,
     smooth_flags,
-    unselectable,
 )
 
 __all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
@@ -119,7 +118,7 @@ N_AOV_CHANNELS = len(AOV_NAMES)
 #: the vertex loop is unrolled at trace time, so its length is bounded
 MAX_DEPTH_LIMIT = 8
 #: ``lighting = "path"`` at ``max_depth >= RR_MIN_DEPTH``: the first path segment (0 = the camera ray) that Russian
-#: roulette may end, and from which the paths still alive are traced on a compacted wavefront (:class:`_Deep`);
+#: roulette may end, and from which the paths still alive are traced on a compacted wavefront (:class:`bslam.render.compact.Deep`);
 #: below ``RR_MIN_DEPTH`` (bslam's default depth 3, whose last segment is a cheap test for the sky) every segment is
 #: traced for every lane, as before roulette existed
 RR_FROM_SEGMENT = 2
@@ -281,9 +280,9 @@ class _Tracer:
             last = depth == self.max_depth - 1
             first = depth == 0
             if depth == RR_FROM_SEGMENT and self.max_depth >= RR_MIN_DEPTH:
-                # the segments Russian roulette thins run on the surviving lanes alone (_Deep)
+                # the segments Russian roulette thins run on the surviving lanes alone (bslam.render.compact)
                 aovs = self._aovs(mi, dr, si0, bsdf0, hit0, delta0) if self.want_aovs else []
-                deep = _Deep(mi, dr, sampler, L, valid, aovs, ray, active, beta, prev_si, prev_pdf, prev_delta)
+                deep = Deep(mi, dr, sampler, L, valid, aovs, ray, active, beta, prev_si, prev_pdf, prev_delta)
                 if deep.n == 0:
                     break
                 sampler, L, ray, active, beta, prev_si, prev_pdf, prev_delta = deep.state
@@ -351,9 +350,9 @@ class _Tracer:
         and the delta lights by shadow rays; its glossy and delta lobes take one MIS sample of the smooth lights
         and trace one BSDF-sampled segment to what they reflect: the sky, the sun's disc, or a surface's baked
         radiance plus its delta lights. A BSDF whose lobes cannot be selected apart (``principled``) takes the
-        light sample and the segment with all its lobes instead of the bake. Steps: :func:`_baked_plan` (trace
+        light sample and the segment with all its lobes instead of the bake. Steps: :func:`~bslam.render.lobes.baked_plan` (trace
         time), the camera vertex, :meth:`_baked_lanes`, :meth:`_baked_direct`, :meth:`_baked_reflections`."""
-        plan = _baked_plan(mi, scene)
+        plan = baked_plan(mi, scene)
         one = mi.Spectrum(1.0)
         ray = mi.Ray3f(ray_)
         active = mi.Bool(active)
@@ -658,70 +657,6 @@ class _Tracer:
         return out
 
 
-class _Deep:
-    """The path segments from :data:`RR_FROM_SEGMENT` on, traced on the lanes still alive there (``lighting =
-    "path"``, ``max_depth >= RR_MIN_DEPTH``).
-
-    Russian roulette and escapes to the sky end most paths by the third segment, but a vectorised kernel pays for
-    every lane, alive or not. So the wavefront is evaluated there (the radiance so far, the AOVs and the path
-    state, one kernel), its alive lanes are compressed into a smaller wavefront (``dr.compress``), the remaining
-    segments are traced on that one, and their radiance is added back to its lanes (:meth:`merge`). The compacted
-    lanes draw their random numbers from a PCG32 stream each (:class:`_LaneRng`: seeded from one sample of the
-    pixel's sampler and the lane's index), as the sampler's own state cannot be compacted.
-
-    ``state``: ``(sampler, L, ray, active, beta, prev_si, prev_pdf, prev_delta)`` of the compacted wavefront
-    (``prev_si`` reduced to the :class:`mi.Interaction3f` the MIS weights read); ``n``: its width (0: no lane
-    alive, ``merge`` returns the radiance as it is).
-    """
-
-    def __init__(self, mi, dr, sampler, L, valid, aovs, ray, active, beta, prev_si, prev_pdf, prev_delta):
-        self.dr = dr
-        seed = mi.UInt32(dr.minimum(sampler.next_1d(active) * 4294967296.0, 4294967295.0))
-        dr.eval(L, valid, aovs, ray.o, ray.d, ray.time, active, beta, prev_si.p, prev_si.n, prev_si.time,
-                prev_pdf, prev_delta, seed)
-        self.L = L
-        self.idx = dr.compress(active)
-        self.n = dr.width(self.idx)
-        if self.n == 0:
-            return
-        idx = self.idx
-
-        def g(t, x):
-            return dr.gather(t, x, idx)
-
-        wl = ray.wavelengths if dr.size_v(ray.wavelengths) == 0 else g(type(ray.wavelengths), ray.wavelengths)
-        r = mi.Ray3f(g(mi.Point3f, ray.o), g(mi.Vector3f, ray.d), g(mi.Float, ray.time), wl)
-        it = dr.zeros(mi.Interaction3f, self.n)
-        it.p, it.n, it.time = g(mi.Point3f, prev_si.p), g(mi.Normal3f, prev_si.n), g(mi.Float, prev_si.time)
-        self.state = (_LaneRng(mi, g(mi.UInt32, seed), idx), dr.zeros(mi.Spectrum, self.n), r,
-                      dr.full(mi.Bool, True, self.n), g(mi.Spectrum, beta), it, g(mi.Float, prev_pdf),
-                      g(mi.Bool, prev_delta))
-
-    def merge(self, L_deep):
-        """The whole wavefront's radiance: the part before the compaction plus ``L_deep`` at its lanes."""
-        if self.n == 0:
-            return self.L
-        L = self.L
-        self.dr.scatter_reduce(self.dr.ReduceOp.Add, L, L_deep, self.idx)
-        self.dr.eval(L)  # (the scatter's kernel now: a kernel of the caller's may not read a dirty variable)
-        return L
-
-
-class _LaneRng:
-    """The ``next_1d`` / ``next_2d`` the integrator's estimators call, from a PCG32 stream per lane (``seed`` its
-    initial state, ``lane`` its sequence: distinct lanes, distinct streams)."""
-
-    def __init__(self, mi, seed, lane):
-        self.mi = mi
-        self.rng = mi.PCG32(len(lane), mi.UInt64(seed), mi.UInt64(lane))
-
-    def next_1d(self, active=True):
-        return self.rng.next_float32(active)
-
-    def next_2d(self, active=True):
-        return self.mi.Point2f(self.rng.next_float32(active), self.rng.next_float32(active))
-
-
 class _Lights:
     """A scene's emitters as the integrator uses them (read at trace time)."""
 
@@ -737,30 +672,6 @@ class _Lights:
         if self.n_s > 1:
             self.all_ptrs = scene.emitters_dr()
             self.smooth_map = mi.UInt32(self.smooth_idx)
-
-
-@dataclass(frozen=True)
-class _BakedPlan:
-    """Trace-time facts about a scene's glossy BSDFs for baked lighting (a diffuse world traces no second segment).
-
-    ``any_glossy``: some shape has a glossy or delta lobe; ``splits``: the principled BSDFs whose diffuse part
-    :func:`~bslam.render.lobes.principled_diffuse` evaluates (:func:`~bslam.render.lobes.principled_splits`);
-    ``n_sel``: glossy BSDFs whose lobes the type masks select; ``any_mixed``: the rest (all their lobes traced, no
-    bake)."""
-
-    any_glossy: bool
-    splits: list
-    n_sel: int
-    any_mixed: bool
-
-
-def _baked_plan(mi, scene) -> _BakedPlan:
-    """:class:`_BakedPlan` of ``scene`` (Python over its BSDFs, at trace time)."""
-    glossy = glossy_bsdfs(mi, scene)
-    unsel = unselectable(mi, glossy)
-    splits = principled_splits(mi, unsel)
-    return _BakedPlan(any_glossy=bool(glossy), splits=splits, n_sel=len(glossy) - len(unsel),
-                      any_mixed=len(unsel) > len(splits))
 
 
 @dataclass(frozen=True)

@@ -12,13 +12,14 @@ and ``dr`` are the Mitsuba and Dr.Jit modules of the current (JIT) variant.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["contexts", "normal_dir", "probe", "glossy_bsdfs", "has_glossy", "lobes_selectable", "NARROW_LOBE_PDF",
            "lobes_all_narrow", "has_unselectable_lobes", "PR_KEYS", "unselectable", "principled_splits",
            "principled_params", "schlick_weight", "principled_diffuse", "principled_glossy_sample",
-           "principled_glossy_pdf", "smooth_flags"]
+           "principled_glossy_pdf", "smooth_flags", "BakedPlan", "baked_plan"]
 
 
 def contexts(mi):
@@ -240,3 +241,27 @@ def smooth_flags(mi, flags):
     """Whether BSDF ``flags`` have no glossy or delta lobe (a diffuse surface that baked lighting covers)."""
     rough = mi.has_flag(flags, mi.BSDFFlags.Glossy) | mi.has_flag(flags, mi.BSDFFlags.Delta)
     return not rough if isinstance(rough, bool) else ~rough
+
+
+@dataclass(frozen=True)
+class BakedPlan:
+    """Trace-time facts about a scene's glossy BSDFs for baked lighting (a diffuse world traces no second segment).
+
+    ``any_glossy``: some shape has a glossy or delta lobe; ``splits``: the principled BSDFs whose diffuse part
+    :func:`~bslam.render.lobes.principled_diffuse` evaluates (:func:`~bslam.render.lobes.principled_splits`);
+    ``n_sel``: glossy BSDFs whose lobes the type masks select; ``any_mixed``: the rest (all their lobes traced, no
+    bake)."""
+
+    any_glossy: bool
+    splits: list
+    n_sel: int
+    any_mixed: bool
+
+
+def baked_plan(mi, scene) -> BakedPlan:
+    """:class:`BakedPlan` of ``scene`` (Python over its BSDFs, at trace time)."""
+    glossy = glossy_bsdfs(mi, scene)
+    unsel = unselectable(mi, glossy)
+    splits = principled_splits(mi, unsel)
+    return BakedPlan(any_glossy=bool(glossy), splits=splits, n_sel=len(glossy) - len(unsel),
+                      any_mixed=len(unsel) > len(splits))
