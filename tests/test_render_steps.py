@@ -197,7 +197,7 @@ def test_path_settings_from_props():
 @pytest.mark.mitsuba
 def test_baked_plan(mi):
     """The trace-time plan of baked lighting: which glossy BSDFs a scene has and how each is traced."""
-    from bslam.render.integrator import _baked_plan
+    from bslam.render.lobes import baked_plan
     from tests.test_render_bake import _glossy_scene
 
     principled = {"type": "principled", "base_color": {"type": "rgb", "value": [0.5, 0.4, 0.3]}, "roughness": 0.5}
@@ -206,5 +206,5 @@ def test_baked_plan(mi):
              (dict(principled, roughness={"type": "checkerboard"}), (True, 0, 0, True)),  # textured: all lobes
              ({"type": "diffuse"}, (False, 0, 0, False))]
     for bsdf, want in cases:
-        p = _baked_plan(mi, _glossy_scene(mi, 0.3, bsdf=bsdf))
+        p = baked_plan(mi, _glossy_scene(mi, 0.3, bsdf=bsdf))
         assert (p.any_glossy, len(p.splits), p.n_sel, p.any_mixed) == want, bsdf
