@@ -321,3 +321,29 @@ def test_file_backend_maps_a_users_tum_onto_the_frames(seq, tmp_path, capsys):
     np.testing.assert_allclose(back.T_vo_cam[[3, 4, 5, 9]], sub.T_world_cam, atol=1e-8)
     with pytest.raises(FileFormatError, match="another sequence"):
         load_vo_result(out, frame_t_s=seq.t_s[:-1])
+
+
+def test_cli_vo_prints_its_accuracy_against_the_folders_ground_truth(seq, tmp_path, capsys):
+    """A VO track that is the ground truth under a known Sim(3) (scale 0.05, a rotation, a shift) except one
+    frame 2 m off: ``bslam vo`` prints the figures of the benchmark's definition (``vo_accuracy``): every frame
+    counted, the largest error that frame's (under 2 m: the Sim(3) fit takes part of it), the path length of the
+    folder's ground truth."""
+    from bslam.dso.accuracy import vo_accuracy
+    from bslam.geometry import make_pose, rotation_from_rotvec
+    from bslam.trajectory import Trajectory
+
+    gt = seq.ground_truth
+    S_vo = make_pose(rotation_from_rotvec([0.1, -0.2, 0.3]), [1.0, 2.0, -0.5])
+    T = np.einsum("ij,njk->nik", S_vo, gt.T_world_cam)
+    T[:, :3, 3] = (S_vo[:3, :3] @ (0.05 * gt.T_world_cam[:, :3, 3]).T).T + S_vo[:3, 3]
+    T[6, :3, 3] += 0.05 * S_vo[:3, :3] @ np.array([2.0, 0.0, 0.0])
+    write_tum(tmp_path / "theirs.tum", Trajectory(gt.t_s, T))
+    assert cli_main(["vo", str(seq.root), "--backend", "file", "--set", f"path={tmp_path / 'theirs.tum'}",
+                     "--out", str(tmp_path / "vo.tum")]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("accuracy against")]
+    assert len(line) == 1
+    m = vo_accuracy(load_vo_result(tmp_path / "vo.tum", frame_t_s=seq.t_s), gt.T_world_cam)
+    length = float(np.sum(np.linalg.norm(np.diff(gt.T_world_cam[:, :3, 3], axis=0), axis=1)))
+    assert m["posed"] == len(seq) and abs(m["length_m"] - length) < 1e-9
+    assert 0.3 < m["max_err_m"] < 2.0 and m["ate_m"] < m["max_err_m"]
+    assert f"ATE RMSE {m['ate_m']:.4f} m" in line[0] and f"of its {length:.1f} m path" in line[0]

@@ -71,6 +71,11 @@ def _run(args) -> int:
     print(describe_sequence(seq))
     res = run_vo(seq, backend=args.backend, settings=settings, out=args.out, resume=not args.force)
     print(res.summary())
+    gt = getattr(seq, "ground_truth", None)
+    if gt is not None and len(gt) == len(res.t_s) and res.tracked.any():
+        from bslam.dso.accuracy import describe_accuracy, vo_accuracy
+
+        print(describe_accuracy(vo_accuracy(res, gt.T_world_cam)))
     for note in res.meta.get("notes", []):
         print(f"note: {note}")
     local = res.meta.get("doubtful", {}).get("frames") or []
