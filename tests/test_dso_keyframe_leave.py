@@ -109,20 +109,13 @@ def test_every_keyframe_the_new_one_does_not_see_leaves_before_its_optimisation(
     """Keyframes whose points the new keyframe does not see all leave (not one per new keyframe, and not only once
     the window is full): a keyframe hosting no point stayed on and, once the first keyframe's gauge prior had left,
     slid 1.27 VO units in one step (camera_effects_quick, blur without rolling shutter: ATE 3.8 m)."""
-    from bslam.dso.builtin.frames import Frame, Intrinsics, build_pyramid, select_points
-    from bslam.dso.builtin.se3 import inv
+    from bslam.dso.builtin.frames import Intrinsics, select_points
     from bslam.dso.builtin.window import Points, Window
 
     world = S.street_world(np.random.default_rng(7))
     cam = Camera.from_fov(160, 120, 70.0)
     win = Window(Intrinsics.from_camera(cam), DSOSettings(n_points=300), (cam.height, cam.width))
-    frames = []
-    for k in range(5):  # keyframes 0..3 in the window, frame 4 the new one
-        T = make_pose(rotation_from_rotvec([0.0, 0.0, 0.0]), [0.0, 0.0, 0.3 * k])
-        img, z = S.render(cam, T, world, depth=True)
-        f = Frame(k, 0.04 * k, 1.0, build_pyramid(img.astype(np.float32), 3))
-        f.T_cw = inv(T)
-        frames.append((f, z))
+    frames = _forward_frames(cam, world, 5)  # keyframes 0..3 in the window, frame 4 the new one
     for k, (f, _z) in enumerate(frames[:4]):
         win.add_keyframe(f, fix=(k == 0))
         if k in (0, 3):  # keyframes 0 and 3 host points; 1 and 2 host none
@@ -133,6 +126,21 @@ def test_every_keyframe_the_new_one_does_not_see_leaves_before_its_optimisation(
     assert win.choose_marginalization(frames[4][0]) == [1, 2]
 
 
+def _forward_frames(cam, world, n):
+    """``n`` frames 0.3 m apart along the optical axis of ``world`` with their depth maps: ``[(Frame, z)]``."""
+    from bslam.dso.builtin.frames import Frame, build_pyramid
+    from bslam.dso.builtin.se3 import inv
+
+    out = []
+    for k in range(n):
+        T = make_pose(rotation_from_rotvec([0.0, 0.0, 0.0]), [0.0, 0.0, 0.3 * k])
+        img, z = S.render(cam, T, world, depth=True)
+        f = Frame(k, 0.04 * k, 1.0, build_pyramid(img.astype(np.float32), 3))
+        f.T_cw = inv(T)
+        out.append((f, z))
+    return out
+
+
 def test_a_keyframe_whose_points_mostly_left_leaves_the_window():
     """Issue 27: a keyframe leaves once the points of it that the new keyframe sees are fewer than
     ``kf_min_points_fraction`` of the points ever activated in it. The old test took the fraction of the points it
@@ -140,8 +148,7 @@ def test_a_keyframe_whose_points_mostly_left_leaves_the_window():
     hosted one point: on a turning loop (city_loop, 640x480) the first keyframe, with the gauge prior, stayed 89
     keyframe steps with 12-60 points seen across a 50 deg turn and tilted the window by 0.13 deg (ATE 37 mm; 5.5 mm
     when such keyframes leave)."""
-    from bslam.dso.builtin.frames import Frame, Intrinsics, build_pyramid, select_points
-    from bslam.dso.builtin.se3 import inv
+    from bslam.dso.builtin.frames import Intrinsics, select_points
     from bslam.dso.builtin.window import Window
 
     world = S.street_world(np.random.default_rng(7))
@@ -150,13 +157,7 @@ def test_a_keyframe_whose_points_mostly_left_leaves_the_window():
 
     def window(keep_fraction):
         win = Window(Intrinsics.from_camera(cam), s, (cam.height, cam.width))
-        frames = []
-        for k in range(4):  # keyframes 0..2 in the window, frame 3 the new one (0.3 m further on)
-            T = make_pose(rotation_from_rotvec([0.0, 0.0, 0.0]), [0.0, 0.0, 0.3 * k])
-            img, z = S.render(cam, T, world, depth=True)
-            f = Frame(k, 0.04 * k, 1.0, build_pyramid(img.astype(np.float32), 3))
-            f.T_cw = inv(T)
-            frames.append((f, z))
+        frames = _forward_frames(cam, world, 4)  # keyframes 0..2 in the window, frame 3 the new one (0.3 m on)
         for k, (f, z) in enumerate(frames[:3]):
             win.add_keyframe(f, fix=(k == 0))
             if k in (0, 1):  # candidates of keyframes 0 and 1 with converged depth intervals around the truth
