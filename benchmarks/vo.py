@@ -50,6 +50,11 @@ reported. Targets (issue 27, driving): ATE <= upstream's on the same frames (<= 
 TRACKED frame more than 2 m off, fps >= upstream's. Without real paths the section is skipped with a note.
 ``--real-only`` skips the synthetic tables.
 
+Turning loops (issue 27 item 4): ``--loops all`` (or names from :data:`LOOPS`) renders issue 27's loop paths through
+``city_loop``, ``downtown_loop`` and ``venice_loop`` at 5 m/s as fast frames (4 spp, depth 2, ``--denoise``) into
+``--cache-dir`` and prints the same table as the real data for them (``--loops-only``: just that). Target: the
+built-in VO's ATE within 2x of upstream DSO's where upstream initialises (its wrong first maps are DOUBTFUL).
+
 A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
 benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
 exit status is 1. Scratch folders (upstream's exported dataset and log per run) live in one temporary
@@ -117,6 +122,11 @@ def main(argv=None) -> int:
                     help="real sequence with ground truth (KITTI/EuRoC/TUM-mono/bslam layout; repeatable; also "
                          "$BSLAM_VO_REAL, os.pathsep-separated)")
     ap.add_argument("--real-only", action="store_true", help="only the real-data table (no rendering)")
+    ap.add_argument("--loops", default=None, metavar="all|NAME[,NAME]",
+                    help="issue 27's turning loops (LOOPS: " + ", ".join(x[0] for x in LOOPS) + "), rendered as fast "
+                         "frames at --width x --height into --cache-dir, both backends (--quick: at most --frames "
+                         "frames each)")
+    ap.add_argument("--loops-only", action="store_true", help="only the --loops table")
     args = ap.parse_args(argv)
     args.real = list(args.real) + [p for p in os.environ.get("BSLAM_VO_REAL", "").split(os.pathsep) if p]
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
@@ -134,10 +144,12 @@ def main(argv=None) -> int:
 
 
 def _run(args, scratch: Path) -> int:
-    rc = 0 if args.real_only else _run_synthetic(args, scratch)
-    failed = _real_table(args, scratch)
+    rc = 0 if (args.real_only or args.loops_only) else _run_synthetic(args, scratch)
+    failed = [] if args.loops_only else _real_table(args, scratch)
+    if args.loops:
+        failed += _loops_table(args, scratch)
     if failed:
-        print(f"{len(failed)} real-data run(s) FAILED (rows above); exit status 1")
+        print(f"{len(failed)} run(s) with ground truth FAILED (rows above); exit status 1")
     return 1 if rc or failed else 0
 
 
@@ -147,12 +159,60 @@ def _upstream_resets(res, work: Path) -> int:
     return log.read_text(errors="replace").count("INITIALIZATINO FAILED") if log.exists() else -1
 
 
+#: issue 27's turning loops: ``(name, world, waypoints_xy, corner_radius_m, frames)`` at 5 m/s (``bslam trajectory
+#: loop --speed 5 --waypoints W --corner-radius R --frames N``), rendered with ``--spp 4 --max-depth 2 --denoise``
+LOOPS = (
+    ("city_loop_right_turn", "city_loop", [[20, -2], [38, -2], [38, -34], [2, -34], [2, -2]], 6.0, 200),
+    ("city_loop_other_path", "city_loop", [[-2, -10], [-2, -34], [-38, -34], [-38, -2], [-2, -2]], 6.0, 160),
+    ("downtown_loop", "downtown_loop", [[85, -3.5], [106.5, -3.5], [106.5, -46.5], [58.5, -46.5], [58.5, -3.5]],
+     9.0, 160),
+    ("venice_loop", "venice_loop", [[-20, 28], [0, 28], [0, 0], [-34, 0], [-34, 28]], 3.5, 160),
+)
+
+
+def _render_loop(name: str, args) -> Path:
+    """One of :data:`LOOPS` rendered (fast frames: 4 spp, depth 2, ``--denoise``) into ``--cache-dir``."""
+    from bslam.render.sequence import render_scene
+    from bslam.trajectory import loop
+
+    _, world, wp, radius, n = next(x for x in LOOPS if x[0] == name)
+    n = min(n, args.frames) if args.quick else n
+    d = Path(args.cache_dir) / f"loop_{name}_{args.width}x{args.height}_{n}_fast"
+    print(f"[vo bench] rendering loop {name} -> {d} (resumes if interrupted)", file=sys.stderr, flush=True)
+    tr = loop(wp, speed_mps=5.0, corner_radius_m=radius, n_frames=n)
+    render_scene(world, d, trajectory=tr, spp=4, width=args.width, height=args.height, max_depth=2, denoise=True,
+                 progress=False)
+    return d
+
+
 def _real_table(args, scratch: Path) -> list:
     """The real-data table (issue 27); prints it (or why it is skipped) and returns the failed rows."""
     if not args.real:
         print("real-data section skipped: no sequence given (--real PATH or BSLAM_VO_REAL=PATH[:PATH...]; e.g. a "
               "KITTI odometry clip sequences/<name>/ with poses/<name>.txt, kept outside the repository)")
         return []
+    return _gt_table(args.real, "real data (issue 27)", scratch, args.keep_scratch)
+
+
+def _loops_table(args, scratch: Path) -> list:
+    """``--loops``: issue 27's turning loops (:data:`LOOPS`), both backends; returns the failed rows."""
+    names = [x[0] for x in LOOPS] if args.loops == "all" else args.loops.split(",")
+    unknown = [n for n in names if n not in {x[0] for x in LOOPS}]
+    if unknown:
+        raise SystemExit(f"--loops: unknown loop(s) {unknown}; known: {[x[0] for x in LOOPS]} or 'all'")
+    paths, failed = [], []
+    for n in names:
+        try:
+            paths.append(str(_render_loop(n, args)))
+        except Exception as e:  # one loop that does not render must not end the benchmark
+            print(f"[vo bench] loop {n}: render failed: {e}", file=sys.stderr, flush=True)
+            failed.append(_failed_row(n, "render", e))
+    return failed + _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch)
+
+
+def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False) -> list:
+    """Both backends on sequence folders with ground truth; prints the table titled ``title`` and returns the
+    failed rows."""
     from bslam.datasets import open_sequence
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import FrameStatus, backend_names, get_backend
@@ -161,7 +221,7 @@ def _real_table(args, scratch: Path) -> list:
     upstream = get_backend("upstream") if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names() else None
     doubtful = FrameStatus.__members__.get("DOUBTFUL")
     rows, seqs = [], []
-    for path in args.real:
+    for path in paths:
         name = Path(path).name or str(path)
         try:
             seq = open_sequence(path)
@@ -192,7 +252,7 @@ def _real_table(args, scratch: Path) -> list:
             rows.append(_failed_row(label, "builtin/default", e))
         if upstream is None:
             continue
-        work = scratch / f"real_{name}_upstream0"
+        work = scratch / f"gt_{len(rows)}_{name}_upstream0"
         try:
             ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
             um = _metrics(ures, gt)
@@ -215,11 +275,11 @@ def _real_table(args, scratch: Path) -> list:
                                 "in its log)")
                 row["no_init"] = True
             rows.append(row)
-        if not args.keep_scratch:
+        if not keep_scratch:
             shutil.rmtree(work, ignore_errors=True)
     hdr = (f"{'sequence':<28} {'backend':<16} {'frames':>6} {'tracked%':>8} {'doubt':>5} {'restarts':>8} "
            f"{'ATE m':>8} {'ATE %':>7} {'max err m':>9} {'fps':>6}")
-    print(f"real data (issue 27): built-in VO (default preset){' and upstream DSO (preset 0, mode 1)' if upstream else ''}"
+    print(f"{title}: built-in VO (default preset){' and upstream DSO (preset 0, mode 1)' if upstream else ''}"
           f"{'' if upstream else '; upstream skipped: BSLAM_DSO_BIN not set'}")
     print(hdr)
     print("-" * len(hdr))

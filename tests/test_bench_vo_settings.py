@@ -93,3 +93,28 @@ def test_real_section_on_a_kitti_folder(vo, tmp_path, monkeypatch, capsys):
     row = next(ln for ln in out.splitlines() if "builtin/default" in ln).split()
     assert row[:2] == ["kitti", "(160x128)"] and row[3:8] == ["14", "100.0", "0", "0", "0.000"]  # doubt: 0 DOUBTFUL frames
     assert [r["world"] for r in failed] == ["missing"] and "FAILED" in out
+
+
+def test_loops_are_issue_27s_paths_inside_their_worlds(vo):
+    """``--loops``: issue 27's four loop paths at 5 m/s, each a closed drive through its world's bounds, the issue's
+    frame counts; an unknown name is refused with the known ones."""
+    import json
+
+    import numpy as np
+
+    from bslam.scenes import SHIPPED_DIR
+    from bslam.trajectory import loop
+
+    assert [x[0] for x in vo.LOOPS] == ["city_loop_right_turn", "city_loop_other_path", "downtown_loop",
+                                        "venice_loop"]
+    for name, world, wp, radius, n in vo.LOOPS:
+        tr = loop(wp, speed_mps=5.0, corner_radius_m=radius, n_frames=n)
+        assert len(tr) == n == (200 if name == "city_loop_right_turn" else 160)
+        p = tr.T_world_cam[:, :3, 3]
+        lo, hi = (np.array(b) for b in json.loads((SHIPPED_DIR / world / f"{world}.json").read_text())["bounds_m"])
+        assert (p[:, :2] >= lo[:2]).all() and (p[:, :2] <= hi[:2]).all(), name
+        step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        assert np.allclose(step, 5.0 / 25.0, rtol=0.05), name
+    args = type("A", (), {"loops": "nowhere", "quick": False})()
+    with pytest.raises(SystemExit, match="unknown loop"):
+        vo._loops_table(args, Path("/tmp"))
