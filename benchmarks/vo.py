@@ -207,12 +207,12 @@ def _loops_table(args, scratch: Path) -> list:
         except Exception as e:  # one loop that does not render must not end the benchmark
             print(f"[vo bench] loop {n}: render failed: {e}", file=sys.stderr, flush=True)
             failed.append(_failed_row(n, "render", e))
-    return failed + _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch)
+    return _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch, failed)
 
 
-def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False) -> list:
-    """Both backends on sequence folders with ground truth; prints the table titled ``title`` and returns the
-    failed rows."""
+def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, failed_before=()) -> list:
+    """Both backends on sequence folders with ground truth; prints the table titled ``title`` (with the rows
+    ``failed_before``, e.g. renders that failed) and returns the failed rows."""
     from bslam.datasets import open_sequence
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import FrameStatus, backend_names, get_backend
@@ -220,7 +220,7 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False) -> l
 
     upstream = get_backend("upstream") if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names() else None
     doubtful = FrameStatus.__members__.get("DOUBTFUL")
-    rows, seqs = [], []
+    rows, seqs = list(failed_before), []
     for path in paths:
         name = Path(path).name or str(path)
         try:
