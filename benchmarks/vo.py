@@ -259,7 +259,8 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
             wall = ures.timings.get("dso_wall_s", float("nan"))
             win = ures.meta.get("dso_input_window")
             rows.append({**um, "world": label, "backend": "upstream/0", "fps": len(seq) / wall,
-                         "restarts": _upstream_resets(ures, work), "doubtful": None,
+                         "restarts": _upstream_resets(ures, work),
+                         "doubtful": int(np.sum(ures.status == doubtful)) if doubtful is not None else None,
                          "note": f"DSO given {win[2]}x{win[3]} at ({win[0]}, {win[1]})" if win else ""})
             if bres is not None and um["posed"] >= 3:
                 bm = _metrics(bres, gt, mask=np.isfinite(ures.T_vo_cam[:, 0, 3]))
@@ -277,7 +278,8 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
             rows.append(row)
         if not keep_scratch:
             shutil.rmtree(work, ignore_errors=True)
-    hdr = (f"{'sequence':<28} {'backend':<16} {'frames':>6} {'tracked%':>8} {'doubt':>5} {'restarts':>8} "
+    wl = max([28] + [len(r["world"]) for r in rows])
+    hdr = (f"{'sequence':<{wl}} {'backend':<16} {'frames':>6} {'tracked%':>8} {'doubt':>5} {'restarts':>8} "
            f"{'ATE m':>8} {'ATE %':>7} {'max err m':>9} {'fps':>6}")
     print(f"{title}: built-in VO (default preset){' and upstream DSO (preset 0, mode 1)' if upstream else ''}"
           f"{'' if upstream else '; upstream skipped: BSLAM_DSO_BIN not set'}")
@@ -285,11 +287,11 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
     print("-" * len(hdr))
     for r in rows:
         if "error" in r:
-            print(f"{r['world']:<28} {r['backend']:<16} {'' if r.get('no_init') else 'FAILED: '}{r['error'][:220]}")
+            print(f"{r['world']:<{wl}} {r['backend']:<16} {'' if r.get('no_init') else 'FAILED: '}{r['error'][:220]}")
             continue
         dv = "-" if r.get("doubtful") is None else str(r["doubtful"])
-        print(f"{r['world']:<28} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {dv:>5} {r['restarts']:>8d} "
-              f"{r['ate_m']:>8.3f} {r['ate_pct']:>7.3f} {r['max_err_m']:>9.3f} {r['fps']:>6.1f}"
+        print(f"{r['world']:<{wl}} {r['backend']:<16} {r['frames']:>6d} {r['tracked']:>8.1f} {dv:>5} {r['restarts']:>8d} "
+              f"{r['ate_m']:>8.4f} {r['ate_pct']:>7.3f} {r['max_err_m']:>9.4f} {r['fps']:>6.1f}"
               f"{'  ' + r['note'] if r.get('note') else ''}")
     for r in rows:
         if "length_m" in r and r["backend"] == "builtin/default":

@@ -91,7 +91,7 @@ def test_real_section_on_a_kitti_folder(vo, tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "upstream skipped: BSLAM_DSO_BIN not set" in out
     row = next(ln for ln in out.splitlines() if "builtin/default" in ln).split()
-    assert row[:2] == ["kitti", "(160x128)"] and row[3:8] == ["14", "100.0", "0", "0", "0.000"]  # doubt: 0 DOUBTFUL frames
+    assert row[:2] == ["kitti", "(160x128)"] and row[3:8] == ["14", "100.0", "0", "0", "0.0000"]  # doubt: 0 DOUBTFUL frames
     assert [r["world"] for r in failed] == ["missing"] and "FAILED" in out
 
 
