@@ -68,16 +68,21 @@ def test_a_scale_that_moves_in_the_first_seconds_is_a_wrong_map(shrink, wrong):
         assert r.tracked.all()
 
 
-def test_only_the_segment_with_the_wrong_map_is_doubtful():
-    gt = _truth(300)
+def _two_segments(gt):
+    """A VO over ``gt`` (300 frames) lost at frame 100: segment 0 with a steady scale, segment 1 whose scale falls
+    x3 in its first 3 s (a wrong first map)."""
     st = np.zeros(300, np.int8)
     st[100] = S.LOST
     seg = np.where(np.arange(300) < 100, 0, 1)
     seg[100] = -1
     r0 = _vo(gt, lambda t: np.where(t < 4.0, 0.05, 0.2 * 3.0 ** (-np.minimum(t - 4.0, 3.0) / 3.0)),
              np.random.default_rng(1), status=st)
-    r0 = VOResult(r0.t_s, r0.T_vo_cam, r0.status, r0.is_keyframe, segment=seg, backend="test")
-    r = check_first_map(r0, gt)
+    return VOResult(r0.t_s, r0.T_vo_cam, r0.status, r0.is_keyframe, segment=seg, backend="test")
+
+
+def test_only_the_segment_with_the_wrong_map_is_doubtful():
+    gt = _truth(300)
+    r = check_first_map(_two_segments(gt), gt)
     verdicts = [s["verdict"] for s in r.meta["first_map"]["segments"]]
     assert verdicts == ["right", "wrong"]
     assert r.tracked[:100].all() and (r.status[101:] == S.DOUBTFUL).all()
@@ -105,13 +110,7 @@ def test_a_vo_left_out_by_the_check_makes_its_fusion_results_oracle():
     from bslam.gnss.simulate import GnssConfig, simulate_gnss
 
     gt = _truth(300)
-    st = np.zeros(300, np.int8)
-    st[100] = S.LOST
-    seg = np.where(np.arange(300) < 100, 0, 1)
-    seg[100] = -1
-    r0 = _vo(gt, lambda t: np.where(t < 4.0, 0.05, 0.2 * 3.0 ** (-np.minimum(t - 4.0, 3.0) / 3.0)),
-             np.random.default_rng(1), status=st)
-    r = check_first_map(VOResult(r0.t_s, r0.T_vo_cam, r0.status, r0.is_keyframe, segment=seg, backend="t"), gt)
+    r = check_first_map(_two_segments(gt), gt)
     used = oracle_uses(r)
     assert len(used) == 1 and "[1]" in used[0] and "ground truth" in used[0]
     assert oracle_uses(check_first_map(_vo(gt, lambda t: 0.05 + 0 * t, np.random.default_rng(2)), gt)) == []
