@@ -71,7 +71,7 @@ def _run(args) -> int:
     print(describe_sequence(seq))
     res = run_vo(seq, backend=args.backend, settings=settings, out=args.out, resume=not args.force)
     print(res.summary())
-    gt = getattr(seq, "ground_truth", None)
+    gt = seq.ground_truth
     if gt is not None and len(gt) == len(res.t_s) and res.tracked.any():
         from bslam.dso.accuracy import describe_accuracy, vo_accuracy
 

@@ -593,8 +593,9 @@ class _Tracer:
             if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
                 f = bsdf.eval(ctx, si, wo, ok)
                 f_d = dr.select(pr["ok"], principled_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
-                p_b = principled_glossy_pdf(mi, dr, si, pr, wo)  # the glossy segment's density
-                w = (p_l * p_l / (p_l * p_l + dr.square(p_b))) if any(e is s for s in lt.suns) else 1.0
+                w = 1.0
+                if any(e is s for s in lt.suns):  # against the glossy segment's density reaching the disc
+                    w = p_l * p_l / (p_l * p_l + dr.square(principled_glossy_pdf(mi, dr, si, pr, wo)))
                 out_g += dr.select(ok, beta * (f - f_d) * w * ew, 0.0)
                 out += dr.select(ok, beta * f_d * ew, 0.0)
                 continue
