@@ -98,7 +98,8 @@ def test_fixes_roughness_tints_coat_and_depth_keeping_line_numbers(tmp_path):
     assert float(by["clearcoat_gloss"].new) == 1.0  # Coat Roughness 0.03: alpha 0.0009, the glossiest Mitsuba allows
     assert by["spec_tint"].new == "0 0 0"
     assert by["max_depth"].new == "3"  # Cycles 1 bounce: camera ray, one bounce, light = 3 segments
-    assert notes == []
+    # a coat is not in bslam_principled's model: the BSDF stays Mitsuba's principled, and a note says so
+    assert len(notes) == 1 and "kept as Mitsuba's principled (clearcoat is not 0)" in notes[0], notes
     text = addon.apply_fixes(info.text, fixes)
     lines, fixed_lines = info.text.splitlines(), text.splitlines()
     assert len(lines) == len(fixed_lines)
@@ -106,8 +107,31 @@ def test_fixes_roughness_tints_coat_and_depth_keeping_line_numbers(tmp_path):
     assert sorted(changed) == sorted(f.line for f in fixes)
     assert '<float name="roughness" value="0.2"/>' in text and '<integer name="max_depth" value="3"/>' in text
     # sheen 0 and clearcoat 0: their tint and gloss change nothing and are left alone
-    fixes0, _ = addon.addon_fixes(parse_scene_xml(addon_xml(tmp_path / "b")))
-    assert {f.param for f in fixes0} == {"roughness", "spec_tint", "max_depth"}
+    info0 = parse_scene_xml(addon_xml(tmp_path / "b"))
+    fixes0, notes0 = addon.addon_fixes(info0)
+    assert {f.param for f in fixes0} == {"roughness", "spec_tint", "max_depth", "type"} and notes0 == []
+    swap = next(f for f in fixes0 if f.param == "type")
+    assert (swap.attr, swap.old, swap.new) == ("type", "principled", "bslam_principled")
+    text0 = addon.apply_fixes(info0.text, fixes0)
+    assert '<bsdf type="bslam_principled" name="bsdf">' in text0 and '<bsdf type="twosided"' in text0
+    assert len(text0.splitlines()) == len(info0.text.splitlines())
+    # a scalar variant keeps Mitsuba's principled (the Python plugin would run per sample), with a note
+    fixes_s, notes_s = addon.addon_fixes(info0, blender_principled=False)
+    assert "type" not in {f.param for f in fixes_s} and "scalar variant" in notes_s[0]
+
+
+@pytest.mark.parametrize("change, why", [('name="metallic" value="0.500000"', "metallic"),
+                                         ('name="sheen" value="0.000000"', "sheen"),
+                                         ('name="spec_trans" value="0.000000"', "spec_trans"),
+                                         ('name="anisotropic" value="0.000000"', "anisotropic")])
+def test_lobes_outside_blender_principled_keep_mitsubas(tmp_path, change, why):
+    p = addon_xml(tmp_path)
+    name = change.split('"')[1]
+    p.write_text(p.read_text().replace(change, f'name="{name}" value="{"$m" if why == "metallic" else "0.3"}"'))
+    fixes, notes = addon.addon_fixes(parse_scene_xml(p), params={"m": "0.5"})
+    assert "type" in {f.param for f in fixes} if why == "metallic" else "type" not in {f.param for f in fixes}
+    if why != "metallic":  # a $parameter metallic is a number once substituted: swapped
+        assert any(f"({why} is not 0)" in n for n in notes), notes
 
 
 def test_roughness_texture_and_parameters_are_kept(tmp_path):
@@ -122,10 +146,14 @@ def test_roughness_texture_and_parameters_are_kept(tmp_path):
 
 
 def _principled_roughness(mi, handle):
+    """Blender's Roughness of the scene's (first) principled BSDF: Mitsuba's (traversed) or bslam_principled's."""
     for sh in handle.scene.shapes():
         for k, v in mi.traverse(sh.bsdf()).items():
             if k.endswith("roughness.value"):
                 return float(np.array(v).ravel()[0])
+        desc = str(sh.bsdf())
+        if "BlenderPrincipled[" in desc:
+            return float(desc.split("roughness=")[1].split("]")[0])
     raise AssertionError("no principled roughness found")
 
 
@@ -137,14 +165,15 @@ def test_load_corrects_and_logs_each_fix_and_the_switch_keeps_the_xml(tmp_path, 
     p = addon_xml(tmp_path)
     with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
         h = load_scene(p)
-    assert h.addon["applied"] and len(h.addon["fixes"]) == 3
+    assert h.addon["applied"] and len(h.addon["fixes"]) == 4
     assert _principled_roughness(mi, h) == pytest.approx(0.2, abs=1e-6)
+    assert "BlenderPrincipled[" in str(h.scene.shapes()[0].bsdf())
     msgs = [r.getMessage() for r in caplog.records]
     assert sum("roughness 0.040000 -> 0.2" in m for m in msgs) == 1
     assert sum("max_depth 1 -> 3" in m for m in msgs) == 1
     assert any("written by the mitsuba-blender add-on" in m for m in msgs)
     assert p.read_text().count('value="0.040000"') == 1  # the file itself is never changed
-    assert h.info()["mitsuba_blender_addon"]["applied"] and len(h.info()["mitsuba_blender_addon"]["fixes"]) == 3
+    assert h.info()["mitsuba_blender_addon"]["applied"] and len(h.info()["mitsuba_blender_addon"]["fixes"]) == 4
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
         raw = load_scene(p, addon_fixes=False)

@@ -421,9 +421,9 @@ class _Tracer:
         """The camera vertex's glossy and delta lobes (:meth:`_reflection`, once per kind of lane); returns ``L``
         plus them."""
         ctx, _, ctx_g = contexts(mi)
-        # near-specular lobes only (the shipped wet road): BSDF sampling alone finds the sky they reflect, and
-        # the sky's light sample would cost a third of the frame for no less noise (issue 20)
-        nee = not lobes_all_narrow(mi, scene)
+        # near-specular lobes only (wet road, issue 20), or any under a constant sky alone (a uniform light sample):
+        # BSDF sampling alone finds the sky they reflect; the sky's light sample cost a third of the frame
+        nee = not lobes_all_narrow(mi, scene) and not lt.uniform_sky
         any_mixed, splits = plan.any_mixed, plan.splits
         if plan.n_sel:
             L = self._reflection(mi, dr, scene, lt, L, si, bsdf, sampler, lanes.sel_g, ctx_g, ATTRIBUTE, any_mixed,

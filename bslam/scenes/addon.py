@@ -43,13 +43,16 @@ import re
 import xml.parsers.expat
 from dataclasses import dataclass
 
-__all__ = ["detect_addon", "addon_fixes", "apply_fixes", "AddonFix", "PRINCIPLED_PARAMS", "WRITER_COMMENT"]
+__all__ = ["detect_addon", "addon_fixes", "apply_fixes", "AddonFix", "PRINCIPLED_PARAMS", "WRITER_COMMENT",
+           "BLENDER_PRINCIPLED"]
 
 #: the section comment Mitsuba's XML writer (which the add-on exports through) puts first
 WRITER_COMMENT = "Defaults, these can be set via the command line: -Darg=value"
 #: the parameters the add-on writes on every principled BSDF (plus ``specular``, or ``eta`` when transmissive)
 PRINCIPLED_PARAMS = frozenset({"base_color", "spec_tint", "spec_trans", "metallic", "anisotropic", "roughness",
                                "sheen", "sheen_tint", "clearcoat", "clearcoat_gloss"})
+#: the plugin an opaque add-on principled BSDF becomes (:mod:`bslam.scenes.principled`)
+BLENDER_PRINCIPLED = "bslam_principled"
 _VERSION = re.compile(r"<scene\b[^>]*\bversion\s*=\s*([\"'])2\.1\.0\1")
 
 
@@ -64,6 +67,8 @@ class AddonFix:
     new: str
     why: str
     line: int | None = None
+    #: the attribute replaced: ``value`` (a parameter's), or ``type`` (a plugin swapped for another)
+    attr: str = "value"
 
     def message(self) -> str:
         at = f" (line {self.line})" if self.line else ""
@@ -138,11 +143,13 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def addon_fixes(info, params=None) -> tuple[list[AddonFix], list[str]]:
+def addon_fixes(info, params=None, blender_principled: bool = True) -> tuple[list[AddonFix], list[str]]:
     """The corrections an add-on XML needs (module docstring) and notes on what is kept as written.
 
     Returns ``(fixes, notes)``; both empty when :func:`detect_addon` finds no add-on XML. ``params``: the ``$``
-    parameters the XML is loaded with (a ``$``-valued number is left alone either way).
+    parameters the XML is loaded with (a ``$``-valued number is left alone either way). ``blender_principled``:
+    swap opaque principled BSDFs for ``bslam_principled`` (False on scalar variants, where that Python plugin
+    would run per sample: a note says so).
     """
     if detect_addon(info) is None:
         return [], []
@@ -153,10 +160,10 @@ def addon_fixes(info, params=None) -> tuple[list[AddonFix], list[str]]:
     fixes: list[AddonFix] = []
     notes: list[str] = []
 
-    def fix(el, where, new, why, old=None):
+    def fix(el, where, new, why, old=None, attr="value", param=None):
         k = index[id(el)]
-        fixes.append(AddonFix(k, where, el.get("name"), old if old is not None else el.get("value"), new, why,
-                              lines[k] if k < len(lines) else None))
+        fixes.append(AddonFix(k, where, param or el.get("name"), old if old is not None else el.get(attr), new, why,
+                              lines[k] if k < len(lines) else None, attr))
 
     for b in info.root.iter("bsdf"):
         if b.get("type") != "principled" or not _is_addon_principled(b):
@@ -165,6 +172,15 @@ def addon_fixes(info, params=None) -> tuple[list[AddonFix], list[str]]:
         mid = b.get("id") or (owner.get("id") if owner is not None else None) or "?"
         where = f'principled "{mid}"'
         ch = _principled_children(b)
+        why_not = _blender_principled_blocker(info, ch, params)
+        if why_not is None and blender_principled:
+            fix(b, where, BLENDER_PRINCIPLED, "Mitsuba's principled is Disney's model (Burley's diffuse with "
+                "retro-reflection, beside the specular lobe); Blender 4's Principled layers a dielectric coat over a "
+                "Lambertian base (bslam.scenes.principled)", attr="type", param="type")
+        else:
+            notes.append(f"{where}: kept as Mitsuba's principled ("
+                         f"{why_not or 'a scalar variant: bslam_principled runs on JIT variants only'}): its diffuse "
+                         "is Disney's, brighter than Blender's at grazing angles")
         el = ch["roughness"]
         v = _literal(el)
         if v is not None:
@@ -227,14 +243,45 @@ def addon_fixes(info, params=None) -> tuple[list[AddonFix], list[str]]:
     return fixes, notes
 
 
-_VALUE_ATTR = re.compile(r"""(\bvalue\s*=\s*)(["'])(.*?)\2""", re.S)
+def _blender_principled_blocker(info, ch, params) -> str | None:
+    """Why an add-on principled BSDF (its children by name) cannot become ``bslam_principled``, or None: it
+    needs a plain number for ``metallic`` and ``specular`` and no coat, sheen, transmission, anisotropy or tint."""
+    from bslam.scenes.principled import eta_from_specular
+
+    if "eta" in ch:
+        return "transmissive"
+    for name, lo, hi in (("metallic", 0.0, 1.0), ("specular", 0.0, 12.5)):
+        v = _number(info, ch[name], params) if name in ch else None
+        if v is None or not lo <= v <= hi:
+            return f"{name} is not a number in [{lo:g}, {hi:g}]"
+    try:
+        eta_from_specular(_number(info, ch["specular"], params))
+    except ValueError as e:
+        return str(e)
+    for name in ("spec_trans", "clearcoat", "sheen", "anisotropic"):
+        if _number(info, ch[name], params) != 0.0:
+            return f"{name} is not 0"
+    el = ch["spec_tint"]
+    vals = info.substitute(el.get("value", ""), params).replace(",", " ").split()
+    try:
+        tint = [float(x) for x in vals]
+    except ValueError:
+        tint = []
+    if not (tint and (all(x == 0.0 for x in tint) or (len(tint) == 3 and all(abs(x - 1.0) < 1e-6 for x in tint)))):
+        return "a specular tint"
+    return None
+
+
+_ATTR = {name: re.compile(rf"""(\b{name}\s*=\s*)(["'])(.*?)\2""", re.S) for name in ("value", "type")}
 
 
 def apply_fixes(text: str, fixes) -> str:
-    """``text`` with each fix's element's ``value`` attribute replaced (line numbers unchanged)."""
+    """``text`` with each fix's element's ``value`` (or ``type``) attribute replaced (line numbers unchanged)."""
     if not fixes:
         return text
-    want = {f.index: f for f in fixes}
+    want = {}
+    for f in fixes:
+        want.setdefault(f.index, []).append(f)
     spans = {}
     data = text.encode("utf-8")
     p = xml.parsers.expat.ParserCreate()
@@ -253,9 +300,9 @@ def apply_fixes(text: str, fixes) -> str:
         s = spans[k]
         e = data.index(b">", s)
         tag = data[s:e].decode("utf-8")
-        new_tag, n = _VALUE_ATTR.subn(lambda m, f=want[k]: f"{m.group(1)}{m.group(2)}{f.new}{m.group(2)}", tag,
-                                      count=1)
-        if n != 1:  # pragma: no cover - every fixed element has a value attribute (addon_fixes reads it)
-            raise ValueError(f"element {k} has no value attribute")
-        out[s:e] = new_tag.encode("utf-8")
+        for f in want[k]:
+            tag, n = _ATTR[f.attr].subn(lambda m, f=f: f"{m.group(1)}{m.group(2)}{f.new}{m.group(2)}", tag, count=1)
+            if n != 1:  # pragma: no cover - every fixed element has the attribute (addon_fixes reads it)
+                raise ValueError(f"element {k} has no {f.attr} attribute")
+        out[s:e] = tag.encode("utf-8")
     return out.decode("utf-8")

@@ -168,7 +168,7 @@ class SceneHandle:
 
     def __init__(self, source, *, up_axis=None, params=None, sun=None, ignore_unknown_params: bool = False,
                  texture_filter=None, addon_fixes: bool = True):
-        from bslam.backend import mitsuba
+        from bslam.backend import is_jit_variant, mitsuba
 
         self.xml_path, self.shipped = resolve_source(source)
         info = parse_scene_xml(self.xml_path)
@@ -208,8 +208,8 @@ class SceneHandle:
                 line = info.line_of(raw)
                 where = f"{self.xml_path}:{line}" if line else f"{self.xml_path}"
                 raise SceneError(f"{where}: missing file {raw!r} (resolved to {p}) referenced by {what}")
-        text = self._addon_text(info, params, addon_fixes)
         mi = mitsuba()
+        text = self._addon_text(info, params, addon_fixes, is_jit_variant(mi.variant()))
         self.texture_filter = _choose_texture_filter(texture_filter, mi.variant())
         mip_text = _mipmapped_xml(info, text) if self.texture_filter == "mipmap" else None
         if self.texture_filter == "mipmap" and mip_text is None:
@@ -255,16 +255,21 @@ class SceneHandle:
             self.sun_direction_world = self._directional_sun()
 
     # ------------------------------------------------------------------ helpers
-    def _addon_text(self, info: XmlInfo, params: dict, apply: bool) -> str:
+    def _addon_text(self, info: XmlInfo, params: dict, apply: bool, jit: bool) -> str:
         """The XML text to load: with the add-on's conversion errors corrected (one log line each) when the file
-        is an add-on export and ``apply``; sets ``self.addon``."""
+        is an add-on export and ``apply`` (registers :mod:`bslam.scenes.principled` where a fix needs it; ``jit``:
+        the variant runs Python plugins traced); sets ``self.addon``."""
         from bslam.scenes import addon
 
         self.addon = None
         marks = addon.detect_addon(info)
         if marks is None:
             return info.text
-        fixes, notes = addon.addon_fixes(info, params)
+        fixes, notes = addon.addon_fixes(info, params, blender_principled=jit)
+        if apply and any(f.new == addon.BLENDER_PRINCIPLED for f in fixes):
+            from bslam.scenes import principled
+
+            principled.register()
         self.addon = {"marks": marks, "fixes": fixes, "notes": notes, "applied": bool(apply and fixes)}
         how = ("correcting" if apply else "NOT correcting (addon_fixes=False / --as-written)")
         _log.warning("%s: written by the mitsuba-blender add-on (%s); %s %d conversion error(s)", self.xml_path,

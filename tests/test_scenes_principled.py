@@ -1,0 +1,148 @@
+"""``bslam_principled``, Blender 4's Principled BSDF (issue 31): checked against known truth.
+
+Energy: with a white base the coat's albedo plus the diffuse base's share is 1 at every angle and roughness (Cycles'
+layering conserves energy), and a white metal with the multiple-scattering factor also reflects everything. The
+albedo tables against a brute-force quadrature over the hemisphere; sampling against the pdf (Mitsuba's chi-square
+test); the lobes selectable by ``BSDFContext`` type masks, so baked lighting applies.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bslam.scenes import principled as P
+
+
+def _brute_albedo(mu: float, r: float, eta, n: int = 600) -> float:
+    """``int f cos dwo`` of single-scattering GGX (height-correlated Smith) by a midpoint rule over (theta, phi)."""
+    a = max(r * r, P.ALPHA_MIN)
+    th = (np.arange(n) + 0.5) / n * (math.pi / 2)
+    ph = (np.arange(2 * n) + 0.5) / (2 * n) * (2 * math.pi)
+    T, F = np.meshgrid(th, ph, indexing="ij")
+    wo = np.stack([np.sin(T) * np.cos(F), np.sin(T) * np.sin(F), np.cos(T)], -1)
+    wi = np.array([math.sqrt(1 - mu * mu), 0.0, mu])
+    h = wo + wi
+    h /= np.linalg.norm(h, axis=-1, keepdims=True)
+    c2 = h[..., 2] ** 2
+    D = a * a / (math.pi * (c2 * (a * a - 1) + 1) ** 2)
+    G2 = 1.0 / (1.0 + P.ggx_lambda(mu, a) + P.ggx_lambda(wo[..., 2], a))
+    Fr = 1.0 if eta is None else P.fresnel_dielectric(h @ wi, eta)
+    dw = np.sin(T) * (math.pi / 2 / n) * (2 * math.pi / (2 * n))
+    return float((Fr * D * G2 / (4 * mu) * dw).sum())
+
+
+def test_fresnel_and_eta_of_blenders_defaults():
+    assert P.eta_from_specular(0.5) == pytest.approx(1.5)  # Blender's IOR 1.5 at Specular IOR Level 0.5
+    assert P.fresnel_dielectric(1.0, 1.5) == pytest.approx(0.04)
+    assert P.fresnel_dielectric(0.0, 1.5) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="outside"):
+        P.eta_from_specular(0.0)
+
+
+@pytest.mark.parametrize("i, j", [(0, 16), (8, 31), (16, 16), (31, 31), (20, 4)])
+@pytest.mark.parametrize("eta", [None, 1.5])
+def test_albedo_tables_match_a_brute_force_quadrature(i, j, eta):
+    t = P.albedo_table(eta)
+    mu, r = (i + 0.5) / P.N_TABLE, (j + 0.5) / P.N_TABLE
+    assert t[i, j] == pytest.approx(_brute_albedo(mu, r, eta), abs=2e-3, rel=5e-3)
+
+
+def _bsdf(mi, **kw):
+    P.register()
+    d = {"type": P.PLUGIN, "base_color": {"type": "rgb", "value": kw.pop("base", [1.0, 1.0, 1.0])}}
+    d.update(kw)
+    return mi.load_dict(d)
+
+
+def _si(mi, dr, mu, n):
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(math.sqrt(1 - mu * mu), 0.0, mu)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    return si
+
+
+@pytest.mark.parametrize("kw", [dict(roughness=0.5), dict(roughness=0.2, metallic=0.5), dict(roughness=0.03),
+                                dict(roughness=0.9, metallic=1.0), dict(roughness=0.7, specular=1.0)])
+def test_white_furnace_reflects_everything(mi, kw):
+    import drjit as dr
+
+    b = _bsdf(mi, **kw)
+    n = 100_000
+    rng = np.random.default_rng(7)
+    for mu in (1.0, 0.6, 0.2, 0.05):
+        si = _si(mi, dr, mu, n)
+        _, w = b.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+        albedo = float(np.mean(np.asarray(w)[0]))
+        assert albedo == pytest.approx(1.0, abs=0.02), (kw, mu, albedo)
+
+
+def test_diffuse_base_gets_what_the_coat_does_not_reflect_towards_the_viewer(mi):
+    """``f_d cos / cos_o = (1 - A_d(mu_i)) base / pi`` (the layering weight): at normal incidence the smooth coat
+    reflects F0 = 0.04, so the base gets 0.96; Mitsuba's principled (Disney) at grazing view is brighter."""
+    import drjit as dr
+
+    b = _bsdf(mi, base=[0.5, 0.5, 0.5], roughness=0.0)
+    ctx_d = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Diffuse)
+    si = _si(mi, dr, 1.0, 1)
+    f = float(np.asarray(b.eval(ctx_d, si, mi.Vector3f(0.0, 0.0, 1.0)))[0, 0])
+    assert f == pytest.approx(0.5 * 0.96 / math.pi, rel=0.01)
+    # directional albedo with a grey base: ours is A_d + (1 - A_d) base; Disney's adds more, most at grazing angles
+    ours = _bsdf(mi, base=[0.5, 0.5, 0.5], roughness=0.5)
+    disney = mi.load_dict({"type": "principled", "base_color": {"type": "rgb", "value": [0.5, 0.5, 0.5]},
+                           "roughness": 0.5})
+    n = 200_000
+    rng = np.random.default_rng(1)
+    alb = {}
+    for mu in (1.0, 0.15):
+        si = _si(mi, dr, mu, n)
+        alb[mu] = [float(np.mean(np.asarray(b.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)),
+                                                     mi.Point2f(rng.random(n), rng.random(n)))[1])[0]))
+                   for b in (ours, disney)]
+    e, ed = P.albedo_table(None)[-1, 15:17].mean(), P.albedo_table(1.5)[-1, 15:17].mean()  # mu ~ 1, r ~ 0.5
+    a_d = ed * (1.0 + P.fresnel_average(1.5) * (1.0 - e) / e)
+    assert alb[1.0][0] == pytest.approx(a_d + 0.5 * (1.0 - a_d), abs=0.005)
+    assert alb[1.0][1] > 1.03 * alb[1.0][0] and alb[0.15][1] > 1.1 * alb[0.15][0], alb
+
+
+@pytest.mark.parametrize("kw, mu", [(dict(roughness=0.5), 0.8), (dict(roughness=0.3, metallic=0.5), 0.4),
+                                    (dict(roughness=0.6, metallic=1.0), 0.95)])
+def test_sampling_matches_the_pdf_chi_square(mi, kw, mu):
+    from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+
+    P.register()
+    d = {"type": P.PLUGIN, "base_color": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}
+    d.update(kw)
+    sample, pdf = BSDFAdapter(P.PLUGIN, d, wi=[math.sqrt(1 - mu * mu), 0.0, mu])
+    chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample, pdf_func=pdf, sample_dim=3,
+                         sample_count=1_000_000, res=101, ires=8)
+    assert chi2.run(), chi2.messages
+
+
+def test_lobes_are_selectable_so_baked_lighting_applies(mi):
+    import drjit as dr
+
+    from bslam.render.lobes import contexts, lobes_selectable, probe
+
+    b = _bsdf(mi, base=[0.4, 0.3, 0.2], roughness=0.5, metallic=0.3)
+    si = probe(mi, dr, [(0.0, 0.0, 1.0), (0.3, 0.1, 0.9), (-0.5, 0.4, 0.6), (0.7, -0.2, 0.3)])
+    assert bool(dr.all(lobes_selectable(mi, dr, si, b, mi.Bool(True))))
+    # sampling with one lobe's mask draws only that lobe
+    _, _, ctx_g = contexts(mi)
+    n = 1000
+    si = _si(mi, dr, 0.7, n)
+    rng = np.random.default_rng(3)
+    bs, _ = b.sample(ctx_g, si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+    assert np.all(np.asarray(bs.sampled_component) == 1)
+
+
+def test_bad_parameters_are_refused(mi):
+    P.register()
+    with pytest.raises(Exception, match="roughness must be in"):
+        mi.load_dict({"type": P.PLUGIN, "roughness": 1.5})
+    with pytest.raises(Exception, match="clearcoat must be 0"):
+        mi.load_dict({"type": P.PLUGIN, "clearcoat": 0.5})
+    with pytest.raises(Exception, match="unknown parameter"):
+        mi.load_dict({"type": P.PLUGIN, "flatness": 0.5})
