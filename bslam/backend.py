@@ -199,7 +199,7 @@ _PLUGINS: dict = {}
 def register_plugin(kind: str, name: str, make_class) -> None:
     """Register a Python Mitsuba plugin once per variant.
 
-    ``kind`` is ``'integrator'`` or ``'texture'`` (``mi.register_<kind>``); ``make_class(mi)`` builds the
+    ``kind`` is ``'integrator'``, ``'texture'`` or ``'bsdf'`` (``mi.register_<kind>``); ``make_class(mi)`` builds the
     plugin class for the current variant (Mitsuba's base classes exist only once a variant is set).
     JIT variants only: raises :class:`bslam.errors.BackendError` on a scalar variant.
     """
