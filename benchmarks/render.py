@@ -651,8 +651,9 @@ def _street_baked_d6_row(h, cam, T, radius, ref, e_c: float, c16: float, bc) -> 
 
 def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
     """Issue 31 item 2 on the exported street: baked against path lighting at depth 3, CPU-s per warm frame and RMSE
-    against an ``n_ref``-spp path frame, 8-bit grey through the sensor pipeline (the frames the VO sees). Target:
-    baked >= 3x faster than path at 16 spp with an RMSE no worse."""
+    against an ``n_ref``-spp path frame, 8-bit grey through the sensor pipeline (the frames the VO sees), at fixed
+    sample counts and then at the fewest multijitter samples (with the low-pass) whose RMSE is no worse than path's.
+    Target: baked >= 3x faster than path at 16 spp with an RMSE no worse."""
     from bslam.effects.photometric import PhotometricSettings, SensorPipeline
     from bslam.render import Renderer
 
@@ -681,6 +682,18 @@ def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
         rows.append((f"exported street: {label}", f"RMSE vs {n_ref}-spp path {rmse:.2f} grey", f"CPU {cpu:.3f} s/frame",
                      f"x{base[0] / cpu:.2f} vs path 16 spp", verdict, bake))
         print(_fmt_row(rows[-1], (50, 28, 20, 20, 36, 40)), flush=True)
+    # equal RMSE: the fewest multijitter samples (with the low-pass) whose RMSE is no worse than path's at 16 spp
+    for spp in (2, 3, 4, 6, 8, 12, 16):
+        r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, spp=spp, sampler="multijitter", lighting="baked",
+                     denoise=True)
+        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
+        if rmse <= base[1]:
+            break
+    ok = base[0] / cpu >= 3.0 and rmse <= base[1]
+    rows.append((f"exported street: baked d3 + low-pass at RMSE <= path 16 spp's: {spp} spp multijitter",
+                 f"RMSE vs {n_ref}-spp path {rmse:.2f} grey", f"CPU {cpu:.3f} s/frame", f"x{base[0] / cpu:.2f} vs path 16 spp",
+                 "target met (>= 3x, RMSE <= path's)" if ok else "target NOT met", ""))
+    print(_fmt_row(rows[-1], (50, 28, 20, 20, 36, 40)), flush=True)
     return rows
 
 

@@ -31,7 +31,8 @@ _SPP_CACHE: dict = {}
 
 def sampler_spp(sampler: str, spp: int, warn: bool = True) -> int:
     """Samples per pixel ``sampler`` really takes for a request of ``spp`` (``ldsampler``: the next power of 4,
-    ``stratified``/``multijitter``: the next square, ``orthogonal``: a prime's square).
+    ``stratified``: the next square, ``multijitter``: the next count of its jitter grid (a product
+    of two near factors: 5 -> 6, 7 -> 8, 10 -> 12), ``orthogonal``: a prime's square).
 
     Asked from Mitsuba once per ``(sampler, spp)`` with its log silenced; when the count differs, one Python
     warning names both (once per process and value, however many frames use it). Pass the returned count to

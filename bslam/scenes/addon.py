@@ -11,8 +11,8 @@ Detection (:func:`detect_addon`) needs both
    ``mat-<Blender material name>``), or a ``principled`` BSDF with exactly the add-on's parameter set
    (:data:`PRINCIPLED_PARAMS` plus ``specular``, or ``eta`` for a transmissive one).
 
-What the add-on gets wrong, and what :func:`addon_fixes` writes instead (each fix touches one attribute; a value
-given as a ``$parameter`` or a texture is left as written, with a note):
+What the add-on gets wrong, and what :func:`addon_fixes` writes instead (each fix touches one attribute, a
+``value`` or a plugin ``type``; a value given as a ``$parameter`` or a texture is left as written, with a note):
 
 * ``principled`` ``roughness`` (a number): the add-on squares every Blender socket whose name contains
   "Roughness"; Mitsuba's principled squares ``roughness`` again (GGX ``alpha = roughness^2``, as Blender's
@@ -26,6 +26,13 @@ given as a ``$parameter`` or a texture is left as written, with a note):
   white = untinted): Mitsuba reads a float there (0 = untinted) and takes white as 1, fully tinted towards the base
   colour. Fix: a white colour becomes ``0 0 0`` (read as 0); ``sheen_tint`` is left alone where ``sheen`` is 0.
   Another colour has no Mitsuba equivalent: kept, with a note.
+* ``principled`` itself, where it is opaque and plain (``metallic`` and ``specular`` numbers; ``spec_trans``,
+  ``clearcoat``, ``sheen``, ``anisotropic`` 0; no specular tint): Mitsuba's ``principled`` is Disney's model
+  (Burley's diffuse with retro-reflection, beside the specular lobe), Blender 4's Principled a dielectric coat over a
+  Lambertian base; on a street seen along the road (grazing angles) the export was 10.8 % brighter than Cycles. Fix:
+  ``type="principled" -> "bslam_principled"`` (:mod:`bslam.scenes.principled`; it takes Blender's Roughness, so the
+  roughness fix above applies to it too). Others keep Mitsuba's model, with a note, as do scalar variants (the
+  plugin is Python, traced on JIT variants only).
 * the ``path`` integrator's ``max_depth``: the add-on writes Cycles' Max Bounces, which counts bounces after the
   first hit (0 = direct light only), where Mitsuba counts path segments (2 = direct light). Fix: ``+ 2``.
 
