@@ -565,7 +565,8 @@ def _equal_rmse_cpu(h, cam, T, depth, radius, ref, target, spp0: int, e0: float,
     return spp, "multijitter (not reached)", cpu, e
 
 
-def exported_street_rows(bc, width: int, height: int, quick: bool, tmp: str, world: str = "city_straight") -> list:
+def exported_street_rows(bc, width: int, height: int, quick: bool, tmp: str, world: str = "city_straight",
+                         figures: str | None = None, notes: list | None = None) -> list:
     """bslam against Cycles on a street built in Blender (:func:`blender_cycles.street_spec`: the shipped world's
     meshes with Blender's default Principled BSDF, a sun lamp, a constant sky) and exported by the add-on, at
     depth 3 and 6 (Cycles Max Bounces 1 and 4), 16 spp: CPU-s per frame and each renderer's RMSE against its own
@@ -606,6 +607,9 @@ def exported_street_rows(bc, width: int, height: int, quick: bool, tmp: str, wor
         e_c = bc.rmse8(cyc[16]["linear"], cyc[n_ref]["linear"])
         spp_eq, smp_eq, cpu_eq, e_eq = _equal_rmse_cpu(h, cam, T, depth, radius, ref, e_c, 16, e_b, cpu, bc)
         m = bc.mad(bc.srgb8(ref), bc.srgb8(cyc[n_ref]["linear"]))
+        if figures and depth == 3:
+            _write_figure(os.path.join(figures, "blender_street.png"), [bc.srgb8(cyc[n_ref]["linear"]), bc.srgb8(ref)],
+                          notes if notes is not None else [])
         ok = c16 / cpu_eq >= 3.0 and e_eq <= e_c
         eff = (c16 * e_c ** 2) / (cpu * e_b ** 2)  # efficiency ratio: 1 / (time x variance), variance ~ RMSE^2
         rows.append((f"exported street depth {depth} (Cycles bounces {bounces})",
@@ -697,14 +701,30 @@ def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
     return rows
 
 
-def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
+def _write_figure(path: str, frames: list, notes: list) -> None:
+    """8-bit RGB frames side by side (a 4-px white gap) as a PNG at ``path``."""
+    import cv2
+
+    frames = [np.clip(np.round(np.asarray(f, np.float64)[..., :3]), 0, 255).astype(np.uint8) for f in frames]
+    gap = np.full((frames[0].shape[0], 4, 3), 255, np.uint8)
+    row = [frames[0]]
+    for f in frames[1:]:
+        row += [gap, f]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if not cv2.imwrite(path, cv2.cvtColor(np.concatenate(row, axis=1), cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {path}")
+    notes.append(f"wrote {path}")
+
+
+def blender_rows(width: int, height: int, quick: bool, notes: list, figures: str | None = None) -> list:
     """``--only blender`` (issue 31): the Blender test scene (``benchmarks/blender_scene.py``: sun lamp, Principled
     plane roughness 0.2 metallic 0.5, textured Principled box), exported by the mitsuba-blender add-on, against
     Cycles: the 8-bit frames' MAD and the sun highlight's half-max area with the add-on's errors corrected and as
     written (depth 3, Cycles Max Bounces 1); CPU-s per frame of both at 16 spp, depth 3 and 6; then baked against
     path lighting on the principled scene (RMSE against a 256-spp path reference, CPU-s per warm frame). First the
     principled street (:func:`principled_street_rows`, no Blender needed); the Cycles rows are skipped with a note
-    where no Python with bpy (or no add-on) is found (:mod:`blender_cycles`)."""
+    where no Python with bpy (or no add-on) is found (:mod:`blender_cycles`). ``figures``: a folder for the frames side
+    by side (:func:`_write_figure`)."""
     bc = _blender_cycles_module()
     ok, why = bc.available()
     rows = principled_street_rows(width, height, quick, notes)
@@ -730,8 +750,10 @@ def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
     a_cy = bc.highlight_area(cy["linear"])
     notes.append(f"Cycles {samples} samples (no denoiser, no adaptive sampling), view transform "
                  f"{rec['cycles']['view_transform']}; bslam {samples} spp, its sun a 2 deg disc as the lamp's Angle")
+    shown = [cy["rgb8"]]
     for fixes in (True, False):
         b = bc.bslam_frames(d3, spp=samples, max_depth=3, addon_fixes=fixes)
+        shown.append(b["rgb8"])
         m = bc.mad(b["rgb8"], cy["rgb8"])
         a = bc.highlight_area(b["linear"])
         label = "add-on errors corrected" if fixes else "XML as written (--as-written)"
@@ -740,6 +762,8 @@ def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
                      "target met (MAD <= 3, area within 20 %)" if m <= 3 and abs(a / a_cy - 1) <= 0.2 else
                      "target NOT met"))
         print(_fmt_row(rows[-1], (50, 14, 40, 40)), flush=True)
+    if figures:
+        _write_figure(os.path.join(figures, "blender_cycles.png"), shown, notes)
     # ---- speed at 16 spp, depth 3 and 6 (Cycles Max Bounces = depth - 2), CPU-s per frame
     tr = read_trajectory(os.path.join(d3, "camera.json"))
     T = tr.T_world_cam[0]
@@ -758,7 +782,7 @@ def blender_rows(width: int, height: int, quick: bool, notes: list) -> list:
         rows.append((f"speed depth {depth}, 16 spp", f"Cycles CPU {cyc['cpu_s']:.2f} s", f"bslam CPU {cpu:.2f} s",
                      f"x{cyc['cpu_s'] / cpu:.2f} faster"))
         print(_fmt_row(rows[-1], (50, 20, 20, 16)), flush=True)
-    rows += exported_street_rows(bc, width, height, quick, tmp)
+    rows += exported_street_rows(bc, width, height, quick, tmp, figures=figures, notes=notes)
     # ---- principled: baked against path lighting, depth 3
     pipe = SensorPipeline(PhotometricSettings(), cam, np.random.default_rng(0))
 
@@ -791,6 +815,9 @@ def main(argv=None) -> int:
                         "lighting: path vs baked lighting per world, and the VO-grade noise table; blender: the "
                         "Blender test scene against Cycles, needs a Python with bpy, see benchmarks/blender_cycles.py)")
     p.add_argument("--no-noise-table", action="store_true", help="--only lighting: the per-world rows only")
+    p.add_argument("--figures", metavar="DIR", help="--only blender: write blender_cycles.png (Cycles | bslam | bslam "
+                                                    "as written, the test scene) and blender_street.png (Cycles | "
+                                                    "bslam, the exported street at depth 3) to DIR")
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
                    help="image size (default 640 480; the targets refer to 640x480)")
     args = p.parse_args(argv)
@@ -809,7 +836,7 @@ def main(argv=None) -> int:
                                     noise_table=not args.no_noise_table)
     elif args.only == "blender":
         notes = []
-        rows = blender_rows(args.size[0], args.size[1], args.quick, notes)
+        rows = blender_rows(args.size[0], args.size[1], args.quick, notes, figures=args.figures)
     elif args.only == "glossy":
         notes = []
         rows = glossy_rows(args.size[0], args.size[1], args.quick, notes)
