@@ -333,7 +333,9 @@ def _make_class(mi):
             pass
 
         def to_string(self):
-            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, "
-                    f"roughness={'texture' if self.rough_tex is not None else self.rough_val}]")
+            base = str(self.base_tex) if self.base_tex is not None else str(self.base_val)
+            rough = str(self.rough_tex) if self.rough_tex is not None else self.rough_val
+            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, base_color={base}, "
+                    f"roughness={rough}]")
 
     return BlenderPrincipled
