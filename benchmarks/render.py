@@ -653,11 +653,29 @@ def _street_baked_d6_row(h, cam, T, radius, ref, e_c: float, c16: float, bc) -> 
             bake, "target met (>= 3x at RMSE <= Cycles')" if ok else "target NOT met")
 
 
+def _alternated_cpu_and_rmse(renderers: list, T, ref, to_u8, n: int = 5) -> list:
+    """``[(cpu_s, rmse)]`` per renderer: each renders one frame first (to compile), then ``n`` rounds render one frame
+    of every renderer in turn (other seeds), so that a change of the machine's load falls on all of them alike;
+    CPU-s per frame and the mean RMSE [8-bit grey] of its timed frames against ``ref``."""
+    for r in renderers:
+        r.render(T, seed=100)
+    cpu = [0.0] * len(renderers)
+    err = [[] for _ in renderers]
+    for k in range(n):
+        for i, r in enumerate(renderers):
+            with Timer() as t:
+                img = r.render(T, seed=k + 1)
+            cpu[i] += t.cpu
+            err[i].append(float(np.sqrt(np.mean((to_u8(img) - ref) ** 2))))
+    return [(c / n, float(np.mean(e))) for c, e in zip(cpu, err)]
+
+
 def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
     """Issue 31 item 2 on the exported street: baked against path lighting at depth 3, CPU-s per warm frame and RMSE
     against an ``n_ref``-spp path frame, 8-bit grey through the sensor pipeline (the frames the VO sees), at fixed
-    sample counts and then at the fewest multijitter samples (with the low-pass) whose RMSE is no worse than path's.
-    Target: baked >= 3x faster than path at 16 spp with an RMSE no worse."""
+    sample counts and at the fewest multijitter samples (with the low-pass) whose RMSE is no worse than path's (found
+    on one frame each), all timed in alternation (:func:`_alternated_cpu_and_rmse`). Target: baked >= 3x faster than
+    path at 16 spp with an RMSE no worse."""
     from bslam.effects.photometric import PhotometricSettings, SensorPipeline
     from bslam.render import Renderer
 
@@ -666,38 +684,38 @@ def _street_baked_rows(h, cam, T, radius, n_ref: int) -> list:
     def u8(rad):
         return pipe.process(rad, 10.0, 1.0, gray=True, frame=0)[0].astype(np.float64)
 
+    def renderer(**kw):
+        return Renderer(h, cam, max_depth=3, sun_radius_deg=radius, **kw)
+
     ref = u8(Renderer(h, cam, spp=n_ref, max_depth=3, sun_radius_deg=radius).render(T, seed=12345))
-    rows, base = [], None
-    for label, kw in (("path d3, 16 spp", dict(spp=16)), ("baked d3, 4 spp", dict(spp=4, lighting="baked")),
-                      ("baked d3, 4 spp + low-pass (--denoise)", dict(spp=4, lighting="baked", denoise=True)),
-                      ("baked d3, 2 spp multijitter + low-pass", dict(spp=2, sampler="multijitter", lighting="baked",
-                                                                     denoise=True))):
-        with Timer() as tm:
-            r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, **kw)
-        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
-        if base is None:
-            base = (cpu, rmse)
+    configs = [("path d3, 16 spp", dict(spp=16)), ("baked d3, 4 spp", dict(spp=4, lighting="baked")),
+               ("baked d3, 4 spp + low-pass (--denoise)", dict(spp=4, lighting="baked", denoise=True)),
+               ("baked d3, 2 spp multijitter + low-pass", dict(spp=2, sampler="multijitter", lighting="baked",
+                                                              denoise=True))]
+    with Timer() as tm:
+        rs = [renderer(**kw) for _, kw in configs]
+    path_rmse = float(np.mean([np.sqrt(np.mean((u8(rs[0].render(T, seed=200 + k)) - ref) ** 2)) for k in range(3)]))
+    for spp in (2, 3, 4, 6, 8, 12, 16):  # equal RMSE: the fewest multijitter samples that reach path's 16-spp RMSE
+        kw = dict(spp=spp, sampler="multijitter", lighting="baked", denoise=True)
+        r = renderer(**kw)
+        e = float(np.mean([np.sqrt(np.mean((u8(r.render(T, seed=300 + k)) - ref) ** 2)) for k in range(3)]))
+        if e <= path_rmse:
+            break
+    configs.append((f"baked d3 + low-pass at RMSE <= path 16 spp's: {spp} spp multijitter", kw))
+    rs.append(r)
+    res = _alternated_cpu_and_rmse(rs, T, ref, u8)
+    rows = []
+    base = res[0]
+    for (label, _kw), r, (cpu, rmse) in zip(configs, rs, res):
         verdict = ""
         if r.bake_info is not None:
             verdict = ("target met (>= 3x, RMSE <= path's)" if base[0] / cpu >= 3.0 and rmse <= base[1] else
                        "target NOT met")
-        bake = "" if r.bake_info is None else (f"bake {tm.wall:.0f} s wall, {r.bake_info['n_faces']} faces (once "
-                                               "per scene)")
+        bake = "" if r.bake_info is None or label.startswith("baked d3 + ") else (
+            f"bake {r.bake_info['n_faces']} faces, once per scene ({tm.wall:.0f} s wall to set up all four)")
         rows.append((f"exported street: {label}", f"RMSE vs {n_ref}-spp path {rmse:.2f} grey", f"CPU {cpu:.3f} s/frame",
                      f"x{base[0] / cpu:.2f} vs path 16 spp", verdict, bake))
         print(_fmt_row(rows[-1], (50, 28, 20, 20, 36, 40)), flush=True)
-    # equal RMSE: the fewest multijitter samples (with the low-pass) whose RMSE is no worse than path's at 16 spp
-    for spp in (2, 3, 4, 6, 8, 12, 16):
-        r = Renderer(h, cam, max_depth=3, sun_radius_deg=radius, spp=spp, sampler="multijitter", lighting="baked",
-                     denoise=True)
-        cpu, rmse = _warm_cpu_and_rmse(r, T, ref, u8)
-        if rmse <= base[1]:
-            break
-    ok = base[0] / cpu >= 3.0 and rmse <= base[1]
-    rows.append((f"exported street: baked d3 + low-pass at RMSE <= path 16 spp's: {spp} spp multijitter",
-                 f"RMSE vs {n_ref}-spp path {rmse:.2f} grey", f"CPU {cpu:.3f} s/frame", f"x{base[0] / cpu:.2f} vs path 16 spp",
-                 "target met (>= 3x, RMSE <= path's)" if ok else "target NOT met", ""))
-    print(_fmt_row(rows[-1], (50, 28, 20, 20, 36, 40)), flush=True)
     return rows
 
 
