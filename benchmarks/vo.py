@@ -445,7 +445,9 @@ def _render_settings():
     from bslam.render.denoise import DenoiseSettings
 
     return {"16spp": (16, False, 0.0), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0), 0.0),
-            "4spp+dn": (4, True, 0.0), "fast": (4, True, VO_GRADE_GRAIN_GREY)}
+            "4spp+dn": (4, True, 0.0), "4spp+dn+g6": (4, True, VO_GRADE_GRAIN_GREY),
+            "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0),
+            "fast": (4, True, VO_GRADE_GRAIN_GREY)}
 
 
 #: the render settings the table runs by default (``--rs-settings``)
@@ -571,6 +573,8 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
             spp, dn, grain = _render_settings()[name]
             lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
             tag = f"_g{grain:g}" if grain else ""
+            if dn and dn is not True and dn.noise_spp:
+                tag += f"_n{dn.noise_spp}"
             d = Path(given.get((sq, name))
                      or Path(args.cache_dir) / f"rs_{sq}_640x480_{n}_spp{spp}_d2_dn{lp}{tag}")
             label = {"setting": name, "sequence": sq}

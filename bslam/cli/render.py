@@ -59,6 +59,10 @@ def register(sub) -> None:
                         "picks its points): --spp 4 --denoise frames track with the built-in VO; for upstream DSO add "
                         "--grain-grey 6 (its reset test needs a camera's residual level to throw a wrong first "
                         "map away)")
+    g.add_argument("--noise-spp", type=int, metavar="M",
+                   help="with --denoise: after the filter, add back the sampling noise an M-sample render would have "
+                        "(its variance estimated from the frame's own samples: on edges and in the shade, none on "
+                        "sunlit flat surfaces; path lighting); issue 29")
     g.add_argument("--lighting", choices=("path", "baked"), default="path",
                    help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
                         "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
@@ -109,6 +113,18 @@ def register(sub) -> None:
     g.add_argument("--glare-threshold", type=float, help="radiance above which light glares (default 10)")
     g.add_argument("--glare-strength", type=float, help="fraction of that energy in the bloom (default 0.05)")
     p.set_defaults(func=_run)
+
+
+def _denoise_from_args(args):
+    """``--denoise`` [``--noise-spp M``] -> ``render_scene``'s ``denoise`` (a bool, or DenoiseSettings)."""
+    m = getattr(args, "noise_spp", None)
+    if m is None:
+        return args.denoise
+    if not args.denoise:
+        raise ConfigError("--noise-spp needs --denoise (the noise is added back after the denoiser)")
+    from bslam.render.denoise import DenoiseSettings
+
+    return DenoiseSettings(noise_spp=m)
 
 
 def _params(pairs) -> dict:
@@ -238,7 +254,7 @@ def _run(args) -> int:
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=max_depth, timing=timing, photometric=phot,
-                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise,
+                       progress=not args.no_progress, overwrite=args.overwrite, denoise=_denoise_from_args(args),
                        addon_fixes=not args.as_written, sun_angle_deg=args.sun_angle, **extra)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "

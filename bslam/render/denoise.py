@@ -32,6 +32,19 @@ and remodulated:
    fourth keyframe lands above its reset threshold of 9 grey levels, which the noisier 16-spp frames happen to
    reach. At 8 m/s instead of 5 m/s it initialises right on these frames. See the README, "Rendering".)
 
+5. Matched sampling noise (``noise_spp = M > 0``, off by default; issue 29): after the low-pass, every pixel gets
+   Gaussian noise with the variance an ``M``-sample render of it would have, estimated from the frame's own ``n``
+   samples: ``L'' = L' + sqrt(s^2 / M) z`` (the same ``z ~ N(0, 1)`` in R, G and B: grey noise), with
+   ``s^2 = n / (n - 1) max(m2 - Y^2, 0)`` the unbiased sample variance of the pixel's luminance (``Y`` the Rec. 709
+   luminance of the raw pixel mean, ``m2`` the pixel mean of the samples' squared luminance: ``bslam_path``'s
+   ``second_moment`` AOV). So the noise lies where a render with more samples still has it - on geometric and
+   sun-shadow edges (coverage) and in the sky-lit shade - and not on sunlit flat surfaces, as a camera's or a
+   16-spp frame's noise does; ``z`` comes from the frame's render seed (:func:`matched_noise`). ``s^2 / M`` is the
+   variance of ``M`` independent samples; a stratified sampler (``ldsampler``) gives an ``M``-sample render less
+   noise than that. Why: upstream DSO's reset test is an absolute residual threshold (9 grey levels at its fourth
+   keyframe) set for a camera's noise; on denoised 4-spp frames its wrong first maps stay below it (README,
+   "Rendering").
+
 Deterministic (numpy + a numba kernel; every pixel is computed independently). The filter is biased by design (it trades noise for a slight loss of
 lighting detail below the kernel scale, not of texture detail); :func:`denoise_frame` returns the frame only.
 """
@@ -44,7 +57,8 @@ import numpy as np
 
 from bslam.errors import ConfigError, InputError
 
-__all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "AOV_SPEC", "N_AOV_CHANNELS"]
+__all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "matched_noise", "noise_rng", "AOV_SPEC",
+           "N_AOV_CHANNELS"]
 
 #: Mitsuba ``aov`` integrator channels requested for denoising (after RGB: albedo, shading normal, depth).
 AOV_SPEC = "a:albedo,n:sh_normal,d:depth"
@@ -70,7 +84,9 @@ except ImportError:  # pragma: no cover - numba is a dependency; plain Python fa
 @dataclass(frozen=True)
 class DenoiseSettings:
     """Parameters of the guided a-trous filter (see the module docstring); ``n_levels = 0``: no guided filter,
-    only the optical low-pass (for frames without lighting noise, e.g. baked lighting)."""
+    only the optical low-pass (for frames without lighting noise, e.g. baked lighting). ``noise_spp``: 0 (default)
+    or the sample count ``M`` whose sampling noise is added back after the filter (step 5 of the module docstring;
+    needs ``bslam_path`` with path lighting)."""
 
     n_levels: int = 4
     sigma_n: float = 0.3
@@ -79,8 +95,14 @@ class DenoiseSettings:
     albedo_min: float = 0.02
     sigma_delta_c: float = 100.0
     lowpass_sigma_px: float = 0.5
+    noise_spp: int = 0
 
     def __post_init__(self):
+        m = self.noise_spp
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not 0 <= m <= 4096:
+            raise ConfigError(f"DenoiseSettings.noise_spp must be an integer in [0, 4096] (0: off; M: add the "
+                              f"sampling noise of an M-sample render), got {m!r}")
+        object.__setattr__(self, "noise_spp", int(m))
         if not isinstance(self.n_levels, (int, np.integer)) or not 0 <= self.n_levels <= 6:
             raise ConfigError(f"DenoiseSettings.n_levels must be an integer in [0, 6] (0: the optical low-pass "
                               f"alone), got {self.n_levels!r}")
@@ -96,6 +118,8 @@ class DenoiseSettings:
         d = asdict(self)
         if d["lowpass_sigma_px"] == 0:  # without the low-pass: the same settings (and hashes) as before it existed
             del d["lowpass_sigma_px"]
+        if d["noise_spp"] == 0:  # without matched noise: the same settings (and hashes) as before it existed
+            del d["noise_spp"]
         return d
 
 
@@ -180,6 +204,42 @@ def denoise_frame(L, albedo, normal, depth, settings: DenoiseSettings | None = N
                       np.float32(1.0 / s.sigma_z ** 2), np.float32(inv_c), out)
         E, out = out, E
     return optical_lowpass(np.where(surface[..., None], Ad * E, L), s.lowpass_sigma_px)  # L' = max(A, a_min) E
+
+
+def noise_rng(seed: int) -> np.random.Generator:
+    """The generator of :func:`matched_noise` for the frame rendered with seed ``seed`` (its own stream: the render's
+    samples are unchanged by it)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x6E6F6973])))
+
+
+def matched_noise(img, L_raw, m2, n_spp: int, noise_spp: int, rng: np.random.Generator) -> np.ndarray:
+    """Add the sampling noise of a ``noise_spp``-sample render to a filtered frame (step 5 of the module docstring).
+
+    Parameters
+    ----------
+    img : (H, W, 3) filtered linear radiance
+    L_raw : (H, W, 3) the unfiltered pixel means of the same ``n_spp`` samples
+    m2 : (H, W) pixel means of the samples' squared Rec. 709 luminance
+    n_spp : samples per pixel of ``L_raw`` (>= 2)
+    noise_spp : ``M``, the sample count whose noise is added (>= 1)
+    rng : generator of the noise (:func:`noise_rng` of the frame's seed)
+
+    Returns
+    -------
+    (H, W, 3) float32: ``img + sqrt(s^2 / M) z``, ``s^2 = n / (n - 1) max(m2 - Y^2, 0)``, one ``z`` per pixel.
+    """
+    img = np.asarray(img, dtype=np.float32)
+    L_raw = np.asarray(L_raw, dtype=np.float32)
+    m2 = np.asarray(m2, dtype=np.float32)
+    if img.ndim != 3 or img.shape[2] != 3 or L_raw.shape != img.shape or m2.shape != img.shape[:2]:
+        raise InputError(f"matched_noise: shapes img {img.shape}, L_raw {L_raw.shape}, m2 {m2.shape}")
+    if int(n_spp) < 2 or int(noise_spp) < 1:
+        raise InputError(f"matched_noise: needs n_spp >= 2 and noise_spp >= 1, got {n_spp}, {noise_spp}")
+    n = float(n_spp)
+    y = L_raw @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    var = np.maximum(m2 - y * y, np.float32(0.0)) * np.float32(n / (n - 1.0) / float(noise_spp))
+    z = rng.standard_normal(m2.shape, dtype=np.float32)
+    return img + (np.sqrt(var) * z)[..., None]
 
 
 def optical_lowpass(img, sigma_px: float) -> np.ndarray:

@@ -97,13 +97,16 @@ from bslam.render.lobes import (
     smooth_flags,
 )
 
-__all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
+__all__ = ["PLUGIN", "AOV_NAMES", "N_AOV_CHANNELS", "SECOND_MOMENT_NAME", "register", "integrator_dict", "MAX_DEPTH_LIMIT",
            "SUN_RADIUS_DEG", "LIGHTING", "ATTRIBUTE", "PathSettings", "RR_FROM_SEGMENT", "RR_MIN_DEPTH"]
 
 PLUGIN = "bslam_path"
 #: AOV channel names (after RGB) when ``aovs`` is on, in this order
 AOV_NAMES = ["albedo.R", "albedo.G", "albedo.B", "nn.X", "nn.Y", "nn.Z", "depth.T", "delta.R", "delta.G", "delta.B"]
 N_AOV_CHANNELS = len(AOV_NAMES)
+#: the extra AOV channel with ``second_moment = true`` (after :data:`AOV_NAMES`): the square of each sample's Rec. 709
+#: luminance, so the film's pixel mean is the luminance's second moment over the pixel's samples (box filter)
+SECOND_MOMENT_NAME = "lum2.Y"
 #: the vertex loop is unrolled at trace time, so its length is bounded
 MAX_DEPTH_LIMIT = 8
 #: ``lighting = "path"`` at ``max_depth >= RR_MIN_DEPTH``: the first path segment (0 = the camera ray) that Russian
@@ -123,11 +126,16 @@ ATTRIBUTE = "vertex_bslam_irr"
 
 
 def integrator_dict(max_depth: int = 3, aovs: bool = False, hide_emitters: bool = False,
-                    lighting: str = "path", sun_radius_deg: float | None = None) -> dict:
+                    lighting: str = "path", sun_radius_deg: float | None = None, second_moment: bool = False) -> dict:
     """Plugin dict of ``bslam_path`` for ``mi.load_dict``. ``sun_radius_deg``: None = the delta sun, its disc of
     :data:`SUN_RADIUS_DEG` seen by rays only; a number: the sun is a disc of that radius everywhere (``sun_disc``:
-    its shadow rays sample the disc, soft shadows and highlights, as Blender's sun Angle)."""
+    its shadow rays sample the disc, soft shadows and highlights, as Blender's sun Angle). ``second_moment`` (with
+    ``aovs``): one more AOV channel, :data:`SECOND_MOMENT_NAME`."""
     d = {"type": PLUGIN, "max_depth": int(max_depth), "aovs": bool(aovs), "hide_emitters": bool(hide_emitters)}
+    if second_moment:  # off: the dict (and settings hashes) as before the option existed
+        if not aovs:
+            raise ValueError(f"{PLUGIN}: second_moment needs aovs")
+        d["second_moment"] = True
     if lighting != "path":  # the path default keeps the dict (and settings hashes) as before the option existed
         d["lighting"] = str(lighting)
     if sun_radius_deg is not None:  # (likewise)
@@ -150,7 +158,9 @@ class PathSettings:
     ``max_depth`` in ``[1, MAX_DEPTH_LIMIT]`` path segments, ``texture_footprint_px`` in ``[0, 16]`` pixels,
     ``sun_radius_deg`` in ``(0, 10)`` degrees, ``lighting`` one of :data:`LIGHTING`; a value out of range raises
     ``ValueError`` naming the property. ``sun_disc``: the sun's shadow rays sample its disc; ``bake_white``: a
-    white Lambertian replaces the camera vertex's BSDF (the bake's estimator, :mod:`bslam.render.bake`).
+    white Lambertian replaces the camera vertex's BSDF (the bake's estimator, :mod:`bslam.render.bake`);
+    ``second_moment`` (with ``aovs``): one more AOV channel after :data:`AOV_NAMES`, each sample's squared Rec. 709
+    luminance (:data:`SECOND_MOMENT_NAME`; the pixel's sample variance for :mod:`bslam.render.denoise`'s ``noise_spp``).
     """
 
     max_depth: int = 3
@@ -161,8 +171,11 @@ class PathSettings:
     lighting: str = "path"
     sun_disc: bool = False
     bake_white: bool = False
+    second_moment: bool = False
 
     def __post_init__(self):
+        if self.second_moment and not self.aovs:
+            raise ValueError(f"{PLUGIN}: second_moment needs aovs")
         if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
             raise ValueError(f"{PLUGIN}: max_depth must be in [1, {MAX_DEPTH_LIMIT}], got {self.max_depth}")
         if not 0.0 <= self.texture_footprint_px <= 16.0:
@@ -180,7 +193,8 @@ class PathSettings:
                    texture_footprint_px=float(props.get("texture_footprint_px", 1.0)),
                    sun_radius_deg=float(props.get("sun_radius_deg", SUN_RADIUS_DEG)),
                    lighting=str(props.get("lighting", "path")), sun_disc=bool(props.get("sun_disc", False)),
-                   bake_white=bool(props.get("bake_white", False)))
+                   bake_white=bool(props.get("bake_white", False)),
+                   second_moment=bool(props.get("second_moment", False)))
 
     @property
     def cos_disc(self) -> float:
@@ -208,13 +222,19 @@ def _make_class(mi):
             self.tracer = _Tracer(mi, self.settings)
 
         def aov_names(self):
-            return list(AOV_NAMES) if self.settings.aovs else []
+            if not self.settings.aovs:
+                return []
+            return list(AOV_NAMES) + ([SECOND_MOMENT_NAME] if self.settings.second_moment else [])
 
         def to_string(self):
             return self.settings.describe()
 
         def sample(self, scene, sampler, ray_, medium=None, active=True):
-            return self.tracer.sample(scene, sampler, ray_, active)
+            L, valid, aovs = self.tracer.sample(scene, sampler, ray_, active)
+            if self.settings.second_moment:  # Y^2 of this sample: its pixel mean is the luminance's second moment
+                y = 0.2126 * L[0] + 0.7152 * L[1] + 0.0722 * L[2]
+                aovs = list(aovs) + [y * y]
+            return L, valid, aovs
 
     return BslamPath
 

@@ -23,13 +23,21 @@ from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
 from bslam.render import integrator as bslam_integrator
 from bslam.render.camera import SAMPLERS, Camera, sampler_spp, sensor_dict, to_mitsuba_transform
-from bslam.render.denoise import AOV_SPEC, N_AOV_CHANNELS, DenoiseSettings, denoise_frame, optical_lowpass
+from bslam.render.denoise import (
+    AOV_SPEC,
+    N_AOV_CHANNELS,
+    DenoiseSettings,
+    denoise_frame,
+    matched_noise,
+    noise_rng,
+    optical_lowpass,
+)
 
 __all__ = ["Renderer", "scene_of", "default_integrator_dict"]
 
 
 def default_integrator_dict(max_depth: int = 3, aovs: bool = False, lighting: str = "path",
-                            sun_radius_deg: float | None = None) -> dict:
+                            sun_radius_deg: float | None = None, second_moment: bool = False) -> dict:
     """Path tracer with a low maximum depth (2 = direct light, 3 = direct light plus one indirect bounce).
 
     On JIT variants :mod:`bslam.render.integrator`'s ``bslam_path`` (every sun-like light sampled at every
@@ -42,7 +50,10 @@ def default_integrator_dict(max_depth: int = 3, aovs: bool = False, lighting: st
     if is_jit_variant(mitsuba().variant()):
         bslam_integrator.register()
         return bslam_integrator.integrator_dict(max_depth, aovs=aovs, lighting=lighting,
-                                                sun_radius_deg=sun_radius_deg)
+                                                sun_radius_deg=sun_radius_deg, second_moment=second_moment)
+    if second_moment:
+        raise ConfigError("denoise noise_spp (matched sampling noise) needs the bslam_path integrator (a JIT "
+                          f"variant), not Mitsuba's path on {mitsuba().variant()}")
     return {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}
 
 
@@ -92,7 +103,9 @@ class Renderer:
         feature-guided filter of :mod:`bslam.render.denoise` to every frame, guided by the primary hit's
         albedo, shading normal and depth (AOVs of ``bslam_path``, which also keeps the delta lights' direct
         part out of the filter; for other integrators a pass of Mitsuba's ``aov`` integrator, same seed);
-        ``DenoiseSettings(n_levels=0)`` is the optical low-pass alone (no AOVs are rendered)
+        ``DenoiseSettings(n_levels=0)`` is the optical low-pass alone (no AOVs are rendered);
+        ``DenoiseSettings(noise_spp=M)`` adds the sampling noise of an ``M``-sample render after the filter
+        (``bslam_path``'s ``second_moment`` AOV, path lighting only; the noise is drawn from the frame's seed)
     lighting : ``'path'`` (default: every frame path-traced) or ``'baked'``: the scene's smooth lighting (sky and
         bounces, everything but the delta lights' direct part) is baked once at mesh vertices
         (:mod:`bslam.render.bake`, cached on disk) and frames read it through every surface's diffuse lobes: one
@@ -173,17 +186,29 @@ class Renderer:
                 denoise = self.denoise = DenoiseSettings(n_levels=0)
         self.lowpass_only = denoise is not None and denoise.n_levels == 0
         wants_aovs = denoise is not None and not self.lowpass_only
+        self.noise_spp = denoise.noise_spp if denoise is not None else 0
+        if self.noise_spp and (self.lowpass_only or self.lighting != "path"):
+            raise ConfigError("Renderer: denoise noise_spp (matched sampling noise) needs path lighting and the guided "
+                              "filter (n_levels > 0)")
+        if self.noise_spp and integrator is not None and not (isinstance(integrator, dict)
+                                                              and integrator.get("type") == bslam_integrator.PLUGIN):
+            raise ConfigError(f"Renderer: denoise noise_spp needs the bslam_path integrator, got {integrator!r}")
+        if self.noise_spp and self._effective_spp(self.spp) < 2:
+            raise ConfigError("Renderer: denoise noise_spp needs at least 2 samples per pixel to estimate the noise")
         if isinstance(integrator, dict) and integrator.get("type") == bslam_integrator.PLUGIN:
             bslam_integrator.register()
             if wants_aovs:
                 integrator = {**integrator, "aovs": True}
+            if self.noise_spp:
+                integrator = {**integrator, "second_moment": True}
             if self.lighting == "baked":
                 integrator = {**integrator, "lighting": "baked"}
             if sun_radius_deg is not None:
                 integrator = {**integrator, "sun_radius_deg": sun_radius_deg}
         if integrator is None:
             self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs, lighting=self.lighting,
-                                                           sun_radius_deg=sun_radius_deg)
+                                                           sun_radius_deg=sun_radius_deg,
+                                                           second_moment=bool(self.noise_spp))
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"
@@ -287,18 +312,22 @@ class Renderer:
             T = T[0]
         return self.T_scene_world @ geo.mitsuba_from_cv(T)
 
-    def _finish(self, img, aux=None) -> np.ndarray:
+    def _finish(self, img, aux=None, seed: int = 0, spp: int = 0) -> np.ndarray:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
         if self.lowpass_only:
             out = optical_lowpass(out[..., :3], self.denoise.lowpass_sigma_px)
         elif self.denoise is not None and self.own_aovs:
-            if out.shape[-1] != 3 + bslam_integrator.N_AOV_CHANNELS:
-                raise RenderError(f"denoising needs 3 + {bslam_integrator.N_AOV_CHANNELS} channels from "
-                                  f"{bslam_integrator.PLUGIN}, got {out.shape[-1]}")
+            n_ch = 3 + bslam_integrator.N_AOV_CHANNELS + (1 if self.noise_spp else 0)
+            if out.shape[-1] != n_ch:
+                raise RenderError(f"denoising needs {n_ch} channels from {bslam_integrator.PLUGIN}, got "
+                                  f"{out.shape[-1]}")
             a = out[..., 3:]
-            out = denoise_frame(out[..., :3], a[..., 0:3], a[..., 3:6], a[..., 6], self.denoise, delta=a[..., 7:10])
+            raw = out[..., :3]
+            out = denoise_frame(raw, a[..., 0:3], a[..., 3:6], a[..., 6], self.denoise, delta=a[..., 7:10])
+            if self.noise_spp:
+                out = matched_noise(out, raw, a[..., 10], spp, self.noise_spp, noise_rng(seed))
         elif self.denoise is not None:
             aux = np.asarray(aux, dtype=np.float32)
             if aux.shape[-1] != N_AOV_CHANNELS:
@@ -337,7 +366,7 @@ class Renderer:
                                 seed=seed & 0xFFFFFFFF)
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"mi.render failed: {e}") from e
-        return self._finish(img, aux)
+        return self._finish(img, aux, seed=seed, spp=spp)
 
     def render_knots(self, T_knots_world_cam, seed: int | None = None, spp: int | None = None,
                      motion_blur: bool = False, time_samples: int = 1) -> np.ndarray:
@@ -371,7 +400,7 @@ class Renderer:
             raise
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"time-sampled render failed: {e}") from e
-        return self._finish(img if self.own_aovs else img[..., :3], aux)
+        return self._finish(img if self.own_aovs else img[..., :3], aux, seed=seed, spp=spp)
 
     def n_knots(self, timing: SensorTiming) -> int:
         """Knots per row the time-sampled kernel uses: ``K + 1`` with motion blur, else 1."""
