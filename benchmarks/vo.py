@@ -446,7 +446,8 @@ def _render_settings():
 
     return {"16spp": (16, False, 0.0), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0), 0.0),
             "4spp+dn": (4, True, 0.0), "4spp+dn+g6": (4, True, VO_GRADE_GRAIN_GREY),
-            "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0),
+            "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0), "4spp+dn+n64": (4, DenoiseSettings(noise_spp=64), 0.0),
+            "4spp+dn-nolp+n64": (4, DenoiseSettings(lowpass_sigma_px=0.0, noise_spp=64), 0.0),
             "fast": (4, True, VO_GRADE_GRAIN_GREY)}
 
 

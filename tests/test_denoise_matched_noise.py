@@ -77,12 +77,18 @@ def test_renderer_adds_the_noise_of_an_m_sample_render(mi):
         Renderer(scene, cam, spp=4, max_depth=2, denoise=DenoiseSettings(noise_spp=16, n_levels=0))
 
 
-def test_cli_noise_spp_needs_denoise():
+def test_cli_noise_spp_and_lowpass_need_denoise():
     from types import SimpleNamespace
 
     from bslam.cli.render import _denoise_from_args
 
-    assert _denoise_from_args(SimpleNamespace(denoise=True, noise_spp=None)) is True
-    assert _denoise_from_args(SimpleNamespace(denoise=True, noise_spp=32)) == DenoiseSettings(noise_spp=32)
+    def ns(**kw):
+        return SimpleNamespace(**{"denoise": True, "noise_spp": None, "lowpass": None, **kw})
+
+    assert _denoise_from_args(ns()) is True
+    assert _denoise_from_args(ns(noise_spp=32)) == DenoiseSettings(noise_spp=32)
+    assert _denoise_from_args(ns(noise_spp=64, lowpass=0.0)) == DenoiseSettings(noise_spp=64, lowpass_sigma_px=0.0)
     with pytest.raises(ConfigError, match="--noise-spp needs --denoise"):
-        _denoise_from_args(SimpleNamespace(denoise=False, noise_spp=32))
+        _denoise_from_args(ns(denoise=False, noise_spp=32))
+    with pytest.raises(ConfigError, match="--lowpass needs --denoise"):
+        _denoise_from_args(ns(denoise=False, lowpass=0.0))

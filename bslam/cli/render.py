@@ -63,6 +63,8 @@ def register(sub) -> None:
                    help="with --denoise: after the filter, add back the sampling noise an M-sample render would have "
                         "(its variance estimated from the frame's own samples: on edges and in the shade, none on "
                         "sunlit flat surfaces; path lighting); issue 29")
+    g.add_argument("--lowpass", type=float, metavar="PX",
+                   help="with --denoise: the optical low-pass's Gaussian sigma [px] (default 0.5; 0 = off)")
     g.add_argument("--lighting", choices=("path", "baked"), default="path",
                    help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
                         "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
@@ -116,15 +118,20 @@ def register(sub) -> None:
 
 
 def _denoise_from_args(args):
-    """``--denoise`` [``--noise-spp M``] -> ``render_scene``'s ``denoise`` (a bool, or DenoiseSettings)."""
-    m = getattr(args, "noise_spp", None)
-    if m is None:
+    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] -> ``render_scene``'s ``denoise`` (a bool, or
+    DenoiseSettings)."""
+    m, lp = getattr(args, "noise_spp", None), getattr(args, "lowpass", None)
+    if m is None and lp is None:
         return args.denoise
     if not args.denoise:
-        raise ConfigError("--noise-spp needs --denoise (the noise is added back after the denoiser)")
+        raise ConfigError(f"{'--noise-spp' if m is not None else '--lowpass'} needs --denoise (it is a step of the "
+                          "denoiser)")
     from bslam.render.denoise import DenoiseSettings
 
-    return DenoiseSettings(noise_spp=m)
+    kw = {} if m is None else {"noise_spp": m}
+    if lp is not None:
+        kw["lowpass_sigma_px"] = lp
+    return DenoiseSettings(**kw)
 
 
 def _params(pairs) -> dict:
