@@ -30,8 +30,9 @@ mode 1, ``--rs-upstream-runs`` times per cell, default 2) on issue 29's sequence
 downtown_loop and venice_loop (the paths of :data:`LOOPS`), 640x480, max depth 2, at most ``--rs-frames`` frames each,
 rendered once per setting into ``--cache-dir``. Settings (``--rs-settings``, the reference first; default ``16spp,fast``):
 ``16spp`` (no denoising), ``4spp+dn-nolp`` (the guided filter alone), ``4spp+dn`` (``--denoise``, with its optical
-low-pass) and ``fast`` (``--denoise`` plus the VO-grade grain, ``--grain-grey 6``: the setting for upstream DSO, issue
-29). ``--settings-sequence [SEQUENCE:]SETTING=DIR`` uses an existing render instead (no sequence: the right lane).
+low-pass), ``4spp+dn+g6`` (plus the grain ``--grain-grey 6``), ``4spp+dn+n32`` / ``4spp+dn+n64`` (``--denoise
+--noise-spp 32`` / ``64``: the low-pass, then matched sampling noise) and ``fast`` (``--denoise --lowpass 0
+--noise-spp 64``, :data:`bslam.render.denoise.UPSTREAM_DSO_DENOISE`: the setting for upstream DSO, issue 29). ``--settings-sequence [SEQUENCE:]SETTING=DIR`` uses an existing render instead (no sequence: the right lane).
 Columns: ``init`` (built-in: ``yes`` when it tracks a frame, ``resets`` = segments - 1; upstream: ``yes`` without any
 reset, else the number of DSO's resets), ``tracked %`` (upstream: frames with a reported pose - it reports
 marginalised keyframes only), ``wrong map`` (upstream: ``WRONG`` when a map DSO kept was judged wrong by the first-map
@@ -442,13 +443,12 @@ def _run_synthetic(args, scratch: Path) -> int:
 #: render settings (issues 21, 29): name -> (spp, denoise, grain [8-bit grey levels])
 def _render_settings():
     from bslam.effects.photometric import VO_GRADE_GRAIN_GREY
-    from bslam.render.denoise import DenoiseSettings
+    from bslam.render.denoise import UPSTREAM_DSO_DENOISE, DenoiseSettings
 
     return {"16spp": (16, False, 0.0), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0), 0.0),
             "4spp+dn": (4, True, 0.0), "4spp+dn+g6": (4, True, VO_GRADE_GRAIN_GREY),
             "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0), "4spp+dn+n64": (4, DenoiseSettings(noise_spp=64), 0.0),
-            "4spp+dn-nolp+n64": (4, DenoiseSettings(lowpass_sigma_px=0.0, noise_spp=64), 0.0),
-            "fast": (4, True, VO_GRADE_GRAIN_GREY)}
+            "fast": (4, UPSTREAM_DSO_DENOISE, 0.0)}
 
 
 #: the render settings the table runs by default (``--rs-settings``)

@@ -18,14 +18,19 @@ def vo():
 
 def test_lanes_are_issue_21s_sequences(vo):
     assert vo.RENDER_SETTINGS_LANES == {"right": (5.0, -2.0), "centre": (5.0, 0.0)}
-    assert set(vo._render_settings()) == {"16spp", "4spp+dn-nolp", "4spp+dn", "fast"}
+    assert set(vo._render_settings()) == {"16spp", "4spp+dn-nolp", "4spp+dn", "4spp+dn+g6", "4spp+dn+n32",
+                                          "4spp+dn+n64", "fast"}
 
 
-def test_fast_setting_is_denoised_4spp_with_vo_grade_grain(vo):
-    """Issue 29: the table's ``fast`` setting is 4 spp + ``--denoise`` + the VO-grade grain, compared against 16 spp."""
+def test_fast_setting_is_4spp_guided_filter_with_matched_noise(vo):
+    """Issue 29: the table's ``fast`` setting is 4 spp + the guided filter without the low-pass + the sampling noise
+    of 64 samples (white grain left wrong maps or missed 2x of 16 spp), compared against 16 spp."""
     from bslam.effects.photometric import VO_GRADE_GRAIN_GREY
+    from bslam.render.denoise import UPSTREAM_DSO_DENOISE, DenoiseSettings
 
-    assert vo._render_settings()["fast"] == (4, True, VO_GRADE_GRAIN_GREY) and VO_GRADE_GRAIN_GREY > 0
+    assert UPSTREAM_DSO_DENOISE == DenoiseSettings(lowpass_sigma_px=0.0, noise_spp=64)
+    assert vo._render_settings()["fast"] == (4, UPSTREAM_DSO_DENOISE, 0.0)
+    assert vo._render_settings()["4spp+dn+g6"] == (4, True, VO_GRADE_GRAIN_GREY) and VO_GRADE_GRAIN_GREY > 0
     assert vo._render_settings()["16spp"] == (16, False, 0.0) and vo._render_settings()["4spp+dn"][2] == 0.0
     assert vo.DEFAULT_RS_SETTINGS == ("16spp", "fast")
 

@@ -57,8 +57,8 @@ def register(sub) -> None:
                    help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter), "
                         "then a 0.5 px optical low-pass that removes the edge noise of few samples (where DSO "
                         "picks its points): --spp 4 --denoise frames track with the built-in VO; for upstream DSO add "
-                        "--grain-grey 6 (its reset test needs a camera's residual level to throw a wrong first "
-                        "map away)")
+                        "--lowpass 0 --noise-spp 64 (its reset test needs a camera's noise to throw a wrong first "
+                        "map away; issue 29)")
     g.add_argument("--noise-spp", type=int, metavar="M",
                    help="with --denoise: after the filter, add back the sampling noise an M-sample render would have "
                         "(its variance estimated from the frame's own samples: on edges and in the shade, none on "
@@ -109,8 +109,8 @@ def register(sub) -> None:
     g.add_argument("--full-well", type=float, help="electrons at full scale (default 10000)")
     g.add_argument("--read-noise", type=float, help="read noise [linear DN of 255]")
     g.add_argument("--grain-grey", type=float, metavar="SIGMA",
-                   help="image grain std [8-bit grey levels] after the response curve (with --spp 4 --denoise: 6 "
-                        "gives frames upstream DSO treats like 16-spp ones; issue 29)")
+                   help="image grain std [8-bit grey levels] after the response curve (white, the same everywhere; "
+                        "for upstream DSO's fast frames use --denoise --lowpass 0 --noise-spp 64 instead: issue 29)")
     g.add_argument("--glare", action="store_true", help="bloom and ghost flares from very bright pixels (the sun)")
     g.add_argument("--glare-threshold", type=float, help="radiance above which light glares (default 10)")
     g.add_argument("--glare-strength", type=float, help="fraction of that energy in the bloom (default 0.05)")

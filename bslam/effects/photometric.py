@@ -23,7 +23,8 @@ with
 * ``sigma_g = grain_grey``: image grain in 8-bit *output* levels, added after the response curve (the same
   in dark and bright parts, where linear read noise grows with the response's slope in the shadows). It is
   what makes denoised fast frames carry the residual level of a camera's (or of 16-spp) frames for
-  upstream DSO's reset test (issue 29; see :data:`VO_GRADE_GRAIN_GREY`);
+  upstream DSO's reset test (issue 29; see :data:`VO_GRADE_GRAIN_GREY`; white grain costs accuracy where noise
+  belongs only on edges and in the shade: :mod:`bslam.render.denoise`'s ``noise_spp`` is the fast setting now);
 * ``f`` the normalised response curve [0, 1] -> [0, 1] (``linear``, ``gamma`` ``x^(1/gamma)``,
   ``srgb``, or ``table``: an inverse-response table such as DSO's ``pcalib.txt``).
 
@@ -105,7 +106,9 @@ _STREAM_GRAIN = 2
 #: those of 16-spp frames of the same poses (photometric RMSE at its 4th keyframe, reset above 9: the wrong first map
 #: 9.52 / 9.55 in two runs vs 9.44 on 16 spp, so DSO resets as on 16 spp; the right map 7.43 / 7.42 vs 7.30). Without
 #: grain the wrong map measured 7.20 and was kept; grain added to those 8-bit frames afterwards: 8.80 at 5 (kept), 9.52
-#: at 6. It costs accuracy where the first map is right anyway (README, "Rendering"): the built-in VO does not want it.
+#: at 6. It costs accuracy where the first map is right anyway (README, "Rendering"): the built-in VO does not want it,
+#: and on issue 29's table it missed 2x of 16 spp on three sequences; the fast setting for upstream DSO is now the
+#: denoiser's matched sampling noise instead (:data:`bslam.render.denoise.UPSTREAM_DSO_DENOISE`).
 VO_GRADE_GRAIN_GREY = 6.0
 _STATE_VERSION = 1
 

@@ -58,7 +58,7 @@ import numpy as np
 from bslam.errors import ConfigError, InputError
 
 __all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "matched_noise", "noise_rng", "AOV_SPEC",
-           "N_AOV_CHANNELS"]
+           "N_AOV_CHANNELS", "UPSTREAM_DSO_DENOISE"]
 
 #: Mitsuba ``aov`` integrator channels requested for denoising (after RGB: albedo, shading normal, depth).
 AOV_SPEC = "a:albedo,n:sh_normal,d:depth"
@@ -121,6 +121,16 @@ class DenoiseSettings:
         if d["noise_spp"] == 0:  # without matched noise: the same settings (and hashes) as before it existed
             del d["noise_spp"]
         return d
+
+
+#: the denoiser of the fast frames for upstream DSO (``bslam render --spp 4 --max-depth 2 --denoise --lowpass 0
+#: --noise-spp 64``, issue 29): the guided filter without the optical low-pass, then the sampling noise of 64
+#: independent samples - about what ldsampler's 16-spp frames carry (on city_loop the noise of 16 independent samples
+#: measured 3.1x the variance of 16-spp frames from seed to seed). With it upstream DSO resets and initialises as on
+#: 16-spp frames of the same poses (city_loop's right turn 1 reset, the centre lane 2, city_straight's right lane 4)
+#: and tracks within 2x of them on issue 29's sequences (README, "Rendering"); with the low-pass kept (``noise_spp``
+#: 32 or 64) or white grain instead it did not on every sequence. The built-in VO does not want the noise.
+UPSTREAM_DSO_DENOISE = DenoiseSettings(lowpass_sigma_px=0.0, noise_spp=64)
 
 
 @_numba_njit
