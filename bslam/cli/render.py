@@ -57,8 +57,14 @@ def register(sub) -> None:
                    help="feature-guided denoising of the sky/indirect light (albedo/normal/depth a-trous filter), "
                         "then a 0.5 px optical low-pass that removes the edge noise of few samples (where DSO "
                         "picks its points): --spp 4 --denoise frames track with the built-in VO; for upstream DSO add "
-                        "--grain-grey 6 (its reset test needs a camera's residual level to throw a wrong first "
-                        "map away)")
+                        "--lowpass 0 --noise-spp 64 (its reset test needs a camera's noise to throw a wrong first "
+                        "map away; issue 29)")
+    g.add_argument("--noise-spp", type=int, metavar="M",
+                   help="with --denoise: after the filter, add back the sampling noise an M-sample render would have "
+                        "(its variance estimated from the frame's own samples: on edges and in the shade, none on "
+                        "sunlit flat surfaces; path lighting); issue 29")
+    g.add_argument("--lowpass", type=float, metavar="PX",
+                   help="with --denoise: the optical low-pass's Gaussian sigma [px] (default 0.5; 0 = off)")
     g.add_argument("--lighting", choices=("path", "baked"), default="path",
                    help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
                         "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
@@ -103,12 +109,29 @@ def register(sub) -> None:
     g.add_argument("--full-well", type=float, help="electrons at full scale (default 10000)")
     g.add_argument("--read-noise", type=float, help="read noise [linear DN of 255]")
     g.add_argument("--grain-grey", type=float, metavar="SIGMA",
-                   help="image grain std [8-bit grey levels] after the response curve (with --spp 4 --denoise: 6 "
-                        "gives frames upstream DSO treats like 16-spp ones; issue 29)")
+                   help="image grain std [8-bit grey levels] after the response curve (white, the same everywhere; "
+                        "for upstream DSO's fast frames use --denoise --lowpass 0 --noise-spp 64 instead: issue 29)")
     g.add_argument("--glare", action="store_true", help="bloom and ghost flares from very bright pixels (the sun)")
     g.add_argument("--glare-threshold", type=float, help="radiance above which light glares (default 10)")
     g.add_argument("--glare-strength", type=float, help="fraction of that energy in the bloom (default 0.05)")
     p.set_defaults(func=_run)
+
+
+def _denoise_from_args(args):
+    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] -> ``render_scene``'s ``denoise`` (a bool, or
+    DenoiseSettings)."""
+    m, lp = getattr(args, "noise_spp", None), getattr(args, "lowpass", None)
+    if m is None and lp is None:
+        return args.denoise
+    if not args.denoise:
+        raise ConfigError(f"{'--noise-spp' if m is not None else '--lowpass'} needs --denoise (it is a step of the "
+                          "denoiser)")
+    from bslam.render.denoise import DenoiseSettings
+
+    kw = {} if m is None else {"noise_spp": m}
+    if lp is not None:
+        kw["lowpass_sigma_px"] = lp
+    return DenoiseSettings(**kw)
 
 
 def _params(pairs) -> dict:
@@ -238,7 +261,7 @@ def _run(args) -> int:
                        up_axis=args.up_axis, params=_params(args.param), sun=tuple(args.sun) if args.sun else None,
                        sun_ahead_elevation_deg=args.sun_ahead, spp=args.spp, seed=args.seed, gray=not args.rgb,
                        sampler=args.sampler, max_depth=max_depth, timing=timing, photometric=phot,
-                       progress=not args.no_progress, overwrite=args.overwrite, denoise=args.denoise,
+                       progress=not args.no_progress, overwrite=args.overwrite, denoise=_denoise_from_args(args),
                        addon_fixes=not args.as_written, sun_angle_deg=args.sun_angle, **extra)
     c = seq.camera
     print(f"wrote {seq.root}: {len(seq)} frames {c.width}x{c.height} ({'gray' if not args.rgb else 'rgb'}), "
