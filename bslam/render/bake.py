@@ -222,8 +222,8 @@ def _hash_value(h, v) -> None:
 
 #: the modules whose code a bake's values depend on (their source enters the key; BAKE_VERSION stays for
 #: changes of meaning the code does not show, e.g. in Mitsuba's behaviour)
-BAKE_CODE = ("bslam.render.bake", "bslam.render.integrator", "bslam.render.compact", "bslam.render.lobes",
-             "bslam.scenes.principled", "bslam.scenes.mipmap")
+BAKE_CODE = ("bslam.render.bake", "bslam.render.integrator", "bslam.render.path_settings", "bslam.render.compact",
+             "bslam.render.lobes", "bslam.scenes.principled", "bslam.scenes.mipmap")
 
 
 def scene_content_digest(scene) -> str:
