@@ -131,7 +131,8 @@ def main(argv=None) -> int:
                          "city_loop_right_turn_10mps)")
     ap.add_argument("--rs-settings", default=",".join(DEFAULT_RS_SETTINGS), metavar="NAME[,NAME]",
                     help="render-settings table: its settings, the reference first (16spp, 4spp+dn-nolp, 4spp+dn, "
-                         "fast = 4spp+dn with VO-grade grain); default %(default)s")
+                         "4spp+dn+g6 (grain), 4spp+dn+n32, 4spp+dn+n64, fast = 4 spp, guided filter without the "
+                         "low-pass, the sampling noise of 64 samples); default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
     ap.add_argument("--rs-upstream-runs", type=int, default=2, help="upstream DSO runs per cell (default 2)")
