@@ -64,9 +64,10 @@ def available() -> tuple[bool, str]:
 
 
 def make_scene(out, size=(160, 120), samples: int = 256, max_bounces: int = 1, export: bool = True,
-               timeout_s: float = 900, street: str | None = None, seed: int = 1) -> dict:
+               timeout_s: float = 900, street: str | None = None, seed: int = 1, plane: dict | None = None) -> dict:
     """Build the scene in Blender (the test scene, or with ``street`` the JSON of :func:`street_spec`), export it
-    with the add-on (``export``), render it with Cycles (sampling ``seed``); returns the Cycles record of
+    with the add-on (``export``), render it with Cycles (sampling ``seed``); ``plane``: the test scene's plane
+    material and camera (``blender_scene.build``); returns the Cycles record of
     ``cycles.json`` (CPU seconds of the render included)."""
     py = bpy_python()
     cmd = [py, str(SCENE_SCRIPT), "--out", str(out), "--size", str(size[0]), str(size[1]), "--samples", str(samples),
@@ -75,6 +76,8 @@ def make_scene(out, size=(160, 120), samples: int = 256, max_bounces: int = 1, e
         cmd += ["--addon", addon_dir()]
     if street:
         cmd += ["--street", str(street)]
+    if plane:
+        cmd += ["--plane", json.dumps(plane)]
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
     if res.returncode != 0:

@@ -3,7 +3,7 @@
 Run with a Python that has ``bpy`` (the Blender 5 wheel; not bslam's venv)::
 
     BPY_PYTHON scripts... benchmarks/blender_scene.py --out DIR [--addon DIR] [--size W H] [--samples N]
-        [--max-bounces B] [--view-transform Standard] [--street SPEC.json] [--seed S]
+        [--max-bounces B] [--view-transform Standard] [--street SPEC.json] [--seed S] [--plane JSON]
 
 The scene (Blender's Z-up world, metres): an 8 m x 8 m ground plane with a Principled BSDF (grey base colour,
 roughness 0.2, metallic 0.5), a 1 m box with a Principled BSDF whose base colour is a checker image texture, a sun
@@ -43,20 +43,44 @@ SUN_ANGLE_DEG = 2.0
 SKY = (0.25, 0.35, 0.55)
 
 
-def _principled(bpy, name, color=None, roughness=0.5, metallic=0.0, image=None):
+def _principled(bpy, name, color=None, roughness=0.5, metallic=0.0, image=None, specular_ior_level=None,
+                roughness_image=None):
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes = mat.node_tree.nodes
     bsdf = nodes.get("Principled BSDF")
     bsdf.inputs["Roughness"].default_value = roughness
     bsdf.inputs["Metallic"].default_value = metallic
+    if specular_ior_level is not None:
+        bsdf.inputs["Specular IOR Level"].default_value = specular_ior_level
     if color is not None:
         bsdf.inputs["Base Color"].default_value = (*color, 1.0)
     if image is not None:
         tex = nodes.new("ShaderNodeTexImage")
         tex.image = image
         mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    if roughness_image is not None:
+        tex = nodes.new("ShaderNodeTexImage")
+        tex.image = roughness_image
+        tex.image.colorspace_settings.name = "Non-Color"
+        mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Roughness"])
     return mat
+
+
+def _roughness_stripes(bpy, path: Path, values, n: int = 64):
+    """A Non-Color image of vertical stripes (one per value, along the image's x = the plane's x): a roughness
+    texture."""
+    img = bpy.data.images.new("roughness_stripes", n, n)
+    px = []
+    for _j in range(n):
+        for i in range(n):
+            v = float(values[i * len(values) // n])
+            px += [v, v, v, 1.0]
+    img.pixels = px
+    img.filepath_raw = str(path)
+    img.file_format = "PNG"
+    img.save()
+    return img
 
 
 def _checker(bpy, path: Path, n: int = 64, squares: int = 4):
@@ -74,41 +98,54 @@ def _checker(bpy, path: Path, n: int = 64, squares: int = 4):
     return img
 
 
-def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int = 1, view_transform="Standard"):
-    """Build the scene in a fresh file (module docstring) and set Cycles up; returns the scene."""
+def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int = 1, view_transform="Standard",
+          plane: dict | None = None):
+    """Build the scene in a fresh file (module docstring) and set Cycles up; returns the scene. ``plane``
+    (``--plane``) replaces the plane's material and the camera: keys ``base_color`` (linear RGB), ``roughness``,
+    ``metallic``, ``specular_ior_level``, ``roughness_stripes`` (a list of roughness values: a Non-Color image
+    texture of stripes along x linked to Roughness), ``camera`` (``location``, ``target``, ``lens_mm``), ``box`` (False: no box), ``sky`` (the world colour),
+    ``sun_strength``."""
     from mathutils import Vector
 
+    plane_spec = dict(plane or {})
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0.0, 0.0, 0.0))
     plane = bpy.context.object
     plane.name = "Plane"
-    plane.data.materials.append(_principled(bpy, "PlaneMat", PLANE_COLOR, PLANE_ROUGHNESS, PLANE_METALLIC))
-    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(-0.9, 0.8, 0.5))
-    box = bpy.context.object
-    box.name = "Box"
-    box.rotation_euler = (0.0, 0.0, math.radians(25.0))
-    img = _checker(bpy, out / "checker.png")
-    box.data.materials.append(_principled(bpy, "BoxMat", roughness=0.5, image=img))
+    stripes = plane_spec.get("roughness_stripes")
+    plane.data.materials.append(_principled(
+        bpy, "PlaneMat", tuple(plane_spec.get("base_color", PLANE_COLOR)),
+        float(plane_spec.get("roughness", PLANE_ROUGHNESS)), float(plane_spec.get("metallic", PLANE_METALLIC)),
+        specular_ior_level=plane_spec.get("specular_ior_level"),
+        roughness_image=_roughness_stripes(bpy, out / "roughness.png", stripes) if stripes else None))
+    if plane_spec.get("box", True):
+        bpy.ops.mesh.primitive_cube_add(size=1.0, location=(-0.9, 0.8, 0.5))
+        box = bpy.context.object
+        box.name = "Box"
+        box.rotation_euler = (0.0, 0.0, math.radians(25.0))
+        img = _checker(bpy, out / "checker.png")
+        box.data.materials.append(_principled(bpy, "BoxMat", roughness=0.5, image=img))
     # the sun: behind the scene, so its mirror reflection lies on the plane between the camera and the box
     bpy.ops.object.light_add(type="SUN", location=(0.0, 0.0, 5.0))
     sun = bpy.context.object
     sun.name = "Sun"
-    sun.data.energy = SUN_STRENGTH
+    sun.data.energy = float(plane_spec.get("sun_strength", SUN_STRENGTH))
     sun.data.angle = math.radians(SUN_ANGLE_DEG)
     towards = Vector((0.1, 1.0, 0.4)).normalized()  # towards the sun; a sun lamp shines along its local -Z
     sun.rotation_euler = towards.to_track_quat("Z", "Y").to_euler()
-    bpy.ops.object.camera_add(location=(0.3, -5.0, 1.6))
+    cam_spec = plane_spec.get("camera", {})
+    bpy.ops.object.camera_add(location=tuple(cam_spec.get("location", (0.3, -5.0, 1.6))))
     cam = bpy.context.object
     cam.name = "Camera"
-    direction = Vector((0.0, 0.8, 0.2)) - cam.location
+    direction = Vector(tuple(cam_spec.get("target", (0.0, 0.8, 0.2)))) - cam.location
     cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
-    cam.data.lens = 35.0
+    cam.data.lens = float(cam_spec.get("lens_mm", 35.0))
     scene.camera = cam
     world = bpy.data.worlds.new("World")
     world.use_nodes = True
     bg = world.node_tree.nodes.get("Background")
-    bg.inputs["Color"].default_value = (*SKY, 1.0)
+    bg.inputs["Color"].default_value = (*plane_spec.get("sky", SKY), 1.0)
     bg.inputs["Strength"].default_value = 1.0
     scene.world = world
     _cycles_settings(bpy, scene, size, samples, max_bounces, view_transform)
@@ -257,6 +294,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-render", action="store_true")
     p.add_argument("--street", help="JSON of a bslam world to build instead of the test scene (build_street)")
     p.add_argument("--seed", type=int, default=1, help="Cycles' sampling seed")
+    p.add_argument("--plane", help="JSON of the plane's material and the camera for the test scene (build)")
     a = p.parse_args(argv)
     import bpy
 
@@ -266,7 +304,8 @@ def main(argv=None) -> int:
         build_street(bpy, json.loads(Path(a.street).read_text()), tuple(a.size), a.samples, a.max_bounces,
                      a.view_transform)
     else:
-        build(bpy, out, tuple(a.size), a.samples, a.max_bounces, a.view_transform)
+        build(bpy, out, tuple(a.size), a.samples, a.max_bounces, a.view_transform,
+              json.loads(a.plane) if a.plane else None)
     bpy.context.scene.cycles.seed = int(a.seed)
     bpy.ops.wm.save_as_mainfile(filepath=str(out / "scene.blend"))
     if a.addon:
@@ -277,7 +316,8 @@ def main(argv=None) -> int:
     bec.export(bec.parse_args(["--", "--out", str(out / "camera.json"), "--frame-start", "1", "--frame-end", "1"]))
     info = {"scene": ({"street": a.street} if a.street else
                       {"plane_roughness": PLANE_ROUGHNESS, "plane_metallic": PLANE_METALLIC,
-                       "sun_strength": SUN_STRENGTH, "sun_angle_deg": SUN_ANGLE_DEG})}
+                       "sun_strength": SUN_STRENGTH, "sun_angle_deg": SUN_ANGLE_DEG,
+                       **({"plane": json.loads(a.plane)} if a.plane else {})})}
     if not a.no_render:
         info["cycles"] = render_cycles(bpy, out)
     (out / "cycles.json").write_text(json.dumps(info, indent=1) + "\n")
