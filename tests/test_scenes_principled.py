@@ -102,9 +102,52 @@ def test_diffuse_base_gets_what_the_coat_does_not_reflect_towards_the_viewer(mi)
                                                      mi.Point2f(rng.random(n), rng.random(n)))[1])[0]))
                    for b in (ours, disney)]
     e, ed = P.albedo_table(None)[-1, 15:17].mean(), P.albedo_table(1.5)[-1, 15:17].mean()  # mu ~ 1, r ~ 0.5
-    a_d = ed * (1.0 + P.fresnel_average(1.5) * (1.0 - e) / e)
+    e_avg = P.average_albedo(P.albedo_table(None))[15:17].mean()
+    a_d = ed * (1.0 + P.ms_fresnel(P.fresnel_average(1.5), e_avg) * (1.0 - e) / e)
     assert alb[1.0][0] == pytest.approx(a_d + 0.5 * (1.0 - a_d), abs=0.005)
     assert alb[1.0][1] > 1.03 * alb[1.0][0] and alb[0.15][1] > 1.1 * alb[0.15][0], alb
+
+
+def _albedo(mi, dr, b, mu, n=400_000, seed=5):
+    rng = np.random.default_rng(seed)
+    si = _si(mi, dr, mu, n)
+    _, w = b.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+    return float(np.mean(np.asarray(w)[0]))
+
+
+#: Cycles' directional albedo (Blender 5.0.1, Multiscatter GGX): a Principled plane under a white sky (strength 1, no
+#: sun, Max Bounces 1), a 300 mm camera at 80 / 35 / 10 deg elevation, 32x24 px at 1024 samples, the mean of the
+#: centre 8x8 px (``benchmarks/blender_scene.py --plane``: ``sky`` [1, 1, 1], ``sun_strength`` 0, ``box`` false)
+CYCLES_ALBEDO = [
+    (dict(base=[0.5] * 3, roughness=0.9, metallic=1.0), (0.3139, 0.3445, 0.4225)),
+    (dict(base=[0.2] * 3, roughness=0.9, metallic=1.0), (0.1002, 0.1181, 0.1705)),
+    (dict(base=[0.5] * 3, roughness=0.6, metallic=1.0), (0.4532, 0.4485, 0.4955)),
+    (dict(base=[0.0] * 3, roughness=0.9, specular=1.0), (0.0379, 0.0505, 0.0879)),
+    (dict(base=[0.0] * 3, roughness=0.9), (0.0186, 0.0274, 0.0567)),
+]
+
+
+@pytest.mark.parametrize("kw, cycles", CYCLES_ALBEDO)
+def test_directional_albedo_is_cycles_multiscatter_ggx(mi, kw, cycles):
+    """The multiple-scattering factor's ``k`` (:func:`P.ms_fresnel`) against Cycles' measured albedo, within 1.5 %:
+    with ``k = F_avg`` (the old factor) a rough grey metal was 12-16 % too bright at 35-80 deg, the rough coat 4-8 %."""
+    import drjit as dr
+
+    b = _bsdf(mi, **kw)
+    for el, want in zip((80.0, 35.0, 10.0), cycles):
+        got = _albedo(mi, dr, b, math.sin(math.radians(el)))
+        assert got == pytest.approx(want, rel=0.015), (kw, el, got, want)
+
+
+def test_ms_fresnel_is_the_escape_series():
+    """``k = F_avg E_avg / (1 - F_avg (1 - E_avg))``: 1 for a white Fresnel (everything the first bounce kept comes
+    out), the sum of the bounce series otherwise; ``E_avg`` of the F = 1 table is 1 at r -> 0 and falls with r."""
+    assert P.ms_fresnel(1.0, 0.4) == pytest.approx(1.0)
+    f, e = 0.5, 0.6
+    series = sum(f * e * (f * (1 - e)) ** j for j in range(200))
+    assert P.ms_fresnel(f, e) == pytest.approx(series)
+    ea = P.average_albedo(P.albedo_table(None))
+    assert ea[0] == pytest.approx(1.0, abs=1e-3) and np.all(np.diff(ea) < 0) and 0.4 < ea[-1] < 0.6
 
 
 @pytest.mark.parametrize("kw, mu", [(dict(roughness=0.5), 0.8), (dict(roughness=0.3, metallic=0.5), 0.4),

@@ -12,8 +12,8 @@ Model (for Blender's Principled with Coat, Sheen, Transmission and Anisotropic a
 width of Blender's Roughness ``r``, ``wi`` the direction towards the viewer, ``h`` the half vector, ``mu_i = cos wi``::
 
     f(wi, wo) cos_o = (1 - metallic) [f_s(F_d) + (1 - A_d(mu_i)) base cos_o / pi] + metallic f_s(F_m)
-    f_s(F) = F(wi . h) D(h) G2(wi, wo) / (4 mu_i) * (1 + F_avg (1 - E(mu_i)) / E(mu_i))
-    A_d(mu_i) = E_d(mu_i) (1 + F_d,avg (1 - E(mu_i)) / E(mu_i))
+    f_s(F) = F(wi . h) D(h) G2(wi, wo) / (4 mu_i) * (1 + k(F_avg) (1 - E(mu_i)) / E(mu_i))
+    A_d(mu_i) = E_d(mu_i) (1 + k(F_d,avg) (1 - E(mu_i)) / E(mu_i))
 
 * ``D``: GGX (Trowbridge-Reitz) of ``alpha``; ``G2``: Smith's height-correlated masking-shadowing
   ``1 / (1 + L(wi) + L(wo))``, ``L(w) = (sqrt(1 + alpha^2 tan^2 w) - 1) / 2``.
@@ -21,9 +21,18 @@ width of Blender's Roughness ``r``, ``wi`` the direction towards the viewer, ``h
   ``F0 = 0.08 specular`` (Blender's IOR 1.5, whose F0 0.04 its Specular IOR Level ``l`` scales by ``2 l``; the add-on
   writes ``l`` as Mitsuba's ``specular``). ``F_m``: Schlick's ``F0 + (1 - F0)(1 - c)^5`` with ``F0 = base`` (Blender's
   F82-tint metal with a white Specular Tint, whose tint term then vanishes).
-* ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + F_avg (1 - E) / E`` puts back the energy
+* ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + k (1 - E) / E`` puts back the energy
   that single-scattering GGX loses (multiple scattering between microfacets; Blender's default "Multiscatter GGX"),
-  ``F_avg = 2 int F(mu) mu dmu`` (Schlick's: ``F0 + (1 - F0) / 21``). ``E_d(mu)``: the directional albedo of GGX with
+  with ``k`` (:func:`ms_fresnel`) the energy that escapes after the first bounce per unit of light the first bounce
+  kept in the surface, relative to the first bounce's Fresnel: each further bounce reflects ``F_avg`` and leaves with
+  the hemisphere-averaged albedo ``E_avg = 2 int E(mu) mu dmu``, so ``k = F_avg E_avg / (1 - F_avg (1 - E_avg))``
+  (the series of Kulla & Conty 2017's ``F_ms``, over its first ``F_avg``), ``F_avg = 2 int F(mu) mu dmu``
+  (Schlick's: ``F0 + (1 - F0) / 21``). ``k = 1`` for ``F = 1`` (white furnace: everything reflected). Checked
+  against Cycles' directional albedo (a metal under a white sky, no sun): base 0.5 at Roughness 0.9 reflects
+  0.314 / 0.345 / 0.423 at 80 / 35 / 10 deg elevation, this model 0.312 / 0.343 / 0.421, where ``k = F_avg`` gave
+  0.363 / 0.386 / 0.447 (a rough grey metal 9.5 % too bright); the coat alone (black base, Specular IOR Level 1,
+  Roughness 0.9) 0.0379 / 0.0505 / 0.0879 in Cycles, 0.0379 / 0.0505 / 0.0879 here, 0.0408 / 0.0533 / 0.0900 with
+  ``k = F_avg``. The same ``k`` enters ``A_d``, so the base still gets exactly what the coat does not reflect. ``E_d(mu)``: the directional albedo of GGX with
   ``F_d``; ``A_d`` is the coat's albedo towards the viewer, so ``1 - A_d`` is what the diffuse base receives (Cycles'
   layering weight: it depends on the viewing direction only).
 * ``E`` and ``E_d`` are tabulated over ``mu`` and ``r`` (:func:`albedo_table`: visible-normal quadrature, 32 x 32
@@ -49,7 +58,7 @@ import math
 import numpy as np
 
 __all__ = ["PLUGIN", "PARAMS", "N_TABLE", "register", "fresnel_dielectric", "ggx_lambda", "albedo_table",
-           "fresnel_average", "eta_from_specular"]
+           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel"]
 
 PLUGIN = "bslam_principled"
 #: the parameters the plugin reads
@@ -145,6 +154,21 @@ def albedo_table(eta: float | None, n: int = N_TABLE, samples: int = 48) -> np.n
     return out
 
 
+def average_albedo(table: np.ndarray) -> np.ndarray:
+    """``(n,)`` hemisphere-averaged albedo ``E_avg(r) = 2 int_0^1 E(mu, r) mu dmu`` of an :func:`albedo_table`
+    ``(n, n)`` (midpoint rule over its rows), per column ``r``."""
+    t = np.asarray(table, dtype=np.float64)
+    mu = (np.arange(t.shape[0]) + 0.5) / t.shape[0]
+    return 2.0 * (t * mu[:, None]).mean(axis=0)
+
+
+def ms_fresnel(f_avg, e_avg):
+    """The multiple-scattering factor's ``k = F_avg E_avg / (1 - F_avg (1 - E_avg))`` (module docstring): the energy
+    that leaves the surface after the first bounce, per unit of energy the first bounce kept in it, relative to the
+    first bounce's Fresnel. Works on numpy arrays and Dr.Jit values alike."""
+    return f_avg * e_avg / (1.0 - f_avg * (1.0 - e_avg))
+
+
 def register() -> None:
     """Register ``bslam_principled`` with Mitsuba (idempotent; JIT variants only)."""
     from bslam.backend import register_plugin
@@ -189,6 +213,9 @@ def _make_class(mi):
                 raise ValueError(f"{PLUGIN}: {e}") from None
             self.f_avg_d = fresnel_average(self.eta)
             self.t_e = table_texture(albedo_table(None))
+            self.t_eavg = mi.Texture1f(mi.TensorXf(average_albedo(albedo_table(None)).astype(np.float32)[:, None]),
+                                       use_accel=False, filter_mode=dr.FilterMode.Linear,
+                                       wrap_mode=dr.WrapMode.Clamp)
             self.t_ed = table_texture(albedo_table(round(self.eta, 6)))
             for k in props.keys():
                 if k in NEUTRAL:
@@ -218,7 +245,7 @@ def _make_class(mi):
 
         def _lobes(self, si, active):
             """Per lane: base, alpha, the microfacet distribution, the coat's albedo ``A_d(mu_i)`` and the
-            multiple-scattering factors' ``(1 - E) / E`` at ``mu_i``."""
+            multiple-scattering factors' ``((1 - E) / E, E_avg)`` at ``mu_i`` and ``r``."""
             base = self._base(si, active)
             r = self._r(si, active)
             alpha = dr.maximum(dr.square(r), ALPHA_MIN)
@@ -226,8 +253,9 @@ def _make_class(mi):
             pos = [mu, r]  # Texture2f coordinates: (x, y) = (column, row) -> columns r, rows mu
             e = dr.maximum(self.t_e.eval(mi.Point2f(pos[1], pos[0]))[0], 1e-4)
             ed = self.t_ed.eval(mi.Point2f(pos[1], pos[0]))[0]
-            miss = (1.0 - e) / e
-            a_d = dr.clip(ed * (1.0 + self.f_avg_d * miss), 0.0, 1.0)
+            # (1 - E) / E, and E_avg for the multiple-scattering factor's k (ms_fresnel)
+            miss = ((1.0 - e) / e, self.t_eavg.eval(mi.Point1f(r))[0])
+            a_d = dr.clip(ed * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]), 0.0, 1.0)
             distr = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, alpha, True)
             return base, alpha, distr, a_d, miss
 
@@ -250,12 +278,12 @@ def _make_class(mi):
             out = mi.Color3f(0.0)
             m = self.metallic
             if m < 1.0:
-                out += mi.Color3f((1.0 - m) * f_d * (1.0 + self.f_avg_d * miss))
+                out += mi.Color3f((1.0 - m) * f_d * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]))
             if m > 0.0:
                 s5 = dr.square(dr.square(1.0 - c)) * (1.0 - c)
                 f_m = base + (1.0 - base) * s5
                 f_avg_m = base + (1.0 - base) * (1.0 / 21.0)
-                out += m * f_m * (1.0 + f_avg_m * miss)
+                out += m * f_m * (1.0 + ms_fresnel(f_avg_m, miss[1]) * miss[0])
             return out * dg
 
         def _enabled(self, ctx):
