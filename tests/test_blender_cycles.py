@@ -2,7 +2,8 @@
 
 Needs a Python with the ``bpy`` wheel and the add-on (``BSLAM_BPY_PYTHON``, ``BSLAM_MITSUBA_BLENDER``; see
 ``benchmarks/blender_cycles.py``): skipped without them. The scene (``benchmarks/blender_scene.py``): a sun lamp
-(2 deg Angle), a Principled plane (roughness 0.2, metallic 0.5), a box with an image texture, a sky colour.
+(2 deg Angle), a Principled plane (roughness 0.2, metallic 0.5), a box with an image texture, a sky colour; and
+(:data:`PLANE_CASES`) the plane alone with other Principled settings.
 """
 
 from __future__ import annotations
@@ -81,3 +82,44 @@ def test_srgb8_is_blenders_standard_view_transform():
     assert np.allclose(y[0, 0], [0.0, 255 * 12.92 * 0.0031308, 255 * (1.055 * 0.5 ** (1 / 2.4) - 0.055)])
     assert np.allclose(y[1, 0], [255.0, 255.0, 0.0])
     assert bc.rmse8(x, x) == 0.0
+
+
+#: Principled plane cases against Cycles (issue 31, the sun scene without the box; ``blender_scene.build``'s
+#: ``plane``): (name, plane, MAD bound [grey levels], mean-ratio bound on the plane half). Measured at 160x120,
+#: Cycles 128 samples, bslam 256 spp, MAD 0.3-0.5 and means within 1.2 % over 36 cases; a rough metal (Roughness
+#: 0.9) was MAD 4.0 and 9.5 % too bright before the multiple-scattering factor's k (bslam.scenes.principled).
+PLANE_CASES = [
+    ("metal_r0.9", {"metallic": 1.0, "roughness": 0.9, "box": False}, 1.5, 0.025),
+    ("half_metal_r0.9", {"metallic": 0.5, "roughness": 0.9, "box": False}, 1.5, 0.025),
+    ("dielectric_r0.05_level1", {"metallic": 0.0, "roughness": 0.05, "specular_ior_level": 1.0, "box": False},
+     1.5, 0.025),
+    ("gold_r0.3", {"metallic": 1.0, "roughness": 0.3, "base_color": [1.0, 0.766, 0.336], "box": False}, 1.5, 0.025),
+    ("roughness_texture_metal", {"metallic": 1.0, "roughness_stripes": [0.1, 0.4, 0.7, 1.0], "box": False},
+     1.5, 0.025),
+    ("grazing_r0.6", {"metallic": 0.5, "roughness": 0.6, "box": False,
+                      "camera": {"location": [0.3, -5.0, 0.12], "target": [0.0, 3.0, 0.0]}}, 1.5, 0.025),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not OK, reason=WHY)
+@pytest.mark.parametrize("name, plane, mad_max, mean_tol", PLANE_CASES, ids=[c[0] for c in PLANE_CASES])
+def test_principled_plane_renders_as_cycles(tmp_path, mi, name, plane, mad_max, mean_tol):
+    """Blender's Principled beyond its default material (metallic, roughness, Specular IOR Level, a tinted metal, a
+    roughness texture, a grazing view): bslam's frame within ``mad_max`` grey levels of Cycles', its plane's mean
+    within ``mean_tol``, the sun highlight's half-max area within 10 %."""
+    import numpy as np
+
+    d = tmp_path / name
+    bc.make_scene(d, (160, 120), samples=128, max_bounces=1, plane=plane)
+    cy = bc.cycles_frames(d)
+    ours = bc.bslam_frames(d, spp=256, max_depth=3)
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    h = cy["linear"].shape[0] // 2
+    ratio = float((ours["linear"][h:, :, :3] @ lum).mean() / (cy["linear"][h:, :, :3] @ lum).mean())
+    m = bc.mad(ours["rgb8"], cy["rgb8"])
+    a, a_cy = bc.highlight_area(ours["linear"]), bc.highlight_area(cy["linear"])
+    print(f"{name}: MAD {m:.2f}, plane mean ratio {ratio:.4f}, highlight {a} px, Cycles {a_cy} px")
+    assert m <= mad_max
+    assert abs(ratio - 1.0) <= mean_tol
+    assert abs(a / a_cy - 1.0) <= 0.1
