@@ -44,7 +44,7 @@ SKY = (0.25, 0.35, 0.55)
 
 
 def _principled(bpy, name, color=None, roughness=0.5, metallic=0.0, image=None, specular_ior_level=None,
-                roughness_image=None):
+                roughness_image=None, inputs=None):
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes = mat.node_tree.nodes
@@ -53,6 +53,8 @@ def _principled(bpy, name, color=None, roughness=0.5, metallic=0.0, image=None, 
     bsdf.inputs["Metallic"].default_value = metallic
     if specular_ior_level is not None:
         bsdf.inputs["Specular IOR Level"].default_value = specular_ior_level
+    for k, v in (inputs or {}).items():  # any other socket by its name (a colour as RGB)
+        bsdf.inputs[k].default_value = (*v, 1.0) if isinstance(v, (list, tuple)) else v
     if color is not None:
         bsdf.inputs["Base Color"].default_value = (*color, 1.0)
     if image is not None:
@@ -103,7 +105,8 @@ def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int 
     """Build the scene in a fresh file (module docstring) and set Cycles up; returns the scene. ``plane``
     (``--plane``) replaces the plane's material and the camera: keys ``base_color`` (linear RGB), ``roughness``,
     ``metallic``, ``specular_ior_level``, ``roughness_stripes`` (a list of roughness values: a Non-Color image
-    texture of stripes along x linked to Roughness), ``camera`` (``location``, ``target``, ``lens_mm``), ``box`` (False: no box), ``sky`` (the world colour),
+    texture of stripes along x linked to Roughness), ``inputs`` (other Principled sockets by name: ``{"IOR": 1.45}``), ``camera`` (``location``, ``target``,
+    ``lens_mm``), ``box`` (False: no box), ``sky`` (the world colour),
     ``sun_strength``."""
     from mathutils import Vector
 
@@ -118,7 +121,8 @@ def build(bpy, out: Path, size=(160, 120), samples: int = 256, max_bounces: int 
         bpy, "PlaneMat", tuple(plane_spec.get("base_color", PLANE_COLOR)),
         float(plane_spec.get("roughness", PLANE_ROUGHNESS)), float(plane_spec.get("metallic", PLANE_METALLIC)),
         specular_ior_level=plane_spec.get("specular_ior_level"),
-        roughness_image=_roughness_stripes(bpy, out / "roughness.png", stripes) if stripes else None))
+        roughness_image=_roughness_stripes(bpy, out / "roughness.png", stripes) if stripes else None,
+        inputs=plane_spec.get("inputs")))
     if plane_spec.get("box", True):
         bpy.ops.mesh.primitive_cube_add(size=1.0, location=(-0.9, 0.8, 0.5))
         box = bpy.context.object

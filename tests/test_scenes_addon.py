@@ -109,7 +109,8 @@ def test_fixes_roughness_tints_coat_and_depth_keeping_line_numbers(tmp_path):
     # sheen 0 and clearcoat 0: their tint and gloss change nothing and are left alone
     info0 = parse_scene_xml(addon_xml(tmp_path / "b"))
     fixes0, notes0 = addon.addon_fixes(info0)
-    assert {f.param for f in fixes0} == {"roughness", "spec_tint", "max_depth", "type"} and notes0 == []
+    # (spec_tint: bslam_principled reads Blender's white as untinted itself, so it stays as written)
+    assert {f.param for f in fixes0} == {"roughness", "max_depth", "type"} and notes0 == []
     swap = next(f for f in fixes0 if f.param == "type")
     assert (swap.attr, swap.old, swap.new) == ("type", "principled", "bslam_principled")
     text0 = addon.apply_fixes(info0.text, fixes0)
@@ -132,6 +133,36 @@ def test_lobes_outside_blender_principled_keep_mitsubas(tmp_path, change, why):
     assert "type" in {f.param for f in fixes} if why == "metallic" else "type" not in {f.param for f in fixes}
     if why != "metallic":  # a $parameter metallic is a number once substituted: swapped
         assert any(f"({why} is not 0)" in n for n in notes), notes
+
+
+@pytest.mark.parametrize("metallic, tint, swapped", [("1.000000", "0.600000 0.300000 0.200000", True),
+                                                     ("1.000000", "0.000000 0.000000 0.000000", True),
+                                                     ("0.500000", "0.600000 0.300000 0.200000", False),
+                                                     ("0.000000", "0.000000 0.000000 0.000000", False)])
+def test_specular_tint_swaps_on_a_metal_and_is_passed_as_blenders_colour(tmp_path, metallic, tint, swapped, mi):
+    """A Specular Tint colour becomes bslam_principled's F82 edge tint on a metal (metallic 1), written as Blender's
+    colour; on a dielectric it is not modelled: kept as Mitsuba's principled with a note. A black tint (``0 0 0``) is
+    black, not untinted (the old blocker took it for Mitsuba's untinted 0)."""
+    p = addon_xml(tmp_path)
+    p.write_text(p.read_text().replace('name="metallic" value="0.500000"', f'name="metallic" value="{metallic}"')
+                 .replace('<rgb value="1.000000 1.000000 1.000000" name="spec_tint"/>',
+                          f'<rgb value="{tint}" name="spec_tint"/>'))
+    info = parse_scene_xml(p)
+    fixes, notes = addon.addon_fixes(info)
+    params = {f.param for f in fixes}
+    assert ("type" in params) == swapped and "spec_tint" not in params, fixes
+    if swapped:
+        from bslam.scenes import principled as P
+
+        P.register()
+        text = addon.apply_fixes(info.text, fixes)
+        (tmp_path / "fixed.xml").write_text(text)
+        scene = mi.load_file(str(tmp_path / "fixed.xml"))
+        desc = str(scene.shapes()[0].bsdf())
+        want = tuple(float(x) for x in tint.split())
+        assert f"spec_tint={want}" in desc, desc
+    else:
+        assert any("a specular tint on the dielectric" in n for n in notes), notes
 
 
 def test_roughness_texture_and_parameters_are_kept(tmp_path):
@@ -165,7 +196,7 @@ def test_load_corrects_and_logs_each_fix_and_the_switch_keeps_the_xml(tmp_path, 
     p = addon_xml(tmp_path)
     with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
         h = load_scene(p)
-    assert h.addon["applied"] and len(h.addon["fixes"]) == 4
+    assert h.addon["applied"] and len(h.addon["fixes"]) == 3
     assert _principled_roughness(mi, h) == pytest.approx(0.2, abs=1e-6)
     assert "BlenderPrincipled[" in str(h.scene.shapes()[0].bsdf())
     msgs = [r.getMessage() for r in caplog.records]
@@ -173,7 +204,7 @@ def test_load_corrects_and_logs_each_fix_and_the_switch_keeps_the_xml(tmp_path, 
     assert sum("max_depth 1 -> 3" in m for m in msgs) == 1
     assert any("written by the mitsuba-blender add-on" in m for m in msgs)
     assert p.read_text().count('value="0.040000"') == 1  # the file itself is never changed
-    assert h.info()["mitsuba_blender_addon"]["applied"] and len(h.info()["mitsuba_blender_addon"]["fixes"]) == 4
+    assert h.info()["mitsuba_blender_addon"]["applied"] and len(h.info()["mitsuba_blender_addon"]["fixes"]) == 3
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="bslam.scenes"):
         raw = load_scene(p, addon_fixes=False)

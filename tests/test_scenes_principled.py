@@ -139,6 +139,42 @@ def test_directional_albedo_is_cycles_multiscatter_ggx(mi, kw, cycles):
         assert got == pytest.approx(want, rel=0.015), (kw, el, got, want)
 
 
+#: Cycles' directional albedo (as CYCLES_ALBEDO) of a metal with base 0.9 and Specular Tint (0.6, 0.3, 0.2), RGB
+CYCLES_ALBEDO_F82 = [
+    (0.3, ((0.8987, 0.8984, 0.8982), (0.8720, 0.8510, 0.8440), (0.6310, 0.4171, 0.3462))),
+    (0.9, ((0.7659, 0.7355, 0.7259), (0.7789, 0.7476, 0.7376), (0.7986, 0.7558, 0.7419))),
+]
+
+
+@pytest.mark.parametrize("r, cycles", CYCLES_ALBEDO_F82)
+def test_tinted_metal_is_cycles_f82_tint(mi, r, cycles):
+    """Blender's Specular Tint on a metal tints its edge (F82-tint): per channel within 1 % of Cycles' albedo (the
+    grazing 10 deg view shows the tint: red 0.63, blue 0.35 at Roughness 0.3)."""
+    import drjit as dr
+
+    b = _bsdf(mi, base=[0.9] * 3, roughness=r, metallic=1.0, spec_tint=mi.ScalarColor3f(0.6, 0.3, 0.2))
+    rng = np.random.default_rng(11)
+    n = 400_000
+    for el, want in zip((80.0, 35.0, 10.0), cycles):
+        mu = math.sin(math.radians(el))
+        si = _si(mi, dr, mu, n)
+        _, w = b.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+        got = np.asarray(w).mean(axis=-1)
+        assert got == pytest.approx(np.array(want), rel=0.01), (r, el, got, want)
+
+
+def test_f82_tint_fresnel(mi):
+    """White tint: Schlick's; at cos = 1/7 the tint times Schlick's; F_avg its integral (unclipped tints)."""
+    c = np.linspace(0.0, 1.0, 11)
+    assert np.allclose(P.fresnel_f82(c, 0.7, 1.0), 0.7 + 0.3 * (1 - c) ** 5)
+    s = 0.7 + 0.3 * (6 / 7) ** 5
+    assert P.fresnel_f82(1 / 7, 0.7, 0.4) == pytest.approx(0.4 * s)
+    mu = (np.arange(20000) + 0.5) / 20000
+    assert P.f82_average(0.7, 0.4) == pytest.approx(2 * np.mean(P.fresnel_f82(mu, 0.7, 0.4) * mu), abs=1e-6)
+    with pytest.raises(Exception, match="needs metallic 1"):
+        _bsdf(mi, metallic=0.5, spec_tint=mi.ScalarColor3f(0.6, 0.3, 0.2))
+
+
 def test_ms_fresnel_is_the_escape_series():
     """``k = F_avg E_avg / (1 - F_avg (1 - E_avg))``: 1 for a white Fresnel (everything the first bounce kept comes
     out), the sum of the bounce series otherwise; ``E_avg`` of the F = 1 table is 1 at r -> 0 and falls with r."""

@@ -25,9 +25,12 @@ What the add-on gets wrong, and what :func:`addon_fixes` writes instead (each fi
 * ``principled`` ``spec_tint`` / ``sheen_tint`` written as a colour (Blender >= 4: the sockets are colours,
   white = untinted): Mitsuba reads a float there (0 = untinted) and takes white as 1, fully tinted towards the base
   colour. Fix: a white colour becomes ``0 0 0`` (read as 0); ``sheen_tint`` is left alone where ``sheen`` is 0.
-  Another colour has no Mitsuba equivalent: kept, with a note.
+  Another colour has no Mitsuba equivalent: kept, with a note. A BSDF that becomes ``bslam_principled`` (below)
+  keeps its ``spec_tint`` as written: that plugin reads Blender's colour (white = untinted; so a black tint,
+  ``0 0 0``, stays black).
 * ``principled`` itself, where it is opaque and plain (``metallic`` and ``specular`` numbers; ``spec_trans``,
-  ``clearcoat``, ``sheen``, ``anisotropic`` 0; no specular tint): Mitsuba's ``principled`` is Disney's model
+  ``clearcoat``, ``sheen``, ``anisotropic`` 0; a white Specular Tint, or any colour on a metal, ``metallic`` 1, where
+  it tints the edge as Blender's F82-tint metal does): Mitsuba's ``principled`` is Disney's model
   (Burley's diffuse with retro-reflection, beside the specular lobe), Blender 4's Principled a dielectric coat over a
   Lambertian base; on a street seen along the road (grazing angles) the export was 10.8 % brighter than Cycles. Fix:
   ``type="principled" -> "bslam_principled"`` (:mod:`bslam.scenes.principled`; it takes Blender's Roughness, so the
@@ -180,7 +183,8 @@ def addon_fixes(info, params=None, blender_principled: bool = True) -> tuple[lis
         where = f'principled "{mid}"'
         ch = _principled_children(b)
         why_not = _blender_principled_blocker(info, ch, params)
-        if why_not is None and blender_principled:
+        swapped = why_not is None and blender_principled
+        if swapped:
             fix(b, where, BLENDER_PRINCIPLED, "Mitsuba's principled is Disney's model (Burley's diffuse with "
                 "retro-reflection, beside the specular lobe); Blender 4's Principled layers a dielectric coat over a "
                 "Lambertian base (bslam.scenes.principled)", attr="type", param="type")
@@ -213,6 +217,8 @@ def addon_fixes(info, params=None, blender_principled: bool = True) -> tuple[lis
         for name in ("spec_tint", "sheen_tint"):
             el = ch[name]
             if el.tag != "rgb" or (name == "sheen_tint" and sheen == 0):  # (no sheen lobe: its tint changes nothing)
+                continue
+            if name == "spec_tint" and swapped:  # bslam_principled reads Blender's colour itself
                 continue
             vals = info.substitute(el.get("value", ""), params).replace(",", " ").split()
             try:
@@ -274,8 +280,12 @@ def _blender_principled_blocker(info, ch, params) -> str | None:
         tint = [float(x) for x in vals]
     except ValueError:
         tint = []
-    if not (tint and (all(x == 0.0 for x in tint) or (len(tint) == 3 and all(abs(x - 1.0) < 1e-6 for x in tint)))):
-        return "a specular tint"
+    if el.tag == "float":  # Blender 3's tint fraction
+        return None if tint == [0.0] else "a specular tint"
+    if el.tag != "rgb" or len(tint) != 3:
+        return "a specular tint that is not a colour"
+    if any(abs(x - 1.0) > 1e-6 for x in tint) and _number(info, ch["metallic"], params) != 1.0:
+        return "a specular tint on the dielectric (metallic < 1)"
     return None
 
 

@@ -19,8 +19,11 @@ width of Blender's Roughness ``r``, ``wi`` the direction towards the viewer, ``h
   ``1 / (1 + L(wi) + L(wo))``, ``L(w) = (sqrt(1 + alpha^2 tan^2 w) - 1) / 2``.
 * ``F_d``: the exact unpolarised dielectric Fresnel term of ``eta = (1 + sqrt(F0)) / (1 - sqrt(F0))``,
   ``F0 = 0.08 specular`` (Blender's IOR 1.5, whose F0 0.04 its Specular IOR Level ``l`` scales by ``2 l``; the add-on
-  writes ``l`` as Mitsuba's ``specular``). ``F_m``: Schlick's ``F0 + (1 - F0)(1 - c)^5`` with ``F0 = base`` (Blender's
-  F82-tint metal with a white Specular Tint, whose tint term then vanishes).
+  writes ``l`` as Mitsuba's ``specular``). ``F_m``: Blender's F82-tint metal (:func:`fresnel_f82`, the Adobe Standard
+  Material's Fresnel: Schlick's ``F0 + (1 - F0)(1 - c)^5`` with ``F0 = base``, less ``a c (1 - c)^6`` with ``a`` such
+  that ``F(1/7)`` (about 82 deg) is the Specular Tint times Schlick's there; a white tint gives Schlick's). Checked
+  against Cycles' albedo of a metal with base 0.9 and tint (0.6, 0.3, 0.2): within 0.5 % per channel at 80 / 35 /
+  10 deg, Roughness 0.3 and 0.9 (at 10 deg, r 0.3: red 0.631, blue 0.346 in Cycles).
 * ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + k (1 - E) / E`` puts back the energy
   that single-scattering GGX loses (multiple scattering between microfacets; Blender's default "Multiscatter GGX"),
   with ``k`` (:func:`ms_fresnel`) the energy that escapes after the first bounce per unit of light the first bounce
@@ -45,7 +48,9 @@ the bake through the diffuse lobe, ``(1 - metallic)(1 - A_d(mu_i)) base`` times 
 
 Parameters (those the add-on writes): ``base_color`` (texture or colour, default 0.8), ``roughness`` (texture or
 float: Blender's Roughness itself, not squared; default 0.5), ``metallic`` (float, default 0), ``specular`` (float,
-default 0.5); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
+default 0.5), ``spec_tint`` (Blender 4's Specular Tint colour, default white; a number: Blender 3's tint fraction,
+0 only; a colour other than white only with ``metallic`` 1, where it tints the metal's edge: the dielectric's tint
+is not modelled); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
 Front side only (the add-on wraps it in ``twosided``). JIT variants only: on a scalar variant Mitsuba
 would call Python per sample (the loader then keeps Mitsuba's ``principled``, with a note).
 """
@@ -58,14 +63,14 @@ import math
 import numpy as np
 
 __all__ = ["PLUGIN", "PARAMS", "N_TABLE", "register", "fresnel_dielectric", "ggx_lambda", "albedo_table",
-           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel"]
+           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel", "fresnel_f82", "f82_average"]
 
 PLUGIN = "bslam_principled"
 #: the parameters the plugin reads
-PARAMS = ("base_color", "roughness", "metallic", "specular")
-#: the add-on's other principled parameters, accepted at the value that switches their lobe off (0; a tint: 0 or
-#: white); ``sheen_tint`` and ``clearcoat_gloss`` shape lobes that are then off, so any value is accepted
-NEUTRAL = ("spec_trans", "clearcoat", "sheen", "anisotropic", "spec_tint")
+PARAMS = ("base_color", "roughness", "metallic", "specular", "spec_tint")
+#: the add-on's other principled parameters, accepted at the value that switches their lobe off (0);
+#: ``sheen_tint`` and ``clearcoat_gloss`` shape lobes that are then off, so any value is accepted
+NEUTRAL = ("spec_trans", "clearcoat", "sheen", "anisotropic")
 IGNORED = ("sheen_tint", "clearcoat_gloss")
 #: cells per axis of the albedo tables (``mu`` and Blender's roughness ``r``, cell centres ``(i + 0.5) / N``)
 N_TABLE = 32
@@ -169,6 +174,30 @@ def ms_fresnel(f_avg, e_avg):
     return f_avg * e_avg / (1.0 - f_avg * (1.0 - e_avg))
 
 
+#: the F82-tint model's reference cosine (``cos 81.8 deg``), where the metal's Fresnel is the tint times Schlick's
+MU_F82 = 1.0 / 7.0
+
+
+def _f82_a(f0, tint):
+    s = f0 + (1.0 - f0) * (1.0 - MU_F82) ** 5
+    return s * (1.0 - tint) / (MU_F82 * (1.0 - MU_F82) ** 6)
+
+
+def fresnel_f82(cos_i, f0, tint):
+    """Blender 4's metal Fresnel, the F82-tint model (Adobe Standard Material; module docstring): ``F0 + (1 - F0)
+    (1 - c)^5 - a c (1 - c)^6``, ``a = S(1/7) (1 - tint) / (1/7 (6/7)^6)`` with ``S`` Schlick's, clipped at 0. Numpy
+    (``cos_i`` broadcast against ``f0`` and ``tint``) or Dr.Jit values (the same expression)."""
+    c = cos_i
+    s5 = (1.0 - c) ** 5
+    return np.maximum(f0 + (1.0 - f0) * s5 - _f82_a(f0, tint) * c * s5 * (1.0 - c), 0.0)
+
+
+def f82_average(f0, tint):
+    """``F_avg = 2 int F mu dmu`` of :func:`fresnel_f82` without its clip: ``F0 + (1 - F0) / 21 - a / 126``
+    (``2 int mu^2 (1 - mu)^6 dmu = 2 B(3, 7) = 1/126``)."""
+    return f0 + (1.0 - f0) / 21.0 - _f82_a(f0, tint) / 126.0
+
+
 def register() -> None:
     """Register ``bslam_principled`` with Mitsuba (idempotent; JIT variants only)."""
     from bslam.backend import register_plugin
@@ -217,6 +246,18 @@ def _make_class(mi):
                                        use_accel=False, filter_mode=dr.FilterMode.Linear,
                                        wrap_mode=dr.WrapMode.Clamp)
             self.t_ed = table_texture(albedo_table(round(self.eta, 6)))
+            tint = props["spec_tint"] if "spec_tint" in props else (1.0, 1.0, 1.0)
+            if isinstance(tint, (int, float)):
+                if float(tint) != 0.0:  # Blender 3's float Specular Tint (0 = untinted)
+                    raise ValueError(f"{PLUGIN}: a number spec_tint must be 0 (untinted), got {tint}")
+                tint = (1.0, 1.0, 1.0)
+            elif isinstance(tint, mi.Object):
+                raise ValueError(f"{PLUGIN}: spec_tint must be a colour, not a texture")
+            self.tint = tuple(float(x) for x in tint)
+            self.tinted = any(abs(x - 1.0) > 1e-6 for x in self.tint)
+            if self.tinted and self.metallic < 1.0:
+                raise ValueError(f"{PLUGIN}: a spec_tint colour {self.tint} needs metallic 1 (the dielectric's tint "
+                                 "is not modelled)")
             for k in props.keys():
                 if k in NEUTRAL:
                     v = props[k]
@@ -283,6 +324,10 @@ def _make_class(mi):
                 s5 = dr.square(dr.square(1.0 - c)) * (1.0 - c)
                 f_m = base + (1.0 - base) * s5
                 f_avg_m = base + (1.0 - base) * (1.0 / 21.0)
+                if self.tinted:  # F82 tint (fresnel_f82, f82_average)
+                    a = _f82_a(base, mi.Color3f(*self.tint))
+                    f_m = dr.maximum(f_m - a * c * s5 * (1.0 - c), 0.0)
+                    f_avg_m = f_avg_m - a / 126.0
                 out += m * f_m * (1.0 + ms_fresnel(f_avg_m, miss[1]) * miss[0])
             return out * dg
 
@@ -363,7 +408,7 @@ def _make_class(mi):
         def to_string(self):
             base = str(self.base_tex) if self.base_tex is not None else str(self.base_val)
             rough = str(self.rough_tex) if self.rough_tex is not None else self.rough_val
-            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, base_color={base}, "
-                    f"roughness={rough}]")
+            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, spec_tint={self.tint}, "
+                    f"base_color={base}, roughness={rough}]")
 
     return BlenderPrincipled
