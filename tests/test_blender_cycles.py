@@ -88,7 +88,8 @@ def test_srgb8_is_blenders_standard_view_transform():
 #: ``plane``): (name, plane, MAD bound [grey levels], mean-ratio bound on the plane half). Measured at 160x120,
 #: Cycles 128 samples, bslam 256 spp, MAD 0.3-0.5 and means within 1.2 % over 36 cases; a rough metal (Roughness
 #: 0.9) was MAD 4.0 and 9.5 % too bright before the multiple-scattering factor's k (bslam.scenes.principled); a metal
-#: with a Specular Tint colour (kept as Mitsuba's principled before the F82 tint) MAD 7.7 and 31 % too bright.
+#: with a Specular Tint colour (kept as Mitsuba's principled before the F82 tint) MAD 7.7 and 31 % too bright, a
+#: tinted dielectric MAD 2.5.
 PLANE_CASES = [
     ("metal_r0.9", {"metallic": 1.0, "roughness": 0.9, "box": False}, 1.5, 0.025),
     ("half_metal_r0.9", {"metallic": 0.5, "roughness": 0.9, "box": False}, 1.5, 0.025),
@@ -100,6 +101,9 @@ PLANE_CASES = [
     ("tinted_metal_grazing", {"metallic": 1.0, "roughness": 0.3, "base_color": [0.9, 0.9, 0.9], "box": False,
                               "inputs": {"Specular Tint": [0.6, 0.3, 0.2]},
                               "camera": {"location": [0.3, -5.0, 0.12], "target": [0.0, 3.0, 0.0]}}, 1.5, 0.025),
+    ("tinted_half_metal_level1", {"metallic": 0.5, "roughness": 0.4, "specular_ior_level": 1.0,
+                                  "base_color": [0.8, 0.5, 0.3], "box": False,
+                                  "inputs": {"Specular Tint": [0.3, 0.6, 1.0]}}, 1.5, 0.025),
     ("grazing_r0.6", {"metallic": 0.5, "roughness": 0.6, "box": False,
                       "camera": {"location": [0.3, -5.0, 0.12], "target": [0.0, 3.0, 0.0]}}, 1.5, 0.025),
 ]

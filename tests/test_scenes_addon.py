@@ -137,12 +137,12 @@ def test_lobes_outside_blender_principled_keep_mitsubas(tmp_path, change, why):
 
 @pytest.mark.parametrize("metallic, tint, swapped", [("1.000000", "0.600000 0.300000 0.200000", True),
                                                      ("1.000000", "0.000000 0.000000 0.000000", True),
-                                                     ("0.500000", "0.600000 0.300000 0.200000", False),
-                                                     ("0.000000", "0.000000 0.000000 0.000000", False)])
-def test_specular_tint_swaps_on_a_metal_and_is_passed_as_blenders_colour(tmp_path, metallic, tint, swapped, mi):
-    """A Specular Tint colour becomes bslam_principled's F82 edge tint on a metal (metallic 1), written as Blender's
-    colour; on a dielectric it is not modelled: kept as Mitsuba's principled with a note. A black tint (``0 0 0``) is
-    black, not untinted (the old blocker took it for Mitsuba's untinted 0)."""
+                                                     ("0.500000", "0.600000 0.300000 0.200000", True),
+                                                     ("0.000000", "0.000000 0.000000 0.000000", True)])
+def test_specular_tint_swaps_and_is_passed_as_blenders_colour(tmp_path, metallic, tint, swapped, mi):
+    """A Specular Tint colour becomes bslam_principled's tint (a metal's F82 edge, the coat's normal incidence),
+    written as Blender's colour (no white -> 0 rewrite). A black tint (``0 0 0``) reaches the plugin as black, not
+    as Mitsuba's untinted 0."""
     p = addon_xml(tmp_path)
     p.write_text(p.read_text().replace('name="metallic" value="0.500000"', f'name="metallic" value="{metallic}"')
                  .replace('<rgb value="1.000000 1.000000 1.000000" name="spec_tint"/>',
@@ -161,8 +161,6 @@ def test_specular_tint_swaps_on_a_metal_and_is_passed_as_blenders_colour(tmp_pat
         desc = str(scene.shapes()[0].bsdf())
         want = tuple(float(x) for x in tint.split())
         assert f"spec_tint={want}" in desc, desc
-    else:
-        assert any("a specular tint on the dielectric" in n for n in notes), notes
 
 
 def test_roughness_texture_and_parameters_are_kept(tmp_path):

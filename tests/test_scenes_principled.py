@@ -163,6 +163,30 @@ def test_tinted_metal_is_cycles_f82_tint(mi, r, cycles):
         assert got == pytest.approx(np.array(want), rel=0.01), (r, el, got, want)
 
 
+#: Cycles' albedo (as CYCLES_ALBEDO) of a dielectric with Specular IOR Level 1, Specular Tint (0.3, 0.6, 1), RGB
+CYCLES_ALBEDO_TINTED_COAT = [
+    ([0.0] * 3, 0.3, ((0.02399, 0.04778, 0.07952), (0.05875, 0.08148, 0.11181), (0.26660, 0.28312, 0.30526))),
+    ([0.0] * 3, 0.9, ((0.01157, 0.02263, 0.03794), (0.01984, 0.03280, 0.05055), (0.04769, 0.06483, 0.08794))),
+    ([1.0] * 3, 0.3, ((0.94427, 0.96805, 0.99976), (0.94660, 0.96933, 0.99966), (0.96022, 0.97675, 0.99890))),
+]
+
+
+@pytest.mark.parametrize("base, r, cycles", CYCLES_ALBEDO_TINTED_COAT)
+def test_tinted_coat_is_cycles(mi, base, r, cycles):
+    """The coat's Specular Tint: its normal incidence tinted, grazing white; the base weighted by the untinted
+    coat's 1 - A_d (a white base under a tinted coat reflects less than 1). Per channel within 1 % of Cycles."""
+    import drjit as dr
+
+    b = _bsdf(mi, base=base, roughness=r, specular=1.0, spec_tint=mi.ScalarColor3f(0.3, 0.6, 1.0))
+    rng = np.random.default_rng(13)
+    n = 400_000
+    for el, want in zip((80.0, 35.0, 10.0), cycles):
+        si = _si(mi, dr, math.sin(math.radians(el)), n)
+        _, w = b.sample(mi.BSDFContext(), si, mi.Float(rng.random(n)), mi.Point2f(rng.random(n), rng.random(n)))
+        got = np.asarray(w).mean(axis=-1)
+        assert got == pytest.approx(np.array(want), rel=0.01), (base, r, el, got, want)
+
+
 def test_f82_tint_fresnel(mi):
     """White tint: Schlick's; at cos = 1/7 the tint times Schlick's; F_avg its integral (unclipped tints)."""
     c = np.linspace(0.0, 1.0, 11)
@@ -171,8 +195,8 @@ def test_f82_tint_fresnel(mi):
     assert P.fresnel_f82(1 / 7, 0.7, 0.4) == pytest.approx(0.4 * s)
     mu = (np.arange(20000) + 0.5) / 20000
     assert P.f82_average(0.7, 0.4) == pytest.approx(2 * np.mean(P.fresnel_f82(mu, 0.7, 0.4) * mu), abs=1e-6)
-    with pytest.raises(Exception, match="needs metallic 1"):
-        _bsdf(mi, metallic=0.5, spec_tint=mi.ScalarColor3f(0.6, 0.3, 0.2))
+    with pytest.raises(Exception, match="number spec_tint must be 0"):
+        _bsdf(mi, metallic=0.5, spec_tint=0.5)
 
 
 def test_ms_fresnel_is_the_escape_series():

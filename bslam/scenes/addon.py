@@ -29,8 +29,8 @@ What the add-on gets wrong, and what :func:`addon_fixes` writes instead (each fi
   keeps its ``spec_tint`` as written: that plugin reads Blender's colour (white = untinted; so a black tint,
   ``0 0 0``, stays black).
 * ``principled`` itself, where it is opaque and plain (``metallic`` and ``specular`` numbers; ``spec_trans``,
-  ``clearcoat``, ``sheen``, ``anisotropic`` 0; a white Specular Tint, or any colour on a metal, ``metallic`` 1, where
-  it tints the edge as Blender's F82-tint metal does): Mitsuba's ``principled`` is Disney's model
+  ``clearcoat``, ``sheen``, ``anisotropic`` 0; a Specular Tint colour, which tints a metal's edge as Blender's
+  F82-tint metal does and the coat's normal incidence): Mitsuba's ``principled`` is Disney's model
   (Burley's diffuse with retro-reflection, beside the specular lobe), Blender 4's Principled a dielectric coat over a
   Lambertian base; on a street seen along the road (grazing angles) the export was 10.8 % brighter than Cycles. Fix:
   ``type="principled" -> "bslam_principled"`` (:mod:`bslam.scenes.principled`; it takes Blender's Roughness, so the
@@ -258,7 +258,8 @@ def addon_fixes(info, params=None, blender_principled: bool = True) -> tuple[lis
 
 def _blender_principled_blocker(info, ch, params) -> str | None:
     """Why an add-on principled BSDF (its children by name) cannot become ``bslam_principled``, or None: it
-    needs a plain number for ``metallic`` and ``specular`` and no coat, sheen, transmission, anisotropy or tint."""
+    needs a plain number for ``metallic`` and ``specular``, no coat, sheen, transmission or anisotropy, and a
+    Specular Tint colour (or Blender 3's number 0)."""
     from bslam.scenes.principled import eta_from_specular
 
     if "eta" in ch:
@@ -284,8 +285,6 @@ def _blender_principled_blocker(info, ch, params) -> str | None:
         return None if tint == [0.0] else "a specular tint"
     if el.tag != "rgb" or len(tint) != 3:
         return "a specular tint that is not a colour"
-    if any(abs(x - 1.0) > 1e-6 for x in tint) and _number(info, ch["metallic"], params) != 1.0:
-        return "a specular tint on the dielectric (metallic < 1)"
     return None
 
 

@@ -24,6 +24,11 @@ width of Blender's Roughness ``r``, ``wi`` the direction towards the viewer, ``h
   that ``F(1/7)`` (about 82 deg) is the Specular Tint times Schlick's there; a white tint gives Schlick's). Checked
   against Cycles' albedo of a metal with base 0.9 and tint (0.6, 0.3, 0.2): within 0.5 % per channel at 80 / 35 /
   10 deg, Roughness 0.3 and 0.9 (at 10 deg, r 0.3: red 0.631, blue 0.346 in Cycles).
+* Specular Tint on the coat (:func:`tinted_dielectric`): ``F_d`` rescaled to ``tint F0`` at normal incidence, 1 at
+  grazing; the base's weight ``1 - A_d`` stays the untinted coat's (so a tinted coat over a white base reflects less
+  than 1). Both checked against Cycles' albedo (tint (0.3, 0.6, 1), Specular IOR Level 1): the coat over a black
+  base within 0.1 % per channel at 80 / 35 / 10 deg, r 0.3 and 0.9 (Fresnel of a per-channel IOR instead: red 17 %
+  low at 35 deg); over a white base red 0.944 / 0.947 / 0.960 in Cycles (1 - A_d + A_t: 0.945 / 0.947 / 0.961).
 * ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + k (1 - E) / E`` puts back the energy
   that single-scattering GGX loses (multiple scattering between microfacets; Blender's default "Multiscatter GGX"),
   with ``k`` (:func:`ms_fresnel`) the energy that escapes after the first bounce per unit of light the first bounce
@@ -49,8 +54,7 @@ the bake through the diffuse lobe, ``(1 - metallic)(1 - A_d(mu_i)) base`` times 
 Parameters (those the add-on writes): ``base_color`` (texture or colour, default 0.8), ``roughness`` (texture or
 float: Blender's Roughness itself, not squared; default 0.5), ``metallic`` (float, default 0), ``specular`` (float,
 default 0.5), ``spec_tint`` (Blender 4's Specular Tint colour, default white; a number: Blender 3's tint fraction,
-0 only; a colour other than white only with ``metallic`` 1, where it tints the metal's edge: the dielectric's tint
-is not modelled); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
+0 only); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
 Front side only (the add-on wraps it in ``twosided``). JIT variants only: on a scalar variant Mitsuba
 would call Python per sample (the loader then keeps Mitsuba's ``principled``, with a note).
 """
@@ -63,7 +67,8 @@ import math
 import numpy as np
 
 __all__ = ["PLUGIN", "PARAMS", "N_TABLE", "register", "fresnel_dielectric", "ggx_lambda", "albedo_table",
-           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel", "fresnel_f82", "f82_average"]
+           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel", "fresnel_f82", "f82_average",
+           "tinted_dielectric"]
 
 PLUGIN = "bslam_principled"
 #: the parameters the plugin reads
@@ -183,6 +188,13 @@ def _f82_a(f0, tint):
     return s * (1.0 - tint) / (MU_F82 * (1.0 - MU_F82) ** 6)
 
 
+def tinted_dielectric(f, f0: float, tint):
+    """Blender's Specular Tint on the dielectric coat: its Fresnel ``f`` (of normal-incidence value ``f0``) rescaled
+    so that normal incidence gives ``tint f0`` and grazing stays 1: ``tint f0 + (1 - tint f0) (f - f0) / (1 - f0)``.
+    Linear in ``f``, so it maps ``F_avg`` too. Numpy or Dr.Jit values."""
+    return tint * f0 + (1.0 - tint * f0) * (f - f0) / (1.0 - f0)
+
+
 def fresnel_f82(cos_i, f0, tint):
     """Blender 4's metal Fresnel, the F82-tint model (Adobe Standard Material; module docstring): ``F0 + (1 - F0)
     (1 - c)^5 - a c (1 - c)^6``, ``a = S(1/7) (1 - tint) / (1/7 (6/7)^6)`` with ``S`` Schlick's, clipped at 0. Numpy
@@ -241,6 +253,7 @@ def _make_class(mi):
             except ValueError as e:
                 raise ValueError(f"{PLUGIN}: {e}") from None
             self.f_avg_d = fresnel_average(self.eta)
+            self.f0 = 0.08 * self.specular
             self.t_e = table_texture(albedo_table(None))
             self.t_eavg = mi.Texture1f(mi.TensorXf(average_albedo(albedo_table(None)).astype(np.float32)[:, None]),
                                        use_accel=False, filter_mode=dr.FilterMode.Linear,
@@ -255,9 +268,6 @@ def _make_class(mi):
                 raise ValueError(f"{PLUGIN}: spec_tint must be a colour, not a texture")
             self.tint = tuple(float(x) for x in tint)
             self.tinted = any(abs(x - 1.0) > 1e-6 for x in self.tint)
-            if self.tinted and self.metallic < 1.0:
-                raise ValueError(f"{PLUGIN}: a spec_tint colour {self.tint} needs metallic 1 (the dielectric's tint "
-                                 "is not modelled)")
             for k in props.keys():
                 if k in NEUTRAL:
                     v = props[k]
@@ -319,7 +329,13 @@ def _make_class(mi):
             out = mi.Color3f(0.0)
             m = self.metallic
             if m < 1.0:
-                out += mi.Color3f((1.0 - m) * f_d * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]))
+                if self.tinted:  # the coat's tint (tinted_dielectric)
+                    t = mi.Color3f(*self.tint)
+                    f_t = tinted_dielectric(f_d, self.f0, t)
+                    k = ms_fresnel(tinted_dielectric(self.f_avg_d, self.f0, t), miss[1])
+                    out += (1.0 - m) * f_t * (1.0 + k * miss[0])
+                else:
+                    out += mi.Color3f((1.0 - m) * f_d * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]))
             if m > 0.0:
                 s5 = dr.square(dr.square(1.0 - c)) * (1.0 - c)
                 f_m = base + (1.0 - base) * s5
