@@ -12,18 +12,35 @@ Model (for Blender's Principled with Coat, Sheen, Transmission and Anisotropic a
 width of Blender's Roughness ``r``, ``wi`` the direction towards the viewer, ``h`` the half vector, ``mu_i = cos wi``::
 
     f(wi, wo) cos_o = (1 - metallic) [f_s(F_d) + (1 - A_d(mu_i)) base cos_o / pi] + metallic f_s(F_m)
-    f_s(F) = F(wi . h) D(h) G2(wi, wo) / (4 mu_i) * (1 + F_avg (1 - E(mu_i)) / E(mu_i))
-    A_d(mu_i) = E_d(mu_i) (1 + F_d,avg (1 - E(mu_i)) / E(mu_i))
+    f_s(F) = F(wi . h) D(h) G2(wi, wo) / (4 mu_i) * (1 + k(F_avg) (1 - E(mu_i)) / E(mu_i))
+    A_d(mu_i) = E_d(mu_i) (1 + k(F_d,avg) (1 - E(mu_i)) / E(mu_i))
 
 * ``D``: GGX (Trowbridge-Reitz) of ``alpha``; ``G2``: Smith's height-correlated masking-shadowing
   ``1 / (1 + L(wi) + L(wo))``, ``L(w) = (sqrt(1 + alpha^2 tan^2 w) - 1) / 2``.
 * ``F_d``: the exact unpolarised dielectric Fresnel term of ``eta = (1 + sqrt(F0)) / (1 - sqrt(F0))``,
   ``F0 = 0.08 specular`` (Blender's IOR 1.5, whose F0 0.04 its Specular IOR Level ``l`` scales by ``2 l``; the add-on
-  writes ``l`` as Mitsuba's ``specular``). ``F_m``: Schlick's ``F0 + (1 - F0)(1 - c)^5`` with ``F0 = base`` (Blender's
-  F82-tint metal with a white Specular Tint, whose tint term then vanishes).
-* ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + F_avg (1 - E) / E`` puts back the energy
+  writes ``l`` as Mitsuba's ``specular``). ``F_m``: Blender's F82-tint metal (:func:`fresnel_f82`, the Adobe Standard
+  Material's Fresnel: Schlick's ``F0 + (1 - F0)(1 - c)^5`` with ``F0 = base``, less ``a c (1 - c)^6`` with ``a`` such
+  that ``F(1/7)`` (about 82 deg) is the Specular Tint times Schlick's there; a white tint gives Schlick's). Checked
+  against Cycles' albedo of a metal with base 0.9 and tint (0.6, 0.3, 0.2): within 0.5 % per channel at 80 / 35 /
+  10 deg, Roughness 0.3 and 0.9 (at 10 deg, r 0.3: red 0.631, blue 0.346 in Cycles).
+* Specular Tint on the coat (:func:`tinted_dielectric`): ``F_d`` rescaled to ``tint F0`` at normal incidence, 1 at
+  grazing; the base's weight ``1 - A_d`` stays the untinted coat's (so a tinted coat over a white base reflects less
+  than 1). Both checked against Cycles' albedo (tint (0.3, 0.6, 1), Specular IOR Level 1): the coat over a black
+  base within 0.1 % per channel at 80 / 35 / 10 deg, r 0.3 and 0.9 (Fresnel of a per-channel IOR instead: red 17 %
+  low at 35 deg); over a white base red 0.944 / 0.947 / 0.960 in Cycles (1 - A_d + A_t: 0.945 / 0.947 / 0.961).
+* ``E(mu)``: the directional albedo of GGX with ``F = 1``; the factor ``1 + k (1 - E) / E`` puts back the energy
   that single-scattering GGX loses (multiple scattering between microfacets; Blender's default "Multiscatter GGX"),
-  ``F_avg = 2 int F(mu) mu dmu`` (Schlick's: ``F0 + (1 - F0) / 21``). ``E_d(mu)``: the directional albedo of GGX with
+  with ``k`` (:func:`ms_fresnel`) the energy that escapes after the first bounce per unit of light the first bounce
+  kept in the surface, relative to the first bounce's Fresnel: each further bounce reflects ``F_avg`` and leaves with
+  the hemisphere-averaged albedo ``E_avg = 2 int E(mu) mu dmu``, so ``k = F_avg E_avg / (1 - F_avg (1 - E_avg))``
+  (the series of Kulla & Conty 2017's ``F_ms``, over its first ``F_avg``), ``F_avg = 2 int F(mu) mu dmu``
+  (Schlick's: ``F0 + (1 - F0) / 21``). ``k = 1`` for ``F = 1`` (white furnace: everything reflected). Checked
+  against Cycles' directional albedo (a metal under a white sky, no sun): base 0.5 at Roughness 0.9 reflects
+  0.314 / 0.345 / 0.423 at 80 / 35 / 10 deg elevation, this model 0.312 / 0.343 / 0.421, where ``k = F_avg`` gave
+  0.363 / 0.386 / 0.447 (a rough grey metal 9.5 % too bright); the coat alone (black base, Specular IOR Level 1,
+  Roughness 0.9) 0.0379 / 0.0505 / 0.0879 in Cycles, 0.0379 / 0.0505 / 0.0879 here, 0.0408 / 0.0533 / 0.0900 with
+  ``k = F_avg``. The same ``k`` enters ``A_d``, so the base still gets exactly what the coat does not reflect. ``E_d(mu)``: the directional albedo of GGX with
   ``F_d``; ``A_d`` is the coat's albedo towards the viewer, so ``1 - A_d`` is what the diffuse base receives (Cycles'
   layering weight: it depends on the viewing direction only).
 * ``E`` and ``E_d`` are tabulated over ``mu`` and ``r`` (:func:`albedo_table`: visible-normal quadrature, 32 x 32
@@ -36,7 +53,8 @@ the bake through the diffuse lobe, ``(1 - metallic)(1 - A_d(mu_i)) base`` times 
 
 Parameters (those the add-on writes): ``base_color`` (texture or colour, default 0.8), ``roughness`` (texture or
 float: Blender's Roughness itself, not squared; default 0.5), ``metallic`` (float, default 0), ``specular`` (float,
-default 0.5); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
+default 0.5), ``spec_tint`` (Blender 4's Specular Tint colour, default white; a number: Blender 3's tint fraction,
+0 only); the add-on's other principled parameters only at values that switch their lobes off (:data:`NEUTRAL`).
 Front side only (the add-on wraps it in ``twosided``). JIT variants only: on a scalar variant Mitsuba
 would call Python per sample (the loader then keeps Mitsuba's ``principled``, with a note).
 """
@@ -49,14 +67,15 @@ import math
 import numpy as np
 
 __all__ = ["PLUGIN", "PARAMS", "N_TABLE", "register", "fresnel_dielectric", "ggx_lambda", "albedo_table",
-           "fresnel_average", "eta_from_specular"]
+           "fresnel_average", "eta_from_specular", "average_albedo", "ms_fresnel", "fresnel_f82", "f82_average",
+           "tinted_dielectric"]
 
 PLUGIN = "bslam_principled"
 #: the parameters the plugin reads
-PARAMS = ("base_color", "roughness", "metallic", "specular")
-#: the add-on's other principled parameters, accepted at the value that switches their lobe off (0; a tint: 0 or
-#: white); ``sheen_tint`` and ``clearcoat_gloss`` shape lobes that are then off, so any value is accepted
-NEUTRAL = ("spec_trans", "clearcoat", "sheen", "anisotropic", "spec_tint")
+PARAMS = ("base_color", "roughness", "metallic", "specular", "spec_tint")
+#: the add-on's other principled parameters, accepted at the value that switches their lobe off (0);
+#: ``sheen_tint`` and ``clearcoat_gloss`` shape lobes that are then off, so any value is accepted
+NEUTRAL = ("spec_trans", "clearcoat", "sheen", "anisotropic")
 IGNORED = ("sheen_tint", "clearcoat_gloss")
 #: cells per axis of the albedo tables (``mu`` and Blender's roughness ``r``, cell centres ``(i + 0.5) / N``)
 N_TABLE = 32
@@ -145,6 +164,52 @@ def albedo_table(eta: float | None, n: int = N_TABLE, samples: int = 48) -> np.n
     return out
 
 
+def average_albedo(table: np.ndarray) -> np.ndarray:
+    """``(n,)`` hemisphere-averaged albedo ``E_avg(r) = 2 int_0^1 E(mu, r) mu dmu`` of an :func:`albedo_table`
+    ``(n, n)`` (midpoint rule over its rows), per column ``r``."""
+    t = np.asarray(table, dtype=np.float64)
+    mu = (np.arange(t.shape[0]) + 0.5) / t.shape[0]
+    return 2.0 * (t * mu[:, None]).mean(axis=0)
+
+
+def ms_fresnel(f_avg, e_avg):
+    """The multiple-scattering factor's ``k = F_avg E_avg / (1 - F_avg (1 - E_avg))`` (module docstring): the energy
+    that leaves the surface after the first bounce, per unit of energy the first bounce kept in it, relative to the
+    first bounce's Fresnel. Works on numpy arrays and Dr.Jit values alike."""
+    return f_avg * e_avg / (1.0 - f_avg * (1.0 - e_avg))
+
+
+#: the F82-tint model's reference cosine (``cos 81.8 deg``), where the metal's Fresnel is the tint times Schlick's
+MU_F82 = 1.0 / 7.0
+
+
+def _f82_a(f0, tint):
+    s = f0 + (1.0 - f0) * (1.0 - MU_F82) ** 5
+    return s * (1.0 - tint) / (MU_F82 * (1.0 - MU_F82) ** 6)
+
+
+def tinted_dielectric(f, f0: float, tint):
+    """Blender's Specular Tint on the dielectric coat: its Fresnel ``f`` (of normal-incidence value ``f0``) rescaled
+    so that normal incidence gives ``tint f0`` and grazing stays 1: ``tint f0 + (1 - tint f0) (f - f0) / (1 - f0)``.
+    Linear in ``f``, so it maps ``F_avg`` too. Numpy or Dr.Jit values."""
+    return tint * f0 + (1.0 - tint * f0) * (f - f0) / (1.0 - f0)
+
+
+def fresnel_f82(cos_i, f0, tint):
+    """Blender 4's metal Fresnel, the F82-tint model (Adobe Standard Material; module docstring): ``F0 + (1 - F0)
+    (1 - c)^5 - a c (1 - c)^6``, ``a = S(1/7) (1 - tint) / (1/7 (6/7)^6)`` with ``S`` Schlick's, clipped at 0. Numpy
+    (``cos_i`` broadcast against ``f0`` and ``tint``) or Dr.Jit values (the same expression)."""
+    c = cos_i
+    s5 = (1.0 - c) ** 5
+    return np.maximum(f0 + (1.0 - f0) * s5 - _f82_a(f0, tint) * c * s5 * (1.0 - c), 0.0)
+
+
+def f82_average(f0, tint):
+    """``F_avg = 2 int F mu dmu`` of :func:`fresnel_f82` without its clip: ``F0 + (1 - F0) / 21 - a / 126``
+    (``2 int mu^2 (1 - mu)^6 dmu = 2 B(3, 7) = 1/126``)."""
+    return f0 + (1.0 - f0) / 21.0 - _f82_a(f0, tint) / 126.0
+
+
 def register() -> None:
     """Register ``bslam_principled`` with Mitsuba (idempotent; JIT variants only)."""
     from bslam.backend import register_plugin
@@ -188,8 +253,21 @@ def _make_class(mi):
             except ValueError as e:
                 raise ValueError(f"{PLUGIN}: {e}") from None
             self.f_avg_d = fresnel_average(self.eta)
+            self.f0 = 0.08 * self.specular
             self.t_e = table_texture(albedo_table(None))
+            self.t_eavg = mi.Texture1f(mi.TensorXf(average_albedo(albedo_table(None)).astype(np.float32)[:, None]),
+                                       use_accel=False, filter_mode=dr.FilterMode.Linear,
+                                       wrap_mode=dr.WrapMode.Clamp)
             self.t_ed = table_texture(albedo_table(round(self.eta, 6)))
+            tint = props["spec_tint"] if "spec_tint" in props else (1.0, 1.0, 1.0)
+            if isinstance(tint, (int, float)):
+                if float(tint) != 0.0:  # Blender 3's float Specular Tint (0 = untinted)
+                    raise ValueError(f"{PLUGIN}: a number spec_tint must be 0 (untinted), got {tint}")
+                tint = (1.0, 1.0, 1.0)
+            elif isinstance(tint, mi.Object):
+                raise ValueError(f"{PLUGIN}: spec_tint must be a colour, not a texture")
+            self.tint = tuple(float(x) for x in tint)
+            self.tinted = any(abs(x - 1.0) > 1e-6 for x in self.tint)
             for k in props.keys():
                 if k in NEUTRAL:
                     v = props[k]
@@ -218,7 +296,7 @@ def _make_class(mi):
 
         def _lobes(self, si, active):
             """Per lane: base, alpha, the microfacet distribution, the coat's albedo ``A_d(mu_i)`` and the
-            multiple-scattering factors' ``(1 - E) / E`` at ``mu_i``."""
+            multiple-scattering factors' ``((1 - E) / E, E_avg)`` at ``mu_i`` and ``r``."""
             base = self._base(si, active)
             r = self._r(si, active)
             alpha = dr.maximum(dr.square(r), ALPHA_MIN)
@@ -226,8 +304,9 @@ def _make_class(mi):
             pos = [mu, r]  # Texture2f coordinates: (x, y) = (column, row) -> columns r, rows mu
             e = dr.maximum(self.t_e.eval(mi.Point2f(pos[1], pos[0]))[0], 1e-4)
             ed = self.t_ed.eval(mi.Point2f(pos[1], pos[0]))[0]
-            miss = (1.0 - e) / e
-            a_d = dr.clip(ed * (1.0 + self.f_avg_d * miss), 0.0, 1.0)
+            # (1 - E) / E, and E_avg for the multiple-scattering factor's k (ms_fresnel)
+            miss = ((1.0 - e) / e, self.t_eavg.eval(mi.Point1f(r))[0])
+            a_d = dr.clip(ed * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]), 0.0, 1.0)
             distr = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, alpha, True)
             return base, alpha, distr, a_d, miss
 
@@ -250,12 +329,22 @@ def _make_class(mi):
             out = mi.Color3f(0.0)
             m = self.metallic
             if m < 1.0:
-                out += mi.Color3f((1.0 - m) * f_d * (1.0 + self.f_avg_d * miss))
+                if self.tinted:  # the coat's tint (tinted_dielectric)
+                    t = mi.Color3f(*self.tint)
+                    f_t = tinted_dielectric(f_d, self.f0, t)
+                    k = ms_fresnel(tinted_dielectric(self.f_avg_d, self.f0, t), miss[1])
+                    out += (1.0 - m) * f_t * (1.0 + k * miss[0])
+                else:
+                    out += mi.Color3f((1.0 - m) * f_d * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]))
             if m > 0.0:
                 s5 = dr.square(dr.square(1.0 - c)) * (1.0 - c)
                 f_m = base + (1.0 - base) * s5
                 f_avg_m = base + (1.0 - base) * (1.0 / 21.0)
-                out += m * f_m * (1.0 + f_avg_m * miss)
+                if self.tinted:  # F82 tint (fresnel_f82, f82_average)
+                    a = _f82_a(base, mi.Color3f(*self.tint))
+                    f_m = dr.maximum(f_m - a * c * s5 * (1.0 - c), 0.0)
+                    f_avg_m = f_avg_m - a / 126.0
+                out += m * f_m * (1.0 + ms_fresnel(f_avg_m, miss[1]) * miss[0])
             return out * dg
 
         def _enabled(self, ctx):
@@ -335,7 +424,7 @@ def _make_class(mi):
         def to_string(self):
             base = str(self.base_tex) if self.base_tex is not None else str(self.base_val)
             rough = str(self.rough_tex) if self.rough_tex is not None else self.rough_val
-            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, base_color={base}, "
-                    f"roughness={rough}]")
+            return (f"BlenderPrincipled[metallic={self.metallic}, specular={self.specular}, spec_tint={self.tint}, "
+                    f"base_color={base}, roughness={rough}]")
 
     return BlenderPrincipled
