@@ -117,3 +117,29 @@ def test_shipped_experiments_load():
     cases = {c.name: c for c in resolve_cases(rc.fusion)}
     assert cases["gps"].initialized and not cases["vo-velocity-gps10"].initialized
     assert cases["vo-velocity-gps10"].gps_period_frames == 10
+
+
+def test_render_denoise_settings_reach_the_renderer_and_bad_ones_are_named(tmp_path):
+    """``[render] denoise_settings`` (issue 29: upstream DSO's fast frames) becomes the renderer's DenoiseSettings;
+    an unknown key, a value out of range or settings without ``denoise = true`` fail naming the key and the file."""
+    from bslam.experiment.steps.render import render_kwargs
+    from bslam.render.denoise import UPSTREAM_DSO_DENOISE, DenoiseSettings
+
+    p = _write(tmp_path, """
+[render]
+spp = 4
+denoise = true
+denoise_settings = {lowpass_sigma_px = 0.0, noise_spp = 64}
+""")
+    cfg = load_experiment(p)
+    kw = render_kwargs(cfg, None, lambda: (None, None))
+    assert isinstance(kw["denoise"], DenoiseSettings) and kw["denoise"] == UPSTREAM_DSO_DENOISE
+    plain = load_experiment(_write(tmp_path, "[render]\ndenoise = true\n", "plain.toml"))
+    assert render_kwargs(plain, None, lambda: (None, None))["denoise"] is True
+    for body, what in (("denoise = true\ndenoise_settings = {noise_sp = 64}", "unknown key"),
+                       ("denoise = true\ndenoise_settings = {noise_spp = -1}", "noise_spp must be"),
+                       ("denoise_settings = {noise_spp = 64}", "only used with denoise = true")):
+        q = _write(tmp_path, f"[render]\n{body}\n", "bad.toml")
+        with pytest.raises(ConfigError) as e:
+            load_experiment(q)
+        assert "render.denoise_settings" in str(e.value) and what in str(e.value) and "bad.toml" in str(e.value)

@@ -202,6 +202,9 @@ class RenderConfig:
     seed: int = -1  #: render seed; -1 = the experiment seed
     rgb: bool = False  #: write RGB frames instead of grayscale
     denoise: bool = False  #: feature-guided denoising of each frame (bslam.render.denoise): fewer spp, clean frames
+    #: bslam.render.denoise.DenoiseSettings keys (denoise = true), e.g. upstream DSO's fast frames (issue 29):
+    #: ``{lowpass_sigma_px = 0.0, noise_spp = 64}``
+    denoise_settings: dict = field(default_factory=dict)
     #: dense ground truth per frame, any of "depth" (range [m]), "normals", "flow" (formats: bslam.datasets.bslam_layout)
     outputs: list[str] = field(default_factory=list)
     options: dict = field(default_factory=dict)  #: further keyword arguments of ``render_sequence``
@@ -231,6 +234,20 @@ class RenderConfig:
                     err("bake", str(e))
             if self.lighting != "baked":
                 err("bake", "is only used with lighting = \"baked\"")
+        if self.denoise_settings:
+            from bslam.render.denoise import DenoiseSettings
+
+            known = set(DenoiseSettings.__dataclass_fields__)
+            bad = sorted(set(self.denoise_settings) - known)
+            if bad:
+                err("denoise_settings", f"unknown key(s) {bad}; known: {sorted(known)}")
+            else:
+                try:
+                    DenoiseSettings(**self.denoise_settings)
+                except (ConfigError, TypeError) as e:
+                    err("denoise_settings", str(e))
+            if not self.denoise:
+                err("denoise_settings", "is only used with denoise = true")
         from bslam.render.integrator import MAX_DEPTH_LIMIT
 
         if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:

@@ -22,7 +22,12 @@ def render_kwargs(cfg, response_file, clip) -> dict:
     kwargs = dict(spp=rc.spp, seed=rc.seed if rc.seed >= 0 else cfg.seed, sampler=rc.sampler,
                   max_depth=rc.max_depth, gray=not rc.rgb)
     if rc.denoise:
-        kwargs["denoise"] = True
+        if rc.denoise_settings:
+            from bslam.render.denoise import DenoiseSettings
+
+            kwargs["denoise"] = DenoiseSettings(**rc.denoise_settings)
+        else:
+            kwargs["denoise"] = True
     if rc.lighting != "path":
         kwargs["lighting"] = rc.lighting
         if rc.bake:
