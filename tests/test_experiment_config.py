@@ -143,3 +143,9 @@ denoise_settings = {lowpass_sigma_px = 0.0, noise_spp = 64}
         with pytest.raises(ConfigError) as e:
             load_experiment(q)
         assert "render.denoise_settings" in str(e.value) and what in str(e.value) and "bad.toml" in str(e.value)
+    # the [render] bake table goes through the same check
+    for body, what in (("bake = {spp = 32}", 'only used with lighting = "baked"'),
+                       ('lighting = "baked"\nbake = {levels = 3}', "unknown key")):
+        with pytest.raises(ConfigError) as e:
+            load_experiment(_write(tmp_path, f"[render]\n{body}\n", "bad.toml"))
+        assert "render.bake" in str(e.value) and what in str(e.value), str(e.value)

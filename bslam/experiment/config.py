@@ -192,6 +192,22 @@ class CameraConfig:
         return self.with_lens(Camera.from_fov(self.width, self.height, self.fov_x_deg, cx=cx, cy=cy))
 
 
+def _check_settings_table(err, key: str, table: dict, cls, used: bool, needs: str) -> None:
+    """A table of ``cls``'s keys (a settings dataclass): unknown keys, values ``cls`` refuses, and a table given
+    where nothing reads it (``used`` false: it needs ``needs``) are reported through ``err(key, message)``."""
+    known = set(cls.__dataclass_fields__)
+    bad = sorted(set(table) - known)
+    if bad:
+        err(key, f"unknown key(s) {bad}; known: {sorted(known)}")
+    else:
+        try:
+            cls(**table)
+        except (ConfigError, TypeError) as e:
+            err(key, str(e))
+    if not used:
+        err(key, f"is only used with {needs}")
+
+
 @dataclass
 class RenderConfig:
     """``[render]``: Mitsuba rendering settings."""
@@ -223,31 +239,13 @@ class RenderConfig:
         if self.bake:
             from bslam.render.bake import BakeSettings
 
-            known = set(BakeSettings.__dataclass_fields__)
-            bad = sorted(set(self.bake) - known)
-            if bad:
-                err("bake", f"unknown key(s) {bad}; known: {sorted(known)}")
-            else:
-                try:
-                    BakeSettings(**self.bake)
-                except ConfigError as e:
-                    err("bake", str(e))
-            if self.lighting != "baked":
-                err("bake", "is only used with lighting = \"baked\"")
+            _check_settings_table(err, "bake", self.bake, BakeSettings, self.lighting == "baked",
+                                  'lighting = "baked"')
         if self.denoise_settings:
             from bslam.render.denoise import DenoiseSettings
 
-            known = set(DenoiseSettings.__dataclass_fields__)
-            bad = sorted(set(self.denoise_settings) - known)
-            if bad:
-                err("denoise_settings", f"unknown key(s) {bad}; known: {sorted(known)}")
-            else:
-                try:
-                    DenoiseSettings(**self.denoise_settings)
-                except (ConfigError, TypeError) as e:
-                    err("denoise_settings", str(e))
-            if not self.denoise:
-                err("denoise_settings", "is only used with denoise = true")
+            _check_settings_table(err, "denoise_settings", self.denoise_settings, DenoiseSettings, self.denoise,
+                                  "denoise = true")
         from bslam.render.integrator import MAX_DEPTH_LIMIT
 
         if not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
