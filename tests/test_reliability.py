@@ -389,6 +389,12 @@ def test_render_memory_estimate_and_refusal(tmp_path):
         assert peak <= est <= 1.5 * peak, (w, h, spp, timed, est)
     assert effective_spp("ldsampler", 5) == 16 and effective_spp("ldsampler", 16) == 16
     assert effective_spp("stratified", 10) == 16 and effective_spp("independent", 7) == 7
+    # every sampler's count as Mitsuba itself takes it (multijitter 3 stays 3, 5 -> 6; orthogonal 5 -> 9)
+    from bslam.render.camera import SAMPLERS, sampler_spp
+
+    for sampler in SAMPLERS:
+        for n in range(1, 41):
+            assert effective_spp(sampler, n) == sampler_spp(sampler, n, warn=False), (sampler, n)
     mem = machine_memory_bytes()
     assert mem is not None and mem > 1 << 28
     with pytest.raises(RenderError, match=r"100000x75000 px.*needs about \d+\.\d GiB.*more than this machine's"):

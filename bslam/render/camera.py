@@ -30,7 +30,7 @@ _SPP_CACHE: dict = {}
 
 
 def sampler_spp(sampler: str, spp: int, warn: bool = True) -> int:
-    """Samples per pixel ``sampler`` really takes for a request of ``spp`` (``ldsampler``: the next power of 4,
+    """Samples per pixel ``sampler`` really takes for a request of ``spp`` (``ldsampler``: the next power of 4, at least 4,
     ``stratified``: the next square, ``multijitter``: the next count of its jitter grid (a product
     of two near factors: 5 -> 6, 7 -> 8, 10 -> 12), ``orthogonal``: a prime's square).
 

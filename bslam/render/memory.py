@@ -40,15 +40,28 @@ DENOISE_PER_PIXEL_BYTES = 8 * 3 * 10  #: feature-guided denoiser: ~10 float64 RG
 _GIB = float(1 << 30)
 
 
+def _is_prime(p: int) -> bool:
+    return p > 1 and all(p % d for d in range(2, math.isqrt(p) + 1))
+
+
 def effective_spp(sampler: str, spp: int) -> int:
-    """Samples per pixel a Mitsuba sampler really takes (``ldsampler``: next power of 4; ``stratified``,
-    ``multijitter``, ``orthogonal``: next square), without asking Mitsuba."""
+    """Samples per pixel a Mitsuba sampler really takes, without asking Mitsuba (the rules of Mitsuba 3.9, checked
+    against :func:`bslam.render.camera.sampler_spp` in the tests): ``ldsampler`` the next power of 4 (at least 4),
+    ``stratified`` the next square, ``multijitter`` ``m ceil(spp / m)`` with ``m = isqrt(spp)`` (5 -> 6, 7 -> 8,
+    10 -> 12), ``orthogonal`` the square of the next prime >= ``sqrt(spp)`` (1 -> 4, 5 -> 9, 10 -> 25)."""
     spp = max(1, int(spp))
     if sampler == "ldsampler":
-        return 4 ** math.ceil(math.log(spp, 4) - 1e-12) if spp > 1 else 1
-    if sampler in ("stratified", "multijitter", "orthogonal"):
-        r = math.isqrt(spp)
+        return 4 ** max(1, math.ceil(math.log(spp, 4) - 1e-12))
+    r = math.isqrt(spp)
+    if sampler == "stratified":
         return spp if r * r == spp else (r + 1) ** 2
+    if sampler == "multijitter":
+        return r * -(-spp // r)
+    if sampler == "orthogonal":
+        p = r if r * r == spp else r + 1
+        while not _is_prime(p):
+            p += 1
+        return p * p
     return spp
 
 
