@@ -220,10 +220,10 @@ def _hash_value(h, v) -> None:
         h.update(type(v).__name__.encode() + repr(v).encode())
 
 
-#: the modules whose code a bake's values depend on (their source enters the key; BAKE_VERSION stays for
-#: changes of meaning the code does not show, e.g. in Mitsuba's behaviour)
-BAKE_CODE = ("bslam.render.bake", "bslam.render.integrator", "bslam.render.path_settings", "bslam.render.compact",
-             "bslam.render.lobes", "bslam.scenes.principled", "bslam.scenes.mipmap")
+#: the modules whose code a bake's values depend on (their source, and every bslam module they import, enters the
+#: key; the scene's Python plugins are loaded, not imported, by the integrator, so they are named here;
+#: BAKE_VERSION stays for changes of meaning the code does not show, e.g. in Mitsuba's behaviour)
+BAKE_CODE = ("bslam.render.bake", "bslam.render.integrator", "bslam.scenes.principled", "bslam.scenes.mipmap")
 
 
 def scene_content_digest(scene) -> str:

@@ -149,6 +149,14 @@ def _literal(el):
         return None
 
 
+def _floats(info, el, params) -> list:
+    """The numbers of an element's ``value`` (after ``$`` substitution; commas or spaces apart), or ``[]``."""
+    try:
+        return [float(x) for x in info.substitute(el.get("value", ""), params).replace(",", " ").split()]
+    except ValueError:
+        return []
+
+
 def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
@@ -220,11 +228,7 @@ def addon_fixes(info, params=None, blender_principled: bool = True) -> tuple[lis
                 continue
             if name == "spec_tint" and swapped:  # bslam_principled reads Blender's colour itself
                 continue
-            vals = info.substitute(el.get("value", ""), params).replace(",", " ").split()
-            try:
-                rgb = [float(x) for x in vals]
-            except ValueError:
-                rgb = []
+            rgb = _floats(info, el, params)
             if len(rgb) == 3 and all(abs(x - 1.0) < 1e-6 for x in rgb):
                 fix(el, where, "0 0 0", f"Blender's white {name.replace('_', ' ')} colour means untinted; Mitsuba "
                     "reads the colour as a tint fraction (white = 1, fully tinted)")
@@ -276,11 +280,7 @@ def _blender_principled_blocker(info, ch, params) -> str | None:
         if _number(info, ch[name], params) != 0.0:
             return f"{name} is not 0"
     el = ch["spec_tint"]
-    vals = info.substitute(el.get("value", ""), params).replace(",", " ").split()
-    try:
-        tint = [float(x) for x in vals]
-    except ValueError:
-        tint = []
+    tint = _floats(info, el, params)
     if el.tag == "float":  # Blender 3's tint fraction
         return None if tint == [0.0] else "a specular tint"
     if el.tag != "rgb" or len(tint) != 3:

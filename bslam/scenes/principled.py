@@ -93,12 +93,12 @@ def eta_from_specular(specular: float) -> float:
     return (1.0 + s) / (1.0 - s)
 
 
-def fresnel_dielectric(cos_i, eta: float):
+def fresnel_dielectric(cos_i, eta: float, xp=np):
     """Unpolarised Fresnel reflectance of a dielectric interface (relative IOR ``eta > 1``, light from outside) for
-    ``cos_i`` in [0, 1] (numpy arrays): ``F = 1/2 ((g - c)/(g + c))^2 (1 + ((c (g + c) - 1) / (c (g - c) + 1))^2)``,
-    ``g = sqrt(eta^2 - 1 + c^2)``."""
-    c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
-    g = np.sqrt(eta * eta - 1.0 + c * c)
+    ``cos_i`` in [0, 1]: ``F = 1/2 ((g - c)/(g + c))^2 (1 + ((c (g + c) - 1) / (c (g - c) + 1))^2)``,
+    ``g = sqrt(eta^2 - 1 + c^2)``. ``xp``: ``numpy`` (arrays, float64) or ``drjit`` (the plugin's lanes)."""
+    c = xp.clip(np.asarray(cos_i, dtype=np.float64) if xp is np else cos_i, 0.0, 1.0)
+    g = xp.sqrt(xp.maximum(eta * eta - 1.0 + c * c, 0.0))
     a = (g - c) / (g + c)
     b = (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
     return 0.5 * a * a * (1.0 + b * b)
@@ -110,11 +110,13 @@ def fresnel_average(eta: float, n: int = 4096) -> float:
     return float(2.0 * np.mean(fresnel_dielectric(mu, eta) * mu))
 
 
-def ggx_lambda(z, alpha):
-    """Smith's ``L`` for GGX of width ``alpha`` at direction cosine ``z`` (numpy): ``(sqrt(1 + alpha^2 tan^2) - 1)/2``."""
-    z = np.asarray(z, dtype=np.float64)
-    t2 = np.maximum(1.0 - z * z, 0.0) / np.maximum(z * z, 1e-300)
-    return 0.5 * (np.sqrt(1.0 + alpha * alpha * t2) - 1.0)
+def ggx_lambda(z, alpha, xp=np, eps: float = 1e-300):
+    """Smith's ``L`` for GGX of width ``alpha`` at direction cosine ``z``: ``(sqrt(1 + alpha^2 tan^2) - 1) / 2``
+    (``z^2`` floored at ``eps``). ``xp``: ``numpy`` (float64) or ``drjit`` (the plugin's lanes, with an ``eps``
+    float32 can hold)."""
+    z = np.asarray(z, dtype=np.float64) if xp is np else z
+    t2 = xp.maximum(1.0 - z * z, 0.0) / xp.maximum(z * z, eps)
+    return 0.5 * (xp.sqrt(1.0 + alpha * alpha * t2) - 1.0)
 
 
 def _vndf_reflect(mu: float, alpha: float, u1, u2):
@@ -195,13 +197,13 @@ def tinted_dielectric(f, f0: float, tint):
     return tint * f0 + (1.0 - tint * f0) * (f - f0) / (1.0 - f0)
 
 
-def fresnel_f82(cos_i, f0, tint):
+def fresnel_f82(cos_i, f0, tint, xp=np):
     """Blender 4's metal Fresnel, the F82-tint model (Adobe Standard Material; module docstring): ``F0 + (1 - F0)
-    (1 - c)^5 - a c (1 - c)^6``, ``a = S(1/7) (1 - tint) / (1/7 (6/7)^6)`` with ``S`` Schlick's, clipped at 0. Numpy
-    (``cos_i`` broadcast against ``f0`` and ``tint``) or Dr.Jit values (the same expression)."""
+    (1 - c)^5 - a c (1 - c)^6``, ``a = S(1/7) (1 - tint) / (1/7 (6/7)^6)`` with ``S`` Schlick's, clipped at 0.
+    ``xp``: ``numpy`` (``cos_i`` broadcast against ``f0`` and ``tint``) or ``drjit`` (the plugin's lanes)."""
     c = cos_i
-    s5 = (1.0 - c) ** 5
-    return np.maximum(f0 + (1.0 - f0) * s5 - _f82_a(f0, tint) * c * s5 * (1.0 - c), 0.0)
+    s5 = xp.square(xp.square(1.0 - c)) * (1.0 - c)
+    return xp.maximum(f0 + (1.0 - f0) * s5 - _f82_a(f0, tint) * c * s5 * (1.0 - c), 0.0)
 
 
 def f82_average(f0, tint):
@@ -273,8 +275,7 @@ def _make_class(mi):
                     v = props[k]
                     vals = [float(v)] if isinstance(v, (int, float)) else (
                         [float(x) for x in v] if not isinstance(v, mi.Object) else None)
-                    tint_white = k == "spec_tint" and vals is not None and all(abs(x - 1.0) < 1e-6 for x in vals)
-                    if vals is None or not (all(x == 0.0 for x in vals) or tint_white):
+                    if vals is None or not all(x == 0.0 for x in vals):
                         raise ValueError(f"{PLUGIN}: {k} must be 0 (its lobe is not modelled), got {v}")
                 elif k in IGNORED:
                     props[k]  # read, so that Mitsuba counts it as used
@@ -315,17 +316,9 @@ def _make_class(mi):
             wi = si.wi
             h = dr.normalize(wi + wo)
             c = dr.clip(dr.dot(wi, h), 0.0, 1.0)
-            li = 0.5 * (dr.sqrt(1.0 + dr.square(alpha) * (1.0 - dr.square(wi.z)) / dr.maximum(dr.square(wi.z), 1e-12))
-                        - 1.0)
-            lo = 0.5 * (dr.sqrt(1.0 + dr.square(alpha) * (1.0 - dr.square(wo.z)) / dr.maximum(dr.square(wo.z), 1e-12))
-                        - 1.0)
+            li, lo = (ggx_lambda(w.z, alpha, dr, 1e-12) for w in (wi, wo))
             dg = distr.eval(h) / ((1.0 + li + lo) * 4.0 * dr.maximum(wi.z, 1e-12))
-            eta = self.eta
-            g2 = eta * eta - 1.0 + c * c
-            g = dr.sqrt(dr.maximum(g2, 0.0))
-            a = (g - c) / (g + c)
-            b = (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
-            f_d = 0.5 * a * a * (1.0 + b * b)
+            f_d = fresnel_dielectric(c, self.eta, dr)
             out = mi.Color3f(0.0)
             m = self.metallic
             if m < 1.0:
@@ -337,13 +330,12 @@ def _make_class(mi):
                 else:
                     out += mi.Color3f((1.0 - m) * f_d * (1.0 + ms_fresnel(self.f_avg_d, miss[1]) * miss[0]))
             if m > 0.0:
-                s5 = dr.square(dr.square(1.0 - c)) * (1.0 - c)
-                f_m = base + (1.0 - base) * s5
-                f_avg_m = base + (1.0 - base) * (1.0 / 21.0)
-                if self.tinted:  # F82 tint (fresnel_f82, f82_average)
-                    a = _f82_a(base, mi.Color3f(*self.tint))
-                    f_m = dr.maximum(f_m - a * c * s5 * (1.0 - c), 0.0)
-                    f_avg_m = f_avg_m - a / 126.0
+                if self.tinted:  # F82 tint
+                    t = mi.Color3f(*self.tint)
+                    f_m, f_avg_m = fresnel_f82(c, base, t, dr), f82_average(base, t)
+                else:  # a white tint: Schlick's
+                    f_m = base + (1.0 - base) * (dr.square(dr.square(1.0 - c)) * (1.0 - c))
+                    f_avg_m = base + (1.0 - base) * (1.0 / 21.0)
                 out += m * f_m * (1.0 + ms_fresnel(f_avg_m, miss[1]) * miss[0])
             return out * dg
 
