@@ -310,3 +310,80 @@ def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha
     assert noise(lighting="baked", bake=bake) < noise()
 
 
+
+
+def test_baked_shadow_rays_test_the_unrefined_scene_and_give_the_same_frame(mi, tmp_path, monkeypatch):
+    """Baked lighting traces shadow rays in the scene as loaded (the bake splits triangles without moving them):
+    the frame equals one whose shadow rays test the refined scene, sample for sample; an empty visibility scene
+    (no shadows at all) changes it, so the setting is what the kernel reads."""
+    monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
+    from bslam.render import Renderer
+    from bslam.render.bake import BakeSettings
+
+    scene = _glossy_scene(mi, 0.2)
+    cam = Camera.from_fov(48, 36, 60.0)
+    T = geo.look_at_cv([0.0, -5.0, 3.0], [0.3, 0.3, 0.3])
+    r = Renderer(scene, cam, spp=4, max_depth=3, lighting="baked",
+                 bake=BakeSettings(spacing_m=0.5, min_spacing_m=0.1, spp=16))
+    vis = r.integrator.tracer.visibility
+    assert vis is scene
+
+    def faces(sc):
+        return sum(int(s.face_count()) for s in sc.shapes() if isinstance(s, mi.Mesh))
+    assert faces(vis) < faces(r.scene)
+    img = r.render(T, seed=5)
+    r.integrator.use_visibility_scene(None)  # the refined scene itself
+    assert np.allclose(r.render(T, seed=5), img, rtol=1e-5, atol=1e-6)
+    r.integrator.use_visibility_scene(mi.load_dict({"type": "scene"}))
+    assert np.abs(r.render(T, seed=5) - img).max() > 0.05
+
+
+def test_reflected_surface_takes_the_delta_lights_through_its_lambertian_diffuse_part(mi):
+    """At a reflected surface baked lighting evaluates the diffuse lobes once, at the normal, and takes each delta
+    light as ``f_d(n) cos``: for a Lambertian lobe (``diffuse``; ``bslam_principled``'s base) that equals the
+    delta-light sum of the diffuse lobes evaluated at the light (both sides of a two-sided surface, shadowed
+    lanes included); the glossy part of such a surface is left out (``roughplastic``: the diffuse part alone)."""
+    import drjit as dr
+
+    from bslam.render import integrator as integ
+    from bslam.render.lobes import contexts, normal_dir
+    from bslam.scenes.principled import PLUGIN, register
+
+    register()
+    integ.register()
+    tracer = mi.load_dict({"type": integ.PLUGIN, "max_depth": 3, "lighting": "baked"}).tracer
+    _, ctx_d, _ = contexts(mi)
+    for bsdf in ({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.2, 0.5, 0.7]}},
+                 {"type": PLUGIN, "base_color": {"type": "rgb", "value": [0.6, 0.3, 0.2]}, "roughness": 0.4},
+                 {"type": "roughplastic", "alpha": 0.2}):
+        floor = _mesh(mi, "floor2", [[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]], [[0, 1, 2], [0, 2, 3]],
+                      mi.load_dict({"type": "twosided", "bsdf": bsdf}))
+        scene = mi.load_dict({"type": "scene", "floor": floor, "box": {"type": "cube", "to_world":
+                              mi.ScalarTransform4f().translate([0.5, 0.5, 0.6]).scale(0.6)},
+                              "sun": {"type": "directional", "direction": SUN_D.tolist(),
+                                      "irradiance": {"type": "rgb", "value": 3.0}}})
+        rng = np.random.default_rng(0)
+        n = 400
+        xy = rng.uniform(-3, 3, size=(n, 2))
+        side = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)  # rays from above and from below the floor
+        o = np.c_[xy, 2.0 * side].astype(np.float32)
+        d = np.tile([0.1, 0.05, 0.0], (n, 1)) + np.c_[np.zeros((n, 2)), -side]
+        ray = mi.Ray3f(mi.Point3f(*o.T), mi.Vector3f(*(d / np.linalg.norm(d, axis=1)[:, None]).astype(np.float32).T))
+        si = scene.ray_intersect(ray)
+        hit = si.is_valid()
+        b = si.bsdf(ray)
+        lt = integ._Lights(mi, scene)
+
+        f_n = b.eval(ctx_d, si, normal_dir(mi, dr, si), hit)
+        samplers = [mi.load_dict({"type": "independent"}) for _ in range(2)]
+        for sm in samplers:
+            sm.seed(0, n)
+        new = np.array(tracer._delta_lights_diffuse(mi, dr, scene, lt, si, f_n, samplers[0], hit))
+        old = np.array(tracer._delta_lights(mi, dr, scene, lt, si, b, samplers[1], hit, ctx_d, mi.Spectrum(1.0),
+                                            disc_mis=False))
+        lit = (old.sum(axis=0) > 0).sum()
+        assert 0.2 * n < lit < 0.95 * n, lit  # some lanes lit from each side, some in the box's shadow
+        if bsdf["type"] == "roughplastic":  # not Lambertian (its substrate's Fresnel factors): close, not equal
+            assert np.allclose(new, old, rtol=0.25, atol=1e-3)
+        else:
+            assert np.allclose(new, old, rtol=1e-4, atol=1e-6)

@@ -60,11 +60,12 @@ BSDF; a coating's substrate at normal incidence), plus the delta lights' shadow-
 AOV, which a denoiser leaves alone. A surface with glossy or delta lobes (wet asphalt, paint, glass) adds, with
 those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment
 that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
-surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface's own reflections are left
-out, as is a second segment through glass). Mitsuba's ``principled`` ignores the type masks in ``eval`` and
-``sample``; its diffuse part ``f_d`` (Burley's diffuse, retro-reflection and sheen) is evaluated by
-:func:`bslam.render.lobes.principled_diffuse` (for uniform metallic, roughness and sheen; found per lane by BSDF
-pointer), so it takes the bake through ``f_d`` and, for ``f - f_d``, one segment sampled from its GGX lobe (weight
+surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface is seen through its diffuse
+lobes, as a Lambertian ``f_d(wo) = f_d(n) cos``: its own reflections of the sky and of the sun are left out, as
+is a second segment through glass); shadow rays test the unrefined scene (the same surfaces in far fewer
+triangles). Mitsuba's ``principled`` ignores the type masks in ``eval`` and ``sample``; its diffuse part ``f_d``
+(Burley's diffuse, retro-reflection and sheen) is evaluated by :func:`bslam.render.lobes.principled_diffuse` (for
+uniform metallic, roughness and sheen; found per lane by BSDF pointer), so it takes the bake through ``f_d`` and, for ``f - f_d``, one segment sampled from its GGX lobe (weight
 ``(f - f_d) / p``). Any other BSDF whose ``eval`` ignores the masks takes the light sample and the segment with all
 its lobes instead of the bake. The reflected surface's texture is looked up with the lobe's footprint (a ray cone
 ``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is kept out
@@ -146,6 +147,11 @@ def _make_class(mi):
         def to_string(self):
             return self.settings.describe()
 
+        def use_visibility_scene(self, scene):
+            """Test shadow rays against ``scene`` (same surfaces as the rendered one: the renderer passes a bake's
+            unrefined scene; None: the rendered scene)."""
+            self.tracer.visibility = scene
+
         def sample(self, scene, sampler, ray_, medium=None, active=True):
             L, valid, aovs = self.tracer.sample(scene, sampler, ray_, active)
             if self.settings.second_moment:  # Y^2 of this sample: its pixel mean is the luminance's second moment
@@ -172,6 +178,9 @@ class _Tracer:
         self.cos_disc = settings.cos_disc
         self.sun_disc = settings.sun_disc
         self.inv_disc_omega = settings.inv_disc_omega
+        # the scene shadow rays test (:meth:`BslamPath.use_visibility_scene`): a bake's unrefined scene, the same
+        # surfaces in fewer triangles (exported street: 9770 against 1.84 M); None = the scene being rendered
+        self.visibility = None
         # the bake's estimator (bslam.render.bake): a white Lambertian stands in for the camera vertex's BSDF, so
         # the radiance minus its delta part is the smooth irradiance / pi of any surface (glossy ones too)
         self._white = None
@@ -422,6 +431,15 @@ class _Tracer:
             c2 = self._pr_baked(mi, dr, si2, bsdf2, pr2["ok"], pr2, attribute)
             m2 = m2 & ~pr2["ok"]
             c2 += self._baked_radiance(mi, dr, si2, bsdf2, m2, ctx_d, attribute)
+        elif not any_mixed:
+            # every reflected surface through its diffuse lobes alone, a Lambertian f_d(wo) = f_d(n) cos (exact for
+            # diffuse and bslam_principled; a coating's substrate at normal incidence, as the bake is): one BSDF
+            # evaluation for the bake and the delta lights (exported street, 3 spp: 0.31 -> 0.28 CPU-s, RMSE against
+            # the 256-spp path frame 4.68 -> 4.56: the sun's glint on the reflected surface was noise)
+            f_n = bsdf2.eval(ctx_d, si2, normal_dir(mi, dr, si2), hit2)
+            irr = mi.Color3f(si2.shape.eval_attribute_3(attribute, si2, hit2))
+            c2 = dr.select(hit2, f_n * (math.pi * irr), 0.0)
+            return L + beta * (c2 + self._delta_lights_diffuse(mi, dr, scene, lt, si2, f_n, sampler, hit2))
         else:
             c2 = self._baked_radiance(mi, dr, si2, bsdf2, hit2, ctx_d, attribute)
         if any_mixed:  # another BSDF whose lobes cannot be selected apart: its albedo under the bake
@@ -430,6 +448,17 @@ class _Tracer:
             c2 = dr.select(m2, bsdf2.eval_diffuse_reflectance(si2, m2) * irr, c2)
         c2 += self._delta_lights(mi, dr, scene, lt, si2, bsdf2, sampler, hit2, ctx, one, disc_mis=False)
         return L + beta * c2
+
+    def _delta_lights_diffuse(self, mi, dr, scene, lt, si, f_n, sampler, active):
+        """Every delta light through a Lambertian lobe whose value at the normal is ``f_n``: ``f_n max(cos_k, 0)
+        E_k V(d_k)`` summed over ``k`` (``cos_k`` on the side ``si.wi`` comes from)."""
+        side = normal_dir(mi, dr, si).z
+        out = mi.Spectrum(0.0)
+        for e in lt.delta:
+            wo, ok, ew = self._delta_ray(mi, dr, scene, lt, e, si, sampler, active)
+            cos = wo.z * side
+            out += dr.select(ok & (cos > 0.0), f_n * cos * ew, 0.0)
+        return out
 
     # ------------------------------------------------------------------ estimators shared by both lightings
     def _uv_partials(self, mi, dr, si, ray_, sampler):
@@ -484,7 +513,7 @@ class _Tracer:
         ``L`` plus them."""
         if lt.env is None and not lt.suns:
             return L
-        esc = active & ~scene.ray_test(ray, active)
+        esc = active & ~self._vis(scene).ray_test(ray, active)
         L += self._disc(mi, dr, lt.suns, ray, esc, beta, prev_pdf, prev_delta)
         if lt.env is not None:
             si_e = dr.zeros(mi.SurfaceInteraction3f)
@@ -511,20 +540,7 @@ class _Tracer:
         out = mi.Spectrum(0.0)
         out_g = mi.Spectrum(0.0)
         for e in lt.delta:
-            if self.sun_disc and any(e is s for s in lt.suns):
-                # a disc sun: a direction uniform in the disc (density 1 / Omega = p_l, radiance E / Omega: the
-                # weight is E), the estimator the MIS weights below already assume
-                ds, ew = e.sample_direction(si, mi.Point2f(0.5), active)
-                d = mi.Frame3f(ds.d).to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active),
-                                                                             self.cos_disc))
-                ok = active & (ds.pdf != 0) & ~scene.ray_test(si.spawn_ray(d), active)
-                wo = si.to_local(d)
-            else:
-                ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
-                sun = any(e is s for s in lt.suns)  # a direction: its whole ray (_Lights.infinite)
-                shadow = si.spawn_ray(ds.d) if sun else si.spawn_ray_to(ds.p)
-                ok = active & (ds.pdf != 0) & ~scene.ray_test(shadow, active)
-                wo = si.to_local(ds.d)
+            wo, ok, ew = self._delta_ray(mi, dr, scene, lt, e, si, sampler, active)
             if pr is not None:  # (lanes other than pr["ok"]: diffuse BSDFs, all of f is their diffuse part)
                 f = bsdf.eval(ctx, si, wo, ok)
                 f_d = dr.select(pr["ok"], principled_diffuse(mi, dr, si, bsdf, wo, pr, ok & pr["ok"]), f)
@@ -546,6 +562,26 @@ class _Tracer:
             out += dr.select(ok, beta * f * ew, 0.0)
         return out if (split is None and pr is None) else (out, out_g)
 
+    def _delta_ray(self, mi, dr, scene, lt, e, si, sampler, active):
+        """The delta light ``e`` at ``si``: ``(wo, ok, ew)``, its direction (local frame), whether its shadow ray is
+        unoccluded, and its weight (irradiance at normal incidence)."""
+        if self.sun_disc and any(e is s for s in lt.suns):
+            # a disc sun: a direction uniform in the disc (density 1 / Omega = p_l, radiance E / Omega: the
+            # weight is E), the estimator the MIS weights of _delta_lights already assume
+            ds, ew = e.sample_direction(si, mi.Point2f(0.5), active)
+            d = mi.Frame3f(ds.d).to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active), self.cos_disc))
+            ok = active & (ds.pdf != 0) & ~self._vis(scene).ray_test(si.spawn_ray(d), active)
+            return si.to_local(d), ok, ew
+        ds, ew = e.sample_direction(si, sampler.next_2d(active), active)
+        sun = any(e is s for s in lt.suns)  # a direction: its whole ray (_Lights.infinite)
+        shadow = si.spawn_ray(ds.d) if sun else si.spawn_ray_to(ds.p)
+        ok = active & (ds.pdf != 0) & ~self._vis(scene).ray_test(shadow, active)
+        return si.to_local(ds.d), ok, ew
+
+    def _vis(self, scene):
+        """The scene shadow rays test (``visibility``, else ``scene``)."""
+        return scene if self.visibility is None else self.visibility
+
     def _smooth_sample(self, mi, dr, scene, lt, si, bsdf, sampler, active, ctx, beta, pr=None):
         """One multiple-importance-sampled sample of the smooth lights (sky, area lights): an emitter ``j`` out
         of ``n_s``, ``beta f(wo, d) L_j(d) V(d) w_e / (p_j(d) / n_s)``, ``w_e = p_e^2 / (p_e^2 + p_b^2)``
@@ -564,7 +600,7 @@ class _Tracer:
         else:
             shadow = dr.select(mi.has_flag(emj.flags(), mi.EmitterFlags.Infinite), si.spawn_ray(ds.d),
                                si.spawn_ray_to(ds.p))
-        ok = active & (ds.pdf > 0) & ~scene.ray_test(shadow, active)
+        ok = active & (ds.pdf > 0) & ~self._vis(scene).ray_test(shadow, active)
         if pr is None:
             f, p_b = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
         else:  # the glossy part, weighed against its GGX segment's density

@@ -225,6 +225,10 @@ class Renderer:
         else:
             raise ConfigError(f"Renderer: integrator must be None, 'scene', a dict or an mi.Integrator, "
                               f"got {integrator!r}")
+        if self.lighting == "baked":
+            # shadow rays test the unrefined scene: the same surfaces (the bake splits triangles without moving
+            # them) in fewer triangles, about half the cost per ray on the exported street
+            self.integrator.use_visibility_scene(self._unrefined_scene)
         # Denoising guides: bslam_path returns albedo, normal, depth and the noise-free delta-light part as
         # AOVs of the same samples. Other integrators get a separate cheap AOV pass with the same seed: the
         # sampler then gives both passes the same pixel positions (and times), so L / albedo is consistent.
@@ -265,6 +269,7 @@ class Renderer:
         elif not isinstance(bake, BakeSettings):
             raise ConfigError(f"Renderer: bake must be a BakeSettings or a dict, got {bake!r}")
         files = scene.files() if callable(getattr(scene, "files", None)) else ()
+        self._unrefined_scene = self.scene
         self.scene, self.bake_info = baked_scene(self.scene, self.max_depth, bake, files=files)
         self.bake_settings = bake
 
