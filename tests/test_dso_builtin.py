@@ -309,3 +309,31 @@ def test_black_frames_with_exposure_times_are_lost_and_the_vo_restarts(world):
     res = dso.result()
     assert not res.has_pose[k_bad:k_bad + 3].any()
     assert res.segment[len(outs) - 1] == res.segment[k_bad - 1] + 1  # a new segment after the restart
+
+
+def test_keyframe_points_sit_beside_the_keyframes_reported_pose(world):
+    """A keyframe that outlives the keyframe made after it reports the pose of their last shared fit
+    (``final_T_cw``) while the window goes on moving it; its map points are exported from that reported pose, so
+    they project back to the pixels the keyframe saw them at (they were placed from its current window pose,
+    up to the keyframe's slide away from where it is reported)."""
+    cam = _cam(256, 192)
+    n = 60
+    T = np.array([make_pose(rotation_from_rotvec([0.0, 0.35 * np.sin(k / 12.0), 0.0]),
+                            [0.4 * np.sin(k / 15.0), 0.0, 0.09 * k]) for k in range(n)])
+    imgs = S.render_sequence_arrays(cam, T, world, noise_sigma=1.0, rng=np.random.default_rng(3))
+    dso = DSO(cam, DSOSettings(n_points=600, candidates_per_kf=600))
+    for k in range(n):
+        dso.track(imgs[k], k / 25.0)
+    win = dso.window
+    pts = dso.keyframe_points()
+    fx, fy, cx, cy = win.intr.args()
+    moved = 0
+    for f in win.frames:
+        T_rep = dso.final_T_cw(f.index)
+        moved += int(np.abs(T_rep - f.T_cw).max() > 1e-6)
+        m = win.points.host == f.kf_id
+        X = pts[f.index] @ T_rep[:3, :3].T + T_rep[:3, 3]
+        assert np.all(X[:, 2] > 0)
+        np.testing.assert_allclose(fx * X[:, 0] / X[:, 2] + cx, win.points.u[m], atol=1e-6)
+        np.testing.assert_allclose(fy * X[:, 1] / X[:, 2] + cy, win.points.v[m], atol=1e-6)
+    assert moved >= 1, "no keyframe in the window reports another pose than its current one: the case is not tested"

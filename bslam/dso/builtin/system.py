@@ -376,7 +376,7 @@ class DSO:
             self._freeze_report(win.frames[i])
         for i in reversed(leaving):
             f = win.frames[i]
-            self.points_vo[f.index] = win.points_world(f.kf_id)
+            self.points_vo[f.index] = win.points_world(f.kf_id, self._kf_T_cw(f))  # beside its reported pose
             win.marginalize_frame(i)
             self.records[f.index]["T_cw"] = f.T_cw.copy()
             f.pyr = None  # free the images
@@ -416,11 +416,13 @@ class DSO:
 
     # ------------------------------------------------------------------ output
     def keyframe_points(self) -> dict[int, np.ndarray]:
-        """Active points per keyframe (frame index -> (M,3) VO frame), marginalised + current window."""
+        """Active points per keyframe (frame index -> (M,3) VO frame), marginalised + current window, each placed
+        from its keyframe's reported pose (:meth:`final_T_cw`: a keyframe that outlived the one after it reports
+        an earlier fit than its current one), so that they project where the keyframe saw them."""
         out = dict(self.points_vo)
         if self.window is not None:
             for f in self.window.frames:
-                out[f.index] = self.window.points_world(f.kf_id)
+                out[f.index] = self.window.points_world(f.kf_id, self._kf_T_cw(f))
         return out
 
     def final_T_cw(self, idx) -> np.ndarray | None:

@@ -571,12 +571,13 @@ class Window:
         ok = np.isfinite(u) & (r > 0)
         return make_track_ref(newest, u[ok], v[ok], r[ok], self.intr, self.s.gradient_weight_c)
 
-    def points_world(self, kf_id) -> np.ndarray:
-        """Active points hosted in keyframe ``kf_id`` in the VO frame, ``(M,3)``."""
+    def points_world(self, kf_id, T_cw: np.ndarray | None = None) -> np.ndarray:
+        """Active points hosted in keyframe ``kf_id`` in the VO frame, ``(M,3)``, placed from the host's pose
+        ``T_cw`` (world-to-camera, ``(4,4)``; default its current pose in the window)."""
         f = self.frames[self.index_of(kf_id)]
         m = self.points.host == kf_id
         fx, fy, cx, cy = self.intr.args()
         u, v, r = self.points.u[m], self.points.v[m], self.points.rho[m]
         X = np.stack([(u - cx) / fx / r, (v - cy) / fy / r, 1.0 / r], axis=1)
-        Twc = inv(f.T_cw)
+        Twc = inv(f.T_cw if T_cw is None else T_cw)
         return X @ Twc[:3, :3].T + Twc[:3, 3]
