@@ -144,3 +144,24 @@ def test_a_standstill_before_the_start_is_not_doubtful(jitter_m, n):
     T[20, :3, 3] += [0.02, 0.0, 0.0]
     bad = flag_doubtful_poses(VOResult(res.t_s, T, res.status, res.is_keyframe, backend="test"))
     assert np.flatnonzero(bad.doubtful).tolist() == [20]
+
+
+def test_a_standstill_longer_than_a_bootstrap_attempt_keeps_its_poses(cam, world):
+    """70 still frames, then a start at 3 m/s^2: the bootstrap gives up after ``init_max_frames`` (60) still frames
+    and starts again; once the map exists the frames of the attempt given up are tracked against its first keyframe
+    too (before: the first 61 frames stayed NOT_INITIALISED), and every pose is right (ATE after Sim(3) under 1 % of the
+    path; the still frames where the start is)."""
+    n_static, n = 70, 86
+    P = _standstill_turn(n, n_static=n_static)
+    small = Camera.from_fov(192, 144, 70.0)
+    imgs = S.render_sequence_arrays(small, P, world, noise_sigma=1.0, rng=np.random.default_rng(6))
+    dso, outs = _run(small, imgs)
+    res = dso.result()
+    assert res.tracked.all(), (np.flatnonzero(~res.tracked).tolist(), dso.init_why)
+    assert dso.s.init_max_frames < n_static
+    p = res.T_vo_cam[:, :3, 3]
+    sim = umeyama(p, P[:, :3, 3], with_scale=True)
+    err = np.linalg.norm(sim.apply_points(p) - P[:, :3, 3], axis=1)
+    L = np.linalg.norm(P[-1, :3, 3] - P[0, :3, 3])
+    assert np.sqrt(np.mean(err**2)) < 0.01 * L, (np.sqrt(np.mean(err**2)), L)
+    assert err[:n_static].max() < 0.01 * L

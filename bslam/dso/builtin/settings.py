@@ -126,7 +126,9 @@ class DSOSettings:
         many frames.
     init_features : corners tracked with pyramidal Lucas-Kanade during the bootstrap.
     backfill_bootstrap : after initialisation, track the buffered bootstrap frames against the
-        first keyframe and give them poses (status TRACKED) in :class:`VOResult`.
+        first keyframe and give them poses (status TRACKED) in :class:`VOResult`; also, newest first and as long
+        as they track, the newest ``init_max_frames`` frames of bootstrap attempts given up before (a
+        standstill longer than ``init_max_frames``).
 
     Noise adaptation
     ----------------

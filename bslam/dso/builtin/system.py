@@ -106,6 +106,7 @@ class DSO:
         self.frames_since_kf = 0
         self.boot = Bootstrap(self.intr.K(), self.s)
         self.boot_buf: list[tuple] = []  # (record index, t_s, exposure, image)
+        self.boot_old: list[tuple] = []  # the same, of bootstrap attempts given up (_restart_bootstrap)
         self.state = "bootstrap"
 
     def _set_noise_factor(self, f: float, force: bool = False):
@@ -222,14 +223,21 @@ class DSO:
         self.init_why = self.boot.why
         if res is None:
             if self.boot.n_frames > self.s.init_max_frames or self.boot.alive.sum() < self.s.init_min_inliers:
-                self.boot.reset(self._unfiltered)
-                self.boot_buf = [(idx, t_s, exposure, img)]
+                self._restart_bootstrap()
             return
         if not self._initialise(res):
             # not good enough yet: keep waiting (more parallax) unless we ran out of frames
             if self.boot.n_frames > self.s.init_max_frames:
-                self.boot.reset(self._unfiltered)
-                self.boot_buf = [(idx, t_s, exposure, img)]
+                self._restart_bootstrap()
+
+    def _restart_bootstrap(self):
+        """Give up the bootstrap attempt: it starts again from the newest frame. The attempt's other frames are kept
+        (the newest ``init_max_frames`` of all attempts given up), so that once a map exists they are still tracked
+        against its first keyframe (``backfill_bootstrap``): a standstill longer than one attempt keeps its poses."""
+        if self.s.backfill_bootstrap:
+            self.boot_old = (self.boot_old + self.boot_buf[:-1])[-self.s.init_max_frames:]
+        self.boot.reset(self._unfiltered)
+        self.boot_buf = self.boot_buf[-1:]
 
     def _initialise(self, res) -> bool:
         from scipy.spatial import cKDTree
@@ -288,6 +296,19 @@ class DSO:
                 prev_T = tr.T_new_ref
                 self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
                                         T_cw=fj.T_cw.copy(), segment=self.segment, rmse=tr.rmse, backfilled=True)
+        # then the frames of the attempts given up before, newest first, as long as they track (from the pose of
+        # the frame after them)
+        prev_T = np.eye(4)
+        for ij, tj, ej, imj in reversed(self.boot_old):
+            fj = self._frame(ij, tj, ej, imj)
+            tr = track(ref0, fj.pyr, prev_T, float(np.log(ej / e0)), 0.0, s, alpha0=float(np.log(ej / e0)),
+                       hypotheses=[np.eye(4)], prior_alpha=s.affine_prior_a, prior_beta=s.affine_prior_b)
+            if not tr.ok:
+                break
+            prev_T = tr.T_new_ref
+            self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
+                                    T_cw=tr.T_new_ref @ f0.T_cw, segment=self.segment, rmse=tr.rmse, backfilled=True)
+        self.boot_old = []
         # continue normally from the second keyframe
         self._after_keyframe(fk)
         self.last2 = None
@@ -336,6 +357,7 @@ class DSO:
             # restart: this frame starts a new bootstrap
             self.boot.reset(self._unfiltered)
             self.boot_buf = [(idx, t_s, exposure, img)]
+            self.boot_old = []
             return
         fr.T_cw = normalize(tr.T_new_ref @ rf.T_cw)
         A = float(np.exp(tr.alpha))
