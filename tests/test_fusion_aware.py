@@ -243,3 +243,69 @@ def test_vo_gate_reacquires_after_a_lock_out():
     # the case parameter: default re-acquisition, 0 = never force
     assert config_from_params({"gate_vo": "reject"})[0].gate_vo.max_consecutive_rejects == VO_MAX_REJECTS
     assert config_from_params({"gate_vo": "reject", "gate_vo_max_rejects": 0})[0].gate_vo.max_consecutive_rejects == 0
+
+
+def _straight_multipath(seed, n=500):
+    """The gnss_receivers study's worst cell without rendering: city_straight's drive (100 m street, 1.67 m/s, 25 fps),
+    a VO at 0.055 units/m (the built-in VO's there) with 3 deg heading error and 0.1 %/m scale drift, fixes every
+    frame at sigma_h 2 m, sigma_v 1.5 m with multipath outliers (5 %, 8 sigma)."""
+    from bslam.trajectory import straight
+
+    gt = straight(n_frames=n, speed_mps=1.6667, fps=25.0, start_xy=(5.0, -2.0), height_m=1.5)
+    T_vo, truth = synthetic_vo(gt, scale=0.055, yaw_deg=3.0, scale_drift_per_m=1e-3, noise_pos_m=0.002,
+                               walk_pos_m=0.002, rng=np.random.default_rng(seed))
+    fixes = simulate_gnss(gt, GnssConfig(period_frames=1, sigma_h_m=2.0, sigma_v_m=1.5, multipath_prob=0.05,
+                                         multipath_scale=8.0), rng=np.random.default_rng(1000 + seed))
+    return gt, truth, FusionInputs(t_s=gt.t_s, gnss=fixes, T_vo_cam=T_vo, gt=gt)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scale_holds_with_multipath_fixes_every_frame(seed):
+    """Fixes every frame with multipath: a single outlier (16 m std) used to end the first VO+GNSS fit's 20 m stretch
+    after 1-2 m of travel, and the fit over it started the filter 140-175 deg off in heading (stated to 10 deg) at
+    0.01-0.5x the scale; the filter then drove the scale up to stop the backwards VO motion (s -> 0.6 units/m,
+    11x the truth, on seed 0). Old code: aware EKF 6.70 / 4.77 / 3.10 m RMSE xy against GNSS alone 2.21 / 2.68 /
+    2.28 m (seeds 0 / 1 / 2); the robust fit: 0.62 / 1.01 / 0.68 m."""
+    gt, truth, inp = _straight_multipath(seed)
+    gnss = run_case(FusionCase("g", method="paper_kf", gps="xyz", vo="none", params={"start": "gnss", "sv": 2.0}), inp)
+    aware = run_case(FusionCase("a", method="aware_ekf", gps="xyz", vo="velocity",
+                                params={"scale0": "gnss", "gate_vo": "reject"}), inp)
+    o = aware.meta["orientation0"]
+    rm = {k: float(np.sqrt(np.mean(np.sum(r.position_errors(gt)[:, :2] ** 2, axis=1)))) for k, r in
+          (("gnss", gnss), ("aware", aware))}
+    s = aware.extras["scale"]
+    Rt = truth["T_world_vo"][:3, :3]
+    head_t = math.degrees(math.atan2(Rt[1, 2], Rt[0, 2]))
+    print(f"seed {seed}: {o}; rmse_xy gnss {rm['gnss']:.3f} aware {rm['aware']:.3f}; scale {s[0]:.4f} -> "
+          f"{s[400]:.4f} (frame 400) -> {s[-1]:.4f}, truth {truth['scale'][-1]:.4f}")
+    assert rm["aware"] < 0.6 * rm["gnss"]
+    assert np.all(np.abs(np.log(s[100:] / truth["scale"][100:])) < 0.4)  # no runaway (old: up to 2.4)
+    assert abs(o["heading_deg"] - head_t) < 5.0
+    assert abs(math.log(o["vo_units_per_m"] / 0.055)) < o["sigma_log_scale"]
+    assert o["n_outliers"] >= 1 and o["n_fixes"] >= 150  # the stretch is the 20 m driven, outliers left out
+
+
+def test_robust_vo_gnss_fit_leaves_out_outliers():
+    """A straight 20 m of fixes at 1 m with two 30-40 m outliers: the plain fit is pulled off, the robust fit keeps the
+    rest and finds the scale and heading; fewer than 3 points or a VO that does not move: None."""
+    from bslam.fusion.inputs import robust_vo_gnss_fit
+
+    rng = np.random.default_rng(3)
+    n = 60
+    p = np.stack([np.linspace(0, 20, n), np.zeros(n), np.zeros(n)], 1)
+    th = math.radians(30.0)
+    Rz = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
+    src = 0.05 * p @ Rz  # VO: 0.05 units/m, rotated -30 deg
+    dst = p + rng.normal(size=(n, 3))
+    dst[[5, 50]] += [[-25.0, 20.0, 0.0], [30.0, -25.0, 0.0]]
+    plain = geo.umeyama(src, dst, with_scale=True, yaw_only=True)  # 0.040 units/m, 23.0 deg
+    sim, keep = robust_vo_gnss_fit(src, dst, 3.72)  # 0.047 units/m, 30.2 deg
+    assert not keep[5] and not keep[50] and keep.sum() >= n - 5
+
+    def yaw(R):
+        return math.degrees(math.atan2(R[1, 0], R[0, 0]))
+
+    assert abs(math.log(0.05 * sim.scale)) < 0.08 and abs(math.log(0.05 * plain.scale)) > 0.15
+    assert abs(yaw(sim.R) - 30.0) < 1.0 and abs(yaw(plain.R) - 30.0) > 5.0
+    assert robust_vo_gnss_fit(src[:2], dst[:2], 3.72) is None
+    assert robust_vo_gnss_fit(np.zeros((5, 3)), dst[:5], 3.72) is None

@@ -26,6 +26,7 @@ fixes more than ``1e-6 s`` before the first frame or after the last frame are dr
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -43,6 +44,9 @@ __all__ = [
     "check_fusion_inputs",
     "ORIENTATION0",
     "R_WORLD_CAM_LEVEL",
+    "FIT_OUTLIER_PROB",
+    "FIT_PREFIX_GROWTH",
+    "robust_vo_gnss_fit",
     "initial_vo_orientation",
     "with_initial_orientation",
     "check_filter_arrays",
@@ -225,6 +229,50 @@ def check_fusion_inputs(inputs, cases, *, vo_min_coverage: float = 0.5, max_gnss
     return warnings
 
 
+#: gate of the first VO+GNSS fit (:func:`robust_vo_gnss_fit`): a white fix's horizontal error is inside it with this
+#: probability (``sigma_h sqrt(-2 ln(1 - p))``: 3.72 sigma_h, chi-square with 2 degrees of freedom)
+FIT_OUTLIER_PROB = 0.999
+
+#: growth of the prefixes the first VO+GNSS fit tries (:func:`initial_vo_orientation`), as a fraction of their fixes
+FIT_PREFIX_GROWTH = 0.02
+
+
+def robust_vo_gnss_fit(src, dst, gate_m: float, max_iter: int = 20):
+    """Position + yaw + scale fit ``dst ≈ s R src + t`` (:func:`bslam.geometry.umeyama`, ``yaw_only``) without the
+    points off it: ``(Similarity, keep (M,) bool)``, or None where fewer than 3 points stay or the fit is degenerate.
+
+    Parameters
+    ----------
+    src : (M,3) level-rotated VO positions [VO units]; dst : (M,3) their GNSS fixes [m]
+    gate_m : a point whose horizontal residual ``|(dst - s R src - t)_xy|`` exceeds it is left out [m]
+    max_iter : fits at most (the kept set is refitted until it no longer changes)
+
+    Starts from every point and refits on the points inside the gate until the set is stable; a point left out
+    comes back when a later fit puts it inside. The returned fit is the one over the returned ``keep``.
+    """
+    from bslam import geometry as geo
+    from bslam.errors import InputError
+
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    keep = np.ones(len(src), dtype=bool)
+    for it in range(int(max_iter)):
+        if keep.sum() < 3:
+            return None
+        try:
+            sim = geo.umeyama(src[keep], dst[keep], with_scale=True, yaw_only=True)
+        except InputError:  # the kept VO positions coincide (no motion) or the scale is not positive
+            return None
+        r = np.linalg.norm((dst - sim.apply_points(src))[:, :2], axis=1)
+        new = r <= gate_m
+        if np.array_equal(new, keep):
+            break
+        if it == int(max_iter) - 1:
+            break  # no stable set: the last fit, with the points it was fitted on
+        keep = new
+    return sim, keep
+
+
 def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray, dict]:
     """Orientation ``R_world_vo (3,3)`` of the first VO segment's frame from VO and GNSS alone (no ground truth).
 
@@ -233,11 +281,11 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     preference (``info["heading_source"]``):
 
     * ``"vo+gnss"``: the first VO+GNSS alignment, a position + yaw + scale fit (Umeyama) of the
-      level-rotated VO positions to the fixes of the segment's first frames, until the fixes span
-      ``min_dist_m`` metres (horizontal); ``info["sigma_heading_deg"]`` is None (the filters' own prior
+      level-rotated VO positions to the fixes of the segment's first frames, until the fixes the fit keeps
+      span ``min_dist_m`` metres (horizontal); ``info["sigma_heading_deg"]`` is None (the filters' own prior
       std of the heading applies); the fit's scale is ``info["vo_units_per_m"]``, with the std of its log
       ``info["sigma_log_scale"] = max(0.05, 3 sigma_h / span)`` (None for the sources below without a fit),
-    * ``"vo+gnss (short)"``: the first segment's fixes never span ``min_dist_m`` (a VO that loses track
+    * ``"vo+gnss (short)"``: the first segment's kept fixes never span ``min_dist_m`` (a VO that loses track
       early) but span at least 3 fix sigmas: the same fit over all of its frames, with a prior heading
       std ``degrees(atan(3 sigma_h / span))`` (at least 10 deg),
     * ``"gnss motion"``: the heading of the first GNSS motion over ``min_dist_m`` (from the first VO
@@ -246,10 +294,18 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     * ``"none"``: the GNSS never moves 3 fix sigmas: heading along world +x with prior std 180 deg
       (the heading is unobservable then; the filters run on GNSS until it is).
 
+    The fit is robust (:func:`robust_vo_gnss_fit`): a fix farther from the fitted VO track than the
+    :data:`FIT_OUTLIER_PROB` gate of a white fix's horizontal error (``sigma_h sqrt(-2 ln(1 - p))``, 3.7 sigma)
+    is left out and the fit repeated, and the span is that of the fixes kept (``info["n_outliers"]`` of the
+    stretch's ``info["n_fixes"]`` left out); the prefixes tried grow by :data:`FIT_PREFIX_GROWTH` of their fixes.
+    A multipath fix tens of metres off no longer ends the stretch, nor pulls the heading and scale: with fixes
+    every frame at 2 m and 5 % outliers of 8 times that (the gnss_receivers study, seeds 2-4), one outlier used
+    to reach the 20 m after 0.07-2.4 m driven, and the fit over that gave the filters headings 12-175 deg off
+    (stated to 10 deg) and scales 0.002-1.3 times the truth (stated to 0.19-0.3 in log-scale).
+
     Each looks ahead over at most that first stretch of GNSS and VO (a real system starts its filter
     there). Raises :class:`~bslam.errors.FusionError` only without VO poses or GNSS fixes.
     """
-    from bslam import geometry as geo
     from bslam.errors import FusionError
 
     if not (inputs.has_vo and inputs.vo_valid.any()) or inputs.gnss is None or len(inputs.gnss) == 0:
@@ -266,26 +322,49 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     min_span = 3.0 * sigma_h
 
     scale = {}
+    n_out = [0]
+    gate = sigma_h * math.sqrt(-2.0 * math.log(1.0 - FIT_OUTLIER_PROB))  # horizontal residual gate [m]
+    src_all = inputs.vo_positions() @ R_WORLD_CAM_LEVEL.T
+    enu = inputs.gnss.enu
 
     def fit(use):
-        src = inputs.vo_positions()[use] @ R_WORLD_CAM_LEVEL.T
-        sim = geo.umeyama(src, inputs.gnss.enu[gidx[use]], with_scale=True, yaw_only=True)
-        sp = float(np.max(np.linalg.norm(inputs.gnss.enu[gidx[use], :2] - inputs.gnss.enu[gidx[use[0]], :2], axis=1)))
-        if sim.scale > 0:  # the same fit's scale: metres per VO unit
+        """The robust fit over frames ``use``: ``(R_world_vo0, inlier span [m])``, or None below 3 inliers."""
+        got = robust_vo_gnss_fit(src_all[use], enu[gidx[use]], gate)
+        if got is None:
+            return None
+        sim, keep = got
+        g = enu[gidx[use[keep]], :2]
+        sp = float(np.max(np.linalg.norm(g - g[0], axis=1)))
+        if sim.scale > 0 and sp > 0:  # the same fit's scale: metres per VO unit
             scale.update(vo_units_per_m=1.0 / float(sim.scale), sigma_log_scale=max(0.05, 3.0 * sigma_h / sp))
-        return sim.R @ R_WORLD_CAM_LEVEL
+        n_out[0] = int(np.sum(~keep))
+        return sim.R @ R_WORLD_CAM_LEVEL, sp
 
     f = frames0[gidx[frames0] >= 0]
-    span = np.linalg.norm(inputs.gnss.enu[gidx[f], :2] - inputs.gnss.enu[gidx[f[0]], :2], axis=1) if len(f) else []
-    far = np.flatnonzero(np.asarray(span) >= min_dist_m)
     sigma = None
-    if len(far):
-        use = f[: far[0] + 1]
-        R0, source = fit(use), "vo+gnss"
-    elif len(f) >= 3 and np.max(span) >= min_span:
-        use = f
-        R0, source = fit(use), "vo+gnss (short)"
-        sigma = max(10.0, float(np.degrees(np.arctan2(3.0 * sigma_h, np.max(span)))))
+    got = None
+    if len(f) >= 3:
+        # a fit's kept fixes span at most the box around all fixes so far: prefixes are fitted from the first whose
+        # box reaches the distance on, each one FIT_PREFIX_GROWTH longer than the last (at least one fix): the stretch
+        # ends at most that fraction of its fixes after the first prefix whose kept fixes span the distance, and a
+        # long segment that never spans it costs O(log N) fits, not N
+        g2 = enu[gidx[f], :2]
+        box = np.hypot(*(np.maximum.accumulate(g2, axis=0) - np.minimum.accumulate(g2, axis=0)).T)
+        cand = np.flatnonzero(box >= min_dist_m)
+        j = max(int(cand[0]), 2) if len(cand) else len(f)
+        while j < len(f):
+            res = fit(f[: j + 1])
+            if res is not None and res[1] >= min_dist_m:
+                use, got, source = f[: j + 1], res, "vo+gnss"
+                break
+            j += max(1, int(FIT_PREFIX_GROWTH * (j + 1)))
+        if got is None:
+            res = fit(f)
+            if res is not None and res[1] >= min_span:
+                use, got, source = f, res, "vo+gnss (short)"
+                sigma = max(10.0, float(np.degrees(np.arctan2(3.0 * sigma_h, res[1]))))
+    if got is not None:
+        R0 = got[0]
     else:  # the first segment is too short for a fit: the first GNSS motion from its first frame on
         g_after = have[have >= k_first]
         if len(g_after) == 0:
@@ -302,7 +381,10 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
         use = g_after[: j + 1]
         c, sn = np.cos(yaw), np.sin(yaw)
         R0 = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ R_WORLD_CAM_LEVEL
-    return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)),
+    if got is None:
+        scale.clear()
+        n_out[0] = 0
+    return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)), "n_outliers": n_out[0],
                 "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2]))), "heading_source": source,
                 "sigma_heading_deg": sigma, "vo_units_per_m": scale.get("vo_units_per_m"),
                 "sigma_log_scale": scale.get("sigma_log_scale")}
