@@ -309,3 +309,49 @@ def test_robust_vo_gnss_fit_leaves_out_outliers():
     assert abs(yaw(sim.R) - 30.0) < 1.0 and abs(yaw(plain.R) - 30.0) > 5.0
     assert robust_vo_gnss_fit(src[:2], dst[:2], 3.72) is None
     assert robust_vo_gnss_fit(np.zeros((5, 3)), dst[:5], 3.72) is None
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_start_is_not_a_multipath_fix_at_frame_0(seed):
+    """The same street where the frame-0 fix is a multipath outlier (38 m off on seed 7, 15 m on seed 8): the filter
+    used to start there stated to 2 m; ungated the scale took the error up (seed 7: 0.055 -> 0.031 by frame 50),
+    gated it refused the next five good fixes. Before: aware 2.58 / 1.16 m, gated 4.22 / 1.69 m RMSE xy (GNSS alone
+    3.22 / 2.44 m); now it starts at the first fit's track there: 0.98 / 0.84 m, gated 0.38 / 0.53 m."""
+    from bslam.fusion.aware_ekf import AwareEKFMethod
+
+    gt, truth, inp = _straight_multipath(seed)
+    assert inp.gnss.outlier[0]
+    cases = {"gnss": FusionCase("g", method="paper_kf", gps="xyz", vo="none", params={"start": "gnss", "sv": 2.0}),
+             "aware": FusionCase("a", method="aware_ekf", gps="xyz", vo="velocity",
+                                 params={"scale0": "gnss", "gate_vo": "reject"}),
+             "gated": FusionCase("a", method="aware_ekf", gps="xyz", vo="velocity",
+                                 params={"scale0": "gnss", "gate_vo": "reject", "gate": "reject"})}
+    res = {k: run_case(c, inp) for k, c in cases.items()}
+    rm = {k: float(np.sqrt(np.mean(np.sum(r.position_errors(gt)[:, :2] ** 2, axis=1)))) for k, r in res.items()}
+    e0 = float(np.linalg.norm(res["aware"].position_errors(gt)[0, :2]))
+    print(f"seed {seed}: rmse_xy {rm}; start error {e0:.2f} m (the fix's {np.linalg.norm(inp.gnss.true_error[0, :2]):.1f})")
+    assert rm["aware"] < 0.6 * rm["gnss"] and rm["gated"] < 0.6 * rm["gnss"]
+    assert e0 < 2.0
+    o = res["aware"].meta["orientation0"]
+    assert o["first_fix_outlier"] and o["frames"][0] == 0
+    a, cfg, cov = AwareEKFMethod(cases["aware"]).prepare(inp)
+    assert np.all(np.isnan(a["gnss_pos"][0])) and cfg.sigma_p0 == pytest.approx(2.0)  # the fix's reported sigma_h
+    np.testing.assert_allclose(cfg.p0, o["first_fit_enu"])
+
+
+def test_start_off_outlier_keeps_a_good_start():
+    """A frame-0 fix the fit kept, a given p0, or a fit that starts later: the arrays and config come back as they were."""
+    from bslam.fusion.aware_ekf import start_off_outlier
+
+    g = np.zeros((4, 3))
+    a = {"gnss_pos": g, "orientation0": {"first_fix_outlier": False, "frames": [0, 3], "first_fit_enu": [1.0, 2.0, 3.0]}}
+    cfg = AwareEKFConfig()
+    assert start_off_outlier(a, cfg, 2.0) == (a, cfg)
+    a["orientation0"]["first_fix_outlier"] = True
+    assert start_off_outlier(a, replace_cfg := AwareEKFConfig(p0=(0.0, 0.0, 0.0)), 2.0) == (a, replace_cfg)
+    a["orientation0"]["frames"] = [2, 3]
+    assert start_off_outlier(a, cfg, 2.0) == (a, cfg)
+    a["orientation0"]["frames"] = [0, 3]
+    a2, c2 = start_off_outlier(a, cfg, np.broadcast_to(np.diag([4.0, 4.0, 2.25]), (4, 3, 3)))
+    assert np.all(np.isnan(a2["gnss_pos"][0])) and np.all(a2["gnss_pos"][1:] == 0) and np.all(g == 0)
+    assert c2.p0 == (1.0, 2.0, 3.0) and c2.sigma_p0 == pytest.approx(2.0)

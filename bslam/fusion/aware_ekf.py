@@ -27,6 +27,7 @@ __all__ = [
     "ORIENTATION_KEYS",
     "config_from_params",
     "initial_scale_prior",
+    "start_off_outlier",
     "to_fusion_result",
     "AwareEKFMethod",
 ]
@@ -79,6 +80,32 @@ def initial_scale_prior(config, orientation0: dict, params):
     if (params or {}).get("scale0") != "gnss" or not o.get("vo_units_per_m"):
         return config
     return replace(config, scale0=float(o["vo_units_per_m"]), sigma_lam0=float(o["sigma_log_scale"]))
+
+
+def start_off_outlier(arrays: dict, config: AwareEKFConfig, gnss_cov):
+    """``(arrays, config)`` for a start away from a frame-0 fix that the first VO+GNSS fit left out as an outlier.
+
+    With ``p0 = None`` the filter starts at the frame-0 fix with its reported covariance. Where the first VO+GNSS
+    fit (:func:`bslam.fusion.inputs.initial_vo_orientation`, whose stretch the heading and scale priors come from
+    already) starts at frame 0 and left that fix out (``orientation0["first_fix_outlier"]``, a multipath fix
+    off the fitted track by more than 3.7 sigma_h), the start is the fitted track's position there instead
+    (``first_fit_enu``), with ``sigma_p0`` the fix's reported std (the largest axis; conservative: the fit over
+    the stretch knows it better), and the fix is not used (NaN in the returned ``gnss_pos``). Otherwise both are
+    returned unchanged. A start at a 22-35 m multipath fix stated to 2 m used to cost the filter 5-25 frames
+    (gated: the five good fixes it refused before re-acquiring; ungated: the error taken up by the scale).
+
+    ``gnss_cov``: the fixes' covariances ``(N,3,3)`` [m^2] or a scalar std [m] (``sigma_gps_m``), as the filter
+    gets them.
+    """
+    o = arrays.get("orientation0") or {}
+    g = arrays["gnss_pos"]
+    if config.p0 is not None or not o.get("first_fix_outlier") or o["frames"][0] != 0 or not np.all(np.isfinite(g[0])):
+        return arrays, config
+    c = np.asarray(gnss_cov, dtype=np.float64)
+    sig = float(c) if c.ndim == 0 else float(np.sqrt(np.max(np.diagonal(c[0]))))
+    g = np.array(g)
+    g[0] = np.nan  # the outlier is not used
+    return {**arrays, "gnss_pos": g}, replace(config, p0=tuple(o["first_fit_enu"]), sigma_p0=sig)
 
 
 def to_fusion_result(res: AwareEKFResult, method: str = "aware_ekf", case_name: str = "", extras=None):
@@ -144,11 +171,14 @@ class AwareEKFMethod:
         a = fusion_arrays(inputs, self.case)
         cfg = widen_heading_prior(self.config, a["orientation0"], "sigma_rot0_deg")
         cfg = initial_scale_prior(cfg, a["orientation0"], self.case.params)
+        cov = a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps
         if self.case.initialized:
             if inputs.gt is None:
                 raise FusionError(f"case {self.case.name!r} is 'initialized' but no ground truth was given")
             cfg = replace(cfg, p0=tuple(inputs.gt_positions[0]), v0=tuple(inputs.gt_velocities[0]))
-        return a, cfg, (a["gnss_cov"] if self.sigma_gps is None else self.sigma_gps)
+        else:
+            a, cfg = start_off_outlier(a, cfg, cov)
+        return a, cfg, cov
 
     def forward(self, inputs, keep_steps: bool = False) -> tuple[AwareEKFResult, dict]:
         """The filter over ``inputs`` (:meth:`prepare`, :func:`~bslam.fusion.aware_filter.run_aware_ekf`): the

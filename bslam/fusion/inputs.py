@@ -298,6 +298,8 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     :data:`FIT_OUTLIER_PROB` gate of a white fix's horizontal error (``sigma_h sqrt(-2 ln(1 - p))``, 3.7 sigma)
     is left out and the fit repeated, and the span is that of the fixes kept (``info["n_outliers"]`` of the
     stretch's ``info["n_fixes"]`` left out); the prefixes tried grow by :data:`FIT_PREFIX_GROWTH` of their fixes.
+    ``info["first_fix_outlier"]`` says whether the fix of the stretch's first frame (``info["frames"][0]``) was
+    left out, ``info["first_fit_enu"]`` is the fitted VO track's position there [m] (False and None without a fit).
     A multipath fix tens of metres off no longer ends the stretch, nor pulls the heading and scale: with fixes
     every frame at 2 m and 5 % outliers of 8 times that (the gnss_receivers study, seeds 2-4), one outlier used
     to reach the 20 m after 0.07-2.4 m driven, and the fit over that gave the filters headings 12-175 deg off
@@ -322,6 +324,7 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     min_span = 3.0 * sigma_h
 
     scale = {}
+    first = {}  # the fit at the stretch's first frame: its fix left out? the fitted position there
     n_out = [0]
     gate = sigma_h * math.sqrt(-2.0 * math.log(1.0 - FIT_OUTLIER_PROB))  # horizontal residual gate [m]
     src_all = inputs.vo_positions() @ R_WORLD_CAM_LEVEL.T
@@ -338,6 +341,8 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
         if sim.scale > 0 and sp > 0:  # the same fit's scale: metres per VO unit
             scale.update(vo_units_per_m=1.0 / float(sim.scale), sigma_log_scale=max(0.05, 3.0 * sigma_h / sp))
         n_out[0] = int(np.sum(~keep))
+        first.update(first_fix_outlier=not bool(keep[0]),
+                     first_fit_enu=[float(v) for v in sim.apply_points(src_all[use[0]])])
         return sim.R @ R_WORLD_CAM_LEVEL, sp
 
     f = frames0[gidx[frames0] >= 0]
@@ -383,8 +388,10 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
         R0 = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ R_WORLD_CAM_LEVEL
     if got is None:
         scale.clear()
+        first.clear()
         n_out[0] = 0
     return R0, {"frames": [int(use[0]), int(use[-1])], "n_fixes": int(len(use)), "n_outliers": n_out[0],
+                "first_fix_outlier": first.get("first_fix_outlier", False), "first_fit_enu": first.get("first_fit_enu"),
                 "heading_deg": float(np.degrees(np.arctan2(R0[1, 2], R0[0, 2]))), "heading_source": source,
                 "sigma_heading_deg": sigma, "vo_units_per_m": scale.get("vo_units_per_m"),
                 "sigma_log_scale": scale.get("sigma_log_scale")}
