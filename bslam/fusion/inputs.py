@@ -46,6 +46,7 @@ __all__ = [
     "R_WORLD_CAM_LEVEL",
     "FIT_OUTLIER_PROB",
     "FIT_PREFIX_GROWTH",
+    "FIT_EXACT_PREFIXES",
     "robust_vo_gnss_fit",
     "initial_vo_orientation",
     "with_initial_orientation",
@@ -233,8 +234,10 @@ def check_fusion_inputs(inputs, cases, *, vo_min_coverage: float = 0.5, max_gnss
 #: probability (``sigma_h sqrt(-2 ln(1 - p))``: 3.72 sigma_h, chi-square with 2 degrees of freedom)
 FIT_OUTLIER_PROB = 0.999
 
-#: growth of the prefixes the first VO+GNSS fit tries (:func:`initial_vo_orientation`), as a fraction of their fixes
+#: growth of the prefixes the first VO+GNSS fit tries (:func:`initial_vo_orientation`), as a fraction of their fixes,
+#: after the first :data:`FIT_EXACT_PREFIXES`, which grow by one fix
 FIT_PREFIX_GROWTH = 0.02
+FIT_EXACT_PREFIXES = 64
 
 
 def robust_vo_gnss_fit(src, dst, gate_m: float, max_iter: int = 20):
@@ -297,7 +300,8 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
     The fit is robust (:func:`robust_vo_gnss_fit`): a fix farther from the fitted VO track than the
     :data:`FIT_OUTLIER_PROB` gate of a white fix's horizontal error (``sigma_h sqrt(-2 ln(1 - p))``, 3.7 sigma)
     is left out and the fit repeated, and the span is that of the fixes kept (``info["n_outliers"]`` of the
-    stretch's ``info["n_fixes"]`` left out); the prefixes tried grow by :data:`FIT_PREFIX_GROWTH` of their fixes.
+    stretch's ``info["n_fixes"]`` left out); the prefixes tried grow by one fix (the first
+    :data:`FIT_EXACT_PREFIXES`), then by :data:`FIT_PREFIX_GROWTH` of their fixes.
     ``info["first_fix_outlier"]`` says whether the fix of the stretch's first frame (``info["frames"][0]``) was
     left out, ``info["first_fit_enu"]`` is the fitted VO track's position there [m] (False and None without a fit).
     A multipath fix tens of metres off no longer ends the stretch, nor pulls the heading and scale: with fixes
@@ -356,13 +360,15 @@ def initial_vo_orientation(inputs, min_dist_m: float = 20.0) -> tuple[np.ndarray
         g2 = enu[gidx[f], :2]
         box = np.hypot(*(np.maximum.accumulate(g2, axis=0) - np.minimum.accumulate(g2, axis=0)).T)
         cand = np.flatnonzero(box >= min_dist_m)
-        j = max(int(cand[0]), 2) if len(cand) else len(f)
+        j = j0 = max(int(cand[0]), 2) if len(cand) else len(f)
         while j < len(f):
             res = fit(f[: j + 1])
             if res is not None and res[1] >= min_dist_m:
                 use, got, source = f[: j + 1], res, "vo+gnss"
                 break
-            j += max(1, int(FIT_PREFIX_GROWTH * (j + 1)))
+            # one fix at a time for the first FIT_EXACT_PREFIXES (where a clean stretch reaches the distance: the
+            # same stretch as a plain fit's), then geometric
+            j += 1 if j - j0 < FIT_EXACT_PREFIXES else max(1, int(FIT_PREFIX_GROWTH * (j + 1)))
         if got is None:
             res = fit(f)
             if res is not None and res[1] >= min_span:
