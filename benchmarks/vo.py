@@ -39,7 +39,9 @@ marginalised keyframes only), ``wrong map`` (upstream: ``WRONG`` when a map DSO 
 check against the ground truth, :func:`bslam.dso.first_map.check_first_map` - its poses are DOUBTFUL and left out of
 the ATE; ``n/j`` not judged), ``ATE m`` / ``ATE %`` after Sim(3). Under the table, per sequence: the worse upstream run
 on the last setting against the worse on the first (target, issue 29: within 2x) and how many runs on the last
-setting kept a wrong map (target: none).
+setting kept a wrong map (target: none), and beside it the wrong-map rates of both settings with their exact 95 %
+intervals (:func:`bslam.eval.metrics.binomial_interval`; upstream DSO is multi-threaded and its maps vary from run to
+run, so raise ``--rs-upstream-runs`` to measure a row's rates: the verdict stays "no wrong map on the last setting").
 
 Real data (issue 27): ``--real PATH`` (repeatable) or ``BSLAM_VO_REAL=PATH1:PATH2`` (``os.pathsep``-separated)
 names real sequences in any layout ``bslam vo`` reads (KITTI odometry ``sequences/<name>/`` with
@@ -135,7 +137,8 @@ def main(argv=None) -> int:
                          "low-pass, the sampling noise of 64 samples); default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
-    ap.add_argument("--rs-upstream-runs", type=int, default=2, help="upstream DSO runs per cell (default 2)")
+    ap.add_argument("--rs-upstream-runs", type=int, default=2,
+                    help="upstream DSO runs per cell (default 2; more to measure a row's wrong-map rates)")
     ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
     ap.add_argument("--real", action="append", default=[], metavar="PATH",
                     help="real sequence with ground truth (KITTI/EuRoC/TUM-mono/bslam layout; repeatable; also "
@@ -517,8 +520,9 @@ def _upstream_verdict(ures) -> dict:
 
 def rs_summary(rows, settings) -> list:
     """Per sequence, the target of issue 29: upstream DSO's ATE on the last setting (fast) within 2x of the first
-    (16 spp), run by run the worse of each, and no wrong map kept on it. ``rows``: the table's rows (dicts with
-    ``sequence``, ``setting``, ``backend``, ``ate_m``, ``wrong_map``, or ``error``). Returns one line per sequence."""
+    (16 spp), run by run the worse of each, and no wrong map kept on it; beside the verdict, both settings' wrong-map
+    rates with their 95 % intervals (:func:`_wrong_rates`). ``rows``: the table's rows (dicts with ``sequence``,
+    ``setting``, ``backend``, ``ate_m``, ``wrong_map``, or ``error``). Returns one line per sequence."""
     ref, fast = settings[0], settings[-1]
     out = []
     for sq in dict.fromkeys(r["sequence"] for r in rows):
@@ -541,9 +545,26 @@ def rs_summary(rows, settings) -> list:
             ok = r <= 2.0
             ratio_txt = f"worst ATE {fa:.4f} m vs {fb:.4f} m = {r:.2f}x (target <= 2x)"
         ok = ok and wrong == 0
-        out.append(f"{sq}: {fast} vs {ref}: {ratio_txt}; wrong map kept in {wrong}/{len(a)} {fast} runs: "
-                   f"{'met' if ok else 'NOT met'}")
+        out.append(f"{sq}: {fast} vs {ref}: {ratio_txt}; wrong map kept in {wrong}/{len(a)} {fast} runs"
+                   f"{_wrong_rates(a, b, fast, ref)}: {'met' if ok else 'NOT met'}")
     return out
+
+
+def _wrong_rates(a, b, fast: str, ref: str) -> str:
+    """The wrong-map rates of both settings with their 95 % intervals (:func:`bslam.eval.metrics.binomial_interval`:
+    upstream DSO is multi-threaded, a run's map is random, so a count of a few runs is no rate): ``a`` the fast runs,
+    ``b`` the reference runs. Information beside the verdict, which stays "no wrong map on fast"."""
+    from bslam.eval.metrics import binomial_interval
+
+    def rate(rows):
+        k = sum(bool(r.get("wrong_map")) for r in rows)
+        lo, hi = binomial_interval(k, len(rows))
+        return k, len(rows), lo, hi
+
+    (_, _, la, ha), (kb, nb, lb, hb) = rate(a), rate(b)
+    overlap = "overlap" if la <= hb and lb <= ha else "do not overlap"
+    return (f" (95 % interval {100 * la:.0f}-{100 * ha:.0f} %), in {kb}/{nb} {ref} runs ({100 * lb:.0f}-{100 * hb:.0f} "
+            f"%; the intervals {overlap})")
 
 
 def _render_settings_table(args, scratch: Path, upstream) -> list:

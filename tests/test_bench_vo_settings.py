@@ -84,6 +84,26 @@ def test_rs_summary_judges_2x_and_wrong_maps(vo):
     assert out[4] == "e: not compared (a run failed or is missing)"
 
 
+def test_rs_summary_gives_both_settings_wrong_map_rates(vo):
+    """Issue 29, city_loop's other path over 160 frames: 16 spp kept a wrong map in 7 of 12 upstream runs, fast in 12
+    of 12. The line gives both rates with their exact 95 % intervals (a count of 2 runs is no rate); the verdict is
+    unchanged: any wrong map on fast is NOT met, none is met."""
+    nan = float("nan")
+
+    def runs(seq, setting, n_wrong, n, ate=0.001):
+        return [_row(seq, setting, f"upstream/0 #{k + 1}", nan if k < n_wrong else ate, wrong=k < n_wrong)
+                for k in range(n)]
+
+    rows = (runs("p", "16spp", 7, 12) + runs("p", "fast", 12, 12) + runs("q", "16spp", 0, 12)
+            + runs("q", "fast", 12, 12) + runs("r", "16spp", 0, 2) + runs("r", "fast", 0, 2, ate=0.0015))
+    out = vo.rs_summary(rows, ["16spp", "fast"])
+    assert ("wrong map kept in 12/12 fast runs (95 % interval 74-100 %), in 7/12 16spp runs (28-85 %; the intervals "
+            "overlap): NOT met") in out[0]
+    assert "in 0/12 16spp runs (0-26 %; the intervals do not overlap): NOT met" in out[1]
+    assert out[2] == ("r: fast vs 16spp: worst ATE 0.0015 m vs 0.0010 m = 1.50x (target <= 2x); wrong map kept in 0/2 "
+                      "fast runs (95 % interval 0-84 %), in 0/2 16spp runs (0-84 %; the intervals overlap): met")
+
+
 def test_upstream_verdict_reads_resets_and_first_map(vo):
     import numpy as np
 

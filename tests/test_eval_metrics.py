@@ -264,3 +264,28 @@ def test_consistency_verdict_bounds_each_frame_by_its_count_of_finite_runs():
     assert count2[0] == 50 and lo2[0] == pytest.approx(chi2_mean_bounds(dof, 50)[0])
     assert count2[1] == 0 and np.isnan(mean2[1]) and np.isnan(lo2[1])
     assert chi2_summary(v2, dof=dof).verdict is True
+
+
+def test_binomial_interval_is_clopper_pearson():
+    """Exact interval of a rate (issue 29: wrong first maps of upstream DSO over repeated runs): the closed forms at the
+    ends (0 of n: upper 1 - (a/2)^(1/n); n of n: lower (a/2)^(1/n)), its coverage, and clear errors for bad counts."""
+    from bslam.eval import binomial_interval
+
+    a = 0.05
+    assert binomial_interval(0, 12) == (0.0, pytest.approx(1 - (a / 2) ** (1 / 12)))
+    assert binomial_interval(12, 12) == (pytest.approx((a / 2) ** (1 / 12)), 1.0)
+    lo, hi = binomial_interval(7, 12)
+    assert lo == pytest.approx(0.27667, abs=1e-4) and hi == pytest.approx(0.84835, abs=1e-4)
+    assert binomial_interval(1, 2, 0.5)[0] < binomial_interval(1, 2, 0.5)[1]
+    # coverage: for rates over (0, 1) the interval holds the true rate in >= 95 % of repeats (exact sum)
+    from scipy.stats import binom
+    n = 10
+    ints = [binomial_interval(k, n) for k in range(n + 1)]
+    for p in np.linspace(0.01, 0.99, 41):
+        cover = sum(binom.pmf(k, n, p) for k, (lo, hi) in enumerate(ints) if lo <= p <= hi)
+        assert cover >= 0.95 - 1e-12, p
+    for bad in ((3, 2), (-1, 2), (0, 0), (1.5, 3)):
+        with pytest.raises(InputError, match="binomial_interval"):
+            binomial_interval(*bad)
+    with pytest.raises(InputError, match="confidence"):
+        binomial_interval(1, 2, 1.0)

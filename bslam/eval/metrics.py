@@ -41,6 +41,7 @@ __all__ = [
     "chi2_mean_bounds",
     "chi2_frame_bounds",
     "chi2_summary",
+    "binomial_interval",
     "nees",
 ]
 
@@ -470,6 +471,34 @@ def chi2_mean_bounds(dof: int, n_samples, alpha: float = 0.05):
     hi = np.where(ok, chi2.ppf(1 - alpha / 2, k) / np.where(ok, n, 1), np.nan)
     if n.ndim == 0:
         return float(lo), float(hi)
+    return lo, hi
+
+
+def binomial_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided interval of a rate seen ``k`` times in ``n`` independent tries.
+
+    ``lower = Beta.ppf(a/2; k, n-k+1)`` (0 for ``k = 0``), ``upper = Beta.ppf(1-a/2; k+1, n-k)`` (1 for
+    ``k = n``), ``a = 1 - confidence``: it covers the true rate in at least ``confidence`` of repeats for every
+    rate (conservative). Used where a run's outcome is random (upstream DSO is multi-threaded): 12 of 12 runs
+    give 0.74-1.00, 7 of 12 give 0.28-0.85.
+
+    Parameters
+    ----------
+    k : successes (whole number, 0 <= k <= n); n : tries (>= 1); confidence : in (0, 1)
+
+    Returns
+    -------
+    ``(lower, upper)``: rates in [0, 1]
+    """
+    from scipy.stats import beta
+
+    if not (isinstance(n, (int, np.integer)) and isinstance(k, (int, np.integer))) or n < 1 or not 0 <= k <= n:
+        raise InputError(f"binomial_interval: need whole numbers 0 <= k <= n, n >= 1; got k={k!r}, n={n!r}")
+    if not 0 < confidence < 1:
+        raise InputError(f"binomial_interval: confidence must be in (0, 1), got {confidence!r}")
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
     return lo, hi
 
 
