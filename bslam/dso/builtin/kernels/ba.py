@@ -47,10 +47,12 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     E = 0.0
     hgt = imgs.shape[1]
     wid = imgs.shape[2]
-    Jr = np.zeros((p, 16))
+    Jr = np.zeros((16, p))  # Jacobian rows of one residual block, parameter-major: Jr[a, k]
+    Jw = np.zeros((16, p))  # the same times the pattern pixel's weight
     Jd = np.zeros(p)
     rr = np.zeros(p)
     ww = np.zeros(p)
+    col = np.zeros(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
     for i in range(n):
         hh = host[i]
         for tt in range(nfr):
@@ -59,16 +61,21 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
             img = imgs[slot[tt]]
             A = Ath[hh, tt]
             bh = bh_abs[hh]
+            bt = bh_abs[tt]
+            R = Rth[hh, tt]  # views taken once per residual block, not per pattern pixel
+            tv = tth[hh, tt]
+            R0 = Rth0[hh, tt]
+            tv0 = tth0[hh, tt]
+            adm = Ad[hh, tt]
+            rho_i = rho[i]
             ok = True
             e_pt = 0.0
             for k in range(p):
                 ru = (u[i] + pattern[k, 0] - cx) / fx
                 rv = (v[i] + pattern[k, 1] - cy) / fy
-                R = Rth[hh, tt]
-                tv = tth[hh, tt]
-                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho[i]
-                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho[i]
-                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho[i]
+                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho_i
+                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho_i
+                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho_i
                 if qz <= 1e-6:
                     ok = False
                     break
@@ -81,22 +88,20 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     break
                 it, gu, gv = sample3(img, un, vn)
                 ihb = hvals[i, k] - bh
-                r = it - bh_abs[tt] - A * ihb
+                r = it - bt - A * ihb
                 rr[k] = r
                 wk = hw[i, k] * huber_weight(r, huber)
                 ww[k] = wk
                 e_pt += hw[i, k] * huber_energy(r, huber)
                 if want_jac:
                     # geometric factors at the linearisation poses
-                    R0 = Rth0[hh, tt]
-                    tv0 = tth0[hh, tt]
-                    qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho[i]
+                    qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho_i
                     if qz0 <= 1e-6:
                         ok = False
                         break
-                    x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho[i]) / qz0
-                    y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho[i]) / qz0
-                    rp = rho[i] / qz0
+                    x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho_i) / qz0
+                    y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho_i) / qz0
+                    rp = rho_i / qz0
                     gx = gu * fx
                     gy = gv * fy
                     j0 = gx * rp
@@ -106,21 +111,20 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     j4 = gx * (1.0 + x * x) + gy * x * y
                     j5 = -gx * y + gy * x
                     # target block
-                    Jr[k, 8] = j0
-                    Jr[k, 9] = j1
-                    Jr[k, 10] = j2
-                    Jr[k, 11] = j3
-                    Jr[k, 12] = j4
-                    Jr[k, 13] = j5
-                    Jr[k, 14] = -A * ihb
-                    Jr[k, 15] = -1.0
+                    Jr[8, k] = j0
+                    Jr[9, k] = j1
+                    Jr[10, k] = j2
+                    Jr[11, k] = j3
+                    Jr[12, k] = j4
+                    Jr[13, k] = j5
+                    Jr[14, k] = -A * ihb
+                    Jr[15, k] = -1.0
                     # host block: -J_xi Ad(T_th)
-                    adm = Ad[hh, tt]
                     for c in range(6):
-                        Jr[k, c] = -(j0 * adm[0, c] + j1 * adm[1, c] + j2 * adm[2, c]
+                        Jr[c, k] = -(j0 * adm[0, c] + j1 * adm[1, c] + j2 * adm[2, c]
                                      + j3 * adm[3, c] + j4 * adm[4, c] + j5 * adm[5, c])
-                    Jr[k, 6] = A * ihb
-                    Jr[k, 7] = A
+                    Jr[6, k] = A * ihb
+                    Jr[7, k] = A
                     Jd[k] = (gx * (tv0[0] - x * tv0[2]) + gy * (tv0[1] - y * tv0[2])) / qz0
             if not ok:
                 continue
@@ -128,21 +132,39 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
             E += e_pt
             if not want_jac:
                 continue
-            oh = 8 * hh
-            ot = 8 * tt
+            # Every sum below adds this block's pattern pixels k = 0..p-1 in order onto the running total, the same
+            # floating-point operations in the same order as a pixel-by-pixel update (results bit for bit equal);
+            # summing over k innermost keeps each total in a register instead of a load and store per pixel.
+            hpp = Hpp[i]
+            bpi = bp[i]
             for k in range(p):
                 wk = ww[k]
                 jd = Jd[k]
-                Hpp[i] += wk * jd * jd
-                bp[i] += wk * jd * rr[k]
-                for a in range(16):
-                    ja = Jr[k, a] * wk
-                    ia = oh + a if a < 8 else ot + a - 8
-                    g[ia] += ja * rr[k]
-                    Hpf[i, ia] += ja * jd
-                    for b in range(a, 16):
-                        ib = oh + b if b < 8 else ot + b - 8
-                        H[ia, ib] += ja * Jr[k, b]
+                hpp += wk * jd * jd
+                bpi += wk * jd * rr[k]
+            Hpp[i] = hpp
+            bp[i] = bpi
+            for a in range(8):
+                col[a] = 8 * hh + a
+                col[8 + a] = 8 * tt + a
+            for a in range(16):
+                for k in range(p):
+                    Jw[a, k] = Jr[a, k] * ww[k]
+            for a in range(16):
+                ia = col[a]
+                ga = g[ia]
+                fa = Hpf[i, ia]
+                for k in range(p):
+                    ga += Jw[a, k] * rr[k]
+                    fa += Jw[a, k] * Jd[k]
+                g[ia] = ga
+                Hpf[i, ia] = fa
+                for b in range(a, 16):
+                    ib = col[b]
+                    hab = H[ia, ib]
+                    for k in range(p):
+                        hab += Jw[a, k] * Jr[b, k]
+                    H[ia, ib] = hab
     if want_jac:
         # the accumulation above filled (ia, ib) with a <= b only; blocks (h,t) with h > t landed
         # below the diagonal. Symmetrise: H = U + U^T - diag(U).

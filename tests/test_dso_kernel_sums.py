@@ -1,0 +1,136 @@
+"""The built-in VO's speed-ups keep its numbers bit for bit: the kernels' sums against plain pixel-by-pixel ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bslam.camera import Camera
+from bslam.dso.builtin import DSOSettings
+from bslam.dso.builtin import kernels as K
+from bslam.dso.builtin import synthetic as S
+from bslam.dso.builtin.frames import block_thresholds, build_pyramid
+from bslam.dso.builtin.window import Points
+from bslam.geometry import make_pose, rotation_from_rotvec
+
+
+def _ba_pixel_by_pixel(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern, Rth, tth, Ath, Ad, bh_abs,
+                       fx, fy, cx, cy, huber, nfr, Rth0, tth0):
+    """The photometric BA system of :func:`K.ba_accumulate` (want_jac), in plain Python: every pattern pixel's
+    terms added to the totals one pixel after the other (the kernel's order before it was made faster)."""
+    n, p, nf8 = len(u), len(pattern), 8 * nfr
+    H, g = np.zeros((nf8, nf8)), np.zeros(nf8)
+    Hpp, bp, Hpf = np.zeros(n), np.zeros(n), np.zeros((n, nf8))
+    e_res = np.full((n, nfr), np.nan)
+    E = 0.0
+    hgt, wid = imgs.shape[1], imgs.shape[2]
+    for i in range(n):
+        hh = host[i]
+        for tt in range(nfr):
+            if tt == hh or not res_on[i, tt]:
+                continue
+            A, bh, R, tv, R0, tv0, adm = Ath[hh, tt], bh_abs[hh], Rth[hh, tt], tth[hh, tt], Rth0[hh, tt], tth0[hh, tt], Ad[hh, tt]
+            rows, ok, e_pt = [], True, 0.0
+            for k in range(p):
+                ru = (u[i] + pattern[k, 0] - cx) / fx
+                rv = (v[i] + pattern[k, 1] - cy) / fy
+                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho[i]
+                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho[i]
+                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho[i]
+                if qz <= 1e-6:
+                    ok = False
+                    break
+                un, vn = fx * (qx / qz) + cx, fy * (qy / qz) + cy
+                if not K.inside(un, vn, wid, hgt, 1.0):
+                    ok = False
+                    break
+                it, gu, gv = K.sample3(imgs[slot[tt]], un, vn)
+                ihb = hvals[i, k] - bh
+                r = it - bh_abs[tt] - A * ihb
+                wk = hw[i, k] * K.huber_weight(r, huber)
+                e_pt += hw[i, k] * K.huber_energy(r, huber)
+                qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho[i]
+                if qz0 <= 1e-6:
+                    ok = False
+                    break
+                x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho[i]) / qz0
+                y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho[i]) / qz0
+                rp = rho[i] / qz0
+                gx, gy = gu * fx, gv * fy
+                jx = [gx * rp, gy * rp, -rp * (gx * x + gy * y), -gx * x * y - gy * (1.0 + y * y),
+                      gx * (1.0 + x * x) + gy * x * y, -gx * y + gy * x]
+                jh = [-(jx[0] * adm[0, c] + jx[1] * adm[1, c] + jx[2] * adm[2, c] + jx[3] * adm[3, c]
+                        + jx[4] * adm[4, c] + jx[5] * adm[5, c]) for c in range(6)]
+                jr = jh + [A * ihb, A] + jx + [-A * ihb, -1.0]
+                jd = (gx * (tv0[0] - x * tv0[2]) + gy * (tv0[1] - y * tv0[2])) / qz0
+                rows.append((jr, jd, r, wk))
+            if not ok:
+                continue
+            e_res[i, tt] = e_pt
+            E += e_pt
+            col = [8 * hh + a for a in range(8)] + [8 * tt + a for a in range(8)]
+            for jr, jd, r, wk in rows:  # pixel by pixel
+                Hpp[i] += wk * jd * jd
+                bp[i] += wk * jd * r
+                for a in range(16):
+                    ja = jr[a] * wk
+                    g[col[a]] += ja * r
+                    Hpf[i, col[a]] += ja * jd
+                    for b in range(a, 16):
+                        H[col[a], col[b]] += ja * jr[b]
+    Hs = H + H.T
+    for a in range(nf8):
+        Hs[a, a] = H[a, a]
+    return Hs, g, Hpp, bp, Hpf, E, e_res
+
+
+@pytest.fixture(scope="module")
+def window():
+    """A window of 3 keyframes of the synthetic street with points of keyframe 0 at their true depths."""
+    world = S.street_world(np.random.default_rng(7))
+    cam = Camera.from_fov(160, 120, 70.0)
+    s = DSOSettings(n_points=300)
+    poses = [make_pose(rotation_from_rotvec([0.0, 0.01 * k, 0.0]), [0.04 * k, 0.0, 0.3 * k]) for k in range(3)]
+    win, z0 = S.keyframe_window(cam, world, s, poses, fix_first=True)
+    c = win.cand
+    rho = 1.0 / z0[np.round(c.v).astype(int), np.round(c.u).astype(int)]
+    rho *= 1.0 + 0.05 * np.random.default_rng(1).standard_normal(len(rho))  # not at the optimum: real residuals
+    win.points = Points(c.host, c.u, c.v, rho, c.vals, c.w, np.ones((len(c.u), 3), bool))
+    return win
+
+
+def test_ba_accumulate_sums_equal_pixel_by_pixel_sums_bit_for_bit(window):
+    """The BA kernel sums each residual block's pattern pixels innermost (a total held in a register): the same
+    additions in the same order as adding pixel after pixel to H, g, Hpp, bp, Hpf, so every bit is the same."""
+    win = window
+    pts = win.points.subset(np.arange(len(win.points)) < 80)
+    Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
+    Rth0, tth0, _, Ad0, _, _ = win.pair_tables(poses=[f.T_cw @ make_pose(rotation_from_rotvec([1e-3, 0, 0]),
+                                                                         [1e-3, 0, 0]) for f in win.frames])
+    args = (win.imgs, slots, win.host_index(pts.host), pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on, K.PATTERN)
+    for ad, r0, t0 in ((Ad, Rth, tth), (Ad0, Rth0, tth0)):  # plain Gauss-Newton and first-estimate Jacobians
+        got = K.ba_accumulate(*args, Rth, tth, Ath, ad, bh, *win.intr.args(), win.s.huber, len(win.frames), True,
+                              r0, t0)
+        want = _ba_pixel_by_pixel(*args, Rth, tth, Ath, ad, bh, *win.intr.args(), win.s.huber, len(win.frames), r0, t0)
+        assert np.isfinite(got[-1]).sum() > 100  # residual blocks were summed
+        for a, b in zip(got, want):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+
+@pytest.mark.parametrize("shape", [(120, 160), (96, 128), (61, 97)])
+def test_block_thresholds_equal_the_nanmedian_of_every_block(shape):
+    """Blocks without NaN take np.median, the ones cut by the border np.nanmedian: the thresholds are those of
+    np.nanmedian over every block, bit for bit (full blocks only, border blocks, both)."""
+    img = np.random.default_rng(3).uniform(0, 255, shape).astype(np.float32)
+    img3 = build_pyramid(img, 1)[0]
+    block, g_th = 32, 7.0
+    h, w = shape
+    gm = np.sqrt(img3[..., 1] ** 2 + img3[..., 2] ** 2)
+    nby, nbx = -(-h // block), -(-w // block)
+    pad = np.full((nby * block, nbx * block), np.nan, np.float32)
+    pad[:h, :w] = gm
+    med = np.nanmedian(pad.reshape(nby, block, nbx, block).transpose(0, 2, 1, 3).reshape(nby, nbx, -1), axis=2)
+    p = np.pad(med, 1, mode="edge")
+    sm = sum(p[dy:dy + nby, dx:dx + nbx] for dy in range(3) for dx in range(3)) / 9.0
+    want = ((sm + g_th) ** 2).astype(np.float64)
+    assert block_thresholds(img3, g_th, block).tobytes() == want.tobytes()
