@@ -92,7 +92,14 @@ def block_thresholds(img3: np.ndarray, g_th: float, block: int = 32) -> np.ndarr
     nby, nbx = (h + block - 1) // block, (w + block - 1) // block
     pad = np.full((nby * block, nbx * block), np.nan, dtype=np.float32)
     pad[:h, :w] = g
-    med = np.nanmedian(pad.reshape(nby, block, nbx, block).transpose(0, 2, 1, 3).reshape(nby, nbx, -1), axis=2)
+    cells = pad.reshape(nby, block, nbx, block).transpose(0, 2, 1, 3).reshape(nby * nbx, -1)
+    # np.median where a block has no NaN (the same order statistics as np.nanmedian, which takes each block's
+    # median one at a time: about 20x slower), np.nanmedian for the blocks cut by the image border
+    med = np.median(cells, axis=1)
+    part = np.isnan(cells).any(axis=1)
+    if part.any():
+        med[part] = np.nanmedian(cells[part], axis=1)
+    med = med.reshape(nby, nbx)
     p = np.pad(med, 1, mode="edge")
     sm = sum(p[dy:dy + nby, dx:dx + nbx] for dy in range(3) for dx in range(3)) / 9.0
     return ((sm + g_th) ** 2).astype(np.float64)
