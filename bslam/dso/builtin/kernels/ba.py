@@ -53,8 +53,13 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     rr = np.zeros(p)
     ww = np.zeros(p)
     col = np.zeros(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
+    rus = np.zeros(p)  # the point's pattern rays, the same for every target
+    rvs = np.zeros(p)
     for i in range(n):
         hh = host[i]
+        for k in range(p):
+            rus[k] = (u[i] + pattern[k, 0] - cx) / fx
+            rvs[k] = (v[i] + pattern[k, 1] - cy) / fy
         for tt in range(nfr):
             if tt == hh or not res_on[i, tt]:
                 continue
@@ -62,20 +67,27 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
             A = Ath[hh, tt]
             bh = bh_abs[hh]
             bt = bh_abs[tt]
-            R = Rth[hh, tt]  # views taken once per residual block, not per pattern pixel
+            # the block's poses as scalars, read once per block (not per pattern pixel)
+            R = Rth[hh, tt]
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2],
+                                                           R[2, 0], R[2, 1], R[2, 2])
             tv = tth[hh, tt]
+            t0, t1, t2 = tv[0], tv[1], tv[2]
             R0 = Rth0[hh, tt]
+            s00, s01, s02, s10, s11, s12, s20, s21, s22 = (R0[0, 0], R0[0, 1], R0[0, 2], R0[1, 0], R0[1, 1],
+                                                           R0[1, 2], R0[2, 0], R0[2, 1], R0[2, 2])
             tv0 = tth0[hh, tt]
+            u0, u1, u2 = tv0[0], tv0[1], tv0[2]
             adm = Ad[hh, tt]
             rho_i = rho[i]
             ok = True
             e_pt = 0.0
             for k in range(p):
-                ru = (u[i] + pattern[k, 0] - cx) / fx
-                rv = (v[i] + pattern[k, 1] - cy) / fy
-                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho_i
-                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho_i
-                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho_i
+                ru = rus[k]
+                rv = rvs[k]
+                qx = r00 * ru + r01 * rv + r02 + t0 * rho_i
+                qy = r10 * ru + r11 * rv + r12 + t1 * rho_i
+                qz = r20 * ru + r21 * rv + r22 + t2 * rho_i
                 if qz <= 1e-6:
                     ok = False
                     break
@@ -95,12 +107,12 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                 e_pt += hw[i, k] * huber_energy(r, huber)
                 if want_jac:
                     # geometric factors at the linearisation poses
-                    qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho_i
+                    qz0 = s20 * ru + s21 * rv + s22 + u2 * rho_i
                     if qz0 <= 1e-6:
                         ok = False
                         break
-                    x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho_i) / qz0
-                    y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho_i) / qz0
+                    x = (s00 * ru + s01 * rv + s02 + u0 * rho_i) / qz0
+                    y = (s10 * ru + s11 * rv + s12 + u1 * rho_i) / qz0
                     rp = rho_i / qz0
                     gx = gu * fx
                     gy = gv * fy
@@ -119,15 +131,18 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     Jr[13, k] = j5
                     Jr[14, k] = -A * ihb
                     Jr[15, k] = -1.0
-                    # host block: -J_xi Ad(T_th)
-                    for c in range(6):
-                        Jr[c, k] = -(j0 * adm[0, c] + j1 * adm[1, c] + j2 * adm[2, c]
-                                     + j3 * adm[3, c] + j4 * adm[4, c] + j5 * adm[5, c])
                     Jr[6, k] = A * ihb
                     Jr[7, k] = A
-                    Jd[k] = (gx * (tv0[0] - x * tv0[2]) + gy * (tv0[1] - y * tv0[2])) / qz0
+                    Jd[k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
             if not ok:
                 continue
+            if want_jac:
+                # host block: -J_xi Ad(T_th), one adjoint column at a time for the block's pixels
+                for c in range(6):
+                    a0, a1, a2, a3, a4, a5 = adm[0, c], adm[1, c], adm[2, c], adm[3, c], adm[4, c], adm[5, c]
+                    for k in range(p):
+                        Jr[c, k] = -(Jr[8, k] * a0 + Jr[9, k] * a1 + Jr[10, k] * a2
+                                     + Jr[11, k] * a3 + Jr[12, k] * a4 + Jr[13, k] * a5)
             e_res[i, tt] = e_pt
             E += e_pt
             if not want_jac:
