@@ -134,3 +134,15 @@ def test_block_thresholds_equal_the_nanmedian_of_every_block(shape):
     sm = sum(p[dy:dy + nby, dx:dx + nbx] for dy in range(3) for dx in range(3)) / 9.0
     want = ((sm + g_th) ** 2).astype(np.float64)
     assert block_thresholds(img3, g_th, block).tobytes() == want.tobytes()
+
+
+def test_host_index_maps_keyframe_ids_to_window_positions(window):
+    """Keyframe ids -> positions in the window (the table lookup), KeyError for an id that is not there."""
+    win = window
+    ids = [f.kf_id for f in win.frames]
+    hosts = np.array([ids[2], ids[0], ids[1], ids[0]], dtype=np.int64)
+    assert win.host_index(hosts).tolist() == [2, 0, 1, 0]
+    assert win.host_index(np.zeros(0, np.int64)).dtype == np.int64
+    for bad in (max(ids) + 5, -1):
+        with pytest.raises(KeyError):
+            win.host_index(np.array([ids[0], bad]))

@@ -131,8 +131,19 @@ class Window:
         raise KeyError(kf_id)
 
     def host_index(self, host_ids):
-        m = {f.kf_id: i for i, f in enumerate(self.frames)}
-        return np.array([m[int(h)] for h in host_ids], dtype=np.int64)
+        """Window positions of keyframe ids ``host_ids`` ((N,) int64); KeyError for an id not in the window."""
+        h = np.asarray(host_ids, dtype=np.int64)
+        if h.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        ids = np.array([f.kf_id for f in self.frames], dtype=np.int64)
+        top = max(int(h.max()), int(ids.max()) if ids.size else -1)
+        lut = np.full(top + 1, -1, dtype=np.int64)  # kf id -> window position (a table: ids are small)
+        lut[ids] = np.arange(len(ids))
+        out = lut[np.clip(h, 0, top)]
+        miss = (out < 0) | (h < 0)
+        if miss.any():
+            raise KeyError(int(h[np.argmax(miss)]))
+        return out
 
     def add_keyframe(self, frame: Frame, fix: bool = False):
         frame.is_kf = True
