@@ -205,6 +205,7 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
     Hs = H.copy()
     gs = g.copy()
     idx = np.empty(m, dtype=np.int64)
+    val = np.empty(m)  # the point's nonzero frame terms, gathered (the same values as Hpf[i, idx])
     for i in range(n):
         if Hpp[i] <= 1e-12:
             continue
@@ -213,12 +214,13 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
         for a in range(m):
             if Hpf[i, a] != 0.0:
                 idx[nz] = a
+                val[nz] = Hpf[i, a]
                 nz += 1
+        bpi = bp[i]
         for ia in range(nz):
             a = idx[ia]
-            fa = Hpf[i, a] * inv
-            gs[a] -= fa * bp[i]
+            fa = val[ia] * inv
+            gs[a] -= fa * bpi
             for ib in range(nz):
-                b = idx[ib]
-                Hs[a, b] -= fa * Hpf[i, b]
+                Hs[a, idx[ib]] -= fa * val[ib]
     return Hs, gs
