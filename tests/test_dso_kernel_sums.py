@@ -146,3 +146,44 @@ def test_host_index_maps_keyframe_ids_to_window_positions(window):
     for bad in (max(ids) + 5, -1):
         with pytest.raises(KeyError):
             win.host_index(np.array([ids[0], bad]))
+
+
+def test_ba_energy_without_the_system_is_the_energy_with_it(window):
+    """Window.optimize evaluates a trial step's energy without the linear system (want_jac False) when the
+    Jacobians are taken at the current poses: its E and e_res are then bit for bit those of the call with the
+    system (out-of-view and behind-camera blocks included)."""
+    win = window
+    pts = win.points.subset(np.arange(len(win.points)) < 150)
+    pts.rho = pts.rho.copy()
+    pts.rho[::7] *= -1.0  # some blocks behind the camera
+    pts.u = pts.u.copy()
+    pts.u[::5] += 40.0  # some out of view in the other keyframes
+    Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
+    args = (win.imgs, slots, win.host_index(pts.host), pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on, K.PATTERN,
+            Rth, tth, Ath, Ad, bh, *win.intr.args(), win.s.huber, len(win.frames))
+    with_sys = K.ba_accumulate(*args, True, Rth, tth)
+    without = K.ba_accumulate(*args, False, Rth, tth)
+    assert np.isnan(with_sys[-1]).sum() > 50 and np.isfinite(with_sys[-1]).sum() > 50
+    assert with_sys[-2] == without[-2]
+    assert with_sys[-1].tobytes() == without[-1].tobytes()
+
+
+def test_optimize_energy_first_takes_the_same_steps(window, monkeypatch):
+    """Window.optimize with the energy-first trial evaluation ends at the same poses, depths and energies, bit for
+    bit, as one that takes every trial's linear system (the kernel forced to build it)."""
+    import copy
+
+    def run(force_system):
+        win = copy.deepcopy(window)
+        win.points.rho = win.points.rho * 1.1  # away from the optimum: steps accepted and rejected
+        if force_system:
+            orig = win._accumulate
+            monkeypatch.setattr(win, "_accumulate", lambda pts, want_jac: orig(pts, True))
+        ba = win.optimize(6)
+        return win, ba
+
+    a, ba_a = run(False)
+    b, ba_b = run(True)
+    assert ba_a["accepted"] >= 1 and ba_a == ba_b
+    assert all(fa.T_cw.tobytes() == fb.T_cw.tobytes() for fa, fb in zip(a.frames, b.frames))
+    assert a.points.rho.tobytes() == b.points.rho.tobytes()

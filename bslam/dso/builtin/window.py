@@ -250,6 +250,12 @@ class Window:
         E_start = Etot
         lam = 1e-4
         n_acc = 0
+        # Most trial steps are rejected (venice loop: 209 of 312), so a trial's energy is evaluated first and its
+        # linear system (3x the cost) only for an accepted step. With the Jacobians at the current poses (no FEJ)
+        # the kernel's energy and per-block energies without the system are bit for bit those with it (the same
+        # blocks, the same sums: test_ba_energy_without_the_system_is_the_energy_with_it), so this changes no number.
+        # With first-estimate Jacobians a block can fail at the linearisation pose alone; the system is taken at once.
+        energy_first = not s.first_estimate_jacobians
         for _ in range(iters):
             Hf = H + Hpr
             gf = g + gpr
@@ -271,12 +277,17 @@ class Window:
             newrho = self.points.rho + np.where(Hpp > 1e-12, dp, 0.0)
             self.points.rho = np.where(newrho > 1e-4 * np.maximum(self.points.rho, 1e-6), newrho,
                                        0.5 * self.points.rho)
-            H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
+            if energy_first:  # the trial's energy alone; its system only if the step is accepted
+                *_, E2, e_res2 = self._accumulate(self.points, False)
+            else:
+                H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
             Epr2, gpr2, Hpr2 = self.prior_terms()
             # residual blocks that went out of bounds count with the outlier energy
             lost = np.isnan(e_res2) & np.isfinite(e_res)
             Etot2 = 0.5 * (E2 + th * lost.sum()) + Epr2
             if Etot2 < Etot:
+                if energy_first:
+                    H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
                 H, g, Hpp, bpp, Hpf, E, e_res = H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2
                 Epr, gpr, Hpr = Epr2, gpr2, Hpr2
                 Etot = 0.5 * E + Epr
