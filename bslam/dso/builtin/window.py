@@ -131,8 +131,19 @@ class Window:
         raise KeyError(kf_id)
 
     def host_index(self, host_ids):
-        m = {f.kf_id: i for i, f in enumerate(self.frames)}
-        return np.array([m[int(h)] for h in host_ids], dtype=np.int64)
+        """Window positions of keyframe ids ``host_ids`` ((N,) int64); KeyError for an id not in the window."""
+        h = np.asarray(host_ids, dtype=np.int64)
+        if h.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        ids = np.array([f.kf_id for f in self.frames], dtype=np.int64)
+        top = max(int(h.max()), int(ids.max()) if ids.size else -1)
+        lut = np.full(top + 1, -1, dtype=np.int64)  # kf id -> window position (a table: ids are small)
+        lut[ids] = np.arange(len(ids))
+        out = lut[np.clip(h, 0, top)]
+        miss = (out < 0) | (h < 0)
+        if miss.any():
+            raise KeyError(int(h[np.argmax(miss)]))
+        return out
 
     def add_keyframe(self, frame: Frame, fix: bool = False):
         frame.is_kf = True
@@ -239,6 +250,12 @@ class Window:
         E_start = Etot
         lam = 1e-4
         n_acc = 0
+        # Most trial steps are rejected (venice loop: 209 of 312), so a trial's energy is evaluated first and its
+        # linear system (3x the cost) only for an accepted step. With the Jacobians at the current poses (no FEJ)
+        # the kernel's energy and per-block energies without the system are bit for bit those with it (the same
+        # blocks, the same sums: test_ba_energy_without_the_system_is_the_energy_with_it), so this changes no number.
+        # With first-estimate Jacobians a block can fail at the linearisation pose alone; the system is taken at once.
+        energy_first = not s.first_estimate_jacobians
         for _ in range(iters):
             Hf = H + Hpr
             gf = g + gpr
@@ -260,12 +277,17 @@ class Window:
             newrho = self.points.rho + np.where(Hpp > 1e-12, dp, 0.0)
             self.points.rho = np.where(newrho > 1e-4 * np.maximum(self.points.rho, 1e-6), newrho,
                                        0.5 * self.points.rho)
-            H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
+            if energy_first:  # the trial's energy alone; its system only if the step is accepted
+                *_, E2, e_res2 = self._accumulate(self.points, False)
+            else:
+                H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
             Epr2, gpr2, Hpr2 = self.prior_terms()
             # residual blocks that went out of bounds count with the outlier energy
             lost = np.isnan(e_res2) & np.isfinite(e_res)
             Etot2 = 0.5 * (E2 + th * lost.sum()) + Epr2
             if Etot2 < Etot:
+                if energy_first:
+                    H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2 = self._accumulate(self.points, True)
                 H, g, Hpp, bpp, Hpf, E, e_res = H2, g2, Hpp2, bpp2, Hpf2, E2, e_res2
                 Epr, gpr, Hpr = Epr2, gpr2, Hpr2
                 Etot = 0.5 * E + Epr

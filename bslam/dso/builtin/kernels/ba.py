@@ -47,28 +47,47 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     E = 0.0
     hgt = imgs.shape[1]
     wid = imgs.shape[2]
-    Jr = np.zeros((p, 16))
+    Jr = np.zeros((16, p))  # Jacobian rows of one residual block, parameter-major: Jr[a, k]
+    Jw = np.zeros((16, p))  # the same times the pattern pixel's weight
     Jd = np.zeros(p)
     rr = np.zeros(p)
     ww = np.zeros(p)
+    col = np.zeros(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
+    rus = np.zeros(p)  # the point's pattern rays, the same for every target
+    rvs = np.zeros(p)
     for i in range(n):
         hh = host[i]
+        for k in range(p):
+            rus[k] = (u[i] + pattern[k, 0] - cx) / fx
+            rvs[k] = (v[i] + pattern[k, 1] - cy) / fy
         for tt in range(nfr):
             if tt == hh or not res_on[i, tt]:
                 continue
             img = imgs[slot[tt]]
             A = Ath[hh, tt]
             bh = bh_abs[hh]
+            bt = bh_abs[tt]
+            # the block's poses as scalars, read once per block (not per pattern pixel)
+            R = Rth[hh, tt]
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2],
+                                                           R[2, 0], R[2, 1], R[2, 2])
+            tv = tth[hh, tt]
+            t0, t1, t2 = tv[0], tv[1], tv[2]
+            R0 = Rth0[hh, tt]
+            s00, s01, s02, s10, s11, s12, s20, s21, s22 = (R0[0, 0], R0[0, 1], R0[0, 2], R0[1, 0], R0[1, 1],
+                                                           R0[1, 2], R0[2, 0], R0[2, 1], R0[2, 2])
+            tv0 = tth0[hh, tt]
+            u0, u1, u2 = tv0[0], tv0[1], tv0[2]
+            adm = Ad[hh, tt]
+            rho_i = rho[i]
             ok = True
             e_pt = 0.0
             for k in range(p):
-                ru = (u[i] + pattern[k, 0] - cx) / fx
-                rv = (v[i] + pattern[k, 1] - cy) / fy
-                R = Rth[hh, tt]
-                tv = tth[hh, tt]
-                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho[i]
-                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho[i]
-                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho[i]
+                ru = rus[k]
+                rv = rvs[k]
+                qx = r00 * ru + r01 * rv + r02 + t0 * rho_i
+                qy = r10 * ru + r11 * rv + r12 + t1 * rho_i
+                qz = r20 * ru + r21 * rv + r22 + t2 * rho_i
                 if qz <= 1e-6:
                     ok = False
                     break
@@ -81,22 +100,20 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     break
                 it, gu, gv = sample3(img, un, vn)
                 ihb = hvals[i, k] - bh
-                r = it - bh_abs[tt] - A * ihb
+                r = it - bt - A * ihb
                 rr[k] = r
                 wk = hw[i, k] * huber_weight(r, huber)
                 ww[k] = wk
                 e_pt += hw[i, k] * huber_energy(r, huber)
                 if want_jac:
                     # geometric factors at the linearisation poses
-                    R0 = Rth0[hh, tt]
-                    tv0 = tth0[hh, tt]
-                    qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho[i]
+                    qz0 = s20 * ru + s21 * rv + s22 + u2 * rho_i
                     if qz0 <= 1e-6:
                         ok = False
                         break
-                    x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho[i]) / qz0
-                    y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho[i]) / qz0
-                    rp = rho[i] / qz0
+                    x = (s00 * ru + s01 * rv + s02 + u0 * rho_i) / qz0
+                    y = (s10 * ru + s11 * rv + s12 + u1 * rho_i) / qz0
+                    rp = rho_i / qz0
                     gx = gu * fx
                     gy = gv * fy
                     j0 = gx * rp
@@ -106,43 +123,63 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     j4 = gx * (1.0 + x * x) + gy * x * y
                     j5 = -gx * y + gy * x
                     # target block
-                    Jr[k, 8] = j0
-                    Jr[k, 9] = j1
-                    Jr[k, 10] = j2
-                    Jr[k, 11] = j3
-                    Jr[k, 12] = j4
-                    Jr[k, 13] = j5
-                    Jr[k, 14] = -A * ihb
-                    Jr[k, 15] = -1.0
-                    # host block: -J_xi Ad(T_th)
-                    adm = Ad[hh, tt]
-                    for c in range(6):
-                        Jr[k, c] = -(j0 * adm[0, c] + j1 * adm[1, c] + j2 * adm[2, c]
-                                     + j3 * adm[3, c] + j4 * adm[4, c] + j5 * adm[5, c])
-                    Jr[k, 6] = A * ihb
-                    Jr[k, 7] = A
-                    Jd[k] = (gx * (tv0[0] - x * tv0[2]) + gy * (tv0[1] - y * tv0[2])) / qz0
+                    Jr[8, k] = j0
+                    Jr[9, k] = j1
+                    Jr[10, k] = j2
+                    Jr[11, k] = j3
+                    Jr[12, k] = j4
+                    Jr[13, k] = j5
+                    Jr[14, k] = -A * ihb
+                    Jr[15, k] = -1.0
+                    Jr[6, k] = A * ihb
+                    Jr[7, k] = A
+                    Jd[k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
             if not ok:
                 continue
+            if want_jac:
+                # host block: -J_xi Ad(T_th), one adjoint column at a time for the block's pixels
+                for c in range(6):
+                    a0, a1, a2, a3, a4, a5 = adm[0, c], adm[1, c], adm[2, c], adm[3, c], adm[4, c], adm[5, c]
+                    for k in range(p):
+                        Jr[c, k] = -(Jr[8, k] * a0 + Jr[9, k] * a1 + Jr[10, k] * a2
+                                     + Jr[11, k] * a3 + Jr[12, k] * a4 + Jr[13, k] * a5)
             e_res[i, tt] = e_pt
             E += e_pt
             if not want_jac:
                 continue
-            oh = 8 * hh
-            ot = 8 * tt
+            # Every sum below adds this block's pattern pixels k = 0..p-1 in order onto the running total, the same
+            # floating-point operations in the same order as a pixel-by-pixel update (results bit for bit equal);
+            # summing over k innermost keeps each total in a register instead of a load and store per pixel.
+            hpp = Hpp[i]
+            bpi = bp[i]
             for k in range(p):
                 wk = ww[k]
                 jd = Jd[k]
-                Hpp[i] += wk * jd * jd
-                bp[i] += wk * jd * rr[k]
-                for a in range(16):
-                    ja = Jr[k, a] * wk
-                    ia = oh + a if a < 8 else ot + a - 8
-                    g[ia] += ja * rr[k]
-                    Hpf[i, ia] += ja * jd
-                    for b in range(a, 16):
-                        ib = oh + b if b < 8 else ot + b - 8
-                        H[ia, ib] += ja * Jr[k, b]
+                hpp += wk * jd * jd
+                bpi += wk * jd * rr[k]
+            Hpp[i] = hpp
+            bp[i] = bpi
+            for a in range(8):
+                col[a] = 8 * hh + a
+                col[8 + a] = 8 * tt + a
+            for a in range(16):
+                for k in range(p):
+                    Jw[a, k] = Jr[a, k] * ww[k]
+            for a in range(16):
+                ia = col[a]
+                ga = g[ia]
+                fa = Hpf[i, ia]
+                for k in range(p):
+                    ga += Jw[a, k] * rr[k]
+                    fa += Jw[a, k] * Jd[k]
+                g[ia] = ga
+                Hpf[i, ia] = fa
+                for b in range(a, 16):
+                    ib = col[b]
+                    hab = H[ia, ib]
+                    for k in range(p):
+                        hab += Jw[a, k] * Jr[b, k]
+                    H[ia, ib] = hab
     if want_jac:
         # the accumulation above filled (ia, ib) with a <= b only; blocks (h,t) with h > t landed
         # below the diagonal. Symmetrise: H = U + U^T - diag(U).
@@ -168,6 +205,7 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
     Hs = H.copy()
     gs = g.copy()
     idx = np.empty(m, dtype=np.int64)
+    val = np.empty(m)  # the point's nonzero frame terms, gathered (the same values as Hpf[i, idx])
     for i in range(n):
         if Hpp[i] <= 1e-12:
             continue
@@ -176,12 +214,13 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
         for a in range(m):
             if Hpf[i, a] != 0.0:
                 idx[nz] = a
+                val[nz] = Hpf[i, a]
                 nz += 1
+        bpi = bp[i]
         for ia in range(nz):
             a = idx[ia]
-            fa = Hpf[i, a] * inv
-            gs[a] -= fa * bp[i]
+            fa = val[ia] * inv
+            gs[a] -= fa * bpi
             for ib in range(nz):
-                b = idx[ib]
-                Hs[a, b] -= fa * Hpf[i, b]
+                Hs[a, idx[ib]] -= fa * val[ib]
     return Hs, gs
