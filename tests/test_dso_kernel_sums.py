@@ -187,3 +187,49 @@ def test_optimize_energy_first_takes_the_same_steps(window, monkeypatch):
     assert ba_a["accepted"] >= 1 and ba_a == ba_b
     assert all(fa.T_cw.tobytes() == fb.T_cw.tobytes() for fa, fb in zip(a.frames, b.frames))
     assert a.points.rho.tobytes() == b.points.rho.tobytes()
+
+
+def test_use_threads_takes_a_workers_share_of_the_cores(monkeypatch):
+    """A study worker's OMP_NUM_THREADS (its share of the cores) bounds the parallel kernels' threads; unset, they
+    use numba's whole pool."""
+    import numba
+
+    before = numba.get_num_threads()
+    try:
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        assert K.use_threads() == 1 and numba.get_num_threads() == 1
+        monkeypatch.setenv("OMP_NUM_THREADS", "64")
+        assert K.use_threads() == numba.config.NUMBA_NUM_THREADS == numba.get_num_threads()
+        monkeypatch.delenv("OMP_NUM_THREADS")
+        assert K.use_threads() == numba.config.NUMBA_NUM_THREADS
+    finally:
+        numba.set_num_threads(before)
+
+
+def test_trace_points_on_one_or_two_threads_gives_the_same_bits(window):
+    """The depth search runs its points on numba's threads, each with its own buffers: every output, with 1 thread
+    or 2, is the same bits as the points one after the other (a buffer shared across threads would mix them)."""
+    import numba
+
+    from bslam.geometry import invert
+
+    win = window
+    c = win.cand
+    host, frame = win.frames[0], win.frames[2]
+    T = frame.T_cw @ invert(host.T_cw)
+    rho_max = np.where(np.arange(len(c.u)) % 2 == 0, np.inf, 2.0 * c.rho_min + 0.5)  # both kinds of interval
+    args = (frame.pyr[0], c.u, c.v, c.rho_min, rho_max, c.vals, c.grad, K.PATTERN, T[:3, :3].copy(),
+            T[:3, 3].copy(), 1.0, 0.0, *win.intr.args(), win.s.max_trace_px, win.s.huber, win.s.trace_energy_th,
+            win.s.trace_min_quality)
+    before = numba.get_num_threads()
+    outs = []
+    try:
+        for th in (1, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(th)
+            outs.append(K.trace_points(*args))
+    finally:
+        numba.set_num_threads(before)
+    st = outs[0][2]
+    assert (st == 0).sum() > 20 and len(np.unique(st)) >= 2  # searches that succeeded and ones that did not
+    for a, b in zip(*outs):
+        assert a.tobytes() == b.tobytes()

@@ -63,6 +63,7 @@ import numpy as np
 from bslam.dso.interface import VOResult, register_backend
 from bslam.errors import ConfigError
 
+from . import kernels
 from .photometric import Photometric
 from .settings import PRESETS, DSOSettings
 from .system import DSO, FrameOutput
@@ -78,7 +79,11 @@ def _settings(preset, overrides) -> DSOSettings:
 
 def run_frames(camera, frames, t_s, exposure_ms=None, settings: DSOSettings | None = None,
                photometric: Photometric | None = None, progress=None) -> VOResult:
-    """Run the built-in DSO on an iterable of uint8 gray frames; returns a :class:`VOResult`."""
+    """Run the built-in DSO on an iterable of uint8 gray frames; returns a :class:`VOResult`.
+
+    The parallel kernels use :func:`bslam.dso.builtin.kernels.use_threads` threads (``OMP_NUM_THREADS`` where set);
+    the result is the same bit for bit for any number."""
+    kernels.use_threads()
     dso = DSO(camera, settings, photometric)
     t0 = time.perf_counter()
     for k, img in enumerate(frames):

@@ -17,7 +17,9 @@ Conventions used by every kernel
 * Huber norm with threshold ``k``: ``||r||_k = r^2`` if ``|r| <= k`` else ``2k|r| - k^2``; its
   IRLS weight is ``min(1, k/|r|)``.
 
-All loops are sequential (deterministic summation order).
+Every sum runs in a fixed order, so the results do not depend on the number of threads: the kernels that run on
+several threads (:func:`trace_points`, per point: no sum runs across its points) give the bits of a sequential loop.
+:func:`use_threads` sets how many they use.
 
 Modules: :mod:`~bslam.dso.builtin.kernels.basics` (sampling, Huber, pyramid, pixel selection),
 :mod:`~bslam.dso.builtin.kernels.track` (tracking), :mod:`~bslam.dso.builtin.kernels.ba` (windowed bundle
@@ -26,6 +28,10 @@ is importable from here.
 """
 
 from __future__ import annotations
+
+import os
+
+import numba
 
 from .ba import ba_accumulate, schur_points
 from .basics import (
@@ -44,6 +50,21 @@ from .basics import (
 from .points import refine_points, trace_points
 from .track import flow_metrics, track_accumulate
 
+
+def use_threads() -> int:
+    """Set the number of threads of the parallel kernels (numba's pool) for the calling thread and return it.
+
+    ``OMP_NUM_THREADS`` where it is set to a positive integer (a study worker's share of the cores:
+    :func:`bslam.study.executors._worker_init`, or Ray's ``num_cpus``), else every thread of numba's pool
+    (``NUMBA_NUM_THREADS``, by default the machine's cores); never more than that pool holds.
+    """
+    n = int(numba.config.NUMBA_NUM_THREADS)
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        n = min(n, int(env))
+    numba.set_num_threads(n)
+    return n
+
 __all__ = ["PATTERN", "BORDER", "sample3", "sample1", "inside", "huber_weight", "huber_energy", "make_image3",
            "downsample2", "select_pixels", "sample_pattern", "track_accumulate", "flow_metrics", "ba_accumulate",
-           "schur_points", "trace_points", "refine_points"]
+           "schur_points", "trace_points", "refine_points", "use_threads"]

@@ -4,12 +4,12 @@ points against the window's frames (:func:`refine_points`) (conventions: :mod:`b
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .basics import huber_energy, huber_weight, inside, sample1, sample3
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def trace_points(img3, u, v, rho_min, rho_max, hvals, hgrad, pattern, R, t, A, B, fx, fy, cx, cy,
                  max_search_px, huber, energy_th, min_quality_gap):
     """Epipolar search of candidate (immature) points in a new frame (depth filter, paper sec. 3.3).
@@ -38,8 +38,10 @@ def trace_points(img3, u, v, rho_min, rho_max, hvals, hgrad, pattern, R, t, A, B
     status = np.zeros(n, dtype=np.int8)
     quality = np.zeros(n)
     interval_px = np.full(n, np.inf)
-    energies = np.zeros(512)
-    for i in range(n):
+    # the points are independent (no sum runs across them): each one's search runs on any thread, its results
+    # are the same bits as in a loop over the points in order
+    for i in prange(n):
+        energies = np.empty(512)  # per point (thread): energies[0..steps] is written before it is read
         ru = (u[i] - cx) / fx
         rv = (v[i] - cy) / fy
         px = R[0, 0] * ru + R[0, 1] * rv + R[0, 2]
