@@ -189,6 +189,42 @@ def test_optimize_energy_first_takes_the_same_steps(window, monkeypatch):
     assert a.points.rho.tobytes() == b.points.rho.tobytes()
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ba_accumulate_on_threads_equals_pixel_by_pixel_sums_with_every_host(window, threads):
+    """The BA kernel forms its blocks on several threads and gives each entry of the frame sums one owner, which
+    adds the blocks in their sequential order: with points on every keyframe of the window (blocks with host
+    before and after their target) and residuals switched off here and there, every bit is the one of a
+    pixel-by-pixel loop, on 1 thread and on 2."""
+    import numba
+
+    win = window
+    rng = np.random.default_rng(3)
+    pts = win.points.subset(np.arange(len(win.points)) < 120)
+    hidx = rng.integers(0, len(win.frames), len(pts.u)).astype(np.int64)
+    res_on = rng.random(pts.res_on.shape) < 0.8
+    Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
+    Rth0, tth0, _, Ad0, _, _ = win.pair_tables(poses=[f.T_cw @ make_pose(rotation_from_rotvec([1e-3, 0, 0]),
+                                                                         [1e-3, 0, 0]) for f in win.frames])
+    args = (win.imgs, slots, hidx, pts.u, pts.v, pts.rho, pts.vals, pts.w, res_on, K.PATTERN)
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        got = K.ba_accumulate(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames), True,
+                              Rth0, tth0)
+        energy = K.ba_accumulate(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames),
+                                 False, Rth0, tth0)
+    finally:
+        numba.set_num_threads(before)
+    want = _ba_pixel_by_pixel(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames),
+                              Rth0, tth0)
+    ok = np.isfinite(got[-1])
+    assert ok.sum() > 100 and len(np.unique(hidx[ok.any(axis=1)])) == len(win.frames)  # blocks of every host
+    for a, b in zip(got, want):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    assert np.float64(energy[5]).tobytes() == np.float64(want[5]).tobytes()
+    assert energy[6].tobytes() == want[6].tobytes()
+
+
 def test_use_threads_takes_a_workers_share_of_the_cores(monkeypatch):
     """A study worker's OMP_NUM_THREADS (its share of the cores) bounds the parallel kernels' threads; unset, they
     use numba's whole pool."""

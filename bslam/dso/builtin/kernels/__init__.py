@@ -18,7 +18,8 @@ Conventions used by every kernel
   IRLS weight is ``min(1, k/|r|)``.
 
 Every sum runs in a fixed order, so the results do not depend on the number of threads: the kernels that run on
-several threads (:func:`trace_points`, per point: no sum runs across its points) give the bits of a sequential loop.
+several threads (:func:`trace_points` per point; :func:`ba_accumulate` per point, then per owner of a set of
+entries of the frame sums, each adding the blocks in their sequential order) give the bits of a sequential loop.
 :func:`use_threads` sets how many they use.
 
 Modules: :mod:`~bslam.dso.builtin.kernels.basics` (sampling, Huber, pyramid, pixel selection),

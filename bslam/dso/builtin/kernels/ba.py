@@ -4,12 +4,15 @@ the Schur complement of the point (inverse-depth) blocks (conventions: :mod:`bsl
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .basics import huber_energy, huber_weight, inside, sample3
 
+#: the two halves of a keyframe's 8 parameter rows in a block, as frame-sum owners (see ba_accumulate)
+_ROWS = np.array([[0, 3, 4, 7], [1, 2, 5, 6]], dtype=np.int64)
 
-@njit(cache=True)
+
+@njit(cache=True, parallel=True)
 def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                   Rth, tth, Ath, Ad, bh_abs, fx, fy, cx, cy, huber, nfr, want_jac, Rth0, tth0):
     """Photometric bundle-adjustment system over a window of ``nfr`` keyframes (paper, sec. 2.3).
@@ -44,25 +47,44 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     bp = np.zeros(n)
     Hpf = np.zeros((n, nf8)) if want_jac else np.zeros((1, nf8))
     e_res = np.full((n, nfr), np.nan)
-    E = 0.0
     hgt = imgs.shape[1]
     wid = imgs.shape[2]
-    Jr = np.zeros((16, p))  # Jacobian rows of one residual block, parameter-major: Jr[a, k]
-    Jw = np.zeros((16, p))  # the same times the pattern pixel's weight
-    Jd = np.zeros(p)
-    rr = np.zeros(p)
-    ww = np.zeros(p)
-    col = np.zeros(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
-    rus = np.zeros(p)  # the point's pattern rays, the same for every target
-    rvs = np.zeros(p)
+    # the residual blocks (point i, target tt) in the order of a loop over the points, then the targets:
+    # point i's blocks are off[i] .. off[i+1]-1
+    off = np.zeros(n + 1, dtype=np.int64)
     for i in range(n):
+        c = 0
+        for tt in range(nfr):
+            if tt != host[i] and res_on[i, tt]:
+                c += 1
+        off[i + 1] = off[i] + c
+    nb = off[n]
+    blk_t = np.empty(nb, dtype=np.int64)
+    for i in range(n):
+        c = off[i]
+        for tt in range(nfr):
+            if tt != host[i] and res_on[i, tt]:
+                blk_t[c] = tt
+                c += 1
+    blk_ok = np.zeros(nb, dtype=np.bool_)
+    blk_e = np.zeros(nb)
+    nbj = nb if want_jac else 1
+    JR = np.empty((nbj, 16, p))  # each block's Jacobian rows, parameter-major: JR[b, a, k]
+    RR = np.empty((nbj, p))  # its residuals, weights and inverse-depth derivatives per pattern pixel
+    WW = np.empty((nbj, p))
+    JD = np.empty((nbj, p))
+    # 1) residuals and Jacobians, a point per iteration on any thread: nothing here sums across points (a
+    # point's Hpp, bp add its own blocks in target order), so every value has the bits of a loop in order
+    for i in prange(n):
         hh = host[i]
+        rus = np.empty(p)  # the point's pattern rays, the same for every target
+        rvs = np.empty(p)
         for k in range(p):
             rus[k] = (u[i] + pattern[k, 0] - cx) / fx
             rvs[k] = (v[i] + pattern[k, 1] - cy) / fy
-        for tt in range(nfr):
-            if tt == hh or not res_on[i, tt]:
-                continue
+        for bi in range(off[i], off[i + 1]):
+            tt = blk_t[bi]
+            jb = bi if want_jac else 0
             img = imgs[slot[tt]]
             A = Ath[hh, tt]
             bh = bh_abs[hh]
@@ -101,11 +123,10 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                 it, gu, gv = sample3(img, un, vn)
                 ihb = hvals[i, k] - bh
                 r = it - bt - A * ihb
-                rr[k] = r
-                wk = hw[i, k] * huber_weight(r, huber)
-                ww[k] = wk
                 e_pt += hw[i, k] * huber_energy(r, huber)
                 if want_jac:
+                    RR[jb, k] = r
+                    WW[jb, k] = hw[i, k] * huber_weight(r, huber)
                     # geometric factors at the linearisation poses
                     qz0 = s20 * ru + s21 * rv + s22 + u2 * rho_i
                     if qz0 <= 1e-6:
@@ -116,70 +137,91 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     rp = rho_i / qz0
                     gx = gu * fx
                     gy = gv * fy
-                    j0 = gx * rp
-                    j1 = gy * rp
-                    j2 = -rp * (gx * x + gy * y)
-                    j3 = -gx * x * y - gy * (1.0 + y * y)
-                    j4 = gx * (1.0 + x * x) + gy * x * y
-                    j5 = -gx * y + gy * x
                     # target block
-                    Jr[8, k] = j0
-                    Jr[9, k] = j1
-                    Jr[10, k] = j2
-                    Jr[11, k] = j3
-                    Jr[12, k] = j4
-                    Jr[13, k] = j5
-                    Jr[14, k] = -A * ihb
-                    Jr[15, k] = -1.0
-                    Jr[6, k] = A * ihb
-                    Jr[7, k] = A
-                    Jd[k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
+                    JR[jb, 8, k] = gx * rp
+                    JR[jb, 9, k] = gy * rp
+                    JR[jb, 10, k] = -rp * (gx * x + gy * y)
+                    JR[jb, 11, k] = -gx * x * y - gy * (1.0 + y * y)
+                    JR[jb, 12, k] = gx * (1.0 + x * x) + gy * x * y
+                    JR[jb, 13, k] = -gx * y + gy * x
+                    JR[jb, 14, k] = -A * ihb
+                    JR[jb, 15, k] = -1.0
+                    JR[jb, 6, k] = A * ihb
+                    JR[jb, 7, k] = A
+                    JD[jb, k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
             if not ok:
                 continue
-            if want_jac:
-                # host block: -J_xi Ad(T_th), one adjoint column at a time for the block's pixels
-                for c in range(6):
-                    a0, a1, a2, a3, a4, a5 = adm[0, c], adm[1, c], adm[2, c], adm[3, c], adm[4, c], adm[5, c]
-                    for k in range(p):
-                        Jr[c, k] = -(Jr[8, k] * a0 + Jr[9, k] * a1 + Jr[10, k] * a2
-                                     + Jr[11, k] * a3 + Jr[12, k] * a4 + Jr[13, k] * a5)
+            blk_ok[bi] = True
+            blk_e[bi] = e_pt
             e_res[i, tt] = e_pt
-            E += e_pt
             if not want_jac:
                 continue
+            # host block: -J_xi Ad(T_th), one adjoint column at a time for the block's pixels
+            for c in range(6):
+                a0, a1, a2, a3, a4, a5 = adm[0, c], adm[1, c], adm[2, c], adm[3, c], adm[4, c], adm[5, c]
+                for k in range(p):
+                    JR[jb, c, k] = -(JR[jb, 8, k] * a0 + JR[jb, 9, k] * a1 + JR[jb, 10, k] * a2
+                                     + JR[jb, 11, k] * a3 + JR[jb, 12, k] * a4 + JR[jb, 13, k] * a5)
             # Every sum below adds this block's pattern pixels k = 0..p-1 in order onto the running total, the same
             # floating-point operations in the same order as a pixel-by-pixel update (results bit for bit equal);
             # summing over k innermost keeps each total in a register instead of a load and store per pixel.
             hpp = Hpp[i]
             bpi = bp[i]
             for k in range(p):
-                wk = ww[k]
-                jd = Jd[k]
+                wk = WW[jb, k]
+                jd = JD[jb, k]
                 hpp += wk * jd * jd
-                bpi += wk * jd * rr[k]
+                bpi += wk * jd * RR[jb, k]
             Hpp[i] = hpp
             bp[i] = bpi
-            for a in range(8):
-                col[a] = 8 * hh + a
-                col[8 + a] = 8 * tt + a
-            for a in range(16):
-                for k in range(p):
-                    Jw[a, k] = Jr[a, k] * ww[k]
-            for a in range(16):
-                ia = col[a]
-                ga = g[ia]
-                fa = Hpf[i, ia]
-                for k in range(p):
-                    ga += Jw[a, k] * rr[k]
-                    fa += Jw[a, k] * Jd[k]
-                g[ia] = ga
-                Hpf[i, ia] = fa
-                for b in range(a, 16):
-                    ib = col[b]
-                    hab = H[ia, ib]
-                    for k in range(p):
-                        hab += Jw[a, k] * Jr[b, k]
-                    H[ia, ib] = hab
+    # the total energy: the blocks in order
+    E = 0.0
+    for bi in range(nb):
+        if blk_ok[bi]:
+            E += blk_e[bi]
+    if want_jac:
+        # 2) the frame sums. Each entry of g, Hpf and H has one owner, which adds the blocks' terms to it in the
+        # order of the blocks, as a single loop over them does: the totals are the same bits. An owner is a
+        # keyframe with half of its 8 parameter rows (_ROWS: the halves hold as many entries of the upper
+        # triangle, for a host block 50 of 100, for a target block 18 of 36), so 2 F owners share the work.
+        for own in prange(2 * nfr):
+            f = own // 2
+            half = own % 2
+            col = np.empty(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
+            jw = np.empty(p)  # one Jacobian row times the pattern pixels' weights
+            for i in range(n):
+                hh = host[i]
+                for bi in range(off[i], off[i + 1]):
+                    if not blk_ok[bi]:
+                        continue
+                    tt = blk_t[bi]
+                    if hh == f:
+                        base = 0
+                    elif tt == f:
+                        base = 8
+                    else:
+                        continue
+                    for a in range(8):
+                        col[a] = 8 * hh + a
+                        col[8 + a] = 8 * tt + a
+                    for ra in range(4):
+                        a = base + _ROWS[half, ra]
+                        ia = col[a]
+                        for k in range(p):
+                            jw[k] = JR[bi, a, k] * WW[bi, k]
+                        ga = g[ia]
+                        fa = Hpf[i, ia]
+                        for k in range(p):
+                            ga += jw[k] * RR[bi, k]
+                            fa += jw[k] * JD[bi, k]
+                        g[ia] = ga
+                        Hpf[i, ia] = fa
+                        for b in range(a, 16):
+                            ib = col[b]
+                            hab = H[ia, ib]
+                            for k in range(p):
+                                hab += jw[k] * JR[bi, b, k]
+                            H[ia, ib] = hab
     if want_jac:
         # the accumulation above filled (ia, ib) with a <= b only; blocks (h,t) with h > t landed
         # below the diagonal. Symmetrise: H = U + U^T - diag(U).
