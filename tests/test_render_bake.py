@@ -314,7 +314,7 @@ def test_baked_glossy_floor_matches_path_traced(mi, tmp_path, monkeypatch, alpha
 
 def test_baked_shadow_rays_test_the_unrefined_scene_and_give_the_same_frame(mi, tmp_path, monkeypatch):
     """Baked lighting traces shadow rays in the scene as loaded (the bake splits triangles without moving them):
-    the frame equals one whose shadow rays test the refined scene, sample for sample; an empty visibility scene
+    the frame equals one whose shadow rays test the refined scene (same seed, to float rounding); an empty visibility scene
     (no shadows at all) changes it, so the setting is what the kernel reads."""
     monkeypatch.setenv("BSLAM_BAKE_CACHE", str(tmp_path))
     from bslam.render import Renderer
