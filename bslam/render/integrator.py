@@ -66,8 +66,8 @@ is a second segment through glass); shadow rays test the unrefined scene (the sa
 triangles). Mitsuba's ``principled`` ignores the type masks in ``eval`` and ``sample``; its diffuse part ``f_d``
 (Burley's diffuse, retro-reflection and sheen) is evaluated by :func:`bslam.render.lobes.principled_diffuse` (for
 uniform metallic, roughness and sheen; found per lane by BSDF pointer), so it takes the bake through ``f_d`` and,
-for ``f - f_d``, one segment sampled from its GGX lobe (weight ``(f - f_d) / p``). Any other BSDF whose ``eval`` ignores the masks takes the light sample and the segment with all
-its lobes instead of the bake. The reflected surface's texture is looked up with the lobe's footprint (a ray cone
+for ``f - f_d``, one segment sampled from its GGX lobe (weight ``(f - f_d) / p``). Any other BSDF whose ``eval``
+ignores the masks takes the light sample and the segment with all its lobes instead of the bake. The reflected surface's texture is looked up with the lobe's footprint (a ray cone
 ``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is kept out
 of the ``delta`` AOV (its lobe can be narrower than the shadows' detail). A scene without glossy BSDFs traces no
 second segment.
