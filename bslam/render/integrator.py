@@ -54,23 +54,23 @@ differentials, scaled so that each sample's lookup covers ``texture_footprint_px
 0 = no partials, i.e. unfiltered lookups); :mod:`bslam.scenes.mipmap` textures use them.
 
 Baked lighting (``lighting = "baked"``, :mod:`bslam.render.bake`): the scene's meshes carry the smooth irradiance
-``E_s / pi`` (everything but the delta lights' direct part) per vertex. A camera vertex then takes, with no
-sampling noise, the bake through its diffuse lobes, ``f_d(wi, n) pi (E_s / pi)`` (``A E_s / pi`` for a Lambertian
-BSDF; a coating's substrate at normal incidence), plus the delta lights' shadow-ray terms; this is the ``delta``
-AOV, which a denoiser leaves alone. A surface with glossy or delta lobes (wet asphalt, paint, glass) adds, with
-those lobes only (a ``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment
-that ends at what it reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a
-surface's baked radiance plus its delta lights (at ``max_depth >= 3``; that surface is seen through its diffuse
-lobes, as a Lambertian ``f_d(wo) = f_d(n) cos``: its own reflections of the sky and of the sun are left out, as
-is a second segment through glass); shadow rays test the unrefined scene (the same surfaces in far fewer
-triangles). Mitsuba's ``principled`` ignores the type masks in ``eval`` and ``sample``; its diffuse part ``f_d``
-(Burley's diffuse, retro-reflection and sheen) is evaluated by :func:`bslam.render.lobes.principled_diffuse` (for
-uniform metallic, roughness and sheen; found per lane by BSDF pointer), so it takes the bake through ``f_d`` and,
-for ``f - f_d``, one segment sampled from its GGX lobe (weight ``(f - f_d) / p``). Any other BSDF whose ``eval``
-ignores the masks takes the light sample and the segment with all its lobes instead of the bake. The reflected surface's texture is looked up with the lobe's footprint (a ray cone
-``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is kept out
-of the ``delta`` AOV (its lobe can be narrower than the shadows' detail). A scene without glossy BSDFs traces no
-second segment.
+``E_s / pi`` (everything but the delta lights' direct part) per vertex. A camera vertex then takes, with no sampling
+noise, the bake through its diffuse lobes, ``f_d(wi, n) pi (E_s / pi)`` (``A E_s / pi`` for a Lambertian BSDF; a
+coating's substrate at normal incidence), plus the delta lights' shadow-ray terms; this is the ``delta`` AOV, which a
+denoiser leaves alone. A surface with glossy or delta lobes (wet asphalt, paint, glass) adds, with those lobes only (a
+``BSDFContext`` type mask), one MIS sample of the smooth lights and one BSDF-sampled segment that ends at what it
+reflects: the sky and the sun's disc (the weights above, with the glossy lobes' pdf), or a surface's baked radiance
+plus its delta lights (at ``max_depth >= 3``; that surface is seen through its diffuse lobes, as a Lambertian
+``f_d(wo) = f_d(n) cos``: its own reflections of the sky and of the sun are left out, as is a second segment through
+glass); shadow rays test the unrefined scene (the same surfaces in far fewer triangles). Mitsuba's ``principled``
+ignores the type masks in ``eval`` and ``sample``; its diffuse part ``f_d`` (Burley's diffuse, retro-reflection and
+sheen) is evaluated by :func:`bslam.render.lobes.principled_diffuse` (for uniform metallic, roughness and sheen; found
+per lane by BSDF pointer), so it takes the bake through ``f_d`` and, for ``f - f_d``, one segment sampled from its GGX
+lobe (weight ``(f - f_d) / p``). Any other BSDF whose ``eval`` ignores the masks takes the light sample and the
+segment with all its lobes instead of the bake. The reflected surface's texture is looked up with the lobe's footprint
+(a ray cone ``1 / sqrt(pi p)`` wide for a sample of density ``p``). The sun's glossy highlight at the camera vertex is
+kept out of the ``delta`` AOV (its lobe can be narrower than the shadows' detail). A scene without glossy BSDFs traces
+no second segment.
 
 For the bake itself (``bake_white = true``) a white Lambertian stands in for the camera vertex's BSDF, so that the
 radiance minus the ``delta`` AOV estimates ``E_s / pi`` on any surface, glossy ones included.
