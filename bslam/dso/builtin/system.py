@@ -284,30 +284,18 @@ class DSO:
         xi = log_se3(fk.T_cw)
         k = len(self.boot_buf) - 1
         prev_T = np.eye(4)
-        for j, (ij, tj, ej, imj) in enumerate(self.boot_buf[1:-1], start=1):
+        for j, entry in enumerate(self.boot_buf[1:-1], start=1):
             if not s.backfill_bootstrap:
                 break
-            fj = self._frame(ij, tj, ej, imj)
-            T_init = exp_se3(xi * j / k)
-            tr = track(ref0, fj.pyr, T_init, float(np.log(ej / e0)), 0.0, s, alpha0=float(np.log(ej / e0)),
-                       hypotheses=[prev_T], prior_alpha=s.affine_prior_a, prior_beta=s.affine_prior_b)
-            if tr.ok:
-                fj.T_cw = tr.T_new_ref @ f0.T_cw
-                prev_T = tr.T_new_ref
-                self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
-                                        T_cw=fj.T_cw.copy(), segment=self.segment, rmse=tr.rmse, backfilled=True)
+            T_rel = self._backfill(ref0, f0, e0, entry, exp_se3(xi * j / k), prev_T)
+            prev_T = prev_T if T_rel is None else T_rel
         # then the frames of the attempts given up before, newest first, as long as they track (from the pose of
         # the frame after them)
         prev_T = np.eye(4)
-        for ij, tj, ej, imj in reversed(self.boot_old):
-            fj = self._frame(ij, tj, ej, imj)
-            tr = track(ref0, fj.pyr, prev_T, float(np.log(ej / e0)), 0.0, s, alpha0=float(np.log(ej / e0)),
-                       hypotheses=[np.eye(4)], prior_alpha=s.affine_prior_a, prior_beta=s.affine_prior_b)
-            if not tr.ok:
+        for entry in reversed(self.boot_old):
+            prev_T = self._backfill(ref0, f0, e0, entry, prev_T, np.eye(4))
+            if prev_T is None:
                 break
-            prev_T = tr.T_new_ref
-            self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
-                                    T_cw=tr.T_new_ref @ f0.T_cw, segment=self.segment, rmse=tr.rmse, backfilled=True)
         self.boot_old = []
         # continue normally from the second keyframe
         self._after_keyframe(fk)
@@ -324,6 +312,22 @@ class DSO:
         self.state = "tracking"
         self.boot_buf = []
         return True
+
+    def _backfill(self, ref0, f0: Frame, e0, entry: tuple, T_init: np.ndarray, hypothesis: np.ndarray):
+        """Track the buffered bootstrap frame ``entry`` (record index, t_s, exposure, image) against the first
+        keyframe ``f0`` (its reference ``ref0``, its exposure as buffered ``e0``) from ``T_init`` (and ``hypothesis``); where it tracks, record its pose
+        (TRACKED, backfilled) and return ``T_rel`` (frame from ``f0``), else None."""
+        s = self.s
+        ij, tj, ej, imj = entry
+        fj = self._frame(ij, tj, ej, imj)
+        a0 = float(np.log(ej / e0))
+        tr = track(ref0, fj.pyr, T_init, a0, 0.0, s, alpha0=a0, hypotheses=[hypothesis], prior_alpha=s.affine_prior_a,
+                   prior_beta=s.affine_prior_b)
+        if not tr.ok:
+            return None
+        self.records[ij].update(status=FrameStatus.TRACKED, ref=f0, T_rel=tr.T_new_ref.copy(),
+                                T_cw=tr.T_new_ref @ f0.T_cw, segment=self.segment, rmse=tr.rmse, backfilled=True)
+        return tr.T_new_ref
 
     def _ref_for(self, f: Frame):
         u, v, r = self.window.track_points_in(f)
