@@ -12,6 +12,14 @@ linker (Debian's ``libllvm19`` provides the first). A library's version comes fr
 
 Force a variant with ``BSLAM_VARIANT=scalar_rgb`` (or ``llvm_ad_rgb``, ``cuda_ad_rgb``) or
 :func:`select_variant(force=...)`.
+
+numba's threading layer (the built-in VO's parallel kernels, the denoiser) is chosen here too, before numba's
+first parallel kernel starts its pool: :func:`numba_module` tries GNU OpenMP (Debian's ``libgomp1``), then
+TBB (``libtbb12``), then numba's own ``workqueue`` (numba's default order is TBB first; OpenMP ran the VO fastest
+here), with ``OMP_WAIT_POLICY=PASSIVE`` unless set (spinning threads made the VO 3-4x slower than one thread on
+cores that another process used). On ``workqueue`` the VO's kernels run on one thread (:func:`numba_threads`): it was slower than one thread
+on the VO, and it cannot take launches from two threads at once. ``NUMBA_THREADING_LAYER`` or
+``NUMBA_THREADING_LAYER_PRIORITY`` set by the user is kept.
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ from dataclasses import dataclass, field
 from bslam.errors import BackendError
 
 __all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES", "is_jit_variant",
-           "register_plugin", "set_thread_count"]
+           "register_plugin", "set_thread_count", "numba_module", "numba_threads", "NUMBA_LAYER_PRIORITY"]
 
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 LLVM_SONAMES = ("libLLVM-19.so", "libLLVM-18.so", "libLLVM-17.so", "libLLVM-16.so")
@@ -193,6 +201,76 @@ def set_thread_count(n: int) -> None:
         dr.set_thread_count(n)
 
 
+#: numba threading layers in the order bslam tries them (see the module docstring)
+NUMBA_LAYER_PRIORITY = ("omp", "tbb", "workqueue")
+
+
+def numba_module():
+    """numba, with :data:`NUMBA_LAYER_PRIORITY` as its threading-layer order unless the user chose one
+    (``NUMBA_THREADING_LAYER``, ``NUMBA_THREADING_LAYER_PRIORITY``). The order counts only until numba's first
+    parallel kernel starts its pool; import numba through this wherever a kernel is ``parallel=True``."""
+    user = bool(os.environ.get("NUMBA_THREADING_LAYER_PRIORITY", "").strip()) or \
+        os.environ.get("NUMBA_THREADING_LAYER", "default").strip().lower() not in ("", "default")
+    if not user:  # the environment too: numba re-reads its configuration from it when the environment changes
+        os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = " ".join(NUMBA_LAYER_PRIORITY)
+    # GNU OpenMP's threads spin at every barrier by default: on cores another process uses, that made the VO 3-4x
+    # slower than on one thread; passive threads sleep (read by libgomp when numba's pool loads it)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import numba
+
+    if not user:
+        numba.config.THREADING_LAYER_PRIORITY = list(NUMBA_LAYER_PRIORITY)
+    return numba
+
+
+_PROBE = None
+
+
+def _probe_parallel(nb) -> None:
+    """Run the smallest parallel kernel once: its first call starts numba's pool and fixes the threading layer."""
+    global _PROBE
+    if _PROBE is None:
+        @nb.njit(parallel=True)
+        def _probe(n):
+            s = 0
+            for i in nb.prange(n):
+                s += i
+            return s
+
+        _PROBE = _probe
+    _PROBE(2)
+
+
+def numba_threads(requested: int | None = None) -> tuple[int, str]:
+    """Start numba's thread pool (once per process) and set how many of its threads the calling thread's parallel
+    kernels use; returns ``(threads, layer)``.
+
+    ``requested`` threads, else ``OMP_NUM_THREADS`` where it is a positive integer (a study worker's share of the
+    cores: :func:`bslam.study.executors._worker_init`, or Ray's ``num_cpus``), else the whole pool
+    (``NUMBA_NUM_THREADS``, by default the machine's cores); never more than the pool holds, and 1 on numba's
+    ``workqueue`` layer (see the module docstring).
+    """
+    nb = numba_module()
+    try:  # starts the pool without compiling anything (numba's own step before a parallel kernel's first launch)
+        from numba.np.ufunc.parallel import _launch_threads
+
+        _launch_threads()
+    except ImportError:  # a numba without it: the smallest parallel kernel does the same
+        _probe_parallel(nb)
+    layer = str(nb.threading_layer())
+    n = int(nb.config.NUMBA_NUM_THREADS)
+    if requested is not None:
+        n = min(n, max(1, int(requested)))
+    else:
+        env = os.environ.get("OMP_NUM_THREADS", "").strip()
+        if env.isdigit() and int(env) > 0:
+            n = min(n, int(env))
+    if layer == "workqueue":
+        n = 1
+    nb.set_num_threads(n)
+    return n, layer
+
+
 _PLUGINS: dict = {}
 
 
@@ -229,6 +307,15 @@ def doctor_report() -> str:
     lines += info.lines()
     lines.append(f"DRJIT_LIBLLVM_PATH={os.environ.get('DRJIT_LIBLLVM_PATH', '')}")
     lines.append(f"kernel cache: {os.environ.get('DRJIT_CACHE_DIR', os.path.expanduser('~/.drjit'))}")
+    try:
+        n, layer = numba_threads()
+        nb = numba_module()
+        lines.append(f"numba: {nb.__version__}, threading layer {layer} (tried in the order "
+                     f"{' '.join(nb.config.THREADING_LAYER_PRIORITY)}), the built-in VO's kernels on {n} of "
+                     f"{nb.config.NUMBA_NUM_THREADS} threads" + ("" if layer != "workqueue" else
+                                                                  " (install libgomp1 for OpenMP)"))
+    except Exception as e:  # noqa: BLE001 - report anything
+        lines.append(f"numba: ERROR {e}")
     for mod in ("numpy", "scipy", "cv2", "trimesh", "filterpy", "rerun"):
         try:
             m = __import__(mod)

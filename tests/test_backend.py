@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -47,3 +48,49 @@ def test_llvm15_never_selected():
 def test_doctor_cli_runs():
     out = subprocess.run([sys.executable, "-m", "bslam", "doctor"], capture_output=True, text=True, check=True).stdout
     assert "variant:" in out and "mitsuba: 3." in out and "Python:" in out
+
+
+def _numba_threads_in_child(**env):
+    """numba_threads() in a fresh process with the NUMBA_THREADING_LAYER* variables of ``env`` only."""
+    e = {k: v for k, v in os.environ.items()
+         if not k.startswith("NUMBA_THREADING_LAYER") and k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")}
+    e.update(env)
+    code = ("import json, os, numba; from bslam.backend import numba_threads; n, layer = numba_threads(); "
+            "print(json.dumps([n, layer, list(numba.config.THREADING_LAYER_PRIORITY), numba.config.NUMBA_NUM_THREADS, "
+            "os.environ.get('OMP_WAIT_POLICY')]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_numba_threading_layer_order_and_workqueue_runs_on_one_thread():
+    """bslam tries OpenMP (its threads passive), then TBB, then workqueue (numba's own order starts with TBB), and
+    takes OpenMP where libgomp is installed; a layer or wait policy the user names is kept, and on workqueue the
+    kernels run on one thread."""
+    import ctypes
+
+    n, layer, prio, pool, wait = _numba_threads_in_child()
+    assert prio == ["omp", "tbb", "workqueue"] and wait == "PASSIVE"
+    try:
+        ctypes.CDLL("libgomp.so.1")
+        assert layer == "omp"
+    except OSError:
+        assert layer in ("tbb", "workqueue")
+    assert n == (1 if layer == "workqueue" else pool)
+    n, layer, prio, pool, wait = _numba_threads_in_child(NUMBA_THREADING_LAYER="workqueue", OMP_WAIT_POLICY="ACTIVE")
+    assert (n, layer, wait) == (1, "workqueue", "ACTIVE")
+    n, layer, prio, pool, wait = _numba_threads_in_child(NUMBA_THREADING_LAYER_PRIORITY="workqueue tbb omp",
+                                                         OMP_NUM_THREADS="1")
+    assert prio == ["workqueue", "tbb", "omp"] and (n, layer) == (1, "workqueue")
+
+
+def test_numba_probe_kernel_starts_the_pool_in_bslams_layer_order():
+    """The fallback for a numba without its pool-starting function: the smallest parallel kernel starts the pool,
+    in bslam's layer order too."""
+    e = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
+    code = ("import numba; from bslam.backend import _probe_parallel, numba_module; _probe_parallel(numba_module()); "
+            "print(numba.threading_layer())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, timeout=120)
+    assert out.returncode == 0, out.stderr
+    want = _numba_threads_in_child()[1]
+    assert out.stdout.strip().splitlines()[-1] == want

@@ -227,17 +227,18 @@ def test_ba_accumulate_on_threads_equals_pixel_by_pixel_sums_with_every_host(win
 
 def test_use_threads_takes_a_workers_share_of_the_cores(monkeypatch):
     """A study worker's OMP_NUM_THREADS (its share of the cores) bounds the parallel kernels' threads; unset, they
-    use numba's whole pool."""
+    use numba's whole pool (one thread on numba's workqueue layer: bslam.backend.numba_threads)."""
     import numba
 
     before = numba.get_num_threads()
     try:
         monkeypatch.setenv("OMP_NUM_THREADS", "1")
         assert K.use_threads() == 1 and numba.get_num_threads() == 1
+        full = 1 if numba.threading_layer() == "workqueue" else numba.config.NUMBA_NUM_THREADS
         monkeypatch.setenv("OMP_NUM_THREADS", "64")
-        assert K.use_threads() == numba.config.NUMBA_NUM_THREADS == numba.get_num_threads()
+        assert K.use_threads() == full == numba.get_num_threads()
         monkeypatch.delenv("OMP_NUM_THREADS")
-        assert K.use_threads() == numba.config.NUMBA_NUM_THREADS
+        assert K.use_threads() == full
     finally:
         numba.set_num_threads(before)
 

@@ -67,7 +67,9 @@ N_AOV_CHANNELS = 7
 _B3 = (np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0).astype(np.float32)
 
 try:
-    import numba as _numba
+    from bslam.backend import numba_module
+
+    _numba = numba_module()  # bslam's threading-layer order (bslam.backend)
 
     # every fast-math flag but "reassoc": with it a freshly compiled kernel and the same kernel loaded from numba's
     # cache round differently (1 ulp), so the first process after a clone rendered other bytes than later ones

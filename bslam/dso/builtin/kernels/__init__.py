@@ -30,10 +30,6 @@ is importable from here.
 
 from __future__ import annotations
 
-import os
-
-import numba
-
 from .ba import ba_accumulate, schur_points
 from .basics import (
     BORDER,
@@ -53,18 +49,13 @@ from .track import flow_metrics, track_accumulate
 
 
 def use_threads() -> int:
-    """Set the number of threads of the parallel kernels (numba's pool) for the calling thread and return it.
+    """Set the number of threads of the parallel kernels for the calling thread and return it: a study worker's
+    share of the cores (``OMP_NUM_THREADS``), else numba's whole pool, 1 on numba's ``workqueue`` layer
+    (:func:`bslam.backend.numba_threads`, which also picks the threading layer)."""
+    from bslam.backend import numba_threads
 
-    ``OMP_NUM_THREADS`` where it is set to a positive integer (a study worker's share of the cores:
-    :func:`bslam.study.executors._worker_init`, or Ray's ``num_cpus``), else every thread of numba's pool
-    (``NUMBA_NUM_THREADS``, by default the machine's cores); never more than that pool holds.
-    """
-    n = int(numba.config.NUMBA_NUM_THREADS)
-    env = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if env.isdigit() and int(env) > 0:
-        n = min(n, int(env))
-    numba.set_num_threads(n)
-    return n
+    return numba_threads()[0]
+
 
 __all__ = ["PATTERN", "BORDER", "sample3", "sample1", "inside", "huber_weight", "huber_energy", "make_image3",
            "downsample2", "select_pixels", "sample_pattern", "track_accumulate", "flow_metrics", "ba_accumulate",

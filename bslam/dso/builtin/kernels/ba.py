@@ -4,9 +4,13 @@ the Schur complement of the point (inverse-depth) blocks (conventions: :mod:`bsl
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+
+from bslam.backend import numba_module
 
 from .basics import huber_energy, huber_weight, inside, sample3
+
+_nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a parallel kernel starts numba's pool
+njit, prange = _nb.njit, _nb.prange
 
 #: the two halves of a keyframe's 8 parameter rows in a block, as frame-sum owners (see ba_accumulate)
 _ROWS = np.array([[0, 3, 4, 7], [1, 2, 5, 6]], dtype=np.int64)

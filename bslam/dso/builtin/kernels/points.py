@@ -4,9 +4,13 @@ points against the window's frames (:func:`refine_points`) (conventions: :mod:`b
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+
+from bslam.backend import numba_module
 
 from .basics import huber_energy, huber_weight, inside, sample1, sample3
+
+_nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a parallel kernel starts numba's pool
+njit, prange = _nb.njit, _nb.prange
 
 
 @njit(cache=True, parallel=True)
