@@ -32,7 +32,9 @@ rendered once per setting into ``--cache-dir``. Settings (``--rs-settings``, the
 ``16spp`` (no denoising), ``4spp+dn-nolp`` (the guided filter alone), ``4spp+dn`` (``--denoise``, with its optical
 low-pass), ``4spp+dn+g6`` (plus the grain ``--grain-grey 6``), ``4spp+dn+n32`` / ``4spp+dn+n64`` (``--denoise
 --noise-spp 32`` / ``64``: the low-pass, then matched sampling noise) and ``fast`` (``--denoise --lowpass 0
---noise-spp 64``, :data:`bslam.render.denoise.UPSTREAM_DSO_DENOISE`: the setting for upstream DSO, issue 29). ``--settings-sequence [SEQUENCE:]SETTING=DIR`` uses an existing render instead (no sequence: the right lane).
+--noise-spp 64``, :data:`bslam.render.denoise.UPSTREAM_DSO_DENOISE`: the setting for upstream DSO, issue 29);
+``fast-n<M>`` is fast with the sampling noise of ``M`` samples (cached under its own tag).
+``--settings-sequence [SEQUENCE:]SETTING=DIR`` uses an existing render instead (no sequence: the right lane).
 Columns: ``init`` (built-in: ``yes`` when it tracks a frame, ``resets`` = segments - 1; upstream: ``yes`` without any
 reset, else the number of DSO's resets), ``tracked %`` (upstream: frames with a reported pose - it reports
 marginalised keyframes only), ``wrong map`` (upstream: ``WRONG`` when a map DSO kept was judged wrong by the first-map
@@ -134,7 +136,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rs-settings", default=",".join(DEFAULT_RS_SETTINGS), metavar="NAME[,NAME]",
                     help="render-settings table: its settings, the reference first (16spp, 4spp+dn-nolp, 4spp+dn, "
                          "4spp+dn+g6 (grain), 4spp+dn+n32, 4spp+dn+n64, fast = 4 spp, guided filter without the "
-                         "low-pass, the sampling noise of 64 samples); default %(default)s")
+                         "low-pass, the sampling noise of 64 samples, fast-n<M> = fast with the noise of M "
+                         "samples); default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
     ap.add_argument("--rs-upstream-runs", type=int, default=2,
@@ -455,6 +458,23 @@ def _render_settings():
             "fast": (4, UPSTREAM_DSO_DENOISE, 0.0)}
 
 
+def _render_setting(name: str):
+    """The render setting ``name``: one of :func:`_render_settings`, or ``fast-n<M>`` (``M`` in 1..4096): ``fast``
+    with the sampling noise of ``M`` samples instead of its own (issue 29: which noise level serves every row; its
+    renders are cached under their own ``_n<M>`` tag). ``None`` for any other name."""
+    import re
+    from dataclasses import replace
+
+    known = _render_settings()
+    if name in known:
+        return known[name]
+    m = re.fullmatch(r"fast-n([1-9][0-9]{0,3})", name)
+    if m is None or int(m.group(1)) > 4096:
+        return None
+    spp, dn, grain = known["fast"]
+    return (spp, replace(dn, noise_spp=int(m.group(1))), grain)
+
+
 #: the render settings the table runs by default (``--rs-settings``)
 DEFAULT_RS_SETTINGS = ("16spp", "fast")
 
@@ -488,11 +508,24 @@ def _parse_settings_sequences(items) -> dict:
         key, d = a.split("=", 1)
         lane, _, name = key.rpartition(":")
         lane = lane or "right"
-        if lane not in seqs or name not in _render_settings():
+        if lane not in seqs or _render_setting(name) is None:
             raise SystemExit(f"--settings-sequence {a!r}: unknown sequence or setting; sequences {seqs}, "
-                             f"settings {list(_render_settings())}")
+                             f"settings {list(_render_settings())} or fast-n<M>")
         given[(lane, name)] = d
     return given
+
+
+def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str) -> Path:
+    """The cache folder of ``n`` frames of ``sequence`` rendered with ``setting`` (640x480, depth 2): tagged by spp,
+    the low-pass width (``dnNone``: no denoising), the grain (``_g<grey>``) and the matched noise (``_n<M>``)."""
+    from bslam.render.denoise import DenoiseSettings
+
+    spp, dn, grain = _render_setting(setting)
+    lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
+    tag = f"_g{grain:g}" if grain else ""
+    if dn and dn is not True and dn.noise_spp:
+        tag += f"_n{dn.noise_spp}"
+    return Path(cache_dir) / f"rs_{sequence}_640x480_{n}_spp{spp}_d2_dn{lp}{tag}"
 
 
 def _rs_sequence_names() -> list:
@@ -500,11 +533,13 @@ def _rs_sequence_names() -> list:
                                           ((x[0], x[0] + "_10mps") if x[0] == "city_loop_right_turn" else (x[0],))]
 
 
-def _names(arg, known, what: str) -> list:
+def _names(arg, known, what: str, accept=None) -> list:
+    """``arg`` (``all``/None or comma-separated names) -> the names; each must be in ``known`` or pass ``accept``."""
     names = list(known) if arg in (None, "all") else arg.split(",")
-    bad = [n for n in names if n not in known]
+    bad = [n for n in names if n not in known and not (accept and accept(n))]
     if bad:
-        raise SystemExit(f"--rs-{what}: unknown {bad}; known: {list(known)} or 'all'")
+        extra = " (or fast-n<M>)" if accept else ""
+        raise SystemExit(f"--rs-{what}: unknown {bad}; known: {list(known)}{extra} or 'all'")
     return names
 
 
@@ -573,14 +608,13 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
     from bslam.datasets.bslam_layout import Sequence
     from bslam.dso.builtin import run_builtin
     from bslam.effects.photometric import PhotometricSettings
-    from bslam.render.denoise import DenoiseSettings
     from bslam.render.sequence import render_scene
     from bslam.trajectory import read_trajectory, write_tum
 
     given = _parse_settings_sequences(args.settings_sequence)
     seq_names = _names(getattr(args, "rs_sequences", None), _rs_sequence_names(), "sequences")
     set_names = _names(getattr(args, "rs_settings", None) or ",".join(DEFAULT_RS_SETTINGS), list(_render_settings()),
-                       "settings")
+                       "settings", accept=lambda n: _render_setting(n) is not None)
     runs = int(getattr(args, "rs_upstream_runs", 2))
     n_max = getattr(args, "rs_frames", None)
     builders = _rs_sequences()
@@ -593,13 +627,8 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
         n = len(traj) if n_max is None else min(len(traj), int(n_max))
         lengths[sq] = n
         for name in set_names:
-            spp, dn, grain = _render_settings()[name]
-            lp = (DenoiseSettings() if dn is True else dn).lowpass_sigma_px if dn else None
-            tag = f"_g{grain:g}" if grain else ""
-            if dn and dn is not True and dn.noise_spp:
-                tag += f"_n{dn.noise_spp}"
-            d = Path(given.get((sq, name))
-                     or Path(args.cache_dir) / f"rs_{sq}_640x480_{n}_spp{spp}_d2_dn{lp}{tag}")
+            spp, dn, grain = _render_setting(name)
+            d = Path(given.get((sq, name)) or _rs_render_dir(args.cache_dir, sq, n, name))
             label = {"setting": name, "sequence": sq}
             try:
                 if (sq, name) not in given:

@@ -132,6 +132,41 @@ def test_settings_sequence_rejects_unknown(vo, bad):
         vo._parse_settings_sequences([bad])
 
 
+def test_fast_noise_level_settings(vo, tmp_path):
+    """Issue 29: ``fast-n<M>`` is fast with the sampling noise of M samples (which level serves every row), its
+    renders cached under their own tag; the named settings keep the cache folders they had."""
+    from dataclasses import replace
+
+    from bslam.render.denoise import UPSTREAM_DSO_DENOISE
+
+    assert vo._render_setting("fast-n48") == (4, replace(UPSTREAM_DSO_DENOISE, noise_spp=48), 0.0)
+    assert vo._render_setting("fast-n48")[1].lowpass_sigma_px == 0.0
+    assert vo._render_setting("fast-n64") == vo._render_setting("fast") == vo._render_settings()["fast"]
+    for bad in ("fast-n0", "fast-n048", "fast-n5000", "fast-n", "fast-nx", "fast-n48x", "16spp-n48"):
+        assert vo._render_setting(bad) is None, bad
+    assert vo._render_setting("4spp+dn") == vo._render_settings()["4spp+dn"]
+    d = {s: vo._rs_render_dir(tmp_path, "downtown_loop", 80, s).name
+         for s in ("16spp", "fast", "fast-n48", "fast-n56", "4spp+dn+g6", "4spp+dn+n32", "4spp+dn-nolp")}
+    assert d == {"16spp": "rs_downtown_loop_640x480_80_spp16_d2_dnNone",
+                 "fast": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n64",
+                 "fast-n48": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n48",
+                 "fast-n56": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n56",
+                 "4spp+dn+g6": "rs_downtown_loop_640x480_80_spp4_d2_dn0.5_g6",
+                 "4spp+dn+n32": "rs_downtown_loop_640x480_80_spp4_d2_dn0.5_n32",
+                 "4spp+dn-nolp": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0"}
+    assert vo._rs_render_dir(tmp_path, "right", 101, "fast-n48").parent == tmp_path
+    known = list(vo._render_settings())
+    accept = lambda n: vo._render_setting(n) is not None  # noqa: E731
+    assert vo._names("16spp,fast-n48,fast", known, "settings", accept=accept) == ["16spp", "fast-n48", "fast"]
+    with pytest.raises(SystemExit, match="fast-n0"):
+        vo._names("16spp,fast-n0", known, "settings", accept=accept)
+    with pytest.raises(SystemExit, match="unknown"):
+        vo._names("fast-n48", known, "settings")  # without accept: only the named settings
+    assert vo._parse_settings_sequences(["downtown_loop:fast-n56=/x"]) == {("downtown_loop", "fast-n56"): "/x"}
+    with pytest.raises(SystemExit, match="settings-sequence"):
+        vo._parse_settings_sequences(["downtown_loop:fast-n0=/x"])
+
+
 # ----------------------------------------------------------------------------- the real-data table (issue 27)
 
 def _vo_result(gt_T, scale=0.5, bad=None, shift=1.0, no_pose=()):
