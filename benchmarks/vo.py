@@ -33,7 +33,9 @@ rendered once per setting into ``--cache-dir``. Settings (``--rs-settings``, the
 low-pass), ``4spp+dn+g6`` (plus the grain ``--grain-grey 6``), ``4spp+dn+n32`` / ``4spp+dn+n64`` (``--denoise
 --noise-spp 32`` / ``64``: the low-pass, then matched sampling noise) and ``fast`` (``--denoise --lowpass 0
 --noise-spp 64``, :data:`bslam.render.denoise.UPSTREAM_DSO_DENOISE`: the setting for upstream DSO, issue 29);
-``fast-n<M>`` is fast with the sampling noise of ``M`` samples (cached under its own tag).
+``fast-n<M>`` is fast with the sampling noise of ``M`` samples (cached under its own tag). ``--rs-seeds 0,1,2``
+renders every setting with each render seed (cached under ``_s<seed>``; seed 0 keeps the old folder names) and the
+verdict pools their runs: one frame draw decides DSO's chain of resets (issue 29), so one seed tells little.
 ``--settings-sequence [SEQUENCE:]SETTING=DIR`` uses an existing render instead (no sequence: the right lane).
 Columns: ``init`` (built-in: ``yes`` when it tracks a frame, ``resets`` = segments - 1; upstream: ``yes`` without any
 reset, else the number of DSO's resets), ``tracked %`` (upstream: frames with a reported pose - it reports
@@ -140,6 +142,9 @@ def main(argv=None) -> int:
                          "samples); default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
+    ap.add_argument("--rs-seeds", default="0", metavar="SEED[,SEED]",
+                    help="render-settings table: render seeds per setting (default 0; the verdict pools the runs of "
+                         "every seed: the frame draw moves DSO's resets and wrong maps more than a setting does)")
     ap.add_argument("--rs-upstream-runs", type=int, default=2,
                     help="upstream DSO runs per cell (default 2; more to measure a row's wrong-map rates)")
     ap.add_argument("--cache-dir", default=os.environ.get("BSLAM_VO_BENCH_DIR", "/tmp/bslam_vo_bench"))
@@ -157,6 +162,7 @@ def main(argv=None) -> int:
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
         if getattr(args, k) is None:
             setattr(args, k, quick if args.quick else full)
+    _rs_seeds(args.rs_seeds)  # a bad seed list stops here, before any table runs
 
     scratch = Path(tempfile.mkdtemp(prefix="bslam_vo_bench_scratch_"))
     try:
@@ -515,9 +521,24 @@ def _parse_settings_sequences(items) -> dict:
     return given
 
 
-def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str) -> Path:
+def _rs_seeds(arg) -> list:
+    """``--rs-seeds``: comma-separated render seeds (integers >= 0, no repeats) -> a list; SystemExit naming the bad
+    entry otherwise."""
+    out = []
+    for x in str(arg).split(","):
+        x = x.strip()
+        if not x.isdigit() or int(x) > 2**31 - 1:
+            raise SystemExit(f"--rs-seeds: {x!r} is not a render seed (an integer 0..{2**31 - 1}); got {arg!r}")
+        if int(x) in out:
+            raise SystemExit(f"--rs-seeds: seed {x} given twice in {arg!r}")
+        out.append(int(x))
+    return out
+
+
+def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str, seed: int = 0) -> Path:
     """The cache folder of ``n`` frames of ``sequence`` rendered with ``setting`` (640x480, depth 2): tagged by spp,
-    the low-pass width (``dnNone``: no denoising), the grain (``_g<grey>``) and the matched noise (``_n<M>``)."""
+    the low-pass width (``dnNone``: no denoising), the grain (``_g<grey>``), the matched noise (``_n<M>``) and a
+    render seed other than 0 (``_s<seed>``)."""
     from bslam.render.denoise import DenoiseSettings
 
     spp, dn, grain = _render_setting(setting)
@@ -525,6 +546,8 @@ def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str) -> Path:
     tag = f"_g{grain:g}" if grain else ""
     if dn and dn is not True and dn.noise_spp:
         tag += f"_n{dn.noise_spp}"
+    if seed:
+        tag += f"_s{int(seed)}"
     return Path(cache_dir) / f"rs_{sequence}_640x480_{n}_spp{spp}_d2_dn{lp}{tag}"
 
 
@@ -616,6 +639,7 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
     set_names = _names(getattr(args, "rs_settings", None) or ",".join(DEFAULT_RS_SETTINGS), list(_render_settings()),
                        "settings", accept=lambda n: _render_setting(n) is not None)
     runs = int(getattr(args, "rs_upstream_runs", 2))
+    seeds = _rs_seeds(getattr(args, "rs_seeds", "0"))
     n_max = getattr(args, "rs_frames", None)
     builders = _rs_sequences()
     rows, lengths = [], {}
@@ -626,17 +650,18 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
         traj = read_trajectory(scratch / f"rs_{sq}.tum")
         n = len(traj) if n_max is None else min(len(traj), int(n_max))
         lengths[sq] = n
-        for name in set_names:
+        for name, seed in ((nm, sd) for nm in set_names for sd in seeds):
             spp, dn, grain = _render_setting(name)
-            d = Path(given.get((sq, name)) or _rs_render_dir(args.cache_dir, sq, n, name))
-            label = {"setting": name, "sequence": sq}
+            mine = seed == 0 and (sq, name) in given  # --settings-sequence gives seed 0's frames
+            d = Path(given[(sq, name)] if mine else _rs_render_dir(args.cache_dir, sq, n, name, seed))
+            label = {"setting": name, "sequence": sq, "seed": seed}
             try:
-                if (sq, name) not in given:
-                    print(f"[vo bench] rendering {sq} {name} -> {d} (resumes if interrupted)", file=sys.stderr,
-                          flush=True)
+                if not mine:
+                    print(f"[vo bench] rendering {sq} {name} seed {seed} -> {d} (resumes if interrupted)",
+                          file=sys.stderr, flush=True)
                     render_scene(world, d, trajectory=traj, frames=n, spp=spp, width=640, height=480, max_depth=2,
                                  denoise=dn, photometric=PhotometricSettings(grain_grey=grain) if grain else None,
-                                 progress=False)
+                                 progress=False, seed=seed)
                 seq = Sequence.open(d)
             except Exception as e:
                 rows.append({**label, "backend": "render", "error": f"{type(e).__name__}: {e}"})
@@ -651,7 +676,7 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
             except Exception as e:
                 rows.append({**label, "backend": "builtin/default", "error": f"{type(e).__name__}: {e}"})
             for k in range(runs):
-                work = scratch / f"rs_{sq}_{name}_upstream0_{k}"
+                work = scratch / f"rs_{sq}_{name}_s{seed}_upstream0_{k}"
                 backend = f"upstream/0 #{k + 1}"
                 try:
                     ures = upstream(seq, preset=0, mode=1, work_dir=work, keep_work=True)
@@ -666,22 +691,24 @@ def _render_settings_table(args, scratch: Path, upstream) -> list:
                     rows.append(row)
                 if not args.keep_scratch:
                     shutil.rmtree(work, ignore_errors=True)
-    hdr = (f"{'sequence':<27} {'setting':<12} {'backend':<16} {'init':>4} {'resets':>6} {'tracked%':>8} "
+    hdr = (f"{'sequence':<27} {'setting':<12} {'seed':>4} {'backend':<16} {'init':>4} {'resets':>6} {'tracked%':>8} "
            f"{'wrong map':>9} {'ATE m':>8} {'ATE %':>7}")
     print(f"render settings (issues 21, 29): 640x480, max depth 2, frames per sequence "
-          f"{', '.join(f'{k} {v}' for k, v in lengths.items())}; upstream preset 0, mode 1, {runs} run(s) per cell; "
+          f"{', '.join(f'{k} {v}' for k, v in lengths.items())}; render seed(s) {seeds}; upstream preset 0, mode 1, "
+          f"{runs} run(s) per cell and seed (the verdict pools the seeds); "
           f"'wrong map' = a map DSO kept that the first-map check (against the ground truth) judged wrong: its "
           f"poses are DOUBTFUL and left out of the ATE")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         if "error" in r:
-            print(f"{r['sequence']:<27} {r['setting']:<12} {r['backend']:<16} "
+            print(f"{r['sequence']:<27} {r['setting']:<12} {r.get('seed', 0):>4} {r['backend']:<16} "
                   f"{'' if r.get('no_init') else 'FAILED: '}{' '.join(r['error'].split())[:200]}")
             continue
         wm = "-" if r.get("wrong_map") is None else ("WRONG" if r["wrong_map"] else
                                                      ("no" if r.get("judged") else "n/j"))
-        print(f"{r['sequence']:<27} {r['setting']:<12} {r['backend']:<16} {r['init']:>4} {r['resets']:>6d} "
+        print(f"{r['sequence']:<27} {r['setting']:<12} {r.get('seed', 0):>4} {r['backend']:<16} {r['init']:>4} "
+              f"{r['resets']:>6d} "
               f"{r['tracked']:>8.1f} {wm:>9} {r['ate_m']:>8.4f} {r['ate_pct']:>7.3f}")
     if len(set_names) >= 2:
         for line in rs_summary(rows, set_names):

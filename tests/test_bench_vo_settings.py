@@ -253,3 +253,39 @@ def test_loops_are_issue_27s_paths_inside_their_worlds(vo):
     args = type("A", (), {"loops": "nowhere", "quick": False})()
     with pytest.raises(SystemExit, match="unknown loop"):
         vo._loops_table(args, Path("/tmp"))
+
+
+def test_render_seeds_option_renders_every_setting_per_seed(vo, tmp_path, monkeypatch, capsys):
+    """``--rs-seeds``: each setting rendered with each seed into its own cache folder (seed 0 keeps the old names),
+    the seed passed to the renderer; bad seed lists refused before any work."""
+    import argparse
+
+    import bslam.render.sequence as rs
+
+    assert vo._rs_seeds("0") == [0] and vo._rs_seeds("0, 3,1") == [0, 3, 1]
+    for bad in ("", "-1", "1.5", "a", "0,0", str(2**31)):
+        with pytest.raises(SystemExit, match="rs-seeds"):
+            vo._rs_seeds(bad)
+    assert vo._rs_render_dir(tmp_path, "venice_loop", 80, "fast", 0).name == "rs_venice_loop_640x480_80_spp4_d2_dn0.0_n64"
+    assert vo._rs_render_dir(tmp_path, "venice_loop", 80, "fast", 2).name == \
+        "rs_venice_loop_640x480_80_spp4_d2_dn0.0_n64_s2"
+    calls = []
+
+    def fake_render(world, d, **kw):
+        calls.append((Path(d).name, kw["seed"], kw["frames"]))
+        raise RuntimeError("not rendered in this test")
+
+    monkeypatch.setattr(rs, "render_scene", fake_render)
+    args = argparse.Namespace(settings_sequence=[], rs_sequences="venice_loop", rs_settings="16spp,fast",
+                              rs_upstream_runs=1, rs_seeds="0,2", rs_frames=3, cache_dir=str(tmp_path),
+                              keep_scratch=False)
+    failed = vo._render_settings_table(args, tmp_path, upstream=None)
+    assert calls == [("rs_venice_loop_640x480_3_spp16_d2_dnNone", 0, 3), ("rs_venice_loop_640x480_3_spp16_d2_dnNone_s2", 2, 3),
+                     ("rs_venice_loop_640x480_3_spp4_d2_dn0.0_n64", 0, 3),
+                     ("rs_venice_loop_640x480_3_spp4_d2_dn0.0_n64_s2", 2, 3)]
+    assert [(r["setting"], r["seed"], r["backend"]) for r in failed] == [
+        ("16spp", 0, "render"), ("16spp", 2, "render"), ("fast", 0, "render"), ("fast", 2, "render")]
+    out = capsys.readouterr().out
+    assert "render seed(s) [0, 2]" in out and "venice_loop: not compared" in out
+    with pytest.raises(SystemExit, match="rs-seeds"):
+        vo.main(["--settings-only", "--rs-seeds", "1,x"])
