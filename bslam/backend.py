@@ -19,7 +19,9 @@ TBB (``libtbb12``), then numba's own ``workqueue`` (numba's default order is TBB
 here), with ``OMP_WAIT_POLICY=PASSIVE`` unless set (spinning threads made the VO 3-4x slower than one thread on
 cores that another process used). On ``workqueue`` the VO's kernels run on one thread (:func:`numba_threads`): it was slower than one thread
 on the VO, and it cannot take launches from two threads at once. ``NUMBA_THREADING_LAYER`` or
-``NUMBA_THREADING_LAYER_PRIORITY`` set by the user is kept.
+``NUMBA_THREADING_LAYER_PRIORITY`` set by the user is kept. GNU OpenMP is not fork-safe: a process forked after
+the pool started (``multiprocessing``'s default start method on Linux) runs the serial compilation of every
+:func:`parallel_kernel` instead.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from dataclasses import dataclass, field
 from bslam.errors import BackendError
 
 __all__ = ["BackendInfo", "detect", "select_variant", "mitsuba", "VARIANTS", "LLVM_SONAMES", "is_jit_variant",
-           "register_plugin", "set_thread_count", "numba_module", "numba_threads", "NUMBA_LAYER_PRIORITY"]
+           "register_plugin", "set_thread_count", "numba_module", "numba_threads", "NUMBA_LAYER_PRIORITY", "parallel_kernel",
+           "forked_after_openmp"]
 
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 LLVM_SONAMES = ("libLLVM-19.so", "libLLVM-18.so", "libLLVM-17.so", "libLLVM-16.so")
@@ -224,6 +227,41 @@ def numba_module():
 
 
 _PROBE = None
+#: (pid, layer) of the process that started numba's pool here; a child forked after that sees its parent's pid
+_POOL = None
+
+
+def forked_after_openmp() -> bool:
+    """Whether this process was forked from one whose numba pool runs on GNU OpenMP: libgomp is not fork-safe (numba
+    ends such a child at its first parallel kernel: "fork() called from a process already using GNU OpenMP"), so the
+    kernels of :func:`parallel_kernel` run their serial compilation there."""
+    return _POOL is not None and _POOL[1] == "omp" and _POOL[0] != os.getpid()
+
+
+def parallel_kernel(**njit_options):
+    """Decorator: compile a kernel written with ``prange`` twice, ``parallel=True`` and serial (``prange`` is ``range``
+    there; the kernels sum in a fixed order, so both give the same bits), and call the serial one in a process
+    forked after numba's OpenMP pool started (:func:`forked_after_openmp`), the parallel one elsewhere. The returned
+    function keeps ``py_func``, ``parallel`` and ``serial``."""
+
+    def wrap(func):
+        nb = numba_module()
+        par = nb.njit(parallel=True, **njit_options)(func)
+        # not cached: numba's cache keys a function by its name and signature, not by parallel=..., so the two would
+        # load each other's code; the serial one compiles on its first call (in a forked child, or a test)
+        ser = nb.njit(**{k: v for k, v in njit_options.items() if k != "cache"})(func)
+
+        def kernel(*args):
+            if _POOL is None:
+                numba_threads(nb.get_num_threads())  # start the pool here: its pid and layer decide the forks
+            return (ser if forked_after_openmp() else par)(*args)
+
+        kernel.__name__, kernel.__qualname__, kernel.__doc__ = func.__name__, func.__qualname__, func.__doc__
+        kernel.__module__ = func.__module__
+        kernel.py_func, kernel.parallel, kernel.serial = func, par, ser
+        return kernel
+
+    return wrap
 
 
 def _probe_parallel(nb) -> None:
@@ -250,7 +288,10 @@ def numba_threads(requested: int | None = None) -> tuple[int, str]:
     (``NUMBA_NUM_THREADS``, by default the machine's cores); never more than the pool holds, and 1 on numba's
     ``workqueue`` layer (see the module docstring).
     """
+    global _POOL
     nb = numba_module()
+    if forked_after_openmp():  # the parent's OpenMP pool cannot serve a forked child: serial kernels, one thread
+        return 1, "omp"
     try:  # starts the pool without compiling anything (numba's own step before a parallel kernel's first launch)
         from numba.np.ufunc.parallel import _launch_threads
 
@@ -258,6 +299,8 @@ def numba_threads(requested: int | None = None) -> tuple[int, str]:
     except ImportError:  # a numba without it: the smallest parallel kernel does the same
         _probe_parallel(nb)
     layer = str(nb.threading_layer())
+    if _POOL is None:
+        _POOL = (os.getpid(), layer)
     n = int(nb.config.NUMBA_NUM_THREADS)
     if requested is not None:
         n = min(n, max(1, int(requested)))

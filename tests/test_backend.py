@@ -94,3 +94,41 @@ def test_numba_probe_kernel_starts_the_pool_in_bslams_layer_order():
     assert out.returncode == 0, out.stderr
     want = _numba_threads_in_child()[1]
     assert out.stdout.strip().splitlines()[-1] == want
+
+
+_FORK_SCRIPT = r"""
+import json, multiprocessing as mp
+import numpy as np
+from bslam.backend import forked_after_openmp, numba_module, numba_threads, parallel_kernel
+nb = numba_module()
+
+@parallel_kernel()
+def twice(x):
+    out = np.empty_like(x)
+    for i in nb.prange(x.shape[0]):
+        out[i] = 2.0 * x[i]
+    return out
+
+def child(k):
+    return [bool(forked_after_openmp()), float(twice(np.arange(1000.0) + k).sum())]
+
+if __name__ == "__main__":
+    parent = float(twice(np.arange(1000.0)).sum())
+    layer = numba_threads()[1]
+    with mp.get_context("fork").Pool(2) as pool:
+        kids = pool.map(child, [0, 1], chunksize=1)
+    print(json.dumps({"layer": layer, "parent": parent, "kids": kids}))
+"""
+
+
+def test_parallel_kernels_run_serially_in_a_child_forked_after_openmp(tmp_path):
+    """GNU OpenMP is not fork-safe: numba ends a forked child at its first parallel kernel. A parallel_kernel in a
+    child forked after the parent's pool started runs its serial compilation, with the same results."""
+    script = tmp_path / "fork.py"
+    script.write_text(_FORK_SCRIPT)
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "Terminating" not in out.stderr, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["parent"] == 999000.0
+    assert [k[1] for k in got["kids"]] == [999000.0, 1001000.0]
+    assert all(k[0] == (got["layer"] == "omp") for k in got["kids"])

@@ -105,3 +105,21 @@ def test_fresh_compile_and_cached_kernel_give_the_same_bytes(tmp_path):
     fresh, cached = np.load(tmp_path / "fresh.npy"), np.load(tmp_path / "cached.npy")
     assert any((tmp_path / "numba_cache").rglob("*.nbc"))  # the second process did load a cached kernel
     assert fresh.tobytes() == cached.tobytes()
+
+
+def test_serial_compilation_gives_the_parallel_kernels_bytes(monkeypatch):
+    """The guided filter's rows run on numba's threads; its serial compilation (what a process forked after
+    OpenMP's pool started runs: bslam.backend.parallel_kernel) gives the same bytes."""
+    import bslam.render.denoise as dn
+
+    rng = np.random.default_rng(5)
+    L = rng.random((40, 56, 3), dtype=np.float32)
+    A = rng.random((40, 56, 3), dtype=np.float32) * 0.8 + 0.1
+    N = rng.normal(size=(40, 56, 3)).astype(np.float32)
+    N /= np.linalg.norm(N, axis=2, keepdims=True)
+    Z = rng.random((40, 56), dtype=np.float32) + 1.0
+    par = denoise_frame(L, A, N, Z)
+    monkeypatch.setattr(dn, "_atrous_level", dn._atrous_level.serial)
+    ser = denoise_frame(L, A, N, Z)
+    assert np.abs(par - L).max() > 1e-3  # the filter did something
+    assert par.tobytes() == ser.tobytes()

@@ -223,6 +223,11 @@ def test_ba_accumulate_on_threads_equals_pixel_by_pixel_sums_with_every_host(win
         assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
     assert np.float64(energy[5]).tobytes() == np.float64(want[5]).tobytes()
     assert energy[6].tobytes() == want[6].tobytes()
+    if threads == 2:  # the serial compilation (a child forked after OpenMP: bslam.backend.parallel_kernel) too
+        ser = K.ba_accumulate.serial(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames),
+                                     True, Rth0, tth0)
+        for a, b in zip(ser, want):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
 
 
 def test_use_threads_takes_a_workers_share_of_the_cores(monkeypatch):
@@ -266,7 +271,8 @@ def test_trace_points_on_one_or_two_threads_gives_the_same_bits(window):
             outs.append(K.trace_points(*args))
     finally:
         numba.set_num_threads(before)
+    outs.append(K.trace_points.serial(*args))  # the compilation a child forked after OpenMP runs
     st = outs[0][2]
     assert (st == 0).sum() > 20 and len(np.unique(st)) >= 2  # searches that succeeded and ones that did not
-    for a, b in zip(*outs):
-        assert a.tobytes() == b.tobytes()
+    for a, b, c in zip(*outs):
+        assert a.tobytes() == b.tobytes() == c.tobytes()

@@ -67,14 +67,14 @@ N_AOV_CHANNELS = 7
 _B3 = (np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0).astype(np.float32)
 
 try:
-    from bslam.backend import numba_module
+    from bslam.backend import numba_module, parallel_kernel
 
     _numba = numba_module()  # bslam's threading-layer order (bslam.backend)
 
     # every fast-math flag but "reassoc": with it a freshly compiled kernel and the same kernel loaded from numba's
     # cache round differently (1 ulp), so the first process after a clone rendered other bytes than later ones
     # (22 of the demo's 300 frames by one grey level at a pixel); without it they agree and run as fast
-    _numba_njit = _numba.njit(cache=True, parallel=True, fastmath={"nnan", "ninf", "nsz", "arcp", "contract", "afn"})
+    _numba_njit = parallel_kernel(cache=True, fastmath={"nnan", "ninf", "nsz", "arcp", "contract", "afn"})
     _prange = _numba.prange
 except ImportError:  # pragma: no cover - numba is a dependency; plain Python fallback is slow but correct
     def _numba_njit(f):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bslam.backend import numba_module
+from bslam.backend import numba_module, parallel_kernel
 
 from .basics import huber_energy, huber_weight, inside, sample3
 
@@ -16,7 +16,7 @@ njit, prange = _nb.njit, _nb.prange
 _ROWS = np.array([[0, 3, 4, 7], [1, 2, 5, 6]], dtype=np.int64)
 
 
-@njit(cache=True, parallel=True)
+@parallel_kernel(cache=True)
 def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                   Rth, tth, Ath, Ad, bh_abs, fx, fy, cx, cy, huber, nfr, want_jac, Rth0, tth0):
     """Photometric bundle-adjustment system over a window of ``nfr`` keyframes (paper, sec. 2.3).

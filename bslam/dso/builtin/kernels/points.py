@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bslam.backend import numba_module
+from bslam.backend import numba_module, parallel_kernel
 
 from .basics import huber_energy, huber_weight, inside, sample1, sample3
 
@@ -13,7 +13,7 @@ _nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a 
 njit, prange = _nb.njit, _nb.prange
 
 
-@njit(cache=True, parallel=True)
+@parallel_kernel(cache=True)
 def trace_points(img3, u, v, rho_min, rho_max, hvals, hgrad, pattern, R, t, A, B, fx, fy, cx, cy,
                  max_search_px, huber, energy_th, min_quality_gap):
     """Epipolar search of candidate (immature) points in a new frame (depth filter, paper sec. 3.3).
