@@ -231,6 +231,23 @@ _PROBE = None
 _POOL = None
 
 
+def _before_fork() -> None:
+    """``os.fork`` hook: note a numba pool someone else started (the user's own parallel code) before the fork, so
+    the child knows it cannot use it."""
+    global _POOL
+    if _POOL is None and "numba" in sys.modules:
+        try:
+            from numba.np.ufunc import parallel as _par
+
+            if getattr(_par, "_is_initialized", False):
+                _POOL = (os.getpid(), str(_par.threading_layer()))
+        except Exception:  # noqa: BLE001 - a fork must never fail because of this note
+            pass
+
+
+os.register_at_fork(before=_before_fork)
+
+
 def forked_after_openmp() -> bool:
     """Whether this process was forked from one whose numba pool runs on GNU OpenMP: libgomp is not fork-safe (numba
     ends such a child at its first parallel kernel: "fork() called from a process already using GNU OpenMP"), so the

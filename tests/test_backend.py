@@ -112,9 +112,21 @@ def twice(x):
 def child(k):
     return [bool(forked_after_openmp()), float(twice(np.arange(1000.0) + k).sum())]
 
+@nb.njit(parallel=True)
+def users_own(x):
+    s = 0.0
+    for i in nb.prange(x.shape[0]):
+        s += x[i]
+    return s
+
 if __name__ == "__main__":
-    parent = float(twice(np.arange(1000.0)).sum())
-    layer = numba_threads()[1]
+    import sys
+    if sys.argv[1] == "user":  # the pool started by the user's own parallel code, not by a bslam kernel
+        users_own(np.arange(10.0))
+        layer = nb.threading_layer()
+    else:
+        layer = numba_threads()[1]
+    parent = float(twice(np.arange(1000.0)).sum()) if sys.argv[1] == "bslam" else 999000.0
     with mp.get_context("fork").Pool(2) as pool:
         kids = pool.map(child, [0, 1], chunksize=1)
     print(json.dumps({"layer": layer, "parent": parent, "kids": kids}))
@@ -126,9 +138,10 @@ def test_parallel_kernels_run_serially_in_a_child_forked_after_openmp(tmp_path):
     child forked after the parent's pool started runs its serial compilation, with the same results."""
     script = tmp_path / "fork.py"
     script.write_text(_FORK_SCRIPT)
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0 and "Terminating" not in out.stderr, out.stderr
-    got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got["parent"] == 999000.0
-    assert [k[1] for k in got["kids"]] == [999000.0, 1001000.0]
-    assert all(k[0] == (got["layer"] == "omp") for k in got["kids"])
+    for who in ("bslam", "user"):  # the parent's pool started by a bslam kernel, or by the user's own numba code
+        out = subprocess.run([sys.executable, str(script), who], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0 and "Terminating" not in out.stderr, (who, out.stderr)
+        got = json.loads(out.stdout.strip().splitlines()[-1])
+        assert got["parent"] == 999000.0
+        assert [k[1] for k in got["kids"]] == [999000.0, 1001000.0]
+        assert all(k[0] == (got["layer"] == "omp") for k in got["kids"]), who
