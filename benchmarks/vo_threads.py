@@ -5,7 +5,8 @@ this order, the built-in VO (default preset) in a fresh process with ``OMP_NUM_T
 (``--threads``), then upstream DSO (preset 0, mode 1) where ``BSLAM_DSO_BIN`` is set, so the three share the
 machine's state; ``--rounds`` passes. Per run it prints frames/s (wall clock, as ``benchmarks/vo.py`` times
 ``run_builtin``: numba's kernels loaded by a 15-frame warm-up first), frames per CPU-second of the process, ATE
-(Sim(3), m), the load average, and whether the poses on N threads are the same bytes as on one thread (they must be:
+(Sim(3), mm; the built-in VO's over all its frames, upstream's over the frames it reports, its marginalised
+keyframes, so the two are not on the same frames), the load average, and whether the poses on N threads are the same bytes as on one thread (they must be:
 the kernels sum in a fixed order, :mod:`bslam.dso.builtin.kernels`). Exit status 1 when they differ or a run fails.
 """
 
