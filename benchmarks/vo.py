@@ -139,7 +139,8 @@ def main(argv=None) -> int:
                     help="render-settings table: its settings, the reference first (16spp, 4spp+dn-nolp, 4spp+dn, "
                          "4spp+dn+g6 (grain), 4spp+dn+n32, 4spp+dn+n64, fast = 4 spp, guided filter without the "
                          "low-pass, the sampling noise of 64 samples, fast-n<M> = fast with the noise of M "
-                         "samples); default %(default)s")
+                         "samples, edge16+g4.4 = 4 spp, guided filter without the low-pass, 16 more samples and no "
+                         "filter at the 10 %% strongest edges, grain 4.4 (experimental)); default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
     ap.add_argument("--rs-seeds", default="0", metavar="SEED[,SEED]",
@@ -453,6 +454,11 @@ def _run_synthetic(args, scratch: Path) -> int:
     return 0
 
 
+#: grain of the ``edge16+g4.4`` setting [8-bit grey levels]: 16-spp frames' noise on downtown_loop's flat pixels
+#: (4.95 RMS against a 64-spp render, whose own noise is 2.4 of it; ``benchmarks/frame_noise.py``)
+EDGE_GRAIN_GREY = 4.4
+
+
 #: render settings (issues 21, 29): name -> (spp, denoise, grain [8-bit grey levels])
 def _render_settings():
     from bslam.effects.photometric import VO_GRADE_GRAIN_GREY
@@ -461,7 +467,8 @@ def _render_settings():
     return {"16spp": (16, False, 0.0), "4spp+dn-nolp": (4, DenoiseSettings(lowpass_sigma_px=0.0), 0.0),
             "4spp+dn": (4, True, 0.0), "4spp+dn+g6": (4, True, VO_GRADE_GRAIN_GREY),
             "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0), "4spp+dn+n64": (4, DenoiseSettings(noise_spp=64), 0.0),
-            "fast": (4, UPSTREAM_DSO_DENOISE, 0.0)}
+            "fast": (4, UPSTREAM_DSO_DENOISE, 0.0),
+            "edge16+g4.4": (4, DenoiseSettings(lowpass_sigma_px=0.0, edge_spp=16), EDGE_GRAIN_GREY)}
 
 
 def _render_setting(name: str):
@@ -537,8 +544,8 @@ def _rs_seeds(arg) -> list:
 
 def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str, seed: int = 0) -> Path:
     """The cache folder of ``n`` frames of ``sequence`` rendered with ``setting`` (640x480, depth 2): tagged by spp,
-    the low-pass width (``dnNone``: no denoising), the grain (``_g<grey>``), the matched noise (``_n<M>``) and a
-    render seed other than 0 (``_s<seed>``)."""
+    the low-pass width (``dnNone``: no denoising), the grain (``_g<grey>``), the matched noise (``_n<M>``), the edge
+    refinement (``_e<K>x<share>``) and a render seed other than 0 (``_s<seed>``)."""
     from bslam.render.denoise import DenoiseSettings
 
     spp, dn, grain = _render_setting(setting)
@@ -546,6 +553,8 @@ def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str, seed: int = 0
     tag = f"_g{grain:g}" if grain else ""
     if dn and dn is not True and dn.noise_spp:
         tag += f"_n{dn.noise_spp}"
+    if dn and dn is not True and dn.edge_spp:
+        tag += f"_e{dn.edge_spp}x{dn.edge_share:g}"
     if seed:
         tag += f"_s{int(seed)}"
     return Path(cache_dir) / f"rs_{sequence}_640x480_{n}_spp{spp}_d2_dn{lp}{tag}"

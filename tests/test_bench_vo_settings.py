@@ -19,7 +19,7 @@ def vo():
 def test_lanes_are_issue_21s_sequences(vo):
     assert vo.RENDER_SETTINGS_LANES == {"right": (5.0, -2.0), "centre": (5.0, 0.0)}
     assert set(vo._render_settings()) == {"16spp", "4spp+dn-nolp", "4spp+dn", "4spp+dn+g6", "4spp+dn+n32",
-                                          "4spp+dn+n64", "fast"}
+                                          "4spp+dn+n64", "fast", "edge16+g4.4"}
 
 
 def test_fast_setting_is_4spp_guided_filter_with_matched_noise(vo):
@@ -146,14 +146,16 @@ def test_fast_noise_level_settings(vo, tmp_path):
         assert vo._render_setting(bad) is None, bad
     assert vo._render_setting("4spp+dn") == vo._render_settings()["4spp+dn"]
     d = {s: vo._rs_render_dir(tmp_path, "downtown_loop", 80, s).name
-         for s in ("16spp", "fast", "fast-n48", "fast-n56", "4spp+dn+g6", "4spp+dn+n32", "4spp+dn-nolp")}
+         for s in ("16spp", "fast", "fast-n48", "fast-n56", "4spp+dn+g6", "4spp+dn+n32", "4spp+dn-nolp",
+                   "edge16+g4.4")}
     assert d == {"16spp": "rs_downtown_loop_640x480_80_spp16_d2_dnNone",
                  "fast": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n64",
                  "fast-n48": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n48",
                  "fast-n56": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_n56",
                  "4spp+dn+g6": "rs_downtown_loop_640x480_80_spp4_d2_dn0.5_g6",
                  "4spp+dn+n32": "rs_downtown_loop_640x480_80_spp4_d2_dn0.5_n32",
-                 "4spp+dn-nolp": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0"}
+                 "4spp+dn-nolp": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0",
+                 "edge16+g4.4": "rs_downtown_loop_640x480_80_spp4_d2_dn0.0_g4.4_e16x0.1"}
     assert vo._rs_render_dir(tmp_path, "right", 101, "fast-n48").parent == tmp_path
     known = list(vo._render_settings())
     accept = lambda n: vo._render_setting(n) is not None  # noqa: E731

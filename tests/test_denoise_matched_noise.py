@@ -83,7 +83,7 @@ def test_cli_noise_spp_and_lowpass_need_denoise():
     from bslam.cli.render import _denoise_from_args
 
     def ns(**kw):
-        return SimpleNamespace(**{"denoise": True, "noise_spp": None, "lowpass": None, **kw})
+        return SimpleNamespace(**{"denoise": True, "noise_spp": None, "lowpass": None, "edge_spp": None, **kw})
 
     assert _denoise_from_args(ns()) is True
     assert _denoise_from_args(ns(noise_spp=32)) == DenoiseSettings(noise_spp=32)
@@ -92,3 +92,8 @@ def test_cli_noise_spp_and_lowpass_need_denoise():
         _denoise_from_args(ns(denoise=False, noise_spp=32))
     with pytest.raises(ConfigError, match="--lowpass needs --denoise"):
         _denoise_from_args(ns(denoise=False, lowpass=0.0))
+    assert _denoise_from_args(ns(edge_spp=16, lowpass=0.0)) == DenoiseSettings(edge_spp=16, lowpass_sigma_px=0.0)
+    with pytest.raises(ConfigError, match="--edge-spp needs --denoise"):
+        _denoise_from_args(ns(denoise=False, edge_spp=16))
+    with pytest.raises(ConfigError, match="cannot be combined"):
+        _denoise_from_args(ns(edge_spp=16, noise_spp=64))

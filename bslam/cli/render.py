@@ -65,6 +65,10 @@ def register(sub) -> None:
                         "sunlit flat surfaces; path lighting); issue 29")
     g.add_argument("--lowpass", type=float, metavar="PX",
                    help="with --denoise: the optical low-pass's Gaussian sigma [px] (default 0.5; 0 = off)")
+    g.add_argument("--edge-spp", type=int, metavar="K",
+                   help="with --denoise: the 10 %% of the pixels with the strongest gradients of the filtered frame "
+                        "get K more samples and their plain sample mean instead of the filtered value (edges, where "
+                        "the filter leaves coverage noise; experimental, issue 29)")
     g.add_argument("--lighting", choices=("path", "baked"), default="path",
                    help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
                         "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
@@ -118,19 +122,22 @@ def register(sub) -> None:
 
 
 def _denoise_from_args(args):
-    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] -> ``render_scene``'s ``denoise`` (a bool, or
-    DenoiseSettings)."""
+    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] [``--edge-spp K``] -> ``render_scene``'s ``denoise`` (a
+    bool, or DenoiseSettings)."""
     m, lp = getattr(args, "noise_spp", None), getattr(args, "lowpass", None)
-    if m is None and lp is None:
+    e = getattr(args, "edge_spp", None)
+    if m is None and lp is None and e is None:
         return args.denoise
     if not args.denoise:
-        raise ConfigError(f"{'--noise-spp' if m is not None else '--lowpass'} needs --denoise (it is a step of the "
-                          "denoiser)")
+        name = "--noise-spp" if m is not None else ("--lowpass" if lp is not None else "--edge-spp")
+        raise ConfigError(f"{name} needs --denoise (it is a step of the denoiser)")
     from bslam.render.denoise import DenoiseSettings
 
     kw = {} if m is None else {"noise_spp": m}
     if lp is not None:
         kw["lowpass_sigma_px"] = lp
+    if e is not None:
+        kw["edge_spp"] = e
     return DenoiseSettings(**kw)
 
 

@@ -212,7 +212,7 @@ def segments_visible(scene, origins, points, rel_eps: float = 1e-3, abs_eps: flo
 
 def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed: int, motion_blur: bool,
                       time_samples: int = 1, lens=None, near_clip: float = 0.01,
-                      far_clip: float = 1.0e4) -> np.ndarray:
+                      far_clip: float = 1.0e4, pixels=None) -> np.ndarray:
     """Render one frame whose rays take their pose from a per-(row, knot) table.
 
     Parameters
@@ -231,10 +231,13 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     lens : ``None`` (the helper sensor's pinhole rays) or 3 flat float32 arrays (:func:`lens_arrays` of
         ``Camera.ray_table()``): unit directions at the ``(H+1) x (W+1)`` pixel corners, Mitsuba sensor axes
     near_clip, far_clip : clip distances of the lens rays [scene units]
+    pixels : ``None`` (the whole frame) or (P,) flat pixel indices ``y * W + x`` to render, each with ``spp``
+        samples (more samples where a first pass was noisy: :func:`bslam.render.denoise.edge_pixels`)
 
     Returns
     -------
-    (H, W, 3 + n_aov) float32: linear radiance, then the integrator's AOV channels (if any), pixel means.
+    (H, W, 3 + n_aov) float32: linear radiance, then the integrator's AOV channels (if any), pixel means;
+    (P, 3 + n_aov) with ``pixels``, in their order.
     """
     from bslam.backend import mitsuba
 
@@ -251,19 +254,29 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     if K < 1:
         raise InputError(f"render_pose_table: time_samples must be >= 1, got {K}")
 
+    sel = None
+    n_pix = W * H
+    if pixels is not None:
+        sel = np.asarray(pixels)
+        if sel.ndim != 1 or sel.size == 0 or not np.issubdtype(sel.dtype, np.integer) or sel.min() < 0 \
+                or sel.max() >= W * H:
+            raise InputError(f"render_pose_table: pixels must be a non-empty 1-d array of flat indices in "
+                             f"[0, {W * H}), got shape {sel.shape}, dtype {sel.dtype}")
+        n_pix = int(sel.size)
     sampler = helper_sensor.sampler().clone()
     sampler.set_sample_count(int(spp))
     spp = int(sampler.sample_count())
     sampler.set_samples_per_wavefront(spp)
-    n = W * H * spp
+    n = n_pix * spp
     sampler.seed(int(seed) & 0xFFFFFFFF, n)
     # every stratum must get the same number of samples: K_eff = the largest divisor of spp that is <= K
     K = max(d for d in range(1, min(K, spp) + 1) if spp % d == 0)
 
     idx = dr.arange(mi.UInt32, n)
     spp_o = dr.opaque(mi.UInt32, spp)
-    pix = idx // spp_o
-    s = idx - pix * spp_o
+    j = idx // spp_o
+    s = idx - j * spp_o
+    pix = j if sel is None else dr.gather(mi.UInt32, mi.UInt32(sel.astype(np.uint32)), j)
     y = pix // W
     x = pix - y * W
     pos = mi.Vector2f(mi.Float(x), mi.Float(y)) + sampler.next_2d()
@@ -298,6 +311,6 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
     inv = dr.opaque(mi.Float, 1.0 / spp)  # opaque: no new kernel per spp
     chans = [dr.block_sum(L[c], spp) * inv for c in range(3)] + [dr.block_sum(a, spp) * inv for a in aovs]
     out = np.stack([np.asarray(c, dtype=np.float32) for c in chans], axis=-1)
-    if out.shape[0] != W * H:
-        raise RenderError(f"render_pose_table: got {out.shape[0]} pixels, expected {W * H}")
-    return out.reshape(H, W, out.shape[1])
+    if out.shape[0] != n_pix:
+        raise RenderError(f"render_pose_table: got {out.shape[0]} pixels, expected {n_pix}")
+    return out if sel is not None else out.reshape(H, W, out.shape[1])

@@ -4,6 +4,13 @@ Monte Carlo noise in street scenes is mostly *lighting* noise (sky light in the 
 detail - what a direct VO tracks - lives in the surface albedo. So the frame is demodulated, filtered
 and remodulated:
 
+0. Edge refinement (``edge_spp = K > 0``, off by default; issue 29): the first pass is filtered (steps 1-4), the
+   ``edge_share`` of its pixels with the strongest gradients (:func:`edge_pixels`) are rendered again with ``K`` more
+   samples of an independent seed (:func:`edge_seed`), and those pixels take the plain mean of all their samples
+   instead of the filtered value. These are the geometric and sun-shadow edges, whose coverage noise the filter
+   cannot remove (step 4) and where a direct VO picks its points: on downtown_loop the filtered 4-spp frames' error
+   there was 6.6 grey levels RMS against 16 spp's 5.0, with six times as many pixels more than 30 off
+   (``benchmarks/frame_noise.py``).
 1. ``E = L / max(A, a_min)``: irradiance-like signal from radiance ``L`` and the albedo ``A`` of the
    primary hit (both averaged over the same pixel samples; pixels without a surface, e.g. the sky, keep ``L``).
 2. ``E`` is smoothed by an edge-avoiding a-trous wavelet filter: ``n_levels`` passes of the 5x5 B3-spline
@@ -57,7 +64,8 @@ import numpy as np
 
 from bslam.errors import ConfigError, InputError
 
-__all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "matched_noise", "noise_rng", "AOV_SPEC",
+__all__ = ["DenoiseSettings", "denoise_frame", "optical_lowpass", "matched_noise", "noise_rng", "edge_pixels",
+           "edge_seed", "AOV_SPEC",
            "N_AOV_CHANNELS", "UPSTREAM_DSO_DENOISE"]
 
 #: Mitsuba ``aov`` integrator channels requested for denoising (after RGB: albedo, shading normal, depth).
@@ -98,8 +106,22 @@ class DenoiseSettings:
     sigma_delta_c: float = 100.0
     lowpass_sigma_px: float = 0.5
     noise_spp: int = 0
+    edge_spp: int = 0
+    edge_share: float = 0.1
 
     def __post_init__(self):
+        e = self.edge_spp
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e <= 4096:
+            raise ConfigError(f"DenoiseSettings.edge_spp must be an integer in [0, 4096] (0: off; K: K more samples "
+                              f"for the noisiest pixels, step 0 of bslam.render.denoise), got {e!r}")
+        object.__setattr__(self, "edge_spp", int(e))
+        q = self.edge_share
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not np.isfinite(q) or not 0 < q <= 1:
+            raise ConfigError(f"DenoiseSettings.edge_share must be a number in (0, 1] (the share of the frame's "
+                              f"pixels that get edge_spp more samples), got {q!r}")
+        if e and self.noise_spp:
+            raise ConfigError("DenoiseSettings: edge_spp and noise_spp cannot be combined (the matched noise assumes "
+                              "the same sample count in every pixel)")
         m = self.noise_spp
         if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not 0 <= m <= 4096:
             raise ConfigError(f"DenoiseSettings.noise_spp must be an integer in [0, 4096] (0: off; M: add the "
@@ -122,6 +144,8 @@ class DenoiseSettings:
             del d["lowpass_sigma_px"]
         if d["noise_spp"] == 0:  # without matched noise: the same settings (and hashes) as before it existed
             del d["noise_spp"]
+        if d["edge_spp"] == 0:  # without edge refinement: the same settings (and hashes) as before it existed
+            del d["edge_spp"], d["edge_share"]
         return d
 
 
@@ -252,6 +276,47 @@ def matched_noise(img, L_raw, m2, n_spp: int, noise_spp: int, rng: np.random.Gen
     var = np.maximum(m2 - y * y, np.float32(0.0)) * np.float32(n / (n - 1.0) / float(noise_spp))
     z = rng.standard_normal(m2.shape, dtype=np.float32)
     return img + (np.sqrt(var) * z)[..., None]
+
+
+#: exponent of the display encoding in which :func:`edge_pixels` measures gradients (sRGB is about gamma 2.4)
+EDGE_GAMMA = 1.0 / 2.4
+
+
+def edge_pixels(Y, share: float) -> np.ndarray:
+    """The pixels that get more samples and skip the filter (step 0 of the module docstring): the ``share`` of the
+    frame with the strongest gradient of the filtered first pass after a display encoding.
+
+    Parameters
+    ----------
+    Y : (H, W) linear luminance of the filtered first pass
+    share : fraction of the pixels, in (0, 1]
+
+    Returns
+    -------
+    (P,) int64 flat indices ``y * W + x``, ascending, ``P = max(1, round(share H W))``: the largest Sobel gradient
+    magnitudes of ``max(Y, 0)^g`` (``g`` = :data:`EDGE_GAMMA`), so that dark and bright edges compare as in the 8-bit
+    frame; a global gain (exposure) scales every gradient alike and changes no choice.
+    """
+    from scipy.ndimage import sobel
+
+    Y = np.asarray(Y, dtype=np.float64)
+    if Y.ndim != 2:
+        raise InputError(f"edge_pixels: Y must be (H, W), got shape {Y.shape}")
+    if isinstance(share, bool) or not 0 < float(share) <= 1:
+        raise InputError(f"edge_pixels: share must be in (0, 1], got {share!r}")
+    e = np.maximum(Y, 0.0) ** EDGE_GAMMA
+    rank = np.hypot(sobel(e, axis=1, mode="nearest"), sobel(e, axis=0, mode="nearest")).ravel()
+    p = max(1, int(round(float(share) * rank.size)))
+    if p >= rank.size:
+        return np.arange(rank.size, dtype=np.int64)
+    top = np.argpartition(-rank, p - 1, kind="introselect")[:p]
+    return np.sort(top).astype(np.int64)
+
+
+def edge_seed(seed: int) -> int:
+    """Sampler seed of the refinement pass of the frame rendered with ``seed`` (its samples independent of the first
+    pass's)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x65646765]).generate_state(1)[0])
 
 
 def optical_lowpass(img, sigma_px: float) -> np.ndarray:

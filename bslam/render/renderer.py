@@ -28,6 +28,8 @@ from bslam.render.denoise import (
     N_AOV_CHANNELS,
     DenoiseSettings,
     denoise_frame,
+    edge_pixels,
+    edge_seed,
     matched_noise,
     noise_rng,
     optical_lowpass,
@@ -187,6 +189,14 @@ class Renderer:
         self.lowpass_only = denoise is not None and denoise.n_levels == 0
         wants_aovs = denoise is not None and not self.lowpass_only
         self.noise_spp = denoise.noise_spp if denoise is not None else 0
+        self.edge_spp = denoise.edge_spp if denoise is not None else 0
+        if self.edge_spp and (self.lowpass_only or self.lighting != "path"):
+            raise ConfigError("Renderer: denoise edge_spp (more samples at the noisiest pixels) needs path lighting "
+                              "and the guided filter (n_levels > 0)")
+        if self.edge_spp and integrator is not None and not (isinstance(integrator, dict)
+                                                             and integrator.get("type") == bslam_integrator.PLUGIN):
+            raise ConfigError(f"Renderer: denoise edge_spp needs the bslam_path integrator, got {integrator!r}")
+        self.second_moment = bool(self.noise_spp)
         if self.noise_spp and (self.lowpass_only or self.lighting != "path"):
             raise ConfigError("Renderer: denoise noise_spp (matched sampling noise) needs path lighting and the guided "
                               "filter (n_levels > 0)")
@@ -199,7 +209,7 @@ class Renderer:
             bslam_integrator.register()
             if wants_aovs:
                 integrator = {**integrator, "aovs": True}
-            if self.noise_spp:
+            if self.second_moment:
                 integrator = {**integrator, "second_moment": True}
             if self.lighting == "baked":
                 integrator = {**integrator, "lighting": "baked"}
@@ -208,7 +218,7 @@ class Renderer:
         if integrator is None:
             self.integrator_desc = default_integrator_dict(self.max_depth, aovs=wants_aovs, lighting=self.lighting,
                                                            sun_radius_deg=sun_radius_deg,
-                                                           second_moment=bool(self.noise_spp))
+                                                           second_moment=self.second_moment)
             self.integrator = mi.load_dict(self.integrator_desc)
         elif isinstance(integrator, str) and integrator == "scene":
             self.integrator_desc = "scene"
@@ -317,22 +327,28 @@ class Renderer:
             T = T[0]
         return self.T_scene_world @ geo.mitsuba_from_cv(T)
 
-    def _finish(self, img, aux=None, seed: int = 0, spp: int = 0) -> np.ndarray:
+    def _denoised(self, img, seed: int, spp: int) -> np.ndarray:
+        """The guided filter (and matched noise) of a ``bslam_path`` frame with its own AOV channels."""
+        n_ch = 3 + bslam_integrator.N_AOV_CHANNELS + (1 if self.second_moment else 0)
+        if img.shape[-1] != n_ch:
+            raise RenderError(f"denoising needs {n_ch} channels from {bslam_integrator.PLUGIN}, got {img.shape[-1]}")
+        a = img[..., 3:]
+        raw = img[..., :3]
+        out = denoise_frame(raw, a[..., 0:3], a[..., 3:6], a[..., 6], self.denoise, delta=a[..., 7:10])
+        if self.noise_spp:
+            out = matched_noise(out, raw, a[..., 10], spp, self.noise_spp, noise_rng(seed))
+        return out
+
+    def _finish(self, img, aux=None, seed: int = 0, spp: int = 0, denoised: bool = False) -> np.ndarray:
         out = np.asarray(img, dtype=np.float32)
         if out.ndim == 2:
             out = out[..., None]
         if self.lowpass_only:
             out = optical_lowpass(out[..., :3], self.denoise.lowpass_sigma_px)
+        elif denoised:  # edge refinement filtered it already (_refine_edges)
+            pass
         elif self.denoise is not None and self.own_aovs:
-            n_ch = 3 + bslam_integrator.N_AOV_CHANNELS + (1 if self.noise_spp else 0)
-            if out.shape[-1] != n_ch:
-                raise RenderError(f"denoising needs {n_ch} channels from {bslam_integrator.PLUGIN}, got "
-                                  f"{out.shape[-1]}")
-            a = out[..., 3:]
-            raw = out[..., :3]
-            out = denoise_frame(raw, a[..., 0:3], a[..., 3:6], a[..., 6], self.denoise, delta=a[..., 7:10])
-            if self.noise_spp:
-                out = matched_noise(out, raw, a[..., 10], spp, self.noise_spp, noise_rng(seed))
+            out = self._denoised(out, seed, spp)
         elif self.denoise is not None:
             aux = np.asarray(aux, dtype=np.float32)
             if aux.shape[-1] != N_AOV_CHANNELS:
@@ -371,7 +387,39 @@ class Renderer:
                                 seed=seed & 0xFFFFFFFF)
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"mi.render failed: {e}") from e
+        if self.edge_spp:
+            q, t = self._pose_table(np.broadcast_to(np.asarray(T_world_cam, dtype=np.float64),
+                                                    (self.camera.height, 1, 4, 4)))
+            return self._finish(self._refine_edges(img, q, t, seed, spp), seed=seed, spp=spp, denoised=True)
         return self._finish(img, aux, seed=seed, spp=spp)
+
+    def _pose_table(self, T_knots_world_cam):
+        """Knot table of :func:`render_pose_table` from ``(H, M, 4, 4)`` ``T_world_cam`` poses (validated)."""
+        T = np.asarray(T_knots_world_cam, dtype=np.float64)
+        flat = geo.validate_poses(T.reshape(-1, 4, 4), "T_knots_world_cam")
+        return pose_table((self.T_scene_world @ geo.mitsuba_from_cv(flat)).reshape(T.shape))
+
+    def _refine_edges(self, img, q, t, seed: int, spp: int, motion_blur: bool = False, time_samples: int = 1):
+        """Step 0 of :mod:`bslam.render.denoise`: filter the first pass (``spp`` samples, all channels), render its
+        strongest-gradient pixels again with ``edge_spp`` more samples, and give those pixels the plain mean of all
+        their samples. Returns ``(H, W, 3)`` radiance (filtered, with the refined pixels)."""
+        H, W = self.camera.height, self.camera.width
+        img = np.asarray(img, dtype=np.float32)
+        out = self._denoised(img, seed, spp)
+        sel = edge_pixels(out @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), self.denoise.edge_share)
+        extra = self._effective_spp(self.edge_spp)
+        try:
+            sub = render_pose_table(self.scene, self.helper_sensor, self.integrator, q, t, spp=extra,
+                                    seed=edge_seed(seed), motion_blur=motion_blur, time_samples=time_samples,
+                                    lens=self.lens, near_clip=self.near_clip, far_clip=self.far_clip, pixels=sel)
+        except (InputError, RenderError):
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise RenderError(f"edge refinement render failed: {e}") from e
+        flat = out.reshape(H * W, 3).copy()
+        first = img.reshape(H * W, img.shape[-1])[sel, :3]
+        flat[sel] = (first * np.float32(spp) + sub[:, :3] * np.float32(extra)) / np.float32(spp + extra)
+        return flat.reshape(H, W, 3)
 
     def render_knots(self, T_knots_world_cam, seed: int | None = None, spp: int | None = None,
                      motion_blur: bool = False, time_samples: int = 1) -> np.ndarray:
@@ -387,9 +435,7 @@ class Renderer:
         H = self.camera.height
         if T.ndim != 4 or T.shape[0] != H or T.shape[2:] != (4, 4):
             raise InputError(f"render_knots: expected ({H}, M, 4, 4) poses, got shape {T.shape}")
-        flat = geo.validate_poses(T.reshape(-1, 4, 4), "T_knots_world_cam")
-        Ts = (self.T_scene_world @ geo.mitsuba_from_cv(flat)).reshape(T.shape)
-        q, t = pose_table(Ts)
+        q, t = self._pose_table(T)
         spp = self._effective_spp(self.spp if spp is None else self._check_spp(spp))
         seed = self.seed if seed is None else int(seed)
         try:
@@ -405,6 +451,9 @@ class Renderer:
             raise
         except Exception as e:  # noqa: BLE001
             raise RenderError(f"time-sampled render failed: {e}") from e
+        if self.edge_spp:
+            return self._finish(self._refine_edges(img, q, t, seed, spp, motion_blur=motion_blur,
+                                                   time_samples=time_samples), seed=seed, spp=spp, denoised=True)
         return self._finish(img if self.own_aovs else img[..., :3], aux, seed=seed, spp=spp)
 
     def n_knots(self, timing: SensorTiming) -> int:
