@@ -140,7 +140,8 @@ def main(argv=None) -> int:
                          "4spp+dn+g6 (grain), 4spp+dn+n32, 4spp+dn+n64, fast = 4 spp, guided filter without the "
                          "low-pass, the sampling noise of 64 samples, fast-n<M> = fast with the noise of M "
                          "samples, edge16+g4.4 = 4 spp, guided filter without the low-pass, 16 more samples and no "
-                         "filter at the 10 %% strongest edges, grain 4.4 (experimental)); default %(default)s")
+                         "filter at the 10 %% strongest edges, grain 4.4 (experimental), edge64+g4.4 the same with 64); "
+                         "default %(default)s")
     ap.add_argument("--rs-frames", type=int, default=None,
                     help="render-settings table: at most this many frames per sequence (default: all)")
     ap.add_argument("--rs-seeds", default="0", metavar="SEED[,SEED]",
@@ -468,7 +469,8 @@ def _render_settings():
             "4spp+dn": (4, True, 0.0), "4spp+dn+g6": (4, True, VO_GRADE_GRAIN_GREY),
             "4spp+dn+n32": (4, DenoiseSettings(noise_spp=32), 0.0), "4spp+dn+n64": (4, DenoiseSettings(noise_spp=64), 0.0),
             "fast": (4, UPSTREAM_DSO_DENOISE, 0.0),
-            "edge16+g4.4": (4, DenoiseSettings(lowpass_sigma_px=0.0, edge_spp=16), EDGE_GRAIN_GREY)}
+            "edge16+g4.4": (4, DenoiseSettings(lowpass_sigma_px=0.0, edge_spp=16), EDGE_GRAIN_GREY),
+            "edge64+g4.4": (4, DenoiseSettings(lowpass_sigma_px=0.0, edge_spp=64), EDGE_GRAIN_GREY)}
 
 
 def _render_setting(name: str):

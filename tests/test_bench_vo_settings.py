@@ -19,7 +19,8 @@ def vo():
 def test_lanes_are_issue_21s_sequences(vo):
     assert vo.RENDER_SETTINGS_LANES == {"right": (5.0, -2.0), "centre": (5.0, 0.0)}
     assert set(vo._render_settings()) == {"16spp", "4spp+dn-nolp", "4spp+dn", "4spp+dn+g6", "4spp+dn+n32",
-                                          "4spp+dn+n64", "fast", "edge16+g4.4"}
+                                          "4spp+dn+n64", "fast", "edge16+g4.4",
+                                          "edge64+g4.4"}
 
 
 def test_fast_setting_is_4spp_guided_filter_with_matched_noise(vo):
