@@ -1,20 +1,15 @@
 """benchmarks/frame_noise.py: frames' error against a reference, by the reference's gradient regions (issue 29)."""
 
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests._scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def fn():
-    spec = importlib.util.spec_from_file_location("bench_frame_noise", ROOT / "benchmarks" / "frame_noise.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/frame_noise.py", "bench_frame_noise")
 
 
 def _reference(rng, h=120, w=160):

@@ -1,19 +1,14 @@
 """benchmarks/rs_cost.py: every size and name is checked before a scene loads."""
 
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests._scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def rc():
-    spec = importlib.util.spec_from_file_location("bench_rs_cost", ROOT / "benchmarks" / "rs_cost.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/rs_cost.py", "bench_rs_cost")
 
 
 @pytest.mark.parametrize("argv, msg", [(["--rounds", "0"], "--rounds and --frames must be >= 1"),

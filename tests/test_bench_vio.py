@@ -1,7 +1,5 @@
 """benchmarks/vio.py (ORB-SLAM3 on a bslam dataset): what bslam prepares for it, read by independent code."""
 
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,16 +7,12 @@ import pytest
 from bslam import geometry as geo
 from bslam.camera import Camera
 from bslam.imu import ImuConfig
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests._scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def vio():
-    spec = importlib.util.spec_from_file_location("bench_vio", ROOT / "benchmarks" / "vio.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/vio.py", "bench_vio")
 
 
 def test_settings_are_read_by_opencv_as_reals_and_matrices(vio, tmp_path):

@@ -1,19 +1,17 @@
 """benchmarks/vo.py's render-settings table (issue 21): which lanes and settings ``--settings-sequence`` takes."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from tests._scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def vo():
-    spec = importlib.util.spec_from_file_location("bench_vo", ROOT / "benchmarks" / "vo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/vo.py", "bench_vo")
 
 
 def test_lanes_are_issue_21s_sequences(vo):

@@ -190,19 +190,17 @@ class Renderer:
         wants_aovs = denoise is not None and not self.lowpass_only
         self.noise_spp = denoise.noise_spp if denoise is not None else 0
         self.edge_spp = denoise.edge_spp if denoise is not None else 0
-        if self.edge_spp and (self.lowpass_only or self.lighting != "path"):
-            raise ConfigError("Renderer: denoise edge_spp (more samples at the noisiest pixels) needs path lighting "
-                              "and the guided filter (n_levels > 0)")
-        if self.edge_spp and integrator is not None and not (isinstance(integrator, dict)
-                                                             and integrator.get("type") == bslam_integrator.PLUGIN):
-            raise ConfigError(f"Renderer: denoise edge_spp needs the bslam_path integrator, got {integrator!r}")
         self.second_moment = bool(self.noise_spp)
-        if self.noise_spp and (self.lowpass_only or self.lighting != "path"):
-            raise ConfigError("Renderer: denoise noise_spp (matched sampling noise) needs path lighting and the guided "
-                              "filter (n_levels > 0)")
-        if self.noise_spp and integrator is not None and not (isinstance(integrator, dict)
-                                                              and integrator.get("type") == bslam_integrator.PLUGIN):
-            raise ConfigError(f"Renderer: denoise noise_spp needs the bslam_path integrator, got {integrator!r}")
+        bslam_path = integrator is None or (isinstance(integrator, dict)
+                                            and integrator.get("type") == bslam_integrator.PLUGIN)
+        for name, what in (("noise_spp", "matched sampling noise"), ("edge_spp", "more samples at the edges")):
+            if not getattr(self, name):
+                continue
+            if self.lowpass_only or self.lighting != "path":
+                raise ConfigError(f"Renderer: denoise {name} ({what}) needs path lighting and the guided filter "
+                                  "(n_levels > 0)")
+            if not bslam_path:
+                raise ConfigError(f"Renderer: denoise {name} needs the bslam_path integrator, got {integrator!r}")
         if self.noise_spp and self._effective_spp(self.spp) < 2:
             raise ConfigError("Renderer: denoise noise_spp needs at least 2 samples per pixel to estimate the noise")
         if isinstance(integrator, dict) and integrator.get("type") == bslam_integrator.PLUGIN:
