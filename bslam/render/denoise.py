@@ -96,7 +96,9 @@ class DenoiseSettings:
     """Parameters of the guided a-trous filter (see the module docstring); ``n_levels = 0``: no guided filter,
     only the optical low-pass (for frames without lighting noise, e.g. baked lighting). ``noise_spp``: 0 (default)
     or the sample count ``M`` whose sampling noise is added back after the filter (step 5 of the module docstring;
-    needs ``bslam_path`` with path lighting)."""
+    needs ``bslam_path`` with path lighting). ``edge_spp``: 0 (default) or ``K`` more samples, unfiltered, for the
+    ``edge_share`` of the pixels with the strongest gradients (step 0; ``bslam_path``, path lighting; not with
+    ``noise_spp``)."""
 
     n_levels: int = 4
     sigma_n: float = 0.3
