@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from bslam import geometry as geo
+from bslam.effects.photometric import luminance
 from bslam.errors import ConfigError, InputError
 from bslam.render.camera import Camera
 from bslam.render.denoise import DenoiseSettings, edge_pixels, edge_seed
@@ -76,7 +77,7 @@ def test_renderer_refines_the_strongest_edges(mi):
         assert np.array_equal(b, edge.render(T, seed=s))
         changed = np.any(a != b, axis=2)
         sel = np.zeros(a.shape[:2], bool).ravel()
-        sel[edge_pixels(a @ lum.astype(np.float32), 0.1)] = True
+        sel[edge_pixels(luminance(a), 0.1)] = True
         sel = sel.reshape(a.shape[:2])
         # only the chosen pixels change, and most of them (a chosen sky pixel keeps its noise-free value)
         assert not (changed & ~sel).any() and changed.sum() > 0.8 * sel.sum()
@@ -130,8 +131,7 @@ def test_time_sampled_frames_refine_their_edges_too(mi):
     edge = Renderer(scene, cam, denoise=DenoiseSettings(lowpass_sigma_px=0.0, edge_spp=16, edge_share=0.2), **kw)
     a = plain.render_knots(knots, seed=3, motion_blur=True, time_samples=2)
     b = edge.render_knots(knots, seed=3, motion_blur=True, time_samples=2)
-    lum = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
     sel = np.zeros(64 * 48, bool)
-    sel[edge_pixels(a @ lum, 0.2)] = True
+    sel[edge_pixels(luminance(a), 0.2)] = True
     changed = np.any(a != b, axis=2).ravel()
     assert not (changed & ~sel).any() and changed.sum() > 0.5 * sel.sum()

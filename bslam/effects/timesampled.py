@@ -232,7 +232,7 @@ def render_pose_table(scene, helper_sensor, integrator, q, t, *, spp: int, seed:
         ``Camera.ray_table()``): unit directions at the ``(H+1) x (W+1)`` pixel corners, Mitsuba sensor axes
     near_clip, far_clip : clip distances of the lens rays [scene units]
     pixels : ``None`` (the whole frame) or (P,) flat pixel indices ``y * W + x`` to render, each with ``spp``
-        samples (more samples where a first pass was noisy: :func:`bslam.render.denoise.edge_pixels`)
+        samples (more samples at a first pass's strongest edges: :func:`bslam.render.denoise.edge_pixels`)
 
     Returns
     -------

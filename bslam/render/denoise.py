@@ -115,7 +115,7 @@ class DenoiseSettings:
         e = self.edge_spp
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 0 <= e <= 4096:
             raise ConfigError(f"DenoiseSettings.edge_spp must be an integer in [0, 4096] (0: off; K: K more samples "
-                              f"for the noisiest pixels, step 0 of bslam.render.denoise), got {e!r}")
+                              f"for the strongest edges, step 0 of bslam.render.denoise), got {e!r}")
         object.__setattr__(self, "edge_spp", int(e))
         q = self.edge_share
         if isinstance(q, bool) or not isinstance(q, (int, float)) or not np.isfinite(q) or not 0 < q <= 1:

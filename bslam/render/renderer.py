@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from bslam import geometry as geo
+from bslam.effects.photometric import luminance
 from bslam.effects.timesampled import lens_arrays, pose_table, render_pose_table
 from bslam.effects.timing import SensorTiming, row_knot_times
 from bslam.errors import ConfigError, InputError, RenderError, SceneError
@@ -404,7 +405,7 @@ class Renderer:
         H, W = self.camera.height, self.camera.width
         img = np.asarray(img, dtype=np.float32)
         out = self._denoised(img, seed, spp)
-        sel = edge_pixels(out @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), self.denoise.edge_share)
+        sel = edge_pixels(luminance(out), self.denoise.edge_share)
         extra = self._effective_spp(self.edge_spp)
         try:
             sub = render_pose_table(self.scene, self.helper_sensor, self.integrator, q, t, spp=extra,
