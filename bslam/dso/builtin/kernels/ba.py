@@ -7,14 +7,10 @@ import numpy as np
 
 from bslam.backend import numba_module, parallel_kernel
 
-from .basics import huber_energy, huber_weight, inside, sample3
+from .basics import huber_energy, huber_weight, inside, sample1, sample3
 
 _nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a parallel kernel starts numba's pool
 njit, prange = _nb.njit, _nb.prange
-
-#: the two halves of a keyframe's 8 parameter rows in a block, as frame-sum owners (see ba_accumulate)
-_ROWS = np.array([[0, 3, 4, 7], [1, 2, 5, 6]], dtype=np.int64)
-
 
 @parallel_kernel(cache=True)
 def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
@@ -28,6 +24,12 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     ``dr/dxi_t = J_xi`` and ``dr/dxi_h = -J_xi Ad(T_th)``; ``dr/da_t = -A (I_h - b_h)``,
     ``dr/da_h = +A (I_h - b_h)``, ``dr/db_t = -1``, ``dr/db_h = A``;
     ``dr/drho = [gu,gv] . d(u,v)/drho`` with ``du/drho = fx (t_x - x t_z) / q_z``.
+
+    So a residual's host row is its target row times one matrix per keyframe pair,
+    ``J_h = J_t M_th`` with ``M_th = diag(-Ad(T_th), -1, -A_th)`` (8x8), and the system is summed in the
+    target parameters alone, per pair: ``S_th = sum w J_t^T J_t``, ``s_th = sum w J_t^T r`` over the pair's
+    residuals, then ``H_tt += S``, ``H_ht += M^T S``, ``H_hh += M^T S M``, ``g_t += s``, ``g_h += M^T s``
+    (and per point ``Hpf_h = M^T Hpf_t``), a quarter of the products of summing all 16 parameters per pixel.
 
     The residual and the image gradient ``[gu, gv]`` are evaluated at the current relative poses
     ``Rth, tth``; the geometric factors ``d(u,v)/d(xi, rho)`` at the linearisation poses
@@ -73,12 +75,12 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     blk_ok = np.zeros(nb, dtype=np.bool_)
     blk_e = np.zeros(nb)
     nbj = nb if want_jac else 1
-    JR = np.empty((nbj, 16, p))  # each block's Jacobian rows, parameter-major: JR[b, a, k]
+    JR = np.empty((nbj, 8, p))  # each block's target Jacobian rows (xi_t, a_t, b_t), parameter-major: JR[b, a, k]
     RR = np.empty((nbj, p))  # its residuals, weights and inverse-depth derivatives per pattern pixel
     WW = np.empty((nbj, p))
     JD = np.empty((nbj, p))
     # 1) residuals and Jacobians, a point per iteration on any thread: nothing here sums across points (a
-    # point's Hpp, bp add its own blocks in target order), so every value has the bits of a loop in order
+    # point's Hpp, bp, Hpf add its own blocks in target order), so every value has the bits of a loop in order
     for i in prange(n):
         hh = host[i]
         rus = np.empty(p)  # the point's pattern rays, the same for every target
@@ -86,6 +88,8 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
         for k in range(p):
             rus[k] = (u[i] + pattern[k, 0] - cx) / fx
             rvs[k] = (v[i] + pattern[k, 1] - cy) / fy
+        hf = np.zeros(8)  # the point's host entries of Hpf, M^T of each block's target entries, in target order
+        ft = np.empty(8)  # a block's target entries of Hpf
         for bi in range(off[i], off[i + 1]):
             tt = blk_t[bi]
             jb = bi if want_jac else 0
@@ -104,7 +108,6 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                                                            R0[1, 2], R0[2, 0], R0[2, 1], R0[2, 2])
             tv0 = tth0[hh, tt]
             u0, u1, u2 = tv0[0], tv0[1], tv0[2]
-            adm = Ad[hh, tt]
             rho_i = rho[i]
             ok = True
             e_pt = 0.0
@@ -124,35 +127,35 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                 if not inside(un, vn, wid, hgt, 1.0):
                     ok = False
                     break
-                it, gu, gv = sample3(img, un, vn)
                 ihb = hvals[i, k] - bh
+                if not want_jac:  # the energy alone: the intensity, not its gradient (the same bits as sample3's)
+                    r = sample1(img, un, vn) - bt - A * ihb
+                    e_pt += hw[i, k] * huber_energy(r, huber)
+                    continue
+                it, gu, gv = sample3(img, un, vn)
                 r = it - bt - A * ihb
                 e_pt += hw[i, k] * huber_energy(r, huber)
-                if want_jac:
-                    RR[jb, k] = r
-                    WW[jb, k] = hw[i, k] * huber_weight(r, huber)
-                    # geometric factors at the linearisation poses
-                    qz0 = s20 * ru + s21 * rv + s22 + u2 * rho_i
-                    if qz0 <= 1e-6:
-                        ok = False
-                        break
-                    x = (s00 * ru + s01 * rv + s02 + u0 * rho_i) / qz0
-                    y = (s10 * ru + s11 * rv + s12 + u1 * rho_i) / qz0
-                    rp = rho_i / qz0
-                    gx = gu * fx
-                    gy = gv * fy
-                    # target block
-                    JR[jb, 8, k] = gx * rp
-                    JR[jb, 9, k] = gy * rp
-                    JR[jb, 10, k] = -rp * (gx * x + gy * y)
-                    JR[jb, 11, k] = -gx * x * y - gy * (1.0 + y * y)
-                    JR[jb, 12, k] = gx * (1.0 + x * x) + gy * x * y
-                    JR[jb, 13, k] = -gx * y + gy * x
-                    JR[jb, 14, k] = -A * ihb
-                    JR[jb, 15, k] = -1.0
-                    JR[jb, 6, k] = A * ihb
-                    JR[jb, 7, k] = A
-                    JD[jb, k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
+                RR[jb, k] = r
+                WW[jb, k] = hw[i, k] * huber_weight(r, huber)
+                # geometric factors at the linearisation poses
+                qz0 = s20 * ru + s21 * rv + s22 + u2 * rho_i
+                if qz0 <= 1e-6:
+                    ok = False
+                    break
+                x = (s00 * ru + s01 * rv + s02 + u0 * rho_i) / qz0
+                y = (s10 * ru + s11 * rv + s12 + u1 * rho_i) / qz0
+                rp = rho_i / qz0
+                gx = gu * fx
+                gy = gv * fy
+                JR[jb, 0, k] = gx * rp
+                JR[jb, 1, k] = gy * rp
+                JR[jb, 2, k] = -rp * (gx * x + gy * y)
+                JR[jb, 3, k] = -gx * x * y - gy * (1.0 + y * y)
+                JR[jb, 4, k] = gx * (1.0 + x * x) + gy * x * y
+                JR[jb, 5, k] = -gx * y + gy * x
+                JR[jb, 6, k] = -A * ihb
+                JR[jb, 7, k] = -1.0
+                JD[jb, k] = (gx * (u0 - x * u2) + gy * (u1 - y * u2)) / qz0
             if not ok:
                 continue
             blk_ok[bi] = True
@@ -160,15 +163,7 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
             e_res[i, tt] = e_pt
             if not want_jac:
                 continue
-            # host block: -J_xi Ad(T_th), one adjoint column at a time for the block's pixels
-            for c in range(6):
-                a0, a1, a2, a3, a4, a5 = adm[0, c], adm[1, c], adm[2, c], adm[3, c], adm[4, c], adm[5, c]
-                for k in range(p):
-                    JR[jb, c, k] = -(JR[jb, 8, k] * a0 + JR[jb, 9, k] * a1 + JR[jb, 10, k] * a2
-                                     + JR[jb, 11, k] * a3 + JR[jb, 12, k] * a4 + JR[jb, 13, k] * a5)
-            # Every sum below adds this block's pattern pixels k = 0..p-1 in order onto the running total, the same
-            # floating-point operations in the same order as a pixel-by-pixel update (results bit for bit equal);
-            # summing over k innermost keeps each total in a register instead of a load and store per pixel.
+            # Every sum below adds this block's pattern pixels k = 0..p-1 in order (a total held in a register)
             hpp = Hpp[i]
             bpi = bp[i]
             for k in range(p):
@@ -178,61 +173,110 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                 bpi += wk * jd * RR[jb, k]
             Hpp[i] = hpp
             bp[i] = bpi
+            # the target entries of Hpf (one block per point and target), then the host ones, M^T of them
+            for a in range(8):
+                fa = 0.0
+                for k in range(p):
+                    fa += JR[jb, a, k] * WW[jb, k] * JD[jb, k]
+                ft[a] = fa
+                Hpf[i, 8 * tt + a] = fa
+            adm = Ad[hh, tt]
+            for c in range(6):
+                hf[c] -= (adm[0, c] * ft[0] + adm[1, c] * ft[1] + adm[2, c] * ft[2] + adm[3, c] * ft[3]
+                          + adm[4, c] * ft[4] + adm[5, c] * ft[5])
+            hf[6] -= ft[6]
+            hf[7] -= A * ft[7]
+        if want_jac:
+            for a in range(8):
+                Hpf[i, 8 * hh + a] = hf[a]  # (zeros where no block of the point was in view)
     # the total energy: the blocks in order
     E = 0.0
     for bi in range(nb):
         if blk_ok[bi]:
             E += blk_e[bi]
     if want_jac:
-        # 2) the frame sums. Each entry of g, Hpf and H has one owner, which adds the blocks' terms to it in the
-        # order of the blocks, as a single loop over them does: the totals are the same bits. An owner is a
-        # keyframe with half of its 8 parameter rows (_ROWS: the halves hold as many entries of the upper
-        # triangle, for a host block 50 of 100, for a target block 18 of 36), so 2 F owners share the work.
-        for own in prange(2 * nfr):
-            f = own // 2
-            half = own % 2
-            col = np.empty(16, dtype=np.int64)  # column in H of the block's 16 parameters (host 8, target 8)
+        # 2) per keyframe pair (h, t), S = sum w J_t^T J_t (upper triangle) and s = sum w J_t^T r over its blocks in
+        # block order: each pair has one owner thread, so the totals are the bits of one loop over the blocks
+        npair = nfr * nfr
+        pstart = np.zeros(npair + 1, dtype=np.int64)
+        for i in range(n):
+            for bi in range(off[i], off[i + 1]):
+                if blk_ok[bi]:
+                    pstart[host[i] * nfr + blk_t[bi] + 1] += 1
+        for q in range(npair):
+            pstart[q + 1] += pstart[q]
+        pblk = np.empty(pstart[npair], dtype=np.int64)
+        fill = pstart[:npair].copy()
+        for i in range(n):
+            for bi in range(off[i], off[i + 1]):
+                if blk_ok[bi]:
+                    q = host[i] * nfr + blk_t[bi]
+                    pblk[fill[q]] = bi
+                    fill[q] += 1
+        S = np.zeros((npair, 8, 8))
+        s8 = np.zeros((npair, 8))
+        for q in prange(npair):
             jw = np.empty(p)  # one Jacobian row times the pattern pixels' weights
-            for i in range(n):
-                hh = host[i]
-                for bi in range(off[i], off[i + 1]):
-                    if not blk_ok[bi]:
-                        continue
-                    tt = blk_t[bi]
-                    if hh == f:
-                        base = 0
-                    elif tt == f:
-                        base = 8
-                    else:
-                        continue
-                    for a in range(8):
-                        col[a] = 8 * hh + a
-                        col[8 + a] = 8 * tt + a
-                    for ra in range(4):
-                        a = base + _ROWS[half, ra]
-                        ia = col[a]
+            for m in range(pstart[q], pstart[q + 1]):
+                bi = pblk[m]
+                for a in range(8):
+                    for k in range(p):
+                        jw[k] = JR[bi, a, k] * WW[bi, k]
+                    ga = s8[q, a]
+                    for k in range(p):
+                        ga += jw[k] * RR[bi, k]
+                    s8[q, a] = ga
+                    for b in range(a, 8):
+                        sab = S[q, a, b]
                         for k in range(p):
-                            jw[k] = JR[bi, a, k] * WW[bi, k]
-                        ga = g[ia]
-                        fa = Hpf[i, ia]
-                        for k in range(p):
-                            ga += jw[k] * RR[bi, k]
-                            fa += jw[k] * JD[bi, k]
-                        g[ia] = ga
-                        Hpf[i, ia] = fa
-                        for b in range(a, 16):
-                            ib = col[b]
-                            hab = H[ia, ib]
-                            for k in range(p):
-                                hab += jw[k] * JR[bi, b, k]
-                            H[ia, ib] = hab
-    if want_jac:
-        # the accumulation above filled (ia, ib) with a <= b only; blocks (h,t) with h > t landed
-        # below the diagonal. Symmetrise: H = U + U^T - diag(U).
-        Hs = H + H.T
-        for a in range(nf8):
-            Hs[a, a] = H[a, a]
-        H = Hs
+                            sab += jw[k] * JR[bi, b, k]
+                        S[q, a, b] = sab
+        # 3) the pairs into the frame system, in pair order (a few 8x8 products per pair)
+        MS = np.empty((8, 8))
+        for hh in range(nfr):
+            for tt in range(nfr):
+                q = hh * nfr + tt
+                if hh == tt or pstart[q + 1] == pstart[q]:
+                    continue
+                Sq = S[q]
+                for a in range(8):
+                    for b in range(a + 1, 8):
+                        Sq[b, a] = Sq[a, b]
+                A = Ath[hh, tt]
+                adm = Ad[hh, tt]
+                bh8 = 8 * hh
+                bt8 = 8 * tt
+                # M^T S: rows of S mapped to the host's parameters
+                for b in range(8):
+                    for c in range(6):
+                        MS[c, b] = -(adm[0, c] * Sq[0, b] + adm[1, c] * Sq[1, b] + adm[2, c] * Sq[2, b]
+                                     + adm[3, c] * Sq[3, b] + adm[4, c] * Sq[4, b] + adm[5, c] * Sq[5, b])
+                    MS[6, b] = -Sq[6, b]
+                    MS[7, b] = -A * Sq[7, b]
+                for a in range(8):
+                    g[bt8 + a] += s8[q, a]
+                    for b in range(8):
+                        H[bt8 + a, bt8 + b] += Sq[a, b]
+                        H[bh8 + a, bt8 + b] += MS[a, b]
+                        H[bt8 + b, bh8 + a] += MS[a, b]
+                for c in range(6):
+                    g[bh8 + c] -= (adm[0, c] * s8[q, 0] + adm[1, c] * s8[q, 1] + adm[2, c] * s8[q, 2]
+                                   + adm[3, c] * s8[q, 3] + adm[4, c] * s8[q, 4] + adm[5, c] * s8[q, 5])
+                g[bh8 + 6] -= s8[q, 6]
+                g[bh8 + 7] -= A * s8[q, 7]
+                # M^T S M, its upper triangle computed and mirrored (H stays exactly symmetric)
+                for a in range(8):
+                    for c in range(a, 8):
+                        if c < 6:
+                            val = -(MS[a, 0] * adm[0, c] + MS[a, 1] * adm[1, c] + MS[a, 2] * adm[2, c]
+                                    + MS[a, 3] * adm[3, c] + MS[a, 4] * adm[4, c] + MS[a, 5] * adm[5, c])
+                        elif c == 6:
+                            val = -MS[a, 6]
+                        else:
+                            val = -A * MS[a, 7]
+                        H[bh8 + a, bh8 + c] += val
+                        if c != a:
+                            H[bh8 + c, bh8 + a] += val
     return H, g, Hpp, bp, Hpf, E, e_res
 
 
@@ -245,6 +289,9 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
     ``Hpp <= 1e-12`` (depth unobservable) cannot be eliminated and is skipped, so its frame terms stay
     in ``H`` as if its depth were known: a caller that builds a prior must accumulate ``H, g`` over
     the points it keeps only (see ``Window.marginalize_points``).
+
+    The upper triangle is summed (a point's nonzero terms gathered, then ``(Hpf_ia / Hpp_i') Hpf_ib`` for
+    ``a <= b``, point after point) and mirrored: the result is exactly symmetric, at half the products.
     """
     n = Hpp.shape[0]
     m = H.shape[0]
@@ -267,6 +314,9 @@ def schur_points(H, g, Hpp, bp, Hpf, lam_p):
             a = idx[ia]
             fa = val[ia] * inv
             gs[a] -= fa * bpi
-            for ib in range(nz):
+            for ib in range(ia, nz):
                 Hs[a, idx[ib]] -= fa * val[ib]
+    for a in range(m):
+        for b in range(a + 1, m):
+            Hs[b, a] = Hs[a, b]
     return Hs, gs
