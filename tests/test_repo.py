@@ -72,3 +72,17 @@ def test_readme_apt_command_runs_as_root_without_sudo_and_as_a_user_with_it(tmp_
         calls = [ln for ln in lines if ln.startswith("apt-get")]
         assert calls[0] == "apt-get update" and calls[1].startswith("apt-get install -y libllvm19"), lines
         assert lines.count("sudo") == (2 if with_sudo else 0)
+
+
+def test_no_tracked_symlink_and_a_venv_link_is_ignored():
+    """A virtual environment or a link to one never enters the repository: no tracked path is a symbolic link
+    (git mode 120000; a worktree's ``.venv -> ../main/.venv`` was once committed, and checking it out replaced
+    the main checkout's environment with a link to itself), and ``.venv`` is ignored as a file too, not only as a
+    folder."""
+    if not (ROOT / ".git").exists() or shutil.which("git") is None:
+        pytest.skip("not a git checkout")
+    staged = subprocess.run(["git", "ls-files", "-s"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    links = [line.split("\t", 1)[1] for line in staged.splitlines() if line.startswith("120000 ")]
+    assert links == [], f"tracked symbolic links: {links}"
+    r = subprocess.run(["git", "check-ignore", "-q", "--no-index", ".venv"], cwd=ROOT)
+    assert r.returncode == 0, ".gitignore must ignore a file or link named .venv (pattern '.venv', not '.venv/')"
