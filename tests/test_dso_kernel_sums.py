@@ -141,12 +141,12 @@ def _ba_pairs_pixel_by_pixel(imgs, slot, host, u, v, rho, hvals, hw, res_on, pat
                 continue
             e_res[i, tt] = e_pt
             E += e_pt
-            for jt, jd, r, wk in rows:
+            for _jt, jd, r, wk in rows:
                 Hpp[i] += wk * jd * jd
                 bp[i] += wk * jd * r
             ft = [0.0] * 8
             for a in range(8):
-                for jt, jd, r, wk in rows:
+                for jt, jd, _r, wk in rows:
                     ft[a] += jt[a] * wk * jd
                 Hpf[i, 8 * tt + a] = ft[a]
             for c in range(6):
@@ -156,7 +156,7 @@ def _ba_pairs_pixel_by_pixel(imgs, slot, host, u, v, rho, hvals, hw, res_on, pat
             hf[7] -= A * ft[7]
             S, s8 = pairs.setdefault((hh, tt), (np.zeros((8, 8)), np.zeros(8)))
             for a in range(8):
-                for jt, jd, r, wk in rows:
+                for jt, _jd, r, wk in rows:
                     ja = jt[a] * wk
                     s8[a] += ja * r
                     for b in range(a, 8):
