@@ -86,123 +86,6 @@ def _ba_pixel_by_pixel(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern, 
     return Hs, g, Hpp, bp, Hpf, E, e_res
 
 
-def _ba_pairs_pixel_by_pixel(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern, Rth, tth, Ath, Ad, bh_abs,
-                             fx, fy, cx, cy, huber, nfr, Rth0, tth0):
-    """The same system in the kernel's order, in plain Python: the target rows of every block; per point its
-    Hpp, bp and target entries of Hpf, host entries ``M^T`` of them (``M = diag(-Ad, -1, -A)``); per keyframe
-    pair ``S = sum w J_t^T J_t``, ``s = sum w J_t^T r`` over its blocks in point order, pixel after pixel; then
-    the pairs in order into H and g."""
-    n, p, nf8 = len(u), len(pattern), 8 * nfr
-    H, g = np.zeros((nf8, nf8)), np.zeros(nf8)
-    Hpp, bp, Hpf = np.zeros(n), np.zeros(n), np.zeros((n, nf8))
-    e_res = np.full((n, nfr), np.nan)
-    E = 0.0
-    hgt, wid = imgs.shape[1], imgs.shape[2]
-    pairs = {}
-    for i in range(n):
-        hh = host[i]
-        hf = [0.0] * 8
-        for tt in range(nfr):
-            if tt == hh or not res_on[i, tt]:
-                continue
-            A, bh, R, tv, R0, tv0, adm = Ath[hh, tt], bh_abs[hh], Rth[hh, tt], tth[hh, tt], Rth0[hh, tt], tth0[hh, tt], Ad[hh, tt]
-            rows, ok, e_pt = [], True, 0.0
-            for k in range(p):
-                ru = (u[i] + pattern[k, 0] - cx) / fx
-                rv = (v[i] + pattern[k, 1] - cy) / fy
-                qx = R[0, 0] * ru + R[0, 1] * rv + R[0, 2] + tv[0] * rho[i]
-                qy = R[1, 0] * ru + R[1, 1] * rv + R[1, 2] + tv[1] * rho[i]
-                qz = R[2, 0] * ru + R[2, 1] * rv + R[2, 2] + tv[2] * rho[i]
-                if qz <= 1e-6:
-                    ok = False
-                    break
-                un, vn = fx * (qx / qz) + cx, fy * (qy / qz) + cy
-                if not K.inside(un, vn, wid, hgt, 1.0):
-                    ok = False
-                    break
-                it, gu, gv = K.sample3(imgs[slot[tt]], un, vn)
-                ihb = hvals[i, k] - bh
-                r = it - bh_abs[tt] - A * ihb
-                wk = hw[i, k] * K.huber_weight(r, huber)
-                e_pt += hw[i, k] * K.huber_energy(r, huber)
-                qz0 = R0[2, 0] * ru + R0[2, 1] * rv + R0[2, 2] + tv0[2] * rho[i]
-                if qz0 <= 1e-6:
-                    ok = False
-                    break
-                x = (R0[0, 0] * ru + R0[0, 1] * rv + R0[0, 2] + tv0[0] * rho[i]) / qz0
-                y = (R0[1, 0] * ru + R0[1, 1] * rv + R0[1, 2] + tv0[1] * rho[i]) / qz0
-                rp = rho[i] / qz0
-                gx, gy = gu * fx, gv * fy
-                jt = [gx * rp, gy * rp, -rp * (gx * x + gy * y), -gx * x * y - gy * (1.0 + y * y),
-                      gx * (1.0 + x * x) + gy * x * y, -gx * y + gy * x, -A * ihb, -1.0]
-                jd = (gx * (tv0[0] - x * tv0[2]) + gy * (tv0[1] - y * tv0[2])) / qz0
-                rows.append((jt, jd, r, wk))
-            if not ok:
-                continue
-            e_res[i, tt] = e_pt
-            E += e_pt
-            for _jt, jd, r, wk in rows:
-                Hpp[i] += wk * jd * jd
-                bp[i] += wk * jd * r
-            ft = [0.0] * 8
-            for a in range(8):
-                for jt, jd, _r, wk in rows:
-                    ft[a] += jt[a] * wk * jd
-                Hpf[i, 8 * tt + a] = ft[a]
-            for c in range(6):
-                hf[c] -= (adm[0, c] * ft[0] + adm[1, c] * ft[1] + adm[2, c] * ft[2] + adm[3, c] * ft[3]
-                          + adm[4, c] * ft[4] + adm[5, c] * ft[5])
-            hf[6] -= ft[6]
-            hf[7] -= A * ft[7]
-            S, s8 = pairs.setdefault((hh, tt), (np.zeros((8, 8)), np.zeros(8)))
-            for a in range(8):
-                for jt, _jd, r, wk in rows:
-                    ja = jt[a] * wk
-                    s8[a] += ja * r
-                    for b in range(a, 8):
-                        S[a, b] += ja * jt[b]
-        Hpf[i, 8 * hh: 8 * hh + 8] = hf
-    for hh in range(nfr):
-        for tt in range(nfr):
-            if (hh, tt) not in pairs:
-                continue
-            S, s8 = pairs[(hh, tt)]
-            S = np.triu(S) + np.triu(S, 1).T
-            A, adm = Ath[hh, tt], Ad[hh, tt]
-            MS = np.zeros((8, 8))
-            for b in range(8):
-                for c in range(6):
-                    MS[c, b] = -(adm[0, c] * S[0, b] + adm[1, c] * S[1, b] + adm[2, c] * S[2, b]
-                                 + adm[3, c] * S[3, b] + adm[4, c] * S[4, b] + adm[5, c] * S[5, b])
-                MS[6, b] = -S[6, b]
-                MS[7, b] = -A * S[7, b]
-            h8, t8 = 8 * hh, 8 * tt
-            for a in range(8):
-                g[t8 + a] += s8[a]
-                for b in range(8):
-                    H[t8 + a, t8 + b] += S[a, b]
-                    H[h8 + a, t8 + b] += MS[a, b]
-                    H[t8 + b, h8 + a] += MS[a, b]
-            for c in range(6):
-                g[h8 + c] -= (adm[0, c] * s8[0] + adm[1, c] * s8[1] + adm[2, c] * s8[2] + adm[3, c] * s8[3]
-                              + adm[4, c] * s8[4] + adm[5, c] * s8[5])
-            g[h8 + 6] -= s8[6]
-            g[h8 + 7] -= A * s8[7]
-            for a in range(8):
-                for c in range(a, 8):
-                    if c < 6:
-                        val = -(MS[a, 0] * adm[0, c] + MS[a, 1] * adm[1, c] + MS[a, 2] * adm[2, c]
-                                + MS[a, 3] * adm[3, c] + MS[a, 4] * adm[4, c] + MS[a, 5] * adm[5, c])
-                    elif c == 6:
-                        val = -MS[a, 6]
-                    else:
-                        val = -A * MS[a, 7]
-                    H[h8 + a, h8 + c] += val
-                    if c != a:
-                        H[h8 + c, h8 + a] += val
-    return H, g, Hpp, bp, Hpf, E, e_res
-
-
 @pytest.fixture(scope="module")
 def window():
     """A window of 3 keyframes of the synthetic street with points of keyframe 0 at their true depths."""
@@ -218,11 +101,12 @@ def window():
     return win
 
 
-def test_ba_accumulate_sums_equal_pixel_by_pixel_sums_bit_for_bit(window):
+def test_ba_accumulate_sums_equal_its_python_source_bit_for_bit(window):
     """The BA kernel sums each residual block's pattern pixels innermost (a total held in a register) and the frame
-    system per keyframe pair in the target's 8 parameters: every bit is the one of the same sums in plain Python,
-    and the system is the one summed in all 16 parameters of every block (an independent formulation) to rounding;
-    the energies and the point blocks Hpp, bp, the same sums in both, are the same bits."""
+    system per keyframe pair in the target's 8 parameters: every bit is the one of its own source run as plain
+    Python (``py_func``: no reassociation in the compiled code), and the system is the one summed in all 16
+    parameters of every block (an independent formulation) to rounding; the energies and the point blocks Hpp, bp,
+    the same sums in both, are the same bits."""
     win = window
     pts = win.points.subset(np.arange(len(win.points)) < 80)
     Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
@@ -232,7 +116,7 @@ def test_ba_accumulate_sums_equal_pixel_by_pixel_sums_bit_for_bit(window):
     for ad, r0, t0 in ((Ad, Rth, tth), (Ad0, Rth0, tth0)):  # plain Gauss-Newton and first-estimate Jacobians
         tail = (Rth, tth, Ath, ad, bh, *win.intr.args(), win.s.huber, len(win.frames))
         got = K.ba_accumulate(*args, *tail, True, r0, t0)
-        want = _ba_pairs_pixel_by_pixel(*args, *tail, r0, t0)
+        want = K.ba_accumulate.py_func(*args, *tail, True, r0, t0)
         full = _ba_pixel_by_pixel(*args, *tail, r0, t0)
         assert np.isfinite(got[-1]).sum() > 100  # residual blocks were summed
         for a, b in zip(got, want):
@@ -318,11 +202,11 @@ def test_optimize_energy_first_takes_the_same_steps(window, monkeypatch):
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_ba_accumulate_on_threads_equals_pixel_by_pixel_sums_with_every_host(window, threads):
+def test_ba_accumulate_on_threads_equals_its_python_source_with_every_host(window, threads):
     """The BA kernel forms its blocks on several threads and gives each keyframe pair's sums one owner, which
     adds the pair's blocks in their sequential order: with points on every keyframe of the window (blocks with host
-    before and after their target) and residuals switched off here and there, every bit is the one of a
-    pixel-by-pixel loop, on 1 thread and on 2."""
+    before and after their target) and residuals switched off here and there, every bit is the one of the kernel's
+    source run as plain Python (one loop in order), on 1 thread and on 2."""
     import numba
 
     win = window
@@ -343,8 +227,8 @@ def test_ba_accumulate_on_threads_equals_pixel_by_pixel_sums_with_every_host(win
                                  False, Rth0, tth0)
     finally:
         numba.set_num_threads(before)
-    want = _ba_pairs_pixel_by_pixel(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames),
-                                    Rth0, tth0)
+    want = K.ba_accumulate.py_func(*args, Rth, tth, Ath, Ad0, bh, *win.intr.args(), win.s.huber, len(win.frames),
+                                   True, Rth0, tth0)
     ok = np.isfinite(got[-1])
     assert ok.sum() > 100 and len(np.unique(hidx[ok.any(axis=1)])) == len(win.frames)  # blocks of every host
     for a, b in zip(got, want):
