@@ -113,6 +113,10 @@ def test_ba_accumulate_sums_equal_its_python_source_bit_for_bit(window):
     Rth0, tth0, _, Ad0, _, _ = win.pair_tables(poses=[f.T_cw @ make_pose(rotation_from_rotvec([1e-3, 0, 0]),
                                                                          [1e-3, 0, 0]) for f in win.frames])
     args = (win.imgs, slots, win.host_index(pts.host), pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on, K.PATTERN)
+    nf = len(win.frames)
+    a_f = 0.1 * np.arange(nf)  # affine gains and offsets away from 0: every term of M = diag(-Ad, -1, -A) counts
+    Ath = Ath * np.exp(a_f[None, :] - a_f[:, None])
+    bh = bh + 2.0 * np.arange(nf)
     for ad, r0, t0 in ((Ad, Rth, tth), (Ad0, Rth0, tth0)):  # plain Gauss-Newton and first-estimate Jacobians
         tail = (Rth, tth, Ath, ad, bh, *win.intr.args(), win.s.huber, len(win.frames))
         got = K.ba_accumulate(*args, *tail, True, r0, t0)
