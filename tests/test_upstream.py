@@ -597,3 +597,22 @@ def test_a_first_map_whose_scale_collapses_is_reported_not_tracked(tmp_path, mon
     seq3, _ = _wrong_map_sequence(tmp_path / "off", monkeypatch, shrink=3.0)
     r3 = up.run_upstream(seq3, dso_bin=fake, work_dir=tmp_path / "w3", first_map_factor=0)
     assert r3.tracked.sum() == len(frames) and "first_map" not in r3.meta
+
+
+def test_a_scratch_folder_with_spaces_reaches_dso_through_a_link(seq, tmp_path, monkeypatch, fake):
+    """dso_dataset reads files= and calib= with sscanf's %s, which stops at the first space (a folder "gt_1_demo seed
+    -1" made it read a cut path and crash with SIGSEGV): run_upstream gives it the dataset through a link without
+    spaces, and removes the link (only the link) afterwards; dso_command refuses such a path outright."""
+    T_rep = use_truth(monkeypatch, seq, tmp_path)
+    work = tmp_path / "my runs" / "demo seed 1"
+    r = up.run_upstream(seq, dso_bin=fake, work_dir=work)
+    np.testing.assert_allclose(r.T_vo_cam[r.tracked], T_rep, atol=1e-12)
+    args = json.loads((work / "run" / "args.json").read_text())
+    paths = dict(a.split("=", 1) for a in args["argv"][1:] if a.split("=", 1)[0] in ("files", "calib"))
+    assert set(paths) == {"files", "calib"} and not any(c.isspace() for v in paths.values() for c in v)
+    link = Path(paths["calib"]).parent.parent
+    assert link.name == "work" and not link.exists() and not link.parent.exists()  # link and its folder removed
+    assert (work / "dataset" / "camera.txt").is_file() and (work / "dataset" / "images").is_dir()  # the data stays
+    ds = up.write_dso_dataset(seq, tmp_path / "a b" / "dataset")
+    with pytest.raises(InputError, match="stops at the first space"):
+        up.dso_command(fake, ds)

@@ -152,6 +152,11 @@ def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | Non
         args.append(f"start={int(start)}")
     if end is not None:
         args.append(f"end={int(end)}")
+    for a in args[1:]:
+        k, _, v = a.partition("=")
+        if k in _PATH_FLAGS and any(c.isspace() for c in v):
+            raise InputError(f"upstream DSO reads its {k}= path with sscanf's %s, which stops at the first space: {v!r} "
+                             "would be cut there (run_upstream passes such a folder through a link without spaces)")
     for k, v in (extra or {}).items():
         k = str(k)
         v = str(int(v) if isinstance(v, bool) else v)
@@ -161,6 +166,26 @@ def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | Non
             raise InputError(f"extra DSO flag {k!r} is set by bslam")
         args.append(f"{k}={v}")
     return args
+
+
+#: the dso_dataset flags that take a path
+_PATH_FLAGS = ("files", "calib", "gamma", "vignette")
+
+
+def _path_without_spaces(work: Path) -> tuple[Path, Path | None]:
+    """``work``, or a link to it without whitespace in its path (DSO cuts a path at the first space) and the folder
+    holding the link (to remove afterwards); :class:`InputError` when the temporary folder has spaces too."""
+    if not any(c.isspace() for c in str(work)):
+        return work, None
+    holder = Path(tempfile.mkdtemp(prefix="bslam_dso_link_"))
+    if any(c.isspace() for c in str(holder)):
+        holder.rmdir()
+        raise InputError(f"upstream DSO cannot read paths with spaces and the scratch folder {str(work)!r} has one; "
+                         f"so has the temporary folder {str(holder.parent)!r} (set TMPDIR to a folder without spaces, "
+                         "or give a work_dir without them)")
+    link = holder / "work"
+    link.symlink_to(work, target_is_directory=True)
+    return link, holder
 
 
 def _abs(p) -> str:
@@ -342,9 +367,11 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
     log = Path(log_path).absolute() if log_path is not None else work / "dso.log"
     if timeout_s is None:
         timeout_s = 120.0 + 2.0 * len(seq)
+    link_holder = None
     try:
         t0 = time.perf_counter()
-        ds = write_dso_dataset(seq, work / "dataset", images=images, photometric=photometric, crop=crop)
+        seen_as, link_holder = _path_without_spaces(work)  # DSO is given the dataset's paths through seen_as
+        ds = write_dso_dataset(seq, seen_as / "dataset", images=images, photometric=photometric, crop=crop)
         export_s = time.perf_counter() - t0
         cmd = dso_command(binary, ds, preset=preset, mode=mode, quiet=quiet, nomt=nomt, start=start, end=end,
                           extra=extra_args)
@@ -414,6 +441,9 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
             raise type(e)(f"{e}\n(scratch folder kept for inspection: {work})") from e
         raise
     finally:
+        if link_holder is not None:
+            (link_holder / "work").unlink(missing_ok=True)  # the link only, never what it points at
+            link_holder.rmdir()
         if own_tmp and not keep:
             shutil.rmtree(work, ignore_errors=True)
 
