@@ -67,6 +67,13 @@ Turning loops (issue 27 item 4): ``--loops all`` (or names from :data:`LOOPS`) r
 ``--cache-dir`` and prints the same table as the real data for them (``--loops-only``: just that). Target: the
 built-in VO's ATE within 2x of upstream DSO's where upstream initialises (its wrong first maps are DOUBTFUL).
 
+The demo over render seeds (issue 27 item 4): ``--demo-seeds demo,1,2,3,4`` renders the demo's experiment (what
+``bslam demo`` runs: ``bslam/experiment/demo.toml``, 300 frames at 424x320) once per render seed (``demo`` or ``-1``:
+the demo's own) into ``--cache-dir/demo_render_seed<S>`` (its trajectory and render stages; they resume and are reused while their
+inputs are unchanged), prints the same table for them, then per backend the ATE over the seeds and its spread
+(max/min). Target: the built-in VO's spread <= 1.3, judged only when every seed gave it a figure
+(``--demo-only``: just that).
+
 A run that fails (a backend error, an empty upstream result, a render that fails) does not end the
 benchmark: its row says ``FAILED`` with the error, the other runs go on, the table is printed, and the
 exit status is 1. Scratch folders (upstream's exported dataset and log per run) live in one temporary
@@ -159,12 +166,22 @@ def main(argv=None) -> int:
                          "frames at --width x --height into --cache-dir, both backends (--quick: at most --frames "
                          "frames each)")
     ap.add_argument("--loops-only", action="store_true", help="only the --loops table")
+    ap.add_argument("--demo-seeds", default=None, metavar="SEED[,SEED]",
+                    help="the demo (bslam demo's experiment) rendered once per render seed ('demo' or -1: the demo's "
+                         "own, derived from its experiment seed) into --cache-dir, both backends on each, and each "
+                         "backend's ATE spread over the seeds (max/min; issue 27 asks <= 1.3 of the built-in VO), e.g. "
+                         "demo,1,2,3,4")
+    ap.add_argument("--demo-only", action="store_true", help="only the --demo-seeds table")
     args = ap.parse_args(argv)
     args.real = list(args.real) + [p for p in os.environ.get("BSLAM_VO_REAL", "").split(os.pathsep) if p]
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
         if getattr(args, k) is None:
             setattr(args, k, quick if args.quick else full)
     _rs_seeds(args.rs_seeds)  # a bad seed list stops here, before any table runs
+    if args.demo_seeds is not None:
+        _demo_seeds(args.demo_seeds)
+    elif args.demo_only:
+        raise SystemExit("--demo-only: give the render seeds with --demo-seeds SEED[,SEED]")
 
     scratch = Path(tempfile.mkdtemp(prefix="bslam_vo_bench_scratch_"))
     try:
@@ -186,10 +203,13 @@ def _run(args, scratch: Path) -> int:
         if failed:
             print(f"{len(failed)} run(s) FAILED (rows above); exit status 1")
         return 1 if failed else 0
-    rc = 0 if (args.real_only or args.loops_only) else _run_synthetic(args, scratch)
-    failed = [] if args.loops_only else _real_table(args, scratch)
-    if args.loops:
+    only = args.real_only or args.loops_only or args.demo_only
+    rc = 0 if only else _run_synthetic(args, scratch)
+    failed = [] if (args.loops_only or args.demo_only) else _real_table(args, scratch)
+    if args.loops and not args.demo_only:
         failed += _loops_table(args, scratch)
+    if args.demo_seeds is not None:
+        failed += _demo_seeds_table(args, scratch)
     if failed:
         print(f"{len(failed)} run(s) with ground truth FAILED (rows above); exit status 1")
     return 1 if rc or failed else 0
@@ -252,9 +272,11 @@ def _loops_table(args, scratch: Path) -> list:
     return _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch, failed)
 
 
-def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, failed_before=()) -> list:
+def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, failed_before=(), names=None,
+              collect: list | None = None) -> list:
     """Both backends on sequence folders with ground truth; prints the table titled ``title`` (with the rows
-    ``failed_before``, e.g. renders that failed) and returns the failed rows."""
+    ``failed_before``, e.g. renders that failed) and returns the failed rows. ``names``: a row label per path
+    (default: the folder's name); ``collect``: a list that receives every row (figures and failures)."""
     from bslam.datasets import open_sequence
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import FrameStatus, backend_names, get_backend
@@ -263,8 +285,8 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
     upstream = get_backend("upstream") if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names() else None
     doubtful = FrameStatus.__members__.get("DOUBTFUL")
     rows, seqs = list(failed_before), []
-    for path in paths:
-        name = Path(path).name or str(path)
+    for k, path in enumerate(paths):
+        name = names[k] if names is not None else (Path(path).name or str(path))
         try:
             seq = open_sequence(path)
             if seq.ground_truth is None:
@@ -338,7 +360,83 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
     for r in rows:
         if "length_m" in r and r["backend"] == "builtin/default":
             print(f"{r['world']}: ground-truth path {r['length_m']:.1f} m over the frames with a built-in pose")
+    if collect is not None:
+        collect.extend(rows)
     return [r for r in rows if "error" in r and not r.get("no_init")]
+
+
+def _demo_seeds(arg) -> list:
+    """``--demo-seeds``: comma-separated render seeds (integers -1..2**31-1; ``demo`` or -1 = the demo's own, which
+    its experiment seed derives; at least two, no repeats) -> a list; SystemExit naming the bad entry otherwise."""
+    out = []
+    for x in str(arg).split(","):
+        x = x.strip()
+        x = "-1" if x == "demo" else x
+        if not (x.isdigit() or (x.startswith("-") and x[1:] == "1")) or int(x) > 2**31 - 1:
+            raise SystemExit(f"--demo-seeds: {x!r} is not a render seed (-1 or an integer 0..{2**31 - 1}); got {arg!r}")
+        if int(x) in out:
+            raise SystemExit(f"--demo-seeds: seed {x} given twice in {arg!r}")
+        out.append(int(x))
+    if len(out) < 2:
+        raise SystemExit(f"--demo-seeds: a spread needs at least two render seeds; got {arg!r}")
+    return out
+
+
+def _demo_seeds_table(args, scratch: Path) -> list:
+    """``--demo-seeds``: the demo's experiment (``bslam/experiment/demo.toml``, what ``bslam demo`` runs) rendered
+    once per render seed into ``--cache-dir/demo_render_seed<S>`` (its trajectory and render stages, which resume
+    and are reused while their inputs are unchanged), both backends on each render, then each backend's ATE over
+    the seeds and its spread (max/min). Returns the failed rows."""
+    import copy
+    import tomllib
+
+    import bslam.experiment
+    from bslam.experiment.runner import run
+
+    seeds = _demo_seeds(args.demo_seeds)
+    base = tomllib.loads((Path(bslam.experiment.__file__).parent / "demo.toml").read_text())
+    paths, names, failed = [], [], []
+    for seed in seeds:
+        d = copy.deepcopy(base)
+        d.setdefault("render", {})["seed"] = seed
+        out = Path(args.cache_dir) / f"demo_render_seed{seed}"
+        d["output"] = str(out)
+        print(f"[vo bench] the demo with render seed {seed} -> {out} (resumes if interrupted)", file=sys.stderr,
+              flush=True)
+        try:
+            run(d, verbose=False, progress=False, upto="render")
+            paths.append(str(out / "sequence"))
+            names.append(f"demo seed {seed}")
+        except Exception as e:  # one seed that does not render must not end the benchmark
+            print(f"[vo bench] demo seed {seed}: render failed: {e}", file=sys.stderr, flush=True)
+            failed.append(_failed_row(f"demo seed {seed}", "render", e))
+    rows: list = []
+    failed = _gt_table(paths, "the demo over render seeds (issue 27)", scratch, args.keep_scratch, failed, names=names,
+                       collect=rows)
+    for line in _spread_lines(rows, len(seeds)):
+        print(line)
+    return failed
+
+
+def _spread_lines(rows, n_seeds: int) -> list:
+    """One line per backend of the demo-seeds table: its ATE over the seeds and the spread (max/min), and for the
+    built-in VO issue 27's verdict (spread <= 1.3), given only when every seed gave it a figure."""
+    out = []
+    for backend, what in (("builtin/default", "built-in VO"), ("upstream/0", "upstream DSO (its keyframes)"),
+                          ("builtin@upKF", "built-in VO on upstream's keyframes")):
+        ate = [r["ate_m"] for r in rows if r.get("backend") == backend and "error" not in r]
+        if not ate:
+            continue
+        line = f"{what}: ATE over {len(ate)} of {n_seeds} render seeds " + " / ".join(f"{1000 * a:.1f}" for a in ate) + " mm"
+        if len(ate) >= 2 and min(ate) > 0:
+            line += f", mean {1000 * float(np.mean(ate)):.1f} mm, spread (max/min) x{max(ate) / min(ate):.2f}"
+        if backend == "builtin/default":
+            if len(ate) == n_seeds and min(ate) > 0:
+                line += f": issue 27's <= 1.3 {'met' if max(ate) / min(ate) <= 1.3 else 'NOT met'}"
+            else:
+                line += f": issue 27's <= 1.3 not judged ({n_seeds - len(ate)} seed(s) without a figure)"
+        out.append(line)
+    return out
 
 
 def _run_synthetic(args, scratch: Path) -> int:

@@ -290,3 +290,47 @@ def test_render_seeds_option_renders_every_setting_per_seed(vo, tmp_path, monkey
     assert "render seed(s) [0, 2]" in out and "venice_loop: not compared" in out
     with pytest.raises(SystemExit, match="rs-seeds"):
         vo.main(["--settings-only", "--rs-seeds", "1,x"])
+
+
+@pytest.mark.parametrize("bad", ["1", "1,1", "0,x", "-2,1", "1,,2", "demo,-1", str(2**31) + ",1"])
+def test_demo_seeds_rejects_bad_lists(vo, bad):
+    with pytest.raises(SystemExit, match="--demo-seeds"):
+        vo._demo_seeds(bad)
+
+
+def test_demo_seeds_table_renders_each_seed_and_judges_the_spread(vo, tmp_path, monkeypatch, capsys):
+    """Each render seed runs the demo's experiment up to its render stage in its own cache folder; the spread line
+    judges issue 27's <= 1.3 only when every seed gave the built-in VO a figure."""
+    import argparse
+
+    calls = []
+    monkeypatch.setattr("bslam.experiment.runner.run",
+                        lambda d, **kw: calls.append((d["render"]["seed"], d["output"], kw.get("upto"), d["name"])))
+
+    def fake_table(paths, title, scratch, keep, failed, names=None, collect=None):
+        ate = {"demo seed -1": 0.010, "demo seed 1": 0.012, "demo seed 2": 0.014}
+        collect.extend({"world": n, "backend": "builtin/default", "ate_m": ate[n]} for n in names)
+        collect.extend({"world": n, "backend": "upstream/0", "ate_m": 0.011} for n in names)
+        return list(failed)
+
+    monkeypatch.setattr(vo, "_gt_table", fake_table)
+    assert vo._demo_seeds("demo,1,2") == vo._demo_seeds("-1,1,2") == [-1, 1, 2]
+    args = argparse.Namespace(demo_seeds="demo,1,2", cache_dir=str(tmp_path), keep_scratch=False)
+    assert vo._demo_seeds_table(args, tmp_path / "scratch") == []
+    assert [c[0] for c in calls] == [-1, 1, 2] and {c[2] for c in calls} == {"render"} and {c[3] for c in calls} == {"demo"}
+    assert calls[0][1] == str(tmp_path / "demo_render_seed-1")
+    out = capsys.readouterr().out
+    assert "built-in VO: ATE over 3 of 3 render seeds 10.0 / 12.0 / 14.0 mm, mean 12.0 mm, spread (max/min) x1.40" in out
+    assert "issue 27's <= 1.3 NOT met" in out and "upstream DSO (its keyframes): ATE over 3 of 3" in out
+
+    lines = vo._spread_lines([{"backend": "builtin/default", "ate_m": 0.010}, {"backend": "builtin/default", "ate_m": 0.012},
+                              {"backend": "builtin/default", "error": "x"}], 3)
+    assert lines == ["built-in VO: ATE over 2 of 3 render seeds 10.0 / 12.0 mm, mean 11.0 mm, spread (max/min) x1.20: "
+                     "issue 27's <= 1.3 not judged (1 seed(s) without a figure)"]
+    assert vo._spread_lines([{"backend": "builtin/default", "ate_m": 0.010}, {"backend": "builtin/default", "ate_m": 0.0125}],
+                            2)[0].endswith("x1.25: issue 27's <= 1.3 met")
+
+
+def test_demo_only_needs_the_seeds(vo):
+    with pytest.raises(SystemExit, match="--demo-only: give the render seeds"):
+        vo.main(["--demo-only"])
