@@ -205,6 +205,14 @@ def test_optimize_energy_first_takes_the_same_steps(window, monkeypatch):
     assert a.points.rho.tobytes() == b.points.rho.tobytes()
 
 
+def _points_on_every_host(win, seed: int):
+    """120 of the window's points, each given a random host keyframe, and residuals switched off at random (20 %)."""
+    rng = np.random.default_rng(seed)
+    pts = win.points.subset(np.arange(len(win.points)) < 120)
+    hidx = rng.integers(0, len(win.frames), len(pts.u)).astype(np.int64)
+    return pts, hidx, rng.random(pts.res_on.shape) < 0.8
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_ba_accumulate_on_threads_equals_its_python_source_with_every_host(window, threads):
     """The BA kernel forms its blocks on several threads and gives each keyframe pair's sums one owner, which
@@ -214,10 +222,7 @@ def test_ba_accumulate_on_threads_equals_its_python_source_with_every_host(windo
     import numba
 
     win = window
-    rng = np.random.default_rng(3)
-    pts = win.points.subset(np.arange(len(win.points)) < 120)
-    hidx = rng.integers(0, len(win.frames), len(pts.u)).astype(np.int64)
-    res_on = rng.random(pts.res_on.shape) < 0.8
+    pts, hidx, res_on = _points_on_every_host(win, 3)
     Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
     Rth0, tth0, _, Ad0, _, _ = win.pair_tables(poses=[f.T_cw @ make_pose(rotation_from_rotvec([1e-3, 0, 0]),
                                                                          [1e-3, 0, 0]) for f in win.frames])
@@ -316,10 +321,7 @@ def test_schur_points_equals_point_by_point_bits(window):
     keyframe, residuals switched off here and there, a point whose depth is unobservable and damping, every bit
     is the one of a point-by-point loop, the result exactly symmetric and the dense Schur complement to rounding."""
     win = window
-    rng = np.random.default_rng(5)
-    pts = win.points.subset(np.arange(len(win.points)) < 120)
-    hidx = rng.integers(0, len(win.frames), len(pts.u)).astype(np.int64)
-    res_on = rng.random(pts.res_on.shape) < 0.8
+    pts, hidx, res_on = _points_on_every_host(win, 5)
     Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
     H, g, Hpp, bp, Hpf, _, _ = K.ba_accumulate(win.imgs, slots, hidx, pts.u, pts.v, pts.rho, pts.vals, pts.w,
                                                res_on, K.PATTERN, Rth, tth, Ath, Ad, bh, *win.intr.args(),
