@@ -318,6 +318,7 @@ def test_run_upstream_maps_keyframes_and_aligns_to_truth(seq, tmp_path, monkeypa
     log = (work / "dso.log").read_text()
     assert "stand-in DSO: 14 images, mode 1, preset 0" in log and "# command:" in log
     assert r.meta["log"] == str(work / "dso.log")
+    assert r.meta["dso_paths_link"] is None  # no space in the path: DSO was given it as it is
 
 
 def test_run_upstream_photometric_zip_and_interpolation(tmp_path, monkeypatch, fake):
@@ -612,6 +613,7 @@ def test_a_scratch_folder_with_spaces_reaches_dso_through_a_link(seq, tmp_path, 
     assert set(paths) == {"files", "calib"} and not any(c.isspace() for v in paths.values() for c in v)
     link = Path(paths["calib"]).parent.parent
     assert link.name == "work" and not link.exists() and not link.parent.exists()  # link and its folder removed
+    assert r.meta["dso_paths_link"] == {"link": str(link), "to": str(work.absolute())}
     assert (work / "dataset" / "camera.txt").is_file() and (work / "dataset" / "images").is_dir()  # the data stays
     ds = up.write_dso_dataset(seq, tmp_path / "a b" / "dataset")
     with pytest.raises(InputError, match="stops at the first space"):

@@ -404,6 +404,8 @@ def run_upstream(sequence, *, dso_bin=None, preset: int = 0, mode: int | None = 
         meta = {
             "binary": str(binary),
             "command": cmd,
+            # the command's paths went through this link (removed after the run): DSO cuts a path at a space
+            "dso_paths_link": {"link": str(seen_as), "to": str(work)} if link_holder is not None else None,
             "preset": int(preset),
             "mode": used_mode,
             "photometric": ds.photometric,
