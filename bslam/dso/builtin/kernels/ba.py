@@ -12,6 +12,18 @@ from .basics import huber_energy, huber_weight, inside, sample1, sample3
 _nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a parallel kernel starts numba's pool
 njit, prange = _nb.njit, _nb.prange
 
+@njit(cache=True, nogil=True)
+def host_map(adm, A, v, out):
+    """``out = M^T v`` with ``M = diag(-Ad, -1, -A)`` (8x8): a residual's host row is its target row times ``M``
+    (see :func:`ba_accumulate`), so this maps a target-parameter vector (a Jacobian sum, a column or row of
+    ``S``) to the host keyframe's parameters. ``adm`` (6,6) the pair's adjoint, ``A`` its affine gain."""
+    for c in range(6):
+        out[c] = -(adm[0, c] * v[0] + adm[1, c] * v[1] + adm[2, c] * v[2] + adm[3, c] * v[3]
+                   + adm[4, c] * v[4] + adm[5, c] * v[5])
+    out[6] = -v[6]
+    out[7] = -A * v[7]
+
+
 @parallel_kernel(cache=True)
 def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                   Rth, tth, Ath, Ad, bh_abs, fx, fy, cx, cy, huber, nfr, want_jac, Rth0, tth0):
@@ -90,6 +102,7 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
             rvs[k] = (v[i] + pattern[k, 1] - cy) / fy
         hf = np.zeros(8)  # the point's host entries of Hpf, M^T of each block's target entries, in target order
         ft = np.empty(8)  # a block's target entries of Hpf
+        fh = np.empty(8)  # ... mapped to the host's parameters
         for bi in range(off[i], off[i + 1]):
             tt = blk_t[bi]
             jb = bi if want_jac else 0
@@ -180,12 +193,9 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                     fa += JR[jb, a, k] * WW[jb, k] * JD[jb, k]
                 ft[a] = fa
                 Hpf[i, 8 * tt + a] = fa
-            adm = Ad[hh, tt]
-            for c in range(6):
-                hf[c] -= (adm[0, c] * ft[0] + adm[1, c] * ft[1] + adm[2, c] * ft[2] + adm[3, c] * ft[3]
-                          + adm[4, c] * ft[4] + adm[5, c] * ft[5])
-            hf[6] -= ft[6]
-            hf[7] -= A * ft[7]
+            host_map(Ad[hh, tt], A, ft, fh)
+            for a in range(8):
+                hf[a] += fh[a]
         if want_jac:
             for a in range(8):
                 Hpf[i, 8 * hh + a] = hf[a]  # (zeros where no block of the point was in view)
@@ -233,6 +243,8 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                         S[q, a, b] = sab
         # 3) the pairs into the frame system, in pair order (a few 8x8 products per pair)
         MS = np.empty((8, 8))
+        col = np.empty(8)
+        row = np.empty(8)
         for hh in range(nfr):
             for tt in range(nfr):
                 q = hh * nfr + tt
@@ -246,37 +258,28 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
                 adm = Ad[hh, tt]
                 bh8 = 8 * hh
                 bt8 = 8 * tt
-                # M^T S: rows of S mapped to the host's parameters
+                # M^T S: the columns of S mapped to the host's parameters
                 for b in range(8):
-                    for c in range(6):
-                        MS[c, b] = -(adm[0, c] * Sq[0, b] + adm[1, c] * Sq[1, b] + adm[2, c] * Sq[2, b]
-                                     + adm[3, c] * Sq[3, b] + adm[4, c] * Sq[4, b] + adm[5, c] * Sq[5, b])
-                    MS[6, b] = -Sq[6, b]
-                    MS[7, b] = -A * Sq[7, b]
+                    host_map(adm, A, Sq[:, b], col)
+                    for c in range(8):
+                        MS[c, b] = col[c]
                 for a in range(8):
                     g[bt8 + a] += s8[q, a]
                     for b in range(8):
                         H[bt8 + a, bt8 + b] += Sq[a, b]
                         H[bh8 + a, bt8 + b] += MS[a, b]
                         H[bt8 + b, bh8 + a] += MS[a, b]
-                for c in range(6):
-                    g[bh8 + c] -= (adm[0, c] * s8[q, 0] + adm[1, c] * s8[q, 1] + adm[2, c] * s8[q, 2]
-                                   + adm[3, c] * s8[q, 3] + adm[4, c] * s8[q, 4] + adm[5, c] * s8[q, 5])
-                g[bh8 + 6] -= s8[q, 6]
-                g[bh8 + 7] -= A * s8[q, 7]
-                # M^T S M, its upper triangle computed and mirrored (H stays exactly symmetric)
+                host_map(adm, A, s8[q], col)
+                for c in range(8):
+                    g[bh8 + c] += col[c]
+                # M^T S M (row a of M^T S times M is M^T of that row), its upper triangle taken and mirrored (H stays
+                # exactly symmetric)
                 for a in range(8):
+                    host_map(adm, A, MS[a], row)
                     for c in range(a, 8):
-                        if c < 6:
-                            val = -(MS[a, 0] * adm[0, c] + MS[a, 1] * adm[1, c] + MS[a, 2] * adm[2, c]
-                                    + MS[a, 3] * adm[3, c] + MS[a, 4] * adm[4, c] + MS[a, 5] * adm[5, c])
-                        elif c == 6:
-                            val = -MS[a, 6]
-                        else:
-                            val = -A * MS[a, 7]
-                        H[bh8 + a, bh8 + c] += val
+                        H[bh8 + a, bh8 + c] += row[c]
                         if c != a:
-                            H[bh8 + c, bh8 + a] += val
+                            H[bh8 + c, bh8 + a] += row[c]
     return H, g, Hpp, bp, Hpf, E, e_res
 
 
