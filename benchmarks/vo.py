@@ -366,20 +366,9 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
 
 
 def _demo_seeds(arg) -> list:
-    """``--demo-seeds``: comma-separated render seeds (integers -1..2**31-1; ``demo`` or -1 = the demo's own, which
-    its experiment seed derives; at least two, no repeats) -> a list; SystemExit naming the bad entry otherwise."""
-    out = []
-    for x in str(arg).split(","):
-        x = x.strip()
-        x = "-1" if x == "demo" else x
-        if not (x.isdigit() or (x.startswith("-") and x[1:] == "1")) or int(x) > 2**31 - 1:
-            raise SystemExit(f"--demo-seeds: {x!r} is not a render seed (-1 or an integer 0..{2**31 - 1}); got {arg!r}")
-        if int(x) in out:
-            raise SystemExit(f"--demo-seeds: seed {x} given twice in {arg!r}")
-        out.append(int(x))
-    if len(out) < 2:
-        raise SystemExit(f"--demo-seeds: a spread needs at least two render seeds; got {arg!r}")
-    return out
+    """``--demo-seeds``: comma-separated render seeds (``demo`` or -1 = the demo's own, which its experiment seed
+    derives; at least two, no repeats) -> a list."""
+    return _seed_list(arg, "--demo-seeds", own=True, at_least=2)
 
 
 def _demo_seeds_table(args, scratch: Path) -> list:
@@ -628,18 +617,27 @@ def _parse_settings_sequences(items) -> dict:
     return given
 
 
-def _rs_seeds(arg) -> list:
-    """``--rs-seeds``: comma-separated render seeds (integers >= 0, no repeats) -> a list; SystemExit naming the bad
-    entry otherwise."""
+def _seed_list(arg, option: str, *, own: bool = False, at_least: int = 1) -> list:
+    """``option``'s comma-separated render seeds (integers 0..2**31-1, no repeats; with ``own`` also ``demo`` or -1,
+    the experiment's own seed; at least ``at_least`` of them) -> a list; SystemExit naming the bad entry otherwise."""
     out = []
     for x in str(arg).split(","):
         x = x.strip()
-        if not x.isdigit() or int(x) > 2**31 - 1:
-            raise SystemExit(f"--rs-seeds: {x!r} is not a render seed (an integer 0..{2**31 - 1}); got {arg!r}")
+        x = "-1" if own and x == "demo" else x
+        if not (x.isdigit() or (own and x == "-1")) or int(x) > 2**31 - 1:
+            kind = "-1 or an integer 0.." if own else "an integer 0.."
+            raise SystemExit(f"{option}: {x!r} is not a render seed ({kind}{2**31 - 1}); got {arg!r}")
         if int(x) in out:
-            raise SystemExit(f"--rs-seeds: seed {x} given twice in {arg!r}")
+            raise SystemExit(f"{option}: seed {x} given twice in {arg!r}")
         out.append(int(x))
+    if len(out) < at_least:
+        raise SystemExit(f"{option}: a spread needs at least {at_least} render seeds; got {arg!r}")
     return out
+
+
+def _rs_seeds(arg) -> list:
+    """``--rs-seeds``: comma-separated render seeds (integers >= 0, no repeats) -> a list."""
+    return _seed_list(arg, "--rs-seeds")
 
 
 def _rs_render_dir(cache_dir, sequence: str, n: int, setting: str, seed: int = 0) -> Path:

@@ -162,7 +162,7 @@ def dso_command(binary, dataset: DsoDataset, *, preset: int = 0, mode: int | Non
         v = str(int(v) if isinstance(v, bool) else v)
         if not k.isidentifier() or any(c.isspace() for c in v) or "=" in v:
             raise InputError(f"extra DSO flag {k}={v!r}: key must be a name, value without spaces or '='")
-        if k in ("files", "calib", "gamma", "vignette", "nogui"):
+        if k in (*_PATH_FLAGS, "nogui"):
             raise InputError(f"extra DSO flag {k!r} is set by bslam")
         args.append(f"{k}={v}")
     return args
