@@ -77,6 +77,29 @@ def _settings(preset, overrides) -> DSOSettings:
     return DSOSettings.preset(str(preset), **overrides)
 
 
+def prefetched(load, n: int, ahead: int = 2):
+    """``load(0), ..., load(n - 1)`` in order, each read on a second thread up to ``ahead`` frames before it is
+    used (PNG decoding releases the GIL: it runs beside the VO). A frame that fails to load raises its error when
+    its turn comes, as a plain loop would; a consumer that stops early leaves no reads behind."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    if ahead < 1:
+        raise ValueError(f"ahead must be >= 1, got {ahead}")
+    ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-frame-reader")
+    try:
+        jobs = deque(ex.submit(load, k) for k in range(min(ahead, n)))
+        nxt = len(jobs)
+        while jobs:
+            img = jobs.popleft().result()
+            if nxt < n:
+                jobs.append(ex.submit(load, nxt))
+                nxt += 1
+            yield img
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
 def run_frames(camera, frames, t_s, exposure_ms=None, settings: DSOSettings | None = None,
                photometric: Photometric | None = None, progress=None) -> VOResult:
     """Run the built-in DSO on an iterable of uint8 gray frames; returns a :class:`VOResult`.
@@ -120,7 +143,7 @@ def run_builtin(sequence, preset="default", use_photometric: bool = True, max_fr
             photo = Photometric(photo.inverse_response, sequence.rectify(photo.vignette))
         ex = sequence.exposure_ms
     n = len(sequence) if max_frames is None else min(len(sequence), int(max_frames))
-    frames = (sequence.load_frame(k) for k in range(n))
+    frames = prefetched(sequence.load_frame, n)
     res = run_frames(sequence.camera, frames, sequence.t_s[:n], None if ex is None else ex[:n], s, photo, progress)
     res.meta["sequence"] = str(sequence.root)
     res.meta["photometric"] = {"pcalib": photo is not None and photo.inverse_response is not None,

@@ -87,6 +87,11 @@ class DSOSettings:
     Window optimisation
     -------------------
     ba_iters : LM iterations of the windowed bundle adjustment per new keyframe.
+    ba_stop_rejections : trial steps rejected in a row, after a step was accepted, that end the window
+        optimisation (0: none do; every one of ``ba_iters`` is tried). Where a step was accepted the fit is
+        near its minimum: over three loops (issue 27) the optimisation went "accept, accept, then four
+        rejections" on 136 of 151 keyframes, and a step accepted after a rejection came on 3 of them. The
+        rejected trials cost a third of a keyframe's time and changed no pose.
     first_kf_prior : weight of the prior fixing the first keyframe (gauge).
     marginalize_points : points leaving the window (out of view of the newest keyframe, or hosted
         by a dropped keyframe) go into the prior by Schur complement; False (default) drops them.
@@ -178,6 +183,7 @@ class DSOSettings:
     window_size: int = 7
     kf_min_points_fraction: float = 0.2
     ba_iters: int = 6
+    ba_stop_rejections: int = 1
     marginalize_points: bool = False
     marg_min_obs: int = 2
     first_estimate_jacobians: bool = False
@@ -238,6 +244,12 @@ class DSOSettings:
                               f"{self.init_wide_corners} and {self.init_wide_after_frames}")
         if not self.doubtful_factor >= 0:
             raise ConfigError(f"doubtful_factor must be >= 0 (0: no check), got {self.doubtful_factor}")
+        for k in ("ba_iters", "track_iters"):
+            if not (isinstance(getattr(self, k), int) and getattr(self, k) >= 1):
+                raise ConfigError(f"{k} must be an integer >= 1, got {getattr(self, k)!r}")
+        if not (isinstance(self.ba_stop_rejections, int) and self.ba_stop_rejections >= 0):
+            raise ConfigError(f"ba_stop_rejections must be an integer >= 0 (0: never stop early), got "
+                              f"{self.ba_stop_rejections!r}")
         for k in ("huber", "outlier_energy", "track_fail_rmse", "max_trace_px"):
             if getattr(self, k) <= 0:
                 raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")

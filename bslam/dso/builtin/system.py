@@ -56,11 +56,26 @@ class FrameOutput:
 
 _NAN_POSE = np.full((4, 4), np.nan)
 
+#: threads of the parallel kernels on :class:`DSO`'s tracing thread (its depth-filter search runs beside the
+#: tracking, which holds one core)
+TRACE_THREADS = 1
+
+
+def _tracing_thread_init():
+    from bslam.backend import numba_threads
+
+    numba_threads(TRACE_THREADS)
+
 
 class DSO:
     """Direct sparse odometry, frame by frame (see the package docstring for the method)."""
 
-    def __init__(self, camera: Camera, settings: DSOSettings | None = None, photometric: Photometric | None = None):
+    def __init__(self, camera: Camera, settings: DSOSettings | None = None, photometric: Photometric | None = None,
+                 overlap_tracing: bool | None = None):
+        """``overlap_tracing``: run a tracked frame's depth-filter update (the epipolar search of the candidate
+        points in it) on a second thread while the next frame is tracked (see :meth:`_trace`); the poses are the
+        same bits either way. None: where the parallel kernels have two threads or more
+        (:func:`bslam.backend.numba_threads`; not on numba's ``workqueue`` layer, not with ``OMP_NUM_THREADS=1``)."""
         if not camera.is_pinhole:
             raise InputError(f"the built-in VO models a pinhole camera; this one has a {camera.model} lens (export the "
                              "sequence to upstream DSO, whose camera.txt line rectifies it, or render a pinhole)")
@@ -93,10 +108,19 @@ class DSO:
         self.init_why = "no frame yet"  # why the VO has not initialised (yet), for the user
         self.points_vo: dict[int, np.ndarray] = {}
         self.segment = -1
+        self._trace_job = None  # the pending depth-filter update (a Future), see _trace
+        self._tracer = None  # its thread (a one-worker executor), started on first use
+        if overlap_tracing is None:
+            from bslam.backend import numba_module, numba_threads
+
+            n, layer = numba_threads(numba_module().get_num_threads())  # keeps the calling thread's count
+            overlap_tracing = n >= 2 and layer != "workqueue"
+        self.overlap_tracing = bool(overlap_tracing)
         self._reset_tracking()
 
     # ------------------------------------------------------------------ state
     def _reset_tracking(self):
+        self._join_trace()
         self.window = None
         self.ref = None
         self.last = None  # last tracked Frame
@@ -115,6 +139,7 @@ class DSO:
         f = max(1.0, float(f)) if b.noise_adaptive else 1.0
         if abs(f / self.noise_factor - 1.0) < 0.1 and not force:
             return
+        self._join_trace()
         self.noise_factor = f
         pa, pb = (b.fixed_prior_a, b.fixed_prior_b) if self.brightness_fixed else (b.affine_prior_a, b.affine_prior_b)
         self.s = b.replace(huber=b.huber * f, outlier_energy=b.outlier_energy * f,
@@ -372,7 +397,6 @@ class DSO:
         self.frames_since_kf += 1
         if self.kf_first_rmse is None:
             self.kf_first_rmse = tr.rmse
-        self.window.trace_candidates(fr)
         # keyframe decision (paper sec. 3.3): flow, rotation-compensated flow, brightness change
         T = tr.T_new_ref
         f2, ft2, _ = K.flow_metrics(ref.u0, ref.v0, ref.rho, T[:3, :3].copy(), T[:3, 3].copy(), *self.intr.args())
@@ -383,9 +407,40 @@ class DSO:
                    or tr.rmse > s.kf_rmse_factor * self.kf_first_rmse)
         self.last2, self.last = self.last, fr
         self.last_rmse = tr.rmse
+        # the depth filters learn from this frame; a keyframe needs them now, another frame's update may run
+        # while the next frame is tracked
+        self._trace(fr, background=not need_kf)
         if need_kf:
             self._make_keyframe(fr)
             rec.update(is_kf=True, frame=fr)
+
+    def _trace(self, fr: Frame, background: bool):
+        """Update the candidates' depth intervals by their epipolar search in the tracked frame ``fr``
+        (:meth:`Window.trace_candidates`), after the previous frame's update.
+
+        With ``overlap_tracing`` and ``background`` it runs on the tracing thread and this returns at once: the
+        next frame's tracking does not read the candidates (it uses the reference built at the last keyframe),
+        and everything that does (the next update, a keyframe, a reset, a settings change, the result) first
+        waits for it (:meth:`_join_trace`). The updates run in frame order with the settings of the moment they
+        were asked for, so the result is the same bits as in one thread."""
+        self._join_trace()
+        if not (background and self.overlap_tracing):
+            self.window.trace_candidates(fr, self.s)
+            return
+        if self._tracer is None:
+            import weakref
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._tracer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-dso-trace",
+                                              initializer=_tracing_thread_init)
+            weakref.finalize(self, self._tracer.shutdown, wait=False)
+        self._trace_job = self._tracer.submit(self.window.trace_candidates, fr, self.s)
+
+    def _join_trace(self):
+        """Wait for the pending depth-filter update of :meth:`_trace` (re-raises its error)."""
+        job, self._trace_job = self._trace_job, None
+        if job is not None:
+            job.result()
 
     def _make_keyframe(self, fr: Frame):
         s = self.s
@@ -472,6 +527,7 @@ class DSO:
         return r["T_cw"]
 
     def result(self, meta: dict | None = None) -> VOResult:
+        self._join_trace()
         n = len(self.records)
         T = np.full((n, 4, 4), np.nan)
         st = np.array([int(r["status"]) for r in self.records], dtype=np.int8)

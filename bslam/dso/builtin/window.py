@@ -256,6 +256,7 @@ class Window:
         # blocks, the same sums: test_ba_energy_without_the_system_is_the_energy_with_it), so this changes no number.
         # With first-estimate Jacobians a block can fail at the linearisation pose alone; the system is taken at once.
         energy_first = not s.first_estimate_jacobians
+        n_rej = 0  # trial steps rejected in a row
         for _ in range(iters):
             Hf = H + Hpr
             gf = g + gpr
@@ -293,6 +294,7 @@ class Window:
                 Etot = 0.5 * E + Epr
                 lam = max(lam * 0.25, 1e-6)
                 n_acc += 1
+                n_rej = 0
                 if np.abs(dx).max() < 1e-6:
                     break
             else:
@@ -302,7 +304,9 @@ class Window:
                     f.a, f.b = ab[i]
                 self.points.rho = rho
                 lam *= 8.0
-                if lam > 1e3:
+                n_rej += 1
+                # near the minimum once a step was accepted: more damping rarely finds another (ba_stop_rejections)
+                if lam > 1e3 or (n_acc and s.ba_stop_rejections and n_rej >= s.ba_stop_rejections):
                     break
         nres = int(np.isfinite(e_res).sum())
         self.last_ba = {"E_start": float(E_start), "E_end": float(Etot), "accepted": n_acc,
@@ -453,11 +457,13 @@ class Window:
                          np.zeros(n), np.full(n, np.inf), np.zeros(n, np.int64), np.full(n, -1, np.int8))
         self.cand = self.cand.extend(new)
 
-    def trace_candidates(self, frame: Frame):
-        """Depth-filter update of all candidates by epipolar search in ``frame``."""
+    def trace_candidates(self, frame: Frame, settings=None):
+        """Depth-filter update of all candidates by epipolar search in ``frame``, with ``settings`` (default the
+        window's; :class:`~bslam.dso.builtin.system.DSO` passes the ones of the moment it asks, since it may run
+        this on its tracing thread while it tracks the next frame)."""
         if len(self.cand) == 0:
             return
-        s = self.s
+        s = self.s if settings is None else settings
         keep = np.ones(len(self.cand), bool)
         c = self.cand
         for hf in self.frames:

@@ -64,7 +64,7 @@ def huber_energy(r, k):
     return r * r if a <= k else 2.0 * k * a - k * k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def make_image3(img):
     """``[I, dI/du, dI/dv]`` with central differences (one-sided zero at the border)."""
     h, w = img.shape
@@ -79,7 +79,7 @@ def make_image3(img):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def downsample2(img):
     """2x2 box average: ``I_{l+1}(i,j) = mean(I_l(2i..2i+1, 2j..2j+1))`` (odd edge dropped)."""
     h, w = img.shape
@@ -93,7 +93,7 @@ def downsample2(img):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def select_pixels(img3, block_thresh, cell, lvl_img3_1, lvl_img3_2, thr_factor, margin):
     """Gradient-based pixel selection over a grid of ``cell x cell`` cells (paper, sec. 3.2).
 
@@ -175,7 +175,7 @@ def select_pixels(img3, block_thresh, cell, lvl_img3_1, lvl_img3_2, thr_factor, 
     return out[:n]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sample_pattern(img3, u, v, pattern):
     """Pattern intensities ``(N,P)`` and squared gradients ``(N,P)`` of points ``u, v`` in ``img3``.
 

@@ -13,7 +13,7 @@ _nb = numba_module()  # bslam's threading-layer order (bslam.backend), before a 
 njit, prange = _nb.njit, _nb.prange
 
 
-@parallel_kernel(cache=True)
+@parallel_kernel(cache=True, nogil=True)
 def trace_points(img3, u, v, rho_min, rho_max, hvals, hgrad, pattern, R, t, A, B, fx, fy, cx, cy,
                  max_search_px, huber, energy_th, min_quality_gap):
     """Epipolar search of candidate (immature) points in a new frame (depth filter, paper sec. 3.3).
@@ -212,7 +212,7 @@ def trace_points(img3, u, v, rho_min, rho_max, hvals, hgrad, pattern, R, t, A, B
     return new_min, new_max, status, quality, interval_px
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def refine_points(imgs, slot, host, u, v, rho, hvals, hw, pattern, Rth, tth, Ath, bh_abs,
                   fx, fy, cx, cy, huber, nfr, iters):
     """Gauss-Newton on the inverse depth of each point alone, frames fixed (point activation).

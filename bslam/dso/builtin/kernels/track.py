@@ -9,7 +9,7 @@ from numba import njit
 from .basics import huber_energy, huber_weight, inside, sample3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def track_accumulate(img3, u, v, rho, ref_vals, ref_w, pattern, R, t, fx, fy, cx, cy, A, B, huber, cutoff):
     """Gauss-Newton system of the frame-to-keyframe alignment on one pyramid level.
 
@@ -92,7 +92,7 @@ def track_accumulate(img3, u, v, rho, ref_vals, ref_w, pattern, R, t, fx, fy, cx
     return H, g, E, n_in, n_out, n_vis
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def flow_metrics(u, v, rho, R, t, fx, fy, cx, cy):
     """Mean squared optical flow [px^2] of points under ``(R, t)`` and under ``(I, t)`` alone.
 
