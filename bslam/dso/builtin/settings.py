@@ -89,9 +89,11 @@ class DSOSettings:
     ba_iters : LM iterations of the windowed bundle adjustment per new keyframe.
     ba_stop_rejections : trial steps rejected in a row, after a step was accepted, that end the window
         optimisation (0: none do; every one of ``ba_iters`` is tried). Where a step was accepted the fit is
-        near its minimum: over three loops (issue 27) the optimisation went "accept, accept, then four
-        rejections" on 136 of 151 keyframes, and a step accepted after a rejection came on 3 of them. The
-        rejected trials cost a third of a keyframe's time and changed no pose.
+        near its minimum: on three loops of issue 27 (fast frames) the 6 steps went "accept, accept, then four
+        rejections" on 136 of 151 keyframes, and only 2 had a step accepted after a rejection that followed
+        an accepted one (the demo's frames: 3 of 92). The rejected trials are undone, so stopping at the first
+        changes no pose but on those few; it takes a quarter of the window's energy evaluations away
+        (venice_loop: 517 -> 374 evaluations over 52 keyframes).
     first_kf_prior : weight of the prior fixing the first keyframe (gauge).
     marginalize_points : points leaving the window (out of view of the newest keyframe, or hosted
         by a dropped keyframe) go into the prior by Schur complement; False (default) drops them.
