@@ -347,3 +347,25 @@ def test_cli_vo_prints_its_accuracy_against_the_folders_ground_truth(seq, tmp_pa
     assert m["posed"] == len(seq) and abs(m["length_m"] - length) < 1e-9
     assert 0.3 < m["max_err_m"] < 2.0 and m["ate_m"] < m["max_err_m"]
     assert f"ATE RMSE {m['ate_m']:.4f} m" in line[0] and f"of its {length:.1f} m path" in line[0]
+
+
+def test_vo_accuracy_on_a_mask_counts_the_masks_frames(seq):
+    """``vo_accuracy(..., mask)`` (the benchmark's ``builtin@upKF`` row: the built-in VO on upstream DSO's keyframes)
+    gives the mask's frame count and tracked share, and its ATE over those frames alone."""
+    from bslam.dso.accuracy import vo_accuracy
+    from bslam.dso.interface import FrameStatus, VOResult
+
+    gt = seq.ground_truth.T_world_cam
+    n = len(gt)
+    T = gt.copy()
+    T[1:4, :3, 3] = np.nan  # frames 1-3 have no pose
+    T[7, :3, 3] += 0.5  # a frame 0.5 m off, outside the mask
+    st = np.where(np.isfinite(T[:, 0, 3]), int(FrameStatus.TRACKED), int(FrameStatus.LOST)).astype(np.int8)
+    res = VOResult(seq.t_s, T, st, np.zeros(n, bool), {}, np.zeros(n, np.int64), {}, "test", {})
+    mask = np.zeros(n, bool)
+    mask[[0, 2, 4, 5, 6, 8]] = True
+    m = vo_accuracy(res, gt, mask)
+    assert m["frames"] == 6 and abs(m["tracked"] - 100.0 * 5 / 6) < 1e-9 and m["posed"] == 5
+    assert m["ate_m"] < 1e-9  # frame 7's error is not in it
+    whole = vo_accuracy(res, gt)
+    assert whole["frames"] == n and whole["ate_m"] > 0.05

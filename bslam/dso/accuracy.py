@@ -10,7 +10,8 @@ __all__ = ["vo_accuracy", "describe_accuracy"]
 
 def vo_accuracy(res, gt_T, mask=None) -> dict:
     """Tracking and accuracy figures of a VO result ``res`` (:class:`~bslam.dso.VOResult`) against ground truth
-    ``gt_T`` (N,4,4) ``T_world_cam`` at its frames; ``mask`` (N,) bool restricts them to those frames.
+    ``gt_T`` (N,4,4) ``T_world_cam`` at its frames; ``mask`` (N,) bool restricts them to those frames (``frames``
+    and ``tracked`` then count the mask's frames: e.g. upstream DSO's keyframes).
 
     Every frame with a pose the VO vouches for counts (TRACKED and INTERPOLATED; not DOUBTFUL). Each tracking
     segment is Sim(3)-aligned on its own (Umeyama). Returns ``frames``, ``tracked`` [%], ``segments``, ``posed``
@@ -25,9 +26,11 @@ def vo_accuracy(res, gt_T, mask=None) -> dict:
     doubtful = FrameStatus.__members__.get("DOUBTFUL")  # (a VO with that status says not to use those)
     if doubtful is not None:
         m = m & (res.status != doubtful)
-    if mask is not None:
-        m = m & mask
-    out = {"frames": len(res.t_s), "tracked": 100.0 * float(np.mean(res.tracked)), "segments": 0,
+    sel = np.ones(len(res.t_s), bool) if mask is None else np.asarray(mask, bool)
+    m = m & sel
+    # frames and tracked share are those of the frames asked for (all, or the mask's)
+    out = {"frames": int(sel.sum()), "tracked": 100.0 * float(np.mean(res.tracked[sel])) if sel.any() else float("nan"),
+           "segments": 0,
            "ate_m": float("nan"), "ate_pct": float("nan"), "drift_pct": float("nan"), "max_err_m": float("nan"),
            "posed": int(m.sum())}
     if m.sum() < 3:

@@ -15,7 +15,8 @@ understanding; no upstream code. Components:
   replacement of the paper's direct initialiser; see its docstring);
 * :mod:`.photometric` - inverse response / vignette correction;
 * :mod:`.kernels` - numba kernels (compiled on first use and cached on disk);
-* :mod:`.system` - :class:`DSO`, the frame-by-frame API;
+* :mod:`.system` - :class:`DSO`, the frame-by-frame API (a tracked frame's depth-filter update runs on a
+  second thread while the next frame is tracked, with the bits of one thread: ``overlap_tracing``);
 * :mod:`.synthetic` - a small ray caster of textured planes used by the tests.
 
 ``run_builtin(sequence, preset="default", **overrides)`` is the VO-interface runner.
@@ -68,7 +69,7 @@ from .photometric import Photometric
 from .settings import PRESETS, DSOSettings
 from .system import DSO, FrameOutput
 
-__all__ = ["DSO", "DSOSettings", "FrameOutput", "PRESETS", "Photometric", "run_builtin", "run_frames"]
+__all__ = ["DSO", "DSOSettings", "FrameOutput", "PRESETS", "Photometric", "prefetched", "run_builtin", "run_frames"]
 
 
 def _settings(preset, overrides) -> DSOSettings:
