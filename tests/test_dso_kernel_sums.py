@@ -340,3 +340,20 @@ def test_schur_points_equals_point_by_point_bits(window):
         dense = H - (Hpf[keep].T * d) @ Hpf[keep]
         assert np.abs(got[0] - dense).max() <= 1e-9 * np.abs(H).max()
         assert np.allclose(got[1], g - Hpf[keep].T @ (d * bp[keep]), rtol=0, atol=1e-9 * np.abs(g).max())
+
+
+def test_the_energy_only_pass_reads_the_windows_intensity_copy_with_the_same_bits(window):
+    """The window keeps its keyframes' intensities apart (``imgs1``) for the BA's energy-only passes: every slot in
+    use holds the intensities of ``imgs``, and the pass over it gives the bits of the pass over the full images."""
+    win = window
+    used = [f.slot for f in win.frames]
+    assert win.imgs1.shape == win.imgs.shape[:3] + (1,) and win.imgs1.flags.c_contiguous
+    assert win.imgs1[used, ..., 0].tobytes() == win.imgs[used, ..., 0].tobytes()
+    Rth, tth, Ath, Ad, bh, slots = win.pair_tables()
+    pts = win.points
+    args = (slots, win.host_index(pts.host), pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on, K.PATTERN, Rth, tth,
+            Ath, Ad, bh, *win.intr.args(), win.s.huber, len(win.frames), False, Rth, tth)
+    full = K.ba_accumulate(win.imgs, *args)
+    got = win._accumulate(pts, False)
+    assert np.isfinite(full[6]).sum() > 100
+    assert np.float64(got[5]).tobytes() == np.float64(full[5]).tobytes() and got[6].tobytes() == full[6].tobytes()

@@ -114,6 +114,8 @@ class Window:
         self.cand = Candidates.empty()
         h, w = image_shape
         self.imgs = np.zeros((settings.window_size + 2, h, w, 3), np.float32)
+        # the intensities alone, for the energy-only passes: a third of the memory to read (the same values)
+        self.imgs1 = np.zeros((settings.window_size + 2, h, w, 1), np.float32)
         self.free_slots = list(range(settings.window_size + 2))
         self.Hp = np.zeros((0, 0))
         self.bp = np.zeros(0)
@@ -151,6 +153,7 @@ class Window:
         self.next_kf_id += 1
         frame.slot = self.free_slots.pop(0)
         self.imgs[frame.slot] = frame.pyr[0]
+        self.imgs1[frame.slot] = frame.pyr[0][..., :1]
         self.frames.append(frame)
         n = len(self.frames)
         Hp = np.zeros((8 * n, 8 * n))
@@ -221,9 +224,10 @@ class Window:
         if want_jac and self.s.first_estimate_jacobians:  # geometric Jacobians at the first estimates
             Rth0, tth0, _, Ad, _, _ = self.pair_tables(poses=[x[0] for x in self.x0])
         hidx = self.host_index(pts.host)
-        return K.ba_accumulate(self.imgs, slots, hidx, pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on,
-                               K.PATTERN, Rth, tth, Ath, Ad, bh, *self.intr.args(), self.s.huber,
-                               len(self.frames), want_jac, Rth0, tth0)
+        imgs = self.imgs if want_jac else self.imgs1  # the energy alone reads the intensities alone
+        return K.ba_accumulate(imgs, slots, hidx, pts.u, pts.v, pts.rho, pts.vals, pts.w, pts.res_on, K.PATTERN,
+                               Rth, tth, Ath, Ad, bh, *self.intr.args(), self.s.huber, len(self.frames), want_jac,
+                               Rth0, tth0)
 
     # ------------------------------------------------------------------ optimisation
     def optimize(self, iters: int):

@@ -50,6 +50,10 @@ def ba_accumulate(imgs, slot, host, u, v, rho, hvals, hw, res_on, pattern,
     Evaluated at one pose per keyframe for every residual, the system keeps the gauge (pose and
     scale) unobservable: its null space is the same in every optimisation and in the prior.
 
+    ``imgs`` (slots, H, W, 3) holds the keyframes' images (:mod:`..kernels` "image3"); without ``want_jac`` only
+    the intensities are read, so (slots, H, W, 1) does (the window passes its intensity copy: a third of the memory
+    to read, the same values).
+
     Returns
     -------
     H (8F,8F), g (8F) : frame block of the normal equations (sum of w J^T J, w J^T r)
