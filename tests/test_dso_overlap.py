@@ -143,3 +143,20 @@ def test_prefetched_raises_a_bad_frame_at_its_turn_and_reads_no_further_than_ask
     it.close()  # a consumer that stops: the reader stops too
     time.sleep(0.05)
     assert max(loads) <= 2
+
+
+def test_a_dso_forked_mid_update_says_so_instead_of_waiting_forever(clip, monkeypatch):
+    """A child process forked while the tracing thread ran has neither the thread nor a whole update: the next step
+    that needs the update raises a clear error (seen here by faking the child's process id)."""
+    import os
+
+    cam, imgs, t_s = clip
+    dso = DSO(cam, DSOSettings(n_points=600, candidates_per_kf=600), overlap_tracing=True)
+    k = 0
+    while dso._trace_job is None:  # until an update runs on the tracing thread
+        dso.track(imgs[k], float(t_s[k]))
+        k += 1
+    pid = os.getpid()
+    monkeypatch.setattr(os, "getpid", lambda: pid + 1)
+    with pytest.raises(RuntimeError, match="forked"):
+        dso.result()

@@ -12,6 +12,7 @@ Each :meth:`DSO.track` call returns a :class:`FrameOutput` with the pose at trac
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -109,7 +110,7 @@ class DSO:
         self.points_vo: dict[int, np.ndarray] = {}
         self.segment = -1
         self._trace_job = None  # the pending depth-filter update (a Future), see _trace
-        self._tracer = None  # its thread (a one-worker executor), started on first use
+        self._tracer = None  # (pid, its thread: a one-worker executor), started on first use
         if overlap_tracing is None:
             from bslam.backend import numba_module, numba_threads
 
@@ -427,20 +428,25 @@ class DSO:
         if not (background and self.overlap_tracing):
             self.window.trace_candidates(fr, self.s)
             return
-        if self._tracer is None:
+        if self._tracer is None or self._tracer[0] != os.getpid():  # (a forked child has no copy of the thread)
             import weakref
             from concurrent.futures import ThreadPoolExecutor
 
-            self._tracer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-dso-trace",
-                                              initializer=_tracing_thread_init)
-            weakref.finalize(self, self._tracer.shutdown, wait=False)
-        self._trace_job = self._tracer.submit(self.window.trace_candidates, fr, self.s)
+            ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bslam-dso-trace",
+                                    initializer=_tracing_thread_init)
+            weakref.finalize(self, ex.shutdown, wait=False)
+            self._tracer = (os.getpid(), ex)
+        self._trace_job = (os.getpid(), self._tracer[1].submit(self.window.trace_candidates, fr, self.s))
 
     def _join_trace(self):
         """Wait for the pending depth-filter update of :meth:`_trace` (re-raises its error)."""
         job, self._trace_job = self._trace_job, None
-        if job is not None:
-            job.result()
+        if job is None:
+            return
+        if job[0] != os.getpid():  # forked while it ran: the thread and its half-made update stayed in the parent
+            raise RuntimeError("this DSO was forked while its depth-filter update ran on its tracing thread; go on "
+                               "with it in the process that made it, or make it with overlap_tracing=False")
+        job[1].result()
 
     def _make_keyframe(self, fr: Frame):
         s = self.s
