@@ -48,19 +48,31 @@ def _slow_traces(monkeypatch, delay_s=0.004):
         return orig(self, frame, settings)
 
     monkeypatch.setattr(Window, "trace_candidates", slow)
-    return threads
+    orig_add = Window.add_candidates
+
+    def slow_add(self, *args, **kwargs):  # a new keyframe's candidates: chosen on the tracing thread too
+        added.append(threading.current_thread().name)
+        time.sleep(delay_s)
+        return orig_add(self, *args, **kwargs)
+
+    added = []
+    monkeypatch.setattr(Window, "add_candidates", slow_add)
+    return threads, added
 
 
 def test_overlapped_depth_filter_updates_give_the_bits_of_one_thread(clip, monkeypatch):
-    threads = _slow_traces(monkeypatch)
+    threads, added = _slow_traces(monkeypatch)
     _, serial = _run(clip, overlap=False)
-    assert threads and all(t == threading.current_thread().name for t in threads)
-    n_serial = len(threads)
+    assert threads and all(t == threading.current_thread().name for t in threads + added)
+    n_serial, n_added = len(threads), len(added)
     threads.clear()
+    added.clear()
     dso, overlapped = _run(clip, overlap=True)
     on_tracer = [t for t in threads if t.startswith("bslam-dso-trace")]
     # most tracked frames are updated on the tracing thread; keyframes (and the bootstrap) on the caller's
     assert len(threads) == n_serial and len(on_tracer) >= n_serial // 2, (len(on_tracer), n_serial)
+    # every keyframe after the first two gets its candidates there (the bootstrap's first one on the caller's)
+    assert len(added) == n_added and sum(t.startswith("bslam-dso-trace") for t in added) >= n_added - 1
     assert overlapped.is_keyframe.sum() >= 3 and overlapped.tracked_fraction > 0.9
     np.testing.assert_array_equal(overlapped.status, serial.status)
     np.testing.assert_array_equal(overlapped.T_vo_cam, serial.T_vo_cam)

@@ -62,6 +62,13 @@ _NAN_POSE = np.full((4, 4), np.nan)
 TRACE_THREADS = 1
 
 
+def _add_new_candidates(win: Window, fr: Frame, exclude: np.ndarray, s: DSOSettings):
+    """Select keyframe ``fr``'s candidate points (``s.candidates_per_kf``, away from the points at ``exclude``) and
+    add them to the window ``win``."""
+    uv = select_points(fr.pyr, s.candidates_per_kf, s.grad_threshold, s.coarse_threshold_factor, exclude=exclude)
+    win.add_candidates(fr, uv, settings=s)
+
+
 def _tracing_thread_init():
     from bslam.backend import numba_threads
 
@@ -417,16 +424,21 @@ class DSO:
 
     def _trace(self, fr: Frame, background: bool):
         """Update the candidates' depth intervals by their epipolar search in the tracked frame ``fr``
-        (:meth:`Window.trace_candidates`), after the previous frame's update.
+        (:meth:`Window.trace_candidates`), after the previous frame's update; on the tracing thread where
+        ``background`` (see :meth:`_in_background`)."""
+        self._in_background(background, self.window.trace_candidates, fr, self.s)
+
+    def _in_background(self, background: bool, fn, *args):
+        """Run ``fn(*args)``, a step that changes only the window's candidates, after the previous one.
 
         With ``overlap_tracing`` and ``background`` it runs on the tracing thread and this returns at once: the
         next frame's tracking does not read the candidates (it uses the reference built at the last keyframe),
-        and everything that does (the next update, a keyframe, a reset, a settings change, the result) first
-        waits for it (:meth:`_join_trace`). The updates run in frame order with the settings of the moment they
-        were asked for, so the result is the same bits as in one thread."""
+        and everything that does (the next such step, a keyframe, a reset, a settings change, the result) first
+        waits for it (:meth:`_join_trace`). The steps run in frame order with the settings of the moment they
+        were asked for (``args`` carry them), so the result is the same bits as in one thread."""
         self._join_trace()
         if not (background and self.overlap_tracing):
-            self.window.trace_candidates(fr, self.s)
+            fn(*args)
             return
         if self._tracer is None or self._tracer[0] != os.getpid():  # (a forked child has no copy of the thread)
             import weakref
@@ -436,7 +448,7 @@ class DSO:
                                     initializer=_tracing_thread_init)
             weakref.finalize(self, ex.shutdown, wait=False)
             self._tracer = (os.getpid(), ex)
-        self._trace_job = (os.getpid(), self._tracer[1].submit(self.window.trace_candidates, fr, self.s))
+        self._trace_job = (os.getpid(), self._tracer[1].submit(fn, *args))
 
     def _join_trace(self):
         """Wait for the pending depth-filter update of :meth:`_trace` (re-raises its error)."""
@@ -489,13 +501,12 @@ class DSO:
         return r["T_report"] if "T_report" in r else f.T_cw
 
     def _after_keyframe(self, fr: Frame):
-        s = self.s
         win = self.window
         u, v, r = win.track_points_in(fr)
         ok = np.isfinite(u)
-        uv = select_points(fr.pyr, s.candidates_per_kf, s.grad_threshold, s.coarse_threshold_factor,
-                           exclude=np.stack([u[ok], v[ok]], axis=1))
-        win.add_candidates(fr, uv)
+        # the new keyframe's candidates (away from its points) are first needed by the next frame's depth-filter
+        # update: chosen on the tracing thread while that frame is tracked
+        self._in_background(True, _add_new_candidates, win, fr, np.stack([u[ok], v[ok]], axis=1), self.s)
         self.ref = win.make_track_ref()
         self.frames_since_kf = 0
         self.kf_first_rmse = None

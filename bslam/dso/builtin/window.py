@@ -443,7 +443,9 @@ class Window:
         return sorted(out)
 
     # ------------------------------------------------------------------ candidates
-    def add_candidates(self, frame: Frame, uv: np.ndarray, rho_min=None, rho_max=None):
+    def add_candidates(self, frame: Frame, uv: np.ndarray, rho_min=None, rho_max=None, settings=None):
+        """Add candidates of keyframe ``frame`` at pixels ``uv`` (N,2) with inverse-depth intervals (default
+        ``[0, inf)``); ``settings`` as in :meth:`trace_candidates`."""
         if len(uv) == 0:
             return
         u = np.ascontiguousarray(uv[:, 0], dtype=np.float64)
@@ -454,7 +456,7 @@ class Window:
         n = len(u)
         iu, iv = np.round(u).astype(int), np.round(v).astype(int)
         grad = np.stack([frame.pyr[0][iv, iu, 1], frame.pyr[0][iv, iu, 2]], axis=1).astype(np.float64)
-        c = self.s.gradient_weight_c
+        c = (self.s if settings is None else settings).gradient_weight_c
         rmin = np.zeros(n) if rho_min is None else np.asarray(rho_min, float)[ok]
         rmax = np.full(n, np.inf) if rho_max is None else np.asarray(rho_max, float)[ok]
         new = Candidates(np.full(n, frame.kf_id, np.int64), u, v, rmin, rmax, vals, c * c / (c * c + g2), grad,
