@@ -116,7 +116,7 @@ class DSO:
         self.init_why = "no frame yet"  # why the VO has not initialised (yet), for the user
         self.points_vo: dict[int, np.ndarray] = {}
         self.segment = -1
-        self._trace_job = None  # the pending depth-filter update (a Future), see _trace
+        self._trace_job = None  # (pid, Future) of the pending step on the tracing thread, see _in_background
         self._tracer = None  # (pid, its thread: a one-worker executor), started on first use
         if overlap_tracing is None:
             from bslam.backend import numba_module, numba_threads
@@ -451,13 +451,14 @@ class DSO:
         self._trace_job = (os.getpid(), self._tracer[1].submit(fn, *args))
 
     def _join_trace(self):
-        """Wait for the pending depth-filter update of :meth:`_trace` (re-raises its error)."""
+        """Wait for the pending step of :meth:`_in_background` (re-raises its error)."""
         job, self._trace_job = self._trace_job, None
         if job is None:
             return
         if job[0] != os.getpid():  # forked while it ran: the thread and its half-made update stayed in the parent
-            raise RuntimeError("this DSO was forked while its depth-filter update ran on its tracing thread; go on "
-                               "with it in the process that made it, or make it with overlap_tracing=False")
+            raise RuntimeError("this DSO was forked while an update of its candidate points ran on its tracing "
+                               "thread; go on with it in the process that made it, or make it with "
+                               "overlap_tracing=False")
         job[1].result()
 
     def _make_keyframe(self, fr: Frame):
