@@ -83,7 +83,8 @@ def test_cli_noise_spp_and_lowpass_need_denoise():
     from bslam.cli.render import _denoise_from_args
 
     def ns(**kw):
-        return SimpleNamespace(**{"denoise": True, "noise_spp": None, "lowpass": None, "edge_spp": None, **kw})
+        return SimpleNamespace(**{"denoise": True, "noise_spp": None, "lowpass": None, "edge_spp": None,
+                                  "edge_share": None, **kw})
 
     assert _denoise_from_args(ns()) is True
     assert _denoise_from_args(ns(noise_spp=32)) == DenoiseSettings(noise_spp=32)
@@ -97,3 +98,10 @@ def test_cli_noise_spp_and_lowpass_need_denoise():
         _denoise_from_args(ns(denoise=False, edge_spp=16))
     with pytest.raises(ConfigError, match="cannot be combined"):
         _denoise_from_args(ns(edge_spp=16, noise_spp=64))
+    # --edge-share: the refined share, with --edge-spp only, in (0, 1]
+    assert _denoise_from_args(ns(edge_spp=16, edge_share=0.2)) == DenoiseSettings(edge_spp=16, edge_share=0.2)
+    with pytest.raises(ConfigError, match="--edge-share needs --edge-spp"):
+        _denoise_from_args(ns(edge_share=0.2))
+    for bad in (0.0, 1.5, float("nan"), -0.1):
+        with pytest.raises(ConfigError, match="--edge-share must be"):
+            _denoise_from_args(ns(edge_spp=16, edge_share=bad))

@@ -7,6 +7,7 @@ Argument parsing only: builds :class:`SensorTiming` and ``PhotometricSettings`` 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from bslam.cli._args import positive_float, positive_int
@@ -66,9 +67,12 @@ def register(sub) -> None:
     g.add_argument("--lowpass", type=float, metavar="PX",
                    help="with --denoise: the optical low-pass's Gaussian sigma [px] (default 0.5; 0 = off)")
     g.add_argument("--edge-spp", type=int, metavar="K",
-                   help="with --denoise: the 10 %% of the pixels with the strongest gradients of the filtered frame "
-                        "get K more samples and their plain sample mean instead of the filtered value (edges, where "
-                        "the filter leaves coverage noise; experimental, issue 29)")
+                   help="with --denoise: the --edge-share (default 10 %%) of the pixels with the strongest gradients "
+                        "of the filtered frame get K more samples and their plain sample mean instead of the filtered "
+                        "value (edges, where the filter leaves coverage noise; experimental, issue 29)")
+    g.add_argument("--edge-share", type=float, metavar="Q",
+                   help="with --edge-spp: the share of the frame's pixels that get the K more samples, in (0, 1] "
+                        "(default 0.1)")
     g.add_argument("--lighting", choices=("path", "baked"), default="path",
                    help="path: every frame path-traced (default); baked: the sky and bounce light are baked once per "
                         "world, sun and depth at mesh vertices (cached under $BSLAM_BAKE_CACHE or ~/.cache/bslam/bake) "
@@ -122,10 +126,16 @@ def register(sub) -> None:
 
 
 def _denoise_from_args(args):
-    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] [``--edge-spp K``] -> ``render_scene``'s ``denoise`` (a
-    bool, or DenoiseSettings)."""
+    """``--denoise`` [``--lowpass PX``] [``--noise-spp M``] [``--edge-spp K`` [``--edge-share Q``]] ->
+    ``render_scene``'s ``denoise`` (a bool, or DenoiseSettings)."""
     m, lp = getattr(args, "noise_spp", None), getattr(args, "lowpass", None)
-    e = getattr(args, "edge_spp", None)
+    e, q = getattr(args, "edge_spp", None), getattr(args, "edge_share", None)
+    if q is not None:
+        if not e:
+            raise ConfigError("--edge-share needs --edge-spp K (K > 0): it is the share of pixels that get K more "
+                              "samples")
+        if not (math.isfinite(q) and 0 < q <= 1):
+            raise ConfigError(f"--edge-share must be a share of the frame's pixels in (0, 1], got {q}")
     if m is None and lp is None and e is None:
         return args.denoise
     if not args.denoise:
@@ -138,6 +148,8 @@ def _denoise_from_args(args):
         kw["lowpass_sigma_px"] = lp
     if e is not None:
         kw["edge_spp"] = e
+    if q is not None:
+        kw["edge_share"] = float(q)
     return DenoiseSettings(**kw)
 
 
