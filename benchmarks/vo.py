@@ -172,7 +172,13 @@ def main(argv=None) -> int:
                          "backend's ATE spread over the seeds (max/min; issue 27 asks <= 1.3 of the built-in VO), e.g. "
                          "demo,1,2,3,4")
     ap.add_argument("--demo-only", action="store_true", help="only the --demo-seeds table")
+    ap.add_argument("--fps-rounds", type=int, default=1, metavar="N",
+                    help="the tables with ground truth (--real, --loops, --demo-seeds): run both backends N times per "
+                         "sequence, alternated (built-in, upstream, built-in, ...), and print each one's frames/s of "
+                         "every round and their ratio (one run says little on a busy machine; default 1)")
     args = ap.parse_args(argv)
+    if args.fps_rounds < 1:
+        raise SystemExit(f"--fps-rounds must be >= 1, got {args.fps_rounds}")
     args.real = list(args.real) + [p for p in os.environ.get("BSLAM_VO_REAL", "").split(os.pathsep) if p]
     for k, full, quick in (("frames", 250, 80), ("width", 640, 320), ("height", 480, 240)):
         if getattr(args, k) is None:
@@ -253,7 +259,7 @@ def _real_table(args, scratch: Path) -> list:
         print("real-data section skipped: no sequence given (--real PATH or BSLAM_VO_REAL=PATH[:PATH...]; e.g. a "
               "KITTI odometry clip sequences/<name>/ with poses/<name>.txt, kept outside the repository)")
         return []
-    return _gt_table(args.real, "real data (issue 27)", scratch, args.keep_scratch)
+    return _gt_table(args.real, "real data (issue 27)", scratch, args.keep_scratch, rounds=getattr(args, "fps_rounds", 1))
 
 
 def _loops_table(args, scratch: Path) -> list:
@@ -269,14 +275,17 @@ def _loops_table(args, scratch: Path) -> list:
         except Exception as e:  # one loop that does not render must not end the benchmark
             print(f"[vo bench] loop {n}: render failed: {e}", file=sys.stderr, flush=True)
             failed.append(_failed_row(n, "render", e))
-    return _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch, failed)
+    return _gt_table(paths, "turning loops (issue 27; fast frames)", scratch, args.keep_scratch, failed,
+                     rounds=getattr(args, "fps_rounds", 1))
 
 
 def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, failed_before=(), names=None,
-              collect: list | None = None) -> list:
+              collect: list | None = None, rounds: int = 1) -> list:
     """Both backends on sequence folders with ground truth; prints the table titled ``title`` (with the rows
     ``failed_before``, e.g. renders that failed) and returns the failed rows. ``names``: a row label per path
-    (default: the folder's name); ``collect``: a list that receives every row (figures and failures)."""
+    (default: the folder's name); ``collect``: a list that receives every row (figures and failures); ``rounds``:
+    runs of both backends per sequence, alternated; the table has the first round's figures, :func:`_fps_lines`
+    every round's frames/s."""
     from bslam.datasets import open_sequence
     from bslam.dso.builtin import run_builtin
     from bslam.dso.interface import FrameStatus, backend_names, get_backend
@@ -285,6 +294,7 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
     upstream = get_backend("upstream") if os.environ.get("BSLAM_DSO_BIN") and "upstream" in backend_names() else None
     doubtful = FrameStatus.__members__.get("DOUBTFUL")
     rows, seqs = list(failed_before), []
+    fps_rounds = []
     for k, path in enumerate(paths):
         name = names[k] if names is not None else (Path(path).name or str(path))
         try:
@@ -342,6 +352,8 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
             rows.append(row)
         if not keep_scratch:
             shutil.rmtree(work, ignore_errors=True)
+        if rounds > 1:
+            fps_rounds.append(_more_rounds(label, seq, rounds, bres, rows, upstream, scratch, run_builtin))
     wl = max([28] + [len(r["world"]) for r in rows])
     hdr = (f"{'sequence':<{wl}} {'backend':<16} {'frames':>6} {'tracked%':>8} {'doubt':>5} {'restarts':>8} "
            f"{'ATE m':>8} {'ATE %':>7} {'max err m':>9} {'fps':>6}")
@@ -360,9 +372,65 @@ def _gt_table(paths, title: str, scratch: Path, keep_scratch: bool = False, fail
     for r in rows:
         if "length_m" in r and r["backend"] == "builtin/default":
             print(f"{r['world']}: ground-truth path {r['length_m']:.1f} m over the frames with a built-in pose")
+    for line in _fps_lines(fps_rounds):
+        print(line)
     if collect is not None:
         collect.extend(rows)
     return [r for r in rows if "error" in r and not r.get("no_init")]
+
+
+def _more_rounds(label: str, seq, rounds: int, bres, rows: list, upstream, scratch: Path, run_builtin) -> dict:
+    """Rounds 2..``rounds`` of both backends on ``seq``, alternated (round 1 is the table's): ``{"world", "builtin":
+    [frames/s per round], "upstream": [...], "compared": later built-in runs compared with the first, "same": how
+    many of them gave its pose bytes}`` (NaN for a run that failed)."""
+    first = {r["backend"]: r.get("fps", float("nan")) for r in rows if r.get("world") == label}
+    out = {"world": label, "builtin": [first.get("builtin/default", float("nan"))],
+           "upstream": [first.get("upstream/0", float("nan"))] if upstream is not None else [], "compared": 0,
+           "same": 0}
+    for k in range(1, rounds):
+        try:
+            t0 = time.perf_counter()
+            res = run_builtin(seq, preset="default")
+            out["builtin"].append(len(seq) / (time.perf_counter() - t0))
+            if bres is not None:
+                out["compared"] += 1
+                out["same"] += int(res.T_vo_cam.tobytes() == bres.T_vo_cam.tobytes())
+        except Exception as e:
+            print(f"[vo bench] {label} builtin, round {k + 1}: {e}", file=sys.stderr, flush=True)
+            out["builtin"].append(float("nan"))
+        if upstream is None:
+            continue
+        try:
+            ures = upstream(seq, preset=0, mode=1, work_dir=scratch / f"fps_round{k}_upstream", keep_work=False)
+            out["upstream"].append(len(seq) / ures.timings.get("dso_wall_s", float("nan")))
+        except Exception as e:
+            print(f"[vo bench] {label} upstream, round {k + 1}: {' '.join(str(e).split())[:200]}", file=sys.stderr,
+                  flush=True)
+            out["upstream"].append(float("nan"))
+    return out
+
+
+def _fps_lines(fps_rounds: list) -> list:
+    """One line per sequence of :func:`_more_rounds`' figures: every round's frames/s of both backends, the
+    built-in VO's over upstream's per round (min-max, median) and whether its poses were the same bytes."""
+    out = []
+    for f in fps_rounds:
+        b, u = np.array(f["builtin"]), np.array(f["upstream"])
+        line = f"{f['world']}: frames/s over {len(b)} alternated rounds: built-in " + " / ".join(f"{x:.1f}" for x in b)
+        if len(u):
+            ratio = b / u
+            ok = ratio[np.isfinite(ratio)]
+            line += ", upstream " + " / ".join(f"{x:.1f}" for x in u)
+            if len(ok):
+                line += (f"; built-in / upstream x{ok.min():.2f}-{ok.max():.2f} (median x{np.median(ok):.2f}, "
+                         f">= 1 in {int(np.sum(ok >= 1))} of {len(ok)})")
+        if f["compared"]:
+            line += (f"; built-in poses the same bytes as its first run in {f['same']} of {f['compared']} later "
+                     f"round(s){'' if f['same'] == f['compared'] else ' (NOT deterministic)'}")
+        else:
+            line += "; built-in poses not compared (no two built-in runs)"
+        out.append(line)
+    return out
 
 
 def _demo_seeds(arg) -> list:
@@ -401,7 +469,7 @@ def _demo_seeds_table(args, scratch: Path) -> list:
             failed.append(_failed_row(f"demo seed {seed}", "render", e))
     rows: list = []
     failed = _gt_table(paths, "the demo over render seeds (issue 27)", scratch, args.keep_scratch, failed, names=names,
-                       collect=rows)
+                       collect=rows, rounds=getattr(args, "fps_rounds", 1))
     for line in _spread_lines(rows, len(seeds)):
         print(line)
     return failed

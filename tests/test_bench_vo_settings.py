@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests._scripts import load_script
@@ -307,7 +308,7 @@ def test_demo_seeds_table_renders_each_seed_and_judges_the_spread(vo, tmp_path, 
     monkeypatch.setattr("bslam.experiment.runner.run",
                         lambda d, **kw: calls.append((d["render"]["seed"], d["output"], kw.get("upto"), d["name"])))
 
-    def fake_table(paths, title, scratch, keep, failed, names=None, collect=None):
+    def fake_table(paths, title, scratch, keep, failed, names=None, collect=None, rounds=1):
         ate = {"demo seed -1": 0.010, "demo seed 1": 0.012, "demo seed 2": 0.014}
         collect.extend({"world": n, "backend": "builtin/default", "ate_m": ate[n]} for n in names)
         collect.extend({"world": n, "backend": "upstream/0", "ate_m": 0.011} for n in names)
@@ -334,3 +335,38 @@ def test_demo_seeds_table_renders_each_seed_and_judges_the_spread(vo, tmp_path, 
 def test_demo_only_needs_the_seeds(vo):
     with pytest.raises(SystemExit, match="--demo-only: give the render seeds"):
         vo.main(["--demo-only"])
+
+
+def test_fps_rounds_alternate_the_backends_and_compare_the_pose_bytes(vo, tmp_path):
+    """--fps-rounds N: rounds 2..N run the built-in VO, then upstream DSO, per round; the line gives every round's
+    frames/s, their ratio and how many later built-in runs gave the first run's pose bytes."""
+    from types import SimpleNamespace
+
+    order = []
+    poses = iter([np.zeros((4, 4, 4)), np.ones((4, 4, 4))])  # round 2 the same bytes as round 1, round 3 not
+
+    def run_builtin(seq, preset):
+        order.append("builtin")
+        return SimpleNamespace(T_vo_cam=next(poses))
+
+    def upstream(seq, preset, mode, work_dir, keep_work):
+        order.append("upstream")
+        return SimpleNamespace(timings={"dso_wall_s": 2.0})
+
+    rows = [{"world": "w", "backend": "builtin/default", "fps": 10.0}, {"world": "w", "backend": "upstream/0",
+                                                                         "fps": 8.0}]
+    f = vo._more_rounds("w", [0] * 20, 3, SimpleNamespace(T_vo_cam=np.zeros((4, 4, 4))), rows, upstream, tmp_path,
+                        run_builtin)
+    assert order == ["builtin", "upstream", "builtin", "upstream"]
+    assert f["builtin"][0] == 10.0 and len(f["builtin"]) == 3 and f["upstream"] == [8.0, 10.0, 10.0]
+    assert (f["compared"], f["same"]) == (2, 1)
+    line = vo._fps_lines([{**f, "builtin": [10.0, 12.0, 9.0]}])[0]
+    assert "built-in 10.0 / 12.0 / 9.0, upstream 8.0 / 10.0 / 10.0" in line
+    assert "x0.90-1.25 (median x1.20, >= 1 in 2 of 3)" in line and "1 of 2 later round(s) (NOT deterministic)" in line
+    assert "not compared" in vo._fps_lines([{"world": "w", "builtin": [1.0], "upstream": [], "compared": 0,
+                                              "same": 0}])[0]
+
+
+def test_fps_rounds_must_be_positive(vo):
+    with pytest.raises(SystemExit, match="--fps-rounds must be >= 1"):
+        vo.main(["--fps-rounds", "0"])
